@@ -18,7 +18,8 @@ class Material:
     static_friction, kinetic_friction: Coulomb coefficients of the body on the pan bottom;
         nothing slides below the friction angle atan(static_friction) (MODEL.md s.2).
     collapse_speed: in (0, 1], the fraction of the way from an unstable region to its
-        stable cone covered in one simulator step (MODEL.md s.4, item 5).
+        stable cone covered in one simulator step of SimParams.collapse_reference_dt
+        (1/120 s; MODEL.md s.4, item 5); coarser steps cover the compounded fraction.
     bulk_density: kg/m^3, mass per volume of the loose body (for masses in info).
     """
 

@@ -21,7 +21,11 @@ class SimParams:
     """Simulator constants. Sources beside each; "tuned" ones were set for stable, believable
     behaviour of this model and are free to change."""
 
-    sim_dt: float = 1.0 / 120.0  # s; displacement stays under a cell per step (CFL) at 1.4 m/s
+    sim_dt: float = 1.0 / 120.0  # s; the envs step at 1/30 s (one step per control step, env.py)
+    # A material's collapse_speed (and legacy_passes) is what one step of this length does;
+    # at another sim_dt the per-step fraction is 1 - (1 - speed)^(sim_dt / collapse_reference_dt)
+    # (and the passes scale), so a heap settles in the same time whatever the step.
+    collapse_reference_dt: float = 1.0 / 120.0  # s
     gravity: float = GRAVITY
     # A home cook tilts a pan by up to about 40 deg and turns the wrist at up to a few rad/s
     # (tuned; human wrist pronation reaches about 10 rad/s in fast tasks).
@@ -35,16 +39,19 @@ class SimParams:
     # slight over-steepening (a slowly tilting pan) is left to the cheap local relaxation.
     region_trigger: float = 1.0  # tuned
     bisection_steps: int = 20  # bracket / 1e6; the transfer is exact whatever the residual
-    # At most this many surviving apexes are tested (and collapsed) in one step, highest
+    # At most this many surviving apexes are tested (and collapsed) in one step (of
+    # collapse_reference_dt; a longer step tests proportionally more), highest
     # first; the rest wait a step (bounds a step's cost on fine grids, where small steep
     # bumps are many).
     max_regions_per_step: int = 2  # tuned
     # Slope-limited relaxation after the region collapses: cells steeper than
     # tan(repose) * (1 + talus_tolerance) pass rice downhill; talus_rate is the share of the
-    # excess moved per step at collapse_speed 1 (scaled by the material's speed).
+    # excess moved per step (of collapse_reference_dt) at collapse_speed 1, scaled by the
+    # material's speed.
     talus_tolerance: float = 0.03  # tuned
     talus_rate: float = 0.5  # tuned
-    # Legacy collapse: threshold T = tan(repose) * cell, and passes per step (paper s.2).
+    # Legacy collapse: threshold T = tan(repose) * cell, and passes per step of
+    # collapse_reference_dt (paper s.2).
     legacy_passes: int = 1
     min_height: float = 1e-12  # m: less rice than this counts as none
     # Toss (MODEL.md s.6; physics and choices in sim/toss.py). Ko & Hu, "The physics of
@@ -91,7 +98,8 @@ class SimParams:
 _POSITIVE = (0.0, False, math.inf, False)
 _NON_NEGATIVE = (0.0, True, math.inf, False)
 _RANGES = {
-    "sim_dt": _POSITIVE, "gravity": _POSITIVE, "max_tilt": (0.0, False, math.pi / 2, False),
+    "sim_dt": _POSITIVE, "collapse_reference_dt": _POSITIVE, "gravity": _POSITIVE,
+    "max_tilt": (0.0, False, math.pi / 2, False),
     "max_tilt_rate": _POSITIVE, "bulk_damping": _NON_NEGATIVE, "rest_speed": _NON_NEGATIVE,
     "collapse_tolerance": (0.0, True, 1.0, False), "region_trigger": _NON_NEGATIVE,
     "talus_tolerance": _NON_NEGATIVE, "talus_rate": (0.0, False, 2.0, True), "min_height": _NON_NEGATIVE,
@@ -125,14 +133,36 @@ _SIM_COLUMNS = (
 )
 
 
+def _compounded(share: float, steps: float) -> float:
+    """The share of the way one step covers when `share` is what a step of 1/steps its length
+    covers (exactly `share` at steps == 1)."""
+    if steps == 1.0:
+        return share
+    return 1.0 - (1.0 - min(share, 1.0)) ** steps
+
+
+def collapse_per_step(speed: float, params: SimParams) -> float:
+    """The fraction of the way to the stable state one step of sim_dt covers, for a material
+    whose `speed` is that fraction per step of collapse_reference_dt."""
+    return _compounded(speed, params.sim_dt / params.collapse_reference_dt)
+
+
 def pack_params(params: SimParams, material: Material, cell: float, wall_height: float) -> np.ndarray:
+    """One pan's packed row. The collapse's rates are per collapse_reference_dt; the row holds
+    what one step of sim_dt does (the same per second), so P_TALUS_RATE is the talus share
+    per step (talus_rate x the step's speed)."""
     row = np.zeros(NUM_PARAMS)
     for column, name in _SIM_COLUMNS:
         row[column] = getattr(params, name)
+    steps = params.sim_dt / params.collapse_reference_dt
+    if steps != 1.0:
+        row[P_LEGACY_PASSES] = max(1, round(params.legacy_passes * steps))
+        row[P_MAX_REGIONS] = max(1, round(params.max_regions_per_step * steps))
     row[P_MU_S] = material.static_friction
     row[P_MU_K] = material.kinetic_friction
     row[P_TAN_REPOSE] = math.tan(material.angle_of_repose)
-    row[P_SPEED] = material.collapse_speed
+    row[P_SPEED] = collapse_per_step(material.collapse_speed, params)
+    row[P_TALUS_RATE] = _compounded(params.talus_rate * material.collapse_speed, steps)
     row[P_CELL] = cell
     row[P_WALL] = wall_height
     return row

@@ -275,9 +275,14 @@ def launch(h, tracer, air_h, air_t, inside, xs, ys, rim_y, facing, flight, pose,
 
 @njit(cache=True)
 def advance_flight(flight, pose, pr):
-    """One exact ballistic step of dt; updates the pan-frame displacement. True on landing."""
+    """One exact ballistic step of dt; updates the pan-frame displacement. True on landing.
+
+    On landing the displacement and time are taken back to where the path crossed the
+    bottom (linear between the step's ends), so a coarse dt does not land the rice late
+    and below the bottom: at dt = 1/30 s the layer falls at ~1.4 m/s, 4.7 cm per step."""
     dt = pr[P_DT]
     g = pr[P_G]
+    dy0, dx0, z0, t0 = flight[F_DY], flight[F_DX], flight[F_Z], flight[F_TIME]
     flight[F_TIME] += dt
     flight[F_PX] += flight[F_VX] * dt
     flight[F_PY] += flight[F_VY] * dt
@@ -290,7 +295,15 @@ def advance_flight(flight, pose, pr):
     flight[F_Z] = px * n[0] + py * n[1] + pz * n[2]
     if flight[F_VZ] < 0.0:
         flight[F_FLIPPED] = 1.0  # past the apex: the layer has turned over (for the view)
-    return flight[F_Z] <= 0.0 or flight[F_TIME] >= pr[P_MAX_FLIGHT]
+    if flight[F_Z] <= 0.0:
+        if z0 > 0.0:
+            share = z0 / (z0 - flight[F_Z])
+            flight[F_DY] = dy0 + share * (flight[F_DY] - dy0)
+            flight[F_DX] = dx0 + share * (flight[F_DX] - dx0)
+            flight[F_TIME] = t0 + share * dt
+            flight[F_Z] = 0.0
+        return True
+    return flight[F_TIME] >= pr[P_MAX_FLIGHT]
 
 
 @njit(cache=True)

@@ -54,11 +54,10 @@ def update_pose(pose, rate, command, pr):
 
 
 @njit(cache=True)
-def update_bulk_velocity(vel, pose, pr, cap):
+def update_bulk_velocity(vel, pose, pr):
     """Gravity minus Coulomb friction minus damping; static below the friction angle.
 
-    vel is (v_y, v_x) in m/s, the order of pose (pitch, roll) and of the array axes; each
-    component is capped at `cap` (m/s) so that one step moves at most one cell.
+    vel is (v_y, v_x) in m/s, the order of pose (pitch, roll) and of the array axes.
     """
     dt = pr[P_DT]
     gx, gy, gn = gravity_in_pan_frame(pose[0], pose[1], pr[P_G])
@@ -82,8 +81,6 @@ def update_bulk_velocity(vel, pose, pr, cap):
             nx = 0.0
         vel[0] = ny
         vel[1] = nx
-    for k in range(2):
-        vel[k] = min(max(vel[k], -cap), cap)
 
 
 @njit(cache=True)
@@ -136,37 +133,40 @@ def shift_field(h, tracer, inside, dy, dx, climb_limit, cn, b, scratch_h, scratc
 
 @njit(cache=True)
 def transport_step(h, tracer, inside, vel, offset, pose, pr, cell, xs, ys, scratch_h, scratch_t, bottom):
-    """Bulk velocity update and whole-cell shifts. Returns True when the field moved."""
+    """Bulk velocity update and whole-cell shifts. Returns True when the field moved.
+
+    A step may move the body several cells (a coarse sim_dt, or a fast slide): the shifts
+    are taken one cell at a time, always along the axis with the larger pending offset, so a
+    diagonal slide runs as a staircase and meets a wall the way it would in finer steps.
+    """
     dt = pr[P_DT]
-    cap = 0.95 * cell / dt
-    update_bulk_velocity(vel, pose, pr, cap)
+    update_bulk_velocity(vel, pose, pr)
     moved = False
     cn, bx, by = frame_terms(pose[0], pose[1])
+    climb_y = pr[P_TAN_REPOSE] * horizontal_distance(cell, 0.0, bx, by)
+    climb_x = pr[P_TAN_REPOSE] * horizontal_distance(0.0, cell, bx, by)
     prepared = False
     # vel and offset are (y, x): axis 0 shifts rows, axis 1 columns
     for axis in range(2):
         offset[axis] += vel[axis] * dt / cell
-        step = 0
-        if offset[axis] >= 0.5:
-            step = 1
-        elif offset[axis] <= -0.5:
-            step = -1
-        if step != 0:
-            if not prepared:
-                for y in range(h.shape[0]):
-                    for x in range(h.shape[1]):
-                        bottom[y, x] = bx * xs[x] + by * ys[y]
-                prepared = True
-            offset[axis] -= step
-            if axis == 0:
-                climb = pr[P_TAN_REPOSE] * horizontal_distance(cell, 0.0, bx, by)
-                blocked = shift_field(h, tracer, inside, step, 0, climb, cn, bottom, scratch_h, scratch_t)
-            else:
-                climb = pr[P_TAN_REPOSE] * horizontal_distance(0.0, cell, bx, by)
-                blocked = shift_field(h, tracer, inside, 0, step, climb, cn, bottom, scratch_h, scratch_t)
-            if blocked < 1.0:
-                moved = True
-            vel[axis] *= 1.0 - blocked
-            if blocked >= 1.0:
-                offset[axis] = 0.0
+    while True:
+        axis = 0 if abs(offset[0]) >= abs(offset[1]) else 1
+        if abs(offset[axis]) < 0.5:
+            break
+        step = 1 if offset[axis] > 0.0 else -1
+        if not prepared:
+            for y in range(h.shape[0]):
+                for x in range(h.shape[1]):
+                    bottom[y, x] = bx * xs[x] + by * ys[y]
+            prepared = True
+        offset[axis] -= step
+        if axis == 0:
+            blocked = shift_field(h, tracer, inside, step, 0, climb_y, cn, bottom, scratch_h, scratch_t)
+        else:
+            blocked = shift_field(h, tracer, inside, 0, step, climb_x, cn, bottom, scratch_h, scratch_t)
+        if blocked < 1.0:
+            moved = True
+        vel[axis] *= 1.0 - blocked
+        if blocked >= 1.0:
+            offset[axis] = 0.0
     return moved
