@@ -79,50 +79,6 @@ def steep_limits(tan_r, tol, cell, bx, by, out):
 
 
 @njit(cache=True)
-def find_candidates(e, h, inside, min_h, limits, cand):
-    """Fill cand[:, 0:2] with (y, x) of candidate apexes; return the count.
-
-    A candidate is higher than the mean of its two x-neighbours and of its two y-neighbours
-    (paper eqs. 2, 3; a neighbour outside the pan is left out of its mean) and, as this
-    implementation adds, steeper than the angle of repose towards at least one of its 8
-    neighbours: a peak with no steep side is stable, and skipping it saves the cone test.
-    """
-    H, W = h.shape
-    n = 0
-    for y in range(H):
-        for x in range(W):
-            if not inside[y, x] or h[y, x] <= min_h:
-                continue
-            steep = False
-            for k in range(8):
-                ny = y + _NEIGHBOURS_8[k, 0]
-                nx = x + _NEIGHBOURS_8[k, 1]
-                if inside[ny, nx] and e[y, x] - e[ny, nx] > limits[k]:
-                    steep = True
-                    break
-            if not steep:
-                continue
-            ok = True
-            for axis in range(2):
-                total = 0.0
-                count = 0
-                for s in (-1, 1):
-                    ny = y + s * (axis == 0)
-                    nx = x + s * (axis == 1)
-                    if inside[ny, nx]:
-                        total += e[ny, nx]
-                        count += 1
-                if count > 0 and not e[y, x] > total / count:
-                    ok = False
-                    break
-            if ok:
-                cand[n, 0] = y
-                cand[n, 1] = x
-                n += 1
-    return n
-
-
-@njit(cache=True)
 def prune_candidates(e, cand, n, tan_r, cell, bx, by, survivors):
     """Keep candidates inside no higher candidate's cone, highest first; return count."""
     heights = np.empty(n)
@@ -198,14 +154,15 @@ def _join_levels(py, px, h, e, foot, nfoot, f_index, f_dist, tan_r, min_h, level
     H, W = h.shape
     for i in range(nfoot):
         level[i] = -np.inf
-    size = _heap_push(heap_keys, heap_items, 0, e[py, px], f_index[py, px])
+    start = f_index[py, px]
+    level[start] = e[py, px]
+    size = _heap_push(heap_keys, heap_items, 0, e[py, px], start)
     while size > 0:
         key, i, size = _heap_pop(heap_keys, heap_items, size)
         y, x = foot[i, 0], foot[i, 1]
         if done[y, x] == done_stamp:
             continue
-        done[y, x] = done_stamp
-        level[i] = key
+        done[y, x] = done_stamp  # level[i] == key: a cell's first pop carries its best level
         for k in range(8):
             ny = y + _NEIGHBOURS_8[k, 0]
             nx = x + _NEIGHBOURS_8[k, 1]
@@ -214,7 +171,10 @@ def _join_levels(py, px, h, e, foot, nfoot, f_index, f_dist, tan_r, min_h, level
             j = f_index[ny, nx]
             if j < 0 or done[ny, nx] == done_stamp or h[ny, nx] <= min_h:
                 continue
-            size = _heap_push(heap_keys, heap_items, size, min(key, e[ny, nx] + tan_r * f_dist[j]), j)
+            through = min(key, e[ny, nx] + tan_r * f_dist[j])
+            if through > level[j]:  # only improvements enter the heap
+                level[j] = through
+                size = _heap_push(heap_keys, heap_items, size, through, j)
 
 
 @njit(cache=True)
@@ -383,25 +343,51 @@ def _gaussian_surface(h, tracer, e, py, px, dist, foot, nfoot, strength, cell, c
 
 
 @njit(cache=True)
-def relax_slopes(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t):
-    """One Jacobi pass of slope-limited relaxation over 8 neighbours. Returns True if it moved rice."""
+def _is_candidate(e, inside, y, x):
+    """Higher than the mean of its two x-neighbours and of its two y-neighbours (paper eqs.
+    2, 3; a neighbour outside the pan is left out of its mean)."""
+    for axis in range(2):
+        total = 0.0
+        count = 0
+        for s in (-1, 1):
+            ny = y + s * (axis == 0)
+            nx = x + s * (axis == 1)
+            if inside[ny, nx]:
+                total += e[ny, nx]
+                count += 1
+        if count > 0 and not e[y, x] > total / count:
+            return False
+    return True
+
+
+@njit(cache=True)
+def slope_scan(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t, cand_limits, cand):
+    """One pass over the field: the slope-limited relaxation's fluxes into delta_h/delta_t
+    (Jacobi, 8 neighbours: cells steeper than tan(repose) (1 + talus_tolerance) pass rice
+    downhill) and, when `cand_limits` has 8 entries, the candidate apexes into cand (cells
+    steeper than cand_limits towards a neighbour that pass `_is_candidate`). Returns (number
+    of candidates, whether any rice would move). One scan serves both because most steps
+    have no candidate, and then the fluxes are applied as they are."""
     H, W = h.shape
     tan_r = pr[P_TAN_REPOSE]
     tol = pr[P_TALUS_TOL]
-    rate = pr[P_TALUS_RATE] * pr[P_SPEED]
+    rate = pr[P_TALUS_RATE]  # talus_rate x collapse speed, per step (pack_params)
     min_h = pr[P_MIN_H]
+    find = cand_limits.shape[0] == 8
     target = np.empty(8)  # the drop to each neighbour at exactly the repose slope
     steep_limits(tan_r, 0.0, cell, bx, by, target)
     excess = np.empty(8)
     delta_h[:, :] = 0.0
     delta_t[:, :] = 0.0
     moved = False
+    n = 0
     for y in range(H):
         for x in range(W):
             if not inside[y, x] or h[y, x] <= min_h:
                 continue
             total = 0.0
             total2 = 0.0
+            steep = False
             for k in range(8):
                 excess[k] = 0.0
                 ny = y + _NEIGHBOURS_8[k, 0]
@@ -409,10 +395,16 @@ def relax_slopes(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t):
                 if not inside[ny, nx]:
                     continue
                 drop = e[y, x] - e[ny, nx]
+                if find and drop > cand_limits[k]:
+                    steep = True
                 if drop > target[k] * (1.0 + tol):
                     excess[k] = drop - target[k]
                     total += excess[k]
                     total2 += excess[k] * excess[k]
+            if steep and _is_candidate(e, inside, y, x):
+                cand[n, 0] = y
+                cand[n, 1] = x
+                n += 1
             if total <= 0.0:
                 continue
             out = rate * total2 / total / (2.0 * cn)
@@ -427,28 +419,48 @@ def relax_slopes(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t):
             delta_h[y, x] -= out
             delta_t[y, x] -= out * concentration
             moved = True
+    return n, moved
+
+
+@njit(cache=True)
+def apply_fluxes(h, tracer, delta_h, delta_t):
+    H, W = h.shape
+    for y in range(H):
+        for x in range(W):
+            if delta_h[y, x] != 0.0:
+                new_h = h[y, x] + delta_h[y, x]
+                h[y, x] = new_h if new_h > 0.0 else 0.0
+                tracer[y, x] += delta_t[y, x]
+                if h[y, x] == 0.0:
+                    tracer[y, x] = 0.0
+
+
+_NO_LIMITS = np.empty(0)
+
+
+@njit(cache=True)
+def relax_slopes(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t):
+    """One Jacobi pass of slope-limited relaxation over 8 neighbours. Returns True if it moved rice."""
+    _, moved = slope_scan(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t, _NO_LIMITS,
+                          np.empty((0, 2), dtype=np.int64))
     if moved:
-        for y in range(H):
-            for x in range(W):
-                if delta_h[y, x] != 0.0:
-                    new_h = h[y, x] + delta_h[y, x]
-                    h[y, x] = new_h if new_h > 0.0 else 0.0
-                    tracer[y, x] += delta_t[y, x]
-                    if h[y, x] == 0.0:
-                        tracer[y, x] = 0.0
+        apply_fluxes(h, tracer, delta_h, delta_t)
     return moved
 
 
 @njit(cache=True)
 def proposed_collapse(h, tracer, e, inside, pr, pitch, roll, xs, ys, cell, surface, cand, survivors,
                       work, delta_h, delta_t):
-    """Candidates, pruning, region collapses one after another, then slope relaxation."""
+    """Candidates, pruning, region collapses one after another, then slope relaxation.
+
+    The relaxation's fluxes come from the same scan as the candidates; a region collapse
+    changes the field, and then the relaxation is judged again on the new field."""
     cn, bx, by = frame_terms(pitch, roll)
     elevation(h, inside, cn, bx, by, xs, ys, e)
     limits = np.empty(8)
     steep_limits(pr[P_TAN_REPOSE], pr[P_REGION_TRIGGER], cell, bx, by, limits)
-    n = find_candidates(e, h, inside, pr[P_MIN_H], limits, cand)
-    changed = False
+    n, moved = slope_scan(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t, limits, cand)
+    collapsed = False
     if n > 0:
         b_min = np.inf
         for y in range(h.shape[0]):
@@ -459,10 +471,12 @@ def proposed_collapse(h, tracer, e, inside, pr, pitch, roll, xs, ys, cell, surfa
         for i in range(min(m, int(pr[P_MAX_REGIONS]))):  # the lower apexes wait for the next step
             if collapse_region(h, tracer, e, inside, survivors[i, 0], survivors[i, 1], pr, cn, bx, by,
                                xs, ys, cell, surface, b_min, work):
-                changed = True
-    if relax_slopes(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t):
-        changed = True
-    return changed
+                collapsed = True
+    if collapsed:
+        moved = relax_slopes(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t)
+    elif moved:
+        apply_fluxes(h, tracer, delta_h, delta_t)
+    return collapsed or moved
 
 
 @njit(cache=True)
@@ -513,18 +527,18 @@ def legacy_collapse(h, tracer, inside, pr, centre_y, centre_x, cell):
 
 
 @njit(cache=True)
-def spill_over_wall(h, tracer, wall, wall_height):
-    """Rice above the wall at the wall leaves the pan. Returns (height-sum, tracer) spilled."""
-    H, W = h.shape
+def spill_over_wall(h, tracer, wall_cells, wall_height):
+    """Rice above the wall at the wall cells (n, 2) leaves the pan. Returns (height-sum,
+    tracer) spilled."""
     spilled = 0.0
     spilled_t = 0.0
-    for y in range(H):
-        for x in range(W):
-            if wall[y, x] and h[y, x] > wall_height:
-                excess = h[y, x] - wall_height
-                t = tracer[y, x] * excess / h[y, x]
-                tracer[y, x] -= t
-                h[y, x] = wall_height
-                spilled += excess
-                spilled_t += t
+    for i in range(wall_cells.shape[0]):
+        y, x = wall_cells[i, 0], wall_cells[i, 1]
+        if h[y, x] > wall_height:
+            excess = h[y, x] - wall_height
+            t = tracer[y, x] * excess / h[y, x]
+            tracer[y, x] -= t
+            h[y, x] = wall_height
+            spilled += excess
+            spilled_t += t
     return spilled, spilled_t

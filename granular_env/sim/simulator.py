@@ -13,7 +13,7 @@ import types
 from collections.abc import Sequence
 
 import numpy as np
-from numba import get_num_threads, njit, prange
+from numba import config, get_num_threads, njit, prange
 
 from ..materials import MATERIALS, Material
 from ..pan import Pan
@@ -45,34 +45,52 @@ DEFAULT_POUR_VOLUME = 5e-4  # m^3
 POUR_AMOUNT_RANGE = (0.8, 1.2)  # x DEFAULT_POUR_VOLUME when no volume is given
 
 
+@njit(cache=True)
+def workspace_sizes(H, W):
+    """(float64, int64) entries of one thread's scratch space for an (H, W) grid."""
+    n = H * W
+    return 18 * n + W + 1, 16 * n + 2
+
+
+@njit(cache=True)
+def new_workspace(threads, H, W):
+    """Scratch space for `threads` chunks of pans, kept by the simulator between steps (a step
+    then allocates nothing). f_index starts at -1 and every collapse leaves it so; `done`
+    holds stamps below the chunk's running stamp."""
+    nf, ni = workspace_sizes(H, W)
+    wf = np.zeros((threads, nf))
+    wi = np.zeros((threads, ni), dtype=np.int64)
+    n = H * W
+    wi[:, n:2 * n] = -1
+    return wf, wi
+
+
+@njit(cache=True)
+def _views(wf, wi, H, W):
+    n = H * W
+    grids = wf[:6 * n].reshape((6, H, W))
+    cells = wf[6 * n:10 * n].reshape((4, n))
+    heap_keys = wf[10 * n:18 * n + 1]
+    centroid = wf[18 * n + 1:18 * n + 1 + W]
+    done = wi[:n].reshape((H, W))
+    f_index = wi[n:2 * n].reshape((H, W))
+    pairs = wi[2 * n:8 * n].reshape((3, n, 2))
+    heap_items = wi[8 * n:16 * n + 1]
+    stamp_box = wi[16 * n + 1:16 * n + 2]
+    work = (grids[5], done, pairs[0], f_index, stamp_box, cells[0], cells[1], cells[2], cells[3], heap_keys,
+            heap_items)
+    return grids[0], grids[1], grids[2], grids[3], grids[4], pairs[1], pairs[2], centroid, work
+
+
 def _kernel(h, tracer, pose, rate, vel, offset, spilled, spilled_tr, settled, commands, params,
-            inside, wall, xs, ys, centre_y, centre_x, collapse_mode, surface, substeps, threads,
-            air_h, air_t, flight, ledger, flick, plate_wall, plate_geom, rim_y, facing):
+            inside, wall_cells, xs, ys, centre_y, centre_x, collapse_mode, surface, substeps, threads,
+            air_h, air_t, flight, ledger, flick, plate_cells, plate_geom, rim_y, facing, ws_f, ws_i):
     B, H, W = h.shape
-    n_chunks = min(B, threads)
+    n_chunks = min(B, threads, ws_f.shape[0])
     for c in prange(n_chunks):
         start = (c * B) // n_chunks
         stop = ((c + 1) * B) // n_chunks
-        e = np.zeros((H, W))
-        scratch_h = np.zeros((H, W))
-        scratch_t = np.zeros((H, W))
-        delta_h = np.zeros((H, W))
-        delta_t = np.zeros((H, W))
-        dist = np.zeros((H, W))
-        done = np.zeros((H, W), dtype=np.int64)
-        foot = np.zeros((H * W, 2), dtype=np.int64)
-        f_index = np.full((H, W), -1, dtype=np.int64)
-        cand = np.zeros((H * W, 2), dtype=np.int64)
-        survivors = np.zeros((H * W, 2), dtype=np.int64)
-        stamp_box = np.zeros(1, dtype=np.int64)
-        f_e = np.zeros(H * W)
-        f_h = np.zeros(H * W)
-        f_dist = np.zeros(H * W)
-        level = np.zeros(H * W)
-        heap_keys = np.zeros(8 * H * W + 1)
-        heap_items = np.zeros(8 * H * W + 1, dtype=np.int64)
-        work = (dist, done, foot, f_index, stamp_box, f_e, f_h, f_dist, level, heap_keys, heap_items)
-        centroid = np.zeros(W)
+        e, scratch_h, scratch_t, delta_h, delta_t, cand, survivors, centroid, work = _views(ws_f[c], ws_i[c], H, W)
         has_plate = plate_geom[0] > 0.0
         for b in range(start, stop):
             pr = params[b]
@@ -99,13 +117,13 @@ def _kernel(h, tracer, pose, rate, vel, offset, spilled, spilled_tr, settled, co
                     else:
                         changed = legacy_collapse(h[b], tracer[b], inside, pr, centre_y, centre_x, cell)
                     settled[b] = not changed
-                amount, amount_t = spill_over_wall(h[b], tracer[b], wall, pr[P_WALL])
+                amount, amount_t = spill_over_wall(h[b], tracer[b], wall_cells, pr[P_WALL])
                 if amount > 0.0:
                     spilled[b] += amount * cell * cell
                     spilled_tr[b] += amount_t * cell * cell
                     settled[b] = False
                 if has_plate:
-                    amount, amount_t = spill_over_wall(h[b], tracer[b], plate_wall, pr[P_WALL])
+                    amount, amount_t = spill_over_wall(h[b], tracer[b], plate_cells, pr[P_WALL])
                     if amount > 0.0:
                         ledger[b, L_PLATE] += amount * cell * cell
                         ledger[b, L_PLATE_TRACER] += amount_t * cell * cell
@@ -235,6 +253,7 @@ class PanSimulator:
         self._ledger = np.zeros((B, NUM_LEDGER))
         self.initial_tracer = np.zeros(B)
         self._rim_y, self._facing = far_rim(pan, params.toss_lip_angle)
+        self._ws_f, self._ws_i = new_workspace(max(1, min(B, config.NUMBA_NUM_THREADS)), H, W)
         self.plate = plate
         self._settled = np.zeros(B, dtype=bool)
         self._no_flick = np.zeros(B)
@@ -261,8 +280,10 @@ class PanSimulator:
             raise TypeError(f"plate must be a granular_env.sim.toss.Plate or None, got {type(plate).__name__}")
         self._plate = plate
         self._plate_geom = plate_geometry(self.pan, plate)
-        self._plate_wall = np.ascontiguousarray(plate_facing_wall(self.pan, plate))
-        self._spill_wall = np.ascontiguousarray(self._wall & ~self._plate_wall)
+        plate_wall = plate_facing_wall(self.pan, plate)
+        # (n, 2) wall cells, row-major: the spill passes visit only these
+        self._plate_cells = np.ascontiguousarray(np.argwhere(plate_wall), dtype=np.int64)
+        self._spill_cells = np.ascontiguousarray(np.argwhere(self._wall & ~plate_wall), dtype=np.int64)
 
     @property
     def material(self) -> Material:
@@ -397,10 +418,10 @@ class PanSimulator:
             kernel, threads = _step_serial, 1
         kernel(self.heights, self.tracer, self.pose, self.rates, self.velocity, self.offset, self.spilled,
                self.spilled_tracer, self._settled, np.ascontiguousarray(rates), self._params,
-               self._inside, self._spill_wall, self._xs, self._ys, self._centre[0], self._centre[1],
+               self._inside, self._spill_cells, self._xs, self._ys, self._centre[0], self._centre[1],
                COLLAPSE_MODES[self.collapse], SURFACES[self.surface], int(substeps), threads,
                self._airborne, self._airborne_tracer, self.flight, self._ledger, strength,
-               self._plate_wall, self._plate_geom, self._rim_y, self._facing)
+               self._plate_cells, self._plate_geom, self._rim_y, self._facing, self._ws_f, self._ws_i)
 
     # --- read-outs -----------------------------------------------------------------------
     def volumes(self) -> dict[str, np.ndarray]:
