@@ -93,7 +93,7 @@ class PanController:
         friction_angle: float = MATERIALS["fried_rice"].friction_angle,
         kinetic_friction: float = MATERIALS["fried_rice"].kinetic_friction,
         pan_radius: float = 0.1238,
-        speed_scale: float = 0.95 * 0.26 / 21 / _DEFAULTS.sim_dt,
+        speed_scale: float = 1.4,
     ):
         for name, value in (
             ("max_tilt", max_tilt),
@@ -128,8 +128,8 @@ class PanController:
         core = getattr(base, "core", base)  # PanEnv keeps its batched shell in .core
         if hasattr(core, "ctrl_dt"):
             settings["ctrl_dt"] = float(core.ctrl_dt)
-        if hasattr(core, "velocity_cap"):
-            settings["speed_scale"] = float(core.velocity_cap)
+        if hasattr(core, "velocity_scale"):
+            settings["speed_scale"] = float(core.velocity_scale)
         settings.update(cls.task_settings(getattr(core, "task", None)))
         settings.update(overrides)
         return cls(**settings)

@@ -23,6 +23,15 @@ from .sim import PanSimulator, SimParams
 from .tasks import TASKS, make_task
 
 CTRL_DT = 1.0 / 30.0  # s: control at 30 Hz, the rate a Wii Remote's reports are read at here
+# The envs' physics step is the control step: transport shifts as many cells as the body
+# moves, collapse rates are per unit time (SimParams.collapse_reference_dt), and a flight
+# lands where its path meets the bottom, so one step of 1/30 s tracks four of 1/120 s
+# (tests/test_env.py) at a quarter of the cost. Pass params=SimParams(sim_dt=...) for more.
+ENV_SIM_PARAMS = SimParams(sim_dt=CTRL_DT)
+# Observed bulk velocity unit, m/s: the launch speed of a full toss, sqrt(2 g 0.10 m) = 1.40
+# m/s (Ko & Hu 2020, see SimParams.toss_lift), about what a slide across the pan reaches at
+# the max tilt (clipped to +-1 beyond).
+VELOCITY_SCALE = 1.4
 GRID_MAX = 4.0  # obs grid clip, in wall heights
 STATE_SIZE = 10
 COMMON_RESET_OPTIONS = frozenset({"volume", "heights", "pose"})
@@ -39,7 +48,7 @@ def fill_observation(heights, airborne, has_airborne, goal, inv_wall, grid_max, 
                      airborne_volume, initial_volume, elapsed, episode_steps, scales, grid, state):
     """Write the float32 observation in one pass: grid[b] = (heights, airborne heights) / wall
     height clipped to grid_max, and the goal; state[b] as PanEnv documents, clipped to [-1, 1].
-    scales = (1 / max tilt, 1 / max rate, 1 / velocity cap)."""
+    scales = (1 / max tilt, 1 / max rate, 1 / velocity scale)."""
     B, H, W = heights.shape
     for b in range(B):
         flying = has_airborne[b]
@@ -149,7 +158,8 @@ class PanCore:
         if plate is not None:
             sim_kwargs["plate"] = plate
         self.sim = PanSimulator(self.pan, self.base_material, num_envs=num_envs, collapse=collapse,
-                                surface=surface, params=params, pour_volume=pour_volume, **sim_kwargs)
+                                surface=surface, params=ENV_SIM_PARAMS if params is None else params,
+                                pour_volume=pour_volume, **sim_kwargs)
         self.num_envs = B = self.sim.num_envs
         sp = self.sim.sim_params
         substeps = CTRL_DT / sp.sim_dt
@@ -157,7 +167,7 @@ class PanCore:
         self.ctrl_dt = self.substeps * sp.sim_dt
         self.max_tilt = sp.max_tilt
         self.max_rate = sp.max_tilt_rate
-        self.velocity_cap = 0.95 * self.pan.cell / sp.sim_dt  # the transport's per-step cap
+        self.velocity_scale = VELOCITY_SCALE
         self.inv_wall = 1.0 / self.pan.wall_height
         H, W = self.pan.shape
         self.observation_space = spaces.Dict(
@@ -173,7 +183,7 @@ class PanCore:
         self._rates = np.zeros((B, 2))
         self._flick = np.zeros(B)
         self._any_flick = False
-        self._scales = np.array([1.0 / self.max_tilt, 1.0 / self.max_rate, 1.0 / self.velocity_cap])
+        self._scales = np.array([1.0 / self.max_tilt, 1.0 / self.max_rate, 1.0 / self.velocity_scale])
         self._grounded = np.zeros(B, dtype=bool)
         self._airborne, self._flying, self._volumes = self._zeros, self._grounded, None
 
@@ -281,7 +291,8 @@ class PanEnv(gym.Env):
     `Box(-1, 1, (3,), float32)`: [pitch rate, roll rate] as fractions of the maximum tilt
     rate (positive pitch slides rice towards increasing row index, positive roll towards
     increasing column index), and the flick strength max(a[2], 0). Out-of-range values are
-    clipped; a wrong shape or NaN raises ValueError. One step is 1/30 s (4 physics steps).
+    clipped; a wrong shape or NaN raises ValueError. One step is 1/30 s (one physics step of
+    1/30 s by default; `params=SimParams(sim_dt=1/120)` runs four finer ones).
 
     ## Observation Space
     `Dict("grid": Box(0, 4, (3, H, W), float32), "state": Box(-1, 1, (10,), float32))`:
@@ -289,7 +300,7 @@ class PanEnv(gym.Env):
     wall height over the cell it is above, channel 2 the goal (Gather: 1 on the target disk;
     Spread: the even-layer height / wall height on pan cells; Serve: 1 on the rim cells
     facing the plate; Toss: 0); all 0 outside the pan. state: [pitch, roll] / max tilt,
-    [pitch rate, roll rate] / max rate, [v_y, v_x] / velocity cap, the goal state (Gather:
+    [pitch rate, roll rate] / max rate, [v_y, v_x] / 1.4 m/s, the goal state (Gather:
     target centre (y, x) in pan radii; Serve: plate direction; Spread: [this episode's
     success CV threshold, the current CV] / 3; Toss: 0), airborne fraction of the initial
     volume, 2 t / max_episode_steps - 1.
@@ -328,6 +339,8 @@ class PanEnv(gym.Env):
     ## Version History
     * v0: initial release. Revised (issue 5): Spread's state[6:8] carries the episode's CV
       threshold and the current CV (/ 3) instead of zeros, so its success is observable.
+      Revised (issue 4, speed): one physics step of 1/30 s per control step (was four of
+      1/120 s) and the velocity in state[4:6] over a fixed 1.4 m/s (was the per-step cap).
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 30}
