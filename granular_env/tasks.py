@@ -19,9 +19,10 @@ Reward design (shared by all tasks):
 from __future__ import annotations
 
 import math
+import types
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from .pan import Pan
 from .sim.simulator import DEFAULT_POUR_VOLUME
@@ -30,6 +31,21 @@ DEFAULT_SPILL_PENALTY = 10.0  # reward lost for spilling the whole initial volum
 MAX_TARGET_DRAWS = 32  # Gather: redraws of a target that the pour already fills
 LOST_DISTANCE = 2.0  # pan radii: spilled rice counts as this far from any goal (the pan's diameter)
 MAX_CV = 3.0  # the CV term is clipped here so a nearly empty pan keeps rewards bounded
+PARALLEL_MIN_ENVS = 8  # batches this large use the threaded kernels; below, a thread launch costs more
+
+
+def serial_and_parallel(func):
+    """(serial, threaded) njit compilations of `func`, whose loop over envs is a prange.
+
+    numba keys its disk cache by the function's name, so each compilation needs a name of its
+    own (as the simulator's kernel does), or the one compiled first would be loaded for both."""
+    def renamed(suffix: str):
+        name = f"{func.__name__}_{suffix}"
+        clone = types.FunctionType(func.__code__, func.__globals__, name, func.__defaults__, func.__closure__)
+        clone.__qualname__ = name
+        return clone
+
+    return njit(cache=True)(renamed("serial")), njit(cache=True, parallel=True)(renamed("parallel"))
 
 
 def _check_fraction(name: str, value, zero_allowed: bool) -> None:
@@ -43,21 +59,16 @@ def _fraction(value: np.ndarray, initial: np.ndarray) -> np.ndarray:
     return value / np.where(initial > 0, initial, 1.0)
 
 
-def _inverse(initial: np.ndarray) -> np.ndarray:
-    """1 / initial volume (0 for an empty pan), to turn volumes into fractions by one multiply."""
-    return np.divide(1.0, initial, out=np.zeros_like(initial), where=initial > 0)
-
-
-@njit(cache=True)
-def field_sums(heights, airborne, has_airborne, weights, out):
+def _field_sums(heights, airborne, has_airborne, weights, out):
     """out[b, k] = (sum h w_k, sum a w_k, sum h^2 w_k) over the grid, for heights h and
     airborne heights a (B, H, W) and weight fields w_k = weights[b, k] (B, K, H, W).
 
     One pass instead of a chain of numpy reductions: the per-step cost of the reward terms
-    stays small next to the physics even for one env."""
+    stays small next to the physics even for one env. Each env's sums run in grid order in
+    one thread, so the serial and the threaded kernel give the same bits."""
     B, H, W = heights.shape
     K = weights.shape[1]
-    for b in range(B):
+    for b in prange(B):
         flying = has_airborne[b]
         for k in range(K):
             s_h = 0.0
@@ -78,16 +89,117 @@ def field_sums(heights, airborne, has_airborne, weights, out):
             out[b, k, 2] = s_hh
 
 
+field_sums, field_sums_parallel = serial_and_parallel(_field_sums)
+
+
+# --- per-step scores: one compiled pass per task over the (B,) volumes and field sums --------
+# Each kernel writes its terms into values[:n, b], then `_finish_row` adds the spill term and the
+# reward; the arithmetic is that of the numpy expressions in the task docstrings, in the same
+# order, so the values are those numpy gives. For a per-step cost of about one call.
+
+
+@njit(cache=True)
+def _inverse_volume(initial):
+    """1 / initial volume (0 for an empty pan), to turn volumes into fractions by one multiply."""
+    return 1.0 / initial if initial > 0 else 0.0
+
+
+@njit(cache=True)
+def _finish_row(values, b, spilled, prev_spilled, spill_penalty, advance):
+    """values[n, b] = the spill term (0 when not advancing, which keeps the baseline) and
+    values[n + 1, b] = the reward, the sum of the terms from 0 in their order; the task's
+    terms are in values[:n, b]. `spilled` is env b's spilled fraction."""
+    n = values.shape[0] - 2
+    if advance:
+        values[n, b] = -spill_penalty * (spilled - prev_spilled[b])
+        prev_spilled[b] = spilled
+    else:
+        values[n, b] = 0.0
+    reward = 0.0
+    for i in range(n + 1):
+        reward += values[i, b]
+    values[n + 1, b] = reward
+
+
+@njit(cache=True)
+def _gather_score(sums, in_pan, airborne, spilled, initial, cell_area, success_fraction, prev_spilled, spill_penalty,
+                  advance, values, success):
+    for b in range(values.shape[1]):
+        inv = _inverse_volume(initial[b])
+        lost = 1.0 - (in_pan[b] + airborne[b]) * inv
+        distance = (sums[b, 0, 0] + sums[b, 0, 1]) * cell_area * inv + LOST_DISTANCE * max(lost, 0.0)
+        inside = sums[b, 1, 0] * (cell_area * inv)
+        values[0, b] = -distance
+        values[1, b] = inside
+        success[b] = inside >= success_fraction
+        _finish_row(values, b, spilled[b] * inv, prev_spilled, spill_penalty, advance)
+
+
+@njit(cache=True)
+def _spread_score(sums, spilled, initial, n_cells, layer, threshold, max_spill, goal_state, prev_spilled,
+                  spill_penalty, advance, values, success):
+    for b in range(values.shape[1]):
+        inv = _inverse_volume(initial[b])
+        mean = sums[b, 0, 0] / n_cells
+        mean_square = sums[b, 0, 2] / n_cells
+        std = math.sqrt(max(mean_square - mean * mean, 0.0))
+        cv = min(std / mean, MAX_CV) if mean > 0 else MAX_CV
+        h = layer[b]
+        deviation = math.sqrt(max(mean_square - 2 * h * mean + h * h, 0.0))
+        rms = deviation / (h if h > 0 else 1.0)
+        # obs state[6:8]: this episode's success threshold and the current CV, both / MAX_CV,
+        # so that the success flag (relative to the CV at reset) is Markov in the observation
+        goal_state[b, 0] = threshold[b] / MAX_CV
+        goal_state[b, 1] = cv / MAX_CV
+        values[0, b] = -min(rms, MAX_CV)
+        fraction = spilled[b] * inv
+        success[b] = cv < threshold[b] and fraction < max_spill
+        _finish_row(values, b, fraction, prev_spilled, spill_penalty, advance)
+
+
+@njit(cache=True)
+def _toss_score(landed_volume, airborne, spilled, initial, landed_weight, airborne_weight, landed_fraction, max_spill,
+                prev_landed, prev_spilled, spill_penalty, advance, values, success):
+    for b in range(values.shape[1]):
+        inv = _inverse_volume(initial[b])
+        landed = landed_volume[b] * inv
+        if advance:
+            values[0, b] = landed_weight * (landed - prev_landed[b])
+            prev_landed[b] = landed
+        else:
+            values[0, b] = landed_weight * 0.0
+        values[1, b] = airborne_weight * airborne[b] * inv
+        fraction = spilled[b] * inv
+        success[b] = landed >= landed_fraction and fraction < max_spill
+        _finish_row(values, b, fraction, prev_spilled, spill_penalty, advance)
+
+
+@njit(cache=True)
+def _serve_score(sums, plate_volume, spilled, initial, cell_area, success_fraction, max_spill, prev_spilled,
+                 spill_penalty, advance, values, success):
+    for b in range(values.shape[1]):
+        inv = _inverse_volume(initial[b])
+        plate = plate_volume[b] * inv
+        fraction = spilled[b] * inv
+        distance = (sums[b, 0, 0] + sums[b, 0, 1]) * cell_area * inv + LOST_DISTANCE * max(fraction, 0.0)
+        values[0, b] = plate
+        values[1, b] = -distance
+        success[b] = plate >= success_fraction and fraction < max_spill
+        _finish_row(values, b, fraction, prev_spilled, spill_penalty, advance)
+
+
 class Task:
     """Base class: goal drawing, per-step reward terms, success.
 
     Subclasses set `name`, `max_episode_steps`, `reset_options` (the names `reset(options=)`
-    accepts beyond the common ones) and implement `_draw_goals`, `_terms` and `_success`.
-    A task that needs weighted sums of the field sets `num_weights` K; its `weights`
-    (B, K, H, W) are summed against the heights each step (see `field_sums`).
+    accepts beyond the common ones) and `term_names` (its reward terms, in the order
+    info["reward_terms"] lists them; "spill" follows), and implement `_draw_goals` and
+    `_score`. A task that needs weighted sums of the field sets `num_weights` K; its
+    `weights` (B, K, H, W) are summed against the heights each step (see `field_sums`).
     """
 
     num_weights = 0
+    term_names: tuple[str, ...] = ()
 
     name = "task"
     max_episode_steps = 300
@@ -150,35 +262,21 @@ class Task:
         bool, terminated (B,) bool). `advance=False` (at reset) reports the spill term as 0
         and keeps the step's baseline.
         """
-        inv = _inverse(volumes["initial"])
-        spilled = volumes["spilled"] * inv
+        B = self.num_envs
         if self.num_weights:
-            field_sums(sim.heights, airborne, has_airborne, self.weights, self._sums)
-        terms = self._terms(self._sums, volumes, inv)
-        if advance:
-            terms["spill"] = -self.spill_penalty * (spilled - self._prev_spilled)
-            self._prev_spilled[:] = spilled
-        else:
-            terms["spill"] = np.zeros(self.num_envs)
-        reward = sum(terms.values())
-        success = self._success(sim, volumes, inv, spilled, terms)
-        terminated = np.zeros(self.num_envs, dtype=bool)
-        return reward, terms, success, terminated
+            sums = field_sums_parallel if B >= PARALLEL_MIN_ENVS else field_sums
+            sums(sim.heights, airborne, has_airborne, self.weights, self._sums)
+        # one fresh array for all terms: rows = the task's terms, "spill", then the reward
+        values = np.empty((len(self.term_names) + 2, B))
+        success = np.empty(B, dtype=bool)
+        self._score(volumes, advance, values, success)
+        terms = dict(zip((*self.term_names, "spill"), values))
+        return values[-1], terms, success, np.zeros(B, dtype=bool)
 
-    def _terms(self, sums: np.ndarray, volumes: dict, inv: np.ndarray) -> dict:
-        """Reward terms {name: (B,)}; `inv` (B,) is 1 / the initial volume."""
+    def _score(self, volumes: dict, advance: bool, values: np.ndarray, success: np.ndarray) -> None:
+        """Fill `values` (rows: `term_names`, "spill", reward) and `success` (B,) from the
+        volumes and the field sums (self._sums), in one compiled pass (see `_finish_row`)."""
         raise NotImplementedError
-
-    def _success(self, sim, volumes, inv, spilled, terms) -> np.ndarray:
-        raise NotImplementedError
-
-    # --- helpers -------------------------------------------------------------------------
-    def _mean_distance(self, sums: np.ndarray, k: int, inv, elsewhere: np.ndarray) -> np.ndarray:
-        """Volume-weighted mean distance (pan radii) of all initial rice: the rice in the pan
-        and in the air at the distances of weight field k, the rest at `elsewhere` (B,)
-        (its volume share x its distance, already multiplied)."""
-        near = (sums[:, k, 0] + sums[:, k, 1]) * self.cell_area
-        return near * inv + elsewhere
 
 
 class Gather(Task):
@@ -204,6 +302,7 @@ class Gather(Task):
     max_episode_steps = 300
     pour_volume = 2.5e-4
     num_weights = 2  # distance to the target centre, target disk
+    term_names = ("distance", "inside")
     reset_options = frozenset({"target"})
     config_options = Task.config_options | {"target_radius", "success_fraction", "max_initial_inside"}
 
@@ -262,14 +361,10 @@ class Gather(Task):
         self.goal_channel[env_ids] = disk
         self.goal_state[env_ids] = target
 
-    def _terms(self, sums, volumes, inv):
-        lost = 1.0 - (volumes["pan"] + volumes["airborne"]) * inv
-        distance = self._mean_distance(sums, 0, inv, LOST_DISTANCE * np.maximum(lost, 0.0))
-        inside = sums[:, 1, 0] * (self.cell_area * inv)
-        return {"distance": -distance, "inside": inside}
-
-    def _success(self, sim, volumes, inv, spilled, terms):
-        return terms["inside"] >= self.success_fraction
+    def _score(self, volumes, advance, values, success):
+        _gather_score(self._sums, volumes["pan"], volumes["airborne"], volumes["spilled"], volumes["initial"],
+                      self.cell_area, self.success_fraction, self._prev_spilled, self.spill_penalty, advance,
+                      values, success)
 
 
 class Spread(Task):
@@ -297,6 +392,7 @@ class Spread(Task):
     max_episode_steps = 300
     pour_volume = 3e-4
     num_weights = 1  # the pan's cells
+    term_names = ("unevenness",)
     config_options = Task.config_options | {"cv_ratio", "cv_threshold", "max_spill"}
 
     def __init__(self, pan, num_envs, spill_penalty=DEFAULT_SPILL_PENALTY, cv_ratio=0.8, cv_threshold=None,
@@ -332,23 +428,10 @@ class Spread(Task):
         std = h.std(axis=1)
         return np.where(mean > 0, np.minimum(std / np.where(mean > 0, mean, 1.0), MAX_CV), MAX_CV)
 
-    def _terms(self, sums, volumes, inv):
-        n = self._n_cells
-        mean = sums[:, 0, 0] / n
-        mean_square = sums[:, 0, 2] / n
-        std = np.sqrt(np.maximum(mean_square - mean**2, 0.0))
-        self._cv = np.where(mean > 0, np.minimum(std / np.where(mean > 0, mean, 1.0), MAX_CV), MAX_CV)
-        layer = self.layer
-        deviation = np.sqrt(np.maximum(mean_square - 2 * layer * mean + layer**2, 0.0))
-        rms = deviation / np.where(layer > 0, layer, 1.0)
-        # obs state[6:8]: this episode's success threshold and the current CV, both / MAX_CV,
-        # so that the success flag (relative to the CV at reset) is Markov in the observation
-        self.goal_state[:, 0] = self.threshold / MAX_CV
-        self.goal_state[:, 1] = self._cv / MAX_CV
-        return {"unevenness": -np.minimum(rms, MAX_CV)}
-
-    def _success(self, sim, volumes, inv, spilled, terms):
-        return (self._cv < self.threshold) & (spilled < self.max_spill)
+    def _score(self, volumes, advance, values, success):
+        _spread_score(self._sums, volumes["spilled"], volumes["initial"], self._n_cells, self.layer, self.threshold,
+                      self.max_spill, self.goal_state, self._prev_spilled, self.spill_penalty, advance, values,
+                      success)
 
 
 class Toss(Task):
@@ -362,6 +445,7 @@ class Toss(Task):
 
     name = "toss"
     max_episode_steps = 150
+    term_names = ("landed", "airborne")
     config_options = Task.config_options | {"landed_fraction", "max_spill"}
     landed_weight = 5.0  # tuned: one whole-volume catch is worth half a whole-volume spill
     airborne_weight = 0.1  # tuned
@@ -379,23 +463,10 @@ class Toss(Task):
         volumes = sim.volumes()
         self._prev_landed[env_ids] = _fraction(_landed(volumes), volumes["initial"])[env_ids]
 
-    def evaluate(self, sim, volumes, airborne, has_airborne, advance=True):
-        self._landed = _landed(volumes) * _inverse(volumes["initial"])
-        self._advance = advance
-        out = super().evaluate(sim, volumes, airborne, has_airborne, advance)
-        if advance:
-            self._prev_landed[:] = self._landed
-        return out
-
-    def _terms(self, sums, volumes, inv):
-        caught = self._landed - self._prev_landed if self._advance else np.zeros(self.num_envs)
-        return {
-            "landed": self.landed_weight * caught,
-            "airborne": self.airborne_weight * volumes["airborne"] * inv,
-        }
-
-    def _success(self, sim, volumes, inv, spilled, terms):
-        return (self._landed >= self.landed_fraction) & (spilled < self.max_spill)
+    def _score(self, volumes, advance, values, success):
+        _toss_score(_landed(volumes), volumes["airborne"], volumes["spilled"], volumes["initial"], self.landed_weight,
+                    self.airborne_weight, self.landed_fraction, self.max_spill, self._prev_landed,
+                    self._prev_spilled, self.spill_penalty, advance, values, success)
 
 
 def _landed(volumes: dict) -> np.ndarray:
@@ -423,6 +494,7 @@ class Serve(Task):
     name = "serve"
     max_episode_steps = 300
     num_weights = 1  # distance to the plate-side rim point
+    term_names = ("plate", "distance")
     config_options = Task.config_options | {"plate_angle", "plate_gap", "plate_radius", "success_fraction",
                                             "max_spill"}
 
@@ -456,14 +528,10 @@ class Serve(Task):
 
         return Plate(angle=self.plate_angle, gap=self.plate_gap, radius=self.plate_radius)
 
-    def _terms(self, sums, volumes, inv):
-        plate = volumes["plate"] * inv
-        lost = np.maximum(volumes["spilled"] * inv, 0.0)
-        distance = self._mean_distance(sums, 0, inv, LOST_DISTANCE * lost)
-        return {"plate": plate, "distance": -distance}
-
-    def _success(self, sim, volumes, inv, spilled, terms):
-        return (terms["plate"] >= self.success_fraction) & (spilled < self.max_spill)
+    def _score(self, volumes, advance, values, success):
+        _serve_score(self._sums, volumes["plate"], volumes["spilled"], volumes["initial"], self.cell_area,
+                     self.success_fraction, self.max_spill, self._prev_spilled, self.spill_penalty, advance, values,
+                     success)
 
 
 TASKS: dict[str, type[Task]] = {cls.name: cls for cls in (Gather, Spread, Toss, Serve)}
