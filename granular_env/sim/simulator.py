@@ -145,27 +145,59 @@ _step_serial = njit(cache=True)(_renamed(_kernel, "_kernel_serial"))
 PARALLEL_MIN_ENVS = 8  # below this the thread launch costs more than it saves
 
 
-def pour_mound(pan: Pan, rng: np.random.Generator, volume: float, repose_slope: float) -> np.ndarray:
+@njit(cache=True)
+def _cone_holding(r, target, slope):
+    """Heights max(apex - slope r, 0) over the cells at distances r, with the apex found by
+    60 bisection steps so that they sum to `target`; then scaled to hold it exactly."""
+    lo, hi = 0.0, slope * r.max() + target / r.size
+    for _ in range(60):
+        apex = 0.5 * (lo + hi)
+        total = 0.0
+        for i in range(r.size):
+            total += max(apex - slope * r[i], 0.0)
+        if total < target:
+            lo = apex
+        else:
+            hi = apex
+    cone = np.maximum(hi - slope * r, 0.0)
+    return cone * (target / cone.sum())
+
+
+def pour_mound(pan: Pan, rng: np.random.Generator, volume: float, repose_slope: float, cells=None) -> np.ndarray:
     """A poured mound of exactly `volume` m^3: a cone at a random spot whose flank slope, drawn
-    between 0.4 and 0.9 of the repose slope, sets its spread; it rests as poured."""
-    ys, xs = np.indices(pan.shape, dtype=float)
+    between 0.4 and 0.9 of the repose slope, sets its spread; it rests as poured. `cells`:
+    `pour_cells(pan)`, when the caller keeps it."""
+    ins_y, ins_x, reach = pour_cells(pan) if cells is None else cells
     cx, cy = pan.centre
-    ins_y, ins_x = np.nonzero(pan.inside)
-    reach = np.sqrt((ins_x - cx) ** 2 + (ins_y - cy) ** 2).max()
     angle = rng.uniform(0.0, 2 * np.pi)
     radius = 0.4 * reach * np.sqrt(rng.uniform())
     mx, my = cx + radius * np.cos(angle), cy + radius * np.sin(angle)
     slope = rng.uniform(0.4, 0.9) * repose_slope
-    r = np.hypot(xs - mx, ys - my)[pan.inside] * pan.cell
-    target = volume / pan.cell**2
-    lo, hi = 0.0, slope * r.max() + target / r.size
-    for _ in range(60):  # apex height holding the volume over the pan's cells
-        apex = 0.5 * (lo + hi)
-        lo, hi = (apex, hi) if np.maximum(apex - slope * r, 0.0).sum() < target else (lo, apex)
-    cone = np.maximum(hi - slope * r, 0.0)
+    r = np.hypot(ins_x - mx, ins_y - my) * pan.cell
     field = np.zeros(pan.shape)
-    field[pan.inside] = cone * (target / cone.sum())
+    field[ins_y, ins_x] = _cone_holding(r, volume / pan.cell**2, slope)
     return field
+
+
+def pour_cells(pan: Pan):
+    """The pan's inside cells (row-major) and the farthest one's distance from the centre."""
+    ins_y, ins_x = np.nonzero(pan.inside)
+    cx, cy = pan.centre
+    return ins_y, ins_x, float(np.sqrt((ins_x - cx) ** 2 + (ins_y - cy) ** 2).max())
+
+
+@njit(cache=True)
+def _grid_sums(a, b, scale, out):
+    """out[0, i], out[1, i] = scale x the sums of a[i] and b[i] (B, H, W): one pass, no temporaries."""
+    for i in range(a.shape[0]):
+        sa = 0.0
+        sb = 0.0
+        for y in range(a.shape[1]):
+            for x in range(a.shape[2]):
+                sa += a[i, y, x]
+                sb += b[i, y, x]
+        out[0, i] = sa * scale
+        out[1, i] = sb * scale
 
 
 def _is_positive_number(value) -> bool:
@@ -253,6 +285,7 @@ class PanSimulator:
         self._ledger = np.zeros((B, NUM_LEDGER))
         self.initial_tracer = np.zeros(B)
         self._rim_y, self._facing = far_rim(pan, params.toss_lip_angle)
+        self._pour_cells = pour_cells(pan)
         self._ws_f, self._ws_i = new_workspace(max(1, min(B, config.NUMBA_NUM_THREADS)), H, W)
         self.plate = plate
         self._settled = np.zeros(B, dtype=bool)
@@ -340,7 +373,7 @@ class PanSimulator:
             for k, i in enumerate(ids):
                 rng = self.rngs[i] if rngs is None else rngs[k]
                 amount = volume if volume is not None else self.pour_volume * rng.uniform(*POUR_AMOUNT_RANGE)
-                fields[k] = pour_mound(self.pan, rng, amount, self.materials[i].repose_slope)
+                fields[k] = pour_mound(self.pan, rng, amount, self.materials[i].repose_slope, self._pour_cells)
         else:
             fields = np.array(heights, dtype=float)
             if fields.shape == (H, W):
@@ -412,15 +445,24 @@ class PanSimulator:
             strength = self._no_flick
         if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
             raise ValueError(f"substeps must be an int >= 1, got {substeps!r}")
+        self.advance(np.ascontiguousarray(rates), strength, int(substeps))
+
+    def advance(self, tilt_rate: np.ndarray, flick: np.ndarray, substeps: int) -> None:
+        """step() without its checks, for callers that have made the inputs valid (the envs):
+        tilt_rate a C-contiguous float64 (B, 2), finite; flick None or a C-contiguous float64
+        (B,) in [0, 1]; substeps an int >= 1."""
+        B = self.num_envs
+        if flick is None:
+            flick = self._no_flick
         if B >= PARALLEL_MIN_ENVS:
             kernel, threads = _step_parallel, get_num_threads()
         else:
             kernel, threads = _step_serial, 1
         kernel(self.heights, self.tracer, self.pose, self.rates, self.velocity, self.offset, self.spilled,
-               self.spilled_tracer, self._settled, np.ascontiguousarray(rates), self._params,
+               self.spilled_tracer, self._settled, tilt_rate, self._params,
                self._inside, self._spill_cells, self._xs, self._ys, self._centre[0], self._centre[1],
-               COLLAPSE_MODES[self.collapse], SURFACES[self.surface], int(substeps), threads,
-               self._airborne, self._airborne_tracer, self.flight, self._ledger, strength,
+               COLLAPSE_MODES[self.collapse], SURFACES[self.surface], substeps, threads,
+               self._airborne, self._airborne_tracer, self.flight, self._ledger, flick,
                self._plate_cells, self._plate_geom, self._rim_y, self._facing, self._ws_f, self._ws_i)
 
     # --- read-outs -----------------------------------------------------------------------
@@ -445,9 +487,9 @@ class PanSimulator:
 
     def _where(self, in_pan, airborne, spilled, plate) -> dict[str, np.ndarray]:
         """Per-pan integrals of one carried quantity by where it is, and their total."""
-        area = self.pan.cell**2
-        pan = in_pan.sum(axis=(1, 2)) * area
-        flying = airborne.sum(axis=(1, 2)) * area
+        sums = np.empty((2, self.num_envs))
+        _grid_sums(in_pan, airborne, self.pan.cell**2, sums)
+        pan, flying = sums
         return {"pan": pan, "airborne": flying, "spilled": spilled.copy(), "plate": plate.copy(),
                 "total": pan + flying + spilled + plate}
 
