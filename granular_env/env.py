@@ -26,7 +26,7 @@ CTRL_DT = 1.0 / 30.0  # s: control at 30 Hz, the rate a Wii Remote's reports are
 # The envs' physics step is the control step: transport shifts as many cells as the body
 # moves, collapse rates are per unit time (SimParams.collapse_reference_dt), and a flight
 # lands where its path meets the bottom, so one step of 1/30 s tracks four of 1/120 s
-# (tests/test_env.py) at a quarter of the cost. Pass params=SimParams(sim_dt=...) for more.
+# (tests/test_sim_timestep.py) at a quarter of the cost. Pass params=SimParams(sim_dt=...) for more.
 ENV_SIM_PARAMS = SimParams(sim_dt=CTRL_DT)
 # Observed bulk velocity unit, m/s: the launch speed of a full toss, sqrt(2 g 0.10 m) = 1.40
 # m/s (Ko & Hu 2020, see SimParams.toss_lift), about what a slide across the pan reaches at

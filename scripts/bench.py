@@ -162,10 +162,10 @@ def _env_rate(step, reset, actions, seconds: float, per_step: int) -> float:
     return steps / (time.perf_counter() - start)
 
 
-def _single_env_rate(env_id: str, seconds: float, zero: bool = False) -> float:
+def _single_env_rate(env_id: str, seconds: float, zero: bool = False, **kwargs) -> float:
     import gymnasium as gym
 
-    env = gym.make(env_id)
+    env = gym.make(env_id, **kwargs)
     env.action_space.seed(0)
     actions = [env.action_space.sample() * (0 if zero else 1) for _ in range(300)]
 
@@ -177,10 +177,10 @@ def _single_env_rate(env_id: str, seconds: float, zero: bool = False) -> float:
     return _env_rate(step, lambda: env.reset(seed=0), actions, seconds, 1)
 
 
-def _vector_env_rate(env_id: str, num_envs: int, seconds: float, zero: bool = False) -> float:
+def _vector_env_rate(env_id: str, num_envs: int, seconds: float, zero: bool = False, **kwargs) -> float:
     import gymnasium as gym
 
-    venv = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point")
+    venv = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point", **kwargs)
     venv.action_space.seed(0)
     actions = [venv.action_space.sample() * (0 if zero else 1) for _ in range(20)]
     return _env_rate(venv.step, lambda: venv.reset(seed=0), actions, seconds, num_envs)
@@ -197,34 +197,43 @@ def gym_core(env_id: str, num_envs: int):
 
 def bench_env(seconds: float) -> None:
     import granular_env  # noqa: F401  (registers the ids)
+    from granular_env import SimParams
 
     env_id = "granular_env/Gather-v0"
-    print("## Envs (env steps/s; one step = 1/30 s = 4 sim steps; autoreset included)\n")
+    fine = {"params": SimParams(sim_dt=1.0 / 120.0)}
+    print("## Envs (env steps/s; one step = 1/30 s, one physics step by default; autoreset included)\n")
     print("Workloads: uniform random actions from the action space (flicks included), and the zero action")
-    print("(rice at rest: the env's own overhead over a settled simulator).\n")
+    print("(rice at rest: the env's own overhead over a settled simulator). The fine row runs")
+    print("params=SimParams(sim_dt=1/120): four physics steps per env step, as v0 did before issue 4.\n")
     print("| env | one env (gym.make) | " + " | ".join(f"vector B={b}" for b in ENV_BATCHES) + " |")
     print("|---|---|" + "---|" * len(ENV_BATCHES))
     cartpole = [_single_env_rate("CartPole-v1", seconds)]
     cartpole += [_vector_env_rate("CartPole-v1", b, seconds) for b in ENV_BATCHES]
     print("| CartPole-v1 | " + " | ".join(f"{r:,.0f}" for r in cartpole) + " |")
     rows = {}
-    for label, zero in (("random actions", False), ("zero action", True)):
-        rates = [_single_env_rate(env_id, seconds, zero)]
-        rates += [_vector_env_rate(env_id, b, seconds, zero) for b in ENV_BATCHES]
+    for label, zero, kwargs in (("random actions", False, {}), ("zero action", True, {}),
+                                ("random actions, fine (4 x 1/120 s)", False, fine)):
+        rates = [_single_env_rate(env_id, seconds, zero, **kwargs)]
+        rates += [_vector_env_rate(env_id, b, seconds, zero, **kwargs) for b in ENV_BATCHES]
         rows[label] = rates
         print(f"| Gather-v0, {label} | " + " | ".join(f"{r:,.0f}" for r in rates) + " |")
     physics = []
     for b in (1, *ENV_BATCHES):
         core = gym_core(env_id, b)
         rng = np.random.default_rng(0)
-        rates = [rng.uniform(-1, 1, (b, 2)) * core.max_rate for _ in range(20)]
-        physics.append(_env_rate(lambda r, c=core: c.sim.step(r, None, substeps=c.substeps),
-                                 lambda c=core: c.sim.reset(), rates, seconds, b))
-    print("| PanSimulator.step alone (random tilt, no flick, 4 sub-steps) | "
+        actions = [rng.uniform(-1, 1, (b, 3)) for _ in range(20)]
+        rates = [np.ascontiguousarray(a[:, :2] * core.max_rate) for a in actions]
+        flicks = [np.ascontiguousarray(np.maximum(a[:, 2], 0.0)) for a in actions]
+        pairs = list(zip(rates, flicks))
+        physics.append(_env_rate(lambda p, c=core: c.sim.advance(p[0], p[1], c.substeps),
+                                 lambda c=core: c.sim.reset(), pairs, seconds, b))
+    print("| PanSimulator.advance alone (the same random actions, no resets) | "
           + " | ".join(f"{r:,.0f}" for r in physics) + " |")
     one, b1024 = rows["random actions"][0], rows["random actions"][-1]
     print(f"\nOne env vs CartPole-v1 (random actions): {one / cartpole[0]:.2f}x (floor 0.25x). "
-          f"B=1024 random actions: {b1024:,.0f} env-steps/s (floor 150,000).\n")
+          f"B=1024 random actions: {b1024:,.0f} env-steps/s (floor 150,000). Fine stepping, same run: "
+          f"{rows['random actions, fine (4 x 1/120 s)'][0] / cartpole[0]:.2f}x and "
+          f"{rows['random actions, fine (4 x 1/120 s)'][-1]:,.0f}.\n")
 
 
 SECTIONS = {"sim": bench_sim, "env": bench_env}
