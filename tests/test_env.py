@@ -100,7 +100,7 @@ def test_positive_pitch_action_tilts_and_reports_pose_in_state():
     obs, *_ = env.step(np.array([1.0, -0.5, 0.0], np.float32))
     sim = env.unwrapped.sim
     max_tilt, max_rate = sim.sim_params.max_tilt, sim.sim_params.max_tilt_rate
-    ctrl_dt = 4 * sim.dt
+    ctrl_dt = env.unwrapped.core.ctrl_dt
     np.testing.assert_allclose(sim.pose[0], [max_rate * ctrl_dt, -0.5 * max_rate * ctrl_dt], rtol=1e-9)
     np.testing.assert_allclose(obs["state"][0:2], sim.pose[0] / max_tilt, rtol=1e-6)
     np.testing.assert_allclose(obs["state"][2:4], [1.0, -0.5], rtol=1e-6)
