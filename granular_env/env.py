@@ -15,12 +15,12 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import seeding
-from numba import njit
+from numba import njit, prange
 
 from .materials import MATERIALS, Material
 from .pan import ROUND_PRESETS, Pan
 from .sim import PanSimulator, SimParams
-from .tasks import TASKS, make_task
+from .tasks import PARALLEL_MIN_ENVS, TASKS, make_task, serial_and_parallel
 
 CTRL_DT = 1.0 / 30.0  # s: control at 30 Hz, the rate a Wii Remote's reports are read at here
 # The envs' physics step is the control step: transport shifts as many cells as the body
@@ -43,30 +43,47 @@ RANDOMISATION_RANGES = {
 }
 
 
-@njit(cache=True)
-def fill_observation(heights, airborne, has_airborne, goal, inv_wall, grid_max, pose, rates, velocity, goal_state,
-                     airborne_volume, initial_volume, elapsed, episode_steps, scales, grid, state):
+def _fill_observation(heights, airborne, has_airborne, goal, inv_wall, grid_max, pose, rates, velocity, goal_state,
+                      airborne_volume, initial_volume, elapsed, episode_steps, scales, grid, state):
     """Write the float32 observation in one pass: grid[b] = (heights, airborne heights) / wall
     height clipped to grid_max, and the goal; state[b] as PanEnv documents, clipped to [-1, 1].
     scales = (1 / max tilt, 1 / max rate, 1 / velocity scale)."""
     B, H, W = heights.shape
-    for b in range(B):
-        flying = has_airborne[b]
+    for b in prange(B):
         for y in range(H):
             for x in range(W):
                 grid[b, 0, y, x] = min(heights[b, y, x] * inv_wall, grid_max)
-                grid[b, 1, y, x] = min(airborne[b, y, x] * inv_wall, grid_max) if flying else 0.0
-                grid[b, 2, y, x] = goal[b, y, x]
-        row = np.empty(STATE_SIZE)
+        if has_airborne[b]:
+            for y in range(H):
+                for x in range(W):
+                    grid[b, 1, y, x] = min(airborne[b, y, x] * inv_wall, grid_max)
+        else:
+            grid[b, 1] = 0.0
+        grid[b, 2] = goal[b]
         for k in range(2):
-            row[k] = pose[b, k] * scales[0]
-            row[2 + k] = rates[b, k] * scales[1]
-            row[4 + k] = velocity[b, k] * scales[2]
-            row[6 + k] = goal_state[b, k]
-        row[8] = airborne_volume[b] / initial_volume[b] if initial_volume[b] > 0 else 0.0
-        row[9] = 2.0 * min(elapsed[b], episode_steps) / episode_steps - 1.0
-        for k in range(STATE_SIZE):
-            state[b, k] = min(max(row[k], -1.0), 1.0)
+            state[b, k] = _unit_clip(pose[b, k] * scales[0])
+            state[b, 2 + k] = _unit_clip(rates[b, k] * scales[1])
+            state[b, 4 + k] = _unit_clip(velocity[b, k] * scales[2])
+            state[b, 6 + k] = _unit_clip(goal_state[b, k])
+        state[b, 8] = _unit_clip(airborne_volume[b] / initial_volume[b] if initial_volume[b] > 0 else 0.0)
+        state[b, 9] = _unit_clip(2.0 * min(elapsed[b], episode_steps) / episode_steps - 1.0)
+
+
+@njit(cache=True)
+def _unit_clip(value):
+    return min(max(value, -1.0), 1.0)
+
+
+fill_observation, fill_observation_parallel = serial_and_parallel(_fill_observation)
+
+
+@njit(cache=True)
+def any_true(flags):
+    """flags.any() for a (B,) bool array, without numpy's reduction set-up (a microsecond)."""
+    for flag in flags:
+        if flag:
+            return True
+    return False
 
 
 @njit(cache=True)
@@ -230,7 +247,8 @@ class PanCore:
         """Apply (B, 3) actions for one control step; returns the task evaluation (reward,
         terms, success, terminated) and the volumes."""
         self.check_actions(actions)
-        self.sim.step(self._rates, self._flick if self._any_flick else None, substeps=self.substeps)
+        # advance() is step() without its input checks: check_actions made the rates and flicks valid
+        self.sim.advance(self._rates, self._flick if self._any_flick else None, self.substeps)
         self.elapsed += 1
         return self._evaluate(advance=True)
 
@@ -241,7 +259,7 @@ class PanCore:
         """Read the simulator once (volumes, airborne field) for the task and the next observe()."""
         sim = self.sim
         flying = getattr(sim, "airborne", None)
-        if flying is not None and flying.any():
+        if flying is not None and any_true(flying):
             self._airborne, self._flying = sim.airborne_heights, np.ascontiguousarray(flying)
         else:
             self._airborne, self._flying = self._zeros, self._grounded
@@ -257,9 +275,10 @@ class PanCore:
         H, W = self.pan.shape
         grid = np.empty((B, 3, H, W), dtype=np.float32)
         state = np.empty((B, STATE_SIZE), dtype=np.float32)
-        fill_observation(sim.heights, self._airborne, self._flying, self.task.goal_channel, self.inv_wall, GRID_MAX,
-                         sim.pose, sim.rates, sim.velocity, self.task.goal_state, self._volumes["airborne"],
-                         self._volumes["initial"], self.elapsed, self.max_episode_steps, self._scales, grid, state)
+        fill = fill_observation_parallel if B >= PARALLEL_MIN_ENVS else fill_observation
+        fill(sim.heights, self._airborne, self._flying, self.task.goal_channel, self.inv_wall, GRID_MAX,
+             sim.pose, sim.rates, sim.velocity, self.task.goal_state, self._volumes["airborne"],
+             self._volumes["initial"], self.elapsed, self.max_episode_steps, self._scales, grid, state)
         return {"grid": grid, "state": state}
 
     @staticmethod
@@ -396,11 +415,11 @@ class PanEnv(gym.Env):
         return {"grid": batched["grid"][0], "state": batched["state"][0]}
 
     def _info(self, success, terms, volumes) -> dict[str, Any]:
-        volumes_0 = {k: float(v[0]) for k, v in volumes.items()}
+        volumes_0 = {k: v.item(0) for k, v in volumes.items()}
         initial = volumes_0["initial"]
         return {
-            "is_success": bool(success[0]),
-            "reward_terms": {k: float(v[0]) for k, v in terms.items()},
+            "is_success": success.item(0),
+            "reward_terms": {k: v.item(0) for k, v in terms.items()},
             "spilled_fraction": volumes_0["spilled"] / initial if initial > 0 else 0.0,
             "volumes": volumes_0,
         }
