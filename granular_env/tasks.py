@@ -29,6 +29,9 @@ from .sim.simulator import DEFAULT_POUR_VOLUME
 
 DEFAULT_SPILL_PENALTY = 10.0  # reward lost for spilling the whole initial volume (tuned)
 MAX_TARGET_DRAWS = 32  # Gather: redraws of a target that the pour already fills
+# Gather's draws: a compiled inside fraction differs from numpy's (another summation order) by
+# under 1e-13; within this of a compared value, numpy's is computed instead
+FRACTION_TOLERANCE = 1e-9
 LOST_DISTANCE = 2.0  # pan radii: spilled rice counts as this far from any goal (the pan's diameter)
 MAX_CV = 3.0  # the CV term is clipped here so a nearly empty pan keeps rewards bounded
 PARALLEL_MIN_ENVS = 8  # batches this large use the threaded kernels; below, a thread launch costs more
@@ -90,6 +93,29 @@ def _field_sums(heights, airborne, has_airborne, weights, out):
 
 
 field_sums, field_sums_parallel = serial_and_parallel(_field_sums)
+
+
+@njit(cache=True)
+def _disk_volume(heights, grid_y, grid_x, inside, centre_y, centre_x, radius):
+    """(sum of heights over the pan cells within `radius` of the centre, whether a cell with
+    rice lies so near the disk's rim that only hypot, as Gather._disks computes it, can say
+    which side it is on). Grid coordinates as Task.grid_y, grid_x."""
+    low = radius * radius * (1.0 - 1e-9)
+    high = radius * radius * (1.0 + 1e-9)
+    total = 0.0
+    for y in range(heights.shape[0]):
+        for x in range(heights.shape[1]):
+            v = heights[y, x]
+            if v == 0.0 or not inside[y, x]:
+                continue
+            dy = grid_y[y, x] - centre_y
+            dx = grid_x[y, x] - centre_x
+            d2 = dy * dy + dx * dx
+            if d2 <= low:
+                total += v
+            elif d2 < high:
+                return total, True
+    return total, False
 
 
 # --- per-step scores: one compiled pass per task over the (B,) volumes and field sums --------
@@ -324,6 +350,39 @@ class Gather(Task):
         dist = np.hypot(self.grid_y[None] - target[:, 0, None, None], self.grid_x[None] - target[:, 1, None, None])
         return dist, (dist <= self.target_radius) & self.inside
 
+    def _inside_fraction(self, heights: np.ndarray, centre: tuple[float, float], total: float) -> float:
+        """The fraction of `heights` (H, W) in the disk at `centre` (y, x), by numpy (the reference)."""
+        return float((heights * self._disks(np.array([centre]))[1][0]).sum() / total)
+
+    def _draw_target(self, heights: np.ndarray, total: float, rng: np.random.Generator, reach: float):
+        """One pour's target: drawn until the disk holds at most `max_initial_inside` of the
+        rice, else the emptiest of MAX_TARGET_DRAWS draws.
+
+        The fractions come from a compiled pass (`_disk_volume`); numpy's (`_inside_fraction`)
+        replaces one only where rounding could matter: a cell on the disk's rim, or a fraction
+        within FRACTION_TOLERANCE of a value it is compared with. So the draws, and the target,
+        are those of the numpy pipeline, without its cost on every draw."""
+        best, best_inside, best_exact = None, math.inf, False
+        for _ in range(MAX_TARGET_DRAWS):
+            # rng.uniform(0, 2 pi) and rng.uniform() as numpy computes them (low + (high - low)
+            # x random()), a quarter of the cost: the same draws
+            angle = 2 * np.pi * rng.random()
+            r = reach * math.sqrt(rng.random())
+            y, x = r * math.sin(angle), r * math.cos(angle)
+            volume, on_rim = _disk_volume(heights, self.grid_y, self.grid_x, self.inside, y, x, self.target_radius)
+            inside = float(volume / total)
+            exact = (on_rim or abs(inside - self.max_initial_inside) <= FRACTION_TOLERANCE
+                     or abs(inside - best_inside) <= FRACTION_TOLERANCE)
+            if exact:
+                inside = self._inside_fraction(heights, (y, x), total)
+                if best is not None and not best_exact:
+                    best_inside, best_exact = self._inside_fraction(heights, best, total), True
+            if inside < best_inside:
+                best, best_inside, best_exact = (y, x), inside, exact
+            if inside <= self.max_initial_inside:
+                break
+        return best
+
     def _draw_goals(self, sim, env_ids, rngs, options):
         reach = 1.0 - self.target_radius
         n = len(env_ids)
@@ -339,21 +398,11 @@ class Gather(Task):
                     f"(1 - target_radius) so the disk fits in the pan, got {target.tolist()}"
                 )
         else:
-            target = np.empty((n, 2))
             heights = sim.heights[env_ids]
             total = np.maximum(heights.sum(axis=(1, 2)), 1e-300)
+            target = np.empty((n, 2))
             for k, rng in enumerate(rngs):
-                best, best_inside = None, np.inf
-                for _ in range(MAX_TARGET_DRAWS):
-                    angle = rng.uniform(0.0, 2 * np.pi)
-                    r = reach * math.sqrt(rng.uniform())
-                    candidate = np.array([[r * math.sin(angle), r * math.cos(angle)]])
-                    inside = float((heights[k] * self._disks(candidate)[1][0]).sum() / total[k])
-                    if inside < best_inside:
-                        best, best_inside = candidate[0], inside
-                    if inside <= self.max_initial_inside:
-                        break
-                target[k] = best
+                target[k] = self._draw_target(heights[k], total[k], rng, reach)
         self.target[env_ids] = target
         dist, disk = self._disks(target)
         self.weights[env_ids, 0] = dist * self.inside

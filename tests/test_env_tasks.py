@@ -9,7 +9,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from granular_env import PanVectorEnv
+from granular_env import PanVectorEnv, tasks
 
 
 def _rate_towards(sim, desired_pose):
@@ -175,6 +175,48 @@ def test_gather_target_drawn_away_from_the_pour():
     inside = np.array(inside)
     assert inside.max() < task.success_fraction  # a redraw that finds no emptier disk keeps the emptiest
     assert np.median(inside) <= task.max_initial_inside
+
+
+def _numpy_target(task, heights, total, rng):
+    """Gather's target draw as the plain numpy pipeline: the reference the compiled draw matches."""
+    reach = 1.0 - task.target_radius
+    best, best_inside = None, np.inf
+    for _ in range(tasks.MAX_TARGET_DRAWS):
+        angle = rng.uniform(0.0, 2 * np.pi)
+        r = reach * math.sqrt(rng.uniform())
+        candidate = np.array([[r * math.sin(angle), r * math.cos(angle)]])
+        inside = float((heights * task._disks(candidate)[1][0]).sum() / total)
+        if inside < best_inside:
+            best, best_inside = candidate[0], inside
+        if inside <= task.max_initial_inside:
+            break
+    return best
+
+
+@pytest.mark.parametrize("tolerance", [tasks.FRACTION_TOLERANCE, 10.0])  # 10: numpy's fraction on every draw
+def test_gather_target_draws_are_those_of_the_numpy_pipeline(monkeypatch, tolerance):
+    monkeypatch.setattr(tasks, "FRACTION_TOLERANCE", tolerance)
+    env = PanVectorEnv(64, task="gather", pour_volume=4e-4)  # large pours: many redraws
+    task = env.task
+    for seed in (0, 1000):
+        env.reset(seed=seed)
+        heights = env.sim.heights.copy()
+        total = np.maximum(heights.sum(axis=(1, 2)), 1e-300)
+        for k in range(64):
+            fast, reference = np.random.default_rng(seed + k), np.random.default_rng(seed + k)
+            target = task._draw_target(heights[k], total[k], fast, 1.0 - task.target_radius)
+            np.testing.assert_array_equal(target, _numpy_target(task, heights[k], total[k], reference))
+            assert fast.bit_generator.state == reference.bit_generator.state
+
+
+def test_disk_volume_flags_rice_on_the_disk_rim():
+    task = gym.make("granular_env/Gather-v0").unwrapped.task
+    heights = np.where(task.inside, 1.0, 0.0)
+    y, x = 10, 14  # a pan cell; the disk's rim passes through it
+    centre_y, centre_x = task.grid_y[y, x], task.grid_x[y, x] - task.target_radius
+    args = (heights, task.grid_y, task.grid_x, task.inside, centre_y, centre_x)
+    assert tasks._disk_volume(*args, task.target_radius)[1]
+    assert not tasks._disk_volume(*args, task.target_radius * 0.99)[1]
 
 
 def test_spread_success_for_an_even_layer_and_its_goal_channel():
