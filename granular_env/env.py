@@ -87,6 +87,13 @@ def any_true(flags):
 
 
 @njit(cache=True)
+def count_step(elapsed):
+    """elapsed += 1 in place, without numpy's ufunc set-up (a microsecond for one env)."""
+    for b in range(elapsed.shape[0]):
+        elapsed[b] += 1
+
+
+@njit(cache=True)
 def split_actions(actions, max_rate, rates, flick):
     """Clip (B, 3) actions to [-1, 1] into tilt rates (B, 2) rad/s and flick strengths (B,)
     = max(a[2], 0). Returns (all finite, any flick)."""
@@ -249,7 +256,7 @@ class PanCore:
         self.check_actions(actions)
         # advance() is step() without its input checks: check_actions made the rates and flicks valid
         self.sim.advance(self._rates, self._flick if self._any_flick else None, self.substeps)
-        self.elapsed += 1
+        count_step(self.elapsed)
         return self._evaluate(advance=True)
 
     def evaluate_at_reset(self):
