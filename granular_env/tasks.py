@@ -120,8 +120,8 @@ def _disk_volume(heights, grid_y, grid_x, inside, centre_y, centre_x, radius):
 
 # --- per-step scores: one compiled pass per task over the (B,) volumes and field sums --------
 # Each kernel writes its terms into values[:n, b], then `_finish_row` adds the spill term and the
-# reward; the arithmetic is that of the numpy expressions in the task docstrings, in the same
-# order, so the values are those numpy gives. For a per-step cost of about one call.
+# reward. One call replaces a dozen (B,) numpy operations (~10 us a step for one env); the
+# arithmetic and its order are those of the numpy expressions it replaced, so are the bits.
 
 
 @njit(cache=True)
