@@ -265,12 +265,13 @@ class PanCore:
     def _evaluate(self, advance: bool):
         """Read the simulator once (volumes, airborne field) for the task and the next observe()."""
         sim = self.sim
-        flying = getattr(sim, "airborne", None)
-        if flying is not None and any_true(flying):
-            self._airborne, self._flying = sim.airborne_heights, np.ascontiguousarray(flying)
+        flying = sim.airborne
+        if any_true(flying):
+            # the kernel's own view (no copy): observe() copies it into the observation
+            self._airborne, self._flying = sim.airborne_heights_view, flying
         else:
             self._airborne, self._flying = self._zeros, self._grounded
-        self._volumes = volumes = sim.volumes()
+        self._volumes = volumes = sim.last_volumes()  # the sums the step just made
         return (*self.task.evaluate(sim, volumes, self._airborne, self._flying, advance), volumes)
 
     # --- observation and info ------------------------------------------------------------

@@ -30,7 +30,7 @@ from .toss import (
     NUM_LEDGER,
     Plate,
     add_contact_time,
-    airborne_view,
+    airborne_view_one,
     far_rim,
     plate_facing_wall,
     plate_geometry,
@@ -82,9 +82,28 @@ def _views(wf, wi, H, W):
     return grids[0], grids[1], grids[2], grids[3], grids[4], pairs[1], pairs[2], centroid, work
 
 
+@njit(cache=True)
+def step_read_outs(h, air_h, flight, inside, cell, view, totals, centroid):
+    """What the envs read after every step, made while the pan is in cache: totals = (m^3 in
+    the pan, m^3 airborne, whether `view` holds rice), summed as `_grid_sums` sums them, and
+    view = the airborne rice over the pan cells it is above (zeroed once when it lands)."""
+    sa = 0.0
+    sb = 0.0
+    for y in range(h.shape[0]):
+        for x in range(h.shape[1]):
+            sa += h[y, x]
+            sb += air_h[y, x]
+    totals[0] = sa * (cell * cell)
+    totals[1] = sb * (cell * cell)
+    flying = flight[F_ACTIVE] > 0.0
+    if flying or totals[2] > 0.0:
+        airborne_view_one(air_h, flight, inside, cell, view, centroid)
+        totals[2] = 1.0 if flying else 0.0
+
+
 def _kernel(h, tracer, pose, rate, vel, offset, spilled, spilled_tr, settled, commands, params,
             inside, wall_cells, xs, ys, centre_y, centre_x, collapse_mode, surface, substeps, threads,
-            air_h, air_t, flight, ledger, flick, plate_cells, plate_geom, rim_y, facing, ws_f, ws_i):
+            air_h, air_t, flight, ledger, flick, plate_cells, plate_geom, rim_y, facing, ws_f, ws_i, view, totals):
     B, H, W = h.shape
     n_chunks = min(B, threads, ws_f.shape[0])
     for c in prange(n_chunks):
@@ -129,6 +148,7 @@ def _kernel(h, tracer, pose, rate, vel, offset, spilled, spilled_tr, settled, co
                         ledger[b, L_PLATE_TRACER] += amount_t * cell * cell
                         settled[b] = False
                 ledger[b, L_TRACER_ADDED] += add_contact_time(h[b], tracer[b], inside, pr) * cell * cell
+            step_read_outs(h[b], air_h[b], flight[b], inside, cell, view[b], totals[b], centroid)
 
 
 def _renamed(func, name: str):
@@ -198,6 +218,12 @@ def _grid_sums(a, b, scale, out):
                 sb += b[i, y, x]
         out[0, i] = sa * scale
         out[1, i] = sb * scale
+
+
+def _by_place(pan, airborne, spilled, plate) -> dict[str, np.ndarray]:
+    """Per-pan integrals of one carried quantity by where it is, and their total (fresh arrays)."""
+    return {"pan": pan, "airborne": airborne, "spilled": spilled.copy(), "plate": plate.copy(),
+            "total": pan + airborne + spilled + plate}
 
 
 def _is_positive_number(value) -> bool:
@@ -281,6 +307,8 @@ class PanSimulator:
         self.initial_volume = np.zeros(B)
         self._airborne = np.zeros((B, H, W))
         self._airborne_tracer = np.zeros((B, H, W))
+        self._airborne_view = np.zeros((B, H, W))  # made by the kernel (step_read_outs)
+        self._totals = np.zeros((B, 3))
         self.flight = np.zeros((B, NUM_FLIGHT))
         self._ledger = np.zeros((B, NUM_LEDGER))
         self.initial_tracer = np.zeros(B)
@@ -414,6 +442,9 @@ class PanSimulator:
         self._settled[ids] = False
         self.initial_volume[ids] = self.heights[ids].sum(axis=(1, 2)) * self.pan.cell**2
         self.initial_tracer[ids] = 0.0
+        self._airborne_view[ids] = 0.0
+        pan, airborne = self._grid_totals(self.heights, self._airborne)
+        self._totals[ids, 0], self._totals[ids, 1], self._totals[ids, 2] = pan[ids], airborne[ids], 0.0
 
     # --- step ----------------------------------------------------------------------------
     def step(self, tilt_rate, flick=None, substeps: int = 1) -> None:
@@ -463,13 +494,22 @@ class PanSimulator:
                self._inside, self._spill_cells, self._xs, self._ys, self._centre[0], self._centre[1],
                COLLAPSE_MODES[self.collapse], SURFACES[self.surface], substeps, threads,
                self._airborne, self._airborne_tracer, self.flight, self._ledger, flick,
-               self._plate_cells, self._plate_geom, self._rim_y, self._facing, self._ws_f, self._ws_i)
+               self._plate_cells, self._plate_geom, self._rim_y, self._facing, self._ws_f, self._ws_i,
+               self._airborne_view, self._totals)
 
     # --- read-outs -----------------------------------------------------------------------
     def volumes(self) -> dict[str, np.ndarray]:
         """m^3 per pan: in the pan, airborne, spilled, on the plate, their total, the start, and
         (cumulative since reset) launched by flicks and landed back in the pan."""
-        totals = self._where(self.heights, self._airborne, self.spilled, self._ledger[:, L_PLATE])
+        return self._volume_dict(*self._grid_totals(self.heights, self._airborne))
+
+    def last_volumes(self) -> dict[str, np.ndarray]:
+        """volumes() from the grid sums the last step() or reset() made (the same values, without
+        summing the grids again); stale if heights were edited by hand since."""
+        return self._volume_dict(self._totals[:, 0].copy(), self._totals[:, 1].copy())
+
+    def _volume_dict(self, pan: np.ndarray, airborne: np.ndarray) -> dict[str, np.ndarray]:
+        totals = _by_place(pan, airborne, self.spilled, self._ledger[:, L_PLATE])
         totals["initial"] = self.initial_volume.copy()
         totals["launched"] = self._ledger[:, L_LAUNCHED].copy()
         totals["landed"] = self._ledger[:, L_LANDED].copy()
@@ -479,28 +519,29 @@ class PanSimulator:
         """The tracer's volume integral per pan (m^3 x its unit; for contact time m^3 s) in the
         pan, airborne, spilled, on the plate, their total, the start, and what its model has
         added since reset: total == initial + added up to rounding."""
-        totals = self._where(self.tracer, self._airborne_tracer, self.spilled_tracer,
-                             self._ledger[:, L_PLATE_TRACER])
+        totals = _by_place(*self._grid_totals(self.tracer, self._airborne_tracer), self.spilled_tracer,
+                           self._ledger[:, L_PLATE_TRACER])
         totals["initial"] = self.initial_tracer.copy()
         totals["added"] = self._ledger[:, L_TRACER_ADDED].copy()
         return totals
 
-    def _where(self, in_pan, airborne, spilled, plate) -> dict[str, np.ndarray]:
-        """Per-pan integrals of one carried quantity by where it is, and their total."""
+    def _grid_totals(self, in_pan: np.ndarray, airborne: np.ndarray):
+        """(B,) integrals of two (B, H, W) fields over the cells, m^2 x their unit."""
         sums = np.empty((2, self.num_envs))
         _grid_sums(in_pan, airborne, self.pan.cell**2, sums)
-        pan, flying = sums
-        return {"pan": pan, "airborne": flying, "spilled": spilled.copy(), "plate": plate.copy(),
-                "total": pan + flying + spilled + plate}
+        return sums[0], sums[1]
 
     @property
     def airborne_heights(self) -> np.ndarray:
         """(B, H, W) m: the airborne rice over the pan cell it is above now (zeros when none);
         flipped once past the apex. A new array (a view for observations, not the state)."""
-        out = np.zeros_like(self.heights)
-        if self.flight[:, F_ACTIVE].any():
-            airborne_view(self._airborne, self.flight, self._inside, self.pan.cell, out)
-        return out
+        return self._airborne_view.copy()
+
+    @property
+    def airborne_heights_view(self) -> np.ndarray:
+        """airborne_heights without the copy: the simulator's own array, rewritten by every step
+        (read it, do not keep or edit it)."""
+        return self._airborne_view
 
     @property
     def airborne_layer(self) -> np.ndarray:

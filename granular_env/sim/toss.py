@@ -452,35 +452,33 @@ def add_contact_time(h, tracer, inside, pr):
 
 
 @njit(cache=True)
-def airborne_view(air_h, flights, inside, cell, out):
-    """(B, H, W) airborne rice over the pan cells it is above now (flipped once past the
-    apex); rice over no pan cell is left out of the view (not out of the accounting)."""
-    B, H, W = air_h.shape
-    centroid = np.empty(W)
-    out[:, :, :] = 0.0
-    for b in range(B):
-        flight = flights[b]
-        if flight[F_ACTIVE] <= 0.0:
+def airborne_view_one(air_h, flight, inside, cell, out, centroid):
+    """(H, W) one pan's airborne rice over the pan cells it is above now (flipped once past
+    the apex); rice over no pan cell is left out of the view (not out of the accounting).
+    `out` is overwritten; centroid is (W,) scratch."""
+    H, W = air_h.shape
+    out[:, :] = 0.0
+    if flight[F_ACTIVE] <= 0.0:
+        return
+    _column_centroids(air_h, centroid)
+    dy = flight[F_DY] / cell
+    dx = flight[F_DX] / cell
+    flipped = flight[F_FLIPPED] > 0.0
+    for x in range(W):
+        if centroid[x] < 0.0:
             continue
-        _column_centroids(air_h[b], centroid)
-        dy = flight[F_DY] / cell
-        dx = flight[F_DX] / cell
-        flipped = flight[F_FLIPPED] > 0.0
-        for x in range(W):
-            if centroid[x] < 0.0:
+        for y in range(H):
+            v = air_h[y, x]
+            if v <= 0.0:
                 continue
-            for y in range(H):
-                v = air_h[b, y, x]
-                if v <= 0.0:
-                    continue
-                y_lo, x_lo, fy, fx = strip_position(y, x, centroid[x], dy, dx, flipped)
-                for k in range(4):
-                    yy = y_lo + k // 2
-                    xx = x_lo + k % 2
-                    if 0 <= yy < H and 0 <= xx < W and inside[yy, xx]:
-                        wy = fy if k // 2 == 1 else 1.0 - fy
-                        wx = fx if k % 2 == 1 else 1.0 - fx
-                        out[b, yy, xx] += v * wy * wx
+            y_lo, x_lo, fy, fx = strip_position(y, x, centroid[x], dy, dx, flipped)
+            for k in range(4):
+                yy = y_lo + k // 2
+                xx = x_lo + k % 2
+                if 0 <= yy < H and 0 <= xx < W and inside[yy, xx]:
+                    wy = fy if k // 2 == 1 else 1.0 - fy
+                    wx = fx if k % 2 == 1 else 1.0 - fx
+                    out[yy, xx] += v * wy * wx
 
 
 # --- read-outs ---------------------------------------------------------------------------
