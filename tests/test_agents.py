@@ -167,7 +167,7 @@ def test_warm_start_moves_the_policy_mean_towards_the_heuristic():
 
     before = error()
     stats = pretrain_from_policy(model, make_heuristic(task), task, samples=768, iterations=2, num_envs=16,
-                                 epochs=6, batch_size=64, seed=7, log_std=-1.5)
+                                 epochs=12, batch_size=64, seed=7, log_std=-1.5)
     assert stats["samples"] == 768 and len(stats["mse"]) == 2
     assert stats["mse"][-1] < stats["mse"][0]
     assert error() < 0.6 * before
