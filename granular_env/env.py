@@ -78,15 +78,6 @@ fill_observation, fill_observation_parallel = serial_and_parallel(_fill_observat
 
 
 @njit(cache=True)
-def any_true(flags):
-    """flags.any() for a (B,) bool array, without numpy's reduction set-up (a microsecond)."""
-    for flag in flags:
-        if flag:
-            return True
-    return False
-
-
-@njit(cache=True)
 def count_step(elapsed):
     """elapsed += 1 in place, without numpy's ufunc set-up (a microsecond for one env)."""
     for b in range(elapsed.shape[0]):
@@ -265,8 +256,8 @@ class PanCore:
     def _evaluate(self, advance: bool):
         """Read the simulator once (volumes, airborne field) for the task and the next observe()."""
         sim = self.sim
-        flying = sim.airborne
-        if any_true(flying):
+        if sim.num_airborne:
+            flying = sim.airborne
             # the kernel's own view (no copy): observe() copies it into the observation
             self._airborne, self._flying = sim.airborne_heights_view, flying
         else:

@@ -86,19 +86,24 @@ def _views(wf, wi, H, W):
 def step_read_outs(h, air_h, flight, inside, cell, view, totals, centroid):
     """What the envs read after every step, made while the pan is in cache: totals = (m^3 in
     the pan, m^3 airborne, whether `view` holds rice), summed as `_grid_sums` sums them, and
-    view = the airborne rice over the pan cells it is above (zeroed once when it lands)."""
+    view = the airborne rice over the pan cells it is above (zeroed once when it lands).
+    Returns 1 while rice flies, else 0. (The airborne layer is all zeros between flights.)"""
+    flying = flight[F_ACTIVE] > 0.0
     sa = 0.0
-    sb = 0.0
     for y in range(h.shape[0]):
         for x in range(h.shape[1]):
             sa += h[y, x]
-            sb += air_h[y, x]
+    sb = 0.0
+    if flying:
+        for y in range(h.shape[0]):
+            for x in range(h.shape[1]):
+                sb += air_h[y, x]
     totals[0] = sa * (cell * cell)
     totals[1] = sb * (cell * cell)
-    flying = flight[F_ACTIVE] > 0.0
     if flying or totals[2] > 0.0:
         airborne_view_one(air_h, flight, inside, cell, view, centroid)
         totals[2] = 1.0 if flying else 0.0
+    return 1 if flying else 0
 
 
 def _kernel(h, tracer, pose, rate, vel, offset, spilled, spilled_tr, settled, commands, params,
@@ -106,6 +111,7 @@ def _kernel(h, tracer, pose, rate, vel, offset, spilled, spilled_tr, settled, co
             air_h, air_t, flight, ledger, flick, plate_cells, plate_geom, rim_y, facing, ws_f, ws_i, view, totals):
     B, H, W = h.shape
     n_chunks = min(B, threads, ws_f.shape[0])
+    n_flying = 0
     for c in prange(n_chunks):
         start = (c * B) // n_chunks
         stop = ((c + 1) * B) // n_chunks
@@ -148,7 +154,8 @@ def _kernel(h, tracer, pose, rate, vel, offset, spilled, spilled_tr, settled, co
                         ledger[b, L_PLATE_TRACER] += amount_t * cell * cell
                         settled[b] = False
                 ledger[b, L_TRACER_ADDED] += add_contact_time(h[b], tracer[b], inside, pr) * cell * cell
-            step_read_outs(h[b], air_h[b], flight[b], inside, cell, view[b], totals[b], centroid)
+            n_flying += step_read_outs(h[b], air_h[b], flight[b], inside, cell, view[b], totals[b], centroid)
+    return n_flying
 
 
 def _renamed(func, name: str):
@@ -218,6 +225,24 @@ def _grid_sums(a, b, scale, out):
                 sb += b[i, y, x]
         out[0, i] = sa * scale
         out[1, i] = sb * scale
+
+
+VOLUME_KEYS = ("pan", "airborne", "spilled", "plate", "total", "initial", "launched", "landed")
+
+
+@njit(cache=True)
+def _volume_rows(pan, airborne, spilled, ledger, initial, out):
+    """out[k] = the (B,) volumes named VOLUME_KEYS[k], in one pass (the dict's rows)."""
+    for b in range(pan.shape[0]):
+        plate = ledger[b, L_PLATE]
+        out[0, b] = pan[b]
+        out[1, b] = airborne[b]
+        out[2, b] = spilled[b]
+        out[3, b] = plate
+        out[4, b] = pan[b] + airborne[b] + spilled[b] + plate
+        out[5, b] = initial[b]
+        out[6, b] = ledger[b, L_LAUNCHED]
+        out[7, b] = ledger[b, L_LANDED]
 
 
 def _by_place(pan, airborne, spilled, plate) -> dict[str, np.ndarray]:
@@ -309,6 +334,7 @@ class PanSimulator:
         self._airborne_tracer = np.zeros((B, H, W))
         self._airborne_view = np.zeros((B, H, W))  # made by the kernel (step_read_outs)
         self._totals = np.zeros((B, 3))
+        self.num_airborne = 0  # pans with rice in flight, as the last step or reset left them
         self.flight = np.zeros((B, NUM_FLIGHT))
         self._ledger = np.zeros((B, NUM_LEDGER))
         self.initial_tracer = np.zeros(B)
@@ -445,6 +471,7 @@ class PanSimulator:
         self._airborne_view[ids] = 0.0
         pan, airborne = self._grid_totals(self.heights, self._airborne)
         self._totals[ids, 0], self._totals[ids, 1], self._totals[ids, 2] = pan[ids], airborne[ids], 0.0
+        self.num_airborne = int(np.count_nonzero(self.flight[:, F_ACTIVE] > 0))
 
     # --- step ----------------------------------------------------------------------------
     def step(self, tilt_rate, flick=None, substeps: int = 1) -> None:
@@ -489,13 +516,14 @@ class PanSimulator:
             kernel, threads = _step_parallel, get_num_threads()
         else:
             kernel, threads = _step_serial, 1
-        kernel(self.heights, self.tracer, self.pose, self.rates, self.velocity, self.offset, self.spilled,
-               self.spilled_tracer, self._settled, tilt_rate, self._params,
-               self._inside, self._spill_cells, self._xs, self._ys, self._centre[0], self._centre[1],
-               COLLAPSE_MODES[self.collapse], SURFACES[self.surface], substeps, threads,
-               self._airborne, self._airborne_tracer, self.flight, self._ledger, flick,
-               self._plate_cells, self._plate_geom, self._rim_y, self._facing, self._ws_f, self._ws_i,
-               self._airborne_view, self._totals)
+        self.num_airborne = kernel(
+            self.heights, self.tracer, self.pose, self.rates, self.velocity, self.offset, self.spilled,
+            self.spilled_tracer, self._settled, tilt_rate, self._params,
+            self._inside, self._spill_cells, self._xs, self._ys, self._centre[0], self._centre[1],
+            COLLAPSE_MODES[self.collapse], SURFACES[self.surface], substeps, threads,
+            self._airborne, self._airborne_tracer, self.flight, self._ledger, flick,
+            self._plate_cells, self._plate_geom, self._rim_y, self._facing, self._ws_f, self._ws_i,
+            self._airborne_view, self._totals)
 
     # --- read-outs -----------------------------------------------------------------------
     def volumes(self) -> dict[str, np.ndarray]:
@@ -506,14 +534,12 @@ class PanSimulator:
     def last_volumes(self) -> dict[str, np.ndarray]:
         """volumes() from the grid sums the last step() or reset() made (the same values, without
         summing the grids again); stale if heights were edited by hand since."""
-        return self._volume_dict(self._totals[:, 0].copy(), self._totals[:, 1].copy())
+        return self._volume_dict(self._totals[:, 0], self._totals[:, 1])
 
     def _volume_dict(self, pan: np.ndarray, airborne: np.ndarray) -> dict[str, np.ndarray]:
-        totals = _by_place(pan, airborne, self.spilled, self._ledger[:, L_PLATE])
-        totals["initial"] = self.initial_volume.copy()
-        totals["launched"] = self._ledger[:, L_LAUNCHED].copy()
-        totals["landed"] = self._ledger[:, L_LANDED].copy()
-        return totals
+        table = np.empty((len(VOLUME_KEYS), self.num_envs))
+        _volume_rows(pan, airborne, self.spilled, self._ledger, self.initial_volume, table)
+        return dict(zip(VOLUME_KEYS, table))
 
     def tracer_totals(self) -> dict[str, np.ndarray]:
         """The tracer's volume integral per pan (m^3 x its unit; for contact time m^3 s) in the
