@@ -49,7 +49,7 @@ POUR_AMOUNT_RANGE = (0.8, 1.2)  # x DEFAULT_POUR_VOLUME when no volume is given
 def workspace_sizes(H, W):
     """(float64, int64) entries of one thread's scratch space for an (H, W) grid."""
     n = H * W
-    return 18 * n + W + 1, 16 * n + 2
+    return 16 * n + W + 1, 16 * n + 2
 
 
 @njit(cache=True)
@@ -68,18 +68,18 @@ def new_workspace(threads, H, W):
 @njit(cache=True)
 def _views(wf, wi, H, W):
     n = H * W
-    grids = wf[:6 * n].reshape((6, H, W))
-    cells = wf[6 * n:10 * n].reshape((4, n))
-    heap_keys = wf[10 * n:18 * n + 1]
-    centroid = wf[18 * n + 1:18 * n + 1 + W]
+    grids = wf[:4 * n].reshape((4, H, W))
+    cells = wf[4 * n:8 * n].reshape((4, n))
+    heap_keys = wf[8 * n:16 * n + 1]
+    centroid = wf[16 * n + 1:16 * n + 1 + W]
     done = wi[:n].reshape((H, W))
     f_index = wi[n:2 * n].reshape((H, W))
     pairs = wi[2 * n:8 * n].reshape((3, n, 2))
     heap_items = wi[8 * n:16 * n + 1]
     stamp_box = wi[16 * n + 1:16 * n + 2]
-    work = (grids[5], done, pairs[0], f_index, stamp_box, cells[0], cells[1], cells[2], cells[3], heap_keys,
+    work = (grids[3], done, pairs[0], f_index, stamp_box, cells[0], cells[1], cells[2], cells[3], heap_keys,
             heap_items)
-    return grids[0], grids[1], grids[2], grids[3], grids[4], pairs[1], pairs[2], centroid, work
+    return grids[0], grids[1], grids[2], pairs[1], pairs[2], centroid, work
 
 
 @njit(cache=True)
@@ -115,7 +115,7 @@ def _kernel(h, tracer, pose, rate, vel, offset, spilled, spilled_tr, settled, co
     for c in prange(n_chunks):
         start = (c * B) // n_chunks
         stop = ((c + 1) * B) // n_chunks
-        e, scratch_h, scratch_t, delta_h, delta_t, cand, survivors, centroid, work = _views(ws_f[c], ws_i[c], H, W)
+        e, delta_h, delta_t, cand, survivors, centroid, work = _views(ws_f[c], ws_i[c], H, W)
         has_plate = plate_geom[0] > 0.0
         for b in range(start, stop):
             pr = params[b]
@@ -123,8 +123,7 @@ def _kernel(h, tracer, pose, rate, vel, offset, spilled, spilled_tr, settled, co
             for sub in range(substeps):
                 if update_pose(pose[b], rate[b], commands[b], pr):
                     settled[b] = False
-                if transport_step(h[b], tracer[b], inside, vel[b], offset[b], pose[b], pr, cell, xs, ys,
-                                  scratch_h, scratch_t, delta_h):
+                if transport_step(h[b], tracer[b], inside, vel[b], offset[b], pose[b], pr, cell, xs, ys, delta_h):
                     settled[b] = False
                 strength = flick[b] if sub == 0 else 0.0
                 tossed, lost, lost_t = toss_step(h[b], tracer[b], air_h[b], air_t[b], inside, xs, ys, rim_y, facing,

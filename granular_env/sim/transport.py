@@ -84,19 +84,18 @@ def update_bulk_velocity(vel, pose, pr):
 
 
 @njit(cache=True)
-def shift_field(h, tracer, inside, dy, dx, climb_limit, cn, b, scratch_h, scratch_t):
-    """Move the rice one cell by (dy, dx) (one of them +-1); return the blocked share.
+def shift_field(h, tracer, inside, dy, dx, climb_limit, cn, b):
+    """Move the rice one cell by (dy, dx) (one of them +-1), in place; return the blocked share.
 
     Cells are taken from the downstream end, so a target's own rice has moved on (or stayed)
-    before rice arrives there. Rice stays where it is when its target is outside the pan, and
-    in part when the target holds stopped rice: it may pile onto it only until the target's
-    surface stands `climb_limit` (tan(repose) times the horizontal step) above the source's.
-    So a body that slides into a wall jams cell by cell into a heap whose face leans at the
-    angle of repose, instead of being pushed up the wall. `b` is the bottom's elevation.
+    before rice arrives there, and a cell still holds its own rice when its turn comes. Rice
+    stays where it is when its target is outside the pan, and in part when the target holds
+    stopped rice: it may pile onto it only until the target's surface stands `climb_limit`
+    (tan(repose) times the horizontal step) above the source's. So a body that slides into a
+    wall jams cell by cell into a heap whose face leans at the angle of repose, instead of
+    being pushed up the wall. `b` is the bottom's elevation.
     """
     H, W = h.shape
-    scratch_h[:, :] = 0.0
-    scratch_t[:, :] = 0.0
     total = 0.0
     blocked = 0.0
     n_lines = W if dy != 0 else H
@@ -108,31 +107,35 @@ def shift_field(h, tracer, inside, dy, dx, climb_limit, cn, b, scratch_h, scratc
             y, x = (i, line) if dy != 0 else (line, i)
             v = h[y, x]
             if v <= 0.0:
+                if tracer[y, x] != 0.0 or v < 0.0:
+                    h[y, x] = 0.0
+                    tracer[y, x] = 0.0
                 continue
             total += v
             ty, tx = y + dy, x + dx
             accepted = 0.0
             if 0 <= ty < H and 0 <= tx < W and inside[ty, tx]:
-                room = (cn * v + b[y, x] + climb_limit - cn * scratch_h[ty, tx] - b[ty, tx]) / cn
+                room = (cn * v + b[y, x] + climb_limit - cn * h[ty, tx] - b[ty, tx]) / cn
                 accepted = min(v, max(room, 0.0))
+            t = tracer[y, x]
             if accepted > 0.0:
-                share = accepted / v
-                scratch_h[ty, tx] += accepted
-                scratch_t[ty, tx] += tracer[y, x] * share
+                h[ty, tx] += accepted
+                tracer[ty, tx] += t * (accepted / v)
             stay = v - accepted
             if stay > 0.0:
-                scratch_h[y, x] += stay
-                scratch_t[y, x] += tracer[y, x] * (1.0 - accepted / v)
+                h[y, x] = stay
+                tracer[y, x] = t * (1.0 - accepted / v)
                 blocked += stay
-    h[:, :] = scratch_h
-    tracer[:, :] = scratch_t
+            else:
+                h[y, x] = 0.0
+                tracer[y, x] = 0.0
     if total <= 0.0:
         return 0.0
     return blocked / total
 
 
 @njit(cache=True)
-def transport_step(h, tracer, inside, vel, offset, pose, pr, cell, xs, ys, scratch_h, scratch_t, bottom):
+def transport_step(h, tracer, inside, vel, offset, pose, pr, cell, xs, ys, bottom):
     """Bulk velocity update and whole-cell shifts. Returns True when the field moved.
 
     A step may move the body several cells (a coarse sim_dt, or a fast slide): the shifts
@@ -161,9 +164,9 @@ def transport_step(h, tracer, inside, vel, offset, pose, pr, cell, xs, ys, scrat
             prepared = True
         offset[axis] -= step
         if axis == 0:
-            blocked = shift_field(h, tracer, inside, step, 0, climb_y, cn, bottom, scratch_h, scratch_t)
+            blocked = shift_field(h, tracer, inside, step, 0, climb_y, cn, bottom)
         else:
-            blocked = shift_field(h, tracer, inside, 0, step, climb_x, cn, bottom, scratch_h, scratch_t)
+            blocked = shift_field(h, tracer, inside, 0, step, climb_x, cn, bottom)
         if blocked < 1.0:
             moved = True
         vel[axis] *= 1.0 - blocked
