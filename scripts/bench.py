@@ -150,16 +150,25 @@ def bench_sim(seconds: float) -> None:
 ENV_BATCHES = (16, 256, 1024)
 
 
-def _env_rate(step, reset, actions, seconds: float, per_step: int) -> float:
-    reset()
-    step(actions[0])  # warm-up (JIT already compiled; first-touch allocations)
-    steps = 0
-    start = time.perf_counter()
-    while time.perf_counter() - start < seconds:
-        for a in actions:
-            step(a)
-        steps += len(actions) * per_step
-    return steps / (time.perf_counter() - start)
+ENV_REPEATS = [3]  # measurements per env row (median reported); set by --repeats
+
+
+def _env_rate(step, reset, actions, seconds: float, per_step: int, min_calls: int = 0) -> float:
+    """per_step x calls of step() per second over at least `seconds` and `min_calls` calls; the
+    median of ENV_REPEATS measurements, each from a fresh reset (this machine's timings wander
+    by 10-20% between runs)."""
+    rates = []
+    for _ in range(ENV_REPEATS[0]):
+        reset()
+        step(actions[0])  # warm-up (JIT already compiled; first-touch allocations)
+        steps = 0
+        start = time.perf_counter()
+        while time.perf_counter() - start < seconds or steps < min_calls * per_step:
+            for a in actions:
+                step(a)
+            steps += len(actions) * per_step
+        rates.append(steps / (time.perf_counter() - start))
+    return float(np.median(rates))
 
 
 def _single_env_rate(env_id: str, seconds: float, zero: bool = False, **kwargs) -> float:
@@ -183,7 +192,24 @@ def _vector_env_rate(env_id: str, num_envs: int, seconds: float, zero: bool = Fa
     venv = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point", **kwargs)
     venv.action_space.seed(0)
     actions = [venv.action_space.sample() * (0 if zero else 1) for _ in range(20)]
-    return _env_rate(venv.step, lambda: venv.reset(seed=0), actions, seconds, num_envs)
+    # whole episodes (the autoreset included): the batch starts, spills and resets together,
+    # so a shorter window would time only the heavy start of an episode
+    episode = getattr(venv, "max_episode_steps", 0)
+    return _env_rate(venv.step, lambda: venv.reset(seed=0), actions, seconds, num_envs, min_calls=episode + 1)
+
+
+def _episodes_of(core):
+    """A step function over core's simulator alone that pours afresh every episode (as the envs do)."""
+    calls = [0]
+
+    def step(pair):
+        calls[0] += 1
+        if calls[0] % (core.max_episode_steps + 1) == 0:
+            core.sim.reset()
+        else:
+            core.sim.advance(pair[0], pair[1], core.substeps)
+
+    return step
 
 
 def gym_core(env_id: str, num_envs: int):
@@ -225,9 +251,9 @@ def bench_env(seconds: float) -> None:
         rates = [np.ascontiguousarray(a[:, :2] * core.max_rate) for a in actions]
         flicks = [np.ascontiguousarray(np.maximum(a[:, 2], 0.0)) for a in actions]
         pairs = list(zip(rates, flicks))
-        physics.append(_env_rate(lambda p, c=core: c.sim.advance(p[0], p[1], c.substeps),
-                                 lambda c=core: c.sim.reset(), pairs, seconds, b))
-    print("| PanSimulator.advance alone (the same random actions, no resets) | "
+        physics.append(_env_rate(_episodes_of(core), lambda c=core: c.sim.reset(), pairs, seconds, b,
+                                 min_calls=core.max_episode_steps + 1))
+    print("| PanSimulator.advance alone (the same random actions, a fresh pour every episode) | "
           + " | ".join(f"{r:,.0f}" for r in physics) + " |")
     one, b1024 = rows["random actions"][0], rows["random actions"][-1]
     print(f"\nOne env vs CartPole-v1 (random actions): {one / cartpole[0]:.2f}x (floor 0.25x). "
@@ -243,7 +269,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--section", choices=["all", *SECTIONS], default="all")
     parser.add_argument("--seconds", type=float, default=1.5, help="time per measurement")
+    parser.add_argument("--repeats", type=int, default=3, help="env section: measurements per row (median)")
     args = parser.parse_args()
+    if args.repeats < 1:
+        parser.error(f"--repeats must be >= 1, got {args.repeats}")
+    ENV_REPEATS[0] = args.repeats
     for name, section in SECTIONS.items():
         if args.section in ("all", name):
             section(args.seconds)

@@ -106,55 +106,89 @@ def step_read_outs(h, air_h, flight, inside, cell, view, totals, centroid):
     return 1 if flying else 0
 
 
-def _kernel(h, tracer, pose, rate, vel, offset, spilled, spilled_tr, settled, commands, params,
-            inside, wall_cells, xs, ys, centre_y, centre_x, collapse_mode, surface, substeps, threads,
-            air_h, air_t, flight, ledger, flick, plate_cells, plate_geom, rim_y, facing, ws_f, ws_i, view, totals):
+# Columns of the per-pan state row (B, BODY_SIZE); the simulator's public arrays are views.
+C_POSE, C_RATE, C_VEL, C_OFFSET = 0, 2, 4, 6  # (pitch, roll), its rates, (v_y, v_x), sub-cell offset
+C_SPILLED, C_SPILLED_TRACER, C_SETTLED = 8, 9, 10
+C_TOTALS = 11  # 3: step_read_outs
+C_FLIGHT = C_TOTALS + 3
+C_LEDGER = C_FLIGHT + NUM_FLIGHT
+BODY_SIZE = C_LEDGER + NUM_LEDGER
+
+
+def _kernel(h, tracer, body, commands, params, inside, wall_cells, plate_cells, geometry, collapse_mode, surface,
+            substeps, threads, air_h, air_t, flick, ws_f, ws_i, view):
+    """One step of every pan. Few arguments, because each costs the caller's dispatch time:
+    body holds each pan's small state (C_* columns), geometry the pan's fixed vectors
+    (`pack_geometry`)."""
     B, H, W = h.shape
     n_chunks = min(B, threads, ws_f.shape[0])
+    xs, ys, rim_y, facing, centre, plate_geom = _geometry_views(geometry, H, W)
+    centre_y, centre_x = centre[0], centre[1]
+    has_plate = plate_geom[0] > 0.0
     n_flying = 0
     for c in prange(n_chunks):
         start = (c * B) // n_chunks
         stop = ((c + 1) * B) // n_chunks
         e, delta_h, delta_t, cand, survivors, centroid, work = _views(ws_f[c], ws_i[c], H, W)
-        has_plate = plate_geom[0] > 0.0
         for b in range(start, stop):
             pr = params[b]
             cell = pr[P_CELL]
+            row = body[b]
+            pose = row[C_POSE:C_POSE + 2]
+            flight = row[C_FLIGHT:C_FLIGHT + NUM_FLIGHT]
+            ledger = row[C_LEDGER:C_LEDGER + NUM_LEDGER]
             for sub in range(substeps):
-                if update_pose(pose[b], rate[b], commands[b], pr):
-                    settled[b] = False
-                if transport_step(h[b], tracer[b], inside, vel[b], offset[b], pose[b], pr, cell, xs, ys, delta_h):
-                    settled[b] = False
+                if update_pose(pose, row[C_RATE:C_RATE + 2], commands[b], pr):
+                    row[C_SETTLED] = 0.0
+                if transport_step(h[b], tracer[b], inside, row[C_VEL:C_VEL + 2], row[C_OFFSET:C_OFFSET + 2], pose,
+                                  pr, cell, xs, ys, delta_h):
+                    row[C_SETTLED] = 0.0
                 strength = flick[b] if sub == 0 else 0.0
                 tossed, lost, lost_t = toss_step(h[b], tracer[b], air_h[b], air_t[b], inside, xs, ys, rim_y, facing,
-                                                 flight[b], ledger[b], pose[b], strength, pr, plate_geom, cell,
-                                                 centroid)
+                                                 flight, ledger, pose, strength, pr, plate_geom, cell, centroid)
                 if tossed:
-                    settled[b] = False
-                    spilled[b] += lost * cell * cell
-                    spilled_tr[b] += lost_t * cell * cell
-                if not settled[b]:
+                    row[C_SETTLED] = 0.0
+                    row[C_SPILLED] += lost * cell * cell
+                    row[C_SPILLED_TRACER] += lost_t * cell * cell
+                if row[C_SETTLED] == 0.0:
                     if collapse_mode == 1:
-                        changed = proposed_collapse(h[b], tracer[b], e, inside, pr, pose[b, 0], pose[b, 1],
+                        changed = proposed_collapse(h[b], tracer[b], e, inside, pr, pose[0], pose[1],
                                                     xs, ys, cell, surface, cand, survivors, work,
                                                     delta_h, delta_t)
                     else:
                         changed = legacy_collapse(h[b], tracer[b], inside, pr, centre_y, centre_x, cell)
-                    settled[b] = not changed
+                    row[C_SETTLED] = 0.0 if changed else 1.0
                 amount, amount_t = spill_over_wall(h[b], tracer[b], wall_cells, pr[P_WALL])
                 if amount > 0.0:
-                    spilled[b] += amount * cell * cell
-                    spilled_tr[b] += amount_t * cell * cell
-                    settled[b] = False
+                    row[C_SPILLED] += amount * cell * cell
+                    row[C_SPILLED_TRACER] += amount_t * cell * cell
+                    row[C_SETTLED] = 0.0
                 if has_plate:
                     amount, amount_t = spill_over_wall(h[b], tracer[b], plate_cells, pr[P_WALL])
                     if amount > 0.0:
-                        ledger[b, L_PLATE] += amount * cell * cell
-                        ledger[b, L_PLATE_TRACER] += amount_t * cell * cell
-                        settled[b] = False
-                ledger[b, L_TRACER_ADDED] += add_contact_time(h[b], tracer[b], inside, pr) * cell * cell
-            n_flying += step_read_outs(h[b], air_h[b], flight[b], inside, cell, view[b], totals[b], centroid)
+                        ledger[L_PLATE] += amount * cell * cell
+                        ledger[L_PLATE_TRACER] += amount_t * cell * cell
+                        row[C_SETTLED] = 0.0
+                ledger[L_TRACER_ADDED] += add_contact_time(h[b], tracer[b], inside, pr) * cell * cell
+            n_flying += step_read_outs(h[b], air_h[b], flight, inside, cell, view[b], row[C_TOTALS:C_TOTALS + 3],
+                                       centroid)
     return n_flying
+
+
+def pack_geometry(xs, ys, rim_y, facing, centre_y, centre_x, plate_geom) -> np.ndarray:
+    """The pan's fixed float vectors in one array for the kernel (`_geometry_views` unpacks)."""
+    return np.concatenate([xs, ys, rim_y, facing, [centre_y, centre_x], plate_geom]).astype(np.float64)
+
+
+@njit(cache=True)
+def _geometry_views(geometry, H, W):
+    xs = geometry[:W]
+    ys = geometry[W:W + H]
+    rim_y = geometry[W + H:2 * W + H]
+    facing = geometry[2 * W + H:3 * W + H]
+    centre = geometry[3 * W + H:3 * W + H + 2]
+    plate_geom = geometry[3 * W + H + 2:]
+    return xs, ys, rim_y, facing, centre, plate_geom
 
 
 def _renamed(func, name: str):
@@ -322,26 +356,18 @@ class PanSimulator:
         self._ys = (np.arange(H) - cy) * pan.cell
         self.heights = np.zeros((B, H, W))
         self.tracer = np.zeros((B, H, W))
-        self.pose = np.zeros((B, 2))
-        self.rates = np.zeros((B, 2))
-        self.velocity = np.zeros((B, 2))
-        self.offset = np.zeros((B, 2))
-        self.spilled = np.zeros(B)
-        self.spilled_tracer = np.zeros(B)
+        self._body = np.zeros((B, BODY_SIZE))  # pose, rates, ... as views (_bind_body)
+        self._bind_body()
         self.initial_volume = np.zeros(B)
         self._airborne = np.zeros((B, H, W))
         self._airborne_tracer = np.zeros((B, H, W))
         self._airborne_view = np.zeros((B, H, W))  # made by the kernel (step_read_outs)
-        self._totals = np.zeros((B, 3))
         self.num_airborne = 0  # pans with rice in flight, as the last step or reset left them
-        self.flight = np.zeros((B, NUM_FLIGHT))
-        self._ledger = np.zeros((B, NUM_LEDGER))
         self.initial_tracer = np.zeros(B)
         self._rim_y, self._facing = far_rim(pan, params.toss_lip_angle)
         self._pour_cells = pour_cells(pan)
         self._ws_f, self._ws_i = new_workspace(max(1, min(B, config.NUMBA_NUM_THREADS)), H, W)
         self.plate = plate
-        self._settled = np.zeros(B, dtype=bool)
         self._no_flick = np.zeros(B)
         self._params = np.zeros((B, NUM_PARAMS))
         self.materials: list[Material] = [MATERIALS["fried_rice"]] * B
@@ -370,6 +396,34 @@ class PanSimulator:
         # (n, 2) wall cells, row-major: the spill passes visit only these
         self._plate_cells = np.ascontiguousarray(np.argwhere(plate_wall), dtype=np.int64)
         self._spill_cells = np.ascontiguousarray(np.argwhere(self._wall & ~plate_wall), dtype=np.int64)
+        self._geometry = pack_geometry(self._xs, self._ys, self._rim_y, self._facing, *self._centre, self._plate_geom)
+
+    def _bind_body(self) -> None:
+        """The public per-pan arrays as views of the state rows (again after unpickling)."""
+        body = self._body
+        self.pose = body[:, C_POSE:C_POSE + 2]
+        self.rates = body[:, C_RATE:C_RATE + 2]
+        self.velocity = body[:, C_VEL:C_VEL + 2]
+        self.offset = body[:, C_OFFSET:C_OFFSET + 2]
+        self.spilled = body[:, C_SPILLED]
+        self.spilled_tracer = body[:, C_SPILLED_TRACER]
+        self._settled = body[:, C_SETTLED]
+        self._totals = body[:, C_TOTALS:C_TOTALS + 3]
+        self.flight = body[:, C_FLIGHT:C_FLIGHT + NUM_FLIGHT]
+        self._ledger = body[:, C_LEDGER:C_LEDGER + NUM_LEDGER]
+
+    _BODY_VIEWS = ("pose", "rates", "velocity", "offset", "spilled", "spilled_tracer", "_settled", "_totals",
+                   "flight", "_ledger")
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        for name in self._BODY_VIEWS:  # pickled as copies they would no longer be the state
+            del state[name]
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._bind_body()
 
     @property
     def material(self) -> Material:
@@ -387,7 +441,7 @@ class PanSimulator:
         for i, m in zip(ids, chosen):
             self.materials[i] = m
             self._params[i] = pack_params(self.sim_params, m, self.pan.cell, self.pan.wall_height)
-            self._settled[i] = False
+            self._settled[i] = 0.0
 
     def _env_ids(self, env_ids) -> np.ndarray:
         if env_ids is None:
@@ -464,7 +518,7 @@ class PanSimulator:
         self._airborne_tracer[ids] = 0.0
         self.flight[ids] = 0.0
         self._ledger[ids] = 0.0
-        self._settled[ids] = False
+        self._settled[ids] = 0.0
         self.initial_volume[ids] = self.heights[ids].sum(axis=(1, 2)) * self.pan.cell**2
         self.initial_tracer[ids] = 0.0
         self._airborne_view[ids] = 0.0
@@ -516,13 +570,9 @@ class PanSimulator:
         else:
             kernel, threads = _step_serial, 1
         self.num_airborne = kernel(
-            self.heights, self.tracer, self.pose, self.rates, self.velocity, self.offset, self.spilled,
-            self.spilled_tracer, self._settled, tilt_rate, self._params,
-            self._inside, self._spill_cells, self._xs, self._ys, self._centre[0], self._centre[1],
-            COLLAPSE_MODES[self.collapse], SURFACES[self.surface], substeps, threads,
-            self._airborne, self._airborne_tracer, self.flight, self._ledger, flick,
-            self._plate_cells, self._plate_geom, self._rim_y, self._facing, self._ws_f, self._ws_i,
-            self._airborne_view, self._totals)
+            self.heights, self.tracer, self._body, tilt_rate, self._params, self._inside, self._spill_cells,
+            self._plate_cells, self._geometry, COLLAPSE_MODES[self.collapse], SURFACES[self.surface], substeps,
+            threads, self._airborne, self._airborne_tracer, flick, self._ws_f, self._ws_i, self._airborne_view)
 
     # --- read-outs -----------------------------------------------------------------------
     def volumes(self) -> dict[str, np.ndarray]:
