@@ -20,6 +20,7 @@ from numba import njit, prange
 from .materials import MATERIALS, Material
 from .pan import ROUND_PRESETS, Pan
 from .sim import PanSimulator, SimParams
+from .sim.simulator import VOLUME_KEYS
 from .tasks import PARALLEL_MIN_ENVS, TASKS, make_task, serial_and_parallel
 
 CTRL_DT = 1.0 / 30.0  # s: control at 30 Hz, the rate a Wii Remote's reports are read at here
@@ -262,7 +263,8 @@ class PanCore:
             self._airborne, self._flying = sim.airborne_heights_view, flying
         else:
             self._airborne, self._flying = self._zeros, self._grounded
-        self._volumes = volumes = sim.last_volumes()  # the sums the step just made
+        self._volume_table = sim.last_volume_table()  # from the sums the step just made
+        self._volumes = volumes = dict(zip(VOLUME_KEYS, self._volume_table))
         return (*self.task.evaluate(sim, volumes, self._airborne, self._flying, advance), volumes)
 
     # --- observation and info ------------------------------------------------------------
@@ -389,9 +391,9 @@ class PanEnv(gym.Env):
         self.core.sim.rngs = [self.np_random]
         self.core.reset(np.array([0]), [self.np_random], options)
         self._reset_done = True
-        _, terms, success, _, volumes = self.core.evaluate_at_reset()
+        _, terms, success, _, _ = self.core.evaluate_at_reset()
         obs = self._obs()
-        info = self._info(success, terms, volumes)
+        info = self._info(success, terms)
         if self.render_mode == "human":
             self.render()
         return obs, info
@@ -402,9 +404,9 @@ class PanEnv(gym.Env):
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (3,):
             raise ValueError(f"action must have shape (3,) (pitch rate, roll rate, flick), got {a.shape}")
-        reward, terms, success, terminated, volumes = self.core.step(a[None])
+        reward, terms, success, terminated, _ = self.core.step(a[None])
         obs = self._obs()
-        info = self._info(success, terms, volumes)
+        info = self._info(success, terms)
         if self.render_mode == "human":
             self.render()
         return obs, float(reward[0]), bool(terminated[0]), False, info
@@ -413,8 +415,9 @@ class PanEnv(gym.Env):
         batched = self.core.observe()
         return {"grid": batched["grid"][0], "state": batched["state"][0]}
 
-    def _info(self, success, terms, volumes) -> dict[str, Any]:
-        volumes_0 = {k: v.item(0) for k, v in volumes.items()}
+    def _info(self, success, terms) -> dict[str, Any]:
+        """The one env's info from the batched values of the last evaluation (volumes from its table)."""
+        volumes_0 = dict(zip(VOLUME_KEYS, self.core._volume_table[:, 0].tolist()))
         initial = volumes_0["initial"]
         return {
             "is_success": success.item(0),

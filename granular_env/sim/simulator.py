@@ -583,12 +583,19 @@ class PanSimulator:
     def last_volumes(self) -> dict[str, np.ndarray]:
         """volumes() from the grid sums the last step() or reset() made (the same values, without
         summing the grids again); stale if heights were edited by hand since."""
-        return self._volume_dict(self._totals[:, 0], self._totals[:, 1])
+        return dict(zip(VOLUME_KEYS, self.last_volume_table()))
+
+    def last_volume_table(self) -> np.ndarray:
+        """last_volumes() as one fresh (len(VOLUME_KEYS), B) array, row k named VOLUME_KEYS[k]."""
+        return self._volume_table(self._totals[:, 0], self._totals[:, 1])
 
     def _volume_dict(self, pan: np.ndarray, airborne: np.ndarray) -> dict[str, np.ndarray]:
+        return dict(zip(VOLUME_KEYS, self._volume_table(pan, airborne)))
+
+    def _volume_table(self, pan: np.ndarray, airborne: np.ndarray) -> np.ndarray:
         table = np.empty((len(VOLUME_KEYS), self.num_envs))
         _volume_rows(pan, airborne, self.spilled, self._ledger, self.initial_volume, table)
-        return dict(zip(VOLUME_KEYS, table))
+        return table
 
     def tracer_totals(self) -> dict[str, np.ndarray]:
         """The tracer's volume integral per pan (m^3 x its unit; for contact time m^3 s) in the
