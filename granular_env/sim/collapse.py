@@ -376,6 +376,11 @@ def slope_scan(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t, can
     find = cand_limits.shape[0] == 8
     target = np.empty(8)  # the drop to each neighbour at exactly the repose slope
     steep_limits(tan_r, 0.0, cell, bx, by, target)
+    relax_limit = np.empty(8)  # drops beyond these pass rice
+    gate = np.empty(8)  # drops at or below this matter to neither test
+    for k in range(8):
+        relax_limit[k] = target[k] * (1.0 + tol)
+        gate[k] = min(relax_limit[k], cand_limits[k]) if find else relax_limit[k]
     excess = np.empty(8)
     delta_h[:, :] = 0.0
     delta_t[:, :] = 0.0
@@ -385,20 +390,22 @@ def slope_scan(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t, can
         for x in range(W):
             if not inside[y, x] or h[y, x] <= min_h:
                 continue
+            ev = e[y, x]
             total = 0.0
             total2 = 0.0
             steep = False
+            active = 0  # bit k: excess[k] holds a positive excess towards neighbour k
             for k in range(8):
-                excess[k] = 0.0
                 ny = y + _NEIGHBOURS_8[k, 0]
                 nx = x + _NEIGHBOURS_8[k, 1]
-                if not inside[ny, nx]:
+                drop = ev - e[ny, nx]
+                if drop <= gate[k] or not inside[ny, nx]:
                     continue
-                drop = e[y, x] - e[ny, nx]
                 if find and drop > cand_limits[k]:
                     steep = True
-                if drop > target[k] * (1.0 + tol):
+                if drop > relax_limit[k]:
                     excess[k] = drop - target[k]
+                    active |= 1 << k
                     total += excess[k]
                     total2 += excess[k] * excess[k]
             if steep and _is_candidate(e, inside, y, x):
@@ -412,7 +419,7 @@ def slope_scan(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t, can
                 out = h[y, x]
             concentration = tracer[y, x] / h[y, x]
             for k in range(8):
-                if excess[k] > 0.0:
+                if active & (1 << k) and excess[k] > 0.0:
                     q = out * excess[k] / total
                     delta_h[y + _NEIGHBOURS_8[k, 0], x + _NEIGHBOURS_8[k, 1]] += q
                     delta_t[y + _NEIGHBOURS_8[k, 0], x + _NEIGHBOURS_8[k, 1]] += q * concentration
