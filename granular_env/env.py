@@ -177,6 +177,7 @@ class PanCore:
                                 surface=surface, params=ENV_SIM_PARAMS if params is None else params,
                                 pour_volume=pour_volume, **sim_kwargs)
         self.num_envs = B = self.sim.num_envs
+        self.sim.set_readout_weights(self.task.weights)  # the kernel sums the reward's fields each step
         sp = self.sim.sim_params
         substeps = CTRL_DT / sp.sim_dt
         self.substeps = max(1, int(round(substeps)))

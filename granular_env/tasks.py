@@ -25,7 +25,7 @@ import numpy as np
 from numba import njit, prange
 
 from .pan import Pan
-from .sim.simulator import DEFAULT_POUR_VOLUME
+from .sim.simulator import DEFAULT_POUR_VOLUME, weighted_sums
 
 DEFAULT_SPILL_PENALTY = 10.0  # reward lost for spilling the whole initial volume (tuned)
 MAX_TARGET_DRAWS = 32  # Gather: redraws of a target that the pour already fills
@@ -64,32 +64,12 @@ def _fraction(value: np.ndarray, initial: np.ndarray) -> np.ndarray:
 
 def _field_sums(heights, airborne, has_airborne, weights, out):
     """out[b, k] = (sum h w_k, sum a w_k, sum h^2 w_k) over the grid, for heights h and
-    airborne heights a (B, H, W) and weight fields w_k = weights[b, k] (B, K, H, W).
-
-    One pass instead of a chain of numpy reductions: the per-step cost of the reward terms
-    stays small next to the physics even for one env. Each env's sums run in grid order in
-    one thread, so the serial and the threaded kernel give the same bits."""
-    B, H, W = heights.shape
-    K = weights.shape[1]
-    for b in prange(B):
-        flying = has_airborne[b]
-        for k in range(K):
-            s_h = 0.0
-            s_a = 0.0
-            s_hh = 0.0
-            for y in range(H):
-                for x in range(W):
-                    w = weights[b, k, y, x]
-                    if w == 0.0:
-                        continue
-                    v = heights[b, y, x]
-                    s_h += v * w
-                    s_hh += v * v * w
-                    if flying:
-                        s_a += airborne[b, y, x] * w
-            out[b, k, 0] = s_h
-            out[b, k, 1] = s_a
-            out[b, k, 2] = s_hh
+    airborne heights a (B, H, W) and weight fields w_k = weights[b, k] (B, K, H, W): the
+    simulator's `weighted_sums` per env (which its kernel also runs after every step). Each
+    env's sums run in grid order in one thread, so the serial and the threaded kernel give
+    the same bits."""
+    for b in prange(heights.shape[0]):
+        weighted_sums(heights[b], airborne[b], has_airborne[b], weights[b], out[b])
 
 
 field_sums, field_sums_parallel = serial_and_parallel(_field_sums)
@@ -289,7 +269,10 @@ class Task:
         and keeps the step's baseline.
         """
         B = self.num_envs
-        if self.num_weights:
+        if advance and sim.readout_weights is self.weights:
+            self._sums = sim.readout_sums  # the step's kernel summed these weights
+        elif self.num_weights:
+            self._sums = np.empty((B, self.num_weights, 3))
             sums = field_sums_parallel if B >= PARALLEL_MIN_ENVS else field_sums
             sums(sim.heights, airborne, has_airborne, self.weights, self._sums)
         # one fresh array for all terms: rows = the task's terms, "spill", then the reward

@@ -83,11 +83,37 @@ def _views(wf, wi, H, W):
 
 
 @njit(cache=True)
-def step_read_outs(h, air_h, flight, inside, cell, view, totals, centroid):
+def weighted_sums(h, air, flying, weights, out):
+    """out[k] = (sum h w_k, sum a w_k, sum h^2 w_k) over one pan's grid for the weight fields
+    w_k = weights[k] (K, H, W), heights h and airborne heights a (summed only while flying),
+    in grid order, skipping cells of weight 0 (the tasks' reward sums)."""
+    H, W = h.shape
+    for k in range(weights.shape[0]):
+        s_h = 0.0
+        s_a = 0.0
+        s_hh = 0.0
+        for y in range(H):
+            for x in range(W):
+                w = weights[k, y, x]
+                if w == 0.0:
+                    continue
+                v = h[y, x]
+                s_h += v * w
+                s_hh += v * v * w
+                if flying:
+                    s_a += air[y, x] * w
+        out[k, 0] = s_h
+        out[k, 1] = s_a
+        out[k, 2] = s_hh
+
+
+@njit(cache=True)
+def step_read_outs(h, air_h, flight, inside, cell, view, totals, centroid, weights, sums):
     """What the envs read after every step, made while the pan is in cache: totals = (m^3 in
     the pan, m^3 airborne, whether `view` holds rice), summed as `_grid_sums` sums them, and
     view = the airborne rice over the pan cells it is above (zeroed once when it lands).
-    Returns 1 while rice flies, else 0. (The airborne layer is all zeros between flights.)"""
+    sums = the weighted sums of the read-out weights (`weighted_sums`). Returns 1 while rice
+    flies, else 0. (The airborne layer is all zeros between flights.)"""
     flying = flight[F_ACTIVE] > 0.0
     sa = 0.0
     for y in range(h.shape[0]):
@@ -103,6 +129,7 @@ def step_read_outs(h, air_h, flight, inside, cell, view, totals, centroid):
     if flying or totals[2] > 0.0:
         airborne_view_one(air_h, flight, inside, cell, view, centroid)
         totals[2] = 1.0 if flying else 0.0
+    weighted_sums(h, view, flying, weights, sums)
     return 1 if flying else 0
 
 
@@ -116,7 +143,7 @@ BODY_SIZE = C_LEDGER + NUM_LEDGER
 
 
 def _kernel(h, tracer, body, commands, params, inside, wall_cells, plate_cells, geometry, collapse_mode, surface,
-            substeps, threads, air_h, air_t, flick, ws_f, ws_i, view):
+            substeps, threads, air_h, air_t, flick, ws_f, ws_i, view, weights, sums):
     """One step of every pan. Few arguments, because each costs the caller's dispatch time:
     body holds each pan's small state (C_* columns), geometry the pan's fixed vectors
     (`pack_geometry`)."""
@@ -171,7 +198,7 @@ def _kernel(h, tracer, body, commands, params, inside, wall_cells, plate_cells, 
                         row[C_SETTLED] = 0.0
                 ledger[L_TRACER_ADDED] += add_contact_time(h[b], tracer[b], inside, pr) * cell * cell
             n_flying += step_read_outs(h[b], air_h[b], flight, inside, cell, view[b], row[C_TOTALS:C_TOTALS + 3],
-                                       centroid)
+                                       centroid, weights[b], sums[b])
     return n_flying
 
 
@@ -363,6 +390,7 @@ class PanSimulator:
         self._airborne_tracer = np.zeros((B, H, W))
         self._airborne_view = np.zeros((B, H, W))  # made by the kernel (step_read_outs)
         self.num_airborne = 0  # pans with rice in flight, as the last step or reset left them
+        self.set_readout_weights(np.zeros((B, 0, H, W)))
         self.initial_tracer = np.zeros(B)
         self._rim_y, self._facing = far_rim(pan, params.toss_lip_angle)
         self._pour_cells = pour_cells(pan)
@@ -397,6 +425,21 @@ class PanSimulator:
         self._plate_cells = np.ascontiguousarray(np.argwhere(plate_wall), dtype=np.int64)
         self._spill_cells = np.ascontiguousarray(np.argwhere(self._wall & ~plate_wall), dtype=np.int64)
         self._geometry = pack_geometry(self._xs, self._ys, self._rim_y, self._facing, *self._centre, self._plate_geom)
+
+    def set_readout_weights(self, weights: np.ndarray) -> None:
+        """Weight fields (B, K, H, W) whose sums against the heights every step leaves in
+        `readout_sums` (B, K, 3) (see `weighted_sums`; the envs' reward sums, made while the
+        pan is in cache). The array is kept, not copied: edits to it apply from the next step."""
+        B, H, W = self.heights.shape
+        if not isinstance(weights, np.ndarray) or weights.dtype != np.float64 or weights.ndim != 4 \
+                or weights.shape[0] != B or weights.shape[2:] != (H, W) or not weights.flags.c_contiguous:
+            raise ValueError(f"weights must be a C-contiguous float64 array of shape ({B}, K, {H}, {W})")
+        self._readout_weights = weights
+        self.readout_sums = np.zeros((B, weights.shape[1], 3))
+
+    @property
+    def readout_weights(self) -> np.ndarray:
+        return self._readout_weights
 
     def _bind_body(self) -> None:
         """The public per-pan arrays as views of the state rows (again after unpickling)."""
@@ -572,7 +615,8 @@ class PanSimulator:
         self.num_airborne = kernel(
             self.heights, self.tracer, self._body, tilt_rate, self._params, self._inside, self._spill_cells,
             self._plate_cells, self._geometry, COLLAPSE_MODES[self.collapse], SURFACES[self.surface], substeps,
-            threads, self._airborne, self._airborne_tracer, flick, self._ws_f, self._ws_i, self._airborne_view)
+            threads, self._airborne, self._airborne_tracer, flick, self._ws_f, self._ws_i, self._airborne_view,
+            self._readout_weights, self.readout_sums)
 
     # --- read-outs -----------------------------------------------------------------------
     def volumes(self) -> dict[str, np.ndarray]:
