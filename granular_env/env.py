@@ -20,7 +20,7 @@ from numba import njit, prange
 from .materials import MATERIALS, Material
 from .pan import ROUND_PRESETS, Pan
 from .sim import PanSimulator, SimParams
-from .sim.simulator import VOLUME_KEYS
+from .sim.simulator import C_POSE, C_RATE, C_VEL, VOLUME_KEYS
 from .tasks import PARALLEL_MIN_ENVS, TASKS, make_task, serial_and_parallel
 
 CTRL_DT = 1.0 / 30.0  # s: control at 30 Hz, the rate a Wii Remote's reports are read at here
@@ -44,12 +44,21 @@ RANDOMISATION_RANGES = {
 }
 
 
-def _fill_observation(heights, airborne, has_airborne, goal, inv_wall, grid_max, pose, rates, velocity, goal_state,
-                      airborne_volume, initial_volume, elapsed, episode_steps, scales, grid, state):
+# obs_consts columns (PanCore._obs_consts): one array instead of six arguments per call
+K_INV_WALL, K_GRID_MAX, K_EPISODE_STEPS, K_INV_TILT, K_INV_RATE, K_INV_SPEED = range(6)
+V_AIRBORNE, V_INITIAL = VOLUME_KEYS.index("airborne"), VOLUME_KEYS.index("initial")
+
+
+def _fill_observation(heights, airborne, has_airborne, goal, body, goal_state, volumes, elapsed, consts, grid,
+                      state):
     """Write the float32 observation in one pass: grid[b] = (heights, airborne heights) / wall
-    height clipped to grid_max, and the goal; state[b] as PanEnv documents, clipped to [-1, 1].
-    scales = (1 / max tilt, 1 / max rate, 1 / velocity scale)."""
+    height clipped to the grid maximum, and the goal; state[b] as PanEnv documents, clipped to
+    [-1, 1]. body: the simulator's state rows (pose, rates, velocity columns); volumes: its
+    volume table; consts: the K_* constants."""
     B, H, W = heights.shape
+    inv_wall = consts[K_INV_WALL]
+    grid_max = consts[K_GRID_MAX]
+    episode_steps = consts[K_EPISODE_STEPS]
     for b in prange(B):
         for y in range(H):
             for x in range(W):
@@ -62,11 +71,12 @@ def _fill_observation(heights, airborne, has_airborne, goal, inv_wall, grid_max,
             grid[b, 1] = 0.0
         grid[b, 2] = goal[b]
         for k in range(2):
-            state[b, k] = _unit_clip(pose[b, k] * scales[0])
-            state[b, 2 + k] = _unit_clip(rates[b, k] * scales[1])
-            state[b, 4 + k] = _unit_clip(velocity[b, k] * scales[2])
+            state[b, k] = _unit_clip(body[b, C_POSE + k] * consts[K_INV_TILT])
+            state[b, 2 + k] = _unit_clip(body[b, C_RATE + k] * consts[K_INV_RATE])
+            state[b, 4 + k] = _unit_clip(body[b, C_VEL + k] * consts[K_INV_SPEED])
             state[b, 6 + k] = _unit_clip(goal_state[b, k])
-        state[b, 8] = _unit_clip(airborne_volume[b] / initial_volume[b] if initial_volume[b] > 0 else 0.0)
+        initial = volumes[V_INITIAL, b]
+        state[b, 8] = _unit_clip(volumes[V_AIRBORNE, b] / initial if initial > 0 else 0.0)
         state[b, 9] = _unit_clip(2.0 * min(elapsed[b], episode_steps) / episode_steps - 1.0)
 
 
@@ -200,7 +210,8 @@ class PanCore:
         self._rates = np.zeros((B, 2))
         self._flick = np.zeros(B)
         self._any_flick = False
-        self._scales = np.array([1.0 / self.max_tilt, 1.0 / self.max_rate, 1.0 / self.velocity_scale])
+        self._obs_consts = np.array([self.inv_wall, GRID_MAX, self.max_episode_steps, 1.0 / self.max_tilt,
+                                     1.0 / self.max_rate, 1.0 / self.velocity_scale])
         self._grounded = np.zeros(B, dtype=bool)
         self._airborne, self._flying, self._volumes = self._zeros, self._grounded, None
 
@@ -278,9 +289,8 @@ class PanCore:
         grid = np.empty((B, 3, H, W), dtype=np.float32)
         state = np.empty((B, STATE_SIZE), dtype=np.float32)
         fill = fill_observation_parallel if B >= PARALLEL_MIN_ENVS else fill_observation
-        fill(sim.heights, self._airborne, self._flying, self.task.goal_channel, self.inv_wall, GRID_MAX,
-             sim.pose, sim.rates, sim.velocity, self.task.goal_state, self._volumes["airborne"],
-             self._volumes["initial"], self.elapsed, self.max_episode_steps, self._scales, grid, state)
+        fill(sim.heights, self._airborne, self._flying, self.task.goal_channel, sim._body, self.task.goal_state,
+             self._volume_table, self.elapsed, self._obs_consts, grid, state)
         return {"grid": grid, "state": state}
 
     @staticmethod
