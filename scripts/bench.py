@@ -11,6 +11,7 @@ measured in the same run as a reference for the machine's speed.
 from __future__ import annotations
 
 import argparse
+import gc
 import time
 
 import numpy as np
@@ -183,7 +184,17 @@ def _single_env_rate(env_id: str, seconds: float, zero: bool = False, **kwargs) 
         if terminated or truncated:
             env.reset()
 
-    return _env_rate(step, lambda: env.reset(seed=0), actions, seconds, 1)
+    rate = _env_rate(step, lambda: env.reset(seed=0), actions, seconds, 1)
+    _dispose(env)
+    return rate
+
+
+def _dispose(env) -> None:
+    """Close an env and collect it, so that the next row does not pay for its garbage (a
+    CartPole vector env of 1024 envs left behind made every later garbage collection slower)."""
+    env.close()
+    del env
+    gc.collect()
 
 
 def _vector_env_rate(env_id: str, num_envs: int, seconds: float, zero: bool = False, **kwargs) -> float:
@@ -195,7 +206,9 @@ def _vector_env_rate(env_id: str, num_envs: int, seconds: float, zero: bool = Fa
     # whole episodes (the autoreset included): the batch starts, spills and resets together,
     # so a shorter window would time only the heavy start of an episode
     episode = getattr(venv, "max_episode_steps", 0)
-    return _env_rate(venv.step, lambda: venv.reset(seed=0), actions, seconds, num_envs, min_calls=episode + 1)
+    rate = _env_rate(venv.step, lambda: venv.reset(seed=0), actions, seconds, num_envs, min_calls=episode + 1)
+    _dispose(venv)
+    return rate
 
 
 def _episodes_of(core):
