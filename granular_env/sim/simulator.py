@@ -83,6 +83,17 @@ def _views(wf, wi, H, W):
 
 
 @njit(cache=True)
+def grid_sum(a):
+    """The sum of an (H, W) grid in row-major order (every volume read-out sums this way, so
+    the kernel's totals and volumes() agree to the bit)."""
+    total = 0.0
+    for y in range(a.shape[0]):
+        for x in range(a.shape[1]):
+            total += a[y, x]
+    return total
+
+
+@njit(cache=True)
 def weighted_sums(h, air, flying, weights, out):
     """out[k] = (sum h w_k, sum a w_k, sum h^2 w_k) over one pan's grid for the weight fields
     w_k = weights[k] (K, H, W), heights h and airborne heights a (summed only while flying),
@@ -110,22 +121,13 @@ def weighted_sums(h, air, flying, weights, out):
 @njit(cache=True)
 def step_read_outs(h, air_h, flight, inside, cell, view, totals, centroid, weights, sums):
     """What the envs read after every step, made while the pan is in cache: totals = (m^3 in
-    the pan, m^3 airborne, whether `view` holds rice), summed as `_grid_sums` sums them, and
+    the pan, m^3 airborne, whether `view` holds rice), summed as volumes() sums them, and
     view = the airborne rice over the pan cells it is above (zeroed once when it lands).
     sums = the weighted sums of the read-out weights (`weighted_sums`). Returns 1 while rice
     flies, else 0. (The airborne layer is all zeros between flights.)"""
     flying = flight[F_ACTIVE] > 0.0
-    sa = 0.0
-    for y in range(h.shape[0]):
-        for x in range(h.shape[1]):
-            sa += h[y, x]
-    sb = 0.0
-    if flying:
-        for y in range(h.shape[0]):
-            for x in range(h.shape[1]):
-                sb += air_h[y, x]
-    totals[0] = sa * (cell * cell)
-    totals[1] = sb * (cell * cell)
+    totals[0] = grid_sum(h) * (cell * cell)
+    totals[1] = grid_sum(air_h) * (cell * cell) if flying else 0.0
     if flying or totals[2] > 0.0:
         airborne_view_one(air_h, flight, inside, cell, view, centroid)
         totals[2] = 1.0 if flying else 0.0
@@ -275,16 +277,10 @@ def pour_cells(pan: Pan):
 
 @njit(cache=True)
 def _grid_sums(a, b, scale, out):
-    """out[0, i], out[1, i] = scale x the sums of a[i] and b[i] (B, H, W): one pass, no temporaries."""
+    """out[0, i], out[1, i] = scale x the sums of a[i] and b[i] (B, H, W), no temporaries."""
     for i in range(a.shape[0]):
-        sa = 0.0
-        sb = 0.0
-        for y in range(a.shape[1]):
-            for x in range(a.shape[2]):
-                sa += a[i, y, x]
-                sb += b[i, y, x]
-        out[0, i] = sa * scale
-        out[1, i] = sb * scale
+        out[0, i] = grid_sum(a[i]) * scale
+        out[1, i] = grid_sum(b[i]) * scale
 
 
 VOLUME_KEYS = ("pan", "airborne", "spilled", "plate", "total", "initial", "launched", "landed")
@@ -565,8 +561,8 @@ class PanSimulator:
         self.initial_volume[ids] = self.heights[ids].sum(axis=(1, 2)) * self.pan.cell**2
         self.initial_tracer[ids] = 0.0
         self._airborne_view[ids] = 0.0
-        pan, airborne = self._grid_totals(self.heights, self._airborne)
-        self._totals[ids, 0], self._totals[ids, 1], self._totals[ids, 2] = pan[ids], airborne[ids], 0.0
+        pan, airborne = self._grid_totals(self.heights[ids], self._airborne[ids])
+        self._totals[ids, 0], self._totals[ids, 1], self._totals[ids, 2] = pan, airborne, 0.0
         self.num_airborne = int(np.count_nonzero(self.flight[:, F_ACTIVE] > 0))
 
     # --- step ----------------------------------------------------------------------------
@@ -652,8 +648,8 @@ class PanSimulator:
         return totals
 
     def _grid_totals(self, in_pan: np.ndarray, airborne: np.ndarray):
-        """(B,) integrals of two (B, H, W) fields over the cells, m^2 x their unit."""
-        sums = np.empty((2, self.num_envs))
+        """(n,) integrals of two (n, H, W) fields over the cells, m^2 x their unit."""
+        sums = np.empty((2, in_pan.shape[0]))
         _grid_sums(in_pan, airborne, self.pan.cell**2, sums)
         return sums[0], sums[1]
 
