@@ -293,6 +293,12 @@ class PanCore:
              self._volume_table, self.elapsed, self._obs_consts, grid, state)
         return {"grid": grid, "state": state}
 
+    def make_renderer(self, fps: int):
+        """A PanRenderer for this pan and task (pygame is imported only when a window opens)."""
+        from .render import PanRenderer
+
+        return PanRenderer(self.pan, plate=self.task.plate(), fps=fps)
+
     @staticmethod
     def batched_info(success, terms, volumes) -> dict[str, Any]:
         initial = volumes["initial"]
@@ -441,10 +447,8 @@ class PanEnv(gym.Env):
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
             return None
-        from .render import PanRenderer
-
         if self._renderer is None:
-            self._renderer = PanRenderer(self.core.pan, plate=self.core.task.plate(), fps=self.metadata["render_fps"])
+            self._renderer = self.core.make_renderer(self.metadata["render_fps"])
         frame = self._renderer.frame_from_sim(self.core.sim, 0, self.core.task)
         if self.render_mode == "rgb_array":
             return frame

@@ -209,10 +209,8 @@ class PanVectorEnv(gym.vector.VectorEnv):
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array'")
             return None
-        from .render import PanRenderer
-
         if self._renderer is None:
-            self._renderer = PanRenderer(self.core.pan, plate=self.core.task.plate(), fps=self.metadata["render_fps"])
+            self._renderer = self.core.make_renderer(self.metadata["render_fps"])
         return tuple(self._renderer.frame_from_sim(self.core.sim, i, self.core.task) for i in range(self.num_envs))
 
     def close_extras(self, **kwargs: Any):
