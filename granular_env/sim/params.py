@@ -155,9 +155,8 @@ def pack_params(params: SimParams, material: Material, cell: float, wall_height:
     for column, name in _SIM_COLUMNS:
         row[column] = getattr(params, name)
     steps = params.sim_dt / params.collapse_reference_dt
-    if steps != 1.0:
-        row[P_LEGACY_PASSES] = max(1, round(params.legacy_passes * steps))
-        row[P_MAX_REGIONS] = max(1, round(params.max_regions_per_step * steps))
+    row[P_LEGACY_PASSES] = max(1, round(params.legacy_passes * steps))
+    row[P_MAX_REGIONS] = max(1, round(params.max_regions_per_step * steps))
     row[P_MU_S] = material.static_friction
     row[P_MU_K] = material.kinetic_friction
     row[P_TAN_REPOSE] = math.tan(material.angle_of_repose)
