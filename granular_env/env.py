@@ -20,8 +20,19 @@ from numba import njit, prange
 from .materials import MATERIALS, Material
 from .pan import ROUND_PRESETS, Pan
 from .sim import PanSimulator, SimParams
-from .sim.simulator import C_POSE, C_RATE, C_VEL, VOLUME_KEYS
-from .tasks import PARALLEL_MIN_ENVS, TASKS, make_task, serial_and_parallel
+from .sim.simulator import (
+    C_FLIGHT,
+    C_LEDGER,
+    C_POSE,
+    C_RATE,
+    C_SPILLED,
+    C_TOTALS,
+    C_VEL,
+    VOLUME_KEYS,
+    volume_column,
+)
+from .sim.toss import F_ACTIVE, NUM_LEDGER
+from .tasks import PARALLEL_MIN_ENVS, TASKS, make_task, score_env, serial_and_parallel
 
 CTRL_DT = 1.0 / 30.0  # s: control at 30 Hz, the rate a Wii Remote's reports are read at here
 # The envs' physics step is the control step: transport shifts as many cells as the body
@@ -49,35 +60,34 @@ K_INV_WALL, K_GRID_MAX, K_EPISODE_STEPS, K_INV_TILT, K_INV_RATE, K_INV_SPEED = r
 V_AIRBORNE, V_INITIAL = VOLUME_KEYS.index("airborne"), VOLUME_KEYS.index("initial")
 
 
-def _fill_observation(heights, airborne, has_airborne, goal, body, goal_state, volumes, elapsed, consts, grid,
-                      state):
-    """Write the float32 observation in one pass: grid[b] = (heights, airborne heights) / wall
-    height clipped to the grid maximum, and the goal; state[b] as PanEnv documents, clipped to
-    [-1, 1]. body: the simulator's state rows (pose, rates, velocity columns); volumes: its
-    volume table; consts: the K_* constants."""
-    B, H, W = heights.shape
+@njit(cache=True)
+def _observe_env(heights, airborne, flying, goal, row, goal_state, volumes, b, elapsed, consts, grid, state):
+    """Env b's float32 observation: grid = (heights, airborne heights (while `flying`)) / wall
+    height clipped to the grid maximum, and the goal; state as PanEnv documents, clipped to
+    [-1, 1]. row: its simulator state row (pose, rates, velocity columns); volumes: the volume
+    table; consts: the K_* constants."""
+    H, W = heights.shape
     inv_wall = consts[K_INV_WALL]
     grid_max = consts[K_GRID_MAX]
     episode_steps = consts[K_EPISODE_STEPS]
-    for b in prange(B):
+    for y in range(H):
+        for x in range(W):
+            grid[0, y, x] = min(heights[y, x] * inv_wall, grid_max)
+    if flying:
         for y in range(H):
             for x in range(W):
-                grid[b, 0, y, x] = min(heights[b, y, x] * inv_wall, grid_max)
-        if has_airborne[b]:
-            for y in range(H):
-                for x in range(W):
-                    grid[b, 1, y, x] = min(airborne[b, y, x] * inv_wall, grid_max)
-        else:
-            grid[b, 1] = 0.0
-        grid[b, 2] = goal[b]
-        for k in range(2):
-            state[b, k] = _unit_clip(body[b, C_POSE + k] * consts[K_INV_TILT])
-            state[b, 2 + k] = _unit_clip(body[b, C_RATE + k] * consts[K_INV_RATE])
-            state[b, 4 + k] = _unit_clip(body[b, C_VEL + k] * consts[K_INV_SPEED])
-            state[b, 6 + k] = _unit_clip(goal_state[b, k])
-        initial = volumes[V_INITIAL, b]
-        state[b, 8] = _unit_clip(volumes[V_AIRBORNE, b] / initial if initial > 0 else 0.0)
-        state[b, 9] = _unit_clip(2.0 * min(elapsed[b], episode_steps) / episode_steps - 1.0)
+                grid[1, y, x] = min(airborne[y, x] * inv_wall, grid_max)
+    else:
+        grid[1] = 0.0
+    grid[2] = goal
+    for k in range(2):
+        state[k] = _unit_clip(row[C_POSE + k] * consts[K_INV_TILT])
+        state[2 + k] = _unit_clip(row[C_RATE + k] * consts[K_INV_RATE])
+        state[4 + k] = _unit_clip(row[C_VEL + k] * consts[K_INV_SPEED])
+        state[6 + k] = _unit_clip(goal_state[k])
+    initial = volumes[V_INITIAL, b]
+    state[8] = _unit_clip(volumes[V_AIRBORNE, b] / initial if initial > 0 else 0.0)
+    state[9] = _unit_clip(2.0 * min(elapsed, episode_steps) / episode_steps - 1.0)
 
 
 @njit(cache=True)
@@ -85,14 +95,25 @@ def _unit_clip(value):
     return min(max(value, -1.0), 1.0)
 
 
-fill_observation, fill_observation_parallel = serial_and_parallel(_fill_observation)
+def _read_out(kind, advance, heights, airborne, body, initial, sums, goal, goal_state, task_consts, task_state,
+              elapsed, obs_consts, volumes, values, success, grid, state):
+    """Everything an env step reports, for every env, in one compiled call (each call and each
+    argument costs dispatch time): the step count (when `advance`), the volume table from the
+    simulator's totals, the task's terms, reward and success (`score_env`), then the
+    observation (`_observe_env`). Outputs: volumes (VOLUME_KEYS rows, B), values (the task's
+    rows, B), success (B,), grid (B, 3, H, W), state (B, 10)."""
+    for b in prange(heights.shape[0]):
+        row = body[b]
+        if advance:
+            elapsed[b] += 1
+        volume_column(row[C_TOTALS], row[C_TOTALS + 1], row[C_SPILLED], row[C_LEDGER:C_LEDGER + NUM_LEDGER],
+                      initial[b], volumes, b)
+        score_env(kind, b, sums[b], volumes, task_consts, task_state[b], goal_state[b], advance, values, success)
+        _observe_env(heights[b], airborne[b], row[C_FLIGHT + F_ACTIVE] > 0.0, goal[b], row, goal_state[b], volumes, b,
+                     elapsed[b], obs_consts, grid[b], state[b])
 
 
-@njit(cache=True)
-def count_step(elapsed):
-    """elapsed += 1 in place, without numpy's ufunc set-up (a microsecond for one env)."""
-    for b in range(elapsed.shape[0]):
-        elapsed[b] += 1
+read_out, read_out_parallel = serial_and_parallel(_read_out)
 
 
 @njit(cache=True)
@@ -206,14 +227,12 @@ class PanCore:
         self.action_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
         self.allowed_reset_options = COMMON_RESET_OPTIONS | self.task.reset_options
         self.elapsed = np.zeros(B, dtype=np.int64)
-        self._zeros = np.zeros((B, H, W))
+        self._grid_shape = (B, 3, H, W)
         self._rates = np.zeros((B, 2))
         self._flick = np.zeros(B)
         self._any_flick = False
         self._obs_consts = np.array([self.inv_wall, GRID_MAX, self.max_episode_steps, 1.0 / self.max_tilt,
                                      1.0 / self.max_rate, 1.0 / self.velocity_scale])
-        self._grounded = np.zeros(B, dtype=bool)
-        self._airborne, self._flying, self._volumes = self._zeros, self._grounded, None
 
     # --- reset ---------------------------------------------------------------------------
     def check_options(self, options: dict | None, extra: frozenset = frozenset()) -> dict:
@@ -249,49 +268,65 @@ class PanCore:
             raise ValueError(
                 f"action must have shape {expected} (pitch rate, roll rate, flick), got {np.shape(actions)}"
             )
+        self._split_actions(a)
+        return a
+
+    def _split_actions(self, a: np.ndarray) -> None:
         finite, self._any_flick = split_actions(a, self.max_rate, self._rates, self._flick)
         if not finite:
             raise ValueError("action must be finite (found NaN or inf)")
-        return a
 
     def step(self, actions: np.ndarray):
-        """Apply (B, 3) actions for one control step; returns the task evaluation (reward,
-        terms, success, terminated) and the volumes."""
+        """Apply (B, 3) actions for one control step; returns `results()`."""
         self.check_actions(actions)
-        # advance() is step() without its input checks: check_actions made the rates and flicks valid
+        self._advance()
+        return self.results()
+
+    def advance(self, actions: np.ndarray) -> None:
+        """step() without the dicts, for a (B, 3) float64 array of the right shape (PanEnv has
+        checked it): ValueError for NaN/inf, else one step and its read-out (`_read_out`)."""
+        self._split_actions(actions)
+        self._advance()
+
+    def _advance(self) -> None:
+        # the simulator's advance() is its step() without the input checks: the split made the
+        # rates and flicks valid
         self.sim.advance(self._rates, self._flick if self._any_flick else None, self.substeps)
-        count_step(self.elapsed)
-        return self._evaluate(advance=True)
+        self._read_out(advance=True)
 
     def evaluate_at_reset(self):
-        return self._evaluate(advance=False)
+        """The read-out of the state reset() left (spill terms 0, no step counted); returns `results()`."""
+        self._read_out(advance=False)
+        return self.results()
 
-    def _evaluate(self, advance: bool):
-        """Read the simulator once (volumes, airborne field) for the task and the next observe()."""
-        sim = self.sim
-        if sim.num_airborne:
-            flying = sim.airborne
-            # the kernel's own view (no copy): observe() copies it into the observation
-            self._airborne, self._flying = sim.airborne_heights_view, flying
-        else:
-            self._airborne, self._flying = self._zeros, self._grounded
-        self._volume_table = sim.last_volume_table()  # from the sums the step just made
-        self._volumes = volumes = dict(zip(VOLUME_KEYS, self._volume_table))
-        return (*self.task.evaluate(sim, volumes, self._airborne, self._flying, advance), volumes)
+    def _read_out(self, advance: bool) -> None:
+        """One compiled pass (`read_out`) from the simulator's state to fresh arrays: the volume
+        table, the task's values (terms, "spill", reward) and success, the observation."""
+        sim, task = self.sim, self.task
+        B = self.num_envs
+        self._volume_table = volumes = np.empty((len(VOLUME_KEYS), B))
+        self._values = values = np.empty((task.num_values, B))
+        self._success = success = np.empty(B, dtype=bool)
+        self._grid = grid = np.empty(self._grid_shape, dtype=np.float32)
+        self._state = state = np.empty((B, STATE_SIZE), dtype=np.float32)
+        kernel = read_out_parallel if B >= PARALLEL_MIN_ENVS else read_out
+        kernel(task.kind, advance, sim.heights, sim.airborne_heights_view, sim._body, sim.initial_volume,
+               task.field_sums(sim, advance), task.goal_channel, task.goal_state, task.consts, task.state,
+               self.elapsed, self._obs_consts, volumes, values, success, grid, state)
+
+    def results(self):
+        """The last read-out as (reward (B,), terms {name: (B,)}, success (B,), terminated (B,),
+        volumes {name: (B,)}), views of its fresh arrays. No task terminates early."""
+        values = self._values
+        terms = dict(zip(self.task.reward_keys, values))
+        volumes = dict(zip(VOLUME_KEYS, self._volume_table))
+        return values[-1], terms, self._success, np.zeros(self.num_envs, dtype=bool), volumes
 
     # --- observation and info ------------------------------------------------------------
     def observe(self) -> dict[str, np.ndarray]:
-        """A fresh batched observation {"grid": (B, 3, H, W), "state": (B, 10)} float32 of the
-        state last evaluated (after step() or evaluate_at_reset())."""
-        sim = self.sim
-        B = self.num_envs
-        H, W = self.pan.shape
-        grid = np.empty((B, 3, H, W), dtype=np.float32)
-        state = np.empty((B, STATE_SIZE), dtype=np.float32)
-        fill = fill_observation_parallel if B >= PARALLEL_MIN_ENVS else fill_observation
-        fill(sim.heights, self._airborne, self._flying, self.task.goal_channel, sim._body, self.task.goal_state,
-             self._volume_table, self.elapsed, self._obs_consts, grid, state)
-        return {"grid": grid, "state": state}
+        """The batched observation {"grid": (B, 3, H, W), "state": (B, 10)} float32 of the
+        last read-out (after step() or evaluate_at_reset()); every read-out makes new arrays."""
+        return {"grid": self._grid, "state": self._state}
 
     def make_renderer(self, fps: int):
         """A PanRenderer for this pan and task (pygame is imported only when a window opens)."""
@@ -408,12 +443,11 @@ class PanEnv(gym.Env):
         self.core.sim.rngs = [self.np_random]
         self.core.reset(np.array([0]), [self.np_random], options)
         self._reset_done = True
-        _, terms, success, _, _ = self.core.evaluate_at_reset()
-        obs = self._obs()
-        info = self._info(success, terms)
+        self.core.evaluate_at_reset()
+        _, info = self._info()
         if self.render_mode == "human":
             self.render()
-        return obs, info
+        return self._obs(), info
 
     def step(self, action):
         if not self._reset_done:
@@ -421,24 +455,26 @@ class PanEnv(gym.Env):
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (3,):
             raise ValueError(f"action must have shape (3,) (pitch rate, roll rate, flick), got {a.shape}")
-        reward, terms, success, terminated, _ = self.core.step(a[None])
-        obs = self._obs()
-        info = self._info(success, terms)
+        self.core.advance(a.reshape(1, 3))
+        reward, info = self._info()
         if self.render_mode == "human":
             self.render()
-        return obs, float(reward[0]), bool(terminated[0]), False, info
+        # no task terminates early (PanCore.results); the registered TimeLimit truncates
+        return self._obs(), reward, False, False, info
 
     def _obs(self) -> dict[str, np.ndarray]:
-        batched = self.core.observe()
-        return {"grid": batched["grid"][0], "state": batched["state"][0]}
+        core = self.core
+        return {"grid": core._grid[0], "state": core._state[0]}
 
-    def _info(self, success, terms) -> dict[str, Any]:
-        """The one env's info from the batched values of the last evaluation (volumes from its table)."""
-        volumes_0 = dict(zip(VOLUME_KEYS, self.core._volume_table[:, 0].tolist()))
+    def _info(self) -> tuple[float, dict[str, Any]]:
+        """(reward, info) of the one env from the last read-out's arrays, as Python scalars."""
+        core = self.core
+        values = core._values[:, 0].tolist()  # the terms, "spill", the reward
+        volumes_0 = dict(zip(VOLUME_KEYS, core._volume_table[:, 0].tolist()))
         initial = volumes_0["initial"]
-        return {
-            "is_success": success.item(0),
-            "reward_terms": {k: v.item(0) for k, v in terms.items()},
+        return values[-1], {
+            "is_success": core._success.item(0),
+            "reward_terms": dict(zip(core.task.reward_keys, values)),
             "spilled_fraction": volumes_0["spilled"] / initial if initial > 0 else 0.0,
             "volumes": volumes_0,
         }

@@ -25,7 +25,7 @@ import numpy as np
 from numba import njit, prange
 
 from .pan import Pan
-from .sim.simulator import DEFAULT_POUR_VOLUME, weighted_sums
+from .sim.simulator import DEFAULT_POUR_VOLUME, VOLUME_KEYS, weighted_sums
 
 DEFAULT_SPILL_PENALTY = 10.0  # reward lost for spilling the whole initial volume (tuned)
 MAX_TARGET_DRAWS = 32  # Gather: redraws of a target that the pour already fills
@@ -98,10 +98,22 @@ def _disk_volume(heights, grid_y, grid_x, inside, centre_y, centre_x, radius):
     return total, False
 
 
-# --- per-step scores: one compiled pass per task over the (B,) volumes and field sums --------
-# Each kernel writes its terms into values[:n, b], then `_finish_row` adds the spill term and the
-# reward. One call replaces a dozen (B,) numpy operations (~10 us a step for one env); the
-# arithmetic and its order are those of the numpy expressions it replaced, so are the bits.
+# --- per-step scores: one compiled function for every task, per env ----------------------
+# `score_env` writes env b's terms into values[:n, b], then `_finish_row` adds the spill term
+# and the reward. The env's step kernel (env.py) calls it for every env with the volumes and
+# the observation, so a step's whole read-out is one compiled call. The arithmetic and its order
+# are those of the numpy expressions it replaced, and so are the bits.
+GATHER, SPREAD, TOSS, SERVE = range(4)  # Task.kind
+# Task.consts: the task's constants, one array for every task (unused ones are 0)
+(T_SPILL_PENALTY, T_CELL_AREA, T_SUCCESS_FRACTION, T_MAX_SPILL, T_NUM_CELLS, T_LANDED_WEIGHT, T_AIRBORNE_WEIGHT,
+ T_LANDED_FRACTION) = range(8)
+NUM_TASK_CONSTS = 8
+# Task.state columns (B, NUM_TASK_STATE): per-env values a task keeps between steps
+S_PREV_SPILLED, S_PREV_LANDED, S_LAYER, S_THRESHOLD = range(4)
+NUM_TASK_STATE = 4
+# volume table rows (the simulator's VOLUME_KEYS order)
+_V_PAN, _V_AIRBORNE, _V_SPILLED, _V_PLATE = (VOLUME_KEYS.index(k) for k in ("pan", "airborne", "spilled", "plate"))
+_V_INITIAL, _V_LANDED = VOLUME_KEYS.index("initial"), VOLUME_KEYS.index("landed")
 
 
 @njit(cache=True)
@@ -111,14 +123,14 @@ def _inverse_volume(initial):
 
 
 @njit(cache=True)
-def _finish_row(values, b, spilled, prev_spilled, spill_penalty, advance):
+def _finish_row(values, b, spilled, state, spill_penalty, advance):
     """values[n, b] = the spill term (0 when not advancing, which keeps the baseline) and
     values[n + 1, b] = the reward, the sum of the terms from 0 in their order; the task's
-    terms are in values[:n, b]. `spilled` is env b's spilled fraction."""
+    terms are in values[:n, b]. `spilled` is env b's spilled fraction, state its Task.state row."""
     n = values.shape[0] - 2
     if advance:
-        values[n, b] = -spill_penalty * (spilled - prev_spilled[b])
-        prev_spilled[b] = spilled
+        values[n, b] = -spill_penalty * (spilled - state[S_PREV_SPILLED])
+        state[S_PREV_SPILLED] = spilled
     else:
         values[n, b] = 0.0
     reward = 0.0
@@ -128,70 +140,50 @@ def _finish_row(values, b, spilled, prev_spilled, spill_penalty, advance):
 
 
 @njit(cache=True)
-def _gather_score(sums, in_pan, airborne, spilled, initial, cell_area, success_fraction, prev_spilled, spill_penalty,
-                  advance, values, success):
-    for b in range(values.shape[1]):
-        inv = _inverse_volume(initial[b])
-        lost = 1.0 - (in_pan[b] + airborne[b]) * inv
-        distance = (sums[b, 0, 0] + sums[b, 0, 1]) * cell_area * inv + LOST_DISTANCE * max(lost, 0.0)
-        inside = sums[b, 1, 0] * (cell_area * inv)
+def score_env(kind, b, sums, volumes, consts, state, goal_state, advance, values, success):
+    """Env b's reward terms, reward (values[:, b]) and success[b] for the task `kind`, from
+    its field sums (K, 3) and the volume table (VOLUME_KEYS rows, B columns). state: env b's
+    Task.state row; goal_state: its observed goal state (Spread writes it)."""
+    inv = _inverse_volume(volumes[_V_INITIAL, b])
+    spilled = volumes[_V_SPILLED, b] * inv
+    if kind == GATHER:
+        lost = 1.0 - (volumes[_V_PAN, b] + volumes[_V_AIRBORNE, b]) * inv
+        distance = (sums[0, 0] + sums[0, 1]) * consts[T_CELL_AREA] * inv + LOST_DISTANCE * max(lost, 0.0)
+        inside = sums[1, 0] * (consts[T_CELL_AREA] * inv)
         values[0, b] = -distance
         values[1, b] = inside
-        success[b] = inside >= success_fraction
-        _finish_row(values, b, spilled[b] * inv, prev_spilled, spill_penalty, advance)
-
-
-@njit(cache=True)
-def _spread_score(sums, spilled, initial, n_cells, layer, threshold, max_spill, goal_state, prev_spilled,
-                  spill_penalty, advance, values, success):
-    for b in range(values.shape[1]):
-        inv = _inverse_volume(initial[b])
-        mean = sums[b, 0, 0] / n_cells
-        mean_square = sums[b, 0, 2] / n_cells
+        success[b] = inside >= consts[T_SUCCESS_FRACTION]
+    elif kind == SPREAD:
+        n_cells = consts[T_NUM_CELLS]
+        mean = sums[0, 0] / n_cells
+        mean_square = sums[0, 2] / n_cells
         std = math.sqrt(max(mean_square - mean * mean, 0.0))
         cv = min(std / mean, MAX_CV) if mean > 0 else MAX_CV
-        h = layer[b]
+        h = state[S_LAYER]
         deviation = math.sqrt(max(mean_square - 2 * h * mean + h * h, 0.0))
         rms = deviation / (h if h > 0 else 1.0)
         # obs state[6:8]: this episode's success threshold and the current CV, both / MAX_CV,
         # so that the success flag (relative to the CV at reset) is Markov in the observation
-        goal_state[b, 0] = threshold[b] / MAX_CV
-        goal_state[b, 1] = cv / MAX_CV
+        goal_state[0] = state[S_THRESHOLD] / MAX_CV
+        goal_state[1] = cv / MAX_CV
         values[0, b] = -min(rms, MAX_CV)
-        fraction = spilled[b] * inv
-        success[b] = cv < threshold[b] and fraction < max_spill
-        _finish_row(values, b, fraction, prev_spilled, spill_penalty, advance)
-
-
-@njit(cache=True)
-def _toss_score(landed_volume, airborne, spilled, initial, landed_weight, airborne_weight, landed_fraction, max_spill,
-                prev_landed, prev_spilled, spill_penalty, advance, values, success):
-    for b in range(values.shape[1]):
-        inv = _inverse_volume(initial[b])
-        landed = landed_volume[b] * inv
+        success[b] = cv < state[S_THRESHOLD] and spilled < consts[T_MAX_SPILL]
+    elif kind == TOSS:
+        landed = volumes[_V_LANDED, b] * inv
         if advance:
-            values[0, b] = landed_weight * (landed - prev_landed[b])
-            prev_landed[b] = landed
+            values[0, b] = consts[T_LANDED_WEIGHT] * (landed - state[S_PREV_LANDED])
+            state[S_PREV_LANDED] = landed
         else:
-            values[0, b] = landed_weight * 0.0
-        values[1, b] = airborne_weight * airborne[b] * inv
-        fraction = spilled[b] * inv
-        success[b] = landed >= landed_fraction and fraction < max_spill
-        _finish_row(values, b, fraction, prev_spilled, spill_penalty, advance)
-
-
-@njit(cache=True)
-def _serve_score(sums, plate_volume, spilled, initial, cell_area, success_fraction, max_spill, prev_spilled,
-                 spill_penalty, advance, values, success):
-    for b in range(values.shape[1]):
-        inv = _inverse_volume(initial[b])
-        plate = plate_volume[b] * inv
-        fraction = spilled[b] * inv
-        distance = (sums[b, 0, 0] + sums[b, 0, 1]) * cell_area * inv + LOST_DISTANCE * max(fraction, 0.0)
+            values[0, b] = consts[T_LANDED_WEIGHT] * 0.0
+        values[1, b] = consts[T_AIRBORNE_WEIGHT] * volumes[_V_AIRBORNE, b] * inv
+        success[b] = landed >= consts[T_LANDED_FRACTION] and spilled < consts[T_MAX_SPILL]
+    else:  # SERVE
+        plate = volumes[_V_PLATE, b] * inv
+        distance = (sums[0, 0] + sums[0, 1]) * consts[T_CELL_AREA] * inv + LOST_DISTANCE * max(spilled, 0.0)
         values[0, b] = plate
         values[1, b] = -distance
-        success[b] = plate >= success_fraction and fraction < max_spill
-        _finish_row(values, b, fraction, prev_spilled, spill_penalty, advance)
+        success[b] = plate >= consts[T_SUCCESS_FRACTION] and spilled < consts[T_MAX_SPILL]
+    _finish_row(values, b, spilled, state, consts[T_SPILL_PENALTY], advance)
 
 
 class Task:
@@ -199,11 +191,13 @@ class Task:
 
     Subclasses set `name`, `max_episode_steps`, `reset_options` (the names `reset(options=)`
     accepts beyond the common ones) and `term_names` (its reward terms, in the order
-    info["reward_terms"] lists them; "spill" follows), and implement `_draw_goals` and
-    `_score`. A task that needs weighted sums of the field sets `num_weights` K; its
+    info["reward_terms"] lists them; "spill" follows) and `kind` (its branch of `score_env`,
+    which scores every env from `consts`, the per-env `state` and the volumes), and implement
+    `_draw_goals`. A task that needs weighted sums of the field sets `num_weights` K; its
     `weights` (B, K, H, W) are summed against the heights each step (see `field_sums`).
     """
 
+    kind = -1
     num_weights = 0
     term_names: tuple[str, ...] = ()
 
@@ -231,9 +225,12 @@ class Task:
         self.cell_area = pan.cell**2
         self.goal_channel = np.zeros((B, H, W), dtype=np.float32)  # obs grid channel 2
         self.goal_state = np.zeros((B, 2), dtype=np.float32)  # obs state [6:8]: (goal_y, goal_x)
-        self._prev_spilled = np.zeros(B)
+        self.reward_keys = (*self.term_names, "spill")  # info["reward_terms"]' names, in order
+        self.state = np.zeros((B, NUM_TASK_STATE))  # S_* columns, kept between steps
+        self.consts = np.zeros(NUM_TASK_CONSTS)  # T_* entries (score_env's constants)
+        self.consts[T_SPILL_PENALTY] = self.spill_penalty
+        self.consts[T_CELL_AREA] = self.cell_area
         self.weights = np.zeros((B, self.num_weights, H, W))
-        self._sums = np.zeros((B, self.num_weights, 3))
 
     # --- construction helpers for the env ------------------------------------------------
     def plate(self):
@@ -254,38 +251,29 @@ class Task:
         """Draw the goals of the selected envs (after the simulator has been reset)."""
         self._draw_goals(sim, env_ids, rngs, options)
         volumes = sim.volumes()
-        self._prev_spilled[env_ids] = _fraction(volumes["spilled"], volumes["initial"])[env_ids]
+        self.state[env_ids, S_PREV_SPILLED] = _fraction(volumes["spilled"], volumes["initial"])[env_ids]
 
     def _draw_goals(self, sim, env_ids: np.ndarray, rngs, options: dict) -> None:
         """Default: no goal (zeros)."""
 
     # --- per step ------------------------------------------------------------------------
-    def evaluate(self, sim, volumes: dict, airborne: np.ndarray, has_airborne: np.ndarray, advance: bool = True):
-        """Reward terms, reward, success and termination for every env.
+    @property
+    def num_values(self) -> int:
+        """Rows of score_env's values: the terms, "spill", then the reward."""
+        return len(self.reward_keys) + 1
 
-        `airborne` (B, H, W) m is the airborne rice over the cells it is above (zeros where
-        `has_airborne` (B,) is False). Returns (reward (B,), terms {name: (B,)}, success (B,)
-        bool, terminated (B,) bool). `advance=False` (at reset) reports the spill term as 0
-        and keeps the step's baseline.
-        """
-        B = self.num_envs
+    def field_sums(self, sim, advance: bool) -> np.ndarray:
+        """(B, K, 3) weighted sums of the field for score_env: the ones the step's kernel made
+        when it summed these weights, else summed now (at reset) over the heights and the
+        airborne rice."""
         if advance and sim.readout_weights is self.weights:
-            self._sums = sim.readout_sums  # the step's kernel summed these weights
-        elif self.num_weights:
-            self._sums = np.empty((B, self.num_weights, 3))
+            return sim.readout_sums
+        B = self.num_envs
+        out = np.empty((B, self.num_weights, 3))
+        if self.num_weights:
             sums = field_sums_parallel if B >= PARALLEL_MIN_ENVS else field_sums
-            sums(sim.heights, airborne, has_airborne, self.weights, self._sums)
-        # one fresh array for all terms: rows = the task's terms, "spill", then the reward
-        values = np.empty((len(self.term_names) + 2, B))
-        success = np.empty(B, dtype=bool)
-        self._score(volumes, advance, values, success)
-        terms = dict(zip((*self.term_names, "spill"), values))
-        return values[-1], terms, success, np.zeros(B, dtype=bool)
-
-    def _score(self, volumes: dict, advance: bool, values: np.ndarray, success: np.ndarray) -> None:
-        """Fill `values` (rows: `term_names`, "spill", reward) and `success` (B,) from the
-        volumes and the field sums (self._sums), in one compiled pass (see `_finish_row`)."""
-        raise NotImplementedError
+            sums(sim.heights, sim.airborne_heights_view, sim.airborne, self.weights, out)
+        return out
 
 
 class Gather(Task):
@@ -308,6 +296,7 @@ class Gather(Task):
     """
 
     name = "gather"
+    kind = GATHER
     max_episode_steps = 300
     pour_volume = 2.5e-4
     num_weights = 2  # distance to the target centre, target disk
@@ -326,6 +315,7 @@ class Gather(Task):
         self.target_radius = float(target_radius)
         self.success_fraction = float(success_fraction)
         self.max_initial_inside = float(max_initial_inside)
+        self.consts[T_SUCCESS_FRACTION] = self.success_fraction
         self.target = np.zeros((self.num_envs, 2))
 
     def _disks(self, target: np.ndarray):
@@ -393,11 +383,6 @@ class Gather(Task):
         self.goal_channel[env_ids] = disk
         self.goal_state[env_ids] = target
 
-    def _score(self, volumes, advance, values, success):
-        _gather_score(self._sums, volumes["pan"], volumes["airborne"], volumes["spilled"], volumes["initial"],
-                      self.cell_area, self.success_fraction, self._prev_spilled, self.spill_penalty, advance,
-                      values, success)
-
 
 class Spread(Task):
     """Spread the rice into an even layer for frying.
@@ -421,6 +406,7 @@ class Spread(Task):
     """
 
     name = "spread"
+    kind = SPREAD
     max_episode_steps = 300
     pour_volume = 3e-4
     num_weights = 1  # the pan's cells
@@ -438,10 +424,20 @@ class Spread(Task):
         self.cv_ratio = float(cv_ratio)
         self.cv_threshold = None if cv_threshold is None else float(cv_threshold)
         self.max_spill = float(max_spill)
-        self.threshold = np.zeros(self.num_envs)  # this episode's CV threshold
-        self.layer = np.zeros(self.num_envs)  # h*, m
         self._n_cells = pan.num_cells
+        self.consts[T_NUM_CELLS] = self._n_cells
+        self.consts[T_MAX_SPILL] = self.max_spill
         self.weights[:, 0] = self.inside
+
+    @property
+    def threshold(self) -> np.ndarray:
+        """(B,) this episode's CV threshold (a view of the state)."""
+        return self.state[:, S_THRESHOLD]
+
+    @property
+    def layer(self) -> np.ndarray:
+        """(B,) h*, m: the even layer's height (a view of the state)."""
+        return self.state[:, S_LAYER]
 
     def reset(self, sim, env_ids, rngs, options):
         layer = sim.volumes()["initial"][env_ids] / (self._n_cells * self.cell_area)
@@ -460,11 +456,6 @@ class Spread(Task):
         std = h.std(axis=1)
         return np.where(mean > 0, np.minimum(std / np.where(mean > 0, mean, 1.0), MAX_CV), MAX_CV)
 
-    def _score(self, volumes, advance, values, success):
-        _spread_score(self._sums, volumes["spilled"], volumes["initial"], self._n_cells, self.layer, self.threshold,
-                      self.max_spill, self.goal_state, self._prev_spilled, self.spill_penalty, advance, values,
-                      success)
-
 
 class Toss(Task):
     """Flip the rice: flick it into the air and catch it without spilling.
@@ -476,6 +467,7 @@ class Toss(Task):
     """
 
     name = "toss"
+    kind = TOSS
     max_episode_steps = 150
     term_names = ("landed", "airborne")
     config_options = Task.config_options | {"landed_fraction", "max_spill"}
@@ -488,23 +480,15 @@ class Toss(Task):
         _check_fraction("max_spill", max_spill, zero_allowed=True)
         self.landed_fraction = float(landed_fraction)
         self.max_spill = float(max_spill)
-        self._prev_landed = np.zeros(self.num_envs)
+        self.consts[T_LANDED_WEIGHT] = self.landed_weight
+        self.consts[T_AIRBORNE_WEIGHT] = self.airborne_weight
+        self.consts[T_LANDED_FRACTION] = self.landed_fraction
+        self.consts[T_MAX_SPILL] = self.max_spill
 
     def reset(self, sim, env_ids, rngs, options):
         super().reset(sim, env_ids, rngs, options)
         volumes = sim.volumes()
-        self._prev_landed[env_ids] = _fraction(_landed(volumes), volumes["initial"])[env_ids]
-
-    def _score(self, volumes, advance, values, success):
-        _toss_score(_landed(volumes), volumes["airborne"], volumes["spilled"], volumes["initial"], self.landed_weight,
-                    self.airborne_weight, self.landed_fraction, self.max_spill, self._prev_landed,
-                    self._prev_spilled, self.spill_penalty, advance, values, success)
-
-
-def _landed(volumes: dict) -> np.ndarray:
-    if "landed" in volumes:
-        return volumes["landed"]
-    return np.zeros_like(volumes["initial"])
+        self.state[env_ids, S_PREV_LANDED] = _fraction(volumes["landed"], volumes["initial"])[env_ids]
 
 
 class Serve(Task):
@@ -524,6 +508,7 @@ class Serve(Task):
     """
 
     name = "serve"
+    kind = SERVE
     max_episode_steps = 300
     num_weights = 1  # distance to the plate-side rim point
     term_names = ("plate", "distance")
@@ -545,6 +530,8 @@ class Serve(Task):
         self.plate_radius = float(plate_radius)
         self.success_fraction = float(success_fraction)
         self.max_spill = float(max_spill)
+        self.consts[T_SUCCESS_FRACTION] = self.success_fraction
+        self.consts[T_MAX_SPILL] = self.max_spill
         direction = np.array([math.sin(self.plate_angle), math.cos(self.plate_angle)])
         self.goal_state[:] = direction
         # rim cells facing the plate: within the plate's angular half-width seen from the centre
@@ -559,11 +546,6 @@ class Serve(Task):
         from .sim.toss import Plate
 
         return Plate(angle=self.plate_angle, gap=self.plate_gap, radius=self.plate_radius)
-
-    def _score(self, volumes, advance, values, success):
-        _serve_score(self._sums, volumes["plate"], volumes["spilled"], volumes["initial"], self.cell_area,
-                     self.success_fraction, self.max_spill, self._prev_spilled, self.spill_penalty, advance, values,
-                     success)
 
 
 TASKS: dict[str, type[Task]] = {cls.name: cls for cls in (Gather, Spread, Toss, Serve)}

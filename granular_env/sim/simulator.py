@@ -287,18 +287,24 @@ VOLUME_KEYS = ("pan", "airborne", "spilled", "plate", "total", "initial", "launc
 
 
 @njit(cache=True)
+def volume_column(pan, airborne, spilled, ledger, initial, out, b):
+    """out[k, b] = pan b's volume named VOLUME_KEYS[k], from its totals and ledger row."""
+    plate = ledger[L_PLATE]
+    out[0, b] = pan
+    out[1, b] = airborne
+    out[2, b] = spilled
+    out[3, b] = plate
+    out[4, b] = pan + airborne + spilled + plate
+    out[5, b] = initial
+    out[6, b] = ledger[L_LAUNCHED]
+    out[7, b] = ledger[L_LANDED]
+
+
+@njit(cache=True)
 def _volume_rows(pan, airborne, spilled, ledger, initial, out):
     """out[k] = the (B,) volumes named VOLUME_KEYS[k], in one pass (the dict's rows)."""
     for b in range(pan.shape[0]):
-        plate = ledger[b, L_PLATE]
-        out[0, b] = pan[b]
-        out[1, b] = airborne[b]
-        out[2, b] = spilled[b]
-        out[3, b] = plate
-        out[4, b] = pan[b] + airborne[b] + spilled[b] + plate
-        out[5, b] = initial[b]
-        out[6, b] = ledger[b, L_LAUNCHED]
-        out[7, b] = ledger[b, L_LANDED]
+        volume_column(pan[b], airborne[b], spilled[b], ledger[b], initial[b], out, b)
 
 
 def _by_place(pan, airborne, spilled, plate) -> dict[str, np.ndarray]:
