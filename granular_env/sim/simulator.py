@@ -144,11 +144,12 @@ C_LEDGER = C_FLIGHT + NUM_FLIGHT
 BODY_SIZE = C_LEDGER + NUM_LEDGER
 
 
-def _kernel(h, tracer, body, commands, params, inside, wall_cells, plate_cells, geometry, collapse_mode, surface,
-            substeps, threads, air_h, air_t, flick, ws_f, ws_i, view, weights, sums):
+def _kernel(h, tracer, body, params, inside, wall_cells, plate_cells, geometry, air_h, air_t, ws_f, ws_i, view,
+            weights, sums, commands, flick, collapse_mode, surface, substeps, threads):
     """One step of every pan. Few arguments, because each costs the caller's dispatch time:
     body holds each pan's small state (C_* columns), geometry the pan's fixed vectors
-    (`pack_geometry`)."""
+    (`pack_geometry`). The arguments up to `sums` are the same arrays at every step
+    (PanSimulator._kernel_arrays)."""
     B, H, W = h.shape
     n_chunks = min(B, threads, ws_f.shape[0])
     xs, ys, rim_y, facing, centre, plate_geom = _geometry_views(geometry, H, W)
@@ -331,7 +332,8 @@ def _as_material(material) -> Material:
 class PanSimulator:
     """B pans of granular material, stepped together.
 
-    Arrays (views of the live state; copy before keeping):
+    Arrays (views of the live state; copy before keeping, and edit them in place: the
+    kernel holds on to these very arrays):
       heights (B, H, W) m, normal to the bottom, 0 outside the pan; tracer (B, H, W), a
       volume-weighted quantity carried by the rice (tracer = concentration * height);
       pose (B, 2) pitch, roll in rad; rates (B, 2) rad/s achieved in the last step;
@@ -427,6 +429,7 @@ class PanSimulator:
         self._plate_cells = np.ascontiguousarray(np.argwhere(plate_wall), dtype=np.int64)
         self._spill_cells = np.ascontiguousarray(np.argwhere(self._wall & ~plate_wall), dtype=np.int64)
         self._geometry = pack_geometry(self._xs, self._ys, self._rim_y, self._facing, *self._centre, self._plate_geom)
+        self._fixed_args = None
 
     def set_readout_weights(self, weights: np.ndarray) -> None:
         """Weight fields (B, K, H, W) whose sums against the heights every step leaves in
@@ -438,6 +441,7 @@ class PanSimulator:
             raise ValueError(f"weights must be a C-contiguous float64 array of shape ({B}, K, {H}, {W})")
         self._readout_weights = weights
         self.readout_sums = np.zeros((B, weights.shape[1], 3))
+        self._fixed_args = None
 
     @property
     def readout_weights(self) -> np.ndarray:
@@ -464,7 +468,19 @@ class PanSimulator:
         state = self.__dict__.copy()
         for name in self._BODY_VIEWS:  # pickled as copies they would no longer be the state
             del state[name]
+        state["_fixed_args"] = None  # likewise
         return state
+
+    def _kernel_arrays(self) -> tuple:
+        """The kernel's arguments that stay the same arrays from step to step (the state, only
+        ever changed in place), gathered once: looking up fifteen attributes at every step
+        costs more than a third of a microsecond. Rebuilt after set_readout_weights, a new
+        plate, or unpickling."""
+        if self._fixed_args is None:
+            self._fixed_args = (self.heights, self.tracer, self._body, self._params, self._inside, self._spill_cells,
+                                self._plate_cells, self._geometry, self._airborne, self._airborne_tracer, self._ws_f,
+                                self._ws_i, self._airborne_view, self._readout_weights, self.readout_sums)
+        return self._fixed_args
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
@@ -614,11 +630,8 @@ class PanSimulator:
             kernel, threads = _step_parallel, get_num_threads()
         else:
             kernel, threads = _step_serial, 1
-        self.num_airborne = kernel(
-            self.heights, self.tracer, self._body, tilt_rate, self._params, self._inside, self._spill_cells,
-            self._plate_cells, self._geometry, COLLAPSE_MODES[self.collapse], SURFACES[self.surface], substeps,
-            threads, self._airborne, self._airborne_tracer, flick, self._ws_f, self._ws_i, self._airborne_view,
-            self._readout_weights, self.readout_sums)
+        self.num_airborne = kernel(*self._kernel_arrays(), tilt_rate, flick, COLLAPSE_MODES[self.collapse],
+                                   SURFACES[self.surface], substeps, threads)
 
     # --- read-outs -----------------------------------------------------------------------
     def volumes(self) -> dict[str, np.ndarray]:
