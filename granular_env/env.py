@@ -117,22 +117,31 @@ read_out, read_out_parallel = serial_and_parallel(_read_out)
 
 
 @njit(cache=True)
+def split_action(action, max_rate, rates, flick, b):
+    """Clip env b's action (3,) to [-1, 1] into its tilt rates rates[b] (rad/s) and flick
+    strength flick[b] = max(a[2], 0). Returns (finite, flicks)."""
+    finite = True
+    for k in range(3):
+        v = action[k]
+        if not np.isfinite(v):
+            finite = False
+        v = min(max(v, -1.0), 1.0)
+        if k < 2:
+            rates[b, k] = v * max_rate
+        else:
+            flick[b] = max(v, 0.0)
+    return finite, flick[b] > 0.0
+
+
+@njit(cache=True)
 def split_actions(actions, max_rate, rates, flick):
-    """Clip (B, 3) actions to [-1, 1] into tilt rates (B, 2) rad/s and flick strengths (B,)
-    = max(a[2], 0). Returns (all finite, any flick)."""
+    """split_action for every row of (B, 3) actions. Returns (all finite, any flick)."""
     finite = True
     any_flick = False
     for b in range(actions.shape[0]):
-        for k in range(3):
-            v = actions[b, k]
-            if not np.isfinite(v):
-                finite = False
-            v = min(max(v, -1.0), 1.0)
-            if k < 2:
-                rates[b, k] = v * max_rate
-            else:
-                flick[b] = max(v, 0.0)
-                any_flick = any_flick or flick[b] > 0.0
+        row_finite, flicks = split_action(actions[b], max_rate, rates, flick, b)
+        finite = finite and row_finite
+        any_flick = any_flick or flicks
     return finite, any_flick
 
 
@@ -164,7 +173,9 @@ def randomised_material(base: Material, rng: np.random.Generator) -> Material:
 class PanCore:
     """The batched shell over one PanSimulator of `num_envs` pans and one Task.
 
-    Not an Env itself: PanEnv and PanVectorEnv translate its batched arrays.
+    Not an Env itself: PanEnv and PanVectorEnv translate its batched arrays. Every read-out
+    makes a new observation; its volume table, values and success are new arrays too unless
+    `reuse_outputs` (PanEnv, which turns them into Python scalars at once).
     """
 
     def __init__(
@@ -180,6 +191,7 @@ class PanCore:
         randomize_material: bool = False,
         task_options: dict | None = None,
         max_episode_steps: int | None = None,
+        reuse_outputs: bool = False,
     ):
         if not isinstance(task, str) or task not in TASKS:
             raise ValueError(f"task must be one of {sorted(TASKS)}, got {task!r}")
@@ -228,6 +240,8 @@ class PanCore:
         self.allowed_reset_options = COMMON_RESET_OPTIONS | self.task.reset_options
         self.elapsed = np.zeros(B, dtype=np.int64)
         self._grid_shape = (B, 3, H, W)
+        self.reuse_outputs = reuse_outputs
+        self._outputs = None  # the reused output arrays (`_reused_outputs`)
         self._rates = np.zeros((B, 2))
         self._flick = np.zeros(B)
         self._any_flick = False
@@ -272,7 +286,10 @@ class PanCore:
         return a
 
     def _split_actions(self, a: np.ndarray) -> None:
-        finite, self._any_flick = split_actions(a, self.max_rate, self._rates, self._flick)
+        if a.ndim == 1:  # the one env's (3,)
+            finite, self._any_flick = split_action(a, self.max_rate, self._rates, self._flick, 0)
+        else:
+            finite, self._any_flick = split_actions(a, self.max_rate, self._rates, self._flick)
         if not finite:
             raise ValueError("action must be finite (found NaN or inf)")
 
@@ -283,8 +300,9 @@ class PanCore:
         return self.results()
 
     def advance(self, actions: np.ndarray) -> None:
-        """step() without the dicts, for a (B, 3) float64 array of the right shape (PanEnv has
-        checked it): ValueError for NaN/inf, else one step and its read-out (`_read_out`)."""
+        """step() without the dicts, for a float array of the right shape, (B, 3) or, with one
+        env, (3,) (PanEnv has checked it): ValueError for NaN/inf, else one step and its
+        read-out (`_read_out`)."""
         self._split_actions(actions)
         self._advance()
 
@@ -304,15 +322,34 @@ class PanCore:
         table, the task's values (terms, "spill", reward) and success, the observation."""
         sim, task = self.sim, self.task
         B = self.num_envs
-        self._volume_table = volumes = np.empty((len(VOLUME_KEYS), B))
-        self._values = values = np.empty((task.num_values, B))
-        self._success = success = np.empty(B, dtype=bool)
+        if self.reuse_outputs:
+            values, volumes, success, _ = self._reused_outputs()
+        else:
+            volumes = np.empty((len(VOLUME_KEYS), B))
+            values = np.empty((task.num_values, B))
+            success = np.empty(B, dtype=bool)
+        self._volume_table, self._values, self._success = volumes, values, success
         self._grid = grid = np.empty(self._grid_shape, dtype=np.float32)
         self._state = state = np.empty((B, STATE_SIZE), dtype=np.float32)
         kernel = read_out_parallel if B >= PARALLEL_MIN_ENVS else read_out
         kernel(task.kind, advance, sim.heights, sim.airborne_heights_view, sim._body, sim.initial_volume,
                task.field_sums(sim, advance), task.goal_channel, task.goal_state, task.consts, task.state,
                self.elapsed, self._obs_consts, volumes, values, success, grid, state)
+
+    def _reused_outputs(self):
+        """(values, volume table, success, the first env's column of values and volumes as one
+        flat view) for `reuse_outputs`; made on first use, and again after unpickling, which
+        would have copied the views apart."""
+        if self._outputs is None:
+            num_values = self.task.num_values
+            table = np.zeros((num_values + len(VOLUME_KEYS), self.num_envs))
+            self._outputs = (table[:num_values], table[num_values:], np.zeros(self.num_envs, dtype=bool), table[:, 0])
+        return self._outputs
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_outputs"] = None
+        return state
 
     def results(self):
         """The last read-out as (reward (B,), terms {name: (B,)}, success (B,), terminated (B,),
@@ -420,7 +457,7 @@ class PanEnv(gym.Env):
     def __init__(self, task: str = "gather", render_mode: str | None = None, **kwargs):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
-        self.core = PanCore(1, task=task, **kwargs)
+        self.core = PanCore(1, task=task, reuse_outputs=True, **kwargs)
         self.task_name = task
         self.render_mode = render_mode
         self.observation_space = self.core.observation_space
@@ -452,10 +489,11 @@ class PanEnv(gym.Env):
     def step(self, action):
         if not self._reset_done:
             raise RuntimeError("call reset() before step()")
-        a = np.asarray(action, dtype=np.float64)
+        # float32 and float64 arrays go to the compiled split as they are (a cast costs 0.4 us)
+        a = action if type(action) is np.ndarray and action.dtype.char in "fd" else np.asarray(action, np.float64)
         if a.shape != (3,):
             raise ValueError(f"action must have shape (3,) (pitch rate, roll rate, flick), got {a.shape}")
-        self.core.advance(a.reshape(1, 3))
+        self.core.advance(a)
         reward, info = self._info()
         if self.render_mode == "human":
             self.render()
@@ -469,12 +507,14 @@ class PanEnv(gym.Env):
     def _info(self) -> tuple[float, dict[str, Any]]:
         """(reward, info) of the one env from the last read-out's arrays, as Python scalars."""
         core = self.core
-        values = core._values[:, 0].tolist()  # the terms, "spill", the reward
-        volumes_0 = dict(zip(VOLUME_KEYS, core._volume_table[:, 0].tolist()))
+        reward_keys = core.task.reward_keys
+        # the terms, "spill", the reward, then the volumes: one list from one flat view
+        values = core._reused_outputs()[3].tolist()
+        volumes_0 = dict(zip(VOLUME_KEYS, values[len(reward_keys) + 1:]))
         initial = volumes_0["initial"]
-        return values[-1], {
+        return values[len(reward_keys)], {
             "is_success": core._success.item(0),
-            "reward_terms": dict(zip(core.task.reward_keys, values)),
+            "reward_terms": dict(zip(reward_keys, values)),
             "spilled_fraction": volumes_0["spilled"] / initial if initial > 0 else 0.0,
             "volumes": volumes_0,
         }

@@ -217,6 +217,35 @@ def test_out_of_range_actions_are_clipped():
     np.testing.assert_allclose(obs["state"][2:4], [1.0, -1.0], rtol=1e-6)
 
 
+def test_any_form_of_the_same_action_gives_the_same_step():
+    """float32 and float64 arrays go to the compiled split uncast; lists, ints and strided
+    views must step exactly as they do."""
+    rng = np.random.default_rng(3)
+    actions = rng.uniform(-1, 1, (40, 3)).astype(np.float32)
+    actions[::5, 2] = 1.0  # flicks too
+    wide = np.zeros((40, 6), np.float32)
+    wide[:, ::2] = actions
+    forms = {
+        "float32": list(actions),
+        "float64": [a.astype(np.float64) for a in actions],
+        "list": [a.tolist() for a in actions],
+        "strided view": [row[::2] for row in wide],
+    }
+    runs = {}
+    for name, sequence in forms.items():
+        env = gym.make("granular_env/Toss-v0")
+        env.reset(seed=2)
+        runs[name] = [env.step(a) for a in sequence]
+    for name, run in runs.items():
+        for t, (x, y) in enumerate(zip(runs["float32"], run)):
+            for i, (u, v) in enumerate(zip(x, y)):  # obs, reward, terminated, truncated, info
+                assert_tree_equal(u, v, f"{name} step {t} item {i}")
+    env = gym.make("granular_env/Toss-v0")
+    env.reset(seed=2)
+    obs, *_ = env.step(np.array([1, -1, 0]))  # an int array is cast
+    np.testing.assert_allclose(obs["state"][2:4], [1.0, -1.0], rtol=1e-6)
+
+
 def test_unknown_names_raise_with_the_allowed_values():
     with pytest.raises(ValueError, match=r"task must be one of \['gather', 'serve', 'spread', 'toss'\]"):
         PanEnv(task="stir")
