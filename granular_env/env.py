@@ -29,6 +29,9 @@ from .sim.simulator import (
     C_TOTALS,
     C_VEL,
     VOLUME_KEYS,
+    chunk_start,
+    chunk_views,
+    step_pan,
     volume_column,
 )
 from .sim.toss import F_ACTIVE, NUM_LEDGER
@@ -95,25 +98,55 @@ def _unit_clip(value):
     return min(max(value, -1.0), 1.0)
 
 
+@njit(cache=True)
+def read_out_env(b, kind, advance, heights, airborne, body, initial, sums, goal, goal_state, task_consts,
+                 task_state, elapsed, obs_consts, volumes, values, success, grid, state):
+    """Everything env b's step reports: the step count (when `advance`), the volume table's
+    column from the simulator's totals, the task's terms, reward and success (`score_env`),
+    then the observation (`_observe_env`). Outputs: volumes (VOLUME_KEYS rows, B), values (the
+    task's rows, B), success (B,), grid (B, 3, H, W), state (B, 10)."""
+    row = body[b]
+    if advance:
+        elapsed[b] += 1
+    volume_column(row[C_TOTALS], row[C_TOTALS + 1], row[C_SPILLED], row[C_LEDGER:C_LEDGER + NUM_LEDGER],
+                  initial[b], volumes, b)
+    score_env(kind, b, sums[b], volumes, task_consts, task_state[b], goal_state[b], advance, values, success)
+    _observe_env(heights[b], airborne[b], row[C_FLIGHT + F_ACTIVE] > 0.0, goal[b], row, goal_state[b], volumes, b,
+                 elapsed[b], obs_consts, grid[b], state[b])
+
+
 def _read_out(kind, advance, heights, airborne, body, initial, sums, goal, goal_state, task_consts, task_state,
               elapsed, obs_consts, volumes, values, success, grid, state):
-    """Everything an env step reports, for every env, in one compiled call (each call and each
-    argument costs dispatch time): the step count (when `advance`), the volume table from the
-    simulator's totals, the task's terms, reward and success (`score_env`), then the
-    observation (`_observe_env`). Outputs: volumes (VOLUME_KEYS rows, B), values (the task's
-    rows, B), success (B,), grid (B, 3, H, W), state (B, 10)."""
+    """read_out_env for every env, in one compiled call (at reset; a step uses `step_and_read_out`)."""
     for b in prange(heights.shape[0]):
-        row = body[b]
-        if advance:
-            elapsed[b] += 1
-        volume_column(row[C_TOTALS], row[C_TOTALS + 1], row[C_SPILLED], row[C_LEDGER:C_LEDGER + NUM_LEDGER],
-                      initial[b], volumes, b)
-        score_env(kind, b, sums[b], volumes, task_consts, task_state[b], goal_state[b], advance, values, success)
-        _observe_env(heights[b], airborne[b], row[C_FLIGHT + F_ACTIVE] > 0.0, goal[b], row, goal_state[b], volumes, b,
-                     elapsed[b], obs_consts, grid[b], state[b])
+        read_out_env(b, kind, advance, heights, airborne, body, initial, sums, goal, goal_state, task_consts,
+                     task_state, elapsed, obs_consts, volumes, values, success, grid, state)
+
+
+def _step_and_read_out(h, tracer, body, params, inside, wall_cells, plate_cells, geometry, air_h, air_t, ws_f, ws_i,
+                       view, weights, sums, commands, flick, collapse_mode, surface, substeps, threads, kind, initial,
+                       goal, goal_state, task_consts, task_state, elapsed, obs_consts, volumes, values, success, grid,
+                       state):
+    """The simulator's kernel (the same arguments up to `threads`, PanSimulator.kernel_args)
+    with read_out_env made for each pan right after its step, while its arrays are in cache:
+    an env step is one compiled call (each call and each argument costs dispatch time).
+    Returns the number of pans with rice in flight."""
+    B, H, W = h.shape
+    n_chunks = min(B, threads, ws_f.shape[0])
+    n_flying = 0
+    for c in prange(n_chunks):
+        pan_geometry, scratch = chunk_views(geometry, ws_f[c], ws_i[c], H, W)
+        for b in range(chunk_start(c, n_chunks, B), chunk_start(c + 1, n_chunks, B)):
+            n_flying += step_pan(b, h, tracer, body, params, inside, wall_cells, plate_cells, air_h, air_t, view,
+                                 weights, sums, commands, flick, collapse_mode, surface, substeps, pan_geometry,
+                                 scratch)
+            read_out_env(b, kind, True, h, view, body, initial, sums, goal, goal_state, task_consts, task_state,
+                         elapsed, obs_consts, volumes, values, success, grid, state)
+    return n_flying
 
 
 read_out, read_out_parallel = serial_and_parallel(_read_out)
+step_and_read_out, step_and_read_out_parallel = serial_and_parallel(_step_and_read_out)
 
 
 @njit(cache=True)
@@ -307,10 +340,18 @@ class PanCore:
         self._advance()
 
     def _advance(self) -> None:
-        # the simulator's advance() is its step() without the input checks: the split made the
-        # rates and flicks valid
-        self.sim.advance(self._rates, self._flick if self._any_flick else None, self.substeps)
-        self._read_out(advance=True)
+        """One step and its read-out in one compiled call (`step_and_read_out`). The split made
+        the rates and flicks valid, so the simulator's input checks are skipped."""
+        sim, task = self.sim, self.task
+        flick = self._flick if self._any_flick else None
+        if sim.readout_weights is not task.weights:  # replaced by hand: step, then read out
+            sim.advance(self._rates, flick, self.substeps)
+            self._read_out(advance=True)
+            return
+        threaded, args = sim.kernel_args(self._rates, flick, self.substeps)
+        kernel = step_and_read_out_parallel if threaded else step_and_read_out
+        sim.num_airborne = kernel(*args, task.kind, sim.initial_volume, task.goal_channel, task.goal_state,
+                                  task.consts, task.state, self.elapsed, self._obs_consts, *self._new_outputs())
 
     def evaluate_at_reset(self):
         """The read-out of the state reset() left (spill terms 0, no step counted); returns `results()`."""
@@ -318,23 +359,28 @@ class PanCore:
         return self.results()
 
     def _read_out(self, advance: bool) -> None:
-        """One compiled pass (`read_out`) from the simulator's state to fresh arrays: the volume
-        table, the task's values (terms, "spill", reward) and success, the observation."""
+        """One compiled pass (`read_out`) from the simulator's state to the read-out's arrays."""
         sim, task = self.sim, self.task
+        kernel = read_out_parallel if self.num_envs >= PARALLEL_MIN_ENVS else read_out
+        kernel(task.kind, advance, sim.heights, sim.airborne_heights_view, sim._body, sim.initial_volume,
+               task.field_sums(sim, advance), task.goal_channel, task.goal_state, task.consts, task.state,
+               self.elapsed, self._obs_consts, *self._new_outputs())
+
+    def _new_outputs(self) -> tuple:
+        """A read-out's arrays (volume table, values: the task's terms, "spill", reward; success;
+        grid; state), kept as the last read-out's: the observation always new, the rest new
+        unless `reuse_outputs`."""
         B = self.num_envs
         if self.reuse_outputs:
             values, volumes, success, _ = self._reused_outputs()
         else:
             volumes = np.empty((len(VOLUME_KEYS), B))
-            values = np.empty((task.num_values, B))
+            values = np.empty((self.task.num_values, B))
             success = np.empty(B, dtype=bool)
         self._volume_table, self._values, self._success = volumes, values, success
         self._grid = grid = np.empty(self._grid_shape, dtype=np.float32)
         self._state = state = np.empty((B, STATE_SIZE), dtype=np.float32)
-        kernel = read_out_parallel if B >= PARALLEL_MIN_ENVS else read_out
-        kernel(task.kind, advance, sim.heights, sim.airborne_heights_view, sim._body, sim.initial_volume,
-               task.field_sums(sim, advance), task.goal_channel, task.goal_state, task.consts, task.state,
-               self.elapsed, self._obs_consts, volumes, values, success, grid, state)
+        return volumes, values, success, grid, state
 
     def _reused_outputs(self):
         """(values, volume table, success, the first env's column of values and volumes as one

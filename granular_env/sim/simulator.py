@@ -144,64 +144,86 @@ C_LEDGER = C_FLIGHT + NUM_FLIGHT
 BODY_SIZE = C_LEDGER + NUM_LEDGER
 
 
+@njit(cache=True)
+def chunk_views(geometry, ws_f_row, ws_i_row, H, W):
+    """(geometry, scratch) for step_pan, made once per chunk of pans: the pan's fixed vectors
+    (`_geometry_views`) and one thread's scratch space (`_views`)."""
+    return _geometry_views(geometry, H, W), _views(ws_f_row, ws_i_row, H, W)
+
+
+@njit(cache=True)
+def chunk_start(c, n_chunks, B):
+    """The first pan of chunk c when B pans are split into n_chunks (chunk c ends at c + 1's start)."""
+    return (c * B) // n_chunks
+
+
+@njit(cache=True)
+def step_pan(b, h, tracer, body, params, inside, wall_cells, plate_cells, air_h, air_t, view, weights, sums,
+             commands, flick, collapse_mode, surface, substeps, geometry, scratch):
+    """One step of pan b (its `substeps` physics steps, then `step_read_outs`). Returns 1
+    while its rice flies, else 0. geometry, scratch: `chunk_views`."""
+    xs, ys, rim_y, facing, centre, plate_geom = geometry
+    e, delta_h, delta_t, cand, survivors, centroid, work = scratch
+    has_plate = plate_geom[0] > 0.0
+    pr = params[b]
+    cell = pr[P_CELL]
+    row = body[b]
+    pose = row[C_POSE:C_POSE + 2]
+    flight = row[C_FLIGHT:C_FLIGHT + NUM_FLIGHT]
+    ledger = row[C_LEDGER:C_LEDGER + NUM_LEDGER]
+    for sub in range(substeps):
+        if update_pose(pose, row[C_RATE:C_RATE + 2], commands[b], pr):
+            row[C_SETTLED] = 0.0
+        if transport_step(h[b], tracer[b], inside, row[C_VEL:C_VEL + 2], row[C_OFFSET:C_OFFSET + 2], pose,
+                          pr, cell, xs, ys, delta_h):
+            row[C_SETTLED] = 0.0
+        strength = flick[b] if sub == 0 else 0.0
+        tossed, lost, lost_t = toss_step(h[b], tracer[b], air_h[b], air_t[b], inside, xs, ys, rim_y, facing,
+                                         flight, ledger, pose, strength, pr, plate_geom, cell, centroid)
+        if tossed:
+            row[C_SETTLED] = 0.0
+            row[C_SPILLED] += lost * cell * cell
+            row[C_SPILLED_TRACER] += lost_t * cell * cell
+        if row[C_SETTLED] == 0.0:
+            if collapse_mode == 1:
+                changed = proposed_collapse(h[b], tracer[b], e, inside, pr, pose[0], pose[1],
+                                            xs, ys, cell, surface, cand, survivors, work,
+                                            delta_h, delta_t)
+            else:
+                changed = legacy_collapse(h[b], tracer[b], inside, pr, centre[0], centre[1], cell)
+            row[C_SETTLED] = 0.0 if changed else 1.0
+        amount, amount_t = spill_over_wall(h[b], tracer[b], wall_cells, pr[P_WALL])
+        if amount > 0.0:
+            row[C_SPILLED] += amount * cell * cell
+            row[C_SPILLED_TRACER] += amount_t * cell * cell
+            row[C_SETTLED] = 0.0
+        if has_plate:
+            amount, amount_t = spill_over_wall(h[b], tracer[b], plate_cells, pr[P_WALL])
+            if amount > 0.0:
+                ledger[L_PLATE] += amount * cell * cell
+                ledger[L_PLATE_TRACER] += amount_t * cell * cell
+                row[C_SETTLED] = 0.0
+        ledger[L_TRACER_ADDED] += add_contact_time(h[b], tracer[b], inside, pr) * cell * cell
+    return step_read_outs(h[b], air_h[b], flight, inside, cell, view[b], row[C_TOTALS:C_TOTALS + 3],
+                          centroid, weights[b], sums[b])
+
+
 def _kernel(h, tracer, body, params, inside, wall_cells, plate_cells, geometry, air_h, air_t, ws_f, ws_i, view,
             weights, sums, commands, flick, collapse_mode, surface, substeps, threads):
-    """One step of every pan. Few arguments, because each costs the caller's dispatch time:
-    body holds each pan's small state (C_* columns), geometry the pan's fixed vectors
-    (`pack_geometry`). The arguments up to `sums` are the same arrays at every step
-    (PanSimulator._kernel_arrays)."""
+    """One step of every pan, in chunks of pans (one per thread, each with its own scratch).
+    Few arguments, because each costs the caller's dispatch time: body holds each pan's small
+    state (C_* columns), geometry the pan's fixed vectors (`pack_geometry`). The arguments up
+    to `sums` are the same arrays at every step (PanSimulator._kernel_arrays); the env's
+    kernel (env.py) takes them too and adds its read-out after each pan's step."""
     B, H, W = h.shape
     n_chunks = min(B, threads, ws_f.shape[0])
-    xs, ys, rim_y, facing, centre, plate_geom = _geometry_views(geometry, H, W)
-    centre_y, centre_x = centre[0], centre[1]
-    has_plate = plate_geom[0] > 0.0
     n_flying = 0
     for c in prange(n_chunks):
-        start = (c * B) // n_chunks
-        stop = ((c + 1) * B) // n_chunks
-        e, delta_h, delta_t, cand, survivors, centroid, work = _views(ws_f[c], ws_i[c], H, W)
-        for b in range(start, stop):
-            pr = params[b]
-            cell = pr[P_CELL]
-            row = body[b]
-            pose = row[C_POSE:C_POSE + 2]
-            flight = row[C_FLIGHT:C_FLIGHT + NUM_FLIGHT]
-            ledger = row[C_LEDGER:C_LEDGER + NUM_LEDGER]
-            for sub in range(substeps):
-                if update_pose(pose, row[C_RATE:C_RATE + 2], commands[b], pr):
-                    row[C_SETTLED] = 0.0
-                if transport_step(h[b], tracer[b], inside, row[C_VEL:C_VEL + 2], row[C_OFFSET:C_OFFSET + 2], pose,
-                                  pr, cell, xs, ys, delta_h):
-                    row[C_SETTLED] = 0.0
-                strength = flick[b] if sub == 0 else 0.0
-                tossed, lost, lost_t = toss_step(h[b], tracer[b], air_h[b], air_t[b], inside, xs, ys, rim_y, facing,
-                                                 flight, ledger, pose, strength, pr, plate_geom, cell, centroid)
-                if tossed:
-                    row[C_SETTLED] = 0.0
-                    row[C_SPILLED] += lost * cell * cell
-                    row[C_SPILLED_TRACER] += lost_t * cell * cell
-                if row[C_SETTLED] == 0.0:
-                    if collapse_mode == 1:
-                        changed = proposed_collapse(h[b], tracer[b], e, inside, pr, pose[0], pose[1],
-                                                    xs, ys, cell, surface, cand, survivors, work,
-                                                    delta_h, delta_t)
-                    else:
-                        changed = legacy_collapse(h[b], tracer[b], inside, pr, centre_y, centre_x, cell)
-                    row[C_SETTLED] = 0.0 if changed else 1.0
-                amount, amount_t = spill_over_wall(h[b], tracer[b], wall_cells, pr[P_WALL])
-                if amount > 0.0:
-                    row[C_SPILLED] += amount * cell * cell
-                    row[C_SPILLED_TRACER] += amount_t * cell * cell
-                    row[C_SETTLED] = 0.0
-                if has_plate:
-                    amount, amount_t = spill_over_wall(h[b], tracer[b], plate_cells, pr[P_WALL])
-                    if amount > 0.0:
-                        ledger[L_PLATE] += amount * cell * cell
-                        ledger[L_PLATE_TRACER] += amount_t * cell * cell
-                        row[C_SETTLED] = 0.0
-                ledger[L_TRACER_ADDED] += add_contact_time(h[b], tracer[b], inside, pr) * cell * cell
-            n_flying += step_read_outs(h[b], air_h[b], flight, inside, cell, view[b], row[C_TOTALS:C_TOTALS + 3],
-                                       centroid, weights[b], sums[b])
+        pan_geometry, scratch = chunk_views(geometry, ws_f[c], ws_i[c], H, W)
+        for b in range(chunk_start(c, n_chunks, B), chunk_start(c + 1, n_chunks, B)):
+            n_flying += step_pan(b, h, tracer, body, params, inside, wall_cells, plate_cells, air_h, air_t, view,
+                                 weights, sums, commands, flick, collapse_mode, surface, substeps, pan_geometry,
+                                 scratch)
     return n_flying
 
 
@@ -623,15 +645,16 @@ class PanSimulator:
         """step() without its checks, for callers that have made the inputs valid (the envs):
         tilt_rate a C-contiguous float64 (B, 2), finite; flick None or a C-contiguous float64
         (B,) in [0, 1]; substeps an int >= 1."""
-        B = self.num_envs
-        if flick is None:
-            flick = self._no_flick
-        if B >= PARALLEL_MIN_ENVS:
-            kernel, threads = _step_parallel, get_num_threads()
-        else:
-            kernel, threads = _step_serial, 1
-        self.num_airborne = kernel(*self._kernel_arrays(), tilt_rate, flick, COLLAPSE_MODES[self.collapse],
-                                   SURFACES[self.surface], substeps, threads)
+        threaded, args = self.kernel_args(tilt_rate, flick, substeps)
+        self.num_airborne = (_step_parallel if threaded else _step_serial)(*args)
+
+    def kernel_args(self, tilt_rate: np.ndarray, flick: np.ndarray | None, substeps: int) -> tuple[bool, tuple]:
+        """(threaded, arguments) of the kernel call advance() makes, for a kernel that runs the
+        same step (the env's, which adds its read-out); its return value is num_airborne."""
+        threaded = self.num_envs >= PARALLEL_MIN_ENVS
+        return threaded, (*self._kernel_arrays(), tilt_rate, self._no_flick if flick is None else flick,
+                          COLLAPSE_MODES[self.collapse], SURFACES[self.surface], substeps,
+                          get_num_threads() if threaded else 1)
 
     # --- read-outs -----------------------------------------------------------------------
     def volumes(self) -> dict[str, np.ndarray]:
