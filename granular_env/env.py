@@ -2,8 +2,10 @@
 
 PanCore owns what is common to the single env and the vector env: building the simulator
 and the task, the spaces, validating actions and reset options, seeded resets (material
-randomisation -> pour -> goal), and the batched observation and info. PanEnv is PanCore
-with one pan; PanVectorEnv (vector.py) is PanCore with B pans and autoreset.
+randomisation -> pour -> goal), and the batched observation and info. A step is one
+compiled call (`step_and_read_out`): each pan's physics, then its read-out (volumes, the
+task's score, the observation) while its arrays are in cache. PanEnv is PanCore with one
+pan; PanVectorEnv (vector.py) is PanCore with B pans and autoreset.
 """
 
 from __future__ import annotations

@@ -1,9 +1,11 @@
 """Tasks: goals, reward terms, success and termination, as functions of the simulator's arrays.
 
-One small class per task (Gather, Spread, Toss, Serve). Every method works on the whole
-batch (B, ...) at once, so the single env (B = 1) and the vector env share one
-implementation and the vector env needs no Python loop over envs. The env shells
-(env.py, vector.py) only translate spaces, actions and seeding.
+One small class per task (Gather, Spread, Toss, Serve): it draws the goals of the envs being
+reset and holds the task's constants (`consts`) and per-env state (`state`). The per-step
+score of every task is one compiled function, `score_env`, which the env's step kernel calls
+for each env right after its physics; so the single env (B = 1) and the vector env share one
+implementation and neither has a Python loop over envs. The env shells (env.py, vector.py)
+only translate spaces, actions and seeding.
 
 Units: lengths in the goal state and in the distance terms are in pan radii (`pan.radius`,
 the centre-to-outermost-cell distance); volumes are fractions of the volume at reset.

@@ -154,39 +154,52 @@ ENV_BATCHES = (16, 256, 1024)
 ENV_REPEATS = [3]  # measurements per env row (median reported); set by --repeats
 
 
-def _env_rate(step, reset, actions, seconds: float, per_step: int, min_calls: int = 0) -> float:
-    """per_step x calls of step() per second over at least `seconds` and `min_calls` calls; the
-    median of ENV_REPEATS measurements, each from a fresh reset (this machine's timings wander
-    by 10-20% between runs)."""
-    rates = []
+def _interleaved_rates(workloads, seconds: float) -> list[float]:
+    """For each workload (step, reset, actions, per_step, min_calls): per_step x calls of
+    step() per second over at least `seconds` and `min_calls` calls, the median of ENV_REPEATS
+    measurements, each from a fresh reset. The workloads take turns within every repeat, so a
+    slow spell of this machine (its timings wander by 10-20%) falls on all of them alike and
+    their ratios hold."""
+    rates = [[] for _ in workloads]
     for _ in range(ENV_REPEATS[0]):
-        reset()
-        step(actions[0])  # warm-up (JIT already compiled; first-touch allocations)
-        steps = 0
-        start = time.perf_counter()
-        while time.perf_counter() - start < seconds or steps < min_calls * per_step:
-            for a in actions:
-                step(a)
-            steps += len(actions) * per_step
-        rates.append(steps / (time.perf_counter() - start))
-    return float(np.median(rates))
+        for k, (step, reset, actions, per_step, min_calls) in enumerate(workloads):
+            reset()
+            step(actions[0])  # warm-up (JIT already compiled; first-touch allocations)
+            steps = 0
+            start = time.perf_counter()
+            while time.perf_counter() - start < seconds or steps < min_calls * per_step:
+                for a in actions:
+                    step(a)
+                steps += len(actions) * per_step
+            rates[k].append(steps / (time.perf_counter() - start))
+    return [float(np.median(r)) for r in rates]
 
 
-def _single_env_rate(env_id: str, seconds: float, zero: bool = False, **kwargs) -> float:
+def _env_rate(step, reset, actions, seconds: float, per_step: int, min_calls: int = 0) -> float:
+    return _interleaved_rates([(step, reset, actions, per_step, min_calls)], seconds)[0]
+
+
+def _single_env_rates(specs, seconds: float) -> list[float]:
+    """One-env steps/s (gym.make) for each (env_id, zero action?, make kwargs), measured in turn."""
     import gymnasium as gym
 
-    env = gym.make(env_id, **kwargs)
-    env.action_space.seed(0)
-    actions = [env.action_space.sample() * (0 if zero else 1) for _ in range(300)]
+    envs, workloads = [], []
+    for env_id, zero, kwargs in specs:
+        env = gym.make(env_id, **kwargs)
+        env.action_space.seed(0)
+        actions = [env.action_space.sample() * (0 if zero else 1) for _ in range(300)]
 
-    def step(a):
-        _, _, terminated, truncated, _ = env.step(a)
-        if terminated or truncated:
-            env.reset()
+        def step(a, env=env):
+            _, _, terminated, truncated, _ = env.step(a)
+            if terminated or truncated:
+                env.reset()
 
-    rate = _env_rate(step, lambda: env.reset(seed=0), actions, seconds, 1)
-    _dispose(env)
-    return rate
+        envs.append(env)
+        workloads.append((step, lambda env=env: env.reset(seed=0), actions, 1, 0))
+    rates = _interleaved_rates(workloads, seconds)
+    for env in envs:
+        _dispose(env)
+    return rates
 
 
 def _dispose(env) -> None:
@@ -246,14 +259,15 @@ def bench_env(seconds: float) -> None:
     print("params=SimParams(sim_dt=1/120): four physics steps per env step, as v0 did before issue 4.\n")
     print("| env | one env (gym.make) | " + " | ".join(f"vector B={b}" for b in ENV_BATCHES) + " |")
     print("|---|---|" + "---|" * len(ENV_BATCHES))
-    cartpole = [_single_env_rate("CartPole-v1", seconds)]
-    cartpole += [_vector_env_rate("CartPole-v1", b, seconds) for b in ENV_BATCHES]
+    workloads = (("random actions", False, {}), ("zero action", True, {}),
+                 ("random actions, fine (4 x 1/120 s)", False, fine))
+    # the one-env column: CartPole and the Gather rows take turns (their ratio is the floor)
+    single = _single_env_rates([("CartPole-v1", False, {})] + [(env_id, z, kw) for _, z, kw in workloads], seconds)
+    cartpole = [single[0]] + [_vector_env_rate("CartPole-v1", b, seconds) for b in ENV_BATCHES]
     print("| CartPole-v1 | " + " | ".join(f"{r:,.0f}" for r in cartpole) + " |")
     rows = {}
-    for label, zero, kwargs in (("random actions", False, {}), ("zero action", True, {}),
-                                ("random actions, fine (4 x 1/120 s)", False, fine)):
-        rates = [_single_env_rate(env_id, seconds, zero, **kwargs)]
-        rates += [_vector_env_rate(env_id, b, seconds, zero, **kwargs) for b in ENV_BATCHES]
+    for (label, zero, kwargs), one in zip(workloads, single[1:]):
+        rates = [one] + [_vector_env_rate(env_id, b, seconds, zero, **kwargs) for b in ENV_BATCHES]
         rows[label] = rates
         print(f"| Gather-v0, {label} | " + " | ".join(f"{r:,.0f}" for r in rates) + " |")
     physics = []
