@@ -126,9 +126,9 @@ def _read_out(kind, advance, heights, airborne, body, initial, sums, goal, goal_
 
 
 def _step_and_read_out(h, tracer, body, params, inside, wall_cells, plate_cells, geometry, air_h, air_t, ws_f, ws_i,
-                       view, weights, sums, commands, flick, collapse_mode, surface, substeps, threads, kind, initial,
-                       goal, goal_state, task_consts, task_state, elapsed, obs_consts, volumes, values, success, grid,
-                       state):
+                       view, air_centroid, weights, sums, commands, flick, collapse_mode, surface, substeps, threads,
+                       kind, initial, goal, goal_state, task_consts, task_state, elapsed, obs_consts, volumes, values,
+                       success, grid, state):
     """The simulator's kernel (the same arguments up to `threads`, PanSimulator.kernel_args)
     with read_out_env made for each pan right after its step, while its arrays are in cache:
     an env step is one compiled call (each call and each argument costs dispatch time).
@@ -140,8 +140,8 @@ def _step_and_read_out(h, tracer, body, params, inside, wall_cells, plate_cells,
         pan_geometry, scratch = chunk_views(geometry, ws_f[c], ws_i[c], H, W)
         for b in range(chunk_start(c, n_chunks, B), chunk_start(c + 1, n_chunks, B)):
             n_flying += step_pan(b, h, tracer, body, params, inside, wall_cells, plate_cells, air_h, air_t, view,
-                                 weights, sums, commands, flick, collapse_mode, surface, substeps, pan_geometry,
-                                 scratch)
+                                 air_centroid, weights, sums, commands, flick, collapse_mode, surface, substeps,
+                                 pan_geometry, scratch)
             read_out_env(b, kind, True, h, view, body, initial, sums, goal, goal_state, task_consts, task_state,
                          elapsed, obs_consts, volumes, values, success, grid, state)
     return n_flying

@@ -31,6 +31,7 @@ from .toss import (
     Plate,
     add_contact_time,
     airborne_view_one,
+    column_centroids,
     far_rim,
     plate_facing_wall,
     plate_geometry,
@@ -119,17 +120,25 @@ def weighted_sums(h, air, flying, weights, out):
 
 
 @njit(cache=True)
-def step_read_outs(h, air_h, flight, inside, cell, view, totals, centroid, weights, sums):
+def step_read_outs(h, air_h, flight, inside, cell, view, totals, air_centroid, air_changed, weights, sums):
     """What the envs read after every step, made while the pan is in cache: totals = (m^3 in
     the pan, m^3 airborne, whether `view` holds rice), summed as volumes() sums them, and
     view = the airborne rice over the pan cells it is above (zeroed once when it lands).
     sums = the weighted sums of the read-out weights (`weighted_sums`). Returns 1 while rice
-    flies, else 0. (The airborne layer is all zeros between flights.)"""
+    flies, else 0. (The airborne layer is all zeros between flights.)
+
+    The layer changes only at a launch or a landing (`air_changed`: this step had one), so
+    its total and its `column_centroids` (air_centroid, (W,)) are made then and kept for the
+    rest of the flight."""
     flying = flight[F_ACTIVE] > 0.0
     totals[0] = grid_sum(h) * (cell * cell)
-    totals[1] = grid_sum(air_h) * (cell * cell) if flying else 0.0
+    if not flying:
+        totals[1] = 0.0
+    elif air_changed or totals[1] <= 0.0:
+        totals[1] = grid_sum(air_h) * (cell * cell)
+        column_centroids(air_h, air_centroid)
     if flying or totals[2] > 0.0:
-        airborne_view_one(air_h, flight, inside, cell, view, centroid)
+        airborne_view_one(air_h, flight, inside, cell, view, air_centroid)
         totals[2] = 1.0 if flying else 0.0
     weighted_sums(h, view, flying, weights, sums)
     return 1 if flying else 0
@@ -158,8 +167,8 @@ def chunk_start(c, n_chunks, B):
 
 
 @njit(cache=True)
-def step_pan(b, h, tracer, body, params, inside, wall_cells, plate_cells, air_h, air_t, view, weights, sums,
-             commands, flick, collapse_mode, surface, substeps, geometry, scratch):
+def step_pan(b, h, tracer, body, params, inside, wall_cells, plate_cells, air_h, air_t, view, air_centroid, weights,
+             sums, commands, flick, collapse_mode, surface, substeps, geometry, scratch):
     """One step of pan b (its `substeps` physics steps, then `step_read_outs`). Returns 1
     while its rice flies, else 0. geometry, scratch: `chunk_views`."""
     xs, ys, rim_y, facing, centre, plate_geom = geometry
@@ -171,6 +180,7 @@ def step_pan(b, h, tracer, body, params, inside, wall_cells, plate_cells, air_h,
     pose = row[C_POSE:C_POSE + 2]
     flight = row[C_FLIGHT:C_FLIGHT + NUM_FLIGHT]
     ledger = row[C_LEDGER:C_LEDGER + NUM_LEDGER]
+    air_changed = False  # a launch or a landing this step
     for sub in range(substeps):
         if update_pose(pose, row[C_RATE:C_RATE + 2], commands[b], pr):
             row[C_SETTLED] = 0.0
@@ -181,6 +191,7 @@ def step_pan(b, h, tracer, body, params, inside, wall_cells, plate_cells, air_h,
         tossed, lost, lost_t = toss_step(h[b], tracer[b], air_h[b], air_t[b], inside, xs, ys, rim_y, facing,
                                          flight, ledger, pose, strength, pr, plate_geom, cell, centroid)
         if tossed:
+            air_changed = True
             row[C_SETTLED] = 0.0
             row[C_SPILLED] += lost * cell * cell
             row[C_SPILLED_TRACER] += lost_t * cell * cell
@@ -205,11 +216,11 @@ def step_pan(b, h, tracer, body, params, inside, wall_cells, plate_cells, air_h,
                 row[C_SETTLED] = 0.0
         ledger[L_TRACER_ADDED] += add_contact_time(h[b], tracer[b], inside, pr) * cell * cell
     return step_read_outs(h[b], air_h[b], flight, inside, cell, view[b], row[C_TOTALS:C_TOTALS + 3],
-                          centroid, weights[b], sums[b])
+                          air_centroid[b], air_changed, weights[b], sums[b])
 
 
 def _kernel(h, tracer, body, params, inside, wall_cells, plate_cells, geometry, air_h, air_t, ws_f, ws_i, view,
-            weights, sums, commands, flick, collapse_mode, surface, substeps, threads):
+            air_centroid, weights, sums, commands, flick, collapse_mode, surface, substeps, threads):
     """One step of every pan, in chunks of pans (one per thread, each with its own scratch).
     Few arguments, because each costs the caller's dispatch time: body holds each pan's small
     state (C_* columns), geometry the pan's fixed vectors (`pack_geometry`). The arguments up
@@ -222,8 +233,8 @@ def _kernel(h, tracer, body, params, inside, wall_cells, plate_cells, geometry, 
         pan_geometry, scratch = chunk_views(geometry, ws_f[c], ws_i[c], H, W)
         for b in range(chunk_start(c, n_chunks, B), chunk_start(c + 1, n_chunks, B)):
             n_flying += step_pan(b, h, tracer, body, params, inside, wall_cells, plate_cells, air_h, air_t, view,
-                                 weights, sums, commands, flick, collapse_mode, surface, substeps, pan_geometry,
-                                 scratch)
+                                 air_centroid, weights, sums, commands, flick, collapse_mode, surface, substeps,
+                                 pan_geometry, scratch)
     return n_flying
 
 
@@ -415,6 +426,7 @@ class PanSimulator:
         self._airborne = np.zeros((B, H, W))
         self._airborne_tracer = np.zeros((B, H, W))
         self._airborne_view = np.zeros((B, H, W))  # made by the kernel (step_read_outs)
+        self._air_centroid = np.zeros((B, W))  # the airborne layer's column centroids, kept for a flight
         self.num_airborne = 0  # pans with rice in flight, as the last step or reset left them
         self.set_readout_weights(np.zeros((B, 0, H, W)))
         self.initial_tracer = np.zeros(B)
@@ -501,7 +513,8 @@ class PanSimulator:
         if self._fixed_args is None:
             self._fixed_args = (self.heights, self.tracer, self._body, self._params, self._inside, self._spill_cells,
                                 self._plate_cells, self._geometry, self._airborne, self._airborne_tracer, self._ws_f,
-                                self._ws_i, self._airborne_view, self._readout_weights, self.readout_sums)
+                                self._ws_i, self._airborne_view, self._air_centroid, self._readout_weights,
+                                self.readout_sums)
         return self._fixed_args
 
     def __setstate__(self, state: dict) -> None:
@@ -709,7 +722,9 @@ class PanSimulator:
 
     @property
     def airborne_layer(self) -> np.ndarray:
-        """(B, H, W) m: the airborne rice over the cells it was launched from (the live state)."""
+        """(B, H, W) m: the airborne rice over the cells it was launched from (the live state;
+        it changes only at a launch or a landing, so the kernel sums it then and keeps the total
+        for the flight: a hand edit mid-flight shows in volumes(), not in last_volumes())."""
         return self._airborne
 
     @property

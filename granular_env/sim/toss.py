@@ -307,7 +307,7 @@ def advance_flight(flight, pose, pr):
 
 
 @njit(cache=True)
-def _column_centroids(air_h, centroid):
+def column_centroids(air_h, centroid):
     """Row centroid of each column's strip of the layer (cell index units); -1 when empty."""
     H, W = air_h.shape
     for x in range(W):
@@ -359,7 +359,7 @@ def land(h, tracer, air_h, air_t, inside, flight, geom, cell, centroid, sigma_ce
     plate tracer).
     """
     H, W = h.shape
-    _column_centroids(air_h, centroid)
+    column_centroids(air_h, centroid)
     taps = np.empty(2 * max(H, W) + 1)
     reach = scatter_taps(sigma_cells, taps)
     dy = flight[F_DY] / cell
@@ -455,12 +455,11 @@ def add_contact_time(h, tracer, inside, pr):
 def airborne_view_one(air_h, flight, inside, cell, out, centroid):
     """(H, W) one pan's airborne rice over the pan cells it is above now (flipped once past
     the apex); rice over no pan cell is left out of the view (not out of the accounting).
-    `out` is overwritten; centroid is (W,) scratch."""
+    `out` is overwritten; centroid: the layer's `column_centroids` (W,)."""
     H, W = air_h.shape
     out[:, :] = 0.0
     if flight[F_ACTIVE] <= 0.0:
         return
-    _column_centroids(air_h, centroid)
     dy = flight[F_DY] / cell
     dx = flight[F_DX] / cell
     flipped = flight[F_FLIPPED] > 0.0
