@@ -251,9 +251,10 @@ class PanCore:
         plate = self.task.plate()
         if plate is not None:
             sim_kwargs["plate"] = plate
+        # no observation, reward or frame reads the contact-time tracer, so the envs leave it out
         self.sim = PanSimulator(self.pan, self.base_material, num_envs=num_envs, collapse=collapse,
                                 surface=surface, params=ENV_SIM_PARAMS if params is None else params,
-                                pour_volume=pour_volume, **sim_kwargs)
+                                pour_volume=pour_volume, track_tracer=False, **sim_kwargs)
         self.num_envs = B = self.sim.num_envs
         self.sim.set_readout_weights(self.task.weights)  # the kernel sums the reward's fields each step
         sp = self.sim.sim_params

@@ -444,3 +444,37 @@ def test_toss_is_deterministic():
         runs.append((sim.heights.copy(), sim.tracer.copy(), sim.volumes()["launched"]))
     for a, b in zip(*runs):
         np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("collapse, surface", [("proposed", "cone"), ("proposed", "gaussian"), ("legacy", "cone")])
+def test_untracked_tracer_leaves_the_heights_bit_for_bit(collapse, surface):
+    """track_tracer=False (what the envs run) skips the tracer's work; the heights, volumes and
+    flights are exactly those of a tracked run, and the tracer stays 0."""
+    B = 3
+    runs = []
+    for track in (True, False):
+        sim = PanSimulator(PAN, "fried_rice", num_envs=B, seed=5, collapse=collapse, surface=surface,
+                           plate=Plate(angle=1.0), params=SimParams(sim_dt=1.0 / 30.0), track_tracer=track)
+        rng = np.random.default_rng(8)
+        record = []
+        for t in range(240):
+            rates = rng.uniform(-1.0, 1.0, (B, 2)) * sim.sim_params.max_tilt_rate
+            sim.step(rates, np.where(rng.uniform(size=B) < 0.1, 1.0, 0.0))
+            record.append((sim.heights.copy(), sim.airborne_heights, sim.last_volume_table()))
+            if t == 120:
+                sim.reset(env_ids=[1])
+        runs.append(record)
+        if not track:
+            assert np.all(sim.tracer == 0.0) and np.all(sim.tracer_totals()["total"] == 0.0)
+        else:
+            assert sim.tracer_totals()["total"].min() > 0.0
+    flew = 0
+    for (h1, a1, v1), (h2, a2, v2) in zip(*runs):
+        assert h1.tobytes() == h2.tobytes() and a1.tobytes() == a2.tobytes() and v1.tobytes() == v2.tobytes()
+        flew += int(a1.any())
+    assert flew > 20  # flights and landings were exercised
+
+
+def test_track_tracer_must_be_a_bool():
+    with pytest.raises(TypeError, match="track_tracer must be a bool"):
+        PanSimulator(PAN, track_tracer="no")

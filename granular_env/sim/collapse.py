@@ -26,7 +26,8 @@ b the bottom plane's height under gravity, against horizontal distances between 
 points. The legacy rule works in the pan frame, as the paper's does.
 
 A tracer (any volume-weighted quantity carried by the rice, `tracer = concentration * h`)
-moves with every flux, so collapse neither creates nor loses it.
+moves with every flux, so collapse neither creates nor loses it. Every function also takes
+tracer=None: the tracer is then not carried, and numba compiles that case without its work.
 """
 
 from __future__ import annotations
@@ -280,9 +281,10 @@ def _collapse_to_cone(h, tracer, e, py, px, foot, nfoot, f_index, f_e, f_h, f_di
         amount = cut_scale * min(f_h[i], (f_e[i] - (a - tan_r * f_dist[i])) / cn)
         if amount <= 0.0:
             continue
-        moved_tracer = tracer[y, x] * (amount / h[y, x])
-        tracer[y, x] -= moved_tracer
-        pooled_tracer += moved_tracer
+        if tracer is not None:
+            moved_tracer = tracer[y, x] * (amount / h[y, x])
+            tracer[y, x] -= moved_tracer
+            pooled_tracer += moved_tracer
         new_h = h[y, x] - amount
         h[y, x] = new_h if new_h > 0.0 else 0.0
         e[y, x] = cn * h[y, x] + bx * xs[x] + by * ys[y]
@@ -294,7 +296,8 @@ def _collapse_to_cone(h, tracer, e, py, px, foot, nfoot, f_index, f_e, f_h, f_di
             y, x = foot[i, 0], foot[i, 1]
             amount = gap * fill_scale
             h[y, x] += amount
-            tracer[y, x] += pooled_tracer * (amount / transfer)
+            if tracer is not None:
+                tracer[y, x] += pooled_tracer * (amount / transfer)
             e[y, x] = cn * h[y, x] + bx * xs[x] + by * ys[y]
     return True
 
@@ -329,15 +332,17 @@ def _gaussian_surface(h, tracer, e, py, px, dist, foot, nfoot, strength, cell, c
         y, x = foot[i, 0], foot[i, 1]
         amount = amplitude * math.exp(-0.5 * (dist[y, x] / sigma_narrow) ** 2)
         if amount > 0.0 and h[y, x] > 0.0:
-            moved_tracer = tracer[y, x] * min(amount / h[y, x], 1.0)
-            tracer[y, x] -= moved_tracer
-            pooled_tracer += moved_tracer
+            if tracer is not None:
+                moved_tracer = tracer[y, x] * min(amount / h[y, x], 1.0)
+                tracer[y, x] -= moved_tracer
+                pooled_tracer += moved_tracer
             h[y, x] = max(h[y, x] - amount, 0.0)
     for i in range(nfoot):
         y, x = foot[i, 0], foot[i, 1]
         share = math.exp(-0.5 * (dist[y, x] / sigma_wide) ** 2) / sum_wide
         h[y, x] += moved * share
-        tracer[y, x] += pooled_tracer * share
+        if tracer is not None:
+            tracer[y, x] += pooled_tracer * share
         e[y, x] = cn * h[y, x] + bx * xs[x] + by * ys[y]
     return True
 
@@ -383,7 +388,8 @@ def slope_scan(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t, can
         gate[k] = min(relax_limit[k], cand_limits[k]) if find else relax_limit[k]
     excess = np.empty(8)
     delta_h[:, :] = 0.0
-    delta_t[:, :] = 0.0
+    if tracer is not None:
+        delta_t[:, :] = 0.0
     moved = False
     n = 0
     for y in range(H):
@@ -417,14 +423,18 @@ def slope_scan(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t, can
             out = rate * total2 / total / (2.0 * cn)
             if out > h[y, x]:
                 out = h[y, x]
-            concentration = tracer[y, x] / h[y, x]
+            concentration = 0.0
+            if tracer is not None:
+                concentration = tracer[y, x] / h[y, x]
             for k in range(8):
                 if active & (1 << k) and excess[k] > 0.0:
                     q = out * excess[k] / total
                     delta_h[y + _NEIGHBOURS_8[k, 0], x + _NEIGHBOURS_8[k, 1]] += q
-                    delta_t[y + _NEIGHBOURS_8[k, 0], x + _NEIGHBOURS_8[k, 1]] += q * concentration
+                    if tracer is not None:
+                        delta_t[y + _NEIGHBOURS_8[k, 0], x + _NEIGHBOURS_8[k, 1]] += q * concentration
             delta_h[y, x] -= out
-            delta_t[y, x] -= out * concentration
+            if tracer is not None:
+                delta_t[y, x] -= out * concentration
             moved = True
     return n, moved
 
@@ -437,9 +447,10 @@ def apply_fluxes(h, tracer, delta_h, delta_t):
             if delta_h[y, x] != 0.0:
                 new_h = h[y, x] + delta_h[y, x]
                 h[y, x] = new_h if new_h > 0.0 else 0.0
-                tracer[y, x] += delta_t[y, x]
-                if h[y, x] == 0.0:
-                    tracer[y, x] = 0.0
+                if tracer is not None:
+                    tracer[y, x] += delta_t[y, x]
+                    if h[y, x] == 0.0:
+                        tracer[y, x] = 0.0
 
 
 _NO_LIMITS = np.empty(0)
@@ -492,10 +503,12 @@ def _level(h, tracer, ys, xs, count):
     total_t = 0.0
     for i in range(count):
         total += h[ys[i], xs[i]]
-        total_t += tracer[ys[i], xs[i]]
+        if tracer is not None:
+            total_t += tracer[ys[i], xs[i]]
     for i in range(count):
         h[ys[i], xs[i]] = total / count
-        tracer[ys[i], xs[i]] = total_t / count
+        if tracer is not None:
+            tracer[ys[i], xs[i]] = total_t / count
 
 
 @njit(cache=True)
@@ -543,8 +556,10 @@ def spill_over_wall(h, tracer, wall_cells, wall_height):
         y, x = wall_cells[i, 0], wall_cells[i, 1]
         if h[y, x] > wall_height:
             excess = h[y, x] - wall_height
-            t = tracer[y, x] * excess / h[y, x]
-            tracer[y, x] -= t
+            t = 0.0
+            if tracer is not None:
+                t = tracer[y, x] * excess / h[y, x]
+                tracer[y, x] -= t
             h[y, x] = wall_height
             spilled += excess
             spilled_t += t

@@ -14,6 +14,8 @@ from collections.abc import Sequence
 
 import numpy as np
 from numba import config, get_num_threads, njit, prange
+from numba.core import types as numba_types
+from numba.extending import overload
 
 from ..materials import MATERIALS, Material
 from ..pan import Pan
@@ -153,6 +155,19 @@ C_LEDGER = C_FLIGHT + NUM_FLIGHT
 BODY_SIZE = C_LEDGER + NUM_LEDGER
 
 
+def pan_row(field, b):
+    """field[b], or None for a field that is not carried (the tracer with track_tracer=False)."""
+    return None if field is None else field[b]
+
+
+@overload(pan_row)
+def _pan_row(field, b):
+    # chosen by type when numba compiles, so a carried field stays a plain array, not an Optional
+    if isinstance(field, numba_types.NoneType):
+        return lambda field, b: None
+    return lambda field, b: field[b]
+
+
 @njit(cache=True)
 def chunk_views(geometry, ws_f_row, ws_i_row, H, W):
     """(geometry, scratch) for step_pan, made once per chunk of pans: the pan's fixed vectors
@@ -170,7 +185,8 @@ def chunk_start(c, n_chunks, B):
 def step_pan(b, h, tracer, body, params, inside, wall_cells, plate_cells, air_h, air_t, view, air_centroid, weights,
              sums, commands, flick, collapse_mode, surface, substeps, geometry, scratch):
     """One step of pan b (its `substeps` physics steps, then `step_read_outs`). Returns 1
-    while its rice flies, else 0. geometry, scratch: `chunk_views`."""
+    while its rice flies, else 0. geometry, scratch: `chunk_views`. tracer and air_t are None
+    when the tracer is not carried (PanSimulator(track_tracer=False))."""
     xs, ys, rim_y, facing, centre, plate_geom = geometry
     e, delta_h, delta_t, cand, survivors, centroid, work = scratch
     has_plate = plate_geom[0] > 0.0
@@ -181,14 +197,15 @@ def step_pan(b, h, tracer, body, params, inside, wall_cells, plate_cells, air_h,
     flight = row[C_FLIGHT:C_FLIGHT + NUM_FLIGHT]
     ledger = row[C_LEDGER:C_LEDGER + NUM_LEDGER]
     air_changed = False  # a launch or a landing this step
+    tr, air_tr = pan_row(tracer, b), pan_row(air_t, b)  # None when the tracer is not carried
     for sub in range(substeps):
         if update_pose(pose, row[C_RATE:C_RATE + 2], commands[b], pr):
             row[C_SETTLED] = 0.0
-        if transport_step(h[b], tracer[b], inside, row[C_VEL:C_VEL + 2], row[C_OFFSET:C_OFFSET + 2], pose,
+        if transport_step(h[b], tr, inside, row[C_VEL:C_VEL + 2], row[C_OFFSET:C_OFFSET + 2], pose,
                           pr, cell, xs, ys, delta_h):
             row[C_SETTLED] = 0.0
         strength = flick[b] if sub == 0 else 0.0
-        tossed, lost, lost_t = toss_step(h[b], tracer[b], air_h[b], air_t[b], inside, xs, ys, rim_y, facing,
+        tossed, lost, lost_t = toss_step(h[b], tr, air_h[b], air_tr, inside, xs, ys, rim_y, facing,
                                          flight, ledger, pose, strength, pr, plate_geom, cell, centroid)
         if tossed:
             air_changed = True
@@ -197,24 +214,24 @@ def step_pan(b, h, tracer, body, params, inside, wall_cells, plate_cells, air_h,
             row[C_SPILLED_TRACER] += lost_t * cell * cell
         if row[C_SETTLED] == 0.0:
             if collapse_mode == 1:
-                changed = proposed_collapse(h[b], tracer[b], e, inside, pr, pose[0], pose[1],
+                changed = proposed_collapse(h[b], tr, e, inside, pr, pose[0], pose[1],
                                             xs, ys, cell, surface, cand, survivors, work,
                                             delta_h, delta_t)
             else:
-                changed = legacy_collapse(h[b], tracer[b], inside, pr, centre[0], centre[1], cell)
+                changed = legacy_collapse(h[b], tr, inside, pr, centre[0], centre[1], cell)
             row[C_SETTLED] = 0.0 if changed else 1.0
-        amount, amount_t = spill_over_wall(h[b], tracer[b], wall_cells, pr[P_WALL])
+        amount, amount_t = spill_over_wall(h[b], tr, wall_cells, pr[P_WALL])
         if amount > 0.0:
             row[C_SPILLED] += amount * cell * cell
             row[C_SPILLED_TRACER] += amount_t * cell * cell
             row[C_SETTLED] = 0.0
         if has_plate:
-            amount, amount_t = spill_over_wall(h[b], tracer[b], plate_cells, pr[P_WALL])
+            amount, amount_t = spill_over_wall(h[b], tr, plate_cells, pr[P_WALL])
             if amount > 0.0:
                 ledger[L_PLATE] += amount * cell * cell
                 ledger[L_PLATE_TRACER] += amount_t * cell * cell
                 row[C_SETTLED] = 0.0
-        ledger[L_TRACER_ADDED] += add_contact_time(h[b], tracer[b], inside, pr) * cell * cell
+        ledger[L_TRACER_ADDED] += add_contact_time(h[b], tr, inside, pr) * cell * cell
     return step_read_outs(h[b], air_h[b], flight, inside, cell, view[b], row[C_TOTALS:C_TOTALS + 3],
                           air_centroid[b], air_changed, weights[b], sums[b])
 
@@ -377,6 +394,10 @@ class PanSimulator:
 
     A flick (step's `flick`) launches rice from the far rim on a ballistic flight that lands
     flipped (sim/toss.py); a flick while rice is airborne is ignored.
+
+    track_tracer=False leaves the tracer out of the physics: `tracer` stays 0 and the heights
+    are those a tracked run would give, bit for bit. The envs run so (they never read it),
+    which spares a step a quarter of its field traffic.
     """
 
     def __init__(
@@ -390,6 +411,7 @@ class PanSimulator:
         params: SimParams | None = None,
         pour_volume: float = DEFAULT_POUR_VOLUME,
         plate: Plate | None = None,
+        track_tracer: bool = True,
     ):
         if not isinstance(pan, Pan):
             raise TypeError(f"pan must be a Pan, got {type(pan).__name__}")
@@ -411,6 +433,9 @@ class PanSimulator:
         self.surface = surface
         self.sim_params = params
         self.pour_volume = float(pour_volume)
+        if not isinstance(track_tracer, bool):
+            raise TypeError(f"track_tracer must be a bool, got {type(track_tracer).__name__}")
+        self.track_tracer = track_tracer
         H, W = pan.shape
         self._inside = np.ascontiguousarray(pan.inside)
         self._wall = np.ascontiguousarray(pan.wall)
@@ -511,8 +536,9 @@ class PanSimulator:
         costs more than a third of a microsecond. Rebuilt after set_readout_weights, a new
         plate, or unpickling."""
         if self._fixed_args is None:
-            self._fixed_args = (self.heights, self.tracer, self._body, self._params, self._inside, self._spill_cells,
-                                self._plate_cells, self._geometry, self._airborne, self._airborne_tracer, self._ws_f,
+            tracer, air_tracer = (self.tracer, self._airborne_tracer) if self.track_tracer else (None, None)
+            self._fixed_args = (self.heights, tracer, self._body, self._params, self._inside, self._spill_cells,
+                                self._plate_cells, self._geometry, self._airborne, air_tracer, self._ws_f,
                                 self._ws_i, self._airborne_view, self._air_centroid, self._readout_weights,
                                 self.readout_sums)
         return self._fixed_args

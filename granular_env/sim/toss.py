@@ -242,11 +242,12 @@ def launch(h, tracer, air_h, air_t, inside, xs, ys, rim_y, facing, flight, pose,
                 continue
             frac = f_col * w
             take = h[y, x] * frac
-            take_t = tracer[y, x] * frac
             h[y, x] -= take
-            tracer[y, x] -= take_t
             air_h[y, x] += take
-            air_t[y, x] += take_t
+            if tracer is not None:  # None: the tracer is not carried (with air_t None too)
+                take_t = tracer[y, x] * frac
+                tracer[y, x] -= take_t
+                air_t[y, x] += take_t
             total += take
             sum_y += take * ys[y]
             sum_x += take * xs[x]
@@ -378,7 +379,9 @@ def land(h, tracer, air_h, air_t, inside, flight, geom, cell, centroid, sigma_ce
             v = air_h[y, x]
             if v <= 0.0:
                 continue
-            t = air_t[y, x]
+            t = 0.0
+            if tracer is not None:
+                t = air_t[y, x]
             y_lo, x_lo, fy, fx = strip_position(y, x, centroid[x], dy, dx, True)
             for k in range(4):
                 wy = fy if k // 2 == 1 else 1.0 - fy
@@ -394,7 +397,8 @@ def land(h, tracer, air_h, air_t, inside, flight, geom, cell, centroid, sigma_ce
                         part_t = t * w
                         if 0 <= yy < H and 0 <= xx < W and inside[yy, xx]:
                             h[yy, xx] += part
-                            tracer[yy, xx] += part_t
+                            if tracer is not None:
+                                tracer[yy, xx] += part_t
                             landed += part
                         elif has_plate and (yy - geom[G_ROW]) ** 2 + (xx - geom[G_COL]) ** 2 <= plate_r2:
                             plate += part
@@ -403,7 +407,8 @@ def land(h, tracer, air_h, air_t, inside, flight, geom, cell, centroid, sigma_ce
                             spilled += part
                             spilled_t += part_t
             air_h[y, x] = 0.0
-            air_t[y, x] = 0.0
+            if tracer is not None:
+                air_t[y, x] = 0.0
     flight[:] = 0.0
     return landed, spilled, spilled_t, plate, plate_t
 
@@ -437,7 +442,7 @@ def toss_step(h, tracer, air_h, air_t, inside, xs, ys, rim_y, facing, flight, le
 def add_contact_time(h, tracer, inside, pr):
     """The grain layer on the bottom gains dt of contact time. Returns the tracer height-sum added."""
     depth = pr[P_CONTACT_DEPTH]
-    if depth <= 0.0:
+    if tracer is None or depth <= 0.0:
         return 0.0
     dt = pr[P_DT]
     H, W = h.shape

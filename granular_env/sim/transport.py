@@ -93,7 +93,8 @@ def shift_field(h, tracer, inside, dy, dx, climb_limit, cn, b):
     stopped rice: it may pile onto it only until the target's surface stands `climb_limit`
     (tan(repose) times the horizontal step) above the source's. So a body that slides into a
     wall jams cell by cell into a heap whose face leans at the angle of repose, instead of
-    being pushed up the wall. `b` is the bottom's elevation.
+    being pushed up the wall. `b` is the bottom's elevation. tracer: its field, moved along,
+    or None (not carried: numba compiles that case without the tracer's work).
     """
     H, W = h.shape
     total = 0.0
@@ -107,9 +108,10 @@ def shift_field(h, tracer, inside, dy, dx, climb_limit, cn, b):
             y, x = (i, line) if dy != 0 else (line, i)
             v = h[y, x]
             if v <= 0.0:
-                if tracer[y, x] != 0.0 or v < 0.0:
+                if v < 0.0 or (tracer is not None and tracer[y, x] != 0.0):
                     h[y, x] = 0.0
-                    tracer[y, x] = 0.0
+                    if tracer is not None:
+                        tracer[y, x] = 0.0
                 continue
             total += v
             ty, tx = y + dy, x + dx
@@ -117,18 +119,20 @@ def shift_field(h, tracer, inside, dy, dx, climb_limit, cn, b):
             if 0 <= ty < H and 0 <= tx < W and inside[ty, tx]:
                 room = (cn * v + b[y, x] + climb_limit - cn * h[ty, tx] - b[ty, tx]) / cn
                 accepted = min(v, max(room, 0.0))
-            t = tracer[y, x]
             if accepted > 0.0:
                 h[ty, tx] += accepted
-                tracer[ty, tx] += t * (accepted / v)
+                if tracer is not None:
+                    tracer[ty, tx] += tracer[y, x] * (accepted / v)
             stay = v - accepted
             if stay > 0.0:
                 h[y, x] = stay
-                tracer[y, x] = t * (1.0 - accepted / v)
+                if tracer is not None:
+                    tracer[y, x] = tracer[y, x] * (1.0 - accepted / v)
                 blocked += stay
             else:
                 h[y, x] = 0.0
-                tracer[y, x] = 0.0
+                if tracer is not None:
+                    tracer[y, x] = 0.0
     if total <= 0.0:
         return 0.0
     return blocked / total
