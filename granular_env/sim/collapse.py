@@ -366,27 +366,28 @@ def _is_candidate(e, inside, y, x):
 
 
 @njit(cache=True)
-def slope_scan(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t, cand_limits, cand):
+def slope_scan(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t, cand_limits, cand, small):
     """One pass over the field: the slope-limited relaxation's fluxes into delta_h/delta_t
     (Jacobi, 8 neighbours: cells steeper than tan(repose) (1 + talus_tolerance) pass rice
     downhill) and, when `cand_limits` has 8 entries, the candidate apexes into cand (cells
     steeper than cand_limits towards a neighbour that pass `_is_candidate`). Returns (number
     of candidates, whether any rice would move). One scan serves both because most steps
-    have no candidate, and then the fluxes are applied as they are."""
+    have no candidate, and then the fluxes are applied as they are. small: (>= 4, 8) scratch
+    (a step allocates nothing)."""
     H, W = h.shape
     tan_r = pr[P_TAN_REPOSE]
     tol = pr[P_TALUS_TOL]
     rate = pr[P_TALUS_RATE]  # talus_rate x collapse speed, per step (pack_params)
     min_h = pr[P_MIN_H]
     find = cand_limits.shape[0] == 8
-    target = np.empty(8)  # the drop to each neighbour at exactly the repose slope
+    target = small[0]  # the drop to each neighbour at exactly the repose slope
     steep_limits(tan_r, 0.0, cell, bx, by, target)
-    relax_limit = np.empty(8)  # drops beyond these pass rice
-    gate = np.empty(8)  # drops at or below this matter to neither test
+    relax_limit = small[1]  # drops beyond these pass rice
+    gate = small[2]  # drops at or below this matter to neither test
     for k in range(8):
         relax_limit[k] = target[k] * (1.0 + tol)
         gate[k] = min(relax_limit[k], cand_limits[k]) if find else relax_limit[k]
-    excess = np.empty(8)
+    excess = small[3]
     delta_h[:, :] = 0.0
     if tracer is not None:
         delta_t[:, :] = 0.0
@@ -457,10 +458,10 @@ _NO_LIMITS = np.empty(0)
 
 
 @njit(cache=True)
-def relax_slopes(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t):
+def relax_slopes(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t, cand, small):
     """One Jacobi pass of slope-limited relaxation over 8 neighbours. Returns True if it moved rice."""
-    _, moved = slope_scan(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t, _NO_LIMITS,
-                          np.empty((0, 2), dtype=np.int64))
+    _, moved = slope_scan(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t, _NO_LIMITS, cand,
+                          small)  # no limits: cand is not touched
     if moved:
         apply_fluxes(h, tracer, delta_h, delta_t)
     return moved
@@ -468,16 +469,16 @@ def relax_slopes(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t):
 
 @njit(cache=True)
 def proposed_collapse(h, tracer, e, inside, pr, pitch, roll, xs, ys, cell, surface, cand, survivors,
-                      work, delta_h, delta_t):
+                      work, delta_h, delta_t, small):
     """Candidates, pruning, region collapses one after another, then slope relaxation.
 
     The relaxation's fluxes come from the same scan as the candidates; a region collapse
     changes the field, and then the relaxation is judged again on the new field."""
     cn, bx, by = frame_terms(pitch, roll)
     elevation(h, inside, cn, bx, by, xs, ys, e)
-    limits = np.empty(8)
+    limits = small[4]
     steep_limits(pr[P_TAN_REPOSE], pr[P_REGION_TRIGGER], cell, bx, by, limits)
-    n, moved = slope_scan(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t, limits, cand)
+    n, moved = slope_scan(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t, limits, cand, small)
     collapsed = False
     if n > 0:
         b_min = np.inf
@@ -491,7 +492,7 @@ def proposed_collapse(h, tracer, e, inside, pr, pitch, roll, xs, ys, cell, surfa
                                xs, ys, cell, surface, b_min, work):
                 collapsed = True
     if collapsed:
-        moved = relax_slopes(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t)
+        moved = relax_slopes(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t, cand, small)
     elif moved:
         apply_fluxes(h, tracer, delta_h, delta_t)
     return collapsed or moved

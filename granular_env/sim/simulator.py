@@ -52,7 +52,7 @@ POUR_AMOUNT_RANGE = (0.8, 1.2)  # x DEFAULT_POUR_VOLUME when no volume is given
 def workspace_sizes(H, W):
     """(float64, int64) entries of one thread's scratch space for an (H, W) grid."""
     n = H * W
-    return 16 * n + W + 1, 16 * n + 2
+    return 16 * n + W + 1 + 5 * 8, 16 * n + 2
 
 
 @njit(cache=True)
@@ -75,6 +75,7 @@ def _views(wf, wi, H, W):
     cells = wf[4 * n:8 * n].reshape((4, n))
     heap_keys = wf[8 * n:16 * n + 1]
     centroid = wf[16 * n + 1:16 * n + 1 + W]
+    small = wf[16 * n + 1 + W:16 * n + 1 + W + 5 * 8].reshape((5, 8))  # the collapse's per-neighbour limits
     done = wi[:n].reshape((H, W))
     f_index = wi[n:2 * n].reshape((H, W))
     pairs = wi[2 * n:8 * n].reshape((3, n, 2))
@@ -82,7 +83,7 @@ def _views(wf, wi, H, W):
     stamp_box = wi[16 * n + 1:16 * n + 2]
     work = (grids[3], done, pairs[0], f_index, stamp_box, cells[0], cells[1], cells[2], cells[3], heap_keys,
             heap_items)
-    return grids[0], grids[1], grids[2], pairs[1], pairs[2], centroid, work
+    return grids[0], grids[1], grids[2], pairs[1], pairs[2], centroid, work, small
 
 
 @njit(cache=True)
@@ -188,7 +189,7 @@ def step_pan(b, h, tracer, body, params, inside, wall_cells, plate_cells, air_h,
     while its rice flies, else 0. geometry, scratch: `chunk_views`. tracer and air_t are None
     when the tracer is not carried (PanSimulator(track_tracer=False))."""
     xs, ys, rim_y, facing, centre, plate_geom = geometry
-    e, delta_h, delta_t, cand, survivors, centroid, work = scratch
+    e, delta_h, delta_t, cand, survivors, centroid, work, small = scratch
     has_plate = plate_geom[0] > 0.0
     pr = params[b]
     cell = pr[P_CELL]
@@ -216,7 +217,7 @@ def step_pan(b, h, tracer, body, params, inside, wall_cells, plate_cells, air_h,
             if collapse_mode == 1:
                 changed = proposed_collapse(h[b], tr, e, inside, pr, pose[0], pose[1],
                                             xs, ys, cell, surface, cand, survivors, work,
-                                            delta_h, delta_t)
+                                            delta_h, delta_t, small)
             else:
                 changed = legacy_collapse(h[b], tr, inside, pr, centre[0], centre[1], cell)
             row[C_SETTLED] = 0.0 if changed else 1.0
