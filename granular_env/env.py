@@ -66,25 +66,38 @@ V_AIRBORNE, V_INITIAL = VOLUME_KEYS.index("airborne"), VOLUME_KEYS.index("initia
 
 
 @njit(cache=True)
-def _observe_env(heights, airborne, flying, goal, row, goal_state, volumes, b, elapsed, consts, grid, state):
-    """Env b's float32 observation: grid = (heights, airborne heights (while `flying`)) / wall
-    height clipped to the grid maximum, and the goal; state as PanEnv documents, clipped to
-    [-1, 1]. row: its simulator state row (pose, rates, velocity columns); volumes: the volume
-    table; consts: the K_* constants."""
+def _observe_grid(heights, airborne, flying, goal, consts, grid):
+    """Env b's float32 observation grid: (heights, airborne heights (while `flying`)) / wall
+    height clipped to the grid maximum, and the goal. Returns the goal sum, sum(heights *
+    goal) over the goal's cells in grid order: Gather's rice in its disk, to the bit what a
+    read-out weight field equal to the disk would sum (`weighted_sums`), for no extra pass."""
     H, W = heights.shape
     inv_wall = consts[K_INV_WALL]
     grid_max = consts[K_GRID_MAX]
-    episode_steps = consts[K_EPISODE_STEPS]
+    goal_sum = 0.0
     for y in range(H):
         for x in range(W):
-            grid[0, y, x] = min(heights[y, x] * inv_wall, grid_max)
+            v = heights[y, x]
+            grid[0, y, x] = min(v * inv_wall, grid_max)
+            g = goal[y, x]
+            grid[2, y, x] = g
+            if g != 0.0:
+                goal_sum += v * g
     if flying:
         for y in range(H):
             for x in range(W):
                 grid[1, y, x] = min(airborne[y, x] * inv_wall, grid_max)
     else:
         grid[1] = 0.0
-    grid[2] = goal
+    return goal_sum
+
+
+@njit(cache=True)
+def _observe_state(row, goal_state, volumes, b, elapsed, consts, state):
+    """Env b's state vector as PanEnv documents it, clipped to [-1, 1]. row: its simulator
+    state row (pose, rates, velocity columns); volumes: the volume table; consts: the K_*
+    constants."""
+    episode_steps = consts[K_EPISODE_STEPS]
     for k in range(2):
         state[k] = _unit_clip(row[C_POSE + k] * consts[K_INV_TILT])
         state[2 + k] = _unit_clip(row[C_RATE + k] * consts[K_INV_RATE])
@@ -104,17 +117,19 @@ def _unit_clip(value):
 def read_out_env(b, kind, advance, heights, airborne, body, initial, sums, goal, goal_state, task_consts,
                  task_state, elapsed, obs_consts, volumes, values, success, grid, state):
     """Everything env b's step reports: the step count (when `advance`), the volume table's
-    column from the simulator's totals, the task's terms, reward and success (`score_env`),
-    then the observation (`_observe_env`). Outputs: volumes (VOLUME_KEYS rows, B), values (the
+    column from the simulator's totals, the observation's grid (`_observe_grid`), the task's
+    terms, reward and success (`score_env`), then the observation's state (`_observe_state`,
+    after the score, which sets Spread's goal state). Outputs: volumes (VOLUME_KEYS rows, B), values (the
     task's rows, B), success (B,), grid (B, 3, H, W), state (B, 10)."""
     row = body[b]
     if advance:
         elapsed[b] += 1
     volume_column(row[C_TOTALS], row[C_TOTALS + 1], row[C_SPILLED], row[C_LEDGER:C_LEDGER + NUM_LEDGER],
                   initial[b], volumes, b)
-    score_env(kind, b, sums[b], volumes, task_consts, task_state[b], goal_state[b], advance, values, success)
-    _observe_env(heights[b], airborne[b], row[C_FLIGHT + F_ACTIVE] > 0.0, goal[b], row, goal_state[b], volumes, b,
-                 elapsed[b], obs_consts, grid[b], state[b])
+    goal_sum = _observe_grid(heights[b], airborne[b], row[C_FLIGHT + F_ACTIVE] > 0.0, goal[b], obs_consts, grid[b])
+    score_env(kind, b, sums[b], goal_sum, volumes, task_consts, task_state[b], goal_state[b], advance, values,
+              success)
+    _observe_state(row, goal_state[b], volumes, b, elapsed[b], obs_consts, state[b])
 
 
 def _read_out(kind, advance, heights, airborne, body, initial, sums, goal, goal_state, task_consts, task_state,

@@ -142,16 +142,17 @@ def _finish_row(values, b, spilled, state, spill_penalty, advance):
 
 
 @njit(cache=True)
-def score_env(kind, b, sums, volumes, consts, state, goal_state, advance, values, success):
+def score_env(kind, b, sums, goal_sum, volumes, consts, state, goal_state, advance, values, success):
     """Env b's reward terms, reward (values[:, b]) and success[b] for the task `kind`, from
-    its field sums (K, 3) and the volume table (VOLUME_KEYS rows, B columns). state: env b's
-    Task.state row; goal_state: its observed goal state (Spread writes it)."""
+    its field sums (K, 3), the goal sum (the heights summed against the goal channel, in m)
+    and the volume table (VOLUME_KEYS rows, B columns). state: env b's Task.state row;
+    goal_state: its observed goal state (Spread writes it)."""
     inv = _inverse_volume(volumes[_V_INITIAL, b])
     spilled = volumes[_V_SPILLED, b] * inv
     if kind == GATHER:
         lost = 1.0 - (volumes[_V_PAN, b] + volumes[_V_AIRBORNE, b]) * inv
         distance = (sums[0, 0] + sums[0, 1]) * consts[T_CELL_AREA] * inv + LOST_DISTANCE * max(lost, 0.0)
-        inside = sums[1, 0] * (consts[T_CELL_AREA] * inv)
+        inside = goal_sum * (consts[T_CELL_AREA] * inv)  # the goal channel is the disk
         values[0, b] = -distance
         values[1, b] = inside
         success[b] = inside >= consts[T_SUCCESS_FRACTION]
@@ -301,7 +302,7 @@ class Gather(Task):
     kind = GATHER
     max_episode_steps = 300
     pour_volume = 2.5e-4
-    num_weights = 2  # distance to the target centre, target disk
+    num_weights = 1  # distance to the target centre (the disk is the goal channel: score_env's goal sum)
     term_names = ("distance", "inside")
     reset_options = frozenset({"target"})
     config_options = Task.config_options | {"target_radius", "success_fraction", "max_initial_inside"}
@@ -381,7 +382,6 @@ class Gather(Task):
         self.target[env_ids] = target
         dist, disk = self._disks(target)
         self.weights[env_ids, 0] = dist * self.inside
-        self.weights[env_ids, 1] = disk
         self.goal_channel[env_ids] = disk
         self.goal_state[env_ids] = target
 
