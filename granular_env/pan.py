@@ -8,6 +8,7 @@ neighbours in the array; those outside cells always hold zero rice.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -145,7 +146,12 @@ class Pan:
 
     @property
     def centre(self) -> np.ndarray:
-        """Centroid of the inside cells, (x, y) in cells."""
+        """Centroid of the inside cells, (x, y) in cells (a new array)."""
+        return self._centre.copy()
+
+    @cached_property
+    def _centre(self) -> np.ndarray:
+        # every pour reads the centre: worked out once (it took ~20 us a reset)
         ys, xs = np.nonzero(self.inside)
         return np.array([xs.mean(), ys.mean()])
 
