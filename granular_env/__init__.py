@@ -6,12 +6,15 @@ Toss-v0 and Serve-v0 (each with entry_point, vector_entry_point and max_episode_
 
 from gymnasium.envs.registration import register, registry
 
-from .env import PanEnv
-from .materials import MATERIALS, Material
-from .pan import Pan
-from .sim import PanSimulator, SimParams
-from .tasks import TASKS
-from .vector import PanVectorEnv
+from ._jit_cache import versioned_cache
+
+with versioned_cache():  # every compiled function is defined here, so all cache per version
+    from .env import PanEnv
+    from .materials import MATERIALS, Material
+    from .pan import Pan
+    from .sim import PanSimulator, SimParams
+    from .tasks import TASKS
+    from .vector import PanVectorEnv
 
 ENV_IDS = {
     "gather": "granular_env/Gather-v0",

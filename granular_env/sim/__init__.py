@@ -1,9 +1,9 @@
-"""The granular simulator, batched over pans; knows nothing of Gymnasium."""
+"""The granular simulator, batched over pans; knows nothing of Gymnasium.
 
-from ._jit_cache import versioned_cache
+Its kernels are defined under the package's versioned numba cache (granular_env/__init__.py
+imports every module inside `versioned_cache`, and a subpackage is only ever imported after it)."""
 
-with versioned_cache():
-    from .params import SimParams
-    from .simulator import PanSimulator
+from .params import SimParams
+from .simulator import PanSimulator
 
 __all__ = ["PanSimulator", "SimParams"]

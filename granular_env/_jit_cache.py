@@ -1,8 +1,9 @@
 """Keeps numba's on-disk cache honest. numba checks only each function's own file, so a
-kernel compiled against an older version of a callee in another module would be reused, and
-several processes running different versions of the sources (a developer editing while a
-training run goes on) would overwrite each other's entries. So the simulator's kernels cache
-in a folder named by a hash of all its sources: each version has its own, and a stale one is
+kernel compiled against an older version of a callee in another module would be reused (the
+env's step kernel, in env.py, compiles the simulator's whole step into itself), and several
+processes running different versions of the sources (a developer editing while a training
+run goes on) would overwrite each other's entries. So the package's kernels cache in a
+folder named by a hash of all its sources: each version has its own, and a stale one is
 never read. numba's CACHE_DIR is set only while the kernels are defined, then restored."""
 
 from __future__ import annotations
@@ -17,10 +18,10 @@ import numba
 
 
 def sources_digest() -> str:
-    here = Path(__file__).parent
+    package = Path(__file__).parent
     digest = hashlib.sha256()
-    for source in sorted(here.glob("*.py")):
-        digest.update(source.name.encode())
+    for source in sorted(package.rglob("*.py")):
+        digest.update(str(source.relative_to(package)).encode())
         digest.update(source.read_bytes())
     return digest.hexdigest()[:16]
 
