@@ -30,14 +30,16 @@ from .sim.simulator import (
     C_SPILLED,
     C_TOTALS,
     C_VEL,
+    PARALLEL_MIN_ENVS,
     VOLUME_KEYS,
     chunk_start,
     chunk_views,
+    serial_and_parallel,
     step_pan,
     volume_column,
 )
 from .sim.toss import F_ACTIVE, NUM_LEDGER
-from .tasks import PARALLEL_MIN_ENVS, TASKS, make_task, score_env, serial_and_parallel
+from .tasks import TASKS, make_task, score_env
 
 CTRL_DT = 1.0 / 30.0  # s: control at 30 Hz, the rate a Wii Remote's reports are read at here
 # The envs' physics step is the control step: transport shifts as many cells as the body

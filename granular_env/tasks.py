@@ -21,13 +21,12 @@ Reward design (shared by all tasks):
 from __future__ import annotations
 
 import math
-import types
 
 import numpy as np
 from numba import njit, prange
 
 from .pan import Pan
-from .sim.simulator import DEFAULT_POUR_VOLUME, VOLUME_KEYS, weighted_sums
+from .sim.simulator import DEFAULT_POUR_VOLUME, PARALLEL_MIN_ENVS, VOLUME_KEYS, serial_and_parallel, weighted_sums
 
 DEFAULT_SPILL_PENALTY = 10.0  # reward lost for spilling the whole initial volume (tuned)
 MAX_TARGET_DRAWS = 32  # Gather: redraws of a target that the pour already fills
@@ -36,21 +35,6 @@ MAX_TARGET_DRAWS = 32  # Gather: redraws of a target that the pour already fills
 FRACTION_TOLERANCE = 1e-9
 LOST_DISTANCE = 2.0  # pan radii: spilled rice counts as this far from any goal (the pan's diameter)
 MAX_CV = 3.0  # the CV term is clipped here so a nearly empty pan keeps rewards bounded
-PARALLEL_MIN_ENVS = 8  # batches this large use the threaded kernels; below, a thread launch costs more
-
-
-def serial_and_parallel(func):
-    """(serial, threaded) njit compilations of `func`, whose loop over envs is a prange.
-
-    numba keys its disk cache by the function's name, so each compilation needs a name of its
-    own (as the simulator's kernel does), or the one compiled first would be loaded for both."""
-    def renamed(suffix: str):
-        name = f"{func.__name__}_{suffix}"
-        clone = types.FunctionType(func.__code__, func.__globals__, name, func.__defaults__, func.__closure__)
-        clone.__qualname__ = name
-        return clone
-
-    return njit(cache=True)(renamed("serial")), njit(cache=True, parallel=True)(renamed("parallel"))
 
 
 def _check_fraction(name: str, value, zero_allowed: bool) -> None:

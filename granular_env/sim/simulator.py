@@ -272,18 +272,23 @@ def _geometry_views(geometry, H, W):
     return xs, ys, rim_y, facing, centre, plate_geom
 
 
-def _renamed(func, name: str):
-    """A copy of `func` under another name: numba keys its disk cache by the function's name,
-    so the serial and the threaded kernel built from one source need two names, or the one
-    compiled first would be loaded for both (a one-pan step then pays for thread launches)."""
-    clone = types.FunctionType(func.__code__, func.__globals__, name, func.__defaults__, func.__closure__)
-    clone.__qualname__ = name
-    return clone
+def serial_and_parallel(func):
+    """(serial, threaded) njit compilations of `func`, whose loop over pans is a prange.
+
+    numba keys its disk cache by the function's name, so each compilation gets a name of its
+    own (`func`'s with "_serial" or "_parallel"), or the one compiled first would be loaded
+    for both (a one-pan step then pays for thread launches)."""
+    def renamed(suffix: str):
+        name = f"{func.__name__}_{suffix}"
+        clone = types.FunctionType(func.__code__, func.__globals__, name, func.__defaults__, func.__closure__)
+        clone.__qualname__ = name
+        return clone
+
+    return njit(cache=True)(renamed("serial")), njit(cache=True, parallel=True)(renamed("parallel"))
 
 
-_step_parallel = njit(parallel=True, cache=True)(_renamed(_kernel, "_kernel_parallel"))
-_step_serial = njit(cache=True)(_renamed(_kernel, "_kernel_serial"))
-PARALLEL_MIN_ENVS = 8  # below this the thread launch costs more than it saves
+_step_serial, _step_parallel = serial_and_parallel(_kernel)
+PARALLEL_MIN_ENVS = 8  # batches this large use the threaded kernels; below, a thread launch costs more
 
 
 @njit(cache=True)
