@@ -69,7 +69,7 @@ V_AIRBORNE, V_INITIAL = VOLUME_KEYS.index("airborne"), VOLUME_KEYS.index("initia
 
 @njit(cache=True)
 def _observe_grid(heights, airborne, flying, goal, consts, grid):
-    """Env b's float32 observation grid: (heights, airborne heights (while `flying`)) / wall
+    """One env's float32 observation grid: (heights, airborne heights (while `flying`)) / wall
     height clipped to the grid maximum, and the goal. Returns the goal sum, sum(heights *
     goal) over the goal's cells in grid order: Gather's rice in its disk, to the bit what a
     read-out weight field equal to the disk would sum (`weighted_sums`), for no extra pass."""

@@ -126,6 +126,13 @@ def _finish_row(values, b, spilled, state, spill_penalty, advance):
 
 
 @njit(cache=True)
+def _mean_distance(sums, cell_area, inv, lost):
+    """Volume-weighted mean distance (pan radii) of all the initial rice: the rice in the pan
+    and in the air at the distances of weight field 0, the `lost` share at LOST_DISTANCE."""
+    return (sums[0, 0] + sums[0, 1]) * cell_area * inv + LOST_DISTANCE * max(lost, 0.0)
+
+
+@njit(cache=True)
 def score_env(kind, b, sums, goal_sum, volumes, consts, state, goal_state, advance, values, success):
     """Env b's reward terms, reward (values[:, b]) and success[b] for the task `kind`, from
     its field sums (K, 3), the goal sum (the heights summed against the goal channel, in m)
@@ -135,7 +142,7 @@ def score_env(kind, b, sums, goal_sum, volumes, consts, state, goal_state, advan
     spilled = volumes[_V_SPILLED, b] * inv
     if kind == GATHER:
         lost = 1.0 - (volumes[_V_PAN, b] + volumes[_V_AIRBORNE, b]) * inv
-        distance = (sums[0, 0] + sums[0, 1]) * consts[T_CELL_AREA] * inv + LOST_DISTANCE * max(lost, 0.0)
+        distance = _mean_distance(sums, consts[T_CELL_AREA], inv, lost)
         inside = goal_sum * (consts[T_CELL_AREA] * inv)  # the goal channel is the disk
         values[0, b] = -distance
         values[1, b] = inside
@@ -166,7 +173,7 @@ def score_env(kind, b, sums, goal_sum, volumes, consts, state, goal_state, advan
         success[b] = landed >= consts[T_LANDED_FRACTION] and spilled < consts[T_MAX_SPILL]
     else:  # SERVE
         plate = volumes[_V_PLATE, b] * inv
-        distance = (sums[0, 0] + sums[0, 1]) * consts[T_CELL_AREA] * inv + LOST_DISTANCE * max(spilled, 0.0)
+        distance = _mean_distance(sums, consts[T_CELL_AREA], inv, spilled)
         values[0, b] = plate
         values[1, b] = -distance
         success[b] = plate >= consts[T_SUCCESS_FRACTION] and spilled < consts[T_MAX_SPILL]
@@ -237,7 +244,7 @@ class Task:
     def reset(self, sim, env_ids: np.ndarray, rngs, options: dict) -> None:
         """Draw the goals of the selected envs (after the simulator has been reset)."""
         self._draw_goals(sim, env_ids, rngs, options)
-        volumes = sim.volumes()
+        volumes = sim.last_volumes()  # the reset's own sums: no pass over the grids
         self.state[env_ids, S_PREV_SPILLED] = _fraction(volumes["spilled"], volumes["initial"])[env_ids]
 
     def _draw_goals(self, sim, env_ids: np.ndarray, rngs, options: dict) -> None:
@@ -426,7 +433,7 @@ class Spread(Task):
         return self.state[:, S_LAYER]
 
     def reset(self, sim, env_ids, rngs, options):
-        layer = sim.volumes()["initial"][env_ids] / (self._n_cells * self.cell_area)
+        layer = sim.initial_volume[env_ids] / (self._n_cells * self.cell_area)
         self.layer[env_ids] = layer
         self.goal_channel[env_ids] = (layer / self.pan.wall_height)[:, None, None] * self.inside
         if self.cv_threshold is None:
@@ -473,7 +480,7 @@ class Toss(Task):
 
     def reset(self, sim, env_ids, rngs, options):
         super().reset(sim, env_ids, rngs, options)
-        volumes = sim.volumes()
+        volumes = sim.last_volumes()
         self.state[env_ids, S_PREV_LANDED] = _fraction(volumes["landed"], volumes["initial"])[env_ids]
 
 
