@@ -17,8 +17,8 @@ from pathlib import Path
 import numba
 
 
-def sources_digest() -> str:
-    package = Path(__file__).parent
+def sources_digest(package: Path = Path(__file__).parent) -> str:
+    """A hash of every module of the package (its subpackages' included)."""
     digest = hashlib.sha256()
     for source in sorted(package.rglob("*.py")):
         digest.update(str(source.relative_to(package)).encode())

@@ -158,7 +158,7 @@ def _interleaved_rates(workloads, seconds: float) -> list[float]:
     """For each workload (step, reset, actions, per_step, min_calls): per_step x calls of
     step() per second over at least `seconds` and `min_calls` calls, the median of ENV_REPEATS
     measurements, each from a fresh reset. The workloads take turns within every repeat, so a
-    slow spell of this machine (its timings wander by 10-20%) falls on all of them alike and
+    slow spell of this machine (its timings wander by 10-40% over minutes) falls on all alike and
     their ratios hold."""
     rates = [[] for _ in workloads]
     for _ in range(ENV_REPEATS[0]):

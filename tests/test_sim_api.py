@@ -1,9 +1,14 @@
 """Seeding, reset and step validation of PanSimulator (the DESIGN.md contract)."""
 
+import shutil
+from pathlib import Path
+
 import numpy as np
 import pytest
 
+import granular_env
 from granular_env import MATERIALS, Pan, PanSimulator, SimParams
+from granular_env._jit_cache import sources_digest
 
 
 def run(seed, steps=300, num_envs=4):
@@ -147,3 +152,19 @@ def test_bad_params(field, value, message):
 def test_params_must_be_numbers():
     with pytest.raises(TypeError, match="SimParams.gravity must be a number, got str"):
         SimParams(gravity="9.81")
+
+
+def test_the_compiled_cache_is_keyed_by_every_module_of_the_package(tmp_path):
+    """The env's step kernel compiles the simulator's step into itself, and numba checks only
+    a function's own file: the cache folder must change when any module changes."""
+    copy = tmp_path / "granular_env"
+    shutil.copytree(Path(granular_env.__file__).parent, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    original = sources_digest(copy)
+    assert sources_digest(Path(granular_env.__file__).parent) == original
+    for module in ("sim/collapse.py", "env.py", "tasks.py"):
+        path = copy / module
+        text = path.read_text()
+        path.write_text(text + "\n# edited\n")
+        assert sources_digest(copy) != original, module
+        path.write_text(text)
+    assert sources_digest(copy) == original
