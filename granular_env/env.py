@@ -142,9 +142,9 @@ def _read_out(kind, advance, heights, airborne, body, initial, sums, goal, goal_
                      task_state, elapsed, obs_consts, volumes, values, success, grid, state)
 
 
-def _step_and_read_out(h, tracer, body, params, inside, wall_cells, plate_cells, geometry, air_h, air_t, ws_f, ws_i,
-                       view, air_centroid, weights, sums, commands, flick, collapse_mode, surface, substeps, threads,
-                       kind, initial, goal, goal_state, task_consts, task_state, elapsed, obs_consts, volumes, values,
+def _step_and_read_out(h, tracer, flow_vel, body, params, inside, wall_cells, plate_cells, geometry, air_h, air_t,
+                       ws_f, ws_i, view, air_centroid, weights, sums, commands, flick, transport, collapse_mode,
+                       surface, substeps, threads, kind, initial, goal, goal_state, task_consts, task_state, elapsed, obs_consts, volumes, values,
                        success, grid, state):
     """The simulator's kernel (the same arguments up to `threads`, PanSimulator.kernel_args)
     with read_out_env made for each pan right after its step, while its arrays are in cache:
@@ -156,9 +156,9 @@ def _step_and_read_out(h, tracer, body, params, inside, wall_cells, plate_cells,
     for c in prange(n_chunks):
         pan_geometry, scratch = chunk_views(geometry, ws_f[c], ws_i[c], H, W)
         for b in range(chunk_start(c, n_chunks, B), chunk_start(c + 1, n_chunks, B)):
-            n_flying += step_pan(b, h, tracer, body, params, inside, wall_cells, plate_cells, air_h, air_t, view,
-                                 air_centroid, weights, sums, commands, flick, collapse_mode, surface, substeps,
-                                 pan_geometry, scratch)
+            n_flying += step_pan(b, h, tracer, flow_vel, body, params, inside, wall_cells, plate_cells, air_h, air_t,
+                                 view, air_centroid, weights, sums, commands, flick, transport, collapse_mode, surface,
+                                 substeps, pan_geometry, scratch)
             read_out_env(b, kind, True, h, view, body, initial, sums, goal, goal_state, task_consts, task_state,
                          elapsed, obs_consts, volumes, values, success, grid, state)
     return n_flying
@@ -236,9 +236,10 @@ class PanCore:
         task: str = "gather",
         material: str | Material = "fried_rice",
         radius_cells: float = 10,
-        collapse: str = "proposed",
+        collapse: str | None = None,
         surface: str = "cone",
         params: SimParams | None = None,
+        transport: str = "rigid",
         pour_volume: float | None = None,
         randomize_material: bool = False,
         task_options: dict | None = None,
@@ -270,7 +271,8 @@ class PanCore:
             sim_kwargs["plate"] = plate
         # no observation, reward or frame reads the contact-time tracer, so the envs leave it out
         self.sim = PanSimulator(self.pan, self.base_material, num_envs=num_envs, collapse=collapse,
-                                surface=surface, params=ENV_SIM_PARAMS if params is None else params,
+                                transport=transport, surface=surface,
+                                params=ENV_SIM_PARAMS if params is None else params,
                                 pour_volume=pour_volume, track_tracer=False, **sim_kwargs)
         self.num_envs = B = self.sim.num_envs
         self.sim.set_readout_weights(self.task.weights)  # the kernel sums the reward's fields each step
@@ -505,7 +507,7 @@ class PanEnv(gym.Env):
 
     ## Arguments
     `gym.make("granular_env/Gather-v0", render_mode=None, material="fried_rice",
-    radius_cells=10, collapse="proposed", surface="cone", pour_volume=None (the task's:
+    radius_cells=10, transport="rigid", collapse=None, surface="cone", pour_volume=None (the task's:
     Gather 2.5e-4 m^3, Spread 3e-4 m^3, Toss and Serve 5e-4 m^3),
     randomize_material=False, task_options=None)`. `randomize_material=True` scales the
     material's repose, friction and collapse speed by seeded factors at every reset.

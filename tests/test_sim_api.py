@@ -116,7 +116,7 @@ def test_bad_input_raises_with_a_clear_message(call, error, message):
 @pytest.mark.parametrize(
     "kwargs, error, message",
     [
-        (dict(collapse="fast"), ValueError, r"collapse must be one of \['legacy', 'proposed'\]"),
+        (dict(collapse="fast"), ValueError, r"collapse must be one of \['legacy', 'none', 'proposed'\]"),
         (dict(surface="cubic"), ValueError, r"surface must be one of \['cone', 'gaussian'\]"),
         (dict(num_envs=0), ValueError, "num_envs must be an int >= 1"),
         (dict(material=3), TypeError, "material must be a Material"),

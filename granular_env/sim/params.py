@@ -74,6 +74,16 @@ class SimParams:
     # The touching layer is one grain thick: rice grains are about 2 mm thick (1.9-2.2 mm,
     # Ghasemi Varnamkhasti et al., J. Cereal Science 47 (2008) 496-501). 0 turns it off.
     contact_depth: float = 0.002  # m
+    # Flow transport (docs/MODEL.md s.2.1): sub-steps keep the Courant number
+    # (|u| + sqrt(k_pass g_n h)) dt / cell under flow_cfl (0.5: the explicit scheme's usual
+    # margin), at most flow_max_substeps per step (a guard; the outflow limiter keeps heights
+    # >= 0 beyond it).
+    flow_cfl: float = 0.5
+    flow_max_substeps: int = 64
+    # Rice flows only out of a cell holding more than this: a residue under 1/200 of a grain
+    # (grains are about 2 mm thick, see contact_depth) stays put until more rice joins it, so
+    # the upwind scheme's thinning tail stops instead of creeping on (tuned).
+    flow_film: float = 1e-5  # m
 
     def __post_init__(self):
         for key, (lo, lo_closed, hi, hi_closed) in _RANGES.items():
@@ -85,7 +95,7 @@ class SimParams:
             if not (math.isfinite(value) and above and below):
                 allowed = f"{'[' if lo_closed else '('}{lo:g}, {hi:g}{']' if hi_closed else ')'}"
                 raise ValueError(f"SimParams.{key} must be in {allowed}, got {value!r}")
-        for key in ("bisection_steps", "legacy_passes", "max_regions_per_step"):
+        for key in ("bisection_steps", "legacy_passes", "max_regions_per_step", "flow_max_substeps"):
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"SimParams.{key} must be an int >= 1, got {value!r}")
@@ -106,6 +116,7 @@ _RANGES = {
     "toss_lift": _POSITIVE, "toss_throw": _POSITIVE, "toss_reach": _POSITIVE,
     "toss_share": (0.0, False, 1.0, True), "toss_lip_angle": (0.0, False, math.pi / 2, True),
     "toss_scatter": _NON_NEGATIVE, "max_flight_time": _POSITIVE, "contact_depth": _NON_NEGATIVE,
+    "flow_cfl": (0.0, False, 1.0, True), "flow_max_substeps": _POSITIVE, "flow_film": _NON_NEGATIVE,
 }
 
 
@@ -118,7 +129,8 @@ P_TOSS_LIFT, P_TOSS_THROW, P_TOSS_REACH, P_TOSS_SHARE, P_MAX_FLIGHT, P_CONTACT_D
 P_REGION_TRIGGER = 24
 P_TOSS_SCATTER = 25
 P_MAX_REGIONS = 26
-NUM_PARAMS = 27
+P_K_ACT, P_K_PASS, P_CFL, P_MAX_SUBSTEPS, P_FILM = 27, 28, 29, 30, 31
+NUM_PARAMS = 32
 
 
 # SimParams fields copied as they are into the packed row, by column.
@@ -129,7 +141,8 @@ _SIM_COLUMNS = (
     (P_BISECT, "bisection_steps"), (P_LEGACY_PASSES, "legacy_passes"), (P_REGION_TRIGGER, "region_trigger"),
     (P_TOSS_LIFT, "toss_lift"), (P_TOSS_THROW, "toss_throw"), (P_TOSS_REACH, "toss_reach"),
     (P_TOSS_SHARE, "toss_share"), (P_MAX_FLIGHT, "max_flight_time"), (P_CONTACT_DEPTH, "contact_depth"),
-    (P_TOSS_SCATTER, "toss_scatter"), (P_MAX_REGIONS, "max_regions_per_step"),
+    (P_TOSS_SCATTER, "toss_scatter"), (P_MAX_REGIONS, "max_regions_per_step"), (P_CFL, "flow_cfl"),
+    (P_MAX_SUBSTEPS, "flow_max_substeps"), (P_FILM, "flow_film"),
 )
 
 
@@ -147,6 +160,25 @@ def collapse_per_step(speed: float, params: SimParams) -> float:
     return _compounded(speed, params.sim_dt / params.collapse_reference_dt)
 
 
+def earth_pressure_coefficients(tan_repose: float, mu_s: float, mu_k: float) -> tuple[float, float]:
+    """(k_act, k_pass) for a material of repose slope tan(phi) on a bottom of friction mu_s.
+
+    k_pass is Savage & Hutter's (1989, J. Fluid Mech. 199, eq. 3.6) passive coefficient with
+    the internal friction angle phi taken as the angle of repose and the bed friction angle
+    delta = atan(mu_s): 2 sec^2(phi) (1 + sqrt(1 - cos^2(phi) sec^2(delta))) - 1. k_act =
+    mu_s / tan(phi): the value at which a pile at rest on a level pan stands exactly at its
+    angle of repose (the rest condition k |grad h| <= mu_s). Savage & Hutter's active formula
+    gives 0.50, 0.70 and 0.78 for the fried rice, sand and stew presets, against 0.50, 0.67
+    and 0.71 here (docs/MODEL.md s.2.1).
+    """
+    phi = math.atan(tan_repose)
+    delta = math.atan(mu_s)
+    root = math.sqrt(max(1.0 - math.cos(phi) ** 2 / math.cos(delta) ** 2, 0.0))
+    k_pass = 2.0 / math.cos(phi) ** 2 * (1.0 + root) - 1.0
+    k_act = min(mu_k / tan_repose, k_pass)
+    return k_act, k_pass
+
+
 def pack_params(params: SimParams, material: Material, cell: float, wall_height: float) -> np.ndarray:
     """One pan's packed row. The collapse's rates are per collapse_reference_dt; the row holds
     what one step of sim_dt does (the same per second), so P_TALUS_RATE is the talus share
@@ -160,6 +192,8 @@ def pack_params(params: SimParams, material: Material, cell: float, wall_height:
     row[P_MU_S] = material.static_friction
     row[P_MU_K] = material.kinetic_friction
     row[P_TAN_REPOSE] = math.tan(material.angle_of_repose)
+    row[P_K_ACT], row[P_K_PASS] = earth_pressure_coefficients(row[P_TAN_REPOSE], material.static_friction,
+                                                           material.kinetic_friction)
     row[P_SPEED] = collapse_per_step(material.collapse_speed, params)
     row[P_TALUS_RATE] = _compounded(params.talus_rate * material.collapse_speed, steps)
     row[P_CELL] = cell

@@ -40,8 +40,13 @@ from .toss import (
     toss_step,
 )
 from .transport import transport_step, update_pose
+from .transport_flow import flow_step
 
-COLLAPSE_MODES = {"legacy": 0, "proposed": 1}
+TRANSPORTS = {"rigid": 0, "flow": 1}
+# "none": no collapse step (the flow's pressure term collapses piles: the flow's default)
+COLLAPSE_MODES = {"legacy": 0, "proposed": 1, "none": 2}
+TRANSPORT_RIGID, TRANSPORT_FLOW = 0, 1
+COLLAPSE_LEGACY, COLLAPSE_PROPOSED = 0, 1
 
 # Default pour: about two servings of fried rice (a serving is about 1 US cup, 240 mL).
 DEFAULT_POUR_VOLUME = 5e-4  # m^3
@@ -52,7 +57,7 @@ POUR_AMOUNT_RANGE = (0.8, 1.2)  # x DEFAULT_POUR_VOLUME when no volume is given
 def workspace_sizes(H, W):
     """(float64, int64) entries of one thread's scratch space for an (H, W) grid."""
     n = H * W
-    return 16 * n + W + 1 + 5 * 8, 16 * n + 2
+    return 23 * n + W + 1 + 5 * 8, 16 * n + 2
 
 
 @njit(cache=True)
@@ -81,9 +86,10 @@ def _views(wf, wi, H, W):
     pairs = wi[2 * n:8 * n].reshape((3, n, 2))
     heap_items = wi[8 * n:16 * n + 1]
     stamp_box = wi[16 * n + 1:16 * n + 2]
+    flow = wf[16 * n + 1 + W + 5 * 8:23 * n + 1 + W + 5 * 8].reshape((7, H, W))  # the flow's work space
     work = (grids[3], done, pairs[0], f_index, stamp_box, cells[0], cells[1], cells[2], cells[3], heap_keys,
             heap_items)
-    return grids[0], grids[1], grids[2], pairs[1], pairs[2], centroid, work, small
+    return grids[0], grids[1], grids[2], pairs[1], pairs[2], centroid, work, small, flow
 
 
 @njit(cache=True)
@@ -183,13 +189,14 @@ def chunk_start(c, n_chunks, B):
 
 
 @njit(cache=True)
-def step_pan(b, h, tracer, body, params, inside, wall_cells, plate_cells, air_h, air_t, view, air_centroid, weights,
-             sums, commands, flick, collapse_mode, surface, substeps, geometry, scratch):
+def step_pan(b, h, tracer, flow_vel, body, params, inside, wall_cells, plate_cells, air_h, air_t, view, air_centroid,
+             weights, sums, commands, flick, transport, collapse_mode, surface, substeps, geometry, scratch):
     """One step of pan b (its `substeps` physics steps, then `step_read_outs`). Returns 1
     while its rice flies, else 0. geometry, scratch: `chunk_views`. tracer and air_t are None
-    when the tracer is not carried (PanSimulator(track_tracer=False))."""
+    when the tracer is not carried (PanSimulator(track_tracer=False)). flow_vel (B, 2, H, W):
+    the flow's face velocities (transport_flow.py); transport: TRANSPORTS' value."""
     xs, ys, rim_y, facing, centre, plate_geom = geometry
-    e, delta_h, delta_t, cand, survivors, centroid, work, small = scratch
+    e, delta_h, delta_t, cand, survivors, centroid, work, small, flow_work = scratch
     has_plate = plate_geom[0] > 0.0
     pr = params[b]
     cell = pr[P_CELL]
@@ -202,9 +209,17 @@ def step_pan(b, h, tracer, body, params, inside, wall_cells, plate_cells, air_h,
     for sub in range(substeps):
         if update_pose(pose, row[C_RATE:C_RATE + 2], commands[b], pr):
             row[C_SETTLED] = 0.0
-        if transport_step(h[b], tr, inside, row[C_VEL:C_VEL + 2], row[C_OFFSET:C_OFFSET + 2], pose,
-                          pr, cell, xs, ys, delta_h):
-            row[C_SETTLED] = 0.0
+        flowing = False
+        if transport == TRANSPORT_RIGID:
+            if transport_step(h[b], tr, inside, row[C_VEL:C_VEL + 2], row[C_OFFSET:C_OFFSET + 2], pose,
+                              pr, cell, xs, ys, delta_h):
+                row[C_SETTLED] = 0.0
+        elif row[C_SETTLED] == 0.0:
+            flowing = flow_step(h[b], tr, flow_vel[b], inside, pose, row[C_RATE:C_RATE + 2], pr, cell,
+                                row[C_VEL:C_VEL + 2], flow_work)
+        else:
+            row[C_VEL] = 0.0
+            row[C_VEL + 1] = 0.0
         strength = flick[b] if sub == 0 else 0.0
         tossed, lost, lost_t = toss_step(h[b], tr, air_h[b], air_tr, inside, xs, ys, rim_y, facing,
                                          flight, ledger, pose, strength, pr, plate_geom, cell, centroid)
@@ -214,12 +229,13 @@ def step_pan(b, h, tracer, body, params, inside, wall_cells, plate_cells, air_h,
             row[C_SPILLED] += lost * cell * cell
             row[C_SPILLED_TRACER] += lost_t * cell * cell
         if row[C_SETTLED] == 0.0:
-            if collapse_mode == 1:
-                changed = proposed_collapse(h[b], tr, e, inside, pr, pose[0], pose[1],
-                                            xs, ys, cell, surface, cand, survivors, work,
-                                            delta_h, delta_t, small)
-            else:
-                changed = legacy_collapse(h[b], tr, inside, pr, centre[0], centre[1], cell)
+            changed = flowing
+            if collapse_mode == COLLAPSE_PROPOSED:
+                changed |= proposed_collapse(h[b], tr, e, inside, pr, pose[0], pose[1],
+                                             xs, ys, cell, surface, cand, survivors, work,
+                                             delta_h, delta_t, small)
+            elif collapse_mode == COLLAPSE_LEGACY:
+                changed |= legacy_collapse(h[b], tr, inside, pr, centre[0], centre[1], cell)
             row[C_SETTLED] = 0.0 if changed else 1.0
         amount, amount_t = spill_over_wall(h[b], tr, wall_cells, pr[P_WALL])
         if amount > 0.0:
@@ -237,8 +253,8 @@ def step_pan(b, h, tracer, body, params, inside, wall_cells, plate_cells, air_h,
                           air_centroid[b], air_changed, weights[b], sums[b])
 
 
-def _kernel(h, tracer, body, params, inside, wall_cells, plate_cells, geometry, air_h, air_t, ws_f, ws_i, view,
-            air_centroid, weights, sums, commands, flick, collapse_mode, surface, substeps, threads):
+def _kernel(h, tracer, flow_vel, body, params, inside, wall_cells, plate_cells, geometry, air_h, air_t, ws_f, ws_i,
+            view, air_centroid, weights, sums, commands, flick, transport, collapse_mode, surface, substeps, threads):
     """One step of every pan, in chunks of pans (one per thread, each with its own scratch).
     Few arguments, because each costs the caller's dispatch time: body holds each pan's small
     state (C_* columns), geometry the pan's fixed vectors (`pack_geometry`). The arguments up
@@ -250,9 +266,9 @@ def _kernel(h, tracer, body, params, inside, wall_cells, plate_cells, geometry, 
     for c in prange(n_chunks):
         pan_geometry, scratch = chunk_views(geometry, ws_f[c], ws_i[c], H, W)
         for b in range(chunk_start(c, n_chunks, B), chunk_start(c + 1, n_chunks, B)):
-            n_flying += step_pan(b, h, tracer, body, params, inside, wall_cells, plate_cells, air_h, air_t, view,
-                                 air_centroid, weights, sums, commands, flick, collapse_mode, surface, substeps,
-                                 pan_geometry, scratch)
+            n_flying += step_pan(b, h, tracer, flow_vel, body, params, inside, wall_cells, plate_cells, air_h, air_t,
+                                 view, air_centroid, weights, sums, commands, flick, transport, collapse_mode, surface,
+                                 substeps, pan_geometry, scratch)
     return n_flying
 
 
@@ -412,17 +428,22 @@ class PanSimulator:
         material: Material | str | Sequence[Material | str] = "fried_rice",
         num_envs: int = 1,
         seed: int | None = None,
-        collapse: str = "proposed",
+        collapse: str | None = None,
         surface: str = "cone",
         params: SimParams | None = None,
         pour_volume: float = DEFAULT_POUR_VOLUME,
         plate: Plate | None = None,
         track_tracer: bool = True,
+        transport: str = "rigid",
     ):
         if not isinstance(pan, Pan):
             raise TypeError(f"pan must be a Pan, got {type(pan).__name__}")
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
+        if not isinstance(transport, str) or transport not in TRANSPORTS:
+            raise ValueError(f"transport must be one of {sorted(TRANSPORTS)}, got {transport!r}")
+        if collapse is None:
+            collapse = "none" if transport == "flow" else "proposed"
         if not isinstance(collapse, str) or collapse not in COLLAPSE_MODES:
             raise ValueError(f"collapse must be one of {sorted(COLLAPSE_MODES)}, got {collapse!r}")
         if not isinstance(surface, str) or surface not in SURFACES:
@@ -436,6 +457,7 @@ class PanSimulator:
         self.pan = pan
         self.num_envs = B = int(num_envs)
         self.collapse = collapse
+        self.transport = transport
         self.surface = surface
         self.sim_params = params
         self.pour_volume = float(pour_volume)
@@ -451,6 +473,7 @@ class PanSimulator:
         self._ys = (np.arange(H) - cy) * pan.cell
         self.heights = np.zeros((B, H, W))
         self.tracer = np.zeros((B, H, W))
+        self.flow_velocity = np.zeros((B, 2, H, W))  # the flow's face velocities (transport_flow.py)
         self._body = np.zeros((B, BODY_SIZE))  # pose, rates, ... as views (_bind_body)
         self._bind_body()
         self.initial_volume = np.zeros(B)
@@ -543,9 +566,9 @@ class PanSimulator:
         plate, or unpickling."""
         if self._fixed_args is None:
             tracer, air_tracer = (self.tracer, self._airborne_tracer) if self.track_tracer else (None, None)
-            self._fixed_args = (self.heights, tracer, self._body, self._params, self._inside, self._spill_cells,
-                                self._plate_cells, self._geometry, self._airborne, air_tracer, self._ws_f,
-                                self._ws_i, self._airborne_view, self._air_centroid, self._readout_weights,
+            self._fixed_args = (self.heights, tracer, self.flow_velocity, self._body, self._params, self._inside,
+                                self._spill_cells, self._plate_cells, self._geometry, self._airborne, air_tracer,
+                                self._ws_f, self._ws_i, self._airborne_view, self._air_centroid, self._readout_weights,
                                 self.readout_sums)
         return self._fixed_args
 
@@ -637,6 +660,7 @@ class PanSimulator:
                 raise ValueError(f"pose must be finite pitch, roll within +-max_tilt = {limit:.4f} rad")
         self.heights[ids] = fields
         self.tracer[ids] = 0.0
+        self.flow_velocity[ids] = 0.0
         self.pose[ids] = poses
         for arr in (self.rates, self.velocity, self.offset):
             arr[ids] = 0.0
@@ -698,7 +722,7 @@ class PanSimulator:
         same step (the env's, which adds its read-out); its return value is num_airborne."""
         threaded = self.num_envs >= PARALLEL_MIN_ENVS
         return threaded, (*self._kernel_arrays(), tilt_rate, self._no_flick if flick is None else flick,
-                          COLLAPSE_MODES[self.collapse], SURFACES[self.surface], substeps,
+                          TRANSPORTS[self.transport], COLLAPSE_MODES[self.collapse], SURFACES[self.surface], substeps,
                           get_num_threads() if threaded else 1)
 
     # --- read-outs -----------------------------------------------------------------------

@@ -1,0 +1,416 @@
+"""Per-cell granular flow with inertia (docs/MODEL.md s.2.1): the default transport.
+
+A depth-averaged Savage-Hutter model (Savage & Hutter 1989, J. Fluid Mech. 199: 177-215) on
+the height field, in the pan frame (bottom flat, gravity tilted):
+
+    dh/dt + div(h u) = 0
+    du/dt + (u . grad) u = g_t - k g_n grad h - mu g_n u / |u|
+
+g_t is gravity along the bottom, g_n into it; k is the earth-pressure coefficient (k_act
+where the flow spreads, k_pass where it converges; at rest any value between them, the
+static indeterminacy of a granular body); mu the Coulomb friction on the bottom (mu_s holds
+rice at rest, mu_k brakes it while it slides).
+
+Scheme (why: correct at rest and cheap): a staggered (MAC) grid. Velocities live on the faces
+between cells (`vel[1]` on the face between (y, x) and (y, x + 1), `vel[0]` on the face
+between (y, x) and (y + 1, x)); heights in the cells. A face between a pan cell and an
+outside cell is a wall: its velocity is always 0, so walls stop the momentum normal to them
+and pass no rice. Per sub-step:
+1. every face's velocity is updated from the old field at once (unsplit, so the result does
+   not depend on the order of the scan, and a symmetric pile stays symmetric): a face at
+   rest stays exactly at rest while the smallest admissible drive |g_t - k g_n grad h|,
+   k in [k_act, k_pass], is within mu_s g_n (no creep); otherwise gravity, pressure and
+   upwind momentum advection act and kinetic friction brakes it along the face-interpolated
+   velocity vector (semi-implicitly: friction stops a face, never reverses it);
+2. volume moves across each face as velocity x the upwind height x dt / cell, with every
+   cell's outflow limited to what it holds: nothing created or lost, no negative height.
+Sub-steps keep the Courant number (|u| + sqrt(k_pass g_n h)) dt / cell under `flow_cfl`.
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+from .params import P_CFL, P_DT, P_FILM, P_G, P_K_ACT, P_K_PASS, P_MAX_SUBSTEPS, P_MIN_H, P_MU_K, P_MU_S
+from .transport import gravity_in_pan_frame
+
+
+@njit(cache=True)
+def _face_drive(g_along, g_across, grad_along, grad_across, gn, k):
+    """(drive along the face normal, drive across it) = g_t - k g_n grad h at a face."""
+    return g_along - k * gn * grad_along, g_across - k * gn * grad_across
+
+
+@njit(cache=True)
+def _least_component(g, grad, gn, k_act, k_pass):
+    """g - k g_n grad with k in [k_act, k_pass] chosen to bring it nearest 0 (one direction)."""
+    k = k_act
+    if grad != 0.0:
+        k = min(max(g / (gn * grad), k_act), k_pass)
+    return g - k * gn * grad
+
+
+@njit(cache=True)
+def _least_drive(g_along, g_across, grad_along, grad_across, gn, k_act, k_pass):
+    """The drive |g_t - k g_n grad h| minimised over k in [k_act, k_pass] (a body at rest can
+    take any earth pressure in that range), as (along, across)."""
+    g2 = grad_along * grad_along + grad_across * grad_across
+    k = k_act
+    if g2 > 0.0:
+        k = (g_along * grad_along + g_across * grad_across) / (gn * g2)
+        k = min(max(k, k_act), k_pass)
+    return _face_drive(g_along, g_across, grad_along, grad_across, gn, k)
+
+
+REST_SPEED = 1e-6  # m/s: a face slower than this is at rest (it would move 1 um in a second)
+
+# Face states in the classification grid (`_classify_faces`, `_resolve_support`)
+FACE_NONE = 0.0  # a wall, or no rice on either side: velocity 0
+FACE_HELD = 1.0  # at rest and held by static friction: velocity stays 0
+FACE_MOVING = 2.0  # moving: gravity, pressure, advection and kinetic friction act
+FACE_FREE = 3.0  # at rest, but static friction cannot hold it: it starts to move
+FACE_PUSH_POS = 4.0  # at rest, held only if the rice ahead (+ side) can push back
+FACE_PUSH_NEG = 5.0  # the same towards the - side
+
+
+@njit(cache=True)
+def _face_terms(h, vel, inside, axis, y, x, inv):
+    """(u, v, grad_along, grad_across) at the face of `axis` at (y, x): its velocity, the
+    across velocity (the mean of the four across faces of the two cells), grad h along the
+    normal, and grad h across (the mean of the two cells' central differences, a wall
+    neighbour mirroring the cell: no pressure from outside)."""
+    if axis == 0:
+        v = 0.25 * (vel[1, y, x] + vel[1, y, x - 1] + vel[1, y + 1, x] + vel[1, y + 1, x - 1])
+        grad_along = (h[y + 1, x] - h[y, x]) * inv
+        c0 = _central(h, inside, y, x, 0, 1) + _central(h, inside, y + 1, x, 0, 1)
+    else:
+        v = 0.25 * (vel[0, y, x] + vel[0, y - 1, x] + vel[0, y, x + 1] + vel[0, y - 1, x + 1])
+        grad_along = (h[y, x + 1] - h[y, x]) * inv
+        c0 = _central(h, inside, y, x, 1, 0) + _central(h, inside, y, x + 1, 1, 0)
+    return vel[axis, y, x], v, grad_along, 0.25 * c0 * inv
+
+
+@njit(cache=True)
+def _classify_faces(h, vel, inside, axis, g_along, g_across, gn, pr, inv, dts, code):
+    """code[y, x] = the FACE_* state of every face of `axis` from the old field. A face at
+    rest (or slow enough that friction alone stops it within the sub-step: stick-slip) is
+    held if the active earth pressure leaves a drive within mu_s g_n; if only a higher
+    pressure (up to k_pass) could hold it, it is held when the rice it pushes against can
+    push back (`_resolve_support`)."""
+    H, W = h.shape
+    dy, dx = (1, 0) if axis == 0 else (0, 1)
+    h_min = pr[P_FILM]
+    hold = (pr[P_MU_S] * gn) ** 2
+    brake = pr[P_MU_K] * gn * dts
+    k_act = pr[P_K_ACT]
+    k_pass = pr[P_K_PASS]
+    for y in range(H - dy):
+        for x in range(W - dx):
+            if not (inside[y, x] and inside[y + dy, x + dx]) or (h[y, x] <= h_min and h[y + dy, x + dx] <= h_min):
+                code[y, x] = FACE_NONE
+                continue
+            u, v, grad_along, grad_across = _face_terms(h, vel, inside, axis, y, x, inv)
+            if abs(u) > brake:
+                code[y, x] = FACE_MOVING
+                continue
+            # across the face, the rice is taken as held by the faces of that direction (their
+            # own chains decide): the least drive any admissible pressure leaves
+            fc = _least_component(g_across, grad_across, gn, k_act, k_pass)
+            fa = g_along - k_act * gn * grad_along
+            if fa * fa + fc * fc <= hold:
+                code[y, x] = FACE_HELD
+                continue
+            la = _least_component(g_along, grad_along, gn, k_act, k_pass)
+            if la * la + fc * fc > hold:
+                code[y, x] = FACE_FREE if u == 0.0 else FACE_MOVING
+            else:
+                code[y, x] = FACE_PUSH_POS if fa > 0.0 else FACE_PUSH_NEG
+
+
+@njit(cache=True)
+def _backs(code, vel, h, inside, axis, y, x, sign, h_min):
+    """Whether the rice that the face at (y, x) pushes towards `sign` can push back: the cell
+    it pushes holds rice and that cell's far face is a wall, held, pushing back, or moving
+    back."""
+    dy, dx = (1, 0) if axis == 0 else (0, 1)
+    cy, cx = (y + dy, x + dx) if sign > 0 else (y, x)  # the pushed cell
+    if h[cy, cx] <= h_min:
+        return False
+    ny, nx = (y + dy, x + dx) if sign > 0 else (y - dy, x - dx)  # its far face
+    if ny < 0 or nx < 0 or ny + dy >= h.shape[0] or nx + dx >= h.shape[1]:
+        return True
+    if not (inside[ny, nx] and inside[ny + dy, nx + dx]):
+        return True  # a wall
+    c = code[ny, nx]
+    if c == FACE_HELD:
+        return True
+    if c == (FACE_PUSH_NEG if sign > 0 else FACE_PUSH_POS):
+        return True  # the two push against each other: the cell between them is compressed
+    if c == FACE_MOVING:
+        return vel[axis, ny, nx] * sign < 0.0
+    return False
+
+
+@njit(cache=True)
+def _resolve_support(code, vel, h, inside, axis, h_min):
+    """Turn every FACE_PUSH_* into FACE_HELD or FACE_FREE along each grid line: a face pushing
+    towards + is decided after the faces ahead of it (a sweep from the + end), so a chain of
+    resting rice against a wall holds as a whole, and a heap whose front slides away is
+    released at once. The result is the recursion's, whatever the sweep order."""
+    H, W = h.shape
+    dy, dx = (1, 0) if axis == 0 else (0, 1)
+    n_lines = W if axis == 0 else H
+    n_along = H - dy if axis == 0 else W - dx
+    for line in range(n_lines):
+        for k in range(n_along):  # + pushes, from the + end
+            i = n_along - 1 - k
+            y, x = (i, line) if axis == 0 else (line, i)
+            if code[y, x] == FACE_PUSH_POS:
+                code[y, x] = FACE_HELD if _backs(code, vel, h, inside, axis, y, x, 1, h_min) else FACE_FREE
+        for i in range(n_along):  # - pushes, from the - end
+            y, x = (i, line) if axis == 0 else (line, i)
+            if code[y, x] == FACE_PUSH_NEG:
+                code[y, x] = FACE_HELD if _backs(code, vel, h, inside, axis, y, x, -1, h_min) else FACE_FREE
+
+
+@njit(cache=True)
+def _update_faces(h, vel, new, inside, axis, gx, gy, gn, pr, cell, dts, code):
+    """New velocities of the faces normal to `axis` (0: y-faces, 1: x-faces) into new[axis],
+    from the old field (h, vel) and the faces' states `code`. Returns True when any face of
+    this axis moves."""
+    H, W = h.shape
+    h_min = pr[P_FILM]
+    k_act = pr[P_K_ACT]
+    k_pass = pr[P_K_PASS]
+    brake = pr[P_MU_K] * gn * dts
+    cap = cell / dts  # a Courant number of 1: the scheme's stability bound (a guard)
+    inv = 1.0 / cell
+    dy, dx = (1, 0) if axis == 0 else (0, 1)
+    g_along, g_across = (gy, gx) if axis == 0 else (gx, gy)
+    u_along = vel[axis]
+    out = new[axis]
+    moving = False
+    for y in range(H - dy):
+        for x in range(W - dx):
+            c = code[y, x]
+            if c == FACE_NONE or c == FACE_HELD:
+                out[y, x] = 0.0
+                continue
+            u, v, grad_along, grad_across = _face_terms(h, vel, inside, axis, y, x, inv)
+            # spreading (div u >= 0) takes the active pressure, converging the passive one
+            div = _divergence(vel, y, x) + _divergence(vel, y + dy, x + dx)
+            k = k_act if div >= 0.0 else k_pass
+            # the pressure's push per unit of the rice that this face moves (the upwind height
+            # h_up): the face's own rice is the mean height of its two cells, so the push is
+            # scaled by mean / h_up (capped at 1), which keeps the pressure's net push on a
+            # body zero (its forces are internal), as it is for a continuum
+            h0 = h[y, x]
+            h1 = h[y + dy, x + dx]
+            h_up = h0 if (u > 0.0 or (u == 0.0 and g_along - k * gn * grad_along > 0.0)) else h1
+            weight = min(0.5 * (h0 + h1) / h_up, 1.0) if h_up > 0.0 else 1.0
+            fa, fc = _face_drive(g_along, g_across, grad_along * weight, grad_across, gn, k)
+            # upwind advection of the face velocity by (u, v), from upwind faces that carry
+            # rice (an empty region has no velocity to bring)
+            du_a = 0.0
+            if u > 0.0:
+                if h[y - dy, x - dx] > h_min:
+                    du_a = u - u_along[y - dy, x - dx]
+            elif u < 0.0:
+                if h[y + 2 * dy, x + 2 * dx] > h_min:
+                    du_a = u_along[y + dy, x + dx] - u
+            du_c = 0.0
+            if v != 0.0:
+                s = 1 if v > 0.0 else -1
+                ny, nx = (y, x - s) if axis == 0 else (y - s, x)
+                if h[ny, nx] > h_min or h[ny + dy, nx + dx] > h_min:
+                    du_c = (u - u_along[ny, nx]) * s
+            nu = u + (fa - (u * du_a + v * du_c) * inv) * dts
+            nv = v + fc * dts
+            speed = math.sqrt(nu * nu + nv * nv)
+            if speed <= brake:  # kinetic friction stops it, never reverses it
+                out[y, x] = 0.0
+                continue
+            nu *= 1.0 - brake / speed
+            nu = min(max(nu, -cap), cap)
+            if abs(nu) < REST_SPEED:
+                nu = 0.0
+            # rice moves only out of a cell that holds some: a face with nothing upwind is at rest
+            if (h[y, x] if nu > 0.0 else h[y + dy, x + dx]) <= h_min:
+                nu = 0.0
+            out[y, x] = nu
+            moving |= nu != 0.0
+    return moving
+
+
+@njit(cache=True)
+def _central(h, inside, y, x, dy, dx):
+    """h(ahead) - h(behind) along (dy, dx) around cell (y, x), an outside neighbour reading as
+    the cell itself."""
+    ahead = h[y + dy, x + dx] if inside[y + dy, x + dx] else h[y, x]
+    behind = h[y - dy, x - dx] if inside[y - dy, x - dx] else h[y, x]
+    return ahead - behind
+
+
+@njit(cache=True)
+def _divergence(vel, y, x):
+    """Cell (y, x)'s outflow velocity sum (div u x cell) from its four faces."""
+    return vel[1, y, x] - vel[1, y, x - 1] + vel[0, y, x] - vel[0, y - 1, x]
+
+
+@njit(cache=True)
+def _move_volume(h, tracer, vel, flux, out_sum, dts, cell, film):
+    """Move volume across every face (upwind height x velocity x dts / cell), each cell's
+    outflow limited to what it holds, and all of it sent when less than `film` would stay
+    (a residue thinner than that never moves: `_update_faces`). Returns the sum of face fluxes x their sign per axis
+    (cell-heights moved along +y and +x), for the mean velocity."""
+    H, W = h.shape
+    c = dts / cell
+    for y in range(H):
+        for x in range(W):
+            out_sum[y, x] = 0.0
+    for axis in range(2):
+        dy, dx = (1, 0) if axis == 0 else (0, 1)
+        f = flux[axis]
+        u = vel[axis]
+        for y in range(H - dy):
+            for x in range(W - dx):
+                v = u[y, x]
+                if v > 0.0:
+                    q = v * c * h[y, x]
+                    out_sum[y, x] += q
+                elif v < 0.0:
+                    q = v * c * h[y + dy, x + dx]
+                    out_sum[y + dy, x + dx] -= q
+                else:
+                    q = 0.0
+                f[y, x] = q
+    # limiter: a cell gives at most what it holds (scale its outflows)
+    for y in range(H):
+        for x in range(W):
+            s = out_sum[y, x]
+            out_sum[y, x] = h[y, x] / s if s > 0.0 and h[y, x] - s < film else 1.0
+    moved_y = 0.0
+    moved_x = 0.0
+    for axis in range(2):
+        dy, dx = (1, 0) if axis == 0 else (0, 1)
+        f = flux[axis]
+        for y in range(H - dy):
+            for x in range(W - dx):
+                q = f[y, x]
+                if q == 0.0:
+                    continue
+                if q > 0.0:
+                    q *= out_sum[y, x]
+                    donor_y, donor_x = y, x
+                else:
+                    q *= out_sum[y + dy, x + dx]
+                    donor_y, donor_x = y + dy, x + dx
+                f[y, x] = q
+                if axis == 0:
+                    moved_y += q
+                else:
+                    moved_x += q
+                if tracer is not None:
+                    hd = h[donor_y, donor_x]
+                    share = q / hd if hd > 0.0 else 0.0
+                    # tracer moved in proportion, read from the old field before heights change
+                    f[y, x] = q
+                    flux[2 + axis, y, x] = tracer[donor_y, donor_x] * share
+    for axis in range(2):
+        dy, dx = (1, 0) if axis == 0 else (0, 1)
+        f = flux[axis]
+        for y in range(H - dy):
+            for x in range(W - dx):
+                q = f[y, x]
+                if q == 0.0:
+                    continue
+                h[y, x] -= q
+                h[y + dy, x + dx] += q
+                if tracer is not None:
+                    t = flux[2 + axis, y, x]
+                    tracer[y, x] -= t
+                    tracer[y + dy, x + dx] += t
+    for y in range(H):
+        for x in range(W):
+            if h[y, x] < 0.0:  # rounding of a fully emptied cell
+                h[y, x] = 0.0
+    return moved_y, moved_x
+
+
+@njit(cache=True)
+def flow_substeps(h, vel, inside, gn, pr, cell):
+    """Sub-steps for one step of P_DT: the Courant number (|u| + sqrt(k_pass g_n h_max) +
+    g dt) dt / (cell n) stays under P_CFL. 0 when the pan holds no rice."""
+    H, W = h.shape
+    h_max = 0.0
+    u_max = 0.0
+    for y in range(H):
+        for x in range(W):
+            if h[y, x] > h_max:
+                h_max = h[y, x]
+            a = abs(vel[0, y, x]) + abs(vel[1, y, x])
+            if a > u_max:
+                u_max = a
+    if h_max <= pr[P_MIN_H]:
+        return 0
+    dt = pr[P_DT]
+    speed = u_max + math.sqrt(pr[P_K_PASS] * gn * h_max) + pr[P_G] * dt
+    n = int(math.ceil(speed * dt / (pr[P_CFL] * cell)))
+    return min(max(n, 1), int(pr[P_MAX_SUBSTEPS]))
+
+
+@njit(cache=True)
+def flow_step(h, tracer, vel, inside, pose, rate, pr, cell, mean_vel, scratch):
+    """One step of P_DT of the flow, in place. Returns True when any rice moved or any face
+    still moves (False: the pan is at rest, and stays so until its pose or field changes).
+
+    h (H, W) m, in/out: heights normal to the bottom. tracer (H, W) or None, in/out: moved
+    with the volume. vel (2, H, W) m/s, in/out: face velocities (module docstring). inside
+    (H, W) bool. pose (2,) pitch, roll rad at the end of the step, reached at `rate` (2,)
+    rad/s: each sub-step feels gravity at its own mid-time pose, so a coarse step tilts as
+    smoothly as fine ones. pr: the packed parameter row (params.py).
+    cell: m. mean_vel (2,) out: the rice's mean velocity (v_y, v_x) over the step, m/s.
+    scratch (7, H, W) float64: work space (new face velocities, fluxes, outflow sums).
+    """
+    gx, gy, gn = gravity_in_pan_frame(pose[0], pose[1], pr[P_G])
+    n = flow_substeps(h, vel, inside, gn, pr, cell)
+    mean_vel[0] = 0.0
+    mean_vel[1] = 0.0
+    if n == 0:
+        vel[:] = 0.0
+        return False
+    dts = pr[P_DT] / n
+    new = scratch[0:2]
+    flux = scratch[2:6]
+    out_sum = scratch[6]
+    moving = False
+    moved_y = 0.0
+    moved_x = 0.0
+    for sub in range(n):
+        back = pr[P_DT] * (1.0 - (sub + 0.5) / n)  # from this sub-step's middle to the step's end
+        gx, gy, gn = gravity_in_pan_frame(pose[0] - rate[0] * back, pose[1] - rate[1] * back, pr[P_G])
+        inv = 1.0 / cell
+        h_min = pr[P_FILM]
+        for axis in range(2):
+            g_along, g_across = (gy, gx) if axis == 0 else (gx, gy)
+            _classify_faces(h, vel, inside, axis, g_along, g_across, gn, pr, inv, dts, flux[axis])
+            _resolve_support(flux[axis], vel, h, inside, axis, h_min)
+        moving_y = _update_faces(h, vel, new, inside, 0, gx, gy, gn, pr, cell, dts, flux[0])
+        moving_x = _update_faces(h, vel, new, inside, 1, gx, gy, gn, pr, cell, dts, flux[1])
+        vel[:] = new
+        if not (moving_y or moving_x):
+            break
+        moving = True
+        my, mx = _move_volume(h, tracer, vel, flux, out_sum, dts, cell, pr[P_FILM])
+        moved_y += my
+        moved_x += mx
+    total = 0.0
+    for y in range(h.shape[0]):
+        for x in range(h.shape[1]):
+            total += h[y, x]
+    if moving and total > 0.0:
+        mean_vel[0] = moved_y * cell / (total * pr[P_DT])
+        mean_vel[1] = moved_x * cell / (total * pr[P_DT])
+    return moving
