@@ -144,7 +144,8 @@ def _read_out(kind, advance, heights, airborne, body, initial, sums, goal, goal_
 
 def _step_and_read_out(h, tracer, flow_vel, body, params, inside, wall_cells, plate_cells, geometry, air_h, air_t,
                        ws_f, ws_i, view, air_centroid, weights, sums, commands, flick, transport, collapse_mode,
-                       surface, substeps, threads, kind, initial, goal, goal_state, task_consts, task_state, elapsed, obs_consts, volumes, values,
+                       surface, substeps, threads, kind, initial, goal, goal_state, task_consts, task_state,
+                       elapsed, obs_consts, volumes, values,
                        success, grid, state):
     """The simulator's kernel (the same arguments up to `threads`, PanSimulator.kernel_args)
     with read_out_env made for each pan right after its step, while its arrays are in cache:
