@@ -93,12 +93,13 @@ def _face_terms(h, vel, inside, axis, y, x, inv):
 
 
 @njit(cache=True)
-def _classify_faces(h, vel, inside, axis, g_along, g_across, gn, pr, inv, dts, code):
+def _classify_faces(h, vel, inside, axis, g_along, g_across, gn, pr, inv, dts, code, box):
     """code[y, x] = the FACE_* state of every face of `axis` from the old field. A face at
     rest (or slow enough that friction alone stops it within the sub-step: stick-slip) is
     held if the active earth pressure leaves a drive within mu_s g_n; if only a higher
     pressure (up to k_pass) could hold it, it is held when the rice it pushes against can
     push back (`_resolve_support`)."""
+    y0, y1, x0, x1 = box
     H, W = h.shape
     dy, dx = (1, 0) if axis == 0 else (0, 1)
     h_min = pr[P_FILM]
@@ -106,8 +107,8 @@ def _classify_faces(h, vel, inside, axis, g_along, g_across, gn, pr, inv, dts, c
     brake = pr[P_MU_K] * gn * dts
     k_act = pr[P_K_ACT]
     k_pass = pr[P_K_PASS]
-    for y in range(H - dy):
-        for x in range(W - dx):
+    for y in range(y0, min(y1, H - dy)):
+        for x in range(x0, min(x1, W - dx)):
             if not (inside[y, x] and inside[y + dy, x + dx]) or (h[y, x] <= h_min and h[y + dy, x + dx] <= h_min):
                 code[y, x] = FACE_NONE
                 continue
@@ -154,32 +155,33 @@ def _backs(code, vel, h, inside, axis, y, x, sign, h_min):
 
 
 @njit(cache=True)
-def _resolve_support(code, vel, h, inside, axis, h_min):
+def _resolve_support(code, vel, h, inside, axis, h_min, box):
     """Turn every FACE_PUSH_* into FACE_HELD or FACE_FREE along each grid line: a face pushing
     towards + is decided after the faces ahead of it (a sweep from the + end), so a chain of
     resting rice against a wall holds as a whole, and a heap whose front slides away is
     released at once. The result is the recursion's, whatever the sweep order."""
     H, W = h.shape
     dy, dx = (1, 0) if axis == 0 else (0, 1)
-    n_lines = W if axis == 0 else H
-    n_along = H - dy if axis == 0 else W - dx
-    for line in range(n_lines):
-        for k in range(n_along):  # + pushes, from the + end
-            i = n_along - 1 - k
+    y0, y1, x0, x1 = box
+    lo, hi = (y0, min(y1, H - dy)) if axis == 0 else (x0, min(x1, W - dx))
+    first, last = (x0, x1) if axis == 0 else (y0, y1)
+    for line in range(first, last):
+        for i in range(hi - 1, lo - 1, -1):  # + pushes, from the + end
             y, x = (i, line) if axis == 0 else (line, i)
             if code[y, x] == FACE_PUSH_POS:
                 code[y, x] = FACE_HELD if _backs(code, vel, h, inside, axis, y, x, 1, h_min) else FACE_FREE
-        for i in range(n_along):  # - pushes, from the - end
+        for i in range(lo, hi):  # - pushes, from the - end
             y, x = (i, line) if axis == 0 else (line, i)
             if code[y, x] == FACE_PUSH_NEG:
                 code[y, x] = FACE_HELD if _backs(code, vel, h, inside, axis, y, x, -1, h_min) else FACE_FREE
 
 
 @njit(cache=True)
-def _update_faces(h, vel, new, inside, axis, gx, gy, gn, pr, cell, dts, code):
+def _update_faces(h, vel, new, inside, axis, gx, gy, gn, pr, cell, dts, code, box):
     """New velocities of the faces normal to `axis` (0: y-faces, 1: x-faces) into new[axis],
     from the old field (h, vel) and the faces' states `code`. Returns True when any face of
     this axis moves."""
+    y0, y1, x0, x1 = box
     H, W = h.shape
     h_min = pr[P_FILM]
     k_act = pr[P_K_ACT]
@@ -192,8 +194,8 @@ def _update_faces(h, vel, new, inside, axis, gx, gy, gn, pr, cell, dts, code):
     u_along = vel[axis]
     out = new[axis]
     moving = False
-    for y in range(H - dy):
-        for x in range(W - dx):
+    for y in range(y0, min(y1, H - dy)):
+        for x in range(x0, min(x1, W - dx)):
             c = code[y, x]
             if c == FACE_NONE or c == FACE_HELD:
                 out[y, x] = 0.0
@@ -260,22 +262,23 @@ def _divergence(vel, y, x):
 
 
 @njit(cache=True)
-def _move_volume(h, tracer, vel, flux, out_sum, dts, cell, film):
+def _move_volume(h, tracer, vel, flux, out_sum, dts, cell, film, box):
     """Move volume across every face (upwind height x velocity x dts / cell), each cell's
     outflow limited to what it holds, and all of it sent when less than `film` would stay
     (a residue thinner than that never moves: `_update_faces`). Returns the sum of face fluxes x their sign per axis
     (cell-heights moved along +y and +x), for the mean velocity."""
+    y0, y1, x0, x1 = box
     H, W = h.shape
     c = dts / cell
-    for y in range(H):
-        for x in range(W):
+    for y in range(y0, y1):
+        for x in range(x0, x1):
             out_sum[y, x] = 0.0
     for axis in range(2):
         dy, dx = (1, 0) if axis == 0 else (0, 1)
         f = flux[axis]
         u = vel[axis]
-        for y in range(H - dy):
-            for x in range(W - dx):
+        for y in range(y0, min(y1, H - dy)):
+            for x in range(x0, min(x1, W - dx)):
                 v = u[y, x]
                 if v > 0.0:
                     q = v * c * h[y, x]
@@ -287,8 +290,8 @@ def _move_volume(h, tracer, vel, flux, out_sum, dts, cell, film):
                     q = 0.0
                 f[y, x] = q
     # limiter: a cell gives at most what it holds (scale its outflows)
-    for y in range(H):
-        for x in range(W):
+    for y in range(y0, y1):
+        for x in range(x0, x1):
             s = out_sum[y, x]
             out_sum[y, x] = h[y, x] / s if s > 0.0 and h[y, x] - s < film else 1.0
     moved_y = 0.0
@@ -296,8 +299,8 @@ def _move_volume(h, tracer, vel, flux, out_sum, dts, cell, film):
     for axis in range(2):
         dy, dx = (1, 0) if axis == 0 else (0, 1)
         f = flux[axis]
-        for y in range(H - dy):
-            for x in range(W - dx):
+        for y in range(y0, min(y1, H - dy)):
+            for x in range(x0, min(x1, W - dx)):
                 q = f[y, x]
                 if q == 0.0:
                     continue
@@ -321,8 +324,8 @@ def _move_volume(h, tracer, vel, flux, out_sum, dts, cell, film):
     for axis in range(2):
         dy, dx = (1, 0) if axis == 0 else (0, 1)
         f = flux[axis]
-        for y in range(H - dy):
-            for x in range(W - dx):
+        for y in range(y0, min(y1, H - dy)):
+            for x in range(x0, min(x1, W - dx)):
                 q = f[y, x]
                 if q == 0.0:
                     continue
@@ -332,8 +335,8 @@ def _move_volume(h, tracer, vel, flux, out_sum, dts, cell, film):
                     t = flux[2 + axis, y, x]
                     tracer[y, x] -= t
                     tracer[y + dy, x + dx] += t
-    for y in range(H):
-        for x in range(W):
+    for y in range(y0, y1):
+        for x in range(x0, x1):
             if h[y, x] < 0.0:  # rounding of a fully emptied cell
                 h[y, x] = 0.0
     return moved_y, moved_x
@@ -341,8 +344,9 @@ def _move_volume(h, tracer, vel, flux, out_sum, dts, cell, film):
 
 @njit(cache=True)
 def flow_substeps(h, vel, inside, gn, pr, cell):
-    """Sub-steps for one step of P_DT: the Courant number (|u| + sqrt(k_pass g_n h_max) +
-    g dt) dt / (cell n) stays under P_CFL. 0 when the pan holds no rice."""
+    """Sub-steps for one step of P_DT: the Courant number (|u| + sqrt(k_pass g_n h_max)) dt /
+    (cell n) stays under P_CFL (faces that speed up within the step are held to a Courant
+    number of 1 by `_update_faces`). 0 when the pan holds no rice."""
     H, W = h.shape
     h_max = 0.0
     u_max = 0.0
@@ -359,6 +363,27 @@ def flow_substeps(h, vel, inside, gn, pr, cell):
     speed = u_max + math.sqrt(pr[P_K_PASS] * gn * h_max) + pr[P_G] * dt
     n = int(math.ceil(speed * dt / (pr[P_CFL] * cell)))
     return min(max(n, 1), int(pr[P_MAX_SUBSTEPS]))
+
+
+@njit(cache=True)
+def _rice_box(h, vel, film, box):
+    """The cells (y0, y1, x0, x1), half-open, that hold more than `film` or touch a moving
+    face, widened by 2 cells and joined with `box` (an empty box is (0, 0, 0, 0)): every
+    face outside it is empty and at rest, so the sub-steps skip it."""
+    H, W = h.shape
+    y0, y1, x0, x1 = box
+    if y1 <= y0:
+        y0, y1, x0, x1 = H, 0, W, 0
+    for y in range(H):
+        for x in range(W):
+            if h[y, x] > film or vel[0, y, x] != 0.0 or vel[1, y, x] != 0.0:
+                y0 = min(y0, y - 2)
+                y1 = max(y1, y + 3)
+                x0 = min(x0, x - 2)
+                x1 = max(x1, x + 3)
+    if y1 <= y0:
+        return 0, 0, 0, 0
+    return max(y0, 0), min(y1, H), max(x0, 0), min(x1, W)
 
 
 @njit(cache=True)
@@ -388,6 +413,8 @@ def flow_step(h, tracer, vel, inside, pose, rate, pr, cell, mean_vel, scratch):
     moving = False
     moved_y = 0.0
     moved_x = 0.0
+    box = _rice_box(h, vel, pr[P_FILM], (0, 0, 0, 0))
+    y0, y1, x0, x1 = box
     for sub in range(n):
         back = pr[P_DT] * (1.0 - (sub + 0.5) / n)  # from this sub-step's middle to the step's end
         gx, gy, gn = gravity_in_pan_frame(pose[0] - rate[0] * back, pose[1] - rate[1] * back, pr[P_G])
@@ -395,17 +422,19 @@ def flow_step(h, tracer, vel, inside, pose, rate, pr, cell, mean_vel, scratch):
         h_min = pr[P_FILM]
         for axis in range(2):
             g_along, g_across = (gy, gx) if axis == 0 else (gx, gy)
-            _classify_faces(h, vel, inside, axis, g_along, g_across, gn, pr, inv, dts, flux[axis])
-            _resolve_support(flux[axis], vel, h, inside, axis, h_min)
-        moving_y = _update_faces(h, vel, new, inside, 0, gx, gy, gn, pr, cell, dts, flux[0])
-        moving_x = _update_faces(h, vel, new, inside, 1, gx, gy, gn, pr, cell, dts, flux[1])
-        vel[:] = new
+            _classify_faces(h, vel, inside, axis, g_along, g_across, gn, pr, inv, dts, flux[axis], box)
+            _resolve_support(flux[axis], vel, h, inside, axis, h_min, box)
+        moving_y = _update_faces(h, vel, new, inside, 0, gx, gy, gn, pr, cell, dts, flux[0], box)
+        moving_x = _update_faces(h, vel, new, inside, 1, gx, gy, gn, pr, cell, dts, flux[1], box)
+        vel[:, y0:y1, x0:x1] = new[:, y0:y1, x0:x1]
         if not (moving_y or moving_x):
             break
         moving = True
-        my, mx = _move_volume(h, tracer, vel, flux, out_sum, dts, cell, pr[P_FILM])
+        my, mx = _move_volume(h, tracer, vel, flux, out_sum, dts, cell, pr[P_FILM], box)
         moved_y += my
         moved_x += mx
+        box = _rice_box(h, vel, pr[P_FILM], box)
+        y0, y1, x0, x1 = box
     total = 0.0
     for y in range(h.shape[0]):
         for x in range(h.shape[1]):
