@@ -1,0 +1,155 @@
+"""`granular-serve-teleop` (and scripts/serve_teleop.py): serve the browser teleop page until Ctrl-C.
+
+    granular-serve-teleop --task gather --record granular/gather/web     (HTTPS on the LAN, port 8443)
+    granular-serve-teleop --http --host 127.0.0.1 --port 8000             (this machine only)
+
+Prints the address to open on a phone with a QR code of it. Each page that joins plays
+--episodes episodes (reset with seed + i) recorded as the Minari dataset
+<record>-<player>-v<n>. Ctrl-C (or SIGTERM) ends every session like a Ctrl-C in
+scripts/teleop.py: every finished episode is kept, the current one truncated, each dataset
+written before the server exits (status 0). A user error is one line on stderr, status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import signal
+import sys
+
+PROG = "serve_teleop"
+TASK_IDS = {"gather": "granular_env/Gather-v0", "spread": "granular_env/Spread-v0",
+            "toss": "granular_env/Toss-v0", "serve": "granular_env/Serve-v0"}
+WILDCARD_HOSTS = ("0.0.0.0", "::", "")
+LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
+
+
+class UsageError(Exception):
+    """One message on stderr and exit status 2."""
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
+    p.add_argument("--task", choices=sorted(TASK_IDS), default="gather")
+    p.add_argument("--record", metavar="PREFIX", default=None,
+                   help="dataset id prefix; each session is PREFIX-<player>-v<n> (default granular/<task>/web)")
+    p.add_argument("--no-record", action="store_true", help="play without recording")
+    p.add_argument("--episodes", type=int, default=5, help="episodes per player session")
+    p.add_argument("--seed", type=int, default=0, help="episode i is reset with seed + i")
+    p.add_argument("--countdown", type=float, default=3.0, help="seconds before each episode")
+    p.add_argument("--host", default="0.0.0.0", help="address to listen on (default: every interface)")
+    p.add_argument("--port", type=int, default=8443, help="port (0: any free one)")
+    p.add_argument("--http", action="store_true",
+                   help="plain HTTP: sensors and WebHID then work only on this machine (http://127.0.0.1)")
+    p.add_argument("--cert", help="PEM certificate to serve instead of the self-signed one (with --key)")
+    p.add_argument("--key", help="PEM private key of --cert")
+    p.add_argument("--cert-dir", default=None, help="where the self-signed certificate is kept")
+    p.add_argument("--max-players", type=int, default=8)
+    p.add_argument("--no-qr", action="store_true", help="do not print the QR code")
+    args = p.parse_args(argv)
+    if args.episodes < 1:
+        p.error(f"--episodes must be >= 1, got {args.episodes}")
+    if not 0 <= args.countdown <= 60:
+        p.error(f"--countdown must be 0 to 60 seconds, got {args.countdown}")
+    if not 0 <= args.port <= 65535:
+        p.error(f"--port must be in 0..65535, got {args.port}")
+    if args.max_players < 1:
+        p.error(f"--max-players must be >= 1, got {args.max_players}")
+    if (args.cert is None) != (args.key is None):
+        p.error("--cert and --key go together")
+    if args.http and args.cert:
+        p.error("--http serves plain HTTP: drop --cert/--key, or drop --http")
+    if args.no_record and args.record:
+        p.error("--no-record and --record exclude each other")
+    return args
+
+
+def terminal_qr(text: str) -> str:
+    """A QR code of `text` drawn with block characters, or a hint when segno is missing."""
+    try:
+        import segno
+    except ImportError:
+        return "(pip install segno to see a QR code of the address here)"
+    import io
+
+    out = io.StringIO()
+    segno.make(text, error="l").terminal(out=out, compact=True)
+    return out.getvalue()
+
+
+def _ssl_context(args, hosts):
+    from .tls import default_cert_dir, ensure_certificate, server_ssl_context
+
+    if args.http:
+        return None
+    try:
+        if args.cert:
+            return server_ssl_context(args.cert, args.key)
+        cert, key = ensure_certificate(args.cert_dir or default_cert_dir(), hosts)
+        print(f"HTTPS certificate (self-signed): {cert}", flush=True)
+        return server_ssl_context(cert, key)
+    except (ImportError, ValueError, OSError) as err:
+        raise UsageError(str(err)) from err
+
+
+async def serve(args) -> int:
+    from .server import TeleopServer
+    from .tls import lan_address
+
+    prefix = None if args.no_record else (args.record or f"granular/{args.task}/web")
+    try:
+        server = TeleopServer(task_id=TASK_IDS[args.task], record_prefix=prefix, episodes=args.episodes,
+                              seed=args.seed, countdown=args.countdown, max_players=args.max_players,
+                              log=lambda line: print(line, flush=True))
+    except ValueError as err:
+        raise UsageError(f"--record: {err}" if prefix and "prefix" in str(err) else str(err)) from err
+    except ImportError as err:
+        raise UsageError(str(err)) from err
+    lan = lan_address() if args.host in WILDCARD_HOSTS else None
+    context = _ssl_context(args, [h for h in (lan, args.host) if h and h not in WILDCARD_HOSTS])
+    try:
+        url = await server.start(args.host, args.port, context)
+    except OSError as err:
+        raise UsageError(f"cannot listen on {args.host}:{args.port}: {err.strerror or err}") from err
+    scheme, port = url.split("://")[0], url.rsplit(":", 1)[1].rstrip("/")
+    print(f"serving on {url}", flush=True)
+    if args.http and args.host not in LOOPBACK_HOSTS:
+        print("note: over plain HTTP, phones give the page no sensors (it is not a secure context); "
+              "drop --http to serve HTTPS", flush=True)
+    if lan is not None:
+        phone_url = f"{scheme}://{lan}:{port}/"
+        print(f"on your phone (same Wi-Fi), open {phone_url}", flush=True)
+        if not args.no_qr:
+            print(terminal_qr(phone_url), flush=True)
+    elif args.host in WILDCARD_HOSTS:
+        print("no LAN address found: this machine's page is at " + f"{scheme}://127.0.0.1:{port}/", flush=True)
+    print("recording to " + (f"{prefix}-<player>-v<n>" if prefix else "nothing (--no-record)")
+          + "; Ctrl-C stops and saves", flush=True)
+
+    stopping = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stopping.set)
+    try:
+        await stopping.wait()
+    finally:
+        await server.stop()
+    saved = [(p.player, p.dataset_id, p.summary.episodes) for p in server.players
+             if p.summary is not None and p.summary.episodes and p.dataset_id]
+    for player, dataset_id, episodes in saved:
+        print(f"saved {dataset_id}: {episodes} episode(s) by {player}", flush=True)
+    print(f"stopped; {len(saved)} dataset(s) saved", flush=True)
+    return 0
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    try:
+        return asyncio.run(serve(args))
+    except UsageError as err:
+        print(f"{PROG}: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

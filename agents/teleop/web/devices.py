@@ -1,0 +1,207 @@
+"""The page's inputs as WiimotePolicy backends, so the browser drives the very policy the Linux path uses.
+
+- `PhoneBackend`: a phone held flat like the pan, its top edge towards the far rim. The page
+  relays `deviceorientation` (beta, gamma in degrees), `devicemotion` (the magnitude of
+  accelerationIncludingGravity, in g) and its on-screen buttons. Each reading becomes the
+  `Sample` a still Wii Remote held the same way would give: the unit reaction to gravity for
+  that orientation (`accel_for_orientation`) times the last motion magnitude. So the
+  WiimotePolicy's filter, dead zone, gain and flick detector (a sharp jerk > 1.8 g) apply
+  unchanged, and its buttons too: Centre = A (zero pose := now), Clutch held = B, +/- gain.
+
+  Orientation. The W3C DeviceOrientation angles (alpha = 0) give the reaction to gravity in
+  the phone's frame (x right, y to its top, z out of the screen) as
+  (-sin gamma cos beta, sin beta, cos gamma cos beta). The remote's +x points to its left
+  (agents/teleop/wiimote.py), so in its frame the same reading is
+  (sin gamma cos beta, sin beta, cos gamma cos beta) = accel_for_orientation(-beta, gamma):
+  top edge down (beta < 0) is pitch > 0, rice to the far rim; right edge down (gamma > 0) is
+  roll > 0, rice to +x. Exact for any beta, gamma, not only small ones.
+
+- `WebHidBackend`: a Wii Remote opened by the page through WebHID. It is the raw-HID backend
+  (`HidrawBackend`: handshake, calibration read, mode 0x31, rumble, one decoder in
+  agents/teleop/protocol.py) over `RelayedHidDevice`, whose reads are the input reports the
+  page forwards and whose writes go back to the page, which sends them to the remote.
+
+Both are fed from the server's event loop and polled from the player's thread; a closed
+page makes the next poll raise DeviceDisconnected (what a remote's disconnect does).
+"""
+
+from __future__ import annotations
+
+import math
+import queue
+import threading
+
+import numpy as np
+
+from ..backends import HidrawBackend
+from ..control import DeviceDisconnected
+from ..protocol import Sample
+from ..wiimote import accel_for_orientation
+
+STANDARD_GRAVITY = 9.80665  # m/s^2: devicemotion reports m/s^2, the policy reads g
+# On-screen buttons of the phone page -> the Wii Remote buttons WiimotePolicy acts on.
+PHONE_BUTTONS = {"centre": "A", "clutch": "B", "gain_up": "PLUS", "gain_down": "MINUS"}
+MAX_REPORT_BYTES = 64  # a Wii Remote input report is at most 22 bytes
+
+
+def _finite(name: str, value, lo: float = -math.inf, hi: float = math.inf) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ValueError(f"{name} must be a finite number, got {value!r}")
+    if not lo <= value <= hi:
+        raise ValueError(f"{name} must be in [{lo:g}, {hi:g}], got {value!r}")
+    return float(value)
+
+
+def phone_orientation(beta_deg: float, gamma_deg: float) -> tuple[float, float]:
+    """(pitch, roll) in rad of the pan held as the phone is (see the module doc)."""
+    return math.radians(-beta_deg), math.radians(gamma_deg)
+
+
+class PhoneBackend:
+    """Readings and buttons relayed by the phone page; `poll()` hands them to WiimotePolicy."""
+
+    name = "phone"
+    battery = None
+    skipped = 0
+
+    def __init__(self, vibrate=None):
+        self._vibrate = vibrate  # vibrate(milliseconds), or None
+        self._lock = threading.Lock()
+        self._samples: list[Sample] = []
+        self._direction: np.ndarray | None = None
+        self._magnitude = 1.0
+        self._buttons: frozenset = frozenset()
+        self._t = 0.0
+        self._received_seq = 0
+        self._closed: str | None = None
+        self.applied_seq = 0  # the last orientation message the policy has been given
+        self.leds = 0
+
+    @property
+    def connected(self) -> bool:
+        return self._closed is None
+
+    def _time(self, t_ms) -> float:
+        t = _finite("t", t_ms) / 1000.0
+        self._t = max(self._t, t)  # event times from one page only grow; never go back
+        return self._t
+
+    def _emit(self, t: float) -> None:
+        if self._direction is not None:
+            self._samples.append(Sample(t, self._direction * self._magnitude, self._buttons))
+
+    def orientation(self, beta, gamma, t_ms, seq: int | None = None) -> None:
+        """A `deviceorientation` reading: beta in [-180, 180], gamma in [-90, 90] degrees."""
+        pitch, roll = phone_orientation(_finite("beta", beta, -180, 180), _finite("gamma", gamma, -90, 90))
+        with self._lock:
+            t = self._time(t_ms)
+            self._direction = accel_for_orientation(pitch, roll)
+            self._received_seq = int(seq) if seq is not None else self._received_seq + 1
+            self._emit(t)
+
+    def motion(self, g, t_ms) -> None:
+        """The magnitude of a `devicemotion` accelerationIncludingGravity, in g (1 = still)."""
+        magnitude = _finite("g", g, 0.0, 100.0)
+        with self._lock:
+            t = self._time(t_ms)
+            self._magnitude = magnitude
+            self._emit(t)
+
+    def button(self, name: str, down: bool, t_ms) -> None:
+        if name not in PHONE_BUTTONS:
+            raise ValueError(f"button must be one of {sorted(PHONE_BUTTONS)}, got {name!r}")
+        if not isinstance(down, bool):
+            raise ValueError(f"down must be true or false, got {down!r}")
+        key = PHONE_BUTTONS[name]
+        with self._lock:
+            t = self._time(t_ms)
+            self._buttons = self._buttons | {key} if down else self._buttons - {key}
+            self._samples.append(Sample(t, None, self._buttons))
+
+    def disconnect(self, reason: str) -> None:
+        with self._lock:
+            self._closed = reason
+
+    # --- the backend interface WiimotePolicy uses --------------------------------------------
+    def poll(self) -> list[Sample]:
+        with self._lock:
+            samples, self._samples = self._samples, []
+            if not samples and self._closed is not None:
+                raise DeviceDisconnected(self._closed)
+            self.applied_seq = self._received_seq
+        return samples
+
+    def set_leds(self, mask: int) -> None:
+        self.leds = mask
+
+    def pulse_rumble(self, seconds: float) -> None:
+        if self._vibrate is not None:
+            self._vibrate(int(round(1000 * seconds)))
+
+    def info(self) -> dict:
+        return {"backend": "phone", "orientation": "deviceorientation beta/gamma, phone flat, top to the far rim"}
+
+    def close(self) -> None:
+        self.disconnect("closed")
+
+
+class RelayedHidDevice:
+    """A hidapi-like device (read(n, timeout_ms), write(data), close()) whose reports go through
+    the page: `deliver` queues what the remote sent, `write` hands a report to `send_report`."""
+
+    def __init__(self, send_report):
+        self._send_report = send_report
+        self._queue: queue.Queue = queue.Queue()
+        self._closed: str | None = None
+        self.reports_read = 0
+
+    def deliver(self, report: bytes) -> None:
+        if not 1 <= len(report) <= MAX_REPORT_BYTES:
+            raise ValueError(f"report must be 1 to {MAX_REPORT_BYTES} bytes (report id first), got {len(report)}")
+        self._queue.put(bytes(report))
+
+    def disconnect(self, reason: str) -> None:
+        self._closed = reason
+        self._queue.put(None)  # wakes a read waiting for the handshake
+
+    def read(self, size: int, timeout_ms: int = 0):
+        try:
+            data = self._queue.get(timeout=timeout_ms / 1000.0) if timeout_ms > 0 else self._queue.get_nowait()
+        except queue.Empty:
+            data = None
+        if data is None:  # nothing queued, or the close marker (queued after every report)
+            if self._closed is not None:
+                raise OSError(self._closed)
+            return []
+        self.reports_read += 1
+        return list(data[:size])
+
+    def write(self, data) -> int:
+        if self._closed is not None:
+            raise OSError(self._closed)
+        self._send_report(bytes(data))
+        return len(data)
+
+    def close(self) -> None:  # the page owns the remote; nothing to release here
+        pass
+
+
+class WebHidBackend(HidrawBackend):
+    """The raw-HID backend over a remote the page opened with WebHID (see the module doc)."""
+
+    name = "webhid"
+
+    def __init__(self, device: RelayedHidDevice, *, product: str | None = None, **kwargs):
+        self.product = product
+        super().__init__(device, **kwargs)
+
+    @property
+    def applied_seq(self) -> int:
+        return self.device.reports_read
+
+    def disconnect(self, reason: str) -> None:
+        self.device.disconnect(reason)
+
+    def info(self) -> dict:
+        return {"backend": "webhid", "product": self.product, "calibration": self.calibration.to_dict(),
+                "calibration_note": getattr(self, "calibration_note", "")}
