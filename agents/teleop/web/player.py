@@ -3,8 +3,9 @@
 The server's event loop hands the page's messages to the session (`handle_text`,
 `handle_binary`) and learns of a closed page (`page_closed`) or a stopping server (`stop`);
 the thread plays episodes through `recording.record_player` and sends back, after every
-step, a state message and (once the page has drawn the previous one) the env's rgb_array
-frame as JPEG, the renderer's own look. Messages to the page go through `send`, which the
+step, a state message and (while fewer than FRAMES_IN_FLIGHT frames await the page's
+"drawn" ack, so a slow phone gets fewer frames, never a backlog) the env's rgb_array frame
+as JPEG, the renderer's own look. Messages to the page go through `send`, which the
 server makes thread-safe: a dict is JSON text, bytes a binary message, None closes.
 
 A closed page raises DeviceDisconnected in the device's next poll and a stopping server
@@ -29,7 +30,8 @@ from .recording import NothingRecorded, record_player
 
 DEVICES = ("phone", "webhid")
 SESSION_BUTTONS = ("end", "finish")  # handled by the session for either device
-FRAME_RESEND_S = 1.0  # a frame the page never acknowledged stops blocking the next after this
+FRAMES_IN_FLIGHT = 2  # frames sent but not yet drawn: two keep 30 fps over a round trip of up to 2 steps
+FRAME_RESEND_S = 1.0  # frames the page never acknowledged stop blocking the next after this
 FINISHED_BY_PLAYER = "the player pressed Finish"
 PAGE_CLOSED = "the page was closed or lost its connection"
 
@@ -91,8 +93,8 @@ class PlayerSession:
         self._stopping = threading.Event()
         self._page_gone = threading.Event()
         self._finish = False
-        self._frame_drawn = threading.Event()
-        self._frame_drawn.set()
+        self._frames_lock = threading.Lock()
+        self._frames_in_flight = 0
         self._frame_sent_at = 0.0
         self._hid = RelayedHidDevice(self._send_hid) if device == "webhid" else None
         self.backend = PhoneBackend(vibrate=self._vibrate) if device == "phone" else None
@@ -109,7 +111,8 @@ class PlayerSession:
         """One JSON message from the page; ValueError for anything malformed (nothing changes)."""
         kind = message.get("type")
         if kind == "ack":
-            self._frame_drawn.set()
+            with self._frames_lock:
+                self._frames_in_flight = max(self._frames_in_flight - 1, 0)
         elif kind == "button" and message.get("name") in SESSION_BUTTONS:
             if message.get("down", True):
                 self._session_button(message["name"])
@@ -215,7 +218,13 @@ class PlayerSession:
         status = self.policy.inner.status()
         pose = np.degrees(self.env.unwrapped.sim.pose[0])
         now = time.monotonic()
-        with_frame = self._frame_drawn.is_set() or now - self._frame_sent_at > FRAME_RESEND_S
+        with self._frames_lock:
+            if now - self._frame_sent_at > FRAME_RESEND_S:
+                self._frames_in_flight = 0
+            with_frame = self._frames_in_flight < FRAMES_IN_FLIGHT
+            if with_frame:
+                self._frames_in_flight += 1
+                self._frame_sent_at = now
         self.send({
             "type": "state", "episode": episode, "step": step, "reward": float(reward),
             "max_steps": self.env.spec.max_episode_steps if self.env.spec else None,
@@ -226,8 +235,6 @@ class PlayerSession:
             "clutched": status["clutched"], "gain": status["gain"], "flicks": status["flicks"],
             "frame": with_frame})
         if with_frame:
-            self._frame_drawn.clear()
-            self._frame_sent_at = now
             self.send(encode_jpeg(self.env.render(), self.jpeg_quality))
 
     def _update_calibration(self) -> None:

@@ -19,6 +19,7 @@
   let last = { beta: null, gamma: null };
   let pending = []; // [seq, time] of orientation changes not yet seen in a drawn frame
   let frameState = null; // the state message announcing the next binary frame
+  let drawing = Promise.resolve(); // frames are drawn one after another, in the order they came
   let countdownTimer = null;
   const canvas = $("pan");
   const ctx = canvas.getContext("2d");
@@ -54,7 +55,11 @@
         resolve();
       };
       ws.onerror = () => reject(new Error("cannot reach the server"));
-      ws.onmessage = (event) => (typeof event.data === "string" ? onText(JSON.parse(event.data)) : onFrame(event.data));
+      ws.onmessage = (event) => {
+        if (typeof event.data === "string") return onText(JSON.parse(event.data));
+        const state = frameState;
+        drawing = drawing.then(() => drawFrame(event.data, state)).catch((err) => show(`frame: ${err}`, true));
+      };
       ws.onclose = () => {
         if (!teleop.saved) show("The connection closed. Reload the page to play again.", true);
       };
@@ -125,8 +130,7 @@
     $("banner").hidden = true;
   }
 
-  async function onFrame(blob) {
-    const state = frameState;
+  async function drawFrame(blob, state) {
     const bitmap = await createImageBitmap(blob);
     if (canvas.width !== bitmap.width || canvas.height !== bitmap.height) {
       canvas.width = bitmap.width;

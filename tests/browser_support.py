@@ -1,0 +1,77 @@
+"""Shared by the browser tests: Debian's Chromium through Playwright, and a TeleopServer in a thread.
+
+Chromium runs headless as root on a closed network, so it gets --no-sandbox and no
+background traffic; Playwright's own browser download is never used (executable_path).
+Servers listen on 127.0.0.1 only.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import shutil
+import threading
+
+import pytest
+
+CHROMIUM = os.environ.get("GRANULAR_CHROMIUM", "/usr/bin/chromium")
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+                 "--disable-sync", "--no-first-run"]
+PHONE = {"viewport": {"width": 390, "height": 844}, "is_mobile": True, "has_touch": True, "device_scale_factor": 2}
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def require_browser():
+    """Skip (with the install command) where Chromium or Playwright is missing; .ci/run installs both."""
+    pytest.importorskip("playwright.sync_api", reason="pip install playwright (in the dev extra)")
+    if not (os.path.isfile(CHROMIUM) or shutil.which(CHROMIUM)):
+        pytest.skip(f"no Chromium at {CHROMIUM}: apt-get install chromium (as .ci/run does)")
+
+
+def launch_chromium(playwright):
+    return playwright.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+
+
+class ServerThread:
+    """A TeleopServer on 127.0.0.1 with its own event loop thread; `stop()` is the server's graceful stop."""
+
+    def __init__(self, server, ssl_context=None):
+        self.server = server
+        self.loop = asyncio.new_event_loop()
+        started = threading.Event()
+        failure = []
+
+        def run():
+            asyncio.set_event_loop(self.loop)
+            try:
+                self.url = self.loop.run_until_complete(server.start("127.0.0.1", 0, ssl_context))
+            except BaseException as err:  # noqa: BLE001 - handed to the test's thread
+                failure.append(err)
+                return
+            finally:
+                started.set()
+            self.loop.run_forever()
+
+        self.thread = threading.Thread(target=run, daemon=True)
+        self.thread.start()
+        started.wait(30)
+        if failure:
+            raise failure[0]
+
+    def stop(self, timeout: float = 120.0) -> None:
+        if self.loop.is_running():
+            asyncio.run_coroutine_threadsafe(self.server.stop(), self.loop).result(timeout)
+            self.loop.call_soon_threadsafe(self.loop.stop)
+        self.thread.join(10)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
+
+
+def join_as(page, url: str, player: str, button: str = "#play-phone") -> None:
+    page.goto(url)
+    page.fill("#player", player)
+    page.click(button)
