@@ -1,0 +1,246 @@
+"""The browser teleop server without a browser: the phone's orientation mapping through WiimotePolicy,
+the websocket protocol's checks (an aiohttp client as the page), dataset names, the HTTPS
+certificate, the QR code and the command line's errors."""
+
+from __future__ import annotations
+
+import asyncio
+import datetime
+import json
+import math
+import ssl
+
+import numpy as np
+import pytest
+from browser_support import ServerThread
+
+pytest.importorskip("aiohttp")
+import aiohttp  # noqa: E402
+
+from agents.teleop.control import DeviceDisconnected  # noqa: E402
+from agents.teleop.web import cli  # noqa: E402
+from agents.teleop.web.devices import PhoneBackend, RelayedHidDevice, phone_orientation  # noqa: E402
+from agents.teleop.web.player import PlayerSession  # noqa: E402
+from agents.teleop.web.recording import DatasetNames, player_slug  # noqa: E402
+from agents.teleop.web.server import TeleopServer, parse_hello  # noqa: E402
+from agents.teleop.web.tls import certificate_covers, ensure_certificate, server_ssl_context  # noqa: E402
+from agents.teleop.wiimote import WiimotePolicy, flick_strength, remote_orientation  # noqa: E402
+
+
+def level_obs(pitch=0.0, roll=0.0, max_tilt=math.radians(40.0)):
+    state = np.zeros(10, dtype=np.float32)
+    state[:2] = pitch / max_tilt, roll / max_tilt
+    return {"grid": np.zeros((3, 5, 5), np.float32), "state": state}
+
+
+def feed_still(backend, beta, gamma, t0_ms, seconds=1.0, rate_hz=60):
+    for k in range(int(seconds * rate_hz)):
+        backend.orientation(beta, gamma, t0_ms + 1000.0 * k / rate_hz)
+    return t0_ms + 1000.0 * seconds
+
+
+# --- the phone as a Wii Remote backend --------------------------------------------------------
+@pytest.mark.parametrize("beta", [-75.0, -32.0, -5.0, 0.0, 12.0, 60.0])
+@pytest.mark.parametrize("gamma", [-70.0, -9.0, 0.0, 25.0, 80.0])
+def test_phone_angles_become_the_remote_reading_of_the_same_pose(beta, gamma):
+    backend = PhoneBackend()
+    backend.orientation(beta, gamma, 0.0)
+    (sample,) = backend.poll()
+    assert np.linalg.norm(sample.accel) == pytest.approx(1.0)
+    pitch, roll = remote_orientation(sample.accel)
+    assert (pitch, roll) == pytest.approx(phone_orientation(beta, gamma), abs=1e-12)
+    assert (pitch, roll) == pytest.approx((math.radians(-beta), math.radians(gamma)), abs=1e-12)
+
+
+def test_phone_drives_wiimote_policy_tilt_centre_clutch_and_flick():
+    backend = PhoneBackend()
+    policy = WiimotePolicy(backend)
+    t = feed_still(backend, -12.0, 5.0, 0.0)  # top edge down 12 degrees, right edge down 5
+    action = policy.act(level_obs())
+    assert np.degrees(policy.target_pose()) == pytest.approx([10.0, 3.0], abs=0.05)  # minus the 2 degree dead zone
+    assert action[0] > 0 and action[1] > 0 and action[2] == 0
+    backend.button("centre", True, t)
+    backend.button("centre", False, t)
+    t = feed_still(backend, -12.0, 5.0, t, seconds=0.2)
+    policy.act(level_obs())
+    assert np.degrees(policy.target_pose()) == pytest.approx([0.0, 0.0], abs=0.05)  # this pose is level now
+    backend.button("clutch", True, t)
+    t = feed_still(backend, -30.0, 0.0, t, seconds=0.5)
+    assert np.all(policy.act(level_obs()) == 0) and policy.clutched  # held: the pan stays
+    backend.button("clutch", False, t)
+    policy.act(level_obs())
+    assert not policy.clutched
+    for g, dt in ((2.6, 10), (2.9, 20), (1.0, 30)):  # a jerk: the motion magnitude spikes
+        backend.motion(g, t + dt)
+    action = policy.act(level_obs())
+    assert action[2] == pytest.approx(flick_strength(2.9))
+
+
+def test_phone_gain_buttons_and_a_close_after_the_last_readings():
+    backend = PhoneBackend()
+    policy = WiimotePolicy(backend)
+    backend.button("gain_up", True, 0.0)
+    backend.button("gain_up", False, 0.0)
+    backend.orientation(-5.0, 0.0, 10.0)
+    backend.disconnect("the page was closed")
+    policy.act(level_obs())  # the readings sent before the close still arrive
+    assert policy.gain == pytest.approx(1.25) and policy.remote_pose is not None
+    with pytest.raises(DeviceDisconnected, match="the page was closed"):
+        policy.act(level_obs())
+
+
+@pytest.mark.parametrize("call, match", [
+    (lambda b: b.orientation(200.0, 0.0, 0.0), r"beta must be in \[-180, 180\]"),
+    (lambda b: b.orientation(0.0, float("nan"), 0.0), "gamma must be a finite number"),
+    (lambda b: b.orientation(0.0, 0.0, "soon"), "t must be a finite number"),
+    (lambda b: b.motion(-1.0, 0.0), r"g must be in \[0, 100\]"),
+    (lambda b: b.button("home", True, 0.0), "button must be one of"),
+    (lambda b: b.button("clutch", "yes", 0.0), "down must be true or false"),
+])
+def test_phone_readings_are_checked_before_anything_changes(call, match):
+    backend = PhoneBackend()
+    with pytest.raises(ValueError, match=match):
+        call(backend)
+    assert backend.poll() == []
+
+
+def test_relayed_hid_device_reads_writes_and_disconnects():
+    written = []
+    device = RelayedHidDevice(written.append)
+    device.deliver(bytes([0x31, 0, 0, 0x80, 0x80, 0x9E]))
+    assert device.read(22, 0) == [0x31, 0, 0, 0x80, 0x80, 0x9E] and device.read(22, 0) == []
+    assert device.write(b"\x12\x04\x31") == 3 and written == [b"\x12\x04\x31"]
+    with pytest.raises(ValueError, match="report must be 1 to 64 bytes"):
+        device.deliver(bytes(65))
+    device.deliver(b"\x30\x00\x00")
+    device.disconnect("gone")
+    assert device.read(22, 20) == [0x30, 0, 0]  # what came before the close
+    with pytest.raises(OSError, match="gone"):
+        device.read(22, 20)
+    with pytest.raises(OSError, match="gone"):
+        device.write(b"\x15\x00")
+
+
+def test_session_messages_are_checked():
+    phone = PlayerSession(player="p", device="phone", task_id="granular_env/Gather-v0", dataset_id=None, episodes=1,
+                          seed=0, countdown=0.0, slot=1, send=lambda m: None)
+    with pytest.raises(ValueError, match="message type must be one of ack, button, orientation, motion"):
+        phone.handle_text({"type": "teleport"})
+    with pytest.raises(ValueError, match="raw Wii Remote reports, and this is a phone session"):
+        phone.handle_binary(b"\x31\x00\x00\x80\x80\x80")
+    with pytest.raises(ValueError, match="device must be one of"):
+        PlayerSession(player="p", device="joystick", task_id="granular_env/Gather-v0", dataset_id=None, episodes=1,
+                      seed=0, countdown=0.0, slot=1, send=lambda m: None)
+
+
+@pytest.mark.parametrize("hello, match", [
+    ({"type": "orientation"}, "the first message must be"),
+    ([1, 2], "the first message must be"),
+    ({"type": "hello", "device": "phone"}, "player must be a name of 1 to 40 characters"),
+    ({"type": "hello", "player": "x" * 41, "device": "phone"}, "player must be a name of 1 to 40"),
+    ({"type": "hello", "player": "a\x00b", "device": "phone"}, "player must be printable"),
+    ({"type": "hello", "player": "al", "device": "mouse"}, r"device must be one of \['phone', 'webhid'\]"),
+    ({"type": "hello", "player": "al", "device": "webhid", "product": 7}, "product must be text"),
+])
+def test_bad_hello_is_refused_with_the_reason(hello, match):
+    with pytest.raises(ValueError, match=match):
+        parse_hello(hello)
+    assert parse_hello({"type": "hello", "player": "  Al ", "device": "webhid"})["player"] == "Al"
+
+
+# --- the websocket, with aiohttp's client as the page -------------------------------------------
+async def _talk(url, messages, receive=1, timeout=30.0):
+    replies = []
+    async with aiohttp.ClientSession() as client, client.ws_connect(url.replace("http", "ws") + "ws") as ws:
+        for message in messages:
+            await ws.send_str(json.dumps(message))
+        while len(replies) < receive:
+            reply = await ws.receive(timeout=timeout)
+            if reply.type != aiohttp.WSMsgType.TEXT:
+                replies.append(("closed", None))
+                break
+            data = json.loads(reply.data)
+            if data["type"] in ("error", "saved", "ready"):
+                replies.append((data["type"], data))
+    return replies
+
+
+def test_websocket_refuses_a_bad_hello_and_reports_a_bad_message(datasets):
+    server = TeleopServer(task_id="granular_env/Gather-v0", record_prefix="test/gather/ws", episodes=1,
+                          countdown=30.0, log=lambda line: None)
+    with ServerThread(server) as running:
+        [(kind, reply)] = asyncio.run(_talk(running.url, [{"type": "hello", "player": "", "device": "phone"}]))
+        assert kind == "error" and "player must be a name" in reply["message"]
+        replies = asyncio.run(_talk(running.url, [{"type": "hello", "player": "bob", "device": "phone"},
+                                                  {"type": "orientation", "beta": 999, "gamma": 0, "t": 1}],
+                                    receive=2))
+        kinds = [k for k, _ in replies]
+        assert "error" in kinds and "ignored a message: beta must be in" in dict(replies)["error"]["message"]
+        player = server.players[0]
+        assert player.finished.wait(30)  # left during the countdown: nothing played, nothing written
+    assert player.error is None and player.summary is None and not (datasets / "test").exists()
+
+
+# --- dataset names ----------------------------------------------------------------------------------
+def test_each_session_gets_a_fresh_dataset_id(datasets):
+    names = DatasetNames("test/gather/web")
+    assert names.allocate("Alice B.") == "test/gather/web-alice_b-v0"
+    assert names.allocate("alice b") == "test/gather/web-alice_b-v1"  # the first is still playing
+    assert names.allocate("Bob") == "test/gather/web-bob-v0"
+    assert player_slug("ñ!") == "player"
+    (datasets / "test" / "gather" / "web-carol-v0" / "data").mkdir(parents=True)  # on disk already
+    assert names.allocate("carol") == "test/gather/web-carol-v1"
+
+
+@pytest.mark.parametrize("prefix, match", [
+    ("test/gather/web-v2", "must not end in a version"),
+    ("test/gather/", "prefix must be a dataset id without its version"),
+    ("bad prefix!", "does not make Minari ids"),
+])
+def test_bad_dataset_prefix_is_refused(datasets, prefix, match):
+    with pytest.raises(ValueError, match=match):
+        DatasetNames(prefix)
+
+
+# --- HTTPS and the terminal ---------------------------------------------------------------------------
+def test_certificate_is_made_once_and_remade_for_a_new_address(tmp_path):
+    cert, key = ensure_certificate(str(tmp_path), ["192.168.1.20"])
+    first = open(cert, "rb").read()
+    assert certificate_covers(cert, ["192.168.1.20", "localhost", "127.0.0.1"])
+    assert not certificate_covers(cert, ["192.168.1.21"])
+    later = datetime.datetime.now(datetime.timezone.utc) + datetime.timedelta(days=360)
+    assert not certificate_covers(cert, [], now=later)  # renewed in its last week
+    assert ensure_certificate(str(tmp_path), ["192.168.1.20"]) == (cert, key)
+    assert open(cert, "rb").read() == first  # reused
+    ensure_certificate(str(tmp_path), ["10.0.0.7"])
+    assert open(cert, "rb").read() != first and certificate_covers(cert, ["10.0.0.7"])
+    assert isinstance(server_ssl_context(cert, key), ssl.SSLContext)
+    assert (tmp_path / "teleop-key.pem").stat().st_mode & 0o077 == 0  # the key is private
+    with pytest.raises(ValueError, match="no such file"):
+        server_ssl_context(str(tmp_path / "missing.pem"), key)
+    with pytest.raises(ValueError, match="not a PEM certificate and its key"):
+        server_ssl_context(key, key)
+
+
+def test_terminal_qr_code_is_a_square_of_blocks():
+    lines = [line for line in cli.terminal_qr("https://192.168.1.20:8443/").splitlines() if line.strip()]
+    assert len(lines) >= 10 and len({len(line) for line in lines}) == 1
+    assert any("█" in line or "▀" in line or "▄" in line for line in lines)
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["--cert", "c.pem"], "--cert and --key go together"),
+    (["--http", "--cert", "c.pem", "--key", "k.pem"], "--http serves plain HTTP"),
+    (["--episodes", "0"], "--episodes must be >= 1"),
+    (["--no-record", "--record", "a/b"], "exclude each other"),
+])
+def test_cli_argument_errors(argv, match, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        cli.parse_args(argv)
+    assert exit_info.value.code == 2 and match in capsys.readouterr().err
+
+
+def test_cli_bad_record_prefix_is_one_line_and_status_2(datasets, capsys):
+    status = cli.main(["--http", "--host", "127.0.0.1", "--port", "0", "--record", "granular/web-v1"])
+    err = capsys.readouterr().err
+    assert status == 2 and err.startswith("serve_teleop: error: --record: prefix 'granular/web-v1' must not end")
