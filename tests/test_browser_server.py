@@ -17,7 +17,7 @@ from browser_support import ServerThread
 pytest.importorskip("aiohttp")
 import aiohttp  # noqa: E402
 
-from agents.teleop.control import DeviceDisconnected  # noqa: E402
+from agents.teleop.control import DEFAULT_MAX_TILT, DeviceDisconnected  # noqa: E402
 from agents.teleop.web import cli  # noqa: E402
 from agents.teleop.web.devices import PhoneBackend, RelayedHidDevice, phone_orientation  # noqa: E402
 from agents.teleop.web.player import PlayerSession  # noqa: E402
@@ -27,7 +27,7 @@ from agents.teleop.web.tls import certificate_covers, ensure_certificate, server
 from agents.teleop.wiimote import WiimotePolicy, flick_strength, remote_orientation  # noqa: E402
 
 
-def level_obs(pitch=0.0, roll=0.0, max_tilt=math.radians(40.0)):
+def level_obs(pitch=0.0, roll=0.0, max_tilt=DEFAULT_MAX_TILT):
     state = np.zeros(10, dtype=np.float32)
     state[:2] = pitch / max_tilt, roll / max_tilt
     return {"grid": np.zeros((3, 5, 5), np.float32), "state": state}

@@ -94,11 +94,11 @@ def test_webhid_reports_from_the_page_decode_as_in_python(datasets, monkeypatch)
         page = browser.new_page()
         page.add_init_script(FAKE_HID % {"reply": json.dumps(reply), "reports": json.dumps(reports)})
         join_as(page, running.url, "remote player", button="#play-webhid")
-        page.wait_for_function("window.fakeHid.done && window.teleop.stats.hidReports >= %d" % (len(reports) + 1),
-                               timeout=30000)
+        relayed = len(reports) + 1  # the calibration reply too
+        page.wait_for_function(f"window.fakeHid.done && window.teleop.stats.hidReports >= {relayed}", timeout=30000)
         accel_reports = sum(r[0] == P.IN_BUTTONS_ACCEL for r in reports)
-        page.wait_for_function("window.teleop.state !== null && window.teleop.state.input_seq >= %d"
-                               % (len(reports) + 1), timeout=30000)
+        page.wait_for_function(f"window.teleop.state !== null && window.teleop.state.input_seq >= {relayed}",
+                               timeout=30000)
         sent = page.evaluate("window.fakeHid.sent")
         filters = page.evaluate("window.fakeHid.filters")
         page.close()
