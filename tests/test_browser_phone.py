@@ -70,8 +70,9 @@ def percentile(values, q):
 
 def test_phone_tilt_moves_the_rice_to_the_far_rim_and_the_episode_replays(chromium, datasets, tmp_path, capsys):
     cert, key = ensure_certificate(str(tmp_path / "tls"))
+    log = []
     server = TeleopServer(task_id=GATHER, record_prefix="test/gather/phone", episodes=1, countdown=0.0,
-                          log=lambda line: None)
+                          log=log.append)
     with ServerThread(server, ssl_context=server_ssl_context(cert, key)) as running:
         assert running.url.startswith("https://127.0.0.1:")
         context, page, cdp = phone_page(chromium, ignore_https_errors=True)
@@ -93,6 +94,7 @@ def test_phone_tilt_moves_the_rice_to_the_far_rim_and_the_episode_replays(chromi
     assert state["pose_deg"][0] == pytest.approx(FORWARD_TILT_DEG - 2.0, abs=1.5)
     assert abs(state["pose_deg"][1]) < 0.5
     assert saved["dataset"] == "test/gather/phone-tester_one-v0" and saved["episodes"] == 1
+    assert not [line for line in log if "failed" in line], log
 
     dataset = minari.load_dataset(saved["dataset"])
     (episode,) = list(dataset.iterate_episodes())
@@ -125,8 +127,9 @@ def test_phone_tilt_moves_the_rice_to_the_far_rim_and_the_episode_replays(chromi
 
 
 def test_closing_the_tab_mid_episode_keeps_the_finished_episodes(chromium, datasets):
+    log = []
     server = TeleopServer(task_id=GATHER, record_prefix="test/gather/tab", episodes=5, countdown=0.0,
-                          log=lambda line: None)
+                          log=log.append)
     with ServerThread(server) as running:
         context, page, cdp = phone_page(chromium)
         join_as(page, running.url, "closer")
@@ -139,7 +142,7 @@ def test_closing_the_tab_mid_episode_keeps_the_finished_episodes(chromium, datas
         player = server.players[0]
         assert player.finished.wait(60)
         context.close()
-    assert player.error is None
+    assert player.error is None and not [line for line in log if "failed" in line], log
     dataset = minari.load_dataset("test/gather/tab-closer-v0")
     episodes = list(dataset.iterate_episodes())
     assert len(episodes) == 2 and len(episodes[0].actions) >= 16 and len(episodes[1].actions) >= 5

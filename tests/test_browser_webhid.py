@@ -87,8 +87,9 @@ def test_webhid_reports_from_the_page_decode_as_in_python(datasets, monkeypatch)
         return samples
 
     monkeypatch.setattr(WebHidBackend, "poll", recording_poll)
+    log = []
     server = TeleopServer(task_id="granular_env/Gather-v0", record_prefix="test/gather/webhid", episodes=5,
-                          countdown=0.0, log=lambda line: None)
+                          countdown=0.0, log=log.append)
     with ServerThread(server) as running, sync_playwright() as playwright:
         browser = launch_chromium(playwright)
         page = browser.new_page()
@@ -105,7 +106,7 @@ def test_webhid_reports_from_the_page_decode_as_in_python(datasets, monkeypatch)
         player = server.players[0]
         assert player.finished.wait(60)
         browser.close()
-    assert player.error is None
+    assert player.error is None and not [line for line in log if "failed" in line], log
 
     # The page asked for Wii Remotes only, and passed the server's handshake to the remote.
     assert filters == [{"vendorId": 0x057E, "productId": 0x0306}, {"vendorId": 0x057E, "productId": 0x0330}]
@@ -130,7 +131,7 @@ def test_webhid_reports_from_the_page_decode_as_in_python(datasets, monkeypatch)
     meta = recording_metadata(dataset)
     assert meta["device"] == "webhid" and meta["device_info"]["product"] == "Nintendo RVL-CNT-01"
     assert meta["device_info"]["calibration"]["zero"] == [521, 521, 521]
-    # Home ended an episode (replayed 20x faster than recorded, two presses can share one poll).
+    # (Streamed 20x faster than recorded, the fixture's Home presses may all fall in one poll.)
     episodes = list(dataset.iterate_episodes())
-    assert len(episodes) >= 2 and all(e.truncations[-1] for e in episodes)
+    assert len(episodes) >= 1 and all(e.truncations[-1] for e in episodes)
     assert np.abs(np.concatenate([e.actions[:, :2] for e in episodes])).max() > 0.05

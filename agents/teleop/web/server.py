@@ -154,6 +154,7 @@ class TeleopServer:
         self.players.append(player)
         self.log(f"{player.player} joined ({player.device})" + (f", recording to {dataset_id}" if dataset_id else ""))
         writer = asyncio.create_task(self._drain(outbox, ws))
+        writer.add_done_callback(self._writer_done)
         player.start()
         try:
             async for message in ws:
@@ -169,6 +170,10 @@ class TeleopServer:
             if ws.closed:
                 writer.cancel()
         return ws
+
+    def _writer_done(self, task: asyncio.Task) -> None:
+        if not task.cancelled() and task.exception() is not None:
+            self.log(f"sending to a page failed: {type(task.exception()).__name__}: {task.exception()}")
 
     @staticmethod
     async def _drain(outbox: asyncio.Queue, ws) -> None:
