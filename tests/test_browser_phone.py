@@ -29,7 +29,7 @@ sys.path.insert(0, os.path.join(ROOT, "scripts"))
 from replay_dataset import replay_dataset  # noqa: E402
 
 GATHER = "granular_env/Gather-v0"
-SCREENSHOT = os.path.join(ROOT, "docs", "browser_teleop.png")
+SCREENSHOT = os.path.join(ROOT, "docs", "browser_teleop.jpg")  # GRANULAR_UPDATE_SCREENSHOT=1 rewrites it
 FORWARD_TILT_DEG = 32.0  # top edge down by this much (beta = -32): past the rice's friction angle
 
 
@@ -79,12 +79,15 @@ def test_phone_tilt_moves_the_rice_to_the_far_rim_and_the_episode_replays(chromi
         join_as(page, running.url, "Tester One")
         wait_state(page, "s.step >= 10")  # a few level steps first
         level_steps = page.evaluate("window.teleop.state.step")
-        # Tilt forward for 2 s, wobbling by a degree every 50 ms so each change is a latency sample.
-        for k in range(40):
+        # Tilt forward for 2.6 s, wobbling by a degree every 50 ms so each change is a latency sample;
+        # the screenshot (the README's picture: the rice sliding) comes before the 2 s measured.
+        for k in range(52):
             orientation(cdp, -FORWARD_TILT_DEG + (0.5 if k % 2 else -0.5))
             page.wait_for_timeout(50)
+            if k == 11:
+                page.screenshot(path=str(tmp_path / "phone.jpg"), type="jpeg", quality=80)
+                page.evaluate("Object.assign(window.teleop.stats, {latencies: [], frames: 0, firstFrameAt: null})")
         state = page.evaluate("window.teleop.state")
-        page.screenshot(path=str(tmp_path / "phone.png"))
         stats = page.evaluate("window.teleop.stats")
         page.click("#end")
         page.wait_for_function("window.teleop.saved !== null", timeout=30000)
@@ -99,7 +102,7 @@ def test_phone_tilt_moves_the_rice_to_the_far_rim_and_the_episode_replays(chromi
     dataset = minari.load_dataset(saved["dataset"])
     (episode,) = list(dataset.iterate_episodes())
     assert episode.truncations[-1] and not episode.terminations.any()  # ended by the page's End button
-    assert len(episode.actions) == saved["steps"] >= level_steps + 40
+    assert len(episode.actions) == saved["steps"] >= level_steps + 52
     pitch_rate = episode.actions[:, 0]
     assert np.abs(pitch_rate[:level_steps]).max() == 0.0  # level: no tilt
     pitch_deg = np.degrees(np.cumsum(pitch_rate) * DEFAULT_MAX_TILT_RATE * DEFAULT_CTRL_DT)  # the tilts as actions
@@ -123,26 +126,34 @@ def test_phone_tilt_moves_the_rice_to_the_far_rim_and_the_episode_replays(chromi
               f"{percentile(latencies, 50):.1f} ms, p95 {percentile(latencies, 95):.1f} ms over {len(latencies)} "
               f"changes; page frame rate {fps:.1f} fps (control rate 30 Hz)")
     if os.environ.get("GRANULAR_UPDATE_SCREENSHOT"):
-        shutil.copyfile(tmp_path / "phone.png", SCREENSHOT)
+        shutil.copyfile(tmp_path / "phone.jpg", SCREENSHOT)
 
 
-def test_closing_the_tab_mid_episode_keeps_the_finished_episodes(chromium, datasets):
+def test_closing_the_tab_mid_episode_keeps_the_finished_episodes_while_another_player_goes_on(chromium, datasets):
     log = []
     server = TeleopServer(task_id=GATHER, record_prefix="test/gather/tab", episodes=5, countdown=0.0,
                           log=log.append)
     with ServerThread(server) as running:
         context, page, cdp = phone_page(chromium)
+        other_context, other, other_cdp = phone_page(chromium)
         join_as(page, running.url, "closer")
+        join_as(other, running.url, "stayer")
+        orientation(other_cdp, 0.0, 12.0)  # the other player rolls right all along
         wait_state(page, "s.step >= 8")
         orientation(cdp, -10.0)
         wait_state(page, "s.step >= 16")
         page.click("#end")
         wait_state(page, "s.episode === 1 && s.step >= 5")
         page.close()  # mid-episode 2
-        player = server.players[0]
-        assert player.finished.wait(60)
+        closer, stayer = sorted(server.players, key=lambda p: p.player)
+        assert closer.finished.wait(60)
+        steps_then = other.evaluate("window.teleop.state.step")
+        wait_state(other, f"s.step >= {steps_then + 10}")  # still playing
+        other.click("#finish")
+        other.wait_for_function("window.teleop.saved !== null", timeout=30000)
         context.close()
-    assert player.error is None and not [line for line in log if "failed" in line], log
+        other_context.close()
+    assert closer.error is None and stayer.error is None and not [line for line in log if "failed" in line], log
     dataset = minari.load_dataset("test/gather/tab-closer-v0")
     episodes = list(dataset.iterate_episodes())
     assert len(episodes) == 2 and len(episodes[0].actions) >= 16 and len(episodes[1].actions) >= 5
@@ -151,6 +162,11 @@ def test_closing_the_tab_mid_episode_keeps_the_finished_episodes(chromium, datas
     meta = recording_metadata(dataset)
     assert meta["ended_by"] == "disconnected" and "closed" in meta["detail"]
     assert meta["seeds"] == [0, 1]
+    # The other player's own env and dataset: only their roll, one episode, ended by Finish.
+    (theirs,) = list(minari.load_dataset("test/gather/tab-stayer-v0").iterate_episodes())
+    assert len(theirs.actions) >= steps_then + 10 and theirs.truncations[-1]
+    assert np.abs(theirs.actions[:, 0]).max() == 0.0 and theirs.actions[:, 1].max() > 0.1
+    assert "pressed Finish" in recording_metadata(minari.load_dataset("test/gather/tab-stayer-v0"))["detail"]
 
 
 def test_ctrl_c_stops_the_server_and_keeps_every_finished_episode(chromium, datasets):
