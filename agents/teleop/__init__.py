@@ -6,4 +6,5 @@
   session.py   the recorded-session text format, SessionRecorder, ReplayBackend
   keyboard.py  KeyboardPolicy (arrows/WASD, Space; pygame joystick)
   control.py   target pose -> tilt-rate action, shared by all of them
+  web/         the same policies from a browser: a phone's tilt or a WebHID remote (granular-serve-teleop)
 """

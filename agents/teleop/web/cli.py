@@ -17,9 +17,9 @@ import asyncio
 import signal
 import sys
 
+from granular_env import ENV_IDS
+
 PROG = "serve_teleop"
-TASK_IDS = {"gather": "granular_env/Gather-v0", "spread": "granular_env/Spread-v0",
-            "toss": "granular_env/Toss-v0", "serve": "granular_env/Serve-v0"}
 WILDCARD_HOSTS = ("0.0.0.0", "::", "")
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
 
@@ -30,7 +30,7 @@ class UsageError(Exception):
 
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
-    p.add_argument("--task", choices=sorted(TASK_IDS), default="gather")
+    p.add_argument("--task", choices=sorted(ENV_IDS), default="gather")
     p.add_argument("--record", metavar="PREFIX", default=None,
                    help="dataset id prefix; each session is PREFIX-<player>-v<n> (default granular/<task>/web)")
     p.add_argument("--no-record", action="store_true", help="play without recording")
@@ -98,7 +98,7 @@ async def serve(args) -> int:
 
     prefix = None if args.no_record else (args.record or f"granular/{args.task}/web")
     try:
-        server = TeleopServer(task_id=TASK_IDS[args.task], record_prefix=prefix, episodes=args.episodes,
+        server = TeleopServer(task_id=ENV_IDS[args.task], record_prefix=prefix, episodes=args.episodes,
                               seed=args.seed, countdown=args.countdown, max_players=args.max_players,
                               log=lambda line: print(line, flush=True))
     except ValueError as err:
