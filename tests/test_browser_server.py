@@ -93,6 +93,8 @@ def test_phone_gain_buttons_and_a_close_after_the_last_readings():
     (lambda b: b.orientation(200.0, 0.0, 0.0), r"beta must be in \[-180, 180\]"),
     (lambda b: b.orientation(0.0, float("nan"), 0.0), "gamma must be a finite number"),
     (lambda b: b.orientation(0.0, 0.0, "soon"), "t must be a finite number"),
+    (lambda b: b.orientation(0.0, 0.0, 5.0, seq="7"), "seq must be an int >= 0"),
+    (lambda b: b.button("centre", True, None), "t must be a finite number"),
     (lambda b: b.motion(-1.0, 0.0), r"g must be in \[0, 100\]"),
     (lambda b: b.button("home", True, 0.0), "button must be one of"),
     (lambda b: b.button("clutch", "yes", 0.0), "down must be true or false"),
@@ -101,7 +103,9 @@ def test_phone_readings_are_checked_before_anything_changes(call, match):
     backend = PhoneBackend()
     with pytest.raises(ValueError, match=match):
         call(backend)
-    assert backend.poll() == []
+    assert backend.poll() == [] and backend.applied_seq == 0
+    backend.orientation(0.0, 0.0, 1.0)  # time did not move on either
+    assert backend.poll()[0].t == 0.001
 
 
 def test_relayed_hid_device_reads_writes_and_disconnects():

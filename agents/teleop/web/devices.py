@@ -81,9 +81,8 @@ class PhoneBackend:
     def connected(self) -> bool:
         return self._closed is None
 
-    def _time(self, t_ms) -> float:
-        t = _finite("t", t_ms) / 1000.0
-        self._t = max(self._t, t)  # event times from one page only grow; never go back
+    def _time(self, t_ms: float) -> float:
+        self._t = max(self._t, t_ms / 1000.0)  # event times from one page only grow; never go back
         return self._t
 
     def _emit(self, t: float) -> None:
@@ -93,17 +92,21 @@ class PhoneBackend:
     def orientation(self, beta, gamma, t_ms, seq: int | None = None) -> None:
         """A `deviceorientation` reading: beta in [-180, 180], gamma in [-90, 90] degrees."""
         pitch, roll = phone_orientation(_finite("beta", beta, -180, 180), _finite("gamma", gamma, -90, 90))
+        if seq is not None and (isinstance(seq, bool) or not isinstance(seq, int) or seq < 0):
+            raise ValueError(f"seq must be an int >= 0 (the page's count of orientation events), got {seq!r}")
+        t = _finite("t", t_ms)
         with self._lock:
-            t = self._time(t_ms)
+            t = self._time(t)
             self._direction = accel_for_orientation(pitch, roll)
-            self._received_seq = int(seq) if seq is not None else self._received_seq + 1
+            self._received_seq = seq if seq is not None else self._received_seq + 1
             self._emit(t)
 
     def motion(self, g, t_ms) -> None:
         """The magnitude of a `devicemotion` accelerationIncludingGravity, in g (1 = still)."""
         magnitude = _finite("g", g, 0.0, 100.0)
+        t = _finite("t", t_ms)
         with self._lock:
-            t = self._time(t_ms)
+            t = self._time(t)
             self._magnitude = magnitude
             self._emit(t)
 
@@ -113,8 +116,9 @@ class PhoneBackend:
         if not isinstance(down, bool):
             raise ValueError(f"down must be true or false, got {down!r}")
         key = PHONE_BUTTONS[name]
+        t = _finite("t", t_ms)
         with self._lock:
-            t = self._time(t_ms)
+            t = self._time(t)
             self._buttons = self._buttons | {key} if down else self._buttons - {key}
             self._samples.append(Sample(t, None, self._buttons))
 
