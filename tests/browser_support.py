@@ -22,10 +22,19 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def require_browser():
-    """Skip (with the install command) where Chromium or Playwright is missing; .ci/run installs both."""
-    pytest.importorskip("playwright.sync_api", reason="pip install playwright (in the dev extra)")
-    if not (os.path.isfile(CHROMIUM) or shutil.which(CHROMIUM)):
-        pytest.skip(f"no Chromium at {CHROMIUM}: apt-get install chromium (as .ci/run does)")
+    """Skip (with the install command) where Chromium or Playwright is missing; in CI (CI set, where
+    .ci/run installs both) that is an error instead, so the browser tests cannot quietly not run."""
+    missing = None
+    try:
+        import playwright.sync_api  # noqa: F401
+    except ImportError:
+        missing = "no playwright: pip install playwright (in the dev extra)"
+    if missing is None and not (os.path.isfile(CHROMIUM) or shutil.which(CHROMIUM)):
+        missing = f"no Chromium at {CHROMIUM}: apt-get install chromium (as .ci/run does)"
+    if missing is not None:
+        if os.environ.get("CI"):
+            raise RuntimeError(f"CI runs the browser tests, but {missing}")
+        pytest.skip(missing, allow_module_level=True)
 
 
 def launch_chromium(playwright):
