@@ -89,6 +89,9 @@ def test_phone_tilt_moves_the_rice_to_the_far_rim_and_the_episode_replays(chromi
                 page.evaluate("Object.assign(window.teleop.stats, {latencies: [], frames: 0, firstFrameAt: null})")
         state = page.evaluate("window.teleop.state")
         stats = page.evaluate("window.teleop.stats")
+        live = server.players[0].env.unwrapped  # the server's own env, mid-episode
+        live_row = rice_centre_row(live.sim.heights[:1])
+        pan_centre_row = float(live.sim.pan.centre[1])
         page.click("#end")
         page.wait_for_function("window.teleop.saved !== null", timeout=30000)
         saved = page.evaluate("window.teleop.saved")
@@ -96,6 +99,7 @@ def test_phone_tilt_moves_the_rice_to_the_far_rim_and_the_episode_replays(chromi
     # The pan followed the phone: pitched forward by the tilt less the 2 degree dead zone.
     assert state["pose_deg"][0] == pytest.approx(FORWARD_TILT_DEG - 2.0, abs=1.5)
     assert abs(state["pose_deg"][1]) < 0.5
+    assert live_row > pan_centre_row + 2.0, (live_row, pan_centre_row)  # its rice is towards the far rim (+y)
     assert saved["dataset"] == "test/gather/phone-tester_one-v0" and saved["episodes"] == 1
     assert not [line for line in log if "failed" in line], log
 
