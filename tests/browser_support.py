@@ -53,13 +53,17 @@ class ServerThread:
         def run():
             asyncio.set_event_loop(self.loop)
             try:
-                self.url = self.loop.run_until_complete(server.start("127.0.0.1", 0, ssl_context))
-            except BaseException as err:  # noqa: BLE001 - handed to the test's thread
-                failure.append(err)
-                return
+                try:
+                    self.url = self.loop.run_until_complete(server.start("127.0.0.1", 0, ssl_context))
+                except BaseException as err:  # noqa: BLE001 - handed to the test's thread
+                    failure.append(err)
+                    return
+                finally:
+                    started.set()
+                self.loop.run_forever()
             finally:
-                started.set()
-            self.loop.run_forever()
+                self.loop.run_until_complete(self.loop.shutdown_asyncgens())
+                self.loop.close()
 
         self.thread = threading.Thread(target=run, daemon=True)
         self.thread.start()
@@ -68,7 +72,7 @@ class ServerThread:
             raise failure[0]
 
     def stop(self, timeout: float = 120.0) -> None:
-        if self.loop.is_running():
+        if self.thread.is_alive():
             asyncio.run_coroutine_threadsafe(self.server.stop(), self.loop).result(timeout)
             self.loop.call_soon_threadsafe(self.loop.stop)
         self.thread.join(10)

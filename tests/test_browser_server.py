@@ -9,6 +9,7 @@ import datetime
 import json
 import math
 import ssl
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -209,15 +210,15 @@ def test_bad_dataset_prefix_is_refused(datasets, prefix, match):
 # --- HTTPS and the terminal ---------------------------------------------------------------------------
 def test_certificate_is_made_once_and_remade_for_a_new_address(tmp_path):
     cert, key = ensure_certificate(str(tmp_path), ["192.168.1.20"])
-    first = open(cert, "rb").read()
+    first = Path(cert).read_bytes()
     assert certificate_covers(cert, ["192.168.1.20", "localhost", "127.0.0.1"])
     assert not certificate_covers(cert, ["192.168.1.21"])
     later = datetime.datetime.now(datetime.timezone.utc) + datetime.timedelta(days=360)
     assert not certificate_covers(cert, [], now=later)  # renewed in its last week
     assert ensure_certificate(str(tmp_path), ["192.168.1.20"]) == (cert, key)
-    assert open(cert, "rb").read() == first  # reused
+    assert Path(cert).read_bytes() == first  # reused
     ensure_certificate(str(tmp_path), ["10.0.0.7"])
-    assert open(cert, "rb").read() != first and certificate_covers(cert, ["10.0.0.7"])
+    assert Path(cert).read_bytes() != first and certificate_covers(cert, ["10.0.0.7"])
     assert isinstance(server_ssl_context(cert, key), ssl.SSLContext)
     assert (tmp_path / "teleop-key.pem").stat().st_mode & 0o077 == 0  # the key is private
     with pytest.raises(ValueError, match="no such file"):

@@ -16,6 +16,7 @@ Between episodes (the countdown) the same events stop the session before a new o
 
 from __future__ import annotations
 
+import gc
 import io
 import threading
 import time
@@ -198,6 +199,9 @@ class PlayerSession:
         finally:
             if self.env is not None:
                 self.env.close()
+            # The recorder drops its Minari collector unclosed; free it (and its temporary folder)
+            # now, in this session, rather than at whatever later moment the cyclic GC runs.
+            gc.collect()
             self.finished.set()
             self.send(None)
 
