@@ -98,7 +98,7 @@ class TeleopServer:
         await self._runner.setup()
         site = web.TCPSite(self._runner, host, port, ssl_context=ssl_context)
         await site.start()
-        bound = site._server.sockets[0].getsockname()  # the port actually chosen when port=0
+        bound = self._runner.addresses[0]  # (host, port, ...): the port actually chosen when port=0
         shown = f"[{host}]" if ":" in host else host
         self.url = f"{'https' if ssl_context is not None else 'http'}://{shown}:{bound[1]}/"
         return self.url
