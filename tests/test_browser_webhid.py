@@ -26,8 +26,9 @@ from agents.teleop.web.server import TeleopServer  # noqa: E402
 FIXTURE = os.path.join(ROOT, "tests", "data", "wiimote_gather_session.txt")
 
 # A fake Wii Remote behind navigator.hid: it records what the page sends it, answers the
-# calibration read (0x17) with the recorded 0x21 reply and, once the mode (0x12) is set,
-# emits the recorded input reports, a few every 10 ms.
+# calibration read (0x17) with the recorded 0x21 reply and, once the mode (0x12) is set and
+# the first frame is drawn, emits the recorded input reports at 300 a second (3x as fast as
+# they were recorded).
 FAKE_HID = """
 (() => {
   const reply = %(reply)s;
@@ -52,8 +53,12 @@ FAKE_HID = """
     }
     stream() {
       let i = 0;
+      let start = null;
       const timer = setInterval(() => {
-        for (let k = 0; k < 6 && i < reports.length; k += 1) this.emit(reports[i++]);
+        if (window.teleop.stats.frames === 0) return;  // the server is not stepping yet
+        if (start === null) start = performance.now();
+        const due = Math.min(reports.length, Math.floor((performance.now() - start) * 0.3));  // 300 a second
+        while (i < due) this.emit(reports[i++]);
         if (i >= reports.length) { clearInterval(timer); window.fakeHid.done = true; }
       }, 10);
     }
@@ -131,7 +136,6 @@ def test_webhid_reports_from_the_page_decode_as_in_python(datasets, monkeypatch)
     meta = recording_metadata(dataset)
     assert meta["device"] == "webhid" and meta["device_info"]["product"] == "Nintendo RVL-CNT-01"
     assert meta["device_info"]["calibration"]["zero"] == [521, 521, 521]
-    # (Streamed 20x faster than recorded, the fixture's Home presses may all fall in one poll.)
     episodes = list(dataset.iterate_episodes())
-    assert len(episodes) >= 1 and all(e.truncations[-1] for e in episodes)
+    assert len(episodes) >= 3 and all(e.truncations[-1] for e in episodes)  # Home ended the first ones
     assert np.abs(np.concatenate([e.actions[:, :2] for e in episodes])).max() > 0.05

@@ -107,6 +107,7 @@ async def serve(args) -> int:
         raise UsageError(str(err)) from err
     lan = lan_address() if args.host in WILDCARD_HOSTS else None
     context = _ssl_context(args, [h for h in (lan, args.host) if h and h not in WILDCARD_HOSTS])
+    print(f"loading {ENV_IDS[args.task]}...", flush=True)
     try:
         url = await server.start(args.host, args.port, context)
     except OSError as err:

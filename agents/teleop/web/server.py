@@ -91,9 +91,28 @@ class TeleopServer:
         app.router.add_static("/static/", STATIC_DIR)
         return app
 
+    def warm_up(self) -> None:
+        """Load what a player's first step needs (the env's compiled kernels, the renderer and the
+        recorder's jax, which Minari imports on its first step: seconds), so they wait for none of it."""
+        import gymnasium as gym
+
+        import granular_env  # noqa: F401  (registers the ids)
+
+        env = gym.make(self.task_id, render_mode="rgb_array")
+        env.reset(seed=0)
+        env.step(env.action_space.sample() * 0)
+        env.render()
+        env.close()
+        if self.names is not None:
+            try:
+                import jax  # noqa: F401
+            except ImportError:  # the recorder will say what is missing
+                pass
+
     async def start(self, host: str = "127.0.0.1", port: int = 0, ssl_context=None) -> str:
-        """Listen on host:port (0: any free port); returns the page's URL."""
+        """Warm up, then listen on host:port (0: any free port); returns the page's URL."""
         web, _ = _aiohttp()
+        await asyncio.to_thread(self.warm_up)
         self._runner = web.AppRunner(self.make_app(), access_log=None, shutdown_timeout=2.0)
         await self._runner.setup()
         site = web.TCPSite(self._runner, host, port, ssl_context=ssl_context)
