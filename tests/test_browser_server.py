@@ -233,6 +233,18 @@ def test_terminal_qr_code_is_a_square_of_blocks():
     assert any("█" in line or "▀" in line or "▄" in line for line in lines)
 
 
+def test_announcement_points_phones_at_the_lan_address_with_a_qr_code():
+    lines = cli.announcement("https://0.0.0.0:8443/", "0.0.0.0", "192.168.1.20", http=False, qr=True,
+                             prefix="granular/gather/web")
+    assert lines[0] == "serving on https://0.0.0.0:8443/"
+    assert lines[1].startswith("on your phone (same Wi-Fi), open https://192.168.1.20:8443/ and accept")
+    assert lines[2] == cli.terminal_qr("https://192.168.1.20:8443/")
+    assert lines[3] == "recording to granular/gather/web-<player>-v<n>; Ctrl-C stops and saves"
+    plain = cli.announcement("http://0.0.0.0:8000/", "0.0.0.0", None, http=True, qr=True, prefix=None)
+    assert "phones give the page no sensors" in plain[1] and "http://127.0.0.1:8000/" in plain[2]
+    assert plain[3].startswith("recording to nothing")
+
+
 @pytest.mark.parametrize("argv, match", [
     (["--cert", "c.pem"], "--cert and --key go together"),
     (["--http", "--cert", "c.pem", "--key", "k.pem"], "--http serves plain HTTP"),

@@ -77,6 +77,26 @@ def terminal_qr(text: str) -> str:
     return out.getvalue()
 
 
+def announcement(url: str, host: str, lan: str | None, *, http: bool, qr: bool, prefix: str | None) -> list[str]:
+    """What the terminal shows once the server listens: where to point a phone (and its QR code)."""
+    scheme, port = url.split("://")[0], url.rsplit(":", 1)[1].rstrip("/")
+    lines = [f"serving on {url}"]
+    if http and host not in LOOPBACK_HOSTS:
+        lines.append("note: over plain HTTP, phones give the page no sensors (it is not a secure context); "
+                     "drop --http to serve HTTPS")
+    if lan is not None:
+        phone_url = f"{scheme}://{lan}:{port}/"
+        lines.append(f"on your phone (same Wi-Fi), open {phone_url}"
+                     + ("" if http else " and accept the self-signed certificate (README: Play from your phone)"))
+        if qr:
+            lines.append(terminal_qr(phone_url))
+    elif host in WILDCARD_HOSTS:
+        lines.append(f"no LAN address found: this machine's page is at {scheme}://127.0.0.1:{port}/")
+    lines.append("recording to " + (f"{prefix}-<player>-v<n>" if prefix else "nothing (--no-record)")
+                 + "; Ctrl-C stops and saves")
+    return lines
+
+
 def _ssl_context(args, hosts):
     from .tls import default_cert_dir, ensure_certificate, server_ssl_context
 
@@ -112,25 +132,19 @@ async def serve(args) -> int:
         url = await server.start(args.host, args.port, context)
     except OSError as err:
         raise UsageError(f"cannot listen on {args.host}:{args.port}: {err.strerror or err}") from err
-    scheme, port = url.split("://")[0], url.rsplit(":", 1)[1].rstrip("/")
-    print(f"serving on {url}", flush=True)
-    if args.http and args.host not in LOOPBACK_HOSTS:
-        print("note: over plain HTTP, phones give the page no sensors (it is not a secure context); "
-              "drop --http to serve HTTPS", flush=True)
-    if lan is not None:
-        phone_url = f"{scheme}://{lan}:{port}/"
-        print(f"on your phone (same Wi-Fi), open {phone_url}", flush=True)
-        if not args.no_qr:
-            print(terminal_qr(phone_url), flush=True)
-    elif args.host in WILDCARD_HOSTS:
-        print("no LAN address found: this machine's page is at " + f"{scheme}://127.0.0.1:{port}/", flush=True)
-    print("recording to " + (f"{prefix}-<player>-v<n>" if prefix else "nothing (--no-record)")
-          + "; Ctrl-C stops and saves", flush=True)
+    for line in announcement(url, args.host, lan, http=args.http, qr=not args.no_qr, prefix=prefix):
+        print(line, flush=True)
 
     stopping = asyncio.Event()
     loop = asyncio.get_running_loop()
+
+    def on_signal() -> None:
+        if stopping.is_set():
+            print("still saving the players' datasets; they are written before the server exits", flush=True)
+        stopping.set()
+
     for sig in (signal.SIGINT, signal.SIGTERM):
-        loop.add_signal_handler(sig, stopping.set)
+        loop.add_signal_handler(sig, on_signal)
     try:
         await stopping.wait()
     finally:
