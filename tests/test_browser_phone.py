@@ -173,6 +173,33 @@ def test_closing_the_tab_mid_episode_keeps_the_finished_episodes_while_another_p
     assert "pressed Finish" in recording_metadata(minari.load_dataset("test/gather/tab-stayer-v0"))["detail"]
 
 
+@pytest.mark.parametrize("answer", ["denied", "granted"])
+def test_sensor_permission_is_asked_from_the_tap_where_the_platform_requires_it(chromium, datasets, answer):
+    log = []
+    server = TeleopServer(task_id=GATHER, record_prefix=None, episodes=1, countdown=0.0, log=log.append)
+    with ServerThread(server) as running:
+        context, page, cdp = phone_page(chromium)
+        # as on iOS Safari: both sensor events need requestPermission() from a user gesture
+        page.add_init_script(f"""
+            window.permissionAsks = [];
+            for (const name of ["DeviceOrientationEvent", "DeviceMotionEvent"]) {{
+              window[name].requestPermission = async () => {{
+                window.permissionAsks.push([name, navigator.userActivation.isActive]);
+                return "{answer}";
+              }};
+            }}""")
+        join_as(page, running.url, "ios")
+        if answer == "denied":
+            page.wait_for_function("window.teleop.errors.length > 0", timeout=10000)
+            assert "motion sensors were not allowed" in page.inner_text("#message")
+            assert page.is_hidden("#game") and server.players == []  # nothing started
+        else:
+            wait_state(page, "s.step >= 3")
+        asks = page.evaluate("window.permissionAsks")
+        context.close()
+    assert asks == [["DeviceOrientationEvent", True], ["DeviceMotionEvent", True]]
+
+
 def test_ctrl_c_stops_the_server_and_keeps_every_finished_episode(chromium, datasets):
     env = dict(os.environ, MINARI_DATASETS_PATH=str(datasets), PYTHONPATH=ROOT)
     server = subprocess.Popen(

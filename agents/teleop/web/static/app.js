@@ -192,12 +192,14 @@
   }
 
   async function askSensorPermission() {
-    // iOS Safari asks from a tap; elsewhere the events just flow in a secure context.
-    for (const Sensor of [window.DeviceOrientationEvent, window.DeviceMotionEvent]) {
-      if (Sensor && typeof Sensor.requestPermission === "function") {
-        const answer = await Sensor.requestPermission();
-        if (answer !== "granted") throw new Error("motion sensors were not allowed (Settings > Safari > Motion & Orientation Access)");
-      }
+    // iOS Safari asks from a tap (both requests made in the tap itself, before any await);
+    // elsewhere the events just flow in a secure context.
+    const asks = [window.DeviceOrientationEvent, window.DeviceMotionEvent]
+      .filter((Sensor) => Sensor && typeof Sensor.requestPermission === "function")
+      .map((Sensor) => Sensor.requestPermission());
+    const answers = await Promise.all(asks);
+    if (answers.some((answer) => answer !== "granted")) {
+      throw new Error("motion sensors were not allowed (Settings > Safari > Motion & Orientation Access)");
     }
   }
 
