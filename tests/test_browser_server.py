@@ -90,6 +90,20 @@ def test_phone_gain_buttons_and_a_close_after_the_last_readings():
         policy.act(level_obs())
 
 
+def test_a_phone_held_still_sends_one_event_and_the_filter_still_settles_on_it():
+    now = [100.0]
+    backend = PhoneBackend(clock=lambda: now[0])
+    policy = WiimotePolicy(backend)
+    backend.orientation(0.0, 0.0, 1000.0)
+    policy.act(level_obs())
+    backend.orientation(0.0, 12.0, 1010.0)  # one change, then no more events (nothing changes)
+    for _ in range(30):  # one second of 30 Hz polls
+        now[0] += 1 / 30
+        policy.act(level_obs())
+    assert np.degrees(policy.remote_pose) == pytest.approx([0.0, 12.0], abs=0.01)
+    assert np.degrees(policy.target_pose()) == pytest.approx([0.0, 10.0], abs=0.01)
+
+
 @pytest.mark.parametrize("call, match", [
     (lambda b: b.orientation(200.0, 0.0, 0.0), r"beta must be in \[-180, 180\]"),
     (lambda b: b.orientation(0.0, float("nan"), 0.0), "gamma must be a finite number"),

@@ -7,6 +7,10 @@
   that orientation (`accel_for_orientation`) times the last motion magnitude. So the
   WiimotePolicy's filter, dead zone, gain and flick detector (a sharp jerk > 1.8 g) apply
   unchanged, and its buttons too: Centre = A (zero pose := now), Clutch held = B, +/- gain.
+  Browsers send an orientation event only when the angles change (Chromium: by 0.1 degree or
+  more), while the policy's filter expects a remote's steady stream; so a poll that found no
+  reading repeats the last one as a still reading (1 g) at the page's clock moved on by the
+  time since, and the filter settles on a phone held still.
 
   Orientation. The W3C DeviceOrientation angles (alpha = 0) give the reaction to gravity in
   the phone's frame (x right, y to its top, z out of the screen) as
@@ -30,6 +34,7 @@ from __future__ import annotations
 import math
 import queue
 import threading
+import time
 
 import numpy as np
 
@@ -64,8 +69,10 @@ class PhoneBackend:
     battery = None
     skipped = 0
 
-    def __init__(self, vibrate=None):
+    def __init__(self, vibrate=None, clock=time.monotonic):
         self._vibrate = vibrate  # vibrate(milliseconds), or None
+        self._clock = clock
+        self._received_at = clock()  # when the last reading came, on this clock
         self._lock = threading.Lock()
         self._samples: list[Sample] = []
         self._direction: np.ndarray | None = None
@@ -83,6 +90,7 @@ class PhoneBackend:
 
     def _time(self, t_ms: float) -> float:
         self._t = max(self._t, t_ms / 1000.0)  # event times from one page only grow; never go back
+        self._received_at = self._clock()
         return self._t
 
     def _emit(self, t: float) -> None:
@@ -132,6 +140,9 @@ class PhoneBackend:
             samples, self._samples = self._samples, []
             if not samples and self._closed is not None:
                 raise DeviceDisconnected(self._closed)
+            if self._direction is not None and not any(s.accel is not None for s in samples):
+                t = self._t + max(self._clock() - self._received_at, 0.0)
+                samples.append(Sample(t, self._direction.copy(), self._buttons))  # still, as last seen
             self.applied_seq = self._received_seq
         return samples
 

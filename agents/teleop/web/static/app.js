@@ -16,7 +16,7 @@
   let hid = null;
   let hidChain = Promise.resolve();
   let seq = 0;
-  let last = { beta: null, gamma: null };
+  let last = { beta: null, gamma: null, t: 0 }; // the latest orientation reading
   let pending = []; // [seq, time] of orientation changes not yet seen in a drawn frame
   let frameState = null; // the state message announcing the next binary frame
   let drawing = Promise.resolve(); // frames are drawn one after another, in the order they came
@@ -52,6 +52,8 @@
       ws.onopen = () => {
         send({ type: "hello", player: $("player").value.trim(), device,
                user_agent: navigator.userAgent.slice(0, 400), ...extras });
+        // a reading from before the socket opened: a phone held still sends no other
+        if (last.beta !== null) send({ type: "orientation", beta: last.beta, gamma: last.gamma, t: last.t, seq });
         resolve();
       };
       ws.onerror = () => reject(new Error("cannot reach the server"));
@@ -182,7 +184,7 @@
       pending.push([seq, event.timeStamp]);
       if (pending.length > 1000) pending = pending.slice(-1000);
     }
-    last = { beta: event.beta, gamma: event.gamma };
+    last = { beta: event.beta, gamma: event.gamma, t: event.timeStamp };
   }
 
   function onMotion(event) {
