@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from granular_env import MATERIALS, Pan, PanSimulator, SimParams
-from granular_env.sim.toss import Plate
+from granular_env.sim.toss import F_TIME, Plate, advance_flight
 
 GRAVITY = SimParams().gravity
 GRANULAR = ["fried_rice", "dry_sand"]  # Lube et al.'s law is for dry granular columns; stew is a sauce
@@ -259,3 +259,46 @@ def test_transport_and_collapse_options_are_checked():
         PanSimulator(pan, transport="fluid")
     assert PanSimulator(pan, transport="flow").collapse == "none"
     assert PanSimulator(pan, transport="rigid").collapse == "proposed"
+
+
+def test_a_flight_lands_on_the_rice_under_it():
+    """The layer comes down onto the rice surface, not the bottom: on a level pan a flick of
+    lift L launches at v = sqrt(2 g L) and lands at T = (v + sqrt(v^2 - 2 g s)) / g on rice
+    s deep (Ko & Hu 2020's 10 cm toss: 0.286 s onto the bare bottom)."""
+    pan = Pan.round(10)
+    sim = PanSimulator(pan, "fried_rice", seed=0)
+    sim.step(np.zeros((1, 2)), np.ones(1))
+    assert sim.airborne[0]
+    lift = sim.sim_params.toss_lift
+    v = math.sqrt(2 * GRAVITY * lift)
+    for depth in (0.0, 0.03):
+        flight = sim.flight[0].copy()
+        while not advance_flight(flight, np.zeros(2), sim._params[0], depth):
+            pass
+        expected = (v + math.sqrt(v * v - 2 * GRAVITY * depth)) / GRAVITY
+        assert flight[F_TIME] == pytest.approx(expected, abs=1e-3)
+
+
+@pytest.mark.parametrize("transport", ["flow", "rigid"])
+def test_a_full_flick_flies_lands_back_and_the_flow_takes_its_momentum(transport):
+    """A full flick on a level pan: aloft 0.2-0.35 s, >= 90% lands back; under the flow the
+    landed rice keeps sliding towards the handle (-y), the way it was thrown."""
+    pan = Pan.round(13)
+    sim = PanSimulator(pan, "fried_rice", seed=4, transport=transport)
+    for _ in range(60):  # slide the pour to the far rim first, where a flick launches from
+        sim.step(np.array([[0.6 if sim.pose[0, 0] < math.radians(25) else 0.0, 0.0]]))
+    for _ in range(60):
+        sim.step(np.array([[-sim.pose[0, 0] / sim.dt, 0.0]]))
+    for _ in range(120):
+        sim.step(np.zeros((1, 2)))
+    sim.step(np.zeros((1, 2)), np.ones(1))
+    steps = 0
+    while sim.airborne[0]:
+        sim.step(np.zeros((1, 2)))
+        steps += 1
+    v = sim.volumes()
+    assert 0.2 <= steps * sim.dt <= 0.35
+    assert v["landed"][0] >= 0.9 * v["launched"][0] > 0.0
+    sim.step(np.zeros((1, 2)))
+    if transport == "flow":
+        assert sim.velocity[0, 0] < 0.0

@@ -222,14 +222,16 @@ def step_pan(b, h, tracer, flow_vel, body, params, inside, wall_cells, plate_cel
             row[C_VEL + 1] = 0.0
         strength = flick[b] if sub == 0 else 0.0
         tossed, lost, lost_t = toss_step(h[b], tr, air_h[b], air_tr, inside, xs, ys, rim_y, facing,
-                                         flight, ledger, pose, strength, pr, plate_geom, cell, centroid)
+                                         flight, ledger, pose, strength, pr, plate_geom, cell, centroid,
+                                         flow_vel[b], e, transport == TRANSPORT_FLOW)
         if tossed:
             air_changed = True
             row[C_SETTLED] = 0.0
             row[C_SPILLED] += lost * cell * cell
             row[C_SPILLED_TRACER] += lost_t * cell * cell
         if row[C_SETTLED] == 0.0:
-            changed = flowing
+            # the flow has not yet seen what a launch or a landing changed
+            changed = flowing or (tossed and transport == TRANSPORT_FLOW)
             if collapse_mode == COLLAPSE_PROPOSED:
                 changed |= proposed_collapse(h[b], tr, e, inside, pr, pose[0], pose[1],
                                              xs, ys, cell, surface, cand, survivors, work,

@@ -275,12 +275,14 @@ def launch(h, tracer, air_h, air_t, inside, xs, ys, rim_y, facing, flight, pose,
 
 
 @njit(cache=True)
-def advance_flight(flight, pose, pr):
+def advance_flight(flight, pose, pr, surface=0.0):
     """One exact ballistic step of dt; updates the pan-frame displacement. True on landing.
 
-    On landing the displacement and time are taken back to where the path crossed the
-    bottom (linear between the step's ends), so a coarse dt does not land the rice late
-    and below the bottom: at dt = 1/30 s the layer falls at ~1.4 m/s, 4.7 cm per step."""
+    The layer lands when, coming down, its centroid reaches `surface` (m above the bottom:
+    the rice under it, `surface_under_layer`; 0 over a bare bottom). The displacement and
+    time are taken back to where the path crossed it (linear between the step's ends), so a
+    coarse dt does not land the rice late and below it: at dt = 1/30 s the layer falls at
+    ~1.4 m/s, 4.7 cm per step."""
     dt = pr[P_DT]
     g = pr[P_G]
     dy0, dx0, z0, t0 = flight[F_DY], flight[F_DX], flight[F_Z], flight[F_TIME]
@@ -296,15 +298,66 @@ def advance_flight(flight, pose, pr):
     flight[F_Z] = px * n[0] + py * n[1] + pz * n[2]
     if flight[F_VZ] < 0.0:
         flight[F_FLIPPED] = 1.0  # past the apex: the layer has turned over (for the view)
-    if flight[F_Z] <= 0.0:
-        if z0 > 0.0:
-            share = z0 / (z0 - flight[F_Z])
+    level = surface if flight[F_FLIPPED] > 0.0 else 0.0  # rising from the rice, it cannot land on it
+    if flight[F_Z] <= level:
+        if z0 > level:
+            share = (z0 - level) / (z0 - flight[F_Z])
             flight[F_DY] = dy0 + share * (flight[F_DY] - dy0)
             flight[F_DX] = dx0 + share * (flight[F_DX] - dx0)
             flight[F_TIME] = t0 + share * dt
-            flight[F_Z] = 0.0
+            flight[F_Z] = level
         return True
     return flight[F_TIME] >= pr[P_MAX_FLIGHT]
+
+
+@njit(cache=True)
+def surface_under_layer(h, inside, xs, ys, flight, cell):
+    """The rice's height (m, bilinear over the four nearest cells; outside cells count as
+    bare) under the airborne layer's centroid now, where it will come down."""
+    fy = (flight[F_Y0] + flight[F_DY] - ys[0]) / cell
+    fx = (flight[F_X0] + flight[F_DX] - xs[0]) / cell
+    y_lo = int(math.floor(fy))
+    x_lo = int(math.floor(fx))
+    wy = fy - y_lo
+    wx = fx - x_lo
+    H, W = h.shape
+    total = 0.0
+    for k in range(4):
+        y = y_lo + k // 2
+        x = x_lo + k % 2
+        if 0 <= y < H and 0 <= x < W and inside[y, x]:
+            total += h[y, x] * (wy if k // 2 == 1 else 1.0 - wy) * (wx if k % 2 == 1 else 1.0 - wx)
+    return total
+
+
+@njit(cache=True)
+def landing_velocity(flight, pose):
+    """The layer's velocity along the bottom at landing, (v_y, v_x) m/s in the pan frame (its
+    component into the bottom is lost in the impact)."""
+    ex, ey, _ = pan_axes(pose[0], pose[1])
+    vy = flight[F_VX] * ey[0] + flight[F_VY] * ey[1] + flight[F_VZ] * ey[2]
+    vx = flight[F_VX] * ex[0] + flight[F_VY] * ex[1] + flight[F_VZ] * ex[2]
+    return vy, vx
+
+
+@njit(cache=True)
+def pass_momentum(h, before, inside, flow_vel, vy, vx):
+    """The landed rice (h - before) brings its velocity (vy, vx) along the bottom into the
+    flow: each face's velocity becomes the mass-weighted mean of its own (over the mean
+    height of its two cells before) and the landed rice's (over their mean landed height)."""
+    H, W = h.shape
+    for axis in range(2):
+        dy, dx = (1, 0) if axis == 0 else (0, 1)
+        v = vy if axis == 0 else vx
+        for y in range(H - dy):
+            for x in range(W - dx):
+                if not (inside[y, x] and inside[y + dy, x + dx]):
+                    continue
+                landed = 0.5 * (h[y, x] - before[y, x] + h[y + dy, x + dx] - before[y + dy, x + dx])
+                if landed <= 0.0:
+                    continue
+                old = 0.5 * (before[y, x] + before[y + dy, x + dx])
+                flow_vel[axis, y, x] = (old * flow_vel[axis, y, x] + landed * v) / (old + landed)
 
 
 @njit(cache=True)
@@ -415,16 +468,23 @@ def land(h, tracer, air_h, air_t, inside, flight, geom, cell, centroid, sigma_ce
 
 @njit(cache=True)
 def toss_step(h, tracer, air_h, air_t, inside, xs, ys, rim_y, facing, flight, ledger, pose, strength,
-              pr, geom, cell, centroid):
-    """One step of the toss for one pan: advance (and maybe land) a flight, or launch on a
-    flick (ignored while airborne). Adds to the ledger; returns (changed, spilled height-sum,
-    spilled tracer) for the caller's spill tally."""
+              pr, geom, cell, centroid, flow_vel, before, carry_momentum):
+    """One step of the toss for one pan: advance (and maybe land, on the rice under it) a
+    flight, or launch on a flick (ignored while airborne). Adds to the ledger; returns
+    (changed, spilled height-sum, spilled tracer) for the caller's spill tally.
+    carry_momentum: the landed rice brings its velocity along the bottom into the flow's face
+    velocities flow_vel (2, H, W) (`pass_momentum`; `before` (H, W) is scratch space)."""
     area = cell * cell
     if flight[F_ACTIVE] > 0.0:
-        if advance_flight(flight, pose, pr):
+        if advance_flight(flight, pose, pr, surface_under_layer(h, inside, xs, ys, flight, cell)):
             sigma_cells = pr[P_TOSS_SCATTER] * flight[F_STRENGTH] / cell
+            vy, vx = landing_velocity(flight, pose)
+            if carry_momentum:
+                before[:] = h
             landed, spilled, spilled_t, plate, plate_t = land(h, tracer, air_h, air_t, inside, flight, geom,
                                                               cell, centroid, sigma_cells)
+            if carry_momentum:
+                pass_momentum(h, before, inside, flow_vel, vy, vx)
             ledger[L_LANDED] += landed * area
             ledger[L_PLATE] += plate * area
             ledger[L_PLATE_TRACER] += plate_t * area
