@@ -1,4 +1,4 @@
-"""Episodes -> Minari datasets: one recording path for people (teleop) and scripted policies.
+"""Episodes -> Minari datasets, transactionally: one recording path for people (teleop) and scripted policies.
 
 `record_episodes(env, policy, dataset_id, episodes=N, seed=S)` plays `policy` in `env`
 through `minari.DataCollector` and writes a local dataset (under MINARI_DATASETS_PATH when
@@ -7,9 +7,20 @@ from that seed (scripts/replay_dataset.py) gives the same rewards.
 
 - A policy that sets `end_requested` (Home on the remote, Escape on the keyboard) ends the
   current episode as truncated at that step; the next one starts.
-- Ctrl-C (KeyboardInterrupt) or a disconnect (DeviceDisconnected, which a replayed session
-  raises when it runs out) stops the recording: the current episode is kept, truncated at
-  its last step, and every finished one is kept. The dataset is written either way.
+- Nothing finished is lost. Finished episodes go to the collector's temporary storage as
+  they end; the dataset is assembled in a hidden staging folder of the datasets root and
+  renamed into place only when complete (an existing one, with overwrite, is swapped out
+  only then, atomically where the kernel can exchange two paths). So:
+  - Ctrl-C (SIGINT) or SIGTERM stops the recording at the end of the current step (a third
+    signal before that step ends gives up on it); signals during the save are held until
+    the dataset is in place (then a held SIGTERM ends the process);
+  - a disconnect (DeviceDisconnected, which a replayed session raises when it runs out)
+    stops it the same way;
+  - any other exception stops it too: what was played is saved, then `RecordingFailed`
+    (with .dataset, .summary, chained to the cause) is raised.
+  The unfinished episode is kept, truncated at its last step.
+- A half-written dataset (an older version's interrupted save) is reported by
+  `check_dataset_id` with the one-line fix.
 - Metadata: Minari's own (author = the player's name, algorithm_name = the device) plus a
   "recording" entry: task, env id, device description and calibration, player, seeds,
   control rate, and how the recording ended.
@@ -18,8 +29,15 @@ Minari is imported lazily, with a clear error when it is missing.
 
 from __future__ import annotations
 
+import contextlib
+import copy
+import ctypes
 import json
 import os
+import shutil
+import signal
+import tempfile
+import threading
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -30,10 +48,22 @@ import numpy as np
 from agents.teleop.control import DeviceDisconnected
 
 RECORDING_KEY = "recording"
+CODE_PERMALINK = "granular-env: agents/record.py"
+STAGING_PREFIX = ".recording-"  # hidden: minari's listing skips hidden folders
+GIVE_UP_SIGNALS = 3  # this many signals before the current step ends abandon the step
 
 
 class NothingRecorded(RuntimeError):
-    """The recording stopped (Ctrl-C, a disconnect) before the first step: no dataset was written."""
+    """The recording stopped (Ctrl-C, a disconnect, an error) before the first step: no dataset was written."""
+
+
+class RecordingFailed(RuntimeError):
+    """An exception stopped the recording; what was played before it is saved in `.dataset`."""
+
+    def __init__(self, message: str, dataset, summary: RecordingSummary):
+        super().__init__(message)
+        self.dataset = dataset
+        self.summary = summary
 
 
 def _minari():
@@ -45,11 +75,47 @@ def _minari():
     return minari
 
 
-def dataset_exists(dataset_id: str) -> bool:
+def dataset_path(dataset_id: str) -> str:
+    """The folder of a local dataset (its files are in <folder>/data)."""
     _minari()  # first: the clear missing-dependency error, not a raw one from the import below
     from minari.storage.datasets_root_dir import get_dataset_path
 
-    return os.path.exists(os.path.join(get_dataset_path(dataset_id), "data"))
+    return os.fspath(get_dataset_path(dataset_id))
+
+
+def dataset_exists(dataset_id: str) -> bool:
+    """Whether anything, complete or half-written, holds this id's place."""
+    return os.path.exists(os.path.join(dataset_path(dataset_id), "data"))
+
+
+def incomplete_reason(dataset_id: str) -> str | None:
+    """Why the dataset at this id is half-written (None: absent or complete). Catches what an
+    older recorder's interrupted save left: an empty or partial data folder, metadata without
+    the dataset id, or a recording of ours without its "recording" entry."""
+    data = os.path.join(dataset_path(dataset_id), "data")
+    if not os.path.exists(data):
+        return None
+    meta_file = os.path.join(data, "metadata.json")
+    if not os.path.isfile(meta_file):
+        return "its data folder has no metadata.json"
+    try:
+        with open(meta_file, encoding="utf-8") as f:
+            meta = json.load(f)
+    except (OSError, ValueError) as err:
+        return f"its metadata.json is unreadable ({err})"
+    if not isinstance(meta, dict) or "dataset_id" not in meta:
+        return "its metadata.json has no dataset_id (the save stopped before its metadata)"
+    if meta.get("data_format", "hdf5") == "hdf5" and not os.path.isfile(os.path.join(data, "main_data.hdf5")):
+        return "its data folder has no main_data.hdf5"
+    if meta.get("code_permalink") == CODE_PERMALINK and RECORDING_KEY not in meta:
+        return "it has no 'recording' entry (the save stopped before the end)"
+    return None
+
+
+def incomplete_message(dataset_id: str, reason: str, overwrite_flag: str = "overwrite=True") -> str:
+    """One line naming a half-written dataset, why, and the command that removes it."""
+    return (f"dataset {dataset_id!r} is half-written ({reason}), left by an interrupted save of an older "
+            f"version; remove it with: rm -r '{dataset_path(dataset_id)}' (or pass {overwrite_flag})")
 
 
 def datasets_root() -> str:
@@ -59,8 +125,10 @@ def datasets_root() -> str:
 
 
 def check_dataset_id(dataset_id: str, overwrite: bool = False, *, delete: bool = True) -> None:
-    """Fail before anyone plays: a bad id or an existing dataset would lose the session.
-    With overwrite, an existing dataset is deleted, unless delete=False (only check)."""
+    """Fail before anyone plays: a bad id, an existing dataset (without overwrite) or a
+    half-written one (named, with the command that removes it) would lose the session.
+    With overwrite and delete=True an existing dataset is deleted now; record_episodes
+    passes delete=False and swaps it out only when the new one is saved."""
     minari = _minari()
     if not isinstance(dataset_id, str) or not dataset_id:
         raise ValueError(f"dataset_id must be a non-empty string like 'granular/gather/teleop-v0', got {dataset_id!r}")
@@ -71,11 +139,15 @@ def check_dataset_id(dataset_id: str, overwrite: bool = False, *, delete: bool =
     except (ValueError, AssertionError) as err:
         raise ValueError(f"dataset_id {dataset_id!r} is not a Minari id '(namespace/)(env_name/)name-v<version>': "
                          f"{err}") from err
-    if dataset_exists(dataset_id):
-        if not overwrite:
-            raise ValueError(f"dataset {dataset_id!r} already exists; pick a new version or pass overwrite=True")
-        if delete:
-            minari.delete_dataset(dataset_id)
+    if not dataset_exists(dataset_id):
+        return
+    reason = incomplete_reason(dataset_id)
+    if reason is not None and not overwrite:
+        raise ValueError(incomplete_message(dataset_id, reason))
+    if not overwrite:
+        raise ValueError(f"dataset {dataset_id!r} already exists; pick a new version or pass overwrite=True")
+    if delete:
+        shutil.rmtree(dataset_path(dataset_id)) if reason is not None else minari.delete_dataset(dataset_id)
 
 
 class EndEpisodeOnRequest(gym.Wrapper):
@@ -107,16 +179,62 @@ class RecordingSummary:
     lengths: list = field(default_factory=list)
     successes: list = field(default_factory=list)
     seeds: list = field(default_factory=list)
-    ended_by: str = "done"  # "done", "interrupted" (Ctrl-C) or "disconnected"
+    ended_by: str = "done"  # "done", "interrupted" (Ctrl-C, SIGTERM), "disconnected" or "error"
     detail: str = ""
+    signals: int = 0  # SIGINT/SIGTERM received while recording and saving
+    signals_during_save: int = 0  # of which held until the dataset was in place
 
     @property
     def episodes(self) -> int:
         return len(self.lengths)
 
 
+class StopSignals:
+    """SIGINT and SIGTERM while recording (main thread only; elsewhere Python's default
+    KeyboardInterrupt is caught instead). The first asks the loop to stop after the current
+    step; GIVE_UP_SIGNALS of them before it does raise KeyboardInterrupt (a hung step); during
+    the save (`saving`) they are only counted."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self):
+        self.received: list[int] = []
+        self.saving = False
+        self._previous: dict = {}
+
+    def _handle(self, signum, frame):
+        self.received.append(signum)
+        if not self.saving and len(self.received) >= GIVE_UP_SIGNALS:
+            raise KeyboardInterrupt
+
+    @property
+    def stop_requested(self) -> bool:
+        return bool(self.received)
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for sig in self.SIGNALS:
+                self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(self, *exc):
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        if self.saving and signal.SIGTERM in self.received and self._previous:
+            signal.raise_signal(signal.SIGTERM)  # the dataset is in place: now end as asked
+        return False
+
+
 def _jsonable(value):
     return json.loads(json.dumps(value, default=lambda o: o.tolist() if isinstance(o, np.ndarray) else str(o)))
+
+
+def _progress(total: int, enabled: bool):
+    if not enabled:
+        return contextlib.nullcontext(None)
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc="recording", unit="episode", dynamic_ncols=True)
 
 
 def record_episodes(
@@ -133,12 +251,15 @@ def record_episodes(
     overwrite: bool = False,
     on_step: Callable | None = None,
     before_episode: Callable | None = None,
+    progress: bool = False,
 ):
     """Play `episodes` episodes of `policy` in `env` and save them as `dataset_id` (None: play only).
 
     on_step(obs, reward, info, step, episode) runs after every env step (rendering, HUD,
     rumble on spill); before_episode(episode) before every reset (a countdown). Either may
-    raise KeyboardInterrupt to stop. Returns (MinariDataset or None, RecordingSummary).
+    raise KeyboardInterrupt to stop. progress: a tqdm bar of episodes on stderr. Returns
+    (MinariDataset or None, RecordingSummary); raises NothingRecorded when no step was
+    played, RecordingFailed (after saving) when an exception stopped it.
     """
     minari = _minari()
     if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes < 1:
@@ -149,14 +270,54 @@ def record_episodes(
     if dataset_id is None:  # play only
         collector = ender
     else:
-        check_dataset_id(dataset_id, overwrite)
+        check_dataset_id(dataset_id, overwrite, delete=False)
         collector = minari.DataCollector(ender, record_infos=False, jpeg_encoding=False)
     summary = RecordingSummary(dataset_id)
-    try:
-        for episode in range(int(episodes)):
+    failure = None
+    with StopSignals() as signals:
+        try:
+            _play(collector, ender, policy, summary, signals, int(episodes), int(seed), on_step, before_episode,
+                  progress)
+        except KeyboardInterrupt:
+            summary.ended_by, summary.detail = "interrupted", "Ctrl-C"
+        except DeviceDisconnected as err:
+            summary.ended_by, summary.detail = "disconnected", str(err)
+        except Exception as err:  # noqa: BLE001 - saved first, then raised as RecordingFailed
+            failure = err
+            summary.ended_by, summary.detail = "error", f"{type(err).__name__}: {err}"
+        signals.saving = True
+        held_before_save = len(signals.received)
+        if summary.lengths and summary.lengths[-1] == 0:  # stopped before its first step: nothing to keep
+            for values in (summary.seeds, summary.returns, summary.lengths, summary.successes):
+                values.pop()
+        # The collector is dropped, not closed: close() would close the caller's env too.
+        if dataset_id is None:
+            if failure is not None:
+                raise failure
+            return None, summary
+        if not summary.lengths:
+            raise NothingRecorded(f"nothing recorded for {dataset_id!r}: stopped ({summary.ended_by}"
+                                  f"{': ' + summary.detail if failure else ''}) before the first step") from failure
+        dataset = _save(collector, env, dataset_id, summary, device=device, player=player,
+                        device_info=device_info, description=description)
+        summary.signals = len(signals.received)
+        summary.signals_during_save = summary.signals - held_before_save
+    if failure is not None:
+        raise RecordingFailed(f"the recording stopped at episode {summary.episodes} by {summary.detail}; the "
+                              f"{summary.episodes} episode(s) played were saved as {dataset_id!r} (the last one "
+                              "truncated)", dataset, summary) from failure
+    return dataset, summary
+
+
+def _play(collector, ender, policy, summary, signals, episodes, seed, on_step, before_episode, progress) -> None:
+    """The recording loop; returns early when a stop signal arrived (summary.ended_by says so)."""
+    with _progress(episodes, progress) as bar:
+        for episode in range(episodes):
             if before_episode is not None:
                 before_episode(episode)
-            episode_seed = int(seed) + episode
+            if signals.stop_requested:
+                break
+            episode_seed = seed + episode
             obs, _ = collector.reset(seed=episode_seed)
             if hasattr(policy, "reset"):
                 policy.reset()
@@ -176,47 +337,95 @@ def record_episodes(
                 summary.successes[-1] = bool(info.get("is_success", False))
                 if on_step is not None:
                     on_step(obs, reward, info, step, episode)
-                if terminated or truncated:
+                if terminated or truncated or signals.stop_requested:
                     break
-    except KeyboardInterrupt:
-        summary.ended_by, summary.detail = "interrupted", "Ctrl-C"
-    except DeviceDisconnected as err:
-        summary.ended_by, summary.detail = "disconnected", str(err)
-    if summary.lengths and summary.lengths[-1] == 0:  # stopped before its first step: nothing to keep
-        for values in (summary.seeds, summary.returns, summary.lengths, summary.successes):
-            values.pop()
-    # The collector is dropped, not closed: close() would close the caller's env too.
-    if dataset_id is None:
-        return None, summary
-    if not summary.lengths:
-        raise NothingRecorded(f"nothing recorded for {dataset_id!r}: stopped ({summary.ended_by}) "
-                              "before the first step")
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(steps=step, ret=f"{summary.returns[-1]:+.2f}")
+            if signals.stop_requested:
+                break
+    if signals.stop_requested:
+        names = {signal.SIGINT: "Ctrl-C", signal.SIGTERM: "SIGTERM"}
+        summary.ended_by, summary.detail = "interrupted", names.get(signals.received[0], "a signal")
+
+
+def _save(collector, env, dataset_id, summary, *, device, player, device_info, description):
+    """Assemble the dataset in a hidden staging folder of the datasets root, then rename it into
+    place (swapping out an existing one only now). Returns the loaded MinariDataset."""
+    minari = _minari()
+    from minari.dataset.minari_dataset import parse_dataset_id
+    from minari.dataset.minari_storage import MinariStorage
+    from minari.namespace import create_namespace, list_local_namespaces
+    from minari.utils import _generate_dataset_metadata
 
     env_id = env.spec.id if env.spec is not None else None
     with warnings.catch_warnings():
         # Minari warns for every optional field left empty (email, permalink, eval env).
         warnings.filterwarnings("ignore", message=r"`(author|author_email|code_permalink|eval_env|algorithm_name"
                                                   r"|description)`", category=UserWarning)
-        dataset = collector.create_dataset(
-            dataset_id=dataset_id,
-            algorithm_name=device,
-            author=player or "unknown",
-            code_permalink="granular-env: agents/record.py",
-            description=description or f"{device} episodes of {env_id}",
-        )
-    dataset.storage.update_metadata({RECORDING_KEY: _jsonable({
-        "env_id": env_id,
-        "task": getattr(env.unwrapped, "task_name", None),
-        "device": device,
-        "device_info": device_info or {},
-        "player": player,
-        "seeds": summary.seeds,
-        "returns": summary.returns,
-        "control_hz": env.metadata.get("render_fps"),
-        "ended_by": summary.ended_by,
-        "detail": summary.detail,
-    })})
-    return minari.load_dataset(dataset_id), summary
+        metadata = _generate_dataset_metadata(
+            dataset_id, copy.deepcopy(env.spec), None, device, player or "unknown", None, CODE_PERMALINK,
+            None, None, None, 100, description or f"{device} episodes of {env_id}", None)
+    root = datasets_root()
+    os.makedirs(root, exist_ok=True)
+    staging = tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=root)
+    try:
+        staged = os.path.join(staging, "dataset")
+        data = os.path.join(staged, "data")
+        os.makedirs(data)
+        buffer = getattr(collector, "_buffer", None)
+        if buffer is not None and len(buffer) > 0 and summary.lengths and summary.lengths[-1] != len(buffer):
+            collector._buffer = None  # the unfinished episode's buffer and summary disagree: keep the finished
+            for values in (summary.seeds, summary.returns, summary.lengths, summary.successes):
+                values.pop()
+        collector._save_to_disk(data, metadata)  # flushes the unfinished episode, truncated
+        MinariStorage.read(data).update_metadata({RECORDING_KEY: _jsonable({
+            "env_id": env_id,
+            "task": getattr(env.unwrapped, "task_name", None),
+            "device": device,
+            "device_info": device_info or {},
+            "player": player,
+            "seeds": summary.seeds,
+            "returns": summary.returns,
+            "control_hz": env.metadata.get("render_fps"),
+            "ended_by": summary.ended_by,
+            "detail": summary.detail,
+        })})
+        namespace = parse_dataset_id(dataset_id)[0]
+        if namespace is not None and namespace not in list_local_namespaces():
+            create_namespace(namespace)
+        _swap_in(staged, dataset_path(dataset_id))
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+        with contextlib.suppress(AttributeError, OSError):
+            collector._tmp_dir.cleanup()  # the fresh temporary storage _save_to_disk opened
+    return minari.load_dataset(dataset_id)
+
+
+def _exchange(a: str, b: str) -> bool:
+    """Atomically swap two existing paths (Linux renameat2 RENAME_EXCHANGE); False where unsupported."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        renameat2 = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    at_fdcwd, rename_exchange = -100, 2
+    return renameat2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0
+
+
+def _swap_in(staged: str, target: str) -> None:
+    """Move the complete dataset folder `staged` to `target`; an existing `target` is replaced
+    in one atomic exchange, or else moved aside to a hidden name first, then removed."""
+    os.makedirs(os.path.dirname(target), exist_ok=True)
+    if not os.path.lexists(target):
+        os.rename(staged, target)
+        return
+    if not _exchange(staged, target):
+        aside = os.path.join(os.path.dirname(target), f".{os.path.basename(target)}.replaced-{os.getpid()}")
+        os.rename(target, aside)
+        os.rename(staged, target)
+        staged = aside
+    shutil.rmtree(staged, ignore_errors=True)  # now the old dataset
 
 
 def recording_metadata(dataset) -> dict:

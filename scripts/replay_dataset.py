@@ -41,18 +41,32 @@ class DatasetError(ValueError):
     """A dataset that is not there, or episodes it does not have (the CLI prints it, exit status 2)."""
 
 
-def replay_dataset(dataset_id: str, episodes=None, video=None, atol: float = 0.0, fps: int | None = None):
-    """[(episode id, stored rewards, replayed rewards, match)] for the chosen episodes."""
+def replay_dataset(dataset_id: str, episodes=None, video=None, atol: float = 0.0, fps: int | None = None,
+                   progress: bool = False):
+    """[(episode id, stored rewards, replayed rewards, match)] for the chosen episodes (progress: a
+    tqdm bar on stderr)."""
     import gymnasium as gym
+    from tqdm import tqdm
 
     import granular_env  # noqa: F401  (registers the ids)
-    from agents.record import _minari, dataset_exists, datasets_root, episode_seeds, recording_metadata
+    from agents.record import (
+        _minari,
+        dataset_exists,
+        datasets_root,
+        episode_seeds,
+        incomplete_message,
+        incomplete_reason,
+        recording_metadata,
+    )
 
     minari = _minari()
     if not dataset_exists(dataset_id):
         where = ("MINARI_DATASETS_PATH" if os.environ.get("MINARI_DATASETS_PATH") is not None
                  else "the default; MINARI_DATASETS_PATH is not set")
         raise DatasetError(f"no dataset {dataset_id!r} in {datasets_root()} ({where})")
+    reason = incomplete_reason(dataset_id)
+    if reason is not None:
+        raise DatasetError(incomplete_message(dataset_id, reason, "--overwrite when recording it again"))
     dataset = minari.load_dataset(dataset_id)
     total = dataset.total_episodes
     ids = list(range(total)) if episodes is None else list(episodes)
@@ -66,7 +80,8 @@ def replay_dataset(dataset_id: str, episodes=None, video=None, atol: float = 0.0
     seeds = episode_seeds(dataset)
     frames = [] if video else None
     results = []
-    for episode in dataset.iterate_episodes(ids):
+    for episode in tqdm(dataset.iterate_episodes(ids), total=len(ids), desc="replaying", unit="episode",
+                        disable=not progress):
         seed = seeds[episode.id]
         if seed is None:
             raise DatasetError(f"episode {episode.id} of {dataset_id!r} has no recorded seed: it cannot be replayed")
@@ -101,7 +116,7 @@ def main(argv=None) -> int:
     if args.video and os.path.splitext(args.video)[1].lower() not in VIDEO_EXTENSIONS:
         p.error(f"--video must end in one of {', '.join(VIDEO_EXTENSIONS)}, got {args.video!r}")
     try:
-        results = replay_dataset(args.dataset_id, args.episodes, args.video, args.atol, args.fps)
+        results = replay_dataset(args.dataset_id, args.episodes, args.video, args.atol, args.fps, progress=True)
     except (DatasetError, ImportError) as err:
         p.exit(2, f"{p.prog}: error: {err}\n")
     bad = 0

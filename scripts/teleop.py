@@ -7,9 +7,11 @@
 evdev, hidraw, hid (hidapi over libusb), replay:FILE (a recorded session, see
 agents/teleop/session.py) or keyboard. --record-raw FILE writes the live remote's session.
 Each episode starts after a countdown (the window shows the pan; press A to centre the
-remote); Home / Escape ends an episode; closing the window or Ctrl-C stops and keeps what
-was recorded. --headless runs without a window and without pacing (tests, replays); there
---device auto never falls back to the keyboard. A user error (no remote, a missing file or
+remote); Home / Escape ends an episode; closing the window, Ctrl-C or SIGTERM stops and keeps
+what was recorded (the dataset appears only once complete; signals during its save wait for
+it; an unexpected error also saves what was played, then exits 1 with its traceback).
+--headless runs without a window and without pacing (tests, replays), with a progress bar;
+there --device auto never falls back to the keyboard. A user error (no remote, a missing file or
 library, a dataset id in use) is one message on stderr and exit status 2, no traceback.
 """
 
@@ -19,6 +21,7 @@ import argparse
 import os
 import sys
 import time
+import traceback
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -43,7 +46,8 @@ def parse_args(argv=None):
     p.add_argument("--device", default="auto",
                    help="auto | evdev | hidraw | hid | keyboard | replay:FILE (default: auto)")
     p.add_argument("--record", metavar="DATASET_ID", help="save the episodes as this Minari dataset")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing dataset of that id")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an existing dataset of that id (swapped out only once the new one is saved)")
     p.add_argument("--record-raw", metavar="FILE", help="write the remote's raw session (evdev/hidraw) to FILE")
     p.add_argument("--episodes", type=int, default=5)
     p.add_argument("--seed", type=int, default=0, help="episode i is reset with seed + i")
@@ -249,23 +253,27 @@ def hud_lines(policy, env, episode, episodes, step, episode_return, info) -> lis
 
 
 def main(argv=None) -> int:
-    """Exit status: 0 done, 1 nothing recorded, 2 a user error (one message on stderr), 130 Ctrl-C
-    before the first episode."""
+    """Exit status: 0 done, 1 nothing recorded or an error stopped it (what was played is saved),
+    2 a user error (one message on stderr), 130 Ctrl-C outside the recording."""
     args = parse_args(argv)
+    args.saved = None  # the dataset id once it is saved
     try:
         return _run(args)
     except UsageError as err:
         print(f"{PROG}: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"{PROG}: interrupted before the first episode; nothing recorded", file=sys.stderr)
+        if args.saved is not None:  # a Ctrl-C after the save: the dataset is in place
+            print(f"{PROG}: interrupted after saving {args.saved!r}", file=sys.stderr)
+        else:
+            print(f"{PROG}: interrupted before the first episode; nothing recorded", file=sys.stderr)
         return 130
 
 
 def check_record_target(args) -> None:
     """Before the window or the remote: the dataset id is valid, Minari is there, and nothing is
     overwritten without --overwrite (the old dataset is deleted only when recording saves)."""
-    from agents.record import check_dataset_id, dataset_exists, datasets_root
+    from agents.record import check_dataset_id, dataset_exists, datasets_root, incomplete_message, incomplete_reason
 
     try:
         check_dataset_id(args.record, overwrite=True, delete=False)
@@ -273,6 +281,9 @@ def check_record_target(args) -> None:
         raise UsageError(str(err)) from err
     except ValueError as err:
         raise UsageError(f"--record: {err}") from err
+    reason = incomplete_reason(args.record)
+    if reason is not None and not args.overwrite:
+        raise UsageError(f"--record: {incomplete_message(args.record, reason, '--overwrite')}")
     if dataset_exists(args.record) and not args.overwrite:
         raise UsageError(f"--record: dataset {args.record!r} already exists in {datasets_root()} "
                          "(MINARI_DATASETS_PATH); pick a new version or pass --overwrite")
@@ -284,7 +295,7 @@ def _run(args) -> int:
     import gymnasium as gym
 
     import granular_env  # noqa: F401  (registers the ids)
-    from agents.record import NothingRecorded, record_episodes
+    from agents.record import NothingRecorded, RecordingFailed, record_episodes
 
     if args.record:
         check_record_target(args)
@@ -328,10 +339,17 @@ def _run(args) -> int:
                 env, policy, args.record, episodes=args.episodes, seed=args.seed, device=device_name,
                 player=args.player, device_info=device_info, overwrite=args.overwrite,
                 description=f"human teleoperation of {TASK_IDS[args.task]} with {device_name}",
-                on_step=on_step, before_episode=before_episode)
+                on_step=on_step, before_episode=before_episode, progress=args.headless)
         except NothingRecorded as err:
             print(f"{PROG}: {err}", file=sys.stderr)
             return 1
+        except RecordingFailed as err:  # a bug or a bad input file: its traceback, and what was saved
+            traceback.print_exception(err.__cause__, file=sys.stderr)
+            print(f"{PROG}: error: {err}", file=sys.stderr)
+            args.saved = args.record
+            return 1
+        if dataset is not None:
+            args.saved = args.record
     finally:
         backend = getattr(policy, "backend", None)
         if hasattr(backend, "close"):

@@ -1,0 +1,248 @@
+"""Recording is transactional: signals, a second signal during the save, an exception mid-episode
+and --overwrite never lose a finished episode nor the old dataset."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import granular_env  # noqa: F401
+from agents import record
+from agents.record import NothingRecorded, RecordingFailed, episode_seeds, record_episodes, recording_metadata
+from agents.teleop.session import ReplayBackend
+from agents.teleop.wiimote import WiimotePolicy
+
+minari = pytest.importorskip("minari")
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+FIXTURE = os.path.join(ROOT, "tests", "data", "wiimote_gather_session.txt")
+SCRIPTS = os.path.join(ROOT, "scripts")
+sys.path.insert(0, SCRIPTS)
+from replay_dataset import main as replay_main  # noqa: E402
+from replay_dataset import replay_dataset  # noqa: E402
+
+
+def fixture_policy():
+    return WiimotePolicy(ReplayBackend(FIXTURE))
+
+
+def assert_replays(dataset_id, lengths):
+    dataset = minari.load_dataset(dataset_id)
+    assert [len(e.actions) for e in dataset.iterate_episodes()] == lengths
+    results = replay_dataset(dataset_id)
+    assert [match for *_, match in results] == [True] * len(lengths)
+    for _, stored, replayed, _ in results:
+        np.testing.assert_array_equal(stored, replayed)
+    return dataset
+
+
+def leftovers(root):
+    """Hidden staging or swapped-out folders left in the datasets root (there must be none)."""
+    found = []
+    for folder, dirs, _ in os.walk(root):
+        found += [os.path.join(folder, d) for d in dirs if d.startswith(".")]
+    return found
+
+
+def test_sigint_stops_after_the_step_and_keeps_every_episode(datasets):
+    def interrupt(obs, reward, info, step, episode):
+        if episode == 1 and step == 10:
+            os.kill(os.getpid(), signal.SIGINT)  # a real Ctrl-C, handled by the recorder
+
+    env = gym.make("granular_env/Gather-v0")
+    previous = signal.getsignal(signal.SIGINT)
+    dataset, summary = record_episodes(env, fixture_policy(), "test/gather/sigint-v0", episodes=4, seed=3,
+                                       on_step=interrupt)
+    assert signal.getsignal(signal.SIGINT) is previous  # the recorder's handler is gone again
+    assert (summary.ended_by, summary.detail, summary.lengths) == ("interrupted", "Ctrl-C", [40, 10])
+    assert episode_seeds(dataset) == [3, 4]
+    episodes = list(dataset.iterate_episodes())
+    assert episodes[1].truncations[-1] and not episodes[1].terminations.any()
+    assert recording_metadata(dataset)["ended_by"] == "interrupted"
+    assert_replays("test/gather/sigint-v0", [40, 10])
+    assert leftovers(datasets) == []
+
+
+@pytest.mark.parametrize("delay", [0.0, 0.05, 0.2])
+def test_a_second_sigint_during_the_save_is_held_until_it_is_done(datasets, monkeypatch, delay):
+    swap_in = record._swap_in
+
+    def slow_swap_in(staged, target):  # the save lasts >= 0.3 s, so the second signal lands inside it
+        time.sleep(0.3)
+        swap_in(staged, target)
+
+    monkeypatch.setattr(record, "_swap_in", slow_swap_in)
+
+    def interrupt(obs, reward, info, step, episode):
+        if episode == 2 and step == 5:
+            os.kill(os.getpid(), signal.SIGINT)
+            threading.Timer(delay, os.kill, (os.getpid(), signal.SIGINT)).start()
+
+    env = gym.make("granular_env/Gather-v0")
+    dataset, summary = record_episodes(env, fixture_policy(), "test/gather/twice-v0", episodes=5, on_step=interrupt)
+    assert summary.ended_by == "interrupted" and summary.signals == 2
+    assert summary.signals_during_save == (1 if delay > 0 else summary.signals_during_save)  # 0 ms: either
+    assert dataset.total_episodes == 3
+    assert_replays("test/gather/twice-v0", [40, 40, 5])
+    assert leftovers(datasets) == []
+
+
+class FailingPolicy:
+    """The fixture's remote, raising at one step of one episode (a bad record, a bug)."""
+
+    def __init__(self, episode: int, step: int):
+        self.inner = fixture_policy()
+        self.episode, self.step = episode, step
+        self.episodes_started, self.steps = -1, 0
+
+    @property
+    def end_requested(self):
+        return self.inner.end_requested
+
+    def reset(self):
+        self.inner.reset()
+        self.episodes_started += 1
+        self.steps = 0
+
+    def act(self, obs):
+        self.steps += 1
+        if (self.episodes_started, self.steps) == (self.episode, self.step):
+            raise OverflowError("int too large to convert to float")
+        return self.inner.act(obs)
+
+
+def test_an_exception_in_episode_3_keeps_episodes_1_and_2_and_the_steps_of_3(datasets):
+    env = gym.make("granular_env/Gather-v0")
+    with pytest.raises(RecordingFailed, match=r"OverflowError: int too large.*3 episode\(s\) played were saved") as err:
+        record_episodes(env, FailingPolicy(episode=2, step=7), "test/gather/boom-v0", episodes=5)
+    assert isinstance(err.value.__cause__, OverflowError)
+    assert err.value.summary.ended_by == "error" and err.value.summary.lengths == [40, 40, 6]
+    assert err.value.dataset.total_episodes == 3
+    dataset = assert_replays("test/gather/boom-v0", [40, 40, 6])
+    assert recording_metadata(dataset)["detail"] == "OverflowError: int too large to convert to float"
+    assert leftovers(datasets) == []
+
+
+def test_an_exception_in_the_first_step_is_nothing_recorded_and_names_the_cause(datasets):
+    env = gym.make("granular_env/Gather-v0")
+    with pytest.raises(NothingRecorded, match=r"stopped \(error: OverflowError: int too large"):
+        record_episodes(env, FailingPolicy(episode=0, step=1), "test/gather/early-v0", episodes=2)
+    assert not record.dataset_exists("test/gather/early-v0")
+
+
+def test_overwrite_swaps_the_old_dataset_out_only_when_the_new_one_is_saved(datasets, monkeypatch):
+    env = gym.make("granular_env/Gather-v0")
+    record_episodes(env, fixture_policy(), "test/gather/keep-v0", episodes=1)
+    old_actions = next(minari.load_dataset("test/gather/keep-v0").iterate_episodes()).actions
+
+    def stop(episode):
+        raise KeyboardInterrupt
+
+    with pytest.raises(NothingRecorded):
+        record_episodes(env, fixture_policy(), "test/gather/keep-v0", episodes=2, overwrite=True, before_episode=stop)
+    kept = minari.load_dataset("test/gather/keep-v0")
+    np.testing.assert_array_equal(next(kept.iterate_episodes()).actions, old_actions)
+
+    def failing_save(*args, **kwargs):
+        raise OSError("disk full")
+
+    with monkeypatch.context() as patch, pytest.raises(OSError, match="disk full"):
+        patch.setattr(minari.DataCollector, "_save_to_disk", failing_save)
+        record_episodes(env, fixture_policy(), "test/gather/keep-v0", episodes=1, overwrite=True)
+    assert minari.load_dataset("test/gather/keep-v0").total_episodes == 1
+    assert leftovers(datasets) == []
+
+    for exchange in (True, False):  # the atomic exchange, and the two renames where it is missing
+        if not exchange:
+            monkeypatch.setattr(record, "_exchange", lambda a, b: False)
+        dataset, _ = record_episodes(env, fixture_policy(), "test/gather/keep-v0", episodes=2, overwrite=True)
+        assert dataset.total_episodes == 2
+        assert_replays("test/gather/keep-v0", [40, 40])
+        assert leftovers(datasets) == []
+
+
+def test_a_half_written_dataset_of_an_older_version_is_named_with_its_fix(datasets, capsys):
+    dataset_id = "test/gather/half-v0"
+    data = datasets / "test" / "gather" / "half-v0" / "data"
+    data.mkdir(parents=True)  # what two quick Ctrl-Cs left behind before: an empty data folder
+    with pytest.raises(ValueError, match=r"is half-written \(its data folder has no metadata.json\).*"
+                                         r"remove it with: rm -r '.*half-v0'"):
+        record.check_dataset_id(dataset_id)
+    with pytest.raises(SystemExit) as exit_status:
+        replay_main([dataset_id])
+    assert exit_status.value.code == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "half-written" in err and "rm -r" in err
+    (data / "metadata.json").write_text('{"total_episodes": 0}')
+    assert "no dataset_id" in record.incomplete_reason(dataset_id)
+    env = gym.make("granular_env/Gather-v0")
+    dataset, _ = record_episodes(env, fixture_policy(), dataset_id, episodes=1, overwrite=True)  # replaces it
+    assert record.incomplete_reason(dataset_id) is None and dataset.total_episodes == 1
+
+
+def _teleop(datasets, *extra):
+    env_vars = dict(os.environ, MINARI_DATASETS_PATH=str(datasets), SDL_VIDEODRIVER="dummy")
+    return [sys.executable, os.path.join(SCRIPTS, "teleop.py"), "--device", f"replay:{FIXTURE}", "--headless",
+            *extra], env_vars
+
+
+def test_teleop_cli_overwrite_with_nothing_recorded_keeps_the_old_and_names_half_written(datasets, tmp_path):
+    env = gym.make("granular_env/Gather-v0")
+    record_episodes(env, fixture_policy(), "test/gather/cli-v0", episodes=1)
+    empty = tmp_path / "empty.txt"
+    empty.write_text("# wiimote-session v1\n# source: hidraw\n")  # disconnects at the first poll
+    cmd, env_vars = _teleop(datasets, "--record", "test/gather/cli-v0", "--overwrite")
+    cmd[cmd.index(f"replay:{FIXTURE}")] = f"replay:{empty}"
+    done = subprocess.run(cmd, capture_output=True, text=True, env=env_vars, timeout=300)
+    assert done.returncode == 1 and "nothing recorded" in done.stderr
+    assert "deleted" not in done.stdout + done.stderr
+    assert minari.load_dataset("test/gather/cli-v0").total_episodes == 1
+
+    (datasets / "test" / "gather" / "old-v0" / "data").mkdir(parents=True)
+    cmd, env_vars = _teleop(datasets, "--record", "test/gather/old-v0")
+    done = subprocess.run(cmd, capture_output=True, text=True, env=env_vars, timeout=300)
+    assert done.returncode == 2 and len(done.stderr.strip().splitlines()) == 1
+    assert "half-written" in done.stderr and "rm -r" in done.stderr and "--overwrite" in done.stderr
+
+
+def long_session(path, repeats: int):
+    """The fixture's three episodes played `repeats` times in a row (times shifted, one file)."""
+    lines = open(FIXTURE).read().splitlines()
+    headers = [line for line in lines if line.startswith("#")]
+    records = [line.split(" ", 1) for line in lines if line and not line.startswith("#")]
+    span = float(records[-1][0]) + 0.01
+    body = [f"{float(t) + k * span:.6f} {rest}" for k in range(repeats) for t, rest in records]
+    path.write_text("\n".join(headers + body) + "\n")
+    return path
+
+
+def test_teleop_cli_two_ctrl_c_100_ms_apart_keep_the_finished_episodes(datasets, tmp_path):
+    session = long_session(tmp_path / "long.txt", repeats=20)  # 60 episodes: the signals land mid-recording
+    cmd, env_vars = _teleop(datasets, "--record", "test/gather/cli2-v0", "--episodes", "60")
+    cmd[cmd.index(f"replay:{FIXTURE}")] = f"replay:{session}"
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env_vars)
+    seen = b""
+    while b" 2/60 " not in seen:  # the progress bar: two episodes finished
+        chunk = proc.stderr.read1(4096)
+        assert chunk, f"teleop ended early: {seen[-2000:]!r}"
+        seen += chunk
+    proc.send_signal(signal.SIGINT)
+    time.sleep(0.1)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    # 0, or the second Ctrl-C's own exit (130, -SIGINT) when it came after the save: the dataset is kept
+    assert proc.returncode in (0, 130, -signal.SIGINT), (seen + err)[-2000:]
+    assert b"saved dataset 'test/gather/cli2-v0'" in out
+    dataset = minari.load_dataset("test/gather/cli2-v0")
+    lengths = [len(e.actions) for e in dataset.iterate_episodes()]
+    assert 2 <= len(lengths) < 60 and lengths[:2] == [40, 40]
+    assert_replays("test/gather/cli2-v0", lengths)
+    assert leftovers(datasets) == []
