@@ -135,7 +135,7 @@ def test_stopping_before_the_first_step_is_nothing_recorded(datasets):
 def test_a_bad_calibration_header_names_the_file(tmp_path):
     path = tmp_path / "s.txt"
     path.write_text(f"{FORMAT_LINE}\n# source: hidraw\n# calibration: {{\"zero\": [1, 2, 3]}}\n0.0 poll\n")
-    with pytest.raises(ValueError, match=r"s\.txt: header '# calibration:' must be JSON like"):
+    with pytest.raises(ValueError, match=r"s\.txt:3: header .# calibration:. must be JSON like"):
         ReplayBackend(path)
     path.write_text(f"{FORMAT_LINE}\n# source: hidraw\nnan poll\n")
     with pytest.raises(ValueError, match=r"s\.txt:3: bad record 'nan poll': time must be a finite number"):

@@ -16,6 +16,13 @@ opened). It is the time the decoder saw, so a replay feeds the decoder the very 
 numbers; with the poll markers it also hands the policy the same samples per control step,
 so a replayed session drives the env bit for bit as the live one did. A file without poll
 markers (written by hand) is cut into polls every `poll_interval` seconds instead.
+
+A replayed file is checked line by line as it is read (`read_session`), and any rule broken
+is a ValueError naming the file, the line and the rule: times finite, in [0,
+MAX_SESSION_SECONDS], never going back within a kind (each kind has one clock); 1 to 22 hex
+bytes per report; ev type, code and value in the kernel's ranges (accelerometer values in
+-512..511); the calibration header JSON with 3 integer 10-bit counts for zero and one_g and
+zero < one_g on every axis. Polls are cut lazily, so memory follows the file's size.
 """
 
 from __future__ import annotations
@@ -27,7 +34,18 @@ import warnings
 from dataclasses import dataclass
 
 from .control import DEFAULT_CTRL_DT, DeviceDisconnected
-from .protocol import DEFAULT_CALIBRATION, IN_READ_DATA, Calibration, EvdevDecoder, HidSession
+from .protocol import (
+    ABS_RX,
+    ABS_RY,
+    ABS_RZ,
+    DEFAULT_CALIBRATION,
+    EV_ABS,
+    EVDEV_ACCEL_OFFSET,
+    IN_READ_DATA,
+    Calibration,
+    EvdevDecoder,
+    HidSession,
+)
 
 FORMAT_LINE = "# wiimote-session v1"
 SOURCES = ("hidraw", "evdev")
@@ -83,72 +101,189 @@ class Record:
     payload: tuple = ()
 
 
-def read_session(path) -> tuple[dict, list[Record]]:
-    """(headers, records) of a session file; ValueError naming the line for anything malformed."""
-    headers: dict = {}
-    records: list[Record] = []
-    with open(path, encoding="utf-8") as f:
-        lines = f.read().splitlines()
-    if not lines or lines[0].strip() != FORMAT_LINE:
-        raise ValueError(f"{path}: not a Wii Remote session (first line must be {FORMAT_LINE!r})")
-    for number, line in enumerate(lines[1:], start=2):
-        text = line.strip()
-        if not text:
-            continue
-        if text.startswith("#"):
-            key, sep, value = text[1:].partition(":")
-            if sep:
-                headers[key.strip()] = value.strip()
-            continue
-        fields = text.split()
+# What a replayed session may hold (every rejection is a ValueError naming the file, the line
+# and the rule; scripts/teleop.py turns it into exit status 2).
+MAX_SESSION_SECONDS = 6 * 3600.0  # a session's times lie in [0, 6 h]: longer is no teleop session
+MAX_REPORT_BYTES = 22  # the longest report the backends read or write (0x21, report id included)
+EV_TYPE_MAX, EV_CODE_MAX = 0x1F, 0x2FF  # linux/input-event-codes.h: EV_MAX, KEY_MAX
+EV_VALUE_RANGE = (-(2 ** 31), 2 ** 31 - 1)  # an input_event's value is an __s32
+ACCEL_VALUE_RANGE = (-EVDEV_ACCEL_OFFSET, 1023 - EVDEV_ACCEL_OFFSET)  # 10-bit counts - 0x200
+COUNT_RANGE = (0, 1023)  # accelerometer counts are 10-bit
+RECORD_KINDS = ("in", "out", "ev", "poll")
+
+
+def _check_int(text: str, name: str, lo: int, hi: int) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise ValueError(f"{name} must be an integer, got {text!r}") from None
+    if not lo <= value <= hi:
+        raise ValueError(f"{name} must be in {lo}..{hi}, got {value}")
+    return value
+
+
+def parse_record(text: str) -> Record:
+    """One record line (stripped, not a comment); ValueError saying which rule it breaks."""
+    fields = text.split()
+    if len(fields) < 2:
+        raise ValueError("a record is: time kind [fields] (kinds: in, out, ev, poll)")
+    try:
+        t = float(fields[0])
+    except ValueError:
+        raise ValueError(f"time must be a number of seconds, got {fields[0]!r}") from None
+    if not math.isfinite(t):
+        raise ValueError(f"time must be a finite number of seconds, got {fields[0]!r}")
+    if not 0.0 <= t <= MAX_SESSION_SECONDS:
+        raise ValueError(f"time must be in [0, {MAX_SESSION_SECONDS:g}] s (the longest session), got {t:g}")
+    kind = fields[1]
+    if kind in ("in", "out"):
+        hex_bytes = "".join(fields[2:])
+        if not 1 <= len(hex_bytes) // 2 <= MAX_REPORT_BYTES or len(hex_bytes) % 2:
+            raise ValueError(f"an {kind} record holds 1..{MAX_REPORT_BYTES} bytes in hex, got {len(fields) - 2} "
+                             "field(s)")
         try:
-            t = float(fields[0])
-            if not math.isfinite(t):
-                raise ValueError(f"time must be a finite number of seconds, got {fields[0]!r}")
-            kind = fields[1]
-            if kind in ("in", "out"):
-                payload = (bytes.fromhex("".join(fields[2:])),)
-            elif kind == "ev":
-                if len(fields) != 5:
-                    raise ValueError("an ev record is: time ev type code value")
-                payload = tuple(int(v) for v in fields[2:5])
-            elif kind == "poll":
-                payload = ()
-            else:
-                raise ValueError(f"unknown record kind {kind!r} (allowed: in, out, ev, poll)")
-        except (IndexError, ValueError) as err:
-            raise ValueError(f"{path}:{number}: bad record {text!r}: {err}") from err
-        records.append(Record(t, kind, payload))
+            payload = (bytes.fromhex(hex_bytes),)
+        except ValueError:
+            shown = " ".join(fields[2:])
+            raise ValueError(f"an {kind} record's bytes must be hex pairs 00..ff, got {shown!r}") from None
+    elif kind == "ev":
+        if len(fields) != 5:
+            raise ValueError("an ev record is: time ev type code value")
+        ev_type = _check_int(fields[2], "ev type", 0, EV_TYPE_MAX)
+        code = _check_int(fields[3], "ev code", 0, EV_CODE_MAX)
+        lo, hi = ACCEL_VALUE_RANGE if (ev_type == EV_ABS and code in (ABS_RX, ABS_RY, ABS_RZ)) else EV_VALUE_RANGE
+        payload = (ev_type, code, _check_int(fields[4], "ev value", lo, hi))
+    elif kind == "poll":
+        if len(fields) != 2:
+            raise ValueError("a poll record is: time poll")
+        payload = ()
+    else:
+        raise ValueError(f"unknown record kind {kind!r} (allowed: {', '.join(RECORD_KINDS)})")
+    return Record(t, kind, payload)
+
+
+def parse_calibration_header(text: str) -> Calibration:
+    """The '# calibration:' header's JSON; ValueError naming the field and its rule."""
+    like = '{"zero": [x, y, z], "one_g": [x, y, z]}'
+    try:
+        spec = json.loads(text)
+    except ValueError as err:
+        raise ValueError(f"must be JSON like {like}, got {text!r} ({err})") from None
+    if not isinstance(spec, dict) or "zero" not in spec or "one_g" not in spec:
+        raise ValueError(f"must be JSON like {like}, got {text!r}")
+    counts = {}
+    for name in ("zero", "one_g"):
+        value = spec[name]
+        if not (isinstance(value, list) and len(value) == 3
+                and all(isinstance(v, int) and not isinstance(v, bool) for v in value)
+                and all(COUNT_RANGE[0] <= v <= COUNT_RANGE[1] for v in value)):
+            lo, hi = COUNT_RANGE
+            raise ValueError(f"calibration.{name} must be 3 integer 10-bit counts in {lo}..{hi}, got {value!r}")
+        counts[name] = tuple(value)
+    for axis, z, g in zip("xyz", counts["zero"], counts["one_g"]):
+        if not z < g:
+            raise ValueError(f"calibration: zero < one_g on every axis, got {axis}: zero {z}, one_g {g}")
+    source = spec.get("source", "recorded")
+    if not isinstance(source, str):
+        raise ValueError(f"calibration.source must be a string, got {source!r}")
+    return Calibration(counts["zero"], counts["one_g"], source)
+
+
+def read_session(path) -> tuple[dict, list[Record]]:
+    """(headers, records) of a session file, read line by line (memory follows the file's size);
+    ValueError naming the line and the rule for anything malformed: a bad record, a time that
+    goes back within its kind (each kind has one clock), a bad source or calibration header."""
+    headers: dict = {}
+    header_lines: dict = {}
+    records: list[Record] = []
+    last_t: dict = {}
+    with open(path, encoding="utf-8", errors="strict") as f:
+        try:
+            first = f.readline(len(FORMAT_LINE) + 2)
+        except UnicodeDecodeError:
+            first = ""
+        if first.strip() != FORMAT_LINE:
+            raise ValueError(f"{path}: not a Wii Remote session (first line must be {FORMAT_LINE!r})")
+        number = 1
+        try:
+            for number, line in enumerate(f, start=2):
+                text = line.strip()
+                if not text:
+                    continue
+                if text.startswith("#"):
+                    key, sep, value = text[1:].partition(":")
+                    if sep:
+                        headers[key.strip()] = value.strip()
+                        header_lines[key.strip()] = number
+                    continue
+                try:
+                    record = parse_record(text)
+                    previous = last_t.get(record.kind)
+                    if previous is not None and record.t < previous:
+                        raise ValueError(f"times must not go back: {record.t:g} s after a {record.kind} "
+                                         f"record at {previous:g} s")
+                except ValueError as err:
+                    shown = text if len(text) <= 80 else text[:77] + "..."
+                    raise ValueError(f"{path}:{number}: bad record {shown!r}: {err}") from None
+                last_t[record.kind] = record.t
+                records.append(record)
+        except UnicodeDecodeError as err:
+            raise ValueError(f"{path}:{number + 1}: not UTF-8 text ({err.reason})") from None
     source = headers.get("source")
     if source not in SOURCES:
-        raise ValueError(f"{path}: header '# source:' must be one of {SOURCES}, got {source!r}")
+        where = f"{path}:{header_lines['source']}" if "source" in header_lines else str(path)
+        raise ValueError(f"{where}: header '# source:' must be one of {SOURCES}, got {source!r}")
+    if "calibration" in headers:
+        try:
+            parse_calibration_header(headers["calibration"])  # checked here; ReplayBackend builds it
+        except ValueError as err:
+            raise ValueError(f"{path}:{header_lines['calibration']}: header '# calibration:' {err}") from None
     return headers, records
 
 
-def _polls(records: list[Record], poll_interval: float) -> list[list[Record]]:
-    if any(r.kind == "poll" for r in records):
-        groups, current = [], []
-        for r in records:
-            if r.kind == "poll":
-                groups.append(current)
-                current = []
-            else:
-                current.append(r)
-        if current:
-            groups.append(current)
-        return groups
-    groups = []
-    k = 0
-    i = 0
-    while i < len(records):
-        end = (k + 1) * poll_interval
+class PollGroups:
+    """The records each poll() delivers, found lazily: by the poll markers, or (a file without
+    them) by time, every `poll_interval` seconds. Nothing is built per empty poll, so a long
+    gap costs no memory."""
+
+    def __init__(self, records: list[Record], poll_interval: float):
+        if not (isinstance(poll_interval, (int, float)) and math.isfinite(poll_interval) and poll_interval > 0):
+            raise ValueError(f"poll_interval must be a finite number of seconds > 0, got {poll_interval!r}")
+        self.marked = any(r.kind == "poll" for r in records)
+        self.records = records
+        self.interval = float(poll_interval)
+        self._i = 0  # the next record
+        self.delivered = 0
+        if self.marked:
+            self.total = sum(r.kind == "poll" for r in records) + (records[-1].kind != "poll")
+        else:
+            data = [r for r in records if r.kind != "poll"]
+            self.records = sorted(data, key=lambda r: r.t)
+            # poll k takes the records with t < (k + 1) * interval, as many polls as reach the last
+            self.total = int(self.records[-1].t // self.interval) + 1 if self.records else 0
+
+    def __len__(self) -> int:
+        return self.total
+
+    def next(self) -> list[Record]:
+        """The next poll's records; IndexError once all were delivered."""
+        if self.delivered >= self.total:
+            raise IndexError("no more polls")
         group = []
-        while i < len(records) and records[i].t < end:
-            group.append(records[i])
-            i += 1
-        groups.append(group)
-        k += 1
-    return groups
+        records = self.records
+        if self.marked:
+            while self._i < len(records) and records[self._i].kind != "poll":
+                group.append(records[self._i])
+                self._i += 1
+            self._i += 1  # the marker
+        else:
+            last = self.delivered == self.total - 1  # takes the rest, whatever the rounding of t // interval
+            end = (self.delivered + 1) * self.interval
+            while self._i < len(records) and (last or records[self._i].t < end):
+                group.append(records[self._i])
+                self._i += 1
+        self.delivered += 1
+        return group
 
 
 class ReplayBackend:
@@ -163,15 +298,8 @@ class ReplayBackend:
         self.headers, records = read_session(self.path)
         self.source = self.headers["source"]
         self.name = f"replay:{os.path.basename(self.path)}"
-        calibration = DEFAULT_CALIBRATION
-        if "calibration" in self.headers:
-            try:
-                spec = json.loads(self.headers["calibration"])
-                calibration = Calibration(tuple(spec["zero"]), tuple(spec["one_g"]), spec.get("source", "recorded"))
-            except (ValueError, TypeError, KeyError, AttributeError) as err:
-                raise ValueError(f"{self.path}: header '# calibration:' must be JSON like "
-                                 f'{{"zero": [x, y, z], "one_g": [x, y, z]}}, got {self.headers["calibration"]!r} '
-                                 f"({type(err).__name__}: {err})") from err
+        calibration = (parse_calibration_header(self.headers["calibration"]) if "calibration" in self.headers
+                       else DEFAULT_CALIBRATION)
         self._hid = HidSession(calibration=calibration)
         self._evdev = EvdevDecoder(calibration=calibration)
         # What the recorded remote's calibration turns out to be, known before the replay
@@ -183,8 +311,7 @@ class ReplayBackend:
                 if r.kind == "in" and r.payload[0][:1] == bytes([IN_READ_DATA]):
                     scan.feed(r.payload[0], r.t)
         self.recorded_calibration = scan.calibration
-        self._groups = _polls(records, poll_interval)
-        self._next = 0
+        self._groups = PollGroups(records, poll_interval)
         self.connected = True
         self.leds = 0
         self.rumble_pulses = 0
@@ -203,14 +330,14 @@ class ReplayBackend:
 
     @property
     def remaining_polls(self) -> int:
-        return len(self._groups) - self._next
+        return len(self._groups) - self._groups.delivered
 
     def poll(self) -> list:
-        if self._next >= len(self._groups):
+        try:
+            group = self._groups.next()
+        except IndexError:
             self.connected = False
-            raise DeviceDisconnected(f"replay {self.path} ended after {len(self._groups)} polls")
-        group = self._groups[self._next]
-        self._next += 1
+            raise DeviceDisconnected(f"replay {self.path} ended after {len(self._groups)} polls") from None
         samples = []
         for r in group:
             if r.kind == "in":
