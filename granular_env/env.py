@@ -10,7 +10,10 @@ pan; PanVectorEnv (vector.py) is PanCore with B pans and autoreset.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import numbers
+import sys
 from typing import Any
 
 import gymnasium as gym
@@ -45,8 +48,10 @@ CTRL_DT = 1.0 / 30.0  # s: control at 30 Hz, the rate a Wii Remote's reports are
 # The envs' physics step is the control step: transport shifts as many cells as the body
 # moves, collapse rates are per unit time (SimParams.collapse_reference_dt), and a flight
 # lands where its path meets the bottom, so one step of 1/30 s tracks four of 1/120 s
-# (tests/test_sim_timestep.py) at a quarter of the cost. Pass params=SimParams(sim_dt=...) for more.
+# (tests/test_sim_timestep.py) at a quarter of the cost. Pass params=SimParams(sim_dt=...) for more;
+# params that do not name sim_dt keep this step (SimParams.names_sim_dt).
 ENV_SIM_PARAMS = SimParams(sim_dt=CTRL_DT)
+MAX_SUBSTEPS = 1000  # physics steps per control step at most: sim_dt >= CTRL_DT / 1000 in the envs
 # Observed bulk velocity unit, m/s: the launch speed of a full toss, sqrt(2 g 0.10 m) = 1.40
 # m/s (Ko & Hu 2020, see SimParams.toss_lift), about what a slide across the pan reaches at
 # the max tilt (clipped to +-1 beyond).
@@ -222,6 +227,40 @@ def randomised_material(base: Material, rng: np.random.Generator) -> Material:
     )
 
 
+def _is_integer(value) -> bool:
+    return isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_))
+
+
+def as_real_array(values, name: str, dtype=None) -> np.ndarray:
+    """`values` as an array of real numbers in native byte order (cast to `dtype` when given, else
+    float32/float64 kept and other dtypes cast to float64); TypeError naming `name` for complex,
+    bool, text or object values, which would otherwise be cast with a warning or not at all."""
+    a = np.asarray(values)
+    if a.dtype.kind not in "iuf":
+        kind = {"c": "complex", "b": "bool", "U": "text", "S": "bytes", "O": "object"}.get(a.dtype.kind, "")
+        raise TypeError(f"{name} must hold real numbers (an int or float dtype), got {kind} dtype {a.dtype}")
+    if dtype is not None:
+        return a.astype(dtype, copy=False)
+    if a.dtype.char in "fd" and a.dtype.isnative:
+        return a
+    return a.astype(np.float64)
+
+
+def _env_params(params) -> SimParams:
+    """The envs' SimParams: ENV_SIM_PARAMS by default; given params keep their fields, and
+    the envs' 1/30 s step unless they name sim_dt, which must leave at most MAX_SUBSTEPS steps."""
+    if params is None:
+        return ENV_SIM_PARAMS
+    if not isinstance(params, SimParams):
+        raise TypeError(f"params must be a SimParams, got {type(params).__name__}")
+    if not params.names_sim_dt:
+        return dataclasses.replace(params, sim_dt=CTRL_DT)
+    if CTRL_DT / params.sim_dt > MAX_SUBSTEPS + 0.5:
+        raise ValueError(f"params.sim_dt must be in [{CTRL_DT / MAX_SUBSTEPS:.3g}, 0.1] s in the envs (at most "
+                         f"{MAX_SUBSTEPS} physics steps per 1/30 s control step), got {params.sim_dt!r}")
+    return params
+
+
 class PanCore:
     """The batched shell over one PanSimulator of `num_envs` pans and one Task.
 
@@ -256,21 +295,25 @@ class PanCore:
             raise TypeError(f"randomize_material must be a bool, got {type(randomize_material).__name__}")
         if task_options is not None and not isinstance(task_options, dict):
             raise TypeError(f"task_options must be a dict, got {type(task_options).__name__}")
+        if max_episode_steps is not None and not (_is_integer(max_episode_steps) and max_episode_steps >= 1):
+            raise ValueError(f"max_episode_steps must be an int >= 1 or None (the task's), got {max_episode_steps!r}")
+        params = _env_params(params)
         self.pan = Pan.round(radius_cells)
         self.task = make_task(task, self.pan, num_envs, task_options)
         self.max_episode_steps = int(max_episode_steps or self.task.max_episode_steps)
-        if self.max_episode_steps < 1:
-            raise ValueError(f"max_episode_steps must be >= 1, got {max_episode_steps!r}")
         self.randomize_material = randomize_material
+        # m^3: more than fills the pan GRID_MAX wall heights deep is no pour (and overflows the sums)
+        self.max_volume = GRID_MAX * self.pan.num_cells * self.pan.cell ** 2 * self.pan.wall_height
         if pour_volume is None:
             pour_volume = self.task.pour_volume
+        self.check_volume("pour_volume", pour_volume)
         sim_kwargs = {}
         plate = self.task.plate()
         if plate is not None:
             sim_kwargs["plate"] = plate
         # no observation, reward or frame reads the contact-time tracer, so the envs leave it out
         self.sim = PanSimulator(self.pan, self.base_material, num_envs=num_envs, collapse=collapse,
-                                surface=surface, params=ENV_SIM_PARAMS if params is None else params,
+                                surface=surface, params=params,
                                 pour_volume=pour_volume, track_tracer=False, **sim_kwargs)
         self.num_envs = B = self.sim.num_envs
         self.sim.set_readout_weights(self.task.weights)  # the kernel sums the reward's fields each step
@@ -302,7 +345,16 @@ class PanCore:
                                      1.0 / self.max_rate, 1.0 / self.velocity_scale])
 
     # --- reset ---------------------------------------------------------------------------
-    def check_options(self, options: dict | None, extra: frozenset = frozenset()) -> dict:
+    def check_volume(self, name: str, volume) -> None:
+        if isinstance(volume, (bool, np.bool_)) or not isinstance(volume, numbers.Real) \
+                or not (math.isfinite(volume) and 0 < volume <= self.max_volume):
+            raise ValueError(f"{name} must be a volume in (0, {self.max_volume:.3g}] m^3 (the pan filled "
+                             f"{GRID_MAX:g} wall heights deep), got {volume!r}")
+
+    def check_options(self, options: dict | None, extra: frozenset = frozenset(), num_reset: int | None = None) -> dict:
+        """The reset options, all checked before anything changes: names, the volume, the task's
+        (Gather's target, for `num_reset` envs; default all). heights and pose are checked by
+        the simulator, before it changes anything; `reset` undoes the draws made before that."""
         if options is None:
             return {}
         if not isinstance(options, dict):
@@ -311,25 +363,43 @@ class PanCore:
         unknown = sorted(set(options) - allowed)
         if unknown:
             raise ValueError(f"unknown reset option(s) {unknown}; allowed: {sorted(allowed)}")
+        if options.get("volume") is not None:
+            self.check_volume("options['volume']", options["volume"])
+        self.task.check_reset_options(options, self.num_envs if num_reset is None else num_reset)
         return options
 
     def reset(self, env_ids: np.ndarray, rngs: list, options: dict) -> None:
-        """Seeded reset of the selected envs: material draw, pour, then the task's goal."""
-        if self.randomize_material:
-            self.sim.set_materials([randomised_material(self.base_material, rng) for rng in rngs], env_ids=env_ids)
-        volume = options.get("volume")
-        if volume is not None and (isinstance(volume, bool) or not isinstance(volume, (int, float, np.floating))
-                                   or not (math.isfinite(volume) and volume > 0)):
-            raise ValueError(f"options['volume'] must be a finite volume > 0 in m^3, got {volume!r}")
-        self.sim.reset(options.get("heights"), options.get("pose"), env_ids=env_ids, volume=volume, rngs=rngs)
+        """Seeded reset of the selected envs: material draw, pour, then the task's goal. Options
+        must have passed check_options; a refusal of the simulator's (heights, pose) leaves the
+        envs, their materials and their generators as they were."""
+        saved_states = [rng.bit_generator.state for rng in rngs]
+        saved_materials = [self.sim.materials[i] for i in env_ids] if self.randomize_material else None
+        try:
+            if self.randomize_material:
+                self.sim.set_materials([randomised_material(self.base_material, rng) for rng in rngs],
+                                       env_ids=env_ids)
+            volume = options.get("volume")
+            self.sim.reset(options.get("heights"), options.get("pose"), env_ids=env_ids,
+                           volume=None if volume is None else float(volume), rngs=rngs)
+        except Exception:
+            for rng, state in zip(rngs, saved_states):
+                rng.bit_generator.state = state
+            if saved_materials is not None:
+                self.sim.set_materials(saved_materials, env_ids=env_ids)
+            raise
         self.task.reset(self.sim, env_ids, rngs, options)
         self.elapsed[env_ids] = 0
 
+    def set_max_episode_steps(self, steps: int) -> None:
+        """The episode length the time feature (state[9]) counts to."""
+        self.max_episode_steps = int(steps)
+        self._obs_consts[K_EPISODE_STEPS] = self.max_episode_steps
+
     # --- step ----------------------------------------------------------------------------
     def check_actions(self, actions) -> np.ndarray:
-        """(B, 3) float64 actions; ValueError for a wrong shape or NaN/inf. Also splits them
-        (clipped) into the rates and flicks that step() applies."""
-        a = np.asarray(actions, dtype=np.float64)
+        """(B, 3) float64 actions; TypeError for anything but real numbers, ValueError for a wrong
+        shape or NaN/inf. Also splits them (clipped) into the rates and flicks that step() applies."""
+        a = as_real_array(actions, "action", np.float64)
         if a.shape != (self.num_envs, 3):
             expected = "(3,)" if self.num_envs == 1 else f"({self.num_envs}, 3)"
             raise ValueError(
@@ -466,8 +536,10 @@ class PanEnv(gym.Env):
     `Box(-1, 1, (3,), float32)`: [pitch rate, roll rate] as fractions of the maximum tilt
     rate (positive pitch slides rice towards increasing row index, positive roll towards
     increasing column index), and the flick strength max(a[2], 0). Out-of-range values are
-    clipped; a wrong shape or NaN raises ValueError. One step is 1/30 s (one physics step of
-    1/30 s by default; `params=SimParams(sim_dt=1/120)` runs four finer ones).
+    clipped; any int or float dtype, in either byte order, is taken as float64; a wrong shape
+    or NaN raises ValueError, complex, bool, text or object values TypeError. One step is
+    1/30 s (one physics step of 1/30 s by default, whatever other SimParams field is given;
+    `params=SimParams(sim_dt=1/120)` runs four finer ones).
 
     ## Observation Space
     `Dict("grid": Box(0, 4, (3, H, W), float32), "state": Box(-1, 1, (10,), float32))`:
@@ -493,7 +565,9 @@ class PanEnv(gym.Env):
     random spot, the pan level and at rest, and a seeded goal (Gather's target is redrawn
     while the pour already fills half of it). `reset(options=...)` accepts
     "volume" (m^3, exact pour), "heights" ((H, W) m), "pose" ((2,) rad) and, for Gather,
-    "target" ((y, x) pan radii); other names raise ValueError listing these.
+    "target" ((y, x) pan radii); other names raise ValueError listing these. Every option is
+    checked before anything changes: a refused reset leaves the env (its pans, materials and
+    generator) as it was.
 
     ## Episode End
     Success (`info["is_success"]`, every step): Gather >= 90% of the rice in the disk;
@@ -501,7 +575,9 @@ class PanEnv(gym.Env):
     the volume landed back with < 5% spilled; Serve >= 90% on the plate with < 5% spilled.
     A policy is judged by the flag at the episode's last step. Episodes never terminate
     early (terminated is always False) so a policy cannot dodge penalties by ending them;
-    they are truncated at 300 steps (Toss 150) by the registered TimeLimit.
+    they are truncated at 300 steps (Toss 150) by the registered TimeLimit. With
+    `gym.make(id, max_episode_steps=n)` the time feature counts to n (the TimeLimit's), in
+    every vectorization mode; a bare `PanEnv(max_episode_steps=n)` truncates at n itself.
 
     ## Arguments
     `gym.make("granular_env/Gather-v0", render_mode=None, material="fried_rice",
@@ -524,6 +600,8 @@ class PanEnv(gym.Env):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.core = PanCore(1, task=task, reuse_outputs=True, **kwargs)
+        # a bare PanEnv(max_episode_steps=n) truncates by itself; else the TimeLimit gym.make adds does
+        self._truncates = kwargs.get("max_episode_steps") is not None
         self.task_name = task
         self.render_mode = render_mode
         self.observation_space = self.core.observation_space
@@ -541,10 +619,19 @@ class PanEnv(gym.Env):
         return self.core.task
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        options = self.core.check_options(options)  # first: a refused reset changes nothing
+        saved = (self._np_random, self._np_random_seed, self.core.sim.rngs)
         super().reset(seed=seed)
-        options = self.core.check_options(options)
-        self.core.sim.rngs = [self.np_random]
-        self.core.reset(np.array([0]), [self.np_random], options)
+        try:
+            self.core.sim.rngs = [self.np_random]
+            self.core.reset(np.array([0]), [self.np_random], options)
+        except Exception:
+            self._np_random, self._np_random_seed, self.core.sim.rngs = saved
+            raise
+        if not self._truncates:
+            limit = enclosing_time_limit(self)
+            if limit is not None and limit != self.core.max_episode_steps:
+                self.core.set_max_episode_steps(limit)
         self._reset_done = True
         self.core.evaluate_at_reset()
         _, info = self._info()
@@ -555,8 +642,11 @@ class PanEnv(gym.Env):
     def step(self, action):
         if not self._reset_done:
             raise RuntimeError("call reset() before step()")
-        # float32 and float64 arrays go to the compiled split as they are (a cast costs 0.4 us)
-        a = action if type(action) is np.ndarray and action.dtype.char in "fd" else np.asarray(action, np.float64)
+        # native float32 and float64 arrays go to the compiled split as they are (a cast costs 0.4 us)
+        if type(action) is np.ndarray and action.dtype.char in "fd" and action.dtype.isnative:
+            a = action
+        else:
+            a = as_real_array(action, "action")
         if a.shape != (3,):
             raise ValueError(f"action must have shape (3,) (pitch rate, roll rate, flick), got {a.shape}")
         self.core.advance(a)
@@ -564,7 +654,8 @@ class PanEnv(gym.Env):
         if self.render_mode == "human":
             self.render()
         # no task terminates early (PanCore.results); the registered TimeLimit truncates
-        return self._obs(), reward, False, False, info
+        truncated = self._truncates and self.core.elapsed[0] >= self.core.max_episode_steps
+        return self._obs(), reward, False, truncated, info
 
     def _obs(self) -> dict[str, np.ndarray]:
         core = self.core
@@ -606,6 +697,27 @@ class PanEnv(gym.Env):
         state = self.__dict__.copy()
         state["_renderer"] = None  # a pygame window does not pickle; it reopens on demand
         return state
+
+
+MAX_WRAPPER_FRAMES = 24  # how far up the call stack a reset looks for the TimeLimit calling it
+
+
+def enclosing_time_limit(env: gym.Env) -> int | None:
+    """max_episode_steps of the TimeLimit wrapper whose reset() is calling `env`'s, if any.
+
+    gym.make(id, max_episode_steps=n) puts the limit in a TimeLimit around the env and tells
+    the env nothing (its spec says None); the time feature (state[9]) must count to that n,
+    in the single env and in "sync"/"async" vector envs alike. The wrapper's reset is a
+    caller of this reset, so its frame is on the stack."""
+    frame = sys._getframe(1)
+    for _ in range(MAX_WRAPPER_FRAMES):
+        if frame is None:
+            return None
+        owner = frame.f_locals.get("self")
+        if isinstance(owner, gym.wrappers.TimeLimit) and owner.unwrapped is env:
+            return int(owner._max_episode_steps)
+        frame = frame.f_back
+    return None
 
 
 def make_rngs(seed: int | None, num_envs: int) -> list[np.random.Generator]:

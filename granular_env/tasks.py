@@ -21,6 +21,7 @@ Reward design (shared by all tasks):
 from __future__ import annotations
 
 import math
+import numbers
 
 import numpy as np
 from numba import njit, prange
@@ -35,12 +36,17 @@ MAX_TARGET_DRAWS = 32  # Gather: redraws of a target that the pour already fills
 FRACTION_TOLERANCE = 1e-9
 LOST_DISTANCE = 2.0  # pan radii: spilled rice counts as this far from any goal (the pan's diameter)
 MAX_CV = 3.0  # the CV term is clipped here so a nearly empty pan keeps rewards bounded
+MAX_SPILL_PENALTY = 1e6  # beyond, the spill term would swamp every other (and near 1e308 overflow)
+
+
+def _is_number(value) -> bool:
+    """A real number (numpy scalars included), not a bool."""
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
 
 
 def _check_fraction(name: str, value, zero_allowed: bool) -> None:
     """ValueError unless value is a number in [0, 1] (or (0, 1] when zero is not allowed)."""
-    low_ok = value >= 0 if zero_allowed else value > 0
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (low_ok and value <= 1):
+    if not _is_number(value) or not ((value >= 0 if zero_allowed else value > 0) and value <= 1):
         raise ValueError(f"{name} must be in {'[' if zero_allowed else '('}0, 1], got {value!r}")
 
 
@@ -203,8 +209,8 @@ class Task:
     config_options: frozenset[str] = frozenset({"spill_penalty"})
 
     def __init__(self, pan: Pan, num_envs: int, spill_penalty: float = DEFAULT_SPILL_PENALTY):
-        if not (isinstance(spill_penalty, (int, float)) and math.isfinite(spill_penalty) and spill_penalty >= 0):
-            raise ValueError(f"spill_penalty must be a finite number >= 0, got {spill_penalty!r}")
+        if not (_is_number(spill_penalty) and 0 <= spill_penalty <= MAX_SPILL_PENALTY):
+            raise ValueError(f"spill_penalty must be a number in [0, {MAX_SPILL_PENALTY:g}], got {spill_penalty!r}")
         self.pan = pan
         self.num_envs = B = int(num_envs)
         self.spill_penalty = float(spill_penalty)
@@ -241,6 +247,9 @@ class Task:
             )
 
     # --- reset ---------------------------------------------------------------------------
+    def check_reset_options(self, options: dict, n: int) -> None:
+        """ValueError for a bad task reset option for `n` envs, before anything is reset."""
+
     def reset(self, sim, env_ids: np.ndarray, rngs, options: dict) -> None:
         """Draw the goals of the selected envs (after the simulator has been reset)."""
         self._draw_goals(sim, env_ids, rngs, options)
@@ -301,10 +310,10 @@ class Gather(Task):
     def __init__(self, pan, num_envs, spill_penalty=DEFAULT_SPILL_PENALTY, target_radius=0.6,
                  success_fraction=0.9, max_initial_inside=0.5):
         super().__init__(pan, num_envs, spill_penalty)
-        if not (isinstance(target_radius, (int, float)) and 0.1 <= target_radius <= 1.0):
+        if not (_is_number(target_radius) and 0.1 <= target_radius <= 1.0):
             raise ValueError(f"target_radius must be a number in [0.1, 1] pan radii, got {target_radius!r}")
         _check_fraction("success_fraction", success_fraction, zero_allowed=False)
-        if not (isinstance(max_initial_inside, (int, float)) and 0 < max_initial_inside < success_fraction):
+        if not (_is_number(max_initial_inside) and 0 < max_initial_inside < success_fraction):
             raise ValueError(f"max_initial_inside must be in (0, success_fraction), got {max_initial_inside!r}")
         self.target_radius = float(target_radius)
         self.success_fraction = float(success_fraction)
@@ -350,21 +359,35 @@ class Gather(Task):
                 break
         return best
 
+    def check_reset_options(self, options: dict, n: int) -> None:
+        self._target_option(options, n)
+
+    def _target_option(self, options: dict, n: int) -> np.ndarray | None:
+        """options["target"] as (n, 2) pan radii, or None; ValueError when it is not a finite
+        (y, x) whose disk fits in the pan."""
+        if options.get("target") is None:
+            return None
+        reach = 1.0 - self.target_radius
+        raw = np.asarray(options["target"])
+        if raw.dtype.kind not in "iuf":
+            raise ValueError(f"options['target'] must be real (y, x) pan radii, got dtype {raw.dtype}")
+        target = raw.astype(float)
+        if target.shape == (2,):
+            target = np.broadcast_to(target, (n, 2))
+        if target.shape != (n, 2) or not np.all(np.isfinite(target)):
+            raise ValueError(f"options['target'] must be finite (y, x) of shape (2,) or ({n}, 2), got {target!r}")
+        if np.any(np.hypot(target[:, 0], target[:, 1]) > reach + 1e-9):
+            raise ValueError(
+                f"options['target'] must lie within {reach:.3f} pan radii of the centre "
+                f"(1 - target_radius) so the disk fits in the pan, got {target.tolist()}"
+            )
+        return target
+
     def _draw_goals(self, sim, env_ids, rngs, options):
         reach = 1.0 - self.target_radius
         n = len(env_ids)
-        if options.get("target") is not None:
-            target = np.array(options["target"], dtype=float)
-            if target.shape == (2,):
-                target = np.broadcast_to(target, (n, 2))
-            if target.shape != (n, 2) or not np.all(np.isfinite(target)):
-                raise ValueError(f"options['target'] must be finite (y, x) of shape (2,) or ({n}, 2), got {target!r}")
-            if np.any(np.hypot(target[:, 0], target[:, 1]) > reach + 1e-9):
-                raise ValueError(
-                    f"options['target'] must lie within {reach:.3f} pan radii of the centre "
-                    f"(1 - target_radius) so the disk fits in the pan, got {target.tolist()}"
-                )
-        else:
+        target = self._target_option(options, n)
+        if target is None:
             heights = sim.heights[env_ids]
             total = np.maximum(heights.sum(axis=(1, 2)), 1e-300)
             target = np.empty((n, 2))
@@ -409,9 +432,9 @@ class Spread(Task):
     def __init__(self, pan, num_envs, spill_penalty=DEFAULT_SPILL_PENALTY, cv_ratio=0.8, cv_threshold=None,
                  max_spill=0.05):
         super().__init__(pan, num_envs, spill_penalty)
-        if not (isinstance(cv_ratio, (int, float)) and 0 < cv_ratio < 1):
+        if not (_is_number(cv_ratio) and 0 < cv_ratio < 1):
             raise ValueError(f"cv_ratio must be in (0, 1), got {cv_ratio!r}")
-        if cv_threshold is not None and not (isinstance(cv_threshold, (int, float)) and 0 < cv_threshold < MAX_CV):
+        if cv_threshold is not None and not (_is_number(cv_threshold) and 0 < cv_threshold < MAX_CV):
             raise ValueError(f"cv_threshold must be None or in (0, {MAX_CV}), got {cv_threshold!r}")
         _check_fraction("max_spill", max_spill, zero_allowed=True)
         self.cv_ratio = float(cv_ratio)
@@ -512,10 +535,11 @@ class Serve(Task):
                  plate_radius=0.10, success_fraction=0.9, max_spill=0.05):
         super().__init__(pan, num_envs, spill_penalty)
         for key, value in (("plate_angle", plate_angle), ("plate_gap", plate_gap), ("plate_radius", plate_radius)):
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            if not _is_number(value) or not math.isfinite(value):
                 raise ValueError(f"{key} must be a finite number, got {value!r}")
-        if plate_gap < 0 or plate_radius <= 0:
-            raise ValueError(f"plate_gap must be >= 0 and plate_radius > 0 (m), got {plate_gap!r}, {plate_radius!r}")
+        if not (0 <= plate_gap <= 1.0 and 0 < plate_radius <= 1.0):
+            raise ValueError(f"plate_gap must be in [0, 1] m and plate_radius in (0, 1] m, got {plate_gap!r}, "
+                             f"{plate_radius!r}")
         _check_fraction("success_fraction", success_fraction, zero_allowed=False)
         _check_fraction("max_spill", max_spill, zero_allowed=True)
         self.plate_angle = float(plate_angle)

@@ -117,8 +117,8 @@ class PanVectorEnv(gym.vector.VectorEnv):
 
     # --- reset ---------------------------------------------------------------------------
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
-        options = dict(self.core.check_options(options, extra=frozenset({"reset_mask"})))
-        mask = options.pop("reset_mask", None)
+        options = dict(options) if isinstance(options, dict) else options
+        mask = options.pop("reset_mask", None) if isinstance(options, dict) else None
         if mask is None:
             mask = self._all
         else:
@@ -129,6 +129,10 @@ class PanVectorEnv(gym.vector.VectorEnv):
                 )
             if not self._reset_done and not mask.all():
                 raise ValueError("the first reset must reset every env (reset_mask all True or absent)")
+        # every option checked before any state changes (the target for the envs being reset)
+        options = self.core.check_options(options, extra=frozenset({"reset_mask"}),
+                                          num_reset=int(np.count_nonzero(mask)))
+        saved_rngs = list(self._rngs)
         if seed is not None:
             if isinstance(seed, (list, tuple, np.ndarray)):
                 if len(seed) != self.num_envs:
@@ -142,7 +146,12 @@ class PanVectorEnv(gym.vector.VectorEnv):
                 if seeds[i] is not None:
                     self._rngs[i] = make_rngs(seeds[i], 1)[0]
         ids = np.nonzero(mask)[0]
-        self._reset_envs(ids, options)
+        try:
+            self._reset_envs(ids, options)
+        except Exception:
+            self._rngs = saved_rngs
+            self.core.sim.rngs = list(saved_rngs)
+            raise
         self._autoreset[ids] = False
         self._reset_done = True
         _, terms, success, _, volumes = self.core.evaluate_at_reset()

@@ -287,7 +287,7 @@ def test_bad_option_values_raise():
     env = gym.make("granular_env/Gather-v0")
     with pytest.raises(ValueError, match="within 0.400 pan radii"):
         env.reset(seed=0, options={"target": (0.0, 0.9)})
-    with pytest.raises(ValueError, match=r"options\['volume'\] must be a finite volume > 0"):
+    with pytest.raises(ValueError, match=r"options\['volume'\] must be a volume in \(0, 0.00972\] m\^3"):
         env.reset(seed=0, options={"volume": -1.0})
     with pytest.raises(ValueError, match="target_radius must be"):
         gym.make("granular_env/Gather-v0", task_options={"target_radius": 2.0})

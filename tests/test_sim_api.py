@@ -133,15 +133,15 @@ def test_bad_constructor_arguments(kwargs, error, message):
 @pytest.mark.parametrize(
     "field, value, message",
     [
-        ("sim_dt", 0.0, r"SimParams.sim_dt must be in \(0, inf\), got 0.0"),
+        ("sim_dt", 0.0, r"SimParams.sim_dt must be in \(0, 0.1\] s, got 0.0"),
         ("max_tilt", 2.0, r"SimParams.max_tilt must be in \(0, 1.5708\)"),
-        ("rest_speed", -1.0, r"SimParams.rest_speed must be in \[0, inf\)"),
+        ("rest_speed", -1.0, r"SimParams.rest_speed must be in \[0, 10\] m/s"),
         ("bulk_damping", float("nan"), "SimParams.bulk_damping must be in"),
         ("collapse_tolerance", 1.0, r"SimParams.collapse_tolerance must be in \[0, 1\)"),
         ("min_height", -1e-9, "SimParams.min_height must be in"),
         ("toss_share", 1.5, r"SimParams.toss_share must be in \(0, 1\]"),
-        ("bisection_steps", 0, "SimParams.bisection_steps must be an int >= 1"),
-        ("legacy_passes", 1.5, "SimParams.legacy_passes must be an int >= 1"),
+        ("bisection_steps", 0, "SimParams.bisection_steps must be an int in 1..64"),
+        ("legacy_passes", 1.5, "SimParams.legacy_passes must be an int in 1..100"),
     ],
 )
 def test_bad_params(field, value, message):

@@ -7,6 +7,7 @@ mix materials (domain randomisation) without a Python loop over pans.
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -16,12 +17,26 @@ from ..materials import Material
 GRAVITY = 9.81  # m/s^2, standard gravity
 
 
+class DefaultStep(float):
+    """SimParams.sim_dt's default (1/120 s), marked so a caller can tell it was not named:
+    the envs then step at their own 1/30 s (env.py) whatever other field is given."""
+
+    def __reduce__(self):
+        return DefaultStep, (float(self),)
+
+    def __repr__(self) -> str:
+        return float.__repr__(self)
+
+
+DEFAULT_SIM_DT = DefaultStep(1.0 / 120.0)
+
+
 @dataclass(frozen=True)
 class SimParams:
     """Simulator constants. Sources beside each; "tuned" ones were set for stable, believable
     behaviour of this model and are free to change."""
 
-    sim_dt: float = 1.0 / 120.0  # s; the envs step at 1/30 s (one step per control step, env.py)
+    sim_dt: float = DEFAULT_SIM_DT  # s, 1/120; the envs step at 1/30 s unless it is named (env.py)
     # A material's collapse_speed (and legacy_passes) is what one step of this length does;
     # at another sim_dt the per-step fraction is 1 - (1 - speed)^(sim_dt / collapse_reference_dt)
     # (and the passes scale), so a heap settles in the same time whatever the step.
@@ -78,35 +93,60 @@ class SimParams:
     def __post_init__(self):
         for key, (lo, lo_closed, hi, hi_closed) in _RANGES.items():
             value = getattr(self, key)
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
                 raise TypeError(f"SimParams.{key} must be a number, got {type(value).__name__}")
+            if type(value) is not DefaultStep:
+                value = float(value)  # numpy scalars, Fractions: plain floats from here on
+                object.__setattr__(self, key, value)
             above = value >= lo if lo_closed else value > lo
             below = value <= hi if hi_closed else value < hi
             if not (math.isfinite(value) and above and below):
                 allowed = f"{'[' if lo_closed else '('}{lo:g}, {hi:g}{']' if hi_closed else ')'}"
-                raise ValueError(f"SimParams.{key} must be in {allowed}, got {value!r}")
-        for key in ("bisection_steps", "legacy_passes", "max_regions_per_step"):
+                raise ValueError(f"SimParams.{key} must be in {allowed}{_UNITS.get(key, '')}, got {value!r}")
+        for key, high in _INT_RANGES.items():
             value = getattr(self, key)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"SimParams.{key} must be an int >= 1, got {value!r}")
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral) or not 1 <= value <= high:
+                raise ValueError(f"SimParams.{key} must be an int in 1..{high}, got {value!r}")
+            object.__setattr__(self, key, int(value))
+
+    @property
+    def names_sim_dt(self) -> bool:
+        """Whether sim_dt was given (False: the default 1/120 s, which the envs replace by 1/30 s)."""
+        return type(self.sim_dt) is not DefaultStep
 
     def to_dict(self) -> dict:
         return asdict(self)
 
 
-# Allowed ranges of the float fields: (low, low included, high, high included).
-_POSITIVE = (0.0, False, math.inf, False)
-_NON_NEGATIVE = (0.0, True, math.inf, False)
+# Allowed ranges of the float fields: (low, low included, high, high included); physical
+# bounds, wide around the defaults, so no accepted value overflows a step or hangs it.
+def _above_zero(high):
+    return (0.0, False, high, True)
+
+
+def _from_zero(high):
+    return (0.0, True, high, True)
+
+
 _RANGES = {
-    "sim_dt": _POSITIVE, "collapse_reference_dt": _POSITIVE, "gravity": _POSITIVE,
+    "sim_dt": _above_zero(0.1), "collapse_reference_dt": _above_zero(0.1),
+    "gravity": _above_zero(100.0),  # m/s^2: up to ten g
     "max_tilt": (0.0, False, math.pi / 2, False),
-    "max_tilt_rate": _POSITIVE, "bulk_damping": _NON_NEGATIVE, "rest_speed": _NON_NEGATIVE,
-    "collapse_tolerance": (0.0, True, 1.0, False), "region_trigger": _NON_NEGATIVE,
-    "talus_tolerance": _NON_NEGATIVE, "talus_rate": (0.0, False, 2.0, True), "min_height": _NON_NEGATIVE,
-    "toss_lift": _POSITIVE, "toss_throw": _POSITIVE, "toss_reach": _POSITIVE,
+    "max_tilt_rate": _above_zero(100.0),  # rad/s (a fast wrist turns at about 10)
+    "bulk_damping": _from_zero(1000.0), "rest_speed": _from_zero(10.0),
+    "collapse_tolerance": (0.0, True, 1.0, False), "region_trigger": _from_zero(100.0),
+    "talus_tolerance": _from_zero(10.0), "talus_rate": (0.0, False, 2.0, True), "min_height": _from_zero(1e-3),
+    "toss_lift": _above_zero(1.0), "toss_throw": _above_zero(1.0), "toss_reach": _above_zero(1.0),
     "toss_share": (0.0, False, 1.0, True), "toss_lip_angle": (0.0, False, math.pi / 2, True),
-    "toss_scatter": _NON_NEGATIVE, "max_flight_time": _POSITIVE, "contact_depth": _NON_NEGATIVE,
+    "toss_scatter": _from_zero(1.0), "max_flight_time": _above_zero(10.0), "contact_depth": _from_zero(0.1),
 }
+_UNITS = {"sim_dt": " s", "collapse_reference_dt": " s", "gravity": " m/s^2", "max_tilt": " rad",
+          "max_tilt_rate": " rad/s", "bulk_damping": " 1/s", "rest_speed": " m/s", "min_height": " m",
+          "toss_lift": " m", "toss_throw": " m", "toss_reach": " m", "toss_lip_angle": " rad", "toss_scatter": " m",
+          "max_flight_time": " s", "contact_depth": " m"}
+# The integer fields' upper bounds (each at least 1): more bisection steps than float64's
+# precision, collapse passes or regions beyond these would only make a step hang.
+_INT_RANGES = {"bisection_steps": 64, "legacy_passes": 100, "max_regions_per_step": 1000}
 
 
 # Column layout of the packed parameter row used by the kernels.
