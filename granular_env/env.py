@@ -14,6 +14,7 @@ import dataclasses
 import math
 import numbers
 import sys
+import time
 from typing import Any
 
 import gymnasium as gym
@@ -33,7 +34,6 @@ from .sim.simulator import (
     C_SPILLED,
     C_TOTALS,
     C_VEL,
-    PARALLEL_MIN_ENVS,
     VOLUME_KEYS,
     chunk_start,
     chunk_views,
@@ -440,8 +440,11 @@ class PanCore:
             return
         threaded, args = sim.kernel_args(self._rates, flick, self.substeps)
         kernel = step_and_read_out_parallel if threaded else step_and_read_out
+        outputs = self._new_outputs()
+        start = time.perf_counter()
         sim.num_airborne = kernel(*args, task.kind, sim.initial_volume, task.goal_channel, task.goal_state,
-                                  task.consts, task.state, self.elapsed, self._obs_consts, *self._new_outputs())
+                                  task.consts, task.state, self.elapsed, self._obs_consts, *outputs)
+        sim.thread_choice.done(time.perf_counter() - start)
 
     def evaluate_at_reset(self):
         """The read-out of the state reset() left (spill terms 0, no step counted); returns `results()`."""
@@ -451,7 +454,7 @@ class PanCore:
     def _read_out(self, advance: bool) -> None:
         """One compiled pass (`read_out`) from the simulator's state to the read-out's arrays."""
         sim, task = self.sim, self.task
-        kernel = read_out_parallel if self.num_envs >= PARALLEL_MIN_ENVS else read_out
+        kernel = read_out_parallel if sim.thread_choice.threads > 1 else read_out
         kernel(task.kind, advance, sim.heights, sim.airborne_heights_view, sim._body, sim.initial_volume,
                task.field_sums(sim, advance), task.goal_channel, task.goal_state, task.consts, task.state,
                self.elapsed, self._obs_consts, *self._new_outputs())

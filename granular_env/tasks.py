@@ -27,7 +27,7 @@ import numpy as np
 from numba import njit, prange
 
 from .pan import Pan
-from .sim.simulator import DEFAULT_POUR_VOLUME, PARALLEL_MIN_ENVS, VOLUME_KEYS, serial_and_parallel, weighted_sums
+from .sim.simulator import DEFAULT_POUR_VOLUME, VOLUME_KEYS, serial_and_parallel, weighted_sums
 
 DEFAULT_SPILL_PENALTY = 10.0  # reward lost for spilling the whole initial volume (tuned)
 MAX_TARGET_DRAWS = 32  # Gather: redraws of a target that the pour already fills
@@ -274,7 +274,7 @@ class Task:
         B = self.num_envs
         out = np.empty((B, self.num_weights, 3))
         if self.num_weights:
-            sums = field_sums_parallel if B >= PARALLEL_MIN_ENVS else field_sums
+            sums = field_sums_parallel if sim.thread_choice.threads > 1 else field_sums
             sums(sim.heights, sim.airborne_heights_view, sim.airborne, self.weights, out)
         return out
 

@@ -6,12 +6,17 @@ measured in the same run as a reference for the machine's speed.
 
     python scripts/bench.py               # all sections
     python scripts/bench.py --section sim
+    python scripts/bench.py --section neighbour   # the vector envs beside a busy process
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import gc
+import os
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -289,7 +294,112 @@ def bench_env(seconds: float) -> None:
           f"{rows['random actions, fine (4 x 1/120 s)'][-1]:,.0f}.\n")
 
 
-SECTIONS = {"sim": bench_sim, "env": bench_env}
+# --- neighbour section: the threaded kernels beside a busy process --------------------------
+NEIGHBOUR_BATCHES = (16, 256)
+
+
+@contextlib.contextmanager
+def busy_neighbour():
+    """A `python -c "while True: pass"` process busy on one core (the last this process may
+    use) while the block runs: what a learner or any other job does to an env's machine."""
+    cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    pin = (lambda: os.sched_setaffinity(0, {cpus[-1]})) if cpus else None
+    proc = subprocess.Popen([sys.executable, "-c", "while True: pass"], preexec_fn=pin)
+    try:
+        time.sleep(0.2)  # running before the timing starts
+        yield proc
+    finally:
+        proc.kill()
+        proc.wait()
+
+
+def quiet_and_busy(workloads, seconds: float, observe=None) -> list[tuple[float, float]]:
+    """(quiet, busy) rates of each workload (step, reset, actions, per_step): the median of
+    ENV_REPEATS pairs; in each repeat every workload is timed without the neighbour, then with
+    it, so both figures of a row meet the same spells of the machine. observe(busy) runs
+    after each repeat's timings of each kind."""
+    quiet, busy = [[] for _ in workloads], [[] for _ in workloads]
+    for _ in range(ENV_REPEATS[0]):
+        for k, workload in enumerate(workloads):
+            quiet[k].append(_interleaved_rates_once(workload, seconds))
+        if observe is not None:
+            observe(False)
+        with busy_neighbour():
+            for k, workload in enumerate(workloads):
+                busy[k].append(_interleaved_rates_once(workload, seconds))
+            if observe is not None:
+                observe(True)
+    return [(float(np.median(q)), float(np.median(b))) for q, b in zip(quiet, busy)]
+
+
+def _interleaved_rates_once(workload, seconds: float) -> float:
+    step, reset, actions, per_step = workload
+    reset()
+    step(actions[0])
+    steps = 0
+    start = time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        for a in actions:
+            step(a)
+        steps += len(actions) * per_step
+    return steps / (time.perf_counter() - start)
+
+
+def bench_neighbour(seconds: float) -> None:
+    import gymnasium as gym
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    import granular_env  # noqa: F401  (registers the ids)
+    from granular_env import PanVectorEnv
+    from granular_env.sim.threads import max_threads
+
+    env_id = "granular_env/Gather-v0"
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    print("## Beside a busy neighbour (Gather-v0, random actions, env steps/s)\n")
+    print(f"Each row is timed alone, then with a `python -c \"while True: pass\"` process busy on one of this "
+          f"machine's {cpus} CPUs (the bench starts and stops it), in turns; medians of {ENV_REPEATS[0]}. "
+          f"The threaded kernels may use up to {max_threads()} threads (granular_env/sim/threads.py).\n")
+    print("| workload | quiet | neighbour busy | busy / quiet | threads chosen (quiet, busy) |")
+    print("|---|---|---|---|---|")
+    rng = np.random.default_rng(0)
+    for b in NEIGHBOUR_BATCHES:
+        actions = [rng.uniform(-1, 1, (b, 3)).astype(np.float32) for _ in range(20)]
+        native = PanVectorEnv(b)
+        dummy = DummyVecEnv([lambda: gym.make(env_id)] * b)
+        dummy.seed(0)
+        chosen = {False: [], True: []}
+
+        def native_step(a, venv=native):
+            venv.step(a)
+
+        def observe(busy, venv=native, chosen=chosen):
+            chosen[busy].append(venv.sim.thread_choice.threads)
+
+        workloads = [(native_step, lambda v=native: v.reset(seed=0), actions, b),
+                     (dummy.step, dummy.reset, actions, b)]
+        (nq, nb), (dq, db) = quiet_and_busy(workloads, seconds, observe)
+        threads = f"{'/'.join(map(str, chosen[False]))}, {'/'.join(map(str, chosen[True]))}"
+        print(f"| native PanVectorEnv B={b} | {nq:,.0f} | {nb:,.0f} | {nb / nq:.2f} | {threads} |")
+        print(f"| SB3 DummyVecEnv over {b} PanEnvs | {dq:,.0f} | {db:,.0f} | {db / dq:.2f} | 1, 1 |")
+        print(f"\nB={b}: native over DummyVecEnv {nq / dq:.2f}x quiet, {nb / db:.2f}x with the neighbour "
+              f"(floor 1x); native busy / quiet {nb / nq:.2f} (floor 0.5).\n", flush=True)
+        _dispose(native)
+        dummy.close()
+        del dummy
+        gc.collect()
+    print(f"numba threading layer: {_threading_layer()}.\n")
+
+
+def _threading_layer() -> str:
+    import numba
+
+    try:
+        return numba.threading_layer()
+    except ValueError:  # no threaded kernel ran yet
+        return f"not started ({numba.config.THREADING_LAYER})"
+
+
+SECTIONS = {"sim": bench_sim, "env": bench_env, "neighbour": bench_neighbour}
 
 
 def main() -> None:

@@ -2,19 +2,24 @@
 simulator) versus SB3's DummyVecEnv over single PanEnvs, same settings, same run.
 
     python scripts/bench_training.py [--task gather] [--num-envs 16] [--timesteps 8192]
+    python scripts/bench_training.py --num-envs 16 256 --neighbour [--no-ppo]
 
 Prints a markdown table. Each row first runs a short warm-up (numba compilation, torch
-start-up) that is not timed.
+start-up) that is not timed. --neighbour times every figure twice in turn: alone, and with
+a `python -c "while True: pass"` process busy on one core (bench.py's busy_neighbour, started
+and stopped here), as a learner or another job would be.
 """
 
 from __future__ import annotations
 
 import argparse
+import statistics
 import sys
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
 def ppo_steps_per_second(venv, timesteps: int, num_envs: int) -> float:
@@ -54,22 +59,42 @@ def main(argv=None) -> int:
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--task", default="gather", choices=sorted(granular_env.ENV_IDS))
-    parser.add_argument("--num-envs", type=int, default=16)
+    parser.add_argument("--num-envs", type=int, nargs="+", default=[16])
     parser.add_argument("--timesteps", type=int, default=8192)
+    parser.add_argument("--neighbour", action="store_true", help="also time every figure beside a busy process")
+    parser.add_argument("--no-ppo", action="store_true", help="only the env steps/s without learning")
+    parser.add_argument("--repeats", type=int, default=1, help="measurements per figure (median), in turns")
     args = parser.parse_args(argv)
+    if min(args.num_envs) < 1 or args.timesteps < 1 or args.repeats < 1:
+        parser.error(f"--num-envs, --timesteps and --repeats must be >= 1, got {args.num_envs}, {args.timesteps}, "
+                     f"{args.repeats}")
+    from bench import busy_neighbour
+
     torch.set_num_threads(1)
     env_id = granular_env.ENV_IDS[args.task]
-    n = args.num_envs
-    makers = {
-        "native PanSB3VecEnv (one batched simulator)": lambda: PanSB3VecEnv(args.task, num_envs=n, seed=0),
-        "SB3 DummyVecEnv over single PanEnvs": lambda: DummyVecEnv([lambda: gym.make(env_id)] * n),
-    }
-    print(f"| {env_id}, {n} envs | env steps/s (no learning) | PPO env steps/s |")
-    print("|---|---|---|")
-    for name, make in makers.items():
-        raw = env_steps_per_second(make(), args.timesteps, n)
-        ppo = ppo_steps_per_second(make(), args.timesteps, n)
-        print(f"| {name} | {raw:,.0f} | {ppo:,.0f} |", flush=True)
+    columns = ["env steps/s (no learning)"] + ([] if args.no_ppo else ["PPO env steps/s"])
+    if args.neighbour:
+        columns = [f"{c}{tail}" for c in columns for tail in ("", ", neighbour busy")]
+    for n in args.num_envs:
+        makers = {
+            "native PanSB3VecEnv (one batched simulator)": lambda n=n: PanSB3VecEnv(args.task, num_envs=n, seed=0),
+            "SB3 DummyVecEnv over single PanEnvs": lambda n=n: DummyVecEnv([lambda: gym.make(env_id)] * n),
+        }
+        print(f"| {env_id}, {n} envs | " + " | ".join(columns) + " |")
+        print("|---|" + "---|" * len(columns))
+        for name, make in makers.items():
+            measures = [env_steps_per_second] + ([] if args.no_ppo else [ppo_steps_per_second])
+            figures = []
+            for measure in measures:
+                quiet, busy = [], []
+                for _ in range(args.repeats):  # alone and beside the neighbour in turns: the same spells
+                    quiet.append(measure(make(), args.timesteps, n))
+                    if args.neighbour:
+                        with busy_neighbour():
+                            busy.append(measure(make(), args.timesteps, n))
+                figures += [statistics.median(quiet)] + ([statistics.median(busy)] if busy else [])
+            print(f"| {name} | " + " | ".join(f"{f:,.0f}" for f in figures) + " |", flush=True)
+        print()
     return 0
 
 

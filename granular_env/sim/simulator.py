@@ -9,11 +9,12 @@ this module owns the state arrays, input validation, the default pour, and volum
 from __future__ import annotations
 
 import math
+import time
 import types
 from collections.abc import Sequence
 
 import numpy as np
-from numba import config, get_num_threads, njit, prange
+from numba import config, njit, prange
 from numba.core import types as numba_types
 from numba.extending import overload
 
@@ -21,6 +22,7 @@ from ..materials import MATERIALS, Material
 from ..pan import Pan
 from .collapse import SURFACES, legacy_collapse, proposed_collapse, spill_over_wall
 from .params import NUM_PARAMS, P_CELL, P_WALL, SimParams, pack_params
+from .threads import ThreadChoice
 from .toss import (
     F_ACTIVE,
     L_LANDED,
@@ -464,6 +466,7 @@ class PanSimulator:
         self._rim_y, self._facing = far_rim(pan, params.toss_lip_angle)
         self._pour_cells = pour_cells(pan)
         self._ws_f, self._ws_i = new_workspace(max(1, min(B, config.NUMBA_NUM_THREADS)), H, W)
+        self.thread_choice = ThreadChoice(B, PARALLEL_MIN_ENVS)  # threads per kernel call (sim/threads.py)
         self.plate = plate
         self._no_flick = np.zeros(B)
         self._params = np.zeros((B, NUM_PARAMS))
@@ -691,15 +694,17 @@ class PanSimulator:
         tilt_rate a C-contiguous float64 (B, 2), finite; flick None or a C-contiguous float64
         (B,) in [0, 1]; substeps an int >= 1."""
         threaded, args = self.kernel_args(tilt_rate, flick, substeps)
+        start = time.perf_counter()
         self.num_airborne = (_step_parallel if threaded else _step_serial)(*args)
+        self.thread_choice.done(time.perf_counter() - start)
 
     def kernel_args(self, tilt_rate: np.ndarray, flick: np.ndarray | None, substeps: int) -> tuple[bool, tuple]:
         """(threaded, arguments) of the kernel call advance() makes, for a kernel that runs the
-        same step (the env's, which adds its read-out); its return value is num_airborne."""
-        threaded = self.num_envs >= PARALLEL_MIN_ENVS
-        return threaded, (*self._kernel_arrays(), tilt_rate, self._no_flick if flick is None else flick,
-                          COLLAPSE_MODES[self.collapse], SURFACES[self.surface], substeps,
-                          get_num_threads() if threaded else 1)
+        same step (the env's, which adds its read-out); its return value is num_airborne. The
+        thread count is thread_choice's: report the call's time to thread_choice.done()."""
+        threads = self.thread_choice.next()
+        return threads > 1, (*self._kernel_arrays(), tilt_rate, self._no_flick if flick is None else flick,
+                             COLLAPSE_MODES[self.collapse], SURFACES[self.surface], substeps, threads)
 
     # --- read-outs -----------------------------------------------------------------------
     def volumes(self) -> dict[str, np.ndarray]:

@@ -1,0 +1,73 @@
+"""The threaded kernels' thread count (granular_env/sim/threads.py): chosen by timing, never
+changing a trajectory."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from granular_env import PanVectorEnv
+from granular_env.sim import threads as T
+from granular_env.sim.simulator import PARALLEL_MIN_ENVS
+
+
+def make_choice(monkeypatch, top=2, num_envs=16):
+    monkeypatch.delenv(T.THREADS_ENV, raising=False)
+    monkeypatch.setattr(T, "get_num_threads", lambda: top)
+    return T.ThreadChoice(num_envs, PARALLEL_MIN_ENVS)
+
+
+def run(choice, cost, calls):
+    """`calls` kernel calls whose time is cost(threads); returns the thread counts used."""
+    used = []
+    for _ in range(calls):
+        n = choice.next()
+        used.append(n)
+        choice.done(cost(n))
+    return used
+
+
+def test_a_clearly_slower_threaded_kernel_is_dropped_after_one_probe_call(monkeypatch):
+    choice = make_choice(monkeypatch)
+    used = run(choice, lambda n: 1e-3 if n == 1 else 10e-3, 2)  # busy machine: threads 10x slower
+    assert used == [1, 2] and choice.threads == 1 and choice.hold == 4 * T.MIN_HOLD  # the same winner: 4x
+    used = run(choice, lambda n: 1e-3 if n == 1 else 10e-3, 5000)
+    assert used.count(2) == 2  # one threaded call per probe, probes ever rarer: after 256, then 1024 calls
+    assert choice.hold == T.MAX_HOLD
+
+
+def test_a_faster_threaded_kernel_is_kept_and_a_change_is_followed(monkeypatch):
+    choice = make_choice(monkeypatch)
+    used = run(choice, lambda n: 2e-3 if n == 1 else 1e-3, 6)
+    assert used == [1, 2, 1, 2, 1, 2] and choice.threads == 2 and choice.hold == T.MIN_HOLD
+    used = run(choice, lambda n: 2e-3 if n == 1 else 1e-3, 64 + 6)
+    assert choice.threads == 2 and choice.hold == 2 * T.MIN_HOLD
+    # a neighbour arrives: within the hold and one probe, the serial kernel takes over
+    used = run(choice, lambda n: 1e-3 if n == 1 else 10e-3, 2 * T.MIN_HOLD + 2)
+    assert used[-2:] == [1, 2] and choice.threads == 1 and choice.hold == T.MIN_HOLD
+    assert run(choice, lambda n: 1e-3 if n == 1 else 10e-3, 5) == [1] * 5
+
+
+def test_small_batches_one_thread_and_the_environment_variable_fix_the_count(monkeypatch):
+    assert make_choice(monkeypatch, num_envs=PARALLEL_MIN_ENVS - 1).candidates == (1,)
+    assert make_choice(monkeypatch, top=1).candidates == (1,)
+    monkeypatch.setenv(T.THREADS_ENV, "1")
+    choice = T.ThreadChoice(64, PARALLEL_MIN_ENVS)
+    assert choice.fixed and run(choice, lambda n: 1e-3, 10) == [1] * 10
+    monkeypatch.setenv(T.THREADS_ENV, "two")
+    with pytest.raises(ValueError, match="GRANULAR_ENV_THREADS must be an int >= 1, got 'two'"):
+        T.ThreadChoice(64, PARALLEL_MIN_ENVS)
+
+
+def test_the_thread_count_never_changes_a_trajectory():
+    runs = []
+    for threads in (1, 2):
+        venv = PanVectorEnv(16, task="toss")
+        venv.sim.thread_choice.fixed, venv.sim.thread_choice.threads = True, threads
+        venv.reset(seed=3)
+        rng = np.random.default_rng(0)
+        steps = [venv.step(rng.uniform(-1, 1, (16, 3))) for _ in range(60)]  # flicks, flights, landings
+        runs.append([(obs["grid"].copy(), obs["state"].copy(), reward.copy()) for obs, reward, *_ in steps])
+    for a, b in zip(*runs):
+        for x, y in zip(a, b):
+            np.testing.assert_array_equal(x, y)
