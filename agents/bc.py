@@ -124,8 +124,9 @@ class BCPolicy:
 
 
 def train_bc(dataset, *, epochs: int = 20, batch_size: int = 256, lr: float = 1e-3, seed: int = 0,
-             validation_fraction: float = 0.1, threads: int | None = None) -> BCPolicy:
-    """Fit a BCPolicy to the dataset's actions (MSE); `history` holds (train, validation) loss per epoch."""
+             validation_fraction: float = 0.1, threads: int | None = None, progress: bool = False) -> BCPolicy:
+    """Fit a BCPolicy to the dataset's actions (MSE); `history` holds (train, validation) loss per epoch.
+    progress: a tqdm bar of epochs on stderr."""
     torch = _torch()
     if isinstance(epochs, bool) or not isinstance(epochs, int) or epochs < 1:
         raise ValueError(f"epochs must be an int >= 1, got {epochs!r}")
@@ -143,6 +144,9 @@ def train_bc(dataset, *, epochs: int = 20, batch_size: int = 256, lr: float = 1e
     optimiser = torch.optim.Adam(net.parameters(), lr=lr)
     g, s, a = (torch.from_numpy(x) for x in (grids, states, actions))
     history = []
+    from tqdm import tqdm
+
+    bar = tqdm(total=epochs, desc="behaviour cloning", unit="epoch", disable=not progress)
     for _ in range(epochs):
         net.train()
         total = 0.0
@@ -158,6 +162,9 @@ def train_bc(dataset, *, epochs: int = 20, batch_size: int = 256, lr: float = 1e
         with torch.no_grad():
             val_loss = float(torch.nn.functional.mse_loss(net(g[val], s[val]), a[val])) if n_val else float("nan")
         history.append((total / len(train), val_loss))
+        bar.update(1)
+        bar.set_postfix(train=f"{history[-1][0]:.4f}", validation=f"{val_loss:.4f}")
+    bar.close()
     policy = BCPolicy(net, history)
     policy.grid_shape = tuple(int(v) for v in grids.shape[1:])
     policy.state_size, policy.action_size = int(states.shape[1]), int(actions.shape[1])
@@ -195,7 +202,7 @@ def evaluate_success(policy, task: str = "gather", seeds=range(1000, 1020), **en
             "successes": success.tolist(), "seeds": seeds}
 
 
-def heuristic_dataset(dataset_id: str, episodes: int, seed: int = 0, overwrite: bool = True):
+def heuristic_dataset(dataset_id: str, episodes: int, seed: int = 0, overwrite: bool = True, progress: bool = False):
     """Record the scripted Gather controller through agents/record.py (the teleop path)."""
     import gymnasium as gym
 
@@ -206,19 +213,21 @@ def heuristic_dataset(dataset_id: str, episodes: int, seed: int = 0, overwrite: 
     env = gym.make("granular_env/Gather-v0")
     dataset, _ = record_episodes(env, make_heuristic("gather", env), dataset_id, episodes=episodes, seed=seed,
                                  device="heuristic:gather", overwrite=overwrite,
-                                 description="agents.heuristic.GatherHeuristic, for behaviour cloning")
+                                 description="agents.heuristic.GatherHeuristic, for behaviour cloning",
+                                 progress=progress)
     env.close()
     return dataset
 
 
-def compare_with_heuristic(dataset, *, epochs: int, seeds, seed: int = 0, threads: int | None = None) -> dict:
+def compare_with_heuristic(dataset, *, epochs: int, seeds, seed: int = 0, threads: int | None = None,
+                           progress: bool = False) -> dict:
     """Train BC on `dataset`, evaluate BC and the heuristic on the same seeds."""
     import gymnasium as gym
 
     import granular_env  # noqa: F401
     from agents.heuristic import make_heuristic
 
-    policy = train_bc(dataset, epochs=epochs, seed=seed, threads=threads)
+    policy = train_bc(dataset, epochs=epochs, seed=seed, threads=threads, progress=progress)
     env = gym.make("granular_env/Gather-v0")
     heuristic = evaluate_success(make_heuristic("gather", env), "gather", seeds)
     env.close()
@@ -240,9 +249,10 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     import minari
 
-    dataset = (heuristic_dataset(args.dataset, args.record_heuristic) if args.record_heuristic
+    dataset = (heuristic_dataset(args.dataset, args.record_heuristic, progress=True) if args.record_heuristic
                else minari.load_dataset(args.dataset))
-    result = compare_with_heuristic(dataset, epochs=args.epochs, seeds=range(1000, 1000 + args.eval_seeds))
+    result = compare_with_heuristic(dataset, epochs=args.epochs, seeds=range(1000, 1000 + args.eval_seeds),
+                                    progress=True)
     train_loss, val_loss = result["policy"].history[-1]
     print(f"{dataset.total_steps} samples, {args.epochs} epochs: train MSE {train_loss:.4f}, validation {val_loss:.4f}")
     print(f"success on {args.eval_seeds} seeds: heuristic {result['heuristic']['success_rate']:.3f}, "

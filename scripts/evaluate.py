@@ -4,7 +4,8 @@
         agents/models/gather-ppo.zip --episodes 100 --seed 0
 
 A policy is "random", "zero", "heuristic" or the path of a saved SB3 model zip. Episode k
-of every policy uses seed + k, so rows compare on the same pours and goals.
+of every policy uses seed + k, so rows compare on the same pours and goals. A progress bar
+on stderr counts the batched steps of every policy (--no-progress hides it).
 """
 
 from __future__ import annotations
@@ -36,13 +37,35 @@ def make_policy(spec: str, task: str, seed: int):
     return f"{path.stem} ({path.parent.name})" if path.stem == "model" else path.stem, SB3Policy.load(path)
 
 
-def evaluate_table(task: str, specs, episodes: int, seed: int, num_envs: int = 50) -> str:
+class CountedPolicy:
+    """`policy` with every act() call (one batched step) counted on a progress bar."""
+
+    def __init__(self, policy, bar):
+        self.policy, self.bar = policy, bar
+
+    def act(self, obs):
+        self.bar.update(1)
+        return self.policy.act(obs)
+
+    def __getattr__(self, name):  # reset() and the rest, where the policy has them
+        return getattr(self.policy, name)
+
+
+def evaluate_table(task: str, specs, episodes: int, seed: int, num_envs: int = 50, progress: bool = False) -> str:
+    from tqdm import tqdm
+
+    import granular_env
     from agents.sb3 import evaluate, markdown_table
 
+    max_steps = granular_env.TASKS[task].max_episode_steps
+    batch = min(num_envs, episodes)
+    steps = -(-episodes // batch) * max_steps  # batched steps per policy
     rows = {}
-    for spec in specs:
-        name, policy = make_policy(spec, task, seed)
-        rows[name] = evaluate(policy, task, episodes=episodes, seed=seed, num_envs=num_envs)
+    with tqdm(total=steps * len(specs), desc=f"evaluating {task}", unit="step", disable=not progress) as bar:
+        for spec in specs:
+            name, policy = make_policy(spec, task, seed)
+            bar.set_postfix(policy=name)
+            rows[name] = evaluate(CountedPolicy(policy, bar), task, episodes=episodes, seed=seed, num_envs=num_envs)
     return markdown_table(rows, task)
 
 
@@ -55,11 +78,15 @@ def main(argv=None) -> int:
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--num-envs", type=int, default=50, help="pans stepped together")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error("--episodes must be >= 1")
+    if args.num_envs < 1:
+        parser.error("--num-envs must be >= 1")
     try:
-        print(evaluate_table(args.task, args.policies, args.episodes, args.seed, args.num_envs))
+        print(evaluate_table(args.task, args.policies, args.episodes, args.seed, args.num_envs,
+                             progress=not args.no_progress))
     except ValueError as exc:
         parser.error(str(exc))
     return 0
