@@ -13,7 +13,8 @@ from that seed (scripts/replay_dataset.py) gives the same rewards.
   only then, atomically where the kernel can exchange two paths). So:
   - Ctrl-C (SIGINT) or SIGTERM stops the recording at the end of the current step (a third
     signal before that step ends gives up on it); signals during the save are held until
-    the dataset is in place (then a held SIGTERM ends the process);
+    the dataset is in place; summary.detail says which ("Ctrl-C" or "SIGTERM", for the
+    caller to exit as a terminated process should);
   - a disconnect (DeviceDisconnected, which a replayed session raises when it runs out)
     stops it the same way;
   - any other exception stops it too: what was played is saved, then `RecordingFailed`
@@ -220,8 +221,6 @@ class StopSignals:
     def __exit__(self, *exc):
         for sig, handler in self._previous.items():
             signal.signal(sig, handler)
-        if self.saving and signal.SIGTERM in self.received and self._previous:
-            signal.raise_signal(signal.SIGTERM)  # the dataset is in place: now end as asked
         return False
 
 
@@ -397,8 +396,8 @@ def _save(collector, env, dataset_id, summary, *, device, player, device_info, d
         _swap_in(staged, dataset_path(dataset_id))
     finally:
         shutil.rmtree(staging, ignore_errors=True)
-        with contextlib.suppress(AttributeError, OSError):
-            collector._tmp_dir.cleanup()  # the fresh temporary storage _save_to_disk opened
+    with contextlib.suppress(AttributeError, OSError):
+        collector._tmp_dir.cleanup()  # the fresh, empty temporary storage _save_to_disk opened
     return minari.load_dataset(dataset_id)
 
 

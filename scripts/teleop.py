@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 import time
 import traceback
@@ -254,7 +255,8 @@ def hud_lines(policy, env, episode, episodes, step, episode_return, info) -> lis
 
 def main(argv=None) -> int:
     """Exit status: 0 done, 1 nothing recorded or an error stopped it (what was played is saved),
-    2 a user error (one message on stderr), 130 Ctrl-C outside the recording."""
+    2 a user error (one message on stderr), 130 Ctrl-C outside the recording, 143 SIGTERM
+    (after saving)."""
     args = parse_args(argv)
     args.saved = None  # the dataset id once it is saved
     try:
@@ -363,7 +365,7 @@ def _run(args) -> int:
     if dataset is not None:
         print(f"saved dataset {args.record!r}: {dataset.total_episodes} episodes, {dataset.total_steps} steps "
               f"(replay: python scripts/replay_dataset.py {args.record})")
-    return 0
+    return 128 + signal.SIGTERM if summary.detail == "SIGTERM" else 0
 
 
 if __name__ == "__main__":

@@ -246,3 +246,23 @@ def test_teleop_cli_two_ctrl_c_100_ms_apart_keep_the_finished_episodes(datasets,
     assert 2 <= len(lengths) < 60 and lengths[:2] == [40, 40]
     assert_replays("test/gather/cli2-v0", lengths)
     assert leftovers(datasets) == []
+
+
+def test_teleop_cli_sigterm_saves_then_exits_143(datasets, tmp_path):
+    session = long_session(tmp_path / "long.txt", repeats=20)
+    cmd, env_vars = _teleop(datasets, "--record", "test/gather/term-v0", "--episodes", "60")
+    cmd[cmd.index(f"replay:{FIXTURE}")] = f"replay:{session}"
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env_vars)
+    seen = b""
+    while b" 1/60 " not in seen:
+        chunk = proc.stderr.read1(4096)
+        assert chunk, f"teleop ended early: {seen[-2000:]!r}"
+        seen += chunk
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signal.SIGTERM, err[-2000:]  # terminated as asked, once saved
+    assert b"ended by interrupted: SIGTERM" in out and b"saved dataset 'test/gather/term-v0'" in out
+    lengths = [len(e.actions) for e in minari.load_dataset("test/gather/term-v0").iterate_episodes()]
+    assert 1 <= len(lengths) < 60 and lengths[0] == 40
+    assert_replays("test/gather/term-v0", lengths)
+    assert leftovers(datasets) == []
