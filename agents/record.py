@@ -394,11 +394,24 @@ def _save(collector, env, dataset_id, summary, *, device, player, device_info, d
         if namespace is not None and namespace not in list_local_namespaces():
             create_namespace(namespace)
         _swap_in(staged, dataset_path(dataset_id))
+    except BaseException as err:
+        _keep_collected(collector, err)
+        raise
     finally:
         shutil.rmtree(staging, ignore_errors=True)
     with contextlib.suppress(AttributeError, OSError):
         collector._tmp_dir.cleanup()  # the fresh, empty temporary storage _save_to_disk opened
     return minari.load_dataset(dataset_id)
+
+
+def _keep_collected(collector, err: BaseException) -> None:
+    """After a failed save: keep the collector's temporary storage (the episodes finished before
+    the failure) instead of letting it be removed, and say where it is."""
+    tmp = getattr(collector, "_tmp_dir", None)
+    finalizer = getattr(tmp, "_finalizer", None)
+    if finalizer is not None and os.path.isdir(tmp.name) and os.listdir(tmp.name):
+        finalizer.detach()
+        err.add_note(f"the episodes played are kept in {tmp.name} (Minari storage files)")
 
 
 def _exchange(a: str, b: str) -> bool:

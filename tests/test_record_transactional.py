@@ -4,6 +4,7 @@ and --overwrite never lose a finished episode nor the old dataset."""
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -154,9 +155,12 @@ def test_overwrite_swaps_the_old_dataset_out_only_when_the_new_one_is_saved(data
     def failing_save(*args, **kwargs):
         raise OSError("disk full")
 
-    with monkeypatch.context() as patch, pytest.raises(OSError, match="disk full"):
+    with monkeypatch.context() as patch, pytest.raises(OSError, match="disk full") as failed:
         patch.setattr(minari.DataCollector, "_save_to_disk", failing_save)
         record_episodes(env, fixture_policy(), "test/gather/keep-v0", episodes=1, overwrite=True)
+    kept_in = failed.value.__notes__[0].split(" kept in ")[1].split(" (")[0]
+    assert "main_data.hdf5" in os.listdir(kept_in)  # the played episode is not thrown away
+    shutil.rmtree(kept_in)
     assert minari.load_dataset("test/gather/keep-v0").total_episodes == 1
     assert leftovers(datasets) == []
 
