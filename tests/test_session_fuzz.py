@@ -210,3 +210,16 @@ def test_a_mixed_session_is_accepted(tmp_path):
                    f"0.0 in {LEVEL}", "0.0 ev 3 3 -12", "0.000001 poll", f"0.05 in {level}")
     replay = ReplayBackend(path)
     assert replay.remaining_polls == 2 and replay.calibration.zero == (500, 500, 500)
+
+
+def test_line_numbers_count_from_the_format_line_whatever_its_padding(tmp_path):
+    path = tmp_path / "s.txt"
+    path.write_text(f"{FORMAT_LINE}      \r\n# source: hidraw\r\n0.0 poll\r\nx poll\r\n")
+    with pytest.raises(ValueError, match=r"s\.txt:4: bad record 'x poll'"):
+        ReplayBackend(path)
+    path.write_bytes(b"\xff" * 100)
+    with pytest.raises(ValueError, match="not a Wii Remote session"):
+        ReplayBackend(path)
+    path.write_bytes(f"{FORMAT_LINE}\n# source: hidraw\n".encode() + b"0.0 poll\n" * 5000 + b"0.1 \xff poll\n")
+    with pytest.raises(ValueError, match=r"s\.txt:5003: not UTF-8 text"):
+        ReplayBackend(path)

@@ -197,38 +197,34 @@ def read_session(path) -> tuple[dict, list[Record]]:
     header_lines: dict = {}
     records: list[Record] = []
     last_t: dict = {}
-    with open(path, encoding="utf-8", errors="strict") as f:
-        try:
-            first = f.readline(len(FORMAT_LINE) + 2)
-        except UnicodeDecodeError:
-            first = ""
-        if first.strip() != FORMAT_LINE:
+    with open(path, "rb") as f:  # bytes, decoded line by line: a bad byte is named by its line
+        first = f.readline(4096)  # bounded: a file without newlines is not read whole
+        if first.decode("utf-8", errors="replace").strip() != FORMAT_LINE:
             raise ValueError(f"{path}: not a Wii Remote session (first line must be {FORMAT_LINE!r})")
-        number = 1
-        try:
-            for number, line in enumerate(f, start=2):
-                text = line.strip()
-                if not text:
-                    continue
-                if text.startswith("#"):
-                    key, sep, value = text[1:].partition(":")
-                    if sep:
-                        headers[key.strip()] = value.strip()
-                        header_lines[key.strip()] = number
-                    continue
-                try:
-                    record = parse_record(text)
-                    previous = last_t.get(record.kind)
-                    if previous is not None and record.t < previous:
-                        raise ValueError(f"times must not go back: {record.t:g} s after a {record.kind} "
-                                         f"record at {previous:g} s")
-                except ValueError as err:
-                    shown = text if len(text) <= 80 else text[:77] + "..."
-                    raise ValueError(f"{path}:{number}: bad record {shown!r}: {err}") from None
-                last_t[record.kind] = record.t
-                records.append(record)
-        except UnicodeDecodeError as err:
-            raise ValueError(f"{path}:{number + 1}: not UTF-8 text ({err.reason})") from None
+        for number, raw in enumerate(f, start=2):
+            try:
+                text = raw.decode("utf-8").strip()
+            except UnicodeDecodeError as err:
+                raise ValueError(f"{path}:{number}: not UTF-8 text ({err.reason})") from None
+            if not text:
+                continue
+            if text.startswith("#"):
+                key, sep, value = text[1:].partition(":")
+                if sep:
+                    headers[key.strip()] = value.strip()
+                    header_lines[key.strip()] = number
+                continue
+            try:
+                record = parse_record(text)
+                previous = last_t.get(record.kind)
+                if previous is not None and record.t < previous:
+                    raise ValueError(f"times must not go back: {record.t:g} s after a {record.kind} "
+                                     f"record at {previous:g} s")
+            except ValueError as err:
+                shown = text if len(text) <= 80 else text[:77] + "..."
+                raise ValueError(f"{path}:{number}: bad record {shown!r}: {err}") from None
+            last_t[record.kind] = record.t
+            records.append(record)
     source = headers.get("source")
     if source not in SOURCES:
         where = f"{path}:{header_lines['source']}" if "source" in header_lines else str(path)
