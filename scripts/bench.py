@@ -7,6 +7,7 @@ measured in the same run as a reference for the machine's speed.
     python scripts/bench.py               # all sections
     python scripts/bench.py --section sim
     python scripts/bench.py --section neighbour   # the vector envs beside a busy process
+    python scripts/bench.py --section transport   # the per-cell flow beside the one-object body
 """
 
 from __future__ import annotations
@@ -36,8 +37,9 @@ def tilt_schedule(num_envs: int, steps: int, seed: int = 0) -> np.ndarray:
     return 1.2 * np.sin(2 * np.pi * freq * t + phase)
 
 
-def sim_steps_per_second(radius: int, num_envs: int, seconds: float = 1.5, flick_every: int = 0) -> float:
-    sim = PanSimulator(Pan.round(radius), MATERIALS["fried_rice"], num_envs=num_envs, seed=0)
+def sim_steps_per_second(radius: int, num_envs: int, seconds: float = 1.5, flick_every: int = 0,
+                         **sim_kwargs) -> float:
+    sim = PanSimulator(Pan.round(radius), MATERIALS["fried_rice"], num_envs=num_envs, seed=0, **sim_kwargs)
     block = 240
     rates = tilt_schedule(num_envs, block)
     no_flick = np.zeros(num_envs)
@@ -399,7 +401,33 @@ def _threading_layer() -> str:
         return f"not started ({numba.config.THREADING_LAYER})"
 
 
-SECTIONS = {"sim": bench_sim, "env": bench_env, "neighbour": bench_neighbour}
+# --- transport section: the per-cell flow beside the one-object body -----------------------
+def bench_transport(seconds: float) -> None:
+    import granular_env  # noqa: F401  (registers the ids)
+
+    print("## Transports (fried rice, default pour, the random tilt sweeps of the simulator section)\n")
+    cartpole, rigid_env, flow_env = _single_env_rates(
+        [("CartPole-v1", False, {}), ("granular_env/Gather-v0", False, {"transport": "rigid"}),
+         ("granular_env/Gather-v0", False, {"transport": "flow"})], seconds)
+    print(f"Reference: CartPole-v1 (gym.make) {cartpole:,.0f} steps/s in this run. Gather-v0, random actions, "
+          f"one env: rigid {rigid_env:,.0f} ({rigid_env / cartpole:.2f}x CartPole), flow {flow_env:,.0f} "
+          f"({flow_env / cartpole:.2f}x).\n")
+    print("| cells | rigid, one pan steps/s | flow, one pan steps/s | flow cost vs rigid | flow's share of a "
+          "step | rigid, B=256 | flow, B=256 | flow memory per pan |")
+    print("|---|---|---|---|---|---|---|---|")
+    for radius in ROUND_PRESETS:
+        pan = Pan.round(radius)
+        rates = {t: sim_steps_per_second(radius, 1, seconds, transport=t) for t in ("rigid", "flow")}
+        batch = {t: sim_steps_per_second(radius, 256, seconds, transport=t) for t in ("rigid", "flow")}
+        cost = rates["rigid"] / rates["flow"]
+        H, W = pan.shape
+        memory = 2 * H * W * 8  # face velocities; each thread's 7 work grids come on top, shared by its pans
+        print(f"| {pan.num_cells} | {rates['rigid']:,.0f} | {rates['flow']:,.0f} | {cost:.1f}x | "
+              f"{1 - 1 / cost:.0%} | {batch['rigid']:,.0f} | {batch['flow']:,.0f} | {memory / 1024:.1f} KiB |")
+    print("\nThe flow's share of a step is 1 - t_rigid / t_flow: the rigid body's own transport costs little.\n")
+
+
+SECTIONS = {"sim": bench_sim, "env": bench_env, "neighbour": bench_neighbour, "transport": bench_transport}
 
 
 def main() -> None:
