@@ -41,6 +41,8 @@ from .frame import frame_terms, horizontal_distance
 from .params import (
     P_BISECT,
     P_COLLAPSE_TOL,
+    P_DT,
+    P_G,
     P_LEGACY_PASSES,
     P_MAX_REGIONS,
     P_MIN_H,
@@ -79,34 +81,123 @@ def steep_limits(tan_r, tol, cell, bx, by, out):
         out[k] = tan_r * d * (1.0 + tol)
 
 
+TIE = 1e-10  # m: elevations this close are one plateau (far above rounding, far below a grain)
+
+
 @njit(cache=True)
-def prune_candidates(e, cand, n, tan_r, cell, bx, by, survivors):
-    """Keep candidates inside no higher candidate's cone, highest first; return count."""
-    heights = np.empty(n)
+def find_apex_regions(h, e, inside, cand, n, min_h, regions):
+    """Group the candidates into apex regions and return how many: a candidate's region is
+    its plateau, the 8-connected cells with rice whose elevation ties with its own (within
+    TIE), so a flat top is one apex whatever cell of it the scan met first. Fills label
+    (cell -> region), the regions' cells, their boundary cells (those with an 8-neighbour
+    outside the region: the nearest region cell to any outside point is one of them), their
+    top elevations and centroids (cells); `clear_regions` resets label."""
+    label, reg_cells, reg_start, bnd_cells, bnd_start, reg_e = regions[:6]
+    reg_centre = regions[11]
+    H, W = h.shape
+    nreg = 0
+    ncell = 0
+    nbnd = 0
+    reg_start[0] = 0
+    bnd_start[0] = 0
     for i in range(n):
-        heights[i] = e[cand[i, 0], cand[i, 1]]
-    order = np.argsort(-heights, kind="mergesort")
+        y0, x0 = cand[i, 0], cand[i, 1]
+        if label[y0, x0] >= 0:
+            continue
+        e0 = e[y0, x0]
+        first = ncell
+        label[y0, x0] = nreg
+        reg_cells[ncell, 0] = y0
+        reg_cells[ncell, 1] = x0
+        ncell += 1
+        head = first
+        top = e0
+        while head < ncell:  # breadth-first flood fill; reg_cells is its queue
+            y, x = reg_cells[head, 0], reg_cells[head, 1]
+            head += 1
+            for k in range(8):
+                ny = y + _NEIGHBOURS_8[k, 0]
+                nx = x + _NEIGHBOURS_8[k, 1]
+                if (label[ny, nx] < 0 and inside[ny, nx] and h[ny, nx] > min_h
+                        and abs(e[ny, nx] - e0) <= TIE):
+                    label[ny, nx] = nreg
+                    reg_cells[ncell, 0] = ny
+                    reg_cells[ncell, 1] = nx
+                    ncell += 1
+                    top = max(top, e[ny, nx])
+        for j in range(first, ncell):
+            y, x = reg_cells[j, 0], reg_cells[j, 1]
+            for k in range(8):
+                if label[y + _NEIGHBOURS_8[k, 0], x + _NEIGHBOURS_8[k, 1]] != nreg:
+                    bnd_cells[nbnd, 0] = y
+                    bnd_cells[nbnd, 1] = x
+                    nbnd += 1
+                    break
+        reg_e[nreg] = top
+        sum_y = 0.0
+        sum_x = 0.0
+        for j in range(first, ncell):
+            sum_y += reg_cells[j, 0]
+            sum_x += reg_cells[j, 1]
+        reg_centre[0, nreg] = sum_y / (ncell - first)
+        reg_centre[1, nreg] = sum_x / (ncell - first)
+        nreg += 1
+        reg_start[nreg] = ncell
+        bnd_start[nreg] = nbnd
+    return nreg
+
+
+@njit(cache=True)
+def clear_regions(nreg, regions):
+    label, reg_cells, reg_start = regions[0], regions[1], regions[2]
+    for j in range(reg_start[nreg]):
+        label[reg_cells[j, 0], reg_cells[j, 1]] = -1
+
+
+@njit(cache=True)
+def distance_to_region(y, x, r, regions, cell, bx, by):
+    """Horizontal distance from cell (y, x) to region r's nearest cell (0 inside it)."""
+    label, bnd_cells, bnd_start = regions[0], regions[3], regions[4]
+    if label[y, x] == r:
+        return 0.0
+    best = np.inf
+    for j in range(bnd_start[r], bnd_start[r + 1]):
+        d = horizontal_distance((y - bnd_cells[j, 0]) * cell, (x - bnd_cells[j, 1]) * cell, bx, by)
+        if d < best:
+            best = d
+    return best
+
+
+@njit(cache=True)
+def prune_regions(nreg, regions, tan_r, cell, bx, by, keep):
+    """Keep the regions inside no higher survivor's cone, highest first; return the count.
+    Tied regions are apart (else they would be one plateau), so neither covers the other and
+    the survivors do not depend on the order of the scan."""
+    bnd_cells, bnd_start, reg_e = regions[3], regions[4], regions[5]
+    order = np.argsort(-reg_e[:nreg], kind="mergesort")
     m = 0
-    for i in order:
-        qy, qx = cand[i, 0], cand[i, 1]
-        eq = heights[i]
+    for q in order:
         covered = False
         for j in range(m):
-            py, px = survivors[j, 0], survivors[j, 1]
-            d = horizontal_distance((qy - py) * cell, (qx - px) * cell, bx, by)
-            if eq <= e[py, px] - d * tan_r:
+            p = keep[j]
+            gap = np.inf
+            for i in range(bnd_start[q], bnd_start[q + 1]):
+                gap = min(gap, distance_to_region(bnd_cells[i, 0], bnd_cells[i, 1], p, regions, cell, bx, by))
+            if reg_e[q] <= reg_e[p] - gap * tan_r:
                 covered = True
                 break
         if not covered:
-            survivors[m, 0] = qy
-            survivors[m, 1] = qx
+            keep[m] = q
             m += 1
     return m
 
 
 @njit(cache=True)
 def _heap_push(keys, items, size, key, item):
-    """Push onto a max-heap held in keys/items[:size]; return the new size."""
+    """Push onto a max-heap held in keys/items[:size]; return the new size (the heap is
+    left as it is when full: the search then misses an improvement, never an array end)."""
+    if size >= keys.shape[0]:
+        return size
     i = size
     keys[i] = key
     items[i] = item
@@ -143,21 +234,27 @@ def _heap_pop(keys, items, size):
 
 
 @njit(cache=True)
-def _join_levels(py, px, h, e, foot, nfoot, f_index, f_dist, tan_r, min_h, level, heap_keys, heap_items,
+def _join_levels(r, regions, h, e, foot, nfoot, f_index, f_dist, tan_r, min_h, level, heap_keys, heap_items,
                  done, done_stamp):
-    """For every footprint cell Q, the highest cone apex a at which Q is cut along with P.
+    """For every footprint cell Q, the highest cone apex a at which Q is cut along with the
+    apex region r.
 
     Q stands above the cone of apex a when a < e_Q + tan_r d_Q, and is cut when such cells
-    connect it to P (8-neighbours with rice, over the footprint): its level is the best
-    path's bottleneck, found by a max-first search (a widest-path Dijkstra). Unreached cells
-    keep level -inf. One search serves every bisection step.
+    connect it to the region (8-neighbours with rice, over the footprint): its level is the
+    best path's bottleneck, found by a max-first search (a widest-path Dijkstra) started
+    from the region's boundary cells. Unreached cells keep level -inf. One search serves
+    every bisection step.
     """
+    bnd_cells, bnd_start = regions[3], regions[4]
     H, W = h.shape
     for i in range(nfoot):
         level[i] = -np.inf
-    start = f_index[py, px]
-    level[start] = e[py, px]
-    size = _heap_push(heap_keys, heap_items, 0, e[py, px], start)
+    size = 0
+    for j in range(bnd_start[r], bnd_start[r + 1]):
+        start = f_index[bnd_cells[j, 0], bnd_cells[j, 1]]
+        ey = e[bnd_cells[j, 0], bnd_cells[j, 1]]
+        level[start] = ey
+        size = _heap_push(heap_keys, heap_items, size, ey, start)
     while size > 0:
         key, i, size = _heap_pop(heap_keys, heap_items, size)
         y, x = foot[i, 0], foot[i, 1]
@@ -193,17 +290,36 @@ def _cut_and_fill(a, nfoot, f_e, f_h, f_dist, level, tan_r, cn):
 
 
 @njit(cache=True)
-def collapse_region(h, tracer, e, inside, py, px, pr, cn, bx, by, xs, ys, cell, surface, b_min, work):
-    """Collapse the cone region of apex (py, px) if R < 1 - tol. Returns True if it did.
+def gravity_reach(dt, g, height):
+    """The farthest gravity carries rice in one step dt from a fall of `height` (m):
+    1/2 g dt^2 + sqrt(2 g H) dt, the bound on how far a collapse moves a heap's centre of mass."""
+    return 0.5 * g * dt * dt + math.sqrt(2.0 * g * max(height, 0.0)) * dt
 
-    b_min: the lowest bottom elevation in the pan, which bounds how far the cone reaches.
+
+@njit(cache=True)
+def collapse_region(h, tracer, e, inside, r, pr, cn, bx, by, xs, ys, cell, surface, b_min, work):
+    """Judge apex region r on the field as it stood before this step's collapses and, if
+    R < 1 - tol, add its surface (the cuts and the fills, and the tracer they carry) to the
+    accumulators, so regions do not depend on the order they are taken in. Returns True if
+    it added anything.
+
+    The cone rises at tan(repose) from the region (distances from its nearest cell), so a
+    flat top collapses as one apex. b_min: the lowest bottom elevation in the pan, which
+    bounds how far the cone reaches.
     """
-    dist, done, foot, f_index, stamp_box, f_e, f_h, f_dist, level, heap_keys, heap_items = work
+    dist, done, foot, f_index, stamp_box, f_e, f_h, f_dist, level, heap_keys, heap_items, regions = work
+    reg_cells, reg_start, reg_e = regions[1], regions[2], regions[5]
     H, W = h.shape
     tan_r = pr[P_TAN_REPOSE]
     min_h = pr[P_MIN_H]
     speed = pr[P_SPEED]
-    e_p = e[py, px]
+    e_p = reg_e[r]
+    y_lo, y_hi, x_lo, x_hi = H, -1, W, -1
+    for j in range(reg_start[r], reg_start[r + 1]):
+        y_lo = min(y_lo, reg_cells[j, 0])
+        y_hi = max(y_hi, reg_cells[j, 0])
+        x_lo = min(x_lo, reg_cells[j, 1])
+        x_hi = max(x_hi, reg_cells[j, 1])
     nfoot = 0
     vp = 0.0
     ve = 0.0
@@ -213,13 +329,11 @@ def collapse_region(h, tracer, e, inside, py, px, pr, cn, bx, by, xs, ys, cell, 
     slope2 = min(bx * bx + by * by, 0.999)
     reach = (e_p - b_min) / tan_r / math.sqrt(1.0 - slope2)
     r_cells = int(reach / cell) + 1
-    y0, y1 = max(py - r_cells, 0), min(py + r_cells + 1, H)
-    x0, x1 = max(px - r_cells, 0), min(px + r_cells + 1, W)
-    for y in range(y0, y1):
-        for x in range(x0, x1):
+    for y in range(max(y_lo - r_cells, 0), min(y_hi + r_cells + 1, H)):
+        for x in range(max(x_lo - r_cells, 0), min(x_hi + r_cells + 1, W)):
             if not inside[y, x]:
                 continue
-            d = horizontal_distance((y - py) * cell, (x - px) * cell, bx, by)
+            d = distance_to_region(y, x, r, regions, cell, bx, by)
             dist[y, x] = d
             b = bx * xs[x] + by * ys[y]
             hc = (e_p - tan_r * d - b) / cn
@@ -237,23 +351,27 @@ def collapse_region(h, tracer, e, inside, py, px, pr, cn, bx, by, xs, ys, cell, 
     changed = False
     if vp > 0.0 and ve / vp < 1.0 - pr[P_COLLAPSE_TOL]:
         if surface == SURFACE_GAUSSIAN:
-            changed = _gaussian_surface(h, tracer, e, py, px, dist, foot, nfoot, speed * (1.0 - ve / vp), cell,
-                                        cn, bx, by, xs, ys, min_h)
+            changed = _gaussian_amounts(h, r, regions, dist, foot, nfoot, f_h, speed * (1.0 - ve / vp), cell,
+                                        min_h)
         else:
-            changed = _collapse_to_cone(h, tracer, e, py, px, foot, nfoot, f_index, f_e, f_h, f_dist, level,
-                                        heap_keys, heap_items, done, stamp_box, a_lo, e_p, tan_r, cn, min_h,
-                                        speed, int(pr[P_BISECT]), bx, by, xs, ys)
+            changed = _cone_amounts(h, e, r, regions, foot, nfoot, f_index, f_e, f_h, f_dist, level, heap_keys,
+                                    heap_items, done, stamp_box, a_lo, e_p, tan_r, cn, min_h, speed,
+                                    int(pr[P_BISECT]))
+        if changed:
+            _accumulate(h, tracer, r, regions, foot, nfoot, f_h, xs, ys, cn, pr)
     for i in range(nfoot):  # leave the index clean for the next apex
         f_index[foot[i, 0], foot[i, 1]] = -1
     return changed
 
 
 @njit(cache=True)
-def _collapse_to_cone(h, tracer, e, py, px, foot, nfoot, f_index, f_e, f_h, f_dist, level, heap_keys,
-                      heap_items, done, stamp_box, a_lo, e_p, tan_r, cn, min_h, speed, steps, bx, by, xs, ys):
-    """Relax the region `speed` of the way to the stable cone holding the same rice."""
+def _cone_amounts(h, e, r, regions, foot, nfoot, f_index, f_e, f_h, f_dist, level, heap_keys, heap_items, done,
+                  stamp_box, a_lo, e_p, tan_r, cn, min_h, speed, steps):
+    """Cuts and fills (regions' cut_f, fill_f over the footprint) that relax the region
+    `speed` of the way to the stable cone holding the same rice. Returns False if none."""
+    cut_f, fill_f = regions[9], regions[10]
     stamp_box[0] += 1
-    _join_levels(py, px, h, e, foot, nfoot, f_index, f_dist, tan_r, min_h, level, heap_keys, heap_items, done,
+    _join_levels(r, regions, h, e, foot, nfoot, f_index, f_dist, tan_r, min_h, level, heap_keys, heap_items, done,
                  stamp_box[0])
     lo, hi = a_lo, e_p
     for _ in range(steps):
@@ -273,78 +391,139 @@ def _collapse_to_cone(h, tracer, e, py, px, foot, nfoot, f_index, f_e, f_h, f_di
     transfer = speed * min(cut, fill)
     cut_scale = transfer / cut
     fill_scale = transfer / fill
-    pooled_tracer = 0.0
     for i in range(nfoot):
-        if level[i] <= a:
-            continue
-        y, x = foot[i, 0], foot[i, 1]
-        amount = cut_scale * min(f_h[i], (f_e[i] - (a - tan_r * f_dist[i])) / cn)
-        if amount <= 0.0:
-            continue
-        if tracer is not None:
-            moved_tracer = tracer[y, x] * (amount / h[y, x])
-            tracer[y, x] -= moved_tracer
-            pooled_tracer += moved_tracer
-        new_h = h[y, x] - amount
-        h[y, x] = new_h if new_h > 0.0 else 0.0
-        e[y, x] = cn * h[y, x] + bx * xs[x] + by * ys[y]
-    for i in range(nfoot):
-        if level[i] > a:
-            continue
         gap = (a - tan_r * f_dist[i] - f_e[i]) / cn
-        if gap > 0.0:
-            y, x = foot[i, 0], foot[i, 1]
-            amount = gap * fill_scale
-            h[y, x] += amount
-            if tracer is not None:
-                tracer[y, x] += pooled_tracer * (amount / transfer)
-            e[y, x] = cn * h[y, x] + bx * xs[x] + by * ys[y]
+        cut_f[i] = 0.0
+        fill_f[i] = 0.0
+        if level[i] > a:
+            cut_f[i] = cut_scale * max(min(f_h[i], -gap), 0.0)
+        elif gap > 0.0:
+            fill_f[i] = gap * fill_scale
     return True
 
 
 @njit(cache=True)
-def _gaussian_surface(h, tracer, e, py, px, dist, foot, nfoot, strength, cell, cn, bx, by, xs, ys,
-                      min_h):
-    """The paper's surface (fig. 7): narrow Gaussian lowers the peak, wide one raises the skirt."""
+def _gaussian_amounts(h, r, regions, dist, foot, nfoot, f_h, strength, cell, min_h):
+    """The paper's surface (fig. 7) as cuts and fills: a narrow Gaussian lowers the apex
+    region, a wide one raises the skirt (distances from the region). Returns False if none."""
+    reg_cells, reg_start, cut_f, fill_f = regions[1], regions[2], regions[9], regions[10]
     radius = 0.0
     for i in range(nfoot):
         radius = max(radius, dist[foot[i, 0], foot[i, 1]])
     sigma_narrow = cell
     sigma_wide = max(0.5 * radius, 1.5 * cell)
-    sum_narrow = 0.0
     sum_wide = 0.0
     for i in range(nfoot):
-        d = dist[foot[i, 0], foot[i, 1]]
-        sum_narrow += math.exp(-0.5 * (d / sigma_narrow) ** 2)
-        sum_wide += math.exp(-0.5 * (d / sigma_wide) ** 2)
-    amplitude = strength * h[py, px]
+        sum_wide += math.exp(-0.5 * (dist[foot[i, 0], foot[i, 1]] / sigma_wide) ** 2)
+    apex_h = 0.0
+    for j in range(reg_start[r], reg_start[r + 1]):
+        apex_h += h[reg_cells[j, 0], reg_cells[j, 1]]
+    amplitude = strength * apex_h / (reg_start[r + 1] - reg_start[r])
     # no height below zero: the removal amplitude * w_narrow must stay under h everywhere
     for i in range(nfoot):
-        y, x = foot[i, 0], foot[i, 1]
-        w = math.exp(-0.5 * (dist[y, x] / sigma_narrow) ** 2)
+        w = math.exp(-0.5 * (dist[foot[i, 0], foot[i, 1]] / sigma_narrow) ** 2)
         if w > 0.0:
-            amplitude = min(amplitude, h[y, x] / w)
-    moved = amplitude * sum_narrow
+            amplitude = min(amplitude, f_h[i] / w)
+    moved = 0.0
+    for i in range(nfoot):
+        cut_f[i] = amplitude * math.exp(-0.5 * (dist[foot[i, 0], foot[i, 1]] / sigma_narrow) ** 2)
+        moved += cut_f[i]
     if moved <= min_h:
         return False
+    for i in range(nfoot):
+        fill_f[i] = moved * math.exp(-0.5 * (dist[foot[i, 0], foot[i, 1]] / sigma_wide) ** 2) / sum_wide
+    return True
+
+
+@njit(cache=True)
+def _accumulate(h, tracer, r, regions, foot, nfoot, f_h, xs, ys, cn, pr):
+    """Add region r's cuts and fills to the accumulators, scaled down where they would move
+    the heap's centre of mass (the rice over the footprint) farther in this step than
+    gravity could (`gravity_reach` of the apex's column height). The tracer leaves a cut
+    cell at its concentration before the step and is shared among the fills like the rice."""
+    reg_cells, reg_start = regions[1], regions[2]
+    acc_cut, acc_fill, acc_fill_t, cut_f, fill_f = regions[6], regions[7], regions[8], regions[9], regions[10]
+    body = 0.0
+    moment_y = 0.0
+    moment_x = 0.0
+    moved = 0.0
+    filled = 0.0
+    for i in range(nfoot):
+        y, x = foot[i, 0], foot[i, 1]
+        body += f_h[i]
+        net = fill_f[i] - cut_f[i]
+        moment_y += net * ys[y]
+        moment_x += net * xs[x]
+        moved += cut_f[i]
+        filled += fill_f[i]
+    column = 0.0
+    for j in range(reg_start[r], reg_start[r + 1]):
+        column = max(column, h[reg_cells[j, 0], reg_cells[j, 1]])
+    shift = math.sqrt(moment_y * moment_y + moment_x * moment_x) / body
+    limit = gravity_reach(pr[P_DT], pr[P_G], cn * column)
+    scale = min(1.0, limit / shift) if shift > 0.0 else 1.0
     pooled_tracer = 0.0
     for i in range(nfoot):
         y, x = foot[i, 0], foot[i, 1]
-        amount = amplitude * math.exp(-0.5 * (dist[y, x] / sigma_narrow) ** 2)
-        if amount > 0.0 and h[y, x] > 0.0:
+        if cut_f[i] > 0.0:
+            acc_cut[y, x] += scale * cut_f[i]
             if tracer is not None:
-                moved_tracer = tracer[y, x] * min(amount / h[y, x], 1.0)
-                tracer[y, x] -= moved_tracer
-                pooled_tracer += moved_tracer
-            h[y, x] = max(h[y, x] - amount, 0.0)
+                pooled_tracer += tracer[y, x] * (scale * cut_f[i] / h[y, x])
     for i in range(nfoot):
-        y, x = foot[i, 0], foot[i, 1]
-        share = math.exp(-0.5 * (dist[y, x] / sigma_wide) ** 2) / sum_wide
-        h[y, x] += moved * share
-        if tracer is not None:
-            tracer[y, x] += pooled_tracer * share
-        e[y, x] = cn * h[y, x] + bx * xs[x] + by * ys[y]
-    return True
+        if fill_f[i] > 0.0:
+            y, x = foot[i, 0], foot[i, 1]
+            acc_fill[y, x] += scale * fill_f[i]
+            if tracer is not None:
+                acc_fill_t[y, x] += pooled_tracer * (fill_f[i] / filled)
+
+
+@njit(cache=True)
+def apply_accumulated(h, tracer, inside, pr, cn, bx, by, xs, ys, e, regions):
+    """Apply the regions' summed cuts and fills at once, all scaled alike (each region
+    conserves its own rice, so the sum does) by the largest share at which no cell is cut
+    below zero and the pan's centre of mass moves no farther than gravity could carry the
+    tallest collapsing column (regions whose heaps overlap would otherwise add their moves);
+    then clear the accumulators and bring e up to date. Returns how far it moved the centre
+    of mass (m)."""
+    acc_cut, acc_fill, acc_fill_t = regions[6], regions[7], regions[8]
+    H, W = h.shape
+    share = 1.0
+    total = 0.0
+    moment_y = 0.0
+    moment_x = 0.0
+    column = 0.0
+    for y in range(H):
+        for x in range(W):
+            total += h[y, x]
+            cut = acc_cut[y, x]
+            if cut > 0.0:
+                column = max(column, h[y, x])
+                if cut > h[y, x]:
+                    share = min(share, h[y, x] / cut)
+            net = acc_fill[y, x] - cut
+            moment_y += net * ys[y]
+            moment_x += net * xs[x]
+    shift = math.sqrt(moment_y * moment_y + moment_x * moment_x) / total if total > 0.0 else 0.0
+    share = min(share, gravity_share(shift, column, 0.0, pr, cn))
+    for y in range(H):
+        for x in range(W):
+            cut = acc_cut[y, x]
+            fill = acc_fill[y, x]
+            if cut == 0.0 and fill == 0.0:
+                continue
+            old = h[y, x]
+            new_h = old + share * (fill - cut)
+            h[y, x] = new_h if new_h > 0.0 else 0.0
+            if tracer is not None:
+                lost = tracer[y, x] * (share * cut / old) if cut > 0.0 else 0.0
+                tracer[y, x] += share * acc_fill_t[y, x] - lost
+                if h[y, x] == 0.0:
+                    tracer[y, x] = 0.0
+            acc_cut[y, x] = 0.0
+            acc_fill[y, x] = 0.0
+            acc_fill_t[y, x] = 0.0
+            e[y, x] = cn * h[y, x] + bx * xs[x] + by * ys[y]
+    return share * shift
 
 
 @njit(cache=True)
@@ -371,7 +550,8 @@ def slope_scan(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t, can
     (Jacobi, 8 neighbours: cells steeper than tan(repose) (1 + talus_tolerance) pass rice
     downhill) and, when `cand_limits` has 8 entries, the candidate apexes into cand (cells
     steeper than cand_limits towards a neighbour that pass `_is_candidate`). Returns (number
-    of candidates, whether any rice would move). One scan serves both because most steps
+    of candidates, whether any rice would move, how far the fluxes would move the pan's
+    centre of mass (m), the tallest giving column (m)). One scan serves both because most steps
     have no candidate, and then the fluxes are applied as they are. small: (>= 4, 8) scratch
     (a step allocates nothing)."""
     H, W = h.shape
@@ -393,9 +573,16 @@ def slope_scan(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t, can
         delta_t[:, :] = 0.0
     moved = False
     n = 0
+    volume = 0.0
+    moment_y = 0.0
+    moment_x = 0.0
+    column = 0.0
     for y in range(H):
         for x in range(W):
-            if not inside[y, x] or h[y, x] <= min_h:
+            if not inside[y, x]:
+                continue
+            volume += h[y, x]
+            if h[y, x] <= min_h:
                 continue
             ev = e[y, x]
             total = 0.0
@@ -430,26 +617,31 @@ def slope_scan(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t, can
             for k in range(8):
                 if active & (1 << k) and excess[k] > 0.0:
                     q = out * excess[k] / total
+                    moment_y += q * _NEIGHBOURS_8[k, 0]
+                    moment_x += q * _NEIGHBOURS_8[k, 1]
                     delta_h[y + _NEIGHBOURS_8[k, 0], x + _NEIGHBOURS_8[k, 1]] += q
                     if tracer is not None:
                         delta_t[y + _NEIGHBOURS_8[k, 0], x + _NEIGHBOURS_8[k, 1]] += q * concentration
             delta_h[y, x] -= out
             if tracer is not None:
                 delta_t[y, x] -= out * concentration
+            column = max(column, h[y, x])
             moved = True
-    return n, moved
+    shift = cell * math.sqrt(moment_y * moment_y + moment_x * moment_x) / volume if moved else 0.0
+    return n, moved, shift, column
 
 
 @njit(cache=True)
-def apply_fluxes(h, tracer, delta_h, delta_t):
+def apply_fluxes(h, tracer, delta_h, delta_t, share=1.0):
+    """Add `share` of the fluxes delta_h (and the tracer's delta_t)."""
     H, W = h.shape
     for y in range(H):
         for x in range(W):
             if delta_h[y, x] != 0.0:
-                new_h = h[y, x] + delta_h[y, x]
+                new_h = h[y, x] + share * delta_h[y, x]
                 h[y, x] = new_h if new_h > 0.0 else 0.0
                 if tracer is not None:
-                    tracer[y, x] += delta_t[y, x]
+                    tracer[y, x] += share * delta_t[y, x]
                     if h[y, x] == 0.0:
                         tracer[y, x] = 0.0
 
@@ -458,79 +650,103 @@ _NO_LIMITS = np.empty(0)
 
 
 @njit(cache=True)
-def relax_slopes(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t, cand, small):
-    """One Jacobi pass of slope-limited relaxation over 8 neighbours. Returns True if it moved rice."""
-    _, moved = slope_scan(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t, _NO_LIMITS, cand,
-                          small)  # no limits: cand is not touched
+def gravity_share(shift, column, used, pr, cn):
+    """The share of a move of the centre of mass by `shift` (m) that fits, with `used` already
+    moved this step, within the gravity reach of a column `column` m tall."""
+    room = gravity_reach(pr[P_DT], pr[P_G], cn * column) - used
+    if shift <= room:
+        return 1.0
+    return max(room, 0.0) / shift
+
+
+@njit(cache=True)
+def relax_slopes(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t, cand, small, used):
+    """One Jacobi pass of slope-limited relaxation over 8 neighbours, within what is left of
+    the step's gravity reach after `used` m. Returns True if it moved rice."""
+    _, moved, shift, column = slope_scan(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t,
+                                         _NO_LIMITS, cand, small)  # no limits: cand is not touched
     if moved:
-        apply_fluxes(h, tracer, delta_h, delta_t)
+        apply_fluxes(h, tracer, delta_h, delta_t, gravity_share(shift, column, used, pr, cn))
     return moved
 
 
 @njit(cache=True)
 def proposed_collapse(h, tracer, e, inside, pr, pitch, roll, xs, ys, cell, surface, cand, survivors,
                       work, delta_h, delta_t, small):
-    """Candidates, pruning, region collapses one after another, then slope relaxation.
+    """Candidates, apex regions, pruning, the region collapses (all judged on the field as it
+    stood, applied at once), then slope relaxation.
 
     The relaxation's fluxes come from the same scan as the candidates; a region collapse
-    changes the field, and then the relaxation is judged again on the new field."""
+    changes the field, and then the relaxation is judged again on the new field. At most
+    max_regions_per_step regions collapse per step, highest first, and with the last one
+    every region tied with it, so no tie is broken by the order of the scan."""
+    regions = work[11]
     cn, bx, by = frame_terms(pitch, roll)
     elevation(h, inside, cn, bx, by, xs, ys, e)
     limits = small[4]
     steep_limits(pr[P_TAN_REPOSE], pr[P_REGION_TRIGGER], cell, bx, by, limits)
-    n, moved = slope_scan(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t, limits, cand, small)
+    n, moved, shift, column = slope_scan(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t, limits,
+                                         cand, small)
     collapsed = False
+    used = 0.0
     if n > 0:
         b_min = np.inf
         for y in range(h.shape[0]):
             for x in range(h.shape[1]):
                 if inside[y, x]:
                     b_min = min(b_min, bx * xs[x] + by * ys[y])
-        m = prune_candidates(e, cand, n, pr[P_TAN_REPOSE], cell, bx, by, survivors)
-        for i in range(min(m, int(pr[P_MAX_REGIONS]))):  # the lower apexes wait for the next step
-            if collapse_region(h, tracer, e, inside, survivors[i, 0], survivors[i, 1], pr, cn, bx, by,
-                               xs, ys, cell, surface, b_min, work):
+        nreg = find_apex_regions(h, e, inside, cand, n, pr[P_MIN_H], regions)
+        keep = survivors[:, 0]
+        m = prune_regions(nreg, regions, pr[P_TAN_REPOSE], cell, bx, by, keep)
+        reg_e = regions[5]
+        count = min(m, int(pr[P_MAX_REGIONS]))  # the lower apexes wait for the next step
+        while count < m and reg_e[keep[count]] >= reg_e[keep[count - 1]] - TIE:
+            count += 1
+        for i in range(count):
+            if collapse_region(h, tracer, e, inside, keep[i], pr, cn, bx, by, xs, ys, cell, surface, b_min, work):
                 collapsed = True
+        clear_regions(nreg, regions)
+        if collapsed:
+            used = apply_accumulated(h, tracer, inside, pr, cn, bx, by, xs, ys, e, regions)
     if collapsed:
-        moved = relax_slopes(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t, cand, small)
+        moved = relax_slopes(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t, cand, small, used)
     elif moved:
-        apply_fluxes(h, tracer, delta_h, delta_t)
+        apply_fluxes(h, tracer, delta_h, delta_t, gravity_share(shift, column, 0.0, pr, cn))
     return collapsed or moved
 
 
-@njit(cache=True)
-def _level(h, tracer, ys, xs, count):
-    total = 0.0
-    total_t = 0.0
-    for i in range(count):
-        total += h[ys[i], xs[i]]
-        if tracer is not None:
-            total_t += tracer[ys[i], xs[i]]
-    for i in range(count):
-        h[ys[i], xs[i]] = total / count
-        if tracer is not None:
-            tracer[ys[i], xs[i]] = total_t / count
+# Each Jacobi pass of the legacy rule moves this share of the paper's levelling: a cell takes
+# part in at most three groups (its own, and as the neighbour towards the centre of one cell
+# along x and one along y), and in each it gives at most all its rice, so no cell runs dry.
+LEGACY_RELAXATION = 1.0 / 3.0
 
 
 @njit(cache=True)
-def legacy_collapse(h, tracer, inside, pr, centre_y, centre_x, cell):
-    """The paper's rule (s.3): sequential row-major passes, levelling towards the centre.
+def legacy_collapse(h, tracer, inside, pr, centre_y, centre_x, cell, delta_h, delta_t):
+    """The paper's rule (s.3), levelling each over-steep cell with its neighbours one cell
+    towards the centre, as Jacobi passes: every pass judges all cells on the field as it
+    stood and moves LEGACY_RELAXATION of each group's levelling at once, so the order of the
+    scan does not matter (the paper's sequential passes creep along the scan's direction).
 
-    Threshold T = tan(repose) * cell. Returns True if any cell changed.
+    Threshold T = tan(repose) * cell. delta_h, delta_t: (H, W) scratch. Returns True if any
+    cell changed.
     """
     H, W = h.shape
     threshold = pr[P_TAN_REPOSE] * cell
-    ys = np.empty(3, dtype=np.int64)
-    xs = np.empty(3, dtype=np.int64)
+    ny_ = np.empty(2, dtype=np.int64)
+    nx_ = np.empty(2, dtype=np.int64)
     changed = False
     for _ in range(int(pr[P_LEGACY_PASSES])):
+        delta_h[:, :] = 0.0
+        if tracer is not None:
+            delta_t[:, :] = 0.0
+        moved = False
         for y in range(H):
             for x in range(W):
-                if not inside[y, x]:
+                if not inside[y, x] or h[y, x] <= 0.0:
                     continue
-                ys[0] = y
-                xs[0] = x
-                count = 1
+                count = 0
+                total = h[y, x]
                 for along_x in (True, False):  # the neighbour one cell towards the centre on each axis
                     offset = x - centre_x if along_x else y - centre_y
                     if abs(offset) < 1.0:
@@ -538,12 +754,28 @@ def legacy_collapse(h, tracer, inside, pr, centre_y, centre_x, cell):
                     step = -1 if offset > 0 else 1
                     ny, nx = (y, x + step) if along_x else (y + step, x)
                     if inside[ny, nx] and h[y, x] - h[ny, nx] > threshold:
-                        ys[count] = ny
-                        xs[count] = nx
+                        ny_[count] = ny
+                        nx_[count] = nx
                         count += 1
-                if count > 1:
-                    _level(h, tracer, ys, xs, count)
-                    changed = True
+                        total += h[ny, nx]
+                if count == 0:
+                    continue
+                mean = total / (count + 1)
+                concentration = tracer[y, x] / h[y, x] if tracer is not None else 0.0
+                for j in range(count):
+                    # towards the group's mean; a neighbour above it gives rice to the others
+                    q = LEGACY_RELAXATION * (mean - h[ny_[j], nx_[j]])
+                    delta_h[ny_[j], nx_[j]] += q
+                    delta_h[y, x] -= q
+                    if tracer is not None:
+                        c = concentration if q > 0.0 else tracer[ny_[j], nx_[j]] / h[ny_[j], nx_[j]]
+                        delta_t[ny_[j], nx_[j]] += q * c
+                        delta_t[y, x] -= q * c
+                moved = True
+        if not moved:
+            break
+        apply_fluxes(h, tracer, delta_h, delta_t)
+        changed = True
     return changed
 
 

@@ -48,11 +48,17 @@ DEFAULT_POUR_VOLUME = 5e-4  # m^3
 POUR_AMOUNT_RANGE = (0.8, 1.2)  # x DEFAULT_POUR_VOLUME when no volume is given
 
 
+# The collapse's apex regions (collapse.find_apex_regions), appended to the scratch space:
+# floats acc_cut, acc_fill, acc_fill_t (grids), cut_f, fill_f, reg_e, reg_centre (2) (cells); ints label
+# (grid, -1 between uses), reg_cells, bnd_cells (pairs), reg_start, bnd_start (cells + 1).
+REGION_FLOATS, REGION_INTS = 8, 7
+
+
 @njit(cache=True)
 def workspace_sizes(H, W):
     """(float64, int64) entries of one thread's scratch space for an (H, W) grid."""
     n = H * W
-    return 16 * n + W + 1 + 5 * 8, 16 * n + 2
+    return 16 * n + W + 1 + 5 * 8 + REGION_FLOATS * n, 16 * n + 2 + REGION_INTS * n + 2
 
 
 @njit(cache=True)
@@ -65,6 +71,7 @@ def new_workspace(threads, H, W):
     wi = np.zeros((threads, ni), dtype=np.int64)
     n = H * W
     wi[:, n:2 * n] = -1
+    wi[:, 16 * n + 2:17 * n + 2] = -1  # the regions' label grid
     return wf, wi
 
 
@@ -82,8 +89,25 @@ def _views(wf, wi, H, W):
     heap_items = wi[8 * n:16 * n + 1]
     stamp_box = wi[16 * n + 1:16 * n + 2]
     work = (grids[3], done, pairs[0], f_index, stamp_box, cells[0], cells[1], cells[2], cells[3], heap_keys,
-            heap_items)
+            heap_items, _region_views(wf, wi, H, W))
     return grids[0], grids[1], grids[2], pairs[1], pairs[2], centroid, work, small
+
+
+@njit(cache=True)
+def _region_views(wf, wi, H, W):
+    """The apex regions' scratch (collapse.find_apex_regions), after the rest of the space."""
+    n = H * W
+    f0 = 16 * n + W + 1 + 5 * 8
+    acc = wf[f0:f0 + 3 * n].reshape((3, H, W))
+    per_cell = wf[f0 + 3 * n:f0 + 8 * n].reshape((5, n))
+    i0 = 16 * n + 2
+    label = wi[i0:i0 + n].reshape((H, W))
+    reg_cells = wi[i0 + n:i0 + 3 * n].reshape((n, 2))
+    bnd_cells = wi[i0 + 3 * n:i0 + 5 * n].reshape((n, 2))
+    reg_start = wi[i0 + 5 * n:i0 + 6 * n + 1]
+    bnd_start = wi[i0 + 6 * n + 1:i0 + 7 * n + 2]
+    return (label, reg_cells, reg_start, bnd_cells, bnd_start, per_cell[2], acc[0], acc[1], acc[2], per_cell[0],
+            per_cell[1], per_cell[3:5])
 
 
 @njit(cache=True)
@@ -219,7 +243,7 @@ def step_pan(b, h, tracer, body, params, inside, wall_cells, plate_cells, air_h,
                                             xs, ys, cell, surface, cand, survivors, work,
                                             delta_h, delta_t, small)
             else:
-                changed = legacy_collapse(h[b], tr, inside, pr, centre[0], centre[1], cell)
+                changed = legacy_collapse(h[b], tr, inside, pr, centre[0], centre[1], cell, delta_h, delta_t)
             row[C_SETTLED] = 0.0 if changed else 1.0
         amount, amount_t = spill_over_wall(h[b], tr, wall_cells, pr[P_WALL])
         if amount > 0.0:
