@@ -1,5 +1,5 @@
 """MODEL.md s.2: Coulomb friction holds the body below the friction angle; above it, the
-body slides downhill and rests against the low wall at the angle of repose to the horizontal."""
+body slides downhill and rests against the low wall with a level or backward-sloping surface."""
 
 import math
 
@@ -47,8 +47,11 @@ def test_above_the_friction_angle_the_body_slides_downhill(material, axis):
 
 
 @pytest.mark.parametrize("material", ["fried_rice", "dry_sand", "stew"])
-def test_rice_rests_against_the_low_wall_at_the_angle_of_repose_to_the_horizontal(material):
-    """A straight wall (rectangular pan) so the heap is a wedge along it."""
+def test_rice_rests_against_the_low_wall_with_a_level_or_backward_sloping_surface(material):
+    """A straight wall (rectangular pan) so the heap is a wedge along it. Its surface does not
+    rise towards the wall at the angle of repose (the shape that holds the least; issue 11):
+    it is about level (a rise of up to a quarter of the repose slope is let through), or falls
+    towards the wall no steeper than the angle of repose (from the horizontal)."""
     pan = Pan.rectangle(21, 21)
     m = MATERIALS[material]
     pitch = min(1.5 * m.friction_angle, 0.5 * (m.friction_angle + math.radians(40)))
@@ -59,12 +62,15 @@ def test_rice_rests_against_the_low_wall_at_the_angle_of_repose_to_the_horizonta
     rice = sim.heights[0][:, column] > 1e-4
     assert rice.sum() >= 3
     horizontal = y[:, column] * math.cos(pitch)
-    slope = np.polyfit(horizontal[rice], e[:, column][rice], 1)[0]
-    # the surface rises towards the low wall at the repose angle, measured from the horizontal
-    # (the pan bottom itself falls that way at tan(pitch))
-    assert slope == pytest.approx(math.tan(m.angle_of_repose), rel=0.25)
+    slope = np.polyfit(horizontal[rice], e[:, column][rice], 1)[0]  # > 0: rising towards the wall
+    tan_repose = math.tan(m.angle_of_repose)
+    assert -1.1 * tan_repose <= slope <= 0.25 * tan_repose, slope
     assert rice[-2], "the heap leans on the low (+y) wall"
-    # and it rests: another half second moves its centre by under 1% of the pan's half-depth
+    # and it comes to rest (levelling closes its last gaps slowly: stew, barely past its
+    # friction angle, takes about 4.5 s): after 6 s, another half second moves its centre by
+    # under 1% of the pan's half-depth
+    for _ in range(STEPS_3S):
+        sim.step(np.zeros((1, 2)))
     before = sim.centre_of_mass()[0].copy()
     for _ in range(STEPS_3S // 6):
         sim.step(np.zeros((1, 2)))

@@ -177,7 +177,9 @@ C_SPILLED, C_SPILLED_TRACER, C_SETTLED = 8, 9, 10
 C_TOTALS = 11  # 3: step_read_outs
 C_FLIGHT = C_TOTALS + 3
 C_LEDGER = C_FLIGHT + NUM_FLIGHT
-BODY_SIZE = C_LEDGER + NUM_LEDGER
+# --- the rigid transport's jam (transport.update_bulk_velocity): +-1 per axis (y, x), 0 free
+C_JAM = C_LEDGER + NUM_LEDGER
+BODY_SIZE = C_JAM + 2
 
 
 def pan_row(field, b):
@@ -227,7 +229,7 @@ def step_pan(b, h, tracer, body, params, inside, wall_cells, plate_cells, air_h,
         if update_pose(pose, row[C_RATE:C_RATE + 2], commands[b], pr):
             row[C_SETTLED] = 0.0
         if transport_step(h[b], tr, inside, row[C_VEL:C_VEL + 2], row[C_OFFSET:C_OFFSET + 2], pose,
-                          pr, cell, xs, ys, delta_h):
+                          pr, cell, xs, ys, delta_h, row[C_JAM:C_JAM + 2]):
             row[C_SETTLED] = 0.0
         strength = flick[b] if sub == 0 else 0.0
         tossed, lost, lost_t = toss_step(h[b], tr, air_h[b], air_tr, inside, xs, ys, rim_y, facing,
@@ -664,6 +666,7 @@ class PanSimulator:
         self.pose[ids] = poses
         for arr in (self.rates, self.velocity, self.offset):
             arr[ids] = 0.0
+        self._body[ids, C_JAM:C_JAM + 2] = 0.0
         self.spilled[ids] = 0.0
         self.spilled_tracer[ids] = 0.0
         self._airborne[ids] = 0.0
