@@ -69,6 +69,18 @@ def update_pose(pose, rate, command, pr):
 
 
 @njit(cache=True)
+def _jammed_drive(drive, vel, jam, axis):
+    """The drive along `axis` left after a jamming wall takes its part (and the velocity's)
+    into it; a drive turned away from the wall ends the jam."""
+    if jam[axis] != 0.0:
+        if drive * jam[axis] > 0.0:
+            vel[axis] = 0.0
+            return 0.0
+        jam[axis] = 0.0
+    return drive
+
+
+@njit(cache=True)
 def update_bulk_velocity(vel, pose, pr, jam):
     """Gravity minus Coulomb friction minus damping; static below the friction angle.
 
@@ -79,18 +91,8 @@ def update_bulk_velocity(vel, pose, pr, jam):
     """
     dt = pr[P_DT]
     gx, gy, gn = gravity_in_pan_frame(pose[0], pose[1], pr[P_G])
-    if jam[0] != 0.0:
-        if gy * jam[0] > 0.0:
-            gy = 0.0
-            vel[0] = 0.0
-        else:
-            jam[0] = 0.0
-    if jam[1] != 0.0:
-        if gx * jam[1] > 0.0:
-            gx = 0.0
-            vel[1] = 0.0
-        else:
-            jam[1] = 0.0
+    gy = _jammed_drive(gy, vel, jam, 0)
+    gx = _jammed_drive(gx, vel, jam, 1)
     speed = math.sqrt(vel[0] ** 2 + vel[1] ** 2)
     if speed < pr[P_REST]:
         drive = math.sqrt(gx**2 + gy**2)
