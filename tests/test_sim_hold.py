@@ -127,3 +127,27 @@ def test_the_liquid_bound_of_a_level_pan_is_the_full_pan_and_falls_with_the_tilt
     # a tilt whose low wall top stands below the high rim's bottom keeps a wedge:
     # tan(theta) * diameter > wall height, so less than half the pan
     assert bounds[3] < 0.5 * full
+
+
+def test_a_jammed_rigid_body_stays_stopped_until_the_tilt_turns():
+    """The body slid against the low wall stops for good (the first version restarted it every
+    step, pushing rice over the rim); tilting the other way frees it."""
+    pan = Pan.round(13)
+    sim = PanSimulator(pan, "fried_rice", seed=0)
+    sim.reset(volume=3e-4)
+    tilt = math.radians(30.0)
+    rates = np.zeros((1, 2))
+    speeds, spilled = [], []
+    for _ in range(round((tilt / RAMP_RATE + 4.0) / sim.dt)):
+        rates[0, 0] = np.clip((tilt - sim.pose[0, 0]) / sim.dt, -RAMP_RATE, RAMP_RATE)
+        sim.step(rates)
+        speeds.append(np.hypot(*sim.velocity[0]))
+        spilled.append(sim.volumes()["spilled"][0])
+    last_second = round(1.0 / sim.dt)
+    assert max(speeds[-last_second:]) == 0.0
+    assert spilled[-1] == spilled[-last_second]
+    assert sim.centre_of_mass()[0, 0] > 0.4 * pan.radius  # it rests against the +y wall
+    for _ in range(round(2 * tilt / RAMP_RATE / sim.dt)):  # tilt back the other way
+        rates[0, 0] = np.clip((-tilt - sim.pose[0, 0]) / sim.dt, -RAMP_RATE, RAMP_RATE)
+        sim.step(rates)
+    assert sim.centre_of_mass()[0, 0] < 0.0  # freed, it slid towards the new low wall
