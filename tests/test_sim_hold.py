@@ -17,7 +17,7 @@ from sim_helpers import liquid_bound_volume
 from granular_env import MATERIALS, Pan, PanSimulator
 from granular_env.sim.params import SimParams
 
-TRANSPORTS = ["rigid"]  # the per-cell flow joins as "flow" once PanSimulator has it
+TRANSPORTS = ["rigid", "flow"]
 # The spill-rate criterion's known shortfalls, (transport, material): (strict, why). The
 # rigid body keeps at least V_fluid everywhere (up to 2.3x where rice rests above the level on
 # the slope), but the collapse's slope relaxation then drains that excess slowly (with
@@ -26,6 +26,11 @@ RATE_SHORT = {
     ("rigid", "stew"): (False, "drains 0.1-0.6% of V0 per s over the last 5 s at 20-40 deg"),
     ("rigid", "fried_rice"): (False, "1000 mL pours drain 0.2-0.8% of V0 per s at 20-40 deg in some runs"),
     ("rigid", "dry_sand"): (False, "1000 mL pours drain 0.1-0.3% of V0 per s at 25-35 deg in some runs"),
+    # The flow keeps at least V_fluid everywhere, but where 2-5x V_fluid was poured the rice at
+    # the wall top keeps shuffling for several seconds and spills what it pushes over it.
+    ("flow", "stew"): (False, "500-1000 mL pours drain 0.15-0.7% of V0 per s at 30-40 deg (r=21, r=13 roll)"),
+    ("flow", "fried_rice"): (False, "1000 mL pours drain about 0.2% of V0 per s at 40 deg on r=21"),
+    ("flow", "dry_sand"): (False, "1000 mL pours drain 0.15-0.3% of V0 per s at 35-40 deg on r=21"),
 }
 RAMP_RATE = 0.5  # rad/s
 HOLD = 10.0  # s
@@ -33,8 +38,7 @@ VOLUMES = (1e-4, 5e-4, 1e-3)  # m^3: under, around and over the liquid bound at 
 
 
 def simulator(pan, transport, materials, params, seed):
-    kwargs = {} if transport == "rigid" else {"transport": transport}
-    return PanSimulator(pan, materials, num_envs=len(materials), seed=seed, params=params, **kwargs)
+    return PanSimulator(pan, materials, num_envs=len(materials), seed=seed, params=params, transport=transport)
 
 
 @functools.cache  # the two tests share each run
