@@ -13,8 +13,8 @@ STEPS_3S = 360  # 3 s at sim.dt = 1/120 s
 LAYER = 0.006  # m, an even layer: its surface is as steep as the pan bottom
 
 
-def held_layer(pan, material, pose):
-    sim = PanSimulator(pan, material)
+def held_layer(pan, material, pose, transport="rigid"):
+    sim = PanSimulator(pan, material, transport=transport)
     sim.reset(heights=np.where(pan.inside, LAYER, 0.0), pose=pose)
     start = sim.centre_of_mass()[0].copy()
     for _ in range(STEPS_3S):
@@ -48,14 +48,15 @@ def test_above_the_friction_angle_the_body_slides_downhill(material, axis):
 
 @pytest.mark.parametrize("material", ["fried_rice", "dry_sand", "stew"])
 def test_rice_rests_against_the_low_wall_with_a_level_or_backward_sloping_surface(material):
-    """A straight wall (rectangular pan) so the heap is a wedge along it. Its surface does not
+    """The flow (the rigid body's pile still rises towards the wall at the angle of repose, the
+    shape issue 11 calls wrong). A straight wall (rectangular pan) so the heap is a wedge along it. Its surface does not
     rise towards the wall at the angle of repose (the shape that holds the least; issue 11):
     it is about level (a rise of up to a quarter of the repose slope is let through), or falls
     towards the wall no steeper than the angle of repose (from the horizontal)."""
     pan = Pan.rectangle(21, 21)
     m = MATERIALS[material]
     pitch = min(1.5 * m.friction_angle, 0.5 * (m.friction_angle + math.radians(40)))
-    sim, moved = held_layer(pan, m, (pitch, 0.0))
+    sim, moved = held_layer(pan, m, (pitch, 0.0), transport="flow")
     assert moved[0] > 0.2 * pan.radius
     e, x, y = world_elevation(sim)
     column = pan.shape[1] // 2
