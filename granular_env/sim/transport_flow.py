@@ -319,7 +319,6 @@ def _move_volume(h, tracer, vel, flux, out_sum, dts, cell, film, box):
                     hd = h[donor_y, donor_x]
                     share = q / hd if hd > 0.0 else 0.0
                     # tracer moved in proportion, read from the old field before heights change
-                    f[y, x] = q
                     flux[2 + axis, y, x] = tracer[donor_y, donor_x] * share
     for axis in range(2):
         dy, dx = (1, 0) if axis == 0 else (0, 1)
