@@ -1,0 +1,94 @@
+"""RLlib on the native vector env: the creators, the network, and PPO on a local 2-CPU Ray (about 40 s)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("torch")
+ray = pytest.importorskip("ray")
+
+from agents.rllib import (  # noqa: E402
+    RLLIB_ENV_IDS,
+    RLlibPolicy,
+    env_runner_report,
+    grid_state_module_class,
+    make_env_creator,
+    ppo_config,
+    result_row,
+)
+from granular_env import PanVectorEnv  # noqa: E402
+
+
+def test_creator_builds_one_native_vector_env_with_distinct_seeds_per_runner():
+    env = make_env_creator("gather")({"num_envs": 4, "task_options": {"target_radius": 0.5}})
+    assert isinstance(env.unwrapped, PanVectorEnv) and env.num_envs == 4 and env.unwrapped.sim.num_envs == 4
+    assert env.unwrapped.task.target_radius == 0.5  # task options reach the task
+    obs, _ = env.reset(seed=2)  # RLlib's seed for runner 2 of config seed 0
+    reference = PanVectorEnv(4, task="gather", task_options={"target_radius": 0.5})
+    expected, _ = reference.reset(seed=[8, 9, 10, 11])  # pans 2 * 4 + i: no two runners share one
+    np.testing.assert_array_equal(obs["grid"], expected["grid"])
+    single = make_env_creator("toss")({})
+    assert single.num_envs == 1 and single.unwrapped.task_name == "toss"
+    with pytest.raises(ValueError, match=r"env_config: unknown key\(s\) \['colour'\]"):
+        make_env_creator("gather")({"num_envs": 2, "colour": "red"})
+    with pytest.raises(ValueError, match="task must be one of"):
+        make_env_creator("stir")
+    assert set(RLLIB_ENV_IDS) == {"gather", "spread", "toss", "serve"}
+
+
+def test_module_uses_the_sb3_extractor_and_outputs_mean_and_log_std():
+    import torch
+    from ray.rllib.core.columns import Columns
+
+    from agents.sb3 import _features_extractor_class
+
+    env = PanVectorEnv(3)
+    module = grid_state_module_class()(observation_space=env.single_observation_space,
+                                       action_space=env.single_action_space, inference_only=False,
+                                       model_config={"log_std_init": -1.5})
+    assert isinstance(module.encoder, _features_extractor_class())
+    obs, _ = env.reset(seed=0)
+    batch = {Columns.OBS: {k: torch.as_tensor(v) for k, v in obs.items()}}
+    out = module.forward_train(batch)
+    inputs = out[Columns.ACTION_DIST_INPUTS]
+    assert inputs.shape == (3, 6)
+    np.testing.assert_allclose(inputs[:, 3:].detach().numpy(), -1.5)
+    assert module.compute_values(batch).shape == (3,)
+    actions = RLlibPolicy(module).act(obs)
+    assert actions.shape == (3, 3) and actions.dtype == np.float32 and np.all(np.abs(actions) <= 1)
+    np.testing.assert_allclose(RLlibPolicy(module).act({k: v[1] for k, v in obs.items()}), actions[1], atol=1e-6)
+    with pytest.raises(TypeError, match="obs must be the env's observation dict"):
+        RLlibPolicy(module).act(np.zeros(3))
+    with pytest.raises(ValueError, match="num_envs_per_env_runner must be an int >= 1"):
+        ppo_config("gather", num_envs_per_env_runner=0)
+
+
+def test_ppo_trains_on_one_native_env_runner_and_its_checkpoint_acts(tmp_path):
+    """Done-when of issue 14: local Ray, 2 CPUs, 2 iterations, 1 EnvRunner of 16 pans."""
+    import torch
+
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    try:
+        algo = ppo_config("gather", num_env_runners=1, num_envs_per_env_runner=16, seed=0).build_algo()
+        before = [p.detach().clone() for p in algo.get_module().parameters()]
+        rows = [result_row(algo.train()) for _ in range(2)]
+        (report,) = env_runner_report(algo)
+        module = algo.get_module()
+        after = [p.detach().clone() for p in module.parameters()]
+        checkpoint = algo.save_to_path(str(tmp_path / "checkpoint"))
+        algo.stop()
+    finally:
+        ray.shutdown()
+    assert [r[0] for r in rows] == [1024, 2048]  # 1,024 env steps per iteration, as configured
+    # the batches came from one PanVectorEnv: one simulator of 16 pans, every pan stepped in
+    # each of the 128 batched steps (no episode of 300 steps ended yet)
+    assert report["env_class"] == "PanVectorEnv" and report["num_envs"] == 16
+    assert report["simulator_pans"] == 16 and report["simulators"] == 1
+    assert report["env_steps_sampled"] == 2048 and report["steps_since_reset"] == [128] * 16
+    assert any(not torch.equal(a, b) for a, b in zip(before, after))  # PPO updated the network
+    policy = RLlibPolicy.load(checkpoint)
+    obs, _ = PanVectorEnv(5).reset(seed=7)
+    actions = policy.act(obs)
+    assert actions.shape == (5, 3) and np.all(np.abs(actions) <= 1)
+    np.testing.assert_array_equal(actions, RLlibPolicy(module).act(obs))  # the trained weights, restored
