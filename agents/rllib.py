@@ -272,7 +272,8 @@ def result_row(result: dict) -> tuple[int, float, float, int]:
 
 def train(task: str, timesteps: int, seed: int = 0, *, num_env_runners: int = 1, num_envs_per_env_runner: int = 16,
           run_dir: str | Path | None = None, address: str | None = None, num_cpus: int | None = None,
-          evaluation_episodes: int = 100, video: bool = True, verbose: bool = False, **ppo_kwargs: Any) -> Path:
+          evaluation_episodes: int = 100, video: bool = True, video_format: str | None = None, verbose: bool = False,
+          **ppo_kwargs: Any) -> Path:
     """Train PPO on `task` for at least `timesteps` env steps; returns the run directory.
 
     Connects to the Ray cluster at `address` (None: starts a local one with `num_cpus`).
@@ -285,7 +286,7 @@ def train(task: str, timesteps: int, seed: int = 0, *, num_env_runners: int = 1,
     _require_ray()
     import ray
 
-    from agents.sb3 import evaluate, markdown_table, plot_learning_curve
+    from agents.sb3 import evaluate, markdown_table, plot_learning_curve, write_curve_csv
     from agents.video import record_video
 
     if isinstance(timesteps, bool) or not isinstance(timesteps, (int, np.integer)) or timesteps < 1:
@@ -318,22 +319,26 @@ def train(task: str, timesteps: int, seed: int = 0, *, num_env_runners: int = 1,
         if started_ray:
             ray.shutdown()
     ended = [r for r in rows if np.isfinite(r[1])]
-    with open(run_dir / "curve.csv", "w") as f:
-        f.write("timesteps,mean_return,success_rate,episodes\n")
-        for r in ended:
-            f.write(",".join(str(v) for v in r) + "\n")
-    plot_learning_curve(ended, run_dir / "learning_curve.png", f"RLlib PPO on {ENV_IDS[task]}")
+    write_curve_csv(ended, run_dir / "curve.csv")
     policy = RLlibPolicy.load(checkpoint)
+    eval_rows = []
     if evaluation_episodes:
-        table = markdown_table({"rllib ppo": evaluate(policy, task, episodes=evaluation_episodes, seed=10_000)}, task)
-        (run_dir / "eval.md").write_text(table + "\n")
+        result = evaluate(policy, task, episodes=evaluation_episodes, seed=10_000)
+        (run_dir / "eval.md").write_text(markdown_table({"rllib ppo": result}, task) + "\n")
+        eval_rows.append((steps, result["mean_return"], result["success_rate"], result["episodes"]))
+    plotted = plot_learning_curve(ended, run_dir / "learning_curve.png", f"RLlib PPO on {ENV_IDS[task]}", eval_rows)
     if video:
-        record_video(policy, task, run_dir / "eval", seed=seed)
+        record_video(policy, task, run_dir / "eval", seed=seed, format=video_format)
     nodes = sorted({r["node_id"] for r in runners})
     with open(run_dir / "train.txt", "w") as f:
         f.write(f"task={task} algo=rllib-ppo seed={seed} timesteps={steps} num_env_runners={num_env_runners} "
                 f"num_envs_per_env_runner={num_envs_per_env_runner} seconds={elapsed:.1f} "
                 f"steps_per_s={steps / max(elapsed, 1e-9):.0f} nodes={len(nodes)}\n")
+        if eval_rows:
+            f.write(f"evaluation at {steps} env steps: success {eval_rows[0][2]:.2f}, mean return "
+                    f"{eval_rows[0][1]:.1f} ({eval_rows[0][3]} episodes, seeds 10000 + k)\n")
+        if not plotted:
+            f.write(f"no learning_curve.png: no training episode ended in {steps} env steps and evaluation is off\n")
         for r in runners:
             f.write(f"env_runner node={r['node_id'][:12]} env={r['env_class']} pans={r['num_envs']} "
                     f"env_steps_sampled={r['env_steps_sampled']}\n")

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from agents.video import record_video
 from granular_env import ENV_IDS
 
 ALGOS = ("ppo", "sac")
@@ -389,7 +390,15 @@ def markdown_table(rows: dict[str, dict], task: str | None = None) -> str:
 
 
 # --- train -------------------------------------------------------------------------------
-def make_callbacks(run_dir: Path, checkpoint_freq: int, num_envs: int):
+def make_callbacks(run_dir: Path, checkpoint_freq: int, num_envs: int, task: str | None = None,
+                   eval_freq: int = 25_000, eval_episodes: int = 10, eval_seed: int = 20_000,
+                   env_kwargs: dict | None = None) -> tuple:
+    """(curve, checkpoint, evaluation) callbacks; evaluation is None without a task or with
+    eval_episodes 0. curve.rows: (timesteps, mean return, success rate, episodes) of the
+    training episodes ended in each rollout; evaluation.rows: the same for `eval_episodes`
+    deterministic episodes (seeds eval_seed + k, `run_episodes`) every `eval_freq` env steps
+    and once at the end of training, so even a run in which no training episode ended has a
+    curve."""
     _require_sb3()
     from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 
@@ -415,63 +424,82 @@ def make_callbacks(run_dir: Path, checkpoint_freq: int, num_envs: int):
                                   float(np.mean(self._success)), len(self._returns)))
                 self._returns, self._success = [], []
 
+    class EvaluationRecorder(BaseCallback):
+        """Evaluates the deterministic policy every `eval_freq` env steps and at the end."""
+
+        def __init__(self):
+            super().__init__()
+            self.rows: list[tuple[int, float, float, int]] = []
+            self.seconds = 0.0  # spent evaluating (train() leaves it out of the training throughput)
+            self._next = eval_freq
+
+        def _evaluate(self) -> None:
+            start = time.perf_counter()
+            runs = run_episodes(SB3Policy(self.model), task, episodes=eval_episodes, seed=eval_seed,
+                                **(env_kwargs or {}))
+            self.rows.append((self.num_timesteps, float(runs["return"].mean()), float(runs["success"].mean()),
+                              eval_episodes))
+            self.seconds += time.perf_counter() - start
+
+        def _on_step(self) -> bool:
+            if self.num_timesteps >= self._next:
+                self._evaluate()
+                self._next += eval_freq * max(1, (self.num_timesteps - self._next) // eval_freq + 1)
+            return True
+
+        def _on_training_end(self) -> None:
+            if not self.rows or self.rows[-1][0] < self.num_timesteps:
+                self._evaluate()
+
     checkpoint = CheckpointCallback(save_freq=max(1, checkpoint_freq // num_envs),
                                     save_path=str(run_dir / "checkpoints"),
                                     name_prefix="model")
-    return CurveRecorder(), checkpoint
+    if isinstance(eval_episodes, bool) or not isinstance(eval_episodes, int) or eval_episodes < 0:
+        raise ValueError(f"eval_episodes must be an int >= 0, got {eval_episodes!r}")
+    if isinstance(eval_freq, bool) or not isinstance(eval_freq, int) or eval_freq < 1:
+        raise ValueError(f"eval_freq must be an int >= 1 (env steps), got {eval_freq!r}")
+    evaluation = EvaluationRecorder() if task is not None and eval_episodes > 0 else None
+    return CurveRecorder(), checkpoint, evaluation
 
 
-def plot_learning_curve(rows, path: Path, title: str) -> None:
+def write_curve_csv(rows, path: Path) -> None:
+    """rows of (timesteps, mean return, success rate, episodes) as a CSV with a header."""
+    with open(path, "w") as f:
+        f.write("timesteps,mean_return,success_rate,episodes\n")
+        for row in rows:
+            f.write(",".join(str(v) for v in row) + "\n")
+
+
+def plot_learning_curve(rows, path: Path, title: str, eval_rows=()) -> bool:
+    """Mean return and success rate against env steps: `rows` from the training episodes
+    (solid lines), `eval_rows` from evaluations (dashed, with markers). Writes nothing and
+    returns False when both are empty."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    if not rows:
-        return
-    steps, returns, success = (np.array([r[i] for r in rows]) for i in range(3))
+    if not rows and not eval_rows:
+        return False
     fig, left = plt.subplots(figsize=(6, 3.5), dpi=100)
-    left.plot(steps, returns, color="tab:blue")
+    right = left.twinx()
+    for series, style, label in ((rows, "-", "training episodes"), (eval_rows, "--o", "evaluation")):
+        if not series:
+            continue
+        steps, returns, success = (np.array([r[i] for r in series]) for i in range(3))
+        left.plot(steps, returns, style, color="tab:blue", markersize=3, label=f"return, {label}")
+        right.plot(steps, success, style, color="tab:orange", markersize=3, label=f"success, {label}")
     left.set_xlabel("environment steps")
     left.set_ylabel("mean episode return", color="tab:blue")
-    right = left.twinx()
-    right.plot(steps, success, color="tab:orange")
     right.set_ylim(-0.02, 1.02)
     right.set_ylabel("success rate", color="tab:orange")
+    handles = left.get_legend_handles_labels()[0] + right.get_legend_handles_labels()[0]
+    left.legend(handles, [h.get_label() for h in handles], fontsize="x-small", loc="lower right")
     left.set_title(title)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
-
-
-def record_video(policy, task: str, path: Path, seed: int = 0, max_frames: int | None = None, **env_kwargs) -> Path:
-    """One seeded episode of `policy` rendered to an mp4 (if imageio-ffmpeg is there) or a gif."""
-    import gymnasium as gym
-    import imageio.v2 as imageio
-
-    env = gym.make(ENV_IDS[task], render_mode="rgb_array", **env_kwargs)
-    frames = []
-    obs, _ = env.reset(seed=seed)
-    if hasattr(policy, "reset"):
-        policy.reset()
-    frames.append(env.render())
-    done = False
-    while not done and (max_frames is None or len(frames) < max_frames):
-        obs, _, terminated, truncated, _ = env.step(policy.act(obs))
-        frames.append(env.render())
-        done = terminated or truncated
-    env.close()
-    fps = env.metadata.get("render_fps", 30)
-    path = Path(path)
-    try:
-        import imageio_ffmpeg  # noqa: F401
-
-        path = path.with_suffix(".mp4")
-        imageio.mimsave(path, frames, fps=fps)
-    except ImportError:
-        path = path.with_suffix(".gif")
-        imageio.mimsave(path, frames[::2], duration=2.0 / fps, loop=0)
-    return path
+    return True
 
 
 def default_hyperparameters(algo: str, num_envs: int) -> dict:
@@ -491,12 +519,16 @@ def train(task: str, algo: str = "ppo", timesteps: int = 200_000, seed: int = 0,
           device: str = "cpu", run_dir: str | Path | None = None, resume: str | Path | None = None,
           checkpoint_freq: int = 50_000, progress_bar: bool = False, tensorboard: bool = True,
           hyperparameters: dict | None = None, env_kwargs: dict | None = None, video: bool = True,
-          warm_start: str | None = None, warm_start_kwargs: dict | None = None, verbose: int = 0):
+          warm_start: str | None = None, warm_start_kwargs: dict | None = None, verbose: int = 0,
+          eval_freq: int = 25_000, eval_episodes: int = 10, video_format: str | None = None) -> tuple[Any, Path]:
     """Train `algo` on `task` with the native vectorised env; returns (model, run_dir).
 
     Writes into run_dir (default runs/<task>-<algo>-<seed>/): model.zip, checkpoints/,
-    tb/ (TensorBoard), curve.csv and learning_curve.png (mean return and success rate of the
-    episodes ended in each rollout against env steps), eval.mp4/.gif (one seeded episode).
+    tb/ (TensorBoard), curve.csv (mean return and success rate of the training episodes
+    ended in each rollout), eval_curve.csv (`eval_episodes` deterministic episodes every
+    `eval_freq` env steps and at the end; 0 episodes: none), learning_curve.png (both against
+    env steps; train.txt says why when there is nothing to plot), eval.mp4 (or eval.gif with
+    video_format="gif": one seeded episode).
     `resume` continues from a saved model zip (its step counter carries on).
     `warm_start="heuristic"` (PPO, new models only) first clones the task's scripted
     controller into the policy (`pretrain_from_policy`, options in `warm_start_kwargs`) and
@@ -547,22 +579,32 @@ def train(task: str, algo: str = "ppo", timesteps: int = 200_000, seed: int = 0,
         with open(run_dir / "warm_start.txt", "w") as f:
             f.write(f"teacher=heuristic samples={stats['samples']} mse={[round(m, 5) for m in stats['mse']]} "
                     f"seconds={time.perf_counter() - start:.1f} kwargs={warm_start_kwargs or {}}\n")
-    curve, checkpoint = make_callbacks(run_dir, checkpoint_freq, num_envs)
+    curve, checkpoint, evaluation = make_callbacks(run_dir, checkpoint_freq, num_envs, task, eval_freq=eval_freq,
+                                                   eval_episodes=eval_episodes, env_kwargs=env_kwargs)
+    callbacks = [curve, checkpoint] + ([evaluation] if evaluation is not None else [])
     start = time.perf_counter()
-    model.learn(total_timesteps=int(timesteps), callback=CallbackList([curve, checkpoint]),
+    model.learn(total_timesteps=int(timesteps), callback=CallbackList(callbacks),
                 progress_bar=progress_bar, reset_num_timesteps=resume is None, tb_log_name=f"{task}-{algo}")
-    elapsed = time.perf_counter() - start
+    elapsed = time.perf_counter() - start - (evaluation.seconds if evaluation is not None else 0.0)
     model.save(run_dir / "model.zip")
-    with open(run_dir / "curve.csv", "w") as f:
-        f.write("timesteps,mean_return,success_rate,episodes\n")
-        for row in curve.rows:
-            f.write(",".join(str(v) for v in row) + "\n")
+    write_curve_csv(curve.rows, run_dir / "curve.csv")
+    eval_rows = evaluation.rows if evaluation is not None else []
+    if evaluation is not None:
+        write_curve_csv(eval_rows, run_dir / "eval_curve.csv")
+    plotted = plot_learning_curve(curve.rows, run_dir / "learning_curve.png", f"{algo.upper()} on {ENV_IDS[task]}",
+                                  eval_rows)
     with open(run_dir / "train.txt", "w") as f:
         f.write(f"task={task} algo={algo} seed={seed} timesteps={timesteps} num_envs={num_envs} "
-                f"seconds={elapsed:.1f} steps_per_s={timesteps / max(elapsed, 1e-9):.0f}\n")
-    plot_learning_curve(curve.rows, run_dir / "learning_curve.png", f"{algo.upper()} on {ENV_IDS[task]}")
+                f"seconds={elapsed:.1f} steps_per_s={timesteps / max(elapsed, 1e-9):.0f}"
+                f"{f' (evaluation {evaluation.seconds:.1f} s more)' if evaluation is not None else ''}\n")
+        if eval_rows:
+            f.write(f"evaluation at {eval_rows[-1][0]} env steps: success {eval_rows[-1][2]:.2f}, "
+                    f"mean return {eval_rows[-1][1]:.1f} ({eval_rows[-1][3]} episodes)\n")
+        if not plotted:
+            f.write(f"no learning_curve.png: no training episode ended in {timesteps} env steps and evaluation "
+                    "is off (eval_episodes=0)\n")
     if video:
-        record_video(SB3Policy(model), task, run_dir / "eval", seed=seed, **(env_kwargs or {}))
+        record_video(SB3Policy(model), task, run_dir / "eval", seed=seed, format=video_format, **(env_kwargs or {}))
     venv.close()
     return model, run_dir
 

@@ -8,6 +8,7 @@ imageio is imported lazily (the "video" extra, part of "training").
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Iterable
 from pathlib import Path
@@ -59,9 +60,9 @@ def _check_frame(frame: Any, index: int, shape: tuple[int, ...] | None) -> np.nd
 def write_video(path: str | Path, frames: Iterable[np.ndarray], fps: float = 30, format: str | None = None) -> Path:
     """Write (H, W, 3) uint8 frames as a video at `fps`; returns the path written (see `video_path`).
 
-    MP4 frames of odd width or height are scaled up by one pixel by ffmpeg (H.264 needs even
-    sizes; the project's renderer makes even frames). GIF frame delays are whole
-    hundredths of a second, so a 30 fps GIF plays at 1/0.03 s."""
+    MP4 is H.264 in yuv420p, which needs an even width and height: frames of odd size get
+    their last row or column repeated (the pan's frames are 269 x 341 pixels, so its MP4s
+    are 270 x 342). GIF frame delays are whole hundredths of a second (30 fps plays as 33.3)."""
     if isinstance(fps, bool) or not isinstance(fps, (int, float, np.integer, np.floating)) \
             or not math.isfinite(fps) or fps <= 0:
         raise ValueError(f"fps must be a finite number > 0, got {fps!r}")
@@ -82,11 +83,13 @@ def write_video(path: str | Path, frames: Iterable[np.ndarray], fps: float = 30,
             raise ImportError("MP4 videos need imageio-ffmpeg: pip install 'granular-env[video]' "
                               "(or ask for format='gif')") from err
         writer = imageio.get_writer(target, format="FFMPEG", mode="I", fps=float(fps), codec="libx264",
-                                    pixelformat="yuv420p", macro_block_size=2, ffmpeg_log_level="error")
+                                    pixelformat="yuv420p", macro_block_size=1, ffmpeg_log_level="error")
+    odd = (first.shape[0] % 2, first.shape[1] % 2) if target.suffix == ".mp4" else (0, 0)
+    pad = ((0, odd[0]), (0, odd[1]), (0, 0))
     with writer:
-        writer.append_data(first)
-        for index, frame in enumerate(iterator, start=1):
-            writer.append_data(_check_frame(frame, index, first.shape))
+        for index, frame in enumerate(itertools.chain([first], iterator)):
+            frame = _check_frame(frame, index, first.shape)
+            writer.append_data(np.pad(frame, pad, mode="edge") if any(odd) else frame)
     return target
 
 

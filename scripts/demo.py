@@ -7,7 +7,7 @@
 3. writes under runs/demo/: the learning curve, a rollout video of the shipped model, the
    results table (results.md), and prints the table.
 
-    python scripts/demo.py [--timesteps 50000] [--episodes 100] [--out runs/demo]
+    python scripts/demo.py [--timesteps 50000] [--episodes 100] [--out runs/demo] [--video-format mp4|gif]
 """
 
 from __future__ import annotations
@@ -22,7 +22,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from agents.heuristic import RandomPolicy, make_heuristic  # noqa: E402
-from agents.sb3 import SB3Policy, evaluate, markdown_table, record_video, train  # noqa: E402
+from agents.sb3 import SB3Policy, evaluate, markdown_table, train  # noqa: E402
+from agents.video import VIDEO_FORMATS, record_video  # noqa: E402
 
 SHIPPED = ROOT / "agents" / "models" / "gather-ppo.zip"
 
@@ -33,6 +34,7 @@ def main(argv=None) -> int:
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "demo")
+    parser.add_argument("--video-format", choices=VIDEO_FORMATS, default="mp4")
     args = parser.parse_args(argv)
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -59,7 +61,7 @@ def main(argv=None) -> int:
 
     print("[3/3] recording a rollout ...", flush=True)
     best = policies.get("ppo (shipped)", policies["ppo (this run)"])
-    video = record_video(best, "gather", out / "gather", seed=10_000 + args.seed)
+    video = record_video(best, "gather", out / "gather", seed=10_000 + args.seed, format=args.video_format)
     print()
     print(table)
     print()

@@ -1,11 +1,11 @@
 """Play a recorded Minari dataset back through its env: same seeds and actions, same rewards.
 
-    python scripts/replay_dataset.py granular/gather/alice-v0 [--video out.gif] [--episodes 0 2]
+    python scripts/replay_dataset.py granular/gather/alice-v0 [--video out.mp4] [--episodes 0 2]
 
 Each episode is reset with its recorded seed and stepped with its recorded actions; the
 rewards are compared with the stored ones (exactly, unless --atol is given) and the script
 exits with status 1 on any mismatch. --video renders the replay with the env's rgb_array
-frames (.gif always works; .mp4 needs imageio-ffmpeg).
+frames to an MP4 (agents/video.py; a .gif path writes a GIF).
 """
 
 from __future__ import annotations
@@ -17,8 +17,6 @@ import sys
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import numpy as np  # noqa: E402
-
-VIDEO_EXTENSIONS = (".gif", ".mp4", ".webm", ".avi", ".mov", ".mkv")
 
 
 def replay_episode(env, episode, seed, frames=None):
@@ -76,13 +74,9 @@ def replay_dataset(dataset_id: str, episodes=None, video=None, atol: float = 0.0
         results.append((episode.id, stored, replayed, match))
     env.close()
     if video:
-        import imageio.v2 as imageio
+        from agents.video import write_video
 
-        rate = fps or env.metadata.get("render_fps", 30)
-        if video.endswith(".gif"):
-            imageio.mimsave(video, frames, duration=1.0 / rate, loop=0)
-        else:
-            imageio.mimsave(video, frames, fps=rate)
+        write_video(video, frames, fps=fps or env.metadata.get("render_fps", 30))
     return results
 
 
@@ -90,7 +84,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="replay_dataset.py", description=__doc__.split("\n")[0])
     p.add_argument("dataset_id")
     p.add_argument("--episodes", type=int, nargs="*", help="episode indices (default: all)")
-    p.add_argument("--video", help="write the replay to this .gif or .mp4")
+    p.add_argument("--video", help="write the replay to this .mp4 (or .gif)")
     p.add_argument("--fps", type=int, default=None)
     p.add_argument("--atol", type=float, default=0.0, help="reward tolerance (default: exact)")
     args = p.parse_args(argv)
@@ -98,8 +92,8 @@ def main(argv=None) -> int:
         p.error(f"--atol must be >= 0, got {args.atol}")
     if args.fps is not None and args.fps < 1:
         p.error(f"--fps must be >= 1, got {args.fps}")
-    if args.video and os.path.splitext(args.video)[1].lower() not in VIDEO_EXTENSIONS:
-        p.error(f"--video must end in one of {', '.join(VIDEO_EXTENSIONS)}, got {args.video!r}")
+    if args.video and os.path.splitext(args.video)[1].lower() not in (".mp4", ".gif"):
+        p.error(f"--video must end in .mp4 or .gif, got {args.video!r}")
     try:
         results = replay_dataset(args.dataset_id, args.episodes, args.video, args.atol, args.fps)
     except (DatasetError, ImportError) as err:

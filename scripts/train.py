@@ -3,7 +3,10 @@
     python scripts/train.py --task gather --timesteps 200000 --seed 0
 
 Writes runs/<task>-<algo>-<seed>/ (model.zip, checkpoints/, tb/, curve.csv,
-learning_curve.png, eval.mp4 or eval.gif, train.txt). `--resume PATH` continues a saved
+eval_curve.csv, learning_curve.png, eval.mp4 (--video-format gif: eval.gif), train.txt). The curve
+has the training episodes that ended and a deterministic evaluation every --eval-freq env
+steps and at the end, so a run too short for any episode to end still has one; train.txt
+says why when there is none (--eval-episodes 0). `--resume PATH` continues a saved
 model; `--warm-start heuristic` (PPO) first clones the task's scripted controller into the
 policy (options via `--ws KEY=VALUE`, see agents/sb3.py pretrain_from_policy); `--ship`
 also copies the final model to agents/models/<task>-<algo>.zip.
@@ -19,6 +22,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from agents.sb3 import ALGOS, TASKS, train  # noqa: E402
+from agents.video import VIDEO_FORMATS  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -35,6 +39,10 @@ def main(argv=None) -> int:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--no-tensorboard", action="store_true")
     parser.add_argument("--no-video", action="store_true")
+    parser.add_argument("--video-format", choices=VIDEO_FORMATS, default="mp4")
+    parser.add_argument("--eval-freq", type=int, default=25_000, help="env steps between evaluations")
+    parser.add_argument("--eval-episodes", type=int, default=10,
+                        help="episodes per evaluation (seeds 20000 + k; 0: no evaluation)")
     parser.add_argument("--hp", nargs="*", default=[], metavar="KEY=VALUE",
                         help="algorithm hyperparameters, e.g. learning_rate=1e-4 n_epochs=5")
     parser.add_argument("--warm-start", choices=("heuristic",), default=None,
@@ -43,6 +51,10 @@ def main(argv=None) -> int:
                         help="warm-start options, e.g. samples=40000 iterations=4 epochs=4 log_std=-1.5")
     parser.add_argument("--ship", action="store_true", help="copy the model to agents/models/<task>-<algo>.zip")
     args = parser.parse_args(argv)
+    if args.eval_freq < 1:
+        parser.error(f"--eval-freq must be >= 1 env step, got {args.eval_freq}")
+    if args.eval_episodes < 0:
+        parser.error(f"--eval-episodes must be >= 0, got {args.eval_episodes}")
     if args.resume is not None and not args.resume.exists():
         parser.error(f"--resume: no such file {args.resume}")
     def numbers(items, flag):
@@ -66,7 +78,8 @@ def main(argv=None) -> int:
                        progress_bar=not args.no_progress, tensorboard=not args.no_tensorboard,
                        video=not args.no_video, hyperparameters=hyperparameters,
                        warm_start=args.warm_start, warm_start_kwargs=warm_start_kwargs,
-                       verbose=1 if args.warm_start else 0)
+                       verbose=1 if args.warm_start else 0, eval_freq=args.eval_freq,
+                       eval_episodes=args.eval_episodes, video_format=args.video_format)
     print(f"wrote {run_dir}: " + ", ".join(sorted(p.name for p in run_dir.iterdir())))
     print((run_dir / "train.txt").read_text().strip())
     if args.ship:
