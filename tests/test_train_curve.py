@@ -1,0 +1,40 @@
+"""scripts/train.py writes its learning curve from the evaluation callback when no training episode ended."""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import pytest
+
+pytest.importorskip("stable_baselines3")
+pytest.importorskip("matplotlib")
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "scripts"))
+
+import train  # noqa: E402
+
+SHORT = ["--timesteps", "512", "--num-envs", "8", "--no-video", "--no-tensorboard", "--no-progress",
+         "--hp", "n_steps=32", "batch_size=64", "n_epochs=1"]
+
+
+def test_a_run_too_short_for_any_episode_still_has_a_curve(tmp_path, capsys):
+    run = tmp_path / "run"
+    assert train.main([*SHORT, "--run-dir", str(run), "--eval-freq", "256", "--eval-episodes", "2"]) == 0
+    assert (run / "curve.csv").read_text() == "timesteps,mean_return,success_rate,episodes\n"  # 64 of 300 steps
+    rows = [line.split(",") for line in (run / "eval_curve.csv").read_text().splitlines()[1:]]
+    assert [int(r[0]) for r in rows] == [256, 512] and all(r[3] == "2" for r in rows)
+    assert all(0.0 <= float(r[2]) <= 1.0 for r in rows)
+    assert (run / "learning_curve.png").stat().st_size > 1000
+    assert "evaluation at 512 env steps: success" in capsys.readouterr().out
+
+
+def test_without_evaluation_train_txt_says_why_there_is_no_curve(tmp_path, capsys):
+    run = tmp_path / "run"
+    assert train.main([*SHORT, "--run-dir", str(run), "--eval-episodes", "0"]) == 0
+    assert not (run / "learning_curve.png").exists() and not (run / "eval_curve.csv").exists()
+    assert ("no learning_curve.png: no training episode ended in 512 env steps and evaluation is off"
+            in capsys.readouterr().out)
+    with pytest.raises(SystemExit):
+        train.main([*SHORT, "--eval-freq", "0"])
+    assert "--eval-freq must be >= 1 env step, got 0" in capsys.readouterr().err
