@@ -11,6 +11,7 @@ pan; PanVectorEnv (vector.py) is PanCore with B pans and autoreset.
 from __future__ import annotations
 
 import math
+import warnings
 from typing import Any
 
 import gymnasium as gym
@@ -19,6 +20,7 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from numba import njit, prange
 
+from .keys import keys_to_action
 from .materials import MATERIALS, Material
 from .pan import ROUND_PRESETS, Pan
 from .sim import PanSimulator, SimParams
@@ -601,6 +603,17 @@ class PanEnv(gym.Env):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+    def get_keys_to_action(self) -> dict[tuple[int, ...], np.ndarray]:
+        """Held pygame keys -> action, for `gymnasium.utils.play.play(env, noop=keys.NOOP)`:
+        the keyboard policy's keys (granular_env/keys.py), each combination one constant action."""
+        try:
+            import pygame
+        except ImportError as err:
+            raise ImportError("get_keys_to_action needs pygame: pip install 'granular-env[render]'") from err
+        with warnings.catch_warnings():  # before pygame.init(), which play() calls next: the names are SDL's own
+            warnings.simplefilter("ignore")
+            return keys_to_action(pygame.key.key_code)
 
     def __getstate__(self):
         state = self.__dict__.copy()

@@ -1,6 +1,7 @@
 """Keyboard and gamepad fallback: the same human-policy interface as the Wii Remote.
 
-Keys (held = the pan leans that way, released = it returns to level):
+Keys (held = the pan leans that way, released = it returns to level; the leaning, Shift and
+Space bindings are granular_env/keys.py's, which gymnasium.utils.play uses too):
   Up / W     far rim down (positive pitch: rice slides away, to +y)
   Down / S   near rim down          Left / A, Right / D   left / right side down (roll)
   Shift      lean fully (max tilt) instead of `lean` of it
@@ -19,6 +20,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+from granular_env.keys import FLICK_KEY, FULL_KEYS, lean_from_keys
 
 from .control import (
     DEFAULT_CTRL_DT,
@@ -74,9 +77,12 @@ class PygameControls:
         pg = self.pygame
         pg.event.pump()
         keys = pg.key.get_pressed()
-        scale = 1.0 if keys[pg.K_LSHIFT] or keys[pg.K_RSHIFT] else self.lean
-        pitch = (keys[pg.K_UP] or keys[pg.K_w]) - (keys[pg.K_DOWN] or keys[pg.K_s])
-        roll = (keys[pg.K_RIGHT] or keys[pg.K_d]) - (keys[pg.K_LEFT] or keys[pg.K_a])
+
+        def pressed(name: str) -> bool:
+            return bool(keys[pg.key.key_code(name)])
+
+        scale = 1.0 if any(pressed(name) for name in FULL_KEYS) else self.lean
+        pitch, roll = lean_from_keys(pressed)
         lean = (scale * pitch, scale * roll)
         flick_strength = None
         end = bool(keys[pg.K_ESCAPE] or keys[pg.K_BACKSPACE])
@@ -88,7 +94,7 @@ class PygameControls:
                 trigger = self.joystick.get_axis(5) if self.joystick.get_numaxes() > 5 else -1.0
                 flick_strength = 0.7 if trigger <= -0.99 else (trigger + 1) / 2
             end = end or (self.joystick.get_numbuttons() > 7 and bool(self.joystick.get_button(7)))
-        return Controls(lean=lean, flick_held=bool(keys[pg.K_SPACE]), flick_strength=flick_strength, end=end,
+        return Controls(lean=lean, flick_held=pressed(FLICK_KEY), flick_strength=flick_strength, end=end,
                         recentre=bool(keys[pg.K_c]), gain_up=bool(keys[pg.K_PLUS] or keys[pg.K_EQUALS]
                                                                   or keys[pg.K_KP_PLUS]),
                         gain_down=bool(keys[pg.K_MINUS] or keys[pg.K_KP_MINUS]))
