@@ -16,6 +16,7 @@ Only this module and scripts/train_rllib.py import ray (the "rllib" extra).
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -270,13 +271,26 @@ def result_row(result: dict) -> tuple[int, float, float, int]:
             float(runners.get("is_success", float("nan"))), int(runners.get("num_episodes_lifetime", 0)))
 
 
+def worker_runtime_env(ship_code: bool = False) -> dict:
+    """Ray's runtime_env that lets its workers import this checkout: its root on PYTHONPATH,
+    or (`ship_code`) granular_env/ and agents/ uploaded to the cluster."""
+    root = Path(__file__).resolve().parents[1]
+    if ship_code:
+        return {"py_modules": [str(root / "granular_env"), str(root / "agents")]}
+    path = os.pathsep.join(p for p in (str(root), os.environ.get("PYTHONPATH")) if p)
+    return {"env_vars": {"PYTHONPATH": path}}
+
+
 def train(task: str, timesteps: int, seed: int = 0, *, num_env_runners: int = 1, num_envs_per_env_runner: int = 16,
           run_dir: str | Path | None = None, address: str | None = None, num_cpus: int | None = None,
+          ship_code: bool = False,
           evaluation_episodes: int = 100, video: bool = True, video_format: str | None = None, verbose: bool = False,
           **ppo_kwargs: Any) -> Path:
     """Train PPO on `task` for at least `timesteps` env steps; returns the run directory.
 
     Connects to the Ray cluster at `address` (None: starts a local one with `num_cpus`).
+    Ray's workers import this checkout (PYTHONPATH), or, with `ship_code`, get granular_env/
+    and agents/ uploaded (a cluster whose nodes do not have the package installed).
     Writes into run_dir (default runs/<task>-rllib-ppo-<seed>/) what agents/sb3.py's train
     does: checkpoint/ (the Algorithm; `RLlibPolicy.load` reads its RLModule), curve.csv and
     learning_curve.png (mean return and success rate of the last 100 ended episodes after
@@ -298,7 +312,7 @@ def train(task: str, timesteps: int, seed: int = 0, *, num_env_runners: int = 1,
     started_ray = not ray.is_initialized()
     if started_ray:
         ray.init(address=address, num_cpus=num_cpus if address is None else None, include_dashboard=False,
-                 log_to_driver=verbose, configure_logging=False)
+                 log_to_driver=verbose, configure_logging=False, runtime_env=worker_runtime_env(ship_code))
     try:
         algo = config.build_algo()
         rows: list[tuple[int, float, float, int]] = []

@@ -1,0 +1,82 @@
+"""Train PPO with Ray RLlib on a granular-env task: thin CLI over agents.rllib.train.
+
+One machine (starts a local Ray):
+    python scripts/train_rllib.py --task gather --timesteps 300000 --num-env-runners 1 \\
+        --num-envs-per-env-runner 32
+A cluster (`ray start --head` on one node, `ray start --address=HEAD:6379` on the others,
+granular-env installed on every node, or shipped with --ship-code):
+    python scripts/train_rllib.py --task gather --address HEAD:6379 --num-env-runners 2
+
+Each EnvRunner holds one native PanVectorEnv of --num-envs-per-env-runner pans. Writes
+runs/<task>-rllib-ppo-<seed>/ (checkpoint/, curve.csv, learning_curve.png, eval.md,
+eval.mp4, train.txt with the env steps/s and which nodes sampled).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from agents.video import VIDEO_FORMATS  # noqa: E402
+from granular_env import ENV_IDS  # noqa: E402
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--task", choices=tuple(ENV_IDS), default="gather")
+    p.add_argument("--timesteps", type=int, default=300_000, help="env steps (at least; whole iterations)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--num-env-runners", type=int, default=1, help="remote EnvRunners (0: sample in the driver)")
+    p.add_argument("--num-envs-per-env-runner", type=int, default=32, help="pans in each EnvRunner's PanVectorEnv")
+    p.add_argument("--address", default=None, help="a running Ray cluster, e.g. 127.0.0.1:6379 (default: local)")
+    p.add_argument("--num-cpus", type=int, default=None, help="CPUs of the local Ray (default: all)")
+    p.add_argument("--ship-code", action="store_true",
+                   help="with --address: upload granular_env/ and agents/ to the cluster's workers")
+    p.add_argument("--run-dir", type=Path, default=None)
+    p.add_argument("--train-batch-size", type=int, default=1024, help="env steps per PPO update")
+    p.add_argument("--minibatch-size", type=int, default=256)
+    p.add_argument("--num-epochs", type=int, default=5)
+    p.add_argument("--lr", type=float, default=3e-4)
+    p.add_argument("--randomize-material", action="store_true")
+    p.add_argument("--eval-episodes", type=int, default=100, help="seeded evaluation episodes at the end (0: none)")
+    p.add_argument("--no-video", action="store_true")
+    p.add_argument("--video-format", choices=VIDEO_FORMATS, default="mp4")
+    p.add_argument("--quiet", action="store_true", help="no line per iteration")
+    args = p.parse_args(argv)
+    for name, low in (("timesteps", 1), ("num_env_runners", 0), ("num_envs_per_env_runner", 1),
+                      ("train_batch_size", 1), ("minibatch_size", 1), ("num_epochs", 1), ("eval_episodes", 0)):
+        if getattr(args, name) < low:
+            p.error(f"--{name.replace('_', '-')} must be >= {low}, got {getattr(args, name)}")
+    if args.num_cpus is not None and (args.num_cpus < 1 or args.address is not None):
+        p.error("--num-cpus must be >= 1 and only applies without --address")
+    if args.ship_code and args.address is None:
+        p.error("--ship-code needs --address")
+    if not args.lr > 0:
+        p.error(f"--lr must be > 0, got {args.lr}")
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    from agents.rllib import train
+
+    env_config = {"randomize_material": True} if args.randomize_material else {}
+    run_dir = train(args.task, args.timesteps, args.seed, num_env_runners=args.num_env_runners,
+                    num_envs_per_env_runner=args.num_envs_per_env_runner, run_dir=args.run_dir,
+                    address=args.address, num_cpus=args.num_cpus, ship_code=args.ship_code,
+                    evaluation_episodes=args.eval_episodes, video=not args.no_video,
+                    video_format=args.video_format, verbose=not args.quiet, env_config=env_config,
+                    train_batch_size=args.train_batch_size, minibatch_size=args.minibatch_size,
+                    num_epochs=args.num_epochs, lr=args.lr)
+    print(f"wrote {run_dir}: " + ", ".join(sorted(p.name for p in run_dir.iterdir())))
+    print((run_dir / "train.txt").read_text().strip())
+    if (run_dir / "eval.md").exists():
+        print((run_dir / "eval.md").read_text().strip())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
