@@ -11,7 +11,8 @@ interface for one env or a batch.
     success = evaluate_success(policy, "gather", seeds=range(1000, 1040))
 
 `evaluate_success` runs seeded episodes in the native vector env, all in one batch, and
-reads success at each episode's end. torch is imported lazily.
+reads success at each episode's end; `compare_with_heuristic` evaluates on the dataset's own
+task (`dataset_task`). The command line is scripts/bc.py. torch is imported lazily.
 """
 
 from __future__ import annotations
@@ -51,7 +52,8 @@ def build_network(grid_shape, state_size: int, action_size: int, width: int = 25
     learnt the same from 9,000 samples but trained 20x slower on two CPU cores.
     """
     torch = _torch()
-    nn = torch.nn
+    from torch import nn
+
     channels, h, w = (int(v) for v in grid_shape)
     radius = (min(h, w) - 3) / 2  # the pan grid keeps one ring of outside cells
     ys = (torch.arange(h, dtype=torch.float32) - (h - 1) / 2) / radius
@@ -85,6 +87,10 @@ def build_network(grid_shape, state_size: int, action_size: int, width: int = 25
 
 class BCPolicy:
     """A trained network as a Policy: act(obs) -> (3,) or (B, 3) float32 actions."""
+
+    grid_shape: tuple[int, ...]  # set by train_bc and load: what save() writes beside the weights
+    state_size: int
+    action_size: int
 
     def __init__(self, network, history: list | None = None):
         self.network = network.eval()
@@ -195,63 +201,54 @@ def evaluate_success(policy, task: str = "gather", seeds=range(1000, 1020), **en
             "successes": success.tolist(), "seeds": seeds}
 
 
-def heuristic_dataset(dataset_id: str, episodes: int, seed: int = 0, overwrite: bool = True):
-    """Record the scripted Gather controller through agents/record.py (the teleop path)."""
+def dataset_task(dataset) -> str:
+    """The task ("gather", ...) a Minari dataset was recorded on, from its env id."""
+    from agents.record import recording_metadata
+    from granular_env import ENV_IDS
+
+    env_spec = getattr(dataset.spec, "env_spec", None)
+    env_id = recording_metadata(dataset).get("env_id") or getattr(env_spec, "id", None)
+    tasks = {v: k for k, v in ENV_IDS.items()}
+    if env_id not in tasks:
+        raise ValueError(f"dataset {dataset.spec.dataset_id!r} was recorded on {env_id!r}, not one of "
+                         f"{sorted(tasks)}")
+    return tasks[env_id]
+
+
+def heuristic_dataset(dataset_id: str, episodes: int, seed: int = 0, overwrite: bool = True, task: str = "gather"):
+    """Record the task's scripted controller through agents/record.py (the teleop path)."""
     import gymnasium as gym
 
-    import granular_env  # noqa: F401
     from agents.heuristic import make_heuristic
     from agents.record import record_episodes
+    from granular_env import ENV_IDS
 
-    env = gym.make("granular_env/Gather-v0")
-    dataset, _ = record_episodes(env, make_heuristic("gather", env), dataset_id, episodes=episodes, seed=seed,
-                                 device="heuristic:gather", overwrite=overwrite,
-                                 description="agents.heuristic.GatherHeuristic, for behaviour cloning")
+    if task not in ENV_IDS:
+        raise ValueError(f"task must be one of {sorted(ENV_IDS)}, got {task!r}")
+    env = gym.make(ENV_IDS[task])
+    dataset, _ = record_episodes(env, make_heuristic(task, env), dataset_id, episodes=episodes, seed=seed,
+                                 device=f"heuristic:{task}", overwrite=overwrite,
+                                 description=f"agents.heuristic ({task}), for behaviour cloning")
     env.close()
     return dataset
 
 
-def compare_with_heuristic(dataset, *, epochs: int, seeds, seed: int = 0, threads: int | None = None) -> dict:
-    """Train BC on `dataset`, evaluate BC and the heuristic on the same seeds."""
+def compare_with_heuristic(dataset, *, epochs: int, seeds, seed: int = 0, threads: int | None = None,
+                           task: str | None = None) -> dict:
+    """Train BC on `dataset`, evaluate BC and the heuristic on the same seeds of `task`
+    (default: the dataset's own, `dataset_task`)."""
     import gymnasium as gym
 
-    import granular_env  # noqa: F401
     from agents.heuristic import make_heuristic
+    from granular_env import ENV_IDS
 
+    task = dataset_task(dataset) if task is None else task
+    if task not in ENV_IDS:
+        raise ValueError(f"task must be one of {sorted(ENV_IDS)}, got {task!r}")
     policy = train_bc(dataset, epochs=epochs, seed=seed, threads=threads)
-    env = gym.make("granular_env/Gather-v0")
-    heuristic = evaluate_success(make_heuristic("gather", env), "gather", seeds)
+    env = gym.make(ENV_IDS[task])
+    heuristic = evaluate_success(make_heuristic(task, env), task, seeds)
     env.close()
-    bc = evaluate_success(policy, "gather", seeds)
+    bc = evaluate_success(policy, task, seeds)
     ratio = bc["success_rate"] / heuristic["success_rate"] if heuristic["success_rate"] > 0 else float("nan")
-    return {"policy": policy, "bc": bc, "heuristic": heuristic, "ratio": ratio}
-
-
-def main(argv=None) -> int:
-    import argparse
-
-    p = argparse.ArgumentParser(description="Behaviour cloning on a Minari dataset (Gather).")
-    p.add_argument("--dataset", default="granular/gather/heuristic-v0")
-    p.add_argument("--record-heuristic", type=int, default=0, metavar="N",
-                   help="first record N episodes of the Gather heuristic as --dataset")
-    p.add_argument("--epochs", type=int, default=30)
-    p.add_argument("--eval-seeds", type=int, default=40, help="evaluate on seeds 1000 .. 1000 + N - 1")
-    p.add_argument("--save", help="write the trained policy here (torch file)")
-    args = p.parse_args(argv)
-    import minari
-
-    dataset = (heuristic_dataset(args.dataset, args.record_heuristic) if args.record_heuristic
-               else minari.load_dataset(args.dataset))
-    result = compare_with_heuristic(dataset, epochs=args.epochs, seeds=range(1000, 1000 + args.eval_seeds))
-    train_loss, val_loss = result["policy"].history[-1]
-    print(f"{dataset.total_steps} samples, {args.epochs} epochs: train MSE {train_loss:.4f}, validation {val_loss:.4f}")
-    print(f"success on {args.eval_seeds} seeds: heuristic {result['heuristic']['success_rate']:.3f}, "
-          f"BC {result['bc']['success_rate']:.3f} (ratio {result['ratio']:.2f}); mean return heuristic "
-          f"{result['heuristic']['mean_return']:.1f}, BC {result['bc']['mean_return']:.1f}")
-    if args.save:
-        result["policy"].save(args.save)
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+    return {"policy": policy, "bc": bc, "heuristic": heuristic, "ratio": ratio, "task": task}

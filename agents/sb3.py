@@ -321,7 +321,7 @@ def run_episodes(policy, task: str, episodes: int = 100, seed: int = 0, num_envs
         raise TypeError(f"policy must have an act(obs) method, got {type(policy).__name__}")
     batch = int(min(num_envs, episodes))
     venv = PanVectorEnv(batch, task=task, autoreset_mode=AutoresetMode.DISABLED, **env_kwargs)
-    results = {k: [] for k in ("success", "return", "spilled", "length")}
+    results: dict[str, list] = {k: [] for k in ("success", "return", "spilled", "length")}
     try:
         for start in range(0, episodes, batch):
             n = min(batch, episodes - start)
@@ -434,6 +434,7 @@ def make_callbacks(run_dir: Path, checkpoint_freq: int, num_envs: int, task: str
             self._next = eval_freq
 
         def _evaluate(self) -> None:
+            assert task is not None  # made only with a task
             start = time.perf_counter()
             runs = run_episodes(SB3Policy(self.model), task, episodes=eval_episodes, seed=eval_seed,
                                 **(env_kwargs or {}))

@@ -520,7 +520,7 @@ class PanEnv(gym.Env):
       1/120 s) and the velocity in state[4:6] over a fixed 1.4 m/s (was the per-step cap).
     """
 
-    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 30}
+    metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 30}
 
     def __init__(self, task: str = "gather", render_mode: str | None = None, **kwargs):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:

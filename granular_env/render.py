@@ -13,6 +13,7 @@ translucent layer. A strip below shows the pan from the side along each tilt axi
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -88,8 +89,8 @@ class PanRenderer:
             self._plate_dist = dp
             self._base[self._plate_mask] = PLATE_RGB
             self._base[self._plate_mask & (dp > 0.85 * self._plate_radius)] = PLATE_RIM_RGB
-        self._window = None
-        self._clock = None
+        self._window: Any = None  # pygame's window and clock, made on the first show()
+        self._clock: Any = None
 
     @property
     def frame_shape(self) -> tuple[int, int, int]:

@@ -30,7 +30,7 @@ def _with_masks(info: dict, mask: np.ndarray) -> dict:
 def _select(info: dict, mask: np.ndarray) -> dict:
     """The entries of a batched info dict for the envs in `mask`, zeros/False elsewhere, with
     masks: what SyncVectorEnv builds for final_info from the ended envs' infos."""
-    out = {}
+    out: dict[str, Any] = {}
     for key, value in info.items():
         if isinstance(value, dict):
             out[key] = _select(value, mask)

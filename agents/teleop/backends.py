@@ -336,7 +336,7 @@ class EvdevBackend(WiimoteBackend):
 
     def poll(self) -> list:
         self._service_rumble()
-        events = []
+        events: list = []
         for order, dev in enumerate(self.devices):
             try:
                 for event in dev.read():

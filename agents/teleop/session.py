@@ -107,7 +107,7 @@ def read_session(path) -> tuple[dict, list[Record]]:
                 raise ValueError(f"time must be a finite number of seconds, got {fields[0]!r}")
             kind = fields[1]
             if kind in ("in", "out"):
-                payload = (bytes.fromhex("".join(fields[2:])),)
+                payload: tuple = (bytes.fromhex("".join(fields[2:])),)
             elif kind == "ev":
                 if len(fields) != 5:
                     raise ValueError("an ev record is: time ev type code value")
@@ -127,7 +127,8 @@ def read_session(path) -> tuple[dict, list[Record]]:
 
 def _polls(records: list[Record], poll_interval: float) -> list[list[Record]]:
     if any(r.kind == "poll" for r in records):
-        groups, current = [], []
+        groups: list[list[Record]] = []
+        current: list[Record] = []
         for r in records:
             if r.kind == "poll":
                 groups.append(current)

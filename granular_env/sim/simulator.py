@@ -371,8 +371,8 @@ def _by_place(pan, airborne, spilled, plate) -> dict[str, np.ndarray]:
 
 
 def _is_positive_number(value) -> bool:
-    return (isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
-            and bool(np.isfinite(value)) and value > 0)
+    return bool(isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+                and np.isfinite(value) and value > 0)
 
 
 def _as_material(material) -> Material:
@@ -494,7 +494,7 @@ class PanSimulator:
         self._plate_cells = np.ascontiguousarray(np.argwhere(plate_wall), dtype=np.int64)
         self._spill_cells = np.ascontiguousarray(np.argwhere(self._wall & ~plate_wall), dtype=np.int64)
         self._geometry = pack_geometry(self._xs, self._ys, self._rim_y, self._facing, *self._centre, self._plate_geom)
-        self._fixed_args = None
+        self._fixed_args: tuple | None = None
 
     def set_readout_weights(self, weights: np.ndarray) -> None:
         """Weight fields (B, K, H, W) whose sums against the heights every step leaves in
@@ -686,7 +686,7 @@ class PanSimulator:
             raise ValueError(f"substeps must be an int >= 1, got {substeps!r}")
         self.advance(np.ascontiguousarray(rates), strength, int(substeps))
 
-    def advance(self, tilt_rate: np.ndarray, flick: np.ndarray, substeps: int) -> None:
+    def advance(self, tilt_rate: np.ndarray, flick: np.ndarray | None, substeps: int) -> None:
         """step() without its checks, for callers that have made the inputs valid (the envs):
         tilt_rate a C-contiguous float64 (B, 2), finite; flick None or a C-contiguous float64
         (B,) in [0, 1]; substeps an int >= 1."""
@@ -734,7 +734,7 @@ class PanSimulator:
         totals["added"] = self._ledger[:, L_TRACER_ADDED].copy()
         return totals
 
-    def _grid_totals(self, in_pan: np.ndarray, airborne: np.ndarray):
+    def _grid_totals(self, in_pan: np.ndarray, airborne: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(n,) integrals of two (n, H, W) fields over the cells, m^2 x their unit."""
         sums = np.empty((2, in_pan.shape[0]))
         _grid_sums(in_pan, airborne, self.pan.cell**2, sums)
