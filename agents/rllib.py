@@ -41,21 +41,29 @@ def _require_ray():
 
 
 # --- env creators ------------------------------------------------------------------------
-def _seed_per_runner(env: Any) -> Any:
-    """`env` (a PanVectorEnv) whose reset(seed=s) with an int seeds pan i with s * num_envs + i.
+def _runner_env(env: Any) -> Any:
+    """`env` (a PanVectorEnv) as an EnvRunner's env: reset(seed=s) with an int seeds pan i
+    with s * num_envs + i, and `batched_steps` counts its step() calls.
 
     RLlib resets each EnvRunner's env with seed = config seed + runner index, and a vector
     env seeds pan i with seed + i, so two runners' pans would share seeds; this keeps every
-    pan of every runner distinct."""
+    pan of every runner distinct. The count shows what each runner sampled (RLlib's own
+    lifetime counter is the whole algorithm's)."""
     import gymnasium as gym
 
-    class DistinctRunnerSeeds(gym.vector.VectorWrapper):
+    class RunnerEnv(gym.vector.VectorWrapper):
+        batched_steps = 0
+
         def reset(self, *, seed: Any = None, options: dict | None = None) -> Any:
             if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
                 seed = [int(seed) * self.num_envs + i for i in range(self.num_envs)]
             return self.env.reset(seed=seed, options=options)
 
-    return DistinctRunnerSeeds(env)
+        def step(self, actions: Any) -> Any:
+            self.batched_steps += 1
+            return self.env.step(actions)
+
+    return RunnerEnv(env)
 
 
 def make_env_creator(task: str) -> Callable[[dict], Any]:
@@ -72,7 +80,7 @@ def make_env_creator(task: str) -> Callable[[dict], Any]:
         unknown = sorted(set(config) - PANVECTORENV_KEYS)
         if unknown:
             raise ValueError(f"env_config: unknown key(s) {unknown}; allowed: num_envs, {sorted(PANVECTORENV_KEYS)}")
-        return _seed_per_runner(PanVectorEnv(num_envs, task=task, **config))
+        return _runner_env(PanVectorEnv(num_envs, task=task, **config))
 
     return create
 
@@ -244,22 +252,33 @@ def ppo_config(task: str, *, num_env_runners: int = 1, num_envs_per_env_runner: 
 
 def env_runner_report(algo: Any) -> list[dict]:
     """Per remote EnvRunner (or the local one when there are none): the node it runs on, its
-    env's class, pans per env and per simulator, each pan's steps since its reset (one
-    batched step advances them all), and the env steps it has sampled."""
+    env's class, pans per env and per simulator, each pan's steps since its reset, the
+    batched step() calls its env took (each advances every pan in one compiled call) and
+    the env steps they made (batched steps x pans)."""
 
     def probe(runner: Any) -> dict:
         import ray
 
         env = runner.env.unwrapped
+        batched = _find_batched_steps(runner.env)
         return {"node_id": ray.get_runtime_context().get_node_id(), "env_class": type(env).__name__,
                 "num_envs": int(env.num_envs), "simulator_pans": int(env.sim.num_envs),
                 "simulators": 1 if hasattr(env, "sim") and not hasattr(env, "envs") else 0,
                 "steps_since_reset": env.core.elapsed.tolist(),
-                "env_steps_sampled": int(getattr(runner, "num_env_steps_sampled_lifetime", 0))}
+                "batched_steps": batched, "env_steps_sampled": batched * int(env.num_envs)}
 
     group = algo.env_runner_group
     remote = group.num_remote_env_runners() > 0
     return list(group.foreach_env_runner(probe, local_env_runner=not remote))
+
+
+def _find_batched_steps(env: Any) -> int:
+    """The `batched_steps` of the RunnerEnv inside RLlib's wrappers around it."""
+    while env is not None:
+        if hasattr(env, "batched_steps"):
+            return int(env.batched_steps)
+        env = getattr(env, "env", None)
+    raise ValueError("this env was not made by agents.rllib's creator (no RunnerEnv inside)")
 
 
 def result_row(result: dict) -> tuple[int, float, float, int]:
@@ -269,6 +288,24 @@ def result_row(result: dict) -> tuple[int, float, float, int]:
     steps = int(result.get("num_env_steps_sampled_lifetime", runners.get("num_env_steps_sampled_lifetime", 0)))
     return (steps, float(runners.get("episode_return_mean", float("nan"))),
             float(runners.get("is_success", float("nan"))), int(runners.get("num_episodes_lifetime", 0)))
+
+
+LOOPBACK_HOSTS = ("127.0.0.1", "localhost")
+
+
+def use_loopback_only() -> None:
+    """Keep this process's Ray, and every process it starts, on 127.0.0.1.
+
+    Ray replaces 127.0.0.1 with the machine's routable address (its "node IP") unless it
+    runs as on a laptop, without clusters (RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0); a local Ray,
+    or a stand-in cluster of several nodes on one machine, needs no other address. Call it
+    before ray.init (the variable reaches the workers through the environment; the constant
+    is read when Ray looks up its node IP)."""
+    _require_ray()
+    from ray._private import ray_constants
+
+    os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
+    ray_constants.ENABLE_RAY_CLUSTER = False
 
 
 def worker_runtime_env(ship_code: bool = False) -> dict:
@@ -309,9 +346,18 @@ def train(task: str, timesteps: int, seed: int = 0, *, num_env_runners: int = 1,
                         seed=seed, **ppo_kwargs)
     run_dir = Path(run_dir) if run_dir is not None else Path("runs") / f"{task}-rllib-ppo-{seed}"
     run_dir.mkdir(parents=True, exist_ok=True)
+    import torch
+
+    # The learner runs in this process: one torch thread, as agents/sb3.py's train (a second
+    # contends with the simulator's numba threads on a small machine); Ray gives each
+    # EnvRunner one thread per CPU it reserves.
+    torch.set_num_threads(1)
     started_ray = not ray.is_initialized()
     if started_ray:
-        ray.init(address=address, num_cpus=num_cpus if address is None else None, include_dashboard=False,
+        if address is None or address.rsplit(":", 1)[0] in LOOPBACK_HOSTS:
+            use_loopback_only()
+        # "local": a new Ray of its own even where a `ray start` cluster was started before
+        ray.init(address=address or "local", num_cpus=num_cpus if address is None else None, include_dashboard=False,
                  log_to_driver=verbose, configure_logging=False, runtime_env=worker_runtime_env(ship_code))
     try:
         algo = config.build_algo()
@@ -355,5 +401,5 @@ def train(task: str, timesteps: int, seed: int = 0, *, num_env_runners: int = 1,
             f.write(f"no learning_curve.png: no training episode ended in {steps} env steps and evaluation is off\n")
         for r in runners:
             f.write(f"env_runner node={r['node_id'][:12]} env={r['env_class']} pans={r['num_envs']} "
-                    f"env_steps_sampled={r['env_steps_sampled']}\n")
+                    f"batched_steps={r['batched_steps']} env_steps_sampled={r['env_steps_sampled']}\n")
     return run_dir

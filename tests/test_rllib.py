@@ -16,6 +16,7 @@ from agents.rllib import (  # noqa: E402
     make_env_creator,
     ppo_config,
     result_row,
+    use_loopback_only,
 )
 from granular_env import PanVectorEnv  # noqa: E402
 
@@ -68,8 +69,10 @@ def test_ppo_trains_on_one_native_env_runner_and_its_checkpoint_acts(tmp_path):
     """Done-when of issue 14: local Ray, 2 CPUs, 2 iterations, 1 EnvRunner of 16 pans."""
     import torch
 
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    use_loopback_only()
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
     try:
+        assert [node["NodeManagerAddress"] for node in ray.nodes()] == ["127.0.0.1"]  # loopback only
         algo = ppo_config("gather", num_env_runners=1, num_envs_per_env_runner=16, seed=0).build_algo()
         before = [p.detach().clone() for p in algo.get_module().parameters()]
         rows = [result_row(algo.train()) for _ in range(2)]
@@ -85,7 +88,8 @@ def test_ppo_trains_on_one_native_env_runner_and_its_checkpoint_acts(tmp_path):
     # each of the 128 batched steps (no episode of 300 steps ended yet)
     assert report["env_class"] == "PanVectorEnv" and report["num_envs"] == 16
     assert report["simulator_pans"] == 16 and report["simulators"] == 1
-    assert report["env_steps_sampled"] == 2048 and report["steps_since_reset"] == [128] * 16
+    assert report["batched_steps"] == 128 and report["env_steps_sampled"] == 2048
+    assert report["steps_since_reset"] == [128] * 16
     assert any(not torch.equal(a, b) for a, b in zip(before, after))  # PPO updated the network
     policy = RLlibPolicy.load(checkpoint)
     obs, _ = PanVectorEnv(5).reset(seed=7)
