@@ -17,6 +17,8 @@ task (`dataset_task`). The command line is scripts/bc.py. torch is imported lazi
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 
@@ -29,7 +31,7 @@ def _torch():
     return torch
 
 
-def dataset_arrays(dataset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def dataset_arrays(dataset: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(grids (N, 3, H, W), states (N, S), actions (N, A)) float32 from every episode."""
     grids, states, actions = [], [], []
     for episode in dataset.iterate_episodes():
@@ -43,7 +45,7 @@ def dataset_arrays(dataset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.concatenate(grids), np.concatenate(states), np.concatenate(actions)
 
 
-def build_network(grid_shape, state_size: int, action_size: int, width: int = 256):
+def build_network(grid_shape: Any, state_size: int, action_size: int, width: int = 256) -> Any:
     """MLP over the flattened grid, the grid channels' moments and the state vector.
 
     The moments (mass, centre y, x and spread y, x of each channel over the cell
@@ -92,14 +94,14 @@ class BCPolicy:
     state_size: int
     action_size: int
 
-    def __init__(self, network, history: list | None = None):
+    def __init__(self, network: Any, history: list | None = None) -> None:
         self.network = network.eval()
         self.history = history or []
 
-    def reset(self, env_ids=None) -> None:
+    def reset(self, env_ids: Any = None) -> None:
         pass
 
-    def act(self, obs) -> np.ndarray:
+    def act(self, obs: Any) -> np.ndarray:
         torch = _torch()
         if not isinstance(obs, dict) or "grid" not in obs or "state" not in obs:
             raise TypeError("obs must be the env's observation dict with keys 'grid' and 'state'")
@@ -112,13 +114,13 @@ class BCPolicy:
             action = self.network(torch.from_numpy(grid), torch.from_numpy(state)).numpy()
         return action[0] if single else action
 
-    def save(self, path) -> None:
+    def save(self, path: Any) -> None:
         torch = _torch()
         torch.save({"state_dict": self.network.state_dict(), "grid_shape": self.grid_shape,
                     "state_size": self.state_size, "action_size": self.action_size, "history": self.history}, path)
 
     @classmethod
-    def load(cls, path) -> BCPolicy:
+    def load(cls, path: Any) -> BCPolicy:
         torch = _torch()
         blob = torch.load(path, weights_only=False)
         net = build_network(blob["grid_shape"], blob["state_size"], blob["action_size"])
@@ -129,7 +131,7 @@ class BCPolicy:
         return policy
 
 
-def train_bc(dataset, *, epochs: int = 20, batch_size: int = 256, lr: float = 1e-3, seed: int = 0,
+def train_bc(dataset: Any, *, epochs: int = 20, batch_size: int = 256, lr: float = 1e-3, seed: int = 0,
              validation_fraction: float = 0.1, threads: int | None = None) -> BCPolicy:
     """Fit a BCPolicy to the dataset's actions (MSE); `history` holds (train, validation) loss per epoch."""
     torch = _torch()
@@ -170,7 +172,7 @@ def train_bc(dataset, *, epochs: int = 20, batch_size: int = 256, lr: float = 1e
     return policy
 
 
-def evaluate_success(policy, task: str = "gather", seeds=range(1000, 1020), **env_kwargs) -> dict:
+def evaluate_success(policy: Any, task: str = "gather", seeds: Any = range(1000, 1020), **env_kwargs: Any) -> dict:
     """Seeded episodes of `policy` in the native vector env: success rate, mean return.
 
     Success is info["is_success"] at each episode's last step (the envs run to their
@@ -201,7 +203,7 @@ def evaluate_success(policy, task: str = "gather", seeds=range(1000, 1020), **en
             "successes": success.tolist(), "seeds": seeds}
 
 
-def dataset_task(dataset) -> str:
+def dataset_task(dataset: Any) -> str:
     """The task ("gather", ...) a Minari dataset was recorded on, from its env id."""
     from agents.record import recording_metadata
     from granular_env import ENV_IDS
@@ -215,7 +217,8 @@ def dataset_task(dataset) -> str:
     return tasks[env_id]
 
 
-def heuristic_dataset(dataset_id: str, episodes: int, seed: int = 0, overwrite: bool = True, task: str = "gather"):
+def heuristic_dataset(dataset_id: str, episodes: int, seed: int = 0, overwrite: bool = True,
+                      task: str = "gather") -> Any:
     """Record the task's scripted controller through agents/record.py (the teleop path)."""
     import gymnasium as gym
 
@@ -233,7 +236,7 @@ def heuristic_dataset(dataset_id: str, episodes: int, seed: int = 0, overwrite: 
     return dataset
 
 
-def compare_with_heuristic(dataset, *, epochs: int, seeds, seed: int = 0, threads: int | None = None,
+def compare_with_heuristic(dataset: Any, *, epochs: int, seeds: Any, seed: int = 0, threads: int | None = None,
                            task: str | None = None) -> dict:
     """Train BC on `dataset`, evaluate BC and the heuristic on the same seeds of `task`
     (default: the dataset's own, `dataset_task`)."""

@@ -21,6 +21,7 @@ collapse moves rice: a tilt then lets the downhill flank of a heap run out.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -50,28 +51,28 @@ def _as_batch(obs) -> tuple[np.ndarray, np.ndarray, bool]:
 class ZeroPolicy:
     """Holds the pan level and still: the 'do nothing' baseline."""
 
-    def act(self, obs) -> np.ndarray:
+    def act(self, obs: Any) -> np.ndarray:
         grid, _, batched = _as_batch(obs)
         actions = np.zeros((grid.shape[0], 3), dtype=np.float32)
         return actions if batched else actions[0]
 
-    def reset(self, env_ids=None) -> None:
+    def reset(self, env_ids: Any = None) -> None:
         pass
 
 
 class RandomPolicy:
     """Uniform actions in Box(-1, 1)^3 from its own seeded generator."""
 
-    def __init__(self, seed: int | None = None):
+    def __init__(self, seed: int | None = None) -> None:
         self.seed = seed
         self.rng = np.random.default_rng(seed)
 
-    def act(self, obs) -> np.ndarray:
+    def act(self, obs: Any) -> np.ndarray:
         grid, _, batched = _as_batch(obs)
         actions = self.rng.uniform(-1.0, 1.0, size=(grid.shape[0], 3)).astype(np.float32)
         return actions if batched else actions[0]
 
-    def reset(self, env_ids=None) -> None:
+    def reset(self, env_ids: Any = None) -> None:
         pass
 
 
@@ -94,7 +95,7 @@ class PanController:
         kinetic_friction: float = MATERIALS["fried_rice"].kinetic_friction,
         pan_radius: float = 0.1238,
         speed_scale: float = 1.4,
-    ):
+    ) -> None:
         for name, value in (
             ("max_tilt", max_tilt),
             ("max_tilt_rate", max_tilt_rate),
@@ -114,7 +115,7 @@ class PanController:
         self.speed_scale = float(speed_scale)
 
     @classmethod
-    def from_env(cls, env, **overrides):
+    def from_env(cls, env: Any, **overrides: Any) -> PanController:
         """A controller tuned to `env`'s simulator (a PanEnv, PanVectorEnv or a wrapper)."""
         base = getattr(env, "unwrapped", env)
         sim = base.sim
@@ -135,14 +136,14 @@ class PanController:
         return cls(**settings)
 
     @classmethod
-    def task_settings(cls, task) -> dict:
+    def task_settings(cls, task: Any) -> dict:
         """Constructor settings read from the env's task object (none by default)."""
         return {}
 
-    def reset(self, env_ids=None) -> None:
+    def reset(self, env_ids: Any = None) -> None:
         pass
 
-    def act(self, obs) -> np.ndarray:
+    def act(self, obs: Any) -> np.ndarray:
         grid, state, batched = _as_batch(obs)
         tilt, flick = self.plan(grid, state)
         pose = state[:, 0:2] * self.max_tilt
@@ -181,7 +182,7 @@ class PanController:
         """(B, 2) bulk velocity (v_y, v_x) in pan radii per second."""
         return state[:, 4:6] * self.speed_scale / self.pan_radius
 
-    def tilt_towards(self, direction: np.ndarray, angle) -> np.ndarray:
+    def tilt_towards(self, direction: np.ndarray, angle: Any) -> np.ndarray:
         """Pitch, roll that point the pan's downhill direction along (y, x) `direction`."""
         norm = np.linalg.norm(direction, axis=1, keepdims=True)
         unit = direction / np.where(norm > 0, norm, 1.0)
@@ -224,7 +225,7 @@ class GatherHeuristic(PanController):
     """
 
     def __init__(self, *, max_speed: float = 1.5, tolerance: float = 0.04, margin: float = math.radians(1.0),
-                 compact_fraction: float = 0.0, jam_reach: float = 0.9, **kwargs):
+                 compact_fraction: float = 0.0, jam_reach: float = 0.9, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self.max_speed = float(max_speed)
         self.tolerance = float(tolerance)
@@ -232,7 +233,7 @@ class GatherHeuristic(PanController):
         self.compact_fraction = float(compact_fraction)
         self.jam_reach = float(jam_reach)
 
-    def plan(self, grid, state):
+    def plan(self, grid: Any, state: Any) -> tuple[np.ndarray, np.ndarray]:
         heights, goal_mask = grid[:, 0], grid[:, 2]
         ys, xs, radius_cells = self.cell_coordinates(heights.shape[-2:])
         com = self.centre_of_mass(heights)
@@ -268,7 +269,7 @@ class SpreadHeuristic(PanController):
     """
 
     def __init__(self, *, max_angle: float = 0.6, gain: float = 20.0, hold_cv: float = 0.6,
-                 resume_cv: float | None = None, cv_ratio: float | None = None, **kwargs):
+                 resume_cv: float | None = None, cv_ratio: float | None = None, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self.max_angle = float(max_angle)
         self.gain = float(gain)
@@ -278,17 +279,17 @@ class SpreadHeuristic(PanController):
         self._initial_cv = np.zeros(0)
 
     @classmethod
-    def task_settings(cls, task) -> dict:
+    def task_settings(cls, task: Any) -> dict:
         threshold = getattr(task, "cv_threshold", None)
         if threshold is not None:
             return {"hold_cv": 0.8 * threshold, "resume_cv": 0.95 * threshold}
         ratio = getattr(task, "cv_ratio", None)
         return {} if ratio is None else {"cv_ratio": ratio}
 
-    def reset(self, env_ids=None) -> None:
+    def reset(self, env_ids: Any = None) -> None:
         self._initial_cv = np.zeros(0)
 
-    def plan(self, grid, state):
+    def plan(self, grid: Any, state: Any) -> tuple[np.ndarray, np.ndarray]:
         heights, goal = grid[:, 0], grid[:, 2]
         ys, xs, _ = self.cell_coordinates(heights.shape[-2:])
         pan = goal > 0
@@ -302,6 +303,8 @@ class SpreadHeuristic(PanController):
         strength = np.linalg.norm(direction, axis=1)
         angle = np.minimum(self.max_angle, self.gain * strength * self.max_angle)
         level = np.abs(state[:, 0:2]).max(axis=1) * self.max_tilt < 0.02
+        hold_cv: float | np.ndarray  # fixed thresholds, or each env's share of its initial CV
+        resume_cv: float | np.ndarray
         if self.cv_ratio is None:
             hold_cv, resume_cv = self.hold_cv, self.resume_cv
         else:
@@ -323,13 +326,14 @@ class TossHeuristic(PanController):
     yet at the far rim: slide it there; rice at the rim and settled: flick once at `strength`.
     """
 
-    def __init__(self, *, strength: float = 1.0, rim: float = 0.45, margin: float = math.radians(4.0), **kwargs):
+    def __init__(self, *, strength: float = 1.0, rim: float = 0.45, margin: float = math.radians(4.0),
+                 **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self.strength = float(strength)
         self.rim = float(rim)
         self.margin = float(margin)
 
-    def plan(self, grid, state):
+    def plan(self, grid: Any, state: Any) -> tuple[np.ndarray, np.ndarray]:
         com = self.centre_of_mass(grid[:, 0])
         velocity = self.velocity(state)
         airborne = state[:, 8] > 1e-3
@@ -350,12 +354,12 @@ class ServeHeuristic(PanController):
     rice has reached the rim.
     """
 
-    def __init__(self, *, margin: float = math.radians(6.0), pour_angle: float | None = None, **kwargs):
+    def __init__(self, *, margin: float = math.radians(6.0), pour_angle: float | None = None, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self.margin = float(margin)
         self.pour_angle = float(pour_angle) if pour_angle is not None else self.max_tilt
 
-    def plan(self, grid, state):
+    def plan(self, grid: Any, state: Any) -> tuple[np.ndarray, np.ndarray]:
         direction = state[:, 6:8].copy()
         direction[np.linalg.norm(direction, axis=1) == 0] = (0.0, 1.0)
         com = self.centre_of_mass(grid[:, 0])
@@ -368,7 +372,7 @@ class ServeHeuristic(PanController):
 HEURISTICS = {"gather": GatherHeuristic, "spread": SpreadHeuristic, "toss": TossHeuristic, "serve": ServeHeuristic}
 
 
-def make_heuristic(task: str, env=None, **kwargs) -> PanController:
+def make_heuristic(task: str, env: Any = None, **kwargs: Any) -> PanController:
     """The scripted controller for `task`, tuned to `env`'s simulator and task (the registered
     defaults when no env is given); `kwargs` override the controller's settings."""
     if task not in HEURISTICS:

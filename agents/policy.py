@@ -8,13 +8,13 @@ of every episode (a vector env's policy may get `reset(env_ids)`).
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
 
 @runtime_checkable
 class Policy(Protocol):
-    def act(self, obs) -> np.ndarray: ...
+    def act(self, obs: Any) -> np.ndarray: ...
 
-    def reset(self, env_ids=None) -> None: ...
+    def reset(self, env_ids: Any = None) -> None: ...

@@ -62,7 +62,7 @@ def _row(info: dict, i: int) -> dict:
     return out
 
 
-def make_sb3_vec_env(task: str, num_envs: int = 16, seed: int | None = None, **env_kwargs):
+def make_sb3_vec_env(task: str, num_envs: int = 16, seed: int | None = None, **env_kwargs: Any) -> Any:
     """A PanSB3VecEnv of `num_envs` pans for `task`, seeded `seed + i` at its first reset."""
     _require_sb3()
     return PanSB3VecEnv(task, num_envs=num_envs, seed=seed, **env_kwargs)
@@ -84,7 +84,7 @@ class PanSB3VecEnv(VecEnv):
     """
 
     def __init__(self, task: str, num_envs: int = 16, seed: int | None = None, render_mode: str | None = None,
-                 **env_kwargs):
+                 **env_kwargs: Any) -> None:
         from gymnasium.vector import AutoresetMode
 
         from granular_env import PanVectorEnv
@@ -98,7 +98,7 @@ class PanSB3VecEnv(VecEnv):
             self.seed(seed)
 
     # --- the VecEnv API ------------------------------------------------------------------
-    def reset(self):
+    def reset(self) -> dict[str, np.ndarray]:
         seeds = None if all(s is None for s in self._seeds) else list(self._seeds)
         options = self._options[0] if self._options and self._options[0] else None
         obs, info = self.venv.reset(seed=seeds, options=options)
@@ -110,7 +110,7 @@ class PanSB3VecEnv(VecEnv):
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = np.asarray(actions, dtype=np.float32).reshape(self.num_envs, -1)
 
-    def step_wait(self):
+    def step_wait(self) -> Any:
         if self._actions is None:
             raise RuntimeError("step_async must be called before step_wait")
         obs, rewards, terminated, truncated, info = self.venv.step(self._actions)
@@ -121,7 +121,7 @@ class PanSB3VecEnv(VecEnv):
             final_info = info["final_info"]
             final_obs = info["final_obs"]
             for i in np.nonzero(dones)[0]:
-                ended = _row(final_info, i)
+                ended = _row(final_info, int(i))
                 ended["terminal_observation"] = final_obs[i]
                 ended["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
                 infos[i] = ended
@@ -144,23 +144,23 @@ class PanSB3VecEnv(VecEnv):
             return [int(indices)]
         return [int(i) for i in indices]
 
-    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+    def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
         value = getattr(self.venv, attr_name)
         return [value for _ in self._indices(indices)]
 
-    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+    def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
         setattr(self.venv, attr_name, value)
 
-    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list[Any]:
+    def env_method(self, method_name: str, *method_args: Any, indices: Any = None, **method_kwargs: Any) -> list[Any]:
         result = getattr(self.venv, method_name)(*method_args, **method_kwargs)
         return [result for _ in self._indices(indices)]
 
-    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+    def env_is_wrapped(self, wrapper_class: Any, indices: Any = None) -> list[bool]:
         return [False for _ in self._indices(indices)]
 
 
 # --- the features extractor --------------------------------------------------------------
-def PanFeaturesExtractor(observation_space, **kwargs):  # noqa: N802 - a class factory for lazy torch
+def PanFeaturesExtractor(observation_space: Any, **kwargs: Any) -> Any:  # noqa: N802 - a class factory for lazy torch
     """A small CNN over obs["grid"] (plus fixed coordinate channels and the grid's first
     moments) and an MLP over obs["state"]; see `_features_extractor_class`."""
     return _features_extractor_class()(observation_space, **kwargs)
@@ -227,7 +227,7 @@ def _features_extractor_class():
 
 
 def policy_kwargs(net_arch: Sequence[int] = (64, 64), log_std_init: float | None = -1.0,
-                  **extractor_kwargs) -> dict:
+                  **extractor_kwargs: Any) -> dict:
     """SB3 policy_kwargs that use the grid+state extractor and a small MLP head.
 
     log_std_init -1 (action noise std 0.37, PPO only): at SB3's default std 1 the first
@@ -248,7 +248,7 @@ def policy_kwargs(net_arch: Sequence[int] = (64, 64), log_std_init: float | None
 class SB3Policy:
     """A trained SB3 model behind the shared Policy interface (deterministic by default)."""
 
-    def __init__(self, model, deterministic: bool = True):
+    def __init__(self, model: Any, deterministic: bool = True) -> None:
         self.model = model
         self.deterministic = deterministic
 
@@ -256,15 +256,15 @@ class SB3Policy:
     def load(cls, path: str | Path, device: str = "cpu", deterministic: bool = True) -> SB3Policy:
         return cls(load_model(path, device=device), deterministic=deterministic)
 
-    def act(self, obs) -> np.ndarray:
+    def act(self, obs: Any) -> np.ndarray:
         actions, _ = self.model.predict(obs, deterministic=self.deterministic)
         return np.asarray(actions, dtype=np.float32)
 
-    def reset(self, env_ids=None) -> None:
+    def reset(self, env_ids: Any = None) -> None:
         pass
 
 
-def load_model(path: str | Path, device: str = "cpu"):
+def load_model(path: str | Path, device: str = "cpu") -> Any:
     """Load a PPO or SAC zip saved by `train` (the algorithm is read from the file name or tried)."""
     _require_sb3()
     from stable_baselines3 import PPO, SAC
@@ -302,8 +302,8 @@ def mean_interval(values: np.ndarray, z: float = 1.96) -> tuple[float, float, fl
     return mean, mean - half, mean + half
 
 
-def run_episodes(policy, task: str, episodes: int = 100, seed: int = 0, num_envs: int = 50,
-                 **env_kwargs) -> dict[str, np.ndarray]:
+def run_episodes(policy: Any, task: str, episodes: int = 100, seed: int = 0, num_envs: int = 50,
+                 **env_kwargs: Any) -> dict[str, np.ndarray]:
     """Roll out `episodes` seeded episodes (episode k uses seed + k) of `policy` on `task`.
 
     Episodes run in batches of up to `num_envs` pans in one PanVectorEnv; success and the
@@ -358,7 +358,7 @@ def run_episodes(policy, task: str, episodes: int = 100, seed: int = 0, num_envs
     return {k: np.concatenate(v) for k, v in results.items()}
 
 
-def evaluate(policy, task: str, episodes: int = 100, seed: int = 0, **kwargs) -> dict[str, Any]:
+def evaluate(policy: Any, task: str, episodes: int = 100, seed: int = 0, **kwargs: Any) -> dict[str, Any]:
     """Success rate, mean return and spilled fraction of `policy` over seeded episodes, with
     95% confidence intervals (Wilson for the rate, normal approximation for the means)."""
     runs = run_episodes(policy, task, episodes=episodes, seed=seed, **kwargs)
@@ -463,7 +463,7 @@ def make_callbacks(run_dir: Path, checkpoint_freq: int, num_envs: int, task: str
     return CurveRecorder(), checkpoint, evaluation
 
 
-def write_curve_csv(rows, path: Path) -> None:
+def write_curve_csv(rows: Any, path: Path) -> None:
     """rows of (timesteps, mean return, success rate, episodes) as a CSV with a header."""
     with open(path, "w") as f:
         f.write("timesteps,mean_return,success_rate,episodes\n")
@@ -471,7 +471,7 @@ def write_curve_csv(rows, path: Path) -> None:
             f.write(",".join(str(v) for v in row) + "\n")
 
 
-def plot_learning_curve(rows, path: Path, title: str, eval_rows=()) -> bool:
+def plot_learning_curve(rows: Any, path: Path, title: str, eval_rows: Any = ()) -> bool:
     """Mean return and success rate against env steps: `rows` from the training episodes
     (solid lines), `eval_rows` from evaluations (dashed, with markers). Writes nothing and
     returns False when both are empty."""
@@ -611,7 +611,7 @@ def train(task: str, algo: str = "ppo", timesteps: int = 200_000, seed: int = 0,
 
 
 # --- warm start: behaviour cloning of a scripted teacher (DAgger) -------------------------
-def pretrain_from_policy(model, teacher, task: str, *, samples: int = 40_000, iterations: int = 4,
+def pretrain_from_policy(model: Any, teacher: Any, task: str, *, samples: int = 40_000, iterations: int = 4,
                          num_envs: int = 32, epochs: int = 4, batch_size: int = 256, learning_rate: float = 1e-3,
                          seed: int = 0, log_std: float | None = None, env_kwargs: dict | None = None,
                          verbose: int = 0) -> dict:

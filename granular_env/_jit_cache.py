@@ -12,6 +12,7 @@ import contextlib
 import hashlib
 import os
 import shutil
+from collections.abc import Iterator
 from pathlib import Path
 
 import numba
@@ -27,7 +28,7 @@ def sources_digest(package: Path = Path(__file__).parent) -> str:
 
 
 @contextlib.contextmanager
-def versioned_cache():
+def versioned_cache() -> Iterator[None]:
     """Define numba functions inside this block to cache them per version of the sources."""
     if os.environ.get("NUMBA_CACHE_DIR"):  # the user chose a place: respect it
         yield

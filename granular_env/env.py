@@ -328,7 +328,7 @@ class PanCore:
         self.elapsed[env_ids] = 0
 
     # --- step ----------------------------------------------------------------------------
-    def check_actions(self, actions) -> np.ndarray:
+    def check_actions(self, actions: Any) -> np.ndarray:
         """(B, 3) float64 actions; ValueError for a wrong shape or NaN/inf. Also splits them
         (clipped) into the rates and flicks that step() applies."""
         a = np.asarray(actions, dtype=np.float64)
@@ -348,7 +348,7 @@ class PanCore:
         if not finite:
             raise ValueError("action must be finite (found NaN or inf)")
 
-    def step(self, actions: np.ndarray):
+    def step(self, actions: np.ndarray) -> tuple:
         """Apply (B, 3) actions for one control step; returns `results()`."""
         self.check_actions(actions)
         self._advance()
@@ -375,7 +375,7 @@ class PanCore:
         sim.num_airborne = kernel(*args, task.kind, sim.initial_volume, task.goal_channel, task.goal_state,
                                   task.consts, task.state, self.elapsed, self._obs_consts, *self._new_outputs())
 
-    def evaluate_at_reset(self):
+    def evaluate_at_reset(self) -> tuple:
         """The read-out of the state reset() left (spill terms 0, no step counted); returns `results()`."""
         self._read_out(advance=False)
         return self.results()
@@ -419,7 +419,7 @@ class PanCore:
         state["_outputs"] = None
         return state
 
-    def results(self):
+    def results(self) -> tuple:
         """The last read-out as (reward (B,), terms {name: (B,)}, success (B,), terminated (B,),
         volumes {name: (B,)}), views of its fresh arrays. No task terminates early."""
         values = self._values
@@ -433,14 +433,14 @@ class PanCore:
         last read-out (after step() or evaluate_at_reset()); every read-out makes new arrays."""
         return {"grid": self._grid, "state": self._state}
 
-    def make_renderer(self, fps: int):
+    def make_renderer(self, fps: int) -> Any:
         """A PanRenderer for this pan and task (pygame is imported only when a window opens)."""
         from .render import PanRenderer
 
         return PanRenderer(self.pan, plate=self.task.plate(), fps=fps)
 
     @staticmethod
-    def batched_info(success, terms, volumes) -> dict[str, Any]:
+    def batched_info(success: np.ndarray, terms: dict, volumes: dict) -> dict[str, Any]:
         initial = volumes["initial"]
         spilled = volumes["spilled"] / np.where(initial > 0, initial, 1.0)
         return {
@@ -522,7 +522,7 @@ class PanEnv(gym.Env):
 
     metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 30}
 
-    def __init__(self, task: str = "gather", render_mode: str | None = None, **kwargs):
+    def __init__(self, task: str = "gather", render_mode: str | None = None, **kwargs: Any) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.core = PanCore(1, task=task, reuse_outputs=True, **kwargs)
@@ -531,7 +531,7 @@ class PanEnv(gym.Env):
         self.observation_space = self.core.observation_space
         self.action_space = self.core.action_space
         self.metadata = {**self.metadata, "render_fps": int(round(1.0 / self.core.ctrl_dt))}
-        self._renderer = None
+        self._renderer: Any = None  # a PanRenderer, made on the first render()
         self._reset_done = False
 
     @property
@@ -539,10 +539,10 @@ class PanEnv(gym.Env):
         return self.core.sim
 
     @property
-    def task(self):
+    def task(self) -> Any:
         return self.core.task
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict[str, np.ndarray], dict]:
         super().reset(seed=seed)
         options = self.core.check_options(options)
         self.core.sim.rngs = [self.np_random]
@@ -554,7 +554,7 @@ class PanEnv(gym.Env):
             self.render()
         return self._obs(), info
 
-    def step(self, action):
+    def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict]:
         if not self._reset_done:
             raise RuntimeError("call reset() before step()")
         # float32 and float64 arrays go to the compiled split as they are (a cast costs 0.4 us)
@@ -587,7 +587,7 @@ class PanEnv(gym.Env):
             "volumes": volumes_0,
         }
 
-    def render(self):
+    def render(self) -> np.ndarray | None:
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
             return None
@@ -599,7 +599,7 @@ class PanEnv(gym.Env):
         self._renderer.show(frame)
         return None
 
-    def close(self):
+    def close(self) -> None:
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None

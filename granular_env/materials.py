@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, replace
+from typing import Any
 
 
 @dataclass(frozen=True)
@@ -64,7 +65,7 @@ class Material:
     def repose_slope(self) -> float:
         return math.tan(self.angle_of_repose)
 
-    def replace(self, **changes) -> Material:
+    def replace(self, **changes: Any) -> Material:
         return replace(self, **changes)
 
     def to_dict(self) -> dict:

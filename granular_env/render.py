@@ -37,7 +37,7 @@ LIGHT = np.array([-1.0, 1.0, 1.2]) / np.linalg.norm([-1.0, 1.0, 1.2])
 class PanRenderer:
     """Draws frames of one Pan (and optional plate); `show` puts them in a pygame window."""
 
-    def __init__(self, pan: Pan, plate=None, fps: int = 30, pixels_per_cell: int = PIXELS_PER_CELL):
+    def __init__(self, pan: Pan, plate: Any = None, fps: int = 30, pixels_per_cell: int = PIXELS_PER_CELL) -> None:
         self.pan = pan
         self.plate = plate
         self.fps = fps
@@ -102,8 +102,8 @@ class PanRenderer:
         bottom = field[y0 + 1, x0] * (1 - wx) + field[y0 + 1, x0 + 1] * wx
         return top * (1 - wy) + bottom * wy
 
-    def frame(self, heights, pose=(0.0, 0.0), airborne=None, goal_mask=None, target=None,
-              target_radius=None, plate_volume: float = 0.0) -> np.ndarray:
+    def frame(self, heights: Any, pose: Any = (0.0, 0.0), airborne: Any = None, goal_mask: Any = None,
+              target: Any = None, target_radius: Any = None, plate_volume: float = 0.0) -> np.ndarray:
         """A uint8 (H, W, 3) frame: `heights` (H, W) m, `pose` (pitch, roll) rad,
         `airborne` (H, W) m or None, `target` (y, x) pan radii with `target_radius` pan
         radii for a disk outline, `plate_volume` m^3 drawn as a heap on the plate."""
@@ -173,7 +173,7 @@ class PanRenderer:
         panel[rice] = RICE_RGB
         panel[bottom | wall] = RIM_RGB
 
-    def frame_from_sim(self, sim, index: int, task=None) -> np.ndarray:
+    def frame_from_sim(self, sim: Any, index: int, task: Any = None) -> np.ndarray:
         """The frame of pan `index` of a PanSimulator, with the goal of `task` if given."""
         airborne = getattr(sim, "airborne_heights", None)
         target = target_radius = None

@@ -21,6 +21,7 @@ Reward design (shared by all tasks):
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numba import njit, prange
@@ -202,7 +203,7 @@ class Task:
     # names accepted by the constructor (through the env's `task_options`)
     config_options: frozenset[str] = frozenset({"spill_penalty"})
 
-    def __init__(self, pan: Pan, num_envs: int, spill_penalty: float = DEFAULT_SPILL_PENALTY):
+    def __init__(self, pan: Pan, num_envs: int, spill_penalty: float = DEFAULT_SPILL_PENALTY) -> None:
         if not (isinstance(spill_penalty, (int, float)) and math.isfinite(spill_penalty) and spill_penalty >= 0):
             raise ValueError(f"spill_penalty must be a finite number >= 0, got {spill_penalty!r}")
         self.pan = pan
@@ -227,7 +228,7 @@ class Task:
         self.weights = np.zeros((B, self.num_weights, H, W))
 
     # --- construction helpers for the env ------------------------------------------------
-    def plate(self):
+    def plate(self) -> Any:
         """The plate the simulator needs (Serve), or None."""
         return None
 
@@ -241,7 +242,7 @@ class Task:
             )
 
     # --- reset ---------------------------------------------------------------------------
-    def reset(self, sim, env_ids: np.ndarray, rngs, options: dict) -> None:
+    def reset(self, sim: Any, env_ids: np.ndarray, rngs: Any, options: dict) -> None:
         """Draw the goals of the selected envs (after the simulator has been reset)."""
         self._draw_goals(sim, env_ids, rngs, options)
         volumes = sim.last_volumes()  # the reset's own sums: no pass over the grids
@@ -256,7 +257,7 @@ class Task:
         """Rows of score_env's values: the terms, "spill", then the reward."""
         return len(self.reward_keys) + 1
 
-    def field_sums(self, sim, advance: bool) -> np.ndarray:
+    def field_sums(self, sim: Any, advance: bool) -> np.ndarray:
         """(B, K, 3) weighted sums of the field for score_env: the ones the step's kernel made
         when it summed these weights, else summed now (at reset) over the heights and the
         airborne rice."""
@@ -298,8 +299,8 @@ class Gather(Task):
     reset_options = frozenset({"target"})
     config_options = Task.config_options | {"target_radius", "success_fraction", "max_initial_inside"}
 
-    def __init__(self, pan, num_envs, spill_penalty=DEFAULT_SPILL_PENALTY, target_radius=0.6,
-                 success_fraction=0.9, max_initial_inside=0.5):
+    def __init__(self, pan: Pan, num_envs: int, spill_penalty: float = DEFAULT_SPILL_PENALTY,
+                 target_radius: float = 0.6, success_fraction: float = 0.9, max_initial_inside: float = 0.5) -> None:
         super().__init__(pan, num_envs, spill_penalty)
         if not (isinstance(target_radius, (int, float)) and 0.1 <= target_radius <= 1.0):
             raise ValueError(f"target_radius must be a number in [0.1, 1] pan radii, got {target_radius!r}")
@@ -406,8 +407,8 @@ class Spread(Task):
     term_names = ("unevenness",)
     config_options = Task.config_options | {"cv_ratio", "cv_threshold", "max_spill"}
 
-    def __init__(self, pan, num_envs, spill_penalty=DEFAULT_SPILL_PENALTY, cv_ratio=0.8, cv_threshold=None,
-                 max_spill=0.05):
+    def __init__(self, pan: Pan, num_envs: int, spill_penalty: float = DEFAULT_SPILL_PENALTY, cv_ratio: float = 0.8,
+                 cv_threshold: float | None = None, max_spill: float = 0.05) -> None:
         super().__init__(pan, num_envs, spill_penalty)
         if not (isinstance(cv_ratio, (int, float)) and 0 < cv_ratio < 1):
             raise ValueError(f"cv_ratio must be in (0, 1), got {cv_ratio!r}")
@@ -432,7 +433,7 @@ class Spread(Task):
         """(B,) h*, m: the even layer's height (a view of the state)."""
         return self.state[:, S_LAYER]
 
-    def reset(self, sim, env_ids, rngs, options):
+    def reset(self, sim: Any, env_ids: Any, rngs: Any, options: Any) -> None:
         layer = sim.initial_volume[env_ids] / (self._n_cells * self.cell_area)
         self.layer[env_ids] = layer
         self.goal_channel[env_ids] = (layer / self.pan.wall_height)[:, None, None] * self.inside
@@ -442,7 +443,7 @@ class Spread(Task):
             self.threshold[env_ids] = self.cv_threshold
         super().reset(sim, env_ids, rngs, options)
 
-    def cv(self, sim) -> np.ndarray:
+    def cv(self, sim: Any) -> np.ndarray:
         """(B,) coefficient of variation of the heights over the pan cells (MAX_CV when empty)."""
         h = sim.heights[:, self.inside]
         mean = h.mean(axis=1)
@@ -467,7 +468,8 @@ class Toss(Task):
     landed_weight = 5.0  # tuned: one whole-volume catch is worth half a whole-volume spill
     airborne_weight = 0.1  # tuned
 
-    def __init__(self, pan, num_envs, spill_penalty=DEFAULT_SPILL_PENALTY, landed_fraction=0.6, max_spill=0.05):
+    def __init__(self, pan: Pan, num_envs: int, spill_penalty: float = DEFAULT_SPILL_PENALTY,
+                 landed_fraction: float = 0.6, max_spill: float = 0.05) -> None:
         super().__init__(pan, num_envs, spill_penalty)
         _check_fraction("landed_fraction", landed_fraction, zero_allowed=False)
         _check_fraction("max_spill", max_spill, zero_allowed=True)
@@ -478,7 +480,7 @@ class Toss(Task):
         self.consts[T_LANDED_FRACTION] = self.landed_fraction
         self.consts[T_MAX_SPILL] = self.max_spill
 
-    def reset(self, sim, env_ids, rngs, options):
+    def reset(self, sim: Any, env_ids: Any, rngs: Any, options: Any) -> None:
         super().reset(sim, env_ids, rngs, options)
         volumes = sim.last_volumes()
         self.state[env_ids, S_PREV_LANDED] = _fraction(volumes["landed"], volumes["initial"])[env_ids]
@@ -508,8 +510,9 @@ class Serve(Task):
     config_options = Task.config_options | {"plate_angle", "plate_gap", "plate_radius", "success_fraction",
                                             "max_spill"}
 
-    def __init__(self, pan, num_envs, spill_penalty=DEFAULT_SPILL_PENALTY, plate_angle=math.pi / 2, plate_gap=0.03,
-                 plate_radius=0.10, success_fraction=0.9, max_spill=0.05):
+    def __init__(self, pan: Pan, num_envs: int, spill_penalty: float = DEFAULT_SPILL_PENALTY,
+                 plate_angle: float = math.pi / 2, plate_gap: float = 0.03, plate_radius: float = 0.10,
+                 success_fraction: float = 0.9, max_spill: float = 0.05) -> None:
         super().__init__(pan, num_envs, spill_penalty)
         for key, value in (("plate_angle", plate_angle), ("plate_gap", plate_gap), ("plate_radius", plate_radius)):
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
@@ -535,7 +538,7 @@ class Serve(Task):
         self.goal_channel[:] = pan.wall & facing
         self.weights[:, 0] = np.hypot(self.grid_y - direction[0], self.grid_x - direction[1]) * self.inside
 
-    def plate(self):
+    def plate(self) -> Any:
         from .sim.toss import Plate
 
         return Plate(angle=self.plate_angle, gap=self.plate_gap, radius=self.plate_radius)

@@ -78,8 +78,8 @@ class PanVectorEnv(gym.vector.VectorEnv):
         task: str = "gather",
         render_mode: str | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
-        **kwargs,
-    ):
+        **kwargs: Any,
+    ) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -105,18 +105,18 @@ class PanVectorEnv(gym.vector.VectorEnv):
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
         self._all = np.ones(self.num_envs, dtype=bool)
         self._reset_done = False
-        self._renderer = None
+        self._renderer: Any = None  # a PanRenderer, made on the first render()
 
     @property
-    def sim(self):
+    def sim(self) -> Any:
         return self.core.sim
 
     @property
-    def task(self):
+    def task(self) -> Any:
         return self.core.task
 
     # --- reset ---------------------------------------------------------------------------
-    def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
+    def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None) -> tuple[dict, dict]:
         options = dict(self.core.check_options(options, extra=frozenset({"reset_mask"})))
         mask = options.pop("reset_mask", None)
         if mask is None:
@@ -155,7 +155,7 @@ class PanVectorEnv(gym.vector.VectorEnv):
         self.core.reset(ids, rngs, options)
 
     # --- step ----------------------------------------------------------------------------
-    def step(self, actions):
+    def step(self, actions: Any) -> tuple[dict, np.ndarray, np.ndarray, np.ndarray, dict]:
         if not self._reset_done:
             raise RuntimeError("call reset() before step()")
         actions = self.core.check_actions(actions)  # ValueError before any state changes
@@ -204,7 +204,7 @@ class PanVectorEnv(gym.vector.VectorEnv):
         return obs, reward.astype(np.float64), terminated, truncated, info
 
     # --- render, close -------------------------------------------------------------------
-    def render(self):
+    def render(self) -> tuple[np.ndarray, ...] | None:
         """rgb_array: a tuple of one frame per env (as SyncVectorEnv returns)."""
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array'")
@@ -213,7 +213,7 @@ class PanVectorEnv(gym.vector.VectorEnv):
             self._renderer = self.core.make_renderer(self.metadata["render_fps"])
         return tuple(self._renderer.frame_from_sim(self.core.sim, i, self.core.task) for i in range(self.num_envs))
 
-    def close_extras(self, **kwargs: Any):
+    def close_extras(self, **kwargs: Any) -> None:
         self._renderer = None
 
 

@@ -96,3 +96,22 @@ def test_ppo_trains_on_one_native_env_runner_and_its_checkpoint_acts(tmp_path):
     actions = policy.act(obs)
     assert actions.shape == (5, 3) and np.all(np.abs(actions) <= 1)
     np.testing.assert_array_equal(actions, RLlibPolicy(module).act(obs))  # the trained weights, restored
+
+
+@pytest.mark.slow
+def test_two_node_stand_in_samples_on_both_nodes(tmp_path):
+    """scripts/ray_two_nodes.sh: a head and a worker node on 127.0.0.1, 2 EnvRunners (about 70 s)."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    run = tmp_path / "run"
+    subprocess.run(["bash", str(root / "scripts" / "ray_two_nodes.sh"), "4096", str(run)], check=True, cwd=root,
+                   env={**os.environ, "PY": sys.executable}, timeout=600)
+    lines = (run / "train.txt").read_text().splitlines()
+    assert "num_env_runners=2" in lines[0] and "nodes=2" in lines[0]
+    runners = [line for line in lines if line.startswith("env_runner ")]
+    assert len(runners) == 2 and len({line.split()[1] for line in runners}) == 2  # one runner per node
+    assert all("env=PanVectorEnv pans=16 batched_steps=128 env_steps_sampled=2048" in line for line in runners)

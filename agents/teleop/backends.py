@@ -21,6 +21,7 @@ from __future__ import annotations
 import glob
 import os
 import time
+from typing import Any
 
 from .control import DeviceDisconnected
 from .protocol import (
@@ -76,7 +77,7 @@ class WiimoteBackend:
 
     name = "wiimote"
 
-    def __init__(self, recorder: SessionRecorder | None = None, clock=time.monotonic):
+    def __init__(self, recorder: SessionRecorder | None = None, clock: Any = time.monotonic) -> None:
         self.recorder = recorder
         self.clock = clock
         self.connected = True
@@ -121,8 +122,9 @@ class HidrawBackend(WiimoteBackend):
 
     name = "hidraw"
 
-    def __init__(self, device=None, *, module: str = "hidraw", path=None, player: int = 1,
-                 recorder: SessionRecorder | None = None, clock=time.monotonic, handshake_timeout: float = 1.0):
+    def __init__(self, device: Any = None, *, module: str = "hidraw", path: Any = None, player: int = 1,
+                 recorder: SessionRecorder | None = None, clock: Any = time.monotonic,
+                 handshake_timeout: float = 1.0) -> None:
         super().__init__(recorder, clock)
         if module not in ("hidraw", "hid"):
             raise ValueError(f"module must be 'hidraw' or 'hid', got {module!r}")
@@ -235,7 +237,7 @@ class HidrawBackend(WiimoteBackend):
         return self.session.calibration
 
     @property
-    def battery(self):
+    def battery(self) -> float | None:
         return self.session.battery
 
     @property
@@ -261,8 +263,8 @@ class EvdevBackend(WiimoteBackend):
 
     name = "evdev"
 
-    def __init__(self, devices=None, *, calibration: Calibration | None = None,
-                 recorder: SessionRecorder | None = None, clock=time.monotonic):
+    def __init__(self, devices: Any = None, *, calibration: Calibration | None = None,
+                 recorder: SessionRecorder | None = None, clock: Any = time.monotonic) -> None:
         super().__init__(recorder, clock)
         self.devices = list(devices) if devices is not None else self._find()
         names = [getattr(d, "name", "?") for d in self.devices]

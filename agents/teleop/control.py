@@ -9,6 +9,7 @@ env allows and stops at the target without overshoot.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -32,7 +33,7 @@ def check_control_params(max_tilt: float, max_tilt_rate: float, ctrl_dt: float) 
         raise ValueError(f"max_tilt must be < pi/2 rad, got {max_tilt!r}")
 
 
-def current_pose(obs, max_tilt: float) -> np.ndarray:
+def current_pose(obs: Any, max_tilt: float) -> np.ndarray:
     """Pan (pitch, roll) in rad from a single env's observation (obs["state"][0:2] * max_tilt)."""
     if isinstance(obs, dict):
         if "state" not in obs:
@@ -46,14 +47,14 @@ def current_pose(obs, max_tilt: float) -> np.ndarray:
     return state[:2] * max_tilt
 
 
-def tilt_rate_action(target, pose, max_tilt: float, max_tilt_rate: float, ctrl_dt: float) -> np.ndarray:
+def tilt_rate_action(target: Any, pose: Any, max_tilt: float, max_tilt_rate: float, ctrl_dt: float) -> np.ndarray:
     """Action[0:2] in [-1, 1]: the rate that moves `pose` to `target` (both rad) in one step."""
     target = np.clip(np.asarray(target, dtype=float), -max_tilt, max_tilt)
     rate = (target - np.asarray(pose, dtype=float)) / ctrl_dt
     return np.clip(rate / max_tilt_rate, -1.0, 1.0)
 
 
-def apply_dead_zone(delta, dead_zone: float) -> np.ndarray:
+def apply_dead_zone(delta: Any, dead_zone: float) -> np.ndarray:
     """Zero inside +-dead_zone and continuous outside it (the zone is subtracted)."""
     delta = np.asarray(delta, dtype=float)
     return np.sign(delta) * np.maximum(np.abs(delta) - dead_zone, 0.0)

@@ -18,6 +18,7 @@ joystick (pygame is imported lazily), tests pass scripted ones.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -54,7 +55,7 @@ class Controls:
 class PygameControls:
     """Keyboard (and joystick 0) state from pygame; needs an initialised pygame display."""
 
-    def __init__(self, lean: float = 0.6, use_joystick: bool = True):
+    def __init__(self, lean: float = 0.6, use_joystick: bool = True) -> None:
         try:
             import pygame
         except ImportError as err:
@@ -103,8 +104,9 @@ class PygameControls:
 class KeyboardPolicy:
     """Keys held -> target lean -> tilt-rate action; Space charges and throws a flick."""
 
-    def __init__(self, controls=None, *, max_tilt: float = DEFAULT_MAX_TILT,
-                 max_tilt_rate: float = DEFAULT_MAX_TILT_RATE, ctrl_dt: float = DEFAULT_CTRL_DT, gain: float = 1.0):
+    def __init__(self, controls: Any = None, *, max_tilt: float = DEFAULT_MAX_TILT,
+                 max_tilt_rate: float = DEFAULT_MAX_TILT_RATE, ctrl_dt: float = DEFAULT_CTRL_DT,
+                 gain: float = 1.0) -> None:
         check_control_params(max_tilt, max_tilt_rate, ctrl_dt)
         if not (GAIN_RANGE[0] <= gain <= GAIN_RANGE[1]):
             raise ValueError(f"gain must be in [{GAIN_RANGE[0]}, {GAIN_RANGE[1]}], got {gain!r}")
@@ -120,11 +122,11 @@ class KeyboardPolicy:
         self._last = Controls()
         self.backend = self.controls  # what the teleop HUD reads (name, connected)
 
-    def reset(self, env_ids=None) -> None:
+    def reset(self, env_ids: Any = None) -> None:
         self.end_requested = False
         self._charge_steps = 0
 
-    def act(self, obs) -> np.ndarray:
+    def act(self, obs: Any) -> np.ndarray:
         pose = current_pose(obs, self.max_tilt)
         c = self.controls.read()
         if c.gain_up and not self._last.gain_up:

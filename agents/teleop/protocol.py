@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -84,7 +85,7 @@ def decode_buttons(b0: int, b1: int) -> frozenset[str]:
     return frozenset(name for name, bit in BUTTON_BITS.items() if word & bit)
 
 
-def encode_buttons(buttons) -> tuple[int, int]:
+def encode_buttons(buttons: Any) -> tuple[int, int]:
     """(B0, B1) with the given button names set and the accelerometer bits clear."""
     word = 0
     for name in buttons:
@@ -109,7 +110,7 @@ class AccelReport:
     raw: tuple[int, int, int]  # 10-bit counts x, y, z
 
 
-def parse_accel_report(report) -> AccelReport:
+def parse_accel_report(report: Any) -> AccelReport:
     """Decode input report 0x31 (`31 B0 B1 X Y Z`) to buttons and 10-bit accelerometer counts."""
     data = _as_bytes(report)
     if len(data) < REPORT_LENGTHS[IN_BUTTONS_ACCEL] or data[0] != IN_BUTTONS_ACCEL:
@@ -121,7 +122,7 @@ def parse_accel_report(report) -> AccelReport:
     return AccelReport(decode_buttons(b0, b1), (x, y, z))
 
 
-def encode_accel_report(raw, buttons=()) -> bytes:
+def encode_accel_report(raw: Any, buttons: Any = ()) -> bytes:
     """Input report 0x31 carrying 10-bit counts `raw` (the inverse of `parse_accel_report`).
 
     The protocol keeps only bit 1 of y's and z's low bits, so odd y and z cannot be encoded.
@@ -154,7 +155,7 @@ class Calibration:
                 raise ValueError(f"Calibration: one_g must differ from zero on every axis, "
                                  f"got {self.zero}, {self.one_g}")
 
-    def to_g(self, raw) -> np.ndarray:
+    def to_g(self, raw: Any) -> np.ndarray:
         """Counts -> acceleration in g along the remote's x, y, z axes."""
         raw = np.asarray(raw, dtype=float)
         zero = np.asarray(self.zero, dtype=float)
@@ -170,7 +171,7 @@ class Calibration:
 DEFAULT_CALIBRATION = Calibration((512, 512, 512), (616, 616, 616), source="default")
 
 
-def parse_calibration(block) -> Calibration:
+def parse_calibration(block: Any) -> Calibration:
     """Decode the 10-byte EEPROM calibration block; ValueError when its checksum is wrong."""
     data = _as_bytes(block, "block")
     if len(data) < CALIBRATION_SIZE:
@@ -291,7 +292,7 @@ class HidSession:
             warnings.warn(f"Wii Remote: skipped a report ({reason}); {self.skipped} skipped so far",
                           MalformedReportWarning, stacklevel=3)
 
-    def feed(self, report, t: float) -> list[Sample]:
+    def feed(self, report: Any, t: float) -> list[Sample]:
         try:
             data = _as_bytes(report)
         except TypeError:
@@ -392,6 +393,6 @@ class EvdevDecoder:
             return [Sample(float(t), accel, self.buttons)]
         return []
 
-    def feed_event(self, event, t: float | None = None) -> list[Sample]:
+    def feed_event(self, event: Any, t: float | None = None) -> list[Sample]:
         """Feed a python-evdev InputEvent (its own timestamp unless `t` is given)."""
         return self.feed(event.timestamp() if t is None else t, event.type, event.code, event.value)

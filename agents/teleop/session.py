@@ -25,6 +25,7 @@ import math
 import os
 import warnings
 from dataclasses import dataclass
+from typing import Any
 
 from .control import DEFAULT_CTRL_DT, DeviceDisconnected
 from .protocol import DEFAULT_CALIBRATION, IN_READ_DATA, Calibration, EvdevDecoder, HidSession
@@ -41,7 +42,7 @@ def session_time(t: float) -> float:
 class SessionRecorder:
     """Writes the session format; the real backends call it for everything they read or write."""
 
-    def __init__(self, path, source: str, calibration: Calibration | None = None, **headers):
+    def __init__(self, path: Any, source: str, calibration: Calibration | None = None, **headers: Any) -> None:
         if source not in SOURCES:
             raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
         self.path = os.fspath(path)
@@ -54,14 +55,14 @@ class SessionRecorder:
             self.header(key, value)
         self._last_t = 0.0
 
-    def header(self, key: str, value) -> None:
+    def header(self, key: str, value: Any) -> None:
         self._file.write(f"# {key}: {value}\n")
 
-    def input_report(self, t: float, data) -> None:
+    def input_report(self, t: float, data: Any) -> None:
         self._last_t = t
         self._file.write(f"{t:.6f} in {bytes(data).hex(' ')}\n")
 
-    def output_report(self, t: float, data) -> None:
+    def output_report(self, t: float, data: Any) -> None:
         self._file.write(f"{t:.6f} out {bytes(data).hex(' ')}\n")
 
     def event(self, t: float, ev_type: int, code: int, value: int) -> None:
@@ -83,7 +84,7 @@ class Record:
     payload: tuple = ()
 
 
-def read_session(path) -> tuple[dict, list[Record]]:
+def read_session(path: Any) -> tuple[dict, list[Record]]:
     """(headers, records) of a session file; ValueError naming the line for anything malformed."""
     headers: dict = {}
     records: list[Record] = []
@@ -159,7 +160,7 @@ class ReplayBackend:
     DeviceDisconnected, the same end a live remote's disconnect gives.
     """
 
-    def __init__(self, path, poll_interval: float = DEFAULT_CTRL_DT):
+    def __init__(self, path: Any, poll_interval: float = DEFAULT_CTRL_DT) -> None:
         self.path = os.fspath(path)
         self.headers, records = read_session(self.path)
         self.source = self.headers["source"]
@@ -195,7 +196,7 @@ class ReplayBackend:
         return self.recorded_calibration if self.source == "hidraw" else self._evdev.calibration
 
     @property
-    def battery(self):
+    def battery(self) -> float | None:
         return self._hid.battery
 
     @property

@@ -36,6 +36,7 @@ briefly on a flick and, when the teleop loop calls `notify_spill`, on a spill.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -63,7 +64,7 @@ FLICK_RUMBLE_S = 0.12
 SPILL_RUMBLE_S = 0.3
 
 
-def remote_orientation(accel_g) -> tuple[float, float]:
+def remote_orientation(accel_g: Any) -> tuple[float, float]:
     """(pitch, roll) in rad of a still remote from its acceleration in g (x, y, z)."""
     ax, ay, az = (float(v) for v in np.asarray(accel_g, dtype=float).reshape(3))
     return math.atan2(-ay, math.hypot(ax, az)), math.atan2(ax, az)
@@ -83,7 +84,7 @@ class WiimotePolicy:
 
     def __init__(
         self,
-        backend,
+        backend: Any,
         *,
         max_tilt: float = DEFAULT_MAX_TILT,
         max_tilt_rate: float = DEFAULT_MAX_TILT_RATE,
@@ -96,7 +97,7 @@ class WiimotePolicy:
         invert_pitch: bool = False,
         invert_roll: bool = False,
         player: int = 1,
-    ):
+    ) -> None:
         for method in ("poll", "set_leds", "pulse_rumble"):
             if not callable(getattr(backend, method, None)):
                 raise TypeError(f"backend must have a {method}() method (a WiimoteBackend), "
@@ -133,14 +134,14 @@ class WiimotePolicy:
         self._pan_pose = np.zeros(2)
 
     # --- the Policy interface ------------------------------------------------------------
-    def reset(self, env_ids=None) -> None:
+    def reset(self, env_ids: Any = None) -> None:
         """A new episode: forget requests and flicks in flight; keep zero pose and gain."""
         self.end_requested = False
         self.clutched = "B" in self.buttons
         self._burst_peak = None
         self._pending_flick = 0.0
 
-    def act(self, obs) -> np.ndarray:
+    def act(self, obs: Any) -> np.ndarray:
         self._pan_pose = current_pose(obs, self.max_tilt)
         for sample in self.backend.poll():
             self._handle(sample)
