@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import importlib.util
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -27,33 +28,22 @@ def run_script(name: str, argv: list[str] | None = None) -> Any:
     return module.main() if argv is None else module.main(argv)
 
 
-def train() -> Any:
-    return run_script("train")
+def command(script: str) -> Callable[[], Any]:
+    """The console entry point that runs scripts/<script>.py."""
+
+    def run() -> Any:
+        return run_script(script)
+
+    run.__name__ = run.__qualname__ = script
+    run.__doc__ = f"Run scripts/{script}.py (its main())."
+    return run
 
 
-def train_rllib() -> Any:
-    return run_script("train_rllib")
-
-
-def evaluate() -> Any:
-    return run_script("evaluate")
-
-
-def teleop() -> Any:
-    return run_script("teleop")
-
-
-def replay() -> Any:
-    return run_script("replay_dataset")
-
-
-def bc() -> Any:
-    return run_script("bc")
-
-
-def bench() -> Any:
-    return run_script("bench")
-
-
-def demo() -> Any:
-    return run_script("demo")
+train = command("train")
+train_rllib = command("train_rllib")
+evaluate = command("evaluate")
+teleop = command("teleop")
+replay = command("replay_dataset")
+bc = command("bc")
+bench = command("bench")
+demo = command("demo")

@@ -337,7 +337,7 @@ def train(task: str, timesteps: int, seed: int = 0, *, num_env_runners: int = 1,
     _require_ray()
     import ray
 
-    from agents.sb3 import evaluate, markdown_table, plot_learning_curve, write_curve_csv
+    from agents.sb3 import curve_notes, evaluate, markdown_table, plot_learning_curve, write_curve_csv
     from agents.video import record_video
 
     if isinstance(timesteps, bool) or not isinstance(timesteps, (int, np.integer)) or timesteps < 1:
@@ -394,11 +394,7 @@ def train(task: str, timesteps: int, seed: int = 0, *, num_env_runners: int = 1,
         f.write(f"task={task} algo=rllib-ppo seed={seed} timesteps={steps} num_env_runners={num_env_runners} "
                 f"num_envs_per_env_runner={num_envs_per_env_runner} seconds={elapsed:.1f} "
                 f"steps_per_s={steps / max(elapsed, 1e-9):.0f} nodes={len(nodes)}\n")
-        if eval_rows:
-            f.write(f"evaluation at {steps} env steps: success {eval_rows[0][2]:.2f}, mean return "
-                    f"{eval_rows[0][1]:.1f} ({eval_rows[0][3]} episodes, seeds 10000 + k)\n")
-        if not plotted:
-            f.write(f"no learning_curve.png: no training episode ended in {steps} env steps and evaluation is off\n")
+        f.write(curve_notes(eval_rows, plotted, steps))
         for r in runners:
             f.write(f"env_runner node={r['node_id'][:12]} env={r['env_class']} pans={r['num_envs']} "
                     f"batched_steps={r['batched_steps']} env_steps_sampled={r['env_steps_sampled']}\n")

@@ -471,6 +471,18 @@ def write_curve_csv(rows: Any, path: Path) -> None:
             f.write(",".join(str(v) for v in row) + "\n")
 
 
+def curve_notes(eval_rows: Any, plotted: bool, timesteps: int) -> str:
+    """train.txt's lines on the curve: the last evaluation, and why there is no plot if none."""
+    notes = ""
+    if eval_rows:
+        steps, mean_return, success, episodes = eval_rows[-1]
+        notes += (f"evaluation at {steps} env steps: success {success:.2f}, mean return {mean_return:.1f} "
+                  f"({episodes} episodes)\n")
+    if not plotted:
+        notes += f"no learning_curve.png: no training episode ended in {timesteps} env steps and evaluation is off\n"
+    return notes
+
+
 def plot_learning_curve(rows: Any, path: Path, title: str, eval_rows: Any = ()) -> bool:
     """Mean return and success rate against env steps: `rows` from the training episodes
     (solid lines), `eval_rows` from evaluations (dashed, with markers). Writes nothing and
@@ -598,12 +610,7 @@ def train(task: str, algo: str = "ppo", timesteps: int = 200_000, seed: int = 0,
         f.write(f"task={task} algo={algo} seed={seed} timesteps={timesteps} num_envs={num_envs} "
                 f"seconds={elapsed:.1f} steps_per_s={timesteps / max(elapsed, 1e-9):.0f}"
                 f"{f' (evaluation {evaluation.seconds:.1f} s more)' if evaluation is not None else ''}\n")
-        if eval_rows:
-            f.write(f"evaluation at {eval_rows[-1][0]} env steps: success {eval_rows[-1][2]:.2f}, "
-                    f"mean return {eval_rows[-1][1]:.1f} ({eval_rows[-1][3]} episodes)\n")
-        if not plotted:
-            f.write(f"no learning_curve.png: no training episode ended in {timesteps} env steps and evaluation "
-                    "is off (eval_episodes=0)\n")
+        f.write(curve_notes(eval_rows, plotted, timesteps))
     if video:
         record_video(SB3Policy(model), task, run_dir / "eval", seed=seed, format=video_format, **(env_kwargs or {}))
     venv.close()
