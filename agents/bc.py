@@ -132,8 +132,9 @@ class BCPolicy:
 
 
 def train_bc(dataset: Any, *, epochs: int = 20, batch_size: int = 256, lr: float = 1e-3, seed: int = 0,
-             validation_fraction: float = 0.1, threads: int | None = None) -> BCPolicy:
-    """Fit a BCPolicy to the dataset's actions (MSE); `history` holds (train, validation) loss per epoch."""
+             validation_fraction: float = 0.1, threads: int | None = None, progress: bool = False) -> BCPolicy:
+    """Fit a BCPolicy to the dataset's actions (MSE); `history` holds (train, validation) loss per epoch.
+    progress: a tqdm bar of epochs on stderr."""
     torch = _torch()
     if isinstance(epochs, bool) or not isinstance(epochs, int) or epochs < 1:
         raise ValueError(f"epochs must be an int >= 1, got {epochs!r}")
@@ -151,6 +152,9 @@ def train_bc(dataset: Any, *, epochs: int = 20, batch_size: int = 256, lr: float
     optimiser = torch.optim.Adam(net.parameters(), lr=lr)
     g, s, a = (torch.from_numpy(x) for x in (grids, states, actions))
     history = []
+    from tqdm import tqdm
+
+    bar = tqdm(total=epochs, desc="behaviour cloning", unit="epoch", disable=not progress)
     for _ in range(epochs):
         net.train()
         total = 0.0
@@ -166,6 +170,9 @@ def train_bc(dataset: Any, *, epochs: int = 20, batch_size: int = 256, lr: float
         with torch.no_grad():
             val_loss = float(torch.nn.functional.mse_loss(net(g[val], s[val]), a[val])) if n_val else float("nan")
         history.append((total / len(train), val_loss))
+        bar.update(1)
+        bar.set_postfix(train=f"{history[-1][0]:.4f}", validation=f"{val_loss:.4f}")
+    bar.close()
     policy = BCPolicy(net, history)
     policy.grid_shape = tuple(int(v) for v in grids.shape[1:])
     policy.state_size, policy.action_size = int(states.shape[1]), int(actions.shape[1])
@@ -218,7 +225,7 @@ def dataset_task(dataset: Any) -> str:
 
 
 def heuristic_dataset(dataset_id: str, episodes: int, seed: int = 0, overwrite: bool = True,
-                      task: str = "gather") -> Any:
+                      task: str = "gather", progress: bool = False) -> Any:
     """Record the task's scripted controller through agents/record.py (the teleop path)."""
     import gymnasium as gym
 
@@ -231,13 +238,14 @@ def heuristic_dataset(dataset_id: str, episodes: int, seed: int = 0, overwrite: 
     env = gym.make(ENV_IDS[task])
     dataset, _ = record_episodes(env, make_heuristic(task, env), dataset_id, episodes=episodes, seed=seed,
                                  device=f"heuristic:{task}", overwrite=overwrite,
-                                 description=f"agents.heuristic ({task}), for behaviour cloning")
+                                 description=f"agents.heuristic ({task}), for behaviour cloning",
+                                 progress=progress)
     env.close()
     return dataset
 
 
 def compare_with_heuristic(dataset: Any, *, epochs: int, seeds: Any, seed: int = 0, threads: int | None = None,
-                           task: str | None = None) -> dict:
+                           task: str | None = None, progress: bool = False) -> dict:
     """Train BC on `dataset`, evaluate BC and the heuristic on the same seeds of `task`
     (default: the dataset's own, `dataset_task`)."""
     import gymnasium as gym
@@ -248,7 +256,7 @@ def compare_with_heuristic(dataset: Any, *, epochs: int, seeds: Any, seed: int =
     task = dataset_task(dataset) if task is None else task
     if task not in ENV_IDS:
         raise ValueError(f"task must be one of {sorted(ENV_IDS)}, got {task!r}")
-    policy = train_bc(dataset, epochs=epochs, seed=seed, threads=threads)
+    policy = train_bc(dataset, epochs=epochs, seed=seed, threads=threads, progress=progress)
     env = gym.make(ENV_IDS[task])
     heuristic = evaluate_success(make_heuristic(task, env), task, seeds)
     env.close()

@@ -42,7 +42,7 @@ def main(argv: list[str] | None = None) -> int:
 
     minari = _minari()
     if args.record_heuristic:
-        dataset = heuristic_dataset(args.dataset, args.record_heuristic, task=args.task or "gather")
+        dataset = heuristic_dataset(args.dataset, args.record_heuristic, task=args.task or "gather", progress=True)
     elif not dataset_exists(args.dataset):
         p.exit(2, f"{p.prog}: error: no dataset {args.dataset!r} (MINARI_DATASETS_PATH; record one with "
                   f"scripts/teleop.py --record or --record-heuristic N)\n")
@@ -55,7 +55,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.task is not None and args.task != task:
         p.exit(2, f"{p.prog}: error: --task {args.task} but {args.dataset!r} was recorded on {task}\n")
     result = compare_with_heuristic(dataset, epochs=args.epochs, seeds=range(1000, 1000 + args.eval_seeds),
-                                    seed=args.seed, task=task)
+                                    seed=args.seed, task=task, progress=True)
     train_loss, val_loss = result["policy"].history[-1]
     print(f"{args.dataset} ({task}): {dataset.total_steps} samples, {args.epochs} epochs: train MSE "
           f"{train_loss:.4f}, validation {val_loss:.4f}")
