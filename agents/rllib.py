@@ -11,7 +11,8 @@ arguments (material, randomize_material, task_options, ...).
 (agents/sb3.py's grid CNN + moments + state MLP) shared by a policy MLP (64, 64, tanh) with a
 state-independent log-std (initially -1, as in SB3's PPO here) and a value MLP (64, 64, tanh).
 
-Only this module and scripts/train_rllib.py import ray (the "rllib" extra).
+Only this module and the scripts that run it (train_rllib.py, bench_rllib.py, ray_loopback.py) import
+ray (the "rllib" extra).
 """
 
 from __future__ import annotations
