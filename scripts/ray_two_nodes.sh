@@ -6,7 +6,8 @@
 # lines there (the head's address instead of 127.0.0.1) and add --ship-code, or install
 # granular-env on every node.
 #
-#   scripts/ray_two_nodes.sh [TIMESTEPS] [RUN_DIR]      (default 8192 runs/ray-two-nodes)
+#   scripts/ray_two_nodes.sh [TIMESTEPS] [RUN_DIR] [train_rllib.py options, e.g. --ship-code]
+#                                                       (default 8192 runs/ray-two-nodes)
 #
 # Both `ray start --block` processes are this script's children and are stopped by their
 # process ids when it exits (no `ray stop`, which would end every Ray on the machine).
@@ -49,4 +50,4 @@ EOF
 done
 echo "ray cluster: $nodes nodes alive at 127.0.0.1:$HEAD_PORT"
 "$PY" scripts/train_rllib.py --task gather --address "127.0.0.1:$HEAD_PORT" --num-env-runners 2 \
-    --num-envs-per-env-runner 16 --timesteps "$TIMESTEPS" --eval-episodes 10 --no-video --run-dir "$RUN_DIR" --quiet
+    --num-envs-per-env-runner 16 --timesteps "$TIMESTEPS" --eval-episodes 10 --no-video --run-dir "$RUN_DIR" --quiet "${@:3}"
