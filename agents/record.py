@@ -42,6 +42,7 @@ import threading
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -407,7 +408,7 @@ def _save(collector, env, dataset_id, summary, *, device, player, device_info, d
 def _keep_collected(collector, err: BaseException) -> None:
     """After a failed save: keep the collector's temporary storage (the episodes finished before
     the failure) instead of letting it be removed, and say where it is."""
-    tmp = getattr(collector, "_tmp_dir", None)
+    tmp: Any = getattr(collector, "_tmp_dir", None)
     finalizer = getattr(tmp, "_finalizer", None)
     if finalizer is not None and os.path.isdir(tmp.name) and os.listdir(tmp.name):
         finalizer.detach()

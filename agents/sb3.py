@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from agents.video import record_video
 from granular_env import ENV_IDS
 
 ALGOS = ("ppo", "sac")
@@ -61,7 +62,7 @@ def _row(info: dict, i: int) -> dict:
     return out
 
 
-def make_sb3_vec_env(task: str, num_envs: int = 16, seed: int | None = None, **env_kwargs):
+def make_sb3_vec_env(task: str, num_envs: int = 16, seed: int | None = None, **env_kwargs: Any) -> Any:
     """A PanSB3VecEnv of `num_envs` pans for `task`, seeded `seed + i` at its first reset."""
     _require_sb3()
     return PanSB3VecEnv(task, num_envs=num_envs, seed=seed, **env_kwargs)
@@ -83,7 +84,7 @@ class PanSB3VecEnv(VecEnv):
     """
 
     def __init__(self, task: str, num_envs: int = 16, seed: int | None = None, render_mode: str | None = None,
-                 **env_kwargs):
+                 **env_kwargs: Any) -> None:
         from gymnasium.vector import AutoresetMode
 
         from granular_env import PanVectorEnv
@@ -97,7 +98,7 @@ class PanSB3VecEnv(VecEnv):
             self.seed(seed)
 
     # --- the VecEnv API ------------------------------------------------------------------
-    def reset(self):
+    def reset(self) -> dict[str, np.ndarray]:
         seeds = None if all(s is None for s in self._seeds) else list(self._seeds)
         options = self._options[0] if self._options and self._options[0] else None
         obs, info = self.venv.reset(seed=seeds, options=options)
@@ -109,7 +110,7 @@ class PanSB3VecEnv(VecEnv):
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = np.asarray(actions, dtype=np.float32).reshape(self.num_envs, -1)
 
-    def step_wait(self):
+    def step_wait(self) -> Any:
         if self._actions is None:
             raise RuntimeError("step_async must be called before step_wait")
         obs, rewards, terminated, truncated, info = self.venv.step(self._actions)
@@ -120,7 +121,7 @@ class PanSB3VecEnv(VecEnv):
             final_info = info["final_info"]
             final_obs = info["final_obs"]
             for i in np.nonzero(dones)[0]:
-                ended = _row(final_info, i)
+                ended = _row(final_info, int(i))
                 ended["terminal_observation"] = final_obs[i]
                 ended["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
                 infos[i] = ended
@@ -143,23 +144,23 @@ class PanSB3VecEnv(VecEnv):
             return [int(indices)]
         return [int(i) for i in indices]
 
-    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+    def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
         value = getattr(self.venv, attr_name)
         return [value for _ in self._indices(indices)]
 
-    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+    def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
         setattr(self.venv, attr_name, value)
 
-    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list[Any]:
+    def env_method(self, method_name: str, *method_args: Any, indices: Any = None, **method_kwargs: Any) -> list[Any]:
         result = getattr(self.venv, method_name)(*method_args, **method_kwargs)
         return [result for _ in self._indices(indices)]
 
-    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+    def env_is_wrapped(self, wrapper_class: Any, indices: Any = None) -> list[bool]:
         return [False for _ in self._indices(indices)]
 
 
 # --- the features extractor --------------------------------------------------------------
-def PanFeaturesExtractor(observation_space, **kwargs):  # noqa: N802 - a class factory for lazy torch
+def PanFeaturesExtractor(observation_space: Any, **kwargs: Any) -> Any:  # noqa: N802 - a class factory for lazy torch
     """A small CNN over obs["grid"] (plus fixed coordinate channels and the grid's first
     moments) and an MLP over obs["state"]; see `_features_extractor_class`."""
     return _features_extractor_class()(observation_space, **kwargs)
@@ -226,7 +227,7 @@ def _features_extractor_class():
 
 
 def policy_kwargs(net_arch: Sequence[int] = (64, 64), log_std_init: float | None = -1.0,
-                  **extractor_kwargs) -> dict:
+                  **extractor_kwargs: Any) -> dict:
     """SB3 policy_kwargs that use the grid+state extractor and a small MLP head.
 
     log_std_init -1 (action noise std 0.37, PPO only): at SB3's default std 1 the first
@@ -247,7 +248,7 @@ def policy_kwargs(net_arch: Sequence[int] = (64, 64), log_std_init: float | None
 class SB3Policy:
     """A trained SB3 model behind the shared Policy interface (deterministic by default)."""
 
-    def __init__(self, model, deterministic: bool = True):
+    def __init__(self, model: Any, deterministic: bool = True) -> None:
         self.model = model
         self.deterministic = deterministic
 
@@ -255,15 +256,15 @@ class SB3Policy:
     def load(cls, path: str | Path, device: str = "cpu", deterministic: bool = True) -> SB3Policy:
         return cls(load_model(path, device=device), deterministic=deterministic)
 
-    def act(self, obs) -> np.ndarray:
+    def act(self, obs: Any) -> np.ndarray:
         actions, _ = self.model.predict(obs, deterministic=self.deterministic)
         return np.asarray(actions, dtype=np.float32)
 
-    def reset(self, env_ids=None) -> None:
+    def reset(self, env_ids: Any = None) -> None:
         pass
 
 
-def load_model(path: str | Path, device: str = "cpu"):
+def load_model(path: str | Path, device: str = "cpu") -> Any:
     """Load a PPO or SAC zip saved by `train` (the algorithm is read from the file name or tried)."""
     _require_sb3()
     from stable_baselines3 import PPO, SAC
@@ -301,8 +302,8 @@ def mean_interval(values: np.ndarray, z: float = 1.96) -> tuple[float, float, fl
     return mean, mean - half, mean + half
 
 
-def run_episodes(policy, task: str, episodes: int = 100, seed: int = 0, num_envs: int = 50,
-                 **env_kwargs) -> dict[str, np.ndarray]:
+def run_episodes(policy: Any, task: str, episodes: int = 100, seed: int = 0, num_envs: int = 50,
+                 **env_kwargs: Any) -> dict[str, np.ndarray]:
     """Roll out `episodes` seeded episodes (episode k uses seed + k) of `policy` on `task`.
 
     Episodes run in batches of up to `num_envs` pans in one PanVectorEnv; success and the
@@ -320,7 +321,7 @@ def run_episodes(policy, task: str, episodes: int = 100, seed: int = 0, num_envs
         raise TypeError(f"policy must have an act(obs) method, got {type(policy).__name__}")
     batch = int(min(num_envs, episodes))
     venv = PanVectorEnv(batch, task=task, autoreset_mode=AutoresetMode.DISABLED, **env_kwargs)
-    results = {k: [] for k in ("success", "return", "spilled", "length")}
+    results: dict[str, list] = {k: [] for k in ("success", "return", "spilled", "length")}
     try:
         for start in range(0, episodes, batch):
             n = min(batch, episodes - start)
@@ -357,7 +358,7 @@ def run_episodes(policy, task: str, episodes: int = 100, seed: int = 0, num_envs
     return {k: np.concatenate(v) for k, v in results.items()}
 
 
-def evaluate(policy, task: str, episodes: int = 100, seed: int = 0, **kwargs) -> dict[str, Any]:
+def evaluate(policy: Any, task: str, episodes: int = 100, seed: int = 0, **kwargs: Any) -> dict[str, Any]:
     """Success rate, mean return and spilled fraction of `policy` over seeded episodes, with
     95% confidence intervals (Wilson for the rate, normal approximation for the means)."""
     runs = run_episodes(policy, task, episodes=episodes, seed=seed, **kwargs)
@@ -389,7 +390,15 @@ def markdown_table(rows: dict[str, dict], task: str | None = None) -> str:
 
 
 # --- train -------------------------------------------------------------------------------
-def make_callbacks(run_dir: Path, checkpoint_freq: int, num_envs: int):
+def make_callbacks(run_dir: Path, checkpoint_freq: int, num_envs: int, task: str | None = None,
+                   eval_freq: int = 25_000, eval_episodes: int = 10, eval_seed: int = 20_000,
+                   env_kwargs: dict | None = None) -> tuple:
+    """(curve, checkpoint, evaluation) callbacks; evaluation is None without a task or with
+    eval_episodes 0. curve.rows: (timesteps, mean return, success rate, episodes) of the
+    training episodes ended in each rollout; evaluation.rows: the same for `eval_episodes`
+    deterministic episodes (seeds eval_seed + k, `run_episodes`) every `eval_freq` env steps
+    and once at the end of training, so even a run in which no training episode ended has a
+    curve."""
     _require_sb3()
     from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 
@@ -415,63 +424,95 @@ def make_callbacks(run_dir: Path, checkpoint_freq: int, num_envs: int):
                                   float(np.mean(self._success)), len(self._returns)))
                 self._returns, self._success = [], []
 
+    class EvaluationRecorder(BaseCallback):
+        """Evaluates the deterministic policy every `eval_freq` env steps and at the end."""
+
+        def __init__(self):
+            super().__init__()
+            self.rows: list[tuple[int, float, float, int]] = []
+            self.seconds = 0.0  # spent evaluating (train() leaves it out of the training throughput)
+            self._next = eval_freq
+
+        def _evaluate(self) -> None:
+            assert task is not None  # made only with a task
+            start = time.perf_counter()
+            runs = run_episodes(SB3Policy(self.model), task, episodes=eval_episodes, seed=eval_seed,
+                                **(env_kwargs or {}))
+            self.rows.append((self.num_timesteps, float(runs["return"].mean()), float(runs["success"].mean()),
+                              eval_episodes))
+            self.seconds += time.perf_counter() - start
+
+        def _on_step(self) -> bool:
+            if self.num_timesteps >= self._next:
+                self._evaluate()
+                self._next += eval_freq * max(1, (self.num_timesteps - self._next) // eval_freq + 1)
+            return True
+
+        def _on_training_end(self) -> None:
+            if not self.rows or self.rows[-1][0] < self.num_timesteps:
+                self._evaluate()
+
     checkpoint = CheckpointCallback(save_freq=max(1, checkpoint_freq // num_envs),
                                     save_path=str(run_dir / "checkpoints"),
                                     name_prefix="model")
-    return CurveRecorder(), checkpoint
+    if isinstance(eval_episodes, bool) or not isinstance(eval_episodes, int) or eval_episodes < 0:
+        raise ValueError(f"eval_episodes must be an int >= 0, got {eval_episodes!r}")
+    if isinstance(eval_freq, bool) or not isinstance(eval_freq, int) or eval_freq < 1:
+        raise ValueError(f"eval_freq must be an int >= 1 (env steps), got {eval_freq!r}")
+    evaluation = EvaluationRecorder() if task is not None and eval_episodes > 0 else None
+    return CurveRecorder(), checkpoint, evaluation
 
 
-def plot_learning_curve(rows, path: Path, title: str) -> None:
+def write_curve_csv(rows: Any, path: Path) -> None:
+    """rows of (timesteps, mean return, success rate, episodes) as a CSV with a header."""
+    with open(path, "w") as f:
+        f.write("timesteps,mean_return,success_rate,episodes\n")
+        for row in rows:
+            f.write(",".join(str(v) for v in row) + "\n")
+
+
+def curve_notes(eval_rows: Any, plotted: bool, timesteps: int) -> str:
+    """train.txt's lines on the curve: the last evaluation, and why there is no plot if none."""
+    notes = ""
+    if eval_rows:
+        steps, mean_return, success, episodes = eval_rows[-1]
+        notes += (f"evaluation at {steps} env steps: success {success:.2f}, mean return {mean_return:.1f} "
+                  f"({episodes} episodes)\n")
+    if not plotted:
+        notes += f"no learning_curve.png: no training episode ended in {timesteps} env steps and evaluation is off\n"
+    return notes
+
+
+def plot_learning_curve(rows: Any, path: Path, title: str, eval_rows: Any = ()) -> bool:
+    """Mean return and success rate against env steps: `rows` from the training episodes
+    (solid lines), `eval_rows` from evaluations (dashed, with markers). Writes nothing and
+    returns False when both are empty."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    if not rows:
-        return
-    steps, returns, success = (np.array([r[i] for r in rows]) for i in range(3))
+    if not rows and not eval_rows:
+        return False
     fig, left = plt.subplots(figsize=(6, 3.5), dpi=100)
-    left.plot(steps, returns, color="tab:blue")
+    right = left.twinx()
+    for series, style, label in ((rows, "-", "training episodes"), (eval_rows, "--o", "evaluation")):
+        if not series:
+            continue
+        steps, returns, success = (np.array([r[i] for r in series]) for i in range(3))
+        left.plot(steps, returns, style, color="tab:blue", markersize=3, label=f"return, {label}")
+        right.plot(steps, success, style, color="tab:orange", markersize=3, label=f"success, {label}")
     left.set_xlabel("environment steps")
     left.set_ylabel("mean episode return", color="tab:blue")
-    right = left.twinx()
-    right.plot(steps, success, color="tab:orange")
     right.set_ylim(-0.02, 1.02)
     right.set_ylabel("success rate", color="tab:orange")
+    handles = left.get_legend_handles_labels()[0] + right.get_legend_handles_labels()[0]
+    left.legend(handles, [h.get_label() for h in handles], fontsize="x-small", loc="lower right")
     left.set_title(title)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
-
-
-def record_video(policy, task: str, path: Path, seed: int = 0, max_frames: int | None = None, **env_kwargs) -> Path:
-    """One seeded episode of `policy` rendered to an mp4 (if imageio-ffmpeg is there) or a gif."""
-    import gymnasium as gym
-    import imageio.v2 as imageio
-
-    env = gym.make(ENV_IDS[task], render_mode="rgb_array", **env_kwargs)
-    frames = []
-    obs, _ = env.reset(seed=seed)
-    if hasattr(policy, "reset"):
-        policy.reset()
-    frames.append(env.render())
-    done = False
-    while not done and (max_frames is None or len(frames) < max_frames):
-        obs, _, terminated, truncated, _ = env.step(policy.act(obs))
-        frames.append(env.render())
-        done = terminated or truncated
-    env.close()
-    fps = env.metadata.get("render_fps", 30)
-    path = Path(path)
-    try:
-        import imageio_ffmpeg  # noqa: F401
-
-        path = path.with_suffix(".mp4")
-        imageio.mimsave(path, frames, fps=fps)
-    except ImportError:
-        path = path.with_suffix(".gif")
-        imageio.mimsave(path, frames[::2], duration=2.0 / fps, loop=0)
-    return path
+    return True
 
 
 def default_hyperparameters(algo: str, num_envs: int) -> dict:
@@ -491,12 +532,16 @@ def train(task: str, algo: str = "ppo", timesteps: int = 200_000, seed: int = 0,
           device: str = "cpu", run_dir: str | Path | None = None, resume: str | Path | None = None,
           checkpoint_freq: int = 50_000, progress_bar: bool = False, tensorboard: bool = True,
           hyperparameters: dict | None = None, env_kwargs: dict | None = None, video: bool = True,
-          warm_start: str | None = None, warm_start_kwargs: dict | None = None, verbose: int = 0):
+          warm_start: str | None = None, warm_start_kwargs: dict | None = None, verbose: int = 0,
+          eval_freq: int = 25_000, eval_episodes: int = 10, video_format: str | None = None) -> tuple[Any, Path]:
     """Train `algo` on `task` with the native vectorised env; returns (model, run_dir).
 
     Writes into run_dir (default runs/<task>-<algo>-<seed>/): model.zip, checkpoints/,
-    tb/ (TensorBoard), curve.csv and learning_curve.png (mean return and success rate of the
-    episodes ended in each rollout against env steps), eval.mp4/.gif (one seeded episode).
+    tb/ (TensorBoard), curve.csv (mean return and success rate of the training episodes
+    ended in each rollout), eval_curve.csv (`eval_episodes` deterministic episodes every
+    `eval_freq` env steps and at the end; 0 episodes: none), learning_curve.png (both against
+    env steps; train.txt says why when there is nothing to plot), eval.mp4 (or eval.gif with
+    video_format="gif": one seeded episode).
     `resume` continues from a saved model zip (its step counter carries on).
     `warm_start="heuristic"` (PPO, new models only) first clones the task's scripted
     controller into the policy (`pretrain_from_policy`, options in `warm_start_kwargs`) and
@@ -547,28 +592,33 @@ def train(task: str, algo: str = "ppo", timesteps: int = 200_000, seed: int = 0,
         with open(run_dir / "warm_start.txt", "w") as f:
             f.write(f"teacher=heuristic samples={stats['samples']} mse={[round(m, 5) for m in stats['mse']]} "
                     f"seconds={time.perf_counter() - start:.1f} kwargs={warm_start_kwargs or {}}\n")
-    curve, checkpoint = make_callbacks(run_dir, checkpoint_freq, num_envs)
+    curve, checkpoint, evaluation = make_callbacks(run_dir, checkpoint_freq, num_envs, task, eval_freq=eval_freq,
+                                                   eval_episodes=eval_episodes, env_kwargs=env_kwargs)
+    callbacks = [curve, checkpoint] + ([evaluation] if evaluation is not None else [])
     start = time.perf_counter()
-    model.learn(total_timesteps=int(timesteps), callback=CallbackList([curve, checkpoint]),
+    model.learn(total_timesteps=int(timesteps), callback=CallbackList(callbacks),
                 progress_bar=progress_bar, reset_num_timesteps=resume is None, tb_log_name=f"{task}-{algo}")
-    elapsed = time.perf_counter() - start
+    elapsed = time.perf_counter() - start - (evaluation.seconds if evaluation is not None else 0.0)
     model.save(run_dir / "model.zip")
-    with open(run_dir / "curve.csv", "w") as f:
-        f.write("timesteps,mean_return,success_rate,episodes\n")
-        for row in curve.rows:
-            f.write(",".join(str(v) for v in row) + "\n")
+    write_curve_csv(curve.rows, run_dir / "curve.csv")
+    eval_rows = evaluation.rows if evaluation is not None else []
+    if evaluation is not None:
+        write_curve_csv(eval_rows, run_dir / "eval_curve.csv")
+    plotted = plot_learning_curve(curve.rows, run_dir / "learning_curve.png", f"{algo.upper()} on {ENV_IDS[task]}",
+                                  eval_rows)
     with open(run_dir / "train.txt", "w") as f:
         f.write(f"task={task} algo={algo} seed={seed} timesteps={timesteps} num_envs={num_envs} "
-                f"seconds={elapsed:.1f} steps_per_s={timesteps / max(elapsed, 1e-9):.0f}\n")
-    plot_learning_curve(curve.rows, run_dir / "learning_curve.png", f"{algo.upper()} on {ENV_IDS[task]}")
+                f"seconds={elapsed:.1f} steps_per_s={timesteps / max(elapsed, 1e-9):.0f}"
+                f"{f' (evaluation {evaluation.seconds:.1f} s more)' if evaluation is not None else ''}\n")
+        f.write(curve_notes(eval_rows, plotted, timesteps))
     if video:
-        record_video(SB3Policy(model), task, run_dir / "eval", seed=seed, **(env_kwargs or {}))
+        record_video(SB3Policy(model), task, run_dir / "eval", seed=seed, format=video_format, **(env_kwargs or {}))
     venv.close()
     return model, run_dir
 
 
 # --- warm start: behaviour cloning of a scripted teacher (DAgger) -------------------------
-def pretrain_from_policy(model, teacher, task: str, *, samples: int = 40_000, iterations: int = 4,
+def pretrain_from_policy(model: Any, teacher: Any, task: str, *, samples: int = 40_000, iterations: int = 4,
                          num_envs: int = 32, epochs: int = 4, batch_size: int = 256, learning_rate: float = 1e-3,
                          seed: int = 0, log_std: float | None = None, env_kwargs: dict | None = None,
                          verbose: int = 0) -> dict:

@@ -15,6 +15,7 @@ import math
 import numbers
 import sys
 import time
+import warnings
 from typing import Any
 
 import gymnasium as gym
@@ -23,6 +24,7 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from numba import njit, prange
 
+from .keys import keys_to_action
 from .materials import MATERIALS, Material
 from .pan import ROUND_PRESETS, Pan
 from .sim import PanSimulator, SimParams
@@ -232,7 +234,7 @@ def _is_integer(value) -> bool:
     return isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_))
 
 
-def as_real_array(values, name: str, dtype=None) -> np.ndarray:
+def as_real_array(values: Any, name: str, dtype: Any = None) -> np.ndarray:
     """`values` as an array of real numbers in native byte order (cast to `dtype` when given, else
     float32/float64 kept and other dtypes cast to float64); TypeError naming `name` for complex,
     bool, text or object values, which would otherwise be cast with a warning or not at all."""
@@ -285,7 +287,7 @@ class PanCore:
         task_options: dict | None = None,
         max_episode_steps: int | None = None,
         reuse_outputs: bool = False,
-    ):
+    ) -> None:
         if not isinstance(task, str) or task not in TASKS:
             raise ValueError(f"task must be one of {sorted(TASKS)}, got {task!r}")
         self.base_material = _check_material(material)
@@ -347,9 +349,9 @@ class PanCore:
                                      1.0 / self.max_rate, 1.0 / self.velocity_scale])
 
     # --- reset ---------------------------------------------------------------------------
-    def check_volume(self, name: str, volume) -> None:
+    def check_volume(self, name: str, volume: Any) -> None:
         if isinstance(volume, (bool, np.bool_)) or not isinstance(volume, numbers.Real) \
-                or not (math.isfinite(volume) and 0 < volume <= self.max_volume):
+                or not (math.isfinite(volume) and 0 < float(volume) <= self.max_volume):
             raise ValueError(f"{name} must be a volume in (0, {self.max_volume:.3g}] m^3 (the pan filled "
                              f"{GRID_MAX:g} wall heights deep), got {volume!r}")
 
@@ -398,7 +400,7 @@ class PanCore:
         self._obs_consts[K_EPISODE_STEPS] = self.max_episode_steps
 
     # --- step ----------------------------------------------------------------------------
-    def check_actions(self, actions) -> np.ndarray:
+    def check_actions(self, actions: Any) -> np.ndarray:
         """(B, 3) float64 actions; TypeError for anything but real numbers, ValueError for a wrong
         shape or NaN/inf. Also splits them (clipped) into the rates and flicks that step() applies."""
         a = as_real_array(actions, "action", np.float64)
@@ -418,7 +420,7 @@ class PanCore:
         if not finite:
             raise ValueError("action must be finite (found NaN or inf)")
 
-    def step(self, actions: np.ndarray):
+    def step(self, actions: np.ndarray) -> tuple:
         """Apply (B, 3) actions for one control step; returns `results()`."""
         self.check_actions(actions)
         self._advance()
@@ -448,7 +450,7 @@ class PanCore:
                                   task.consts, task.state, self.elapsed, self._obs_consts, *outputs)
         sim.thread_choice.done(time.perf_counter() - start)
 
-    def evaluate_at_reset(self):
+    def evaluate_at_reset(self) -> tuple:
         """The read-out of the state reset() left (spill terms 0, no step counted); returns `results()`."""
         self._read_out(advance=False)
         return self.results()
@@ -492,7 +494,7 @@ class PanCore:
         state["_outputs"] = None
         return state
 
-    def results(self):
+    def results(self) -> tuple:
         """The last read-out as (reward (B,), terms {name: (B,)}, success (B,), terminated (B,),
         volumes {name: (B,)}), views of its fresh arrays. No task terminates early."""
         values = self._values
@@ -506,14 +508,14 @@ class PanCore:
         last read-out (after step() or evaluate_at_reset()); every read-out makes new arrays."""
         return {"grid": self._grid, "state": self._state}
 
-    def make_renderer(self, fps: int):
+    def make_renderer(self, fps: int) -> Any:
         """A PanRenderer for this pan and task (pygame is imported only when a window opens)."""
         from .render import PanRenderer
 
         return PanRenderer(self.pan, plate=self.task.plate(), fps=fps)
 
     @staticmethod
-    def batched_info(success, terms, volumes) -> dict[str, Any]:
+    def batched_info(success: np.ndarray, terms: dict, volumes: dict) -> dict[str, Any]:
         initial = volumes["initial"]
         spilled = volumes["spilled"] / np.where(initial > 0, initial, 1.0)
         return {
@@ -599,9 +601,11 @@ class PanEnv(gym.Env):
       1/120 s) and the velocity in state[4:6] over a fixed 1.4 m/s (was the per-step cap).
     """
 
-    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 30}
+    metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 30}
+    _np_random: Any  # gym.Env's, restored by a refused reset
+    _np_random_seed: Any
 
-    def __init__(self, task: str = "gather", render_mode: str | None = None, **kwargs):
+    def __init__(self, task: str = "gather", render_mode: str | None = None, **kwargs: Any) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.core = PanCore(1, task=task, reuse_outputs=True, **kwargs)
@@ -612,7 +616,7 @@ class PanEnv(gym.Env):
         self.observation_space = self.core.observation_space
         self.action_space = self.core.action_space
         self.metadata = {**self.metadata, "render_fps": int(round(1.0 / self.core.ctrl_dt))}
-        self._renderer = None
+        self._renderer: Any = None  # a PanRenderer, made on the first render()
         self._reset_done = False
 
     @property
@@ -620,12 +624,12 @@ class PanEnv(gym.Env):
         return self.core.sim
 
     @property
-    def task(self):
+    def task(self) -> Any:
         return self.core.task
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict[str, np.ndarray], dict]:
         options = self.core.check_options(options)  # first: a refused reset changes nothing
-        saved = (self._np_random, self._np_random_seed, self.core.sim.rngs)
+        saved: tuple = (self._np_random, self._np_random_seed, self.core.sim.rngs)
         super().reset(seed=seed)
         try:
             self.core.sim.rngs = [self.np_random]
@@ -644,7 +648,7 @@ class PanEnv(gym.Env):
             self.render()
         return self._obs(), info
 
-    def step(self, action):
+    def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict]:
         if not self._reset_done:
             raise RuntimeError("call reset() before step()")
         # native float32 and float64 arrays go to the compiled split as they are (a cast costs 0.4 us)
@@ -681,7 +685,7 @@ class PanEnv(gym.Env):
             "volumes": volumes_0,
         }
 
-    def render(self):
+    def render(self) -> np.ndarray | None:
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
             return None
@@ -693,10 +697,21 @@ class PanEnv(gym.Env):
         self._renderer.show(frame)
         return None
 
-    def close(self):
+    def close(self) -> None:
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+    def get_keys_to_action(self) -> dict[tuple[int, ...], np.ndarray]:
+        """Held pygame keys -> action, for `gymnasium.utils.play.play(env, noop=keys.NOOP)`:
+        the keyboard policy's keys (granular_env/keys.py), each combination one constant action."""
+        try:
+            import pygame
+        except ImportError as err:
+            raise ImportError("get_keys_to_action needs pygame: pip install 'granular-env[render]'") from err
+        with warnings.catch_warnings():  # before pygame.init(), which play() calls next: the names are SDL's own
+            warnings.simplefilter("ignore")
+            return keys_to_action(pygame.key.key_code)
 
     def __getstate__(self):
         state = self.__dict__.copy()
@@ -714,7 +729,7 @@ def enclosing_time_limit(env: gym.Env) -> int | None:
     the env nothing (its spec says None); the time feature (state[9]) must count to that n,
     in the single env and in "sync"/"async" vector envs alike. The wrapper's reset is a
     caller of this reset, so its frame is on the stack."""
-    frame = sys._getframe(1)
+    frame: Any = sys._getframe(1)
     for _ in range(MAX_WRAPPER_FRAMES):
         if frame is None:
             return None

@@ -1,6 +1,7 @@
 """Keyboard and gamepad fallback: the same human-policy interface as the Wii Remote.
 
-Keys (held = the pan leans that way, released = it returns to level):
+Keys (held = the pan leans that way, released = it returns to level; the leaning, Shift and
+Space bindings are granular_env/keys.py's, which gymnasium.utils.play uses too):
   Up / W     far rim down (positive pitch: rice slides away, to +y)
   Down / S   near rim down          Left / A, Right / D   left / right side down (roll)
   Shift      lean fully (max tilt) instead of `lean` of it
@@ -17,8 +18,11 @@ joystick (pygame is imported lazily), tests pass scripted ones.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+
+from granular_env.keys import FLICK_KEY, FULL_KEYS, lean_from_keys
 
 from .control import (
     DEFAULT_CTRL_DT,
@@ -51,7 +55,7 @@ class Controls:
 class PygameControls:
     """Keyboard (and joystick 0) state from pygame; needs an initialised pygame display."""
 
-    def __init__(self, lean: float = 0.6, use_joystick: bool = True):
+    def __init__(self, lean: float = 0.6, use_joystick: bool = True) -> None:
         try:
             import pygame
         except ImportError as err:
@@ -74,9 +78,12 @@ class PygameControls:
         pg = self.pygame
         pg.event.pump()
         keys = pg.key.get_pressed()
-        scale = 1.0 if keys[pg.K_LSHIFT] or keys[pg.K_RSHIFT] else self.lean
-        pitch = (keys[pg.K_UP] or keys[pg.K_w]) - (keys[pg.K_DOWN] or keys[pg.K_s])
-        roll = (keys[pg.K_RIGHT] or keys[pg.K_d]) - (keys[pg.K_LEFT] or keys[pg.K_a])
+
+        def pressed(name: str) -> bool:
+            return bool(keys[pg.key.key_code(name)])
+
+        scale = 1.0 if any(pressed(name) for name in FULL_KEYS) else self.lean
+        pitch, roll = lean_from_keys(pressed)
         lean = (scale * pitch, scale * roll)
         flick_strength = None
         end = bool(keys[pg.K_ESCAPE] or keys[pg.K_BACKSPACE])
@@ -88,7 +95,7 @@ class PygameControls:
                 trigger = self.joystick.get_axis(5) if self.joystick.get_numaxes() > 5 else -1.0
                 flick_strength = 0.7 if trigger <= -0.99 else (trigger + 1) / 2
             end = end or (self.joystick.get_numbuttons() > 7 and bool(self.joystick.get_button(7)))
-        return Controls(lean=lean, flick_held=bool(keys[pg.K_SPACE]), flick_strength=flick_strength, end=end,
+        return Controls(lean=lean, flick_held=pressed(FLICK_KEY), flick_strength=flick_strength, end=end,
                         recentre=bool(keys[pg.K_c]), gain_up=bool(keys[pg.K_PLUS] or keys[pg.K_EQUALS]
                                                                   or keys[pg.K_KP_PLUS]),
                         gain_down=bool(keys[pg.K_MINUS] or keys[pg.K_KP_MINUS]))
@@ -97,8 +104,9 @@ class PygameControls:
 class KeyboardPolicy:
     """Keys held -> target lean -> tilt-rate action; Space charges and throws a flick."""
 
-    def __init__(self, controls=None, *, max_tilt: float = DEFAULT_MAX_TILT,
-                 max_tilt_rate: float = DEFAULT_MAX_TILT_RATE, ctrl_dt: float = DEFAULT_CTRL_DT, gain: float = 1.0):
+    def __init__(self, controls: Any = None, *, max_tilt: float = DEFAULT_MAX_TILT,
+                 max_tilt_rate: float = DEFAULT_MAX_TILT_RATE, ctrl_dt: float = DEFAULT_CTRL_DT,
+                 gain: float = 1.0) -> None:
         check_control_params(max_tilt, max_tilt_rate, ctrl_dt)
         if not (GAIN_RANGE[0] <= gain <= GAIN_RANGE[1]):
             raise ValueError(f"gain must be in [{GAIN_RANGE[0]}, {GAIN_RANGE[1]}], got {gain!r}")
@@ -114,11 +122,11 @@ class KeyboardPolicy:
         self._last = Controls()
         self.backend = self.controls  # what the teleop HUD reads (name, connected)
 
-    def reset(self, env_ids=None) -> None:
+    def reset(self, env_ids: Any = None) -> None:
         self.end_requested = False
         self._charge_steps = 0
 
-    def act(self, obs) -> np.ndarray:
+    def act(self, obs: Any) -> np.ndarray:
         pose = current_pose(obs, self.max_tilt)
         c = self.controls.read()
         if c.gain_up and not self._last.gain_up:

@@ -32,6 +32,7 @@ import math
 import os
 import warnings
 from dataclasses import dataclass
+from typing import Any
 
 from .control import DEFAULT_CTRL_DT, DeviceDisconnected
 from .protocol import (
@@ -59,7 +60,7 @@ def session_time(t: float) -> float:
 class SessionRecorder:
     """Writes the session format; the real backends call it for everything they read or write."""
 
-    def __init__(self, path, source: str, calibration: Calibration | None = None, **headers):
+    def __init__(self, path: Any, source: str, calibration: Calibration | None = None, **headers: Any) -> None:
         if source not in SOURCES:
             raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
         self.path = os.fspath(path)
@@ -72,14 +73,14 @@ class SessionRecorder:
             self.header(key, value)
         self._last_t = 0.0
 
-    def header(self, key: str, value) -> None:
+    def header(self, key: str, value: Any) -> None:
         self._file.write(f"# {key}: {value}\n")
 
-    def input_report(self, t: float, data) -> None:
+    def input_report(self, t: float, data: Any) -> None:
         self._last_t = t
         self._file.write(f"{t:.6f} in {bytes(data).hex(' ')}\n")
 
-    def output_report(self, t: float, data) -> None:
+    def output_report(self, t: float, data: Any) -> None:
         self._file.write(f"{t:.6f} out {bytes(data).hex(' ')}\n")
 
     def event(self, t: float, ev_type: int, code: int, value: int) -> None:
@@ -142,7 +143,7 @@ def parse_record(text: str) -> Record:
             raise ValueError(f"an {kind} record holds 1..{MAX_REPORT_BYTES} bytes in hex, got {len(fields) - 2} "
                              "field(s)")
         try:
-            payload = (bytes.fromhex(hex_bytes),)
+            payload: tuple = (bytes.fromhex(hex_bytes),)
         except ValueError:
             shown = " ".join(fields[2:])
             raise ValueError(f"an {kind} record's bytes must be hex pairs 00..ff, got {shown!r}") from None
@@ -189,7 +190,7 @@ def parse_calibration_header(text: str) -> Calibration:
     return Calibration(counts["zero"], counts["one_g"], source)
 
 
-def read_session(path) -> tuple[dict, list[Record]]:
+def read_session(path: Any) -> tuple[dict, list[Record]]:
     """(headers, records) of a session file, read line by line (memory follows the file's size);
     ValueError naming the line and the rule for anything malformed: a bad record, a time that
     goes back within its kind (each kind has one clock), a bad source or calibration header."""
@@ -242,7 +243,7 @@ class PollGroups:
     them) by time, every `poll_interval` seconds. Nothing is built per empty poll, so a long
     gap costs no memory."""
 
-    def __init__(self, records: list[Record], poll_interval: float):
+    def __init__(self, records: list[Record], poll_interval: float) -> None:
         if not (isinstance(poll_interval, (int, float)) and math.isfinite(poll_interval) and poll_interval > 0):
             raise ValueError(f"poll_interval must be a finite number of seconds > 0, got {poll_interval!r}")
         self.marked = any(r.kind == "poll" for r in records)
@@ -289,7 +290,7 @@ class ReplayBackend:
     DeviceDisconnected, the same end a live remote's disconnect gives.
     """
 
-    def __init__(self, path, poll_interval: float = DEFAULT_CTRL_DT):
+    def __init__(self, path: Any, poll_interval: float = DEFAULT_CTRL_DT) -> None:
         self.path = os.fspath(path)
         self.headers, records = read_session(self.path)
         self.source = self.headers["source"]
@@ -317,7 +318,7 @@ class ReplayBackend:
         return self.recorded_calibration if self.source == "hidraw" else self._evdev.calibration
 
     @property
-    def battery(self):
+    def battery(self) -> float | None:
         return self._hid.battery
 
     @property

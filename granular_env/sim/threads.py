@@ -86,6 +86,7 @@ class ThreadChoice:
         if self._pending is None:
             return
         threads, self._pending = self._pending, None
+        assert self._probe is not None  # a pending call belongs to a probe under way
         self._probe.append((threads, seconds))
         serial = [t for n, t in self._probe if n == 1]
         if threads > 1 and seconds > CLEAR_LOSS * min(serial):

@@ -21,6 +21,7 @@ import io
 import threading
 import time
 import traceback
+from typing import Any
 
 import numpy as np
 
@@ -97,9 +98,12 @@ class PlayerSession:
         self._frames_lock = threading.Lock()
         self._frames_in_flight = 0
         self._frame_sent_at = 0.0
-        self._hid = RelayedHidDevice(self._send_hid) if device == "webhid" else None
-        self.backend = PhoneBackend(vibrate=self._vibrate) if device == "phone" else None
-        self.env = self.policy = self.summary = self.error = None
+        self._hid: Any = RelayedHidDevice(self._send_hid) if device == "webhid" else None
+        self.backend: Any = PhoneBackend(vibrate=self._vibrate) if device == "phone" else None
+        self.env: Any = None
+        self.policy: Any = None
+        self.summary: Any = None
+        self.error: Any = None
         self.device_info: dict = {}
         self.finished = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"player-{player}", daemon=True)

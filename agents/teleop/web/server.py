@@ -18,6 +18,7 @@ from __future__ import annotations
 import asyncio
 import json
 import os
+from typing import Any
 
 from .player import DEVICES, PlayerSession
 from .recording import MAX_PLAYER_NAME, DatasetNames
@@ -76,7 +77,7 @@ class TeleopServer:
         self.max_players, self.jpeg_quality, self.log = max_players, jpeg_quality, log
         self.names = DatasetNames(record_prefix) if record_prefix is not None else None
         self.players: list[PlayerSession] = []
-        self._runner = None
+        self._runner: Any = None
         self.url: str | None = None
 
     @property
