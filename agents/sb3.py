@@ -45,21 +45,29 @@ def _check_task(task: str) -> str:
 
 
 # --- the VecEnv adapter ------------------------------------------------------------------
-def _row(info: dict, i: int) -> dict:
-    """Env i's entries of a Gymnasium batched info dict (masked keys dropped where False)."""
-    out = {}
+def _rows(info: dict, n: int) -> list[dict]:
+    """Each of the n envs' entries of a Gymnasium batched info dict (masked keys dropped where
+    False), built a key at a time: one `tolist()` per flat array instead of n scalar look-ups
+    (per env and key, the look-ups cost an adapter step most of its time)."""
+    rows: list[dict] = [{} for _ in range(n)]
     for key, value in info.items():
         if key.startswith("_"):
             continue
         mask = info.get(f"_{key}")
-        if mask is not None and not mask[i]:
-            continue
+        kept = range(n) if mask is None else np.flatnonzero(mask).tolist()
         if isinstance(value, dict):
-            out[key] = _row(value, i)
+            items = _rows(value, n)
+        elif isinstance(value, np.ndarray) and value.ndim == 1 and value.dtype != object:
+            items = value.tolist()
         else:
-            item = value[i]
-            out[key] = item.item() if isinstance(item, np.generic) else item
-    return out
+            items = [_plain(value[i]) for i in range(n)]
+        for i in kept:
+            rows[i][key] = items[i]
+    return rows
+
+
+def _plain(item: Any) -> Any:
+    return item.item() if isinstance(item, np.generic) else item
 
 
 def make_sb3_vec_env(task: str, num_envs: int = 16, seed: int | None = None, **env_kwargs: Any) -> Any:
@@ -102,7 +110,7 @@ class PanSB3VecEnv(VecEnv):
         seeds = None if all(s is None for s in self._seeds) else list(self._seeds)
         options = self._options[0] if self._options and self._options[0] else None
         obs, info = self.venv.reset(seed=seeds, options=options)
-        self.reset_infos = [_row(info, i) for i in range(self.num_envs)]
+        self.reset_infos = _rows(info, self.num_envs)
         self._reset_seeds()
         self._reset_options()
         return obs
@@ -116,12 +124,12 @@ class PanSB3VecEnv(VecEnv):
         obs, rewards, terminated, truncated, info = self.venv.step(self._actions)
         self._actions = None
         dones = terminated | truncated
-        infos = [_row(info, i) for i in range(self.num_envs)]
+        infos = _rows(info, self.num_envs)
         if dones.any():
-            final_info = info["final_info"]
+            final_infos = _rows(info["final_info"], self.num_envs)
             final_obs = info["final_obs"]
             for i in np.nonzero(dones)[0]:
-                ended = _row(final_info, int(i))
+                ended = final_infos[i]
                 ended["terminal_observation"] = final_obs[i]
                 ended["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
                 infos[i] = ended
