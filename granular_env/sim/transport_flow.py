@@ -52,18 +52,6 @@ def _least_component(g, grad, gn, k_act, k_pass):
     return g - k * gn * grad
 
 
-@njit(cache=True)
-def _least_drive(g_along, g_across, grad_along, grad_across, gn, k_act, k_pass):
-    """The drive |g_t - k g_n grad h| minimised over k in [k_act, k_pass] (a body at rest can
-    take any earth pressure in that range), as (along, across)."""
-    g2 = grad_along * grad_along + grad_across * grad_across
-    k = k_act
-    if g2 > 0.0:
-        k = (g_along * grad_along + g_across * grad_across) / (gn * g2)
-        k = min(max(k, k_act), k_pass)
-    return _face_drive(g_along, g_across, grad_along, grad_across, gn, k)
-
-
 REST_SPEED = 1e-6  # m/s: a face slower than this is at rest (it would move 1 um in a second)
 
 # Face states in the classification grid (`_classify_faces`, `_resolve_support`)
@@ -342,7 +330,7 @@ def _move_volume(h, tracer, vel, flux, out_sum, dts, cell, film, box):
 
 
 @njit(cache=True)
-def flow_substeps(h, vel, inside, gn, pr, cell):
+def flow_substeps(h, vel, gn, pr, cell):
     """Sub-steps for one step of P_DT: the Courant number (|u| + sqrt(k_pass g_n h_max)) dt /
     (cell n) stays under P_CFL (faces that speed up within the step are held to a Courant
     number of 1 by `_update_faces`). 0 when the pan holds no rice."""
@@ -399,7 +387,7 @@ def flow_step(h, tracer, vel, inside, pose, rate, pr, cell, mean_vel, scratch):
     scratch (7, H, W) float64: work space (new face velocities, fluxes, outflow sums).
     """
     gx, gy, gn = gravity_in_pan_frame(pose[0], pose[1], pr[P_G])
-    n = flow_substeps(h, vel, inside, gn, pr, cell)
+    n = flow_substeps(h, vel, gn, pr, cell)
     mean_vel[0] = 0.0
     mean_vel[1] = 0.0
     if n == 0:
