@@ -18,7 +18,7 @@ from granular_env import MATERIALS, Pan, PanSimulator
 from granular_env.sim.params import SimParams
 
 # The rigid body is left out: it still pours out more than a liquid would at 20-40 deg. A fix
-# (a level climb and a jam, branch issue11-collapse, commits 2e901df and 836e914) holds the
+# (a level climb and a jam: commits 2e901df and 836e914 in main's history) holds the
 # bound but drops the Gather and Spread heuristics from 0.98/1.00 to 0.66/0.76 success, so it
 # waits for the tasks to be re-tuned (issue 11 note).
 TRANSPORTS = ["flow"]
