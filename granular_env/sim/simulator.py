@@ -44,11 +44,11 @@ from .toss import (
 from .transport import transport_step, update_pose
 from .transport_flow import flow_step
 
-TRANSPORTS = {"rigid": 0, "flow": 1}
-# "none": no collapse step (the flow's pressure term collapses piles: the flow's default)
-COLLAPSE_MODES = {"legacy": 0, "proposed": 1, "none": 2}
 TRANSPORT_RIGID, TRANSPORT_FLOW = 0, 1
-COLLAPSE_LEGACY, COLLAPSE_PROPOSED = 0, 1
+TRANSPORTS = {"rigid": TRANSPORT_RIGID, "flow": TRANSPORT_FLOW}
+COLLAPSE_LEGACY, COLLAPSE_PROPOSED, COLLAPSE_NONE = 0, 1, 2
+# "none": no collapse step (the flow's pressure term collapses piles: the flow's default)
+COLLAPSE_MODES = {"legacy": COLLAPSE_LEGACY, "proposed": COLLAPSE_PROPOSED, "none": COLLAPSE_NONE}
 
 # Default pour: about two servings of fried rice (a serving is about 1 US cup, 240 mL).
 DEFAULT_POUR_VOLUME = 5e-4  # m^3
@@ -63,10 +63,17 @@ FLOW_GRIDS = 7  # the flow's work grids (transport_flow.flow_step), after the re
 
 
 @njit(cache=True)
+def _core_floats(n, W):
+    """float64 entries of the scratch space before the regions' (`_views`): the regions' and
+    then the flow's spaces start here."""
+    return 16 * n + W + 1 + 5 * 8
+
+
+@njit(cache=True)
 def workspace_sizes(H, W):
     """(float64, int64) entries of one thread's scratch space for an (H, W) grid."""
     n = H * W
-    return 16 * n + W + 1 + 5 * 8 + REGION_FLOATS * n + FLOW_GRIDS * n, 16 * n + 2 + REGION_INTS * n + 2
+    return _core_floats(n, W) + REGION_FLOATS * n + FLOW_GRIDS * n, 16 * n + 2 + REGION_INTS * n + 2
 
 
 @njit(cache=True)
@@ -96,7 +103,7 @@ def _views(wf, wi, H, W):
     pairs = wi[2 * n:8 * n].reshape((3, n, 2))
     heap_items = wi[8 * n:16 * n + 1]
     stamp_box = wi[16 * n + 1:16 * n + 2]
-    f0 = 16 * n + 1 + W + 5 * 8 + REGION_FLOATS * n  # after the regions' space (_region_views)
+    f0 = _core_floats(n, W) + REGION_FLOATS * n  # after the regions' space (_region_views)
     flow = wf[f0:f0 + FLOW_GRIDS * n].reshape((FLOW_GRIDS, H, W))  # the flow's work space
     work = (grids[3], done, pairs[0], f_index, stamp_box, cells[0], cells[1], cells[2], cells[3], heap_keys,
             heap_items, _region_views(wf, wi, H, W))
@@ -107,7 +114,7 @@ def _views(wf, wi, H, W):
 def _region_views(wf, wi, H, W):
     """The apex regions' scratch (collapse.find_apex_regions), after the rest of the space."""
     n = H * W
-    f0 = 16 * n + W + 1 + 5 * 8
+    f0 = _core_floats(n, W)
     acc = wf[f0:f0 + 3 * n].reshape((3, H, W))
     per_cell = wf[f0 + 3 * n:f0 + 8 * n].reshape((5, n))
     i0 = 16 * n + 2

@@ -81,7 +81,7 @@ def _face_terms(h, vel, inside, axis, y, x, inv):
 
 
 @njit(cache=True)
-def _classify_faces(h, vel, inside, axis, g_along, g_across, gn, pr, inv, dts, code, box):
+def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, box):
     """code[y, x] = the FACE_* state of every face of `axis` from the old field. A face at
     rest (or slow enough that friction alone stops it within the sub-step: stick-slip) is
     held if the active earth pressure leaves a drive within mu_s g_n; if only a higher
@@ -90,6 +90,7 @@ def _classify_faces(h, vel, inside, axis, g_along, g_across, gn, pr, inv, dts, c
     y0, y1, x0, x1 = box
     H, W = h.shape
     dy, dx = (1, 0) if axis == 0 else (0, 1)
+    g_along, g_across = (gy, gx) if axis == 0 else (gx, gy)
     h_min = pr[P_FILM]
     hold = (pr[P_MU_S] * gn) ** 2
     brake = pr[P_MU_K] * gn * dts
@@ -253,8 +254,8 @@ def _divergence(vel, y, x):
 def _move_volume(h, tracer, vel, flux, out_sum, dts, cell, film, box):
     """Move volume across every face (upwind height x velocity x dts / cell), each cell's
     outflow limited to what it holds, and all of it sent when less than `film` would stay
-    (a residue thinner than that never moves: `_update_faces`). Returns the sum of face fluxes x their sign per axis
-    (cell-heights moved along +y and +x), for the mean velocity."""
+    (a residue thinner than that never moves: `_update_faces`). Returns the sum of the face
+    fluxes x their sign per axis (cell-heights moved along +y and +x), for the mean velocity."""
     y0, y1, x0, x1 = box
     H, W = h.shape
     c = dts / cell
@@ -333,23 +334,26 @@ def _move_volume(h, tracer, vel, flux, out_sum, dts, cell, film, box):
 def flow_substeps(h, vel, gn, pr, cell):
     """Sub-steps for one step of P_DT: the Courant number (|u| + sqrt(k_pass g_n h_max)) dt /
     (cell n) stays under P_CFL (faces that speed up within the step are held to a Courant
-    number of 1 by `_update_faces`). 0 when the pan holds no rice."""
+    number of 1 by `_update_faces`), 0 when the pan holds no rice; and the rice's height-sum
+    (the flow conserves it, so it is the same after the step)."""
     H, W = h.shape
     h_max = 0.0
     u_max = 0.0
+    total = 0.0
     for y in range(H):
         for x in range(W):
+            total += h[y, x]
             if h[y, x] > h_max:
                 h_max = h[y, x]
             a = abs(vel[0, y, x]) + abs(vel[1, y, x])
             if a > u_max:
                 u_max = a
     if h_max <= pr[P_MIN_H]:
-        return 0
+        return 0, total
     dt = pr[P_DT]
     speed = u_max + math.sqrt(pr[P_K_PASS] * gn * h_max) + pr[P_G] * dt
     n = int(math.ceil(speed * dt / (pr[P_CFL] * cell)))
-    return min(max(n, 1), int(pr[P_MAX_SUBSTEPS]))
+    return min(max(n, 1), int(pr[P_MAX_SUBSTEPS])), total
 
 
 @njit(cache=True)
@@ -387,7 +391,7 @@ def flow_step(h, tracer, vel, inside, pose, rate, pr, cell, mean_vel, scratch):
     scratch (7, H, W) float64: work space (new face velocities, fluxes, outflow sums).
     """
     gx, gy, gn = gravity_in_pan_frame(pose[0], pose[1], pr[P_G])
-    n = flow_substeps(h, vel, gn, pr, cell)
+    n, total = flow_substeps(h, vel, gn, pr, cell)
     mean_vel[0] = 0.0
     mean_vel[1] = 0.0
     if n == 0:
@@ -402,30 +406,25 @@ def flow_step(h, tracer, vel, inside, pose, rate, pr, cell, mean_vel, scratch):
     moved_x = 0.0
     box = _rice_box(h, vel, pr[P_FILM], (0, 0, 0, 0))
     y0, y1, x0, x1 = box
+    inv = 1.0 / cell
+    film = pr[P_FILM]
     for sub in range(n):
         back = pr[P_DT] * (1.0 - (sub + 0.5) / n)  # from this sub-step's middle to the step's end
         gx, gy, gn = gravity_in_pan_frame(pose[0] - rate[0] * back, pose[1] - rate[1] * back, pr[P_G])
-        inv = 1.0 / cell
-        h_min = pr[P_FILM]
         for axis in range(2):
-            g_along, g_across = (gy, gx) if axis == 0 else (gx, gy)
-            _classify_faces(h, vel, inside, axis, g_along, g_across, gn, pr, inv, dts, flux[axis], box)
-            _resolve_support(flux[axis], vel, h, inside, axis, h_min, box)
+            _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, flux[axis], box)
+            _resolve_support(flux[axis], vel, h, inside, axis, film, box)
         moving_y = _update_faces(h, vel, new, inside, 0, gx, gy, gn, pr, cell, dts, flux[0], box)
         moving_x = _update_faces(h, vel, new, inside, 1, gx, gy, gn, pr, cell, dts, flux[1], box)
         vel[:, y0:y1, x0:x1] = new[:, y0:y1, x0:x1]
         if not (moving_y or moving_x):
             break
         moving = True
-        my, mx = _move_volume(h, tracer, vel, flux, out_sum, dts, cell, pr[P_FILM], box)
+        my, mx = _move_volume(h, tracer, vel, flux, out_sum, dts, cell, film, box)
         moved_y += my
         moved_x += mx
-        box = _rice_box(h, vel, pr[P_FILM], box)
+        box = _rice_box(h, vel, film, box)
         y0, y1, x0, x1 = box
-    total = 0.0
-    for y in range(h.shape[0]):
-        for x in range(h.shape[1]):
-            total += h[y, x]
     if moving and total > 0.0:
         mean_vel[0] = moved_y * cell / (total * pr[P_DT])
         mean_vel[1] = moved_x * cell / (total * pr[P_DT])
