@@ -169,6 +169,21 @@ class Pan:
         outside_nb = ~padded[:-2, 1:-1] | ~padded[2:, 1:-1] | ~padded[1:-1, :-2] | ~padded[1:-1, 2:]
         return self.inside & outside_nb
 
+    def liquid_bound(self, pitch: float, roll: float) -> float:
+        """m^3 a liquid keeps in the pan tilted to (pitch, roll) rad: the volume under the
+        horizontal plane through the lowest wall top. The pan is a flat-bottomed prism of
+        wall_height over its inside cells (cell**2 each), the wall standing at its wall cells,
+        as the simulator spills (rice above the wall height at a wall cell leaves)."""
+        ys, xs = np.indices(self.shape)
+        cx, cy = self.centre
+        x = (xs - cx) * self.cell
+        y = (ys - cy) * self.cell
+        cn = np.cos(pitch) * np.cos(roll)
+        bottom = -np.sin(roll) * np.cos(pitch) * x - np.sin(pitch) * y
+        level = (bottom + cn * self.wall_height)[self.wall].min()
+        depth = np.clip((level - bottom[self.inside]) / cn, 0.0, self.wall_height)
+        return float(depth.sum() * self.cell**2)
+
     def __repr__(self) -> str:
         return f"Pan({self.name!r}, cells={self.num_cells}, grid={self.shape}, cell={self.cell:.4f} m)"
 

@@ -20,15 +20,6 @@ from granular_env import Pan, PanSimulator, SimParams  # noqa: E402
 TILTS_DEG = np.arange(10, 41, 2.5)
 
 
-def liquid_bound(pan: Pan, tilt: float) -> float:
-    """m^3 a liquid keeps in `pan` pitched by `tilt`: the volume under the horizontal plane
-    through the top of the lowest wall cell."""
-    ys = (np.indices(pan.shape)[0] - pan.centre[1]) * pan.cell
-    rim = ys[pan.wall].max()
-    depth = np.clip(pan.wall_height - (rim - ys) * math.tan(tilt), 0.0, None)
-    return float((depth * pan.inside).sum() * pan.cell**2)
-
-
 POUR = 6e-4  # m^3, a generous two servings: more than a liquid keeps past 20 deg
 
 
@@ -78,7 +69,7 @@ def main(argv=None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     pan = Pan.round(13)
     fig, ax = plt.subplots(figsize=(6, 4))
-    bound = [liquid_bound(pan, math.radians(t)) * 1e6 for t in TILTS_DEG]
+    bound = [pan.liquid_bound(math.radians(t), 0.0) * 1e6 for t in TILTS_DEG]
     ax.plot(TILTS_DEG, bound, "k--", label="liquid bound")
     ax.axhline(POUR * 1e6, color="grey", lw=0.8, label="poured")
     for transport, style in (("flow", "o-"), ("rigid", "s-")):

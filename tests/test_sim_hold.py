@@ -1,7 +1,7 @@
 """Hold (issue 11, Done when): a pan tilted slowly and held keeps what a liquid would keep.
 
 V_fluid(theta) = the tilted pan's volume under the horizontal plane through its lowest wall
-top (`liquid_bound_volume`). Ramped at <= 0.5 rad/s to each tilt from 10 deg to the max tilt
+top (`Pan.liquid_bound`). Ramped at <= 0.5 rad/s to each tilt from 10 deg to the max tilt
 (5 deg apart) and held 10 s: a pour of V0 <= 0.9 V_fluid spills at most 1% of V0; a pour over
 V_fluid keeps at least 0.97 V_fluid; over the last 5 s the spill rate is under 0.1% of V0 per
 second. Every material, pans r=13 and r=21, sim_dt 1/120 and 1/30 s, pitch and roll.
@@ -12,7 +12,6 @@ import math
 
 import numpy as np
 import pytest
-from sim_helpers import liquid_bound_volume
 
 from granular_env import MATERIALS, Pan, PanSimulator
 from granular_env.sim.params import SimParams
@@ -68,7 +67,7 @@ def hold(radius, sim_dt, axis, transport, material):
     bound = []
     for t in target:
         pose[axis] = t
-        bound.append(liquid_bound_volume(pan, *pose))
+        bound.append(pan.liquid_bound(*pose))
     return cases, v["initial"], np.array(bound), v["spilled"], spilled_late
 
 
@@ -121,11 +120,11 @@ def test_a_held_pan_stops_spilling(radius, sim_dt, axis, material, transport):
 def test_the_liquid_bound_of_a_level_pan_is_the_full_pan_and_falls_with_the_tilt():
     pan = Pan.round(13)
     full = pan.inside.sum() * pan.cell**2 * pan.wall_height
-    assert liquid_bound_volume(pan, 0.0, 0.0) == pytest.approx(full, rel=1e-12)
-    bounds = [liquid_bound_volume(pan, math.radians(t), 0.0) for t in (5, 15, 25, 35)]
+    assert pan.liquid_bound(0.0, 0.0) == pytest.approx(full, rel=1e-12)
+    bounds = [pan.liquid_bound(math.radians(t), 0.0) for t in (5, 15, 25, 35)]
     assert all(a > b for a, b in zip(bounds, bounds[1:]))
     # symmetric pan: pitch and roll, either sign, give the same bound
-    assert liquid_bound_volume(pan, 0.0, -math.radians(25)) == pytest.approx(bounds[2], rel=1e-9)
+    assert pan.liquid_bound(0.0, -math.radians(25)) == pytest.approx(bounds[2], rel=1e-9)
     # a tilt whose low wall top stands below the high rim's bottom keeps a wedge:
     # tan(theta) * diameter > wall height, so less than half the pan
     assert bounds[3] < 0.5 * full
