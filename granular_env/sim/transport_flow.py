@@ -101,10 +101,11 @@ def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, box):
             if not (inside[y, x] and inside[y + dy, x + dx]) or (h[y, x] <= h_min and h[y + dy, x + dx] <= h_min):
                 code[y, x] = FACE_NONE
                 continue
-            u, v, grad_along, grad_across = _face_terms(h, vel, inside, axis, y, x, inv)
+            u = vel[axis, y, x]
             if abs(u) > brake:
                 code[y, x] = FACE_MOVING
                 continue
+            u, v, grad_along, grad_across = _face_terms(h, vel, inside, axis, y, x, inv)
             # across the face, the rice is taken as held by the faces of that direction (their
             # own chains decide): the least drive any admissible pressure leaves
             fc = _least_component(g_across, grad_across, gn, k_act, k_pass)
@@ -251,83 +252,96 @@ def _divergence(vel, y, x):
 
 
 @njit(cache=True)
+def _face_flux(h, u, y, x, dy, dx, c):
+    """Upwind flux across the face at (y, x) of velocity u (cell-heights, signed)."""
+    if u > 0.0:
+        return u * c * h[y, x]
+    if u < 0.0:
+        return u * c * h[y + dy, x + dx]
+    return 0.0
+
+
+@njit(cache=True)
 def _move_volume(h, tracer, vel, flux, out_sum, dts, cell, film, box):
     """Move volume across every face (upwind height x velocity x dts / cell), each cell's
     outflow limited to what it holds, and all of it sent when less than `film` would stay
     (a residue thinner than that never moves: `_update_faces`). Returns the sum of the face
-    fluxes x their sign per axis (cell-heights moved along +y and +x), for the mean velocity."""
+    fluxes x their sign per axis (cell-heights moved along +y and +x), for the mean velocity,
+    and the new `_rice_box` (found in the same sweep that applies the fluxes)."""
     y0, y1, x0, x1 = box
     H, W = h.shape
     c = dts / cell
+    # 1. raw fluxes and every cell's outflow
     for y in range(y0, y1):
         for x in range(x0, x1):
             out_sum[y, x] = 0.0
-    for axis in range(2):
-        dy, dx = (1, 0) if axis == 0 else (0, 1)
-        f = flux[axis]
-        u = vel[axis]
-        for y in range(y0, min(y1, H - dy)):
-            for x in range(x0, min(x1, W - dx)):
-                v = u[y, x]
-                if v > 0.0:
-                    q = v * c * h[y, x]
-                    out_sum[y, x] += q
-                elif v < 0.0:
-                    q = v * c * h[y + dy, x + dx]
-                    out_sum[y + dy, x + dx] -= q
-                else:
-                    q = 0.0
-                f[y, x] = q
-    # limiter: a cell gives at most what it holds (scale its outflows)
+    for y in range(y0, y1):
+        for x in range(x0, x1):
+            q0 = _face_flux(h, vel[0, y, x], y, x, 1, 0, c) if y < H - 1 else 0.0
+            q1 = _face_flux(h, vel[1, y, x], y, x, 0, 1, c) if x < W - 1 else 0.0
+            flux[0, y, x] = q0
+            flux[1, y, x] = q1
+            if q0 > 0.0:
+                out_sum[y, x] += q0
+            elif q0 < 0.0:
+                out_sum[y + 1, x] -= q0
+            if q1 > 0.0:
+                out_sum[y, x] += q1
+            elif q1 < 0.0:
+                out_sum[y, x + 1] -= q1
+    # 2. limiter: a cell gives at most what it holds (scale its outflows)
     for y in range(y0, y1):
         for x in range(x0, x1):
             s = out_sum[y, x]
             out_sum[y, x] = h[y, x] / s if s > 0.0 and h[y, x] - s < film else 1.0
+    # 3. limited fluxes (and the tracer's share, read from the old heights)
     moved_y = 0.0
     moved_x = 0.0
-    for axis in range(2):
-        dy, dx = (1, 0) if axis == 0 else (0, 1)
-        f = flux[axis]
-        for y in range(y0, min(y1, H - dy)):
-            for x in range(x0, min(x1, W - dx)):
-                q = f[y, x]
+    for y in range(y0, y1):
+        for x in range(x0, x1):
+            for axis in range(2):
+                q = flux[axis, y, x]
                 if q == 0.0:
                     continue
-                if q > 0.0:
-                    q *= out_sum[y, x]
-                    donor_y, donor_x = y, x
-                else:
-                    q *= out_sum[y + dy, x + dx]
-                    donor_y, donor_x = y + dy, x + dx
-                f[y, x] = q
+                dy, dx = (1, 0) if axis == 0 else (0, 1)
+                donor_y, donor_x = (y, x) if q > 0.0 else (y + dy, x + dx)
+                q *= out_sum[donor_y, donor_x]
+                flux[axis, y, x] = q
                 if axis == 0:
                     moved_y += q
                 else:
                     moved_x += q
                 if tracer is not None:
                     hd = h[donor_y, donor_x]
-                    share = q / hd if hd > 0.0 else 0.0
-                    # tracer moved in proportion, read from the old field before heights change
-                    flux[2 + axis, y, x] = tracer[donor_y, donor_x] * share
-    for axis in range(2):
-        dy, dx = (1, 0) if axis == 0 else (0, 1)
-        f = flux[axis]
-        for y in range(y0, min(y1, H - dy)):
-            for x in range(x0, min(x1, W - dx)):
-                q = f[y, x]
+                    flux[2 + axis, y, x] = tracer[donor_y, donor_x] * (q / hd if hd > 0.0 else 0.0)
+    # 4. apply; a cell is final once its own two faces are applied (the other two, shared with
+    # the cells above and to the left, came before it in the scan), so it is clamped and
+    # joined into the new box then
+    ny0, ny1, nx0, nx1 = H, 0, W, 0
+    for y in range(y0, y1):
+        for x in range(x0, x1):
+            for axis in range(2):
+                q = flux[axis, y, x]
                 if q == 0.0:
                     continue
+                dy, dx = (1, 0) if axis == 0 else (0, 1)
                 h[y, x] -= q
                 h[y + dy, x + dx] += q
                 if tracer is not None:
                     t = flux[2 + axis, y, x]
                     tracer[y, x] -= t
                     tracer[y + dy, x + dx] += t
-    for y in range(y0, y1):
-        for x in range(x0, x1):
             if h[y, x] < 0.0:  # rounding of a fully emptied cell
                 h[y, x] = 0.0
-    return moved_y, moved_x
+            if h[y, x] > film or vel[0, y, x] != 0.0 or vel[1, y, x] != 0.0:
+                ny0 = min(ny0, y - 2)
+                ny1 = max(ny1, y + 3)
+                nx0 = min(nx0, x - 2)
+                nx1 = max(nx1, x + 3)
+    # the box only grows (a face that stopped inside it may start again)
+    if ny1 > ny0:
+        y0, y1, x0, x1 = min(y0, max(ny0, 0)), max(y1, min(ny1, H)), min(x0, max(nx0, 0)), max(x1, min(nx1, W))
+    return moved_y, moved_x, (y0, y1, x0, x1)
 
 
 @njit(cache=True)
@@ -365,8 +379,11 @@ def _rice_box(h, vel, film, box):
     y0, y1, x0, x1 = box
     if y1 <= y0:
         y0, y1, x0, x1 = H, 0, W, 0
-    for y in range(H):
-        for x in range(W):
+    # nothing outside a non-empty `box` holds rice or moves (rice crosses at most one face per
+    # sub-step, and the box keeps a margin of 2), so only the box need be scanned
+    ys, ye, xs, xe = (0, H, 0, W) if box[1] <= box[0] else (box[0], box[1], box[2], box[3])
+    for y in range(ys, ye):
+        for x in range(xs, xe):
             if h[y, x] > film or vel[0, y, x] != 0.0 or vel[1, y, x] != 0.0:
                 y0 = min(y0, y - 2)
                 y1 = max(y1, y + 3)
@@ -420,10 +437,9 @@ def flow_step(h, tracer, vel, inside, pose, rate, pr, cell, mean_vel, scratch):
         if not (moving_y or moving_x):
             break
         moving = True
-        my, mx = _move_volume(h, tracer, vel, flux, out_sum, dts, cell, film, box)
+        my, mx, box = _move_volume(h, tracer, vel, flux, out_sum, dts, cell, film, box)
         moved_y += my
         moved_x += mx
-        box = _rice_box(h, vel, film, box)
         y0, y1, x0, x1 = box
     if moving and total > 0.0:
         mean_vel[0] = moved_y * cell / (total * pr[P_DT])
