@@ -1,0 +1,233 @@
+"""The flow's numba kernels (granular_env/sim/transport_flow.py) against the slow, readable
+references in tests/naive.py, on random fields: heaps, piles against a wall, thin films about
+the film thickness, an empty pan, bumpy layers; tracer on and off; faces at rest, creeping
+(slower than one sub-step's friction) and moving; poses below and above the friction angle and
+random tilt rates; several pan sizes and every material; the simulator's 1/120 s and the
+envs' 1/30 s steps. The kernels are called as PanSimulator calls them (granular_env/sim/
+simulator.py): the packed parameter row of params.py and a zeroed (7, H, W) scratch.
+
+Agreement is to 1e-12 (relative to the field's scale): the reference does the same arithmetic
+in (mostly) the same order, so the two differ by rounding only (measured: under 1e-16); any
+difference of an algorithm shows as a gross mismatch."""
+
+import math
+
+import naive
+import numpy as np
+import pytest
+
+from granular_env import MATERIALS, Pan, SimParams
+from granular_env.sim.params import P_FILM, P_G, pack_params
+from granular_env.sim.transport import gravity_in_pan_frame
+from granular_env.sim.transport_flow import _classify_faces, _resolve_support, _rice_box, flow_step, flow_substeps
+
+TOL = 1e-12
+RADII = (3, 5, 8, 13)
+KINDS = ("heap", "wall_pile", "crater", "thin_film", "bumpy", "empty")
+STEPS = (SimParams(), SimParams(sim_dt=1 / 30))  # the simulator's default step and the envs'
+
+
+def random_field(rng, pan, material, kind):
+    """Heights (m) of one `kind` of field, zero outside the pan."""
+    H, W = pan.shape
+    yy, xx = np.indices(pan.shape)
+    cx, cy = pan.centre
+    r = pan.radius
+    if kind == "heap":  # a cone at up to 1.5x the repose slope, somewhere in the pan
+        c = (cy + rng.uniform(-0.5, 0.5) * r / pan.cell, cx + rng.uniform(-0.5, 0.5) * r / pan.cell)
+        slope = rng.uniform(0.3, 1.5) * material.repose_slope
+        h = np.maximum(slope * (rng.uniform(0.3, 0.9) * r - np.hypot(yy - c[0], xx - c[1]) * pan.cell), 0.0)
+    elif kind == "wall_pile":  # a wedge leaning on the wall on one side
+        angle = rng.uniform(0, 2 * math.pi)
+        d = ((yy - cy) * math.sin(angle) + (xx - cx) * math.cos(angle)) * pan.cell  # towards that wall
+        h = np.maximum(rng.uniform(0.3, 1.3) * material.repose_slope * (d - rng.uniform(-0.3, 0.5) * r), 0.0)
+    elif kind == "crater":  # a layer with a conical pit: faces on either side push into it
+        c = (cy + rng.uniform(-0.3, 0.3) * r / pan.cell, cx + rng.uniform(-0.3, 0.3) * r / pan.cell)
+        slope = rng.uniform(0.5, 1.5) * material.repose_slope
+        h = np.minimum(slope * np.hypot(yy - c[0], xx - c[1]) * pan.cell, rng.uniform(0.01, 0.03))
+    elif kind == "thin_film":  # cells about the film thickness: some flow, some may not
+        h = rng.uniform(0.0, 4.0, pan.shape) * SimParams().flow_film * (rng.random(pan.shape) < 0.7)
+    elif kind == "bumpy":  # a layer with random columns on it
+        h = rng.uniform(0.002, 0.01) + rng.exponential(0.004, pan.shape) * (rng.random(pan.shape) < 0.3)
+    else:
+        h = np.zeros(pan.shape)
+    return np.where(pan.inside, h, 0.0)
+
+
+def random_velocities(rng, pan, h, scale):
+    """Face velocities (m/s) on the faces between two pan cells where either holds rice (the
+    simulator keeps every other face at 0)."""
+    vel = rng.normal(0.0, scale, (2,) + pan.shape)
+    rice = h > 0.0
+    for axis in range(2):
+        face = pan.inside & np.roll(pan.inside, -1, axis) & (rice | np.roll(rice, -1, axis))
+        if axis == 0:
+            face[-1, :] = False  # the last row and column have no + cell
+        else:
+            face[:, -1] = False
+        vel[axis] *= face
+    return vel
+
+
+def random_case(rng, material, kind, radius, params):
+    pan = Pan.round(radius)
+    pr = pack_params(params, material, pan.cell, pan.wall_height)
+    h = random_field(rng, pan, material, kind)
+    tracer = np.where(h > 0, rng.random(pan.shape), 0.0) if rng.random() < 0.5 else None
+    # at rest, creeping (below one sub-step's friction, ~1e-3 m/s), moving, or (rarely) far
+    # too fast, past what flow_max_substeps resolves: the Courant guard then caps the faces
+    speeds = [0.0, 3e-4, 0.02, 0.3, 0.0, 3e-4, 0.02, 0.3, 40.0]
+    vel = random_velocities(rng, pan, h, float(rng.choice(speeds)))
+    # below the friction angle, or up to 1.6x it (within the max tilt), in a random direction
+    tilt = rng.uniform(0.0, min(1.6 * material.friction_angle, params.max_tilt))
+    # a random direction, or nearly along an axis (a tilt in pitch or roll alone: the faces
+    # along the slide then feel a drive of almost 0)
+    direction = rng.uniform(0, 2 * math.pi)
+    if rng.random() < 0.5:
+        direction = rng.integers(4) * math.pi / 2 + rng.normal(0, 1e-5)
+    pose = np.array([tilt * math.cos(direction), tilt * math.sin(direction)])
+    rate = rng.uniform(-1, 1, 2) * params.max_tilt_rate * rng.choice([0.0, 0.3, 1.0])
+    return pan, pr, h, tracer, vel, pose, rate
+
+
+def assert_close(kernel, ref, scale, what):
+    np.testing.assert_allclose(kernel, ref, rtol=0, atol=TOL * max(scale, 1e-30), err_msg=what)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("material", sorted(MATERIALS))
+def test_flow_step_matches_the_reference(material, kind):
+    """A few steps from random states, each compared: heights, tracer, face velocities, the
+    mean velocity and the returned moving flag."""
+    m = MATERIALS[material]
+    rng = np.random.default_rng([sorted(MATERIALS).index(material), KINDS.index(kind)])
+    moved = 0
+    for case in range(4):
+        params = STEPS[case % 2]
+        pan, pr, h, tracer, vel, pose, rate = random_case(rng, m, kind, RADII[case], params)
+        H, W = pan.shape
+        state = [h.copy(), None if tracer is None else tracer.copy(), vel.copy()]
+        ref = (h, tracer, vel)
+        mean_vel, scratch = np.zeros(2), np.zeros((7, H, W))
+        h_scale = max(h.max(), pr[P_FILM])
+        for step in range(3):
+            kh, kt, kv = state
+            moving = flow_step(kh, kt, kv, pan.inside, pose, rate, pr, pan.cell, mean_vel, scratch)
+            ref_moving, *ref, ref_mean = naive.flow_step(*ref, pan.inside, pose, rate, pr, pan.cell)
+            what = f"{material} {kind} case {case} step {step}"
+            assert moving == ref_moving, what
+            assert_close(kh, ref[0], h_scale, what + ": heights")
+            assert kh.min() >= 0.0, what
+            if tracer is not None:
+                assert_close(kt, ref[1], 1.0, what + ": tracer")
+            v_scale = max(np.abs(ref[2]).max(), 1.0)
+            assert_close(kv, ref[2], v_scale, what + ": face velocities")
+            assert_close(mean_vel, ref_mean, v_scale, what + ": mean velocity")
+            moved += moving
+            pose = np.clip(pose + rate * params.sim_dt, -params.max_tilt, params.max_tilt)
+    if kind in ("heap", "wall_pile", "crater", "bumpy"):
+        assert moved > 0  # the cases reach the moving branch
+
+
+def _kernel_codes(h, vel, inside, axis, gx, gy, gn, pr, cell, dts):
+    H, W = h.shape
+    code = np.full((H, W), -1.0)
+    box = _rice_box(h, vel, pr[P_FILM], (0, 0, 0, 0))
+    _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, 1.0 / cell, dts, code, box)
+    before = code.copy()
+    _resolve_support(code, vel, h, inside, axis, pr[P_FILM], box)
+    valid = np.zeros((H, W), bool)  # the faces the kernel visits
+    y0, y1, x0, x1 = box
+    valid[y0:min(y1, H - (axis == 0)), x0:min(x1, W - (axis == 1))] = True
+    return before, code, valid
+
+
+@pytest.mark.parametrize("material", sorted(MATERIALS))
+def test_face_states_and_support_match_the_recursion(material):
+    """Every face's state, before and after the support sweep, against the reference's
+    classification and its recursive support (not a sweep): the kernel's claim that its two
+    sweeps give the recursion's result. The cases reach every state, and the support both
+    holds and releases faces."""
+    m = MATERIALS[material]
+    rng = np.random.default_rng(10 + sorted(MATERIALS).index(material))
+    seen = set()
+    pushes = {naive.HELD: 0, naive.FREE: 0}
+    for case in range(30):
+        params = STEPS[case % 2]
+        pan, pr, h, _, vel, pose, _ = random_case(rng, m, KINDS[case % 5], RADII[case % 3], params)
+        gx, gy, gn = gravity_in_pan_frame(pose[0], pose[1], pr[P_G])
+        dts = params.sim_dt / 8
+        for axis in range(2):
+            before, after, visited = _kernel_codes(h, vel, pan.inside, axis, gx, gy, gn, pr, pan.cell, dts)
+            hh, ua, uc, ins = naive.faces_of_axis(h, vel, pan.inside, axis)
+            f = naive.Faces(hh, ua, uc, ins, pan.cell)
+            g_along, g_across = (gy, gx) if axis == 0 else (gx, gy)
+            ref_before = naive.classify(f, g_along, g_across, gn, pr, dts)
+            ref_after = naive.resolve_support(ref_before, ua, hh, ins, pr[P_FILM])
+            if axis == 1:
+                ref_before, ref_after = ref_before.T, ref_after.T
+            # outside the kernel's box every face is empty (the reference's NONE)
+            assert np.all(ref_after[~visited] == 0.0)
+            np.testing.assert_array_equal(before[visited], ref_before[visited])
+            np.testing.assert_array_equal(after[visited], ref_after[visited])
+            seen |= set(np.unique(ref_before).tolist())
+            push = (ref_before == naive.PUSH_POS) | (ref_before == naive.PUSH_NEG)
+            # a face is held "only if pushed back" when a pressure above the active one could
+            # hold it, i.e. gravity along it outweighs the active pressure: it then pushes the
+            # way gravity does, so on one axis all pushes share a sign, and two faces never
+            # push against each other (the support's "pushing back" case cannot arise)
+            assert not np.any(ref_before == (naive.PUSH_NEG if g_along > 0 else naive.PUSH_POS))
+            for state in pushes:
+                pushes[state] += int(np.count_nonzero(push & (ref_after == state)))
+    assert {naive.HELD, naive.MOVING, naive.FREE} <= seen and seen & {naive.PUSH_POS, naive.PUSH_NEG}
+    assert pushes[naive.HELD] > 0 and pushes[naive.FREE] > 0
+
+
+def test_sub_steps_and_rice_box_match_the_reference():
+    rng = np.random.default_rng(20)
+    for case in range(40):
+        m = MATERIALS[sorted(MATERIALS)[case % 3]]
+        params = STEPS[case % 2]
+        pan, pr, h, _, vel, pose, _ = random_case(rng, m, KINDS[case % 6], RADII[case % 4], params)
+        gn = gravity_in_pan_frame(pose[0], pose[1], pr[P_G])[2]
+        n, total = flow_substeps(h, vel, gn, pr, pan.cell)
+        ref_n, ref_total = naive.flow_substeps(h, vel, gn, pr, pan.cell)
+        assert n == ref_n
+        assert total == pytest.approx(ref_total, rel=TOL, abs=1e-300)
+        film = pr[P_FILM]
+        box = _rice_box(h, vel, film, (0, 0, 0, 0))
+        assert box == naive.rice_box(h, vel, film)
+        # joined with an earlier box (within a step the box only grows)
+        H, W = pan.shape
+        earlier = tuple(int(v) for v in (rng.integers(0, H // 2), rng.integers(H // 2, H + 1),
+                                         rng.integers(0, W // 2), rng.integers(W // 2, W + 1)))
+        assert _rice_box(h, vel, film, earlier) == naive.rice_box(h, vel, film, earlier)
+
+
+def test_an_empty_pan_stops_every_face():
+    pan = Pan.round(5)
+    pr = pack_params(SimParams(), MATERIALS["fried_rice"], pan.cell, pan.wall_height)
+    h = np.zeros(pan.shape)
+    vel = np.random.default_rng(0).normal(0, 0.1, (2,) + pan.shape)
+    mean_vel = np.ones(2)
+    kv = vel.copy()
+    moving = flow_step(h, None, kv, pan.inside, np.array([0.3, 0.1]), np.zeros(2), pr, pan.cell, mean_vel,
+                       np.zeros((7,) + pan.shape))
+    ref_moving, _, _, ref_vel, ref_mean = naive.flow_step(h, None, vel, pan.inside, np.array([0.3, 0.1]),
+                                                          np.zeros(2), pr, pan.cell)
+    assert not moving and not ref_moving
+    assert np.all(kv == 0.0) and np.all(ref_vel == 0.0)
+    assert np.all(mean_vel == 0.0) and np.all(ref_mean == 0.0)
+
+
+def test_gravity_in_pan_frame_matches_the_reference():
+    rng = np.random.default_rng(30)
+    for pitch, roll in rng.uniform(-1.2, 1.2, (50, 2)):
+        got = gravity_in_pan_frame(pitch, roll, 9.81)
+        ref = naive.gravity_in_pan_frame(pitch, roll, 9.81)
+        np.testing.assert_allclose(got, ref, rtol=1e-15, atol=1e-15)
+    # MODEL.md s.2: positive pitch lowers the +y rim (gravity along +y), positive roll the +x rim
+    gx, gy, gn = naive.gravity_in_pan_frame(0.2, 0.0, 9.81)
+    assert gx == 0.0 and gy > 0.0 and gn == pytest.approx(9.81 * math.cos(0.2))
+    gx, gy, _ = naive.gravity_in_pan_frame(0.0, 0.2, 9.81)
+    assert gx > 0.0 and gy == 0.0
