@@ -354,8 +354,10 @@ def flow_step(h, tracer, vel, inside, pose, rate, pr, cell, *, codes=None):
         if codes is not None:
             codes.append(step_codes)
         if not any_moving:
-            # all at rest: the step ends here (the later sub-steps' poses are not felt; the
-            # next step starts again from its own pose)
+            # all at rest: the step ends here, as the kernel's does. The later sub-steps'
+            # poses are not felt, so a step that tilts through the friction angle reports rest
+            # at an end pose where the rice slides (the documents say each sub-step feels its
+            # own pose); tests/test_naive_flow.py marks that as a known failure
             break
         moving = True
         h, tracer, my, mx = move_volume(h, tracer, vel, dts, cell, film)

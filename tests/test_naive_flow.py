@@ -231,3 +231,25 @@ def test_gravity_in_pan_frame_matches_the_reference():
     assert gx == 0.0 and gy > 0.0 and gn == pytest.approx(9.81 * math.cos(0.2))
     gx, gy, _ = naive.gravity_in_pan_frame(0.0, 0.2, 9.81)
     assert gx > 0.0 and gy == 0.0
+
+
+@pytest.mark.xfail(strict=True, reason="flow_step ends a step at its first sub-step at rest, so a step that tilts "
+                   "through the friction angle reports rest at a pose where the rice slides; the simulator then "
+                   "marks the pan settled and, the pose held, never steps the flow again")
+@pytest.mark.parametrize("dt", [1 / 120, 1 / 30])
+def test_a_step_ending_past_the_friction_angle_does_not_report_rest(dt):
+    """flow_step's contract: False means "the pan is at rest, and stays so until its pose or
+    field changes". A layer tilted in one step from 0.3 deg below the friction angle to 0.3 deg
+    above: the step's first sub-step (at its mid-time pose, below the angle) is at rest and the
+    step ends there, False; a step at the end pose, unchanged, then slides. (In PanSimulator
+    the layer stays put for good: held at that pose, nothing moves in 4 s.)"""
+    m = MATERIALS["fried_rice"]
+    pan = Pan.round(10)
+    pr = pack_params(SimParams(sim_dt=dt), m, pan.cell, pan.wall_height)
+    h = np.where(pan.inside, 0.006, 0.0)
+    vel, mean_vel, scratch = np.zeros((2,) + pan.shape), np.zeros(2), np.zeros((7,) + pan.shape)
+    end = np.array([m.friction_angle + math.radians(0.3), 0.0])
+    rate = np.array([math.radians(0.6) / dt, 0.0])
+    at_rest = not flow_step(h, None, vel, pan.inside, end, rate, pr, pan.cell, mean_vel, scratch)
+    slides = flow_step(h, None, vel, pan.inside, end, np.zeros(2), pr, pan.cell, mean_vel, scratch)
+    assert not (at_rest and slides)
