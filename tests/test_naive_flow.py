@@ -253,3 +253,20 @@ def test_a_step_ending_past_the_friction_angle_does_not_report_rest(dt):
     at_rest = not flow_step(h, None, vel, pan.inside, end, rate, pr, pan.cell, mean_vel, scratch)
     slides = flow_step(h, None, vel, pan.inside, end, np.zeros(2), pr, pan.cell, mean_vel, scratch)
     assert not (at_rest and slides)
+
+
+@pytest.mark.xfail(strict=True, reason="flow_step copies new[0, H-1, :] and new[1, :, W-1] of the scratch, which "
+                   "_update_faces never writes, into the face velocities when the rice box reaches the last row or "
+                   "column; PanSimulator's scratch is zeroed and those entries stay 0, only a reused one shows it")
+def test_flow_step_does_not_read_its_scratch():
+    """scratch is documented as work space: what it held before the call should not matter."""
+    m = MATERIALS["fried_rice"]
+    pan = Pan.round(5)
+    pr = pack_params(SimParams(), m, pan.cell, pan.wall_height)
+    results = []
+    for fill in (0.0, 1.0):
+        h, vel, mean_vel = np.where(pan.inside, 0.01, 0.0), np.zeros((2,) + pan.shape), np.zeros(2)
+        flow_step(h, None, vel, pan.inside, np.array([0.5, 0.3]), np.zeros(2), pr, pan.cell, mean_vel,
+                  np.full((7,) + pan.shape, fill))
+        results.append(vel)
+    np.testing.assert_array_equal(results[0], results[1])
