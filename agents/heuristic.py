@@ -12,10 +12,16 @@ They read only the observation, as a learned policy does:
   state    [pitch, roll] / max_tilt, [pitch, roll rate] / max_tilt_rate, [v_y, v_x] /
            speed_scale, goal (y, x) in pan radii, airborne fraction, episode time in [-1, 1].
 
-Physics they rely on (MODEL.md s.2): above the friction angle atan(mu_s) the whole body
-slides downhill (positive pitch towards +y rows, positive roll towards +x columns); on a
-level pan kinetic friction mu_k * g stops it. Below the friction angle only the world-frame
-collapse moves rice: a tilt then lets the downhill flank of a heap run out.
+Physics they rely on (MODEL.md s.2 and s.6), under either transport: rice at rest stays at
+rest below the friction angle atan(mu_s) (positive pitch lowers the +y rim, positive roll the
++x rim); above it the rice slides downhill and comes to rest against the low wall (the flow
+holds it there by the passive earth pressure, cell by cell; the rigid body jams into a
+heap); on a level pan kinetic friction mu_k g stops it. The rigid body translates a heap
+unchanged. The flow does not: friction brakes each face along its own velocity, so while
+rice slides the pressure gradient across the motion spreads it almost unopposed, and a heap
+slid across the pan arrives much wider than it left (see GatherHeuristic). A flick launches
+the band of rice at the far rim (+y) along the bottom's normal: from a level pan it lands
+back in the pan, from a pan tilted about 30 deg towards +y on the plate beyond that rim.
 """
 
 from __future__ import annotations
@@ -25,11 +31,14 @@ from typing import Any
 
 import numpy as np
 
-from granular_env import MATERIALS, SimParams
+from granular_env import MATERIALS, Pan, SimParams
+from granular_env.env import CTRL_DT, VELOCITY_SCALE
+from granular_env.tasks import MAX_CV
 
 TASKS = ("gather", "spread", "toss", "serve")
 _DEFAULTS = SimParams()
-GRAVITY = 9.81  # m/s^2, standard gravity
+_DEFAULT_PAN = Pan.round()  # the envs' default pan (PanCore's radius_cells)
+POSE_TOLERANCE = math.radians(0.5)  # a pose within this of a target tilt has reached it (tuned)
 
 
 def _as_batch(obs) -> tuple[np.ndarray, np.ndarray, bool]:
@@ -80,7 +89,7 @@ class PanController:
     """Shared machinery: read the pose, steer it to a target tilt, and locate the rice.
 
     max_tilt, max_tilt_rate: the simulator's limits (rad, rad/s); ctrl_dt: seconds per
-    action; friction_angle: atan(mu_s) of the material (rad); kinetic_friction: mu_k;
+    action; gravity: m/s^2; friction_angle: atan(mu_s) of the material (rad); kinetic_friction: mu_k;
     pan_radius: metres; speed_scale: m/s per unit of the observed bulk velocity.
     `from_env(env)` reads all of them from an env's simulator.
     """
@@ -90,16 +99,18 @@ class PanController:
         *,
         max_tilt: float = _DEFAULTS.max_tilt,
         max_tilt_rate: float = _DEFAULTS.max_tilt_rate,
-        ctrl_dt: float = 1.0 / 30.0,
+        ctrl_dt: float = CTRL_DT,
+        gravity: float = _DEFAULTS.gravity,
         friction_angle: float = MATERIALS["fried_rice"].friction_angle,
         kinetic_friction: float = MATERIALS["fried_rice"].kinetic_friction,
-        pan_radius: float = 0.1238,
-        speed_scale: float = 1.4,
+        pan_radius: float = _DEFAULT_PAN.radius,
+        speed_scale: float = VELOCITY_SCALE,
     ) -> None:
         for name, value in (
             ("max_tilt", max_tilt),
             ("max_tilt_rate", max_tilt_rate),
             ("ctrl_dt", ctrl_dt),
+            ("gravity", gravity),
             ("friction_angle", friction_angle),
             ("pan_radius", pan_radius),
             ("speed_scale", speed_scale),
@@ -109,6 +120,7 @@ class PanController:
         self.max_tilt = float(max_tilt)
         self.max_tilt_rate = float(max_tilt_rate)
         self.ctrl_dt = float(ctrl_dt)
+        self.gravity = float(gravity)
         self.friction_angle = float(friction_angle)
         self.kinetic_friction = float(kinetic_friction)
         self.pan_radius = float(pan_radius)
@@ -122,6 +134,7 @@ class PanController:
         settings = {
             "max_tilt": sim.sim_params.max_tilt,
             "max_tilt_rate": sim.sim_params.max_tilt_rate,
+            "gravity": sim.sim_params.gravity,
             "friction_angle": sim.material.friction_angle,
             "kinetic_friction": sim.material.kinetic_friction,
             "pan_radius": sim.pan.radius,
@@ -199,7 +212,7 @@ class PanController:
         error = target - position
         distance = np.linalg.norm(error, axis=1)
         unit = error / np.where(distance > 0, distance, 1.0)[:, None]
-        brake = self.kinetic_friction * GRAVITY / self.pan_radius  # radii/s^2
+        brake = self.kinetic_friction * self.gravity / self.pan_radius  # radii/s^2
         lead = self.friction_angle / self.max_tilt_rate  # s to level the pan from a slide
         closing = (velocity * unit).sum(axis=1)
         stopping = np.maximum(distance - tolerance - closing * lead, 0.0)
@@ -210,10 +223,17 @@ class PanController:
 
 
 class GatherHeuristic(PanController):
-    """Gather: heap the rice up against the wall nearest the target, then slide the heap's
-    centre of mass onto the target centre and level the pan.
+    """Gather: slide the rice's centre of mass onto the target centre and level the pan.
 
-    A loose pour is wider than a heap at the angle of repose; in this model only a wall
+    Written for the rigid body (95% success on 100 seeds), which translates the pour
+    unchanged: the default pour holds about 87-100% of its rice within 0.6 pan radii of
+    some centre, and a translation keeps that. Under the flow it reaches no success: any
+    slide spreads the rice (see the module docstring), and every strategy tried (creeping
+    1 deg above the friction angle, fast pushes braked by a counter-tilt, piling against the
+    wall on the target's side at 21-40 deg) leaves at most 0.70-0.78 of it within any
+    0.6-radius disk the task can draw, against the 0.9 the task asks for.
+
+    A loose pour is wider than a heap at the angle of repose; in the rigid model only a wall
     compacts the body (rice that slides into it jams into a repose-angle heap), so while the
     rice within the target's radius of its own centre of mass is below `compact_fraction`
     the body is first slid to the rim on the target's side. Off by default (0): on the
@@ -263,9 +283,10 @@ class SpreadHeuristic(PanController):
     the pan is below `hold_cv` the pan is levelled, and it stays level while the CV is below
     `resume_cv` (hysteresis: the body coasts a little after levelling).
     `from_env` sets both from the task's success threshold (0.8 and 0.95 of it). When the
-    task judges success relative to the pour (`cv_ratio`: CV below ratio x the CV at
-    reset), the controller remembers each env's CV at the first step of its episode
-    (obs state[9] == -1) and holds below 0.85 x ratio of it (resumes above 0.97 x ratio).
+    task judges success relative to the pour (`cv_ratio` set: CV below ratio x the CV at
+    reset), the controller reads each episode's threshold from the observation (obs
+    state[6] x MAX_CV, the Spread task's goal state) and holds below 0.85 of it (resumes
+    above 0.97 of it), so it stays a stateless function of the observation.
     """
 
     def __init__(self, *, max_angle: float = 0.6, gain: float = 20.0, hold_cv: float = 0.6,
@@ -276,7 +297,6 @@ class SpreadHeuristic(PanController):
         self.hold_cv = float(hold_cv)
         self.resume_cv = float(resume_cv) if resume_cv is not None else 1.15 * self.hold_cv
         self.cv_ratio = None if cv_ratio is None else float(cv_ratio)
-        self._initial_cv = np.zeros(0)
 
     @classmethod
     def task_settings(cls, task: Any) -> dict:
@@ -285,9 +305,6 @@ class SpreadHeuristic(PanController):
             return {"hold_cv": 0.8 * threshold, "resume_cv": 0.95 * threshold}
         ratio = getattr(task, "cv_ratio", None)
         return {} if ratio is None else {"cv_ratio": ratio}
-
-    def reset(self, env_ids: Any = None) -> None:
-        self._initial_cv = np.zeros(0)
 
     def plan(self, grid: Any, state: Any) -> tuple[np.ndarray, np.ndarray]:
         heights, goal = grid[:, 0], grid[:, 2]
@@ -303,70 +320,108 @@ class SpreadHeuristic(PanController):
         strength = np.linalg.norm(direction, axis=1)
         angle = np.minimum(self.max_angle, self.gain * strength * self.max_angle)
         level = np.abs(state[:, 0:2]).max(axis=1) * self.max_tilt < 0.02
-        hold_cv: float | np.ndarray  # fixed thresholds, or each env's share of its initial CV
+        hold_cv: float | np.ndarray  # fixed thresholds, or shares of each episode's threshold
         resume_cv: float | np.ndarray
         if self.cv_ratio is None:
             hold_cv, resume_cv = self.hold_cv, self.resume_cv
         else:
-            if self._initial_cv.shape != cv.shape:
-                self._initial_cv = cv.copy()
-            first = state[:, 9] <= -1.0 + 1e-6
-            self._initial_cv[first] = cv[first]
-            hold_cv = 0.85 * self.cv_ratio * self._initial_cv
-            resume_cv = 0.97 * self.cv_ratio * self._initial_cv
+            threshold = state[:, 6] * MAX_CV  # this episode's: cv_ratio x the CV at reset
+            hold_cv, resume_cv = 0.85 * threshold, 0.97 * threshold
         hold = (cv < hold_cv) | ((cv < resume_cv) & level)
         angle = np.where(hold, 0.0, angle)
         return self.tilt_towards(direction, angle), np.zeros(len(state))
 
 
 class TossHeuristic(PanController):
-    """Toss: slide the rice to the far rim (+y), flick, level again and wait for it to land.
+    """Toss: gather the rice at the far rim (+y), level the pan, flick, catch it level; repeat.
 
-    Phases from the observation alone: rice airborne (state[8] > 0): keep level; rice not
-    yet at the far rim: slide it there; rice at the rim and settled: flick once at `strength`.
+    The flick launches only the band of rice near the far rim's lip, so the rice is first
+    slid there: the pan is tilted `margin` above the friction angle towards +y, where the
+    rice comes to rest against the wall (under the flow, passive pressure holds it there; the
+    rigid body jams). Then the pan is levelled before the flick: a flick from a tilted pan
+    throws along the tilted normal, over the far rim. A level flick throws the band back
+    towards the handle, into the pan, and it is caught on the level pan. Every landing adds
+    to the landed volume, so the cycle repeats until the episode ends.
+
+    Phases from the observation alone (stateless): rice airborne (state[8] > 0) or the pan
+    pitching down (state[2] < 0): level; level, the rice still and its centre of mass at
+    least `launch_reach` pan radii towards the far rim: flick at `strength`; tilted to the
+    collecting angle with the rice still (it rests at the wall): level; otherwise: tilt to
+    the collecting angle. "Still" is a bulk speed under `still_speed` pan radii/s.
     """
 
-    def __init__(self, *, strength: float = 1.0, rim: float = 0.45, margin: float = math.radians(4.0),
-                 **kwargs: Any) -> None:
+    def __init__(self, *, strength: float = 1.0, margin: float = math.radians(2.0), launch_reach: float = 0.2,
+                 still_speed: float = 0.02, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self.strength = float(strength)
-        self.rim = float(rim)
         self.margin = float(margin)
+        self.launch_reach = float(launch_reach)
+        self.still_speed = float(still_speed)
 
     def plan(self, grid: Any, state: Any) -> tuple[np.ndarray, np.ndarray]:
         com = self.centre_of_mass(grid[:, 0])
-        velocity = self.velocity(state)
+        still = np.linalg.norm(self.velocity(state), axis=1) < self.still_speed
         airborne = state[:, 8] > 1e-3
-        target = np.zeros_like(com)
-        target[:, 0] = 0.9
-        tilt = self.slide_to(target, com, velocity, max_speed=2.0, tolerance=0.05, margin=self.margin)
-        at_rim = (com[:, 0] >= self.rim) & (np.linalg.norm(velocity, axis=1) < 0.05)
-        flick = np.where(at_rim & ~airborne, self.strength, 0.0)
-        tilt[airborne | at_rim] = 0.0
-        return tilt, flick
+        pitch = state[:, 0] * self.max_tilt
+        collect = self.friction_angle + self.margin
+        level = np.abs(pitch) < POSE_TOLERANCE
+        levelling = state[:, 2] < -1e-3
+        flick = ~airborne & level & still & (com[:, 0] >= self.launch_reach)
+        at_wall = (pitch >= collect - POSE_TOLERANCE) & still
+        angle = np.where(airborne | levelling | at_wall | flick, 0.0, collect)
+        tilt = np.stack([angle, np.zeros_like(angle)], axis=1)
+        return tilt, np.where(flick, self.strength, 0.0)
 
 
 class ServeHeuristic(PanController):
-    """Serve: tilt towards the plate (direction obs["state"][6:8]) and hold the tilt.
+    """Serve: gather the rice at the rim facing the plate, then flick it onto the plate.
 
-    Sliding the body against the rim facing the plate pours it over onto the plate; the
-    tilt is held `margin` above the friction angle, steepening to `pour_angle` once the
-    rice has reached the rim.
+    Tilting alone pours little onto the plate: the rice resting against the low wall spreads
+    along the whole arc it meets, and spills over the arc beside the plate. The flick throws
+    the band at the far rim (+y) along the bottom's normal; from a pan tilted `launch_angle`
+    towards the plate, and held at `flight_angle` while the rice flies, it lands on the
+    default plate (3 cm beyond the far rim, 10 cm radius). Both angles are tuned (measured
+    under the flow: 31-33 deg and 29-31 deg land all but about 3% of each flick on the plate).
+
+    Phases from the observation alone (stateless): rice airborne: hold `flight_angle`; the
+    rice still with the pan at least at the collecting angle (`margin` above the friction
+    angle, where the rice rests at the wall): tilt to `launch_angle` and flick once there;
+    otherwise: tilt to the collecting angle. The tilt points at the plate (obs state[6:8]);
+    the flick only throws off the far rim, so for a plate elsewhere (`flicks` False, as
+    `from_env` sets it) the controller only tilts towards it and holds `launch_angle`.
     """
 
-    def __init__(self, *, margin: float = math.radians(6.0), pour_angle: float | None = None, **kwargs: Any) -> None:
+    def __init__(self, *, margin: float = math.radians(2.0), launch_angle: float = math.radians(32.0),
+                 flight_angle: float = math.radians(30.0), strength: float = 1.0, still_speed: float = 0.02,
+                 flicks: bool = True, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self.margin = float(margin)
-        self.pour_angle = float(pour_angle) if pour_angle is not None else self.max_tilt
+        self.launch_angle = float(launch_angle)
+        self.flight_angle = float(flight_angle)
+        self.strength = float(strength)
+        self.still_speed = float(still_speed)
+        self.flicks = bool(flicks)
+
+    @classmethod
+    def task_settings(cls, task: Any) -> dict:
+        angle = getattr(task, "plate_angle", None)
+        # the flick throws off the far rim (+y): it serves a plate beyond that rim only
+        return {} if angle is None else {"flicks": math.sin(angle) > math.cos(math.radians(15.0))}
 
     def plan(self, grid: Any, state: Any) -> tuple[np.ndarray, np.ndarray]:
         direction = state[:, 6:8].copy()
-        direction[np.linalg.norm(direction, axis=1) == 0] = (0.0, 1.0)
-        com = self.centre_of_mass(grid[:, 0])
+        direction[np.linalg.norm(direction, axis=1) == 0] = (1.0, 0.0)
         unit = direction / np.linalg.norm(direction, axis=1, keepdims=True)
-        reach = (com * unit).sum(axis=1)
-        angle = np.where(reach > 0.5, self.pour_angle, self.friction_angle + self.margin)
-        return self.tilt_towards(direction, angle), np.zeros(len(state))
+        tilt_now = (state[:, 0:2] * self.max_tilt * unit).sum(axis=1)  # the pose's tilt towards the plate
+        still = np.linalg.norm(self.velocity(state), axis=1) < self.still_speed
+        airborne = state[:, 8] > 1e-3
+        collect = self.friction_angle + self.margin
+        at_wall = (tilt_now >= collect - POSE_TOLERANCE) & still
+        angle = np.where(airborne, self.flight_angle, np.where(at_wall, self.launch_angle, collect))
+        if not self.flicks:
+            return self.tilt_towards(unit, np.where(at_wall, self.launch_angle, collect)), np.zeros(len(state))
+        flick = at_wall & ~airborne & (np.abs(tilt_now - self.launch_angle) < POSE_TOLERANCE)
+        return self.tilt_towards(unit, angle), np.where(flick, self.strength, 0.0)
 
 
 HEURISTICS = {"gather": GatherHeuristic, "spread": SpreadHeuristic, "toss": TossHeuristic, "serve": ServeHeuristic}
