@@ -227,9 +227,15 @@ def test_wilson_interval_known_values():
 
 
 # --- the scripted controllers --------------------------------------------------------------
-@pytest.mark.parametrize("task, floor", [("gather", 0.8), ("spread", 0.55)])  # "most": > half
-def test_heuristic_succeeds_on_most_of_20_seeds(task, floor):
-    runs = run_episodes(make_heuristic(task), task, episodes=20, seed=100, num_envs=20)
+# 100 seeds (0-99) measured: gather 0.95 rigid, 0.00 flow (any slide spreads the rice under
+# the flow: GatherHeuristic); spread 1.00 both; toss and serve 1.00 flow, 0.00 rigid (the
+# rigid body spills over the rim while it is gathered at the far wall)
+@pytest.mark.parametrize("task, transport, floor", [
+    ("gather", "rigid", 0.8), ("spread", "rigid", 0.8), ("spread", "flow", 0.8), ("toss", "flow", 0.8),
+    ("serve", "flow", 0.8),
+])
+def test_heuristic_succeeds_on_most_of_20_seeds(task, transport, floor):
+    runs = run_episodes(make_heuristic(task), task, episodes=20, seed=100, num_envs=20, transport=transport)
     assert runs["success"].mean() >= floor, runs["success"]
     assert runs["spilled"].mean() < 0.05
 
