@@ -379,11 +379,8 @@ def _rice_box(h, vel, film, box):
     y0, y1, x0, x1 = box
     if y1 <= y0:
         y0, y1, x0, x1 = H, 0, W, 0
-    # nothing outside a non-empty `box` holds rice or moves (rice crosses at most one face per
-    # sub-step, and the box keeps a margin of 2), so only the box need be scanned
-    ys, ye, xs, xe = (0, H, 0, W) if box[1] <= box[0] else (box[0], box[1], box[2], box[3])
-    for y in range(ys, ye):
-        for x in range(xs, xe):
+    for y in range(H):
+        for x in range(W):
             if h[y, x] > film or vel[0, y, x] != 0.0 or vel[1, y, x] != 0.0:
                 y0 = min(y0, y - 2)
                 y1 = max(y1, y + 3)
