@@ -135,17 +135,15 @@ def classify(f, g_along, g_across, gn, pr, dts):
 def resolve_support(code, u, h, inside, film):
     """Decide every PUSH_* face (MODEL.md s.2.1 step 2) by the recursion itself: a face pushing
     towards `sign` is held when the cell it pushes holds rice and that cell's far face along
-    the line is a wall, held, pushing back (a PUSH of the other sign: the two compress the cell
-    between them), moving back, or itself pushing on in the same direction and held.
+    the line is a wall, held, moving back, or itself pushing on in the same direction and held.
 
     The kernel resolves this with two sweeps per line (the + pushes from the + end, then the -
     pushes from the - end) and claims the recursion's result whatever the sweep order; this
     writes the recursion out (memoised, plain loops) so the claim is checked, not copied.
 
-    The "pushing back" case (two faces pushing into the cell between them) is written as the
-    documents state it, but `classify` never makes it: a face is a PUSH only when gravity along
-    it outweighs the active pressure, so it pushes the way gravity does, and every PUSH of one
-    axis has the sign of g_along (tests/test_naive_flow.py checks this)."""
+    No face pushes back against another: a face is a PUSH only when gravity along it outweighs
+    the active pressure, so it pushes the way gravity does, and every PUSH of one axis has the
+    sign of g_along (tests/test_naive_flow.py checks this)."""
     H, W = code.shape
     decided = {}
 
@@ -164,8 +162,6 @@ def resolve_support(code, u, h, inside, film):
             else:
                 c = code[ny, x]
                 if c == HELD:
-                    result = True
-                elif c == (PUSH_NEG if sign > 0 else PUSH_POS):
                     result = True
                 elif c == (PUSH_POS if sign > 0 else PUSH_NEG):
                     result = held(ny, x, sign)
@@ -354,11 +350,9 @@ def flow_step(h, tracer, vel, inside, pose, rate, pr, cell, *, codes=None):
         if codes is not None:
             codes.append(step_codes)
         if not any_moving:
-            # all at rest: the step ends here, as the kernel's does. The later sub-steps'
-            # poses are not felt, so a step that tilts through the friction angle reports rest
-            # at an end pose where the rice slides (the documents say each sub-step feels its
-            # own pose); tests/test_naive_flow.py marks that as a known failure
-            break
+            if rate[0] == 0.0 and rate[1] == 0.0:
+                break  # at rest under a fixed pose: every later sub-step would be the same
+            continue  # the pose still changes: a later sub-step may free the rice
         moving = True
         h, tracer, my, mx = move_volume(h, tracer, vel, dts, cell, film)
         moved_y += my
@@ -366,4 +360,5 @@ def flow_step(h, tracer, vel, inside, pose, rate, pr, cell, *, codes=None):
     mean_vel = np.zeros(2)
     if moving and total > 0.0:
         mean_vel[:] = moved_y * cell / (total * dt), moved_x * cell / (total * dt)
-    return moving, h, tracer, vel, mean_vel
+    # a step whose pose changed is not at rest: its last sub-step felt a pose short of the end one
+    return moving or not (rate[0] == 0.0 and rate[1] == 0.0), h, tracer, vel, mean_vel

@@ -233,9 +233,6 @@ def test_gravity_in_pan_frame_matches_the_reference():
     assert gx > 0.0 and gy == 0.0
 
 
-@pytest.mark.xfail(strict=True, reason="flow_step ends a step at its first sub-step at rest, so a step that tilts "
-                   "through the friction angle reports rest at a pose where the rice slides; the simulator then "
-                   "marks the pan settled and, the pose held, never steps the flow again")
 @pytest.mark.parametrize("dt", [1 / 120, 1 / 30])
 def test_a_step_ending_past_the_friction_angle_does_not_report_rest(dt):
     """flow_step's contract: False means "the pan is at rest, and stays so until its pose or
@@ -255,9 +252,6 @@ def test_a_step_ending_past_the_friction_angle_does_not_report_rest(dt):
     assert not (at_rest and slides)
 
 
-@pytest.mark.xfail(strict=True, reason="flow_step copies new[0, H-1, :] and new[1, :, W-1] of the scratch, which "
-                   "_update_faces never writes, into the face velocities when the rice box reaches the last row or "
-                   "column; PanSimulator's scratch is zeroed and those entries stay 0, only a reused one shows it")
 def test_flow_step_does_not_read_its_scratch():
     """scratch is documented as work space: what it held before the call should not matter."""
     m = MATERIALS["fried_rice"]

@@ -207,10 +207,11 @@ def earth_pressure_coefficients(tan_repose: float, mu_s: float, mu_k: float) -> 
     k_pass is Savage & Hutter's (1989, J. Fluid Mech. 199, eq. 3.6) passive coefficient with
     the internal friction angle phi taken as the angle of repose and the bed friction angle
     delta = atan(mu_s): 2 sec^2(phi) (1 + sqrt(1 - cos^2(phi) sec^2(delta))) - 1. k_act =
-    mu_s / tan(phi): the value at which a pile at rest on a level pan stands exactly at its
-    angle of repose (the rest condition k |grad h| <= mu_s). Savage & Hutter's active formula
-    gives 0.50, 0.70 and 0.78 for the fried rice, sand and stew presets, against 0.50, 0.67
-    and 0.71 here (docs/MODEL.md s.2.1).
+    mu_k / tan(phi) (capped at k_pass): the value at which moving rice stops spreading on a
+    level pan exactly at its angle of repose (the balance k |grad h| = mu_k), while static
+    friction holds a pile up to atan(mu_s / k_act). Savage & Hutter's active formula gives
+    0.50, 0.70 and 0.78 for the fried rice, sand and stew presets, against 0.40, 0.59 and 0.47
+    here (docs/MODEL.md s.2.1).
     """
     phi = math.atan(tan_repose)
     delta = math.atan(mu_s)

@@ -123,8 +123,9 @@ def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, box):
 @njit(cache=True)
 def _backs(code, vel, h, inside, axis, y, x, sign, h_min):
     """Whether the rice that the face at (y, x) pushes towards `sign` can push back: the cell
-    it pushes holds rice and that cell's far face is a wall, held, pushing back, or moving
-    back."""
+    it pushes holds rice and that cell's far face is a wall, held, or moving back. (A face
+    waits for support only when gravity along it beats the active pressure, so every waiting
+    face of a line pushes the way gravity does: two never push against each other.)"""
     dy, dx = (1, 0) if axis == 0 else (0, 1)
     cy, cx = (y + dy, x + dx) if sign > 0 else (y, x)  # the pushed cell
     if h[cy, cx] <= h_min:
@@ -137,8 +138,6 @@ def _backs(code, vel, h, inside, axis, y, x, sign, h_min):
     c = code[ny, nx]
     if c == FACE_HELD:
         return True
-    if c == (FACE_PUSH_NEG if sign > 0 else FACE_PUSH_POS):
-        return True  # the two push against each other: the cell between them is compressed
     if c == FACE_MOVING:
         return vel[axis, ny, nx] * sign < 0.0
     return False
@@ -393,8 +392,9 @@ def _rice_box(h, vel, film, box):
 
 @njit(cache=True)
 def flow_step(h, tracer, vel, inside, pose, rate, pr, cell, mean_vel, scratch):
-    """One step of P_DT of the flow, in place. Returns True when any rice moved or any face
-    still moves (False: the pan is at rest, and stays so until its pose or field changes).
+    """One step of P_DT of the flow, in place. Returns True when any rice moved, any face
+    still moves or the pose changed during the step (False: the pan is at rest, and stays so
+    until its pose or field changes).
 
     h (H, W) m, in/out: heights normal to the bottom. tracer (H, W) or None, in/out: moved
     with the volume. vel (2, H, W) m/s, in/out: face velocities (module docstring). inside
@@ -422,6 +422,8 @@ def flow_step(h, tracer, vel, inside, pose, rate, pr, cell, mean_vel, scratch):
     y0, y1, x0, x1 = box
     inv = 1.0 / cell
     film = pr[P_FILM]
+    H, W = h.shape
+    still = rate[0] == 0.0 and rate[1] == 0.0
     for sub in range(n):
         back = pr[P_DT] * (1.0 - (sub + 0.5) / n)  # from this sub-step's middle to the step's end
         gx, gy, gn = gravity_in_pan_frame(pose[0] - rate[0] * back, pose[1] - rate[1] * back, pr[P_G])
@@ -430,9 +432,13 @@ def flow_step(h, tracer, vel, inside, pose, rate, pr, cell, mean_vel, scratch):
             _resolve_support(flux[axis], vel, h, inside, axis, film, box)
         moving_y = _update_faces(h, vel, new, inside, 0, gx, gy, gn, pr, cell, dts, flux[0], box)
         moving_x = _update_faces(h, vel, new, inside, 1, gx, gy, gn, pr, cell, dts, flux[1], box)
-        vel[:, y0:y1, x0:x1] = new[:, y0:y1, x0:x1]
+        # (the last row's y-faces and the last column's x-faces are walls: never written)
+        vel[0, y0:min(y1, H - 1), x0:x1] = new[0, y0:min(y1, H - 1), x0:x1]
+        vel[1, y0:y1, x0:min(x1, W - 1)] = new[1, y0:y1, x0:min(x1, W - 1)]
         if not (moving_y or moving_x):
-            break
+            if still:
+                break  # at rest under a fixed pose: every later sub-step is the same
+            continue  # a later sub-step's pose may free it
         moving = True
         my, mx, box = _move_volume(h, tracer, vel, flux, out_sum, dts, cell, film, box)
         moved_y += my
@@ -441,4 +447,6 @@ def flow_step(h, tracer, vel, inside, pose, rate, pr, cell, mean_vel, scratch):
     if moving and total > 0.0:
         mean_vel[0] = moved_y * cell / (total * pr[P_DT])
         mean_vel[1] = moved_x * cell / (total * pr[P_DT])
-    return moving
+    # a pan that tilted in this step is not at rest yet: its last sub-step felt a pose short of
+    # the end pose, where the rice may slide
+    return moving or not still
