@@ -223,37 +223,60 @@ class PanController:
 
 
 class GatherHeuristic(PanController):
-    """Gather: slide the rice's centre of mass onto the target centre and level the pan.
+    """Gather: the rice against the rim on the target's side (v1's segment), or onto a target
+    disk (v0's `region="disk"`).
 
-    Written for the rigid body (95% success on 100 seeds), which translates the pour
-    unchanged: the default pour holds about 87-100% of its rice within 0.6 pan radii of
-    some centre, and a translation keeps that. Under the flow it reaches no success: any
-    slide spreads the rice (see the module docstring), and every strategy tried (creeping
-    1 deg above the friction angle, fast pushes braked by a counter-tilt, piling against the
-    wall on the target's side at 21-40 deg) leaves at most 0.70-0.78 of it within any
-    0.6-radius disk the task can draw, against the 0.9 the task asks for.
+    Segment: tilt the pan `gather_angle` (36 deg) down towards the goal's bearing (obs
+    state[6:8], the rim point) until at least `done_fraction` (0.95) of the rice lies in the
+    goal region (channel 2), then level. Past the friction angle the rice slides to the low
+    rim and rests there as a wedge held by the wall's passive pressure (docs/MODEL.md s.2.1);
+    the steeper the pan, the shorter the wedge (its surface rises towards the wall at
+    (tan(tilt) - mu_s) / k_pass), and a level pan keeps it (that slope is far below what
+    static friction holds). On validation seeds 20000-20099 the success was 0.84 / 0.90 /
+    0.97 / 1.00 at 30 / 32 / 34 / 36 deg, none spilled.
 
-    A loose pour is wider than a heap at the angle of repose; in the rigid model only a wall
-    compacts the body (rice that slides into it jams into a repose-angle heap), so while the
-    rice within the target's radius of its own centre of mass is below `compact_fraction`
-    the body is first slid to the rim on the target's side. Off by default (0): on the
-    default pan and pour, jamming spills a quarter of the rice or more. The slide runs only
-    1 degree above the friction angle: a steeper pan runs the heap's front flank out flat
-    (the world-frame collapse), widening it. The target is read from the
-    observation: centre obs["state"][6:8], radius from the area of the goal mask (channel 2).
-    Slides run at `margin` above the friction angle under `slide_to`'s stopping profile.
+    Disk (written for the rigid body, 95% success on 100 seeds; 0 under the flow, which
+    spreads any slid heap: tasks.Gather says why): slide the rice's centre of mass onto the
+    target centre and level, 1 degree above the friction angle under `slide_to`'s stopping
+    profile. While the rice within the target's radius of its own centre of mass is below
+    `compact_fraction` the body is first slid to the rim on the target's side (off by
+    default: jamming the rigid body spills a quarter of the rice or more).
     """
 
-    def __init__(self, *, max_speed: float = 1.5, tolerance: float = 0.04, margin: float = math.radians(1.0),
-                 compact_fraction: float = 0.0, jam_reach: float = 0.9, **kwargs: Any) -> None:
+    def __init__(self, *, region: str = "segment", gather_angle: float = math.radians(36.0),
+                 done_fraction: float = 0.95, max_speed: float = 1.5, tolerance: float = 0.04,
+                 margin: float = math.radians(1.0), compact_fraction: float = 0.0, jam_reach: float = 0.9,
+                 **kwargs: Any) -> None:
         super().__init__(**kwargs)
+        if region not in ("segment", "disk"):
+            raise ValueError(f"region must be 'segment' or 'disk', got {region!r}")
+        self.region = region
+        self.gather_angle = float(gather_angle)
+        self.done_fraction = float(done_fraction)
         self.max_speed = float(max_speed)
         self.tolerance = float(tolerance)
         self.margin = float(margin)
         self.compact_fraction = float(compact_fraction)
         self.jam_reach = float(jam_reach)
 
+    @classmethod
+    def task_settings(cls, task: Any) -> dict:
+        return {"region": task.region} if hasattr(task, "region") else {}
+
     def plan(self, grid: Any, state: Any) -> tuple[np.ndarray, np.ndarray]:
+        if self.region == "segment":
+            return self._plan_segment(grid, state)
+        return self._plan_disk(grid, state)
+
+    def _plan_segment(self, grid: Any, state: Any) -> tuple[np.ndarray, np.ndarray]:
+        heights, goal_mask = grid[:, 0], grid[:, 2]
+        mass = np.maximum(heights.sum(axis=(1, 2)), 1e-12)
+        inside = (heights * goal_mask).sum(axis=(1, 2)) / mass
+        bearing = state[:, 6:8].astype(float)
+        angle = np.where(inside < self.done_fraction, self.gather_angle, 0.0)
+        return self.tilt_towards(bearing, angle), np.zeros(len(state))
+
+    def _plan_disk(self, grid: Any, state: Any) -> tuple[np.ndarray, np.ndarray]:
         heights, goal_mask = grid[:, 0], grid[:, 2]
         ys, xs, radius_cells = self.cell_coordinates(heights.shape[-2:])
         com = self.centre_of_mass(heights)

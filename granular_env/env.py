@@ -281,7 +281,7 @@ class PanCore:
         collapse: str | None = None,
         surface: str = "cone",
         params: SimParams | None = None,
-        transport: str = "rigid",
+        transport: str = "flow",
         pour_volume: float | None = None,
         randomize_material: bool = False,
         task_options: dict | None = None,

@@ -103,10 +103,12 @@ class PanRenderer:
         return top * (1 - wy) + bottom * wy
 
     def frame(self, heights: Any, pose: Any = (0.0, 0.0), airborne: Any = None, goal_mask: Any = None,
-              target: Any = None, target_radius: Any = None, plate_volume: float = 0.0) -> np.ndarray:
+              target: Any = None, target_radius: Any = None, plate_volume: float = 0.0,
+              target_chord: Any = None) -> np.ndarray:
         """A uint8 (H, W, 3) frame: `heights` (H, W) m, `pose` (pitch, roll) rad,
         `airborne` (H, W) m or None, `target` (y, x) pan radii with `target_radius` pan
-        radii for a disk outline, `plate_volume` m^3 drawn as a heap on the plate."""
+        radii for a disk outline, or a unit bearing with `target_chord` pan radii for the
+        chord of a segment, `plate_volume` m^3 drawn as a heap on the plate."""
         heights = np.asarray(heights, dtype=float)
         if heights.shape != self.pan.shape:
             raise ValueError(f"heights must have shape {self.pan.shape}, got {heights.shape}")
@@ -127,6 +129,10 @@ class PanRenderer:
             dist = np.hypot(self._ux - tx, self._uy - ty)
             ring = np.abs(dist - target_radius * self.radius_cells) <= 1.2 / self.ppc * 2
             img[ring & self._in_pan] = TARGET_RGB
+        elif target is not None and target_chord is not None:
+            along = self._ux * target[1] + self._uy * target[0]
+            line = np.abs(along - target_chord * self.radius_cells) <= 1.2 / self.ppc * 2
+            img[line & self._in_pan] = TARGET_RGB
         if self.plate is not None and plate_volume > 0:
             heap_r = min(self._plate_radius * 0.8, math.sqrt(plate_volume / (math.pi * 0.02)) / self.pan.cell)
             heap = self._plate_dist <= heap_r
@@ -176,12 +182,17 @@ class PanRenderer:
     def frame_from_sim(self, sim: Any, index: int, task: Any = None) -> np.ndarray:
         """The frame of pan `index` of a PanSimulator, with the goal of `task` if given."""
         airborne = getattr(sim, "airborne_heights", None)
-        target = target_radius = None
+        target = target_radius = target_chord = None
         if task is not None and getattr(task, "name", None) == "gather":
-            target, target_radius = task.target[index], task.target_radius
+            target = task.target[index]
+            if task.region == "disk":
+                target_radius = task.target_radius
+            else:
+                target_chord = task.chord
         plate_volume = float(sim.volumes()["plate"][index]) if self.plate is not None else 0.0
         return self.frame(sim.heights[index], sim.pose[index], None if airborne is None else airborne[index],
-                          target=target, target_radius=target_radius, plate_volume=plate_volume)
+                          target=target, target_radius=target_radius, plate_volume=plate_volume,
+                          target_chord=target_chord)
 
     # --- human window --------------------------------------------------------------------
     def show(self, frame: np.ndarray) -> None:

@@ -150,7 +150,7 @@ def score_env(kind, b, sums, goal_sum, volumes, consts, state, goal_state, advan
     if kind == GATHER:
         lost = 1.0 - (volumes[_V_PAN, b] + volumes[_V_AIRBORNE, b]) * inv
         distance = _mean_distance(sums, consts[T_CELL_AREA], inv, lost)
-        inside = goal_sum * (consts[T_CELL_AREA] * inv)  # the goal channel is the disk
+        inside = goal_sum * (consts[T_CELL_AREA] * inv)  # the goal channel is the region
         values[0, b] = -distance
         values[1, b] = inside
         success[b] = inside >= consts[T_SUCCESS_FRACTION]
@@ -281,61 +281,82 @@ class Task:
 
 
 class Gather(Task):
-    """Bring the rice into a target disk on the pan bottom.
+    """Gather the rice against the rim on a seeded side of the pan (v1), or into a target disk (v0).
 
-    Goal: a disk of `target_radius` pan radii (default 0.6) whose centre is drawn uniformly
-    over the centres that keep the disk inside the pan, redrawn (up to MAX_TARGET_DRAWS
-    times) while the disk already holds more than `max_initial_inside` (50%) of the poured
-    rice, so the pour never already succeeds; or set by reset option `target=(y, x)` in pan
-    radii. Channel 2: 1 on the disk's pan cells.
+    `region="segment"` (the default, v1): the goal is the circular segment of the pan beyond
+    a chord `chord` (0.3) pan radii from the centre, across a bearing drawn uniformly and
+    redrawn (up to MAX_TARGET_DRAWS times) while the segment already holds more than
+    `max_initial_inside` (50%) of the poured rice; or set by reset option `target=(y, x)`,
+    any non-zero vector along the bearing. Goal state: the bearing's rim point (y, x) in pan
+    radii. Channel 2: 1 on the segment's pan cells. A cook gathers the rice at the front of
+    the pan before a toss or before serving it, or pushes it to one side to free the other.
 
-    Sizes: the model's rice rests at its 35 deg angle of repose, so a settled heap of V m^3
-    spans a fixed area: the default 2.5e-4 m^3 (about one serving, 1 US cup = 237 mL) holds
-    90% of its volume within about 0.45 pan radii of its centre (measured on the 317-cell
-    pan); a 0.6-radius disk leaves room to stop the sliding heap. A 0.45-radius disk would
-    need the rice piled steeper than its repose angle, which the collapse forbids.
-    Terms: "distance" = -(volume-weighted mean distance of the rice to the target centre),
-    spilled rice counted at LOST_DISTANCE (in [-2, 0]); "inside" = fraction of the initial
-    volume inside the disk (in [0, 1]); "spill". Success: inside >= `success_fraction` (0.9).
+    Why not a disk in the middle of the pan (v0's goal, `region="disk"`): a disk of
+    `target_radius` (0.6) pan radii whose centre is drawn over the centres that keep it in
+    the pan. Under the flow (docs/MODEL.md s.2.1) sliding rice spreads sideways (Coulomb
+    friction brakes it along its own velocity, so the earth pressure spreads a moving heap
+    almost unopposed), and only a wall compacts it: measured on the 317-cell pan, the best
+    scripted strategies left 0.70-0.78 of the rice inside any 0.6-radius disk the task draws,
+    against the 0.9 success asks for; gathered at the rim at 30-40 deg, 0.91-0.96 lies beyond
+    the 0.3 chord. v0's disk was reachable only by the one-object body (`transport="rigid"`),
+    which translates the pour without deforming it.
+
+    Terms: "distance" = -(volume-weighted mean distance of the rice to the goal: to the
+    segment, 0 inside it; to the disk's centre), spilled rice counted at LOST_DISTANCE (in
+    [-2, 0]); "inside" = fraction of the initial volume in the goal region (in [0, 1]);
+    "spill". Success: inside >= `success_fraction` (0.9).
     """
 
     name = "gather"
     kind = GATHER
     max_episode_steps = 300
     pour_volume = 2.5e-4
-    num_weights = 1  # distance to the target centre (the disk is the goal channel: score_env's goal sum)
+    num_weights = 1  # distance to the goal (the region is the goal channel: score_env's goal sum)
     term_names = ("distance", "inside")
     reset_options = frozenset({"target"})
-    config_options = Task.config_options | {"target_radius", "success_fraction", "max_initial_inside"}
+    regions = ("segment", "disk")
+    config_options = Task.config_options | {"region", "chord", "target_radius", "success_fraction",
+                                            "max_initial_inside"}
 
     def __init__(self, pan: Pan, num_envs: int, spill_penalty: float = DEFAULT_SPILL_PENALTY,
-                 target_radius: float = 0.6, success_fraction: float = 0.9, max_initial_inside: float = 0.5) -> None:
+                 region: str = "segment", chord: float = 0.3, target_radius: float = 0.6,
+                 success_fraction: float = 0.9, max_initial_inside: float = 0.5) -> None:
         super().__init__(pan, num_envs, spill_penalty)
+        if region not in self.regions:
+            raise ValueError(f"region must be one of {self.regions}, got {region!r}")
+        if not (_is_number(chord) and 0.0 <= chord <= 0.8):
+            raise ValueError(f"chord must be a number in [0, 0.8] pan radii, got {chord!r}")
         if not (_is_number(target_radius) and 0.1 <= target_radius <= 1.0):
             raise ValueError(f"target_radius must be a number in [0.1, 1] pan radii, got {target_radius!r}")
         _check_fraction("success_fraction", success_fraction, zero_allowed=False)
         if not (_is_number(max_initial_inside) and 0 < max_initial_inside < success_fraction):
             raise ValueError(f"max_initial_inside must be in (0, success_fraction), got {max_initial_inside!r}")
+        self.region = region
+        self.chord = float(chord)
         self.target_radius = float(target_radius)
         self.success_fraction = float(success_fraction)
         self.max_initial_inside = float(max_initial_inside)
         self.consts[T_SUCCESS_FRACTION] = self.success_fraction
         self.target = np.zeros((self.num_envs, 2))
 
-    def _disks(self, target: np.ndarray):
-        """(n, H, W) distances to `target` (n, 2) and the disks' pan cells."""
+    def _regions(self, target: np.ndarray):
+        """(n, H, W) distances to the goals of `target` (n, 2) and the goal regions' pan cells:
+        the segments beyond the chord across each bearing, or the disks around each centre."""
+        if self.region == "segment":
+            along = self.grid_y[None] * target[:, 0, None, None] + self.grid_x[None] * target[:, 1, None, None]
+            return np.maximum(self.chord - along, 0.0), (along >= self.chord) & self.inside
         dist = np.hypot(self.grid_y[None] - target[:, 0, None, None], self.grid_x[None] - target[:, 1, None, None])
         return dist, (dist <= self.target_radius) & self.inside
 
     def _inside_fraction(self, heights: np.ndarray, centre: tuple[float, float], total: float) -> float:
-        """The fraction of `heights` (H, W) in the disk at `centre` (y, x), by numpy (the reference)."""
-        return float((heights * self._disks(np.array([centre]))[1][0]).sum() / total)
+        """The fraction of `heights` (H, W) in the goal region of `centre` (y, x), by numpy (the reference)."""
+        return float((heights * self._regions(np.array([centre]))[1][0]).sum() / total)
 
     def _draw_target(self, heights: np.ndarray, total: float, rng: np.random.Generator, reach: float):
-        """One pour's target: drawn until the disk holds at most `max_initial_inside` of the
-        rice, else the emptiest of MAX_TARGET_DRAWS draws.
+        """One pour's target: drawn until its region holds at most `max_initial_inside` of the
+        rice, else the emptiest of MAX_TARGET_DRAWS draws. A segment's is a bearing's rim point.
 
-        The fractions come from a compiled pass (`_disk_volume`); numpy's (`_inside_fraction`)
+        A disk's fractions come from a compiled pass (`_disk_volume`); numpy's (`_inside_fraction`)
         replaces one only where rounding could matter: a cell on the disk's rim, or a fraction
         within FRACTION_TOLERANCE of a value it is compared with. So the draws, and the target,
         are those of the numpy pipeline, without its cost on every draw."""
@@ -344,16 +365,21 @@ class Gather(Task):
             # rng.uniform(0, 2 pi) and rng.uniform() as numpy computes them (low + (high - low)
             # x random()), a quarter of the cost: the same draws
             angle = 2 * np.pi * rng.random()
-            r = reach * math.sqrt(rng.random())
-            y, x = r * math.sin(angle), r * math.cos(angle)
-            volume, on_rim = _disk_volume(heights, self.grid_y, self.grid_x, self.inside, y, x, self.target_radius)
-            inside = float(volume / total)
-            exact = (on_rim or abs(inside - self.max_initial_inside) <= FRACTION_TOLERANCE
-                     or abs(inside - best_inside) <= FRACTION_TOLERANCE)
-            if exact:
-                inside = self._inside_fraction(heights, (y, x), total)
-                if best is not None and not best_exact:
-                    best_inside, best_exact = self._inside_fraction(heights, best, total), True
+            if self.region == "segment":
+                y, x = math.sin(angle), math.cos(angle)
+                inside, exact = self._inside_fraction(heights, (y, x), total), True
+            else:
+                r = reach * math.sqrt(rng.random())
+                y, x = r * math.sin(angle), r * math.cos(angle)
+                volume, on_rim = _disk_volume(heights, self.grid_y, self.grid_x, self.inside, y, x,
+                                              self.target_radius)
+                inside = float(volume / total)
+                exact = (on_rim or abs(inside - self.max_initial_inside) <= FRACTION_TOLERANCE
+                         or abs(inside - best_inside) <= FRACTION_TOLERANCE)
+                if exact:
+                    inside = self._inside_fraction(heights, (y, x), total)
+                    if best is not None and not best_exact:
+                        best_inside, best_exact = self._inside_fraction(heights, best, total), True
             if inside < best_inside:
                 best, best_inside, best_exact = (y, x), inside, exact
             if inside <= self.max_initial_inside:
@@ -364,11 +390,10 @@ class Gather(Task):
         self._target_option(options, n)
 
     def _target_option(self, options: dict, n: int) -> np.ndarray | None:
-        """options["target"] as (n, 2) pan radii, or None; ValueError when it is not a finite
-        (y, x) whose disk fits in the pan."""
+        """options["target"] as (n, 2) pan radii (a segment's: scaled to its rim point), or
+        None; ValueError when it is not a finite (y, x) whose region fits in the pan."""
         if options.get("target") is None:
             return None
-        reach = 1.0 - self.target_radius
         raw = np.asarray(options["target"])
         if raw.dtype.kind not in "iuf":
             raise ValueError(f"options['target'] must be real (y, x) pan radii, got dtype {raw.dtype}")
@@ -377,7 +402,14 @@ class Gather(Task):
             target = np.broadcast_to(target, (n, 2))
         if target.shape != (n, 2) or not np.all(np.isfinite(target)):
             raise ValueError(f"options['target'] must be finite (y, x) of shape (2,) or ({n}, 2), got {target!r}")
-        if np.any(np.hypot(target[:, 0], target[:, 1]) > reach + 1e-9):
+        norm = np.hypot(target[:, 0], target[:, 1])
+        if self.region == "segment":
+            if np.any(norm < 1e-6):
+                raise ValueError(f"options['target'] must be a non-zero (y, x) bearing for region='segment', "
+                                 f"got {target.tolist()}")
+            return target / norm[:, None]
+        reach = 1.0 - self.target_radius
+        if np.any(norm > reach + 1e-9):
             raise ValueError(
                 f"options['target'] must lie within {reach:.3f} pan radii of the centre "
                 f"(1 - target_radius) so the disk fits in the pan, got {target.tolist()}"
@@ -395,9 +427,9 @@ class Gather(Task):
             for k, rng in enumerate(rngs):
                 target[k] = self._draw_target(heights[k], total[k], rng, reach)
         self.target[env_ids] = target
-        dist, disk = self._disks(target)
+        dist, region = self._regions(target)
         self.weights[env_ids, 0] = dist * self.inside
-        self.goal_channel[env_ids] = disk
+        self.goal_channel[env_ids] = region
         self.goal_state[env_ids] = target
 
 

@@ -471,7 +471,7 @@ class PanSimulator:
         pour_volume: float = DEFAULT_POUR_VOLUME,
         plate: Plate | None = None,
         track_tracer: bool = True,
-        transport: str = "rigid",
+        transport: str = "flow",
     ):
         if not isinstance(pan, Pan):
             raise TypeError(f"pan must be a Pan, got {type(pan).__name__}")
