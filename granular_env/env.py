@@ -536,7 +536,7 @@ class PanEnv(gym.Env):
     throws rice from the far rim back towards the handle. The tasks (`task=`):
     "gather" (into a target disk of 0.6 pan radii), "spread" (an even layer), "toss"
     (flick and catch), "serve" (onto a plate beyond the far rim, where the flick throws
-    from). Registered as granular_env/Gather-v0, Spread-v0, Toss-v0, Serve-v0; the
+    from). Registered as granular_env/Gather-v1, Spread-v1, Toss-v1, Serve-v1; the
     sizes and thresholds were measured against this model (granular_env/tasks.py).
 
     ## Action Space
@@ -561,23 +561,25 @@ class PanEnv(gym.Env):
 
     ## Rewards
     Dense, per step, the sum of named terms reported in `info["reward_terms"]` (see
-    granular_env/tasks.py): Gather "distance" (-mean distance of the rice to the target, pan
-    radii) + "inside" (fraction in the disk); Spread "unevenness" (-rms deviation from the
+    granular_env/tasks.py): Gather "distance" (-mean distance of the rice to the goal region, pan
+    radii) + "inside" (fraction in it); Spread "unevenness" (-rms deviation from the
     even layer / its height); Toss "landed" (5 x fraction caught this step) + "airborne"
     (0.1 x fraction in the air); Serve "plate" (fraction on the plate) + "distance". Every
     task adds "spill" = -10 x (fraction of the initial volume spilled this step).
 
     ## Starting State
     A seeded pour: the simulator's heap of a random amount (0.8-1.2 x `pour_volume`) at a
-    random spot, the pan level and at rest, and a seeded goal (Gather's target is redrawn
-    while the pour already fills half of it). `reset(options=...)` accepts
+    random spot, the pan level and at rest, and a seeded goal (Gather's bearing is redrawn
+    while the pour already fills half of its segment). `reset(options=...)` accepts
     "volume" (m^3, exact pour), "heights" ((H, W) m), "pose" ((2,) rad) and, for Gather,
-    "target" ((y, x) pan radii); other names raise ValueError listing these. Every option is
+    "target" ((y, x): the bearing, or with region="disk" the centre in pan radii); other names raise ValueError listing these. Every option is
     checked before anything changes: a refused reset leaves the env (its pans, materials and
     generator) as it was.
 
     ## Episode End
-    Success (`info["is_success"]`, every step): Gather >= 90% of the rice in the disk;
+    Success (`info["is_success"]`, every step): Gather >= 90% of the rice in the segment beyond
+    the chord 0.3 pan radii from the centre across the seeded bearing (in the disk, for
+    region="disk");
     Spread CV of the heights < 0.8 x its value at reset with < 5% spilled; Toss >= 60% of
     the volume landed back with < 5% spilled; Serve >= 90% on the plate with < 5% spilled.
     A policy is judged by the flag at the episode's last step. Episodes never terminate
@@ -587,18 +589,25 @@ class PanEnv(gym.Env):
     every vectorization mode; a bare `PanEnv(max_episode_steps=n)` truncates at n itself.
 
     ## Arguments
-    `gym.make("granular_env/Gather-v0", render_mode=None, material="fried_rice",
-    radius_cells=10, transport="rigid", collapse=None, surface="cone", pour_volume=None (the task's:
+    `gym.make("granular_env/Gather-v1", render_mode=None, material="fried_rice",
+    radius_cells=10, transport="flow", collapse=None, surface="cone", pour_volume=None (the task's:
     Gather 2.5e-4 m^3, Spread 3e-4 m^3, Toss and Serve 5e-4 m^3),
     randomize_material=False, task_options=None)`. `randomize_material=True` scales the
     material's repose, friction and collapse speed by seeded factors at every reset.
-    `task_options` passes task constants (e.g. {"target_radius": 0.5} for Gather).
+    `task_options` passes task constants (e.g. {"chord": 0.4} for Gather).
+    `transport="rigid"` is the paper's one-object body; `collapse=None` is "none" under the
+    flow and "proposed" under the rigid body.
 
     ## Version History
     * v0: initial release. Revised (issue 5): Spread's state[6:8] carries the episode's CV
       threshold and the current CV (/ 3) instead of zeros, so its success is observable.
       Revised (issue 4, speed): one physics step of 1/30 s per control step (was four of
       1/120 s) and the velocity in state[4:6] over a fixed 1.4 m/s (was the per-step cap).
+    * v1 (issue 11, physics v2): the per-cell flow (`transport="flow"`, docs/MODEL.md s.2.1)
+      is the default, so rice flows, rests against the wall and stays in a tilted pan; Gather's
+      goal is the rim segment on a seeded side (a slid heap spreads under the flow, so v0's
+      disk cannot be reached). v0 is `transport="rigid"` with Gather's
+      `task_options={"region": "disk"}`; gym.make of a v0 id names v1.
     """
 
     metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 30}

@@ -23,7 +23,7 @@ def wall_heap(pan):
 
 def steps_to_settle(pan, collapse, speed):
     material = MATERIALS["fried_rice"].replace(collapse_speed=speed)
-    sim = PanSimulator(pan, material, collapse=collapse)
+    sim = PanSimulator(pan, material, collapse=collapse, transport="rigid")
     sim.reset(heights=wall_heap(pan))
     steps = settle(sim, 1e-4, HEAP_HEIGHT)
     assert steps is not None

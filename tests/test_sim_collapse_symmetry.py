@@ -2,15 +2,20 @@
 collapses symmetrically, the order of the grid scan does not change the result, and no step
 moves the centre of mass farther than gravity could."""
 
+import functools
 import math
 
 import numpy as np
 import pytest
 
-from granular_env import MATERIALS, Pan, PanSimulator
+from granular_env import MATERIALS, Pan
+from granular_env import PanSimulator as _PanSimulator
 from granular_env.sim.collapse import gravity_reach
 from granular_env.sim.params import SimParams
 
+# the collapse acts alone here: under the one-object body, which leaves a settled heap still
+# (the flow's own symmetry is tests/test_sim_flow.py's)
+PanSimulator = functools.partial(_PanSimulator, transport="rigid")
 ASPECTS = (1, 2, 4)  # a = H0 / R0
 R0 = 3.0  # cells
 

@@ -1,4 +1,5 @@
-"""MODEL.md s.4: a column collapses into a cone at the angle of repose."""
+"""MODEL.md s.4: a column collapses into a cone at the angle of repose (the collapse rules, under
+the one-object body; the flow's piles are tests/test_sim_flow.py's)."""
 
 import math
 
@@ -13,7 +14,7 @@ COLUMN_HEIGHT = 0.15  # m
 
 def settled_cone(material, collapse="proposed", surface="cone"):
     pan = Pan.round(10)
-    sim = PanSimulator(pan, material, collapse=collapse, surface=surface)
+    sim = PanSimulator(pan, material, collapse=collapse, surface=surface, transport="rigid")
     column = np.zeros(pan.shape)
     cx, cy = (int(c) for c in pan.centre)
     column[cy, cx] = COLUMN_HEIGHT

@@ -26,10 +26,10 @@ def test_collapse_speed_compounds_over_the_reference_step():
     assert pack_params(FINE, rice, 0.012, 0.05)[P_LEGACY_PASSES] == 1
 
 
-def _run(params, schedule, seconds, seed, heights=None):
+def _run(params, schedule, seconds, seed, heights=None, transport="flow"):
     """Centre of mass (cells), spilled and landed volume at every control step."""
     pan = Pan.round(10)
-    sim = PanSimulator(pan, "fried_rice", seed=seed, params=params)
+    sim = PanSimulator(pan, "fried_rice", seed=seed, params=params, transport=transport)
     if heights is not None:
         sim.reset(heights=heights)
     substeps = int(round(CTRL_DT / params.sim_dt))
@@ -62,15 +62,22 @@ def test_a_slide_into_the_wall_tracks_the_fine_step(seed):
     assert difference < 0.1, difference
 
 
+# relative L1 of the final fields: the rigid body lands its layer and stops; under the flow
+# the landed layer keeps its momentum and slides on, so its bound is issue 11's 10% for
+# step-size independence
+TOSS_FIELD_BOUND = {"rigid": 0.01, "flow": 0.1}
+
+
+@pytest.mark.parametrize("transport", ["rigid", "flow"])
 @pytest.mark.parametrize("seed", [1, 2])
-def test_a_toss_lands_as_in_the_fine_step(seed):
-    fine, f_sim = _run(FINE, _one_toss, 1.0, seed)
-    coarse, c_sim = _run(COARSE, _one_toss, 1.0, seed)
+def test_a_toss_lands_as_in_the_fine_step(seed, transport):
+    fine, f_sim = _run(FINE, _one_toss, 1.0, seed, transport=transport)
+    coarse, c_sim = _run(COARSE, _one_toss, 1.0, seed, transport=transport)
     assert fine[-1, 3] > 0
     assert coarse[-1, 3] == pytest.approx(fine[-1, 3], rel=0.02)
     assert np.abs(fine[:, :2] - coarse[:, :2]).max() < 0.5
     difference = np.abs(f_sim.heights - c_sim.heights).sum() / f_sim.heights.sum()
-    assert difference < 0.01, difference
+    assert difference < TOSS_FIELD_BOUND[transport], difference
 
 
 def test_a_steep_heap_settles_in_the_same_time():

@@ -317,16 +317,22 @@ def test_plate_geometry_sits_beyond_the_rim_and_faces_the_right_wall():
     assert not plate_facing_wall(PAN, None).any()
 
 
-def test_tilting_towards_the_plate_serves_and_the_plate_never_gives_back():
+@pytest.mark.parametrize("transport", ["rigid", "flow"])
+def test_serving_towards_the_plate_fills_it_and_the_plate_never_gives_back(transport):
+    """The rigid body pours over the rim at the max tilt; the flow's rice rests against the
+    wall there (the pan keeps more than a liquid would), so it is served by flicks from the
+    tilted pan, as a cook tosses rice onto a plate."""
     runs = {}
     for plate in (None, Plate(angle=0.0)):
-        sim = PanSimulator(PAN, "fried_rice", seed=5, plate=plate)
+        sim = PanSimulator(PAN, "fried_rice", seed=5, plate=plate, transport=transport)
         plates, pans = [], []
-        target = np.array([0.0, sim.sim_params.max_tilt])
+        tilt = sim.sim_params.max_tilt if transport == "rigid" else math.radians(30.0)
+        target = np.array([0.0, tilt])
         for step in range(480):
-            if step == 240:
+            if step == 360:
                 target = np.zeros(2)  # tilt back: nothing may come back from the plate
-            sim.step((target - sim.pose) / sim.dt)
+            flick = np.ones(1) if transport == "flow" and step < 360 and step % 30 == 29 else None
+            sim.step((target - sim.pose) / sim.dt, flick)
             v = sim.volumes()
             plates.append(v["plate"][0])
             pans.append(v["pan"][0])
@@ -335,7 +341,8 @@ def test_tilting_towards_the_plate_serves_and_the_plate_never_gives_back():
     sim, plates, pans = runs[False]
     assert plates[-1] > 0.1 * sim.volumes()["initial"][0]
     assert np.all(np.diff(plates) >= 0.0)
-    assert np.all(np.diff(pans) <= 1e-18)
+    if transport == "rigid":  # (flicked rice lands back in the pan)
+        assert np.all(np.diff(pans) <= 1e-18)
     # the plate only re-labels spill: the pan evolves exactly as without it
     bare, _, _ = runs[True]
     np.testing.assert_array_equal(sim.heights, bare.heights)
