@@ -44,7 +44,7 @@ from .sim.simulator import (
     volume_column,
 )
 from .sim.toss import F_ACTIVE, NUM_LEDGER
-from .tasks import TASKS, make_task, score_env
+from .tasks import NUM_EXTRAS, TASKS, _is_number, make_task, score_env
 
 CTRL_DT = 1.0 / 30.0  # s: control at 30 Hz, the rate a Wii Remote's reports are read at here
 # The envs' physics step is the control step: transport shifts as many cells as the body
@@ -59,8 +59,12 @@ MAX_SUBSTEPS = 1000  # physics steps per control step at most: sim_dt >= CTRL_DT
 # the max tilt (clipped to +-1 beyond).
 VELOCITY_SCALE = 1.4
 GRID_MAX = 4.0  # obs grid clip, in wall heights
-STATE_SIZE = 10
+STATE_SIZE = 10 + NUM_EXTRAS  # 16: the layout is PanEnv's docstring; entries are only ever appended
 COMMON_RESET_OPTIONS = frozenset({"volume", "heights", "pose"})
+ACTION_MODES = ("rates", "pose")  # a[:2]: tilt rates / max rate, or the target tilt / max tilt
+# a[2] flicks only above this (then with strength (a[2] - t) / (1 - t)): an exploring policy's
+# noise around 0 does not flick (a Gaussian of std 0.37 passes 0.5 on 9% of steps, not 50%)
+FLICK_THRESHOLD = 0.5
 # Domain randomisation (tuned): each factor multiplies the preset value, drawn uniformly.
 RANDOMISATION_RANGES = {
     "angle_of_repose": (0.85, 1.15),
@@ -104,7 +108,8 @@ def _observe_grid(heights, airborne, flying, goal, consts, grid):
 @njit(cache=True)
 def _observe_state(row, goal_state, volumes, b, elapsed, consts, state):
     """Env b's state vector as PanEnv documents it, clipped to [-1, 1]. row: its simulator
-    state row (pose, rates, velocity columns); volumes: the volume table; consts: the K_*
+    state row (pose, rates, velocity columns); goal_state: its task's observed row (the goal
+    state, then the extras for state[10:]); volumes: the volume table; consts: the K_*
     constants."""
     episode_steps = consts[K_EPISODE_STEPS]
     for k in range(2):
@@ -115,6 +120,8 @@ def _observe_state(row, goal_state, volumes, b, elapsed, consts, state):
     initial = volumes[V_INITIAL, b]
     state[8] = _unit_clip(volumes[V_AIRBORNE, b] / initial if initial > 0 else 0.0)
     state[9] = _unit_clip(2.0 * min(elapsed, episode_steps) / episode_steps - 1.0)
+    for k in range(NUM_EXTRAS):
+        state[10 + k] = _unit_clip(goal_state[2 + k])
 
 
 @njit(cache=True)
@@ -124,12 +131,14 @@ def _unit_clip(value):
 
 @njit(cache=True)
 def read_out_env(b, kind, advance, heights, airborne, body, initial, sums, goal, goal_state, task_consts,
-                 task_state, elapsed, obs_consts, volumes, values, success, grid, state):
+                 task_state, elapsed, obs_consts, volumes, values, success, terminated, grid, state):
     """Everything env b's step reports: the step count (when `advance`), the volume table's
     column from the simulator's totals, the observation's grid (`_observe_grid`), the task's
-    terms, reward and success (`score_env`), then the observation's state (`_observe_state`,
-    after the score, which sets Spread's goal state). Outputs: volumes (VOLUME_KEYS rows, B), values (the
-    task's rows, B), success (B,), grid (B, 3, H, W), state (B, 10)."""
+    terms, reward, success and termination (`score_env`), then the observation's state
+    (`_observe_state`, after the score, which sets Spread's goal state and every task's
+    extras). goal_state: the task's `observed` (B, 2 + NUM_EXTRAS). Outputs: volumes
+    (VOLUME_KEYS rows, B), values (the task's rows, B), success (B,), terminated (B,), grid
+    (B, 3, H, W), state (B, STATE_SIZE)."""
     row = body[b]
     if advance:
         elapsed[b] += 1
@@ -137,23 +146,23 @@ def read_out_env(b, kind, advance, heights, airborne, body, initial, sums, goal,
                   initial[b], volumes, b)
     goal_sum = _observe_grid(heights[b], airborne[b], row[C_FLIGHT + F_ACTIVE] > 0.0, goal[b], obs_consts, grid[b])
     score_env(kind, b, sums[b], goal_sum, volumes, task_consts, task_state[b], goal_state[b], advance, values,
-              success)
+              success, terminated, goal_state[b, 2:])
     _observe_state(row, goal_state[b], volumes, b, elapsed[b], obs_consts, state[b])
 
 
 def _read_out(kind, advance, heights, airborne, body, initial, sums, goal, goal_state, task_consts, task_state,
-              elapsed, obs_consts, volumes, values, success, grid, state):
+              elapsed, obs_consts, volumes, values, success, terminated, grid, state):
     """read_out_env for every env, in one compiled call (at reset; a step uses `step_and_read_out`)."""
     for b in prange(heights.shape[0]):
         read_out_env(b, kind, advance, heights, airborne, body, initial, sums, goal, goal_state, task_consts,
-                     task_state, elapsed, obs_consts, volumes, values, success, grid, state)
+                     task_state, elapsed, obs_consts, volumes, values, success, terminated, grid, state)
 
 
 def _step_and_read_out(h, tracer, flow_vel, body, params, inside, wall_cells, plate_cells, geometry, air_h, air_t,
                        ws_f, ws_i, view, air_centroid, weights, sums, commands, flick, transport, collapse_mode,
                        surface, substeps, threads, kind, initial, goal, goal_state, task_consts, task_state,
                        elapsed, obs_consts, volumes, values,
-                       success, grid, state):
+                       success, terminated, grid, state):
     """The simulator's kernel (the same arguments up to `threads`, PanSimulator.kernel_args)
     with read_out_env made for each pan right after its step, while its arrays are in cache:
     an env step is one compiled call (each call and each argument costs dispatch time).
@@ -168,7 +177,7 @@ def _step_and_read_out(h, tracer, flow_vel, body, params, inside, wall_cells, pl
                                  view, air_centroid, weights, sums, commands, flick, transport, collapse_mode, surface,
                                  substeps, pan_geometry, scratch)
             read_out_env(b, kind, True, h, view, body, initial, sums, goal, goal_state, task_consts, task_state,
-                         elapsed, obs_consts, volumes, values, success, grid, state)
+                         elapsed, obs_consts, volumes, values, success, terminated, grid, state)
     return n_flying
 
 
@@ -177,32 +186,49 @@ step_and_read_out, step_and_read_out_parallel = serial_and_parallel(_step_and_re
 
 
 @njit(cache=True)
-def split_action(action, max_rate, rates, flick, b):
+def split_action(action, max_rate, rates, flick, b, pose_mode, pose, to_rate, max_tilt, threshold):
     """Clip env b's action (3,) to [-1, 1] into its tilt rates rates[b] (rad/s) and flick
-    strength flick[b] = max(a[2], 0). Returns (finite, flicks)."""
+    strength flick[b]. Rates mode: rates = a[:2] x max_rate. Pose mode (`pose_mode`): a[:2] is
+    the target (pitch, roll) / max_tilt, and the rates are those that reach it in one control
+    step (`to_rate` = 1 / its duration) from pose[b], clipped to +-max_rate. Flick: none at
+    a[2] <= threshold, else strength (a[2] - threshold) / (1 - threshold) in (0, 1].
+    Returns (finite, flicks)."""
     finite = True
     for k in range(3):
         v = action[k]
         if not np.isfinite(v):
             finite = False
         v = min(max(v, -1.0), 1.0)
-        if k < 2:
-            rates[b, k] = v * max_rate
+        if k == 2:
+            flick[b] = (v - threshold) / (1.0 - threshold) if v > threshold else 0.0
+        elif pose_mode:
+            rate = (v * max_tilt - pose[b, k]) * to_rate
+            rates[b, k] = min(max(rate, -max_rate), max_rate)
         else:
-            flick[b] = max(v, 0.0)
+            rates[b, k] = v * max_rate
     return finite, flick[b] > 0.0
 
 
 @njit(cache=True)
-def split_actions(actions, max_rate, rates, flick):
+def split_actions(actions, max_rate, rates, flick, pose_mode, pose, to_rate, max_tilt, threshold):
     """split_action for every row of (B, 3) actions. Returns (all finite, any flick)."""
     finite = True
     any_flick = False
     for b in range(actions.shape[0]):
-        row_finite, flicks = split_action(actions[b], max_rate, rates, flick, b)
+        row_finite, flicks = split_action(actions[b], max_rate, rates, flick, b, pose_mode, pose, to_rate, max_tilt,
+                                          threshold)
         finite = finite and row_finite
         any_flick = any_flick or flicks
     return finite, any_flick
+
+
+def flick_action(strength: float, threshold: float | None = None) -> float:
+    """The action value a[2] that flicks with `strength` in (0, 1] (0: no flick), for a
+    flick threshold (default FLICK_THRESHOLD): what teleop and scripted controllers send."""
+    threshold = FLICK_THRESHOLD if threshold is None else threshold
+    if not (_is_number(strength) and 0.0 <= strength <= 1.0):
+        raise ValueError(f"strength must be in [0, 1], got {strength!r}")
+    return -1.0 if strength == 0 else float(threshold + strength * (1.0 - threshold))
 
 
 def _check_material(material) -> Material:
@@ -287,9 +313,16 @@ class PanCore:
         task_options: dict | None = None,
         max_episode_steps: int | None = None,
         reuse_outputs: bool = False,
+        action_mode: str = "rates",
+        reward_mode: str = "dense",
+        flick_threshold: float = FLICK_THRESHOLD,
     ) -> None:
         if not isinstance(task, str) or task not in TASKS:
             raise ValueError(f"task must be one of {sorted(TASKS)}, got {task!r}")
+        if not isinstance(action_mode, str) or action_mode not in ACTION_MODES:
+            raise ValueError(f"action_mode must be one of {list(ACTION_MODES)}, got {action_mode!r}")
+        if not (_is_number(flick_threshold) and 0.0 <= flick_threshold < 1.0):
+            raise ValueError(f"flick_threshold must be a number in [0, 1), got {flick_threshold!r}")
         self.base_material = _check_material(material)
         if isinstance(radius_cells, bool) or not isinstance(radius_cells, (int, float, np.integer, np.floating)):
             raise TypeError(
@@ -303,7 +336,9 @@ class PanCore:
             raise ValueError(f"max_episode_steps must be an int >= 1 or None (the task's), got {max_episode_steps!r}")
         params = _env_params(params)
         self.pan = Pan.round(radius_cells)
-        self.task = make_task(task, self.pan, num_envs, task_options)
+        self.task = make_task(task, self.pan, num_envs, task_options, reward_mode=reward_mode)
+        self.action_mode = action_mode
+        self.flick_threshold = float(flick_threshold)
         self.max_episode_steps = int(max_episode_steps or self.task.max_episode_steps)
         self.randomize_material = randomize_material
         # m^3: more than fills the pan GRID_MAX wall heights deep is no pour (and overflows the sums)
@@ -413,10 +448,12 @@ class PanCore:
         return a
 
     def _split_actions(self, a: np.ndarray) -> None:
+        pose_mode = self.action_mode == "pose"
+        args = (pose_mode, self.sim.pose, 1.0 / self.ctrl_dt, self.max_tilt, self.flick_threshold)
         if a.ndim == 1:  # the one env's (3,)
-            finite, self._any_flick = split_action(a, self.max_rate, self._rates, self._flick, 0)
+            finite, self._any_flick = split_action(a, self.max_rate, self._rates, self._flick, 0, *args)
         else:
-            finite, self._any_flick = split_actions(a, self.max_rate, self._rates, self._flick)
+            finite, self._any_flick = split_actions(a, self.max_rate, self._rates, self._flick, *args)
         if not finite:
             raise ValueError("action must be finite (found NaN or inf)")
 
@@ -446,7 +483,7 @@ class PanCore:
         kernel = step_and_read_out_parallel if threaded else step_and_read_out
         outputs = self._new_outputs()
         start = time.perf_counter()
-        sim.num_airborne = kernel(*args, task.kind, sim.initial_volume, task.goal_channel, task.goal_state,
+        sim.num_airborne = kernel(*args, task.kind, sim.initial_volume, task.goal_channel, task.observed,
                                   task.consts, task.state, self.elapsed, self._obs_consts, *outputs)
         sim.thread_choice.done(time.perf_counter() - start)
 
@@ -460,33 +497,35 @@ class PanCore:
         sim, task = self.sim, self.task
         kernel = read_out_parallel if sim.thread_choice.threads > 1 else read_out
         kernel(task.kind, advance, sim.heights, sim.airborne_heights_view, sim._body, sim.initial_volume,
-               task.field_sums(sim, advance), task.goal_channel, task.goal_state, task.consts, task.state,
+               task.field_sums(sim, advance), task.goal_channel, task.observed, task.consts, task.state,
                self.elapsed, self._obs_consts, *self._new_outputs())
 
     def _new_outputs(self) -> tuple:
         """A read-out's arrays (volume table, values: the task's terms, "spill", reward; success;
-        grid; state), kept as the last read-out's: the observation always new, the rest new
-        unless `reuse_outputs`."""
+        terminated; grid; state), kept as the last read-out's: the observation always new, the
+        rest new unless `reuse_outputs`."""
         B = self.num_envs
         if self.reuse_outputs:
-            values, volumes, success, _ = self._reused_outputs()
+            values, volumes, success, terminated, _ = self._reused_outputs()
         else:
             volumes = np.empty((len(VOLUME_KEYS), B))
             values = np.empty((self.task.num_values, B))
             success = np.empty(B, dtype=bool)
-        self._volume_table, self._values, self._success = volumes, values, success
+            terminated = np.empty(B, dtype=bool)
+        self._volume_table, self._values, self._success, self._terminated = volumes, values, success, terminated
         self._grid = grid = np.empty(self._grid_shape, dtype=np.float32)
         self._state = state = np.empty((B, STATE_SIZE), dtype=np.float32)
-        return volumes, values, success, grid, state
+        return volumes, values, success, terminated, grid, state
 
     def _reused_outputs(self):
-        """(values, volume table, success, the first env's column of values and volumes as one
-        flat view) for `reuse_outputs`; made on first use, and again after unpickling, which
-        would have copied the views apart."""
+        """(values, volume table, success, terminated, the first env's column of values and
+        volumes as one flat view) for `reuse_outputs`; made on first use, and again after
+        unpickling, which would have copied the views apart."""
         if self._outputs is None:
             num_values = self.task.num_values
             table = np.zeros((num_values + len(VOLUME_KEYS), self.num_envs))
-            self._outputs = (table[:num_values], table[num_values:], np.zeros(self.num_envs, dtype=bool), table[:, 0])
+            self._outputs = (table[:num_values], table[num_values:], np.zeros(self.num_envs, dtype=bool),
+                             np.zeros(self.num_envs, dtype=bool), table[:, 0])
         return self._outputs
 
     def __getstate__(self) -> dict:
@@ -496,15 +535,16 @@ class PanCore:
 
     def results(self) -> tuple:
         """The last read-out as (reward (B,), terms {name: (B,)}, success (B,), terminated (B,),
-        volumes {name: (B,)}), views of its fresh arrays. No task terminates early."""
+        volumes {name: (B,)}), views of its fresh arrays. terminated: success with no rice in
+        the air, when the task terminates on success (tasks.py); never at a reset."""
         values = self._values
         terms = dict(zip(self.task.reward_keys, values))
         volumes = dict(zip(VOLUME_KEYS, self._volume_table))
-        return values[-1], terms, self._success, np.zeros(self.num_envs, dtype=bool), volumes
+        return values[-1], terms, self._success, self._terminated, volumes
 
     # --- observation and info ------------------------------------------------------------
     def observe(self) -> dict[str, np.ndarray]:
-        """The batched observation {"grid": (B, 3, H, W), "state": (B, 10)} float32 of the
+        """The batched observation {"grid": (B, 3, H, W), "state": (B, STATE_SIZE)} float32 of the
         last read-out (after step() or evaluate_at_reset()); every read-out makes new arrays."""
         return {"grid": self._grid, "state": self._state}
 
@@ -662,9 +702,10 @@ class PanEnv(gym.Env):
         reward, info = self._info()
         if self.render_mode == "human":
             self.render()
-        # no task terminates early (PanCore.results); the registered TimeLimit truncates
+        # terminated: success with nothing in the air (PanCore.results); the TimeLimit truncates
+        terminated = bool(self.core._terminated[0])
         truncated = self._truncates and self.core.elapsed[0] >= self.core.max_episode_steps
-        return self._obs(), reward, False, truncated, info
+        return self._obs(), reward, terminated, truncated, info
 
     def _obs(self) -> dict[str, np.ndarray]:
         core = self.core
@@ -675,7 +716,7 @@ class PanEnv(gym.Env):
         core = self.core
         reward_keys = core.task.reward_keys
         # the terms, "spill", the reward, then the volumes: one list from one flat view
-        values = core._reused_outputs()[3].tolist()
+        values = core._reused_outputs()[4].tolist()
         volumes_0 = dict(zip(VOLUME_KEYS, values[len(reward_keys) + 1:]))
         initial = volumes_0["initial"]
         return values[len(reward_keys)], {

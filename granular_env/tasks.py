@@ -10,12 +10,27 @@ only translate spaces, actions and seeding.
 Units: lengths in the goal state and in the distance terms are in pan radii (`pan.radius`,
 the centre-to-outermost-cell distance); volumes are fractions of the volume at reset.
 
-Reward design (shared by all tasks):
-- dense and bounded: every term is a fraction or a distance in pan radii, so rewards are
-  finite whatever the actions;
-- every task has a "spill" term, `-spill_penalty * (new spilled fraction this step)`;
-- episodes end only by the time limit (truncation): no task terminates early, so a policy
-  can never escape the per-step terms by ending an episode (e.g. by dumping the rice).
+Reward design (shared by all tasks; Ng, Harada & Russell 1999, "Policy invariance under
+reward transformations"): the reward is the sum of three named terms, each in
+info["reward_terms"]:
+- "progress" = gamma * Phi(s') - Phi(s), potential-based shaping from the task's progress
+  measure p(s) in [0, 1] (`progress_measure` below), Phi = p - 1 in [-1, 0]; Phi(s') = 0 at
+  a terminal step. Shaping of this form leaves the optimal policy of the discounted task
+  unchanged, so no potential can be farmed: over an episode it sums (discounted) to
+  gamma^T Phi(s_T) - Phi(s_0). `gamma` (task option, default 0.98) should be the agent's
+  discount (agents/sb3.py and agents/rllib.py use 0.98). With reward_mode="sparse" it is 0.
+- "success" = `success_bonus` (10) at the step that ends the episode on success
+  (`terminate_on_success`, default True); with terminate_on_success=False, (1 - gamma) x
+  success_bonus at every step in success, which is worth the same bonus held forever.
+- "spill" = -`spill_penalty` (10) x the fraction of the initial volume spilled this step.
+The bonus is as large as the largest dense term (a whole-pan spill in one step, -10) and
+larger than what any failing episode can collect: its shaping sums to at most
+-Phi(s_0) + (1 - gamma) x T x max|Phi| (<= 6 for T = 300 and gamma = 0.98, undiscounted),
+its spill term is <= 0, so no shortcut (spilling, dumping, stalling, ending the rice's
+motion, re-tossing landed rice: Toss's progress saturates at its target) scores as well as a
+success, which scores at least success_bonus - spill_penalty x (spill the task allows).
+Every term is bounded whatever the actions. An episode ends early (terminated) only on
+success with no rice in the air, and only if terminate_on_success.
 """
 
 from __future__ import annotations
@@ -31,12 +46,16 @@ from .pan import Pan
 from .sim.simulator import DEFAULT_POUR_VOLUME, VOLUME_KEYS, serial_and_parallel, weighted_sums
 
 DEFAULT_SPILL_PENALTY = 10.0  # reward lost for spilling the whole initial volume (tuned)
+DEFAULT_SUCCESS_BONUS = 10.0  # reward for succeeding: >= the largest dense term (a whole spill)
+DEFAULT_GAMMA = 0.98  # the shaping's discount: the agents' (agents/sb3.py, agents/rllib.py)
+REWARD_MODES = ("dense", "sparse")  # dense: progress + success + spill; sparse: success + spill
+AIRBORNE_CREDIT = 0.5  # Toss: rice in the air counts this much of landed rice towards progress
 MAX_TARGET_DRAWS = 32  # Gather: redraws of a target that the pour already fills
 # Gather's draws: a compiled inside fraction differs from numpy's (another summation order) by
 # under 1e-13; within this of a compared value, numpy's is computed instead
 FRACTION_TOLERANCE = 1e-9
 LOST_DISTANCE = 2.0  # pan radii: spilled rice counts as this far from any goal (the pan's diameter)
-MAX_CV = 3.0  # the CV term is clipped here so a nearly empty pan keeps rewards bounded
+MAX_CV = 3.0  # the CV is clipped here (and an empty pan has it), so a nearly empty pan stays bounded
 MAX_SPILL_PENALTY = 1e6  # beyond, the spill term would swamp every other (and near 1e308 overflow)
 
 
@@ -98,12 +117,15 @@ def _disk_volume(heights, grid_y, grid_x, inside, centre_y, centre_x, radius):
 # are those of the numpy expressions it replaced, and so are the bits.
 GATHER, SPREAD, TOSS, SERVE = range(4)  # Task.kind
 # Task.consts: the task's constants, one array for every task (unused ones are 0)
-(T_SPILL_PENALTY, T_CELL_AREA, T_SUCCESS_FRACTION, T_MAX_SPILL, T_NUM_CELLS, T_LANDED_WEIGHT, T_AIRBORNE_WEIGHT,
- T_LANDED_FRACTION) = range(8)
-NUM_TASK_CONSTS = 8
+(T_SPILL_PENALTY, T_CELL_AREA, T_SUCCESS_FRACTION, T_MAX_SPILL, T_NUM_CELLS, T_LANDED_FRACTION, T_SUCCESS_BONUS,
+ T_GAMMA, T_SHAPING, T_TERMINATE, T_SPILL_LIMIT) = range(11)
+NUM_TASK_CONSTS = 11
 # Task.state columns (B, NUM_TASK_STATE): per-env values a task keeps between steps
-S_PREV_SPILLED, S_PREV_LANDED, S_LAYER, S_THRESHOLD = range(4)
-NUM_TASK_STATE = 4
+S_PREV_SPILLED, S_PREV_POTENTIAL, S_LAYER, S_THRESHOLD, S_CV0 = range(5)
+NUM_TASK_STATE = 5
+# Task.extras columns (B, NUM_EXTRAS): obs state[10:16], written by score_env every read-out
+(X_SPILLED, X_SPILL_BUDGET, X_LANDED, X_PLATE, X_PROGRESS, X_SUCCESS) = range(6)
+NUM_EXTRAS = 6
 # volume table rows (the simulator's VOLUME_KEYS order)
 _V_PAN, _V_AIRBORNE, _V_SPILLED, _V_PLATE = (VOLUME_KEYS.index(k) for k in ("pan", "airborne", "spilled", "plate"))
 _V_INITIAL, _V_LANDED = VOLUME_KEYS.index("initial"), VOLUME_KEYS.index("landed")
@@ -116,20 +138,26 @@ def _inverse_volume(initial):
 
 
 @njit(cache=True)
-def _finish_row(values, b, spilled, state, spill_penalty, advance):
-    """values[n, b] = the spill term (0 when not advancing, which keeps the baseline) and
-    values[n + 1, b] = the reward, the sum of the terms from 0 in their order; the task's
-    terms are in values[:n, b]. `spilled` is env b's spilled fraction, state its Task.state row."""
-    n = values.shape[0] - 2
+def _finish_row(values, b, spilled, state, consts, advance, potential, success, terminal):
+    """values[:4, b] = "progress", "success", "spill" and the reward (their sum, in that
+    order) from env b's potential Phi = p - 1 (Phi(s') = 0 at a terminal step), success flag
+    and spilled fraction; at reset (not `advance`) the terms are 0 and the baselines (the
+    previous potential and spilled fraction) are set. state: env b's Task.state row."""
     if advance:
-        values[n, b] = -spill_penalty * (spilled - state[S_PREV_SPILLED])
-        state[S_PREV_SPILLED] = spilled
+        shaped = 0.0 if terminal else potential
+        values[0, b] = consts[T_SHAPING] * (consts[T_GAMMA] * shaped - state[S_PREV_POTENTIAL])
+        if consts[T_TERMINATE] > 0.0:
+            values[1, b] = consts[T_SUCCESS_BONUS] if terminal else 0.0
+        else:
+            values[1, b] = (1.0 - consts[T_GAMMA]) * consts[T_SUCCESS_BONUS] if success else 0.0
+        values[2, b] = -consts[T_SPILL_PENALTY] * (spilled - state[S_PREV_SPILLED])
     else:
-        values[n, b] = 0.0
-    reward = 0.0
-    for i in range(n + 1):
-        reward += values[i, b]
-    values[n + 1, b] = reward
+        values[0, b] = 0.0
+        values[1, b] = 0.0
+        values[2, b] = 0.0
+    state[S_PREV_POTENTIAL] = potential
+    state[S_PREV_SPILLED] = spilled
+    values[3, b] = values[0, b] + values[1, b] + values[2, b]
 
 
 @njit(cache=True)
@@ -140,19 +168,30 @@ def _mean_distance(sums, cell_area, inv, lost):
 
 
 @njit(cache=True)
-def score_env(kind, b, sums, goal_sum, volumes, consts, state, goal_state, advance, values, success):
-    """Env b's reward terms, reward (values[:, b]) and success[b] for the task `kind`, from
-    its field sums (K, 3), the goal sum (the heights summed against the goal channel, in m)
-    and the volume table (VOLUME_KEYS rows, B columns). state: env b's Task.state row;
-    goal_state: its observed goal state (Spread writes it)."""
+def _closeness(distance):
+    """1 at distance 0, 0 at LOST_DISTANCE pan radii or more."""
+    return 1.0 - min(max(distance, 0.0), LOST_DISTANCE) / LOST_DISTANCE
+
+
+@njit(cache=True)
+def score_env(kind, b, sums, goal_sum, volumes, consts, state, goal_state, advance, values, success, terminated,
+              extras):
+    """Env b's reward terms and reward (values[:, b]), success[b], terminated[b] and its
+    observed extras (extras: its Task.extras row) for the task `kind`, from its field sums
+    (K, 3), the goal sum (the heights summed against the goal channel, in m) and the volume
+    table (VOLUME_KEYS rows, B columns). state: env b's Task.state row; goal_state: its
+    observed goal state (Spread writes it). The progress measure p in [0, 1] of each task is
+    documented on its class; the potential is p - 1."""
     inv = _inverse_volume(volumes[_V_INITIAL, b])
     spilled = volumes[_V_SPILLED, b] * inv
+    airborne = volumes[_V_AIRBORNE, b] * inv
+    landed = volumes[_V_LANDED, b] * inv
+    plate = volumes[_V_PLATE, b] * inv
     if kind == GATHER:
         lost = 1.0 - (volumes[_V_PAN, b] + volumes[_V_AIRBORNE, b]) * inv
         distance = _mean_distance(sums, consts[T_CELL_AREA], inv, lost)
         inside = goal_sum * (consts[T_CELL_AREA] * inv)  # the goal channel is the disk
-        values[0, b] = -distance
-        values[1, b] = inside
+        progress = 0.5 * min(inside / consts[T_SUCCESS_FRACTION], 1.0) + 0.5 * _closeness(distance)
         success[b] = inside >= consts[T_SUCCESS_FRACTION]
     elif kind == SPREAD:
         n_cells = consts[T_NUM_CELLS]
@@ -160,61 +199,79 @@ def score_env(kind, b, sums, goal_sum, volumes, consts, state, goal_state, advan
         mean_square = sums[0, 2] / n_cells
         std = math.sqrt(max(mean_square - mean * mean, 0.0))
         cv = min(std / mean, MAX_CV) if mean > 0 else MAX_CV
-        h = state[S_LAYER]
-        deviation = math.sqrt(max(mean_square - 2 * h * mean + h * h, 0.0))
-        rms = deviation / (h if h > 0 else 1.0)
+        threshold = state[S_THRESHOLD]
         # obs state[6:8]: this episode's success threshold and the current CV, both / MAX_CV,
         # so that the success flag (relative to the CV at reset) is Markov in the observation
-        goal_state[0] = state[S_THRESHOLD] / MAX_CV
+        goal_state[0] = threshold / MAX_CV
         goal_state[1] = cv / MAX_CV
-        values[0, b] = -min(rms, MAX_CV)
-        success[b] = cv < state[S_THRESHOLD] and spilled < consts[T_MAX_SPILL]
+        span = state[S_CV0] - threshold
+        if span <= 1e-9:  # the pour already meets the threshold (a fixed cv_threshold)
+            span = max(MAX_CV - threshold, 1e-9)
+        progress = 1.0 - 0.5 * min(max(cv - threshold, 0.0) / span, 2.0)
+        success[b] = cv < threshold and spilled < consts[T_MAX_SPILL]
     elif kind == TOSS:
-        landed = volumes[_V_LANDED, b] * inv
-        if advance:
-            values[0, b] = consts[T_LANDED_WEIGHT] * (landed - state[S_PREV_LANDED])
-            state[S_PREV_LANDED] = landed
-        else:
-            values[0, b] = consts[T_LANDED_WEIGHT] * 0.0
-        values[1, b] = consts[T_AIRBORNE_WEIGHT] * volumes[_V_AIRBORNE, b] * inv
+        progress = min((landed + AIRBORNE_CREDIT * airborne) / consts[T_LANDED_FRACTION], 1.0)
         success[b] = landed >= consts[T_LANDED_FRACTION] and spilled < consts[T_MAX_SPILL]
     else:  # SERVE
-        plate = volumes[_V_PLATE, b] * inv
         distance = _mean_distance(sums, consts[T_CELL_AREA], inv, spilled)
-        values[0, b] = plate
-        values[1, b] = -distance
+        progress = 0.5 * min(plate / consts[T_SUCCESS_FRACTION], 1.0) + 0.5 * _closeness(distance)
         success[b] = plate >= consts[T_SUCCESS_FRACTION] and spilled < consts[T_MAX_SPILL]
-    _finish_row(values, b, spilled, state, consts[T_SPILL_PENALTY], advance)
+    terminal = advance and consts[T_TERMINATE] > 0.0 and success[b] and volumes[_V_AIRBORNE, b] <= 0.0
+    terminated[b] = terminal
+    extras[X_SPILLED] = spilled
+    extras[X_SPILL_BUDGET] = min(spilled / consts[T_SPILL_LIMIT], 1.0)
+    extras[X_LANDED] = min(landed, 1.0)
+    extras[X_PLATE] = plate
+    extras[X_PROGRESS] = progress
+    extras[X_SUCCESS] = 1.0 if success[b] else 0.0
+    _finish_row(values, b, spilled, state, consts, advance, progress - 1.0, success[b], terminal)
 
 
 class Task:
     """Base class: goal drawing, per-step reward terms, success.
 
     Subclasses set `name`, `max_episode_steps`, `reset_options` (the names `reset(options=)`
-    accepts beyond the common ones) and `term_names` (its reward terms, in the order
-    info["reward_terms"] lists them; "spill" follows) and `kind` (its branch of `score_env`,
-    which scores every env from `consts`, the per-env `state` and the volumes), and implement
-    `_draw_goals`. A task that needs weighted sums of the field sets `num_weights` K; its
+    accepts beyond the common ones), `kind` (its branch of `score_env`, which scores every
+    env from `consts`, the per-env `state` and the volumes) and `spill_limit` (the spilled
+    fraction beyond which it cannot succeed: obs state[11] is the spilled fraction over it),
+    and implement `_draw_goals`. Every task's reward terms are `term_names` then "spill"
+    (the module docstring); `reward_mode`, `success_bonus`, `gamma`, `terminate_on_success`
+    and `spill_penalty` are chosen at construction (the env's `reward_mode=` and
+    `task_options=`). A task that needs weighted sums of the field sets `num_weights` K; its
     `weights` (B, K, H, W) are summed against the heights each step (see `field_sums`).
     """
 
     kind = -1
     num_weights = 0
-    term_names: tuple[str, ...] = ()
+    term_names: tuple[str, ...] = ("progress", "success")
 
     name = "task"
     max_episode_steps = 300
     pour_volume = DEFAULT_POUR_VOLUME  # m^3, mean of the default pour (0.8-1.2 x this)
     reset_options: frozenset[str] = frozenset()
     # names accepted by the constructor (through the env's `task_options`)
-    config_options: frozenset[str] = frozenset({"spill_penalty"})
+    config_options: frozenset[str] = frozenset({"spill_penalty", "success_bonus", "gamma", "terminate_on_success"})
 
-    def __init__(self, pan: Pan, num_envs: int, spill_penalty: float = DEFAULT_SPILL_PENALTY) -> None:
+    def __init__(self, pan: Pan, num_envs: int, spill_penalty: float = DEFAULT_SPILL_PENALTY,
+                 success_bonus: float = DEFAULT_SUCCESS_BONUS, gamma: float = DEFAULT_GAMMA,
+                 terminate_on_success: bool = True, reward_mode: str = "dense") -> None:
         if not (_is_number(spill_penalty) and 0 <= spill_penalty <= MAX_SPILL_PENALTY):
             raise ValueError(f"spill_penalty must be a number in [0, {MAX_SPILL_PENALTY:g}], got {spill_penalty!r}")
+        if not (_is_number(success_bonus) and 0 <= success_bonus <= MAX_SPILL_PENALTY):
+            raise ValueError(f"success_bonus must be a number in [0, {MAX_SPILL_PENALTY:g}], got {success_bonus!r}")
+        if not (_is_number(gamma) and 0 < gamma <= 1):
+            raise ValueError(f"gamma must be a number in (0, 1] (the agent's discount), got {gamma!r}")
+        if not isinstance(terminate_on_success, (bool, np.bool_)):
+            raise ValueError(f"terminate_on_success must be a bool, got {terminate_on_success!r}")
+        if not isinstance(reward_mode, str) or reward_mode not in REWARD_MODES:
+            raise ValueError(f"reward_mode must be one of {list(REWARD_MODES)}, got {reward_mode!r}")
         self.pan = pan
         self.num_envs = B = int(num_envs)
         self.spill_penalty = float(spill_penalty)
+        self.success_bonus = float(success_bonus)
+        self.gamma = float(gamma)
+        self.terminate_on_success = bool(terminate_on_success)
+        self.reward_mode = reward_mode
         H, W = pan.shape
         cx, cy = pan.centre
         self.radius_cells = pan.radius / pan.cell
@@ -225,13 +282,29 @@ class Task:
         self.inside = pan.inside
         self.cell_area = pan.cell**2
         self.goal_channel = np.zeros((B, H, W), dtype=np.float32)  # obs grid channel 2
-        self.goal_state = np.zeros((B, 2), dtype=np.float32)  # obs state [6:8]: (goal_y, goal_x)
+        # what the observation's state carries of the task: [6:8] the goal state, then the extras
+        self.observed = np.zeros((B, 2 + NUM_EXTRAS), dtype=np.float32)
         self.reward_keys = (*self.term_names, "spill")  # info["reward_terms"]' names, in order
         self.state = np.zeros((B, NUM_TASK_STATE))  # S_* columns, kept between steps
         self.consts = np.zeros(NUM_TASK_CONSTS)  # T_* entries (score_env's constants)
         self.consts[T_SPILL_PENALTY] = self.spill_penalty
         self.consts[T_CELL_AREA] = self.cell_area
+        self.consts[T_SUCCESS_BONUS] = self.success_bonus
+        self.consts[T_GAMMA] = self.gamma
+        self.consts[T_SHAPING] = 1.0 if reward_mode == "dense" else 0.0
+        self.consts[T_TERMINATE] = 1.0 if self.terminate_on_success else 0.0
+        self.consts[T_SPILL_LIMIT] = 1.0
         self.weights = np.zeros((B, self.num_weights, H, W))
+
+    @property
+    def goal_state(self) -> np.ndarray:
+        """(B, 2) obs state[6:8], the goal (a view of `observed`)."""
+        return self.observed[:, :2]
+
+    @property
+    def extras(self) -> np.ndarray:
+        """(B, NUM_EXTRAS) obs state[10:16], X_* columns (a view of `observed`)."""
+        return self.observed[:, 2:]
 
     # --- construction helpers for the env ------------------------------------------------
     def plate(self) -> Any:
@@ -266,6 +339,11 @@ class Task:
         """Rows of score_env's values: the terms, "spill", then the reward."""
         return len(self.reward_keys) + 1
 
+    @property
+    def spill_limit(self) -> float:
+        """The spilled fraction beyond which the task cannot succeed (obs state[11]'s unit)."""
+        return float(self.consts[T_SPILL_LIMIT])
+
     def field_sums(self, sim: Any, advance: bool) -> np.ndarray:
         """(B, K, 3) weighted sums of the field for score_env: the ones the step's kernel made
         when it summed these weights, else summed now (at reset) over the heights and the
@@ -294,9 +372,11 @@ class Gather(Task):
     90% of its volume within about 0.45 pan radii of its centre (measured on the 317-cell
     pan); a 0.6-radius disk leaves room to stop the sliding heap. A 0.45-radius disk would
     need the rice piled steeper than its repose angle, which the collapse forbids.
-    Terms: "distance" = -(volume-weighted mean distance of the rice to the target centre),
-    spilled rice counted at LOST_DISTANCE (in [-2, 0]); "inside" = fraction of the initial
-    volume inside the disk (in [0, 1]); "spill". Success: inside >= `success_fraction` (0.9).
+    Progress p = 0.5 x min(inside / `success_fraction`, 1) + 0.5 x (1 - distance / 2), where
+    inside is the fraction of the initial volume in the disk and distance the volume-weighted
+    mean distance of the rice to the target centre in pan radii, spilled rice counted at
+    LOST_DISTANCE (2, so spilling lowers both halves). Success: inside >= `success_fraction`
+    (0.9); spilling more than 1 - success_fraction makes it unreachable (obs state[11]).
     """
 
     name = "gather"
@@ -304,13 +384,12 @@ class Gather(Task):
     max_episode_steps = 300
     pour_volume = 2.5e-4
     num_weights = 1  # distance to the target centre (the disk is the goal channel: score_env's goal sum)
-    term_names = ("distance", "inside")
     reset_options = frozenset({"target"})
     config_options = Task.config_options | {"target_radius", "success_fraction", "max_initial_inside"}
 
-    def __init__(self, pan: Pan, num_envs: int, spill_penalty: float = DEFAULT_SPILL_PENALTY,
-                 target_radius: float = 0.6, success_fraction: float = 0.9, max_initial_inside: float = 0.5) -> None:
-        super().__init__(pan, num_envs, spill_penalty)
+    def __init__(self, pan: Pan, num_envs: int, target_radius: float = 0.6, success_fraction: float = 0.9,
+                 max_initial_inside: float = 0.5, **reward_options: Any) -> None:
+        super().__init__(pan, num_envs, **reward_options)
         if not (_is_number(target_radius) and 0.1 <= target_radius <= 1.0):
             raise ValueError(f"target_radius must be a number in [0.1, 1] pan radii, got {target_radius!r}")
         _check_fraction("success_fraction", success_fraction, zero_allowed=False)
@@ -320,6 +399,7 @@ class Gather(Task):
         self.success_fraction = float(success_fraction)
         self.max_initial_inside = float(max_initial_inside)
         self.consts[T_SUCCESS_FRACTION] = self.success_fraction
+        self.consts[T_SPILL_LIMIT] = 1.0 - self.success_fraction  # beyond, the disk cannot hold enough
         self.target = np.zeros((self.num_envs, 2))
 
     def _disks(self, target: np.ndarray):
@@ -405,8 +485,9 @@ class Spread(Task):
     """Spread the rice into an even layer for frying.
 
     Goal: the even layer that holds the initial volume, h* = V0 / pan area. Channel 2:
-    h* / wall_height on pan cells. Terms: "unevenness" = -min(rms(h - h*) / h*, 3) over
-    the pan cells (the CV when nothing has spilled; spilling raises it); "spill".
+    h* / wall_height on pan cells. Progress p = 1 - 0.5 x min((CV - threshold)+ / (CV0 -
+    threshold), 2): 0.5 at reset (CV0, the pour's), 1 at the threshold, 0 at 1.2 x CV0 (with the
+    default relative threshold) or beyond (an empty pan has CV 3, so dumping the rice only loses progress).
     Success: the CV of the heights over the pan (std / mean) is below the episode's
     threshold, `cv_ratio` (0.8) x the CV of the pour at reset, with less than `max_spill`
     (5%) of the rice spilled; `cv_threshold=x` sets a fixed threshold x instead.
@@ -416,8 +497,8 @@ class Spread(Task):
     can flatten depends on the collapse model: scripted oscillating tilts end 20-35% below
     the starting CV (e.g. 1.68 -> 1.13, 1.11 -> 0.76). Any fixed threshold is then trivial
     for wide pours or out of reach for narrow ones, while a relative one can never be met by
-    doing nothing (a settled heap keeps its CV). The reward term stays absolute; the success
-    flag depends on the CV at reset, so the goal state (obs state[6:8]) carries it: [this
+    doing nothing (a settled heap keeps its CV). The progress and the success
+    flag depend on the CV at reset, so the goal state (obs state[6:8]) carries it: [this
     episode's CV threshold, the current CV] / MAX_CV (success is then Markov in the
     observation: state[7] < state[6] with little spilled).
     """
@@ -427,12 +508,11 @@ class Spread(Task):
     max_episode_steps = 300
     pour_volume = 3e-4
     num_weights = 1  # the pan's cells
-    term_names = ("unevenness",)
     config_options = Task.config_options | {"cv_ratio", "cv_threshold", "max_spill"}
 
-    def __init__(self, pan: Pan, num_envs: int, spill_penalty: float = DEFAULT_SPILL_PENALTY, cv_ratio: float = 0.8,
-                 cv_threshold: float | None = None, max_spill: float = 0.05) -> None:
-        super().__init__(pan, num_envs, spill_penalty)
+    def __init__(self, pan: Pan, num_envs: int, cv_ratio: float = 0.8, cv_threshold: float | None = None,
+                 max_spill: float = 0.05, **reward_options: Any) -> None:
+        super().__init__(pan, num_envs, **reward_options)
         if not (_is_number(cv_ratio) and 0 < cv_ratio < 1):
             raise ValueError(f"cv_ratio must be in (0, 1), got {cv_ratio!r}")
         if cv_threshold is not None and not (_is_number(cv_threshold) and 0 < cv_threshold < MAX_CV):
@@ -444,6 +524,7 @@ class Spread(Task):
         self._n_cells = pan.num_cells
         self.consts[T_NUM_CELLS] = self._n_cells
         self.consts[T_MAX_SPILL] = self.max_spill
+        self.consts[T_SPILL_LIMIT] = max(self.max_spill, 1e-9)
         self.weights[:, 0] = self.inside
 
     @property
@@ -460,8 +541,10 @@ class Spread(Task):
         layer = sim.initial_volume[env_ids] / (self._n_cells * self.cell_area)
         self.layer[env_ids] = layer
         self.goal_channel[env_ids] = (layer / self.pan.wall_height)[:, None, None] * self.inside
+        cv = self.cv(sim)[env_ids]
+        self.state[env_ids, S_CV0] = cv
         if self.cv_threshold is None:
-            self.threshold[env_ids] = self.cv_ratio * self.cv(sim)[env_ids]
+            self.threshold[env_ids] = self.cv_ratio * cv
         else:
             self.threshold[env_ids] = self.cv_threshold
         super().reset(sim, env_ids, rngs, options)
@@ -477,8 +560,9 @@ class Spread(Task):
 class Toss(Task):
     """Flip the rice: flick it into the air and catch it without spilling.
 
-    Terms: "landed" = 5 x (fraction of the initial volume that landed back in the pan this
-    step); "airborne" = 0.1 x airborne fraction (a small nudge to launch at all); "spill".
+    Progress p = min((landed + 0.5 x airborne) / `landed_fraction`, 1): rice in the air
+    counts half of what it is worth once caught (a launch is a stage; a spill takes it back),
+    and the measure saturates at the target, so tossing landed rice again earns nothing more.
     Success: the cumulative landed volume since reset reaches `landed_fraction` (60%) of the
     initial volume with less than `max_spill` (5%) spilled. (Rice tossed twice counts twice.)
     """
@@ -486,27 +570,18 @@ class Toss(Task):
     name = "toss"
     kind = TOSS
     max_episode_steps = 150
-    term_names = ("landed", "airborne")
     config_options = Task.config_options | {"landed_fraction", "max_spill"}
-    landed_weight = 5.0  # tuned: one whole-volume catch is worth half a whole-volume spill
-    airborne_weight = 0.1  # tuned
 
-    def __init__(self, pan: Pan, num_envs: int, spill_penalty: float = DEFAULT_SPILL_PENALTY,
-                 landed_fraction: float = 0.6, max_spill: float = 0.05) -> None:
-        super().__init__(pan, num_envs, spill_penalty)
+    def __init__(self, pan: Pan, num_envs: int, landed_fraction: float = 0.6, max_spill: float = 0.05,
+                 **reward_options: Any) -> None:
+        super().__init__(pan, num_envs, **reward_options)
         _check_fraction("landed_fraction", landed_fraction, zero_allowed=False)
         _check_fraction("max_spill", max_spill, zero_allowed=True)
         self.landed_fraction = float(landed_fraction)
         self.max_spill = float(max_spill)
-        self.consts[T_LANDED_WEIGHT] = self.landed_weight
-        self.consts[T_AIRBORNE_WEIGHT] = self.airborne_weight
         self.consts[T_LANDED_FRACTION] = self.landed_fraction
         self.consts[T_MAX_SPILL] = self.max_spill
-
-    def reset(self, sim: Any, env_ids: Any, rngs: Any, options: Any) -> None:
-        super().reset(sim, env_ids, rngs, options)
-        volumes = sim.last_volumes()
-        self.state[env_ids, S_PREV_LANDED] = _fraction(volumes["landed"], volumes["initial"])[env_ids]
+        self.consts[T_SPILL_LIMIT] = max(self.max_spill, 1e-9)
 
 
 class Serve(Task):
@@ -519,9 +594,10 @@ class Serve(Task):
     tossing. (Tilting alone leaves rice below the wall height in the pan, and a heap sliding
     against a side wall spills along the whole arc it meets, not only over the plate.)
     Goal state: the unit vector (sin, cos) of that direction; channel 2: 1 on the
-    rim cells that face the plate. Terms: "plate" = fraction of the initial volume on the
-    plate; "distance" = -(volume-weighted mean distance of the rest of the rice to the
-    plate-side rim point, plate rice at 0 and spilled rice at LOST_DISTANCE); "spill".
+    rim cells that face the plate. Progress p = 0.5 x min(plate / `success_fraction`, 1) +
+    0.5 x (1 - distance / 2), staged: distance (pan radii) is the volume-weighted mean
+    distance of the rice to the plate-side rim point (plate rice at 0, spilled rice at
+    LOST_DISTANCE), so bringing the rice to the rim is half the progress, the plate the rest.
     Success: plate >= `success_fraction` (90%) with less than `max_spill` (5%) spilled.
     """
 
@@ -529,14 +605,13 @@ class Serve(Task):
     kind = SERVE
     max_episode_steps = 300
     num_weights = 1  # distance to the plate-side rim point
-    term_names = ("plate", "distance")
     config_options = Task.config_options | {"plate_angle", "plate_gap", "plate_radius", "success_fraction",
                                             "max_spill"}
 
-    def __init__(self, pan: Pan, num_envs: int, spill_penalty: float = DEFAULT_SPILL_PENALTY,
-                 plate_angle: float = math.pi / 2, plate_gap: float = 0.03, plate_radius: float = 0.10,
-                 success_fraction: float = 0.9, max_spill: float = 0.05) -> None:
-        super().__init__(pan, num_envs, spill_penalty)
+    def __init__(self, pan: Pan, num_envs: int, plate_angle: float = math.pi / 2, plate_gap: float = 0.03,
+                 plate_radius: float = 0.10, success_fraction: float = 0.9, max_spill: float = 0.05,
+                 **reward_options: Any) -> None:
+        super().__init__(pan, num_envs, **reward_options)
         for key, value in (("plate_angle", plate_angle), ("plate_gap", plate_gap), ("plate_radius", plate_radius)):
             if not _is_number(value) or not math.isfinite(value):
                 raise ValueError(f"{key} must be a finite number, got {value!r}")
@@ -552,6 +627,7 @@ class Serve(Task):
         self.max_spill = float(max_spill)
         self.consts[T_SUCCESS_FRACTION] = self.success_fraction
         self.consts[T_MAX_SPILL] = self.max_spill
+        self.consts[T_SPILL_LIMIT] = max(self.max_spill, 1e-9)
         direction = np.array([math.sin(self.plate_angle), math.cos(self.plate_angle)])
         self.goal_state[:] = direction
         # rim cells facing the plate: within the plate's angular half-width seen from the centre
@@ -571,11 +647,12 @@ class Serve(Task):
 TASKS: dict[str, type[Task]] = {cls.name: cls for cls in (Gather, Spread, Toss, Serve)}
 
 
-def make_task(name: str, pan: Pan, num_envs: int, options: dict | None = None) -> Task:
-    """The task called `name` with constructor `options` (validated against its allowed names)."""
+def make_task(name: str, pan: Pan, num_envs: int, options: dict | None = None, reward_mode: str = "dense") -> Task:
+    """The task called `name` with constructor `options` (validated against its allowed names)
+    and `reward_mode` (REWARD_MODES)."""
     if not isinstance(name, str) or name not in TASKS:
         raise ValueError(f"task must be one of {sorted(TASKS)}, got {name!r}")
     cls = TASKS[name]
     options = dict(options or {})
     cls.check_config(options)
-    return cls(pan, num_envs, **options)
+    return cls(pan, num_envs, reward_mode=reward_mode, **options)

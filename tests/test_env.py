@@ -81,7 +81,7 @@ def test_spaces_follow_the_contract():
     space = env.observation_space
     assert space["grid"].shape == (3, H, W) and space["grid"].dtype == np.float32
     assert space["grid"].low.min() == 0 and space["grid"].high.max() == 4
-    assert space["state"].shape == (10,) and space["state"].low.min() == -1 and space["state"].high.max() == 1
+    assert space["state"].shape == (16,) and space["state"].low.min() == -1 and space["state"].high.max() == 1
     assert env.action_space == gym.spaces.Box(-1, 1, (3,), np.float32)
     obs, info = env.reset(seed=0)
     assert set(info) == {"is_success", "reward_terms", "spilled_fraction", "volumes"}

@@ -70,28 +70,39 @@ CONTROLLERS = {
 }
 
 
-def run_episode(env_id, seed, controller):
-    env = gym.make(env_id)
+def run_episode(env_id, seed, controller, **kwargs):
+    env = gym.make(env_id, **kwargs)
     env.reset(seed=seed)
-    t, done, info, total = 0, False, {}, 0.0
+    t, done, info, total, terminated = 0, False, {}, 0.0, False
     while not done:
         _, reward, terminated, truncated, info = env.step(controller(env, t))
         total += reward
         done = terminated or truncated
         t += 1
-    return info, total, t
+    return info, total, t, terminated
 
 
 @pytest.mark.parametrize("env_id", list(CONTROLLERS))
 def test_scripted_controller_succeeds_on_some_seed(env_id):
     results = []
     for seed in range(4):
-        info, _, steps = run_episode(env_id, seed, CONTROLLERS[env_id])
+        info, total, steps, terminated = run_episode(env_id, seed, CONTROLLERS[env_id])
         results.append(info["is_success"])
         if info["is_success"]:
             break
     assert any(results), f"{env_id}: no success in seeds 0-{len(results) - 1}"
-    assert steps == gym.spec(env_id).max_episode_steps
+    # the episode ends at the success (nothing in the air), with the bonus
+    assert terminated and steps <= gym.spec(env_id).max_episode_steps
+    assert info["reward_terms"]["success"] == tasks.DEFAULT_SUCCESS_BONUS and total > 9.0
+
+
+def test_success_does_not_end_the_episode_without_terminate_on_success():
+    env_id = "granular_env/Spread-v0"
+    info, total, steps, terminated = run_episode(env_id, 0, CONTROLLERS[env_id],
+                                                 task_options={"terminate_on_success": False})
+    assert info["is_success"] and not terminated and steps == gym.spec(env_id).max_episode_steps
+    # (1 - gamma) x bonus at every step in success: worth the bonus held forever
+    assert info["reward_terms"]["success"] == pytest.approx((1 - tasks.DEFAULT_GAMMA) * tasks.DEFAULT_SUCCESS_BONUS)
 
 
 @pytest.mark.parametrize("env_id", list(CONTROLLERS))
@@ -122,8 +133,8 @@ def test_rewards_finite_and_bounded_under_random_actions_for_10000_steps(task):
     rewards = np.array(rewards)
     assert rewards.size == 10_000
     assert np.isfinite(rewards).all()
-    # every term is a fraction or a distance in pan radii; the spill penalty is at most 10 per episode
-    assert rewards.min() > -13 and rewards.max() < 6
+    # progress in [-gamma, 1] (a potential in [-1, 0]), success in [0, 10], spill in [-10, 0]
+    assert rewards.min() >= -11 and rewards.max() <= 11
     volumes = info["volumes"]
     np.testing.assert_allclose(volumes["total"], volumes["initial"], rtol=1e-9)
 
@@ -134,16 +145,14 @@ def test_every_task_reports_a_spill_term_that_penalises_spilling():
     spilled_any = False
     for _ in range(40):  # hard roll: the heap slams into the wall and goes over it
         _, reward, _, _, info = env.step(np.array([0.0, 1.0, 0.0], np.float32))
-        assert set(info["reward_terms"]) == {"unevenness", "spill"}
+        assert set(info["reward_terms"]) == {"progress", "success", "spill"}
         assert reward == pytest.approx(sum(info["reward_terms"].values()))
         if info["reward_terms"]["spill"] < 0:
             spilled_any = True
     assert spilled_any and info["spilled_fraction"] > 0
-    for env_id, names in {"granular_env/Gather-v0": {"distance", "inside", "spill"},
-                          "granular_env/Toss-v0": {"landed", "airborne", "spill"},
-                          "granular_env/Serve-v0": {"plate", "distance", "spill"}}.items():
+    for env_id in ("granular_env/Gather-v0", "granular_env/Toss-v0", "granular_env/Serve-v0"):
         _, info = gym.make(env_id).reset(seed=0)
-        assert set(info["reward_terms"]) == names
+        assert list(info["reward_terms"]) == ["progress", "success", "spill"]
 
 
 def test_gather_terms_from_a_known_layout():
@@ -153,12 +162,12 @@ def test_gather_terms_from_a_known_layout():
     heights = np.zeros(pan.shape)
     cx, cy = pan.centre
     heights[int(cy), int(cx)] = 0.02  # one cell of rice at the pan centre
-    _, info = env.reset(seed=0, options={"heights": heights, "target": (0.0, 0.0)})
-    assert info["reward_terms"]["inside"] == pytest.approx(1.0)
-    assert info["reward_terms"]["distance"] == pytest.approx(0.0)
-    assert info["is_success"]
-    _, info = env.reset(seed=0, options={"heights": heights, "target": (0.0, 0.3)})
-    assert info["reward_terms"]["distance"] == pytest.approx(-0.3)
+    obs, info = env.reset(seed=0, options={"heights": heights, "target": (0.0, 0.0)})
+    # progress = 0.5 x min(inside / 0.9, 1) + 0.5 x (1 - distance / 2): all inside, at distance 0
+    assert obs["state"][14] == pytest.approx(1.0) and obs["state"][15] == 1.0
+    assert info["is_success"] and info["reward_terms"] == {"progress": 0.0, "success": 0.0, "spill": 0.0}
+    obs, info = env.reset(seed=0, options={"heights": heights, "target": (0.0, 0.3)})
+    assert obs["state"][14] == pytest.approx(0.5 + 0.5 * (1 - 0.3 / 2))
     assert task.goal_channel[0].sum() == np.count_nonzero(
         np.hypot(task.grid_y, task.grid_x - 0.3)[pan.inside] <= task.target_radius
     )
@@ -169,8 +178,9 @@ def test_gather_target_drawn_away_from_the_pour():
     task = env.unwrapped.task
     inside = []
     for seed in range(40):
-        _, info = env.reset(seed=seed)
-        inside.append(info["reward_terms"]["inside"])
+        env.reset(seed=seed)
+        heights = env.unwrapped.sim.heights[0]
+        inside.append(float((heights * task.goal_channel[0]).sum() / heights.sum()))
         assert np.hypot(*task.target[0]) <= 1 - task.target_radius + 1e-12
     inside = np.array(inside)
     assert inside.max() < task.success_fraction  # a redraw that finds no emptier disk keeps the emptiest
@@ -224,7 +234,7 @@ def test_spread_success_for_an_even_layer_and_its_goal_channel():
     pan = env.unwrapped.sim.pan
     layer = np.where(pan.inside, 0.01, 0.0)
     obs, info = env.reset(seed=0, options={"heights": layer})
-    assert info["reward_terms"]["unevenness"] == pytest.approx(0.0, abs=1e-6)  # sqrt of a rounding-level variance
+    assert obs["state"][14] == pytest.approx(1.0, abs=1e-6)  # progress: CV 0 (up to rounding) is at the threshold
     assert not info["is_success"]  # relative threshold: 0.8 x a CV of 0 is never beaten
     fixed = gym.make("granular_env/Spread-v0", task_options={"cv_threshold": 0.5})
     _, info = fixed.reset(seed=0, options={"heights": layer})
