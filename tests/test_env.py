@@ -53,10 +53,22 @@ def test_gymnasium_checker_passes_without_warnings(env_id, kwargs):
 
 
 @pytest.mark.parametrize("env_id", IDS)
-def test_sb3_checker_passes_with_only_the_image_warnings(env_id):
+def test_gymnasium_checker_passes_in_pose_mode(env_id):
+    from gymnasium.utils.env_checker import check_env
+
+    env = gym.make(env_id, action_mode="pose", transport="flow")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env.unwrapped)
+    assert [str(w.message) for w in caught] == []
+
+
+@pytest.mark.parametrize("action_mode", ["rates", "pose"])
+@pytest.mark.parametrize("env_id", IDS)
+def test_sb3_checker_passes_with_only_the_image_warnings(env_id, action_mode):
     from stable_baselines3.common.env_checker import check_env
 
-    env = gym.make(env_id)
+    env = gym.make(env_id, action_mode=action_mode)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         check_env(env.unwrapped, warn=True)
@@ -281,6 +293,14 @@ def test_unknown_names_raise_with_the_allowed_values():
         PanEnv(render_mode="ascii")
     with pytest.raises(ValueError, match="autoreset_mode must be one of"):
         PanVectorEnv(2, autoreset_mode="sometimes")
+    with pytest.raises(ValueError, match=r"action_mode must be one of \['rates', 'pose'\], got 'angles'"):
+        gym.make("granular_env/Gather-v0", action_mode="angles")
+    with pytest.raises(ValueError, match=r"action_mode must be one of \['rates', 'pose'\]"):
+        PanVectorEnv(2, action_mode=None)
+    with pytest.raises(ValueError, match=r"reward_mode must be one of \['dense', 'sparse'\], got 'shaped'"):
+        gym.make("granular_env/Serve-v0", reward_mode="shaped")
+    with pytest.raises(ValueError, match=r"task_options: unknown option\(s\) \['reward_mode'\]"):
+        gym.make("granular_env/Serve-v0", task_options={"reward_mode": "sparse"})
 
 
 def test_bad_option_values_raise():
@@ -291,6 +311,14 @@ def test_bad_option_values_raise():
         env.reset(seed=0, options={"volume": -1.0})
     with pytest.raises(ValueError, match="target_radius must be"):
         gym.make("granular_env/Gather-v0", task_options={"target_radius": 2.0})
+    with pytest.raises(ValueError, match=r"flick_threshold must be a number in \[0, 1\)"):
+        gym.make("granular_env/Toss-v0", flick_threshold=1.0)
+    with pytest.raises(ValueError, match=r"gamma must be a number in \(0, 1\]"):
+        gym.make("granular_env/Toss-v0", task_options={"gamma": 0.0})
+    with pytest.raises(ValueError, match="success_bonus must be a number"):
+        gym.make("granular_env/Toss-v0", task_options={"success_bonus": -1})
+    with pytest.raises(ValueError, match="terminate_on_success must be a bool"):
+        gym.make("granular_env/Toss-v0", task_options={"terminate_on_success": 1})
 
 
 def test_reset_options_set_volume_target_and_heights():
@@ -327,3 +355,80 @@ def test_options_reach_the_simulator():
     sim = env.unwrapped.sim
     assert sim.material.name == "dry_sand" and sim.pan.num_cells == 529 and sim.collapse == "legacy"
     assert env.observation_space["grid"].shape == (3, *sim.pan.shape)
+
+
+def test_pose_mode_reaches_the_target_tilt_at_most_at_the_max_rate():
+    env = gym.make("granular_env/Gather-v0", action_mode="pose").unwrapped
+    env.reset(seed=0)
+    sim, core = env.sim, env.core
+    max_tilt, step = sim.sim_params.max_tilt, sim.sim_params.max_tilt_rate * core.ctrl_dt
+    target = np.array([0.5, -0.25]) * max_tilt  # 20 deg and -10 deg: 3.3 and 1.7 steps of pi / 30 rad
+    poses = []
+    for _ in range(5):
+        obs, *_ = env.step(np.array([0.5, -0.25, 0.0], np.float32))
+        poses.append(sim.pose[0].copy())
+    np.testing.assert_allclose(poses[0], [step, -step], rtol=1e-9)  # both axes at the max rate
+    np.testing.assert_allclose(poses[1], [2 * step, target[1]], rtol=1e-9)  # roll arrives, pitch goes on
+    np.testing.assert_allclose(poses[3], target, rtol=1e-9)
+    np.testing.assert_allclose(poses[4], target, rtol=1e-9)  # and is held
+    np.testing.assert_allclose(obs["state"][0:2], [0.5, -0.25], rtol=1e-6)
+    np.testing.assert_allclose(obs["state"][2:4], [0.0, 0.0], atol=1e-6)
+    obs, *_ = env.step(np.array([0.0, 0.0, 0.0], np.float32))  # zero: back towards level
+    np.testing.assert_allclose(sim.pose[0], [target[0] - step, target[1] + step], atol=1e-12)
+
+
+def test_flick_only_above_the_threshold_with_the_strength_above_it():
+    from granular_env.env import FLICK_THRESHOLD, flick_action
+
+    core = PanVectorEnv(4, task="toss").core
+    core.check_actions(np.array([[0, 0, 0.0], [0, 0, FLICK_THRESHOLD], [0, 0, 0.75], [0, 0, 1.0]]))
+    np.testing.assert_allclose(core._flick, [0.0, 0.0, (0.75 - FLICK_THRESHOLD) / (1 - FLICK_THRESHOLD), 1.0])
+    assert flick_action(0.0) <= FLICK_THRESHOLD and flick_action(1.0) == 1.0
+    core.check_actions(np.array([[0, 0, flick_action(s)] for s in (0.0, 0.2, 0.5, 1.0)]))
+    np.testing.assert_allclose(core._flick, [0.0, 0.2, 0.5, 1.0])
+    old = PanVectorEnv(1, task="toss", flick_threshold=0.0).core  # the mapping before the threshold
+    old.check_actions(np.array([[0, 0, 0.3]]))
+    np.testing.assert_allclose(old._flick, [0.3])
+    env = gym.make("granular_env/Toss-v0")
+    env.reset(seed=0)
+    for _ in range(10):  # the noise an exploring policy makes around 0 does not flick
+        _, _, _, _, info = env.step(np.array([0.0, 0.0, 0.45], np.float32))
+    assert info["volumes"]["launched"] == 0.0
+    _, _, _, _, info = env.step(np.array([0.0, 0.0, 1.0], np.float32))
+    assert info["volumes"]["launched"] > 0.0
+
+
+def test_native_vector_env_agrees_with_sync_in_pose_mode():
+    native, sync = _vector_pair("granular_env/Serve-v0", 2, AutoresetMode.NEXT_STEP, action_mode="pose",
+                                transport="flow")
+    obs_n, _ = native.reset(seed=5)
+    obs_s, _ = sync.reset(seed=5)
+    assert_tree_equal(obs_n, obs_s)
+    rng = np.random.default_rng(1)
+    for t in range(40):
+        actions = rng.uniform(-1, 1, (2, 3)).astype(np.float32)
+        for name, a, b in zip(("obs", "reward", "terminated", "truncated", "info"), native.step(actions),
+                              sync.step(actions)):
+            assert_tree_equal(a, b, f"step {t} {name}")
+
+
+def test_state_extras_carry_what_success_depends_on():
+    """state[10:16]: spilled fraction, spilled / the task's spill limit, landed, plate, progress,
+    success (granular_env/env.py's layout); the first ten entries keep their places."""
+    env = gym.make("granular_env/Serve-v0", transport="flow")
+    obs, info = env.reset(seed=0)
+    assert obs["state"].shape == (16,) and obs["state"][10:14].tolist() == [0.0, 0.0, 0.0, 0.0]
+    pose = np.radians(30.0)
+    for t in range(60):  # tilt the far rim down over the plate and flick: rice lands, spills, plates
+        rate = np.clip((pose - env.unwrapped.sim.pose[0, 0]) * 30 / np.pi, -1, 1)
+        obs, _, terminated, _, info = env.step(np.array([rate, 0.0, 1.0 if t % 6 == 5 else -1.0], np.float32))
+    volumes = info["volumes"]
+    fractions = {k: volumes[k] / volumes["initial"] for k in ("spilled", "landed", "plate")}
+    assert fractions["plate"] > 0 and fractions["spilled"] > 0
+    state = obs["state"]
+    np.testing.assert_allclose(state[10], fractions["spilled"], rtol=1e-5)
+    np.testing.assert_allclose(state[11], min(fractions["spilled"] / 0.05, 1.0), rtol=1e-5)
+    np.testing.assert_allclose(state[12], min(fractions["landed"], 1.0), rtol=1e-5)
+    np.testing.assert_allclose(state[13], fractions["plate"], rtol=1e-5)
+    assert 0.0 < state[14] <= 1.0 and state[15] == float(info["is_success"])
+    np.testing.assert_allclose(state[8], volumes["airborne"] / volumes["initial"], rtol=1e-5, atol=1e-7)
