@@ -205,6 +205,9 @@ def evaluate_success(policy: Any, task: str = "gather", seeds: Any = range(1000,
         ended = (terminated | truncated) & live
         success[ended] = np.asarray(info["is_success"])[ended]
         done |= ended
+        finished = terminated | truncated  # episodes end early on success: park those pans
+        if finished.any() and not done.all():
+            obs, _ = env.reset(options={"reset_mask": finished})
     env.close()
     return {"success_rate": float(success.mean()), "mean_return": float(returns.mean()),
             "successes": success.tolist(), "seeds": seeds}

@@ -187,7 +187,7 @@ def _features_extractor_class():
     from torch import nn
 
     class GridStateExtractor(BaseFeaturesExtractor):
-        """Features of {"grid": (3, H, W), "state": (10,)}.
+        """Features of {"grid": (3, H, W), "state": (S,)} (S = granular_env.env.STATE_SIZE).
 
         grid: two fixed channels of cell coordinates (CoordConv) are appended so the
         convolutions know where in the pan the rice is; two stride-2 3x3 convolutions and a
@@ -354,9 +354,10 @@ def run_episodes(policy: Any, task: str, episodes: int = 100, seed: int = 0, num
                 done |= ended
                 if done.all():
                     break
-                if ended.any():
+                finished = terminated | truncated  # newly ended, and parked pans that ended again
+                if finished.any():
                     # park the ended pans (their later steps are ignored) so stepping may go on
-                    obs, _ = venv.reset(options={"reset_mask": ended})
+                    obs, _ = venv.reset(options={"reset_mask": finished})
             results["success"].append(success[:n])
             results["return"].append(returns[:n])
             results["spilled"].append(spilled[:n])

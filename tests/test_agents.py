@@ -20,6 +20,7 @@ from agents.sb3 import (  # noqa: E402
     train,
     wilson_interval,
 )
+from granular_env.env import STATE_SIZE  # noqa: E402
 
 SHORT = 5  # control steps per episode in the adapter tests
 
@@ -34,7 +35,7 @@ def test_adapter_reset_and_step_shapes():
     obs = venv.reset()
     assert set(obs) == {"grid", "state"}
     assert obs["grid"].shape == (3, *venv.observation_space["grid"].shape)
-    assert obs["state"].shape == (3, 10)
+    assert obs["state"].shape == (3, STATE_SIZE)
     assert venv.observation_space.contains({k: v[0] for k, v in obs.items()})
     obs, rewards, dones, infos = venv.step(np.zeros((3, 3), dtype=np.float32))
     assert rewards.shape == (3,) and dones.shape == (3,) and dones.dtype == bool

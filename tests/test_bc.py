@@ -9,12 +9,14 @@ pytest.importorskip("torch")
 pytest.importorskip("minari")
 
 from agents.bc import BCPolicy, compare_with_heuristic, dataset_arrays, evaluate_success, heuristic_dataset, train_bc
+from granular_env.env import STATE_SIZE
 
 
 def test_bc_learns_the_heuristic_actions_quickly(datasets, tmp_path):
     dataset = heuristic_dataset("test/gather/heuristic-v0", episodes=4)
     grids, states, actions = dataset_arrays(dataset)
-    assert grids.shape == (1200, 3, 23, 23) and states.shape == (1200, 10) and actions.shape == (1200, 3)
+    n = sum(len(episode.actions) for episode in dataset.iterate_episodes())  # episodes end on success
+    assert grids.shape == (n, 3, 23, 23) and states.shape == (n, STATE_SIZE) and actions.shape == (n, 3)
     policy = train_bc(dataset, epochs=12, seed=0, threads=1)
     (first_train, _), (last_train, last_val) = policy.history[0], policy.history[-1]
     assert last_train < first_train
