@@ -24,6 +24,7 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from numba import njit, prange
 
+from .actions import ACTION_MODES, FLICK_THRESHOLD, flick_action  # noqa: F401 (flick_action: re-exported)
 from .keys import keys_to_action
 from .materials import MATERIALS, Material
 from .pan import ROUND_PRESETS, Pan
@@ -61,10 +62,7 @@ VELOCITY_SCALE = 1.4
 GRID_MAX = 4.0  # obs grid clip, in wall heights
 STATE_SIZE = 10 + NUM_EXTRAS  # 16: the layout is PanEnv's docstring; entries are only ever appended
 COMMON_RESET_OPTIONS = frozenset({"volume", "heights", "pose"})
-ACTION_MODES = ("rates", "pose")  # a[:2]: tilt rates / max rate, or the target tilt / max tilt
-# a[2] flicks only above this (then with strength (a[2] - t) / (1 - t)): an exploring policy's
-# noise around 0 does not flick (a Gaussian of std 0.37 passes 0.5 on 9% of steps, not 50%)
-FLICK_THRESHOLD = 0.5
+
 # Domain randomisation (tuned): each factor multiplies the preset value, drawn uniformly.
 RANDOMISATION_RANGES = {
     "angle_of_repose": (0.85, 1.15),
@@ -220,15 +218,6 @@ def split_actions(actions, max_rate, rates, flick, pose_mode, pose, to_rate, max
         finite = finite and row_finite
         any_flick = any_flick or flicks
     return finite, any_flick
-
-
-def flick_action(strength: float, threshold: float | None = None) -> float:
-    """The action value a[2] that flicks with `strength` in (0, 1] (0: no flick), for a
-    flick threshold (default FLICK_THRESHOLD): what teleop and scripted controllers send."""
-    threshold = FLICK_THRESHOLD if threshold is None else threshold
-    if not (_is_number(strength) and 0.0 <= strength <= 1.0):
-        raise ValueError(f"strength must be in [0, 1], got {strength!r}")
-    return -1.0 if strength == 0 else float(threshold + strength * (1.0 - threshold))
 
 
 def _check_material(material) -> Material:

@@ -9,7 +9,7 @@ direction the rice slides:
   Space      flick
 The keyboard policy turns held keys into a target lean (released: back to level); `play` maps
 each held combination to one constant action (`keys_to_action`): pitch and roll rates of
-PLAY_RATE (Shift: 1) of the max tilt rate, flick PLAY_FLICK; no key is the zero action
+PLAY_RATE (Shift: 1) of the max tilt rate, flick PLAY_FLICK (strength 0.7); no key is the zero action
 (`play(..., noop=NOOP)`), which holds the pan where it is.
 """
 
@@ -19,6 +19,8 @@ import itertools
 from collections.abc import Callable
 
 import numpy as np
+
+from .actions import flick_action
 
 # (pitch sign, roll sign) -> the keys that lean that way
 LEAN_KEYS: dict[tuple[int, int], tuple[str, ...]] = {
@@ -30,7 +32,8 @@ LEAN_KEYS: dict[tuple[int, int], tuple[str, ...]] = {
 FULL_KEYS = ("left shift", "right shift")
 FLICK_KEY = "space"
 PLAY_RATE = 0.5  # play(): pitch/roll rate per held key, a fraction of the max tilt rate
-PLAY_FLICK = 0.7  # play(): flick strength while Space is held (the gamepad's default flick)
+PLAY_FLICK_STRENGTH = 0.7  # play(): flick strength while Space is held (the gamepad's default flick)
+PLAY_FLICK = flick_action(PLAY_FLICK_STRENGTH)  # its action value a[2] (above FLICK_THRESHOLD)
 NOOP = np.zeros(3, dtype=np.float32)
 
 

@@ -378,7 +378,7 @@ def test_pose_mode_reaches_the_target_tilt_at_most_at_the_max_rate():
 
 
 def test_flick_only_above_the_threshold_with_the_strength_above_it():
-    from granular_env.env import FLICK_THRESHOLD, flick_action
+    from granular_env.actions import FLICK_THRESHOLD, flick_action
 
     core = PanVectorEnv(4, task="toss").core
     core.check_actions(np.array([[0, 0, 0.0], [0, 0, FLICK_THRESHOLD], [0, 0, 0.75], [0, 0, 1.0]]))

@@ -39,7 +39,7 @@ import pytest
 
 from agents.heuristic import make_heuristic
 from granular_env import ENV_IDS
-from granular_env.env import flick_action
+from granular_env.actions import flick_action
 
 SEEDS = (0, 1, 2)
 SUCCESS_WITHIN = 60  # steps (2 s): the success the discounted bound is for

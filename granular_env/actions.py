@@ -1,0 +1,23 @@
+"""The action encoding both envs share: the action modes and the flick threshold.
+
+An action is Box(-1, 1, (3,)): a[:2] the tilt (rates or a target pose, `ACTION_MODES`), a[2]
+the flick. a[2] flicks only above FLICK_THRESHOLD, with strength (a[2] - t) / (1 - t) in
+(0, 1]; `flick_action` is the inverse, for controllers and key maps that think in strengths.
+"""
+
+from __future__ import annotations
+
+import numbers
+
+ACTION_MODES = ("rates", "pose")  # a[:2]: tilt rates / max rate, or the target tilt / max tilt
+# a[2] flicks only above this: an exploring policy's noise around 0 does not flick (a Gaussian
+# of std 0.37, SB3's PPO here at log-std -1, passes 0.5 on 9% of steps, against 50% for 0)
+FLICK_THRESHOLD = 0.5
+
+
+def flick_action(strength: float, threshold: float = FLICK_THRESHOLD) -> float:
+    """The action value a[2] that flicks with `strength` in (0, 1] (0: no flick, -1) under
+    `threshold`."""
+    if isinstance(strength, bool) or not isinstance(strength, numbers.Real) or not 0.0 <= strength <= 1.0:
+        raise ValueError(f"strength must be a number in [0, 1], got {strength!r}")
+    return -1.0 if strength == 0 else float(threshold + strength * (1.0 - threshold))
