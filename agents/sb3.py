@@ -265,11 +265,24 @@ class SB3Policy:
         return cls(load_model(path, device=device), deterministic=deterministic)
 
     def act(self, obs: Any) -> np.ndarray:
+        size = _model_state_size(self.model)
+        if size is not None and isinstance(obs, dict) and np.shape(obs["state"])[-1] > size:
+            # a model trained before the state grew (issue 12 appended state[10:]) sees its first entries
+            obs = {**obs, "state": np.asarray(obs["state"])[..., :size]}
         actions, _ = self.model.predict(obs, deterministic=self.deterministic)
         return np.asarray(actions, dtype=np.float32)
 
     def reset(self, env_ids: Any = None) -> None:
         pass
+
+
+def _model_state_size(model: Any) -> int | None:
+    """The length of obs["state"] a model was trained on, or None when it has no such space."""
+    space = getattr(model, "observation_space", None)
+    try:
+        return int(space["state"].shape[0])  # type: ignore[index]
+    except (TypeError, KeyError, IndexError, AttributeError):
+        return None
 
 
 def load_model(path: str | Path, device: str = "cpu") -> Any:

@@ -569,32 +569,56 @@ class PanEnv(gym.Env):
     sizes and thresholds were measured against this model (granular_env/tasks.py).
 
     ## Action Space
-    `Box(-1, 1, (3,), float32)`: [pitch rate, roll rate] as fractions of the maximum tilt
-    rate (positive pitch slides rice towards increasing row index, positive roll towards
-    increasing column index), and the flick strength max(a[2], 0). Out-of-range values are
-    clipped; any int or float dtype, in either byte order, is taken as float64; a wrong shape
-    or NaN raises ValueError, complex, bool, text or object values TypeError. One step is
-    1/30 s (one physics step of 1/30 s by default, whatever other SimParams field is given;
-    `params=SimParams(sim_dt=1/120)` runs four finer ones).
+    `Box(-1, 1, (3,), float32)`, read by `action_mode` (granular_env/actions.py):
+    - "rates" (default; the Wii Remote's axes): [pitch rate, roll rate] as fractions of the
+      maximum tilt rate (pi rad/s);
+    - "pose": [pitch, roll] targets as fractions of the maximum tilt (40 deg), reached at most
+      at the maximum tilt rate (pi / 30 rad a step) and then held; 0 is the level pan.
+    Positive pitch slides rice towards increasing row index, positive roll towards increasing
+    column index. a[2] is the flick: none at a[2] <= `flick_threshold` (FLICK_THRESHOLD, 0.5),
+    else strength (a[2] - 0.5) / 0.5 in (0, 1] (`flick_action(strength)` gives the action
+    value for a strength), so an exploring policy's noise around 0 does not flick. Out-of-range
+    values are clipped; any int or float dtype, in either byte order, is taken as float64; a
+    wrong shape or NaN raises ValueError, complex, bool, text or object values TypeError. One
+    step is 1/30 s (one physics step of 1/30 s by default, whatever other SimParams field is
+    given; `params=SimParams(sim_dt=1/120)` runs four finer ones).
 
     ## Observation Space
-    `Dict("grid": Box(0, 4, (3, H, W), float32), "state": Box(-1, 1, (10,), float32))`:
+    `Dict("grid": Box(0, 4, (3, H, W), float32), "state": Box(-1, 1, (16,), float32))`:
     grid channel 0 is the rice height / wall height, channel 1 the airborne rice height /
     wall height over the cell it is above, channel 2 the goal (Gather: 1 on the target disk;
     Spread: the even-layer height / wall height on pan cells; Serve: 1 on the rim cells
-    facing the plate; Toss: 0); all 0 outside the pan. state: [pitch, roll] / max tilt,
-    [pitch rate, roll rate] / max rate, [v_y, v_x] / 1.4 m/s, the goal state (Gather:
-    target centre (y, x) in pan radii; Serve: plate direction; Spread: [this episode's
-    success CV threshold, the current CV] / 3; Toss: 0), airborne fraction of the initial
-    volume, 2 t / max_episode_steps - 1.
+    facing the plate; Toss: 0); all 0 outside the pan. state (entries are only appended, so
+    index i keeps its meaning):
+    - [0:2] [pitch, roll] / max tilt; [2:4] [pitch rate, roll rate] / max rate; [4:6]
+      [v_y, v_x] / 1.4 m/s;
+    - [6:8] the goal state (Gather: target centre (y, x) in pan radii; Serve: plate
+      direction (sin, cos); Spread: [this episode's success CV threshold, the current CV] / 3;
+      Toss: 0);
+    - [8] airborne fraction of the initial volume; [9] time, 2 t / max_episode_steps - 1;
+    - [10] spilled fraction; [11] spilled / the task's spill limit, clipped to 1 (1: success
+      is out of reach; the limit is max_spill, 5%, and for Gather 1 - success_fraction, 10%);
+      [12] landed fraction (cumulative, clipped to 1); [13] plate fraction (Serve; else 0);
+      [14] the task's progress measure p in [0, 1] (granular_env/tasks.py); [15] 1 while
+      the success flag holds, else 0.
+    All fractions are of the volume at reset.
 
     ## Rewards
-    Dense, per step, the sum of named terms reported in `info["reward_terms"]` (see
-    granular_env/tasks.py): Gather "distance" (-mean distance of the rice to the target, pan
-    radii) + "inside" (fraction in the disk); Spread "unevenness" (-rms deviation from the
-    even layer / its height); Toss "landed" (5 x fraction caught this step) + "airborne"
-    (0.1 x fraction in the air); Serve "plate" (fraction on the plate) + "distance". Every
-    task adds "spill" = -10 x (fraction of the initial volume spilled this step).
+    Chosen at construction (`reward_mode`, `task_options`); the sum of three named terms in
+    `info["reward_terms"]` (granular_env/tasks.py has the formulas):
+    - "progress": potential-based shaping gamma * Phi(s') - Phi(s) with Phi = p - 1 from the
+      task's progress measure p (Gather: 0.5 x in-disk / 90% + 0.5 x (1 - mean distance to
+      the target / 2 pan radii), spilled rice at 2; Spread: how far the CV has come from the
+      pour's towards the threshold; Toss: (landed + 0.5 x airborne) / 60%, saturating; Serve:
+      0.5 x plate / 90% + 0.5 x (1 - mean distance to the plate-side rim / 2)); gamma
+      (task option, 0.98: the agents') keeps the optimal policy unchanged (Ng et al. 1999).
+      0 with reward_mode="sparse";
+    - "success": success_bonus (10) at the step the episode ends on success;
+    - "spill": -spill_penalty (10) x the fraction of the initial volume spilled this step.
+    No failing episode, whatever shortcut it takes (dump, stall, spill, flick every step,
+    re-toss), returns as much as a success (tests/test_env_rewards.py). The undiscounted sum
+    of the progress terms includes (1 - gamma) |Phi| a step, so compare policies by their
+    discounted return (or pass task_options={"gamma": 1.0} for plain differences).
 
     ## Starting State
     A seeded pour: the simulator's heap of a random amount (0.8-1.2 x `pour_volume`) at a
@@ -609,9 +633,11 @@ class PanEnv(gym.Env):
     Success (`info["is_success"]`, every step): Gather >= 90% of the rice in the disk;
     Spread CV of the heights < 0.8 x its value at reset with < 5% spilled; Toss >= 60% of
     the volume landed back with < 5% spilled; Serve >= 90% on the plate with < 5% spilled.
-    A policy is judged by the flag at the episode's last step. Episodes never terminate
-    early (terminated is always False) so a policy cannot dodge penalties by ending them;
-    they are truncated at 300 steps (Toss 150) by the registered TimeLimit. With
+    An episode terminates on success with no rice in the air (with the success bonus; the
+    flag is then set at its last step); `task_options={"terminate_on_success": False}` runs
+    to the time limit instead and pays (1 - gamma) x success_bonus at every step in success.
+    A policy is judged by the flag at the episode's last step. Episodes are truncated at 300
+    steps (Toss 150) by the registered TimeLimit. With
     `gym.make(id, max_episode_steps=n)` the time feature counts to n (the TimeLimit's), in
     every vectorization mode; a bare `PanEnv(max_episode_steps=n)` truncates at n itself.
 
@@ -619,15 +645,23 @@ class PanEnv(gym.Env):
     `gym.make("granular_env/Gather-v0", render_mode=None, material="fried_rice",
     radius_cells=10, transport="rigid", collapse=None, surface="cone", pour_volume=None (the task's:
     Gather 2.5e-4 m^3, Spread 3e-4 m^3, Toss and Serve 5e-4 m^3),
-    randomize_material=False, task_options=None)`. `randomize_material=True` scales the
-    material's repose, friction and collapse speed by seeded factors at every reset.
-    `task_options` passes task constants (e.g. {"target_radius": 0.5} for Gather).
+    randomize_material=False, task_options=None, action_mode="rates", reward_mode="dense",
+    flick_threshold=0.5)`. `randomize_material=True` scales the material's repose, friction
+    and collapse speed by seeded factors at every reset. `task_options` passes task constants
+    (e.g. {"target_radius": 0.5} for Gather) and the reward's: spill_penalty (10),
+    success_bonus (10), gamma (0.98), terminate_on_success (True). action_mode: "rates" or
+    "pose"; reward_mode: "dense" or "sparse" (no progress term); other values raise
+    ValueError naming the argument and the allowed values.
 
     ## Version History
     * v0: initial release. Revised (issue 5): Spread's state[6:8] carries the episode's CV
       threshold and the current CV (/ 3) instead of zeros, so its success is observable.
       Revised (issue 4, speed): one physics step of 1/30 s per control step (was four of
       1/120 s) and the velocity in state[4:6] over a fixed 1.4 m/s (was the per-step cap).
+      Revised (issue 12, learning): rewards are potential-based shaping + a success bonus +
+      the spill cost (were per-task dense terms that dumping or re-tossing could win);
+      episodes end on success; state[10:16] appended (spilled, spill budget, landed, plate,
+      progress, success); a flick only above a[2] = 0.5 (was any a[2] > 0); action_mode="pose".
     """
 
     metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 30}

@@ -46,12 +46,13 @@ class PanVectorEnv(gym.vector.VectorEnv):
     """`num_envs` pans of one task, stepped together in one simulator.
 
     Spaces, rewards, success and the per-pan info are those of PanEnv (see its docstring and
-    granular_env/tasks.py), batched: observations {"grid": (B, 3, H, W), "state": (B, 10)},
+    granular_env/tasks.py), batched: observations {"grid": (B, 3, H, W), "state": (B, 16)},
     info {"is_success": (B,), "reward_terms": {name: (B,)}, "spilled_fraction": (B,),
     "volumes": {name: (B,)}} with Gymnasium's "_key" masks (all True).
 
     Episodes are truncated after `max_episode_steps` (the registered value: Gather, Spread,
-    Serve 300, Toss 150); no task terminates early.
+    Serve 300, Toss 150) and terminate on success with no rice in the air (unless the task
+    option terminate_on_success is False).
 
     Autoreset (`metadata["autoreset_mode"]`, set per instance from `autoreset_mode`):
     - `AutoresetMode.NEXT_STEP` (default, Gymnasium 1.x): an env that ended at step t is
