@@ -280,7 +280,7 @@ def _model_state_size(model: Any) -> int | None:
     """The length of obs["state"] a model was trained on, or None when it has no such space."""
     space = getattr(model, "observation_space", None)
     try:
-        return int(space["state"].shape[0])  # type: ignore[index]
+        return int(space["state"].shape[0])
     except (TypeError, KeyError, IndexError, AttributeError):
         return None
 

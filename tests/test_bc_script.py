@@ -15,6 +15,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(
 import bc  # noqa: E402
 
 from agents.bc import BCPolicy, dataset_task  # noqa: E402
+from granular_env.env import STATE_SIZE  # noqa: E402
 
 
 def test_bc_script_trains_and_evaluates_on_the_datasets_task(datasets, tmp_path, capsys):
@@ -24,10 +25,12 @@ def test_bc_script_trains_and_evaluates_on_the_datasets_task(datasets, tmp_path,
     assert bc.main(["--dataset", "test/spread/heuristic-v0", "--record-heuristic", "1", "--task", "spread",
                     "--epochs", "2", "--eval-seeds", "2", "--save", str(save)]) == 0
     out = capsys.readouterr().out
-    assert "test/spread/heuristic-v0 (spread): 300 samples, 2 epochs" in out
+    samples = sum(len(e.actions) for e in minari.load_dataset("test/spread/heuristic-v0").iterate_episodes())
+    assert samples <= 300  # the episode ends on success
+    assert f"test/spread/heuristic-v0 (spread): {samples} samples, 2 epochs" in out
     assert "success on 2 seeds of granular_env/Spread-v0: heuristic" in out
     assert dataset_task(minari.load_dataset("test/spread/heuristic-v0")) == "spread"
-    assert BCPolicy.load(save).state_size == 10
+    assert BCPolicy.load(save).state_size == STATE_SIZE
     # an existing dataset: its task is read back, and a contradicting --task is refused
     assert bc.main(["--dataset", "test/spread/heuristic-v0", "--epochs", "1", "--eval-seeds", "1"]) == 0
     assert "of granular_env/Spread-v0" in capsys.readouterr().out
