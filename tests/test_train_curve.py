@@ -14,7 +14,9 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(
 
 import train  # noqa: E402
 
-SHORT = ["--timesteps", "512", "--num-envs", "8", "--no-video", "--no-tensorboard", "--no-progress",
+# Serve: no near-random policy lands 90% on the plate in 64 steps, so no training episode ends
+# (episodes end on success since issue 12; a Gather pour can succeed by luck that early)
+SHORT = ["--task", "serve", "--timesteps", "512", "--num-envs", "8", "--no-video", "--no-tensorboard", "--no-progress",
          "--hp", "n_steps=32", "batch_size=64", "n_epochs=1"]
 
 
