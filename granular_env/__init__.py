@@ -1,7 +1,7 @@
 """granular-env: a pan of fried rice as a height field moved by deformation surfaces.
 
-Importing the package registers the Gymnasium ids granular_env/Gather-v0, Spread-v0,
-Toss-v0 and Serve-v0 (each with entry_point, vector_entry_point and max_episode_steps).
+Importing the package registers the Gymnasium ids granular_env/Gather-v1, Spread-v1,
+Toss-v1 and Serve-v1 (each with entry_point, vector_entry_point and max_episode_steps).
 """
 
 from gymnasium.envs.registration import register, registry
@@ -17,10 +17,10 @@ with versioned_cache():  # every compiled function is defined here, so all cache
     from .vector import PanVectorEnv
 
 ENV_IDS = {
-    "gather": "granular_env/Gather-v0",
-    "spread": "granular_env/Spread-v0",
-    "toss": "granular_env/Toss-v0",
-    "serve": "granular_env/Serve-v0",
+    "gather": "granular_env/Gather-v1",
+    "spread": "granular_env/Spread-v1",
+    "toss": "granular_env/Toss-v1",
+    "serve": "granular_env/Serve-v1",
 }
 
 for _task, _env_id in ENV_IDS.items():

@@ -565,7 +565,7 @@ class PanEnv(gym.Env):
     throws rice from the far rim back towards the handle. The tasks (`task=`):
     "gather" (into a target disk of 0.6 pan radii), "spread" (an even layer), "toss"
     (flick and catch), "serve" (onto a plate beyond the far rim, where the flick throws
-    from). Registered as granular_env/Gather-v0, Spread-v0, Toss-v0, Serve-v0; the
+    from). Registered as granular_env/Gather-v1, Spread-v1, Toss-v1, Serve-v1; the
     sizes and thresholds were measured against this model (granular_env/tasks.py).
 
     ## Action Space
@@ -642,7 +642,7 @@ class PanEnv(gym.Env):
     every vectorization mode; a bare `PanEnv(max_episode_steps=n)` truncates at n itself.
 
     ## Arguments
-    `gym.make("granular_env/Gather-v0", render_mode=None, material="fried_rice",
+    `gym.make("granular_env/Gather-v1", render_mode=None, material="fried_rice",
     radius_cells=10, transport="rigid", collapse=None, surface="cone", pour_volume=None (the task's:
     Gather 2.5e-4 m^3, Spread 3e-4 m^3, Toss and Serve 5e-4 m^3),
     randomize_material=False, task_options=None, action_mode="rates", reward_mode="dense",

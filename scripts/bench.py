@@ -258,7 +258,7 @@ def bench_env(seconds: float) -> None:
     import granular_env  # noqa: F401  (registers the ids)
     from granular_env import SimParams
 
-    env_id = "granular_env/Gather-v0"
+    env_id = "granular_env/Gather-v1"
     fine = {"params": SimParams(sim_dt=1.0 / 120.0)}
     print("## Envs (env steps/s; one step = 1/30 s, one physics step by default; autoreset included)\n")
     print("Workloads: uniform random actions from the action space (flicks included), and the zero action")
@@ -276,7 +276,7 @@ def bench_env(seconds: float) -> None:
     for (label, zero, kwargs), one in zip(workloads, single[1:]):
         rates = [one] + [_vector_env_rate(env_id, b, seconds, zero, **kwargs) for b in ENV_BATCHES]
         rows[label] = rates
-        print(f"| Gather-v0, {label} | " + " | ".join(f"{r:,.0f}" for r in rates) + " |")
+        print(f"| Gather-v1, {label} | " + " | ".join(f"{r:,.0f}" for r in rates) + " |")
     physics = []
     for b in (1, *ENV_BATCHES):
         core = gym_core(env_id, b)
@@ -355,9 +355,9 @@ def bench_neighbour(seconds: float) -> None:
     from granular_env import PanVectorEnv
     from granular_env.sim.threads import max_threads
 
-    env_id = "granular_env/Gather-v0"
+    env_id = "granular_env/Gather-v1"
     cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    print("## Beside a busy neighbour (Gather-v0, random actions, env steps/s)\n")
+    print("## Beside a busy neighbour (Gather-v1, random actions, env steps/s)\n")
     print(f"Each row is timed alone, then with a `python -c \"while True: pass\"` process busy on one of this "
           f"machine's {cpus} CPUs (the bench starts and stops it), in turns; medians of {ENV_REPEATS[0]}. "
           f"The threaded kernels may use up to {max_threads()} threads (granular_env/sim/threads.py).\n")
@@ -407,9 +407,9 @@ def bench_transport(seconds: float) -> None:
 
     print("## Transports (fried rice, default pour, the random tilt sweeps of the simulator section)\n")
     cartpole, rigid_env, flow_env = _single_env_rates(
-        [("CartPole-v1", False, {}), ("granular_env/Gather-v0", False, {"transport": "rigid"}),
-         ("granular_env/Gather-v0", False, {"transport": "flow"})], seconds)
-    print(f"Reference: CartPole-v1 (gym.make) {cartpole:,.0f} steps/s in this run. Gather-v0, random actions, "
+        [("CartPole-v1", False, {}), ("granular_env/Gather-v1", False, {"transport": "rigid"}),
+         ("granular_env/Gather-v1", False, {"transport": "flow"})], seconds)
+    print(f"Reference: CartPole-v1 (gym.make) {cartpole:,.0f} steps/s in this run. Gather-v1, random actions, "
           f"one env: rigid {rigid_env:,.0f} ({rigid_env / cartpole:.2f}x CartPole), flow {flow_env:,.0f} "
           f"({flow_env / cartpole:.2f}x).\n")
     print("| cells | rigid, one pan steps/s | flow, one pan steps/s | flow cost vs rigid | flow's share of a "

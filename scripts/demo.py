@@ -1,6 +1,6 @@
 """The README's main job (`make demo`): watch an agent learn to gather fried rice.
 
-1. trains PPO on granular_env/Gather-v0 for a short run (default 50,000 env steps, a few
+1. trains PPO on granular_env/Gather-v1 for a short run (default 50,000 env steps, a few
    minutes on 2 CPU cores) with the native vectorised env;
 2. evaluates that fresh model, the shipped model (agents/models/gather-ppo.zip), the
    scripted heuristic and the random policy on the same 100 seeded episodes;

@@ -28,8 +28,8 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import numpy as np  # noqa: E402
 
-TASK_IDS = {"gather": "granular_env/Gather-v0", "spread": "granular_env/Spread-v0",
-            "toss": "granular_env/Toss-v0", "serve": "granular_env/Serve-v0"}
+TASK_IDS = {"gather": "granular_env/Gather-v1", "spread": "granular_env/Spread-v1",
+            "toss": "granular_env/Toss-v1", "serve": "granular_env/Serve-v1"}
 HUD_HEIGHT = 150
 SPILL_RUMBLE_STEP = 0.005  # rumble each time another 0.5 % of the rice has spilled
 DEVICES = ("auto", "evdev", "hidraw", "hid", "keyboard")

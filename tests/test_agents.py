@@ -245,7 +245,7 @@ def test_controllers_accept_single_and_batched_obs():
 
     import granular_env  # noqa: F401
 
-    env = gym.make("granular_env/Gather-v0")
+    env = gym.make("granular_env/Gather-v1")
     obs, _ = env.reset(seed=0)
     for policy in (make_heuristic("gather", env), make_heuristic("spread"), make_heuristic("toss"),
                    make_heuristic("serve"), ZeroPolicy(), RandomPolicy(0)):

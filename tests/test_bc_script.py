@@ -28,12 +28,12 @@ def test_bc_script_trains_and_evaluates_on_the_datasets_task(datasets, tmp_path,
     samples = sum(len(e.actions) for e in minari.load_dataset("test/spread/heuristic-v0").iterate_episodes())
     assert samples <= 300  # the episode ends on success
     assert f"test/spread/heuristic-v0 (spread): {samples} samples, 2 epochs" in out
-    assert "success on 2 seeds of granular_env/Spread-v0: heuristic" in out
+    assert "success on 2 seeds of granular_env/Spread-v1: heuristic" in out
     assert dataset_task(minari.load_dataset("test/spread/heuristic-v0")) == "spread"
     assert BCPolicy.load(save).state_size == STATE_SIZE
     # an existing dataset: its task is read back, and a contradicting --task is refused
     assert bc.main(["--dataset", "test/spread/heuristic-v0", "--epochs", "1", "--eval-seeds", "1"]) == 0
-    assert "of granular_env/Spread-v0" in capsys.readouterr().out
+    assert "of granular_env/Spread-v1" in capsys.readouterr().out
     with pytest.raises(SystemExit) as exited:
         bc.main(["--dataset", "test/spread/heuristic-v0", "--task", "gather"])
     assert exited.value.code == 2

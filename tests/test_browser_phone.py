@@ -28,7 +28,7 @@ from agents.teleop.web.tls import ensure_certificate, server_ssl_context  # noqa
 sys.path.insert(0, os.path.join(ROOT, "scripts"))
 from replay_dataset import replay_dataset  # noqa: E402
 
-GATHER = "granular_env/Gather-v0"
+GATHER = "granular_env/Gather-v1"
 SCREENSHOT = os.path.join(ROOT, "docs", "browser_teleop.jpg")  # GRANULAR_UPDATE_SCREENSHOT=1 rewrites it
 FORWARD_TILT_DEG = 32.0  # top edge down by this much (beta = -32): past the rice's friction angle
 

@@ -141,14 +141,14 @@ def test_relayed_hid_device_reads_writes_and_disconnects():
 
 
 def test_session_messages_are_checked():
-    phone = PlayerSession(player="p", device="phone", task_id="granular_env/Gather-v0", dataset_id=None, episodes=1,
+    phone = PlayerSession(player="p", device="phone", task_id="granular_env/Gather-v1", dataset_id=None, episodes=1,
                           seed=0, countdown=0.0, slot=1, send=lambda m: None)
     with pytest.raises(ValueError, match="message type must be one of ack, button, orientation, motion"):
         phone.handle_text({"type": "teleport"})
     with pytest.raises(ValueError, match="raw Wii Remote reports, and this is a phone session"):
         phone.handle_binary(b"\x31\x00\x00\x80\x80\x80")
     with pytest.raises(ValueError, match="device must be one of"):
-        PlayerSession(player="p", device="joystick", task_id="granular_env/Gather-v0", dataset_id=None, episodes=1,
+        PlayerSession(player="p", device="joystick", task_id="granular_env/Gather-v1", dataset_id=None, episodes=1,
                       seed=0, countdown=0.0, slot=1, send=lambda m: None)
 
 
@@ -185,7 +185,7 @@ async def _talk(url, messages, receive=1, timeout=30.0):
 
 
 def test_websocket_refuses_a_bad_hello_and_reports_a_bad_message(datasets):
-    server = TeleopServer(task_id="granular_env/Gather-v0", record_prefix="test/gather/ws", episodes=1,
+    server = TeleopServer(task_id="granular_env/Gather-v1", record_prefix="test/gather/ws", episodes=1,
                           countdown=30.0, log=lambda line: None)
     with ServerThread(server) as running:
         [(kind, reply)] = asyncio.run(_talk(running.url, [{"type": "hello", "player": "", "device": "phone"}]))

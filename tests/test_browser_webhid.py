@@ -93,7 +93,7 @@ def test_webhid_reports_from_the_page_decode_as_in_python(datasets, monkeypatch)
 
     monkeypatch.setattr(WebHidBackend, "poll", recording_poll)
     log = []
-    server = TeleopServer(task_id="granular_env/Gather-v0", record_prefix="test/gather/webhid", episodes=5,
+    server = TeleopServer(task_id="granular_env/Gather-v1", record_prefix="test/gather/webhid", episodes=5,
                           countdown=0.0, log=log.append)
     with ServerThread(server) as running, sync_playwright() as playwright:
         browser = launch_chromium(playwright)

@@ -88,7 +88,7 @@ def test_ids_registered_with_both_entry_points_and_lengths():
 
 
 def test_spaces_follow_the_contract():
-    env = gym.make("granular_env/Gather-v0")
+    env = gym.make("granular_env/Gather-v1")
     H, W = env.unwrapped.sim.pan.shape
     space = env.observation_space
     assert space["grid"].shape == (3, H, W) and space["grid"].dtype == np.float32
@@ -107,7 +107,7 @@ def test_spaces_follow_the_contract():
 
 
 def test_positive_pitch_action_tilts_and_reports_pose_in_state():
-    env = gym.make("granular_env/Gather-v0")
+    env = gym.make("granular_env/Gather-v1")
     env.reset(seed=0)
     obs, *_ = env.step(np.array([1.0, -0.5, 0.0], np.float32))
     sim = env.unwrapped.sim
@@ -129,7 +129,7 @@ def _vector_pair(env_id, num_envs, mode, **kwargs):
 @pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
 def test_native_vector_env_agrees_with_sync_step_for_step(mode):
     # Toss: the shortest episodes (150 steps), so the run crosses an autoreset
-    native, sync = _vector_pair("granular_env/Toss-v0", 3, mode)
+    native, sync = _vector_pair("granular_env/Toss-v1", 3, mode)
     assert isinstance(native.unwrapped, PanVectorEnv)
     assert native.metadata["autoreset_mode"] == mode
     obs_n, info_n = native.reset(seed=11)
@@ -171,8 +171,8 @@ def _rollout(env, seed, steps, vector=False):
 
 
 def test_same_seed_same_200_steps_single_env():
-    first = _rollout(gym.make("granular_env/Toss-v0"), 5, 200)
-    second = _rollout(gym.make("granular_env/Toss-v0"), 5, 200)
+    first = _rollout(gym.make("granular_env/Toss-v1"), 5, 200)
+    second = _rollout(gym.make("granular_env/Toss-v1"), 5, 200)
     for a, b in zip(first, second):
         for x, y in zip(a, b):
             assert_tree_equal(x, y)
@@ -187,14 +187,14 @@ def test_same_seed_same_200_steps_vector_env():
 
 
 def test_different_seeds_differ():
-    a = gym.make("granular_env/Gather-v0").reset(seed=1)[0]
-    b = gym.make("granular_env/Gather-v0").reset(seed=2)[0]
+    a = gym.make("granular_env/Gather-v1").reset(seed=1)[0]
+    b = gym.make("granular_env/Gather-v1").reset(seed=2)[0]
     assert not np.array_equal(a["grid"], b["grid"])
 
 
 @pytest.mark.parametrize("vector", [False, True])
 def test_env_pickles_mid_episode_and_continues_identically(vector):
-    env = PanVectorEnv(2, task="toss") if vector else gym.make("granular_env/Toss-v0")
+    env = PanVectorEnv(2, task="toss") if vector else gym.make("granular_env/Toss-v1")
     shape = (2, 3) if vector else (3,)
     env.reset(seed=4)
     rng = np.random.default_rng(9)
@@ -208,7 +208,7 @@ def test_env_pickles_mid_episode_and_continues_identically(vector):
 
 
 def test_bad_actions_raise_value_error():
-    env = gym.make("granular_env/Gather-v0").unwrapped
+    env = gym.make("granular_env/Gather-v1").unwrapped
     env.reset(seed=0)
     with pytest.raises(ValueError, match=r"action must have shape \(3,\)"):
         env.step(np.zeros(2, np.float32))
@@ -223,7 +223,7 @@ def test_bad_actions_raise_value_error():
 
 
 def test_out_of_range_actions_are_clipped():
-    env = gym.make("granular_env/Gather-v0").unwrapped
+    env = gym.make("granular_env/Gather-v1").unwrapped
     env.reset(seed=0)
     obs, *_ = env.step(np.array([5.0, -7.0, -3.0], np.float32))
     np.testing.assert_allclose(obs["state"][2:4], [1.0, -1.0], rtol=1e-6)
@@ -245,14 +245,14 @@ def test_any_form_of_the_same_action_gives_the_same_step():
     }
     runs = {}
     for name, sequence in forms.items():
-        env = gym.make("granular_env/Toss-v0")
+        env = gym.make("granular_env/Toss-v1")
         env.reset(seed=2)
         runs[name] = [env.step(a) for a in sequence]
     for name, run in runs.items():
         for t, (x, y) in enumerate(zip(runs["float32"], run)):
             for i, (u, v) in enumerate(zip(x, y)):  # obs, reward, terminated, truncated, info
                 assert_tree_equal(u, v, f"{name} step {t} item {i}")
-    env = gym.make("granular_env/Toss-v0")
+    env = gym.make("granular_env/Toss-v1")
     env.reset(seed=2)
     obs, *_ = env.step(np.array([1, -1, 0]))  # an int array is cast
     np.testing.assert_allclose(obs["state"][2:4], [1.0, -1.0], rtol=1e-6)
@@ -278,51 +278,51 @@ def test_unknown_names_raise_with_the_allowed_values():
     with pytest.raises(ValueError, match=r"task must be one of \['gather', 'serve', 'spread', 'toss'\]"):
         PanEnv(task="stir")
     with pytest.raises(ValueError, match=r"material must be one of \['dry_sand', 'fried_rice', 'stew'\]"):
-        gym.make("granular_env/Gather-v0", material="lava")
+        gym.make("granular_env/Gather-v1", material="lava")
     with pytest.raises(ValueError, match="collapse must be one of"):
-        gym.make("granular_env/Gather-v0", collapse="fast")
+        gym.make("granular_env/Gather-v1", collapse="fast")
     with pytest.raises(ValueError, match=r"allowed: \['heights', 'pose', 'target', 'volume'\]"):
-        gym.make("granular_env/Gather-v0").reset(seed=0, options={"amount": 1})
+        gym.make("granular_env/Gather-v1").reset(seed=0, options={"amount": 1})
     with pytest.raises(ValueError, match=r"allowed: \['heights', 'pose', 'volume'\]"):
-        gym.make("granular_env/Spread-v0").reset(seed=0, options={"target": (0, 0)})
+        gym.make("granular_env/Spread-v1").reset(seed=0, options={"target": (0, 0)})
     with pytest.raises(ValueError, match="reset_mask"):
         PanVectorEnv(2).reset(seed=0, options={"bogus": 1})
     with pytest.raises(ValueError, match=r"task_options: unknown option\(s\) \['radius'\].*allowed"):
-        gym.make("granular_env/Gather-v0", task_options={"radius": 0.5})
+        gym.make("granular_env/Gather-v1", task_options={"radius": 0.5})
     with pytest.raises(ValueError, match="render_mode must be one of"):
         PanEnv(render_mode="ascii")
     with pytest.raises(ValueError, match="autoreset_mode must be one of"):
         PanVectorEnv(2, autoreset_mode="sometimes")
     with pytest.raises(ValueError, match=r"action_mode must be one of \['rates', 'pose'\], got 'angles'"):
-        gym.make("granular_env/Gather-v0", action_mode="angles")
+        gym.make("granular_env/Gather-v1", action_mode="angles")
     with pytest.raises(ValueError, match=r"action_mode must be one of \['rates', 'pose'\]"):
         PanVectorEnv(2, action_mode=None)
     with pytest.raises(ValueError, match=r"reward_mode must be one of \['dense', 'sparse'\], got 'shaped'"):
-        gym.make("granular_env/Serve-v0", reward_mode="shaped")
+        gym.make("granular_env/Serve-v1", reward_mode="shaped")
     with pytest.raises(ValueError, match=r"task_options: unknown option\(s\) \['reward_mode'\]"):
-        gym.make("granular_env/Serve-v0", task_options={"reward_mode": "sparse"})
+        gym.make("granular_env/Serve-v1", task_options={"reward_mode": "sparse"})
 
 
 def test_bad_option_values_raise():
-    env = gym.make("granular_env/Gather-v0")
+    env = gym.make("granular_env/Gather-v1")
     with pytest.raises(ValueError, match="within 0.400 pan radii"):
         env.reset(seed=0, options={"target": (0.0, 0.9)})
     with pytest.raises(ValueError, match=r"options\['volume'\] must be a volume in \(0, 0.00972\] m\^3"):
         env.reset(seed=0, options={"volume": -1.0})
     with pytest.raises(ValueError, match="target_radius must be"):
-        gym.make("granular_env/Gather-v0", task_options={"target_radius": 2.0})
+        gym.make("granular_env/Gather-v1", task_options={"target_radius": 2.0})
     with pytest.raises(ValueError, match=r"flick_threshold must be a number in \[0, 1\)"):
-        gym.make("granular_env/Toss-v0", flick_threshold=1.0)
+        gym.make("granular_env/Toss-v1", flick_threshold=1.0)
     with pytest.raises(ValueError, match=r"gamma must be a number in \(0, 1\]"):
-        gym.make("granular_env/Toss-v0", task_options={"gamma": 0.0})
+        gym.make("granular_env/Toss-v1", task_options={"gamma": 0.0})
     with pytest.raises(ValueError, match="success_bonus must be a number"):
-        gym.make("granular_env/Toss-v0", task_options={"success_bonus": -1})
+        gym.make("granular_env/Toss-v1", task_options={"success_bonus": -1})
     with pytest.raises(ValueError, match="terminate_on_success must be a bool"):
-        gym.make("granular_env/Toss-v0", task_options={"terminate_on_success": 1})
+        gym.make("granular_env/Toss-v1", task_options={"terminate_on_success": 1})
 
 
 def test_reset_options_set_volume_target_and_heights():
-    env = gym.make("granular_env/Gather-v0")
+    env = gym.make("granular_env/Gather-v1")
     _, info = env.reset(seed=0, options={"volume": 2e-4, "target": (0.1, -0.2)})
     assert info["volumes"]["initial"] == pytest.approx(2e-4)
     np.testing.assert_allclose(env.unwrapped.task.target[0], [0.1, -0.2])
@@ -334,10 +334,10 @@ def test_reset_options_set_volume_target_and_heights():
 
 
 def test_material_randomisation_is_opt_in_and_seeded():
-    plain = gym.make("granular_env/Gather-v0")
+    plain = gym.make("granular_env/Gather-v1")
     plain.reset(seed=0)
     assert plain.unwrapped.sim.materials[0] == granular_env.MATERIALS["fried_rice"]
-    env = gym.make("granular_env/Gather-v0", randomize_material=True)
+    env = gym.make("granular_env/Gather-v1", randomize_material=True)
     env.reset(seed=0)
     first = env.unwrapped.sim.materials[0]
     env.reset(seed=0)
@@ -350,7 +350,7 @@ def test_material_randomisation_is_opt_in_and_seeded():
 
 
 def test_options_reach_the_simulator():
-    env = gym.make("granular_env/Spread-v0", material="dry_sand", radius_cells=13, collapse="legacy")
+    env = gym.make("granular_env/Spread-v1", material="dry_sand", radius_cells=13, collapse="legacy")
     env.reset(seed=0)
     sim = env.unwrapped.sim
     assert sim.material.name == "dry_sand" and sim.pan.num_cells == 529 and sim.collapse == "legacy"
@@ -358,7 +358,7 @@ def test_options_reach_the_simulator():
 
 
 def test_pose_mode_reaches_the_target_tilt_at_most_at_the_max_rate():
-    env = gym.make("granular_env/Gather-v0", action_mode="pose").unwrapped
+    env = gym.make("granular_env/Gather-v1", action_mode="pose").unwrapped
     env.reset(seed=0)
     sim, core = env.sim, env.core
     max_tilt, step = sim.sim_params.max_tilt, sim.sim_params.max_tilt_rate * core.ctrl_dt
@@ -389,7 +389,7 @@ def test_flick_only_above_the_threshold_with_the_strength_above_it():
     old = PanVectorEnv(1, task="toss", flick_threshold=0.0).core  # the mapping before the threshold
     old.check_actions(np.array([[0, 0, 0.3]]))
     np.testing.assert_allclose(old._flick, [0.3])
-    env = gym.make("granular_env/Toss-v0")
+    env = gym.make("granular_env/Toss-v1")
     env.reset(seed=0)
     for _ in range(10):  # the noise an exploring policy makes around 0 does not flick
         _, _, _, _, info = env.step(np.array([0.0, 0.0, 0.45], np.float32))
@@ -399,7 +399,7 @@ def test_flick_only_above_the_threshold_with_the_strength_above_it():
 
 
 def test_native_vector_env_agrees_with_sync_in_pose_mode():
-    native, sync = _vector_pair("granular_env/Serve-v0", 2, AutoresetMode.NEXT_STEP, action_mode="pose",
+    native, sync = _vector_pair("granular_env/Serve-v1", 2, AutoresetMode.NEXT_STEP, action_mode="pose",
                                 transport="flow")
     obs_n, _ = native.reset(seed=5)
     obs_s, _ = sync.reset(seed=5)
@@ -415,7 +415,7 @@ def test_native_vector_env_agrees_with_sync_in_pose_mode():
 def test_state_extras_carry_what_success_depends_on():
     """state[10:16]: spilled fraction, spilled / the task's spill limit, landed, plate, progress,
     success (granular_env/env.py's layout); the first ten entries keep their places."""
-    env = gym.make("granular_env/Serve-v0", transport="flow")
+    env = gym.make("granular_env/Serve-v1", transport="flow")
     obs, info = env.reset(seed=0)
     assert obs["state"].shape == (16,) and obs["state"][10:14].tolist() == [0.0, 0.0, 0.0, 0.0]
     pose = np.radians(30.0)

@@ -63,10 +63,10 @@ def serve_controller(env, t):
 
 
 CONTROLLERS = {
-    "granular_env/Gather-v0": gather_controller,
-    "granular_env/Spread-v0": spread_controller,
-    "granular_env/Toss-v0": toss_controller,
-    "granular_env/Serve-v0": serve_controller,
+    "granular_env/Gather-v1": gather_controller,
+    "granular_env/Spread-v1": spread_controller,
+    "granular_env/Toss-v1": toss_controller,
+    "granular_env/Serve-v1": serve_controller,
 }
 
 
@@ -97,7 +97,7 @@ def test_scripted_controller_succeeds_on_some_seed(env_id):
 
 
 def test_success_does_not_end_the_episode_without_terminate_on_success():
-    env_id = "granular_env/Spread-v0"
+    env_id = "granular_env/Spread-v1"
     info, total, steps, terminated = run_episode(env_id, 0, CONTROLLERS[env_id],
                                                  task_options={"terminate_on_success": False})
     assert info["is_success"] and not terminated and steps == gym.spec(env_id).max_episode_steps
@@ -140,7 +140,7 @@ def test_rewards_finite_and_bounded_under_random_actions_for_10000_steps(task):
 
 
 def test_every_task_reports_a_spill_term_that_penalises_spilling():
-    env = gym.make("granular_env/Spread-v0")
+    env = gym.make("granular_env/Spread-v1")
     env.reset(seed=0)
     spilled_any = False
     for _ in range(40):  # hard roll: the heap slams into the wall and goes over it
@@ -150,13 +150,13 @@ def test_every_task_reports_a_spill_term_that_penalises_spilling():
         if info["reward_terms"]["spill"] < 0:
             spilled_any = True
     assert spilled_any and info["spilled_fraction"] > 0
-    for env_id in ("granular_env/Gather-v0", "granular_env/Toss-v0", "granular_env/Serve-v0"):
+    for env_id in ("granular_env/Gather-v1", "granular_env/Toss-v1", "granular_env/Serve-v1"):
         _, info = gym.make(env_id).reset(seed=0)
         assert list(info["reward_terms"]) == ["progress", "success", "spill"]
 
 
 def test_gather_terms_from_a_known_layout():
-    env = gym.make("granular_env/Gather-v0")
+    env = gym.make("granular_env/Gather-v1")
     pan = env.unwrapped.sim.pan
     task = env.unwrapped.task
     heights = np.zeros(pan.shape)
@@ -174,7 +174,7 @@ def test_gather_terms_from_a_known_layout():
 
 
 def test_gather_target_drawn_away_from_the_pour():
-    env = gym.make("granular_env/Gather-v0")
+    env = gym.make("granular_env/Gather-v1")
     task = env.unwrapped.task
     inside = []
     for seed in range(40):
@@ -220,7 +220,7 @@ def test_gather_target_draws_are_those_of_the_numpy_pipeline(monkeypatch, tolera
 
 
 def test_disk_volume_flags_rice_on_the_disk_rim():
-    task = gym.make("granular_env/Gather-v0").unwrapped.task
+    task = gym.make("granular_env/Gather-v1").unwrapped.task
     heights = np.where(task.inside, 1.0, 0.0)
     y, x = 10, 14  # a pan cell; the disk's rim passes through it
     centre_y, centre_x = task.grid_y[y, x], task.grid_x[y, x] - task.target_radius
@@ -230,13 +230,13 @@ def test_disk_volume_flags_rice_on_the_disk_rim():
 
 
 def test_spread_success_for_an_even_layer_and_its_goal_channel():
-    env = gym.make("granular_env/Spread-v0")
+    env = gym.make("granular_env/Spread-v1")
     pan = env.unwrapped.sim.pan
     layer = np.where(pan.inside, 0.01, 0.0)
     obs, info = env.reset(seed=0, options={"heights": layer})
     assert obs["state"][14] == pytest.approx(1.0, abs=1e-6)  # progress: CV 0 (up to rounding) is at the threshold
     assert not info["is_success"]  # relative threshold: 0.8 x a CV of 0 is never beaten
-    fixed = gym.make("granular_env/Spread-v0", task_options={"cv_threshold": 0.5})
+    fixed = gym.make("granular_env/Spread-v1", task_options={"cv_threshold": 0.5})
     _, info = fixed.reset(seed=0, options={"heights": layer})
     assert info["is_success"]
     np.testing.assert_allclose(obs["grid"][2][pan.inside], 0.01 / pan.wall_height, rtol=1e-6)
@@ -244,7 +244,7 @@ def test_spread_success_for_an_even_layer_and_its_goal_channel():
 
 
 def test_spread_goal_state_carries_threshold_and_current_cv():
-    env = gym.make("granular_env/Spread-v0")
+    env = gym.make("granular_env/Spread-v1")
     obs, _ = env.reset(seed=3)
     task = env.unwrapped.task
     cv0 = task.cv(env.unwrapped.sim)[0]
@@ -255,7 +255,7 @@ def test_spread_goal_state_carries_threshold_and_current_cv():
 
 
 def test_serve_goal_points_at_the_plate():
-    env = gym.make("granular_env/Serve-v0")
+    env = gym.make("granular_env/Serve-v1")
     obs, _ = env.reset(seed=0)
     np.testing.assert_allclose(obs["state"][6:8], [1.0, 0.0], atol=1e-6)  # default plate at +y
     sim = env.unwrapped.sim
@@ -267,10 +267,10 @@ def test_serve_goal_points_at_the_plate():
 
 
 def test_spread_threshold_is_relative_to_the_pour_by_default():
-    env = gym.make("granular_env/Spread-v0")
+    env = gym.make("granular_env/Spread-v1")
     env.reset(seed=3)
     task, sim = env.unwrapped.task, env.unwrapped.sim
     assert task.threshold[0] == pytest.approx(0.8 * task.cv(sim)[0])
     assert task.cv(sim)[0] >= 1.0  # a heap, not a layer
     with pytest.raises(ValueError, match=r"cv_ratio must be in \(0, 1\)"):
-        gym.make("granular_env/Spread-v0", task_options={"cv_ratio": 1.5})
+        gym.make("granular_env/Spread-v1", task_options={"cv_ratio": 1.5})

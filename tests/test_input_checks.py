@@ -12,7 +12,7 @@ import granular_env  # noqa: F401
 from granular_env import PanEnv, PanVectorEnv, SimParams
 from granular_env.env import CTRL_DT
 
-GATHER = "granular_env/Gather-v0"
+GATHER = "granular_env/Gather-v1"
 FLICK = np.array([0.3, -0.2, 0.8], dtype=np.float32)  # tilts and a flick: the step draws random numbers
 
 

@@ -18,7 +18,7 @@ def combo(*names):
 
 @pytest.fixture
 def env():
-    env = gym.make("granular_env/Gather-v0", render_mode="rgb_array")
+    env = gym.make("granular_env/Gather-v1", render_mode="rgb_array")
     yield env
     env.close()
 

@@ -37,7 +37,7 @@ def test_record_and_replay_count_episodes(datasets, capsys):
     from agents.heuristic import ZeroPolicy
     from agents.record import record_episodes
 
-    env = gym.make("granular_env/Toss-v0", max_episode_steps=5)
+    env = gym.make("granular_env/Toss-v1", max_episode_steps=5)
     record_episodes(env, ZeroPolicy(), "test/toss/progress-v0", episodes=3, progress=True)
     assert last_count(capsys.readouterr().err, "recording") == "3/3"
     replay_dataset("test/toss/progress-v0", progress=True)

@@ -58,7 +58,7 @@ def test_sigint_stops_after_the_step_and_keeps_every_episode(datasets):
         if episode == 1 and step == 10:
             os.kill(os.getpid(), signal.SIGINT)  # a real Ctrl-C, handled by the recorder
 
-    env = gym.make("granular_env/Gather-v0")
+    env = gym.make("granular_env/Gather-v1")
     previous = signal.getsignal(signal.SIGINT)
     dataset, summary = record_episodes(env, fixture_policy(), "test/gather/sigint-v0", episodes=4, seed=3,
                                        on_step=interrupt)
@@ -87,7 +87,7 @@ def test_a_second_sigint_during_the_save_is_held_until_it_is_done(datasets, monk
             os.kill(os.getpid(), signal.SIGINT)
             threading.Timer(delay, os.kill, (os.getpid(), signal.SIGINT)).start()
 
-    env = gym.make("granular_env/Gather-v0")
+    env = gym.make("granular_env/Gather-v1")
     dataset, summary = record_episodes(env, fixture_policy(), "test/gather/twice-v0", episodes=5, on_step=interrupt)
     assert summary.ended_by == "interrupted" and summary.signals == 2
     assert summary.signals_during_save == (1 if delay > 0 else summary.signals_during_save)  # 0 ms: either
@@ -121,7 +121,7 @@ class FailingPolicy:
 
 
 def test_an_exception_in_episode_3_keeps_episodes_1_and_2_and_the_steps_of_3(datasets):
-    env = gym.make("granular_env/Gather-v0")
+    env = gym.make("granular_env/Gather-v1")
     with pytest.raises(RecordingFailed, match=r"OverflowError: int too large.*3 episode\(s\) played were saved") as err:
         record_episodes(env, FailingPolicy(episode=2, step=7), "test/gather/boom-v0", episodes=5)
     assert isinstance(err.value.__cause__, OverflowError)
@@ -133,14 +133,14 @@ def test_an_exception_in_episode_3_keeps_episodes_1_and_2_and_the_steps_of_3(dat
 
 
 def test_an_exception_in_the_first_step_is_nothing_recorded_and_names_the_cause(datasets):
-    env = gym.make("granular_env/Gather-v0")
+    env = gym.make("granular_env/Gather-v1")
     with pytest.raises(NothingRecorded, match=r"stopped \(error: OverflowError: int too large"):
         record_episodes(env, FailingPolicy(episode=0, step=1), "test/gather/early-v0", episodes=2)
     assert not record.dataset_exists("test/gather/early-v0")
 
 
 def test_overwrite_swaps_the_old_dataset_out_only_when_the_new_one_is_saved(datasets, monkeypatch):
-    env = gym.make("granular_env/Gather-v0")
+    env = gym.make("granular_env/Gather-v1")
     record_episodes(env, fixture_policy(), "test/gather/keep-v0", episodes=1)
     old_actions = next(minari.load_dataset("test/gather/keep-v0").iterate_episodes()).actions
 
@@ -187,7 +187,7 @@ def test_a_half_written_dataset_of_an_older_version_is_named_with_its_fix(datase
     assert len(err.strip().splitlines()) == 1 and "half-written" in err and "rm -r" in err
     (data / "metadata.json").write_text('{"total_episodes": 0}')
     assert "no dataset_id" in record.incomplete_reason(dataset_id)
-    env = gym.make("granular_env/Gather-v0")
+    env = gym.make("granular_env/Gather-v1")
     dataset, _ = record_episodes(env, fixture_policy(), dataset_id, episodes=1, overwrite=True)  # replaces it
     assert record.incomplete_reason(dataset_id) is None and dataset.total_episodes == 1
 
@@ -199,7 +199,7 @@ def _teleop(datasets, *extra):
 
 
 def test_teleop_cli_overwrite_with_nothing_recorded_keeps_the_old_and_names_half_written(datasets, tmp_path):
-    env = gym.make("granular_env/Gather-v0")
+    env = gym.make("granular_env/Gather-v1")
     record_episodes(env, fixture_policy(), "test/gather/cli-v0", episodes=1)
     empty = tmp_path / "empty.txt"
     empty.write_text("# wiimote-session v1\n# source: hidraw\n")  # disconnects at the first poll

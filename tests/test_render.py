@@ -17,7 +17,7 @@ os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
 
 
-def _frame(env_id="granular_env/Gather-v0", seed=0, actions=(), **reset_options):
+def _frame(env_id="granular_env/Gather-v1", seed=0, actions=(), **reset_options):
     env = gym.make(env_id, render_mode="rgb_array")
     env.reset(seed=seed, options=reset_options or None)
     for action in actions:
@@ -40,14 +40,14 @@ def test_rgb_array_frame_saved_and_reloaded_is_a_picture(tmp_path):
 def test_frame_differs_between_level_and_tilted_pan():
     _, level = _frame(seed=1)
     _, tilted = _frame(seed=1, actions=[(1.0, 0.5, 0.0)] * 3)
-    renderer = PanRenderer(gym.make("granular_env/Gather-v0").unwrapped.sim.pan)
+    renderer = PanRenderer(gym.make("granular_env/Gather-v1").unwrapped.sim.pan)
     strip = slice(renderer.top_shape[0], None)
     assert not np.array_equal(level[strip], tilted[strip])  # the side view shows the tilt
     assert np.abs(level.astype(int) - tilted.astype(int)).mean() > 1.0
 
 
 def test_rice_region_colour_differs_from_the_empty_pan():
-    env = gym.make("granular_env/Spread-v0", render_mode="rgb_array")
+    env = gym.make("granular_env/Spread-v1", render_mode="rgb_array")
     pan = env.unwrapped.sim.pan
     empty_layer = np.zeros(pan.shape)
     empty_layer[pan.inside.nonzero()[0][0], pan.inside.nonzero()[1][0]] = 1e-3  # a grain, so the volume is > 0
@@ -68,7 +68,7 @@ def test_goal_and_airborne_rice_are_drawn():
     renderer = env.unwrapped._renderer
     green = (frame[..., 1] > 180) & (frame[..., 0] < 120)
     assert green.sum() > 50  # the target outline
-    serve, serve_frame = _frame("granular_env/Serve-v0")
+    serve, serve_frame = _frame("granular_env/Serve-v1")
     plate = serve.unwrapped._renderer._plate_mask[::-1]  # the frame shows rows flipped: far rim up
     assert serve_frame[: plate.shape[0]][plate].mean() > 200  # a white plate beyond the rim
     assert plate[: plate.shape[0] // 3].any() and not plate[-plate.shape[0] // 3:].any()  # drawn at the top
@@ -83,7 +83,7 @@ def test_goal_and_airborne_rice_are_drawn():
 
 
 def test_renderer_rejects_wrong_shapes():
-    renderer = PanRenderer(gym.make("granular_env/Gather-v0").unwrapped.sim.pan)
+    renderer = PanRenderer(gym.make("granular_env/Gather-v1").unwrapped.sim.pan)
     with pytest.raises(ValueError, match="heights must have shape"):
         renderer.frame(np.zeros((3, 3)))
 
@@ -98,7 +98,7 @@ def test_vector_env_renders_one_frame_per_env():
 
 def test_human_mode_opens_a_headless_window_and_closes():
     pytest.importorskip("pygame")
-    env = gym.make("granular_env/Gather-v0", render_mode="human")
+    env = gym.make("granular_env/Gather-v1", render_mode="human")
     env.reset(seed=0)
     assert env.render() is None
     env.step(np.zeros(3, np.float32))

@@ -124,7 +124,7 @@ def test_stopping_before_the_first_step_is_nothing_recorded(datasets):
     def stop(episode):
         raise KeyboardInterrupt
 
-    env = gym.make("granular_env/Gather-v0")
+    env = gym.make("granular_env/Gather-v1")
     with pytest.raises(record.NothingRecorded, match=r"nothing recorded for 'test/gather/none-v0': stopped "
                                                      r"\(interrupted\) before the first step"):
         record.record_episodes(env, WiimotePolicy(ReplayBackend(FIXTURE)), "test/gather/none-v0", episodes=2,

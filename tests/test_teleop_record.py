@@ -36,7 +36,7 @@ def test_teleop_cli_records_a_replay_headless(datasets):
     assert "3 episode(s), ended by done" in done.stdout
 
     dataset = minari.load_dataset("test/gather/fixture-v0")
-    env = gym.make("granular_env/Gather-v0")
+    env = gym.make("granular_env/Gather-v1")
     assert dataset.total_episodes == 3
     assert dataset.observation_space == env.observation_space and dataset.action_space == env.action_space
     meta = recording_metadata(dataset)
@@ -62,7 +62,7 @@ def test_a_disconnect_keeps_finished_episodes_and_truncates_the_current(datasets
     polls = [i for i, line in enumerate(lines) if line.endswith(" poll")]
     short = tmp_path / "short.txt"
     short.write_text("\n".join(lines[: polls[99] + 1]) + "\n")  # the remote dies 20 polls into episode 3
-    env = gym.make("granular_env/Gather-v0")
+    env = gym.make("granular_env/Gather-v1")
     dataset, summary = record_episodes(env, WiimotePolicy(ReplayBackend(short)), "test/gather/cut-v0",
                                        episodes=5, device="replay", player="p")
     assert summary.ended_by == "disconnected" and "ended" in summary.detail
@@ -74,7 +74,7 @@ def test_a_disconnect_keeps_finished_episodes_and_truncates_the_current(datasets
 
 
 def test_ctrl_c_keeps_what_was_played(datasets):
-    env = gym.make("granular_env/Gather-v0")
+    env = gym.make("granular_env/Gather-v1")
 
     def interrupt(obs, reward, info, step, episode):
         if episode == 1 and step == 10:
@@ -90,7 +90,7 @@ def test_ctrl_c_keeps_what_was_played(datasets):
 
 
 def test_recording_refuses_to_overwrite_and_bad_ids(datasets):
-    env = gym.make("granular_env/Gather-v0")
+    env = gym.make("granular_env/Gather-v1")
     record_episodes(env, WiimotePolicy(ReplayBackend(FIXTURE)), "test/gather/once-v0", episodes=1)
     with pytest.raises(ValueError, match="already exists"):
         record_episodes(env, WiimotePolicy(ReplayBackend(FIXTURE)), "test/gather/once-v0", episodes=1)

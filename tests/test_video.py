@@ -91,7 +91,7 @@ def test_gymnasium_record_video_writes_an_mp4(tmp_path):
     from gymnasium.wrappers import RecordVideo
 
     folder = tmp_path / "videos"
-    env = RecordVideo(gym.make("granular_env/Gather-v0", render_mode="rgb_array"), str(folder),
+    env = RecordVideo(gym.make("granular_env/Gather-v1", render_mode="rgb_array"), str(folder),
                       episode_trigger=lambda episode: True, disable_logger=True)
     env.reset(seed=0)
     for _ in range(9):
@@ -108,7 +108,7 @@ def test_replay_dataset_writes_an_mp4(datasets, tmp_path):
 
     from agents.record import record_episodes
 
-    env = gym.make("granular_env/Gather-v0", max_episode_steps=5)
+    env = gym.make("granular_env/Gather-v1", max_episode_steps=5)
     record_episodes(env, make_heuristic("gather"), "test/gather/video-v0", episodes=1, seed=1)
     env.close()
     assert main(["test/gather/video-v0", "--video", str(tmp_path / "replay.mp4")]) == 0
