@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from granular_env import MATERIALS, Pan, SimParams
+from granular_env.actions import ACTION_MODES, FLICK_THRESHOLD, flick_actions
 from granular_env.env import CTRL_DT, VELOCITY_SCALE
 from granular_env.tasks import MAX_CV
 
@@ -90,7 +91,9 @@ class PanController:
 
     max_tilt, max_tilt_rate: the simulator's limits (rad, rad/s); ctrl_dt: seconds per
     action; gravity: m/s^2; friction_angle: atan(mu_s) of the material (rad); kinetic_friction: mu_k;
-    pan_radius: metres; speed_scale: m/s per unit of the observed bulk velocity.
+    pan_radius: metres; speed_scale: m/s per unit of the observed bulk velocity;
+    flick_threshold: the env's (granular_env/actions.py); action_mode: the env's, "rates" or
+    "pose" (the controllers plan a target tilt, sent as a rate or as the pose itself).
     `from_env(env)` reads all of them from an env's simulator.
     """
 
@@ -105,6 +108,8 @@ class PanController:
         kinetic_friction: float = MATERIALS["fried_rice"].kinetic_friction,
         pan_radius: float = _DEFAULT_PAN.radius,
         speed_scale: float = VELOCITY_SCALE,
+        flick_threshold: float = FLICK_THRESHOLD,
+        action_mode: str = "rates",
     ) -> None:
         for name, value in (
             ("max_tilt", max_tilt),
@@ -125,6 +130,12 @@ class PanController:
         self.kinetic_friction = float(kinetic_friction)
         self.pan_radius = float(pan_radius)
         self.speed_scale = float(speed_scale)
+        if not (isinstance(flick_threshold, (int, float)) and 0.0 <= flick_threshold < 1.0):
+            raise ValueError(f"flick_threshold must be a number in [0, 1), got {flick_threshold!r}")
+        self.flick_threshold = float(flick_threshold)
+        if action_mode not in ACTION_MODES:
+            raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {action_mode!r}")
+        self.action_mode = action_mode
 
     @classmethod
     def from_env(cls, env: Any, **overrides: Any) -> PanController:
@@ -144,6 +155,10 @@ class PanController:
             settings["ctrl_dt"] = float(core.ctrl_dt)
         if hasattr(core, "velocity_scale"):
             settings["speed_scale"] = float(core.velocity_scale)
+        if hasattr(core, "flick_threshold"):
+            settings["flick_threshold"] = float(core.flick_threshold)
+        if hasattr(core, "action_mode"):
+            settings["action_mode"] = core.action_mode
         settings.update(cls.task_settings(getattr(core, "task", None)))
         settings.update(overrides)
         return cls(**settings)
@@ -159,9 +174,13 @@ class PanController:
     def act(self, obs: Any) -> np.ndarray:
         grid, state, batched = _as_batch(obs)
         tilt, flick = self.plan(grid, state)
-        pose = state[:, 0:2] * self.max_tilt
-        rates = (np.clip(tilt, -self.max_tilt, self.max_tilt) - pose) / (self.ctrl_dt * self.max_tilt_rate)
-        actions = np.concatenate([np.clip(rates, -1.0, 1.0), np.clip(flick, 0.0, 1.0)[:, None]], axis=1)
+        target = np.clip(tilt, -self.max_tilt, self.max_tilt)
+        if self.action_mode == "pose":
+            rates = target / self.max_tilt
+        else:
+            rates = (target - state[:, 0:2] * self.max_tilt) / (self.ctrl_dt * self.max_tilt_rate)
+        flicks = flick_actions(np.clip(flick, 0.0, 1.0), self.flick_threshold)
+        actions = np.concatenate([np.clip(rates, -1.0, 1.0), flicks[:, None]], axis=1)
         actions = actions.astype(np.float32)
         return actions if batched else actions[0]
 

@@ -187,7 +187,7 @@ def _features_extractor_class():
     from torch import nn
 
     class GridStateExtractor(BaseFeaturesExtractor):
-        """Features of {"grid": (3, H, W), "state": (10,)}.
+        """Features of {"grid": (3, H, W), "state": (S,)} (S = granular_env.env.STATE_SIZE).
 
         grid: two fixed channels of cell coordinates (CoordConv) are appended so the
         convolutions know where in the pan the rice is; two stride-2 3x3 convolutions and a
@@ -265,11 +265,24 @@ class SB3Policy:
         return cls(load_model(path, device=device), deterministic=deterministic)
 
     def act(self, obs: Any) -> np.ndarray:
+        size = _model_state_size(self.model)
+        if size is not None and isinstance(obs, dict) and np.shape(obs["state"])[-1] > size:
+            # a model trained before the state grew (issue 12 appended state[10:]) sees its first entries
+            obs = {**obs, "state": np.asarray(obs["state"])[..., :size]}
         actions, _ = self.model.predict(obs, deterministic=self.deterministic)
         return np.asarray(actions, dtype=np.float32)
 
     def reset(self, env_ids: Any = None) -> None:
         pass
+
+
+def _model_state_size(model: Any) -> int | None:
+    """The length of obs["state"] a model was trained on, or None when it has no such space."""
+    space = getattr(model, "observation_space", None)
+    try:
+        return int(space["state"].shape[0])
+    except (TypeError, KeyError, IndexError, AttributeError):
+        return None
 
 
 def load_model(path: str | Path, device: str = "cpu") -> Any:
@@ -354,9 +367,10 @@ def run_episodes(policy: Any, task: str, episodes: int = 100, seed: int = 0, num
                 done |= ended
                 if done.all():
                     break
-                if ended.any():
+                finished = terminated | truncated  # newly ended, and parked pans that ended again
+                if finished.any():
                     # park the ended pans (their later steps are ignored) so stepping may go on
-                    obs, _ = venv.reset(options={"reset_mask": ended})
+                    obs, _ = venv.reset(options={"reset_mask": finished})
             results["success"].append(success[:n])
             results["return"].append(returns[:n])
             results["spilled"].append(spilled[:n])

@@ -24,6 +24,7 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from numba import njit, prange
 
+from .actions import ACTION_MODES, FLICK_THRESHOLD, flick_action  # noqa: F401 (flick_action: re-exported)
 from .keys import keys_to_action
 from .materials import MATERIALS, Material
 from .pan import ROUND_PRESETS, Pan
@@ -44,7 +45,7 @@ from .sim.simulator import (
     volume_column,
 )
 from .sim.toss import F_ACTIVE, NUM_LEDGER
-from .tasks import TASKS, make_task, score_env
+from .tasks import NUM_EXTRAS, TASKS, _is_number, make_task, score_env
 
 CTRL_DT = 1.0 / 30.0  # s: control at 30 Hz, the rate a Wii Remote's reports are read at here
 # The envs' physics step is the control step: transport shifts as many cells as the body
@@ -59,8 +60,9 @@ MAX_SUBSTEPS = 1000  # physics steps per control step at most: sim_dt >= CTRL_DT
 # the max tilt (clipped to +-1 beyond).
 VELOCITY_SCALE = 1.4
 GRID_MAX = 4.0  # obs grid clip, in wall heights
-STATE_SIZE = 10
+STATE_SIZE = 10 + NUM_EXTRAS  # 16: the layout is PanEnv's docstring; entries are only ever appended
 COMMON_RESET_OPTIONS = frozenset({"volume", "heights", "pose"})
+
 # Domain randomisation (tuned): each factor multiplies the preset value, drawn uniformly.
 RANDOMISATION_RANGES = {
     "angle_of_repose": (0.85, 1.15),
@@ -104,7 +106,8 @@ def _observe_grid(heights, airborne, flying, goal, consts, grid):
 @njit(cache=True)
 def _observe_state(row, goal_state, volumes, b, elapsed, consts, state):
     """Env b's state vector as PanEnv documents it, clipped to [-1, 1]. row: its simulator
-    state row (pose, rates, velocity columns); volumes: the volume table; consts: the K_*
+    state row (pose, rates, velocity columns); goal_state: its task's observed row (the goal
+    state, then the extras for state[10:]); volumes: the volume table; consts: the K_*
     constants."""
     episode_steps = consts[K_EPISODE_STEPS]
     for k in range(2):
@@ -115,6 +118,8 @@ def _observe_state(row, goal_state, volumes, b, elapsed, consts, state):
     initial = volumes[V_INITIAL, b]
     state[8] = _unit_clip(volumes[V_AIRBORNE, b] / initial if initial > 0 else 0.0)
     state[9] = _unit_clip(2.0 * min(elapsed, episode_steps) / episode_steps - 1.0)
+    for k in range(NUM_EXTRAS):
+        state[10 + k] = _unit_clip(goal_state[2 + k])
 
 
 @njit(cache=True)
@@ -124,12 +129,14 @@ def _unit_clip(value):
 
 @njit(cache=True)
 def read_out_env(b, kind, advance, heights, airborne, body, initial, sums, goal, goal_state, task_consts,
-                 task_state, elapsed, obs_consts, volumes, values, success, grid, state):
+                 task_state, elapsed, obs_consts, volumes, values, success, terminated, grid, state):
     """Everything env b's step reports: the step count (when `advance`), the volume table's
     column from the simulator's totals, the observation's grid (`_observe_grid`), the task's
-    terms, reward and success (`score_env`), then the observation's state (`_observe_state`,
-    after the score, which sets Spread's goal state). Outputs: volumes (VOLUME_KEYS rows, B), values (the
-    task's rows, B), success (B,), grid (B, 3, H, W), state (B, 10)."""
+    terms, reward, success and termination (`score_env`), then the observation's state
+    (`_observe_state`, after the score, which sets Spread's goal state and every task's
+    extras). goal_state: the task's `observed` (B, 2 + NUM_EXTRAS). Outputs: volumes
+    (VOLUME_KEYS rows, B), values (the task's rows, B), success (B,), terminated (B,), grid
+    (B, 3, H, W), state (B, STATE_SIZE)."""
     row = body[b]
     if advance:
         elapsed[b] += 1
@@ -137,23 +144,23 @@ def read_out_env(b, kind, advance, heights, airborne, body, initial, sums, goal,
                   initial[b], volumes, b)
     goal_sum = _observe_grid(heights[b], airborne[b], row[C_FLIGHT + F_ACTIVE] > 0.0, goal[b], obs_consts, grid[b])
     score_env(kind, b, sums[b], goal_sum, volumes, task_consts, task_state[b], goal_state[b], advance, values,
-              success)
+              success, terminated, goal_state[b, 2:])
     _observe_state(row, goal_state[b], volumes, b, elapsed[b], obs_consts, state[b])
 
 
 def _read_out(kind, advance, heights, airborne, body, initial, sums, goal, goal_state, task_consts, task_state,
-              elapsed, obs_consts, volumes, values, success, grid, state):
+              elapsed, obs_consts, volumes, values, success, terminated, grid, state):
     """read_out_env for every env, in one compiled call (at reset; a step uses `step_and_read_out`)."""
     for b in prange(heights.shape[0]):
         read_out_env(b, kind, advance, heights, airborne, body, initial, sums, goal, goal_state, task_consts,
-                     task_state, elapsed, obs_consts, volumes, values, success, grid, state)
+                     task_state, elapsed, obs_consts, volumes, values, success, terminated, grid, state)
 
 
 def _step_and_read_out(h, tracer, flow_vel, body, params, inside, wall_cells, plate_cells, geometry, air_h, air_t,
                        ws_f, ws_i, view, air_centroid, weights, sums, commands, flick, transport, collapse_mode,
                        surface, substeps, threads, kind, initial, goal, goal_state, task_consts, task_state,
                        elapsed, obs_consts, volumes, values,
-                       success, grid, state):
+                       success, terminated, grid, state):
     """The simulator's kernel (the same arguments up to `threads`, PanSimulator.kernel_args)
     with read_out_env made for each pan right after its step, while its arrays are in cache:
     an env step is one compiled call (each call and each argument costs dispatch time).
@@ -168,7 +175,7 @@ def _step_and_read_out(h, tracer, flow_vel, body, params, inside, wall_cells, pl
                                  view, air_centroid, weights, sums, commands, flick, transport, collapse_mode, surface,
                                  substeps, pan_geometry, scratch)
             read_out_env(b, kind, True, h, view, body, initial, sums, goal, goal_state, task_consts, task_state,
-                         elapsed, obs_consts, volumes, values, success, grid, state)
+                         elapsed, obs_consts, volumes, values, success, terminated, grid, state)
     return n_flying
 
 
@@ -177,29 +184,37 @@ step_and_read_out, step_and_read_out_parallel = serial_and_parallel(_step_and_re
 
 
 @njit(cache=True)
-def split_action(action, max_rate, rates, flick, b):
+def split_action(action, max_rate, rates, flick, b, pose_mode, pose, to_rate, max_tilt, threshold):
     """Clip env b's action (3,) to [-1, 1] into its tilt rates rates[b] (rad/s) and flick
-    strength flick[b] = max(a[2], 0). Returns (finite, flicks)."""
+    strength flick[b]. Rates mode: rates = a[:2] x max_rate. Pose mode (`pose_mode`): a[:2] is
+    the target (pitch, roll) / max_tilt, and the rates are those that reach it in one control
+    step (`to_rate` = 1 / its duration) from pose[b], clipped to +-max_rate. Flick: none at
+    a[2] <= threshold, else strength (a[2] - threshold) / (1 - threshold) in (0, 1].
+    Returns (finite, flicks)."""
     finite = True
     for k in range(3):
         v = action[k]
         if not np.isfinite(v):
             finite = False
         v = min(max(v, -1.0), 1.0)
-        if k < 2:
-            rates[b, k] = v * max_rate
+        if k == 2:
+            flick[b] = (v - threshold) / (1.0 - threshold) if v > threshold else 0.0
+        elif pose_mode:
+            rate = (v * max_tilt - pose[b, k]) * to_rate
+            rates[b, k] = min(max(rate, -max_rate), max_rate)
         else:
-            flick[b] = max(v, 0.0)
+            rates[b, k] = v * max_rate
     return finite, flick[b] > 0.0
 
 
 @njit(cache=True)
-def split_actions(actions, max_rate, rates, flick):
+def split_actions(actions, max_rate, rates, flick, pose_mode, pose, to_rate, max_tilt, threshold):
     """split_action for every row of (B, 3) actions. Returns (all finite, any flick)."""
     finite = True
     any_flick = False
     for b in range(actions.shape[0]):
-        row_finite, flicks = split_action(actions[b], max_rate, rates, flick, b)
+        row_finite, flicks = split_action(actions[b], max_rate, rates, flick, b, pose_mode, pose, to_rate, max_tilt,
+                                          threshold)
         finite = finite and row_finite
         any_flick = any_flick or flicks
     return finite, any_flick
@@ -287,9 +302,16 @@ class PanCore:
         task_options: dict | None = None,
         max_episode_steps: int | None = None,
         reuse_outputs: bool = False,
+        action_mode: str = "rates",
+        reward_mode: str = "dense",
+        flick_threshold: float = FLICK_THRESHOLD,
     ) -> None:
         if not isinstance(task, str) or task not in TASKS:
             raise ValueError(f"task must be one of {sorted(TASKS)}, got {task!r}")
+        if not isinstance(action_mode, str) or action_mode not in ACTION_MODES:
+            raise ValueError(f"action_mode must be one of {list(ACTION_MODES)}, got {action_mode!r}")
+        if not (_is_number(flick_threshold) and 0.0 <= flick_threshold < 1.0):
+            raise ValueError(f"flick_threshold must be a number in [0, 1), got {flick_threshold!r}")
         self.base_material = _check_material(material)
         if isinstance(radius_cells, bool) or not isinstance(radius_cells, (int, float, np.integer, np.floating)):
             raise TypeError(
@@ -303,7 +325,9 @@ class PanCore:
             raise ValueError(f"max_episode_steps must be an int >= 1 or None (the task's), got {max_episode_steps!r}")
         params = _env_params(params)
         self.pan = Pan.round(radius_cells)
-        self.task = make_task(task, self.pan, num_envs, task_options)
+        self.task = make_task(task, self.pan, num_envs, task_options, reward_mode=reward_mode)
+        self.action_mode = action_mode
+        self.flick_threshold = float(flick_threshold)
         self.max_episode_steps = int(max_episode_steps or self.task.max_episode_steps)
         self.randomize_material = randomize_material
         # m^3: more than fills the pan GRID_MAX wall heights deep is no pour (and overflows the sums)
@@ -413,10 +437,12 @@ class PanCore:
         return a
 
     def _split_actions(self, a: np.ndarray) -> None:
+        pose_mode = self.action_mode == "pose"
+        args = (pose_mode, self.sim.pose, 1.0 / self.ctrl_dt, self.max_tilt, self.flick_threshold)
         if a.ndim == 1:  # the one env's (3,)
-            finite, self._any_flick = split_action(a, self.max_rate, self._rates, self._flick, 0)
+            finite, self._any_flick = split_action(a, self.max_rate, self._rates, self._flick, 0, *args)
         else:
-            finite, self._any_flick = split_actions(a, self.max_rate, self._rates, self._flick)
+            finite, self._any_flick = split_actions(a, self.max_rate, self._rates, self._flick, *args)
         if not finite:
             raise ValueError("action must be finite (found NaN or inf)")
 
@@ -446,7 +472,7 @@ class PanCore:
         kernel = step_and_read_out_parallel if threaded else step_and_read_out
         outputs = self._new_outputs()
         start = time.perf_counter()
-        sim.num_airborne = kernel(*args, task.kind, sim.initial_volume, task.goal_channel, task.goal_state,
+        sim.num_airborne = kernel(*args, task.kind, sim.initial_volume, task.goal_channel, task.observed,
                                   task.consts, task.state, self.elapsed, self._obs_consts, *outputs)
         sim.thread_choice.done(time.perf_counter() - start)
 
@@ -460,33 +486,35 @@ class PanCore:
         sim, task = self.sim, self.task
         kernel = read_out_parallel if sim.thread_choice.threads > 1 else read_out
         kernel(task.kind, advance, sim.heights, sim.airborne_heights_view, sim._body, sim.initial_volume,
-               task.field_sums(sim, advance), task.goal_channel, task.goal_state, task.consts, task.state,
+               task.field_sums(sim, advance), task.goal_channel, task.observed, task.consts, task.state,
                self.elapsed, self._obs_consts, *self._new_outputs())
 
     def _new_outputs(self) -> tuple:
         """A read-out's arrays (volume table, values: the task's terms, "spill", reward; success;
-        grid; state), kept as the last read-out's: the observation always new, the rest new
-        unless `reuse_outputs`."""
+        terminated; grid; state), kept as the last read-out's: the observation always new, the
+        rest new unless `reuse_outputs`."""
         B = self.num_envs
         if self.reuse_outputs:
-            values, volumes, success, _ = self._reused_outputs()
+            values, volumes, success, terminated, _ = self._reused_outputs()
         else:
             volumes = np.empty((len(VOLUME_KEYS), B))
             values = np.empty((self.task.num_values, B))
             success = np.empty(B, dtype=bool)
-        self._volume_table, self._values, self._success = volumes, values, success
+            terminated = np.empty(B, dtype=bool)
+        self._volume_table, self._values, self._success, self._terminated = volumes, values, success, terminated
         self._grid = grid = np.empty(self._grid_shape, dtype=np.float32)
         self._state = state = np.empty((B, STATE_SIZE), dtype=np.float32)
-        return volumes, values, success, grid, state
+        return volumes, values, success, terminated, grid, state
 
     def _reused_outputs(self):
-        """(values, volume table, success, the first env's column of values and volumes as one
-        flat view) for `reuse_outputs`; made on first use, and again after unpickling, which
-        would have copied the views apart."""
+        """(values, volume table, success, terminated, the first env's column of values and
+        volumes as one flat view) for `reuse_outputs`; made on first use, and again after
+        unpickling, which would have copied the views apart."""
         if self._outputs is None:
             num_values = self.task.num_values
             table = np.zeros((num_values + len(VOLUME_KEYS), self.num_envs))
-            self._outputs = (table[:num_values], table[num_values:], np.zeros(self.num_envs, dtype=bool), table[:, 0])
+            self._outputs = (table[:num_values], table[num_values:], np.zeros(self.num_envs, dtype=bool),
+                             np.zeros(self.num_envs, dtype=bool), table[:, 0])
         return self._outputs
 
     def __getstate__(self) -> dict:
@@ -496,15 +524,16 @@ class PanCore:
 
     def results(self) -> tuple:
         """The last read-out as (reward (B,), terms {name: (B,)}, success (B,), terminated (B,),
-        volumes {name: (B,)}), views of its fresh arrays. No task terminates early."""
+        volumes {name: (B,)}), views of its fresh arrays. terminated: success with no rice in
+        the air, when the task terminates on success (tasks.py); never at a reset."""
         values = self._values
         terms = dict(zip(self.task.reward_keys, values))
         volumes = dict(zip(VOLUME_KEYS, self._volume_table))
-        return values[-1], terms, self._success, np.zeros(self.num_envs, dtype=bool), volumes
+        return values[-1], terms, self._success, self._terminated, volumes
 
     # --- observation and info ------------------------------------------------------------
     def observe(self) -> dict[str, np.ndarray]:
-        """The batched observation {"grid": (B, 3, H, W), "state": (B, 10)} float32 of the
+        """The batched observation {"grid": (B, 3, H, W), "state": (B, STATE_SIZE)} float32 of the
         last read-out (after step() or evaluate_at_reset()); every read-out makes new arrays."""
         return {"grid": self._grid, "state": self._state}
 
@@ -540,41 +569,65 @@ class PanEnv(gym.Env):
     sizes and thresholds were measured against this model (granular_env/tasks.py).
 
     ## Action Space
-    `Box(-1, 1, (3,), float32)`: [pitch rate, roll rate] as fractions of the maximum tilt
-    rate (positive pitch slides rice towards increasing row index, positive roll towards
-    increasing column index), and the flick strength max(a[2], 0). Out-of-range values are
-    clipped; any int or float dtype, in either byte order, is taken as float64; a wrong shape
-    or NaN raises ValueError, complex, bool, text or object values TypeError. One step is
-    1/30 s (one physics step of 1/30 s by default, whatever other SimParams field is given;
-    `params=SimParams(sim_dt=1/120)` runs four finer ones).
+    `Box(-1, 1, (3,), float32)`, read by `action_mode` (granular_env/actions.py):
+    - "rates" (default; the Wii Remote's axes): [pitch rate, roll rate] as fractions of the
+      maximum tilt rate (pi rad/s);
+    - "pose": [pitch, roll] targets as fractions of the maximum tilt (40 deg), reached at most
+      at the maximum tilt rate (pi / 30 rad a step) and then held; 0 is the level pan.
+    Positive pitch slides rice towards increasing row index, positive roll towards increasing
+    column index. a[2] is the flick: none at a[2] <= `flick_threshold` (FLICK_THRESHOLD, 0.5),
+    else strength (a[2] - 0.5) / 0.5 in (0, 1] (`flick_action(strength)` gives the action
+    value for a strength), so an exploring policy's noise around 0 does not flick. Out-of-range
+    values are clipped; any int or float dtype, in either byte order, is taken as float64; a
+    wrong shape or NaN raises ValueError, complex, bool, text or object values TypeError. One
+    step is 1/30 s (one physics step of 1/30 s by default, whatever other SimParams field is
+    given; `params=SimParams(sim_dt=1/120)` runs four finer ones).
 
     ## Observation Space
-    `Dict("grid": Box(0, 4, (3, H, W), float32), "state": Box(-1, 1, (10,), float32))`:
+    `Dict("grid": Box(0, 4, (3, H, W), float32), "state": Box(-1, 1, (16,), float32))`:
     grid channel 0 is the rice height / wall height, channel 1 the airborne rice height /
     wall height over the cell it is above, channel 2 the goal (Gather: 1 on the target disk;
     Spread: the even-layer height / wall height on pan cells; Serve: 1 on the rim cells
-    facing the plate; Toss: 0); all 0 outside the pan. state: [pitch, roll] / max tilt,
-    [pitch rate, roll rate] / max rate, [v_y, v_x] / 1.4 m/s, the goal state (Gather:
-    target centre (y, x) in pan radii; Serve: plate direction; Spread: [this episode's
-    success CV threshold, the current CV] / 3; Toss: 0), airborne fraction of the initial
-    volume, 2 t / max_episode_steps - 1.
+    facing the plate; Toss: 0); all 0 outside the pan. state (entries are only appended, so
+    index i keeps its meaning):
+    - [0:2] [pitch, roll] / max tilt; [2:4] [pitch rate, roll rate] / max rate; [4:6]
+      [v_y, v_x] / 1.4 m/s;
+    - [6:8] the goal state (Gather: target centre (y, x) in pan radii; Serve: plate
+      direction (sin, cos); Spread: [this episode's success CV threshold, the current CV] / 3;
+      Toss: 0);
+    - [8] airborne fraction of the initial volume; [9] time, 2 t / max_episode_steps - 1;
+    - [10] spilled fraction; [11] spilled / the task's spill limit, clipped to 1 (1: success
+      is out of reach; the limit is max_spill, 5%, and for Gather 1 - success_fraction, 10%);
+      [12] landed fraction (cumulative, clipped to 1); [13] plate fraction (Serve; else 0);
+      [14] the task's progress measure p in [0, 1] (granular_env/tasks.py); [15] 1 while
+      the success flag holds, else 0.
+    All fractions are of the volume at reset.
 
     ## Rewards
-    Dense, per step, the sum of named terms reported in `info["reward_terms"]` (see
-    granular_env/tasks.py): Gather "distance" (-mean distance of the rice to the goal region, pan
-    radii) + "inside" (fraction in it); Spread "unevenness" (-rms deviation from the
-    even layer / its height); Toss "landed" (5 x fraction caught this step) + "airborne"
-    (0.1 x fraction in the air); Serve "plate" (fraction on the plate) + "distance". Every
-    task adds "spill" = -10 x (fraction of the initial volume spilled this step).
+    Chosen at construction (`reward_mode`, `task_options`); the sum of three named terms in
+    `info["reward_terms"]` (granular_env/tasks.py has the formulas):
+    - "progress": potential-based shaping gamma * Phi(s') - Phi(s) with Phi = p - 1 from the
+      task's progress measure p (Gather: 0.5 x in-region / 90% + 0.5 x (1 - mean distance to
+      the goal region / 2 pan radii), spilled rice at 2; Spread: how far the CV has come from the
+      pour's towards the threshold; Toss: (landed + 0.5 x airborne) / 60%, saturating; Serve:
+      0.5 x plate / 90% + 0.5 x (1 - mean distance to the plate-side rim / 2)); gamma
+      (task option, 0.98: the agents') keeps the optimal policy unchanged (Ng et al. 1999).
+      0 with reward_mode="sparse";
+    - "success": success_bonus (10) at the step the episode ends on success;
+    - "spill": -spill_penalty (10) x the fraction of the initial volume spilled this step.
+    No failing episode, whatever shortcut it takes (dump, stall, spill, flick every step,
+    re-toss), returns as much as a success (tests/test_env_rewards.py). The undiscounted sum
+    of the progress terms includes (1 - gamma) |Phi| a step, so compare policies by their
+    discounted return (or pass task_options={"gamma": 1.0} for plain differences).
 
     ## Starting State
     A seeded pour: the simulator's heap of a random amount (0.8-1.2 x `pour_volume`) at a
     random spot, the pan level and at rest, and a seeded goal (Gather's bearing is redrawn
     while the pour already fills half of its segment). `reset(options=...)` accepts
     "volume" (m^3, exact pour), "heights" ((H, W) m), "pose" ((2,) rad) and, for Gather,
-    "target" ((y, x): the bearing, or with region="disk" the centre in pan radii); other names raise ValueError listing these. Every option is
-    checked before anything changes: a refused reset leaves the env (its pans, materials and
-    generator) as it was.
+    "target" ((y, x): the bearing, or with region="disk" the centre in pan radii); other
+    names raise ValueError listing these. Every option is checked before anything changes:
+    a refused reset leaves the env (its pans, materials and generator) as it was.
 
     ## Episode End
     Success (`info["is_success"]`, every step): Gather >= 90% of the rice in the segment beyond
@@ -582,9 +635,11 @@ class PanEnv(gym.Env):
     region="disk");
     Spread CV of the heights < 0.8 x its value at reset with < 5% spilled; Toss >= 60% of
     the volume landed back with < 5% spilled; Serve >= 90% on the plate with < 5% spilled.
-    A policy is judged by the flag at the episode's last step. Episodes never terminate
-    early (terminated is always False) so a policy cannot dodge penalties by ending them;
-    they are truncated at 300 steps (Toss 150) by the registered TimeLimit. With
+    An episode terminates on success with no rice in the air (with the success bonus; the
+    flag is then set at its last step); `task_options={"terminate_on_success": False}` runs
+    to the time limit instead and pays (1 - gamma) x success_bonus at every step in success.
+    A policy is judged by the flag at the episode's last step. Episodes are truncated at 300
+    steps (Toss 150) by the registered TimeLimit. With
     `gym.make(id, max_episode_steps=n)` the time feature counts to n (the TimeLimit's), in
     every vectorization mode; a bare `PanEnv(max_episode_steps=n)` truncates at n itself.
 
@@ -592,9 +647,13 @@ class PanEnv(gym.Env):
     `gym.make("granular_env/Gather-v1", render_mode=None, material="fried_rice",
     radius_cells=10, transport="flow", collapse=None, surface="cone", pour_volume=None (the task's:
     Gather 2.5e-4 m^3, Spread 3e-4 m^3, Toss and Serve 5e-4 m^3),
-    randomize_material=False, task_options=None)`. `randomize_material=True` scales the
-    material's repose, friction and collapse speed by seeded factors at every reset.
-    `task_options` passes task constants (e.g. {"chord": 0.4} for Gather).
+    randomize_material=False, task_options=None, action_mode="rates", reward_mode="dense",
+    flick_threshold=0.5)`. `randomize_material=True` scales the material's repose, friction
+    and collapse speed by seeded factors at every reset. `task_options` passes task constants
+    (e.g. {"chord": 0.4} for Gather) and the reward's: spill_penalty (10),
+    success_bonus (10), gamma (0.98), terminate_on_success (True). action_mode: "rates" or
+    "pose"; reward_mode: "dense" or "sparse" (no progress term); other values raise
+    ValueError naming the argument and the allowed values.
     `transport="rigid"` is the paper's one-object body; `collapse=None` is "none" under the
     flow and "proposed" under the rigid body.
 
@@ -606,8 +665,13 @@ class PanEnv(gym.Env):
     * v1 (issue 11, physics v2): the per-cell flow (`transport="flow"`, docs/MODEL.md s.2.1)
       is the default, so rice flows, rests against the wall and stays in a tilted pan; Gather's
       goal is the rim segment on a seeded side (a slid heap spreads under the flow, so v0's
-      disk cannot be reached). v0 is `transport="rigid"` with Gather's
-      `task_options={"region": "disk"}`; gym.make of a v0 id names v1.
+      disk cannot be reached). v0's physics and goal are `transport="rigid"` with Gather's
+      `task_options={"region": "disk"}` (its rewards, state and flick mapping are not kept);
+      gym.make of a v0 id names v1.
+      Also (issue 12, learning): rewards are potential-based shaping + a success bonus +
+      the spill cost (were per-task dense terms that dumping or re-tossing could win);
+      episodes end on success; state[10:16] appended (spilled, spill budget, landed, plate,
+      progress, success); a flick only above a[2] = 0.5 (was any a[2] > 0); action_mode="pose".
     """
 
     metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 30}
@@ -671,9 +735,10 @@ class PanEnv(gym.Env):
         reward, info = self._info()
         if self.render_mode == "human":
             self.render()
-        # no task terminates early (PanCore.results); the registered TimeLimit truncates
+        # terminated: success with nothing in the air (PanCore.results); the TimeLimit truncates
+        terminated = bool(self.core._terminated[0])
         truncated = self._truncates and self.core.elapsed[0] >= self.core.max_episode_steps
-        return self._obs(), reward, False, truncated, info
+        return self._obs(), reward, terminated, truncated, info
 
     def _obs(self) -> dict[str, np.ndarray]:
         core = self.core
@@ -684,7 +749,7 @@ class PanEnv(gym.Env):
         core = self.core
         reward_keys = core.task.reward_keys
         # the terms, "spill", the reward, then the volumes: one list from one flat view
-        values = core._reused_outputs()[3].tolist()
+        values = core._reused_outputs()[4].tolist()
         volumes_0 = dict(zip(VOLUME_KEYS, values[len(reward_keys) + 1:]))
         initial = volumes_0["initial"]
         return values[len(reward_keys)], {

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from granular_env.actions import flick_action
 from granular_env.keys import FLICK_KEY, FULL_KEYS, lean_from_keys
 
 from .control import (
@@ -149,7 +150,7 @@ class KeyboardPolicy:
             flick = max(flick, min(1.0, FLICK_MIN + (1 - FLICK_MIN) * held / FLICK_CHARGE_S))
             self._charge_steps = 0
         if flick > 0:
-            action[2] = flick
+            action[2] = flick_action(flick)  # the strength above the env's flick threshold
             self.flicks += 1
         self._last = c
         return action

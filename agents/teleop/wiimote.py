@@ -40,6 +40,8 @@ from typing import Any
 
 import numpy as np
 
+from granular_env.actions import flick_action
+
 from .control import (
     DEFAULT_CTRL_DT,
     DEFAULT_MAX_TILT,
@@ -150,7 +152,7 @@ class WiimotePolicy:
             action[:2] = tilt_rate_action(self.target_pose(), self._pan_pose, self.max_tilt, self.max_tilt_rate,
                                           self.ctrl_dt)
         if self._pending_flick > 0:
-            action[2] = self._pending_flick
+            action[2] = flick_action(self._pending_flick)  # the strength above the flick threshold
             self._pending_flick = 0.0
             self.flicks += 1
             self.backend.pulse_rumble(FLICK_RUMBLE_S)
