@@ -633,7 +633,7 @@ class PanEnv(gym.Env):
     Success (`info["is_success"]`, every step): Gather >= 90% of the rice in the segment beyond
     the chord 0.3 pan radii from the centre across the seeded bearing (in the disk, for
     region="disk");
-    Spread CV of the heights < 0.8 x its value at reset with < 5% spilled; Toss >= 60% of
+    Spread CV of the heights < 0.4 x its value at reset with < 5% spilled; Toss >= 60% of
     the volume landed back with < 5% spilled; Serve >= 90% on the plate with < 5% spilled.
     An episode terminates on success with no rice in the air (with the success bonus; the
     flag is then set at its last step); `task_options={"terminate_on_success": False}` runs
@@ -665,9 +665,11 @@ class PanEnv(gym.Env):
     * v1 (issue 11, physics v2): the per-cell flow (`transport="flow"`, docs/MODEL.md s.2.1)
       is the default, so rice flows, rests against the wall and stays in a tilted pan; Gather's
       goal is the rim segment on a seeded side (a slid heap spreads under the flow, so v0's
-      disk cannot be reached). v0's physics and goal are `transport="rigid"` with Gather's
-      `task_options={"region": "disk"}` (its rewards, state and flick mapping are not kept);
-      gym.make of a v0 id names v1.
+      disk cannot be reached); Spread's threshold is 0.4 x the pour's CV (was 0.8, which
+      random actions now meet 88% of the time). v0's physics and goals are
+      `transport="rigid"` with Gather's `task_options={"region": "disk"}` and Spread's
+      `{"cv_ratio": 0.8}` (its rewards, state and flick mapping are not kept); gym.make of
+      a v0 id names v1.
       Also (issue 12, learning): rewards are potential-based shaping + a success bonus +
       the spill cost (were per-task dense terms that dumping or re-tossing could win);
       episodes end on success; state[10:16] appended (spilled, spill budget, landed, plate,

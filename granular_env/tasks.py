@@ -518,18 +518,20 @@ class Spread(Task):
 
     Goal: the even layer that holds the initial volume, h* = V0 / pan area. Channel 2:
     h* / wall_height on pan cells. Progress p = 1 - 0.5 x min((CV - threshold)+ / (CV0 -
-    threshold), 2): 0.5 at reset (CV0, the pour's), 1 at the threshold, 0 at 1.2 x CV0 (with the
+    threshold), 2): 0.5 at reset (CV0, the pour's), 1 at the threshold, 0 at 1.6 x CV0 (with the
     default relative threshold) or beyond (an empty pan has CV 3, so dumping the rice only loses progress).
     Success: the CV of the heights over the pan (std / mean) is below the episode's
-    threshold, `cv_ratio` (0.8) x the CV of the pour at reset, with less than `max_spill`
+    threshold, `cv_ratio` (0.4) x the CV of the pour at reset, with less than `max_spill`
     (5%) of the rice spilled; `cv_threshold=x` sets a fixed threshold x instead.
 
     Why relative by default (measured on the 317-cell pan, fried rice, default 3e-4 m^3
-    pour): the pour's heaps start anywhere from CV 1.0 to 2.2 (1000 seeds), and what tilting
-    can flatten depends on the collapse model: scripted oscillating tilts end 20-35% below
-    the starting CV (e.g. 1.68 -> 1.13, 1.11 -> 0.76). Any fixed threshold is then trivial
-    for wide pours or out of reach for narrow ones, while a relative one can never be met by
-    doing nothing (a settled heap keeps its CV). The progress and the success
+    pour): the pour's heaps start anywhere from CV 1.0 to 2.2 (1000 seeds). Any fixed
+    threshold is then trivial for wide pours or out of reach for narrow ones, while a relative
+    one can never be met by doing nothing (a settled heap keeps its CV). Why 0.4 (v1; v0 had
+    0.8): under the flow rice spreads readily, and on validation seeds 20000-20099 the
+    heuristic succeeds 0.99 / 0.99 / 0.99 / 0.98 at a ratio of 0.6 / 0.5 / 0.4 / 0.3 while
+    uniform random actions succeed 0.57 / 0.43 / 0.19 / 0.06 (0.88 at 0.8); on seeds 0-99
+    the heuristic is 1.00 at 0.4 and 0.93 at 0.3. The progress and the success
     flag depend on the CV at reset, so the goal state (obs state[6:8]) carries it: [this
     episode's CV threshold, the current CV] / MAX_CV (success is then Markov in the
     observation: state[7] < state[6] with little spilled).
@@ -542,7 +544,7 @@ class Spread(Task):
     num_weights = 1  # the pan's cells
     config_options = Task.config_options | {"cv_ratio", "cv_threshold", "max_spill"}
 
-    def __init__(self, pan: Pan, num_envs: int, cv_ratio: float = 0.8, cv_threshold: float | None = None,
+    def __init__(self, pan: Pan, num_envs: int, cv_ratio: float = 0.4, cv_threshold: float | None = None,
                  max_spill: float = 0.05, **reward_options: Any) -> None:
         super().__init__(pan, num_envs, **reward_options)
         if not (_is_number(cv_ratio) and 0 < cv_ratio < 1):

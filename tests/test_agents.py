@@ -228,15 +228,22 @@ def test_wilson_interval_known_values():
 
 
 # --- the scripted controllers --------------------------------------------------------------
-# 100 seeds (0-99) measured: gather 0.95 rigid, 0.00 flow (any slide spreads the rice under
-# the flow: GatherHeuristic); spread 1.00 both; toss and serve 1.00 flow, 0.00 rigid (the
-# rigid body spills over the rim while it is gathered at the far wall)
-@pytest.mark.parametrize("task, transport, floor", [
-    ("gather", "rigid", 0.8), ("spread", "rigid", 0.8), ("spread", "flow", 0.8), ("toss", "flow", 0.8),
-    ("serve", "flow", 0.8),
-])
-def test_heuristic_succeeds_on_most_of_20_seeds(task, transport, floor):
-    runs = run_episodes(make_heuristic(task), task, episodes=20, seed=100, num_envs=20, transport=transport)
+# 100 seeds (10000-10099) measured on the flow: gather 1.00, spread 0.99, toss 1.00, serve
+# 1.00; v0's disk Gather under the rigid body 0.95 (0.00 under the flow: a slid heap spreads),
+# v0's Spread (cv_ratio 0.8) under it 0.99
+V0_GATHER = {"transport": "rigid", "task_options": {"region": "disk"}}
+V0_SPREAD = {"transport": "rigid", "task_options": {"cv_ratio": 0.8}}
+
+
+@pytest.mark.parametrize("task, env_kwargs, floor", [
+    ("gather", {}, 0.8), ("spread", {}, 0.8), ("toss", {}, 0.8), ("serve", {}, 0.8),
+    ("gather", V0_GATHER, 0.8), ("spread", V0_SPREAD, 0.8),
+], ids=["gather", "spread", "toss", "serve", "gather-v0-rigid-disk", "spread-v0-rigid-0.8"])
+def test_heuristic_succeeds_on_most_of_20_seeds(task, env_kwargs, floor):
+    from granular_env.env import PanCore
+
+    policy = make_heuristic(task, PanCore(1, task=task, **env_kwargs))
+    runs = run_episodes(policy, task, episodes=20, seed=100, num_envs=20, **env_kwargs)
     assert runs["success"].mean() >= floor, runs["success"]
     assert runs["spilled"].mean() < 0.05
 

@@ -15,6 +15,8 @@ import numpy as np
 import pytest
 from browser_support import ServerThread
 
+from granular_env.actions import flick_action
+
 pytest.importorskip("aiohttp")
 import aiohttp  # noqa: E402
 
@@ -74,7 +76,7 @@ def test_phone_drives_wiimote_policy_tilt_centre_clutch_and_flick():
     for g, dt in ((2.6, 10), (2.9, 20), (1.0, 30)):  # a jerk: the motion magnitude spikes
         backend.motion(g, t + dt)
     action = policy.act(level_obs())
-    assert action[2] == pytest.approx(flick_strength(2.9))
+    assert action[2] == pytest.approx(flick_action(flick_strength(2.9)))
 
 
 def test_phone_gain_buttons_and_a_close_after_the_last_readings():

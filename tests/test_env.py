@@ -81,7 +81,7 @@ def test_sb3_checker_passes_with_only_the_image_warnings(env_id, action_mode):
 def test_ids_registered_with_both_entry_points_and_lengths():
     expected = {"Gather": 300, "Spread": 300, "Toss": 150, "Serve": 300}
     for name, steps in expected.items():
-        spec = gym.spec(f"granular_env/{name}-v0")
+        spec = gym.spec(f"granular_env/{name}-v1")
         assert spec.max_episode_steps == steps
         assert spec.entry_point == "granular_env.env:PanEnv"
         assert spec.vector_entry_point == "granular_env.vector:PanVectorEnv"
@@ -305,8 +305,15 @@ def test_unknown_names_raise_with_the_allowed_values():
 
 def test_bad_option_values_raise():
     env = gym.make("granular_env/Gather-v1")
+    with pytest.raises(ValueError, match=r"non-zero \(y, x\) bearing for region='segment'"):
+        env.reset(seed=0, options={"target": (0.0, 0.0)})
+    disk = gym.make("granular_env/Gather-v1", task_options={"region": "disk"})
     with pytest.raises(ValueError, match="within 0.400 pan radii"):
-        env.reset(seed=0, options={"target": (0.0, 0.9)})
+        disk.reset(seed=0, options={"target": (0.0, 0.9)})
+    with pytest.raises(ValueError, match=r"region must be one of \('segment', 'disk'\), got 'ring'"):
+        gym.make("granular_env/Gather-v1", task_options={"region": "ring"})
+    with pytest.raises(ValueError, match=r"chord must be a number in \[0, 0.8\] pan radii"):
+        gym.make("granular_env/Gather-v1", task_options={"chord": 0.9})
     with pytest.raises(ValueError, match=r"options\['volume'\] must be a volume in \(0, 0.00972\] m\^3"):
         env.reset(seed=0, options={"volume": -1.0})
     with pytest.raises(ValueError, match="target_radius must be"):
@@ -323,9 +330,16 @@ def test_bad_option_values_raise():
 
 def test_reset_options_set_volume_target_and_heights():
     env = gym.make("granular_env/Gather-v1")
-    _, info = env.reset(seed=0, options={"volume": 2e-4, "target": (0.1, -0.2)})
+    obs, info = env.reset(seed=0, options={"volume": 2e-4, "target": (0.3, -0.4)})
     assert info["volumes"]["initial"] == pytest.approx(2e-4)
-    np.testing.assert_allclose(env.unwrapped.task.target[0], [0.1, -0.2])
+    np.testing.assert_allclose(env.unwrapped.task.target[0], [0.6, -0.8])  # the bearing's rim point
+    np.testing.assert_allclose(obs["state"][6:8], [0.6, -0.8], rtol=1e-6)
+    task = env.unwrapped.task
+    beyond = (task.grid_y * 0.6 - task.grid_x * 0.8 >= 0.3) & task.inside  # the 0.3 chord's segment
+    np.testing.assert_array_equal(obs["grid"][2] > 0, beyond)
+    disk = gym.make("granular_env/Gather-v1", task_options={"region": "disk"})
+    disk.reset(seed=0, options={"target": (0.1, -0.2)})
+    np.testing.assert_allclose(disk.unwrapped.task.target[0], [0.1, -0.2])
     pan = env.unwrapped.sim.pan
     layer = np.where(pan.inside, 0.01, 0.0)
     obs, info = env.reset(seed=0, options={"heights": layer})

@@ -11,27 +11,17 @@ Returns are compared two ways (tasks.py's reward design):
   spill the task allows, which no failing episode reaches (its shaping sums to at most
   -Phi(s_0) + (1 - gamma) x T <= 6, its spill term is <= 0).
 
-The reference policy per task, chosen because it succeeds on the physics these tests run
-(transport="flow"), measured on seeds 0-2:
-- Spread: agents.heuristic.make_heuristic("spread") (succeeds by step 5-7).
-- Toss: the heuristic never flicks on the flow transport, and neither the issue's "hold 22 deg,
-  flick 0.3" (spills 20-30% here) nor tests/test_env_tasks.py's controller (1 in 8) succeeds
-  often; "hold 22 deg, flick at strength 0.2 whenever the pan is at 22 deg and nothing is in
-  the air" succeeded on 6 of 6 seeds (steps 83-113), so it is the reference.
-- Serve: the heuristic does not succeed on the flow transport; tests/test_env_tasks.py's
-  "tilt 30 deg towards the plate, flick whenever nothing is in the air" succeeds on 7 of 8.
-- Gather: no scripted controller succeeds on the flow transport yet (the heuristic and simple
-  slide-and-level strategies reach 70-80% in the disk, not 90%), and without a success every
-  policy's discounted shaping telescopes to about -Phi(s_0), so a failing reference cannot rank
-  anything. Gather is checked against the success-bonus logic alone: every degenerate return is
-  below the least return of a success within SUCCESS_WITHIN steps (discounted) and below
-  the least a success can collect (undiscounted). When agents.heuristic's Gather succeeds on
-  the flow transport, add it to REFERENCES.
+The reference policy per task is its scripted controller (agents.heuristic.make_heuristic),
+which succeeds on every seed here (100 seeded episodes each: Gather 1.00, Spread 0.99, Toss
+1.00, Serve 1.00).
+
+A tilting degenerate policy can meet a task for real: holding the max tilt gathers the rice
+at that rim (Gather's goal when the bearing is near it), and random tilts spread it now and
+then; such episodes are paid as the successes they are, and only failing ones are held to
+the success floor.
 """
 
 from __future__ import annotations
-
-import math
 
 import gymnasium as gym
 import numpy as np
@@ -39,46 +29,9 @@ import pytest
 
 from agents.heuristic import make_heuristic
 from granular_env import ENV_IDS
-from granular_env.actions import flick_action
 
 SEEDS = (0, 1, 2)
 SUCCESS_WITHIN = 60  # steps (2 s): the success the discounted bound is for
-
-
-def _level_or(pose, target, max_tilt, max_rate, ctrl_dt):
-    """Rates action [pitch, roll] that moves `pose` (rad) to `target` (rad) in one step at most."""
-    return np.clip((np.asarray(target) - pose) / (ctrl_dt * max_rate), -1.0, 1.0)
-
-
-class TossReference:
-    """Hold the far rim 22 deg down and flick at strength 0.2 whenever the pan is there and
-    nothing is in the air (obs state[0] and state[8]); rates actions."""
-
-    def __init__(self, env):
-        sim = env.unwrapped.sim
-        self.max_tilt, self.max_rate = sim.sim_params.max_tilt, sim.sim_params.max_tilt_rate
-        self.ctrl_dt = env.unwrapped.core.ctrl_dt
-        self.t = 0
-
-    def act(self, obs):
-        pose = obs["state"][0:2] * self.max_tilt
-        target = np.array([math.radians(22.0), 0.0])
-        ready = self.t >= 12 and obs["state"][8] <= 0 and np.abs(pose - target).max() < 0.02
-        self.t += 1
-        rates = _level_or(pose, target, self.max_tilt, self.max_rate, self.ctrl_dt)
-        return np.array([*rates, flick_action(0.2) if ready else -1.0], np.float32)
-
-
-class ServeReference(TossReference):
-    """Tilt 30 deg towards the plate (obs state[6:8]) and flick at full strength whenever the
-    pan is there and nothing is in the air."""
-
-    def act(self, obs):
-        pose = obs["state"][0:2] * self.max_tilt
-        target = math.radians(30.0) * obs["state"][6:8].astype(float)
-        ready = obs["state"][8] <= 0 and np.abs(pose - target).max() < 0.02
-        rates = _level_or(pose, target, self.max_tilt, self.max_rate, self.ctrl_dt)
-        return np.array([*rates, 1.0 if ready else -1.0], np.float32)
 
 
 class HeuristicReference:
@@ -89,11 +42,8 @@ class HeuristicReference:
         return self.policy.act(obs)
 
 
-REFERENCES = {
-    "spread": lambda env: HeuristicReference("spread", env),
-    "toss": TossReference,
-    "serve": ServeReference,
-}
+REFERENCES = {task: (lambda env, task=task: HeuristicReference(task, env))
+              for task in ("gather", "spread", "toss", "serve")}
 
 
 def _constant(action):
@@ -156,7 +106,7 @@ def test_degenerate_policies_score_below_any_success(measured):
     for name, episodes in runs.items():
         for seed, (total, discounted, success, _steps, phi0, task_obj) in zip(SEEDS, episodes):
             if success:
-                assert task == "spread" and name in ("random", "random_pose", "dump", "hold_max_tilt"), \
+                assert task in ("gather", "spread") and name in ("random", "random_pose", "dump", "hold_max_tilt"), \
                     f"{task} {name} seed {seed} succeeded"
                 continue
             spill_cost = task_obj.spill_penalty * _allowed_spill(task_obj)
@@ -183,7 +133,7 @@ def test_degenerate_policies_score_below_the_reference(measured):
 
 def test_sparse_reward_mode_pays_only_the_bonus_and_the_spill():
     env = gym.make(ENV_IDS["serve"], transport="flow", reward_mode="sparse")
-    policy = ServeReference(env)
+    policy = HeuristicReference("serve", env)
     obs, _ = env.reset(seed=0)
     done, total, info = False, 0.0, {}
     while not done:

@@ -31,8 +31,13 @@ def _slide_towards(sim, target_m, tilt=SLIDE_TILT, brake=2.5, slack=0.01):
 
 
 def gather_controller(env, t):
+    """Tilt 36 deg towards the goal's bearing: the rice slides to that rim and rests there, a
+    wedge held by the wall (region="disk": slide the centre of mass onto the target)."""
     sim, task = env.unwrapped.sim, env.unwrapped.task
-    pose = _slide_towards(sim, task.target[0] * sim.pan.radius)
+    if task.region == "segment":
+        pose = math.radians(36.0) * task.target[0]
+    else:
+        pose = _slide_towards(sim, task.target[0] * sim.pan.radius)
     return np.array([*_rate_towards(sim, pose), -1.0], np.float32)
 
 
@@ -155,8 +160,26 @@ def test_every_task_reports_a_spill_term_that_penalises_spilling():
         assert list(info["reward_terms"]) == ["progress", "success", "spill"]
 
 
-def test_gather_terms_from_a_known_layout():
+def test_gather_segment_terms_from_a_known_layout():
     env = gym.make("granular_env/Gather-v1")
+    pan = env.unwrapped.sim.pan
+    task = env.unwrapped.task
+    cx, cy = pan.centre
+    r = task.radius_cells
+    heights = np.zeros(pan.shape)
+    heights[int(cy), int(cx + round(0.5 * r))] = 0.02  # one cell 0.5 radii out along +x: inside
+    obs, info = env.reset(seed=0, options={"heights": heights, "target": (0.0, 2.0)})
+    assert obs["state"][6:8] == pytest.approx([0.0, 1.0])  # the bearing's rim point
+    x = task.grid_x[int(cy), int(cx + round(0.5 * r))]
+    assert x >= task.chord and obs["state"][14] == pytest.approx(1.0) and info["is_success"]
+    # the same cell seen from the opposite bearing: outside, at x + chord from the segment
+    obs, info = env.reset(seed=0, options={"heights": heights, "target": (0.0, -1.0)})
+    assert obs["state"][14] == pytest.approx(0.5 * (1 - (x + task.chord) / 2)) and not info["is_success"]
+    assert task.goal_channel[0].sum() == np.count_nonzero((-task.grid_x >= task.chord)[pan.inside])
+
+
+def test_gather_disk_terms_from_a_known_layout():
+    env = gym.make("granular_env/Gather-v1", task_options={"region": "disk"})
     pan = env.unwrapped.sim.pan
     task = env.unwrapped.task
     heights = np.zeros(pan.shape)
@@ -173,15 +196,19 @@ def test_gather_terms_from_a_known_layout():
     )
 
 
-def test_gather_target_drawn_away_from_the_pour():
-    env = gym.make("granular_env/Gather-v1")
+@pytest.mark.parametrize("region", ["segment", "disk"])
+def test_gather_target_drawn_away_from_the_pour(region):
+    env = gym.make("granular_env/Gather-v1", task_options={"region": region})
     task = env.unwrapped.task
     inside = []
     for seed in range(40):
         env.reset(seed=seed)
         heights = env.unwrapped.sim.heights[0]
         inside.append(float((heights * task.goal_channel[0]).sum() / heights.sum()))
-        assert np.hypot(*task.target[0]) <= 1 - task.target_radius + 1e-12
+        if region == "disk":
+            assert np.hypot(*task.target[0]) <= 1 - task.target_radius + 1e-12
+        else:
+            assert np.hypot(*task.target[0]) == pytest.approx(1.0)  # a bearing's rim point
     inside = np.array(inside)
     assert inside.max() < task.success_fraction  # a redraw that finds no emptier disk keeps the emptiest
     assert np.median(inside) <= task.max_initial_inside
@@ -195,7 +222,7 @@ def _numpy_target(task, heights, total, rng):
         angle = rng.uniform(0.0, 2 * np.pi)
         r = reach * math.sqrt(rng.uniform())
         candidate = np.array([[r * math.sin(angle), r * math.cos(angle)]])
-        inside = float((heights * task._disks(candidate)[1][0]).sum() / total)
+        inside = float((heights * task._regions(candidate)[1][0]).sum() / total)
         if inside < best_inside:
             best, best_inside = candidate[0], inside
         if inside <= task.max_initial_inside:
@@ -206,7 +233,8 @@ def _numpy_target(task, heights, total, rng):
 @pytest.mark.parametrize("tolerance", [tasks.FRACTION_TOLERANCE, 10.0])  # 10: numpy's fraction on every draw
 def test_gather_target_draws_are_those_of_the_numpy_pipeline(monkeypatch, tolerance):
     monkeypatch.setattr(tasks, "FRACTION_TOLERANCE", tolerance)
-    env = PanVectorEnv(64, task="gather", pour_volume=4e-4)  # large pours: many redraws
+    # large pours: many redraws (the disk's: the segment's fractions are numpy's on every draw)
+    env = PanVectorEnv(64, task="gather", pour_volume=4e-4, task_options={"region": "disk"})
     task = env.task
     for seed in (0, 1000):
         env.reset(seed=seed)
@@ -235,12 +263,12 @@ def test_spread_success_for_an_even_layer_and_its_goal_channel():
     layer = np.where(pan.inside, 0.01, 0.0)
     obs, info = env.reset(seed=0, options={"heights": layer})
     assert obs["state"][14] == pytest.approx(1.0, abs=1e-6)  # progress: CV 0 (up to rounding) is at the threshold
-    assert not info["is_success"]  # relative threshold: 0.8 x a CV of 0 is never beaten
+    assert not info["is_success"]  # relative threshold: 0.4 x a CV of 0 is never beaten
     fixed = gym.make("granular_env/Spread-v1", task_options={"cv_threshold": 0.5})
     _, info = fixed.reset(seed=0, options={"heights": layer})
     assert info["is_success"]
     np.testing.assert_allclose(obs["grid"][2][pan.inside], 0.01 / pan.wall_height, rtol=1e-6)
-    np.testing.assert_allclose(obs["state"][6:8], [0.0, 0.0], atol=1e-6)  # threshold 0.8 x CV 0, CV 0
+    np.testing.assert_allclose(obs["state"][6:8], [0.0, 0.0], atol=1e-6)  # threshold 0.4 x CV 0, CV 0
 
 
 def test_spread_goal_state_carries_threshold_and_current_cv():
@@ -248,9 +276,9 @@ def test_spread_goal_state_carries_threshold_and_current_cv():
     obs, _ = env.reset(seed=3)
     task = env.unwrapped.task
     cv0 = task.cv(env.unwrapped.sim)[0]
-    np.testing.assert_allclose(obs["state"][6:8], [0.8 * cv0 / 3.0, cv0 / 3.0], rtol=1e-5)
+    np.testing.assert_allclose(obs["state"][6:8], [0.4 * cv0 / 3.0, cv0 / 3.0], rtol=1e-5)
     obs, *_ = env.step(np.array([0.5, -0.3, 0.0], dtype=np.float32))
-    np.testing.assert_allclose(obs["state"][6], 0.8 * cv0 / 3.0, rtol=1e-5)
+    np.testing.assert_allclose(obs["state"][6], 0.4 * cv0 / 3.0, rtol=1e-5)
     np.testing.assert_allclose(obs["state"][7], task.cv(env.unwrapped.sim)[0] / 3.0, rtol=1e-5)
 
 
@@ -270,7 +298,7 @@ def test_spread_threshold_is_relative_to_the_pour_by_default():
     env = gym.make("granular_env/Spread-v1")
     env.reset(seed=3)
     task, sim = env.unwrapped.task, env.unwrapped.sim
-    assert task.threshold[0] == pytest.approx(0.8 * task.cv(sim)[0])
+    assert task.threshold[0] == pytest.approx(0.4 * task.cv(sim)[0])
     assert task.cv(sim)[0] >= 1.0  # a heap, not a layer
     with pytest.raises(ValueError, match=r"cv_ratio must be in \(0, 1\)"):
         gym.make("granular_env/Spread-v1", task_options={"cv_ratio": 1.5})

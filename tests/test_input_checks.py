@@ -25,7 +25,7 @@ def assert_same_step(env, twin, action=FLICK):
 
 
 BAD_RESETS = [
-    ({"target": (0.0, 0.9)}, ValueError, r"options\['target'\] must lie within 0.400 pan radii"),
+    ({"target": (0.0, 0.0)}, ValueError, r"options\['target'\] must be a non-zero \(y, x\) bearing"),
     ({"target": "centre"}, ValueError, r"options\['target'\] must be real \(y, x\)"),
     ({"pose": (0.0, 2.0)}, ValueError, r"pose must be finite pitch, roll within \+-max_tilt"),
     ({"heights": np.full((3, 3), 0.01)}, ValueError, r"heights must have shape"),
@@ -177,11 +177,14 @@ def _run_to_the_end(env, steps, action):
 def test_gym_make_max_episode_steps_reaches_the_time_feature_in_every_mode():
     steps = 100
     action = np.array([0.2, -0.1, 0.0], dtype=np.float32)
-    single, _, truncated = _run_to_the_end(gym.make(GATHER, max_episode_steps=steps), steps, action)
+    keep_going = {"terminate_on_success": False}  # a tilt may gather the rice: run to the limit
+    single, _, truncated = _run_to_the_end(gym.make(GATHER, max_episode_steps=steps, task_options=keep_going),
+                                           steps, action)
     assert truncated and single["state"][9] == 1.0
     last = {}
     for mode in ("sync", "async", "vector_entry_point"):
-        venv = gym.make_vec(GATHER, num_envs=2, vectorization_mode=mode, max_episode_steps=steps)
+        venv = gym.make_vec(GATHER, num_envs=2, vectorization_mode=mode, max_episode_steps=steps,
+                            task_options=keep_going)
         obs, terminated, truncated = _run_to_the_end(venv, steps, np.tile(action, (2, 1)))
         venv.close()
         assert truncated.all() and not terminated.any(), mode

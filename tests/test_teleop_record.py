@@ -16,6 +16,7 @@ from agents.record import episode_seeds, record_episodes, recording_metadata
 from agents.teleop.keyboard import Controls, KeyboardPolicy
 from agents.teleop.session import ReplayBackend
 from agents.teleop.wiimote import WiimotePolicy
+from granular_env.actions import flick_action
 
 minari = pytest.importorskip("minari")
 
@@ -136,7 +137,7 @@ def test_keyboard_keys_lean_the_pan_and_space_charges_a_flick():
     assert a[:2] == pytest.approx([0.0, 0.0], abs=1e-5)
     assert [policy.act(obs_at())[2] for _ in range(3)] == [0, 0, 0]  # charging
     flick = policy.act(obs_at())[2]
-    assert flick == pytest.approx(0.3 + 0.7 * (3 / 30) / 0.5)
+    assert flick == pytest.approx(flick_action(0.3 + 0.7 * (3 / 30) / 0.5))  # the strength, above the threshold
     assert not policy.end_requested
     policy.act(obs_at())
     assert policy.end_requested

@@ -26,6 +26,7 @@ from agents.teleop.wiimote import (
     flick_strength,
     remote_orientation,
 )
+from granular_env.actions import flick_action
 
 # WiiBrew's EEPROM dump of one remote's calibration copy at 0x20.
 REAL_CALIBRATION_BLOCK = bytes.fromhex("82 82 82 15 9c 9c 9e 38 40 3e")
@@ -423,7 +424,7 @@ def test_a_jerk_is_one_flick_whose_strength_grows_with_the_peak():
         flick = policy.act(obs_at())[2]
         magnitude = np.linalg.norm(P.DEFAULT_CALIBRATION.to_g(np.rint(
             np.array(remote.cal.zero) + np.array([0.0, -0.5 * peak, 0.87 * peak]) * 104)))
-        assert flick == pytest.approx(flick_strength(magnitude), abs=1e-6)
+        assert flick == pytest.approx(flick_action(flick_strength(magnitude)), abs=1e-6)
         assert policy.act(obs_at())[2] == 0.0  # one flick, one step
         strengths.append(flick)
     assert 0 < strengths[0] < strengths[1] <= 1
