@@ -13,7 +13,7 @@ STEPS_3S = 360  # 3 s at sim.dt = 1/120 s
 LAYER = 0.006  # m, an even layer: its surface is as steep as the pan bottom
 
 
-def held_layer(pan, material, pose, transport="rigid"):
+def held_layer(pan, material, pose, transport="flow"):
     sim = PanSimulator(pan, material, transport=transport)
     sim.reset(heights=np.where(pan.inside, LAYER, 0.0), pose=pose)
     start = sim.centre_of_mass()[0].copy()
@@ -24,39 +24,41 @@ def held_layer(pan, material, pose, transport="rigid"):
 
 @pytest.mark.parametrize("material", ["fried_rice", "dry_sand", "stew"])
 @pytest.mark.parametrize("axis", [0, 1])
-def test_below_the_friction_angle_nothing_slides(material, axis):
+@pytest.mark.parametrize("transport", ["flow", "rigid"])
+def test_below_the_friction_angle_nothing_slides(material, axis, transport):
     pan = Pan.round(10)
     pose = np.zeros(2)
     pose[axis] = 0.5 * MATERIALS[material].friction_angle
-    sim, moved = held_layer(pan, MATERIALS[material], pose)
+    sim, moved = held_layer(pan, MATERIALS[material], pose, transport)
     assert np.hypot(*moved) < 0.01 * pan.radius
     assert np.all(sim.velocity == 0.0)
 
 
 @pytest.mark.parametrize("material", ["fried_rice", "dry_sand", "stew"])
 @pytest.mark.parametrize("axis", [0, 1])
-def test_above_the_friction_angle_the_body_slides_downhill(material, axis):
+@pytest.mark.parametrize("transport", ["flow", "rigid"])
+def test_above_the_friction_angle_the_body_slides_downhill(material, axis, transport):
     """Pitch (axis 0) slides rice to +y, roll (axis 1) to +x; the other axis stays put."""
     pan = Pan.round(10)
     friction = MATERIALS[material].friction_angle
     pose = np.zeros(2)
     pose[axis] = 1.5 * friction
-    sim, moved = held_layer(pan, MATERIALS[material], pose)
+    sim, moved = held_layer(pan, MATERIALS[material], pose, transport)
     assert moved[axis] > 0.2 * pan.radius
     assert abs(moved[1 - axis]) < 0.02 * pan.radius
 
 
+@pytest.mark.parametrize("transport", ["flow", "rigid"])
 @pytest.mark.parametrize("material", ["fried_rice", "dry_sand", "stew"])
-def test_rice_rests_against_the_low_wall_with_a_level_or_backward_sloping_surface(material):
-    """The flow (the rigid body's pile still rises towards the wall at the angle of repose, the
-    shape issue 11 calls wrong). A straight wall (rectangular pan) so the heap is a wedge along it. Its surface does not
+def test_rice_rests_against_the_low_wall_with_a_level_or_backward_sloping_surface(material, transport):
+    """A straight wall (rectangular pan) so the heap is a wedge along it. Its surface does not
     rise towards the wall at the angle of repose (the shape that holds the least; issue 11):
     it is about level (a rise of up to a quarter of the repose slope is let through), or falls
     towards the wall no steeper than the angle of repose (from the horizontal)."""
     pan = Pan.rectangle(21, 21)
     m = MATERIALS[material]
     pitch = min(1.5 * m.friction_angle, 0.5 * (m.friction_angle + math.radians(40)))
-    sim, moved = held_layer(pan, m, (pitch, 0.0), transport="flow")
+    sim, moved = held_layer(pan, m, (pitch, 0.0), transport)
     assert moved[0] > 0.2 * pan.radius
     e, x, y = world_elevation(sim)
     column = pan.shape[1] // 2

@@ -16,13 +16,15 @@ import pytest
 from granular_env import MATERIALS, Pan, PanSimulator
 from granular_env.sim.params import SimParams
 
-# The rigid body is left out: it still pours out more than a liquid would at 20-40 deg. A fix
-# (a level climb and a jam: commits 2e901df and 836e914 in main's history) holds the
-# bound but drops the Gather and Spread heuristics from 0.98/1.00 to 0.66/0.76 success, so it
-# waits for the tasks to be re-tuned (issue 11 note).
-TRANSPORTS = ["flow"]
-# The spill-rate criterion's known shortfalls, (transport, material): (strict, why).
+TRANSPORTS = ["rigid", "flow"]
+# The spill-rate criterion's known shortfalls, (transport, material): (strict, why). The
+# rigid body keeps at least V_fluid everywhere (up to 2.3x where rice rests above the level on
+# the slope), but the collapse's slope relaxation then drains that excess slowly (with
+# SimParams(talus_rate=2.0) a pour is done within about 7 s).
 RATE_SHORT = {
+    ("rigid", "stew"): (False, "drains 0.1-0.6% of V0 per s over the last 5 s at 20-40 deg"),
+    ("rigid", "fried_rice"): (False, "1000 mL pours drain 0.2-0.8% of V0 per s at 20-40 deg in some runs"),
+    ("rigid", "dry_sand"): (False, "1000 mL pours drain 0.1-0.3% of V0 per s at 25-35 deg in some runs"),
     # The flow keeps at least V_fluid everywhere, but where 2-5x V_fluid was poured the rice at
     # the wall top keeps shuffling for several seconds and spills what it pushes over it.
     ("flow", "stew"): (False, "500-1000 mL pours drain 0.15-0.7% of V0 per s at 30-40 deg (r=21, r=13 roll)"),
@@ -128,3 +130,27 @@ def test_the_liquid_bound_of_a_level_pan_is_the_full_pan_and_falls_with_the_tilt
     # a tilt whose low wall top stands below the high rim's bottom keeps a wedge:
     # tan(theta) * diameter > wall height, so less than half the pan
     assert bounds[3] < 0.5 * full
+
+
+def test_a_jammed_rigid_body_stays_stopped_until_the_tilt_turns():
+    """The body slid against the low wall stops for good (the first version restarted it every
+    step, pushing rice over the rim); tilting the other way frees it."""
+    pan = Pan.round(13)
+    sim = PanSimulator(pan, "fried_rice", seed=0, transport="rigid")
+    sim.reset(volume=3e-4)
+    tilt = math.radians(30.0)
+    rates = np.zeros((1, 2))
+    speeds, spilled = [], []
+    for _ in range(round((tilt / RAMP_RATE + 4.0) / sim.dt)):
+        rates[0, 0] = np.clip((tilt - sim.pose[0, 0]) / sim.dt, -RAMP_RATE, RAMP_RATE)
+        sim.step(rates)
+        speeds.append(np.hypot(*sim.velocity[0]))
+        spilled.append(sim.volumes()["spilled"][0])
+    last_second = round(1.0 / sim.dt)
+    assert max(speeds[-last_second:]) == 0.0
+    assert spilled[-1] == spilled[-last_second]
+    assert sim.centre_of_mass()[0, 0] > 0.4 * pan.radius  # it rests against the +y wall
+    for _ in range(round(2 * tilt / RAMP_RATE / sim.dt)):  # tilt back the other way
+        rates[0, 0] = np.clip((-tilt - sim.pose[0, 0]) / sim.dt, -RAMP_RATE, RAMP_RATE)
+        sim.step(rates)
+    assert sim.centre_of_mass()[0, 0] < 0.0  # freed, it slid towards the new low wall

@@ -194,7 +194,9 @@ C_SPILLED, C_SPILLED_TRACER, C_SETTLED = 8, 9, 10
 C_TOTALS = 11  # 3: step_read_outs
 C_FLIGHT = C_TOTALS + 3
 C_LEDGER = C_FLIGHT + NUM_FLIGHT
-BODY_SIZE = C_LEDGER + NUM_LEDGER
+# --- the rigid transport's jam (transport.update_bulk_velocity): +-1 per axis (y, x), 0 free
+C_JAM = C_LEDGER + NUM_LEDGER
+BODY_SIZE = C_JAM + 2
 
 
 def pan_row(field, b):
@@ -247,7 +249,7 @@ def step_pan(b, h, tracer, flow_vel, body, params, inside, wall_cells, plate_cel
         flowing = False
         if transport == TRANSPORT_RIGID:
             if transport_step(h[b], tr, inside, row[C_VEL:C_VEL + 2], row[C_OFFSET:C_OFFSET + 2], pose,
-                              pr, cell, xs, ys, delta_h):
+                              pr, cell, xs, ys, delta_h, row[C_JAM:C_JAM + 2]):
                 row[C_SETTLED] = 0.0
         elif row[C_SETTLED] == 0.0:
             flowing = flow_step(h[b], tr, flow_vel[b], inside, pose, row[C_RATE:C_RATE + 2], pr, cell,
@@ -702,6 +704,7 @@ class PanSimulator:
         self.pose[ids] = poses
         for arr in (self.rates, self.velocity, self.offset):
             arr[ids] = 0.0
+        self._body[ids, C_JAM:C_JAM + 2] = 0.0
         self.spilled[ids] = 0.0
         self.spilled_tracer[ids] = 0.0
         self._airborne[ids] = 0.0

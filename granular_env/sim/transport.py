@@ -7,6 +7,13 @@ passes half a cell the field shifts one cell. That is exact (no numerical diffus
 pile keeps its shape as "one object") and conserves volume to the last bit. Rice whose
 target cell is outside the pan stays in its cell against the wall; the share of the volume
 so blocked is taken off the velocity along that axis (an inelastic stop at the wall).
+Moving rice piles onto stopped rice only up to its own surface's world elevation, and never
+above the wall height in a wall cell: a pile slid against the low wall rests with a nearly
+level surface (what a liquid would keep; each cell is filled to its source's level before
+the source drops, so a rise of a few per cent of the repose slope remains), not rising
+towards the wall at the angle of repose and not pushed over it. A body that a whole shift
+could not move is jammed: the wall takes the drive's component into it (`jam`, per axis)
+until the drive turns away, so a jammed body stays stopped instead of restarting every step.
 
 Pan frame: x along columns (roll tilts it), y along rows (pitch tilts it); positive pitch
 lowers the +y rim, so gravity along the bottom is (g sin(roll) cos(pitch), g sin(pitch)) and
@@ -20,7 +27,15 @@ import math
 from numba import njit
 
 from .frame import frame_terms, horizontal_distance
-from .params import P_DAMP, P_DT, P_G, P_MAX_RATE, P_MAX_TILT, P_MU_K, P_MU_S, P_REST, P_TAN_REPOSE
+from .params import P_DAMP, P_DT, P_G, P_MAX_RATE, P_MAX_TILT, P_MU_K, P_MU_S, P_REST, P_TAN_REPOSE, P_WALL
+
+# Moving rice stops on stopped rice where its surface would fall towards the target by less
+# than BACK_SLOPE x tan(repose) (tuned). Each cell is filled to its source's level before the
+# source drops, which leaves the pile's surface rising towards the wall by 10-20% of the
+# repose slope; this margin takes that back, so a pile ends about level. It stays below
+# every preset's static friction (tan of its friction angle), so a layer that friction
+# cannot hold still slides.
+BACK_SLOPE = 0.25
 
 
 @njit(cache=True)
@@ -54,13 +69,30 @@ def update_pose(pose, rate, command, pr):
 
 
 @njit(cache=True)
-def update_bulk_velocity(vel, pose, pr):
+def _jammed_drive(drive, vel, jam, axis):
+    """The drive along `axis` left after a jamming wall takes its part (and the velocity's)
+    into it; a drive turned away from the wall ends the jam."""
+    if jam[axis] != 0.0:
+        if drive * jam[axis] > 0.0:
+            vel[axis] = 0.0
+            return 0.0
+        jam[axis] = 0.0
+    return drive
+
+
+@njit(cache=True)
+def update_bulk_velocity(vel, pose, pr, jam):
     """Gravity minus Coulomb friction minus damping; static below the friction angle.
 
-    vel is (v_y, v_x) in m/s, the order of pose (pitch, roll) and of the array axes.
+    vel is (v_y, v_x) in m/s, the order of pose (pitch, roll) and of the array axes. jam
+    (y, x): +-1 where the body is jammed against a wall in that direction (0: free); the
+    drive's component into a jamming wall is taken by the wall, and the jam ends when the
+    drive turns away from it.
     """
     dt = pr[P_DT]
     gx, gy, gn = gravity_in_pan_frame(pose[0], pose[1], pr[P_G])
+    gy = _jammed_drive(gy, vel, jam, 0)
+    gx = _jammed_drive(gx, vel, jam, 1)
     speed = math.sqrt(vel[0] ** 2 + vel[1] ** 2)
     if speed < pr[P_REST]:
         drive = math.sqrt(gx**2 + gy**2)
@@ -84,16 +116,19 @@ def update_bulk_velocity(vel, pose, pr):
 
 
 @njit(cache=True)
-def shift_field(h, tracer, inside, dy, dx, climb_limit, cn, b):
+def shift_field(h, tracer, inside, dy, dx, climb_limit, cn, b, wall_height):
     """Move the rice one cell by (dy, dx) (one of them +-1), in place; return the blocked share.
 
     Cells are taken from the downstream end, so a target's own rice has moved on (or stayed)
     before rice arrives there, and a cell still holds its own rice when its turn comes. Rice
     stays where it is when its target is outside the pan, and in part when the target holds
     stopped rice: it may pile onto it only until the target's surface stands `climb_limit`
-    (tan(repose) times the horizontal step) above the source's. So a body that slides into a
-    wall jams cell by cell into a heap whose face leans at the angle of repose, instead of
-    being pushed up the wall. `b` is the bottom's elevation. tracer: its field, moved along,
+    above the source's (transport_step passes 0: a level surface), and never above
+    `wall_height` in a wall cell (the wall stops the body; rice leaves over it only when the
+    collapse moves it there, s.6; the pan's ring of outside cells keeps the test in bounds).
+    So a body that slides into a wall jams cell by cell into a pile whose surface is about
+    level, instead of being pushed up and over the wall. `b` is the bottom's elevation.
+    tracer: its field, moved along,
     or None (not carried: numba compiles that case without the tracer's work).
     """
     H, W = h.shape
@@ -118,6 +153,8 @@ def shift_field(h, tracer, inside, dy, dx, climb_limit, cn, b):
             accepted = 0.0
             if 0 <= ty < H and 0 <= tx < W and inside[ty, tx]:
                 room = (cn * v + b[y, x] + climb_limit - cn * h[ty, tx] - b[ty, tx]) / cn
+                if not (inside[ty - 1, tx] and inside[ty + 1, tx] and inside[ty, tx - 1] and inside[ty, tx + 1]):
+                    room = min(room, wall_height - h[ty, tx])  # a wall cell (Pan.wall)
                 accepted = min(v, max(room, 0.0))
             if accepted > 0.0:
                 h[ty, tx] += accepted
@@ -139,19 +176,20 @@ def shift_field(h, tracer, inside, dy, dx, climb_limit, cn, b):
 
 
 @njit(cache=True)
-def transport_step(h, tracer, inside, vel, offset, pose, pr, cell, xs, ys, bottom):
+def transport_step(h, tracer, inside, vel, offset, pose, pr, cell, xs, ys, bottom, jam):
     """Bulk velocity update and whole-cell shifts. Returns True when the field moved.
 
     A step may move the body several cells (a coarse sim_dt, or a fast slide): the shifts
     are taken one cell at a time, always along the axis with the larger pending offset, so a
-    diagonal slide runs as a staircase and meets a wall the way it would in finer steps.
+    diagonal slide runs as a staircase and meets a wall the way it would in finer steps. A
+    shift that moves nothing jams the body along its axis (`update_bulk_velocity`).
     """
     dt = pr[P_DT]
-    update_bulk_velocity(vel, pose, pr)
+    update_bulk_velocity(vel, pose, pr, jam)
     moved = False
     cn, bx, by = frame_terms(pose[0], pose[1])
-    climb_y = pr[P_TAN_REPOSE] * horizontal_distance(cell, 0.0, bx, by)
-    climb_x = pr[P_TAN_REPOSE] * horizontal_distance(0.0, cell, bx, by)
+    climb_y = -BACK_SLOPE * pr[P_TAN_REPOSE] * horizontal_distance(cell, 0.0, bx, by)
+    climb_x = -BACK_SLOPE * pr[P_TAN_REPOSE] * horizontal_distance(0.0, cell, bx, by)
     prepared = False
     # vel and offset are (y, x): axis 0 shifts rows, axis 1 columns
     for axis in range(2):
@@ -168,12 +206,13 @@ def transport_step(h, tracer, inside, vel, offset, pose, pr, cell, xs, ys, botto
             prepared = True
         offset[axis] -= step
         if axis == 0:
-            blocked = shift_field(h, tracer, inside, step, 0, climb_y, cn, bottom)
+            blocked = shift_field(h, tracer, inside, step, 0, climb_y, cn, bottom, pr[P_WALL])
         else:
-            blocked = shift_field(h, tracer, inside, 0, step, climb_x, cn, bottom)
+            blocked = shift_field(h, tracer, inside, 0, step, climb_x, cn, bottom, pr[P_WALL])
         if blocked < 1.0:
             moved = True
         vel[axis] *= 1.0 - blocked
         if blocked >= 1.0:
             offset[axis] = 0.0
+            jam[axis] = float(step)
     return moved
