@@ -666,10 +666,10 @@ class PanEnv(gym.Env):
       is the default, so rice flows, rests against the wall and stays in a tilted pan; Gather's
       goal is the rim segment on a seeded side (a slid heap spreads under the flow, so v0's
       disk cannot be reached); Spread's threshold is 0.4 x the pour's CV (was 0.8, which
-      random actions now meet 88% of the time). v0's physics and goals are
-      `transport="rigid"` with Gather's `task_options={"region": "disk"}` and Spread's
-      `{"cv_ratio": 0.8}` (its rewards, state and flick mapping are not kept); gym.make of
-      a v0 id names v1.
+      random actions now meet 88% of the time). v0's goals are Gather's
+      `task_options={"region": "disk"}` and Spread's `{"cv_ratio": 0.8}`, and its physics
+      `transport="rigid"` before the rigid body's jam fix (its rewards, state and flick
+      mapping are not kept); gym.make of a v0 id names v1.
       Also (issue 12, learning): rewards are potential-based shaping + a success bonus +
       the spill cost (were per-task dense terms that dumping or re-tossing could win);
       episodes end on success; state[10:16] appended (spilled, spill budget, landed, plate,

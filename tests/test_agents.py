@@ -229,16 +229,16 @@ def test_wilson_interval_known_values():
 
 # --- the scripted controllers --------------------------------------------------------------
 # 100 seeds (10000-10099) measured on the flow: gather 1.00, spread 0.99, toss 1.00, serve
-# 1.00; v0's disk Gather under the rigid body 0.95 (0.00 under the flow: a slid heap spreads),
-# v0's Spread (cv_ratio 0.8) under it 0.99
+# 1.00. Under the rigid body (its jam fixed): the segment Gather 1.00; v0's disk Gather 0.77
+# (0.00 under the flow: a slid heap spreads); v0's Spread (cv_ratio 0.8) 0.91
 V0_GATHER = {"transport": "rigid", "task_options": {"region": "disk"}}
 V0_SPREAD = {"transport": "rigid", "task_options": {"cv_ratio": 0.8}}
 
 
 @pytest.mark.parametrize("task, env_kwargs, floor", [
     ("gather", {}, 0.8), ("spread", {}, 0.8), ("toss", {}, 0.8), ("serve", {}, 0.8),
-    ("gather", V0_GATHER, 0.8), ("spread", V0_SPREAD, 0.8),
-], ids=["gather", "spread", "toss", "serve", "gather-v0-rigid-disk", "spread-v0-rigid-0.8"])
+    ("gather", {"transport": "rigid"}, 0.8), ("gather", V0_GATHER, 0.6), ("spread", V0_SPREAD, 0.8),
+], ids=["gather", "spread", "toss", "serve", "gather-rigid", "gather-rigid-disk", "spread-rigid-0.8"])
 def test_heuristic_succeeds_on_most_of_20_seeds(task, env_kwargs, floor):
     from granular_env.env import PanCore
 
