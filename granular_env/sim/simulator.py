@@ -59,7 +59,7 @@ POUR_AMOUNT_RANGE = (0.8, 1.2)  # x DEFAULT_POUR_VOLUME when no volume is given
 # floats acc_cut, acc_fill, acc_fill_t (grids), cut_f, fill_f, reg_e, reg_centre (2) (cells); ints label
 # (grid, -1 between uses), reg_cells, bnd_cells (pairs), reg_start, bnd_start (cells + 1).
 REGION_FLOATS, REGION_INTS = 8, 7
-FLOW_GRIDS = 7  # the flow's work grids (transport_flow.flow_step), after the regions' floats
+FLOW_GRIDS = 9  # the flow's work grids (transport_flow.flow_step), after the regions' floats
 
 
 @njit(cache=True)

@@ -24,6 +24,9 @@ and pass no rice. Per sub-step:
    velocity vector (semi-implicitly: friction stops a face, never reverses it);
 2. volume moves across each face as velocity x the upwind height x dt / cell, with every
    cell's outflow limited to what it holds: nothing created or lost, no negative height.
+   Rice above the wall top at a wall cell is set aside as each sub-step ends (it is going
+   over the rim) and put back at the step's end for the spill to count, so the spill does
+   not depend on the step's length.
 Sub-steps keep the Courant number (|u| + sqrt(k_pass g_n h)) dt / cell under `flow_cfl`.
 """
 
@@ -33,7 +36,7 @@ import math
 
 from numba import njit
 
-from .params import P_CFL, P_DT, P_FILM, P_G, P_K_ACT, P_K_PASS, P_MAX_SUBSTEPS, P_MIN_H, P_MU_K, P_MU_S
+from .params import P_CFL, P_DT, P_FILM, P_G, P_K_ACT, P_K_PASS, P_MAX_SUBSTEPS, P_MIN_H, P_MU_K, P_MU_S, P_WALL
 from .transport import gravity_in_pan_frame
 
 
@@ -262,12 +265,18 @@ def _face_flux(h, u, y, x, dy, dx, c):
 
 
 @njit(cache=True)
-def _move_volume(h, tracer, vel, flux, out_sum, dts, cell, film, box):
+def _move_volume(h, tracer, vel, flux, out_sum, over, inside, wall, cut, dts, cell, film, box):
     """Move volume across every face (upwind height x velocity x dts / cell), each cell's
     outflow limited to what it holds, and all of it sent when less than `film` would stay
     (a residue thinner than that never moves: `_update_faces`). Returns the sum of the face
     fluxes x their sign per axis (cell-heights moved along +y and +x), for the mean velocity,
-    and the new `_rice_box` (found in the same sweep that applies the fluxes)."""
+    and the new `_rice_box` (found in the same sweep that applies the fluxes), and whether any
+    rice has gone over the rim this step (`cut`, in: so far).
+
+    Rice above the wall top at a wall cell is going over the rim: it is taken out of the field
+    into over[0] (its tracer into over[1]) as each sub-step ends, so it cannot flow back in
+    within a long step, and `flow_step` puts it back at the step's end for the spill (s.6) to
+    count. over is zeroed at the step's first cut."""
     y0, y1, x0, x1 = box
     H, W = h.shape
     c = dts / cell
@@ -333,6 +342,18 @@ def _move_volume(h, tracer, vel, flux, out_sum, dts, cell, film, box):
                     tracer[y + dy, x + dx] += t
             if h[y, x] < 0.0:  # rounding of a fully emptied cell
                 h[y, x] = 0.0
+            elif h[y, x] > wall and not (inside[y - 1, x] and inside[y + 1, x] and inside[y, x - 1]
+                                         and inside[y, x + 1]):
+                if not cut:
+                    over[:] = 0.0
+                    cut = True
+                excess = h[y, x] - wall
+                over[0, y, x] += excess
+                if tracer is not None:
+                    t = tracer[y, x] * excess / h[y, x]
+                    tracer[y, x] -= t
+                    over[1, y, x] += t
+                h[y, x] = wall
             if h[y, x] > film or vel[0, y, x] != 0.0 or vel[1, y, x] != 0.0:
                 ny0 = min(ny0, y - 2)
                 ny1 = max(ny1, y + 3)
@@ -341,7 +362,7 @@ def _move_volume(h, tracer, vel, flux, out_sum, dts, cell, film, box):
     # the box only grows (a face that stopped inside it may start again)
     if ny1 > ny0:
         y0, y1, x0, x1 = min(y0, max(ny0, 0)), max(y1, min(ny1, H)), min(x0, max(nx0, 0)), max(x1, min(nx1, W))
-    return moved_y, moved_x, (y0, y1, x0, x1)
+    return moved_y, moved_x, (y0, y1, x0, x1), cut
 
 
 @njit(cache=True)
@@ -405,7 +426,8 @@ def flow_step(h, tracer, vel, inside, pose, rate, pr, cell, mean_vel, scratch):
     rad/s: each sub-step feels gravity at its own mid-time pose, so a coarse step tilts as
     smoothly as fine ones. pr: the packed parameter row (params.py).
     cell: m. mean_vel (2,) out: the rice's mean velocity (v_y, v_x) over the step, m/s.
-    scratch (7, H, W) float64: work space (new face velocities, fluxes, outflow sums).
+    scratch (9, H, W) float64: work space (new face velocities, fluxes, outflow sums, the rice
+    gone over the rim).
     """
     gx, gy, gn = gravity_in_pan_frame(pose[0], pose[1], pr[P_G])
     n, total = flow_substeps(h, vel, gn, pr, cell)
@@ -418,6 +440,9 @@ def flow_step(h, tracer, vel, inside, pose, rate, pr, cell, mean_vel, scratch):
     new = scratch[0:2]
     flux = scratch[2:6]
     out_sum = scratch[6]
+    over = scratch[7:9]
+    wall = pr[P_WALL]
+    cut = False
     moving = False
     moved_y = 0.0
     moved_x = 0.0
@@ -437,10 +462,18 @@ def flow_step(h, tracer, vel, inside, pose, rate, pr, cell, mean_vel, scratch):
         if not (moving_y or moving_x):
             break
         moving = True
-        my, mx, box = _move_volume(h, tracer, vel, flux, out_sum, dts, cell, film, box)
+        my, mx, box, cut = _move_volume(h, tracer, vel, flux, out_sum, over, inside, wall, cut, dts, cell, film, box)
         moved_y += my
         moved_x += mx
         y0, y1, x0, x1 = box
+    if cut:  # back above the wall top, where the step's spill takes it
+        H, W = h.shape
+        for y in range(H):
+            for x in range(W):
+                if over[0, y, x] != 0.0:
+                    h[y, x] += over[0, y, x]
+                    if tracer is not None:
+                        tracer[y, x] += over[1, y, x]
     if moving and total > 0.0:
         mean_vel[0] = moved_y * cell / (total * pr[P_DT])
         mean_vel[1] = moved_x * cell / (total * pr[P_DT])
