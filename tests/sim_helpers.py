@@ -29,3 +29,12 @@ def world_elevation(sim, env=0):
     y = (ys - cy) * pan.cell
     e = math.cos(pitch) * math.cos(roll) * sim.heights[env] - math.sin(roll) * math.cos(pitch) * x - math.sin(pitch) * y
     return e, x, y
+
+
+def pour_onto(sim, cell, volume, env=0):
+    """Add `volume` m^3 of rice onto `cell` (y, x) of pan `env` between steps, as a pour
+    does: its height rises, the volume it started with rises with it (so the conservation
+    read-outs still balance), and a pan at rest is woken to move it."""
+    sim.heights[env][cell] += volume / sim.pan.cell**2
+    sim.initial_volume[env] += volume
+    sim._settled[env] = 0.0

@@ -99,6 +99,15 @@ class SimParams:
     # (grains are about 2 mm thick, see contact_depth) stays put until more rice joins it, so
     # the upwind scheme's thinning tail stops instead of creeping on (tuned).
     flow_film: float = 1e-5  # m
+    # Rice standing above the angle of repose over rice that holds rolls down as a surface
+    # layer at this speed (docs/MODEL.md s.2.1; Bouchaud, Cates, Ravi Prakash & Edwards 1994
+    # take the rolling grains' speed as a constant): tuned, of the order of sqrt(g d) for
+    # grains d = 2 mm thick (0.14 m/s).
+    flow_roll_speed: float = 0.14  # m/s
+    # The rolling layer is at most this deep: rice above the repose surface up to this depth
+    # rolls over the bed, while the bottom under it carries only the bed's pressure (tuned:
+    # one grain, see contact_depth; BCRE's rolling grains).
+    flow_roll_depth: float = 0.002  # m
 
     def __post_init__(self):
         for key, (lo, lo_closed, hi, hi_closed) in _RANGES.items():
@@ -150,11 +159,13 @@ _RANGES = {
     "toss_share": (0.0, False, 1.0, True), "toss_lip_angle": (0.0, False, math.pi / 2, True),
     "toss_scatter": _from_zero(1.0), "max_flight_time": _above_zero(10.0), "contact_depth": _from_zero(0.1),
     "flow_cfl": (0.0, False, 1.0, True), "flow_film": _from_zero(1e-3),
+    "flow_roll_speed": _from_zero(10.0), "flow_roll_depth": _from_zero(1.0),
 }
 _UNITS = {"sim_dt": " s", "collapse_reference_dt": " s", "gravity": " m/s^2", "max_tilt": " rad",
           "max_tilt_rate": " rad/s", "bulk_damping": " 1/s", "rest_speed": " m/s", "min_height": " m",
           "toss_lift": " m", "toss_throw": " m", "toss_reach": " m", "toss_lip_angle": " rad", "toss_scatter": " m",
-          "max_flight_time": " s", "contact_depth": " m", "flow_film": " m"}
+          "max_flight_time": " s", "contact_depth": " m", "flow_film": " m",
+          "flow_roll_speed": " m/s", "flow_roll_depth": " m"}
 # The integer fields' upper bounds (each at least 1): more bisection steps than float64's
 # precision, collapse passes or regions beyond these would only make a step hang.
 _INT_RANGES = {"bisection_steps": 64, "legacy_passes": 100, "max_regions_per_step": 1000,
@@ -171,7 +182,8 @@ P_REGION_TRIGGER = 24
 P_TOSS_SCATTER = 25
 P_MAX_REGIONS = 26
 P_K_ACT, P_K_PASS, P_CFL, P_MAX_SUBSTEPS, P_FILM = 27, 28, 29, 30, 31
-NUM_PARAMS = 32
+P_ROLL, P_ROLL_DEPTH = 32, 33
+NUM_PARAMS = 34
 
 
 # SimParams fields copied as they are into the packed row, by column.
@@ -183,7 +195,8 @@ _SIM_COLUMNS = (
     (P_TOSS_LIFT, "toss_lift"), (P_TOSS_THROW, "toss_throw"), (P_TOSS_REACH, "toss_reach"),
     (P_TOSS_SHARE, "toss_share"), (P_MAX_FLIGHT, "max_flight_time"), (P_CONTACT_DEPTH, "contact_depth"),
     (P_TOSS_SCATTER, "toss_scatter"), (P_MAX_REGIONS, "max_regions_per_step"), (P_CFL, "flow_cfl"),
-    (P_MAX_SUBSTEPS, "flow_max_substeps"), (P_FILM, "flow_film"),
+    (P_MAX_SUBSTEPS, "flow_max_substeps"), (P_FILM, "flow_film"), (P_ROLL, "flow_roll_speed"),
+    (P_ROLL_DEPTH, "flow_roll_depth"),
 )
 
 

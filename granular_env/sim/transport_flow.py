@@ -11,6 +11,15 @@ where the flow spreads, k_pass where it converges; at rest any value between the
 static indeterminacy of a granular body); mu the Coulomb friction on the bottom (mu_s holds
 rice at rest, mu_k brakes it while it slides).
 
+Over rice that holds, a second, thin layer rolls (after Bouchaud, Cates, Ravi Prakash &
+Edwards 1994, J. Phys. I France 4: 1383): where the free surface stands steeper than the
+angle of repose in the world frame, the rice above the repose surface shears on grains, not
+on the bottom. It rolls down at the rolling speed (`flow_roll_speed`), in proportion to that
+excess, and the bottom under it carries only the static bed's pressure (the excess, up to
+the rolling layer's depth `flow_roll_depth`, is left out of the rest test). So rice poured
+slowly onto a heap runs down its flanks and stops at the angle of repose instead of setting
+the whole heap sliding on the steel.
+
 Scheme (why: correct at rest and cheap): a staggered (MAC) grid. Velocities live on the faces
 between cells (`vel[1]` on the face between (y, x) and (y, x + 1), `vel[0]` on the face
 between (y, x) and (y + 1, x)); heights in the cells. A face between a pan cell and an
@@ -22,12 +31,13 @@ and pass no rice. Per sub-step:
    k in [k_act, k_pass], is within mu_s g_n (no creep); otherwise gravity, pressure and
    upwind momentum advection act and kinetic friction brakes it along the face-interpolated
    velocity vector (semi-implicitly: friction stops a face, never reverses it);
-2. volume moves across each face as velocity x the upwind height x dt / cell, with every
-   cell's outflow limited to what it holds: nothing created or lost, no negative height.
-   Rice above the wall top at a wall cell is set aside as each sub-step ends (it is going
-   over the rim) and put back at the step's end for the spill to count, so the spill does
-   not depend on the step's length.
-Sub-steps keep the Courant number (|u| + sqrt(k_pass g_n h)) dt / cell under `flow_cfl`.
+2. a face at rest whose surface stands above repose passes its rolling layer's flux;
+3. volume moves across each face as velocity x the upwind height x dt / cell, plus the
+   rolling flux, with every cell's outflow limited to what it holds: nothing created or lost,
+   no negative height. Rice above the wall top at a wall cell is set aside as each sub-step
+   ends (it is going over the rim) and put back at the step's end for the spill to count, so
+   the spill does not depend on the step's length.
+Sub-steps keep the Courant number (|u| + v_roll + sqrt(k_pass g_n h)) dt / cell under `flow_cfl`.
 """
 
 from __future__ import annotations
@@ -36,7 +46,22 @@ import math
 
 from numba import njit
 
-from .params import P_CFL, P_DT, P_FILM, P_G, P_K_ACT, P_K_PASS, P_MAX_SUBSTEPS, P_MIN_H, P_MU_K, P_MU_S, P_WALL
+from .params import (
+    P_CFL,
+    P_DT,
+    P_FILM,
+    P_G,
+    P_K_ACT,
+    P_K_PASS,
+    P_MAX_SUBSTEPS,
+    P_MIN_H,
+    P_MU_K,
+    P_MU_S,
+    P_ROLL,
+    P_ROLL_DEPTH,
+    P_TAN_REPOSE,
+    P_WALL,
+)
 from .transport import gravity_in_pan_frame
 
 
@@ -56,6 +81,7 @@ def _least_component(g, grad, gn, k_act, k_pass):
 
 
 REST_SPEED = 1e-6  # m/s: a face slower than this is at rest (it would move 1 um in a second)
+ROLL_CAP = 0.25  # a guard: a rolling face passes at most this share of its excess per sub-step
 
 # Face states in the classification grid (`_classify_faces`, `_resolve_support`)
 FACE_NONE = 0.0  # a wall, or no rice on either side: velocity 0
@@ -84,6 +110,39 @@ def _face_terms(h, vel, inside, axis, y, x, inv):
 
 
 @njit(cache=True)
+def _rolling_excess(g_along, g_across, grad_along, grad_across, gn, tan_r, cell):
+    """The rice (m of height, signed along the face normal) that stands above the angle of
+    repose at a face: where its free surface is steeper than repose in the world frame, the
+    height the face must pass to bring it back (half the excess drop across it, the along
+    share of the excess slope vector); 0 where the surface is at or below repose."""
+    a = g_along - gn * grad_along  # the free surface's downhill tilt (pan frame, x g_n)
+    c = g_across - gn * grad_across
+    n = gn + g_along * grad_along + g_across * grad_across  # gravity into the free surface
+    if n <= 0.0:
+        return 0.0
+    s2 = a * a + c * c
+    t = tan_r * n
+    if s2 <= t * t:
+        return 0.0
+    return 0.5 * a * (1.0 - t / math.sqrt(s2)) * cell / gn
+
+
+@njit(cache=True)
+def _surface_flux(h, vel, inside, axis, y, x, g_along, g_across, gn, tan_r, inv, cell, roll, h_min):
+    """The rolling layer's flux (m of height, signed along the face normal) across the face of
+    `axis` at (y, x) in one sub-step, for a face whose column is at rest on the bottom: the
+    rice above the repose surface (`_rolling_excess`) is not held by the rice under it and
+    rolls down over it (a thin layer shearing on grains, not on the bottom), at the rolling
+    speed: `roll` = roll speed x dts / cell."""
+    dy, dx = (1, 0) if axis == 0 else (0, 1)
+    _, _, grad_along, grad_across = _face_terms(h, vel, inside, axis, y, x, inv)
+    q = _rolling_excess(g_along, g_across, grad_along, grad_across, gn, tan_r, cell)
+    if abs(q) <= h_min or (h[y, x] if q > 0.0 else h[y + dy, x + dx]) <= h_min:
+        return 0.0
+    return q * roll
+
+
+@njit(cache=True)
 def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, box):
     """code[y, x] = the FACE_* state of every face of `axis` from the old field. A face at
     rest (or slow enough that friction alone stops it within the sub-step: stick-slip) is
@@ -99,6 +158,9 @@ def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, box):
     brake = pr[P_MU_K] * gn * dts
     k_act = pr[P_K_ACT]
     k_pass = pr[P_K_PASS]
+    tan_r = pr[P_TAN_REPOSE]
+    cell = 1.0 / inv
+    roll_depth = pr[P_ROLL_DEPTH]
     for y in range(y0, min(y1, H - dy)):
         for x in range(x0, min(x1, W - dx)):
             if not (inside[y, x] and inside[y + dy, x + dx]) or (h[y, x] <= h_min and h[y + dy, x + dx] <= h_min):
@@ -109,6 +171,13 @@ def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, box):
                 code[y, x] = FACE_MOVING
                 continue
             u, v, grad_along, grad_across = _face_terms(h, vel, inside, axis, y, x, inv)
+            # the bottom carries the static bed's pressure: rice above the repose surface, up
+            # to a rolling layer's depth and over rice (the cell it rolls onto holds at least
+            # as much), rolls over the bed (`_surface_flux`) instead
+            q = _rolling_excess(g_along, g_across, grad_along, grad_across, gn, tan_r, cell)
+            if q != 0.0:
+                depth = min(roll_depth, h[y + dy, x + dx] if q > 0.0 else h[y, x])
+                grad_along += 2.0 * min(max(q, -depth), depth) * inv
             # across the face, the rice is taken as held by the faces of that direction (their
             # own chains decide): the least drive any admissible pressure leaves
             fc = _least_component(g_across, grad_across, gn, k_act, k_pass)
@@ -172,15 +241,18 @@ def _resolve_support(code, vel, h, inside, axis, h_min, box):
 @njit(cache=True)
 def _update_faces(h, vel, new, inside, axis, gx, gy, gn, pr, cell, dts, code, box):
     """New velocities of the faces normal to `axis` (0: y-faces, 1: x-faces) into new[axis],
-    from the old field (h, vel) and the faces' states `code`. Returns True when any face of
-    this axis moves."""
+    from the old field (h, vel) and the faces' states `code`; each face's code is then replaced
+    by its rolling layer's flux this sub-step (`_surface_flux`; 0 on a moving face or a wall).
+    Returns True when any face of this axis moves or rolls."""
     y0, y1, x0, x1 = box
     H, W = h.shape
     h_min = pr[P_FILM]
     k_act = pr[P_K_ACT]
     k_pass = pr[P_K_PASS]
+    tan_r = pr[P_TAN_REPOSE]
     brake = pr[P_MU_K] * gn * dts
     cap = cell / dts  # a Courant number of 1: the scheme's stability bound (a guard)
+    roll = min(pr[P_ROLL] * dts / cell, ROLL_CAP)
     inv = 1.0 / cell
     dy, dx = (1, 0) if axis == 0 else (0, 1)
     g_along, g_across = (gy, gx) if axis == 0 else (gx, gy)
@@ -190,53 +262,70 @@ def _update_faces(h, vel, new, inside, axis, gx, gy, gn, pr, cell, dts, code, bo
     for y in range(y0, min(y1, H - dy)):
         for x in range(x0, min(x1, W - dx)):
             c = code[y, x]
-            if c == FACE_NONE or c == FACE_HELD:
+            nu = 0.0
+            if c == FACE_NONE:
                 out[y, x] = 0.0
+                code[y, x] = 0.0
                 continue
-            u, v, grad_along, grad_across = _face_terms(h, vel, inside, axis, y, x, inv)
-            # spreading (div u >= 0) takes the active pressure, converging the passive one
-            div = _divergence(vel, y, x) + _divergence(vel, y + dy, x + dx)
-            k = k_act if div >= 0.0 else k_pass
-            # the pressure's push per unit of the rice that this face moves (the upwind height
-            # h_up): the face's own rice is the mean height of its two cells, so the push is
-            # scaled by mean / h_up (capped at 1), which keeps the pressure's net push on a
-            # body zero (its forces are internal), as it is for a continuum
-            h0 = h[y, x]
-            h1 = h[y + dy, x + dx]
-            h_up = h0 if (u > 0.0 or (u == 0.0 and g_along - k * gn * grad_along > 0.0)) else h1
-            weight = min(0.5 * (h0 + h1) / h_up, 1.0) if h_up > 0.0 else 1.0
-            fa, fc = _face_drive(g_along, g_across, grad_along * weight, grad_across, gn, k)
-            # upwind advection of the face velocity by (u, v), from upwind faces that carry
-            # rice (an empty region has no velocity to bring)
-            du_a = 0.0
-            if u > 0.0:
-                if h[y - dy, x - dx] > h_min:
-                    du_a = u - u_along[y - dy, x - dx]
-            elif u < 0.0:
-                if h[y + 2 * dy, x + 2 * dx] > h_min:
-                    du_a = u_along[y + dy, x + dx] - u
-            du_c = 0.0
-            if v != 0.0:
-                s = 1 if v > 0.0 else -1
-                ny, nx = (y, x - s) if axis == 0 else (y - s, x)
-                if h[ny, nx] > h_min or h[ny + dy, nx + dx] > h_min:
-                    du_c = (u - u_along[ny, nx]) * s
-            nu = u + (fa - (u * du_a + v * du_c) * inv) * dts
-            nv = v + fc * dts
-            speed = math.sqrt(nu * nu + nv * nv)
-            if speed <= brake:  # kinetic friction stops it, never reverses it
-                out[y, x] = 0.0
-                continue
-            nu *= 1.0 - brake / speed
-            nu = min(max(nu, -cap), cap)
-            if abs(nu) < REST_SPEED:
-                nu = 0.0
-            # rice moves only out of a cell that holds some: a face with nothing upwind is at rest
-            if (h[y, x] if nu > 0.0 else h[y + dy, x + dx]) <= h_min:
-                nu = 0.0
+            if c != FACE_HELD:
+                nu = _moved_face(h, vel, inside, axis, y, x, g_along, g_across, gn, k_act, k_pass, brake, cap,
+                                 inv, dts, h_min, u_along)
             out[y, x] = nu
-            moving |= nu != 0.0
+            q = 0.0
+            if nu == 0.0 and roll > 0.0:
+                q = _surface_flux(h, vel, inside, axis, y, x, g_along, g_across, gn, tan_r, inv, cell, roll, h_min)
+            code[y, x] = q
+            moving |= nu != 0.0 or q != 0.0
     return moving
+
+
+@njit(cache=True)
+def _moved_face(h, vel, inside, axis, y, x, g_along, g_across, gn, k_act, k_pass, brake, cap, inv, dts, h_min,
+                u_along):
+    """The new velocity of a face that is free to move (gravity, pressure, advection, kinetic
+    friction; 0 when friction stops it or nothing is upwind)."""
+    dy, dx = (1, 0) if axis == 0 else (0, 1)
+    u, v, grad_along, grad_across = _face_terms(h, vel, inside, axis, y, x, inv)
+    # spreading (div u >= 0) takes the active pressure, converging the passive one
+    div = _divergence(vel, y, x) + _divergence(vel, y + dy, x + dx)
+    k = k_act if div >= 0.0 else k_pass
+    # the pressure's push per unit of the rice that this face moves (the upwind height
+    # h_up): the face's own rice is the mean height of its two cells, so the push is
+    # scaled by mean / h_up (capped at 1), which keeps the pressure's net push on a
+    # body zero (its forces are internal), as it is for a continuum
+    h0 = h[y, x]
+    h1 = h[y + dy, x + dx]
+    h_up = h0 if (u > 0.0 or (u == 0.0 and g_along - k * gn * grad_along > 0.0)) else h1
+    weight = min(0.5 * (h0 + h1) / h_up, 1.0) if h_up > 0.0 else 1.0
+    fa, fc = _face_drive(g_along, g_across, grad_along * weight, grad_across, gn, k)
+    # upwind advection of the face velocity by (u, v), from upwind faces that carry
+    # rice (an empty region has no velocity to bring)
+    du_a = 0.0
+    if u > 0.0:
+        if h[y - dy, x - dx] > h_min:
+            du_a = u - u_along[y - dy, x - dx]
+    elif u < 0.0:
+        if h[y + 2 * dy, x + 2 * dx] > h_min:
+            du_a = u_along[y + dy, x + dx] - u
+    du_c = 0.0
+    if v != 0.0:
+        s = 1 if v > 0.0 else -1
+        ny, nx = (y, x - s) if axis == 0 else (y - s, x)
+        if h[ny, nx] > h_min or h[ny + dy, nx + dx] > h_min:
+            du_c = (u - u_along[ny, nx]) * s
+    nu = u + (fa - (u * du_a + v * du_c) * inv) * dts
+    nv = v + fc * dts
+    speed = math.sqrt(nu * nu + nv * nv)
+    if speed <= brake:  # kinetic friction stops it, never reverses it
+        return 0.0
+    nu *= 1.0 - brake / speed
+    nu = min(max(nu, -cap), cap)
+    if abs(nu) < REST_SPEED:
+        return 0.0
+    # rice moves only out of a cell that holds some: a face with nothing upwind is at rest
+    if (h[y, x] if nu > 0.0 else h[y + dy, x + dx]) <= h_min:
+        return 0.0
+    return nu
 
 
 @njit(cache=True)
@@ -266,8 +355,9 @@ def _face_flux(h, u, y, x, dy, dx, c):
 
 @njit(cache=True)
 def _move_volume(h, tracer, vel, flux, out_sum, over, inside, wall, cut, dts, cell, film, box):
-    """Move volume across every face (upwind height x velocity x dts / cell), each cell's
-    outflow limited to what it holds, and all of it sent when less than `film` would stay
+    """Move volume across every face (upwind height x velocity x dts / cell, plus the rolling
+    layer's flux that `_update_faces` left in flux[0:2]), each cell's outflow limited to what
+    it holds, and all of it sent when less than `film` would stay
     (a residue thinner than that never moves: `_update_faces`). Returns the sum of the face
     fluxes x their sign per axis (cell-heights moved along +y and +x), for the mean velocity,
     and the new `_rice_box` (found in the same sweep that applies the fluxes), and whether any
@@ -286,8 +376,8 @@ def _move_volume(h, tracer, vel, flux, out_sum, over, inside, wall, cut, dts, ce
             out_sum[y, x] = 0.0
     for y in range(y0, y1):
         for x in range(x0, x1):
-            q0 = _face_flux(h, vel[0, y, x], y, x, 1, 0, c) if y < H - 1 else 0.0
-            q1 = _face_flux(h, vel[1, y, x], y, x, 0, 1, c) if x < W - 1 else 0.0
+            q0 = _face_flux(h, vel[0, y, x], y, x, 1, 0, c) + flux[0, y, x] if y < H - 1 else 0.0
+            q1 = _face_flux(h, vel[1, y, x], y, x, 0, 1, c) + flux[1, y, x] if x < W - 1 else 0.0
             flux[0, y, x] = q0
             flux[1, y, x] = q1
             if q0 > 0.0:
@@ -386,7 +476,7 @@ def flow_substeps(h, vel, gn, pr, cell):
     if h_max <= pr[P_MIN_H]:
         return 0, total
     dt = pr[P_DT]
-    speed = u_max + math.sqrt(pr[P_K_PASS] * gn * h_max) + pr[P_G] * dt
+    speed = u_max + pr[P_ROLL] + math.sqrt(pr[P_K_PASS] * gn * h_max) + pr[P_G] * dt
     n = int(math.ceil(speed * dt / (pr[P_CFL] * cell)))
     return min(max(n, 1), int(pr[P_MAX_SUBSTEPS])), total
 
