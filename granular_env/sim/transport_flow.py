@@ -128,22 +128,7 @@ def _rolling_excess(g_along, g_across, grad_along, grad_across, gn, tan_r, cell)
 
 
 @njit(cache=True)
-def _surface_flux(h, vel, inside, axis, y, x, g_along, g_across, gn, tan_r, inv, cell, roll, h_min):
-    """The rolling layer's flux (m of height, signed along the face normal) across the face of
-    `axis` at (y, x) in one sub-step, for a face whose column is at rest on the bottom: the
-    rice above the repose surface (`_rolling_excess`) is not held by the rice under it and
-    rolls down over it (a thin layer shearing on grains, not on the bottom), at the rolling
-    speed: `roll` = roll speed x dts / cell."""
-    dy, dx = (1, 0) if axis == 0 else (0, 1)
-    _, _, grad_along, grad_across = _face_terms(h, vel, inside, axis, y, x, inv)
-    q = _rolling_excess(g_along, g_across, grad_along, grad_across, gn, tan_r, cell)
-    if abs(q) <= h_min or (h[y, x] if q > 0.0 else h[y + dy, x + dx]) <= h_min:
-        return 0.0
-    return q * roll
-
-
-@njit(cache=True)
-def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, box):
+def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, excess, box):
     """code[y, x] = the FACE_* state of every face of `axis` from the old field. A face at
     rest (or slow enough that friction alone stops it within the sub-step: stick-slip) is
     held if the active earth pressure leaves a drive within mu_s g_n; if only a higher
@@ -173,8 +158,9 @@ def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, box):
             u, v, grad_along, grad_across = _face_terms(h, vel, inside, axis, y, x, inv)
             # the bottom carries the static bed's pressure: rice above the repose surface, up
             # to a rolling layer's depth and over rice (the cell it rolls onto holds at least
-            # as much), rolls over the bed (`_surface_flux`) instead
+            # as much), rolls over the bed (`_update_faces`) instead
             q = _rolling_excess(g_along, g_across, grad_along, grad_across, gn, tan_r, cell)
+            excess[y, x] = q
             if q != 0.0:
                 depth = min(roll_depth, h[y + dy, x + dx] if q > 0.0 else h[y, x])
                 grad_along += 2.0 * min(max(q, -depth), depth) * inv
@@ -239,17 +225,17 @@ def _resolve_support(code, vel, h, inside, axis, h_min, box):
 
 
 @njit(cache=True)
-def _update_faces(h, vel, new, inside, axis, gx, gy, gn, pr, cell, dts, code, box):
+def _update_faces(h, vel, new, inside, axis, gx, gy, gn, pr, cell, dts, code, excess, box):
     """New velocities of the faces normal to `axis` (0: y-faces, 1: x-faces) into new[axis],
     from the old field (h, vel) and the faces' states `code`; each face's code is then replaced
-    by its rolling layer's flux this sub-step (`_surface_flux`; 0 on a moving face or a wall).
-    Returns True when any face of this axis moves or rolls."""
+    by its rolling layer's flux this sub-step (m of height, signed): a held face passes
+    roll speed x dts / cell of its rolling excess (`excess`, from `_classify_faces`), every
+    other face none. Returns True when any face of this axis moves or rolls."""
     y0, y1, x0, x1 = box
     H, W = h.shape
     h_min = pr[P_FILM]
     k_act = pr[P_K_ACT]
     k_pass = pr[P_K_PASS]
-    tan_r = pr[P_TAN_REPOSE]
     brake = pr[P_MU_K] * gn * dts
     cap = cell / dts  # a Courant number of 1: the scheme's stability bound (a guard)
     roll = min(pr[P_ROLL] * dts / cell, ROLL_CAP)
@@ -262,70 +248,61 @@ def _update_faces(h, vel, new, inside, axis, gx, gy, gn, pr, cell, dts, code, bo
     for y in range(y0, min(y1, H - dy)):
         for x in range(x0, min(x1, W - dx)):
             c = code[y, x]
-            nu = 0.0
-            if c == FACE_NONE:
+            code[y, x] = 0.0
+            if c == FACE_NONE or c == FACE_HELD:
                 out[y, x] = 0.0
-                code[y, x] = 0.0
+                if c == FACE_HELD:
+                    # the rolling layer: the rice above the repose surface rolls down over the
+                    # rice under it (a thin layer shearing on grains, not on the bottom)
+                    q = excess[y, x]
+                    if abs(q) > h_min and (h[y, x] if q > 0.0 else h[y + dy, x + dx]) > h_min:
+                        code[y, x] = q * roll
+                        moving = True
                 continue
-            if c != FACE_HELD:
-                nu = _moved_face(h, vel, inside, axis, y, x, g_along, g_across, gn, k_act, k_pass, brake, cap,
-                                 inv, dts, h_min, u_along)
+            u, v, grad_along, grad_across = _face_terms(h, vel, inside, axis, y, x, inv)
+            # spreading (div u >= 0) takes the active pressure, converging the passive one
+            div = _divergence(vel, y, x) + _divergence(vel, y + dy, x + dx)
+            k = k_act if div >= 0.0 else k_pass
+            # the pressure's push per unit of the rice that this face moves (the upwind height
+            # h_up): the face's own rice is the mean height of its two cells, so the push is
+            # scaled by mean / h_up (capped at 1), which keeps the pressure's net push on a
+            # body zero (its forces are internal), as it is for a continuum
+            h0 = h[y, x]
+            h1 = h[y + dy, x + dx]
+            h_up = h0 if (u > 0.0 or (u == 0.0 and g_along - k * gn * grad_along > 0.0)) else h1
+            weight = min(0.5 * (h0 + h1) / h_up, 1.0) if h_up > 0.0 else 1.0
+            fa, fc = _face_drive(g_along, g_across, grad_along * weight, grad_across, gn, k)
+            # upwind advection of the face velocity by (u, v), from upwind faces that carry
+            # rice (an empty region has no velocity to bring)
+            du_a = 0.0
+            if u > 0.0:
+                if h[y - dy, x - dx] > h_min:
+                    du_a = u - u_along[y - dy, x - dx]
+            elif u < 0.0:
+                if h[y + 2 * dy, x + 2 * dx] > h_min:
+                    du_a = u_along[y + dy, x + dx] - u
+            du_c = 0.0
+            if v != 0.0:
+                s = 1 if v > 0.0 else -1
+                ny, nx = (y, x - s) if axis == 0 else (y - s, x)
+                if h[ny, nx] > h_min or h[ny + dy, nx + dx] > h_min:
+                    du_c = (u - u_along[ny, nx]) * s
+            nu = u + (fa - (u * du_a + v * du_c) * inv) * dts
+            nv = v + fc * dts
+            speed = math.sqrt(nu * nu + nv * nv)
+            if speed <= brake:  # kinetic friction stops it, never reverses it
+                out[y, x] = 0.0
+                continue
+            nu *= 1.0 - brake / speed
+            nu = min(max(nu, -cap), cap)
+            if abs(nu) < REST_SPEED:
+                nu = 0.0
+            # rice moves only out of a cell that holds some: a face with nothing upwind is at rest
+            if (h[y, x] if nu > 0.0 else h[y + dy, x + dx]) <= h_min:
+                nu = 0.0
             out[y, x] = nu
-            q = 0.0
-            if nu == 0.0 and roll > 0.0:
-                q = _surface_flux(h, vel, inside, axis, y, x, g_along, g_across, gn, tan_r, inv, cell, roll, h_min)
-            code[y, x] = q
-            moving |= nu != 0.0 or q != 0.0
+            moving |= nu != 0.0
     return moving
-
-
-@njit(cache=True)
-def _moved_face(h, vel, inside, axis, y, x, g_along, g_across, gn, k_act, k_pass, brake, cap, inv, dts, h_min,
-                u_along):
-    """The new velocity of a face that is free to move (gravity, pressure, advection, kinetic
-    friction; 0 when friction stops it or nothing is upwind)."""
-    dy, dx = (1, 0) if axis == 0 else (0, 1)
-    u, v, grad_along, grad_across = _face_terms(h, vel, inside, axis, y, x, inv)
-    # spreading (div u >= 0) takes the active pressure, converging the passive one
-    div = _divergence(vel, y, x) + _divergence(vel, y + dy, x + dx)
-    k = k_act if div >= 0.0 else k_pass
-    # the pressure's push per unit of the rice that this face moves (the upwind height
-    # h_up): the face's own rice is the mean height of its two cells, so the push is
-    # scaled by mean / h_up (capped at 1), which keeps the pressure's net push on a
-    # body zero (its forces are internal), as it is for a continuum
-    h0 = h[y, x]
-    h1 = h[y + dy, x + dx]
-    h_up = h0 if (u > 0.0 or (u == 0.0 and g_along - k * gn * grad_along > 0.0)) else h1
-    weight = min(0.5 * (h0 + h1) / h_up, 1.0) if h_up > 0.0 else 1.0
-    fa, fc = _face_drive(g_along, g_across, grad_along * weight, grad_across, gn, k)
-    # upwind advection of the face velocity by (u, v), from upwind faces that carry
-    # rice (an empty region has no velocity to bring)
-    du_a = 0.0
-    if u > 0.0:
-        if h[y - dy, x - dx] > h_min:
-            du_a = u - u_along[y - dy, x - dx]
-    elif u < 0.0:
-        if h[y + 2 * dy, x + 2 * dx] > h_min:
-            du_a = u_along[y + dy, x + dx] - u
-    du_c = 0.0
-    if v != 0.0:
-        s = 1 if v > 0.0 else -1
-        ny, nx = (y, x - s) if axis == 0 else (y - s, x)
-        if h[ny, nx] > h_min or h[ny + dy, nx + dx] > h_min:
-            du_c = (u - u_along[ny, nx]) * s
-    nu = u + (fa - (u * du_a + v * du_c) * inv) * dts
-    nv = v + fc * dts
-    speed = math.sqrt(nu * nu + nv * nv)
-    if speed <= brake:  # kinetic friction stops it, never reverses it
-        return 0.0
-    nu *= 1.0 - brake / speed
-    nu = min(max(nu, -cap), cap)
-    if abs(nu) < REST_SPEED:
-        return 0.0
-    # rice moves only out of a cell that holds some: a face with nothing upwind is at rest
-    if (h[y, x] if nu > 0.0 else h[y + dy, x + dx]) <= h_min:
-        return 0.0
-    return nu
 
 
 @njit(cache=True)
@@ -457,9 +434,9 @@ def _move_volume(h, tracer, vel, flux, out_sum, over, inside, wall, cut, dts, ce
 
 @njit(cache=True)
 def flow_substeps(h, vel, gn, pr, cell):
-    """Sub-steps for one step of P_DT: the Courant number (|u| + sqrt(k_pass g_n h_max)) dt /
-    (cell n) stays under P_CFL (faces that speed up within the step are held to a Courant
-    number of 1 by `_update_faces`), 0 when the pan holds no rice; and the rice's height-sum
+    """Sub-steps for one step of P_DT: the Courant number (|u| + v_roll + sqrt(k_pass g_n
+    h_max)) dt / (cell n) stays under P_CFL (faces that speed up within the step are held to a
+    Courant number of 1 by `_update_faces`), 0 when the pan holds no rice; and the rice's height-sum
     (the flow conserves it, so it is the same after the step)."""
     H, W = h.shape
     h_max = 0.0
@@ -544,10 +521,10 @@ def flow_step(h, tracer, vel, inside, pose, rate, pr, cell, mean_vel, scratch):
         back = pr[P_DT] * (1.0 - (sub + 0.5) / n)  # from this sub-step's middle to the step's end
         gx, gy, gn = gravity_in_pan_frame(pose[0] - rate[0] * back, pose[1] - rate[1] * back, pr[P_G])
         for axis in range(2):
-            _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, flux[axis], box)
+            _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, flux[axis], flux[2 + axis], box)
             _resolve_support(flux[axis], vel, h, inside, axis, film, box)
-        moving_y = _update_faces(h, vel, new, inside, 0, gx, gy, gn, pr, cell, dts, flux[0], box)
-        moving_x = _update_faces(h, vel, new, inside, 1, gx, gy, gn, pr, cell, dts, flux[1], box)
+        moving_y = _update_faces(h, vel, new, inside, 0, gx, gy, gn, pr, cell, dts, flux[0], flux[2], box)
+        moving_x = _update_faces(h, vel, new, inside, 1, gx, gy, gn, pr, cell, dts, flux[1], flux[3], box)
         vel[:, y0:y1, x0:x1] = new[:, y0:y1, x0:x1]
         if not (moving_y or moving_x):
             break
