@@ -11,6 +11,15 @@ where the flow spreads, k_pass where it converges; at rest any value between the
 static indeterminacy of a granular body); mu the Coulomb friction on the bottom (mu_s holds
 rice at rest, mu_k brakes it while it slides).
 
+Over rice that holds, a second, thin layer rolls (after Bouchaud, Cates, Ravi Prakash &
+Edwards 1994, J. Phys. I France 4: 1383): where the free surface stands steeper than the
+angle of repose in the world frame, the rice above the repose surface shears on grains, not
+on the bottom. It rolls down at the rolling speed (`flow_roll_speed`), in proportion to that
+excess, and the bottom under it carries only the static bed's pressure (the excess, up to
+the rolling layer's depth `flow_roll_depth`, is left out of the rest test). So rice poured
+slowly onto a heap runs down its flanks and stops at the angle of repose instead of setting
+the whole heap sliding on the steel.
+
 Scheme (why: correct at rest and cheap): a staggered (MAC) grid. Velocities live on the faces
 between cells (`vel[1]` on the face between (y, x) and (y, x + 1), `vel[0]` on the face
 between (y, x) and (y + 1, x)); heights in the cells. A face between a pan cell and an
@@ -22,9 +31,13 @@ and pass no rice. Per sub-step:
    k in [k_act, k_pass], is within mu_s g_n (no creep); otherwise gravity, pressure and
    upwind momentum advection act and kinetic friction brakes it along the face-interpolated
    velocity vector (semi-implicitly: friction stops a face, never reverses it);
-2. volume moves across each face as velocity x the upwind height x dt / cell, with every
-   cell's outflow limited to what it holds: nothing created or lost, no negative height.
-Sub-steps keep the Courant number (|u| + sqrt(k_pass g_n h)) dt / cell under `flow_cfl`.
+2. a face at rest whose surface stands above repose passes its rolling layer's flux;
+3. volume moves across each face as velocity x the upwind height x dt / cell, plus the
+   rolling flux, with every cell's outflow limited to what it holds: nothing created or lost,
+   no negative height. Rice above the wall top at a wall cell is set aside as each sub-step
+   ends (it is going over the rim) and put back at the step's end for the spill to count, so
+   the spill does not depend on the step's length.
+Sub-steps keep the Courant number (|u| + v_roll + sqrt(k_pass g_n h)) dt / cell under `flow_cfl`.
 """
 
 from __future__ import annotations
@@ -33,7 +46,22 @@ import math
 
 from numba import njit
 
-from .params import P_CFL, P_DT, P_FILM, P_G, P_K_ACT, P_K_PASS, P_MAX_SUBSTEPS, P_MIN_H, P_MU_K, P_MU_S
+from .params import (
+    P_CFL,
+    P_DT,
+    P_FILM,
+    P_G,
+    P_K_ACT,
+    P_K_PASS,
+    P_MAX_SUBSTEPS,
+    P_MIN_H,
+    P_MU_K,
+    P_MU_S,
+    P_ROLL,
+    P_ROLL_DEPTH,
+    P_TAN_REPOSE,
+    P_WALL,
+)
 from .transport import gravity_in_pan_frame
 
 
@@ -53,6 +81,7 @@ def _least_component(g, grad, gn, k_act, k_pass):
 
 
 REST_SPEED = 1e-6  # m/s: a face slower than this is at rest (it would move 1 um in a second)
+ROLL_CAP = 0.25  # a guard: a rolling face passes at most this share of its excess per sub-step
 
 # Face states in the classification grid (`_classify_faces`, `_resolve_support`)
 FACE_NONE = 0.0  # a wall, or no rice on either side: velocity 0
@@ -81,7 +110,25 @@ def _face_terms(h, vel, inside, axis, y, x, inv):
 
 
 @njit(cache=True)
-def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, box):
+def _rolling_excess(g_along, g_across, grad_along, grad_across, gn, tan_r, cell):
+    """The rice (m of height, signed along the face normal) that stands above the angle of
+    repose at a face: where its free surface is steeper than repose in the world frame, the
+    height the face must pass to bring it back (half the excess drop across it, the along
+    share of the excess slope vector); 0 where the surface is at or below repose."""
+    a = g_along - gn * grad_along  # the free surface's downhill tilt (pan frame, x g_n)
+    c = g_across - gn * grad_across
+    n = gn + g_along * grad_along + g_across * grad_across  # gravity into the free surface
+    if n <= 0.0:
+        return 0.0
+    s2 = a * a + c * c
+    t = tan_r * n
+    if s2 <= t * t:
+        return 0.0
+    return 0.5 * a * (1.0 - t / math.sqrt(s2)) * cell / gn
+
+
+@njit(cache=True)
+def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, excess, box):
     """code[y, x] = the FACE_* state of every face of `axis` from the old field. A face at
     rest (or slow enough that friction alone stops it within the sub-step: stick-slip) is
     held if the active earth pressure leaves a drive within mu_s g_n; if only a higher
@@ -96,6 +143,9 @@ def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, box):
     brake = pr[P_MU_K] * gn * dts
     k_act = pr[P_K_ACT]
     k_pass = pr[P_K_PASS]
+    tan_r = pr[P_TAN_REPOSE]
+    cell = 1.0 / inv
+    roll_depth = pr[P_ROLL_DEPTH]
     for y in range(y0, min(y1, H - dy)):
         for x in range(x0, min(x1, W - dx)):
             if not (inside[y, x] and inside[y + dy, x + dx]) or (h[y, x] <= h_min and h[y + dy, x + dx] <= h_min):
@@ -106,6 +156,14 @@ def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, box):
                 code[y, x] = FACE_MOVING
                 continue
             u, v, grad_along, grad_across = _face_terms(h, vel, inside, axis, y, x, inv)
+            # the bottom carries the static bed's pressure: rice above the repose surface, up
+            # to a rolling layer's depth and over rice (the cell it rolls onto holds at least
+            # as much), rolls over the bed (`_update_faces`) instead
+            q = _rolling_excess(g_along, g_across, grad_along, grad_across, gn, tan_r, cell)
+            excess[y, x] = q
+            if q != 0.0:
+                depth = min(roll_depth, h[y + dy, x + dx] if q > 0.0 else h[y, x])
+                grad_along += 2.0 * min(max(q, -depth), depth) * inv
             # across the face, the rice is taken as held by the faces of that direction (their
             # own chains decide): the least drive any admissible pressure leaves
             fc = _least_component(g_across, grad_across, gn, k_act, k_pass)
@@ -166,10 +224,12 @@ def _resolve_support(code, vel, h, inside, axis, h_min, box):
 
 
 @njit(cache=True)
-def _update_faces(h, vel, new, inside, axis, gx, gy, gn, pr, cell, dts, code, box):
+def _update_faces(h, vel, new, inside, axis, gx, gy, gn, pr, cell, dts, code, excess, box):
     """New velocities of the faces normal to `axis` (0: y-faces, 1: x-faces) into new[axis],
-    from the old field (h, vel) and the faces' states `code`. Returns True when any face of
-    this axis moves."""
+    from the old field (h, vel) and the faces' states `code`; each face's code is then replaced
+    by its rolling layer's flux this sub-step (m of height, signed): a held face passes
+    roll speed x dts / cell of its rolling excess (`excess`, from `_classify_faces`), every
+    other face none. Returns True when any face of this axis moves or rolls."""
     y0, y1, x0, x1 = box
     H, W = h.shape
     h_min = pr[P_FILM]
@@ -177,6 +237,7 @@ def _update_faces(h, vel, new, inside, axis, gx, gy, gn, pr, cell, dts, code, bo
     k_pass = pr[P_K_PASS]
     brake = pr[P_MU_K] * gn * dts
     cap = cell / dts  # a Courant number of 1: the scheme's stability bound (a guard)
+    roll = min(pr[P_ROLL] * dts / cell, ROLL_CAP)
     inv = 1.0 / cell
     dy, dx = (1, 0) if axis == 0 else (0, 1)
     g_along, g_across = (gy, gx) if axis == 0 else (gx, gy)
@@ -186,8 +247,16 @@ def _update_faces(h, vel, new, inside, axis, gx, gy, gn, pr, cell, dts, code, bo
     for y in range(y0, min(y1, H - dy)):
         for x in range(x0, min(x1, W - dx)):
             c = code[y, x]
+            code[y, x] = 0.0
             if c == FACE_NONE or c == FACE_HELD:
                 out[y, x] = 0.0
+                if c == FACE_HELD:
+                    # the rolling layer: the rice above the repose surface rolls down over the
+                    # rice under it (a thin layer shearing on grains, not on the bottom)
+                    q = excess[y, x]
+                    if abs(q) > h_min and (h[y, x] if q > 0.0 else h[y + dy, x + dx]) > h_min:
+                        code[y, x] = q * roll
+                        moving = True
                 continue
             u, v, grad_along, grad_across = _face_terms(h, vel, inside, axis, y, x, inv)
             # spreading (div u >= 0) takes the active pressure, converging the passive one
@@ -261,12 +330,19 @@ def _face_flux(h, u, y, x, dy, dx, c):
 
 
 @njit(cache=True)
-def _move_volume(h, tracer, vel, flux, out_sum, dts, cell, film, box):
-    """Move volume across every face (upwind height x velocity x dts / cell), each cell's
-    outflow limited to what it holds, and all of it sent when less than `film` would stay
+def _move_volume(h, tracer, vel, flux, out_sum, over, inside, wall, cut, dts, cell, film, box):
+    """Move volume across every face (upwind height x velocity x dts / cell, plus the rolling
+    layer's flux that `_update_faces` left in flux[0:2]), each cell's outflow limited to what
+    it holds, and all of it sent when less than `film` would stay
     (a residue thinner than that never moves: `_update_faces`). Returns the sum of the face
     fluxes x their sign per axis (cell-heights moved along +y and +x), for the mean velocity,
-    and the new `_rice_box` (found in the same sweep that applies the fluxes)."""
+    and the new `_rice_box` (found in the same sweep that applies the fluxes), and whether any
+    rice has gone over the rim this step (`cut`, in: so far).
+
+    Rice above the wall top at a wall cell is going over the rim: it is taken out of the field
+    into over[0] (its tracer into over[1]) as each sub-step ends, so it cannot flow back in
+    within a long step, and `flow_step` puts it back at the step's end for the spill (s.6) to
+    count. over is zeroed at the step's first cut."""
     y0, y1, x0, x1 = box
     H, W = h.shape
     c = dts / cell
@@ -276,8 +352,8 @@ def _move_volume(h, tracer, vel, flux, out_sum, dts, cell, film, box):
             out_sum[y, x] = 0.0
     for y in range(y0, y1):
         for x in range(x0, x1):
-            q0 = _face_flux(h, vel[0, y, x], y, x, 1, 0, c) if y < H - 1 else 0.0
-            q1 = _face_flux(h, vel[1, y, x], y, x, 0, 1, c) if x < W - 1 else 0.0
+            q0 = _face_flux(h, vel[0, y, x], y, x, 1, 0, c) + flux[0, y, x] if y < H - 1 else 0.0
+            q1 = _face_flux(h, vel[1, y, x], y, x, 0, 1, c) + flux[1, y, x] if x < W - 1 else 0.0
             flux[0, y, x] = q0
             flux[1, y, x] = q1
             if q0 > 0.0:
@@ -332,6 +408,18 @@ def _move_volume(h, tracer, vel, flux, out_sum, dts, cell, film, box):
                     tracer[y + dy, x + dx] += t
             if h[y, x] < 0.0:  # rounding of a fully emptied cell
                 h[y, x] = 0.0
+            elif h[y, x] > wall and not (inside[y - 1, x] and inside[y + 1, x] and inside[y, x - 1]
+                                         and inside[y, x + 1]):
+                if not cut:
+                    over[:] = 0.0
+                    cut = True
+                excess = h[y, x] - wall
+                over[0, y, x] += excess
+                if tracer is not None:
+                    t = tracer[y, x] * excess / h[y, x]
+                    tracer[y, x] -= t
+                    over[1, y, x] += t
+                h[y, x] = wall
             if h[y, x] > film or vel[0, y, x] != 0.0 or vel[1, y, x] != 0.0:
                 ny0 = min(ny0, y - 2)
                 ny1 = max(ny1, y + 3)
@@ -340,14 +428,14 @@ def _move_volume(h, tracer, vel, flux, out_sum, dts, cell, film, box):
     # the box only grows (a face that stopped inside it may start again)
     if ny1 > ny0:
         y0, y1, x0, x1 = min(y0, max(ny0, 0)), max(y1, min(ny1, H)), min(x0, max(nx0, 0)), max(x1, min(nx1, W))
-    return moved_y, moved_x, (y0, y1, x0, x1)
+    return moved_y, moved_x, (y0, y1, x0, x1), cut
 
 
 @njit(cache=True)
 def flow_substeps(h, vel, gn, pr, cell):
-    """Sub-steps for one step of P_DT: the Courant number (|u| + sqrt(k_pass g_n h_max)) dt /
-    (cell n) stays under P_CFL (faces that speed up within the step are held to a Courant
-    number of 1 by `_update_faces`), 0 when the pan holds no rice; and the rice's height-sum
+    """Sub-steps for one step of P_DT: the Courant number (|u| + v_roll + sqrt(k_pass g_n
+    h_max)) dt / (cell n) stays under P_CFL (faces that speed up within the step are held to a
+    Courant number of 1 by `_update_faces`), 0 when the pan holds no rice; and the rice's height-sum
     (the flow conserves it, so it is the same after the step)."""
     H, W = h.shape
     h_max = 0.0
@@ -364,7 +452,7 @@ def flow_substeps(h, vel, gn, pr, cell):
     if h_max <= pr[P_MIN_H]:
         return 0, total
     dt = pr[P_DT]
-    speed = u_max + math.sqrt(pr[P_K_PASS] * gn * h_max) + pr[P_G] * dt
+    speed = u_max + pr[P_ROLL] + math.sqrt(pr[P_K_PASS] * gn * h_max) + pr[P_G] * dt
     n = int(math.ceil(speed * dt / (pr[P_CFL] * cell)))
     return min(max(n, 1), int(pr[P_MAX_SUBSTEPS])), total
 
@@ -402,7 +490,8 @@ def flow_step(h, tracer, vel, inside, pose, rate, pr, cell, mean_vel, scratch):
     rad/s: each sub-step feels gravity at its own mid-time pose, so a coarse step tilts as
     smoothly as fine ones. pr: the packed parameter row (params.py).
     cell: m. mean_vel (2,) out: the rice's mean velocity (v_y, v_x) over the step, m/s.
-    scratch (7, H, W) float64: work space (new face velocities, fluxes, outflow sums).
+    scratch (9, H, W) float64: work space (new face velocities, fluxes, outflow sums, the rice
+    gone over the rim).
     """
     gx, gy, gn = gravity_in_pan_frame(pose[0], pose[1], pr[P_G])
     n, total = flow_substeps(h, vel, gn, pr, cell)
@@ -415,6 +504,9 @@ def flow_step(h, tracer, vel, inside, pose, rate, pr, cell, mean_vel, scratch):
     new = scratch[0:2]
     flux = scratch[2:6]
     out_sum = scratch[6]
+    over = scratch[7:9]
+    wall = pr[P_WALL]
+    cut = False
     moving = False
     moved_y = 0.0
     moved_x = 0.0
@@ -428,10 +520,10 @@ def flow_step(h, tracer, vel, inside, pose, rate, pr, cell, mean_vel, scratch):
         back = pr[P_DT] * (1.0 - (sub + 0.5) / n)  # from this sub-step's middle to the step's end
         gx, gy, gn = gravity_in_pan_frame(pose[0] - rate[0] * back, pose[1] - rate[1] * back, pr[P_G])
         for axis in range(2):
-            _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, flux[axis], box)
+            _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, flux[axis], flux[2 + axis], box)
             _resolve_support(flux[axis], vel, h, inside, axis, film, box)
-        moving_y = _update_faces(h, vel, new, inside, 0, gx, gy, gn, pr, cell, dts, flux[0], box)
-        moving_x = _update_faces(h, vel, new, inside, 1, gx, gy, gn, pr, cell, dts, flux[1], box)
+        moving_y = _update_faces(h, vel, new, inside, 0, gx, gy, gn, pr, cell, dts, flux[0], flux[2], box)
+        moving_x = _update_faces(h, vel, new, inside, 1, gx, gy, gn, pr, cell, dts, flux[1], flux[3], box)
         # (the last row's y-faces and the last column's x-faces are walls: never written)
         vel[0, y0:min(y1, H - 1), x0:x1] = new[0, y0:min(y1, H - 1), x0:x1]
         vel[1, y0:y1, x0:min(x1, W - 1)] = new[1, y0:y1, x0:min(x1, W - 1)]
@@ -440,10 +532,17 @@ def flow_step(h, tracer, vel, inside, pose, rate, pr, cell, mean_vel, scratch):
                 break  # at rest under a fixed pose: every later sub-step is the same
             continue  # a later sub-step's pose may free it
         moving = True
-        my, mx, box = _move_volume(h, tracer, vel, flux, out_sum, dts, cell, film, box)
+        my, mx, box, cut = _move_volume(h, tracer, vel, flux, out_sum, over, inside, wall, cut, dts, cell, film, box)
         moved_y += my
         moved_x += mx
         y0, y1, x0, x1 = box
+    if cut:  # back above the wall top, where the step's spill takes it
+        for y in range(H):
+            for x in range(W):
+                if over[0, y, x] != 0.0:
+                    h[y, x] += over[0, y, x]
+                    if tracer is not None:
+                        tracer[y, x] += over[1, y, x]
     if moving and total > 0.0:
         mean_vel[0] = moved_y * cell / (total * pr[P_DT])
         mean_vel[1] = moved_x * cell / (total * pr[P_DT])
