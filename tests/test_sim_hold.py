@@ -25,11 +25,8 @@ RATE_SHORT = {
     ("rigid", "stew"): (False, "drains 0.1-0.6% of V0 per s over the last 5 s at 20-40 deg"),
     ("rigid", "fried_rice"): (False, "1000 mL pours drain 0.2-0.8% of V0 per s at 20-40 deg in some runs"),
     ("rigid", "dry_sand"): (False, "1000 mL pours drain 0.1-0.3% of V0 per s at 25-35 deg in some runs"),
-    # The flow keeps at least V_fluid everywhere, but where 2-5x V_fluid was poured the rice at
-    # the wall top keeps shuffling for several seconds and spills what it pushes over it.
-    ("flow", "stew"): (False, "500-1000 mL pours drain 0.15-0.7% of V0 per s at 30-40 deg (r=21, r=13 roll)"),
-    ("flow", "fried_rice"): (False, "1000 mL pours drain about 0.2% of V0 per s at 40 deg on r=21"),
-    ("flow", "dry_sand"): (False, "1000 mL pours drain 0.15-0.3% of V0 per s at 35-40 deg on r=21"),
+    # (The flow met it everywhere once its rolling layer and per-sub-step spill came in; before,
+    # 2-5x V_fluid pours at 30-40 deg kept spilling 0.15-0.7% of V0 per s.)
 }
 RAMP_RATE = 0.5  # rad/s
 HOLD = 10.0  # s
