@@ -5,7 +5,14 @@ Written from the module docstrings and docs/MODEL.md s.2.1 as a reader would, in
 whole grids, clear over fast: nothing here is compiled, nothing is shared with the kernels but
 the packed parameter row's column names (params.py). Where the kernel makes a choice the
 documents leave open (the support recursion's ties, the sub-step count's |u|, the limiter's
-"sends all of it"), the reference follows the kernel and says so beside it.
+"sends all of it", the rolling excess of an overhanging surface), the reference follows the
+kernel and says so beside it.
+
+Per sub-step (MODEL.md s.2.1 "Scheme"): classify every face from the old field (its rolling
+excess q found here, and the rest test taken on the static bed's surface), resolve the
+support, update the faces that move (and give every held face its rolling flux), move the
+volume, and set aside the rice above the wall top at the wall cells; that rice goes back at
+the step's end, for the spill (s.6) to count.
 
 Layout (the kernel's, MODEL.md s.2.1 "Scheme"): heights h[y, x] in cells; face velocities
 vel[0, y, x] on the face between cells (y, x) and (y + 1, x), vel[1, y, x] between (y, x) and
@@ -23,9 +30,25 @@ import math
 
 import numpy as np
 
-from granular_env.sim.params import P_CFL, P_DT, P_FILM, P_G, P_K_ACT, P_K_PASS, P_MAX_SUBSTEPS, P_MIN_H, P_MU_K, P_MU_S
+from granular_env.sim.params import (
+    P_CFL,
+    P_DT,
+    P_FILM,
+    P_G,
+    P_K_ACT,
+    P_K_PASS,
+    P_MAX_SUBSTEPS,
+    P_MIN_H,
+    P_MU_K,
+    P_MU_S,
+    P_ROLL,
+    P_ROLL_DEPTH,
+    P_TAN_REPOSE,
+    P_WALL,
+)
 
 REST_SPEED = 1e-6  # m/s: a face slower than this after its update is at rest (the kernel's constant)
+ROLL_CAP = 0.25  # a rolling face passes at most this share of its excess per sub-step (MODEL.md: "the 1/4 a guard")
 
 # Face states (the kernel's codes, so the two classifications can be compared directly)
 NONE, HELD, MOVING, FREE, PUSH_POS, PUSH_NEG = 0.0, 1.0, 2.0, 3.0, 4.0, 5.0
@@ -73,6 +96,13 @@ def cell_outflow(vel):
     return vel[1] - shifted(vel[1], 0, -1) + vel[0] - shifted(vel[0], -1, 0)
 
 
+def wall_cells(inside):
+    """The inside cells with an outside 4-neighbour (MODEL.md s.1; Pan.wall)."""
+    outside_next = ~shifted(inside, -1, 0, False) | ~shifted(inside, 1, 0, False)
+    outside_next |= ~shifted(inside, 0, -1, False) | ~shifted(inside, 0, 1, False)
+    return inside & outside_next
+
+
 def least_component(g, grad, gn, k_act, k_pass):
     """g - k gn grad with k in [k_act, k_pass] chosen to bring it nearest 0 (a scalar per face,
     vectorised): the drive the best admissible earth pressure leaves in one direction."""
@@ -89,6 +119,7 @@ class Faces:
 
     def __init__(self, h, u_along, u_across, inside, cell):
         inv = 1.0 / cell
+        self.cell = cell
         self.h0 = h
         self.h1 = shifted(h, 1, 0)
         # a face between two pan cells; the last row has no face (its + cell is off the grid)
@@ -101,8 +132,42 @@ class Faces:
 
 
 # --- 1. classification -----------------------------------------------------------------------
+def rolling_excess(f, g_along, g_across, gn, pr):
+    """q at every axis-0 face (m of height, signed along +y): the rice above the repose surface
+    (MODEL.md s.2.1 "Rolling layer"). With the free surface's downhill tilt
+    d = g_t - gn grad h (pan frame, along and across the face) and gravity into it
+    n = gn + g_t . grad h, the world-frame slope is S = d / n, and
+
+        q = (cell / 2) (d_along / gn) (1 - tan(phi) / |S|)   where |S| > tan(phi), else 0.
+
+    Where n <= 0 (a surface facing away from gravity: no slope to compare) q is 0: the
+    documents leave it open, this follows the kernel. Only the faces at rest use q (the
+    kernel computes it for them alone)."""
+    tan_r = pr[P_TAN_REPOSE]
+    d_along = g_along - gn * f.grad_along
+    d_across = g_across - gn * f.grad_across
+    n = gn + g_along * f.grad_along + g_across * f.grad_across
+    d = np.sqrt(d_along**2 + d_across**2)  # |S| = d / n
+    steeper = (n > 0.0) & (d > tan_r * n)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        q = 0.5 * d_along * (1.0 - tan_r * n / d) * f.cell / gn
+    return np.where(steeper, q, 0.0)
+
+
+def bed_gradient(f, q, pr):
+    """grad h along the face normal of the static bed under the rolling layer (MODEL.md s.2.1:
+    the rest test's `grad h` is the bed's): the free surface's with q moved across the face,
+    i.e. the downhill cell lower by q and the uphill one higher by q, q clipped to the rolling
+    layer's depth and to the rice of the cell it rolls onto (a front onto bare steel keeps its
+    full push)."""
+    onto = np.where(q > 0.0, f.h1, f.h0)  # the cell q rolls onto: + for q > 0, - for q < 0
+    depth = np.minimum(pr[P_ROLL_DEPTH], onto)
+    return f.grad_along + 2.0 * np.clip(q, -depth, depth) / f.cell
+
+
 def classify(f, g_along, g_across, gn, pr, dts):
-    """Every face's state from the old field (MODEL.md s.2.1 step 1)."""
+    """Every face's state from the old field (MODEL.md s.2.1 step 1). The rest test reads the
+    static bed's slope along the face (`bed_gradient`), the free surface's across it."""
     film, k_act, k_pass = pr[P_FILM], pr[P_K_ACT], pr[P_K_PASS]
     hold = (pr[P_MU_S] * gn) ** 2  # |drive| within mu_s gn
     brake = pr[P_MU_K] * gn * dts  # the speed kinetic friction takes off in one sub-step
@@ -113,12 +178,14 @@ def classify(f, g_along, g_across, gn, pr, dts):
     # (stick-slip: the kernel's docstring; MODEL.md only says "at rest")
     moving = face & (np.abs(f.u) > brake)
     at_rest = face & ~moving
+    # the bottom under a rolling layer carries only the static bed's pressure
+    grad_bed = bed_gradient(f, rolling_excess(f, g_along, g_across, gn, pr), pr)
     # across the face, the least drive any admissible pressure leaves (that direction's own
     # faces decide whether it is held); along it, first the active pressure alone
     across = least_component(g_across, f.grad_across, gn, k_act, k_pass)
-    along_active = g_along - k_act * gn * f.grad_along
+    along_active = g_along - k_act * gn * grad_bed
     held = at_rest & (along_active**2 + across**2 <= hold)
-    along_least = least_component(g_along, f.grad_along, gn, k_act, k_pass)
+    along_least = least_component(g_along, grad_bed, gn, k_act, k_pass)
     free = at_rest & ~held & (along_least**2 + across**2 > hold)
     push = at_rest & ~held & ~free  # held only if a higher pressure (up to k_pass) pushes back
     code[moving] = MOVING
@@ -232,18 +299,33 @@ def update_faces(f, code, outflow, g_along, g_across, gn, pr, cell, dts):
     return new, bool(np.any(new != 0.0))
 
 
+def rolling_flux(f, code, q, pr, cell, dts):
+    """The rolling layer's flux (m of height, signed along +y) of every axis-0 face this
+    sub-step (MODEL.md s.2.1 step 3): a held face (after the support) whose |q| exceeds the
+    film, and whose donor (the cell q rolls out of) holds more than the film, passes
+    q min(v_r dts / cell, 1/4); every other face none."""
+    film = pr[P_FILM]
+    donor = np.where(q > 0.0, f.h0, f.h1)
+    rolls = (code == HELD) & (np.abs(q) > film) & (donor > film)
+    return np.where(rolls, q * min(pr[P_ROLL] * dts / cell, ROLL_CAP), 0.0)
+
+
 # --- 4. volume -------------------------------------------------------------------------------
-def move_volume(h, tracer, vel, dts, cell, film):
+def move_volume(h, tracer, vel, roll, wall, dts, cell, pr):
     """Move volume across every face (MODEL.md s.2.1 step 4): velocity x upwind height x dts /
-    cell, each cell's outflow scaled to what it holds, and all of it sent when less than
-    `film` would stay. Returns (h, tracer, moved_y, moved_x): the new fields and the summed
-    signed fluxes per axis (cell-heights moved along +y and +x)."""
+    cell plus the rolling flux `roll` (2, H, W), each cell's outflow scaled to what it holds,
+    and all of it sent when less than `film` would stay; then the rice above the wall top at
+    the wall cells (`wall`, bool) is set aside, with its share of the tracer. Returns
+    (h, tracer, moved_y, moved_x, over_h, over_t): the new fields, the summed signed fluxes
+    per axis (cell-heights moved along +y and +x) and what was set aside (over_t None without
+    a tracer)."""
+    film = pr[P_FILM]
     c = dts / cell
     flux = []
     for axis, (dy, dx) in enumerate(((1, 0), (0, 1))):
         u = vel[axis]
         donor_h = np.where(u > 0.0, h, shifted(h, dy, dx))
-        flux.append(np.where(u != 0.0, u * c * donor_h, 0.0))
+        flux.append(np.where(u != 0.0, u * c * donor_h, 0.0) + roll[axis])
     qy, qx = flux
     # each cell's outflow: its + faces with positive flux, its - faces with negative flux
     # (summed in the kernel's order, a rounding detail only)
@@ -272,13 +354,25 @@ def move_volume(h, tracer, vel, dts, cell, film):
                 t = np.where((q != 0.0) & (donor_h > 0.0), donor_t * (q / donor_h), 0.0)
             new_t = new_t + shifted(t, -dy, -dx) - t
     new_h = np.maximum(new_h, 0.0)  # the rounding of a fully emptied cell
-    return new_h, new_t, moved[0], moved[1]
+    # rice above the wall top at a wall cell is going over the rim: out of the field until the
+    # step's end (so it cannot flow back in within a long step), its tracer share with it
+    # (the cell's, after this sub-step's move)
+    top = pr[P_WALL]
+    cut = wall & (new_h > top)
+    over_h = np.where(cut, new_h - top, 0.0)
+    over_t = None
+    if tracer is not None:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            over_t = np.where(cut, new_t * over_h / new_h, 0.0)
+        new_t = new_t - over_t
+    new_h = np.where(cut, top, new_h)
+    return new_h, new_t, moved[0], moved[1], over_h, over_t
 
 
 # --- the step --------------------------------------------------------------------------------
 def flow_substeps(h, vel, gn, pr, cell):
     """(sub-steps, height sum) for one step of P_DT (MODEL.md s.2.1 "Sub-steps"):
-    n = ceil((u_max + sqrt(k_pass gn h_max) + g dt) dt / (flow_cfl cell)), 1..flow_max_substeps,
+    n = ceil((u_max + v_r + sqrt(k_pass gn h_max) + g dt) dt / (flow_cfl cell)), 1..flow_max_substeps,
     0 when the pan holds no rice (h_max <= min_height). u_max: the kernel takes the largest
     |vel[0]| + |vel[1]| at one index (the y-face below and the x-face right of a cell): a
     bound on any face's speed, which the documents call u_max / |u|."""
@@ -288,7 +382,7 @@ def flow_substeps(h, vel, gn, pr, cell):
         return 0, total
     u_max = float((np.abs(vel[0]) + np.abs(vel[1])).max())
     dt = pr[P_DT]
-    speed = u_max + math.sqrt(pr[P_K_PASS] * gn * h_max) + pr[P_G] * dt
+    speed = u_max + pr[P_ROLL] + math.sqrt(pr[P_K_PASS] * gn * h_max) + pr[P_G] * dt
     n = math.ceil(speed * dt / (pr[P_CFL] * cell))
     return min(max(n, 1), int(pr[P_MAX_SUBSTEPS])), total
 
@@ -311,9 +405,9 @@ def rice_box(h, vel, film, box=(0, 0, 0, 0)):
 
 def flow_step(h, tracer, vel, inside, pose, rate, pr, cell, *, codes=None):
     """One step of P_DT of the flow. Returns (moving, h, tracer, vel, mean_vel), new arrays
-    (the inputs are left alone); tracer may be None. `moving`: whether any face moved in any
-    sub-step (False: the pan is at rest). `codes`, if a list, receives each sub-step's
-    resolved face states (axis 0, axis 1) for diagnosis."""
+    (the inputs are left alone); tracer may be None. `moving`: whether any face moved or
+    rolled in any sub-step, or the pose changed (False: the pan is at rest). `codes`, if a
+    list, receives each sub-step's resolved face states (axis 0, axis 1) for diagnosis."""
     h = np.array(h, dtype=float)
     tracer = None if tracer is None else np.array(tracer, dtype=float)
     vel = np.array(vel, dtype=float)
@@ -325,6 +419,9 @@ def flow_step(h, tracer, vel, inside, pose, rate, pr, cell, *, codes=None):
         return False, h, tracer, np.zeros_like(vel), np.zeros(2)
     dt = pr[P_DT]
     dts = dt / n
+    wall = wall_cells(inside)
+    over_h = np.zeros_like(h)  # the rice set aside above the wall top, back at the step's end
+    over_t = None if tracer is None else np.zeros_like(tracer)
     moving = False
     moved_y = moved_x = 0.0
     for sub in range(n):
@@ -333,6 +430,7 @@ def flow_step(h, tracer, vel, inside, pose, rate, pr, cell, *, codes=None):
         gx, gy, gn = gravity_in_pan_frame(pose[0] - rate[0] * back, pose[1] - rate[1] * back, pr[P_G])
         outflow = cell_outflow(vel)
         new = np.zeros_like(vel)
+        roll = np.zeros_like(vel)
         step_codes = []
         any_moving = False
         # unsplit: both axes from the same old field
@@ -343,9 +441,12 @@ def flow_step(h, tracer, vel, inside, pose, rate, pr, cell, *, codes=None):
             code = resolve_support(code, ua, hh, ins, film)
             out = outflow if axis == 0 else outflow.T
             u_new, any_axis = update_faces(f, code, out, g_along, g_across, gn, pr, cell, dts)
+            # a held face's rolling layer (its excess q from the same old field as its state)
+            rolled = rolling_flux(f, code, rolling_excess(f, g_along, g_across, gn, pr), pr, cell, dts)
             new[axis] = u_new if axis == 0 else u_new.T
+            roll[axis] = rolled if axis == 0 else rolled.T
             step_codes.append(code if axis == 0 else code.T)
-            any_moving |= any_axis
+            any_moving |= any_axis or bool(np.any(rolled != 0.0))  # rolling counts as moving
         vel = new
         if codes is not None:
             codes.append(step_codes)
@@ -354,9 +455,16 @@ def flow_step(h, tracer, vel, inside, pose, rate, pr, cell, *, codes=None):
                 break  # at rest under a fixed pose: every later sub-step would be the same
             continue  # the pose still changes: a later sub-step may free the rice
         moving = True
-        h, tracer, my, mx = move_volume(h, tracer, vel, dts, cell, film)
+        h, tracer, my, mx, cut_h, cut_t = move_volume(h, tracer, vel, roll, wall, dts, cell, pr)
         moved_y += my
         moved_x += mx
+        over_h += cut_h
+        if tracer is not None:
+            over_t += cut_t
+    # back above the wall top, where the step's spill (s.6) takes it
+    h = h + over_h
+    if tracer is not None:
+        tracer = tracer + over_t
     mean_vel = np.zeros(2)
     if moving and total > 0.0:
         mean_vel[:] = moved_y * cell / (total * dt), moved_x * cell / (total * dt)

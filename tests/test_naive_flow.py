@@ -4,7 +4,7 @@ the film thickness, an empty pan, bumpy layers; tracer on and off; faces at rest
 (slower than one sub-step's friction) and moving; poses below and above the friction angle and
 random tilt rates; several pan sizes and every material; the simulator's 1/120 s and the
 envs' 1/30 s steps. The kernels are called as PanSimulator calls them (granular_env/sim/
-simulator.py): the packed parameter row of params.py and a zeroed (7, H, W) scratch.
+simulator.py): the packed parameter row of params.py and a zeroed (9, H, W) scratch.
 
 Agreement is to 1e-12 (relative to the field's scale): the reference does the same arithmetic
 in (mostly) the same order, so the two differ by rounding only (measured: under 1e-16); any
@@ -108,7 +108,7 @@ def test_flow_step_matches_the_reference(material, kind):
         H, W = pan.shape
         state = [h.copy(), None if tracer is None else tracer.copy(), vel.copy()]
         ref = (h, tracer, vel)
-        mean_vel, scratch = np.zeros(2), np.zeros((7, H, W))
+        mean_vel, scratch = np.zeros(2), np.zeros((9, H, W))
         h_scale = max(h.max(), pr[P_FILM])
         for step in range(3):
             kh, kt, kv = state
@@ -132,8 +132,9 @@ def test_flow_step_matches_the_reference(material, kind):
 def _kernel_codes(h, vel, inside, axis, gx, gy, gn, pr, cell, dts):
     H, W = h.shape
     code = np.full((H, W), -1.0)
+    excess = np.zeros((H, W))  # the faces' rolling excess (the kernel's scratch flux[2 + axis])
     box = _rice_box(h, vel, pr[P_FILM], (0, 0, 0, 0))
-    _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, 1.0 / cell, dts, code, box)
+    _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, 1.0 / cell, dts, code, excess, box)
     before = code.copy()
     _resolve_support(code, vel, h, inside, axis, pr[P_FILM], box)
     valid = np.zeros((H, W), bool)  # the faces the kernel visits
@@ -212,7 +213,7 @@ def test_an_empty_pan_stops_every_face():
     mean_vel = np.ones(2)
     kv = vel.copy()
     moving = flow_step(h, None, kv, pan.inside, np.array([0.3, 0.1]), np.zeros(2), pr, pan.cell, mean_vel,
-                       np.zeros((7,) + pan.shape))
+                       np.zeros((9,) + pan.shape))
     ref_moving, _, _, ref_vel, ref_mean = naive.flow_step(h, None, vel, pan.inside, np.array([0.3, 0.1]),
                                                           np.zeros(2), pr, pan.cell)
     assert not moving and not ref_moving
@@ -244,7 +245,7 @@ def test_a_step_ending_past_the_friction_angle_does_not_report_rest(dt):
     pan = Pan.round(10)
     pr = pack_params(SimParams(sim_dt=dt), m, pan.cell, pan.wall_height)
     h = np.where(pan.inside, 0.006, 0.0)
-    vel, mean_vel, scratch = np.zeros((2,) + pan.shape), np.zeros(2), np.zeros((7,) + pan.shape)
+    vel, mean_vel, scratch = np.zeros((2,) + pan.shape), np.zeros(2), np.zeros((9,) + pan.shape)
     end = np.array([m.friction_angle + math.radians(0.3), 0.0])
     rate = np.array([math.radians(0.6) / dt, 0.0])
     at_rest = not flow_step(h, None, vel, pan.inside, end, rate, pr, pan.cell, mean_vel, scratch)
@@ -261,6 +262,6 @@ def test_flow_step_does_not_read_its_scratch():
     for fill in (0.0, 1.0):
         h, vel, mean_vel = np.where(pan.inside, 0.01, 0.0), np.zeros((2,) + pan.shape), np.zeros(2)
         flow_step(h, None, vel, pan.inside, np.array([0.5, 0.3]), np.zeros(2), pr, pan.cell, mean_vel,
-                  np.full((7,) + pan.shape, fill))
+                  np.full((9,) + pan.shape, fill))
         results.append(vel)
     np.testing.assert_array_equal(results[0], results[1])
