@@ -136,7 +136,8 @@ def rolling_excess(f, g_along, g_across, gn, pr):
     """q at every axis-0 face (m of height, signed along +y): the rice above the repose surface
     (MODEL.md s.2.1 "Rolling layer"). With the free surface's downhill tilt
     d = g_t - gn grad h (pan frame, along and across the face) and gravity into it
-    n = gn + g_t . grad h, the world-frame slope is S = d / n, and
+    n = gn + g_t . grad h, the world-frame slope is |S| = sqrt(|d|^2 + (g_t x grad h)^2) / n
+    (the angle between the surface normal and gravity), and
 
         q = (cell / 2) (d_along / gn) (1 - tan(phi) / |S|)   where |S| > tan(phi), else 0.
 
@@ -147,7 +148,10 @@ def rolling_excess(f, g_along, g_across, gn, pr):
     d_along = g_along - gn * f.grad_along
     d_across = g_across - gn * f.grad_across
     n = gn + g_along * f.grad_along + g_across * f.grad_across
-    d = np.sqrt(d_along**2 + d_across**2)  # |S| = d / n
+    # |S| = d / n with d = |N x G|, N = (-grad h, 1) the surface normal and G = (g_t, -g_n):
+    # d^2 = |g_t - gn grad h|^2 + (g_t x grad h)^2
+    twist = g_along * f.grad_across - g_across * f.grad_along
+    d = np.sqrt(d_along**2 + d_across**2 + twist**2)
     steeper = (n > 0.0) & (d > tan_r * n)
     with np.errstate(divide="ignore", invalid="ignore"):
         q = 0.5 * d_along * (1.0 - tan_r * n / d) * f.cell / gn

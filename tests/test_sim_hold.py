@@ -25,8 +25,11 @@ RATE_SHORT = {
     ("rigid", "stew"): (False, "drains 0.1-0.6% of V0 per s over the last 5 s at 20-40 deg"),
     ("rigid", "fried_rice"): (False, "1000 mL pours drain 0.2-0.8% of V0 per s at 20-40 deg in some runs"),
     ("rigid", "dry_sand"): (False, "1000 mL pours drain 0.1-0.3% of V0 per s at 25-35 deg in some runs"),
-    # (The flow met it everywhere once its rolling layer and per-sub-step spill came in; before,
-    # 2-5x V_fluid pours at 30-40 deg kept spilling 0.15-0.7% of V0 per s.)
+    # The flow meets it for rice and sand since its rolling layer and per-sub-step spill (before,
+    # 2-5x V_fluid pours at 30-40 deg kept spilling 0.15-0.7% of V0 per s). Stew (repose 12 deg)
+    # keeps rolling over the wall top once the rolling layer reads the exact world-frame slope
+    # (the cross term g_t x grad h), in some pitch and roll cases at 1/30 and 1/120 s.
+    ("flow", "stew"): (False, "500 mL pours at 35-40 deg drain 0.10-0.15% of V0 per s over the last 5 s"),
 }
 RAMP_RATE = 0.5  # rad/s
 HOLD = 10.0  # s

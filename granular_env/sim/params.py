@@ -90,7 +90,7 @@ class SimParams:
     # Ghasemi Varnamkhasti et al., J. Cereal Science 47 (2008) 496-501). 0 turns it off.
     contact_depth: float = 0.002  # m
     # Flow transport (docs/MODEL.md s.2.1): sub-steps keep the Courant number
-    # (|u| + sqrt(k_pass g_n h)) dt / cell under flow_cfl (0.5: the explicit scheme's usual
+    # (|u| + v_r + sqrt(k_pass g_n h) + g dt) dt / cell under flow_cfl (0.5: the explicit scheme's usual
     # margin), at most flow_max_substeps per step (a guard; the outflow limiter keeps heights
     # >= 0 beyond it).
     flow_cfl: float = 0.5

@@ -120,7 +120,10 @@ def _rolling_excess(g_along, g_across, grad_along, grad_across, gn, tan_r, cell)
     n = gn + g_along * grad_along + g_across * grad_across  # gravity into the free surface
     if n <= 0.0:
         return 0.0
-    s2 = a * a + c * c
+    # |S| = |N x G| / (N . -G) for the surface normal N = (-grad h, 1) and gravity G = (g_t, -g_n):
+    # the cross product's third component is the tilt across the surface's own gradient
+    twist = g_along * grad_across - g_across * grad_along
+    s2 = a * a + c * c + twist * twist
     t = tan_r * n
     if s2 <= t * t:
         return 0.0
