@@ -49,12 +49,19 @@ def spread_controller(env, t):
 
 
 def toss_controller(env, t):
-    """Slide the rice to the far rim, level, then flick whenever nothing is in the air."""
+    """Slide the rice to the far rim until it rests there (2 deg past the friction angle),
+    level, then flick whenever the pan is level, still and nothing is in the air (the rice
+    must rest at the rim when it is flicked, or the flick throws it over the wall)."""
     sim = env.unwrapped.sim
-    pose = (math.radians(22.0), 0.0) if t < 8 else (0.0, 0.0)
+    friction = sim.material.friction_angle
+    at_rim = t >= 20 or (t >= 6 and np.abs(sim.velocity[0]).max() < 1e-3)
+    if not hasattr(env, "_toss_gathered"):
+        env._toss_gathered = False
+    env._toss_gathered |= at_rim
+    pose = (0.0, 0.0) if env._toss_gathered else (friction + math.radians(2.0), 0.0)
     airborne = sim.volumes()["airborne"][0] > 0
-    flick = 1.0 if t >= 14 and not airborne and np.abs(sim.pose[0]).max() < 0.02 else -1.0
-    return np.array([*_rate_towards(sim, pose), flick], np.float32)
+    ready = env._toss_gathered and not airborne and np.abs(sim.pose[0]).max() < 0.02
+    return np.array([*_rate_towards(sim, pose), 1.0 if ready else -1.0], np.float32)
 
 
 def serve_controller(env, t):

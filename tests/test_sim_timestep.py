@@ -2,6 +2,8 @@
 (four of 1/120 s): multi-cell transport, collapse rates per unit time, flights that land
 where their path meets the bottom."""
 
+import math
+
 import numpy as np
 import pytest
 from sim_helpers import settle
@@ -93,7 +95,10 @@ def test_a_steep_heap_settles_in_the_same_time():
         # settled means no slope is left much over the repose angle
         assert sim.heights.max() < 0.8 * HEAP_HEIGHT
     fine, coarse = seconds[FINE.sim_dt], seconds[COARSE.sim_dt]
-    assert fine < 0.5 and coarse < 0.5, seconds
+    # at rest within 3x of 3 sqrt(H0 / g), granular columns' stopping time (issue 11's runout
+    # criterion, after Lube et al. 2004): 0.61 s for this 4.5 cm heap
+    bound = 3 * 3 * math.sqrt(HEAP_HEIGHT / 9.81)
+    assert fine < bound and coarse < bound, seconds
     assert abs(coarse - fine) <= 3 * CTRL_DT, seconds
 
 

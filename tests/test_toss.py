@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+from sim_helpers import settle
 
 from granular_env import MATERIALS, Pan, PanSimulator, SimParams
 from granular_env.sim.toss import (
@@ -55,6 +56,7 @@ def settled_sim(heights, params=None, plate=None, num_envs=1) -> PanSimulator:
     sim = PanSimulator(PAN, "fried_rice", num_envs=num_envs, seed=0, params=params, plate=plate)
     sim.reset(heights=heights)
     still(sim, 30)
+    settle(sim, 0.0, 1.0, limit=2400)  # under the flow, until no cell changes (its rest is exact)
     return sim
 
 
