@@ -466,7 +466,9 @@ class ServeHeuristic(PanController):
         return self.tilt_towards(unit, angle), np.where(flick, self.strength, 0.0)
 
 
-HEURISTICS = {"gather": GatherHeuristic, "spread": SpreadHeuristic, "toss": TossHeuristic, "serve": ServeHeuristic}
+HEURISTICS: dict[str, type[PanController]] = {
+    "gather": GatherHeuristic, "spread": SpreadHeuristic, "toss": TossHeuristic, "serve": ServeHeuristic,
+}
 
 
 def make_heuristic(task: str, env: Any = None, **kwargs: Any) -> PanController:

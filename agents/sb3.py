@@ -278,7 +278,7 @@ class SB3Policy:
 
 def _model_state_size(model: Any) -> int | None:
     """The length of obs["state"] a model was trained on, or None when it has no such space."""
-    space = getattr(model, "observation_space", None)
+    space: Any = getattr(model, "observation_space", None)
     try:
         return int(space["state"].shape[0])
     except (TypeError, KeyError, IndexError, AttributeError):
