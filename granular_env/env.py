@@ -586,15 +586,15 @@ class PanEnv(gym.Env):
     ## Observation Space
     `Dict("grid": Box(0, 4, (3, H, W), float32), "state": Box(-1, 1, (16,), float32))`:
     grid channel 0 is the rice height / wall height, channel 1 the airborne rice height /
-    wall height over the cell it is above, channel 2 the goal (Gather: 1 on the target disk;
+    wall height over the cell it is above, channel 2 the goal (Gather: 1 on the goal region;
     Spread: the even-layer height / wall height on pan cells; Serve: 1 on the rim cells
     facing the plate; Toss: 0); all 0 outside the pan. state (entries are only appended, so
     index i keeps its meaning):
     - [0:2] [pitch, roll] / max tilt; [2:4] [pitch rate, roll rate] / max rate; [4:6]
       [v_y, v_x] / 1.4 m/s;
-    - [6:8] the goal state (Gather: target centre (y, x) in pan radii; Serve: plate
-      direction (sin, cos); Spread: [this episode's success CV threshold, the current CV] / 3;
-      Toss: 0);
+    - [6:8] the goal state (Gather: its bearing's rim point (y, x), or the disk's centre, in
+      pan radii; Serve: plate direction (sin, cos); Spread: [this episode's success CV
+      threshold, the current CV] / 3; Toss: 0);
     - [8] airborne fraction of the initial volume; [9] time, 2 t / max_episode_steps - 1;
     - [10] spilled fraction; [11] spilled / the task's spill limit, clipped to 1 (1: success
       is out of reach; the limit is max_spill, 5%, and for Gather 1 - success_fraction, 10%);
