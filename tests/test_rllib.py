@@ -73,7 +73,11 @@ def test_ppo_trains_on_one_native_env_runner_and_its_checkpoint_acts(tmp_path):
     ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
     try:
         assert [node["NodeManagerAddress"] for node in ray.nodes()] == ["127.0.0.1"]  # loopback only
-        algo = ppo_config("gather", num_env_runners=1, num_envs_per_env_runner=16, seed=0).build_algo()
+        # episodes run to the time limit, so the counts below are the sampler's alone (an
+        # exploring policy meets Gather now and then, and a success would end its episode)
+        keep_going = {"task_options": {"terminate_on_success": False}}
+        algo = ppo_config("gather", num_env_runners=1, num_envs_per_env_runner=16, seed=0,
+                          env_config=keep_going).build_algo()
         before = [p.detach().clone() for p in algo.get_module().parameters()]
         rows = [result_row(algo.train()) for _ in range(2)]
         (report,) = env_runner_report(algo)
