@@ -18,6 +18,12 @@ load average) knows what the neighbours do, so the choice is measured where it m
   wins, so a steady machine pays well under 1% for the probes and a changing one is
   followed within about MIN_HOLD calls.
 
+OpenMP's idle threads also spin by default, taking the core from the serial kernel that a
+neighbour left it (and biasing a probe's serial calls right after threaded ones), so
+granular_env sets OMP_WAIT_POLICY=PASSIVE unless it is already set: with a neighbour busy on
+one of two cores, the native vector env at B=16 kept 0.57 of its quiet speed with it, 0.39
+without (`scripts/bench.py --section neighbour`, the flow, one run each; docs/PERFORMANCE.md).
+
 Each pan's step is independent of how the pans are chunked, so the thread count never
 changes a trajectory (tests/test_threads.py), only its speed. GRANULAR_ENV_THREADS=n fixes
 the count (1: always serial), e.g. for a benchmark of one setting.
