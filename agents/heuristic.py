@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from granular_env import MATERIALS, Pan, SimParams
-from granular_env.actions import ACTION_MODES, FLICK_THRESHOLD, flick_actions
+from granular_env.actions import FLICK_THRESHOLD, check_action_mode, check_flick_threshold, flick_actions
 from granular_env.env import CTRL_DT, VELOCITY_SCALE
 from granular_env.tasks import MAX_CV
 
@@ -130,12 +130,8 @@ class PanController:
         self.kinetic_friction = float(kinetic_friction)
         self.pan_radius = float(pan_radius)
         self.speed_scale = float(speed_scale)
-        if not (isinstance(flick_threshold, (int, float)) and 0.0 <= flick_threshold < 1.0):
-            raise ValueError(f"flick_threshold must be a number in [0, 1), got {flick_threshold!r}")
-        self.flick_threshold = float(flick_threshold)
-        if action_mode not in ACTION_MODES:
-            raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {action_mode!r}")
-        self.action_mode = action_mode
+        self.flick_threshold = check_flick_threshold(flick_threshold)
+        self.action_mode = check_action_mode(action_mode)
 
     @classmethod
     def from_env(cls, env: Any, **overrides: Any) -> PanController:

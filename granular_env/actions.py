@@ -17,6 +17,21 @@ ACTION_MODES = ("rates", "pose")  # a[:2]: tilt rates / max rate, or the target 
 FLICK_THRESHOLD = 0.5
 
 
+def check_action_mode(action_mode: object) -> str:
+    """action_mode, or ValueError naming the allowed modes."""
+    if not isinstance(action_mode, str) or action_mode not in ACTION_MODES:
+        raise ValueError(f"action_mode must be one of {list(ACTION_MODES)}, got {action_mode!r}")
+    return action_mode
+
+
+def check_flick_threshold(threshold: object) -> float:
+    """threshold as a float, or ValueError unless it is a real number (numpy scalars too) in [0, 1)."""
+    if isinstance(threshold, (bool, np.bool_)) or not isinstance(threshold, numbers.Real) \
+            or not 0.0 <= float(threshold) < 1.0:
+        raise ValueError(f"flick_threshold must be a number in [0, 1), got {threshold!r}")
+    return float(threshold)
+
+
 def flick_action(strength: float, threshold: float = FLICK_THRESHOLD) -> float:
     """The action value a[2] that flicks with `strength` in (0, 1] (0: no flick, 0.0) under
     `threshold`."""

@@ -24,7 +24,7 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from numba import njit, prange
 
-from .actions import ACTION_MODES, FLICK_THRESHOLD, flick_action  # noqa: F401 (flick_action: re-exported)
+from .actions import FLICK_THRESHOLD, check_action_mode, check_flick_threshold, flick_action  # noqa: F401 (flick_action: re-exported)
 from .keys import keys_to_action
 from .materials import MATERIALS, Material
 from .pan import ROUND_PRESETS, Pan
@@ -45,7 +45,7 @@ from .sim.simulator import (
     volume_column,
 )
 from .sim.toss import F_ACTIVE, NUM_LEDGER
-from .tasks import NUM_EXTRAS, TASKS, _is_number, make_task, score_env
+from .tasks import NUM_EXTRAS, TASKS, make_task, score_env
 
 CTRL_DT = 1.0 / 30.0  # s: control at 30 Hz, the rate a Wii Remote's reports are read at here
 # The envs' physics step is the control step: transport shifts as many cells as the body
@@ -308,10 +308,8 @@ class PanCore:
     ) -> None:
         if not isinstance(task, str) or task not in TASKS:
             raise ValueError(f"task must be one of {sorted(TASKS)}, got {task!r}")
-        if not isinstance(action_mode, str) or action_mode not in ACTION_MODES:
-            raise ValueError(f"action_mode must be one of {list(ACTION_MODES)}, got {action_mode!r}")
-        if not (_is_number(flick_threshold) and 0.0 <= flick_threshold < 1.0):
-            raise ValueError(f"flick_threshold must be a number in [0, 1), got {flick_threshold!r}")
+        check_action_mode(action_mode)
+        check_flick_threshold(flick_threshold)
         self.base_material = _check_material(material)
         if isinstance(radius_cells, bool) or not isinstance(radius_cells, (int, float, np.integer, np.floating)):
             raise TypeError(
