@@ -4,14 +4,7 @@ Importing the package registers the Gymnasium ids granular_env/Gather-v1, Spread
 Toss-v1 and Serve-v1 (each with entry_point, vector_entry_point and max_episode_steps).
 """
 
-import os
-
 from gymnasium.envs.registration import register, registry
-
-# OpenMP's idle threads sleep instead of spinning (numba's omp threading layer reads this when
-# it first loads, at the first threaded kernel call): a spinning worker takes the core that a
-# busy neighbour left to the serial thread (granular_env/sim/threads.py). An explicit setting wins.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 from ._jit_cache import versioned_cache
 

@@ -34,15 +34,7 @@ SEEDS = (0, 1, 2)
 SUCCESS_WITHIN = 60  # steps (2 s): the success the discounted bound is for
 
 
-class HeuristicReference:
-    def __init__(self, task, env):
-        self.policy = make_heuristic(task, env)
-
-    def act(self, obs):
-        return self.policy.act(obs)
-
-
-REFERENCES = {task: (lambda env, task=task: HeuristicReference(task, env))
+REFERENCES = {task: (lambda env, task=task: make_heuristic(task, env))
               for task in ("gather", "spread", "toss", "serve")}
 
 
@@ -133,7 +125,7 @@ def test_degenerate_policies_score_below_the_reference(measured):
 
 def test_sparse_reward_mode_pays_only_the_bonus_and_the_spill():
     env = gym.make(ENV_IDS["serve"], transport="flow", reward_mode="sparse")
-    policy = HeuristicReference("serve", env)
+    policy = make_heuristic("serve", env)
     obs, _ = env.reset(seed=0)
     done, total, info = False, 0.0, {}
     while not done:

@@ -20,7 +20,7 @@ load average) knows what the neighbours do, so the choice is measured where it m
 
 OpenMP's idle threads also spin by default, taking the core from the serial kernel that a
 neighbour left it (and biasing a probe's serial calls right after threaded ones), so
-granular_env sets OMP_WAIT_POLICY=PASSIVE unless it is already set: with a neighbour busy on
+this module sets OMP_WAIT_POLICY=PASSIVE unless it is already set: with a neighbour busy on
 one of two cores, the native vector env at B=16 kept 0.57 of its quiet speed with it, 0.39
 without (`scripts/bench.py --section neighbour`, the flow, one run each; docs/PERFORMANCE.md).
 
@@ -34,6 +34,11 @@ from __future__ import annotations
 import os
 
 from numba import get_num_threads
+
+# OpenMP's idle threads sleep instead of spinning (module docstring). numba's omp layer reads
+# this when it first loads, at the first threaded kernel call, which comes after this import;
+# an explicit setting wins.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 PROBE_CALLS = 3  # calls timed with each candidate per probe
 MIN_HOLD, MAX_HOLD = 64, 4096  # calls between probes
