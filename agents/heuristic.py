@@ -34,6 +34,7 @@ import numpy as np
 from granular_env import MATERIALS, Pan, SimParams
 from granular_env.actions import FLICK_THRESHOLD, check_action_mode, check_flick_threshold, flick_actions
 from granular_env.env import CTRL_DT, VELOCITY_SCALE
+from granular_env.observation import OBS_AIRBORNE, OBS_GOAL, OBS_POSE, OBS_RATE, OBS_VEL
 from granular_env.tasks import MAX_CV
 
 TASKS = ("gather", "spread", "toss", "serve")
@@ -174,7 +175,7 @@ class PanController:
         if self.action_mode == "pose":
             rates = target / self.max_tilt
         else:
-            rates = (target - state[:, 0:2] * self.max_tilt) / (self.ctrl_dt * self.max_tilt_rate)
+            rates = (target - state[:, OBS_POSE] * self.max_tilt) / (self.ctrl_dt * self.max_tilt_rate)
         flicks = flick_actions(np.clip(flick, 0.0, 1.0), self.flick_threshold)
         actions = np.concatenate([np.clip(rates, -1.0, 1.0), flicks[:, None]], axis=1)
         actions = actions.astype(np.float32)
@@ -208,7 +209,7 @@ class PanController:
 
     def velocity(self, state: np.ndarray) -> np.ndarray:
         """(B, 2) bulk velocity (v_y, v_x) in pan radii per second."""
-        return state[:, 4:6] * self.speed_scale / self.pan_radius
+        return state[:, OBS_VEL] * self.speed_scale / self.pan_radius
 
     def tilt_towards(self, direction: np.ndarray, angle: Any) -> np.ndarray:
         """Pitch, roll that point the pan's downhill direction along (y, x) `direction`."""
@@ -287,7 +288,7 @@ class GatherHeuristic(PanController):
         heights, goal_mask = grid[:, 0], grid[:, 2]
         mass = np.maximum(heights.sum(axis=(1, 2)), 1e-12)
         inside = (heights * goal_mask).sum(axis=(1, 2)) / mass
-        bearing = state[:, 6:8].astype(float)
+        bearing = state[:, OBS_GOAL].astype(float)
         angle = np.where(inside < self.done_fraction, self.gather_angle, 0.0)
         return self.tilt_towards(bearing, angle), np.zeros(len(state))
 
@@ -295,7 +296,7 @@ class GatherHeuristic(PanController):
         heights, goal_mask = grid[:, 0], grid[:, 2]
         ys, xs, radius_cells = self.cell_coordinates(heights.shape[-2:])
         com = self.centre_of_mass(heights)
-        target = state[:, 6:8].astype(float)
+        target = state[:, OBS_GOAL].astype(float)
         target_radius = np.sqrt(np.maximum(goal_mask.sum(axis=(1, 2)), 1.0) / np.pi) / radius_cells
         near_com = np.hypot(ys[None, :, None] - com[:, 0, None, None], xs[None, None, :] - com[:, 1, None, None])
         mass = np.maximum(heights.sum(axis=(1, 2)), 1e-12)
@@ -357,13 +358,13 @@ class SpreadHeuristic(PanController):
         direction = np.stack([deficit.sum(axis=2) @ ys, deficit.sum(axis=1) @ xs], axis=1) / scale[:, None]
         strength = np.linalg.norm(direction, axis=1)
         angle = np.minimum(self.max_angle, self.gain * strength * self.max_angle)
-        level = np.abs(state[:, 0:2]).max(axis=1) * self.max_tilt < 0.02
+        level = np.abs(state[:, OBS_POSE]).max(axis=1) * self.max_tilt < 0.02
         hold_cv: float | np.ndarray  # fixed thresholds, or shares of each episode's threshold
         resume_cv: float | np.ndarray
         if self.cv_ratio is None:
             hold_cv, resume_cv = self.hold_cv, self.resume_cv
         else:
-            threshold = state[:, 6] * MAX_CV  # this episode's: cv_ratio x the CV at reset
+            threshold = state[:, OBS_GOAL.start] * MAX_CV  # this episode's: cv_ratio x the CV at reset
             hold_cv, resume_cv = 0.85 * threshold, 0.97 * threshold
         hold = (cv < hold_cv) | ((cv < resume_cv) & level)
         angle = np.where(hold, 0.0, angle)
@@ -399,11 +400,11 @@ class TossHeuristic(PanController):
     def plan(self, grid: Any, state: Any) -> tuple[np.ndarray, np.ndarray]:
         com = self.centre_of_mass(grid[:, 0])
         still = np.linalg.norm(self.velocity(state), axis=1) < self.still_speed
-        airborne = state[:, 8] > 1e-3
-        pitch = state[:, 0] * self.max_tilt
+        airborne = state[:, OBS_AIRBORNE] > 1e-3
+        pitch = state[:, OBS_POSE.start] * self.max_tilt
         collect = self.friction_angle + self.margin
         level = np.abs(pitch) < POSE_TOLERANCE
-        levelling = state[:, 2] < -1e-3
+        levelling = state[:, OBS_RATE.start] < -1e-3
         flick = ~airborne & level & still & (com[:, 0] >= self.launch_reach)
         at_wall = (pitch >= collect - POSE_TOLERANCE) & still
         angle = np.where(airborne | levelling | at_wall | flick, 0.0, collect)
@@ -447,12 +448,12 @@ class ServeHeuristic(PanController):
         return {} if angle is None else {"flicks": math.sin(angle) > math.cos(math.radians(15.0))}
 
     def plan(self, grid: Any, state: Any) -> tuple[np.ndarray, np.ndarray]:
-        direction = state[:, 6:8].copy()
+        direction = state[:, OBS_GOAL].copy()
         direction[np.linalg.norm(direction, axis=1) == 0] = (1.0, 0.0)
         unit = direction / np.linalg.norm(direction, axis=1, keepdims=True)
-        tilt_now = (state[:, 0:2] * self.max_tilt * unit).sum(axis=1)  # the pose's tilt towards the plate
+        tilt_now = (state[:, OBS_POSE] * self.max_tilt * unit).sum(axis=1)  # the pose's tilt towards the plate
         still = np.linalg.norm(self.velocity(state), axis=1) < self.still_speed
-        airborne = state[:, 8] > 1e-3
+        airborne = state[:, OBS_AIRBORNE] > 1e-3
         collect = self.friction_angle + self.margin
         at_wall = (tilt_now >= collect - POSE_TOLERANCE) & still
         angle = np.where(airborne, self.flight_angle, np.where(at_wall, self.launch_angle, collect))

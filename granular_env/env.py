@@ -27,6 +27,7 @@ from numba import njit, prange
 from .actions import FLICK_THRESHOLD, check_action_mode, check_flick_threshold, flick_action  # noqa: F401 (flick_action: re-exported)
 from .keys import keys_to_action
 from .materials import MATERIALS, Material
+from .observation import OBS_AIRBORNE, OBS_EXTRAS, OBS_STATE, OBS_TIME, STATE_SIZE
 from .pan import ROUND_PRESETS, Pan
 from .sim import PanSimulator, SimParams
 from .sim.simulator import (
@@ -60,7 +61,9 @@ MAX_SUBSTEPS = 1000  # physics steps per control step at most: sim_dt >= CTRL_DT
 # the max tilt (clipped to +-1 beyond).
 VELOCITY_SCALE = 1.4
 GRID_MAX = 4.0  # obs grid clip, in wall heights
-STATE_SIZE = 10 + NUM_EXTRAS  # 16: the layout is PanEnv's docstring; entries are only ever appended
+_S_POSE, _S_RATE, _S_VEL, _S_GOAL = OBS_STATE.pose, OBS_STATE.rate, OBS_STATE.velocity, OBS_STATE.goal
+_S_EXTRAS = OBS_EXTRAS.start
+assert OBS_EXTRAS.stop - OBS_EXTRAS.start == NUM_EXTRAS, "the task extras fill the state's tail"
 COMMON_RESET_OPTIONS = frozenset({"volume", "heights", "pose"})
 
 # Domain randomisation (tuned): each factor multiplies the preset value, drawn uniformly.
@@ -105,21 +108,21 @@ def _observe_grid(heights, airborne, flying, goal, consts, grid):
 
 @njit(cache=True)
 def _observe_state(row, goal_state, volumes, b, elapsed, consts, state):
-    """Env b's state vector as PanEnv documents it, clipped to [-1, 1]. row: its simulator
+    """Env b's state vector (observation.OBS_STATE), clipped to [-1, 1]. row: its simulator
     state row (pose, rates, velocity columns); goal_state: its task's observed row (the goal
-    state, then the extras for state[10:]); volumes: the volume table; consts: the K_*
+    state, then the extras for OBS_EXTRAS); volumes: the volume table; consts: the K_*
     constants."""
     episode_steps = consts[K_EPISODE_STEPS]
     for k in range(2):
-        state[k] = _unit_clip(row[C_POSE + k] * consts[K_INV_TILT])
-        state[2 + k] = _unit_clip(row[C_RATE + k] * consts[K_INV_RATE])
-        state[4 + k] = _unit_clip(row[C_VEL + k] * consts[K_INV_SPEED])
-        state[6 + k] = _unit_clip(goal_state[k])
+        state[_S_POSE + k] = _unit_clip(row[C_POSE + k] * consts[K_INV_TILT])
+        state[_S_RATE + k] = _unit_clip(row[C_RATE + k] * consts[K_INV_RATE])
+        state[_S_VEL + k] = _unit_clip(row[C_VEL + k] * consts[K_INV_SPEED])
+        state[_S_GOAL + k] = _unit_clip(goal_state[k])
     initial = volumes[V_INITIAL, b]
-    state[8] = _unit_clip(volumes[V_AIRBORNE, b] / initial if initial > 0 else 0.0)
-    state[9] = _unit_clip(2.0 * min(elapsed, episode_steps) / episode_steps - 1.0)
+    state[OBS_AIRBORNE] = _unit_clip(volumes[V_AIRBORNE, b] / initial if initial > 0 else 0.0)
+    state[OBS_TIME] = _unit_clip(2.0 * min(elapsed, episode_steps) / episode_steps - 1.0)
     for k in range(NUM_EXTRAS):
-        state[10 + k] = _unit_clip(goal_state[2 + k])
+        state[_S_EXTRAS + k] = _unit_clip(goal_state[2 + k])
 
 
 @njit(cache=True)
