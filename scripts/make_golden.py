@@ -1,7 +1,8 @@
-"""Regenerate tests/data/golden_trajectory.npz: a stored PanSimulator run that pins the
-simulator's behaviour (tests/test_golden.py replays it and compares).
+"""Regenerate the golden fixtures: tests/data/golden_trajectory.npz, a stored PanSimulator run
+that pins the simulator's behaviour, and tests/data/golden_envs.npz, a stored run of each
+registered task env (tests/test_golden.py replays both and compares).
 
-    PYTHONPATH=$PWD python scripts/make_golden.py
+    PYTHONPATH=$PWD python scripts/make_golden.py [--only simulator|envs]
 
 Run it ONLY when a change of behaviour is intended (a new scheme, a retuned parameter, a fixed
 bug), and say so in the commit that carries the new fixture: a refactor or a speed-up that
@@ -16,6 +17,15 @@ change the scenario. Every step records the volumes (pan, airborne, spilled, ...
 the velocity row (the rigid body's bulk velocity; the flow's mean velocity) and the tracer's
 totals; every 20th step the height field and the tracer field; the last step the flow's face
 velocities.
+
+The envs' scenario: each of granular_env/{Gather,Spread,Toss,Serve}-v1 made by gym.make with
+its registered defaults (Serve has its plate), reset with seed ENV_SEED + its index, then
+ENV_STEPS control steps of one fixed seeded action sequence (`env_actions`: rates held for
+ENV_HOLD steps, some zero; the flick entry below the 0.5 threshold mostly, above it at
+ENV_FLICKS, one of them while the rice of the one before is still in the air), reset (without
+a seed: the env's own generator goes on) whenever an episode ends. Every step records the
+observation's state, the reward, terminated, truncated, is_success, info's reward terms and
+volumes; every ENV_EVERY-th step the observation's grid; every reset its observation.
 """
 
 from __future__ import annotations
@@ -26,7 +36,9 @@ from pathlib import Path
 
 import numpy as np
 
-from granular_env import Pan, PanSimulator
+import gymnasium as gym
+
+from granular_env import ENV_IDS, Pan, PanSimulator
 from granular_env.sim.params import SimParams
 
 SEED = 20240611
@@ -43,6 +55,13 @@ PARAMS = SimParams(sim_dt=1.0 / 120.0)
 VOLUME_KEYS = ("pan", "airborne", "spilled", "plate", "total", "initial", "launched", "landed")
 TRACER_KEYS = ("pan", "airborne", "spilled", "plate", "total", "initial", "added")
 FIXTURE = Path(__file__).resolve().parent.parent / "tests" / "data" / "golden_trajectory.npz"
+
+ENV_SEED = 20251215
+ENV_STEPS = 320  # past Gather's and Spread's 300-step limit and Toss's 150 twice: each resets
+ENV_EVERY = 20  # steps between stored grids
+ENV_HOLD = 10  # steps an action's rates are held
+ENV_FLICKS = {30: 0.8, 33: 1.0, 95: 0.6, 170: 1.0, 250: 0.75, 305: 0.9}  # step: a[2]; 33 is mid-flight
+ENV_FIXTURE = FIXTURE.with_name("golden_envs.npz")
 
 
 def actions(seed: int = SEED) -> tuple[np.ndarray, np.ndarray]:
@@ -95,16 +114,95 @@ def golden() -> dict[str, np.ndarray]:
     return data
 
 
+def env_actions(seed: int = ENV_SEED) -> np.ndarray:
+    """(ENV_STEPS, 3) float32 actions: pitch and roll rates in [-1, 1] held for ENV_HOLD steps
+    (a quarter of the spells still), and a flick entry in [0, 0.45] (below the threshold: no
+    flick) except at ENV_FLICKS."""
+    rng = np.random.default_rng(seed)
+    n = math.ceil(ENV_STEPS / ENV_HOLD)
+    held = rng.uniform(-1.0, 1.0, (n, 2))
+    held[rng.random(n) < 0.25] = 0.0
+    actions = np.zeros((ENV_STEPS, 3), dtype=np.float32)
+    actions[:, :2] = np.repeat(held, ENV_HOLD, axis=0)[:ENV_STEPS]
+    actions[:, 2] = rng.uniform(0.0, 0.45, ENV_STEPS) * (rng.random(ENV_STEPS) < 0.3)
+    for step, value in ENV_FLICKS.items():
+        actions[step, 2] = value
+    return actions
+
+
+def env_trajectory(env_id: str, seed: int, actions: np.ndarray) -> dict[str, np.ndarray]:
+    """Run one env through `actions` from a reset with `seed`; the recorded arrays, named by
+    the task (the env id's name, lower case) for the fixture."""
+    env = gym.make(env_id)
+    try:
+        obs, info = env.reset(seed=seed)
+        term_keys = list(info["reward_terms"])
+        volume_keys = sorted(info["volumes"])
+        record: dict[str, list] = {k: [] for k in ("state", "grid", "reward", "terminated", "truncated",
+                                                   "success", "terms", "volumes", "reset_state", "reset_grid",
+                                                   "reset_steps")}
+
+        def on_reset(obs: dict, step: int) -> None:
+            record["reset_state"].append(obs["state"].copy())
+            record["reset_grid"].append(obs["grid"].copy())
+            record["reset_steps"].append(step)
+
+        on_reset(obs, 0)
+        for k, action in enumerate(actions):
+            obs, reward, terminated, truncated, info = env.step(action)
+            record["state"].append(obs["state"].copy())
+            if (k + 1) % ENV_EVERY == 0:
+                record["grid"].append(obs["grid"].copy())
+            record["reward"].append(reward)
+            record["terminated"].append(terminated)
+            record["truncated"].append(truncated)
+            record["success"].append(info["is_success"])
+            record["terms"].append([info["reward_terms"][key] for key in term_keys])
+            record["volumes"].append([info["volumes"][key] for key in volume_keys])
+            if terminated or truncated:
+                obs, info = env.reset()
+                on_reset(obs, k + 1)
+    finally:
+        env.close()
+    name = env_id.split("/")[1].split("-")[0].lower()
+    out = {f"{name}_{key}": np.array(value) for key, value in record.items()}
+    out[f"{name}_term_keys"] = np.array(term_keys)
+    out[f"{name}_volume_keys"] = np.array(volume_keys)
+    return out
+
+
+def golden_envs() -> dict[str, np.ndarray]:
+    """The envs' fixture: the action sequence, the seeds and one run per registered task."""
+    actions = env_actions()
+    env_ids = sorted(ENV_IDS.values())
+    data: dict[str, np.ndarray] = {"actions": actions, "env_ids": np.array(env_ids),
+                                   "seeds": ENV_SEED + np.arange(len(env_ids))}
+    for i, env_id in enumerate(env_ids):
+        data.update(env_trajectory(env_id, ENV_SEED + i, actions))
+    return data
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--out", type=Path, default=FIXTURE)
+    parser.add_argument("--only", choices=("simulator", "envs"), default=None,
+                        help="regenerate one fixture only (default: both)")
+    parser.add_argument("--out-dir", type=Path, default=FIXTURE.parent)
     args = parser.parse_args()
-    data = golden()
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(args.out, **data)
-    print(f"wrote {args.out} ({args.out.stat().st_size / 1024:.0f} KiB); spilled "
-          + ", ".join(f"{t} {data[f'{t}_volumes'][-1][data['volume_keys'].tolist().index('spilled')]:.3g} m^3"
-                      for t in RUNS))
+    args.out_dir.mkdir(parents=True, exist_ok=True)
+    if args.only in (None, "simulator"):
+        data = golden()
+        out = args.out_dir / FIXTURE.name
+        np.savez_compressed(out, **data)
+        print(f"wrote {out} ({out.stat().st_size / 1024:.0f} KiB); spilled "
+              + ", ".join(f"{t} {data[f'{t}_volumes'][-1][data['volume_keys'].tolist().index('spilled')]:.3g} m^3"
+                          for t in RUNS))
+    if args.only in (None, "envs"):
+        data = golden_envs()
+        out = args.out_dir / ENV_FIXTURE.name
+        np.savez_compressed(out, **data)
+        print(f"wrote {out} ({out.stat().st_size / 1024:.0f} KiB); resets at "
+              + ", ".join(f"{env_id} {data[env_id.split('/')[1].split('-')[0].lower() + '_reset_steps'][1:].tolist()}"
+                          for env_id in data["env_ids"].tolist()))
 
 
 if __name__ == "__main__":

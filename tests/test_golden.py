@@ -1,7 +1,11 @@
-"""A stored trajectory pins the simulator's behaviour (tests/data/golden_trajectory.npz, made by
-scripts/make_golden.py, which describes the scenario): a fresh run of the same commands from the
-same start, with transport="flow" and with transport="rigid" named explicitly, must give the
-same volumes, poses, velocities, tracer totals and, every 20th step, height and tracer fields.
+"""Stored trajectories pin the behaviour (made by scripts/make_golden.py, which describes the
+scenarios). tests/data/golden_trajectory.npz, the simulator: a fresh run of the same commands
+from the same start, with transport="flow" and with transport="rigid" named explicitly, must
+give the same volumes, poses, velocities, tracer totals and, every 20th step, height and tracer
+fields. tests/data/golden_envs.npz, the tasks: a fresh run of each registered env (gym.make,
+seeded reset, the same actions, flicks and resets) must give the same observations (state
+every step, grid every 20th step and at every reset), rewards, reward terms, volumes, success,
+terminated and truncated flags (the flags exactly).
 
 Tolerance: 1e-9 of each quantity's own scale (its largest stored magnitude). A change that only
 reorders floating-point sums moves results by about 1e-16; perturbing the start by 1e-15,
@@ -13,6 +17,10 @@ while any change of the physics (a parameter, a threshold, a scheme) moves them 
 If this fails after a change that was meant to change the behaviour, regenerate the fixture
 with scripts/make_golden.py and say so in the commit; otherwise the change is not the
 refactor it claims to be.
+
+The observations are float32: a change of about 1e-16 in the float64 physics flips a float32
+rounding only where a value lies within that distance of a rounding boundary (odds of about
+1e-9 per value), so for them 1e-9 of the scale is in practice "the same float32 values".
 """
 
 import os
@@ -27,17 +35,26 @@ import make_golden  # noqa: E402
 RTOL = 1e-9
 
 
+def load(path):
+    with np.load(path) as data:
+        return {key: data[key] for key in data.files}
+
+
 @pytest.fixture(scope="module")
 def golden():
-    with np.load(make_golden.FIXTURE) as data:
-        return {key: data[key] for key in data.files}
+    return load(make_golden.FIXTURE)
+
+
+@pytest.fixture(scope="module")
+def golden_envs():
+    return load(make_golden.ENV_FIXTURE)
 
 
 def assert_matches(got, ref, key):
     """|got - ref| <= RTOL x the largest |ref| of the key (every step, every cell)."""
     assert got.shape == ref.shape, key
     scale = max(float(np.abs(ref).max()), 1e-300)
-    error = np.abs(got - ref)
+    error = np.abs(got.astype(np.float64) - ref)
     if error.max() > RTOL * scale:
         first = int(np.argmax(error.reshape(len(error), -1).max(axis=1) > RTOL * scale))
         pytest.fail(f"{key}: differs by {error.max() / scale:.2e} of its scale (first at record {first})")
@@ -60,3 +77,32 @@ def test_a_fresh_run_matches_the_golden_trajectory(golden, transport):
     assert sorted(run) == sorted(key for key in golden if key.startswith(transport + "_"))
     for key, value in run.items():
         assert_matches(value, golden[key], key)
+
+
+def test_the_env_scenario_is_the_stored_one(golden_envs):
+    np.testing.assert_array_equal(make_golden.env_actions(), golden_envs["actions"])
+    assert golden_envs["env_ids"].tolist() == sorted(make_golden.ENV_IDS.values())
+    # the scenario reaches what it is meant to pin: flicks above the threshold, a reset in
+    # every run, Toss's two time limits, Serve's plate
+    assert np.count_nonzero(golden_envs["actions"][:, 2] > 0.5) == len(make_golden.ENV_FLICKS)
+    for name in ("gather", "spread", "toss", "serve"):
+        assert len(golden_envs[f"{name}_reset_steps"]) >= 2, name
+    assert golden_envs["toss_truncated"].sum() == 2
+    plate = golden_envs["serve_volume_keys"].tolist().index("plate")
+    assert golden_envs["serve_volumes"][:, plate].max() > 0.0
+
+
+FLAGS = ("terminated", "truncated", "success", "reset_steps", "term_keys", "volume_keys")
+
+
+@pytest.mark.parametrize("env_id", sorted(make_golden.ENV_IDS.values()))
+def test_a_fresh_env_run_matches_the_golden_trajectory(golden_envs, env_id):
+    seed = int(golden_envs["seeds"][golden_envs["env_ids"].tolist().index(env_id)])
+    run = make_golden.env_trajectory(env_id, seed, golden_envs["actions"])
+    name = env_id.split("/")[1].split("-")[0].lower()
+    assert sorted(run) == sorted(key for key in golden_envs if key.startswith(name + "_"))
+    for key, value in run.items():
+        if key[len(name) + 1:] in FLAGS:
+            np.testing.assert_array_equal(value, golden_envs[key], err_msg=key)
+        else:
+            assert_matches(value, golden_envs[key], key)
