@@ -34,9 +34,8 @@ import argparse
 import math
 from pathlib import Path
 
-import numpy as np
-
 import gymnasium as gym
+import numpy as np
 
 from granular_env import ENV_IDS, Pan, PanSimulator
 from granular_env.sim.params import SimParams
@@ -78,8 +77,16 @@ def actions(seed: int = SEED) -> tuple[np.ndarray, np.ndarray]:
 
 
 def simulator(transport: str) -> PanSimulator:
-    return PanSimulator(Pan.round(RADIUS), MATERIAL, seed=SEED, collapse=RUNS[transport], surface="cone",
-                        params=PARAMS, track_tracer=True, transport=transport)
+    return PanSimulator(
+        Pan.round(RADIUS),
+        MATERIAL,
+        seed=SEED,
+        collapse=RUNS[transport],
+        surface="cone",
+        params=PARAMS,
+        track_tracer=True,
+        transport=transport,
+    )
 
 
 def trajectory(transport: str, initial: np.ndarray, rates: np.ndarray, flicks: np.ndarray) -> dict[str, np.ndarray]:
@@ -88,7 +95,7 @@ def trajectory(transport: str, initial: np.ndarray, rates: np.ndarray, flicks: n
     sim.reset(heights=initial)
     record: dict[str, list] = {k: [] for k in ("volumes", "pose", "velocity", "tracer_totals", "heights", "tracer")}
     for k in range(len(rates)):
-        sim.step(rates[k][None], flicks[k:k + 1])
+        sim.step(rates[k][None], flicks[k : k + 1])
         volumes = sim.volumes()
         record["volumes"].append([volumes[key][0] for key in sorted(VOLUME_KEYS)])
         record["pose"].append(sim.pose[0].copy())
@@ -107,8 +114,13 @@ def golden() -> dict[str, np.ndarray]:
     """The whole fixture: the scenario's inputs and both runs."""
     rates, flicks = actions()
     initial = simulator("flow").heights[0].copy()  # the seeded pour (the same for either transport)
-    data = {"rates": rates, "flicks": flicks, "initial": initial,
-            "volume_keys": np.array(sorted(VOLUME_KEYS)), "tracer_keys": np.array(sorted(TRACER_KEYS))}
+    data = {
+        "rates": rates,
+        "flicks": flicks,
+        "initial": initial,
+        "volume_keys": np.array(sorted(VOLUME_KEYS)),
+        "tracer_keys": np.array(sorted(TRACER_KEYS)),
+    }
     for transport in RUNS:
         data.update(trajectory(transport, initial, rates, flicks))
     return data
@@ -138,9 +150,22 @@ def env_trajectory(env_id: str, seed: int, actions: np.ndarray) -> dict[str, np.
         obs, info = env.reset(seed=seed)
         term_keys = list(info["reward_terms"])
         volume_keys = sorted(info["volumes"])
-        record: dict[str, list] = {k: [] for k in ("state", "grid", "reward", "terminated", "truncated",
-                                                   "success", "terms", "volumes", "reset_state", "reset_grid",
-                                                   "reset_steps")}
+        record: dict[str, list] = {
+            k: []
+            for k in (
+                "state",
+                "grid",
+                "reward",
+                "terminated",
+                "truncated",
+                "success",
+                "terms",
+                "volumes",
+                "reset_state",
+                "reset_grid",
+                "reset_steps",
+            )
+        }
 
         def on_reset(obs: dict, step: int) -> None:
             record["reset_state"].append(obs["state"].copy())
@@ -175,8 +200,11 @@ def golden_envs() -> dict[str, np.ndarray]:
     """The envs' fixture: the action sequence, the seeds and one run per registered task."""
     actions = env_actions()
     env_ids = sorted(ENV_IDS.values())
-    data: dict[str, np.ndarray] = {"actions": actions, "env_ids": np.array(env_ids),
-                                   "seeds": ENV_SEED + np.arange(len(env_ids))}
+    data: dict[str, np.ndarray] = {
+        "actions": actions,
+        "env_ids": np.array(env_ids),
+        "seeds": ENV_SEED + np.arange(len(env_ids)),
+    }
     for i, env_id in enumerate(env_ids):
         data.update(env_trajectory(env_id, ENV_SEED + i, actions))
     return data
@@ -184,8 +212,9 @@ def golden_envs() -> dict[str, np.ndarray]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--only", choices=("simulator", "envs"), default=None,
-                        help="regenerate one fixture only (default: both)")
+    parser.add_argument(
+        "--only", choices=("simulator", "envs"), default=None, help="regenerate one fixture only (default: both)"
+    )
     parser.add_argument("--out-dir", type=Path, default=FIXTURE.parent)
     args = parser.parse_args()
     args.out_dir.mkdir(parents=True, exist_ok=True)
@@ -193,16 +222,23 @@ def main() -> None:
         data = golden()
         out = args.out_dir / FIXTURE.name
         np.savez_compressed(out, **data)
-        print(f"wrote {out} ({out.stat().st_size / 1024:.0f} KiB); spilled "
-              + ", ".join(f"{t} {data[f'{t}_volumes'][-1][data['volume_keys'].tolist().index('spilled')]:.3g} m^3"
-                          for t in RUNS))
+        print(
+            f"wrote {out} ({out.stat().st_size / 1024:.0f} KiB); spilled "
+            + ", ".join(
+                f"{t} {data[f'{t}_volumes'][-1][data['volume_keys'].tolist().index('spilled')]:.3g} m^3" for t in RUNS
+            )
+        )
     if args.only in (None, "envs"):
         data = golden_envs()
         out = args.out_dir / ENV_FIXTURE.name
         np.savez_compressed(out, **data)
-        print(f"wrote {out} ({out.stat().st_size / 1024:.0f} KiB); resets at "
-              + ", ".join(f"{env_id} {data[env_id.split('/')[1].split('-')[0].lower() + '_reset_steps'][1:].tolist()}"
-                          for env_id in data["env_ids"].tolist()))
+        print(
+            f"wrote {out} ({out.stat().st_size / 1024:.0f} KiB); resets at "
+            + ", ".join(
+                f"{env_id} {data[env_id.split('/')[1].split('-')[0].lower() + '_reset_steps'][1:].tolist()}"
+                for env_id in data["env_ids"].tolist()
+            )
+        )
 
 
 if __name__ == "__main__":

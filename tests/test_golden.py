@@ -102,7 +102,7 @@ def test_a_fresh_env_run_matches_the_golden_trajectory(golden_envs, env_id):
     name = env_id.split("/")[1].split("-")[0].lower()
     assert sorted(run) == sorted(key for key in golden_envs if key.startswith(name + "_"))
     for key, value in run.items():
-        if key[len(name) + 1:] in FLAGS:
+        if key[len(name) + 1 :] in FLAGS:
             np.testing.assert_array_equal(value, golden_envs[key], err_msg=key)
         else:
             assert_matches(value, golden_envs[key], key)
