@@ -1,5 +1,5 @@
 """The flow's numba kernels (granular_env/sim/transport_flow.py) against the slow, readable
-references in tests/naive.py, on random fields: heaps, piles against a wall, thin films about
+references in tests/reference.py, on random fields: heaps, piles against a wall, thin films about
 the film thickness, an empty pan, bumpy layers; tracer on and off; faces at rest, creeping
 (slower than one sub-step's friction) and moving; poses below and above the friction angle and
 random tilt rates; several pan sizes and every material; the simulator's 1/120 s and the
@@ -12,9 +12,9 @@ difference of an algorithm shows as a gross mismatch."""
 
 import math
 
-import naive
 import numpy as np
 import pytest
+import reference
 
 from granular_env import MATERIALS, Pan, SimParams
 from granular_env.sim.params import P_FILM, P_G, pack_params
@@ -113,7 +113,7 @@ def test_flow_step_matches_the_reference(material, kind):
         for step in range(3):
             kh, kt, kv = state
             moving = flow_step(kh, kt, kv, pan.inside, pose, rate, pr, pan.cell, mean_vel, scratch)
-            ref_moving, *ref, ref_mean = naive.flow_step(*ref, pan.inside, pose, rate, pr, pan.cell)
+            ref_moving, *ref, ref_mean = reference.flow_step(*ref, pan.inside, pose, rate, pr, pan.cell)
             what = f"{material} {kind} case {case} step {step}"
             assert moving == ref_moving, what
             assert_close(kh, ref[0], h_scale, what + ": heights")
@@ -139,7 +139,7 @@ def _kernel_codes(h, vel, inside, axis, gx, gy, gn, pr, cell, dts):
     _resolve_support(code, vel, h, inside, axis, pr[P_FILM], box)
     valid = np.zeros((H, W), bool)  # the faces the kernel visits
     y0, y1, x0, x1 = box
-    valid[y0:min(y1, H - (axis == 0)), x0:min(x1, W - (axis == 1))] = True
+    valid[y0 : min(y1, H - (axis == 0)), x0 : min(x1, W - (axis == 1))] = True
     return before, code, valid
 
 
@@ -152,7 +152,7 @@ def test_face_states_and_support_match_the_recursion(material):
     m = MATERIALS[material]
     rng = np.random.default_rng(10 + sorted(MATERIALS).index(material))
     seen = set()
-    pushes = {naive.HELD: 0, naive.FREE: 0}
+    pushes = {reference.HELD: 0, reference.FREE: 0}
     for case in range(30):
         params = STEPS[case % 2]
         pan, pr, h, _, vel, pose, _ = random_case(rng, m, KINDS[case % 5], RADII[case % 3], params)
@@ -160,11 +160,11 @@ def test_face_states_and_support_match_the_recursion(material):
         dts = params.sim_dt / 8
         for axis in range(2):
             before, after, visited = _kernel_codes(h, vel, pan.inside, axis, gx, gy, gn, pr, pan.cell, dts)
-            hh, ua, uc, ins = naive.faces_of_axis(h, vel, pan.inside, axis)
-            f = naive.Faces(hh, ua, uc, ins, pan.cell)
+            hh, ua, uc, ins = reference.faces_of_axis(h, vel, pan.inside, axis)
+            f = reference.Faces(hh, ua, uc, ins, pan.cell)
             g_along, g_across = (gy, gx) if axis == 0 else (gx, gy)
-            ref_before = naive.classify(f, g_along, g_across, gn, pr, dts)
-            ref_after = naive.resolve_support(ref_before, ua, hh, ins, pr[P_FILM])
+            ref_before = reference.classify(f, g_along, g_across, gn, pr, dts)
+            ref_after = reference.resolve_support(ref_before, ua, hh, ins, pr[P_FILM])
             if axis == 1:
                 ref_before, ref_after = ref_before.T, ref_after.T
             # outside the kernel's box every face is empty (the reference's NONE)
@@ -172,16 +172,19 @@ def test_face_states_and_support_match_the_recursion(material):
             np.testing.assert_array_equal(before[visited], ref_before[visited])
             np.testing.assert_array_equal(after[visited], ref_after[visited])
             seen |= set(np.unique(ref_before).tolist())
-            push = (ref_before == naive.PUSH_POS) | (ref_before == naive.PUSH_NEG)
+            push = (ref_before == reference.PUSH_POS) | (ref_before == reference.PUSH_NEG)
             # a face is held "only if pushed back" when a pressure above the active one could
             # hold it, i.e. gravity along it outweighs the active pressure: it then pushes the
             # way gravity does, so on one axis all pushes share a sign, and two faces never
             # push against each other (the support's "pushing back" case cannot arise)
-            assert not np.any(ref_before == (naive.PUSH_NEG if g_along > 0 else naive.PUSH_POS))
+            assert not np.any(ref_before == (reference.PUSH_NEG if g_along > 0 else reference.PUSH_POS))
             for state in pushes:
                 pushes[state] += int(np.count_nonzero(push & (ref_after == state)))
-    assert {naive.HELD, naive.MOVING, naive.FREE} <= seen and seen & {naive.PUSH_POS, naive.PUSH_NEG}
-    assert pushes[naive.HELD] > 0 and pushes[naive.FREE] > 0
+    assert {reference.HELD, reference.MOVING, reference.FREE} <= seen and seen & {
+        reference.PUSH_POS,
+        reference.PUSH_NEG,
+    }
+    assert pushes[reference.HELD] > 0 and pushes[reference.FREE] > 0
 
 
 def test_sub_steps_and_rice_box_match_the_reference():
@@ -192,17 +195,24 @@ def test_sub_steps_and_rice_box_match_the_reference():
         pan, pr, h, _, vel, pose, _ = random_case(rng, m, KINDS[case % 6], RADII[case % 4], params)
         gn = gravity_in_pan_frame(pose[0], pose[1], pr[P_G])[2]
         n, total = flow_substeps(h, vel, gn, pr, pan.cell)
-        ref_n, ref_total = naive.flow_substeps(h, vel, gn, pr, pan.cell)
+        ref_n, ref_total = reference.flow_substeps(h, vel, gn, pr, pan.cell)
         assert n == ref_n
         assert total == pytest.approx(ref_total, rel=TOL, abs=1e-300)
         film = pr[P_FILM]
         box = _rice_box(h, vel, film, (0, 0, 0, 0))
-        assert box == naive.rice_box(h, vel, film)
+        assert box == reference.rice_box(h, vel, film)
         # joined with an earlier box (within a step the box only grows)
         H, W = pan.shape
-        earlier = tuple(int(v) for v in (rng.integers(0, H // 2), rng.integers(H // 2, H + 1),
-                                         rng.integers(0, W // 2), rng.integers(W // 2, W + 1)))
-        assert _rice_box(h, vel, film, earlier) == naive.rice_box(h, vel, film, earlier)
+        earlier = tuple(
+            int(v)
+            for v in (
+                rng.integers(0, H // 2),
+                rng.integers(H // 2, H + 1),
+                rng.integers(0, W // 2),
+                rng.integers(W // 2, W + 1),
+            )
+        )
+        assert _rice_box(h, vel, film, earlier) == reference.rice_box(h, vel, film, earlier)
 
 
 def test_an_empty_pan_stops_every_face():
@@ -212,10 +222,12 @@ def test_an_empty_pan_stops_every_face():
     vel = np.random.default_rng(0).normal(0, 0.1, (2,) + pan.shape)
     mean_vel = np.ones(2)
     kv = vel.copy()
-    moving = flow_step(h, None, kv, pan.inside, np.array([0.3, 0.1]), np.zeros(2), pr, pan.cell, mean_vel,
-                       np.zeros((9,) + pan.shape))
-    ref_moving, _, _, ref_vel, ref_mean = naive.flow_step(h, None, vel, pan.inside, np.array([0.3, 0.1]),
-                                                          np.zeros(2), pr, pan.cell)
+    moving = flow_step(
+        h, None, kv, pan.inside, np.array([0.3, 0.1]), np.zeros(2), pr, pan.cell, mean_vel, np.zeros((9,) + pan.shape)
+    )
+    ref_moving, _, _, ref_vel, ref_mean = reference.flow_step(
+        h, None, vel, pan.inside, np.array([0.3, 0.1]), np.zeros(2), pr, pan.cell
+    )
     assert not moving and not ref_moving
     assert np.all(kv == 0.0) and np.all(ref_vel == 0.0)
     assert np.all(mean_vel == 0.0) and np.all(ref_mean == 0.0)
@@ -225,12 +237,12 @@ def test_gravity_in_pan_frame_matches_the_reference():
     rng = np.random.default_rng(30)
     for pitch, roll in rng.uniform(-1.2, 1.2, (50, 2)):
         got = gravity_in_pan_frame(pitch, roll, 9.81)
-        ref = naive.gravity_in_pan_frame(pitch, roll, 9.81)
+        ref = reference.gravity_in_pan_frame(pitch, roll, 9.81)
         np.testing.assert_allclose(got, ref, rtol=1e-15, atol=1e-15)
     # MODEL.md s.2: positive pitch lowers the +y rim (gravity along +y), positive roll the +x rim
-    gx, gy, gn = naive.gravity_in_pan_frame(0.2, 0.0, 9.81)
+    gx, gy, gn = reference.gravity_in_pan_frame(0.2, 0.0, 9.81)
     assert gx == 0.0 and gy > 0.0 and gn == pytest.approx(9.81 * math.cos(0.2))
-    gx, gy, _ = naive.gravity_in_pan_frame(0.0, 0.2, 9.81)
+    gx, gy, _ = reference.gravity_in_pan_frame(0.0, 0.2, 9.81)
     assert gx > 0.0 and gy == 0.0
 
 
@@ -261,7 +273,17 @@ def test_flow_step_does_not_read_its_scratch():
     results = []
     for fill in (0.0, 1.0):
         h, vel, mean_vel = np.where(pan.inside, 0.01, 0.0), np.zeros((2,) + pan.shape), np.zeros(2)
-        flow_step(h, None, vel, pan.inside, np.array([0.5, 0.3]), np.zeros(2), pr, pan.cell, mean_vel,
-                  np.full((9,) + pan.shape, fill))
+        flow_step(
+            h,
+            None,
+            vel,
+            pan.inside,
+            np.array([0.5, 0.3]),
+            np.zeros(2),
+            pr,
+            pan.cell,
+            mean_vel,
+            np.full((9,) + pan.shape, fill),
+        )
         results.append(vel)
     np.testing.assert_array_equal(results[0], results[1])

@@ -1,0 +1,1356 @@
+"""Slow, readable NumPy references of the simulator's compiled kernels, for the agreement tests
+(tests/test_reference_*.py): the flow (granular_env/sim/transport_flow.py) and the pan-frame
+gravity, the rigid one-object body (sim/transport.py), the legacy and the proposed collapse and
+the spill (sim/collapse.py), and the toss's launch, flight and landing (sim/toss.py).
+
+Each is written from docs/MODEL.md and the kernel's documented contract as a reader would, in
+plain NumPy and loops, clear over fast: nothing here is compiled, nothing is shared with the
+kernels but the packed parameter row's column names (params.py) and the model's named tuned
+constants (imported, not restated). Where the kernel makes a choice the documents leave open
+(a tie, an order of visits, a rounding guard), the reference follows the kernel and says so
+beside it. Each function returns new arrays or works in place as its docstring says; none
+keeps state between calls.
+
+The flow (MODEL.md s.2.1). Per sub-step ("Scheme"): classify every face from the old field
+(its rolling excess q found here, and the rest test taken on the static bed's surface),
+resolve the support, update the faces that move (and give every held face its rolling flux),
+move the volume, and set aside the rice above the wall top at the wall cells; that rice goes
+back at the step's end, for the spill (s.6) to count. Layout (the kernel's): heights h[y, x]
+in cells; face velocities vel[0, y, x] on the face between cells (y, x) and (y + 1, x),
+vel[1, y, x] between (y, x) and (y, x + 1). A face of axis 1 is a face of axis 0 of the
+transposed grid, so the face computations are written once, for axis 0, and run on the
+transposed grid for axis 1. Unlike the kernel, the reference visits the whole grid, not the
+rice's bounding box (`rice_box` is given separately, for its own check): the box is an
+optimisation, and the comparison with the whole-grid reference is what shows it changes nothing.
+The same holds for the proposed collapse's scan box around a region.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from granular_env.sim.collapse import LEGACY_RELAXATION, TIE
+from granular_env.sim.params import (
+    P_BISECT,
+    P_CFL,
+    P_COLLAPSE_TOL,
+    P_CONTACT_DEPTH,
+    P_DAMP,
+    P_DT,
+    P_FILM,
+    P_G,
+    P_K_ACT,
+    P_K_PASS,
+    P_LEGACY_PASSES,
+    P_MAX_FLIGHT,
+    P_MAX_RATE,
+    P_MAX_REGIONS,
+    P_MAX_SUBSTEPS,
+    P_MAX_TILT,
+    P_MIN_H,
+    P_MU_K,
+    P_MU_S,
+    P_REGION_TRIGGER,
+    P_REST,
+    P_ROLL,
+    P_ROLL_DEPTH,
+    P_SPEED,
+    P_TALUS_RATE,
+    P_TALUS_TOL,
+    P_TAN_REPOSE,
+    P_TOSS_LIFT,
+    P_TOSS_REACH,
+    P_TOSS_SCATTER,
+    P_TOSS_SHARE,
+    P_TOSS_THROW,
+    P_WALL,
+)
+from granular_env.sim.transport import BACK_SLOPE
+from granular_env.sim.transport_flow import REST_SPEED, ROLL_CAP
+
+# Face states (the kernel's codes, so the two classifications can be compared directly)
+NONE, HELD, MOVING, FREE, PUSH_POS, PUSH_NEG = 0.0, 1.0, 2.0, 3.0, 4.0, 5.0
+
+
+# --- pan frame -------------------------------------------------------------------------------
+def gravity_in_pan_frame(pitch, roll, g):
+    """(gx, gy, gn): gravity along the bottom's +x (columns; roll tilts it), along +y (rows;
+    pitch tilts it, +pitch lowering the +y rim), and into the bottom (MODEL.md s.2)."""
+    return g * math.sin(roll) * math.cos(pitch), g * math.sin(pitch), g * math.cos(pitch) * math.cos(roll)
+
+
+# --- grid helpers ----------------------------------------------------------------------------
+def shifted(a, dy, dx, fill=0.0):
+    """b[y, x] = a[y + dy, x + dx], `fill` where that index is off the grid. (The kernel's
+    reads never leave the grid on a face that matters: a pan's grid keeps a ring of outside
+    cells, and faces touching them are walls. The fill only lands on faces that are masked.)"""
+    H, W = a.shape
+    out = np.full_like(a, fill)
+    ys, ye = max(0, -dy), min(H, H - dy)
+    xs, xe = max(0, -dx), min(W, W - dx)
+    out[ys:ye, xs:xe] = a[ys + dy : ye + dy, xs + dx : xe + dx]
+    return out
+
+
+def faces_of_axis(h, vel, inside, axis):
+    """(h, along velocities, across velocities, inside) arranged so that the faces of `axis`
+    are the axis-0 faces (between rows y and y + 1) of the arrays returned."""
+    if axis == 0:
+        return h, vel[0], vel[1], inside
+    return h.T, vel[1].T, vel[0].T, inside.T
+
+
+def central_difference(h, inside, dy, dx):
+    """h(ahead) - h(behind) along (dy, dx) at every cell, an outside neighbour reading as the
+    cell itself (no pressure from outside the pan)."""
+    ahead = np.where(shifted(inside, dy, dx, False), shifted(h, dy, dx), h)
+    behind = np.where(shifted(inside, -dy, -dx, False), shifted(h, -dy, -dx), h)
+    return ahead - behind
+
+
+def cell_outflow(vel):
+    """Each cell's outflow velocity sum (div u x cell) from its four faces. Only its sign is
+    used; it is summed in the kernel's order so that an exactly balanced cell reads 0 here too."""
+    return vel[1] - shifted(vel[1], 0, -1) + vel[0] - shifted(vel[0], -1, 0)
+
+
+def wall_cells(inside):
+    """The inside cells with an outside 4-neighbour (MODEL.md s.1; Pan.wall)."""
+    outside_next = ~shifted(inside, -1, 0, False) | ~shifted(inside, 1, 0, False)
+    outside_next |= ~shifted(inside, 0, -1, False) | ~shifted(inside, 0, 1, False)
+    return inside & outside_next
+
+
+def least_component(g, grad, gn, k_act, k_pass):
+    """g - k gn grad with k in [k_act, k_pass] chosen to bring it nearest 0 (a scalar per face,
+    vectorised): the drive the best admissible earth pressure leaves in one direction."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        k = np.where(grad != 0.0, np.clip(g / (gn * grad), k_act, k_pass), k_act)
+    return g - k * gn * grad
+
+
+class Faces:
+    """The terms of every axis-0 face of (h, u_along, u_across, inside) from the old field:
+    the face's velocity u, the across velocity v (mean of the four across faces of its two
+    cells), grad h along the normal and across it (the mean of the two cells' central
+    differences), and its two cells' heights h0 (the - side) and h1 (the + side)."""
+
+    def __init__(self, h, u_along, u_across, inside, cell):
+        inv = 1.0 / cell
+        self.cell = cell
+        self.h0 = h
+        self.h1 = shifted(h, 1, 0)
+        # a face between two pan cells; the last row has no face (its + cell is off the grid)
+        self.valid = inside & shifted(inside, 1, 0, False)
+        self.u = u_along
+        self.v = 0.25 * (u_across + shifted(u_across, 0, -1) + shifted(u_across, 1, 0) + shifted(u_across, 1, -1))
+        self.grad_along = (self.h1 - self.h0) * inv
+        c = central_difference(h, inside, 0, 1)
+        self.grad_across = 0.25 * (c + shifted(c, 1, 0)) * inv
+
+
+# --- 1. classification -----------------------------------------------------------------------
+def rolling_excess(f, g_along, g_across, gn, pr):
+    """q at every axis-0 face (m of height, signed along +y): the rice above the repose surface
+    (MODEL.md s.2.1 "Rolling layer"). With the free surface's downhill tilt
+    d = g_t - gn grad h (pan frame, along and across the face) and gravity into it
+    n = gn + g_t . grad h, the world-frame slope is |S| = sqrt(|d|^2 + (g_t x grad h)^2) / n
+    (the angle between the surface normal and gravity), and
+
+        q = (cell / 2) (d_along / gn) (1 - tan(phi) / |S|)   where |S| > tan(phi), else 0.
+
+    Where n <= 0 (a surface facing away from gravity: no slope to compare) q is 0: the
+    documents leave it open, this follows the kernel. Only the faces at rest use q (the
+    kernel computes it for them alone)."""
+    tan_r = pr[P_TAN_REPOSE]
+    d_along = g_along - gn * f.grad_along
+    d_across = g_across - gn * f.grad_across
+    n = gn + g_along * f.grad_along + g_across * f.grad_across
+    # |S| = d / n with d = |N x G|, N = (-grad h, 1) the surface normal and G = (g_t, -g_n):
+    # d^2 = |g_t - gn grad h|^2 + (g_t x grad h)^2
+    twist = g_along * f.grad_across - g_across * f.grad_along
+    d = np.sqrt(d_along**2 + d_across**2 + twist**2)
+    steeper = (n > 0.0) & (d > tan_r * n)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        q = 0.5 * d_along * (1.0 - tan_r * n / d) * f.cell / gn
+    return np.where(steeper, q, 0.0)
+
+
+def bed_gradient(f, q, pr):
+    """grad h along the face normal of the static bed under the rolling layer (MODEL.md s.2.1:
+    the rest test's `grad h` is the bed's): the free surface's with q moved across the face,
+    i.e. the downhill cell lower by q and the uphill one higher by q, q clipped to the rolling
+    layer's depth and to the rice of the cell it rolls onto (a front onto bare steel keeps its
+    full push)."""
+    onto = np.where(q > 0.0, f.h1, f.h0)  # the cell q rolls onto: + for q > 0, - for q < 0
+    depth = np.minimum(pr[P_ROLL_DEPTH], onto)
+    return f.grad_along + 2.0 * np.clip(q, -depth, depth) / f.cell
+
+
+def classify(f, g_along, g_across, gn, pr, dts):
+    """Every face's state from the old field (MODEL.md s.2.1 step 1). The rest test reads the
+    static bed's slope along the face (`bed_gradient`), the free surface's across it."""
+    film, k_act, k_pass = pr[P_FILM], pr[P_K_ACT], pr[P_K_PASS]
+    hold = (pr[P_MU_S] * gn) ** 2  # |drive| within mu_s gn
+    brake = pr[P_MU_K] * gn * dts  # the speed kinetic friction takes off in one sub-step
+    code = np.full(f.u.shape, NONE)
+    has_rice = (f.h0 > film) | (f.h1 > film)
+    face = f.valid & has_rice
+    # a face whose speed friction alone would take off within the sub-step counts as at rest
+    # (stick-slip: the kernel's docstring; MODEL.md only says "at rest")
+    moving = face & (np.abs(f.u) > brake)
+    at_rest = face & ~moving
+    # the bottom under a rolling layer carries only the static bed's pressure
+    grad_bed = bed_gradient(f, rolling_excess(f, g_along, g_across, gn, pr), pr)
+    # across the face, the least drive any admissible pressure leaves (that direction's own
+    # faces decide whether it is held); along it, first the active pressure alone
+    across = least_component(g_across, f.grad_across, gn, k_act, k_pass)
+    along_active = g_along - k_act * gn * grad_bed
+    held = at_rest & (along_active**2 + across**2 <= hold)
+    along_least = least_component(g_along, grad_bed, gn, k_act, k_pass)
+    free = at_rest & ~held & (along_least**2 + across**2 > hold)
+    push = at_rest & ~held & ~free  # held only if a higher pressure (up to k_pass) pushes back
+    code[moving] = MOVING
+    code[held] = HELD
+    # free to move: FREE from exact rest, MOVING if it was creeping (both are updated alike)
+    code[free & (f.u == 0.0)] = FREE
+    code[free & (f.u != 0.0)] = MOVING
+    code[push & (along_active > 0.0)] = PUSH_POS
+    code[push & ~(along_active > 0.0)] = PUSH_NEG
+    return code
+
+
+# --- 2. support ------------------------------------------------------------------------------
+def resolve_support(code, u, h, inside, film):
+    """Decide every PUSH_* face (MODEL.md s.2.1 step 2) by the recursion itself: a face pushing
+    towards `sign` is held when the cell it pushes holds rice and that cell's far face along
+    the line is a wall, held, moving back, or itself pushing on in the same direction and held.
+
+    The kernel resolves this with two sweeps per line (the + pushes from the + end, then the -
+    pushes from the - end) and claims the recursion's result whatever the sweep order; this
+    writes the recursion out (memoised, plain loops) so the claim is checked, not copied.
+
+    No face pushes back against another: a face is a PUSH only when gravity along it outweighs
+    the active pressure, so it pushes the way gravity does, and every PUSH of one axis has the
+    sign of g_along (tests/test_reference_flow.py checks this)."""
+    H, W = code.shape
+    decided = {}
+
+    def held(y, x, sign):
+        if (y, x) in decided:
+            return decided[(y, x)]
+        cy = y + 1 if sign > 0 else y  # the pushed cell
+        if h[cy, x] <= film:
+            result = False
+        else:
+            ny = y + 1 if sign > 0 else y - 1  # its far face (cells ny, ny + 1)
+            if ny < 0 or ny + 1 >= H:
+                result = True  # off the grid: as a wall
+            elif not (inside[ny, x] and inside[ny + 1, x]):
+                result = True  # a wall
+            else:
+                c = code[ny, x]
+                if c == HELD:
+                    result = True
+                elif c == (PUSH_POS if sign > 0 else PUSH_NEG):
+                    result = held(ny, x, sign)
+                elif c == MOVING:
+                    result = u[ny, x] * sign < 0.0
+                else:  # FREE or NONE (no rice beyond): nothing pushes back
+                    result = False
+        decided[(y, x)] = result
+        return result
+
+    out = code.copy()
+    for y, x in zip(*np.nonzero((code == PUSH_POS) | (code == PUSH_NEG))):
+        out[y, x] = HELD if held(y, x, 1 if code[y, x] == PUSH_POS else -1) else FREE
+    return out
+
+
+# --- 3. face update --------------------------------------------------------------------------
+def update_faces(f, code, outflow, g_along, g_across, gn, pr, cell, dts):
+    """New velocities of the axis-0 faces (MODEL.md s.2.1 step 3), from the old field, and
+    whether any of them moves. `outflow`: `cell_outflow` of the old velocities, arranged as f."""
+    film, k_act, k_pass = pr[P_FILM], pr[P_K_ACT], pr[P_K_PASS]
+    inv = 1.0 / cell
+    brake = pr[P_MU_K] * gn * dts
+    cap = cell / dts  # Courant number 1: a guard
+    u, v, h0, h1 = f.u, f.v, f.h0, f.h1
+    update = (code != NONE) & (code != HELD)
+
+    # earth pressure: active where the face's two cells spread (div u >= 0), passive where
+    # they converge
+    div = outflow + shifted(outflow, 1, 0)
+    k = np.where(div >= 0.0, k_act, k_pass)
+    # the pressure's push per unit of the rice this face moves: scaled by the face's mean
+    # height over its upwind height, capped at 1 (a body's internal pressure has no net push).
+    # Upwind: the face's direction, or (from rest) the way the drive points.
+    drive_from_rest = g_along - k * gn * f.grad_along
+    h_up = np.where((u > 0.0) | ((u == 0.0) & (drive_from_rest > 0.0)), h0, h1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        weight = np.where(h_up > 0.0, np.minimum(0.5 * (h0 + h1) / h_up, 1.0), 1.0)
+    fa = g_along - k * gn * (f.grad_along * weight)
+    fc = g_across - k * gn * f.grad_across
+
+    # upwind advection (u . grad) u, only from upwind faces that carry rice
+    behind = shifted(u, -1, 0)  # the face between cells y - 1 and y
+    ahead = shifted(u, 1, 0)  # the face between cells y + 1 and y + 2
+    du_along = np.where(
+        (u > 0.0) & (shifted(h0, -1, 0) > film),
+        u - behind,
+        np.where((u < 0.0) & (shifted(h0, 2, 0) > film), ahead - u, 0.0),
+    )
+    s = np.sign(v)  # across: the neighbouring face in the column the across flow comes from
+    left, right = shifted(u, 0, -1), shifted(u, 0, 1)
+    left_rice = (shifted(h0, 0, -1) > film) | (shifted(h0, 1, -1) > film)
+    right_rice = (shifted(h0, 0, 1) > film) | (shifted(h0, 1, 1) > film)
+    du_across = np.where((v > 0.0) & left_rice, (u - left) * s, np.where((v < 0.0) & right_rice, (u - right) * s, 0.0))
+
+    nu = u + (fa - (u * du_along + v * du_across) * inv) * dts
+    nv = v + fc * dts
+    speed = np.sqrt(nu * nu + nv * nv)
+    # kinetic friction brakes the face along the (face-interpolated) velocity vector,
+    # semi-implicitly: it stops a face, never reverses it
+    stops = speed <= brake
+    with np.errstate(divide="ignore", invalid="ignore"):
+        nu = nu * (1.0 - brake / speed)
+    nu = np.clip(nu, -cap, cap)
+    nu = np.where(np.abs(nu) < REST_SPEED, 0.0, nu)
+    # rice flows only out of a cell holding more than the film
+    upwind_h = np.where(nu > 0.0, h0, h1)
+    nu = np.where(stops | (upwind_h <= film), 0.0, nu)
+    new = np.where(update, nu, 0.0)
+    return new, bool(np.any(new != 0.0))
+
+
+def rolling_flux(f, code, q, pr, cell, dts):
+    """The rolling layer's flux (m of height, signed along +y) of every axis-0 face this
+    sub-step (MODEL.md s.2.1 step 3): a held face (after the support) whose |q| exceeds the
+    film, and whose donor (the cell q rolls out of) holds more than the film, passes
+    q min(v_r dts / cell, 1/4); every other face none."""
+    film = pr[P_FILM]
+    donor = np.where(q > 0.0, f.h0, f.h1)
+    rolls = (code == HELD) & (np.abs(q) > film) & (donor > film)
+    return np.where(rolls, q * min(pr[P_ROLL] * dts / cell, ROLL_CAP), 0.0)
+
+
+# --- 4. volume -------------------------------------------------------------------------------
+def move_volume(h, tracer, vel, roll, wall, dts, cell, pr):
+    """Move volume across every face (MODEL.md s.2.1 step 4): velocity x upwind height x dts /
+    cell plus the rolling flux `roll` (2, H, W), each cell's outflow scaled to what it holds,
+    and all of it sent when less than `film` would stay; then the rice above the wall top at
+    the wall cells (`wall`, bool) is set aside, with its share of the tracer. Returns
+    (h, tracer, moved_y, moved_x, over_h, over_t): the new fields, the summed signed fluxes
+    per axis (cell-heights moved along +y and +x) and what was set aside (over_t None without
+    a tracer)."""
+    film = pr[P_FILM]
+    c = dts / cell
+    flux = []
+    for axis, (dy, dx) in enumerate(((1, 0), (0, 1))):
+        u = vel[axis]
+        donor_h = np.where(u > 0.0, h, shifted(h, dy, dx))
+        flux.append(np.where(u != 0.0, u * c * donor_h, 0.0) + roll[axis])
+    qy, qx = flux
+    # each cell's outflow: its + faces with positive flux, its - faces with negative flux
+    # (summed in the kernel's order, a rounding detail only)
+    out_sum = -np.minimum(shifted(qy, -1, 0), 0.0) + np.maximum(qy, 0.0)
+    out_sum = out_sum - np.minimum(shifted(qx, 0, -1), 0.0) + np.maximum(qx, 0.0)
+    # limiter. The documents say "limited to what it holds" and "a cell left with less than
+    # flow_film sends all of it": both are one rule, scale = h / outflow whenever h - outflow <
+    # film (a scale above 1 when a thin remainder is swept out with the rest)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.where((out_sum > 0.0) & (h - out_sum < film), h / out_sum, 1.0)
+    moved = []
+    new_h = h.copy()
+    new_t = None if tracer is None else tracer.copy()
+    for axis, (dy, dx) in enumerate(((1, 0), (0, 1))):
+        q = flux[axis]
+        q = np.where(q > 0.0, q * scale, q * shifted(scale, dy, dx, 1.0))
+        moved.append(float(q.sum()))
+        # the same volume leaves the - cell and arrives in the + cell (a cell's inflow from
+        # behind added before its outflow is taken: the kernel's order, a rounding detail)
+        new_h = new_h + shifted(q, -dy, -dx) - q
+        if tracer is not None:
+            # the tracer moves in proportion to the donor's rice, read from the old field
+            donor_h = np.where(q > 0.0, h, shifted(h, dy, dx))
+            donor_t = np.where(q > 0.0, tracer, shifted(tracer, dy, dx))
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = np.where((q != 0.0) & (donor_h > 0.0), donor_t * (q / donor_h), 0.0)
+            new_t = new_t + shifted(t, -dy, -dx) - t
+    new_h = np.maximum(new_h, 0.0)  # the rounding of a fully emptied cell
+    # rice above the wall top at a wall cell is going over the rim: out of the field until the
+    # step's end (so it cannot flow back in within a long step), its tracer share with it
+    # (the cell's, after this sub-step's move)
+    top = pr[P_WALL]
+    cut = wall & (new_h > top)
+    over_h = np.where(cut, new_h - top, 0.0)
+    over_t = None
+    if tracer is not None:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            over_t = np.where(cut, new_t * over_h / new_h, 0.0)
+        new_t = new_t - over_t
+    new_h = np.where(cut, top, new_h)
+    return new_h, new_t, moved[0], moved[1], over_h, over_t
+
+
+# --- the step --------------------------------------------------------------------------------
+def flow_substeps(h, vel, gn, pr, cell):
+    """(sub-steps, height sum) for one step of P_DT (MODEL.md s.2.1 "Sub-steps"):
+    n = ceil((u_max + v_r + sqrt(k_pass gn h_max) + g dt) dt / (flow_cfl cell)), 1..flow_max_substeps,
+    0 when the pan holds no rice (h_max <= min_height). u_max: the kernel takes the largest
+    |vel[0]| + |vel[1]| at one index (the y-face below and the x-face right of a cell): a
+    bound on any face's speed, which the documents call u_max / |u|."""
+    h_max = float(h.max())
+    total = float(h.sum())
+    if h_max <= pr[P_MIN_H]:
+        return 0, total
+    u_max = float((np.abs(vel[0]) + np.abs(vel[1])).max())
+    dt = pr[P_DT]
+    speed = u_max + pr[P_ROLL] + math.sqrt(pr[P_K_PASS] * gn * h_max) + pr[P_G] * dt
+    n = math.ceil(speed * dt / (pr[P_CFL] * cell))
+    return min(max(n, 1), int(pr[P_MAX_SUBSTEPS])), total
+
+
+def rice_box(h, vel, film, box=(0, 0, 0, 0)):
+    """(y0, y1, x0, x1), half-open: the cells holding more than `film` or with a moving face
+    at their index (vel[0] or vel[1] nonzero), widened by 2 and clipped to the grid, joined
+    with `box`; (0, 0, 0, 0) when there are none (the kernel's `_rice_box`)."""
+    H, W = h.shape
+    ys, xs = np.nonzero((h > film) | (vel[0] != 0.0) | (vel[1] != 0.0))
+    boxes = [] if box[1] <= box[0] else [box]
+    if len(ys):
+        boxes.append((ys.min() - 2, ys.max() + 3, xs.min() - 2, xs.max() + 3))
+    if not boxes:
+        return 0, 0, 0, 0
+    y0, y1, x0, x1 = (
+        min(b[0] for b in boxes),
+        max(b[1] for b in boxes),
+        min(b[2] for b in boxes),
+        max(b[3] for b in boxes),
+    )
+    return max(int(y0), 0), min(int(y1), H), max(int(x0), 0), min(int(x1), W)
+
+
+def flow_step(h, tracer, vel, inside, pose, rate, pr, cell, *, codes=None):
+    """One step of P_DT of the flow. Returns (moving, h, tracer, vel, mean_vel), new arrays
+    (the inputs are left alone); tracer may be None. `moving`: whether any face moved or
+    rolled in any sub-step, or the pose changed (False: the pan is at rest). `codes`, if a
+    list, receives each sub-step's resolved face states (axis 0, axis 1) for diagnosis."""
+    h = np.array(h, dtype=float)
+    tracer = None if tracer is None else np.array(tracer, dtype=float)
+    vel = np.array(vel, dtype=float)
+    inside = np.asarray(inside, dtype=bool)
+    film = pr[P_FILM]
+    _, _, gn_end = gravity_in_pan_frame(pose[0], pose[1], pr[P_G])
+    n, total = flow_substeps(h, vel, gn_end, pr, cell)
+    if n == 0:
+        return False, h, tracer, np.zeros_like(vel), np.zeros(2)
+    dt = pr[P_DT]
+    dts = dt / n
+    wall = wall_cells(inside)
+    over_h = np.zeros_like(h)  # the rice set aside above the wall top, back at the step's end
+    over_t = None if tracer is None else np.zeros_like(tracer)
+    moving = False
+    moved_y = moved_x = 0.0
+    for sub in range(n):
+        # gravity at this sub-step's mid-time pose (the pose is the step's end one, reached at `rate`)
+        back = dt * (1.0 - (sub + 0.5) / n)
+        gx, gy, gn = gravity_in_pan_frame(pose[0] - rate[0] * back, pose[1] - rate[1] * back, pr[P_G])
+        outflow = cell_outflow(vel)
+        new = np.zeros_like(vel)
+        roll = np.zeros_like(vel)
+        step_codes = []
+        any_moving = False
+        # unsplit: both axes from the same old field
+        for axis, (g_along, g_across) in enumerate(((gy, gx), (gx, gy))):
+            hh, ua, uc, ins = faces_of_axis(h, vel, inside, axis)
+            f = Faces(hh, ua, uc, ins, cell)
+            code = classify(f, g_along, g_across, gn, pr, dts)
+            code = resolve_support(code, ua, hh, ins, film)
+            out = outflow if axis == 0 else outflow.T
+            u_new, any_axis = update_faces(f, code, out, g_along, g_across, gn, pr, cell, dts)
+            # a held face's rolling layer (its excess q from the same old field as its state)
+            rolled = rolling_flux(f, code, rolling_excess(f, g_along, g_across, gn, pr), pr, cell, dts)
+            new[axis] = u_new if axis == 0 else u_new.T
+            roll[axis] = rolled if axis == 0 else rolled.T
+            step_codes.append(code if axis == 0 else code.T)
+            any_moving |= any_axis or bool(np.any(rolled != 0.0))  # rolling counts as moving
+        vel = new
+        if codes is not None:
+            codes.append(step_codes)
+        if not any_moving:
+            if rate[0] == 0.0 and rate[1] == 0.0:
+                break  # at rest under a fixed pose: every later sub-step would be the same
+            continue  # the pose still changes: a later sub-step may free the rice
+        moving = True
+        h, tracer, my, mx, cut_h, cut_t = move_volume(h, tracer, vel, roll, wall, dts, cell, pr)
+        moved_y += my
+        moved_x += mx
+        over_h += cut_h
+        if tracer is not None:
+            over_t += cut_t
+    # back above the wall top, where the step's spill (s.6) takes it
+    h = h + over_h
+    if tracer is not None:
+        tracer = tracer + over_t
+    mean_vel = np.zeros(2)
+    if moving and total > 0.0:
+        mean_vel[:] = moved_y * cell / (total * dt), moved_x * cell / (total * dt)
+    # a step whose pose changed is not at rest: its last sub-step felt a pose short of the end one
+    return moving or not (rate[0] == 0.0 and rate[1] == 0.0), h, tracer, vel, mean_vel
+
+
+# =============================================================================================
+# The rigid one-object body (granular_env/sim/transport.py; MODEL.md s.2.2)
+# =============================================================================================
+def frame_terms(pitch, roll):
+    """(cn, bx, by) of the world elevation e = cn h + bx x + by y of rice h over the bottom
+    point (x, y) m from the pan centre (MODEL.md s.1): the bottom's normal has vertical
+    component cos(pitch) cos(roll), and +roll lowers the +x rim, +pitch the +y rim."""
+    return math.cos(pitch) * math.cos(roll), -math.sin(roll) * math.cos(pitch), -math.sin(pitch)
+
+
+def horizontal_distance(dy_m, dx_m, bx, by):
+    """The horizontal length of the bottom-plane vector (dx_m, dy_m): its length with its
+    rise (bx dx + by dy) taken off, sqrt(|d|^2 - rise^2)."""
+    rise = bx * dx_m + by * dy_m
+    return math.sqrt(max(dx_m * dx_m + dy_m * dy_m - rise * rise, 0.0))
+
+
+def bottom_elevation(xs, ys, bx, by):
+    """b[y, x] = bx xs[x] + by ys[y]: the bottom's world elevation under every cell."""
+    b = np.zeros((len(ys), len(xs)))
+    for y in range(len(ys)):
+        for x in range(len(xs)):
+            b[y, x] = bx * xs[x] + by * ys[y]
+    return b
+
+
+def update_pose(pose, command, pr):
+    """(new pose, achieved rate, changed): each axis's commanded rate clipped to the max rate,
+    integrated over dt, the tilt clamped to the max tilt; the achieved rate is the move / dt."""
+    dt = pr[P_DT]
+    new = np.zeros(2)
+    rate = np.zeros(2)
+    for k in range(2):
+        c = min(max(command[k], -pr[P_MAX_RATE]), pr[P_MAX_RATE])
+        new[k] = min(max(pose[k] + c * dt, -pr[P_MAX_TILT]), pr[P_MAX_TILT])
+        rate[k] = (new[k] - pose[k]) / dt
+    return new, rate, bool(np.any(new != np.asarray(pose)))
+
+
+def update_bulk_velocity(vel, pose, pr, jam):
+    """(vel, jam) after one step of the bulk velocity (v_y, v_x) (MODEL.md s.2.2): gravity
+    along the bottom minus Coulomb friction minus damping, explicit Euler; a body at rest
+    (slower than P_REST) stays at rest while the drive is within mu_s gn, and starts with the
+    drive less kinetic friction along it; a moving body stops where friction would reverse it
+    within the step. Jam: along an axis jammed towards a wall (jam +-1) the wall takes a drive
+    into it (and the velocity along it); a drive away from it ends the jam."""
+    vel = np.array(vel, dtype=float)
+    jam = np.array(jam, dtype=float)
+    dt = pr[P_DT]
+    gx, gy, gn = gravity_in_pan_frame(pose[0], pose[1], pr[P_G])
+    drive = [gy, gx]  # (y, x), the order of vel
+    for axis in range(2):
+        if jam[axis] != 0.0:
+            if drive[axis] * jam[axis] > 0.0:
+                drive[axis] = 0.0
+                vel[axis] = 0.0
+            else:
+                jam[axis] = 0.0
+    gy, gx = drive
+    speed = math.sqrt(vel[0] ** 2 + vel[1] ** 2)
+    if speed < pr[P_REST]:
+        g_t = math.sqrt(gx**2 + gy**2)
+        if g_t <= pr[P_MU_S] * gn:
+            return np.zeros(2), jam
+        slide = 1.0 - pr[P_MU_K] * gn / g_t
+        return np.array([vel[0] + gy * slide * dt, vel[1] + gx * slide * dt]), jam
+    brake = pr[P_MU_K] * gn / speed + pr[P_DAMP]  # per unit of velocity
+    new = np.array([vel[0] + (gy - brake * vel[0]) * dt, vel[1] + (gx - brake * vel[1]) * dt])
+    if new[0] * vel[0] + new[1] * vel[1] <= 0.0:
+        return np.zeros(2), jam
+    return new, jam
+
+
+def shift_field(h, tracer, inside, dy, dx, climb_limit, cn, b, wall_height):
+    """(h, tracer, blocked share): the rice moved one cell by (dy, dx) (MODEL.md s.2.2), new
+    arrays. Each cell sends its rice to the target cell unless the target is outside the pan;
+    onto the target's rice it sends only as much as keeps the target's surface at most
+    `climb_limit` above the source's (world elevation, `b` the bottom's), and never above
+    `wall_height` in a wall cell; the rest stays (with its share of the tracer).
+
+    Order (the kernel's, and part of the result): along each line the cells are taken from the
+    downstream end, so a target has already sent its own rice on (or kept it) when rice
+    arrives, and the source's rice is what it held before the shift. A cell with no rice but a
+    stray negative height or tracer is cleared (the kernel's tidy-up)."""
+    h = np.array(h, dtype=float)
+    tracer = None if tracer is None else np.array(tracer, dtype=float)
+    H, W = h.shape
+    wall = wall_cells(inside)
+    total = blocked = 0.0
+    along = range(H) if dy != 0 else range(W)
+    order = list(reversed(along)) if dy + dx > 0 else list(along)
+    for line in range(W if dy != 0 else H):
+        for i in order:
+            y, x = (i, line) if dy != 0 else (line, i)
+            v = h[y, x]
+            if v <= 0.0:
+                if v < 0.0 or (tracer is not None and tracer[y, x] != 0.0):
+                    h[y, x] = 0.0
+                    if tracer is not None:
+                        tracer[y, x] = 0.0
+                continue
+            total += v
+            ty, tx = y + dy, x + dx
+            accepted = 0.0
+            if 0 <= ty < H and 0 <= tx < W and inside[ty, tx]:
+                # the height at which the target's surface stands climb_limit above the source's
+                room = (cn * v + b[y, x] + climb_limit - cn * h[ty, tx] - b[ty, tx]) / cn
+                if wall[ty, tx]:
+                    room = min(room, wall_height - h[ty, tx])
+                accepted = min(v, max(room, 0.0))
+            if accepted > 0.0:
+                h[ty, tx] += accepted
+                if tracer is not None:
+                    tracer[ty, tx] += tracer[y, x] * (accepted / v)
+            stay = v - accepted
+            h[y, x] = max(stay, 0.0)
+            if tracer is not None:
+                tracer[y, x] = tracer[y, x] * (1.0 - accepted / v) if stay > 0.0 else 0.0
+            if stay > 0.0:
+                blocked += stay
+    return h, tracer, (blocked / total if total > 0.0 else 0.0)
+
+
+def transport_step(h, tracer, inside, vel, offset, pose, pr, cell, xs, ys, jam):
+    """One step of the rigid body (MODEL.md s.2.2). Returns (moved, h, tracer, vel, offset,
+    jam), new arrays. The velocity is updated first; the sub-cell offset gains v dt / cell;
+    while an axis's pending offset reaches half a cell the field shifts one cell along the axis
+    with the larger pending |offset| (ties: rows, the kernel's choice), the offset losing that
+    cell; each shift's blocked share is taken off the velocity along its axis, and a shift
+    that moves nothing (blocked share 1) drops that axis's offset and jams it."""
+    vel, jam = update_bulk_velocity(vel, pose, pr, jam)
+    offset = np.array(offset, dtype=float)
+    h = np.array(h, dtype=float)
+    tracer = None if tracer is None else np.array(tracer, dtype=float)
+    cn, bx, by = frame_terms(pose[0], pose[1])
+    b = bottom_elevation(xs, ys, bx, by)
+    slope = BACK_SLOPE * pr[P_TAN_REPOSE]
+    climb = (-slope * horizontal_distance(cell, 0.0, bx, by), -slope * horizontal_distance(0.0, cell, bx, by))
+    offset += vel * pr[P_DT] / cell
+    moved = False
+    while True:
+        axis = 0 if abs(offset[0]) >= abs(offset[1]) else 1
+        if abs(offset[axis]) < 0.5:
+            break
+        step = 1 if offset[axis] > 0.0 else -1
+        offset[axis] -= step
+        dy, dx = (step, 0) if axis == 0 else (0, step)
+        h, tracer, blocked = shift_field(h, tracer, inside, dy, dx, climb[axis], cn, b, pr[P_WALL])
+        moved |= blocked < 1.0
+        vel[axis] *= 1.0 - blocked
+        if blocked >= 1.0:
+            offset[axis] = 0.0
+            jam[axis] = float(step)
+    return moved, h, tracer, vel, offset, jam
+
+
+# =============================================================================================
+# Collapse (granular_env/sim/collapse.py): the legacy rule (MODEL.md s.3), the proposed region
+# collapse (s.4), the spill over the wall (s.6)
+# =============================================================================================
+NEIGHBOURS_8 = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)]  # the kernel's order
+
+
+def apply_fluxes(h, tracer, delta_h, delta_t, share=1.0):
+    """h + share delta_h (and the tracer's), in place, a cell cut to below 0 by rounding left
+    at 0 with no tracer; cells with no flux untouched."""
+    changed = delta_h != 0.0
+    h[changed] = np.maximum(h[changed] + share * delta_h[changed], 0.0)
+    if tracer is not None:
+        tracer[changed] += share * delta_t[changed]
+        tracer[changed & (h == 0.0)] = 0.0
+
+
+def legacy_collapse(h, tracer, inside, pr, centre_y, centre_x, cell):
+    """The paper's rule (MODEL.md s.3) as Jacobi passes. Returns (changed, h, tracer), new
+    arrays. Each pass: every inside cell with rice whose neighbour one cell towards the centre
+    along x, and along y (none along an axis where the cell is within a cell of the centre
+    line), is lower by more than T = tan(repose) cell forms a group with those neighbours;
+    each neighbour moves LEGACY_RELAXATION of the way to the group's mean, the cell giving
+    (or taking) the difference, the rice carrying the giver's tracer concentration. All
+    groups are judged on the pass's starting field and applied at once; passes stop when
+    nothing moves, after P_LEGACY_PASSES at most."""
+    h = np.array(h, dtype=float)
+    tracer = None if tracer is None else np.array(tracer, dtype=float)
+    H, W = h.shape
+    threshold = pr[P_TAN_REPOSE] * cell
+    changed = False
+    for _ in range(int(pr[P_LEGACY_PASSES])):
+        delta_h = np.zeros_like(h)
+        delta_t = np.zeros_like(h)
+        moved = False
+        for y in range(H):
+            for x in range(W):
+                if not inside[y, x] or h[y, x] <= 0.0:
+                    continue
+                group = []
+                for offset, towards in ((x - centre_x, (0, 1)), (y - centre_y, (1, 0))):  # x first: the kernel's
+                    if abs(offset) < 1.0:
+                        continue
+                    step = -1 if offset > 0 else 1
+                    ny, nx = y + step * towards[0], x + step * towards[1]
+                    if inside[ny, nx] and h[y, x] - h[ny, nx] > threshold:
+                        group.append((ny, nx))
+                if not group:
+                    continue
+                mean = (h[y, x] + sum(h[n] for n in group)) / (len(group) + 1)
+                for n in group:
+                    q = LEGACY_RELAXATION * (mean - h[n])
+                    delta_h[n] += q
+                    delta_h[y, x] -= q
+                    if tracer is not None:
+                        giver = (y, x) if q > 0.0 else n
+                        c = tracer[giver] / h[giver]
+                        delta_t[n] += q * c
+                        delta_t[y, x] -= q * c
+                moved = True
+        if not moved:
+            break
+        apply_fluxes(h, tracer, delta_h, delta_t)
+        changed = True
+    return changed, h, tracer
+
+
+def spill_over_wall(h, tracer, cells, wall_height):
+    """(spilled height-sum, its tracer): the rice above `wall_height` at `cells` (bool (H, W))
+    leaves, each cell's tracer in proportion; h and tracer in place."""
+    spilled = spilled_t = 0.0
+    for y, x in zip(*np.nonzero(cells)):
+        if h[y, x] > wall_height:
+            excess = h[y, x] - wall_height
+            if tracer is not None:
+                t = tracer[y, x] * excess / h[y, x]
+                tracer[y, x] -= t
+                spilled_t += t
+            h[y, x] = wall_height
+            spilled += excess
+    return spilled, spilled_t
+
+
+def add_contact_time(h, tracer, inside, pr):
+    """The grain layer on the bottom (P_CONTACT_DEPTH deep, or all a thinner cell holds) gains
+    dt of contact time, in place (MODEL.md s.6). Returns the tracer added."""
+    if tracer is None or pr[P_CONTACT_DEPTH] <= 0.0:
+        return 0.0
+    gain = np.where(inside & (h > 0.0), pr[P_DT] * np.minimum(h, pr[P_CONTACT_DEPTH]), 0.0)
+    tracer += gain
+    return float(gain.sum())
+
+
+def gravity_reach(dt, g, height):
+    """How far gravity carries rice in dt after a fall of `height` m: 1/2 g dt^2 + sqrt(2 g H) dt."""
+    return 0.5 * g * dt * dt + math.sqrt(2.0 * g * max(height, 0.0)) * dt
+
+
+def gravity_share(shift, column, used, pr, cn):
+    """The share of a centre-of-mass move by `shift` m that fits in what is left (after
+    `used` m) of the gravity reach of a column `column` m tall."""
+    room = gravity_reach(pr[P_DT], pr[P_G], cn * column) - used
+    return 1.0 if shift <= room else max(room, 0.0) / shift
+
+
+def steep_drops(tan_r, tol, cell, bx, by):
+    """The elevation drop to each of the 8 neighbours beyond which the slope exceeds
+    tan(repose) (1 + tol), over the horizontal distance to it."""
+    return [tan_r * horizontal_distance(dy * cell, dx * cell, bx, by) * (1.0 + tol) for dy, dx in NEIGHBOURS_8]
+
+
+def is_candidate(e, inside, y, x):
+    """Above the mean of its two x-neighbours and of its two y-neighbours (MODEL.md s.4.1), an
+    outside neighbour left out of its mean (no test along an axis with none inside)."""
+    for pair in (((-1, 0), (1, 0)), ((0, -1), (0, 1))):
+        near = [e[y + dy, x + dx] for dy, dx in pair if inside[y + dy, x + dx]]
+        if near and not e[y, x] > sum(near) / len(near):
+            return False
+    return True
+
+
+def slope_scan(h, tracer, e, inside, pr, cn, bx, by, cell, cand_limits=None):
+    """The slope-limited relaxation's fluxes (MODEL.md s.4.6) and, with `cand_limits`, the
+    candidate apexes (s.4.1), from one field. Each inside cell with more than P_MIN_H whose
+    drop to an inside neighbour exceeds the relaxation limit tan(repose) (1 + talus_tolerance)
+    has, towards each such neighbour, an excess (the drop beyond the exact repose slope); it
+    gives out = P_TALUS_RATE sum(excess^2) / sum(excess) / (2 cn) (at most its rice), shared in
+    proportion to the excesses. Returns (candidates in raster order, delta_h, delta_t, moved,
+    the centre of mass's move (m) and the tallest giving column (m))."""
+    H, W = h.shape
+    tan_r, min_h = pr[P_TAN_REPOSE], pr[P_MIN_H]
+    target = steep_drops(tan_r, 0.0, cell, bx, by)
+    relax = [t * (1.0 + pr[P_TALUS_TOL]) for t in target]
+    delta_h = np.zeros_like(h)
+    delta_t = np.zeros_like(h)
+    cand = []
+    moved = False
+    volume = 0.0
+    moment = [0.0, 0.0]
+    column = 0.0
+    for y in range(H):
+        for x in range(W):
+            if not inside[y, x]:
+                continue
+            volume += h[y, x]
+            if h[y, x] <= min_h:
+                continue
+            excess = {}
+            steep = False
+            for k, (dy, dx) in enumerate(NEIGHBOURS_8):
+                if not inside[y + dy, x + dx]:
+                    continue
+                drop = e[y, x] - e[y + dy, x + dx]
+                if cand_limits is not None and drop > cand_limits[k]:
+                    steep = True
+                if drop > relax[k]:
+                    excess[k] = drop - target[k]
+            if steep and is_candidate(e, inside, y, x):
+                cand.append((y, x))
+            total = sum(excess.values())
+            if total <= 0.0:
+                continue
+            out = min(pr[P_TALUS_RATE] * sum(v * v for v in excess.values()) / total / (2.0 * cn), h[y, x])
+            c = tracer[y, x] / h[y, x] if tracer is not None else 0.0
+            for k, v in excess.items():
+                dy, dx = NEIGHBOURS_8[k]
+                q = out * v / total
+                moment[0] += q * dy
+                moment[1] += q * dx
+                delta_h[y + dy, x + dx] += q
+                delta_t[y + dy, x + dx] += q * c
+            delta_h[y, x] -= out
+            delta_t[y, x] -= out * c
+            column = max(column, h[y, x])
+            moved = True
+    shift = cell * math.sqrt(moment[0] ** 2 + moment[1] ** 2) / volume if moved else 0.0
+    return cand, delta_h, delta_t, moved, shift, column
+
+
+class Region:
+    """An apex region (MODEL.md s.4.2): a plateau's cells, its top elevation, and its boundary
+    (the cells with an 8-neighbour outside it)."""
+
+    def __init__(self, cells, top, boundary):
+        self.cells, self.top, self.boundary = cells, top, boundary
+        self.members = set(cells)
+
+
+def apex_regions(h, e, inside, cand, min_h):
+    """Each candidate's plateau, in the candidates' order, a candidate already in a region
+    starting none: the 8-connected cells with more than min_h whose elevation is within TIE
+    of the candidate's (its own elevation, not a neighbour's: the kernel's reading), none of
+    them in an earlier region."""
+    taken = set()
+    regions = []
+    for start in cand:
+        if start in taken:
+            continue
+        e0 = e[start]
+        cells, todo = [start], [start]
+        taken.add(start)
+        while todo:
+            y, x = todo.pop()
+            for dy, dx in NEIGHBOURS_8:
+                n = (y + dy, x + dx)
+                if n not in taken and inside[n] and h[n] > min_h and abs(e[n] - e0) <= TIE:
+                    taken.add(n)
+                    cells.append(n)
+                    todo.append(n)
+        members = set(cells)
+        boundary = [c for c in cells if any((c[0] + dy, c[1] + dx) not in members for dy, dx in NEIGHBOURS_8)]
+        regions.append(Region(sorted(cells), max(e[c] for c in cells), boundary))
+    return regions
+
+
+def distance_to_region(y, x, region, cell, bx, by):
+    """The horizontal distance from cell (y, x) to the region's nearest cell (0 inside it); the
+    nearest cell to an outside point is a boundary cell."""
+    if (y, x) in region.members:
+        return 0.0
+    return min(horizontal_distance((y - ry) * cell, (x - rx) * cell, bx, by) for ry, rx in region.boundary)
+
+
+def surviving_regions(regions, tan_r, cell, bx, by):
+    """The regions inside no higher survivor's cone (MODEL.md s.4.3), highest first (ties in
+    the regions' order, a stable sort: the kernel's): Q is covered by a kept P when
+    top_Q <= top_P - gap tan(repose), gap the horizontal distance between their nearest cells."""
+    kept = []
+    for q in sorted(regions, key=lambda r: -r.top):
+        covered = False
+        for p in kept:
+            gap = min(distance_to_region(y, x, p, cell, bx, by) for y, x in q.boundary)
+            if q.top <= p.top - gap * tan_r:
+                covered = True
+                break
+        if not covered:
+            kept.append(q)
+    return kept
+
+
+def cut_levels(region, foot, h, e, dist, tan_r, min_h):
+    """For every footprint cell Q (a dict cell -> index into `foot`), the highest cone apex at
+    which Q is cut along with the region: Q stands above the cone of apex a where
+    a < e_Q + tan(repose) d_Q, and is cut where such cells (with more than min_h) connect it
+    to the region, 8-neighbour to neighbour over the footprint, the region's boundary cells
+    starting it at their own elevation. Its level is the best path's bottleneck, found here
+    by relaxing to the fixed point (the kernel runs a widest-path search; both give the one
+    max-min value). -inf: never cut."""
+    index = {c: i for i, c in enumerate(foot)}
+    level = np.full(len(foot), -np.inf)
+    for c in region.boundary:
+        level[index[c]] = e[c]
+    changed = True
+    while changed:
+        changed = False
+        for i, (y, x) in enumerate(foot):
+            if h[y, x] <= min_h:
+                continue
+            w = e[y, x] + tan_r * dist[i]
+            for dy, dx in NEIGHBOURS_8:
+                j = index.get((y + dy, x + dx))
+                if j is not None and min(level[j], w) > level[i]:
+                    level[i] = min(level[j], w)
+                    changed = True
+    return level
+
+
+def cone_amounts(region, foot, h, e, dist, a_lo, pr, cn):
+    """(cut, fill) per footprint cell relaxing the region `P_SPEED` of the way to the stable
+    cone holding the same rice (MODEL.md s.4.5), or None. The apex a: P_BISECT bisection steps
+    on [a_lo, top] keeping cut(a) <= fill(a) at the upper end (cut: the rice of the connected
+    cells above the cone, fill: the room below it elsewhere), then a = the upper end; both
+    sides then move speed x min(cut, fill), scaled alike."""
+    tan_r, min_h = pr[P_TAN_REPOSE], pr[P_MIN_H]
+    level = cut_levels(region, foot, h, e, dist, tan_r, min_h)
+    hs = np.array([h[c] for c in foot])
+    es = np.array([e[c] for c in foot])
+
+    def gaps(a):  # room between the rice and the cone of apex a (m of height; < 0: above it)
+        return (a - tan_r * dist - es) / cn
+
+    def cut_and_fill(a):
+        g = gaps(a)
+        cut = fill = 0.0
+        for i in range(len(foot)):  # summed in the footprint's (raster) order, as the kernel sums
+            if level[i] > a:
+                cut += min(hs[i], -g[i])
+            elif g[i] > 0.0:
+                fill += g[i]
+        return cut, fill
+
+    lo, hi = a_lo, region.top
+    for _ in range(int(pr[P_BISECT])):
+        mid = 0.5 * (lo + hi)
+        cut, fill = cut_and_fill(mid)
+        lo, hi = (mid, hi) if cut > fill else (lo, mid)
+    cut, fill = cut_and_fill(hi)
+    if cut <= min_h or fill <= min_h:
+        return None
+    transfer = pr[P_SPEED] * min(cut, fill)
+    g = gaps(hi)
+    cut_f = np.where(level > hi, transfer / cut * np.maximum(np.minimum(hs, -g), 0.0), 0.0)
+    fill_f = np.where((level <= hi) & (g > 0.0), g * (transfer / fill), 0.0)
+    return cut_f, fill_f
+
+
+def gaussian_amounts(region, foot, h, dist, strength, cell, min_h):
+    """(cut, fill) per footprint cell of the paper's surface (fig. 7; MODEL.md s.4.5), or None:
+    a narrow Gaussian (sigma one cell) of distance from the region lowers it, a wide one
+    (sigma half the footprint's reach, at least 1.5 cells) normalised over the footprint puts
+    the same rice on the skirt; amplitude `strength` x the region's mean height, at most what
+    keeps every footprint cell >= 0."""
+    hs = np.array([h[c] for c in foot])
+    narrow = np.exp(-0.5 * (dist / cell) ** 2)
+    wide = np.exp(-0.5 * (dist / max(0.5 * dist.max(), 1.5 * cell)) ** 2)
+    amplitude = strength * sum(h[c] for c in region.cells) / len(region.cells)
+    for i in range(len(foot)):
+        if narrow[i] > 0.0:
+            amplitude = min(amplitude, hs[i] / narrow[i])
+    cut = amplitude * narrow
+    moved = float(sum(cut))
+    if moved <= min_h:
+        return None
+    return cut, moved * wide / float(sum(wide))
+
+
+def region_collapse(region, h, tracer, e, inside, pr, cn, bx, by, xs, ys, cell, surface):
+    """Region's cuts and fills (H, W) and the fills' tracer, or None (MODEL.md s.4.4-5), on
+    the field as it stands. The footprint: the pan cells under the region's cone (apex its top
+    elevation, slope tan(repose), distances from its nearest cell) that the cone stands above
+    the bottom; V_P the cone's volume over them, V_e the rice within it; the region collapses
+    when V_e / V_P < 1 - P_COLLAPSE_TOL. Its heap's centre of mass (the rice over the
+    footprint) moves at most the gravity reach of its tallest column; the tracer leaves a cut
+    cell at its concentration and is shared among the fills like the rice."""
+    tan_r = pr[P_TAN_REPOSE]
+    H, W = h.shape
+    foot, dist, vp, ve, a_lo = [], [], 0.0, 0.0, region.top
+    for y in range(H):
+        for x in range(W):
+            if not inside[y, x]:
+                continue
+            d = distance_to_region(y, x, region, cell, bx, by)
+            b = bx * xs[x] + by * ys[y]
+            cone = (region.top - tan_r * d - b) / cn  # the cone's height over the bottom here
+            if cone > 0.0:
+                foot.append((y, x))
+                dist.append(d)
+                vp += cone
+                ve += min(h[y, x], cone)
+                a_lo = min(a_lo, b + tan_r * d)
+    if not (vp > 0.0 and ve / vp < 1.0 - pr[P_COLLAPSE_TOL]):
+        return None
+    dist = np.array(dist)
+    if surface == "gaussian":
+        amounts = gaussian_amounts(region, foot, h, dist, pr[P_SPEED] * (1.0 - ve / vp), cell, pr[P_MIN_H])
+    else:
+        amounts = cone_amounts(region, foot, h, e, dist, a_lo, pr, cn)
+    if amounts is None:
+        return None
+    cut_f, fill_f = amounts
+    body = sum(h[c] for c in foot)
+    net = fill_f - cut_f
+    moment_y = sum(net[i] * ys[y] for i, (y, x) in enumerate(foot))
+    moment_x = sum(net[i] * xs[x] for i, (y, x) in enumerate(foot))
+    shift = math.sqrt(moment_y**2 + moment_x**2) / body
+    limit = gravity_reach(pr[P_DT], pr[P_G], cn * max(h[c] for c in region.cells))
+    scale = min(1.0, limit / shift) if shift > 0.0 else 1.0
+    cut, fill, fill_t = np.zeros_like(h), np.zeros_like(h), np.zeros_like(h)
+    pooled = 0.0
+    for i, c in enumerate(foot):
+        if cut_f[i] > 0.0:
+            cut[c] = scale * cut_f[i]
+            if tracer is not None:
+                pooled += tracer[c] * (scale * cut_f[i] / h[c])
+    filled = float(sum(fill_f))
+    for i, c in enumerate(foot):
+        if fill_f[i] > 0.0:
+            fill[c] = scale * fill_f[i]
+            fill_t[c] = pooled * (fill_f[i] / filled)
+    return cut, fill, fill_t
+
+
+def proposed_collapse(h, tracer, inside, pr, pitch, roll, xs, ys, cell, surface="cone"):
+    """One step of the proposed collapse (MODEL.md s.4). Returns (changed, h, tracer), new
+    arrays. One scan gives the candidates and the relaxation's fluxes; the candidates' apex
+    regions are pruned, the highest P_MAX_REGIONS survivors (and every one tied within TIE with
+    the last) are each judged on the field as it stands, and their cuts and fills summed and
+    applied at once, all scaled by the one share at which no cell is cut below 0 and the pan's
+    centre of mass moves within the gravity reach of the tallest cut column. After a region
+    collapse the relaxation is judged again on the new field, within what is left of the
+    reach; without one, the scan's fluxes are applied (within the whole reach)."""
+    h = np.array(h, dtype=float)
+    tracer = None if tracer is None else np.array(tracer, dtype=float)
+    tan_r = pr[P_TAN_REPOSE]
+    cn, bx, by = frame_terms(pitch, roll)
+    b = bottom_elevation(xs, ys, bx, by)
+    e = np.where(inside, cn * h + b, 0.0)
+    limits = steep_drops(tan_r, pr[P_REGION_TRIGGER], cell, bx, by)
+    cand, delta_h, delta_t, moved, shift, column = slope_scan(h, tracer, e, inside, pr, cn, bx, by, cell, limits)
+    collapsed = False
+    used = 0.0
+    if cand:
+        kept = surviving_regions(apex_regions(h, e, inside, cand, pr[P_MIN_H]), tan_r, cell, bx, by)
+        count = min(len(kept), int(pr[P_MAX_REGIONS]))
+        while count < len(kept) and kept[count].top >= kept[count - 1].top - TIE:
+            count += 1
+        acc_cut, acc_fill, acc_fill_t = np.zeros_like(h), np.zeros_like(h), np.zeros_like(h)
+        for region in kept[:count]:
+            amounts = region_collapse(region, h, tracer, e, inside, pr, cn, bx, by, xs, ys, cell, surface)
+            if amounts is not None:
+                collapsed = True
+                acc_cut += amounts[0]
+                acc_fill += amounts[1]
+                acc_fill_t += amounts[2]
+        if collapsed:
+            used = apply_region_collapses(h, tracer, acc_cut, acc_fill, acc_fill_t, pr, cn, xs, ys)
+            e = np.where(inside, cn * h + b, 0.0)
+    if collapsed:
+        _, delta_h, delta_t, moved, shift, column = slope_scan(h, tracer, e, inside, pr, cn, bx, by, cell)
+        if moved:
+            apply_fluxes(h, tracer, delta_h, delta_t, gravity_share(shift, column, used, pr, cn))
+    elif moved:
+        apply_fluxes(h, tracer, delta_h, delta_t, gravity_share(shift, column, 0.0, pr, cn))
+    return collapsed or moved, h, tracer
+
+
+def apply_region_collapses(h, tracer, cut, fill, fill_t, pr, cn, xs, ys):
+    """Apply the summed cuts and fills in place at one share: the largest at which no cell is
+    cut below 0 and the pan's centre of mass (all its rice) moves within the gravity reach of
+    the tallest cut column. Returns how far it moved the centre of mass (m)."""
+    cutting = cut > 0.0
+    share = 1.0
+    column = 0.0
+    if np.any(cutting):
+        column = float(h[cutting].max())
+        over = cutting & (cut > h)
+        if np.any(over):
+            share = float((h[over] / cut[over]).min())
+    total = float(h.sum())
+    net = fill - cut
+    moment_y = float((net.sum(axis=1) * ys).sum())
+    moment_x = float((net.sum(axis=0) * xs).sum())
+    shift = math.sqrt(moment_y**2 + moment_x**2) / total if total > 0.0 else 0.0
+    share = min(share, gravity_share(shift, column, 0.0, pr, cn))
+    touched = cutting | (fill != 0.0)
+    old = h.copy()
+    h[touched] = np.maximum(old[touched] + share * (fill[touched] - cut[touched]), 0.0)
+    if tracer is not None:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lost = np.where(cutting, tracer * (share * cut / old), 0.0)
+        tracer[touched] += share * fill_t[touched] - lost[touched]
+        tracer[touched & (h == 0.0)] = 0.0
+    return share * shift
+
+
+# =============================================================================================
+# Toss: launch, flight and landing (granular_env/sim/toss.py; MODEL.md s.6)
+# =============================================================================================
+def pan_axes(pitch, roll):
+    """The world components (X, Y, Z up) of the pan's x axis, y axis and bottom normal: the
+    columns of R = Rx(-pitch) Ry(roll), so that +pitch lowers the +y rim and +roll the +x rim
+    (gravity (0, 0, -g) then reads (g sin(roll) cos(pitch), g sin(pitch), -gn) in the pan
+    frame, as `gravity_in_pan_frame` has it)."""
+    sp, cp, sr, cr = math.sin(pitch), math.cos(pitch), math.sin(roll), math.cos(roll)
+    rx = np.array([[1.0, 0.0, 0.0], [0.0, cp, sp], [0.0, -sp, cp]])
+    ry = np.array([[cr, 0.0, sr], [0.0, 1.0, 0.0], [-sr, 0.0, cr]])
+    r = rx @ ry
+    return r[:, 0], r[:, 1], r[:, 2]
+
+
+class Flight:
+    """One pan's airborne layer's flight: the centroid's world position p and velocity v
+    (relative to the pan's centre), its launch point (y0, x0) in the pan frame, its current
+    pan-frame displacement (dy, dx) and height z over the bottom, the time aloft, whether it
+    has passed its apex (flipped) and the flick's strength."""
+
+    def __init__(self):
+        self.active = False
+        self.time = 0.0
+        self.p = np.zeros(3)
+        self.v = np.zeros(3)
+        self.y0 = self.x0 = self.dy = self.dx = self.z = 0.0
+        self.flipped = False
+        self.strength = 0.0
+
+
+def launch(h, tracer, inside, xs, ys, rim_y, facing, pose, strength, pr):
+    """A flick of `strength` (MODEL.md s.6, toss.py's docstring). Returns (launched height-sum,
+    air_h, air_t, flight); h and tracer in place. A pan cell with more than P_MIN_H at distance
+    d below its column's far-rim cell gives up the share
+    toss_share s facing(x) max(0, 1 - d / (toss_reach s)) of its rice (and tracer). The flight
+    starts at the launched rice's centroid with velocity sqrt(2 g toss_lift s) along the
+    bottom's normal and toss_throw s / T towards the handle (-y), T = 2 up / g, turned into
+    the world frame by the pan's pose."""
+    H, W = h.shape
+    air_h = np.zeros_like(h)
+    air_t = None if tracer is None else np.zeros_like(h)
+    flight = Flight()
+    reach = pr[P_TOSS_REACH] * strength
+    share = pr[P_TOSS_SHARE] * strength
+    for x in range(W):
+        if share * facing[x] <= 0.0:
+            continue
+        for y in range(H):
+            if not inside[y, x] or h[y, x] <= pr[P_MIN_H]:
+                continue
+            w = 1.0 - (rim_y[x] - ys[y]) / reach
+            if w <= 0.0:
+                continue
+            frac = share * facing[x] * w
+            take = h[y, x] * frac
+            h[y, x] -= take
+            air_h[y, x] += take
+            if tracer is not None:
+                take_t = tracer[y, x] * frac
+                tracer[y, x] -= take_t
+                air_t[y, x] += take_t
+    total = float(air_h.sum())
+    if total <= 0.0:
+        return 0.0, air_h, air_t, flight
+    flight.y0 = float((air_h.sum(axis=1) * ys).sum()) / total
+    flight.x0 = float((air_h.sum(axis=0) * xs).sum()) / total
+    g = pr[P_G]
+    up = math.sqrt(2.0 * g * pr[P_TOSS_LIFT] * strength)
+    back = -pr[P_TOSS_THROW] * strength / (2.0 * up / g)
+    ex, ey, n = pan_axes(pose[0], pose[1])
+    flight.active = True
+    flight.p = flight.x0 * ex + flight.y0 * ey
+    flight.v = back * ey + up * n
+    flight.strength = strength
+    return total, air_h, air_t, flight
+
+
+def surface_under(h, inside, xs, ys, flight, cell):
+    """The rice's height under the layer's centroid now: bilinear over the four nearest cells,
+    outside cells (and off the grid) as bare bottom."""
+    fy = (flight.y0 + flight.dy - ys[0]) / cell
+    fx = (flight.x0 + flight.dx - xs[0]) / cell
+    y0, x0 = math.floor(fy), math.floor(fx)
+    total = 0.0
+    for y, wy in ((y0, 1.0 - (fy - y0)), (y0 + 1, fy - y0)):
+        for x, wx in ((x0, 1.0 - (fx - x0)), (x0 + 1, fx - x0)):
+            if 0 <= y < h.shape[0] and 0 <= x < h.shape[1] and inside[y, x]:
+                total += h[y, x] * wy * wx
+    return total
+
+
+def advance_flight(flight, pose, pr, surface):
+    """One exact ballistic step of dt (gravity straight down), in place; the pan-frame
+    displacement and height from the pan's pose now. True when the layer lands: coming down
+    (past its apex) its height reaches `surface` (rising, the bottom), the crossing then taken
+    back linearly within the step; or when it has been aloft P_MAX_FLIGHT."""
+    dt, g = pr[P_DT], pr[P_G]
+    before = (flight.dy, flight.dx, flight.z, flight.time)
+    flight.time += dt
+    flight.p = flight.p + flight.v * dt - np.array([0.0, 0.0, 0.5 * g * dt * dt])
+    flight.v = flight.v - np.array([0.0, 0.0, g * dt])
+    ex, ey, n = pan_axes(pose[0], pose[1])
+    flight.dy = float(flight.p @ ey) - flight.y0
+    flight.dx = float(flight.p @ ex) - flight.x0
+    flight.z = float(flight.p @ n)
+    if flight.v[2] < 0.0:
+        flight.flipped = True
+    level = surface if flight.flipped else 0.0
+    if flight.z <= level:
+        dy0, dx0, z0, t0 = before
+        if z0 > level:
+            share = (z0 - level) / (z0 - flight.z)
+            flight.dy = dy0 + share * (flight.dy - dy0)
+            flight.dx = dx0 + share * (flight.dx - dx0)
+            flight.time = t0 + share * dt
+            flight.z = level
+        return True
+    return flight.time >= pr[P_MAX_FLIGHT]
+
+
+def scatter_weights(sigma):
+    """The landing's scatter along one axis: a Gaussian of `sigma` cells at offsets -K..K,
+    K = floor(2 sigma) (none under half a cell), normalised to 1. (The kernel also caps K at
+    max(H, W); no flick here reaches it.)"""
+    k = math.floor(2.0 * sigma)
+    if k <= 0:
+        return np.array([1.0])
+    w = np.array([math.exp(-0.5 * (i / sigma) ** 2) for i in range(-k, k + 1)])
+    return w / w.sum()
+
+
+def land(h, tracer, air_h, air_t, inside, flight, plate, cell, sigma):
+    """Deposit the layer (MODEL.md s.6), h and tracer in place. Each column's strip is reversed
+    about its own centroid row, moved by the flight's displacement, split bilinearly over the
+    four nearest cells and scattered by `scatter_weights(sigma)` along each axis; a part whose
+    cell is in the pan lands there, one within the plate (`plate` (row, column, radius) in
+    cells, or None) goes to the plate, the rest is spilled. Returns (landed, spilled,
+    spilled tracer, plate, plate tracer) height-sums."""
+    H, W = h.shape
+    taps = scatter_weights(sigma)
+    reach = (len(taps) - 1) // 2
+    dy, dx = flight.dy / cell, flight.dx / cell
+    landed = spilled = spilled_t = on_plate = plate_t = 0.0
+    for x in range(W):
+        strip = air_h[:, x]
+        if strip.sum() <= 0.0:
+            continue
+        centroid = (strip * np.arange(H)).sum() / strip.sum()
+        for y in range(H):
+            v = air_h[y, x]
+            if v <= 0.0:
+                continue
+            t = air_t[y, x] if tracer is not None else 0.0
+            ty, tx = 2.0 * centroid - y + dy, x + dx
+            y_lo, x_lo = math.floor(ty), math.floor(tx)
+            fy, fx = ty - y_lo, tx - x_lo
+            for cy, wy in ((y_lo, 1.0 - fy), (y_lo + 1, fy)):
+                for cx, wx in ((x_lo, 1.0 - fx), (x_lo + 1, fx)):
+                    if wy * wx <= 0.0:
+                        continue
+                    for oy in range(-reach, reach + 1):
+                        for ox in range(-reach, reach + 1):
+                            yy, xx = cy + oy, cx + ox
+                            w = wy * wx * taps[oy + reach] * taps[ox + reach]
+                            if 0 <= yy < H and 0 <= xx < W and inside[yy, xx]:
+                                h[yy, xx] += v * w
+                                if tracer is not None:
+                                    tracer[yy, xx] += t * w
+                                landed += v * w
+                            elif plate is not None and (yy - plate[0]) ** 2 + (xx - plate[1]) ** 2 <= plate[2] ** 2:
+                                on_plate += v * w
+                                plate_t += t * w
+                            else:
+                                spilled += v * w
+                                spilled_t += t * w
+    return landed, spilled, spilled_t, on_plate, plate_t
+
+
+def landing_velocity(flight, pose):
+    """The layer's velocity along the bottom at landing, (v_y, v_x) in the pan frame."""
+    ex, ey, _ = pan_axes(pose[0], pose[1])
+    return float(flight.v @ ey), float(flight.v @ ex)
+
+
+def pass_momentum(h, before, inside, flow_vel, vy, vx):
+    """The landed rice (h - before) brings its velocity along the bottom into the flow's faces
+    (in place): each face between two pan cells where rice landed takes the mean of its own
+    velocity (weighted by its two cells' mean height before) and the landed rice's (weighted
+    by their mean landed height)."""
+    H, W = h.shape
+    for axis, (dy, dx), v in ((0, (1, 0), vy), (1, (0, 1), vx)):
+        for y in range(H - dy):
+            for x in range(W - dx):
+                if not (inside[y, x] and inside[y + dy, x + dx]):
+                    continue
+                landed = 0.5 * (h[y, x] - before[y, x] + h[y + dy, x + dx] - before[y + dy, x + dx])
+                if landed > 0.0:
+                    old = 0.5 * (before[y, x] + before[y + dy, x + dx])
+                    flow_vel[axis, y, x] = (old * flow_vel[axis, y, x] + landed * v) / (old + landed)
+
+
+class Toss:
+    """One pan's toss state between steps: the airborne layer, its tracer and its flight."""
+
+    def __init__(self, shape, tracer):
+        self.air_h = np.zeros(shape)
+        self.air_t = np.zeros(shape) if tracer else None
+        self.flight = Flight()
+
+
+def toss_step(h, tracer, toss, inside, xs, ys, rim_y, facing, pose, strength, pr, plate, cell, flow_vel=None):
+    """One step of the toss for one pan (in place): a flight in progress advances and maybe
+    lands (on the rice under it), and a flick while rice is airborne is ignored; else a flick
+    (strength > 0) launches. flow_vel: the flow's faces, given the landed rice's momentum
+    (None: the rigid body, none). Returns (changed, {"launched", "landed", "spilled",
+    "spilled_tracer", "plate", "plate_tracer"} height-sums)."""
+    tally = dict.fromkeys(("launched", "landed", "spilled", "spilled_tracer", "plate", "plate_tracer"), 0.0)
+    if toss.flight.active:
+        surface = surface_under(h, inside, xs, ys, toss.flight, cell)
+        if not advance_flight(toss.flight, pose, pr, surface):
+            return False, tally
+        vy, vx = landing_velocity(toss.flight, pose)
+        before = h.copy()
+        sigma = pr[P_TOSS_SCATTER] * toss.flight.strength / cell
+        amounts = land(h, tracer, toss.air_h, toss.air_t, inside, toss.flight, plate, cell, sigma)
+        if flow_vel is not None:
+            pass_momentum(h, before, inside, flow_vel, vy, vx)
+        tally["landed"], tally["spilled"], tally["spilled_tracer"], tally["plate"], tally["plate_tracer"] = amounts
+        toss.air_h[:] = 0.0
+        if toss.air_t is not None:
+            toss.air_t[:] = 0.0
+        toss.flight = Flight()
+        return True, tally
+    if strength > 0.0:
+        launched, air_h, air_t, flight = launch(h, tracer, inside, xs, ys, rim_y, facing, pose, strength, pr)
+        if launched > 0.0:
+            toss.air_h, toss.air_t, toss.flight = air_h, air_t, flight
+            tally["launched"] = launched
+            return True, tally
+    return False, tally
