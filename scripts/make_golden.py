@@ -142,6 +142,11 @@ def env_actions(seed: int = ENV_SEED) -> np.ndarray:
     return actions
 
 
+def task_name(env_id: str) -> str:
+    """The fixture's key prefix for an env id: "granular_env/Gather-v1" -> "gather"."""
+    return env_id.split("/")[1].split("-")[0].lower()
+
+
 def env_trajectory(env_id: str, seed: int, actions: np.ndarray) -> dict[str, np.ndarray]:
     """Run one env through `actions` from a reset with `seed`; the recorded arrays, named by
     the task (the env id's name, lower case) for the fixture."""
@@ -189,7 +194,7 @@ def env_trajectory(env_id: str, seed: int, actions: np.ndarray) -> dict[str, np.
                 on_reset(obs, k + 1)
     finally:
         env.close()
-    name = env_id.split("/")[1].split("-")[0].lower()
+    name = task_name(env_id)
     out = {f"{name}_{key}": np.array(value) for key, value in record.items()}
     out[f"{name}_term_keys"] = np.array(term_keys)
     out[f"{name}_volume_keys"] = np.array(volume_keys)
@@ -220,25 +225,28 @@ def main() -> None:
     args.out_dir.mkdir(parents=True, exist_ok=True)
     if args.only in (None, "simulator"):
         data = golden()
-        out = args.out_dir / FIXTURE.name
-        np.savez_compressed(out, **data)
-        print(
-            f"wrote {out} ({out.stat().st_size / 1024:.0f} KiB); spilled "
-            + ", ".join(
-                f"{t} {data[f'{t}_volumes'][-1][data['volume_keys'].tolist().index('spilled')]:.3g} m^3" for t in RUNS
-            )
+        spilled = data["volume_keys"].tolist().index("spilled")
+        write(
+            args.out_dir / FIXTURE.name,
+            data,
+            "spilled " + ", ".join(f"{t} {data[f'{t}_volumes'][-1][spilled]:.3g} m^3" for t in RUNS),
         )
     if args.only in (None, "envs"):
         data = golden_envs()
-        out = args.out_dir / ENV_FIXTURE.name
-        np.savez_compressed(out, **data)
-        print(
-            f"wrote {out} ({out.stat().st_size / 1024:.0f} KiB); resets at "
+        write(
+            args.out_dir / ENV_FIXTURE.name,
+            data,
+            "resets at "
             + ", ".join(
-                f"{env_id} {data[env_id.split('/')[1].split('-')[0].lower() + '_reset_steps'][1:].tolist()}"
+                f"{env_id} {data[task_name(env_id) + '_reset_steps'][1:].tolist()}"
                 for env_id in data["env_ids"].tolist()
-            )
+            ),
         )
+
+
+def write(path: Path, data: dict[str, np.ndarray], summary: str) -> None:
+    np.savez_compressed(path, **data)
+    print(f"wrote {path} ({path.stat().st_size / 1024:.0f} KiB); {summary}")
 
 
 if __name__ == "__main__":

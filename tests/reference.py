@@ -31,6 +31,7 @@ import math
 
 import numpy as np
 
+from granular_env.pan import Pan
 from granular_env.sim.collapse import LEGACY_RELAXATION, TIE
 from granular_env.sim.params import (
     P_BISECT,
@@ -66,6 +67,7 @@ from granular_env.sim.params import (
     P_TOSS_SHARE,
     P_TOSS_THROW,
     P_WALL,
+    pack_params,
 )
 from granular_env.sim.transport import BACK_SLOPE
 from granular_env.sim.transport_flow import REST_SPEED, ROLL_CAP
@@ -82,6 +84,28 @@ def gravity_in_pan_frame(pitch, roll, g):
 
 
 # --- grid helpers ----------------------------------------------------------------------------
+def grid_coordinates(pan):
+    """(xs, ys): the cell centres' pan coordinates, m from the pan's centre along x (columns)
+    and y (rows), as PanSimulator hands them to the kernels."""
+    cx, cy = pan.centre
+    H, W = pan.shape
+    return (np.arange(W) - cx) * pan.cell, (np.arange(H) - cy) * pan.cell
+
+
+def pan_case(case, material, radii, steps):
+    """(params, pan, pr) of an agreement test's `case`: the step length cycles through `steps`
+    (SimParams), the pan size through round pans of `radii` every other case, and pr is the
+    packed parameter row PanSimulator gives the kernels for that material."""
+    params = steps[case % len(steps)]
+    pan = Pan.round(radii[(case // len(steps)) % len(radii)])
+    return params, pan, pack_params(params, material, pan.cell, pan.wall_height)
+
+
+def assert_close(got, ref, scale, what, tol=1e-12):
+    """|got - ref| <= tol x scale everywhere (the agreement tests' check; scale: the quantity's)."""
+    np.testing.assert_allclose(got, ref, rtol=0, atol=tol * max(scale, 1e-30), err_msg=what)
+
+
 def shifted(a, dy, dx, fill=0.0):
     """b[y, x] = a[y + dy, x + dx], `fill` where that index is off the grid. (The kernel's
     reads never leave the grid on a face that matters: a pan's grid keeps a ring of outside
@@ -590,38 +614,36 @@ def shift_field(h, tracer, inside, dy, dx, climb_limit, cn, b, wall_height):
     tracer = None if tracer is None else np.array(tracer, dtype=float)
     H, W = h.shape
     wall = wall_cells(inside)
+    # downstream first: lines along the move are independent, so one order by the position
+    # along the move, farthest first (a stable sort), serves them all
+    cells = sorted(((y, x) for y in range(H) for x in range(W)), key=lambda c: -(c[0] * dy + c[1] * dx))
     total = blocked = 0.0
-    along = range(H) if dy != 0 else range(W)
-    order = list(reversed(along)) if dy + dx > 0 else list(along)
-    for line in range(W if dy != 0 else H):
-        for i in order:
-            y, x = (i, line) if dy != 0 else (line, i)
-            v = h[y, x]
-            if v <= 0.0:
-                if v < 0.0 or (tracer is not None and tracer[y, x] != 0.0):
-                    h[y, x] = 0.0
-                    if tracer is not None:
-                        tracer[y, x] = 0.0
-                continue
-            total += v
-            ty, tx = y + dy, x + dx
-            accepted = 0.0
-            if 0 <= ty < H and 0 <= tx < W and inside[ty, tx]:
-                # the height at which the target's surface stands climb_limit above the source's
-                room = (cn * v + b[y, x] + climb_limit - cn * h[ty, tx] - b[ty, tx]) / cn
-                if wall[ty, tx]:
-                    room = min(room, wall_height - h[ty, tx])
-                accepted = min(v, max(room, 0.0))
-            if accepted > 0.0:
-                h[ty, tx] += accepted
-                if tracer is not None:
-                    tracer[ty, tx] += tracer[y, x] * (accepted / v)
-            stay = v - accepted
-            h[y, x] = max(stay, 0.0)
+    for src in cells:
+        v = h[src]
+        if v <= 0.0:  # no rice: a stray negative height, or a tracer left without rice, is cleared
+            h[src] = 0.0
             if tracer is not None:
-                tracer[y, x] = tracer[y, x] * (1.0 - accepted / v) if stay > 0.0 else 0.0
-            if stay > 0.0:
-                blocked += stay
+                tracer[src] = 0.0
+            continue
+        total += v
+        dst = (src[0] + dy, src[1] + dx)
+        room = 0.0  # how much the target takes
+        if 0 <= dst[0] < H and 0 <= dst[1] < W and inside[dst]:
+            # up to where the target's surface stands climb_limit above the source's
+            room = (cn * v + b[src] + climb_limit - cn * h[dst] - b[dst]) / cn
+            if wall[dst]:
+                room = min(room, wall_height - h[dst])
+        sent = min(v, max(room, 0.0))
+        share = sent / v
+        if sent > 0.0:
+            h[dst] += sent
+            if tracer is not None:
+                tracer[dst] += tracer[src] * share
+        kept = v - sent
+        blocked += kept
+        h[src] = kept
+        if tracer is not None:
+            tracer[src] = tracer[src] * (1.0 - share) if kept > 0.0 else 0.0
     return h, tracer, (blocked / total if total > 0.0 else 0.0)
 
 
@@ -690,9 +712,7 @@ def legacy_collapse(h, tracer, inside, pr, centre_y, centre_x, cell):
     threshold = pr[P_TAN_REPOSE] * cell
     changed = False
     for _ in range(int(pr[P_LEGACY_PASSES])):
-        delta_h = np.zeros_like(h)
-        delta_t = np.zeros_like(h)
-        moved = False
+        moves = []  # (giver, taker, volume), all judged on the pass's starting field
         for y in range(H):
             for x in range(W):
                 if not inside[y, x] or h[y, x] <= 0.0:
@@ -705,21 +725,21 @@ def legacy_collapse(h, tracer, inside, pr, centre_y, centre_x, cell):
                     ny, nx = y + step * towards[0], x + step * towards[1]
                     if inside[ny, nx] and h[y, x] - h[ny, nx] > threshold:
                         group.append((ny, nx))
-                if not group:
-                    continue
                 mean = (h[y, x] + sum(h[n] for n in group)) / (len(group) + 1)
                 for n in group:
-                    q = LEGACY_RELAXATION * (mean - h[n])
-                    delta_h[n] += q
-                    delta_h[y, x] -= q
-                    if tracer is not None:
-                        giver = (y, x) if q > 0.0 else n
-                        c = tracer[giver] / h[giver]
-                        delta_t[n] += q * c
-                        delta_t[y, x] -= q * c
-                moved = True
-        if not moved:
+                    q = LEGACY_RELAXATION * (mean - h[n])  # > 0: the cell gives to n; < 0: n gives to it
+                    moves.append(((y, x), n, q) if q > 0.0 else (n, (y, x), -q))
+        if not moves:
             break
+        delta_h = np.zeros_like(h)
+        delta_t = np.zeros_like(h)
+        for giver, taker, q in moves:
+            delta_h[taker] += q
+            delta_h[giver] -= q
+            if tracer is not None:
+                c = tracer[giver] / h[giver]
+                delta_t[taker] += q * c
+                delta_t[giver] -= q * c
         apply_fluxes(h, tracer, delta_h, delta_t)
         changed = True
     return changed, h, tracer
@@ -795,44 +815,38 @@ def slope_scan(h, tracer, e, inside, pr, cn, bx, by, cell, cand_limits=None):
     delta_t = np.zeros_like(h)
     cand = []
     moved = False
-    volume = 0.0
+    volume = float(h[inside].sum())  # the pan's rice, for the centre of mass's move
     moment = [0.0, 0.0]
     column = 0.0
-    for y in range(H):
-        for x in range(W):
-            if not inside[y, x]:
+    for y, x in zip(*np.nonzero(inside & (h > min_h))):  # raster order, as the candidates are listed
+        excess = {}
+        steep = False
+        for k, (dy, dx) in enumerate(NEIGHBOURS_8):
+            if not inside[y + dy, x + dx]:
                 continue
-            volume += h[y, x]
-            if h[y, x] <= min_h:
-                continue
-            excess = {}
-            steep = False
-            for k, (dy, dx) in enumerate(NEIGHBOURS_8):
-                if not inside[y + dy, x + dx]:
-                    continue
-                drop = e[y, x] - e[y + dy, x + dx]
-                if cand_limits is not None and drop > cand_limits[k]:
-                    steep = True
-                if drop > relax[k]:
-                    excess[k] = drop - target[k]
-            if steep and is_candidate(e, inside, y, x):
-                cand.append((y, x))
-            total = sum(excess.values())
-            if total <= 0.0:
-                continue
-            out = min(pr[P_TALUS_RATE] * sum(v * v for v in excess.values()) / total / (2.0 * cn), h[y, x])
-            c = tracer[y, x] / h[y, x] if tracer is not None else 0.0
-            for k, v in excess.items():
-                dy, dx = NEIGHBOURS_8[k]
-                q = out * v / total
-                moment[0] += q * dy
-                moment[1] += q * dx
-                delta_h[y + dy, x + dx] += q
-                delta_t[y + dy, x + dx] += q * c
-            delta_h[y, x] -= out
-            delta_t[y, x] -= out * c
-            column = max(column, h[y, x])
-            moved = True
+            drop = e[y, x] - e[y + dy, x + dx]
+            if cand_limits is not None and drop > cand_limits[k]:
+                steep = True
+            if drop > relax[k]:
+                excess[k] = drop - target[k]
+        if steep and is_candidate(e, inside, y, x):
+            cand.append((y, x))
+        total = sum(excess.values())
+        if total <= 0.0:
+            continue
+        out = min(pr[P_TALUS_RATE] * sum(v * v for v in excess.values()) / total / (2.0 * cn), h[y, x])
+        c = tracer[y, x] / h[y, x] if tracer is not None else 0.0
+        for k, v in excess.items():
+            dy, dx = NEIGHBOURS_8[k]
+            q = out * v / total
+            moment[0] += q * dy
+            moment[1] += q * dx
+            delta_h[y + dy, x + dx] += q
+            delta_t[y + dy, x + dx] += q * c
+        delta_h[y, x] -= out
+        delta_t[y, x] -= out * c
+        column = max(column, h[y, x])
+        moved = True
     shift = cell * math.sqrt(moment[0] ** 2 + moment[1] ** 2) / volume if moved else 0.0
     return cand, delta_h, delta_t, moved, shift, column
 

@@ -99,7 +99,7 @@ FLAGS = ("terminated", "truncated", "success", "reset_steps", "term_keys", "volu
 def test_a_fresh_env_run_matches_the_golden_trajectory(golden_envs, env_id):
     seed = int(golden_envs["seeds"][golden_envs["env_ids"].tolist().index(env_id)])
     run = make_golden.env_trajectory(env_id, seed, golden_envs["actions"])
-    name = env_id.split("/")[1].split("-")[0].lower()
+    name = make_golden.task_name(env_id)
     assert sorted(run) == sorted(key for key in golden_envs if key.startswith(name + "_"))
     for key, value in run.items():
         if key[len(name) + 1 :] in FLAGS:

@@ -15,7 +15,7 @@ simulator's business; going through it keeps this test off that layout.)
 Agreement is to 1e-12 of the field's scale: the reference does the same arithmetic in (mostly)
 the same order; where it sums in another order (the pan's centre-of-mass moment, the Gaussians'
 exp, which NumPy and libm may round apart by an ulp), the difference is rounding (measured:
-under 1e-15), and the bisection and the thresholds see the same sums, so their decisions agree."""
+about 1e-15 of the scale), and the bisection and the thresholds see the same sums, so their decisions agree."""
 
 import math
 
@@ -25,18 +25,11 @@ import reference
 
 from granular_env import MATERIALS, Pan, PanSimulator, SimParams
 from granular_env.sim.collapse import legacy_collapse, spill_over_wall
-from granular_env.sim.params import pack_params
 
 TOL = 1e-12
 RADII = (5, 9)
 KINDS = ("heap", "column", "plateau", "heaps", "wall_pile", "bumpy", "one_cell", "empty")
 STEPS = (SimParams(), SimParams(sim_dt=1 / 30))
-
-
-def grid_coordinates(pan):
-    cx, cy = pan.centre
-    H, W = pan.shape
-    return (np.arange(W) - cx) * pan.cell, (np.arange(H) - cy) * pan.cell
 
 
 def cone(pan, centre, slope, top):
@@ -98,10 +91,6 @@ def still_pose(rng, material):
     return np.array([tilt * math.cos(a), tilt * math.sin(a)])
 
 
-def close(got, ref, scale, what):
-    np.testing.assert_allclose(got, ref, rtol=0, atol=TOL * max(scale, 1e-30), err_msg=what)
-
-
 def reference_step(h, tracer, pan, pr, pose, xs, ys, surface):
     """The simulator's step of a still pan: the collapse, the spill over the wall, the contact time."""
     changed, h, tracer = reference.proposed_collapse(
@@ -119,10 +108,8 @@ def run_proposed(material, kind, surface, cases, steps, seed):
     rng = np.random.default_rng(seed)
     changed_steps = 0
     for case in range(cases):
-        params = STEPS[case % 2]
-        pan = Pan.round(RADII[(case // 2) % 2])
-        pr = pack_params(params, m, pan.cell, pan.wall_height)
-        xs, ys = grid_coordinates(pan)
+        params, pan, pr = reference.pan_case(case, m, RADII, STEPS)
+        xs, ys = reference.grid_coordinates(pan)
         h = random_field(rng, pan, m, kind)
         pose = still_pose(rng, m)
         track = case % 3 != 2
@@ -142,9 +129,9 @@ def run_proposed(material, kind, surface, cases, steps, seed):
             _, h, tracer, spill = reference_step(h, tracer, pan, pr, pose, xs, ys, surface)
             spilled += spill
             what = f"{material} {kind} {surface} case {case} step {step}"
-            close(sim.heights[0], h, scale, what + ": heights")
+            reference.assert_close(sim.heights[0], h, scale, what + ": heights")
             if track:
-                close(sim.tracer[0], tracer, max(float(np.abs(tracer).max()), 1e-6), what + ": tracer")
+                reference.assert_close(sim.tracer[0], tracer, max(float(np.abs(tracer).max()), 1e-6), what + ": tracer")
             assert sim.spilled[0] == pytest.approx(spilled, rel=1e-12, abs=1e-18), what
             np.testing.assert_array_equal(sim.velocity[0], 0.0)  # the body held still
             changed_steps += int(np.any(h != before))
@@ -189,9 +176,7 @@ def test_legacy_collapse_matches_the_reference(material, kind):
     rng = np.random.default_rng([sorted(MATERIALS).index(material), KINDS.index(kind), 5])
     moved = 0
     for case in range(4):
-        params = STEPS[case % 2]
-        pan = Pan.round(RADII[(case // 2) % 2])
-        pr = pack_params(params, m, pan.cell, pan.wall_height)
+        params, pan, pr = reference.pan_case(case, m, RADII, STEPS)
         h = random_field(rng, pan, m, kind)
         tracer = np.where(h > 0, rng.random(pan.shape) * h, 0.0) if case % 2 else None
         cx, cy = pan.centre
@@ -203,9 +188,9 @@ def test_legacy_collapse_matches_the_reference(material, kind):
             changed, h, tracer = reference.legacy_collapse(h, tracer, pan.inside, pr, float(cy), float(cx), pan.cell)
             what = f"{material} {kind} case {case} step {step}"
             assert k_changed == changed, what
-            close(kh, h, max(h.max(), 1e-3), what + ": heights")
+            reference.assert_close(kh, h, max(h.max(), 1e-3), what + ": heights")
             if tracer is not None:
-                close(kt, tracer, max(float(np.abs(tracer).max()), 1e-6), what + ": tracer")
+                reference.assert_close(kt, tracer, max(float(np.abs(tracer).max()), 1e-6), what + ": tracer")
             moved += changed
     if kind in ("heap", "column", "heaps"):
         assert moved > 0
@@ -221,8 +206,8 @@ def test_spill_over_wall_matches_the_reference():
         kh, kt = h.copy(), None if tracer is None else tracer.copy()
         spilled, spilled_t = spill_over_wall(kh, kt, cells, pan.wall_height)
         ref_spilled, ref_t = reference.spill_over_wall(h, tracer, pan.wall, pan.wall_height)
-        close(kh, h, pan.wall_height, f"case {case}")
+        reference.assert_close(kh, h, pan.wall_height, f"case {case}")
         assert spilled == pytest.approx(ref_spilled, rel=TOL)
         if tracer is not None:
-            close(kt, tracer, 1.0, f"case {case}: tracer")
+            reference.assert_close(kt, tracer, 1.0, f"case {case}: tracer")
             assert spilled_t == pytest.approx(ref_t, rel=TOL)

@@ -10,7 +10,7 @@ the ledger and the plate geometry of toss.py).
 
 Agreement is to 1e-12 of each quantity's scale: the same arithmetic, summed in another order in
 places (the launch centroid, the column centroids), so the two differ by rounding only
-(measured: under 1e-15); the landing test (the layer's height against the rice under it) sees
+(measured: about 2e-15 of the scale); the landing test (the layer's height against the rice under it) sees
 the same numbers."""
 
 import math
@@ -19,8 +19,7 @@ import numpy as np
 import pytest
 import reference
 
-from granular_env import MATERIALS, Pan, SimParams
-from granular_env.sim.params import pack_params
+from granular_env import MATERIALS, SimParams
 from granular_env.sim.toss import (
     F_ACTIVE,
     F_DX,
@@ -51,16 +50,9 @@ from granular_env.sim.toss import (
 )
 from granular_env.sim.transport import gravity_in_pan_frame, update_pose
 
-TOL = 1e-12
 RADII = (5, 10)
 KINDS = ("far_heap", "heap", "layer", "rim_cell", "empty")
 STEPS = (SimParams(), SimParams(sim_dt=1 / 30))
-
-
-def grid_coordinates(pan):
-    cx, cy = pan.centre
-    H, W = pan.shape
-    return (np.arange(W) - cx) * pan.cell, (np.arange(H) - cy) * pan.cell
 
 
 def random_field(rng, pan, kind):
@@ -94,20 +86,14 @@ def flight_row(f):
     return row
 
 
-def close(got, ref, scale, what):
-    np.testing.assert_allclose(got, ref, rtol=0, atol=TOL * max(scale, 1e-30), err_msg=what)
-
-
 def run_toss(rng, material, kind, case, steps, pose=None, plate="random"):
     """One random case, `steps` steps of toss_step and its reference; returns (launches,
     landings, the reference's totals). pose, plate: fixed ones (then the pan holds still and
     only the first step flicks, at full strength) instead of the case's random ones."""
     fixed = pose is not None
     m = MATERIALS[material]
-    params = STEPS[case % 2]
-    pan = Pan.round(RADII[(case // 2) % 2])
-    pr = pack_params(params, m, pan.cell, pan.wall_height)
-    xs, ys = grid_coordinates(pan)
+    params, pan, pr = reference.pan_case(case, m, RADII, STEPS)
+    xs, ys = reference.grid_coordinates(pan)
     rim_y, facing = far_rim(pan, params.toss_lip_angle)
     # none; Serve's, beyond the far rim; one on the handle side, where the throw (-y) can land rice on it
     if plate == "random":
@@ -191,21 +177,25 @@ def run_toss(rng, material, kind, case, steps, pose=None, plate="random"):
         assert changed == ref_changed, what
         launches += changed and not was_flying
         landings += changed and was_flying
-        close(kh, h, scale, what + ": heights")
-        close(air_h, toss.air_h, scale, what + ": airborne")
-        close(flight, flight_row(toss.flight), 1.0, what + ": flight")
-        close(kv, flow_vel, 1.0, what + ": face velocities")
+        reference.assert_close(kh, h, scale, what + ": heights")
+        reference.assert_close(air_h, toss.air_h, scale, what + ": airborne")
+        reference.assert_close(flight, flight_row(toss.flight), 1.0, what + ": flight")
+        reference.assert_close(kv, flow_vel, 1.0, what + ": face velocities")
         area = pan.cell**2
         for column, key in ((L_LAUNCHED, "launched"), (L_LANDED, "landed"), (L_PLATE, "plate")):
-            close(ledger[column], ref_ledger[key] * area, scale * area * h.size, what + ": " + key)
-        close(k_spilled, ref_ledger["spilled"], scale * h.size, what + ": spilled")
+            reference.assert_close(ledger[column], ref_ledger[key] * area, scale * area * h.size, what + ": " + key)
+        reference.assert_close(k_spilled, ref_ledger["spilled"], scale * h.size, what + ": spilled")
         if track:
             t_scale = max(float(np.abs(tracer).max()), 1e-6)
-            close(kt, tracer, t_scale, what + ": tracer")
-            close(air_t, toss.air_t, t_scale, what + ": airborne tracer")
-            close(ledger[L_PLATE_TRACER], ref_ledger["plate_tracer"] * area, t_scale * area * h.size, what)
-            close(k_spilled_t, ref_ledger["spilled_tracer"], t_scale * h.size, what + ": spilled tracer")
-            close(k_added, ref_ledger["added"], t_scale * h.size, what + ": added")
+            reference.assert_close(kt, tracer, t_scale, what + ": tracer")
+            reference.assert_close(air_t, toss.air_t, t_scale, what + ": airborne tracer")
+            reference.assert_close(
+                ledger[L_PLATE_TRACER], ref_ledger["plate_tracer"] * area, t_scale * area * h.size, what
+            )
+            reference.assert_close(
+                k_spilled_t, ref_ledger["spilled_tracer"], t_scale * h.size, what + ": spilled tracer"
+            )
+            reference.assert_close(k_added, ref_ledger["added"], t_scale * h.size, what + ": added")
         # nothing is lost: pan + airborne + spilled + plate is what the pan started with
         total = kh.sum() + air_h.sum() + k_spilled + ledger[L_PLATE] / area
         assert total == pytest.approx(

@@ -7,7 +7,7 @@ The kernels are called as PanSimulator calls them (the packed parameter row of p
 
 Agreement is to 1e-12 of each quantity's scale: the reference does the same arithmetic in the
 same order (the shifts' order is part of the result and followed), so the two differ by
-rounding only (measured: 0 here); a difference of algorithm shows as a gross mismatch."""
+rounding only (measured: under 1e-15); a difference of algorithm shows as a gross mismatch."""
 
 import math
 
@@ -23,13 +23,6 @@ TOL = 1e-12
 RADII = (5, 10)
 KINDS = ("heap", "layer", "wall_pile", "one_cell", "empty")
 STEPS = (SimParams(), SimParams(sim_dt=1 / 30))
-
-
-def grid_coordinates(pan):
-    """(xs, ys): the cell centres' pan coordinates (m from the centre), as PanSimulator has them."""
-    cx, cy = pan.centre
-    H, W = pan.shape
-    return (np.arange(W) - cx) * pan.cell, (np.arange(H) - cy) * pan.cell
 
 
 def random_field(rng, pan, material, kind):
@@ -72,10 +65,6 @@ def random_state(rng, pan, material, params):
     return vel, offset, pose, command, jam
 
 
-def close(got, ref, scale, what):
-    np.testing.assert_allclose(got, ref, rtol=0, atol=TOL * max(scale, 1e-30), err_msg=what)
-
-
 @pytest.mark.parametrize("kind", KINDS)
 @pytest.mark.parametrize("material", sorted(MATERIALS))
 def test_transport_step_matches_the_reference(material, kind):
@@ -85,10 +74,8 @@ def test_transport_step_matches_the_reference(material, kind):
     rng = np.random.default_rng([sorted(MATERIALS).index(material), KINDS.index(kind), 1])
     shifted = 0
     for case in range(6):
-        params = STEPS[case % 2]
-        pan = Pan.round(RADII[(case // 2) % 2])
-        pr = pack_params(params, m, pan.cell, pan.wall_height)
-        xs, ys = grid_coordinates(pan)
+        params, pan, pr = reference.pan_case(case, m, RADII, STEPS)
+        xs, ys = reference.grid_coordinates(pan)
         h = random_field(rng, pan, m, kind)
         tracer = np.where(h > 0, rng.random(pan.shape), 0.0) if case % 3 else None
         vel, offset, pose, command, jam = random_state(rng, pan, m, params)
@@ -107,8 +94,8 @@ def test_transport_step_matches_the_reference(material, kind):
             k_changed = update_pose(k_pose, k_rate, command, pr)
             pose_ref, rate_ref, changed_ref = reference.update_pose(pose, command, pr)
             assert k_changed == changed_ref, what
-            close(k_pose, pose_ref, 1.0, what + ": pose")
-            close(k_rate, rate_ref, 1.0, what + ": rate")
+            reference.assert_close(k_pose, pose_ref, 1.0, what + ": pose")
+            reference.assert_close(k_rate, rate_ref, 1.0, what + ": rate")
             pose = pose_ref
             kh, kt, kv, ko, kj = k_state
             moved = transport_step(kh, kt, pan.inside, kv, ko, k_pose, pr, pan.cell, xs, ys, np.zeros(pan.shape), kj)
@@ -116,11 +103,11 @@ def test_transport_step_matches_the_reference(material, kind):
                 *r_state[:2], pan.inside, *r_state[2:4], pose, pr, pan.cell, xs, ys, r_state[4]
             )
             assert moved == ref_moved, what
-            close(kh, r_state[0], scale, what + ": heights")
+            reference.assert_close(kh, r_state[0], scale, what + ": heights")
             if tracer is not None:
-                close(kt, r_state[1], 1.0, what + ": tracer")
-            close(kv, r_state[2], max(np.abs(r_state[2]).max(), 1.0), what + ": velocity")
-            close(ko, r_state[3], 1.0, what + ": offset")
+                reference.assert_close(kt, r_state[1], 1.0, what + ": tracer")
+            reference.assert_close(kv, r_state[2], max(np.abs(r_state[2]).max(), 1.0), what + ": velocity")
+            reference.assert_close(ko, r_state[3], 1.0, what + ": offset")
             np.testing.assert_array_equal(kj, r_state[4], err_msg=what + ": jam")
             assert kh.sum() == pytest.approx(h.sum(), rel=1e-12, abs=1e-300), what  # volume to rounding
             shifted += moved
@@ -133,7 +120,7 @@ def test_shift_field_matches_the_reference_in_every_direction(radius):
     """One shift each way, onto rice, against the wall and into it, with climb limits from far
     below to above 0 and tilted frames: heights, tracer and the blocked share."""
     pan = Pan.round(radius)
-    xs, ys = grid_coordinates(pan)
+    xs, ys = reference.grid_coordinates(pan)
     rng = np.random.default_rng(40 + radius)
     m = MATERIALS["fried_rice"]
     for case in range(24):
@@ -148,9 +135,9 @@ def test_shift_field_matches_the_reference_in_every_direction(radius):
         blocked = shift_field(kh, kt, pan.inside, dy, dx, climb, cn, b, pan.wall_height)
         rh, rt, ref_blocked = reference.shift_field(h, tracer, pan.inside, dy, dx, climb, cn, b, pan.wall_height)
         what = f"r{radius} case {case} ({dy}, {dx})"
-        close(kh, rh, max(h.max(), 1e-3), what)
+        reference.assert_close(kh, rh, max(h.max(), 1e-3), what)
         if tracer is not None:
-            close(kt, rt, 1.0, what + ": tracer")
+            reference.assert_close(kt, rt, 1.0, what + ": tracer")
         assert blocked == pytest.approx(ref_blocked, rel=TOL, abs=TOL), what
 
 
@@ -161,7 +148,7 @@ def test_a_body_slid_into_the_wall_jams_alike():
     m = MATERIALS["fried_rice"]
     params = SimParams(sim_dt=1 / 30)
     pr = pack_params(params, m, pan.cell, pan.wall_height)
-    xs, ys = grid_coordinates(pan)
+    xs, ys = reference.grid_coordinates(pan)
     h = np.where(pan.inside, 0.004, 0.0)
     k = [h.copy(), None, np.array([1.5, 0.0]), np.zeros(2), np.zeros(2)]
     r = [h.copy(), None, np.array([1.5, 0.0]), np.zeros(2), np.zeros(2)]
@@ -172,8 +159,8 @@ def test_a_body_slid_into_the_wall_jams_alike():
         )
         ref_moved, *r = reference.transport_step(r[0], None, pan.inside, r[2], r[3], pose, pr, pan.cell, xs, ys, r[4])
         assert moved == ref_moved, step
-        close(k[0], r[0], 0.004, f"step {step}")
-        close(k[2], r[2], 1.0, f"step {step}: velocity")
+        reference.assert_close(k[0], r[0], 0.004, f"step {step}")
+        reference.assert_close(k[2], r[2], 1.0, f"step {step}: velocity")
         np.testing.assert_array_equal(k[4], r[4])
     assert r[4][0] == 1.0 and r[2][0] == 0.0  # jammed against the +y wall, held there
     assert np.sum(r[0] > pan.wall_height) == 0  # not pushed over it
