@@ -998,15 +998,11 @@ def gaussian_amounts(region, foot, h, dist, strength, cell, min_h):
     return cut, moved * wide / float(sum(wide))
 
 
-def region_collapse(region, h, tracer, e, inside, pr, cn, bx, by, xs, ys, cell, surface):
-    """Region's cuts and fills (H, W) and the fills' tracer, or None (MODEL.md s.4.4-5), on
-    the field as it stands. The footprint: the pan cells under the region's cone (apex its top
-    elevation, slope tan(repose), distances from its nearest cell) that the cone stands above
-    the bottom; V_P the cone's volume over them, V_e the rice within it; the region collapses
-    when V_e / V_P < 1 - P_COLLAPSE_TOL. Its heap's centre of mass (the rice over the
-    footprint) moves at most the gravity reach of its tallest column; the tracer leaves a cut
-    cell at its concentration and is shared among the fills like the rice."""
-    tan_r = pr[P_TAN_REPOSE]
+def footprint(region, h, inside, tan_r, cn, bx, by, xs, ys, cell):
+    """(cells in raster order, their distances from the region, V_P, V_e, the lowest the cone's
+    apex can go): the pan cells under the region's cone (apex its top elevation, slope
+    tan(repose), distances from its nearest cell) where the cone stands above the bottom; V_P
+    the cone's volume over them, V_e the rice within it (height units summed over cells)."""
     H, W = h.shape
     foot, dist, vp, ve, a_lo = [], [], 0.0, 0.0, region.top
     for y in range(H):
@@ -1022,9 +1018,18 @@ def region_collapse(region, h, tracer, e, inside, pr, cn, bx, by, xs, ys, cell, 
                 vp += cone
                 ve += min(h[y, x], cone)
                 a_lo = min(a_lo, b + tan_r * d)
+    return foot, np.array(dist), vp, ve, a_lo
+
+
+def region_collapse(region, h, tracer, e, inside, pr, cn, bx, by, xs, ys, cell, surface):
+    """Region's cuts and fills (H, W) and the fills' tracer, or None (MODEL.md s.4.4-5), on
+    the field as it stands, over its `footprint`; the region collapses when
+    V_e / V_P < 1 - P_COLLAPSE_TOL. Its heap's centre of mass (the rice over the
+    footprint) moves at most the gravity reach of its tallest column; the tracer leaves a cut
+    cell at its concentration and is shared among the fills like the rice."""
+    foot, dist, vp, ve, a_lo = footprint(region, h, inside, pr[P_TAN_REPOSE], cn, bx, by, xs, ys, cell)
     if not (vp > 0.0 and ve / vp < 1.0 - pr[P_COLLAPSE_TOL]):
         return None
-    dist = np.array(dist)
     if surface == "gaussian":
         amounts = gaussian_amounts(region, foot, h, dist, pr[P_SPEED] * (1.0 - ve / vp), cell, pr[P_MIN_H])
     else:

@@ -15,12 +15,17 @@ rice, so rounding does not grow), so 1e-9 leaves six orders of margin for a fait
 while any change of the physics (a parameter, a threshold, a scheme) moves them far more.
 
 If this fails after a change that was meant to change the behaviour, regenerate the fixture
-with scripts/make_golden.py and say so in the commit; otherwise the change is not the
+with scripts/make_golden.py (--only simulator or --only envs for one of the two) and say so in
+the commit; otherwise the change is not the
 refactor it claims to be.
 
-The observations are float32: a change of about 1e-16 in the float64 physics flips a float32
-rounding only where a value lies within that distance of a rounding boundary (odds of about
-1e-9 per value), so for them 1e-9 of the scale is in practice "the same float32 values".
+The envs' observations are float32 (rewards, terms and volumes float64): there 1e-9 of the
+scale means the same float32 values, but for ones far below the scale. Measured on the envs'
+scenario, perturbing the heights after every reset by 1e-15 and 1e-13 (relative) left every
+observation the same and moved the float64 quantities by about as much (4e-13 at most); at 1e-11
+one float32 rounding flipped (6e-8 of the grid's scale, one float32 step), which this test would
+report. A faithful refactor moves values by about 1e-16, which flips a float32 rounding only for
+a value within that distance of a rounding boundary (odds of about 1e-9 per value).
 """
 
 import os

@@ -211,3 +211,40 @@ def test_spill_over_wall_matches_the_reference():
         if tracer is not None:
             reference.assert_close(kt, tracer, 1.0, f"case {case}: tracer")
             assert spilled_t == pytest.approx(ref_t, rel=TOL)
+
+
+def test_the_cut_levels_are_the_connected_cut():
+    """The reference's own claim (cut_levels): a footprint cell is cut at apex a (level > a)
+    exactly when cells standing above the cone of apex a, with rice, connect it to the region
+    (a flood fill from the region's boundary cells, run here for a few apexes)."""
+    rng = np.random.default_rng(12)
+    m = MATERIALS["fried_rice"]
+    checked = 0
+    for case in range(12):
+        params, pan, pr = reference.pan_case(case, m, RADII, STEPS)
+        xs, ys = reference.grid_coordinates(pan)
+        h = random_field(rng, pan, m, ("heap", "heaps", "plateau", "wall_pile")[case % 4])
+        pose = still_pose(rng, m)
+        cn, bx, by = reference.frame_terms(*pose)
+        e = np.where(pan.inside, cn * h + reference.bottom_elevation(xs, ys, bx, by), 0.0)
+        tan_r, min_h = pr[reference.P_TAN_REPOSE], pr[reference.P_MIN_H]
+        limits = reference.steep_drops(tan_r, pr[reference.P_REGION_TRIGGER], pan.cell, bx, by)
+        cand = reference.slope_scan(h, None, e, pan.inside, pr, cn, bx, by, pan.cell, limits)[0]
+        for region in reference.apex_regions(h, e, pan.inside, cand, min_h)[:3]:
+            foot, dist, _, _, a_lo = reference.footprint(region, h, pan.inside, tan_r, cn, bx, by, xs, ys, pan.cell)
+            level = reference.cut_levels(region, foot, h, e, dist, tan_r, min_h)
+            index = {c: i for i, c in enumerate(foot)}
+            for a in rng.uniform(a_lo, region.top, 4):
+                above = {c for i, c in enumerate(foot) if e[c] + tan_r * dist[i] > a and (h[c] > min_h)}
+                cut = {c for c in region.boundary if c in above}
+                todo = list(cut)
+                while todo:
+                    y, x = todo.pop()
+                    for dy, dx in reference.NEIGHBOURS_8:
+                        n = (y + dy, x + dx)
+                        if n in above and n not in cut:
+                            cut.add(n)
+                            todo.append(n)
+                assert cut == {c for c in foot if level[index[c]] > a}
+                checked += 1
+    assert checked > 20
