@@ -16,8 +16,7 @@ while any change of the physics (a parameter, a threshold, a scheme) moves them 
 
 If this fails after a change that was meant to change the behaviour, regenerate the fixture
 with scripts/make_golden.py (--only simulator or --only envs for one of the two) and say so in
-the commit; otherwise the change is not the
-refactor it claims to be.
+the commit; otherwise the change is not the refactor it claims to be.
 
 The envs' observations are float32 (rewards, terms and volumes float64): there 1e-9 of the
 scale means the same float32 values, but for ones far below the scale. Measured on the envs'
