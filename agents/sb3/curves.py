@@ -1,0 +1,155 @@
+"""Learning curves: the callbacks that record them while SB3 trains (`make_callbacks`), their
+CSV, their plot and train.txt's notes on them (agents/rllib.py writes the same files)."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
+
+from .evaluation import run_episodes
+from .model import SB3Policy
+
+Row = tuple[int, float, float, int]  # (timesteps, mean return, success rate, episodes)
+
+
+class CurveRecorder(BaseCallback):
+    """Records (timesteps, mean return, success rate) over the episodes ended in each rollout."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.rows: list[Row] = []
+        self._returns: list[float] = []
+        self._success: list[bool] = []
+
+    def _on_step(self) -> bool:
+        for info, done in zip(self.locals["infos"], self.locals["dones"]):
+            if done and "episode" in info:
+                self._returns.append(float(info["episode"]["r"]))
+                self._success.append(bool(info.get("is_success", False)))
+        return True
+
+    def _on_rollout_end(self) -> None:
+        if self._returns:
+            self.rows.append(
+                (self.num_timesteps, float(np.mean(self._returns)), float(np.mean(self._success)), len(self._returns))
+            )
+            self._returns, self._success = [], []
+
+
+class EvaluationRecorder(BaseCallback):
+    """Evaluates the deterministic policy on `task` every `eval_freq` env steps and at the end."""
+
+    def __init__(self, task: str, eval_freq: int, eval_episodes: int, eval_seed: int, env_kwargs: dict | None) -> None:
+        super().__init__()
+        self.task, self.eval_freq, self.eval_episodes, self.eval_seed = task, eval_freq, eval_episodes, eval_seed
+        self.env_kwargs = env_kwargs or {}
+        self.rows: list[Row] = []
+        self.seconds = 0.0  # spent evaluating (train() leaves it out of the training throughput)
+        self._next = eval_freq
+
+    def _evaluate(self) -> None:
+        start = time.perf_counter()
+        runs = run_episodes(
+            SB3Policy(self.model), self.task, episodes=self.eval_episodes, seed=self.eval_seed, **self.env_kwargs
+        )
+        self.rows.append(
+            (self.num_timesteps, float(runs["return"].mean()), float(runs["success"].mean()), self.eval_episodes)
+        )
+        self.seconds += time.perf_counter() - start
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps >= self._next:
+            self._evaluate()
+            self._next += self.eval_freq * max(1, (self.num_timesteps - self._next) // self.eval_freq + 1)
+        return True
+
+    def _on_training_end(self) -> None:
+        if not self.rows or self.rows[-1][0] < self.num_timesteps:
+            self._evaluate()
+
+
+def make_callbacks(
+    run_dir: Path,
+    checkpoint_freq: int,
+    num_envs: int,
+    task: str | None = None,
+    eval_freq: int = 25_000,
+    eval_episodes: int = 10,
+    eval_seed: int = 20_000,
+    env_kwargs: dict | None = None,
+) -> tuple:
+    """(curve, checkpoint, evaluation) callbacks; evaluation is None without a task or with
+    eval_episodes 0. curve.rows: (timesteps, mean return, success rate, episodes) of the
+    training episodes ended in each rollout; evaluation.rows: the same for `eval_episodes`
+    deterministic episodes (seeds eval_seed + k, `run_episodes`) every `eval_freq` env steps
+    and once at the end of training, so even a run in which no training episode ended has a
+    curve."""
+    checkpoint = CheckpointCallback(
+        save_freq=max(1, checkpoint_freq // num_envs), save_path=str(run_dir / "checkpoints"), name_prefix="model"
+    )
+    if isinstance(eval_episodes, bool) or not isinstance(eval_episodes, int) or eval_episodes < 0:
+        raise ValueError(f"eval_episodes must be an int >= 0, got {eval_episodes!r}")
+    if isinstance(eval_freq, bool) or not isinstance(eval_freq, int) or eval_freq < 1:
+        raise ValueError(f"eval_freq must be an int >= 1 (env steps), got {eval_freq!r}")
+    evaluation = None
+    if task is not None and eval_episodes > 0:
+        evaluation = EvaluationRecorder(task, eval_freq, eval_episodes, eval_seed, env_kwargs)
+    return CurveRecorder(), checkpoint, evaluation
+
+
+def write_curve_csv(rows: Any, path: Path) -> None:
+    """rows of (timesteps, mean return, success rate, episodes) as a CSV with a header."""
+    with open(path, "w") as f:
+        f.write("timesteps,mean_return,success_rate,episodes\n")
+        for row in rows:
+            f.write(",".join(str(v) for v in row) + "\n")
+
+
+def curve_notes(eval_rows: Any, plotted: bool, timesteps: int) -> str:
+    """train.txt's lines on the curve: the last evaluation, and why there is no plot if none."""
+    notes = ""
+    if eval_rows:
+        steps, mean_return, success, episodes = eval_rows[-1]
+        notes += (
+            f"evaluation at {steps} env steps: success {success:.2f}, mean return {mean_return:.1f} "
+            f"({episodes} episodes)\n"
+        )
+    if not plotted:
+        notes += f"no learning_curve.png: no training episode ended in {timesteps} env steps and evaluation is off\n"
+    return notes
+
+
+def plot_learning_curve(rows: Any, path: Path, title: str, eval_rows: Any = ()) -> bool:
+    """Mean return and success rate against env steps: `rows` from the training episodes
+    (solid lines), `eval_rows` from evaluations (dashed, with markers). Writes nothing and
+    returns False when both are empty."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if not rows and not eval_rows:
+        return False
+    fig, left = plt.subplots(figsize=(6, 3.5), dpi=100)
+    right = left.twinx()
+    for series, style, label in ((rows, "-", "training episodes"), (eval_rows, "--o", "evaluation")):
+        if not series:
+            continue
+        steps, returns, success = (np.array([r[i] for r in series]) for i in range(3))
+        left.plot(steps, returns, style, color="tab:blue", markersize=3, label=f"return, {label}")
+        right.plot(steps, success, style, color="tab:orange", markersize=3, label=f"success, {label}")
+    left.set_xlabel("environment steps")
+    left.set_ylabel("mean episode return", color="tab:blue")
+    right.set_ylim(-0.02, 1.02)
+    right.set_ylabel("success rate", color="tab:orange")
+    handles = left.get_legend_handles_labels()[0] + right.get_legend_handles_labels()[0]
+    left.legend(handles, [h.get_label() for h in handles], fontsize="x-small", loc="lower right")
+    left.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return True

@@ -1,0 +1,119 @@
+"""Evaluation: seeded roll-outs of any policy (`run_episodes`), their success rate, return and
+spill with 95% intervals (`evaluate`), and a markdown table of the results."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from .checks import check_task
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95% Wilson score interval of a binomial proportion (good at 0 and 1, unlike p +- z se)."""
+    if n <= 0:
+        raise ValueError(f"n must be > 0, got {n}")
+    p = successes / n
+    denom = 1 + z**2 / n
+    centre = (p + z**2 / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z**2 / (4 * n**2)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def mean_interval(values: np.ndarray, z: float = 1.96) -> tuple[float, float, float]:
+    """(mean, low, high): the normal-approximation 95% interval of the mean."""
+    values = np.asarray(values, dtype=float)
+    mean = float(values.mean())
+    half = z * float(values.std(ddof=1)) / math.sqrt(len(values)) if len(values) > 1 else 0.0
+    return mean, mean - half, mean + half
+
+
+def run_episodes(
+    policy: Any, task: str, episodes: int = 100, seed: int = 0, num_envs: int = 50, **env_kwargs: Any
+) -> dict[str, np.ndarray]:
+    """Roll out `episodes` seeded episodes (episode k uses seed + k) of `policy` on `task`.
+
+    Episodes run in batches of up to `num_envs` pans in one PanVectorEnv; success and the
+    spilled fraction are read at each episode's last step. Returns arrays of length
+    `episodes`: "success" (bool), "return", "spilled", "length".
+    """
+    from gymnasium.vector import AutoresetMode
+
+    from granular_env import PanVectorEnv
+
+    check_task(task)
+    if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes < 1:
+        raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
+    if not hasattr(policy, "act"):
+        raise TypeError(f"policy must have an act(obs) method, got {type(policy).__name__}")
+    batch = int(min(num_envs, episodes))
+    venv = PanVectorEnv(batch, task=task, autoreset_mode=AutoresetMode.DISABLED, **env_kwargs)
+    results: dict[str, list] = {k: [] for k in ("success", "return", "spilled", "length")}
+    try:
+        for start in range(0, episodes, batch):
+            n = min(batch, episodes - start)
+            seeds = [seed + start + i for i in range(batch)]
+            obs, _ = venv.reset(seed=seeds)
+            if hasattr(policy, "reset"):
+                policy.reset()
+            returns = np.zeros(batch)
+            lengths = np.zeros(batch, dtype=int)
+            done = np.zeros(batch, dtype=bool)
+            success = np.zeros(batch, dtype=bool)
+            spilled = np.zeros(batch)
+            while not done[:n].all():
+                actions = np.asarray(policy.act(obs), dtype=np.float32).reshape(batch, 3)
+                obs, reward, terminated, truncated, info = venv.step(actions)
+                live = ~done
+                returns[live] += reward[live]
+                lengths[live] += 1
+                ended = live & (terminated | truncated)
+                success[ended] = info["is_success"][ended]
+                spilled[ended] = info["spilled_fraction"][ended]
+                done |= ended
+                if done.all():
+                    break
+                finished = terminated | truncated  # newly ended, and parked pans that ended again
+                if finished.any():
+                    # park the ended pans (their later steps are ignored) so stepping may go on
+                    obs, _ = venv.reset(options={"reset_mask": finished})
+            results["success"].append(success[:n])
+            results["return"].append(returns[:n])
+            results["spilled"].append(spilled[:n])
+            results["length"].append(lengths[:n])
+    finally:
+        venv.close()
+    return {k: np.concatenate(v) for k, v in results.items()}
+
+
+def evaluate(policy: Any, task: str, episodes: int = 100, seed: int = 0, **kwargs: Any) -> dict[str, Any]:
+    """Success rate, mean return and spilled fraction of `policy` over seeded episodes, with
+    95% confidence intervals (Wilson for the rate, normal approximation for the means)."""
+    runs = run_episodes(policy, task, episodes=episodes, seed=seed, **kwargs)
+    n = len(runs["success"])
+    successes = int(runs["success"].sum())
+    return {
+        "episodes": n,
+        "success_rate": successes / n,
+        "success_ci": wilson_interval(successes, n),
+        "mean_return": mean_interval(runs["return"])[0],
+        "return_ci": mean_interval(runs["return"])[1:],
+        "spilled_fraction": mean_interval(runs["spilled"])[0],
+        "spilled_ci": mean_interval(runs["spilled"])[1:],
+    }
+
+
+def markdown_table(rows: dict[str, dict], task: str | None = None) -> str:
+    """A markdown table of `evaluate` results keyed by policy name."""
+    head = "| task | policy | success rate (95% CI) | mean return (95% CI) | spilled fraction (95% CI) | episodes |"
+    lines = [head, "|---|---|---|---|---|---|"]
+    for name, r in rows.items():
+        lines.append(
+            f"| {r.get('task', task or '')} | {name} | {r['success_rate']:.2f} "
+            f"[{r['success_ci'][0]:.2f}, {r['success_ci'][1]:.2f}] | {r['mean_return']:.1f} "
+            f"[{r['return_ci'][0]:.1f}, {r['return_ci'][1]:.1f}] | {r['spilled_fraction']:.3f} "
+            f"[{r['spilled_ci'][0]:.3f}, {r['spilled_ci'][1]:.3f}] | {r['episodes']} |"
+        )
+    return "\n".join(lines)

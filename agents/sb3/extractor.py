@@ -1,0 +1,96 @@
+"""The features extractor for the grid plus pan state (`PanFeaturesExtractor`) and the
+`policy_kwargs` that put it under an SB3 policy (agents/rllib.py's module reuses it)."""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Sequence
+from typing import Any
+
+from .checks import require_sb3
+
+
+def PanFeaturesExtractor(observation_space: Any, **kwargs: Any) -> Any:  # noqa: N802 - a class factory for lazy torch
+    """A small CNN over obs["grid"] (plus fixed coordinate channels and the grid's first
+    moments) and an MLP over obs["state"]; see `_features_extractor_class`."""
+    return _features_extractor_class()(observation_space, **kwargs)
+
+
+@functools.cache
+def _features_extractor_class() -> type:
+    """The GridStateExtractor class, built on first use (saved models pickle it by value)."""
+    require_sb3()
+    import torch
+    from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+    from torch import nn
+
+    class GridStateExtractor(BaseFeaturesExtractor):
+        """Features of {"grid": (3, H, W), "state": (S,)} (S = granular_env.env.STATE_SIZE).
+
+        grid: two fixed channels of cell coordinates (CoordConv) are appended so the
+        convolutions know where in the pan the rice is; two stride-2 3x3 convolutions and a
+        linear layer. Beside them, the grid's per-channel mass and centre (first moments):
+        the centre of mass of the rice against the target is what Gather turns on, and a
+        CNN learns that slowly. state: one linear layer. All concatenated, then one layer.
+        """
+
+        def __init__(
+            self,
+            observation_space,
+            channels: Sequence[int] = (16, 32),
+            grid_features: int = 64,
+            state_features: int = 32,
+            features_dim: int = 128,
+        ):
+            super().__init__(observation_space, features_dim)
+            grid_space = observation_space["grid"]
+            state_space = observation_space["state"]
+            c, h, w = grid_space.shape
+            ys = torch.linspace(-1.0, 1.0, h).view(1, 1, h, 1).expand(1, 1, h, w)
+            xs = torch.linspace(-1.0, 1.0, w).view(1, 1, 1, w).expand(1, 1, h, w)
+            self.register_buffer("coords", torch.cat([ys, xs], dim=1).contiguous())
+            layers: list[nn.Module] = []
+            prev = c + 2
+            for out in channels:
+                layers += [nn.Conv2d(prev, out, kernel_size=3, stride=2, padding=1), nn.ReLU()]
+                prev = out
+            layers.append(nn.Flatten())
+            self.cnn = nn.Sequential(*layers)
+            with torch.no_grad():
+                flat = self.cnn(torch.zeros(1, c + 2, h, w)).shape[1]
+            self.grid_head = nn.Sequential(nn.Linear(flat, grid_features), nn.ReLU())
+            self.state_net = nn.Sequential(nn.Linear(state_space.shape[0], state_features), nn.ReLU())
+            moments = 3 * c
+            self.head = nn.Sequential(nn.Linear(grid_features + state_features + moments, features_dim), nn.ReLU())
+
+        def forward(self, observations):
+            grid = observations["grid"]
+            coords = self.coords.expand(grid.shape[0], -1, -1, -1)
+            conv = self.grid_head(self.cnn(torch.cat([grid, coords], dim=1)))
+            mass = grid.sum(dim=(2, 3))
+            safe = mass.clamp_min(1e-6)
+            centre_y = (grid * coords[:, 0:1]).sum(dim=(2, 3)) / safe
+            centre_x = (grid * coords[:, 1:2]).sum(dim=(2, 3)) / safe
+            moments = torch.cat([mass / grid[0, 0].numel(), centre_y, centre_x], dim=1)
+            return self.head(torch.cat([conv, self.state_net(observations["state"]), moments], dim=1))
+
+    return GridStateExtractor
+
+
+def policy_kwargs(
+    net_arch: Sequence[int] = (64, 64), log_std_init: float | None = -1.0, **extractor_kwargs: Any
+) -> dict:
+    """SB3 policy_kwargs that use the grid+state extractor and a small MLP head.
+
+    log_std_init -1 (action noise std 0.37, PPO only): at SB3's default std 1 the first
+    policies are nearly uniform random, which tips the pan to its limits and flicks half the
+    time, spilling most of the rice, and the value function never sees a useful state.
+    """
+    kwargs = {
+        "features_extractor_class": _features_extractor_class(),
+        "features_extractor_kwargs": extractor_kwargs,
+        "net_arch": list(net_arch),
+    }
+    if log_std_init is not None:
+        kwargs["log_std_init"] = log_std_init
+    return kwargs

@@ -1,0 +1,214 @@
+"""Training: `train` runs PPO or SAC on the native vectorised env and writes a run directory
+(model, checkpoints, curves, video); its default hyperparameters live here too."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from stable_baselines3 import PPO, SAC
+from stable_baselines3.common.callbacks import CallbackList
+from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+from agents.video import record_video
+from granular_env import ENV_IDS
+from granular_env.tasks import DEFAULT_GAMMA
+
+from .checks import ALGOS, check_task
+from .curves import curve_notes, make_callbacks, plot_learning_curve, write_curve_csv
+from .extractor import policy_kwargs
+from .model import SB3Policy
+from .vec_env import PanSB3VecEnv
+from .warm_start import pretrain_from_policy
+
+
+def default_hyperparameters(algo: str, num_envs: int) -> dict:
+    if algo == "ppo":
+        # n_steps x num_envs ~ 1k samples per update keeps updates frequent on 2 CPU cores
+        return {
+            "n_steps": max(16, 1024 // num_envs),
+            "batch_size": 256,
+            "n_epochs": 5,
+            "learning_rate": 3e-4,
+            "gamma": DEFAULT_GAMMA,
+            "gae_lambda": 0.95,
+            "ent_coef": 0.0,
+            "clip_range": 0.2,
+        }
+    return {
+        "learning_rate": 3e-4,
+        "buffer_size": 100_000,
+        "batch_size": 256,
+        "gamma": DEFAULT_GAMMA,
+        "train_freq": 1,
+        "gradient_steps": 1,
+        "learning_starts": 1000,
+    }
+
+
+def params_gamma(algo: str, num_envs: int, hyperparameters: dict | None) -> float:
+    return float((hyperparameters or {}).get("gamma", default_hyperparameters(algo, num_envs)["gamma"]))
+
+
+def train(
+    task: str,
+    algo: str = "ppo",
+    timesteps: int = 200_000,
+    seed: int = 0,
+    *,
+    num_envs: int = 32,
+    device: str = "cpu",
+    run_dir: str | Path | None = None,
+    resume: str | Path | None = None,
+    checkpoint_freq: int = 50_000,
+    progress_bar: bool = False,
+    tensorboard: bool = True,
+    hyperparameters: dict | None = None,
+    env_kwargs: dict | None = None,
+    video: bool = True,
+    warm_start: str | None = None,
+    warm_start_kwargs: dict | None = None,
+    verbose: int = 0,
+    eval_freq: int = 25_000,
+    eval_episodes: int = 10,
+    video_format: str | None = None,
+) -> tuple[Any, Path]:
+    """Train `algo` on `task` with the native vectorised env; returns (model, run_dir).
+
+    Writes into run_dir (default runs/<task>-<algo>-<seed>/): model.zip, checkpoints/,
+    tb/ (TensorBoard), curve.csv (mean return and success rate of the training episodes
+    ended in each rollout), eval_curve.csv (`eval_episodes` deterministic episodes every
+    `eval_freq` env steps and at the end; 0 episodes: none), learning_curve.png (both against
+    env steps; train.txt says why when there is nothing to plot), eval.mp4 (or eval.gif with
+    video_format="gif": one seeded episode).
+    `resume` continues from a saved model zip (its step counter carries on).
+    `warm_start="heuristic"` (PPO, new models only) first clones the task's scripted
+    controller into the policy (`pretrain_from_policy`, options in `warm_start_kwargs`) and
+    saves that model as checkpoints/model_0_steps.zip before PPO fine-tunes it.
+    """
+    _check_train_args(task, algo, timesteps, warm_start, resume)
+    run_dir = Path(run_dir) if run_dir is not None else Path("runs") / f"{task}-{algo}-{seed}"
+    run_dir.mkdir(parents=True, exist_ok=True)
+    # One torch thread: on a shared 2-core machine a second one made a CNN update ~17x slower
+    # (threads contend with the simulator's numba threads and other processes).
+    torch.set_num_threads(1)
+    env_kwargs = env_kwargs or {}
+    venv = _make_venv(task, algo, num_envs, seed, hyperparameters, env_kwargs)
+    tb = str(run_dir / "tb") if tensorboard else None
+    model = _make_model(algo, venv, seed, device, tb, verbose, resume, hyperparameters)
+    if warm_start is not None:
+        _warm_start(model, task, run_dir, seed, env_kwargs, verbose, warm_start_kwargs)
+    callbacks = make_callbacks(
+        run_dir, checkpoint_freq, num_envs, task, eval_freq, eval_episodes, env_kwargs=env_kwargs
+    )
+    elapsed = _learn(model, callbacks, int(timesteps), progress_bar, resume is None, f"{task}-{algo}")
+    model.save(run_dir / "model.zip")
+    run = f"task={task} algo={algo} seed={seed} timesteps={timesteps} num_envs={num_envs}"
+    _write_curves(run_dir, callbacks, f"{algo.upper()} on {ENV_IDS[task]}", run, timesteps, elapsed)
+    if video:
+        record_video(SB3Policy(model), task, run_dir / "eval", seed=seed, format=video_format, **env_kwargs)
+    venv.close()
+    return model, run_dir
+
+
+def _check_train_args(task: str, algo: str, timesteps: Any, warm_start: str | None, resume: Any) -> None:
+    check_task(task)
+    if algo not in ALGOS:
+        raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
+    if isinstance(timesteps, bool) or not isinstance(timesteps, (int, np.integer)) or timesteps < 1:
+        raise ValueError(f"timesteps must be an int >= 1, got {timesteps!r}")
+    if warm_start is not None:
+        if warm_start != "heuristic":
+            raise ValueError(f"warm_start must be None or 'heuristic', got {warm_start!r}")
+        if algo != "ppo" or resume is not None:
+            raise ValueError("warm_start needs algo='ppo' and no resume")
+
+
+def _make_venv(task: str, algo: str, num_envs: int, seed: int, hyperparameters: dict | None, env_kwargs: dict) -> Any:
+    """The training env: PanSB3VecEnv with episode statistics and rewards scaled by a running
+    estimate of the return's std (observations are already normalised by the env; the scaling
+    does not change the policy, so models load alone)."""
+    env = VecMonitor(PanSB3VecEnv(task, num_envs=num_envs, seed=seed, **env_kwargs))
+    return VecNormalize(env, norm_obs=False, norm_reward=True, gamma=params_gamma(algo, num_envs, hyperparameters))
+
+
+def _make_model(
+    algo: str,
+    venv: Any,
+    seed: int,
+    device: str,
+    tensorboard_log: str | None,
+    verbose: int,
+    resume: str | Path | None,
+    hyperparameters: dict | None,
+) -> Any:
+    """A new PPO or SAC model on `venv` (the grid+state extractor), or the one saved at `resume`."""
+    cls = PPO if algo == "ppo" else SAC
+    if resume is not None:
+        return cls.load(resume, env=venv, device=device, tensorboard_log=tensorboard_log)
+    params = default_hyperparameters(algo, venv.num_envs)
+    params.update(hyperparameters or {})
+    kwargs = policy_kwargs(log_std_init=-1.0 if algo == "ppo" else None)
+    return cls(
+        "MultiInputPolicy",
+        venv,
+        seed=seed,
+        device=device,
+        tensorboard_log=tensorboard_log,
+        verbose=verbose,
+        policy_kwargs=kwargs,
+        **params,
+    )
+
+
+def _warm_start(
+    model: Any, task: str, run_dir: Path, seed: int, env_kwargs: dict, verbose: int, warm_start_kwargs: dict | None
+) -> None:
+    """Clone the task's scripted controller into `model` and save it as checkpoints/model_0_steps.zip."""
+    from agents.heuristic import make_heuristic
+
+    start = time.perf_counter()
+    teacher = make_heuristic(task)
+    options = warm_start_kwargs or {}
+    stats = pretrain_from_policy(
+        model, teacher, task, seed=seed + 1_000_000, env_kwargs=env_kwargs, verbose=verbose, **options
+    )
+    (run_dir / "checkpoints").mkdir(exist_ok=True)
+    model.save(run_dir / "checkpoints" / "model_0_steps.zip")
+    mse = [round(m, 5) for m in stats["mse"]]
+    seconds = time.perf_counter() - start
+    (run_dir / "warm_start.txt").write_text(
+        f"teacher=heuristic samples={stats['samples']} mse={mse} seconds={seconds:.1f} kwargs={options}\n"
+    )
+
+
+def _learn(model: Any, callbacks: tuple, timesteps: int, progress_bar: bool, reset: bool, name: str) -> float:
+    """Run SB3's learn; the seconds it took, less those spent evaluating."""
+    start = time.perf_counter()
+    model.learn(
+        timesteps,
+        CallbackList([c for c in callbacks if c is not None]),
+        progress_bar=progress_bar,
+        reset_num_timesteps=reset,
+        tb_log_name=name,
+    )
+    evaluation = callbacks[2]
+    return time.perf_counter() - start - (evaluation.seconds if evaluation is not None else 0.0)
+
+
+def _write_curves(run_dir: Path, callbacks: tuple, title: str, run: str, timesteps: int, elapsed: float) -> None:
+    """curve.csv, eval_curve.csv (with evaluation), learning_curve.png and train.txt."""
+    curve, _, evaluation = callbacks
+    write_curve_csv(curve.rows, run_dir / "curve.csv")
+    eval_rows = evaluation.rows if evaluation is not None else []
+    if evaluation is not None:
+        write_curve_csv(eval_rows, run_dir / "eval_curve.csv")
+    plotted = plot_learning_curve(curve.rows, run_dir / "learning_curve.png", title, eval_rows)
+    extra = f" (evaluation {evaluation.seconds:.1f} s more)" if evaluation is not None else ""
+    speed = timesteps / max(elapsed, 1e-9)
+    with open(run_dir / "train.txt", "w") as f:
+        f.write(f"{run} seconds={elapsed:.1f} steps_per_s={speed:.0f}{extra}\n")
+        f.write(curve_notes(eval_rows, plotted, timesteps))

@@ -1,0 +1,138 @@
+"""The SB3 VecEnv adapter over PanVectorEnv (`PanSB3VecEnv`, `make_sb3_vec_env`).
+
+SB3 does not take a Gymnasium VectorEnv: its VecEnv resets an ended env inside the same
+`step` and expects, per env, `info["terminal_observation"]` (the last observation of the
+ended episode, for bootstrapping the value of a truncated episode) and
+`info["TimeLimit.truncated"]`. `PanSB3VecEnv` runs PanVectorEnv with
+AutoresetMode.SAME_STEP and converts its batched infos to SB3's list of dicts.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.vec_env import VecEnv
+
+from .checks import check_task, require_sb3
+
+
+def _rows(info: dict, n: int) -> list[dict]:
+    """Each of the n envs' entries of a Gymnasium batched info dict (masked keys dropped where
+    False), built a key at a time: one `tolist()` per flat array instead of n scalar look-ups
+    (per env and key, the look-ups cost an adapter step most of its time)."""
+    rows: list[dict] = [{} for _ in range(n)]
+    for key, value in info.items():
+        if key.startswith("_"):
+            continue
+        mask = info.get(f"_{key}")
+        kept = range(n) if mask is None else np.flatnonzero(mask).tolist()
+        if isinstance(value, dict):
+            items = _rows(value, n)
+        elif isinstance(value, np.ndarray) and value.ndim == 1 and value.dtype != object:
+            items = value.tolist()
+        else:
+            items = [_plain(value[i]) for i in range(n)]
+        for i in kept:
+            rows[i][key] = items[i]
+    return rows
+
+
+def _plain(item: Any) -> Any:
+    return item.item() if isinstance(item, np.generic) else item
+
+
+def make_sb3_vec_env(task: str, num_envs: int = 16, seed: int | None = None, **env_kwargs: Any) -> Any:
+    """A PanSB3VecEnv of `num_envs` pans for `task`, seeded `seed + i` at its first reset."""
+    require_sb3()
+    return PanSB3VecEnv(task, num_envs=num_envs, seed=seed, **env_kwargs)
+
+
+class PanSB3VecEnv(VecEnv):
+    """SB3 VecEnv over one native PanVectorEnv (all pans in one batched simulator).
+
+    reset() -> obs dict of (B, ...) arrays; step -> (obs, rewards (B,), dones (B,), infos),
+    ended envs already reset, with infos[i]["terminal_observation"] and
+    infos[i]["TimeLimit.truncated"]. Seeds set by `seed(s)` apply at the next reset (env i
+    gets s + i), as in SB3's DummyVecEnv. Attributes and methods are those of the one
+    batched env: `get_attr(name)` returns that attribute once per requested index, and
+    `env_method(name)` calls the batched env's method once and returns its result per index.
+    """
+
+    def __init__(
+        self, task: str, num_envs: int = 16, seed: int | None = None, render_mode: str | None = None, **env_kwargs: Any
+    ) -> None:
+        from gymnasium.vector import AutoresetMode
+
+        from granular_env import PanVectorEnv
+
+        self.task = check_task(task)
+        self.venv = PanVectorEnv(
+            num_envs, task=task, render_mode=render_mode, autoreset_mode=AutoresetMode.SAME_STEP, **env_kwargs
+        )
+        super().__init__(self.venv.num_envs, self.venv.single_observation_space, self.venv.single_action_space)
+        self._actions: np.ndarray | None = None
+        if seed is not None:
+            self.seed(seed)
+
+    # --- the VecEnv API ------------------------------------------------------------------
+    def reset(self) -> dict[str, np.ndarray]:
+        seeds = None if all(s is None for s in self._seeds) else list(self._seeds)
+        options = self._options[0] if self._options and self._options[0] else None
+        obs, info = self.venv.reset(seed=seeds, options=options)
+        self.reset_infos = _rows(info, self.num_envs)
+        self._reset_seeds()
+        self._reset_options()
+        return obs
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions, dtype=np.float32).reshape(self.num_envs, -1)
+
+    def step_wait(self) -> Any:
+        if self._actions is None:
+            raise RuntimeError("step_async must be called before step_wait")
+        obs, rewards, terminated, truncated, info = self.venv.step(self._actions)
+        self._actions = None
+        dones = terminated | truncated
+        infos = _rows(info, self.num_envs)
+        if dones.any():
+            final_infos = _rows(info["final_info"], self.num_envs)
+            final_obs = info["final_obs"]
+            for i in np.nonzero(dones)[0]:
+                ended = final_infos[i]
+                ended["terminal_observation"] = final_obs[i]
+                ended["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
+                infos[i] = ended
+                self.reset_infos[i] = {k: v for k, v in infos[i].items() if k not in ("terminal_observation",)}
+        for i in np.nonzero(~dones)[0]:
+            infos[i]["TimeLimit.truncated"] = False
+        return obs, rewards.astype(np.float32), dones, infos
+
+    def close(self) -> None:
+        self.venv.close()
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        frames = self.venv.render()
+        return list(frames) if frames is not None else [None] * self.num_envs
+
+    def _indices(self, indices) -> list[int]:
+        if indices is None:
+            return list(range(self.num_envs))
+        if isinstance(indices, (int, np.integer)):
+            return [int(indices)]
+        return [int(i) for i in indices]
+
+    def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
+        value = getattr(self.venv, attr_name)
+        return [value for _ in self._indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
+        setattr(self.venv, attr_name, value)
+
+    def env_method(self, method_name: str, *method_args: Any, indices: Any = None, **method_kwargs: Any) -> list[Any]:
+        result = getattr(self.venv, method_name)(*method_args, **method_kwargs)
+        return [result for _ in self._indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class: Any, indices: Any = None) -> list[bool]:
+        return [False for _ in self._indices(indices)]
