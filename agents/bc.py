@@ -26,8 +26,9 @@ def _torch():
     try:
         import torch
     except ImportError as err:
-        raise ImportError("behaviour cloning needs torch: pip install torch "
-                          "(or pip install 'granular-env[training]')") from err
+        raise ImportError(
+            "behaviour cloning needs torch: pip install torch (or pip install 'granular-env[training]')"
+        ) from err
     return torch
 
 
@@ -51,15 +52,15 @@ def build_network(grid_shape: Any, state_size: int, action_size: int, width: int
     The moments (mass, centre y, x and spread y, x of each channel over the cell
     coordinates, in pan radii) hand the network the quantities a controller steers by (where
     the rice is, where the goal is) instead of making it find them in 1,600 pixels; a CNN
-    learnt the same from 9,000 samples but trained 20x slower on two CPU cores.
+    learnt the same from 9,000 samples but trained far slower on two CPU cores.
     """
     torch = _torch()
     from torch import nn
 
+    from granular_env.pan import grid_coordinates
+
     channels, h, w = (int(v) for v in grid_shape)
-    radius = (min(h, w) - 3) / 2  # the pan grid keeps one ring of outside cells
-    ys = (torch.arange(h, dtype=torch.float32) - (h - 1) / 2) / radius
-    xs = (torch.arange(w, dtype=torch.float32) - (w - 1) / 2) / radius
+    ys, xs = (torch.as_tensor(c, dtype=torch.float32) for c in grid_coordinates((h, w))[:2])
 
     class BCNet(nn.Module):
         def __init__(self):
@@ -67,9 +68,12 @@ def build_network(grid_shape: Any, state_size: int, action_size: int, width: int
             self.register_buffer("ys", ys.view(1, 1, h, 1))
             self.register_buffer("xs", xs.view(1, 1, 1, w))
             self.head = nn.Sequential(
-                nn.Linear(channels * h * w + 5 * channels + state_size, width), nn.ReLU(),
-                nn.Linear(width, width), nn.ReLU(),
-                nn.Linear(width, action_size), nn.Tanh(),
+                nn.Linear(channels * h * w + 5 * channels + state_size, width),
+                nn.ReLU(),
+                nn.Linear(width, width),
+                nn.ReLU(),
+                nn.Linear(width, action_size),
+                nn.Tanh(),
             )
 
         def moments(self, grid):
@@ -116,8 +120,16 @@ class BCPolicy:
 
     def save(self, path: Any) -> None:
         torch = _torch()
-        torch.save({"state_dict": self.network.state_dict(), "grid_shape": self.grid_shape,
-                    "state_size": self.state_size, "action_size": self.action_size, "history": self.history}, path)
+        torch.save(
+            {
+                "state_dict": self.network.state_dict(),
+                "grid_shape": self.grid_shape,
+                "state_size": self.state_size,
+                "action_size": self.action_size,
+                "history": self.history,
+            },
+            path,
+        )
 
     @classmethod
     def load(cls, path: Any) -> BCPolicy:
@@ -126,13 +138,25 @@ class BCPolicy:
         net = build_network(blob["grid_shape"], blob["state_size"], blob["action_size"])
         net.load_state_dict(blob["state_dict"])
         policy = cls(net, blob.get("history"))
-        policy.grid_shape, policy.state_size, policy.action_size = (blob["grid_shape"], blob["state_size"],
-                                                                   blob["action_size"])
+        policy.grid_shape, policy.state_size, policy.action_size = (
+            blob["grid_shape"],
+            blob["state_size"],
+            blob["action_size"],
+        )
         return policy
 
 
-def train_bc(dataset: Any, *, epochs: int = 20, batch_size: int = 256, lr: float = 1e-3, seed: int = 0,
-             validation_fraction: float = 0.1, threads: int | None = None, progress: bool = False) -> BCPolicy:
+def train_bc(
+    dataset: Any,
+    *,
+    epochs: int = 20,
+    batch_size: int = 256,
+    lr: float = 1e-3,
+    seed: int = 0,
+    validation_fraction: float = 0.1,
+    threads: int | None = None,
+    progress: bool = False,
+) -> BCPolicy:
     """Fit a BCPolicy to the dataset's actions (MSE); `history` holds (train, validation) loss per epoch.
     progress: a tqdm bar of epochs on stderr."""
     torch = _torch()
@@ -159,7 +183,7 @@ def train_bc(dataset: Any, *, epochs: int = 20, batch_size: int = 256, lr: float
         net.train()
         total = 0.0
         for start in range(0, len(train), batch_size):
-            idx = torch.from_numpy(train[start:start + batch_size])
+            idx = torch.from_numpy(train[start : start + batch_size])
             loss = torch.nn.functional.mse_loss(net(g[idx], s[idx]), a[idx])
             optimiser.zero_grad()
             loss.backward()
@@ -209,8 +233,12 @@ def evaluate_success(policy: Any, task: str = "gather", seeds: Any = range(1000,
         if finished.any() and not done.all():
             obs, _ = env.reset(options={"reset_mask": finished})
     env.close()
-    return {"success_rate": float(success.mean()), "mean_return": float(returns.mean()),
-            "successes": success.tolist(), "seeds": seeds}
+    return {
+        "success_rate": float(success.mean()),
+        "mean_return": float(returns.mean()),
+        "successes": success.tolist(),
+        "seeds": seeds,
+    }
 
 
 def dataset_task(dataset: Any) -> str:
@@ -222,13 +250,13 @@ def dataset_task(dataset: Any) -> str:
     env_id = recording_metadata(dataset).get("env_id") or getattr(env_spec, "id", None)
     tasks = {v: k for k, v in ENV_IDS.items()}
     if env_id not in tasks:
-        raise ValueError(f"dataset {dataset.spec.dataset_id!r} was recorded on {env_id!r}, not one of "
-                         f"{sorted(tasks)}")
+        raise ValueError(f"dataset {dataset.spec.dataset_id!r} was recorded on {env_id!r}, not one of {sorted(tasks)}")
     return tasks[env_id]
 
 
-def heuristic_dataset(dataset_id: str, episodes: int, seed: int = 0, overwrite: bool = True,
-                      task: str = "gather", progress: bool = False) -> Any:
+def heuristic_dataset(
+    dataset_id: str, episodes: int, seed: int = 0, overwrite: bool = True, task: str = "gather", progress: bool = False
+) -> Any:
     """Record the task's scripted controller through agents/record.py (the teleop path)."""
     import gymnasium as gym
 
@@ -239,16 +267,31 @@ def heuristic_dataset(dataset_id: str, episodes: int, seed: int = 0, overwrite: 
     if task not in ENV_IDS:
         raise ValueError(f"task must be one of {sorted(ENV_IDS)}, got {task!r}")
     env = gym.make(ENV_IDS[task])
-    dataset, _ = record_episodes(env, make_heuristic(task, env), dataset_id, episodes=episodes, seed=seed,
-                                 device=f"heuristic:{task}", overwrite=overwrite,
-                                 description=f"agents.heuristic ({task}), for behaviour cloning",
-                                 progress=progress)
+    dataset, _ = record_episodes(
+        env,
+        make_heuristic(task, env),
+        dataset_id,
+        episodes=episodes,
+        seed=seed,
+        device=f"heuristic:{task}",
+        overwrite=overwrite,
+        description=f"agents.heuristic ({task}), for behaviour cloning",
+        progress=progress,
+    )
     env.close()
     return dataset
 
 
-def compare_with_heuristic(dataset: Any, *, epochs: int, seeds: Any, seed: int = 0, threads: int | None = None,
-                           task: str | None = None, progress: bool = False) -> dict:
+def compare_with_heuristic(
+    dataset: Any,
+    *,
+    epochs: int,
+    seeds: Any,
+    seed: int = 0,
+    threads: int | None = None,
+    task: str | None = None,
+    progress: bool = False,
+) -> dict:
     """Train BC on `dataset`, evaluate BC and the heuristic on the same seeds of `task`
     (default: the dataset's own, `dataset_task`)."""
     import gymnasium as gym

@@ -1,16 +1,5 @@
-"""Scripted controllers for the pan tasks, and the random and zero baselines.
-
-Every controller implements agents/policy.py's interface: `act(obs)` takes one env's
-observation dict or a vector env's dict of batched arrays and returns (3,) or (B, 3)
-actions in Box(-1, 1): [pitch rate, roll rate] / max_tilt_rate and the flick strength.
-The controllers are stateless functions of the observation (its "state" vector holds the pan
-pose, rates and bulk velocity), so `reset()` has nothing to clear and one instance serves
-any number of envs.
-
-They read only the observation, as a learned policy does:
-  grid[0]  rice height in the pan / wall height, grid[1] airborne rice, grid[2] goal mask;
-  state    [pitch, roll] / max_tilt, [pitch, roll rate] / max_tilt_rate, [v_y, v_x] /
-           speed_scale, goal (y, x) in pan radii, airborne fraction, episode time in [-1, 1].
+"""Scripted controllers for the pan tasks (one PanController subclass each, agents/controller.py
+says what they share and read), and the random and zero baselines.
 
 Physics they rely on (MODEL.md s.2 and s.6), under either transport: rice at rest stays at
 rest below the friction angle atan(mu_s) (positive pitch lowers the +y rim, positive roll the
@@ -31,39 +20,31 @@ from typing import Any
 
 import numpy as np
 
-from granular_env import MATERIALS, Pan, SimParams
-from granular_env.actions import FLICK_THRESHOLD, check_action_mode, check_flick_threshold, flick_actions
-from granular_env.env import CTRL_DT, VELOCITY_SCALE
-from granular_env.observation import OBS_AIRBORNE, OBS_GOAL, OBS_POSE, OBS_RATE, OBS_VEL
+from agents.controller import PanController, as_batch
+from granular_env.observation import OBS_AIRBORNE, OBS_GOAL, OBS_POSE, OBS_RATE
 from granular_env.tasks import MAX_CV
 
-TASKS = ("gather", "spread", "toss", "serve")
-_DEFAULTS = SimParams()
-_DEFAULT_PAN = Pan.round()  # the envs' default pan (PanCore's radius_cells)
+__all__ = [
+    "HEURISTICS",
+    "TASKS",
+    "GatherHeuristic",
+    "PanController",
+    "RandomPolicy",
+    "ServeHeuristic",
+    "SpreadHeuristic",
+    "TossHeuristic",
+    "ZeroPolicy",
+    "make_heuristic",
+]
+
 POSE_TOLERANCE = math.radians(0.5)  # a pose within this of a target tilt has reached it (tuned)
-
-
-def _as_batch(obs) -> tuple[np.ndarray, np.ndarray, bool]:
-    """(grid (B, 3, H, W), state (B, 10), was_batched) from one obs or a batched obs."""
-    if not isinstance(obs, dict) or "grid" not in obs or "state" not in obs:
-        raise TypeError("obs must be the env's observation dict with keys 'grid' and 'state'")
-    grid = np.asarray(obs["grid"], dtype=float)
-    state = np.asarray(obs["state"], dtype=float)
-    if grid.ndim == 3 and state.ndim == 1:
-        return grid[None], state[None], False
-    if grid.ndim == 4 and state.ndim == 2 and grid.shape[0] == state.shape[0]:
-        return grid, state, True
-    raise ValueError(
-        f"obs['grid'] must be (3, H, W) or (B, 3, H, W) and obs['state'] (10,) or (B, 10); "
-        f"got {grid.shape} and {state.shape}"
-    )
 
 
 class ZeroPolicy:
     """Holds the pan level and still: the 'do nothing' baseline."""
 
     def act(self, obs: Any) -> np.ndarray:
-        grid, _, batched = _as_batch(obs)
+        grid, _, batched = as_batch(obs)
         actions = np.zeros((grid.shape[0], 3), dtype=np.float32)
         return actions if batched else actions[0]
 
@@ -79,7 +60,7 @@ class RandomPolicy:
         self.rng = np.random.default_rng(seed)
 
     def act(self, obs: Any) -> np.ndarray:
-        grid, _, batched = _as_batch(obs)
+        grid, _, batched = as_batch(obs)
         actions = self.rng.uniform(-1.0, 1.0, size=(grid.shape[0], 3)).astype(np.float32)
         return actions if batched else actions[0]
 
@@ -87,163 +68,12 @@ class RandomPolicy:
         pass
 
 
-class PanController:
-    """Shared machinery: read the pose, steer it to a target tilt, and locate the rice.
-
-    max_tilt, max_tilt_rate: the simulator's limits (rad, rad/s); ctrl_dt: seconds per
-    action; gravity: m/s^2; friction_angle: atan(mu_s) of the material (rad); kinetic_friction: mu_k;
-    pan_radius: metres; speed_scale: m/s per unit of the observed bulk velocity;
-    flick_threshold: the env's (granular_env/actions.py); action_mode: the env's, "rates" or
-    "pose" (the controllers plan a target tilt, sent as a rate or as the pose itself).
-    `from_env(env)` reads all of them from an env's simulator.
-    """
-
-    def __init__(
-        self,
-        *,
-        max_tilt: float = _DEFAULTS.max_tilt,
-        max_tilt_rate: float = _DEFAULTS.max_tilt_rate,
-        ctrl_dt: float = CTRL_DT,
-        gravity: float = _DEFAULTS.gravity,
-        friction_angle: float = MATERIALS["fried_rice"].friction_angle,
-        kinetic_friction: float = MATERIALS["fried_rice"].kinetic_friction,
-        pan_radius: float = _DEFAULT_PAN.radius,
-        speed_scale: float = VELOCITY_SCALE,
-        flick_threshold: float = FLICK_THRESHOLD,
-        action_mode: str = "rates",
-    ) -> None:
-        for name, value in (
-            ("max_tilt", max_tilt),
-            ("max_tilt_rate", max_tilt_rate),
-            ("ctrl_dt", ctrl_dt),
-            ("gravity", gravity),
-            ("friction_angle", friction_angle),
-            ("pan_radius", pan_radius),
-            ("speed_scale", speed_scale),
-        ):
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
-        self.max_tilt = float(max_tilt)
-        self.max_tilt_rate = float(max_tilt_rate)
-        self.ctrl_dt = float(ctrl_dt)
-        self.gravity = float(gravity)
-        self.friction_angle = float(friction_angle)
-        self.kinetic_friction = float(kinetic_friction)
-        self.pan_radius = float(pan_radius)
-        self.speed_scale = float(speed_scale)
-        self.flick_threshold = check_flick_threshold(flick_threshold)
-        self.action_mode = check_action_mode(action_mode)
-
-    @classmethod
-    def from_env(cls, env: Any, **overrides: Any) -> PanController:
-        """A controller tuned to `env`'s simulator (a PanEnv, PanVectorEnv or a wrapper)."""
-        base = getattr(env, "unwrapped", env)
-        sim = base.sim
-        settings = {
-            "max_tilt": sim.sim_params.max_tilt,
-            "max_tilt_rate": sim.sim_params.max_tilt_rate,
-            "gravity": sim.sim_params.gravity,
-            "friction_angle": sim.material.friction_angle,
-            "kinetic_friction": sim.material.kinetic_friction,
-            "pan_radius": sim.pan.radius,
-        }
-        core = getattr(base, "core", base)  # PanEnv keeps its batched shell in .core
-        if hasattr(core, "ctrl_dt"):
-            settings["ctrl_dt"] = float(core.ctrl_dt)
-        if hasattr(core, "velocity_scale"):
-            settings["speed_scale"] = float(core.velocity_scale)
-        if hasattr(core, "flick_threshold"):
-            settings["flick_threshold"] = float(core.flick_threshold)
-        if hasattr(core, "action_mode"):
-            settings["action_mode"] = core.action_mode
-        settings.update(cls.task_settings(getattr(core, "task", None)))
-        settings.update(overrides)
-        return cls(**settings)
-
-    @classmethod
-    def task_settings(cls, task: Any) -> dict:
-        """Constructor settings read from the env's task object (none by default)."""
-        return {}
-
-    def reset(self, env_ids: Any = None) -> None:
-        pass
-
-    def act(self, obs: Any) -> np.ndarray:
-        grid, state, batched = _as_batch(obs)
-        tilt, flick = self.plan(grid, state)
-        target = np.clip(tilt, -self.max_tilt, self.max_tilt)
-        if self.action_mode == "pose":
-            rates = target / self.max_tilt
-        else:
-            rates = (target - state[:, OBS_POSE] * self.max_tilt) / (self.ctrl_dt * self.max_tilt_rate)
-        flicks = flick_actions(np.clip(flick, 0.0, 1.0), self.flick_threshold)
-        actions = np.concatenate([np.clip(rates, -1.0, 1.0), flicks[:, None]], axis=1)
-        actions = actions.astype(np.float32)
-        return actions if batched else actions[0]
-
-    def plan(self, grid: np.ndarray, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(target tilt (B, 2) rad as pitch, roll; flick (B,) in [0, 1])."""
-        raise NotImplementedError
-
-    # --- helpers -------------------------------------------------------------------------
-    @staticmethod
-    def cell_coordinates(shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, float]:
-        """(ys, xs) of every cell in pan radii from the grid centre, and the radius in cells.
-
-        The pan's grid keeps one ring of outside cells, so a round pan of radius r cells
-        spans 2 r + 3 cells.
-        """
-        H, W = shape
-        radius_cells = (min(H, W) - 3) / 2
-        ys = (np.arange(H) - (H - 1) / 2) / radius_cells
-        xs = (np.arange(W) - (W - 1) / 2) / radius_cells
-        return ys, xs, radius_cells
-
-    @classmethod
-    def centre_of_mass(cls, heights: np.ndarray) -> np.ndarray:
-        """(B, 2) centre of the rice, (y, x) in pan radii; 0 for an empty pan."""
-        ys, xs, _ = cls.cell_coordinates(heights.shape[-2:])
-        mass = heights.sum(axis=(1, 2))
-        safe = np.where(mass > 0, mass, 1.0)
-        return np.stack([heights.sum(axis=2) @ ys / safe, heights.sum(axis=1) @ xs / safe], axis=1)
-
-    def velocity(self, state: np.ndarray) -> np.ndarray:
-        """(B, 2) bulk velocity (v_y, v_x) in pan radii per second."""
-        return state[:, OBS_VEL] * self.speed_scale / self.pan_radius
-
-    def tilt_towards(self, direction: np.ndarray, angle: Any) -> np.ndarray:
-        """Pitch, roll that point the pan's downhill direction along (y, x) `direction`."""
-        norm = np.linalg.norm(direction, axis=1, keepdims=True)
-        unit = direction / np.where(norm > 0, norm, 1.0)
-        return unit * np.reshape(angle, (-1, 1))
-
-    def slide_to(self, target: np.ndarray, position: np.ndarray, velocity: np.ndarray, *,
-                 max_speed: float, tolerance: float, margin: float) -> np.ndarray:
-        """Target tilt that slides the body from `position` to `target` (pan radii) and stops.
-
-        A speed profile: the body may move towards the target no faster than it can be
-        stopped by levelling the pan (kinetic friction decelerates it at mu_k g), and no
-        faster than `max_speed` radii/s, so it neither overshoots nor slams into the wall.
-        """
-        error = target - position
-        distance = np.linalg.norm(error, axis=1)
-        unit = error / np.where(distance > 0, distance, 1.0)[:, None]
-        brake = self.kinetic_friction * self.gravity / self.pan_radius  # radii/s^2
-        lead = self.friction_angle / self.max_tilt_rate  # s to level the pan from a slide
-        closing = (velocity * unit).sum(axis=1)
-        stopping = np.maximum(distance - tolerance - closing * lead, 0.0)
-        allowed = np.minimum(max_speed, np.sqrt(2 * brake * stopping))
-        push = (distance > tolerance) & (closing < allowed)
-        angle = np.where(push, self.friction_angle + margin, 0.0)
-        return self.tilt_towards(unit, angle)
-
-
 class GatherHeuristic(PanController):
     """Gather: the rice against the rim on the target's side (v1's segment), or onto a target
     disk (v0's `region="disk"`).
 
-    Segment: tilt the pan `gather_angle` (36 deg) down towards the goal's bearing (obs
-    state[6:8], the rim point) until at least `done_fraction` (0.95) of the rice lies in the
+    Segment: tilt the pan `gather_angle` (36 deg) down towards the goal's bearing (the
+    state's OBS_GOAL, the rim point) until at least `done_fraction` (0.95) of the rice lies in the
     goal region (channel 2), then level. Past the friction angle the rice slides to the low
     rim and rests there as a wedge held by the wall's passive pressure (docs/MODEL.md s.2.1);
     the steeper the pan, the shorter the wedge (its surface rises towards the wall at
@@ -259,10 +89,19 @@ class GatherHeuristic(PanController):
     default: jamming the rigid body spills a quarter of the rice or more).
     """
 
-    def __init__(self, *, region: str = "segment", gather_angle: float = math.radians(36.0),
-                 done_fraction: float = 0.95, max_speed: float = 1.5, tolerance: float = 0.04,
-                 margin: float = math.radians(1.0), compact_fraction: float = 0.0, jam_reach: float = 0.9,
-                 **kwargs: Any) -> None:
+    def __init__(
+        self,
+        *,
+        region: str = "segment",
+        gather_angle: float = math.radians(36.0),
+        done_fraction: float = 0.95,
+        max_speed: float = 1.5,
+        tolerance: float = 0.04,
+        margin: float = math.radians(1.0),
+        compact_fraction: float = 0.0,
+        jam_reach: float = 0.9,
+        **kwargs: Any,
+    ) -> None:
         super().__init__(**kwargs)
         if region not in ("segment", "disk"):
             raise ValueError(f"region must be 'segment' or 'disk', got {region!r}")
@@ -306,8 +145,9 @@ class GatherHeuristic(PanController):
         side_norm = np.linalg.norm(side, axis=1, keepdims=True)
         side = np.where(side_norm > 1e-6, side / np.maximum(side_norm, 1e-6), np.array([[1.0, 0.0]]))
         goal = np.where((compact < self.compact_fraction)[:, None], self.jam_reach * side, target)
-        tilt = self.slide_to(goal, com, self.velocity(state), max_speed=self.max_speed,
-                             tolerance=self.tolerance, margin=self.margin)
+        tilt = self.slide_to(
+            goal, com, self.velocity(state), max_speed=self.max_speed, tolerance=self.tolerance, margin=self.margin
+        )
         return tilt, np.zeros(len(state))
 
 
@@ -323,13 +163,21 @@ class SpreadHeuristic(PanController):
     `resume_cv` (hysteresis: the body coasts a little after levelling).
     `from_env` sets both from the task's success threshold (0.8 and 0.95 of it). When the
     task judges success relative to the pour (`cv_ratio` set: CV below ratio x the CV at
-    reset), the controller reads each episode's threshold from the observation (obs
-    state[6] x MAX_CV, the Spread task's goal state) and holds below 0.85 of it (resumes
+    reset), the controller reads each episode's threshold from the observation (the
+    first OBS_GOAL entry x MAX_CV, the Spread task's goal state) and holds below 0.85 of it (resumes
     above 0.97 of it), so it stays a stateless function of the observation.
     """
 
-    def __init__(self, *, max_angle: float = 0.6, gain: float = 20.0, hold_cv: float = 0.6,
-                 resume_cv: float | None = None, cv_ratio: float | None = None, **kwargs: Any) -> None:
+    def __init__(
+        self,
+        *,
+        max_angle: float = 0.6,
+        gain: float = 20.0,
+        hold_cv: float = 0.6,
+        resume_cv: float | None = None,
+        cv_ratio: float | None = None,
+        **kwargs: Any,
+    ) -> None:
         super().__init__(**kwargs)
         self.max_angle = float(max_angle)
         self.gain = float(gain)
@@ -382,15 +230,22 @@ class TossHeuristic(PanController):
     towards the handle, into the pan, and it is caught on the level pan. Every landing adds
     to the landed volume, so the cycle repeats until the episode ends.
 
-    Phases from the observation alone (stateless): rice airborne (state[8] > 0) or the pan
-    pitching down (state[2] < 0): level; level, the rice still and its centre of mass at
+    Phases from the observation alone (stateless): rice airborne (OBS_AIRBORNE > 0) or the
+    pan pitching down (OBS_RATE's pitch < 0): level; level, the rice still and its centre of mass at
     least `launch_reach` pan radii towards the far rim: flick at `strength`; tilted to the
     collecting angle with the rice still (it rests at the wall): level; otherwise: tilt to
     the collecting angle. "Still" is a bulk speed under `still_speed` pan radii/s.
     """
 
-    def __init__(self, *, strength: float = 1.0, margin: float = math.radians(2.0), launch_reach: float = 0.2,
-                 still_speed: float = 0.02, **kwargs: Any) -> None:
+    def __init__(
+        self,
+        *,
+        strength: float = 1.0,
+        margin: float = math.radians(2.0),
+        launch_reach: float = 0.2,
+        still_speed: float = 0.02,
+        **kwargs: Any,
+    ) -> None:
         super().__init__(**kwargs)
         self.strength = float(strength)
         self.margin = float(margin)
@@ -425,14 +280,22 @@ class ServeHeuristic(PanController):
     Phases from the observation alone (stateless): rice airborne: hold `flight_angle`; the
     rice still with the pan at least at the collecting angle (`margin` above the friction
     angle, where the rice rests at the wall): tilt to `launch_angle` and flick once there;
-    otherwise: tilt to the collecting angle. The tilt points at the plate (obs state[6:8]);
+    otherwise: tilt to the collecting angle. The tilt points at the plate (OBS_GOAL);
     the flick only throws off the far rim, so for a plate elsewhere (`flicks` False, as
     `from_env` sets it) the controller only tilts towards it and holds `launch_angle`.
     """
 
-    def __init__(self, *, margin: float = math.radians(2.0), launch_angle: float = math.radians(32.0),
-                 flight_angle: float = math.radians(30.0), strength: float = 1.0, still_speed: float = 0.02,
-                 flicks: bool = True, **kwargs: Any) -> None:
+    def __init__(
+        self,
+        *,
+        margin: float = math.radians(2.0),
+        launch_angle: float = math.radians(32.0),
+        flight_angle: float = math.radians(30.0),
+        strength: float = 1.0,
+        still_speed: float = 0.02,
+        flicks: bool = True,
+        **kwargs: Any,
+    ) -> None:
         super().__init__(**kwargs)
         self.margin = float(margin)
         self.launch_angle = float(launch_angle)
@@ -464,8 +327,12 @@ class ServeHeuristic(PanController):
 
 
 HEURISTICS: dict[str, type[PanController]] = {
-    "gather": GatherHeuristic, "spread": SpreadHeuristic, "toss": TossHeuristic, "serve": ServeHeuristic,
+    "gather": GatherHeuristic,
+    "spread": SpreadHeuristic,
+    "toss": TossHeuristic,
+    "serve": ServeHeuristic,
 }
+TASKS = tuple(HEURISTICS)
 
 
 def make_heuristic(task: str, env: Any = None, **kwargs: Any) -> PanController:

@@ -193,3 +193,15 @@ class Pan:
 
 def _rebuild_pan(polygon, cell, wall_height, name):
     return Pan(polygon, cell, wall_height, name=name)
+
+
+def grid_coordinates(shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, float]:
+    """(ys, xs, radius_cells) of a round pan's grid of `shape` (H, W): each row's and column's
+    offset from the grid centre in pan radii, and the radius in cells. A round pan of radius r
+    cells spans 2 r + 3 cells (its grid keeps one ring of outside cells), so this reads the
+    geometry off an observation's grid alone."""
+    H, W = shape
+    radius_cells = (min(H, W) - 3) / 2
+    ys = (np.arange(H) - (H - 1) / 2) / radius_cells
+    xs = (np.arange(W) - (W - 1) / 2) / radius_cells
+    return ys, xs, radius_cells

@@ -21,7 +21,7 @@ from .checks import check_task, require_sb3
 def _rows(info: dict, n: int) -> list[dict]:
     """Each of the n envs' entries of a Gymnasium batched info dict (masked keys dropped where
     False), built a key at a time: one `tolist()` per flat array instead of n scalar look-ups
-    (per env and key, the look-ups cost an adapter step most of its time)."""
+    (docs/PERFORMANCE.md has what that saves)."""
     rows: list[dict] = [{} for _ in range(n)]
     for key, value in info.items():
         if key.startswith("_"):
