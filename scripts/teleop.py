@@ -28,8 +28,8 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import numpy as np  # noqa: E402
 
-TASK_IDS = {"gather": "granular_env/Gather-v1", "spread": "granular_env/Spread-v1",
-            "toss": "granular_env/Toss-v1", "serve": "granular_env/Serve-v1"}
+from granular_env import ENV_IDS  # noqa: E402
+
 HUD_HEIGHT = 150
 SPILL_RUMBLE_STEP = 0.005  # rumble each time another 0.5 % of the rice has spilled
 DEVICES = ("auto", "evdev", "hidraw", "hid", "keyboard")
@@ -43,12 +43,16 @@ class UsageError(Exception):
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
-    p.add_argument("--task", choices=sorted(TASK_IDS), default="gather")
-    p.add_argument("--device", default="auto",
-                   help="auto | evdev | hidraw | hid | keyboard | replay:FILE (default: auto)")
+    p.add_argument("--task", choices=sorted(ENV_IDS), default="gather")
+    p.add_argument(
+        "--device", default="auto", help="auto | evdev | hidraw | hid | keyboard | replay:FILE (default: auto)"
+    )
     p.add_argument("--record", metavar="DATASET_ID", help="save the episodes as this Minari dataset")
-    p.add_argument("--overwrite", action="store_true",
-                   help="replace an existing dataset of that id (swapped out only once the new one is saved)")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace an existing dataset of that id (swapped out only once the new one is saved)",
+    )
     p.add_argument("--record-raw", metavar="FILE", help="write the remote's raw session (evdev/hidraw) to FILE")
     p.add_argument("--episodes", type=int, default=5)
     p.add_argument("--seed", type=int, default=0, help="episode i is reset with seed + i")
@@ -62,7 +66,7 @@ def parse_args(argv=None):
     p.add_argument("--screenshot", metavar="PNG", help="save the window as PNG after --screenshot-step steps")
     p.add_argument("--screenshot-step", type=int, default=60)
     args = p.parse_args(argv)
-    from agents.teleop.wiimote import GAIN_RANGE
+    from agents.teleop.control import GAIN_RANGE
 
     replay = args.device.startswith("replay:")
     if not (replay or args.device in DEVICES):
@@ -106,8 +110,11 @@ def _open_policy(device: str, env, args):
     from agents.teleop.wiimote import WiimotePolicy
 
     core = env.unwrapped.core
-    limits = {"max_tilt": core.sim.sim_params.max_tilt, "max_tilt_rate": core.sim.sim_params.max_tilt_rate,
-              "ctrl_dt": core.ctrl_dt}
+    limits = {
+        "max_tilt": core.sim.sim_params.max_tilt,
+        "max_tilt_rate": core.sim.sim_params.max_tilt_rate,
+        "ctrl_dt": core.ctrl_dt,
+    }
     wiimote_opts = dict(limits, gain=args.gain, invert_pitch=args.invert_pitch, invert_roll=args.invert_roll)
     if device == "auto":
         if evdev_available():
@@ -128,8 +135,10 @@ def _open_policy(device: str, env, args):
         path = device.split(":", 1)[1]
         if not os.path.isfile(path):
             where = "" if os.path.isabs(path) else f", relative to {os.getcwd()}"
-            raise UsageError(f"--device replay:{path}: no such session file "
-                             f"({'it is a directory' if os.path.isdir(path) else 'not found'}{where})")
+            raise UsageError(
+                f"--device replay:{path}: no such session file "
+                f"({'it is a directory' if os.path.isdir(path) else 'not found'}{where})"
+            )
         try:
             backend = ReplayBackend(path, poll_interval=core.ctrl_dt)
         except (OSError, ValueError) as err:  # unreadable, not a session, or a malformed line (named)
@@ -185,8 +194,10 @@ class TeleopWindow:
         try:
             import pygame
         except ImportError as err:
-            raise UsageError("the teleop window needs pygame: pip install pygame (or pip install "
-                             "'granular-env[teleop]'); without a window use --headless") from err
+            raise UsageError(
+                "the teleop window needs pygame: pip install pygame (or pip install "
+                "'granular-env[teleop]'); without a window use --headless"
+            ) from err
 
         self.pg = pygame
         pygame.init()
@@ -197,8 +208,10 @@ class TeleopWindow:
             self.screen = pygame.display.set_mode(self.size)
         except pygame.error as err:
             pygame.quit()
-            raise UsageError(f"cannot open a window ({err}); is there a display (DISPLAY / WAYLAND_DISPLAY)? "
-                             f"Without one use --headless with --device replay:FILE, evdev or hidraw") from err
+            raise UsageError(
+                f"cannot open a window ({err}); is there a display (DISPLAY / WAYLAND_DISPLAY)? "
+                f"Without one use --headless with --device replay:FILE, evdev or hidraw"
+            ) from err
         pygame.display.set_caption(title)
         self.font = pygame.font.Font(None, 22)
         self.big = pygame.font.Font(None, 120)
@@ -287,8 +300,10 @@ def check_record_target(args) -> None:
     if reason is not None and not args.overwrite:
         raise UsageError(f"--record: {incomplete_message(args.record, reason, '--overwrite')}")
     if dataset_exists(args.record) and not args.overwrite:
-        raise UsageError(f"--record: dataset {args.record!r} already exists in {datasets_root()} "
-                         "(MINARI_DATASETS_PATH); pick a new version or pass --overwrite")
+        raise UsageError(
+            f"--record: dataset {args.record!r} already exists in {datasets_root()} "
+            "(MINARI_DATASETS_PATH); pick a new version or pass --overwrite"
+        )
 
 
 def _run(args) -> int:
@@ -302,7 +317,7 @@ def _run(args) -> int:
     if args.record:
         check_record_target(args)
     windowed = not args.headless or bool(args.screenshot)  # a screenshot draws to a dummy window
-    env = gym.make(TASK_IDS[args.task], render_mode="rgb_array" if windowed else None)
+    env = gym.make(ENV_IDS[args.task], render_mode="rgb_array" if windowed else None)
     window = policy = None
     state = {"return": 0.0, "spilled": 0.0, "rumbled_at": 0.0, "frame": None, "steps": 0}
 
@@ -338,10 +353,20 @@ def _run(args) -> int:
         policy, device_name, device_info = open_policy(args.device, env, args)
         try:
             dataset, summary = record_episodes(
-                env, policy, args.record, episodes=args.episodes, seed=args.seed, device=device_name,
-                player=args.player, device_info=device_info, overwrite=args.overwrite,
-                description=f"human teleoperation of {TASK_IDS[args.task]} with {device_name}",
-                on_step=on_step, before_episode=before_episode, progress=args.headless)
+                env,
+                policy,
+                args.record,
+                episodes=args.episodes,
+                seed=args.seed,
+                device=device_name,
+                player=args.player,
+                device_info=device_info,
+                overwrite=args.overwrite,
+                description=f"human teleoperation of {ENV_IDS[args.task]} with {device_name}",
+                on_step=on_step,
+                before_episode=before_episode,
+                progress=args.headless,
+            )
         except NothingRecorded as err:
             print(f"{PROG}: {err}", file=sys.stderr)
             return 1
@@ -359,12 +384,15 @@ def _run(args) -> int:
         if window is not None:
             window.close()
         env.close()
-    print(f"{summary.episodes} episode(s), ended by {summary.ended_by}"
-          f"{': ' + summary.detail if summary.detail else ''}; returns "
-          + ", ".join(f"{r:+.2f}" for r in summary.returns))
+    print(
+        f"{summary.episodes} episode(s), ended by {summary.ended_by}"
+        f"{': ' + summary.detail if summary.detail else ''}; returns " + ", ".join(f"{r:+.2f}" for r in summary.returns)
+    )
     if dataset is not None:
-        print(f"saved dataset {args.record!r}: {dataset.total_episodes} episodes, {dataset.total_steps} steps "
-              f"(replay: python scripts/replay_dataset.py {args.record})")
+        print(
+            f"saved dataset {args.record!r}: {dataset.total_episodes} episodes, {dataset.total_steps} steps "
+            f"(replay: python scripts/replay_dataset.py {args.record})"
+        )
     return 128 + signal.SIGTERM if summary.detail == "SIGTERM" else 0
 
 

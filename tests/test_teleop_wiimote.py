@@ -17,10 +17,15 @@ from hypothesis import strategies as st
 
 from agents.teleop import protocol as P
 from agents.teleop.backends import EvdevBackend, HidrawBackend, WiimoteNotFound
-from agents.teleop.control import DEFAULT_CTRL_DT, DEFAULT_MAX_TILT, DEFAULT_MAX_TILT_RATE, DeviceDisconnected
+from agents.teleop.control import (
+    DEFAULT_CTRL_DT,
+    DEFAULT_MAX_TILT,
+    DEFAULT_MAX_TILT_RATE,
+    GAIN_STEP,
+    DeviceDisconnected,
+)
 from agents.teleop.session import ReplayBackend, SessionRecorder
 from agents.teleop.wiimote import (
-    GAIN_STEP,
     WiimotePolicy,
     accel_for_orientation,
     flick_strength,
@@ -253,8 +258,9 @@ def test_hidraw_handshake_mode_leds_rumble_bytes():
 def test_hidraw_falls_back_to_the_backup_calibration():
     bad = bytearray(REAL_CALIBRATION_BLOCK)
     bad[9] ^= 0xFF
-    device = FakeHidDevice([calibration_reply(bytes(bad)),
-                            calibration_reply(REAL_CALIBRATION_BLOCK, P.CALIBRATION_BACKUP_ADDRESS)])
+    device = FakeHidDevice(
+        [calibration_reply(bytes(bad)), calibration_reply(REAL_CALIBRATION_BLOCK, P.CALIBRATION_BACKUP_ADDRESS)]
+    )
     backend = HidrawBackend(device, clock=FakeClock())
     assert bytes([0x17, 0x00, 0x00, 0x00, 0x20, 0x00, 0x0A]) in device.writes
     assert backend.calibration.zero == (521, 521, 521)
@@ -296,13 +302,25 @@ class FakeEvdevDevice:
 
 def test_evdev_codes_match_python_evdev():
     assert P.EVDEV_KEY_CODES == {
-        ecodes.KEY_LEFT: "LEFT", ecodes.KEY_RIGHT: "RIGHT", ecodes.KEY_UP: "UP", ecodes.KEY_DOWN: "DOWN",
-        ecodes.KEY_NEXT: "PLUS", ecodes.KEY_PREVIOUS: "MINUS", ecodes.BTN_1: "ONE", ecodes.BTN_2: "TWO",
-        ecodes.BTN_A: "A", ecodes.BTN_B: "B", ecodes.BTN_MODE: "HOME",
+        ecodes.KEY_LEFT: "LEFT",
+        ecodes.KEY_RIGHT: "RIGHT",
+        ecodes.KEY_UP: "UP",
+        ecodes.KEY_DOWN: "DOWN",
+        ecodes.KEY_NEXT: "PLUS",
+        ecodes.KEY_PREVIOUS: "MINUS",
+        ecodes.BTN_1: "ONE",
+        ecodes.BTN_2: "TWO",
+        ecodes.BTN_A: "A",
+        ecodes.BTN_B: "B",
+        ecodes.BTN_MODE: "HOME",
     }
     assert (P.ABS_RX, P.ABS_RY, P.ABS_RZ) == (ecodes.ABS_RX, ecodes.ABS_RY, ecodes.ABS_RZ)
-    assert (P.EV_SYN, P.EV_KEY, P.EV_ABS, P.SYN_REPORT) == (ecodes.EV_SYN, ecodes.EV_KEY, ecodes.EV_ABS,
-                                                            ecodes.SYN_REPORT)
+    assert (P.EV_SYN, P.EV_KEY, P.EV_ABS, P.SYN_REPORT) == (
+        ecodes.EV_SYN,
+        ecodes.EV_KEY,
+        ecodes.EV_ABS,
+        ecodes.SYN_REPORT,
+    )
 
 
 class Remote:
@@ -352,8 +370,9 @@ def test_evdev_events_drive_the_policy_to_expected_actions():
     remote.tilt(pitch, roll, n=3)
     pose = np.array([math.radians(10), math.radians(-5)])
     action = policy.act(obs_at(*pose))
-    measured = remote_orientation(P.DEFAULT_CALIBRATION.to_g(np.rint(
-        np.array(remote.cal.zero) + accel_for_orientation(pitch, roll) * 104)))
+    measured = remote_orientation(
+        P.DEFAULT_CALIBRATION.to_g(np.rint(np.array(remote.cal.zero) + accel_for_orientation(pitch, roll) * 104))
+    )
     assert measured == pytest.approx((pitch, roll), abs=math.radians(1))
     pose32 = obs_at(*pose)["state"][:2].astype(float) * DEFAULT_MAX_TILT
     np.testing.assert_allclose(action[:2], expected_rate(measured, pose32), atol=1e-6)
@@ -422,8 +441,11 @@ def test_a_jerk_is_one_flick_whose_strength_grows_with_the_peak():
         remote.g([0.0, 0.2, 1.3])
         remote.tilt(0.0, 0.0, n=2)
         flick = policy.act(obs_at())[2]
-        magnitude = np.linalg.norm(P.DEFAULT_CALIBRATION.to_g(np.rint(
-            np.array(remote.cal.zero) + np.array([0.0, -0.5 * peak, 0.87 * peak]) * 104)))
+        magnitude = np.linalg.norm(
+            P.DEFAULT_CALIBRATION.to_g(
+                np.rint(np.array(remote.cal.zero) + np.array([0.0, -0.5 * peak, 0.87 * peak]) * 104)
+            )
+        )
         assert flick == pytest.approx(flick_action(flick_strength(magnitude)), abs=1e-6)
         assert policy.act(obs_at())[2] == 0.0  # one flick, one step
         strengths.append(flick)

@@ -13,10 +13,18 @@ from typing import Any
 
 import numpy as np
 
-# The env's defaults (granular_env.sim.params.SimParams and the envs' 30 Hz control).
-DEFAULT_MAX_TILT = math.radians(40.0)
-DEFAULT_MAX_TILT_RATE = math.pi
-DEFAULT_CTRL_DT = 1.0 / 30.0
+from granular_env.env import CTRL_DT
+from granular_env.observation import OBS_POSE
+from granular_env.sim import SimParams
+
+# The env's defaults: the simulator's limits and the envs' control step.
+DEFAULT_MAX_TILT = SimParams().max_tilt
+DEFAULT_MAX_TILT_RATE = SimParams().max_tilt_rate
+DEFAULT_CTRL_DT = CTRL_DT
+# Every human policy's gain on the hand's pose: Plus / Minus multiply / divide it by GAIN_STEP,
+# within GAIN_RANGE.
+GAIN_STEP = 1.25
+GAIN_RANGE = (0.25, 4.0)
 
 
 class DeviceDisconnected(RuntimeError):
@@ -25,30 +33,48 @@ class DeviceDisconnected(RuntimeError):
 
 def check_control_params(max_tilt: float, max_tilt_rate: float, ctrl_dt: float) -> None:
     for name, value in (("max_tilt", max_tilt), ("max_tilt_rate", max_tilt_rate), ("ctrl_dt", ctrl_dt)):
-        if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)) or not (
-            math.isfinite(value) and value > 0
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, (int, float, np.floating))
+            or not (math.isfinite(value) and value > 0)
         ):
             raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
     if max_tilt >= math.pi / 2:
         raise ValueError(f"max_tilt must be < pi/2 rad, got {max_tilt!r}")
 
 
+def check_gain(gain: float) -> float:
+    if not (GAIN_RANGE[0] <= gain <= GAIN_RANGE[1]):
+        raise ValueError(f"gain must be in [{GAIN_RANGE[0]}, {GAIN_RANGE[1]}], got {gain!r}")
+    return float(gain)
+
+
+def step_gain(gain: float, up: bool, down: bool) -> float:
+    """The gain after a Plus (`up`) and / or Minus (`down`) press, kept within GAIN_RANGE."""
+    if up:
+        gain = min(gain * GAIN_STEP, GAIN_RANGE[1])
+    if down:
+        gain = max(gain / GAIN_STEP, GAIN_RANGE[0])
+    return gain
+
+
 def current_pose(obs: Any, max_tilt: float) -> np.ndarray:
-    """Pan (pitch, roll) in rad from a single env's observation (obs["state"][0:2] * max_tilt)."""
+    """Pan (pitch, roll) in rad from a single env's observation (its state's OBS_POSE * max_tilt)."""
     if isinstance(obs, dict):
         if "state" not in obs:
             raise ValueError(f"obs must hold a 'state' entry (the env's Dict observation), got keys {sorted(obs)}")
         state = np.asarray(obs["state"], dtype=float)
     else:
         state = np.asarray(obs, dtype=float)
-    if state.ndim != 1 or state.shape[0] < 2:
-        raise ValueError(f"obs['state'] must be a 1-D vector of one env (teleop drives one pan), "
-                         f"got shape {state.shape}")
-    return state[:2] * max_tilt
+    if state.ndim != 1 or state.shape[0] < OBS_POSE.stop:
+        raise ValueError(
+            f"obs['state'] must be a 1-D vector of one env (teleop drives one pan), got shape {state.shape}"
+        )
+    return state[OBS_POSE] * max_tilt
 
 
 def tilt_rate_action(target: Any, pose: Any, max_tilt: float, max_tilt_rate: float, ctrl_dt: float) -> np.ndarray:
-    """Action[0:2] in [-1, 1]: the rate that moves `pose` to `target` (both rad) in one step."""
+    """The action's (pitch, roll) rates in [-1, 1]: the rate that moves `pose` to `target` (both rad) in one step."""
     target = np.clip(np.asarray(target, dtype=float), -max_tilt, max_tilt)
     rate = (target - np.asarray(pose, dtype=float)) / ctrl_dt
     return np.clip(rate / max_tilt_rate, -1.0, 1.0)

@@ -30,14 +30,14 @@ from .control import (
     DEFAULT_MAX_TILT,
     DEFAULT_MAX_TILT_RATE,
     check_control_params,
+    check_gain,
     current_pose,
+    step_gain,
     tilt_rate_action,
 )
 
 FLICK_CHARGE_S = 0.5  # holding Space this long gives a full-strength flick
 FLICK_MIN = 0.3
-GAIN_STEP = 1.25
-GAIN_RANGE = (0.25, 4.0)
 
 
 @dataclass(frozen=True)
@@ -60,8 +60,9 @@ class PygameControls:
         try:
             import pygame
         except ImportError as err:
-            raise ImportError("the keyboard policy needs pygame: pip install pygame "
-                              "(or pip install 'granular-env[teleop]')") from err
+            raise ImportError(
+                "the keyboard policy needs pygame: pip install pygame (or pip install 'granular-env[teleop]')"
+            ) from err
         if not 0 < lean <= 1:
             raise ValueError(f"lean must be a fraction of the max tilt in (0, 1], got {lean!r}")
         self.pygame = pygame
@@ -96,25 +97,36 @@ class PygameControls:
                 trigger = self.joystick.get_axis(5) if self.joystick.get_numaxes() > 5 else -1.0
                 flick_strength = 0.7 if trigger <= -0.99 else (trigger + 1) / 2
             end = end or (self.joystick.get_numbuttons() > 7 and bool(self.joystick.get_button(7)))
-        return Controls(lean=lean, flick_held=pressed(FLICK_KEY), flick_strength=flick_strength, end=end,
-                        recentre=bool(keys[pg.K_c]), gain_up=bool(keys[pg.K_PLUS] or keys[pg.K_EQUALS]
-                                                                  or keys[pg.K_KP_PLUS]),
-                        gain_down=bool(keys[pg.K_MINUS] or keys[pg.K_KP_MINUS]))
+        return Controls(
+            lean=lean,
+            flick_held=pressed(FLICK_KEY),
+            flick_strength=flick_strength,
+            end=end,
+            recentre=bool(keys[pg.K_c]),
+            gain_up=bool(keys[pg.K_PLUS] or keys[pg.K_EQUALS] or keys[pg.K_KP_PLUS]),
+            gain_down=bool(keys[pg.K_MINUS] or keys[pg.K_KP_MINUS]),
+        )
 
 
 class KeyboardPolicy:
     """Keys held -> target lean -> tilt-rate action; Space charges and throws a flick."""
 
-    def __init__(self, controls: Any = None, *, max_tilt: float = DEFAULT_MAX_TILT,
-                 max_tilt_rate: float = DEFAULT_MAX_TILT_RATE, ctrl_dt: float = DEFAULT_CTRL_DT,
-                 gain: float = 1.0) -> None:
+    def __init__(
+        self,
+        controls: Any = None,
+        *,
+        max_tilt: float = DEFAULT_MAX_TILT,
+        max_tilt_rate: float = DEFAULT_MAX_TILT_RATE,
+        ctrl_dt: float = DEFAULT_CTRL_DT,
+        gain: float = 1.0,
+    ) -> None:
         check_control_params(max_tilt, max_tilt_rate, ctrl_dt)
-        if not (GAIN_RANGE[0] <= gain <= GAIN_RANGE[1]):
-            raise ValueError(f"gain must be in [{GAIN_RANGE[0]}, {GAIN_RANGE[1]}], got {gain!r}")
+        gain = check_gain(gain)
         self.controls = controls if controls is not None else PygameControls()
         if not callable(getattr(self.controls, "read", None)):
-            raise TypeError(f"controls must have a read() method returning Controls, "
-                            f"got {type(self.controls).__name__}")
+            raise TypeError(
+                f"controls must have a read() method returning Controls, got {type(self.controls).__name__}"
+            )
         self.max_tilt, self.max_tilt_rate, self.ctrl_dt = float(max_tilt), float(max_tilt_rate), float(ctrl_dt)
         self.gain = float(gain)
         self.end_requested = False
@@ -130,10 +142,7 @@ class KeyboardPolicy:
     def act(self, obs: Any) -> np.ndarray:
         pose = current_pose(obs, self.max_tilt)
         c = self.controls.read()
-        if c.gain_up and not self._last.gain_up:
-            self.gain = min(self.gain * GAIN_STEP, GAIN_RANGE[1])
-        if c.gain_down and not self._last.gain_down:
-            self.gain = max(self.gain / GAIN_STEP, GAIN_RANGE[0])
+        self.gain = step_gain(self.gain, c.gain_up and not self._last.gain_up, c.gain_down and not self._last.gain_down)
         if c.end:
             self.end_requested = True
         lean = np.clip(np.asarray(c.lean, dtype=float), -1.0, 1.0)
@@ -159,5 +168,11 @@ class KeyboardPolicy:
         pass
 
     def status(self) -> dict:
-        return {"device": getattr(self.controls, "name", "keyboard"), "connected": True, "battery": None,
-                "gain": self.gain, "clutched": False, "flicks": self.flicks}
+        return {
+            "device": getattr(self.controls, "name", "keyboard"),
+            "connected": True,
+            "battery": None,
+            "gain": self.gain,
+            "clutched": False,
+            "flicks": self.flicks,
+        }

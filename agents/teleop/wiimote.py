@@ -17,7 +17,7 @@ remote's axes turn out mirrored, `invert_pitch` / `invert_roll` flip them.
 Control. Remote (pitch, roll), low-pass filtered (time constant `smoothing` s, from the
 samples' own timestamps, so a replay is bit for bit), minus the zero pose, through a dead
 zone and times `gain`, is the target pan pose; `control.tilt_rate_action` turns the gap to
-the pan's current pose (obs["state"][0:2]) into the tilt-rate action. Readings whose
+the pan's current pose (the state's OBS_POSE) into the tilt-rate action. Readings whose
 magnitude is far from 1 g (the hand is accelerating, not tilting) do not move the target.
 
 Flick. A jerk whose acceleration magnitude passes `flick_threshold` (1.8 g, well above the
@@ -29,8 +29,9 @@ Buttons: A = zero pose := the remote's current orientation (re-centre). B held =
 the pan holds still while you re-grip or re-position the remote; on release the zero pose
 is shifted so the pan continues from where it is (no jump); flicks are ignored while
 clutched. Home = end the episode (`end_requested`, read by the teleop loop). Plus / Minus =
-gain x1.25 / /1.25 within [0.25, 4]. The LEDs show the player slot; the remote rumbles
-briefly on a flick and, when the teleop loop calls `notify_spill`, on a spill.
+gain times / divided by control.GAIN_STEP within control.GAIN_RANGE. The LEDs show the player
+slot; the remote rumbles briefly on a flick and, when the teleop loop calls `notify_spill`,
+on a spill.
 """
 
 from __future__ import annotations
@@ -48,13 +49,13 @@ from .control import (
     DEFAULT_MAX_TILT_RATE,
     apply_dead_zone,
     check_control_params,
+    check_gain,
     current_pose,
+    step_gain,
     tilt_rate_action,
 )
 from .protocol import player_leds
 
-GAIN_STEP = 1.25
-GAIN_RANGE = (0.25, 4.0)
 # The ADXL330 in the remote is rated to at least +-3 g (WiiBrew, Accelerometer); a full-
 # strength flick is a jerk near that limit.
 FLICK_FULL_G = 3.5
@@ -102,11 +103,11 @@ class WiimotePolicy:
     ) -> None:
         for method in ("poll", "set_leds", "pulse_rumble"):
             if not callable(getattr(backend, method, None)):
-                raise TypeError(f"backend must have a {method}() method (a WiimoteBackend), "
-                                f"got {type(backend).__name__}")
+                raise TypeError(
+                    f"backend must have a {method}() method (a WiimoteBackend), got {type(backend).__name__}"
+                )
         check_control_params(max_tilt, max_tilt_rate, ctrl_dt)
-        if not (GAIN_RANGE[0] <= gain <= GAIN_RANGE[1]):
-            raise ValueError(f"gain must be in [{GAIN_RANGE[0]}, {GAIN_RANGE[1]}], got {gain!r}")
+        gain = check_gain(gain)
         if not (0 <= dead_zone < max_tilt):
             raise ValueError(f"dead_zone must be in [0, max_tilt) rad, got {dead_zone!r}")
         if not (smoothing >= 0 and math.isfinite(smoothing)):
@@ -149,8 +150,9 @@ class WiimotePolicy:
             self._handle(sample)
         action = np.zeros(3, dtype=np.float32)
         if not self.clutched:
-            action[:2] = tilt_rate_action(self.target_pose(), self._pan_pose, self.max_tilt, self.max_tilt_rate,
-                                          self.ctrl_dt)
+            action[:2] = tilt_rate_action(
+                self.target_pose(), self._pan_pose, self.max_tilt, self.max_tilt_rate, self.ctrl_dt
+            )
         if self._pending_flick > 0:
             action[2] = flick_action(self._pending_flick)  # the strength above the flick threshold
             self._pending_flick = 0.0
@@ -189,10 +191,7 @@ class WiimotePolicy:
         self.buttons = sample.buttons
         if "A" in pressed and self.remote_pose is not None:
             self.zero = self.remote_pose.copy()
-        if "PLUS" in pressed:
-            self.gain = min(self.gain * GAIN_STEP, GAIN_RANGE[1])
-        if "MINUS" in pressed:
-            self.gain = max(self.gain / GAIN_STEP, GAIN_RANGE[0])
+        self.gain = step_gain(self.gain, "PLUS" in pressed, "MINUS" in pressed)
         if "HOME" in pressed:
             self.end_requested = True
         if "B" in pressed:
