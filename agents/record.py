@@ -21,7 +21,8 @@ from that seed (scripts/replay_dataset.py) gives the same rewards.
     (with .dataset, .summary, chained to the cause) is raised.
   The unfinished episode is kept, truncated at its last step.
 - A half-written dataset (an older version's interrupted save) is reported by
-  `check_dataset_id` with the one-line fix.
+  `check_dataset_id` (agents/datasets.py, with the dataset paths; re-exported here) with the
+  one-line fix.
 - Metadata: Minari's own (author = the player's name, algorithm_name = the device) plus a
   "recording" entry: task, env id, device description and calibration, player, seeds,
   control rate, and how the recording ended.
@@ -47,10 +48,40 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from agents.datasets import (
+    CODE_PERMALINK,
+    RECORDING_KEY,
+    _minari,
+    check_dataset_id,
+    dataset_exists,
+    dataset_path,
+    datasets_root,
+    episode_seeds,
+    incomplete_message,
+    incomplete_reason,
+    recording_metadata,
+)
 from agents.teleop.control import DeviceDisconnected
 
-RECORDING_KEY = "recording"
-CODE_PERMALINK = "granular-env: agents/record.py"
+__all__ = [
+    "CODE_PERMALINK",
+    "RECORDING_KEY",
+    "EndEpisodeOnRequest",
+    "NothingRecorded",
+    "RecordingFailed",
+    "RecordingSummary",
+    "StopSignals",
+    "check_dataset_id",
+    "dataset_exists",
+    "dataset_path",
+    "datasets_root",
+    "episode_seeds",
+    "incomplete_message",
+    "incomplete_reason",
+    "record_episodes",
+    "recording_metadata",
+]
+
 STAGING_PREFIX = ".recording-"  # hidden: minari's listing skips hidden folders
 GIVE_UP_SIGNALS = 3  # this many signals before the current step ends abandon the step
 
@@ -66,90 +97,6 @@ class RecordingFailed(RuntimeError):
         super().__init__(message)
         self.dataset = dataset
         self.summary = summary
-
-
-def _minari():
-    try:
-        import minari
-    except ImportError as err:
-        raise ImportError("recording datasets needs Minari: pip install 'minari>=0.5' h5py "
-                          "(or pip install 'granular-env[datasets]')") from err
-    return minari
-
-
-def dataset_path(dataset_id: str) -> str:
-    """The folder of a local dataset (its files are in <folder>/data)."""
-    _minari()  # first: the clear missing-dependency error, not a raw one from the import below
-    from minari.storage.datasets_root_dir import get_dataset_path
-
-    return os.fspath(get_dataset_path(dataset_id))
-
-
-def dataset_exists(dataset_id: str) -> bool:
-    """Whether anything, complete or half-written, holds this id's place."""
-    return os.path.exists(os.path.join(dataset_path(dataset_id), "data"))
-
-
-def incomplete_reason(dataset_id: str) -> str | None:
-    """Why the dataset at this id is half-written (None: absent or complete). Catches what an
-    older recorder's interrupted save left: an empty or partial data folder, metadata without
-    the dataset id, or a recording of ours without its "recording" entry."""
-    data = os.path.join(dataset_path(dataset_id), "data")
-    if not os.path.exists(data):
-        return None
-    meta_file = os.path.join(data, "metadata.json")
-    if not os.path.isfile(meta_file):
-        return "its data folder has no metadata.json"
-    try:
-        with open(meta_file, encoding="utf-8") as f:
-            meta = json.load(f)
-    except (OSError, ValueError) as err:
-        return f"its metadata.json is unreadable ({err})"
-    if not isinstance(meta, dict) or "dataset_id" not in meta:
-        return "its metadata.json has no dataset_id (the save stopped before its metadata)"
-    if meta.get("data_format", "hdf5") == "hdf5" and not os.path.isfile(os.path.join(data, "main_data.hdf5")):
-        return "its data folder has no main_data.hdf5"
-    if meta.get("code_permalink") == CODE_PERMALINK and RECORDING_KEY not in meta:
-        return "it has no 'recording' entry (the save stopped before the end)"
-    return None
-
-
-def incomplete_message(dataset_id: str, reason: str, overwrite_flag: str = "overwrite=True") -> str:
-    """One line naming a half-written dataset, why, and the command that removes it."""
-    return (f"dataset {dataset_id!r} is half-written ({reason}), left by an interrupted save of an older "
-            f"version; remove it with: rm -r '{dataset_path(dataset_id)}' (or pass {overwrite_flag})")
-
-
-def datasets_root() -> str:
-    """Where local datasets live: MINARI_DATASETS_PATH, else ~/.minari/datasets (for messages)."""
-    root = os.environ.get("MINARI_DATASETS_PATH")  # as minari.storage.datasets_root_dir reads it
-    return root if root is not None else os.path.join(os.path.expanduser("~"), ".minari", "datasets")
-
-
-def check_dataset_id(dataset_id: str, overwrite: bool = False, *, delete: bool = True) -> None:
-    """Fail before anyone plays: a bad id, an existing dataset (without overwrite) or a
-    half-written one (named, with the command that removes it) would lose the session.
-    With overwrite and delete=True an existing dataset is deleted now; record_episodes
-    passes delete=False and swaps it out only when the new one is saved."""
-    minari = _minari()
-    if not isinstance(dataset_id, str) or not dataset_id:
-        raise ValueError(f"dataset_id must be a non-empty string like 'granular/gather/teleop-v0', got {dataset_id!r}")
-    from minari.dataset.minari_dataset import parse_dataset_id
-
-    try:
-        parse_dataset_id(dataset_id)
-    except (ValueError, AssertionError) as err:
-        raise ValueError(f"dataset_id {dataset_id!r} is not a Minari id '(namespace/)(env_name/)name-v<version>': "
-                         f"{err}") from err
-    if not dataset_exists(dataset_id):
-        return
-    reason = incomplete_reason(dataset_id)
-    if reason is not None and not overwrite:
-        raise ValueError(incomplete_message(dataset_id, reason))
-    if not overwrite:
-        raise ValueError(f"dataset {dataset_id!r} already exists; pick a new version or pass overwrite=True")
-    if delete:
-        shutil.rmtree(dataset_path(dataset_id)) if reason is not None else minari.delete_dataset(dataset_id)
 
 
 class EndEpisodeOnRequest(gym.Wrapper):
@@ -189,6 +136,17 @@ class RecordingSummary:
     @property
     def episodes(self) -> int:
         return len(self.lengths)
+
+    def start_episode(self, seed: int) -> None:
+        self.seeds.append(seed)
+        self.returns.append(0.0)
+        self.lengths.append(0)
+        self.successes.append(False)
+
+    def drop_last(self) -> None:
+        """Forget the last episode (one that never stepped, or whose steps were not kept)."""
+        for values in (self.seeds, self.returns, self.lengths, self.successes):
+            values.pop()
 
 
 class StopSignals:
@@ -261,6 +219,49 @@ def record_episodes(
     (MinariDataset or None, RecordingSummary); raises NothingRecorded when no step was
     played, RecordingFailed (after saving) when an exception stopped it.
     """
+    collector, ender = _collector(env, policy, dataset_id, episodes, overwrite)
+    summary = RecordingSummary(dataset_id)
+    about = {"device": device, "player": player, "device_info": device_info, "description": description}
+    with StopSignals() as signals:
+        play = (collector, ender, policy, summary, signals, int(episodes), int(seed), on_step, before_episode, progress)
+        failure = _stopped_by(summary, lambda: _play(*play))
+        dataset = _keep(collector, env, summary, signals, failure, about)
+    if failure is not None:
+        raise RecordingFailed(
+            f"the recording stopped at episode {summary.episodes} by {summary.detail}; the {summary.episodes} "
+            f"episode(s) played were saved as {dataset_id!r} (the last one truncated)",
+            dataset,
+            summary,
+        ) from failure
+    return dataset, summary
+
+
+def _keep(collector, env, summary: RecordingSummary, signals: StopSignals, failure: Exception | None, about: dict):
+    """After playing: save what was played (None when only playing; a failure is raised there
+    as it is), holding the signals that arrive meanwhile."""
+    signals.saving = True
+    held_before_save = len(signals.received)
+    if summary.lengths and summary.lengths[-1] == 0:  # stopped before its first step: nothing to keep
+        summary.drop_last()
+    # The collector is dropped, not closed: close() would close the caller's env too.
+    if summary.dataset_id is None:
+        if failure is not None:
+            raise failure
+        return None
+    if not summary.lengths:
+        raise NothingRecorded(
+            f"nothing recorded for {summary.dataset_id!r}: stopped ({summary.ended_by}"
+            f"{': ' + summary.detail if failure else ''}) before the first step"
+        ) from failure
+    dataset = _save(collector, env, summary.dataset_id, summary, **about)
+    summary.signals = len(signals.received)
+    summary.signals_during_save = summary.signals - held_before_save
+    return dataset
+
+
+def _collector(env: gym.Env, policy: Any, dataset_id: str | None, episodes: Any, overwrite: bool) -> tuple:
+    """(collector, ender): the env that records (a minari.DataCollector; the bare wrapper when
+    only playing) and the wrapper under it that ends an episode on request; checks the inputs."""
     minari = _minari()
     if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes < 1:
         raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
@@ -268,45 +269,24 @@ def record_episodes(
         raise TypeError(f"policy must have act(obs) (agents.policy.Policy), got {type(policy).__name__}")
     ender = EndEpisodeOnRequest(env)
     if dataset_id is None:  # play only
-        collector = ender
-    else:
-        check_dataset_id(dataset_id, overwrite, delete=False)
-        collector = minari.DataCollector(ender, record_infos=False, jpeg_encoding=False)
-    summary = RecordingSummary(dataset_id)
-    failure = None
-    with StopSignals() as signals:
-        try:
-            _play(collector, ender, policy, summary, signals, int(episodes), int(seed), on_step, before_episode,
-                  progress)
-        except KeyboardInterrupt:
-            summary.ended_by, summary.detail = "interrupted", "Ctrl-C"
-        except DeviceDisconnected as err:
-            summary.ended_by, summary.detail = "disconnected", str(err)
-        except Exception as err:  # noqa: BLE001 - saved first, then raised as RecordingFailed
-            failure = err
-            summary.ended_by, summary.detail = "error", f"{type(err).__name__}: {err}"
-        signals.saving = True
-        held_before_save = len(signals.received)
-        if summary.lengths and summary.lengths[-1] == 0:  # stopped before its first step: nothing to keep
-            for values in (summary.seeds, summary.returns, summary.lengths, summary.successes):
-                values.pop()
-        # The collector is dropped, not closed: close() would close the caller's env too.
-        if dataset_id is None:
-            if failure is not None:
-                raise failure
-            return None, summary
-        if not summary.lengths:
-            raise NothingRecorded(f"nothing recorded for {dataset_id!r}: stopped ({summary.ended_by}"
-                                  f"{': ' + summary.detail if failure else ''}) before the first step") from failure
-        dataset = _save(collector, env, dataset_id, summary, device=device, player=player,
-                        device_info=device_info, description=description)
-        summary.signals = len(signals.received)
-        summary.signals_during_save = summary.signals - held_before_save
-    if failure is not None:
-        raise RecordingFailed(f"the recording stopped at episode {summary.episodes} by {summary.detail}; the "
-                              f"{summary.episodes} episode(s) played were saved as {dataset_id!r} (the last one "
-                              "truncated)", dataset, summary) from failure
-    return dataset, summary
+        return ender, ender
+    check_dataset_id(dataset_id, overwrite, delete=False)
+    return minari.DataCollector(ender, record_infos=False, jpeg_encoding=False), ender
+
+
+def _stopped_by(summary: RecordingSummary, play: Callable[[], None]) -> Exception | None:
+    """Run `play()`; a Ctrl-C or a disconnect ends it, as does any other exception, which
+    is returned (to be raised once what was played is saved). summary.ended_by says which."""
+    try:
+        play()
+    except KeyboardInterrupt:
+        summary.ended_by, summary.detail = "interrupted", "Ctrl-C"
+    except DeviceDisconnected as err:
+        summary.ended_by, summary.detail = "disconnected", str(err)
+    except Exception as err:  # noqa: BLE001 - saved first, then raised as RecordingFailed
+        summary.ended_by, summary.detail = "error", f"{type(err).__name__}: {err}"
+        return err
+    return None
 
 
 def _play(collector, ender, policy, summary, signals, episodes, seed, on_step, before_episode, progress) -> None:
@@ -321,10 +301,7 @@ def _play(collector, ender, policy, summary, signals, episodes, seed, on_step, b
             obs, _ = collector.reset(seed=episode_seed)
             if hasattr(policy, "reset"):
                 policy.reset()
-            summary.seeds.append(episode_seed)
-            summary.returns.append(0.0)
-            summary.lengths.append(0)
-            summary.successes.append(False)
+            summary.start_episode(episode_seed)
             step = 0
             while True:
                 action = policy.act(obs)
@@ -356,16 +333,8 @@ def _save(collector, env, dataset_id, summary, *, device, player, device_info, d
     from minari.dataset.minari_dataset import parse_dataset_id
     from minari.dataset.minari_storage import MinariStorage
     from minari.namespace import create_namespace, list_local_namespaces
-    from minari.utils import _generate_dataset_metadata
 
-    env_id = env.spec.id if env.spec is not None else None
-    with warnings.catch_warnings():
-        # Minari warns for every optional field left empty (email, permalink, eval env).
-        warnings.filterwarnings("ignore", message=r"`(author|author_email|code_permalink|eval_env|algorithm_name"
-                                                  r"|description)`", category=UserWarning)
-        metadata = _generate_dataset_metadata(
-            dataset_id, copy.deepcopy(env.spec), None, device, player or "unknown", None, CODE_PERMALINK,
-            None, None, None, 100, description or f"{device} episodes of {env_id}", None)
+    metadata = _dataset_metadata(env, dataset_id, device, player, description)
     root = datasets_root()
     os.makedirs(root, exist_ok=True)
     staging = tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=root)
@@ -376,21 +345,10 @@ def _save(collector, env, dataset_id, summary, *, device, player, device_info, d
         buffer = getattr(collector, "_buffer", None)
         if buffer is not None and len(buffer) > 0 and summary.lengths and summary.lengths[-1] != len(buffer):
             collector._buffer = None  # the unfinished episode's buffer and summary disagree: keep the finished
-            for values in (summary.seeds, summary.returns, summary.lengths, summary.successes):
-                values.pop()
+            summary.drop_last()
         collector._save_to_disk(data, metadata)  # flushes the unfinished episode, truncated
-        MinariStorage.read(data).update_metadata({RECORDING_KEY: _jsonable({
-            "env_id": env_id,
-            "task": getattr(env.unwrapped, "task_name", None),
-            "device": device,
-            "device_info": device_info or {},
-            "player": player,
-            "seeds": summary.seeds,
-            "returns": summary.returns,
-            "control_hz": env.metadata.get("render_fps"),
-            "ended_by": summary.ended_by,
-            "detail": summary.detail,
-        })})
+        entry = _recording_entry(env, summary, device, device_info, player)
+        MinariStorage.read(data).update_metadata({RECORDING_KEY: _jsonable(entry)})
         namespace = parse_dataset_id(dataset_id)[0]
         if namespace is not None and namespace not in list_local_namespaces():
             create_namespace(namespace)
@@ -403,6 +361,48 @@ def _save(collector, env, dataset_id, summary, *, device, player, device_info, d
     with contextlib.suppress(AttributeError, OSError):
         collector._tmp_dir.cleanup()  # the fresh, empty temporary storage _save_to_disk opened
     return minari.load_dataset(dataset_id)
+
+
+def _dataset_metadata(env, dataset_id: str, device: str, player: str | None, description: str | None) -> dict:
+    """Minari's own metadata: author = the player, algorithm_name = the device."""
+    from minari.utils import _generate_dataset_metadata
+
+    env_id = env.spec.id if env.spec is not None else None
+    with warnings.catch_warnings():
+        # Minari warns for every optional field left empty (email, permalink, eval env).
+        optional = r"`(author|author_email|code_permalink|eval_env|algorithm_name|description)`"
+        warnings.filterwarnings("ignore", message=optional, category=UserWarning)
+        return _generate_dataset_metadata(
+            dataset_id,
+            copy.deepcopy(env.spec),
+            eval_env=None,
+            algorithm_name=device,
+            author=player or "unknown",
+            author_email=None,
+            code_permalink=CODE_PERMALINK,
+            ref_min_score=None,
+            ref_max_score=None,
+            expert_policy=None,
+            num_episodes_average_score=100,
+            description=description or f"{device} episodes of {env_id}",
+            requirements=None,
+        )
+
+
+def _recording_entry(env, summary: RecordingSummary, device: str, device_info: dict | None, player: str | None) -> dict:
+    """The dataset's "recording" metadata entry (`recording_metadata` reads it back)."""
+    return {
+        "env_id": env.spec.id if env.spec is not None else None,
+        "task": getattr(env.unwrapped, "task_name", None),
+        "device": device,
+        "device_info": device_info or {},
+        "player": player,
+        "seeds": summary.seeds,
+        "returns": summary.returns,
+        "control_hz": env.metadata.get("render_fps"),
+        "ended_by": summary.ended_by,
+        "detail": summary.detail,
+    }
 
 
 def _keep_collected(collector, err: BaseException) -> None:
@@ -439,14 +439,3 @@ def _swap_in(staged: str, target: str) -> None:
         os.rename(staged, target)
         staged = aside
     shutil.rmtree(staged, ignore_errors=True)  # now the old dataset
-
-
-def recording_metadata(dataset) -> dict:
-    """The "recording" entry written by `record_episodes` (empty dict when absent)."""
-    return dict(dataset.storage.metadata.get(RECORDING_KEY, {}))
-
-
-def episode_seeds(dataset) -> list:
-    """The reset seed of each episode, from Minari's episode metadata."""
-    metas = dataset.storage.get_episode_metadata(dataset.episode_indices)
-    return [int(m["seed"]) if m.get("seed") is not None else None for m in metas]

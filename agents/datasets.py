@@ -1,0 +1,111 @@
+"""Local Minari datasets by id: where they live, whether one exists or is half-written, the
+check made before anyone plays (`check_dataset_id`), and reading back what agents/record.py
+stored. Minari is imported lazily, with a clear error when it is missing."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+
+RECORDING_KEY = "recording"
+CODE_PERMALINK = "granular-env: agents/record.py"
+
+
+def _minari():
+    try:
+        import minari
+    except ImportError as err:
+        raise ImportError(
+            "recording datasets needs Minari: pip install 'minari>=0.5' h5py (or pip install 'granular-env[datasets]')"
+        ) from err
+    return minari
+
+
+def dataset_path(dataset_id: str) -> str:
+    """The folder of a local dataset (its files are in <folder>/data)."""
+    _minari()  # first: the clear missing-dependency error, not a raw one from the import below
+    from minari.storage.datasets_root_dir import get_dataset_path
+
+    return os.fspath(get_dataset_path(dataset_id))
+
+
+def dataset_exists(dataset_id: str) -> bool:
+    """Whether anything, complete or half-written, holds this id's place."""
+    return os.path.exists(os.path.join(dataset_path(dataset_id), "data"))
+
+
+def incomplete_reason(dataset_id: str) -> str | None:
+    """Why the dataset at this id is half-written (None: absent or complete). Catches what an
+    older recorder's interrupted save left: an empty or partial data folder, metadata without
+    the dataset id, or a recording of ours without its "recording" entry."""
+    data = os.path.join(dataset_path(dataset_id), "data")
+    if not os.path.exists(data):
+        return None
+    meta_file = os.path.join(data, "metadata.json")
+    if not os.path.isfile(meta_file):
+        return "its data folder has no metadata.json"
+    try:
+        with open(meta_file, encoding="utf-8") as f:
+            meta = json.load(f)
+    except (OSError, ValueError) as err:
+        return f"its metadata.json is unreadable ({err})"
+    if not isinstance(meta, dict) or "dataset_id" not in meta:
+        return "its metadata.json has no dataset_id (the save stopped before its metadata)"
+    if meta.get("data_format", "hdf5") == "hdf5" and not os.path.isfile(os.path.join(data, "main_data.hdf5")):
+        return "its data folder has no main_data.hdf5"
+    if meta.get("code_permalink") == CODE_PERMALINK and RECORDING_KEY not in meta:
+        return "it has no 'recording' entry (the save stopped before the end)"
+    return None
+
+
+def incomplete_message(dataset_id: str, reason: str, overwrite_flag: str = "overwrite=True") -> str:
+    """One line naming a half-written dataset, why, and the command that removes it."""
+    return (
+        f"dataset {dataset_id!r} is half-written ({reason}), left by an interrupted save of an older "
+        f"version; remove it with: rm -r '{dataset_path(dataset_id)}' (or pass {overwrite_flag})"
+    )
+
+
+def datasets_root() -> str:
+    """Where local datasets live: MINARI_DATASETS_PATH, else ~/.minari/datasets (for messages)."""
+    root = os.environ.get("MINARI_DATASETS_PATH")  # as minari.storage.datasets_root_dir reads it
+    return root if root is not None else os.path.join(os.path.expanduser("~"), ".minari", "datasets")
+
+
+def check_dataset_id(dataset_id: str, overwrite: bool = False, *, delete: bool = True) -> None:
+    """Fail before anyone plays: a bad id, an existing dataset (without overwrite) or a
+    half-written one (named, with the command that removes it) would lose the session.
+    With overwrite and delete=True an existing dataset is deleted now; record_episodes
+    passes delete=False and swaps it out only when the new one is saved."""
+    minari = _minari()
+    if not isinstance(dataset_id, str) or not dataset_id:
+        raise ValueError(f"dataset_id must be a non-empty string like 'granular/gather/teleop-v0', got {dataset_id!r}")
+    from minari.dataset.minari_dataset import parse_dataset_id
+
+    try:
+        parse_dataset_id(dataset_id)
+    except (ValueError, AssertionError) as err:
+        raise ValueError(
+            f"dataset_id {dataset_id!r} is not a Minari id '(namespace/)(env_name/)name-v<version>': {err}"
+        ) from err
+    if not dataset_exists(dataset_id):
+        return
+    reason = incomplete_reason(dataset_id)
+    if reason is not None and not overwrite:
+        raise ValueError(incomplete_message(dataset_id, reason))
+    if not overwrite:
+        raise ValueError(f"dataset {dataset_id!r} already exists; pick a new version or pass overwrite=True")
+    if delete:
+        shutil.rmtree(dataset_path(dataset_id)) if reason is not None else minari.delete_dataset(dataset_id)
+
+
+def recording_metadata(dataset) -> dict:
+    """The "recording" entry written by `record_episodes` (empty dict when absent)."""
+    return dict(dataset.storage.metadata.get(RECORDING_KEY, {}))
+
+
+def episode_seeds(dataset) -> list:
+    """The reset seed of each episode, from Minari's episode metadata."""
+    metas = dataset.storage.get_episode_metadata(dataset.episode_indices)
+    return [int(m["seed"]) if m.get("seed") is not None else None for m in metas]
