@@ -8,7 +8,7 @@ has the training episodes that ended and a deterministic evaluation every --eval
 steps and at the end, so a run too short for any episode to end still has one; train.txt
 says why when there is none (--eval-episodes 0). `--resume PATH` continues a saved
 model; `--warm-start heuristic` (PPO) first clones the task's scripted controller into the
-policy (options via `--ws KEY=VALUE`, see agents/sb3.py pretrain_from_policy); `--ship`
+policy (options via `--ws KEY=VALUE`, see agents/sb3/warm_start.py pretrain_from_policy); `--ship`
 also copies the final model to agents/models/<task>-<algo>.zip.
 """
 
@@ -41,14 +41,29 @@ def main(argv=None) -> int:
     parser.add_argument("--no-video", action="store_true")
     parser.add_argument("--video-format", choices=VIDEO_FORMATS, default="mp4")
     parser.add_argument("--eval-freq", type=int, default=25_000, help="env steps between evaluations")
-    parser.add_argument("--eval-episodes", type=int, default=10,
-                        help="episodes per evaluation (seeds 20000 + k; 0: no evaluation)")
-    parser.add_argument("--hp", nargs="*", default=[], metavar="KEY=VALUE",
-                        help="algorithm hyperparameters, e.g. learning_rate=1e-4 n_epochs=5")
-    parser.add_argument("--warm-start", choices=("heuristic",), default=None,
-                        help="PPO: first clone the task's scripted controller into the policy (DAgger)")
-    parser.add_argument("--ws", nargs="*", default=[], metavar="KEY=VALUE",
-                        help="warm-start options, e.g. samples=40000 iterations=4 epochs=4 log_std=-1.5")
+    parser.add_argument(
+        "--eval-episodes", type=int, default=10, help="episodes per evaluation (seeds 20000 + k; 0: no evaluation)"
+    )
+    parser.add_argument(
+        "--hp",
+        nargs="*",
+        default=[],
+        metavar="KEY=VALUE",
+        help="algorithm hyperparameters, e.g. learning_rate=1e-4 n_epochs=5",
+    )
+    parser.add_argument(
+        "--warm-start",
+        choices=("heuristic",),
+        default=None,
+        help="PPO: first clone the task's scripted controller into the policy (DAgger)",
+    )
+    parser.add_argument(
+        "--ws",
+        nargs="*",
+        default=[],
+        metavar="KEY=VALUE",
+        help="warm-start options, e.g. samples=40000 iterations=4 epochs=4 log_std=-1.5",
+    )
     parser.add_argument("--ship", action="store_true", help="copy the model to agents/models/<task>-<algo>.zip")
     args = parser.parse_args(argv)
     if args.eval_freq < 1:
@@ -57,6 +72,7 @@ def main(argv=None) -> int:
         parser.error(f"--eval-episodes must be >= 0, got {args.eval_episodes}")
     if args.resume is not None and not args.resume.exists():
         parser.error(f"--resume: no such file {args.resume}")
+
     def numbers(items, flag):
         out = {}
         for item in items:
@@ -73,13 +89,27 @@ def main(argv=None) -> int:
     warm_start_kwargs = numbers(args.ws, "--ws")
     if warm_start_kwargs and args.warm_start is None:
         parser.error("--ws needs --warm-start")
-    _, run_dir = train(args.task, args.algo, args.timesteps, args.seed, num_envs=args.num_envs, device=args.device,
-                       run_dir=args.run_dir, resume=args.resume, checkpoint_freq=args.checkpoint_freq,
-                       progress_bar=not args.no_progress, tensorboard=not args.no_tensorboard,
-                       video=not args.no_video, hyperparameters=hyperparameters,
-                       warm_start=args.warm_start, warm_start_kwargs=warm_start_kwargs,
-                       verbose=1 if args.warm_start else 0, eval_freq=args.eval_freq,
-                       eval_episodes=args.eval_episodes, video_format=args.video_format)
+    _, run_dir = train(
+        args.task,
+        args.algo,
+        args.timesteps,
+        args.seed,
+        num_envs=args.num_envs,
+        device=args.device,
+        run_dir=args.run_dir,
+        resume=args.resume,
+        checkpoint_freq=args.checkpoint_freq,
+        progress_bar=not args.no_progress,
+        tensorboard=not args.no_tensorboard,
+        video=not args.no_video,
+        hyperparameters=hyperparameters,
+        warm_start=args.warm_start,
+        warm_start_kwargs=warm_start_kwargs,
+        verbose=1 if args.warm_start else 0,
+        eval_freq=args.eval_freq,
+        eval_episodes=args.eval_episodes,
+        video_format=args.video_format,
+    )
     print(f"wrote {run_dir}: " + ", ".join(sorted(p.name for p in run_dir.iterdir())))
     print((run_dir / "train.txt").read_text().strip())
     if args.ship:

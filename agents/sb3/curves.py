@@ -1,5 +1,5 @@
 """Learning curves: the callbacks that record them while SB3 trains (`make_callbacks`), their
-CSV, their plot and train.txt's notes on them (agents/rllib.py writes the same files)."""
+CSV, their plot and train.txt's notes on them (agents/rllib/training.py writes the same files)."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """The features extractor for the grid plus pan state (`PanFeaturesExtractor`) and the
-`policy_kwargs` that put it under an SB3 policy (agents/rllib.py's module reuses it)."""
+`policy_kwargs` that put it under an SB3 policy (agents/rllib/module.py reuses it)."""
 
 from __future__ import annotations
 

@@ -1,0 +1,167 @@
+"""Training: `train` runs PPO on a Ray cluster (or a local one) and writes the run directory
+that agents/sb3's train writes (checkpoint, curves, evaluation, video, train.txt)."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from granular_env import ENV_IDS
+
+from .checks import require_ray
+from .cluster import LOOPBACK_HOSTS, env_runner_report, use_loopback_only, worker_runtime_env
+from .module import RLlibPolicy
+from .ppo import ppo_config
+
+
+def result_row(result: dict) -> tuple[int, float, float, int]:
+    """(env steps sampled so far, mean return, success rate, episodes) of one train() result;
+    NaN while no episode has ended."""
+    runners = result.get("env_runners", {})
+    steps = int(result.get("num_env_steps_sampled_lifetime", runners.get("num_env_steps_sampled_lifetime", 0)))
+    return (
+        steps,
+        float(runners.get("episode_return_mean", float("nan"))),
+        float(runners.get("is_success", float("nan"))),
+        int(runners.get("num_episodes_lifetime", 0)),
+    )
+
+
+def train(
+    task: str,
+    timesteps: int,
+    seed: int = 0,
+    *,
+    num_env_runners: int = 1,
+    num_envs_per_env_runner: int = 16,
+    run_dir: str | Path | None = None,
+    address: str | None = None,
+    num_cpus: int | None = None,
+    ship_code: bool = False,
+    evaluation_episodes: int = 100,
+    video: bool = True,
+    video_format: str | None = None,
+    verbose: bool = False,
+    **ppo_kwargs: Any,
+) -> Path:
+    """Train PPO on `task` for at least `timesteps` env steps; returns the run directory.
+
+    Connects to the Ray cluster at `address` (None: starts a local one with `num_cpus`).
+    Ray's workers import this checkout (PYTHONPATH), or, with `ship_code`, get granular_env/
+    and agents/ uploaded (a cluster whose nodes do not have the package installed).
+    Writes into run_dir (default runs/<task>-rllib-ppo-<seed>/) what agents.sb3's train
+    does: checkpoint/ (the Algorithm; `RLlibPolicy.load` reads its RLModule), curve.csv and
+    learning_curve.png (mean return and success rate of the last 100 ended episodes after
+    each iteration), eval.md (agents.sb3's evaluate on `evaluation_episodes` seeded
+    episodes, seeds 10,000 + k), eval.mp4 and train.txt (steps, seconds, env steps/s, which
+    nodes sampled)."""
+    require_ray()
+    import ray
+    import torch
+
+    if isinstance(timesteps, bool) or not isinstance(timesteps, (int, np.integer)) or timesteps < 1:
+        raise ValueError(f"timesteps must be an int >= 1, got {timesteps!r}")
+    config = ppo_config(
+        task, num_env_runners=num_env_runners, num_envs_per_env_runner=num_envs_per_env_runner, seed=seed, **ppo_kwargs
+    )
+    run_dir = Path(run_dir) if run_dir is not None else Path("runs") / f"{task}-rllib-ppo-{seed}"
+    run_dir.mkdir(parents=True, exist_ok=True)
+    # The learner runs in this process: one torch thread, as agents.sb3's train (a second
+    # contends with the simulator's numba threads on a small machine); Ray gives each
+    # EnvRunner one thread per CPU it reserves.
+    torch.set_num_threads(1)
+    started_ray = _start_ray(address, num_cpus, verbose, ship_code)
+    try:
+        rows, elapsed, runners, checkpoint = _run(config, timesteps, run_dir, verbose)
+    finally:
+        if started_ray:
+            ray.shutdown()
+    steps = rows[-1][0]
+    run = (
+        f"task={task} algo=rllib-ppo seed={seed} timesteps={steps} num_env_runners={num_env_runners} "
+        f"num_envs_per_env_runner={num_envs_per_env_runner}"
+    )
+    video_of = {"seed": seed, "format": video_format} if video else None
+    _write_run(run_dir, task, rows, RLlibPolicy.load(checkpoint), evaluation_episodes, video_of, run, elapsed, runners)
+    return run_dir
+
+
+def _start_ray(address: str | None, num_cpus: int | None, verbose: bool, ship_code: bool) -> bool:
+    """Connect to (or start) Ray unless this process already did; whether it was started here."""
+    import ray
+
+    if ray.is_initialized():
+        return False
+    if address is None or address.rsplit(":", 1)[0] in LOOPBACK_HOSTS:
+        use_loopback_only()
+    # "local": a new Ray of its own even where a `ray start` cluster was started before
+    ray.init(
+        address=address or "local",
+        num_cpus=num_cpus if address is None else None,
+        include_dashboard=False,
+        log_to_driver=verbose,
+        configure_logging=False,
+        runtime_env=worker_runtime_env(ship_code),
+    )
+    return True
+
+
+def _run(config: Any, timesteps: int, run_dir: Path, verbose: bool) -> tuple[list, float, list[dict], Path]:
+    """Build the Algorithm and train it to `timesteps` env steps: (rows of `result_row`,
+    seconds, `env_runner_report`, the checkpoint saved in run_dir/checkpoint)."""
+    algo = config.build_algo()
+    rows: list[tuple[int, float, float, int]] = []
+    start = time.perf_counter()
+    steps = 0
+    while steps < timesteps:
+        row = result_row(algo.train())
+        steps = row[0]
+        rows.append(row)
+        if verbose:
+            print(f"{steps} env steps: mean return {row[1]:.1f}, success {row[2]:.2f} ({row[3]} episodes)", flush=True)
+    elapsed = time.perf_counter() - start
+    runners = env_runner_report(algo)
+    checkpoint = Path(algo.save_to_path((run_dir / "checkpoint").resolve()))
+    algo.stop()
+    return rows, elapsed, runners, checkpoint
+
+
+def _write_run(
+    run_dir: Path,
+    task: str,
+    rows: list,
+    policy: Any,
+    evaluation_episodes: int,
+    video_of: dict | None,
+    run: str,
+    elapsed: float,
+    runners: list[dict],
+) -> None:
+    """curve.csv, eval.md (with evaluation episodes), learning_curve.png, the video (`video_of`:
+    record_video's seed and format) and train.txt."""
+    from agents.sb3 import curve_notes, evaluate, markdown_table, plot_learning_curve, write_curve_csv
+    from agents.video import record_video
+
+    steps = rows[-1][0]
+    ended = [r for r in rows if np.isfinite(r[1])]
+    write_curve_csv(ended, run_dir / "curve.csv")
+    eval_rows = []
+    if evaluation_episodes:
+        result = evaluate(policy, task, episodes=evaluation_episodes, seed=10_000)
+        (run_dir / "eval.md").write_text(markdown_table({"rllib ppo": result}, task) + "\n")
+        eval_rows.append((steps, result["mean_return"], result["success_rate"], result["episodes"]))
+    plotted = plot_learning_curve(ended, run_dir / "learning_curve.png", f"RLlib PPO on {ENV_IDS[task]}", eval_rows)
+    if video_of is not None:
+        record_video(policy, task, run_dir / "eval", **video_of)
+    nodes = sorted({r["node_id"] for r in runners})
+    with open(run_dir / "train.txt", "w") as f:
+        f.write(f"{run} seconds={elapsed:.1f} steps_per_s={steps / max(elapsed, 1e-9):.0f} nodes={len(nodes)}\n")
+        f.write(curve_notes(eval_rows, plotted, steps))
+        for r in runners:
+            f.write(
+                f"env_runner node={r['node_id'][:12]} env={r['env_class']} pans={r['num_envs']} "
+                f"batched_steps={r['batched_steps']} env_steps_sampled={r['env_steps_sampled']}\n"
+            )
