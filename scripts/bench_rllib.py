@@ -51,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
         eval_episodes=0,
         checkpoint_freq=10**9,
     )
-    result = sb3.evaluate(sb3.SB3Policy(model), args.task, episodes=args.episodes, seed=10_000)
+    result = sb3.evaluate(sb3.SB3Policy(model), args.task, episodes=args.episodes, seed=sb3.EVALUATION_SEED)
     rows["SB3 PPO"] = (*steps_seconds_rate(sb3_dir / "train.txt"), result)
     print(f"SB3 done: {rows['SB3 PPO'][:3]} success {result['success_rate']:.2f}", flush=True)
     rl_dir = rllib.train(
@@ -65,7 +65,9 @@ def main(argv: list[str] | None = None) -> int:
         evaluation_episodes=0,
         video=False,
     )
-    result = sb3.evaluate(rllib.RLlibPolicy.load(rl_dir / "checkpoint"), args.task, episodes=args.episodes, seed=10_000)
+    result = sb3.evaluate(
+        rllib.RLlibPolicy.load(rl_dir / "checkpoint"), args.task, episodes=args.episodes, seed=sb3.EVALUATION_SEED
+    )
     rows["RLlib PPO (1 EnvRunner)"] = (*steps_seconds_rate(rl_dir / "train.txt"), result)
     reference = rows["SB3 PPO"][2]
     print(f"\n{args.task}, {args.num_envs} pans, 1,024 env steps per update, {args.episodes} evaluation episodes")

@@ -23,11 +23,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from agents.heuristic import RandomPolicy, make_heuristic  # noqa: E402
-from agents.sb3 import SB3Policy, evaluate, markdown_table, train  # noqa: E402
+from agents.sb3 import EVALUATION_SEED, TASKS, SB3Policy, evaluate, markdown_table, train  # noqa: E402
 from agents.video import VIDEO_FORMATS, record_video  # noqa: E402
 
 MODELS = ROOT / "agents" / "models"
-TASKS = ("gather", "spread", "toss", "serve")
 
 
 def main(argv=None) -> int:
@@ -43,8 +42,16 @@ def main(argv=None) -> int:
     start = time.perf_counter()
 
     print(f"[1/3] training PPO from scratch on Gather for {args.timesteps} env steps ...", flush=True)
-    model, run_dir = train("gather", "ppo", args.timesteps, args.seed, num_envs=32, run_dir=out / "gather-ppo",
-                           progress_bar=sys.stdout.isatty(), video=False)
+    model, run_dir = train(
+        "gather",
+        "ppo",
+        args.timesteps,
+        args.seed,
+        num_envs=32,
+        run_dir=out / "gather-ppo",
+        progress_bar=sys.stdout.isatty(),
+        video=False,
+    )
     shutil.copy(run_dir / "learning_curve.png", out / "learning_curve.png")
     print(f"      {(run_dir / 'train.txt').read_text().strip()}", flush=True)
 
@@ -60,20 +67,22 @@ def main(argv=None) -> int:
             policies["random"] = RandomPolicy(args.seed)
         rows = {}
         for name, policy in policies.items():
-            rows[name] = evaluate(policy, task, episodes=args.episodes, seed=10_000 + args.seed)
+            rows[name] = evaluate(policy, task, episodes=args.episodes, seed=EVALUATION_SEED + args.seed)
             print(f"      {task}, {name}: success {rows[name]['success_rate']:.2f}", flush=True)
         tables.append(markdown_table(rows, task))
     table = tables[0] + "\n" + "\n".join("\n".join(t.splitlines()[2:]) for t in tables[1:])
     (out / "results.md").write_text(table + "\n")
 
     print("[3/3] recording a rollout of the fresh model ...", flush=True)
-    video = record_video(SB3Policy(model), "gather", out / "gather", seed=10_000 + args.seed,
-                         format=args.video_format)
+    video = record_video(
+        SB3Policy(model), "gather", out / "gather", seed=EVALUATION_SEED + args.seed, format=args.video_format
+    )
     print()
     print(table)
     print()
-    print(f"wrote {out}: learning_curve.png, {video.name}, results.md, gather-ppo/ "
-          f"({time.perf_counter() - start:.0f} s)")
+    print(
+        f"wrote {out}: learning_curve.png, {video.name}, results.md, gather-ppo/ ({time.perf_counter() - start:.0f} s)"
+    )
     return 0
 
 

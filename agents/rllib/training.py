@@ -142,7 +142,7 @@ def _write_run(
 ) -> None:
     """curve.csv, eval.md (with evaluation episodes), learning_curve.png, the video (`video_of`:
     record_video's seed and format) and train.txt."""
-    from agents.sb3 import curve_notes, evaluate, markdown_table, plot_learning_curve, write_curve_csv
+    from agents.sb3 import EVALUATION_SEED, curve_notes, evaluate, markdown_table, plot_learning_curve, write_curve_csv
     from agents.video import record_video
 
     steps = rows[-1][0]
@@ -150,7 +150,7 @@ def _write_run(
     write_curve_csv(ended, run_dir / "curve.csv")
     eval_rows = []
     if evaluation_episodes:
-        result = evaluate(policy, task, episodes=evaluation_episodes, seed=10_000)
+        result = evaluate(policy, task, episodes=evaluation_episodes, seed=EVALUATION_SEED)
         (run_dir / "eval.md").write_text(markdown_table({"rllib ppo": result}, task) + "\n")
         eval_rows.append((steps, result["mean_return"], result["success_rate"], result["episodes"]))
     plotted = plot_learning_curve(ended, run_dir / "learning_curve.png", f"RLlib PPO on {ENV_IDS[task]}", eval_rows)

@@ -18,7 +18,15 @@ from __future__ import annotations
 
 from .checks import ALGOS, TASKS, check_task, require_sb3
 from .curves import CurveRecorder, EvaluationRecorder, curve_notes, make_callbacks, plot_learning_curve, write_curve_csv
-from .evaluation import evaluate, markdown_table, mean_interval, run_episodes, wilson_interval
+from .evaluation import (
+    EVALUATION_SEED,
+    VALIDATION_SEED,
+    evaluate,
+    markdown_table,
+    mean_interval,
+    run_episodes,
+    wilson_interval,
+)
 from .extractor import PanFeaturesExtractor, _features_extractor_class, policy_kwargs
 from .model import SB3Policy, load_model
 from .training import default_hyperparameters, params_gamma, train
@@ -29,7 +37,9 @@ __all__ = [
     "ALGOS",
     "TASKS",
     "CurveRecorder",
+    "EVALUATION_SEED",
     "EvaluationRecorder",
+    "VALIDATION_SEED",
     "PanFeaturesExtractor",
     "PanSB3VecEnv",
     "SB3Policy",

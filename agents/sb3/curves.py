@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 
-from .evaluation import run_episodes
+from .evaluation import VALIDATION_SEED, run_episodes
 from .model import SB3Policy
 
 Row = tuple[int, float, float, int]  # (timesteps, mean return, success rate, episodes)
@@ -79,7 +79,7 @@ def make_callbacks(
     task: str | None = None,
     eval_freq: int = 25_000,
     eval_episodes: int = 10,
-    eval_seed: int = 20_000,
+    eval_seed: int = VALIDATION_SEED,
     env_kwargs: dict | None = None,
 ) -> tuple:
     """(curve, checkpoint, evaluation) callbacks; evaluation is None without a task or with

@@ -10,6 +10,11 @@ import numpy as np
 
 from .checks import check_task
 
+# The seeds' convention: reported results are episodes EVALUATION_SEED + k; the evaluations
+# during training, by which runs are chosen, use VALIDATION_SEED + k (never the reported ones).
+EVALUATION_SEED = 10_000
+VALIDATION_SEED = 20_000
+
 
 def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
     """95% Wilson score interval of a binomial proportion (good at 0 and 1, unlike p +- z se)."""
