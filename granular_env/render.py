@@ -2,17 +2,20 @@
 
 The top view texture-maps the height field the way the paper does: a rice colour with a
 fixed grain texture, hill-shaded from the heights' gradient (one light from the upper
-left), drawn over the steel pan bottom inside the rim. It is seen from the handle: the far
-rim (+y, increasing row index, where positive pitch slides the rice) is at the top, +x on
-the right. On top: the goal (Gather's target
-disk outline, the plate beside the rim for Serve), and airborne rice as a lighter,
-translucent layer. A strip below shows the pan from the side along each tilt axis
-(pitch on the left, roll on the right) with the rice profile through the pan centre.
+left), drawn over the steel pan bottom inside the rim (and the plate beside it, when the
+simulator has one). It is seen from the handle: the far rim (+y, increasing row index, where
+positive pitch slides the rice) is at the top, +x on the right. On top: the task's overlay
+(Task.draw_overlay, drawn with the primitives here: Gather's goal outline, the rice on
+Serve's plate), and airborne rice as a lighter, translucent layer. A strip below shows the
+pan from the side along each tilt axis (pitch on the left, roll on the right) with the rice
+profile through the pan centre.
 """
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -30,6 +33,8 @@ TARGET_RGB = np.array([90.0, 210.0, 120.0])
 PLATE_RGB = np.array([238.0, 238.0, 232.0])
 PLATE_RIM_RGB = np.array([196.0, 196.0, 190.0])
 COVER_HEIGHT = 1.5e-3  # m: rice thinner than this is drawn partly transparent
+OUTLINE_HALF_WIDTH = 2.4  # px: a goal outline's half-width
+PLATE_HEAP_DEPTH = 0.02  # m: the rice on the plate is drawn as a disk of its volume at this depth
 # from the upper left of the shown frame (rows are flipped for display, so +y is "up")
 LIGHT = np.array([-1.0, 1.0, 1.2]) / np.linalg.norm([-1.0, 1.0, 1.2])
 
@@ -75,8 +80,9 @@ class PanRenderer:
         self._wy = gy - self._y0
         # fixed grain texture: smoothed noise in [0.85, 1.15] (seeded, so frames are reproducible)
         noise = np.random.default_rng(12345).uniform(-1.0, 1.0, self.top_shape)
-        noise = 0.5 * noise + 0.125 * (np.roll(noise, 1, 0) + np.roll(noise, -1, 0) + np.roll(noise, 1, 1)
-                                       + np.roll(noise, -1, 1))
+        noise = 0.5 * noise + 0.125 * (
+            np.roll(noise, 1, 0) + np.roll(noise, -1, 0) + np.roll(noise, 1, 1) + np.roll(noise, -1, 1)
+        )
         self._texture = 1.0 + 0.15 * noise / np.abs(noise).max()
         self._base = np.empty((*self.top_shape, 3))
         self._base[:] = BACKGROUND_RGB
@@ -102,13 +108,16 @@ class PanRenderer:
         bottom = field[y0 + 1, x0] * (1 - wx) + field[y0 + 1, x0 + 1] * wx
         return top * (1 - wy) + bottom * wy
 
-    def frame(self, heights: Any, pose: Any = (0.0, 0.0), airborne: Any = None, goal_mask: Any = None,
-              target: Any = None, target_radius: Any = None, plate_volume: float = 0.0,
-              target_chord: Any = None) -> np.ndarray:
-        """A uint8 (H, W, 3) frame: `heights` (H, W) m, `pose` (pitch, roll) rad,
-        `airborne` (H, W) m or None, `target` (y, x) pan radii with `target_radius` pan
-        radii for a disk outline, or a unit bearing with `target_chord` pan radii for the
-        chord of a segment, `plate_volume` m^3 drawn as a heap on the plate."""
+    def frame(
+        self,
+        heights: Any,
+        pose: Any = (0.0, 0.0),
+        airborne: Any = None,
+        overlay: Callable[[np.ndarray], None] | None = None,
+    ) -> np.ndarray:
+        """A uint8 (H, W, 3) frame: `heights` (H, W) m, `pose` (pitch, roll) rad, `airborne`
+        (H, W) m or None; `overlay(image)` draws on the top view (as the task's draw_overlay
+        does) after the rice, before the airborne rice."""
         heights = np.asarray(heights, dtype=float)
         if heights.shape != self.pan.shape:
             raise ValueError(f"heights must have shape {self.pan.shape}, got {heights.shape}")
@@ -124,19 +133,8 @@ class PanRenderer:
         rice = RICE_RGB * (shade * depth * self._texture)[..., None]
         cover = np.clip(h / COVER_HEIGHT, 0.0, 1.0)[..., None]
         img = img * (1 - cover) + rice * cover
-        if target is not None and target_radius is not None:
-            ty, tx = target[0] * self.radius_cells, target[1] * self.radius_cells
-            dist = np.hypot(self._ux - tx, self._uy - ty)
-            ring = np.abs(dist - target_radius * self.radius_cells) <= 1.2 / self.ppc * 2
-            img[ring & self._in_pan] = TARGET_RGB
-        elif target is not None and target_chord is not None:
-            along = self._ux * target[1] + self._uy * target[0]
-            line = np.abs(along - target_chord * self.radius_cells) <= 1.2 / self.ppc * 2
-            img[line & self._in_pan] = TARGET_RGB
-        if self.plate is not None and plate_volume > 0:
-            heap_r = min(self._plate_radius * 0.8, math.sqrt(plate_volume / (math.pi * 0.02)) / self.pan.cell)
-            heap = self._plate_dist <= heap_r
-            img[heap] = RICE_RGB * self._texture[heap, None] * 0.95
+        if overlay is not None:
+            overlay(img)
         if airborne is not None:
             a = self._sample(np.asarray(airborne, dtype=float))
             alpha = 0.8 * np.clip(a / COVER_HEIGHT, 0.0, 1.0)[..., None]
@@ -154,7 +152,7 @@ class PanRenderer:
         profiles = (heights[:, int(round(cx))], heights[int(round(cy)), :])
         half = width // 2
         for k, (profile, angle) in enumerate(zip(profiles, pose)):
-            self._draw_profile(strip[:, k * half:(k + 1) * half], profile, float(angle))
+            self._draw_profile(strip[:, k * half : (k + 1) * half], profile, float(angle))
         return strip
 
     def _draw_profile(self, panel, profile, angle):
@@ -180,19 +178,34 @@ class PanRenderer:
         panel[bottom | wall] = RIM_RGB
 
     def frame_from_sim(self, sim: Any, index: int, task: Any = None) -> np.ndarray:
-        """The frame of pan `index` of a PanSimulator, with the goal of `task` if given."""
+        """The frame of pan `index` of a PanSimulator, with the overlay of `task` (a Task) if given."""
         airborne = getattr(sim, "airborne_heights", None)
-        target = target_radius = target_chord = None
-        if task is not None and getattr(task, "name", None) == "gather":
-            target = task.target[index]
-            if task.region == "disk":
-                target_radius = task.target_radius
-            else:
-                target_chord = task.chord
-        plate_volume = float(sim.volumes()["plate"][index]) if self.plate is not None else 0.0
-        return self.frame(sim.heights[index], sim.pose[index], None if airborne is None else airborne[index],
-                          target=target, target_radius=target_radius, plate_volume=plate_volume,
-                          target_chord=target_chord)
+        overlay = None if task is None else functools.partial(task.draw_overlay, self, sim=sim, index=index)
+        return self.frame(
+            sim.heights[index], sim.pose[index], None if airborne is None else airborne[index], overlay=overlay
+        )
+
+    # --- overlay primitives (the tasks' draw_overlay), on the top view before its flip -------
+    def draw_ring(self, image: np.ndarray, centre: Any, radius: float) -> None:
+        """The outline of the disk of `radius` pan radii around `centre` (y, x) pan radii."""
+        ty, tx = centre[0] * self.radius_cells, centre[1] * self.radius_cells
+        dist = np.hypot(self._ux - tx, self._uy - ty)
+        ring = np.abs(dist - radius * self.radius_cells) <= OUTLINE_HALF_WIDTH / self.ppc
+        image[ring & self._in_pan] = TARGET_RGB
+
+    def draw_chord(self, image: np.ndarray, bearing: Any, distance: float) -> None:
+        """The chord `distance` pan radii from the centre across the unit `bearing` (y, x)."""
+        along = self._ux * bearing[1] + self._uy * bearing[0]
+        line = np.abs(along - distance * self.radius_cells) <= OUTLINE_HALF_WIDTH / self.ppc
+        image[line & self._in_pan] = TARGET_RGB
+
+    def draw_plate_heap(self, image: np.ndarray, volume: float) -> None:
+        """`volume` m^3 of rice as a heap on the plate (none without a plate or rice)."""
+        if self.plate is None or volume <= 0:
+            return
+        heap_r = min(self._plate_radius * 0.8, math.sqrt(volume / (math.pi * PLATE_HEAP_DEPTH)) / self.pan.cell)
+        heap = self._plate_dist <= heap_r
+        image[heap] = RICE_RGB * self._texture[heap, None] * 0.95
 
     # --- human window --------------------------------------------------------------------
     def show(self, frame: np.ndarray) -> None:

@@ -15,7 +15,8 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from .env import PanCore, make_rngs
+from .core import PanCore
+from .env import make_rngs
 
 
 def _with_masks(info: dict, mask: np.ndarray) -> dict:
@@ -46,7 +47,7 @@ class PanVectorEnv(gym.vector.VectorEnv):
     """`num_envs` pans of one task, stepped together in one simulator.
 
     Spaces, rewards, success and the per-pan info are those of PanEnv (see its docstring and
-    granular_env/tasks.py), batched: observations {"grid": (B, 3, H, W), "state": (B, 16)},
+    granular_env/tasks/), batched: observations {"grid": (B, 3, H, W), "state": (B, 16)},
     info {"is_success": (B,), "reward_terms": {name: (B,)}, "spilled_fraction": (B,),
     "volumes": {name: (B,)}} with Gymnasium's "_key" masks (all True).
 
@@ -95,8 +96,11 @@ class PanVectorEnv(gym.vector.VectorEnv):
         self.task_name = task
         self.render_mode = render_mode
         self.autoreset_mode = autoreset_mode
-        self.metadata = {**self.metadata, "autoreset_mode": autoreset_mode,
-                         "render_fps": int(round(1.0 / self.core.ctrl_dt))}
+        self.metadata = {
+            **self.metadata,
+            "autoreset_mode": autoreset_mode,
+            "render_fps": int(round(1.0 / self.core.ctrl_dt)),
+        }
         self.single_observation_space = self.core.observation_space
         self.single_action_space = self.core.action_space
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
@@ -131,8 +135,9 @@ class PanVectorEnv(gym.vector.VectorEnv):
             if not self._reset_done and not mask.all():
                 raise ValueError("the first reset must reset every env (reset_mask all True or absent)")
         # every option checked before any state changes (the target for the envs being reset)
-        options = self.core.check_options(options, extra=frozenset({"reset_mask"}),
-                                          num_reset=int(np.count_nonzero(mask)))
+        options = self.core.check_options(
+            options, extra=frozenset({"reset_mask"}), num_reset=int(np.count_nonzero(mask))
+        )
         saved_rngs = list(self._rngs)
         if seed is not None:
             if isinstance(seed, (list, tuple, np.ndarray)):

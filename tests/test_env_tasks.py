@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from granular_env import PanVectorEnv, tasks
+from granular_env.tasks import gather
 
 
 def _rate_towards(sim, desired_pose):
@@ -237,9 +238,9 @@ def _numpy_target(task, heights, total, rng):
     return best
 
 
-@pytest.mark.parametrize("tolerance", [tasks.FRACTION_TOLERANCE, 10.0])  # 10: numpy's fraction on every draw
+@pytest.mark.parametrize("tolerance", [gather.FRACTION_TOLERANCE, 10.0])  # 10: numpy's fraction on every draw
 def test_gather_target_draws_are_those_of_the_numpy_pipeline(monkeypatch, tolerance):
-    monkeypatch.setattr(tasks, "FRACTION_TOLERANCE", tolerance)
+    monkeypatch.setattr(gather, "FRACTION_TOLERANCE", tolerance)
     # large pours: many redraws (the disk's: the segment's fractions are numpy's on every draw)
     env = PanVectorEnv(64, task="gather", pour_volume=4e-4, task_options={"region": "disk"})
     task = env.task
@@ -260,8 +261,8 @@ def test_disk_volume_flags_rice_on_the_disk_rim():
     y, x = 10, 14  # a pan cell; the disk's rim passes through it
     centre_y, centre_x = task.grid_y[y, x], task.grid_x[y, x] - task.target_radius
     args = (heights, task.grid_y, task.grid_x, task.inside, centre_y, centre_x)
-    assert tasks._disk_volume(*args, task.target_radius)[1]
-    assert not tasks._disk_volume(*args, task.target_radius * 0.99)[1]
+    assert gather._disk_volume(*args, task.target_radius)[1]
+    assert not gather._disk_volume(*args, task.target_radius * 0.99)[1]
 
 
 def test_spread_success_for_an_even_layer_and_its_goal_channel():

@@ -161,7 +161,7 @@ def test_the_compiled_cache_is_keyed_by_every_module_of_the_package(tmp_path):
     shutil.copytree(Path(granular_env.__file__).parent, copy, ignore=shutil.ignore_patterns("__pycache__"))
     original = sources_digest(copy)
     assert sources_digest(Path(granular_env.__file__).parent) == original
-    for module in ("sim/collapse.py", "env.py", "tasks.py"):
+    for module in ("sim/collapse.py", "env.py", "tasks/base.py"):
         path = copy / module
         text = path.read_text()
         path.write_text(text + "\n# edited\n")

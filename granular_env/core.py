@@ -1,0 +1,430 @@
+"""PanCore, the batched shell both envs share: the simulator and the task, the spaces, action
+and reset-option checks, seeded resets (material randomisation -> pour -> goal), and the
+batched observation and info.
+
+A step is one compiled call, the task's `step_and_read_out` (kernels.py): each pan's physics,
+then its read-out while its arrays are in cache. PanEnv (env.py) is PanCore with one pan;
+PanVectorEnv (vector.py) is PanCore with B pans and autoreset.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import numbers
+import time
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from .actions import FLICK_THRESHOLD, check_action_mode, check_flick_threshold
+from .kernels import split_action, split_actions, task_kernels
+from .materials import MATERIALS, Material
+from .observation import K_EPISODE_STEPS, OBS_CONSTS, OBS_GRID, STATE_SIZE
+from .pan import ROUND_PRESETS, Pan
+from .randomisation import randomised_material
+from .sim import PanSimulator, SimParams
+from .sim.simulator import VOLUME_KEYS
+from .tasks import check_task_name, make_task
+from .tasks.base import R_REWARD
+
+CTRL_DT = 1.0 / 30.0  # s: control at 30 Hz, the rate a Wii Remote's reports are read at here
+# The envs' physics step is the control step: transport shifts as many cells as the body
+# moves, collapse rates are per unit time (SimParams.collapse_reference_dt), and a flight
+# lands where its path meets the bottom, so one step of 1/30 s tracks four of 1/120 s
+# (tests/test_sim_timestep.py) at a quarter of the cost. Pass params=SimParams(sim_dt=...) for more;
+# params that do not name sim_dt keep this step (SimParams.names_sim_dt).
+ENV_SIM_PARAMS = SimParams(sim_dt=CTRL_DT)
+MAX_SUBSTEPS = 1000  # physics steps per control step at most: sim_dt >= CTRL_DT / 1000 in the envs
+# Observed bulk velocity unit, m/s: the launch speed of a full toss, sqrt(2 g 0.10 m) = 1.40
+# m/s (Ko & Hu 2020, see SimParams.toss_lift), about what a slide across the pan reaches at
+# the max tilt (clipped to +-1 beyond).
+VELOCITY_SCALE = 1.4
+GRID_MAX = 4.0  # obs grid clip, in wall heights
+COMMON_RESET_OPTIONS = frozenset({"volume", "heights", "pose"})
+FIRST_ENV = 0  # PanEnv's one env
+
+
+def _check_material(material) -> Material:
+    if isinstance(material, Material):
+        return material
+    if isinstance(material, str) and material in MATERIALS:
+        return MATERIALS[material]
+    raise ValueError(f"material must be one of {sorted(MATERIALS)} or a Material, got {material!r}")
+
+
+def _is_integer(value) -> bool:
+    return isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_))
+
+
+def as_real_array(values: Any, name: str, dtype: Any = None) -> np.ndarray:
+    """`values` as an array of real numbers in native byte order (cast to `dtype` when given, else
+    float32/float64 kept and other dtypes cast to float64); TypeError naming `name` for complex,
+    bool, text or object values, which would otherwise be cast with a warning or not at all."""
+    a = np.asarray(values)
+    if a.dtype.kind not in "iuf":
+        kind = {"c": "complex", "b": "bool", "U": "text", "S": "bytes", "O": "object"}.get(a.dtype.kind, "")
+        raise TypeError(f"{name} must hold real numbers (an int or float dtype), got {kind} dtype {a.dtype}")
+    if dtype is not None:
+        return a.astype(dtype, copy=False)
+    if a.dtype.char in "fd" and a.dtype.isnative:
+        return a
+    return a.astype(np.float64)
+
+
+def _env_params(params) -> SimParams:
+    """The envs' SimParams: ENV_SIM_PARAMS by default; given params keep their fields, and
+    the envs' 1/30 s step unless they name sim_dt, which must leave at most MAX_SUBSTEPS steps."""
+    if params is None:
+        return ENV_SIM_PARAMS
+    if not isinstance(params, SimParams):
+        raise TypeError(f"params must be a SimParams, got {type(params).__name__}")
+    if not params.names_sim_dt:
+        return dataclasses.replace(params, sim_dt=CTRL_DT)
+    if CTRL_DT / params.sim_dt > MAX_SUBSTEPS + 0.5:
+        raise ValueError(
+            f"params.sim_dt must be in [{CTRL_DT / MAX_SUBSTEPS:.3g}, 0.1] s in the envs (at most "
+            f"{MAX_SUBSTEPS} physics steps per 1/30 s control step), got {params.sim_dt!r}"
+        )
+    return params
+
+
+def _check_core_arguments(radius_cells, randomize_material, task_options, max_episode_steps) -> None:
+    if isinstance(radius_cells, bool) or not isinstance(radius_cells, (int, float, np.integer, np.floating)):
+        raise TypeError(f"radius_cells must be a number (presets {ROUND_PRESETS}), got {type(radius_cells).__name__}")
+    if not isinstance(randomize_material, bool):
+        raise TypeError(f"randomize_material must be a bool, got {type(randomize_material).__name__}")
+    if task_options is not None and not isinstance(task_options, dict):
+        raise TypeError(f"task_options must be a dict, got {type(task_options).__name__}")
+    if max_episode_steps is not None and not (_is_integer(max_episode_steps) and max_episode_steps >= 1):
+        raise ValueError(f"max_episode_steps must be an int >= 1 or None (the task's), got {max_episode_steps!r}")
+
+
+class PanCore:
+    """The batched shell over one PanSimulator of `num_envs` pans and one Task.
+
+    Not an Env itself: PanEnv and PanVectorEnv translate its batched arrays. Every read-out
+    makes a new observation; its volume table, values and success are new arrays too unless
+    `reuse_outputs` (PanEnv, which turns them into Python scalars at once).
+    """
+
+    def __init__(
+        self,
+        num_envs: int,
+        task: str = "gather",
+        material: str | Material = "fried_rice",
+        radius_cells: float = 10,
+        collapse: str | None = None,
+        surface: str = "cone",
+        params: SimParams | None = None,
+        transport: str = "flow",
+        pour_volume: float | None = None,
+        randomize_material: bool = False,
+        task_options: dict | None = None,
+        max_episode_steps: int | None = None,
+        reuse_outputs: bool = False,
+        action_mode: str = "rates",
+        reward_mode: str = "dense",
+        flick_threshold: float = FLICK_THRESHOLD,
+    ) -> None:
+        check_task_name(task)
+        check_action_mode(action_mode)
+        check_flick_threshold(flick_threshold)
+        self.base_material = _check_material(material)
+        _check_core_arguments(radius_cells, randomize_material, task_options, max_episode_steps)
+        params = _env_params(params)
+        self.pan = Pan.round(radius_cells)
+        self.task = make_task(task, self.pan, num_envs, task_options, reward_mode=reward_mode)
+        self.kernels = task_kernels(type(self.task))
+        self.action_mode = action_mode
+        self.flick_threshold = float(flick_threshold)
+        self.max_episode_steps = int(max_episode_steps or self.task.max_episode_steps)
+        self.randomize_material = randomize_material
+        self._make_simulator(
+            num_envs, pour_volume, dict(collapse=collapse, transport=transport, surface=surface, params=params)
+        )
+        self._set_timing()
+        self._make_spaces()
+        self._make_buffers(reuse_outputs)
+
+    def _make_simulator(self, num_envs: int, pour_volume: float | None, options: dict) -> None:
+        """The simulator of the task's pour (and plate), its kernel summing the reward's fields."""
+        # m^3: more than fills the pan GRID_MAX wall heights deep is no pour (and overflows the sums)
+        self.max_volume = GRID_MAX * self.pan.num_cells * self.pan.cell**2 * self.pan.wall_height
+        if pour_volume is None:
+            pour_volume = self.task.pour_volume
+        self.check_volume("pour_volume", pour_volume)
+        plate = self.task.plate()
+        if plate is not None:
+            options["plate"] = plate
+        # no observation, reward or frame reads the contact-time tracer, so the envs leave it out
+        self.sim = PanSimulator(
+            self.pan, self.base_material, num_envs=num_envs, pour_volume=pour_volume, track_tracer=False, **options
+        )
+        self.num_envs = self.sim.num_envs
+        self.sim.set_readout_weights(self.task.weights)  # the kernel sums the reward's fields each step
+
+    def _set_timing(self) -> None:
+        """Physics steps per control step, and the scales of the observed pose, rates and speed."""
+        sp = self.sim.sim_params
+        substeps = CTRL_DT / sp.sim_dt
+        self.substeps = max(1, int(round(substeps)))
+        self.ctrl_dt = self.substeps * sp.sim_dt
+        self.max_tilt = sp.max_tilt
+        self.max_rate = sp.max_tilt_rate
+        self.velocity_scale = VELOCITY_SCALE
+        self.inv_wall = 1.0 / self.pan.wall_height
+
+    def _make_spaces(self) -> None:
+        H, W = self.pan.shape
+        self.observation_space = spaces.Dict(
+            {
+                "grid": spaces.Box(0.0, GRID_MAX, (OBS_GRID.size, H, W), np.float32),
+                "state": spaces.Box(-1.0, 1.0, (STATE_SIZE,), np.float32),
+            }
+        )
+        self.action_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
+        self.allowed_reset_options = COMMON_RESET_OPTIONS | self.task.reset_options
+
+    def _make_buffers(self, reuse_outputs: bool) -> None:
+        """The step counts, the split actions, the read-out's constants and its outputs' shapes."""
+        B = self.num_envs
+        self.elapsed = np.zeros(B, dtype=np.int64)
+        self._grid_shape = (B, OBS_GRID.size, *self.pan.shape)
+        self.reuse_outputs = reuse_outputs
+        self._outputs = None  # the reused output arrays (`_reused_outputs`)
+        self._rates = np.zeros((B, 2))
+        self._flick = np.zeros(B)
+        self._any_flick = False
+        self._obs_consts = np.zeros(OBS_CONSTS.size)
+        obs_consts = {
+            "inv_wall": self.inv_wall,
+            "grid_max": GRID_MAX,
+            "episode_steps": self.max_episode_steps,
+            "inv_tilt": 1.0 / self.max_tilt,
+            "inv_rate": 1.0 / self.max_rate,
+            "inv_speed": 1.0 / self.velocity_scale,
+        }
+        for field, value in obs_consts.items():
+            self._obs_consts[getattr(OBS_CONSTS, field)] = value
+
+    # --- reset ---------------------------------------------------------------------------
+    def check_volume(self, name: str, volume: Any) -> None:
+        if (
+            isinstance(volume, (bool, np.bool_))
+            or not isinstance(volume, numbers.Real)
+            or not (math.isfinite(volume) and 0 < float(volume) <= self.max_volume)
+        ):
+            raise ValueError(
+                f"{name} must be a volume in (0, {self.max_volume:.3g}] m^3 (the pan filled "
+                f"{GRID_MAX:g} wall heights deep), got {volume!r}"
+            )
+
+    def check_options(self, options: dict | None, extra: frozenset = frozenset(), num_reset: int | None = None) -> dict:
+        """The reset options, all checked before anything changes: names, the volume, the task's
+        (Gather's target, for `num_reset` envs; default all). heights and pose are checked by
+        the simulator, before it changes anything; `reset` undoes the draws made before that."""
+        if options is None:
+            return {}
+        if not isinstance(options, dict):
+            raise TypeError(f"options must be a dict or None, got {type(options).__name__}")
+        allowed = self.allowed_reset_options | extra
+        unknown = sorted(set(options) - allowed)
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {unknown}; allowed: {sorted(allowed)}")
+        if options.get("volume") is not None:
+            self.check_volume("options['volume']", options["volume"])
+        self.task.check_reset_options(options, self.num_envs if num_reset is None else num_reset)
+        return options
+
+    def reset(self, env_ids: np.ndarray, rngs: list, options: dict) -> None:
+        """Seeded reset of the selected envs: material draw, pour, then the task's goal. Options
+        must have passed check_options; a refusal of the simulator's (heights, pose) leaves the
+        envs, their materials and their generators as they were."""
+        saved_states = [rng.bit_generator.state for rng in rngs]
+        saved_materials = [self.sim.materials[i] for i in env_ids] if self.randomize_material else None
+        try:
+            if self.randomize_material:
+                self.sim.set_materials([randomised_material(self.base_material, rng) for rng in rngs], env_ids=env_ids)
+            volume = options.get("volume")
+            self.sim.reset(
+                options.get("heights"),
+                options.get("pose"),
+                env_ids=env_ids,
+                volume=None if volume is None else float(volume),
+                rngs=rngs,
+            )
+        except Exception:
+            for rng, state in zip(rngs, saved_states):
+                rng.bit_generator.state = state
+            if saved_materials is not None:
+                self.sim.set_materials(saved_materials, env_ids=env_ids)
+            raise
+        self.task.reset(self.sim, env_ids, rngs, options)
+        self.elapsed[env_ids] = 0
+
+    def set_max_episode_steps(self, steps: int) -> None:
+        """The episode length the time feature (obs OBS_TIME) counts to."""
+        self.max_episode_steps = int(steps)
+        self._obs_consts[K_EPISODE_STEPS] = self.max_episode_steps
+
+    # --- step ----------------------------------------------------------------------------
+    def check_actions(self, actions: Any) -> np.ndarray:
+        """(B, 3) float64 actions; TypeError for anything but real numbers, ValueError for a wrong
+        shape or NaN/inf. Also splits them (clipped) into the rates and flicks that step() applies."""
+        a = as_real_array(actions, "action", np.float64)
+        if a.shape != (self.num_envs, 3):
+            expected = "(3,)" if self.num_envs == 1 else f"({self.num_envs}, 3)"
+            raise ValueError(
+                f"action must have shape {expected} (pitch rate, roll rate, flick), got {np.shape(actions)}"
+            )
+        self._split_actions(a)
+        return a
+
+    def _split_actions(self, a: np.ndarray) -> None:
+        pose_mode = self.action_mode == "pose"
+        args = (pose_mode, self.sim.pose, 1.0 / self.ctrl_dt, self.max_tilt, self.flick_threshold)
+        if a.ndim == 1:  # the one env's (3,)
+            finite, self._any_flick = split_action(a, self.max_rate, self._rates, self._flick, 0, *args)
+        else:
+            finite, self._any_flick = split_actions(a, self.max_rate, self._rates, self._flick, *args)
+        if not finite:
+            raise ValueError("action must be finite (found NaN or inf)")
+
+    def step(self, actions: np.ndarray) -> tuple:
+        """Apply (B, 3) actions for one control step; returns `results()`."""
+        self.check_actions(actions)
+        self._advance()
+        return self.results()
+
+    def advance(self, actions: np.ndarray) -> None:
+        """step() without the dicts, for a float array of the right shape, (B, 3) or, with one
+        env, (3,) (PanEnv has checked it): ValueError for NaN/inf, else one step and its
+        read-out (`_read_out`)."""
+        self._split_actions(actions)
+        self._advance()
+
+    def _advance(self) -> None:
+        """One step and its read-out in one compiled call (`step_and_read_out`). The split made
+        the rates and flicks valid, so the simulator's input checks are skipped."""
+        sim, task = self.sim, self.task
+        flick = self._flick if self._any_flick else None
+        if sim.readout_weights is not task.weights:  # replaced by hand: step, then read out
+            sim.advance(self._rates, flick, self.substeps)
+            self._read_out(advance=True)
+            return
+        threaded, args = sim.kernel_args(self._rates, flick, self.substeps)
+        kernel = self.kernels.step_and_read_out_parallel if threaded else self.kernels.step_and_read_out
+        readout = self._readout(sim.readout_sums)
+        start = time.perf_counter()
+        sim.num_airborne = kernel(args, readout)
+        sim.thread_choice.done(time.perf_counter() - start)
+
+    def evaluate_at_reset(self) -> tuple:
+        """The read-out of the state reset() left (spill terms 0, no step counted); returns `results()`."""
+        self._read_out(advance=False)
+        return self.results()
+
+    def _read_out(self, advance: bool) -> None:
+        """One compiled pass (the task's `read_out`) from the simulator's state to the read-out's arrays."""
+        sim = self.sim
+        kernel = self.kernels.read_out_parallel if sim.thread_choice.threads > 1 else self.kernels.read_out
+        kernel(
+            advance,
+            sim.heights,
+            sim.airborne_heights_view,
+            sim._body,
+            self._readout(self.task.field_sums(sim, advance)),
+        )
+
+    def _readout(self, sums: np.ndarray) -> tuple:
+        """The read-out kernels' `readout` (kernels.read_out_env) with the field sums `sums` and
+        new outputs (`_new_outputs`)."""
+        sim, task = self.sim, self.task
+        return (
+            sim.initial_volume,
+            sums,
+            task.goal_channel,
+            task.observed,
+            task.consts,
+            task.state,
+            self.elapsed,
+            self._obs_consts,
+            *self._new_outputs(),
+        )
+
+    def _new_outputs(self) -> tuple:
+        """A read-out's arrays (volume table, values: the task's REWARD_VALUES; success;
+        terminated; grid; state), kept as the last read-out's: the observation always new, the
+        rest new unless `reuse_outputs`."""
+        B = self.num_envs
+        if self.reuse_outputs:
+            values, volumes, success, terminated, _ = self._reused_outputs()
+        else:
+            volumes = np.empty((len(VOLUME_KEYS), B))
+            values = np.empty((self.task.num_values, B))
+            success = np.empty(B, dtype=bool)
+            terminated = np.empty(B, dtype=bool)
+        self._volume_table, self._values, self._success, self._terminated = volumes, values, success, terminated
+        self._grid = grid = np.empty(self._grid_shape, dtype=np.float32)
+        self._state = state = np.empty((B, STATE_SIZE), dtype=np.float32)
+        return volumes, values, success, terminated, grid, state
+
+    def _reused_outputs(self):
+        """(values, volume table, success, terminated, the first env's column of values and
+        volumes as one flat view) for `reuse_outputs`; made on first use, and again after
+        unpickling, which would have copied the views apart."""
+        if self._outputs is None:
+            num_values = self.task.num_values
+            table = np.zeros((num_values + len(VOLUME_KEYS), self.num_envs))
+            self._outputs = (
+                table[:num_values],
+                table[num_values:],
+                np.zeros(self.num_envs, dtype=bool),
+                np.zeros(self.num_envs, dtype=bool),
+                table[:, FIRST_ENV],
+            )
+        return self._outputs
+
+    def first_env_values(self) -> list[float]:
+        """With `reuse_outputs`: the first env's values (REWARD_VALUES) then its volumes
+        (VOLUME_KEYS), from the last read-out, as one list of Python floats."""
+        return self._reused_outputs()[-1].tolist()
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_outputs"] = None
+        return state
+
+    def results(self) -> tuple:
+        """The last read-out as (reward (B,), terms {name: (B,)}, success (B,), terminated (B,),
+        volumes {name: (B,)}), views of its fresh arrays. terminated: success with no rice in
+        the air, when the task terminates on success (tasks/base.py); never at a reset."""
+        values = self._values
+        terms = dict(zip(self.task.reward_keys, values))
+        volumes = dict(zip(VOLUME_KEYS, self._volume_table))
+        return values[R_REWARD], terms, self._success, self._terminated, volumes
+
+    # --- observation and info ------------------------------------------------------------
+    def observe(self) -> dict[str, np.ndarray]:
+        """The batched observation {"grid": (B, 3, H, W), "state": (B, STATE_SIZE)} float32 of the
+        last read-out (after step() or evaluate_at_reset()); every read-out makes new arrays."""
+        return {"grid": self._grid, "state": self._state}
+
+    def make_renderer(self, fps: int) -> Any:
+        """A PanRenderer for this pan and task (pygame is imported only when a window opens)."""
+        from .render import PanRenderer
+
+        return PanRenderer(self.pan, plate=self.task.plate(), fps=fps)
+
+    @staticmethod
+    def batched_info(success: np.ndarray, terms: dict, volumes: dict) -> dict[str, Any]:
+        initial = volumes["initial"]
+        spilled = volumes["spilled"] / np.where(initial > 0, initial, 1.0)
+        return {
+            "is_success": np.asarray(success, dtype=bool),
+            "reward_terms": {k: np.asarray(v, dtype=np.float64) for k, v in terms.items()},
+            "spilled_fraction": spilled,
+            "volumes": {k: np.asarray(v, dtype=np.float64) for k, v in volumes.items()},
+        }
