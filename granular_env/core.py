@@ -395,7 +395,12 @@ class PanCore:
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
         state["_outputs"] = None
+        del state["kernels"]  # compiled functions: found again from the task's class
         return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self.kernels = task_kernels(type(self.task))
 
     def results(self) -> tuple:
         """The last read-out as (reward (B,), terms {name: (B,)}, success (B,), terminated (B,),

@@ -428,7 +428,7 @@ def test_native_vector_env_agrees_with_sync_in_pose_mode():
 
 def test_state_extras_carry_what_success_depends_on():
     """state[10:16]: spilled fraction, spilled / the task's spill limit, landed, plate, progress,
-    success (granular_env/env.py's layout); the first ten entries keep their places."""
+    success (granular_env/observation.py's OBS_STATE); the first ten entries keep their places."""
     env = gym.make("granular_env/Serve-v1", transport="flow")
     obs, info = env.reset(seed=0)
     assert obs["state"].shape == (16,) and obs["state"][10:14].tolist() == [0.0, 0.0, 0.0, 0.0]

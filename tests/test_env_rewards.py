@@ -2,7 +2,7 @@
 random in either action mode, dump everything, hold at max tilt, flick every step) return
 less than a policy that succeeds, and less than any success could.
 
-Returns are compared two ways (tasks.py's reward design):
+Returns are compared two ways (granular_env/tasks/base.py's reward design):
 - discounted at the task's gamma, the return the agent maximises and the one potential-based
   shaping leaves the ranking of unchanged. The undiscounted sum of gamma-shaping terms adds
   (1 - gamma) x |Phi| a step, which pays a pan held far from its goal a little more than one
