@@ -44,6 +44,7 @@ VELOCITY_SCALE = 1.4
 GRID_MAX = 4.0  # obs grid clip, in wall heights
 COMMON_RESET_OPTIONS = frozenset({"volume", "heights", "pose"})
 FIRST_ENV = 0  # PanEnv's one env
+READOUT_SUMS = 1  # the field sums' place in the read-out's inputs (`PanCore._readout_inputs`)
 
 
 def _check_material(material) -> Material:
@@ -136,7 +137,7 @@ class PanCore:
         params = _env_params(params)
         self.pan = Pan.round(radius_cells)
         self.task = make_task(task, self.pan, num_envs, task_options, reward_mode=reward_mode)
-        self.kernels = task_kernels(type(self.task))
+        self._bind_kernels()
         self.action_mode = action_mode
         self.flick_threshold = float(flick_threshold)
         self.max_episode_steps = int(max_episode_steps or self.task.max_episode_steps)
@@ -194,6 +195,7 @@ class PanCore:
         self._grid_shape = (B, OBS_GRID.size, *self.pan.shape)
         self.reuse_outputs = reuse_outputs
         self._outputs = None  # the reused output arrays (`_reused_outputs`)
+        self._inputs: tuple | None = None  # the read-out's input arrays (`_readout_inputs`)
         self._rates = np.zeros((B, 2))
         self._flick = np.zeros(B)
         self._any_flick = False
@@ -315,8 +317,8 @@ class PanCore:
             self._read_out(advance=True)
             return
         threaded, args = sim.kernel_args(self._rates, flick, self.substeps)
-        kernel = self.kernels.step_and_read_out_parallel if threaded else self.kernels.step_and_read_out
-        readout = self._readout(sim.readout_sums)
+        kernel = self._step_kernels[threaded]
+        readout = (*self._readout_inputs(sim.readout_sums), *self._new_outputs())
         start = time.perf_counter()
         sim.num_airborne = kernel(args, readout)
         sim.thread_choice.done(time.perf_counter() - start)
@@ -341,18 +343,18 @@ class PanCore:
     def _readout(self, sums: np.ndarray) -> tuple:
         """The read-out kernels' `readout` (kernels.read_out_env) with the field sums `sums` and
         new outputs (`_new_outputs`)."""
-        sim, task = self.sim, self.task
-        return (
-            sim.initial_volume,
-            sums,
-            task.goal_channel,
-            task.observed,
-            task.consts,
-            task.state,
-            self.elapsed,
-            self._obs_consts,
-            *self._new_outputs(),
-        )
+        return (*self._readout_inputs(sums), *self._new_outputs())
+
+    def _readout_inputs(self, sums: np.ndarray) -> tuple:
+        """The read-out's input arrays, kept while `sums` stays the same array (they are only
+        ever changed in place): gathering them costs each step a dozen attribute lookups."""
+        inputs = self._inputs
+        if inputs is None or inputs[READOUT_SUMS] is not sums:
+            sim, task = self.sim, self.task
+            inputs = (sim.initial_volume, sums, task.goal_channel, task.observed, task.consts, task.state,
+                      self.elapsed, self._obs_consts)  # fmt: skip
+            self._inputs = inputs
+        return inputs
 
     def _new_outputs(self) -> tuple:
         """A read-out's arrays (volume table, values: the task's REWARD_VALUES; success;
@@ -372,9 +374,9 @@ class PanCore:
         return volumes, values, success, terminated, grid, state
 
     def _reused_outputs(self):
-        """(values, volume table, success, terminated, the first env's column of values and
-        volumes as one flat view) for `reuse_outputs`; made on first use, and again after
-        unpickling, which would have copied the views apart."""
+        """(values, volume table, success, terminated, and last the first env's column of values
+        (REWARD_VALUES) and volumes (VOLUME_KEYS) as one flat view) for `reuse_outputs`; made on
+        first use, and again after unpickling, which would have copied the views apart."""
         if self._outputs is None:
             num_values = self.task.num_values
             table = np.zeros((num_values + len(VOLUME_KEYS), self.num_envs))
@@ -387,20 +389,19 @@ class PanCore:
             )
         return self._outputs
 
-    def first_env_values(self) -> list[float]:
-        """With `reuse_outputs`: the first env's values (REWARD_VALUES) then its volumes
-        (VOLUME_KEYS), from the last read-out, as one list of Python floats."""
-        return self._reused_outputs()[-1].tolist()
-
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
-        state["_outputs"] = None
-        del state["kernels"]  # compiled functions: found again from the task's class
+        state["_outputs"] = state["_inputs"] = None
+        del state["kernels"], state["_step_kernels"]  # compiled functions: found again from the task's class
         return state
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
+        self._bind_kernels()
+
+    def _bind_kernels(self) -> None:
         self.kernels = task_kernels(type(self.task))
+        self._step_kernels = (self.kernels.step_and_read_out, self.kernels.step_and_read_out_parallel)
 
     def results(self) -> tuple:
         """The last read-out as (reward (B,), terms {name: (B,)}, success (B,), terminated (B,),

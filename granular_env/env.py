@@ -232,7 +232,7 @@ class PanEnv(gym.Env):
         """(reward, info) of the one env from the last read-out's arrays, as Python scalars."""
         core = self.core
         reward_keys = core.task.reward_keys
-        values = core.first_env_values()  # the terms, the reward, then the volumes
+        values = core._reused_outputs()[-1].tolist()  # the flat view: the terms, the reward, then the volumes
         volumes_0 = dict(zip(VOLUME_KEYS, values[core.task.num_values :]))
         initial = volumes_0["initial"]
         return values[R_REWARD], {
