@@ -118,10 +118,13 @@ def _run(config: Any, timesteps: int, run_dir: Path, verbose: bool) -> tuple[lis
     steps = 0
     while steps < timesteps:
         row = result_row(algo.train())
-        steps = row[0]
+        steps, mean_return, success, episodes = row
         rows.append(row)
         if verbose:
-            print(f"{steps} env steps: mean return {row[1]:.1f}, success {row[2]:.2f} ({row[3]} episodes)", flush=True)
+            print(
+                f"{steps} env steps: mean return {mean_return:.1f}, success {success:.2f} ({episodes} episodes)",
+                flush=True,
+            )
     elapsed = time.perf_counter() - start
     runners = env_runner_report(algo)
     checkpoint = Path(algo.save_to_path((run_dir / "checkpoint").resolve()))
