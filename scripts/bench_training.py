@@ -27,7 +27,7 @@ def ppo_steps_per_second(venv, timesteps: int, num_envs: int) -> float:
 
     from agents.sb3 import default_hyperparameters, policy_kwargs
 
-    params = default_hyperparameters("ppo", num_envs)
+    params = default_hyperparameters("ppo", num_envs, "gather")
     model = PPO("MultiInputPolicy", venv, seed=0, policy_kwargs=policy_kwargs(), **params)
     model.learn(total_timesteps=params["n_steps"] * num_envs)  # warm-up
     start = time.perf_counter()

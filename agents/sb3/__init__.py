@@ -6,7 +6,8 @@
   model.py       load_model and SB3Policy (a saved model behind agents/policy.py's interface)
   evaluation.py  run_episodes, evaluate (with 95% intervals), markdown_table
   curves.py      the training callbacks that record learning curves, their CSV and plot
-  training.py    train and its default hyperparameters
+  training.py    train
+  hyperparameters.py  the per-task hyperparameters (agents/hyperparameters.toml)
   warm_start.py  pretrain_from_policy: DAgger from a scripted controller into a PPO policy
 
 Every public name is importable from here (`from agents.sb3 import train, evaluate`).
@@ -28,8 +29,9 @@ from .evaluation import (
     wilson_interval,
 )
 from .extractor import PanFeaturesExtractor, _features_extractor_class, policy_kwargs
+from .hyperparameters import default_hyperparameters, params_gamma
 from .model import SB3Policy, load_model
-from .training import default_hyperparameters, params_gamma, train
+from .training import train
 from .vec_env import PanSB3VecEnv, make_sb3_vec_env
 from .warm_start import pretrain_from_policy
 

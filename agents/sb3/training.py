@@ -1,5 +1,5 @@
 """Training: `train` runs PPO or SAC on the native vectorised env and writes a run directory
-(model, checkpoints, curves, video); its default hyperparameters live here too."""
+(model, checkpoints, curves, video), with the task's hyperparameters (agents/hyperparameters.toml)."""
 
 from __future__ import annotations
 
@@ -15,42 +15,14 @@ from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
 from agents.video import record_video
 from granular_env import ENV_IDS
-from granular_env.tasks import DEFAULT_GAMMA
 
 from .checks import ALGOS, check_task
 from .curves import curve_notes, make_callbacks, plot_learning_curve, write_curve_csv
 from .extractor import policy_kwargs
+from .hyperparameters import default_hyperparameters, params_gamma
 from .model import SB3Policy
 from .vec_env import PanSB3VecEnv
 from .warm_start import pretrain_from_policy
-
-
-def default_hyperparameters(algo: str, num_envs: int) -> dict:
-    if algo == "ppo":
-        # n_steps x num_envs ~ 1k samples per update keeps updates frequent on 2 CPU cores
-        return {
-            "n_steps": max(16, 1024 // num_envs),
-            "batch_size": 256,
-            "n_epochs": 5,
-            "learning_rate": 3e-4,
-            "gamma": DEFAULT_GAMMA,
-            "gae_lambda": 0.95,
-            "ent_coef": 0.0,
-            "clip_range": 0.2,
-        }
-    return {
-        "learning_rate": 3e-4,
-        "buffer_size": 100_000,
-        "batch_size": 256,
-        "gamma": DEFAULT_GAMMA,
-        "train_freq": 1,
-        "gradient_steps": 1,
-        "learning_starts": 1000,
-    }
-
-
-def params_gamma(algo: str, num_envs: int, hyperparameters: dict | None) -> float:
-    return float((hyperparameters or {}).get("gamma", default_hyperparameters(algo, num_envs)["gamma"]))
 
 
 def train(
@@ -98,7 +70,7 @@ def train(
     env_kwargs = env_kwargs or {}
     venv = _make_venv(task, algo, num_envs, seed, hyperparameters, env_kwargs)
     tb = str(run_dir / "tb") if tensorboard else None
-    model = _make_model(algo, venv, seed, device, tb, verbose, resume, hyperparameters)
+    model = _make_model(algo, task, venv, seed, device, tb, verbose, resume, hyperparameters)
     if warm_start is not None:
         _warm_start(model, task, run_dir, seed, env_kwargs, verbose, warm_start_kwargs)
     callbacks = make_callbacks(
@@ -132,11 +104,13 @@ def _make_venv(task: str, algo: str, num_envs: int, seed: int, hyperparameters: 
     estimate of the return's std (observations are already normalised by the env; the scaling
     does not change the policy, so models load alone)."""
     env = VecMonitor(PanSB3VecEnv(task, num_envs=num_envs, seed=seed, **env_kwargs))
-    return VecNormalize(env, norm_obs=False, norm_reward=True, gamma=params_gamma(algo, num_envs, hyperparameters))
+    gamma = params_gamma(algo, num_envs, hyperparameters, task)
+    return VecNormalize(env, norm_obs=False, norm_reward=True, gamma=gamma)
 
 
 def _make_model(
     algo: str,
+    task: str,
     venv: Any,
     seed: int,
     device: str,
@@ -149,7 +123,7 @@ def _make_model(
     cls = PPO if algo == "ppo" else SAC
     if resume is not None:
         return cls.load(resume, env=venv, device=device, tensorboard_log=tensorboard_log)
-    params = default_hyperparameters(algo, venv.num_envs)
+    params = default_hyperparameters(algo, venv.num_envs, task)
     params.update(hyperparameters or {})
     kwargs = policy_kwargs(log_std_init=-1.0 if algo == "ppo" else None)
     return cls(

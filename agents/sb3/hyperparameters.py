@@ -1,0 +1,45 @@
+"""The training hyperparameters per algorithm and task, read from agents/hyperparameters.toml."""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+from typing import Any
+
+import tomllib
+
+from granular_env.tasks import DEFAULT_GAMMA
+
+from .checks import ALGOS, check_task
+
+HYPERPARAMETERS_FILE = Path(__file__).resolve().parent.parent / "hyperparameters.toml"
+MIN_N_STEPS = 16  # PPO: env steps per env per update at the least
+
+
+@functools.cache
+def _table() -> dict[str, Any]:
+    with HYPERPARAMETERS_FILE.open("rb") as handle:
+        return tomllib.load(handle)
+
+
+def default_hyperparameters(algo: str, num_envs: int, task: str | None = None) -> dict:
+    """The SB3 constructor arguments for `algo` on `task` (None: the algorithm's defaults) with
+    `num_envs` envs: the file's [algo] table, then [algo.task] over it, gamma DEFAULT_GAMMA
+    unless set; PPO's
+    `rollout_samples` becomes n_steps = max(16, rollout_samples // num_envs)."""
+    if algo not in ALGOS:
+        raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
+    table = _table()[algo]
+    params = {key: value for key, value in table.items() if not isinstance(value, dict)}
+    if task is not None:
+        params.update(table.get(check_task(task), {}))
+    params.setdefault("gamma", DEFAULT_GAMMA)
+    samples = params.pop("rollout_samples", None)
+    if samples is not None:
+        params["n_steps"] = max(MIN_N_STEPS, int(samples) // num_envs)
+    return params
+
+
+def params_gamma(algo: str, num_envs: int, hyperparameters: dict | None, task: str | None = None) -> float:
+    """The discount training uses: an explicit hyperparameter, else the file's."""
+    return float((hyperparameters or {}).get("gamma", default_hyperparameters(algo, num_envs, task)["gamma"]))

@@ -1,0 +1,51 @@
+"""agents/hyperparameters.toml: the per-task training hyperparameters and how they are read."""
+
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from agents.sb3 import hyperparameters as hp  # noqa: E402
+from granular_env.tasks import DEFAULT_GAMMA  # noqa: E402
+
+
+def test_ppo_defaults_for_gather():
+    assert hp.default_hyperparameters("ppo", 32, "gather") == {
+        "n_steps": 32,
+        "batch_size": 256,
+        "n_epochs": 5,
+        "learning_rate": 3e-4,
+        "gamma": DEFAULT_GAMMA,
+        "gae_lambda": 0.95,
+        "ent_coef": 0.0,
+        "clip_range": 0.2,
+    }
+
+
+@pytest.mark.parametrize(("num_envs", "n_steps"), [(1, 1024), (16, 64), (32, 32), (100, 16), (256, 16)])
+def test_ppo_rollout_size_follows_num_envs(num_envs, n_steps):
+    assert hp.default_hyperparameters("ppo", num_envs)["n_steps"] == n_steps
+
+
+def test_task_table_overrides_the_algorithm_table(monkeypatch):
+    table = {"ppo": {"rollout_samples": 2048, "n_epochs": 5, "toss": {"n_epochs": 10, "ent_coef": 0.01}}}
+    monkeypatch.setattr(hp, "_table", lambda: table)
+    assert hp.default_hyperparameters("ppo", 16, "toss") == {
+        "n_epochs": 10,
+        "ent_coef": 0.01,
+        "gamma": DEFAULT_GAMMA,
+        "n_steps": 128,
+    }
+    assert hp.default_hyperparameters("ppo", 16, "gather")["n_epochs"] == 5
+    assert hp.params_gamma("ppo", 16, {"gamma": 0.9}, "toss") == 0.9
+
+
+def test_every_task_has_a_table_and_bad_names_are_refused():
+    import granular_env
+
+    for algo in ("ppo", "sac"):
+        for task in granular_env.ENV_IDS:
+            assert hp.default_hyperparameters(algo, 8, task)["gamma"] == DEFAULT_GAMMA
+    with pytest.raises(ValueError, match="algo must be one of"):
+        hp.default_hyperparameters("a2c", 8)
+    with pytest.raises(ValueError, match="task must be one of"):
+        hp.default_hyperparameters("ppo", 8, "fry")
