@@ -13,6 +13,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from ..materials import Material
+from .packed import PARAM_ROW
 
 GRAVITY = 9.81  # m/s^2, standard gravity
 
@@ -148,54 +149,99 @@ def _from_zero(high):
 
 
 _RANGES = {
-    "sim_dt": _above_zero(0.1), "collapse_reference_dt": _above_zero(0.1),
+    "sim_dt": _above_zero(0.1),
+    "collapse_reference_dt": _above_zero(0.1),
     "gravity": _above_zero(100.0),  # m/s^2: up to ten g
     "max_tilt": (0.0, False, math.pi / 2, False),
     "max_tilt_rate": _above_zero(100.0),  # rad/s (a fast wrist turns at about 10)
-    "bulk_damping": _from_zero(1000.0), "rest_speed": _from_zero(10.0),
-    "collapse_tolerance": (0.0, True, 1.0, False), "region_trigger": _from_zero(100.0),
-    "talus_tolerance": _from_zero(10.0), "talus_rate": (0.0, False, 2.0, True), "min_height": _from_zero(1e-3),
-    "toss_lift": _above_zero(1.0), "toss_throw": _above_zero(1.0), "toss_reach": _above_zero(1.0),
-    "toss_share": (0.0, False, 1.0, True), "toss_lip_angle": (0.0, False, math.pi / 2, True),
-    "toss_scatter": _from_zero(1.0), "max_flight_time": _above_zero(10.0), "contact_depth": _from_zero(0.1),
-    "flow_cfl": (0.0, False, 1.0, True), "flow_film": _from_zero(1e-3),
-    "flow_roll_speed": _from_zero(10.0), "flow_roll_depth": _from_zero(1.0),
+    "bulk_damping": _from_zero(1000.0),
+    "rest_speed": _from_zero(10.0),
+    "collapse_tolerance": (0.0, True, 1.0, False),
+    "region_trigger": _from_zero(100.0),
+    "talus_tolerance": _from_zero(10.0),
+    "talus_rate": (0.0, False, 2.0, True),
+    "min_height": _from_zero(1e-3),
+    "toss_lift": _above_zero(1.0),
+    "toss_throw": _above_zero(1.0),
+    "toss_reach": _above_zero(1.0),
+    "toss_share": (0.0, False, 1.0, True),
+    "toss_lip_angle": (0.0, False, math.pi / 2, True),
+    "toss_scatter": _from_zero(1.0),
+    "max_flight_time": _above_zero(10.0),
+    "contact_depth": _from_zero(0.1),
+    "flow_cfl": (0.0, False, 1.0, True),
+    "flow_film": _from_zero(1e-3),
+    "flow_roll_speed": _from_zero(10.0),
+    "flow_roll_depth": _from_zero(1.0),
 }
-_UNITS = {"sim_dt": " s", "collapse_reference_dt": " s", "gravity": " m/s^2", "max_tilt": " rad",
-          "max_tilt_rate": " rad/s", "bulk_damping": " 1/s", "rest_speed": " m/s", "min_height": " m",
-          "toss_lift": " m", "toss_throw": " m", "toss_reach": " m", "toss_lip_angle": " rad", "toss_scatter": " m",
-          "max_flight_time": " s", "contact_depth": " m", "flow_film": " m",
-          "flow_roll_speed": " m/s", "flow_roll_depth": " m"}
+_UNITS = {
+    "sim_dt": " s",
+    "collapse_reference_dt": " s",
+    "gravity": " m/s^2",
+    "max_tilt": " rad",
+    "max_tilt_rate": " rad/s",
+    "bulk_damping": " 1/s",
+    "rest_speed": " m/s",
+    "min_height": " m",
+    "toss_lift": " m",
+    "toss_throw": " m",
+    "toss_reach": " m",
+    "toss_lip_angle": " rad",
+    "toss_scatter": " m",
+    "max_flight_time": " s",
+    "contact_depth": " m",
+    "flow_film": " m",
+    "flow_roll_speed": " m/s",
+    "flow_roll_depth": " m",
+}
 # The integer fields' upper bounds (each at least 1): more bisection steps than float64's
 # precision, collapse passes or regions beyond these would only make a step hang.
-_INT_RANGES = {"bisection_steps": 64, "legacy_passes": 100, "max_regions_per_step": 1000,
-               "flow_max_substeps": 10000}
+_INT_RANGES = {"bisection_steps": 64, "legacy_passes": 100, "max_regions_per_step": 1000, "flow_max_substeps": 10000}
 
 
-# Column layout of the packed parameter row used by the kernels.
-P_DT, P_G, P_MAX_TILT, P_MAX_RATE, P_DAMP, P_REST = 0, 1, 2, 3, 4, 5
-P_MU_S, P_MU_K, P_TAN_REPOSE, P_SPEED = 6, 7, 8, 9
-P_COLLAPSE_TOL, P_TALUS_TOL, P_TALUS_RATE, P_MIN_H, P_BISECT, P_LEGACY_PASSES = 10, 11, 12, 13, 14, 15
-P_CELL, P_WALL = 16, 17
-P_TOSS_LIFT, P_TOSS_THROW, P_TOSS_REACH, P_TOSS_SHARE, P_MAX_FLIGHT, P_CONTACT_DEPTH = 18, 19, 20, 21, 22, 23
-P_REGION_TRIGGER = 24
-P_TOSS_SCATTER = 25
-P_MAX_REGIONS = 26
-P_K_ACT, P_K_PASS, P_CFL, P_MAX_SUBSTEPS, P_FILM = 27, 28, 29, 30, 31
-P_ROLL, P_ROLL_DEPTH = 32, 33
-NUM_PARAMS = 34
+# The packed parameter row's columns (its layout: packed.PARAM_ROW), as the kernels read them.
+P_DT, P_G, P_MAX_TILT, P_MAX_RATE = PARAM_ROW.dt, PARAM_ROW.gravity, PARAM_ROW.max_tilt, PARAM_ROW.max_rate
+P_DAMP, P_REST = PARAM_ROW.damping, PARAM_ROW.rest_speed
+P_MU_S, P_MU_K, P_TAN_REPOSE, P_SPEED = PARAM_ROW.mu_s, PARAM_ROW.mu_k, PARAM_ROW.tan_repose, PARAM_ROW.collapse_speed
+P_COLLAPSE_TOL, P_TALUS_TOL, P_TALUS_RATE = PARAM_ROW.collapse_tol, PARAM_ROW.talus_tol, PARAM_ROW.talus_rate
+P_MIN_H, P_BISECT, P_LEGACY_PASSES = PARAM_ROW.min_height, PARAM_ROW.bisection_steps, PARAM_ROW.legacy_passes
+P_CELL, P_WALL = PARAM_ROW.cell, PARAM_ROW.wall_height
+P_TOSS_LIFT, P_TOSS_THROW, P_TOSS_REACH = PARAM_ROW.toss_lift, PARAM_ROW.toss_throw, PARAM_ROW.toss_reach
+P_TOSS_SHARE, P_MAX_FLIGHT, P_CONTACT_DEPTH = PARAM_ROW.toss_share, PARAM_ROW.max_flight, PARAM_ROW.contact_depth
+P_REGION_TRIGGER, P_TOSS_SCATTER = PARAM_ROW.region_trigger, PARAM_ROW.toss_scatter
+P_MAX_REGIONS = PARAM_ROW.max_regions
+P_K_ACT, P_K_PASS, P_CFL, P_MAX_SUBSTEPS = PARAM_ROW.k_act, PARAM_ROW.k_pass, PARAM_ROW.cfl, PARAM_ROW.max_substeps
+P_FILM, P_ROLL, P_ROLL_DEPTH = PARAM_ROW.film, PARAM_ROW.roll_speed, PARAM_ROW.roll_depth
+NUM_PARAMS = PARAM_ROW.size
 
 
 # SimParams fields copied as they are into the packed row, by column.
 _SIM_COLUMNS = (
-    (P_DT, "sim_dt"), (P_G, "gravity"), (P_MAX_TILT, "max_tilt"), (P_MAX_RATE, "max_tilt_rate"),
-    (P_DAMP, "bulk_damping"), (P_REST, "rest_speed"), (P_COLLAPSE_TOL, "collapse_tolerance"),
-    (P_TALUS_TOL, "talus_tolerance"), (P_TALUS_RATE, "talus_rate"), (P_MIN_H, "min_height"),
-    (P_BISECT, "bisection_steps"), (P_LEGACY_PASSES, "legacy_passes"), (P_REGION_TRIGGER, "region_trigger"),
-    (P_TOSS_LIFT, "toss_lift"), (P_TOSS_THROW, "toss_throw"), (P_TOSS_REACH, "toss_reach"),
-    (P_TOSS_SHARE, "toss_share"), (P_MAX_FLIGHT, "max_flight_time"), (P_CONTACT_DEPTH, "contact_depth"),
-    (P_TOSS_SCATTER, "toss_scatter"), (P_MAX_REGIONS, "max_regions_per_step"), (P_CFL, "flow_cfl"),
-    (P_MAX_SUBSTEPS, "flow_max_substeps"), (P_FILM, "flow_film"), (P_ROLL, "flow_roll_speed"),
+    (P_DT, "sim_dt"),
+    (P_G, "gravity"),
+    (P_MAX_TILT, "max_tilt"),
+    (P_MAX_RATE, "max_tilt_rate"),
+    (P_DAMP, "bulk_damping"),
+    (P_REST, "rest_speed"),
+    (P_COLLAPSE_TOL, "collapse_tolerance"),
+    (P_TALUS_TOL, "talus_tolerance"),
+    (P_TALUS_RATE, "talus_rate"),
+    (P_MIN_H, "min_height"),
+    (P_BISECT, "bisection_steps"),
+    (P_LEGACY_PASSES, "legacy_passes"),
+    (P_REGION_TRIGGER, "region_trigger"),
+    (P_TOSS_LIFT, "toss_lift"),
+    (P_TOSS_THROW, "toss_throw"),
+    (P_TOSS_REACH, "toss_reach"),
+    (P_TOSS_SHARE, "toss_share"),
+    (P_MAX_FLIGHT, "max_flight_time"),
+    (P_CONTACT_DEPTH, "contact_depth"),
+    (P_TOSS_SCATTER, "toss_scatter"),
+    (P_MAX_REGIONS, "max_regions_per_step"),
+    (P_CFL, "flow_cfl"),
+    (P_MAX_SUBSTEPS, "flow_max_substeps"),
+    (P_FILM, "flow_film"),
+    (P_ROLL, "flow_roll_speed"),
     (P_ROLL_DEPTH, "flow_roll_depth"),
 )
 
@@ -247,8 +293,9 @@ def pack_params(params: SimParams, material: Material, cell: float, wall_height:
     row[P_MU_S] = material.static_friction
     row[P_MU_K] = material.kinetic_friction
     row[P_TAN_REPOSE] = math.tan(material.angle_of_repose)
-    row[P_K_ACT], row[P_K_PASS] = earth_pressure_coefficients(row[P_TAN_REPOSE], material.static_friction,
-                                                           material.kinetic_friction)
+    row[P_K_ACT], row[P_K_PASS] = earth_pressure_coefficients(
+        row[P_TAN_REPOSE], material.static_friction, material.kinetic_friction
+    )
     row[P_SPEED] = collapse_per_step(material.collapse_speed, params)
     row[P_TALUS_RATE] = _compounded(params.talus_rate * material.collapse_speed, steps)
     row[P_CELL] = cell
