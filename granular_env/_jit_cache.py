@@ -4,7 +4,8 @@ env's step kernel, in env.py, compiles the simulator's whole step into itself), 
 processes running different versions of the sources (a developer editing while a training
 run goes on) would overwrite each other's entries. So the package's kernels cache in a
 folder named by a hash of all its sources: each version has its own, and a stale one is
-never read. numba's CACHE_DIR is set only while the kernels are defined, then restored."""
+never read. numba's CACHE_DIR is set only while the kernels are defined, then restored.
+`serial_and_parallel` compiles a batch kernel twice under names of their own, for the same reason."""
 
 from __future__ import annotations
 
@@ -12,10 +13,12 @@ import contextlib
 import hashlib
 import os
 import shutil
+import types
 from collections.abc import Iterator
 from pathlib import Path
 
 import numba
+from numba import njit
 
 
 def sources_digest(package: Path = Path(__file__).parent) -> str:
@@ -49,3 +52,19 @@ def versioned_cache() -> Iterator[None]:
         yield
     finally:
         numba.config.CACHE_DIR = previous
+
+
+def serial_and_parallel(func):
+    """(serial, threaded) njit compilations of `func`, whose loop over pans is a prange.
+
+    numba keys its disk cache by the function's name, so each compilation gets a name of its
+    own (`func`'s with "_serial" or "_parallel"), or the one compiled first would be loaded
+    for both (a one-pan step then pays for thread launches)."""
+
+    def renamed(suffix: str):
+        name = f"{func.__name__}_{suffix}"
+        clone = types.FunctionType(func.__code__, func.__globals__, name, func.__defaults__, func.__closure__)
+        clone.__qualname__ = name
+        return clone
+
+    return njit(cache=True)(renamed("serial")), njit(cache=True, parallel=True)(renamed("parallel"))

@@ -109,3 +109,16 @@ MATERIALS: dict[str, Material] = {
         bulk_density=1050.0,  # tuned: water-like, a little denser for the solids
     ),
 }
+
+
+def as_material(material: Material | str) -> Material:
+    """`material` itself, or the preset named so: the one check of a material argument (the
+    simulator's and the envs'). Raises ValueError for an unknown name, TypeError for
+    anything that is neither a Material nor a str."""
+    if isinstance(material, Material):
+        return material
+    if isinstance(material, str):
+        if material not in MATERIALS:
+            raise ValueError(f"material must be one of {sorted(MATERIALS)} or a Material, got {material!r}")
+        return MATERIALS[material]
+    raise TypeError(f"material must be a Material or one of {sorted(MATERIALS)}, got {type(material).__name__}")

@@ -183,6 +183,13 @@ def transport_step(h, tracer, inside, vel, offset, pose, pr, cell, xs, ys, botto
     are taken one cell at a time, always along the axis with the larger pending offset, so a
     diagonal slide runs as a staircase and meets a wall the way it would in finer steps. A
     shift that moves nothing jams the body along its axis (`update_bulk_velocity`).
+
+    Parameters
+    ----------
+    h, tracer : (H, W) in/out: heights (m) and tracer (or None). inside : (H, W) bool, in.
+    vel, offset, jam : (2,) in/out: the body's velocity (m/s), sub-cell offset (cells) and jam.
+    pose : (2,) in, rad. pr : in, the parameter row. cell : in, m. xs, ys : (W,), (H,) in:
+    cell centres, m. bottom : (H, W) scratch.
     """
     dt = pr[P_DT]
     update_bulk_velocity(vel, pose, pr, jam)

@@ -1,0 +1,323 @@
+"""The flow's faces (sim/transport_flow.py has the model and the scheme): each sub-step,
+every face is classified (held by static friction, moving, freed, or waiting on the rice it
+pushes), the waiting ones are resolved along their grid lines, and the new face velocities
+and rolling fluxes are made from the old field."""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+from .params import P_FILM, P_K_ACT, P_K_PASS, P_MU_K, P_MU_S, P_ROLL, P_ROLL_DEPTH, P_TAN_REPOSE
+
+
+@njit(cache=True)
+def _face_drive(g_along, g_across, grad_along, grad_across, gn, k):
+    """(drive along the face normal, drive across it) = g_t - k g_n grad h at a face."""
+    return g_along - k * gn * grad_along, g_across - k * gn * grad_across
+
+
+@njit(cache=True)
+def _least_component(g, grad, gn, k_act, k_pass):
+    """g - k g_n grad with k in [k_act, k_pass] chosen to bring it nearest 0 (one direction)."""
+    k = k_act
+    if grad != 0.0:
+        k = min(max(g / (gn * grad), k_act), k_pass)
+    return g - k * gn * grad
+
+
+REST_SPEED = 1e-6  # m/s: a face slower than this is at rest (it would move 1 um in a second)
+ROLL_CAP = 0.25  # a guard: a rolling face passes at most this share of its excess per sub-step
+
+# Face states in the classification grid (`_classify_faces`, `_resolve_support`)
+FACE_NONE = 0.0  # a wall, or no rice on either side: velocity 0
+FACE_HELD = 1.0  # at rest and held by static friction: velocity stays 0
+FACE_MOVING = 2.0  # moving: gravity, pressure, advection and kinetic friction act
+FACE_FREE = 3.0  # at rest, but static friction cannot hold it: it starts to move
+FACE_PUSH_POS = 4.0  # at rest, held only if the rice ahead (+ side) can push back
+FACE_PUSH_NEG = 5.0  # the same towards the - side
+
+
+@njit(cache=True)
+def _face_terms(h, vel, inside, axis, y, x, inv):
+    """(u, v, grad_along, grad_across) at the face of `axis` at (y, x): its velocity, the
+    across velocity (the mean of the four across faces of the two cells), grad h along the
+    normal, and grad h across (the mean of the two cells' central differences, a wall
+    neighbour mirroring the cell: no pressure from outside)."""
+    if axis == 0:
+        v = 0.25 * (vel[1, y, x] + vel[1, y, x - 1] + vel[1, y + 1, x] + vel[1, y + 1, x - 1])
+        grad_along = (h[y + 1, x] - h[y, x]) * inv
+        c0 = _central(h, inside, y, x, 0, 1) + _central(h, inside, y + 1, x, 0, 1)
+    else:
+        v = 0.25 * (vel[0, y, x] + vel[0, y - 1, x] + vel[0, y, x + 1] + vel[0, y - 1, x + 1])
+        grad_along = (h[y, x + 1] - h[y, x]) * inv
+        c0 = _central(h, inside, y, x, 1, 0) + _central(h, inside, y, x + 1, 1, 0)
+    return vel[axis, y, x], v, grad_along, 0.25 * c0 * inv
+
+
+@njit(cache=True)
+def _rolling_excess(g_along, g_across, grad_along, grad_across, gn, tan_r, cell):
+    """The rice (m of height, signed along the face normal) that stands above the angle of
+    repose at a face: where its free surface is steeper than repose in the world frame, the
+    height the face must pass to bring it back (half the excess drop across it, the along
+    share of the excess slope vector); 0 where the surface is at or below repose."""
+    a = g_along - gn * grad_along  # the free surface's downhill tilt (pan frame, x g_n)
+    c = g_across - gn * grad_across
+    n = gn + g_along * grad_along + g_across * grad_across  # gravity into the free surface
+    if n <= 0.0:
+        return 0.0
+    # |S| = |N x G| / (N . -G) for the surface normal N = (-grad h, 1) and gravity G = (g_t, -g_n):
+    # the cross product's third component is the tilt across the surface's own gradient
+    twist = g_along * grad_across - g_across * grad_along
+    s2 = a * a + c * c + twist * twist
+    t = tan_r * n
+    if s2 <= t * t:
+        return 0.0
+    return 0.5 * a * (1.0 - t / math.sqrt(s2)) * cell / gn
+
+
+@njit(cache=True)
+def _resting_state(g_along, g_across, grad_along, grad_across, gn, k_act, k_pass, hold, u):
+    """The FACE_* state of a face at rest (or slow: its velocity u) under the drive g_t - k g_n
+    grad h: held when the active pressure leaves a drive within sqrt(hold) = mu_s g_n, free
+    when no admissible pressure would, else waiting on the rice it pushes against."""
+    # across the face, the rice is taken as held by the faces of that direction (their
+    # own chains decide): the least drive any admissible pressure leaves
+    fc = _least_component(g_across, grad_across, gn, k_act, k_pass)
+    fa = g_along - k_act * gn * grad_along
+    if fa * fa + fc * fc <= hold:
+        return FACE_HELD
+    la = _least_component(g_along, grad_along, gn, k_act, k_pass)
+    if la * la + fc * fc > hold:
+        return FACE_FREE if u == 0.0 else FACE_MOVING
+    return FACE_PUSH_POS if fa > 0.0 else FACE_PUSH_NEG
+
+
+@njit(cache=True)
+def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, excess, box):
+    """code[y, x] = the FACE_* state of every face of `axis` from the old field. A face at
+    rest (or slow enough that friction alone stops it within the sub-step: stick-slip) is
+    held if the active earth pressure leaves a drive within mu_s g_n; if only a higher
+    pressure (up to k_pass) could hold it, it is held when the rice it pushes against can
+    push back (`_resolve_support`).
+
+    Parameters
+    ----------
+    h, vel, inside : in, the old field: (H, W) heights, (2, H, W) face velocities, pan cells.
+    axis : in. gx, gy, gn : in, gravity along +x, +y and into the bottom (m/s^2).
+    pr : in, the parameter row. inv : in, 1 / cell. dts : in, the sub-step (s).
+    code : (H, W) out: the faces' states. excess : (H, W) out: their rolling excess (m).
+    box : in, the rice's box (`_rice_box`).
+    """
+    y0, y1, x0, x1 = box
+    H, W = h.shape
+    dy, dx = (1, 0) if axis == 0 else (0, 1)
+    g_along, g_across = (gy, gx) if axis == 0 else (gx, gy)
+    h_min = pr[P_FILM]
+    hold = (pr[P_MU_S] * gn) ** 2
+    brake = pr[P_MU_K] * gn * dts
+    k_act = pr[P_K_ACT]
+    k_pass = pr[P_K_PASS]
+    tan_r = pr[P_TAN_REPOSE]
+    cell = 1.0 / inv
+    roll_depth = pr[P_ROLL_DEPTH]
+    for y in range(y0, min(y1, H - dy)):
+        for x in range(x0, min(x1, W - dx)):
+            if not (inside[y, x] and inside[y + dy, x + dx]) or (h[y, x] <= h_min and h[y + dy, x + dx] <= h_min):
+                code[y, x] = FACE_NONE
+                continue
+            u = vel[axis, y, x]
+            if abs(u) > brake:
+                code[y, x] = FACE_MOVING
+                continue
+            u, v, grad_along, grad_across = _face_terms(h, vel, inside, axis, y, x, inv)
+            # the bottom carries the static bed's pressure: rice above the repose surface, up
+            # to a rolling layer's depth and over rice (the cell it rolls onto holds at least
+            # as much), rolls over the bed (`_update_faces`) instead
+            q = _rolling_excess(g_along, g_across, grad_along, grad_across, gn, tan_r, cell)
+            excess[y, x] = q
+            if q != 0.0:
+                depth = min(roll_depth, h[y + dy, x + dx] if q > 0.0 else h[y, x])
+                grad_along += 2.0 * min(max(q, -depth), depth) * inv
+            code[y, x] = _resting_state(g_along, g_across, grad_along, grad_across, gn, k_act, k_pass, hold, u)
+
+
+@njit(cache=True)
+def _backs(code, vel, h, inside, axis, y, x, sign, h_min):
+    """Whether the rice that the face at (y, x) pushes towards `sign` can push back: the cell
+    it pushes holds rice and that cell's far face is a wall, held, or moving back. (A face
+    waits for support only when gravity along it beats the active pressure, so every waiting
+    face of a line pushes the way gravity does: two never push against each other.)"""
+    dy, dx = (1, 0) if axis == 0 else (0, 1)
+    cy, cx = (y + dy, x + dx) if sign > 0 else (y, x)  # the pushed cell
+    if h[cy, cx] <= h_min:
+        return False
+    ny, nx = (y + dy, x + dx) if sign > 0 else (y - dy, x - dx)  # its far face
+    if ny < 0 or nx < 0 or ny + dy >= h.shape[0] or nx + dx >= h.shape[1]:
+        return True
+    if not (inside[ny, nx] and inside[ny + dy, nx + dx]):
+        return True  # a wall
+    c = code[ny, nx]
+    if c == FACE_HELD:
+        return True
+    if c == FACE_MOVING:
+        return vel[axis, ny, nx] * sign < 0.0
+    return False
+
+
+@njit(cache=True)
+def _resolve_support(code, vel, h, inside, axis, h_min, box):
+    """Turn every FACE_PUSH_* into FACE_HELD or FACE_FREE along each grid line: a face pushing
+    towards + is decided after the faces ahead of it (a sweep from the + end), so a chain of
+    resting rice against a wall holds as a whole, and a heap whose front slides away is
+    released at once. The result is the recursion's, whatever the sweep order."""
+    H, W = h.shape
+    dy, dx = (1, 0) if axis == 0 else (0, 1)
+    y0, y1, x0, x1 = box
+    lo, hi = (y0, min(y1, H - dy)) if axis == 0 else (x0, min(x1, W - dx))
+    first, last = (x0, x1) if axis == 0 else (y0, y1)
+    for line in range(first, last):
+        for i in range(hi - 1, lo - 1, -1):  # + pushes, from the + end
+            y, x = (i, line) if axis == 0 else (line, i)
+            if code[y, x] == FACE_PUSH_POS:
+                code[y, x] = FACE_HELD if _backs(code, vel, h, inside, axis, y, x, 1, h_min) else FACE_FREE
+        for i in range(lo, hi):  # - pushes, from the - end
+            y, x = (i, line) if axis == 0 else (line, i)
+            if code[y, x] == FACE_PUSH_NEG:
+                code[y, x] = FACE_HELD if _backs(code, vel, h, inside, axis, y, x, -1, h_min) else FACE_FREE
+
+
+@njit(cache=True)
+def _new_velocity(h, vel, inside, axis, y, x, g_along, g_across, gn, k_act, k_pass, brake, cap, inv, dts, h_min):
+    """The new velocity of the moving (or freed) face of `axis` at (y, x): gravity, pressure
+    and upwind advection act over dts, then kinetic friction brakes it (never reversing it).
+
+    Parameters
+    ----------
+    h, vel, inside : in, the old field: (H, W) heights, (2, H, W) face velocities, pan cells.
+    axis, y, x : in, the face. g_along, g_across, gn : in, gravity along the face normal,
+    across it and into the bottom (m/s^2). k_act, k_pass : in, the earth-pressure
+    coefficients. brake : in, mu_k g_n dts. cap : in, the speed guard cell / dts.
+    inv : in, 1 / cell. dts : in, the sub-step (s). h_min : in, the flow film (m).
+
+    Returns
+    -------
+    The face's new velocity (m/s).
+    """
+    dy, dx = (1, 0) if axis == 0 else (0, 1)
+    u_along = vel[axis]
+    u, v, grad_along, grad_across = _face_terms(h, vel, inside, axis, y, x, inv)
+    # spreading (div u >= 0) takes the active pressure, converging the passive one
+    div = _divergence(vel, y, x) + _divergence(vel, y + dy, x + dx)
+    k = k_act if div >= 0.0 else k_pass
+    # the pressure's push per unit of the rice that this face moves (the upwind height
+    # h_up): the face's own rice is the mean height of its two cells, so the push is
+    # scaled by mean / h_up (capped at 1), which keeps the pressure's net push on a
+    # body zero (its forces are internal), as it is for a continuum
+    h0 = h[y, x]
+    h1 = h[y + dy, x + dx]
+    h_up = h0 if (u > 0.0 or (u == 0.0 and g_along - k * gn * grad_along > 0.0)) else h1
+    weight = min(0.5 * (h0 + h1) / h_up, 1.0) if h_up > 0.0 else 1.0
+    fa, fc = _face_drive(g_along, g_across, grad_along * weight, grad_across, gn, k)
+    du_a, du_c = _advection(h, u_along, y, x, dy, dx, u, v, h_min)
+    nu = u + (fa - (u * du_a + v * du_c) * inv) * dts
+    nv = v + fc * dts
+    speed = math.sqrt(nu * nu + nv * nv)
+    if speed <= brake:  # kinetic friction stops it, never reverses it
+        return 0.0
+    nu *= 1.0 - brake / speed
+    nu = min(max(nu, -cap), cap)
+    if abs(nu) < REST_SPEED:
+        nu = 0.0
+    # rice moves only out of a cell that holds some: a face with nothing upwind is at rest
+    if (h[y, x] if nu > 0.0 else h[y + dy, x + dx]) <= h_min:
+        nu = 0.0
+    return nu
+
+
+@njit(cache=True)
+def _advection(h, u_along, y, x, dy, dx, u, v, h_min):
+    """The upwind differences (du along, du across) of the face velocity u at (y, x) moved by
+    (u, v), from upwind faces that carry rice (an empty region has no velocity to bring)."""
+    du_a = 0.0
+    if u > 0.0:
+        if h[y - dy, x - dx] > h_min:
+            du_a = u - u_along[y - dy, x - dx]
+    elif u < 0.0:
+        if h[y + 2 * dy, x + 2 * dx] > h_min:
+            du_a = u_along[y + dy, x + dx] - u
+    du_c = 0.0
+    if v != 0.0:
+        s = 1 if v > 0.0 else -1
+        ny, nx = (y, x - s) if dy == 1 else (y - s, x)
+        if h[ny, nx] > h_min or h[ny + dy, nx + dx] > h_min:
+            du_c = (u - u_along[ny, nx]) * s
+    return du_a, du_c
+
+
+@njit(cache=True)
+def _update_faces(h, vel, new, inside, axis, gx, gy, gn, pr, cell, dts, code, excess, box):
+    """New velocities of the faces normal to `axis` (0: y-faces, 1: x-faces) into new[axis],
+    from the old field (h, vel) and the faces' states `code`; each face's code is then replaced
+    by its rolling layer's flux this sub-step (m of height, signed): a held face passes
+    roll speed x dts / cell of its rolling excess (`excess`, from `_classify_faces`), every
+    other face none.
+
+    Parameters
+    ----------
+    h, vel, inside : in, the old field: (H, W) heights, (2, H, W) face velocities, pan cells.
+    new : (2, H, W) out: new[axis] gets the new velocities. axis : in.
+    gx, gy, gn : in, gravity along +x, +y and into the bottom (m/s^2). pr : in, the parameter row.
+    cell, dts : in, m and s. code : (H, W) in/out: the FACE_* states, then the rolling fluxes.
+    excess : (H, W) in: the rolling excess (`_classify_faces`). box : in, the rice's box.
+
+    Returns
+    -------
+    True when any face of this axis moves or rolls.
+    """
+    y0, y1, x0, x1 = box
+    H, W = h.shape
+    h_min = pr[P_FILM]
+    brake = pr[P_MU_K] * gn * dts
+    cap = cell / dts  # a Courant number of 1: the scheme's stability bound (a guard)
+    roll = min(pr[P_ROLL] * dts / cell, ROLL_CAP)
+    inv = 1.0 / cell
+    dy, dx = (1, 0) if axis == 0 else (0, 1)
+    g_along, g_across = (gy, gx) if axis == 0 else (gx, gy)
+    out = new[axis]
+    moving = False
+    for y in range(y0, min(y1, H - dy)):
+        for x in range(x0, min(x1, W - dx)):
+            c = code[y, x]
+            code[y, x] = 0.0
+            if c == FACE_NONE or c == FACE_HELD:
+                out[y, x] = 0.0
+                if c == FACE_HELD:
+                    # the rolling layer: the rice above the repose surface rolls down over the
+                    # rice under it (a thin layer shearing on grains, not on the bottom)
+                    q = excess[y, x]
+                    if abs(q) > h_min and (h[y, x] if q > 0.0 else h[y + dy, x + dx]) > h_min:
+                        code[y, x] = q * roll
+                        moving = True
+                continue
+            nu = _new_velocity(h, vel, inside, axis, y, x, g_along, g_across, gn, pr[P_K_ACT], pr[P_K_PASS], brake, cap,
+                               inv, dts, h_min)  # fmt: skip
+            out[y, x] = nu
+            moving |= nu != 0.0
+    return moving
+
+
+@njit(cache=True)
+def _central(h, inside, y, x, dy, dx):
+    """h(ahead) - h(behind) along (dy, dx) around cell (y, x), an outside neighbour reading as
+    the cell itself."""
+    ahead = h[y + dy, x + dx] if inside[y + dy, x + dx] else h[y, x]
+    behind = h[y - dy, x - dx] if inside[y - dy, x - dx] else h[y, x]
+    return ahead - behind
+
+
+@njit(cache=True)
+def _divergence(vel, y, x):
+    """Cell (y, x)'s outflow velocity sum (div u x cell) from its four faces."""
+    return vel[1, y, x] - vel[1, y, x - 1] + vel[0, y, x] - vel[0, y - 1, x]

@@ -1,0 +1,106 @@
+"""PanSimulator's input checks: its options, the heights and poses a reset starts from, and
+a step's commands (the envs make theirs valid and call PanSimulator.advance instead)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..pan import Pan
+from .collapse import SURFACES
+from .params import SimParams
+from .step import COLLAPSE_MODES, TRANSPORTS
+
+
+def is_positive_number(value) -> bool:
+    return bool(
+        isinstance(value, (int, float, np.integer, np.floating))
+        and not isinstance(value, bool)
+        and np.isfinite(value)
+        and value > 0
+    )
+
+
+def checked_options(pan, num_envs, transport, collapse, surface, params, pour_volume, track_tracer):
+    """PanSimulator's options checked; returns (collapse, params) with their defaults filled in."""
+    if not isinstance(pan, Pan):
+        raise TypeError(f"pan must be a Pan, got {type(pan).__name__}")
+    if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+        raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
+    if not isinstance(transport, str) or transport not in TRANSPORTS:
+        raise ValueError(f"transport must be one of {sorted(TRANSPORTS)}, got {transport!r}")
+    if collapse is None:
+        collapse = "none" if transport == "flow" else "proposed"
+    if not isinstance(collapse, str) or collapse not in COLLAPSE_MODES:
+        raise ValueError(f"collapse must be one of {sorted(COLLAPSE_MODES)}, got {collapse!r}")
+    if not isinstance(surface, str) or surface not in SURFACES:
+        raise ValueError(f"surface must be one of {sorted(SURFACES)}, got {surface!r}")
+    if params is None:
+        params = SimParams()
+    if not isinstance(params, SimParams):
+        raise TypeError(f"params must be a SimParams, got {type(params).__name__}")
+    if not is_positive_number(pour_volume):
+        raise ValueError(f"pour_volume must be a finite volume > 0 in m^3, got {pour_volume!r}")
+    if not isinstance(track_tracer, bool):
+        raise TypeError(f"track_tracer must be a bool, got {type(track_tracer).__name__}")
+    return collapse, params
+
+
+def checked_heights(heights, n: int, inside: np.ndarray) -> np.ndarray:
+    """(n, H, W): `heights` (one (H, W) for all or one per pan), checked against the pan's
+    `inside` cells."""
+    H, W = inside.shape
+    fields = np.array(heights, dtype=float)
+    if fields.shape == (H, W):
+        fields = np.broadcast_to(fields, (n, H, W))
+    if fields.shape != (n, H, W):
+        raise ValueError(f"heights must have shape ({H}, {W}) or ({n}, {H}, {W}), got {fields.shape}")
+    if not np.all(np.isfinite(fields)):
+        raise ValueError("heights must be finite (found NaN or inf)")
+    if np.any(fields < 0):
+        raise ValueError(f"heights must be >= 0 (min {fields.min():.3g} m)")
+    outside = fields[:, ~inside]
+    if np.any(outside != 0):
+        raise ValueError(f"heights must be 0 outside the pan ({int(np.count_nonzero(outside))} outside cells are not)")
+    return fields
+
+
+def checked_poses(pose, n: int, limit: float) -> np.ndarray:
+    """(n, 2): `pose` (None: level; one (2,) for all or one per pan), checked."""
+    if pose is None:
+        return np.zeros((n, 2))
+    poses = np.array(pose, dtype=float)
+    if poses.shape == (2,):
+        poses = np.broadcast_to(poses, (n, 2))
+    if poses.shape != (n, 2):
+        raise ValueError(f"pose must have shape (2,) or ({n}, 2), got {poses.shape}")
+    if not np.all(np.isfinite(poses)) or np.any(np.abs(poses) > limit):
+        raise ValueError(f"pose must be finite pitch, roll within +-max_tilt = {limit:.4f} rad")
+    return poses
+
+
+def checked_step_inputs(tilt_rate, flick, substeps, B: int) -> tuple[np.ndarray, np.ndarray | None]:
+    """(tilt rates (B, 2), flick strengths (B,) or None): PanSimulator.step's inputs checked,
+    as C-contiguous float64 arrays."""
+    rates = np.asarray(tilt_rate, dtype=float)
+    if rates.shape == (2,) and B == 1:
+        rates = rates[None]
+    if rates.shape != (B, 2):
+        raise ValueError(f"tilt_rate must have shape ({B}, 2), got {rates.shape}")
+    if not math.isfinite(rates.sum()):  # one reduction: NaN and inf both poison the sum
+        if not np.isfinite(rates).all():
+            raise ValueError("tilt_rate must be finite (found NaN or inf)")
+    strength = None
+    if flick is not None:
+        strength = np.asarray(flick, dtype=float)
+        if strength.shape == () and B == 1:
+            strength = strength[None]
+        if strength.shape != (B,):
+            raise ValueError(f"flick must have shape ({B},), got {strength.shape}")
+        if not (strength.min() >= 0.0 and strength.max() <= 1.0):  # NaN fails both
+            raise ValueError("flick must be finite and in [0, 1]")
+        strength = np.ascontiguousarray(strength)
+    if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
+        raise ValueError(f"substeps must be an int >= 1, got {substeps!r}")
+    return np.ascontiguousarray(rates), strength
