@@ -4,8 +4,8 @@ The threaded kernels (`serial_and_parallel` in simulator.py) split the pans into
 per thread and wait for the slowest chunk. On a machine whose cores are shared, a chunk
 whose thread waits behind another process holds up the whole step, and numba's OpenMP layer
 (the default where TBB is not installed) spins its idle threads, taking the CPU from the
-thread that would run: measured on two cores with a learner busy on one, a 16-pan step ran
-16x slower threaded than on one thread. No fixed rule (a batch size, the core count, the
+thread that would run (on two cores with a learner busy on one, a threaded step can run many
+times slower than a serial one: docs/PERFORMANCE.md). No fixed rule (a batch size, the core count, the
 load average) knows what the neighbours do, so the choice is measured where it matters:
 
 - a batch below PARALLEL_MIN_ENVS pans always runs the serial kernel (a thread launch costs
@@ -20,9 +20,8 @@ load average) knows what the neighbours do, so the choice is measured where it m
 
 OpenMP's idle threads also spin by default, taking the core from the serial kernel that a
 neighbour left it (and biasing a probe's serial calls right after threaded ones), so
-this module sets OMP_WAIT_POLICY=PASSIVE unless it is already set: with a neighbour busy on
-one of two cores, the native vector env at B=16 kept 0.57 of its quiet speed with it, 0.39
-without (`scripts/bench.py --section neighbour`, the flow, one run each; docs/PERFORMANCE.md).
+this module sets OMP_WAIT_POLICY=PASSIVE unless it is already set (with a neighbour busy on
+one of two cores the vector env keeps more of its quiet speed so: docs/PERFORMANCE.md).
 
 Each pan's step is independent of how the pans are chunked, so the thread count never
 changes a trajectory (tests/test_threads.py), only its speed. GRANULAR_ENV_THREADS=n fixes
