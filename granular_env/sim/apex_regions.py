@@ -1,5 +1,7 @@
-"""The proposed collapse's apex regions (sim/collapse.py, steps 1-2): candidates grouped into
-plateaus, and the pruning of those inside a higher one's cone."""
+"""The proposed collapse's apex regions.
+
+sim/collapse.py, steps 1-2: candidates grouped into plateaus, and the pruning of those inside a
+higher one's cone."""
 
 from __future__ import annotations
 

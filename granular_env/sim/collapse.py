@@ -1,5 +1,7 @@
-"""Collapse of over-steep rice: the paper's legacy rule (MODEL.md s.3) and its proposed
-region collapse (s.4), both conservative and judged on one pan's (H, W) field.
+"""Collapse of over-steep rice: the proposed region collapse (MODEL.md s.4).
+
+The paper's legacy rule (s.3) is in collapse_legacy.py (and importable from here); both are
+conservative and judged on one pan's (H, W) field.
 
 Proposed collapse, as implemented here:
 1. candidates: cells whose world elevation exceeds the mean of their two x-neighbours and

@@ -1,5 +1,7 @@
-"""The toss's launch and flight (sim/toss.py has the model): the flick's share of the far-rim
-rice leaves as one airborne layer whose centroid flies as a projectile until it comes down."""
+"""The toss's launch and ballistic flight.
+
+sim/toss.py has the model: the flick's share of the far-rim rice leaves as one airborne layer
+whose centroid flies as a projectile until it comes down."""
 
 from __future__ import annotations
 

@@ -1,7 +1,9 @@
-"""The flow's faces (sim/transport_flow.py has the model and the scheme): each sub-step,
-every face is classified (held by static friction, moving, freed, or waiting on the rice it
-pushes), the waiting ones are resolved along their grid lines, and the new face velocities
-and rolling fluxes are made from the old field."""
+"""The flow's faces: their states, support and new velocities.
+
+sim/transport_flow.py has the model and the scheme. Each sub-step, every face is classified
+(held by static friction, moving, freed, or waiting on the rice it pushes), the waiting ones
+are resolved along their grid lines, and the new face velocities and rolling fluxes are made
+from the old field."""
 
 from __future__ import annotations
 

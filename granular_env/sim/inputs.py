@@ -1,5 +1,7 @@
-"""PanSimulator's input checks: its options, the heights and poses a reset starts from, and
-a step's commands (the envs make theirs valid and call PanSimulator.advance instead)."""
+"""PanSimulator's input checks.
+
+Its options, the heights and poses a reset starts from, and a step's commands (the envs make
+theirs valid and call PanSimulator.advance instead)."""
 
 from __future__ import annotations
 

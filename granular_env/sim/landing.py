@@ -1,6 +1,7 @@
-"""The toss's landing (sim/toss.py has the model): the airborne layer comes down flipped,
-displaced and scattered, into the pan, onto the plate or over the side; and the view of the
-layer in flight."""
+"""The toss's landing, and the view of the layer in flight.
+
+sim/toss.py has the model: the airborne layer comes down flipped, displaced and scattered, into
+the pan, onto the plate or over the side; and the view of the layer in flight."""
 
 from __future__ import annotations
 

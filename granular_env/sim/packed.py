@@ -1,5 +1,7 @@
-"""Every packed array of the simulator, declared once (sim/layout.py): the kernels' column
-constants (P_*, C_*, F_*, L_*, G_*, ...) are bound from these in the modules that own them.
+"""The layouts of the simulator's packed arrays, each declared once.
+
+The kernels' column constants (P_*, C_*, F_*, L_*, G_*, ...) are bound from these
+(sim/layout.py) in the modules that own them.
 
 Per pan: the parameter row (params.pack_params), the state row (simulator.PanSimulator's
 `_body`, with the flight and the ledger inside it) and the plate's geometry. Per pan shape:

@@ -1,5 +1,7 @@
-"""The serving plate and the pan's far rim as the toss sees them (sim/toss.py): the plate's
-place, the wall cells facing it, and the rim's lip per column. Set up once per pan, in Python."""
+"""The serving plate and the pan's far rim, as the toss sees them.
+
+The plate's place, the wall cells facing it, and the rim's lip per column. Set up once per pan,
+in Python."""
 
 from __future__ import annotations
 

@@ -1,6 +1,8 @@
-"""What the envs and the simulator read out of the state: the grid sums every volume read-out
-is made of, the step's totals and airborne view (made by the kernel while a pan is in cache),
-the reward sums against weight fields, and the volume table (VOLUME_KEYS)."""
+"""The read-outs of the state: grid sums, step totals, airborne view, volume table.
+
+The grid sums every volume read-out is made of, the step's totals and airborne view (made by
+the kernel while a pan is in cache), the reward sums against weight fields, and the volume
+table (VOLUME_KEYS)."""
 
 from __future__ import annotations
 

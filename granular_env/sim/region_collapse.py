@@ -1,7 +1,8 @@
-"""The proposed collapse of one apex region (sim/collapse.py, steps 3-4): judge R = Ve / VP
-over its cone's footprint, find the deformation surface (the stable cone holding the same
-rice, or the paper's Gaussians), and accumulate its cuts and fills, applied for all regions
-at once (`apply_accumulated`)."""
+"""The proposed collapse of one apex region.
+
+sim/collapse.py, steps 3-4: judge R = Ve / VP over its cone's footprint, find the deformation
+surface (the stable cone holding the same rice, or the paper's Gaussians), and accumulate its
+cuts and fills, applied for all regions at once (`apply_accumulated`)."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ from numba import njit
 
 from .apex_regions import distance_to_region
 from .frame import NEIGHBOURS_8
+from .heap import heap_pop, heap_push
 from .params import P_BISECT, P_COLLAPSE_TOL, P_DT, P_G, P_MIN_H, P_SPEED, P_TAN_REPOSE
 from .workspace import (
     R_ACC_CUT,
@@ -44,47 +46,6 @@ SURFACES = {"cone": SURFACE_CONE, "gaussian": SURFACE_GAUSSIAN}
 
 
 @njit(cache=True)
-def _heap_push(keys, items, size, key, item):
-    """Push onto a max-heap held in keys/items[:size]; return the new size (the heap is
-    left as it is when full: the search then misses an improvement, never an array end)."""
-    if size >= keys.shape[0]:
-        return size
-    i = size
-    keys[i] = key
-    items[i] = item
-    while i > 0:
-        parent = (i - 1) // 2
-        if keys[parent] >= keys[i]:
-            break
-        keys[parent], keys[i] = keys[i], keys[parent]
-        items[parent], items[i] = items[i], items[parent]
-        i = parent
-    return size + 1
-
-
-@njit(cache=True)
-def _heap_pop(keys, items, size):
-    """Pop the max of keys/items[:size]; return (key, item, new size)."""
-    key, item = keys[0], items[0]
-    size -= 1
-    keys[0], items[0] = keys[size], items[size]
-    i = 0
-    while True:
-        left = 2 * i + 1
-        if left >= size:
-            break
-        child = left
-        if left + 1 < size and keys[left + 1] > keys[left]:
-            child = left + 1
-        if keys[i] >= keys[child]:
-            break
-        keys[child], keys[i] = keys[i], keys[child]
-        items[child], items[i] = items[i], items[child]
-        i = child
-    return key, item, size
-
-
-@njit(cache=True)
 def _join_levels(r, work, h, e, nfoot, tan_r, min_h, done_stamp):
     """For every footprint cell Q, the highest cone apex a at which Q is cut along with the
     apex region r.
@@ -106,9 +67,9 @@ def _join_levels(r, work, h, e, nfoot, tan_r, min_h, done_stamp):
         start = f_index[bnd_cells[j, 0], bnd_cells[j, 1]]
         ey = e[bnd_cells[j, 0], bnd_cells[j, 1]]
         level[start] = ey
-        size = _heap_push(heap_keys, heap_items, size, ey, start)
+        size = heap_push(heap_keys, heap_items, size, ey, start)
     while size > 0:
-        key, i, size = _heap_pop(heap_keys, heap_items, size)
+        key, i, size = heap_pop(heap_keys, heap_items, size)
         y, x = foot[i, 0], foot[i, 1]
         if done[y, x] == done_stamp:
             continue
@@ -124,7 +85,7 @@ def _join_levels(r, work, h, e, nfoot, tan_r, min_h, done_stamp):
             through = min(key, e[ny, nx] + tan_r * f_dist[j])
             if through > level[j]:  # only improvements enter the heap
                 level[j] = through
-                size = _heap_push(heap_keys, heap_items, size, through, j)
+                size = heap_push(heap_keys, heap_items, size, through, j)
 
 
 @njit(cache=True)

@@ -1,6 +1,8 @@
-"""The slope-limited relaxation (sim/collapse.py, step 5), whose scan also finds the proposed
-collapse's candidate apexes (step 1): cells steeper than tan(repose) (1 + talus_tolerance)
-pass rice downhill to their 8 neighbours, as much as gravity can carry in a step."""
+"""The collapse's slope-limited relaxation and candidate scan.
+
+The relaxation (sim/collapse.py, step 5), whose scan also finds the proposed collapse's
+candidate apexes (step 1): cells steeper than tan(repose) (1 + talus_tolerance) pass rice
+downhill to their 8 neighbours, as much as gravity can carry in a step."""
 
 from __future__ import annotations
 

@@ -1,6 +1,8 @@
-"""One step of one pan (`step_pan`: pose -> transport -> toss -> collapse -> spill -> tracer
-contact time -> read-outs) and of a batch (the serial and threaded kernels PanSimulator
-calls; env.py's kernel runs the same `step_pan`)."""
+"""One step of one pan and of a batch: the kernels.
+
+`step_pan`: pose -> transport -> toss -> collapse -> spill -> tracer contact time ->
+read-outs; the serial and threaded kernels PanSimulator calls run it over the pans (env.py's
+kernel runs the same `step_pan`)."""
 
 from __future__ import annotations
 

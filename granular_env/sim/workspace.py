@@ -1,26 +1,44 @@
-"""The step kernels' per-thread scratch space and the pan's packed geometry: how the packed
-blocks (packed.FLOAT_SCRATCH, INT_SCRATCH, GEOMETRY) are made and seen as the arrays the
-physics takes. Kept by the simulator between steps, so a step allocates nothing."""
+"""The kernels' per-thread scratch space and the pan's packed geometry.
+
+How the packed blocks (packed.FLOAT_SCRATCH, INT_SCRATCH, GEOMETRY) are made and seen as
+the arrays the physics takes. Kept by the simulator between steps, so a step allocates nothing."""
 
 from __future__ import annotations
 
 import numpy as np
 from numba import njit
 
-from .layout import block
+from .layout import Layout, block
 from .packed import FLOAT_SCRATCH, FLOW_WORK, GEOMETRY, INT_SCRATCH, NEIGHBOUR_LIMITS
 
-# The positions in the apex regions' tuple (`region_views`; collapse.find_apex_regions): the
-# label grid, the regions' cells and starts, their boundary cells and starts, their top
-# elevations, the accumulators (cut, fill, fill tracer), the cuts and fills of one region
-# over its footprint, and the regions' centroids (2, n).
-R_LABEL, R_CELLS, R_START, R_BND_CELLS, R_BND_START, R_TOP = 0, 1, 2, 3, 4, 5
-R_ACC_CUT, R_ACC_FILL, R_ACC_FILL_T, R_CUT, R_FILL, R_CENTRE = 6, 7, 8, 9, 10, 11
-# The positions in one thread's scratch tuple (`views`; step.step_pan).
-S_ELEVATION, S_DELTA_H, S_DELTA_T, S_CAND, S_SURVIVORS, S_CENTROID, S_WORK, S_LIMITS, S_FLOW = 0, 1, 2, 3, 4, 5, 6, 7, 8
-# The positions in the region collapse's work tuple (`views`; region_collapse.collapse_region).
-W_DIST, W_DONE, W_FOOT, W_F_INDEX, W_STAMP, W_F_E, W_F_H, W_F_DIST, W_LEVEL = 0, 1, 2, 3, 4, 5, 6, 7, 8
-W_HEAP_KEYS, W_HEAP_ITEMS, W_REGIONS = 9, 10, 11
+# The views' tuples, by position (numba unpacks them as constants; each declared once here).
+# The apex regions' (`region_views`; collapse.find_apex_regions): the label grid, the regions'
+# cells and starts, their boundary cells and starts, their top elevations, the accumulators
+# (cut, fill, fill tracer), one region's cuts and fills over its footprint, the centroids (2, n).
+REGION_VIEWS = Layout(
+    "regions' views", label=1, cells=1, start=1, bnd_cells=1, bnd_start=1, top=1,
+    acc_cut=1, acc_fill=1, acc_fill_t=1, cut=1, fill=1, centre=1,
+)  # fmt: skip
+R_LABEL, R_CELLS, R_START, R_TOP = REGION_VIEWS.label, REGION_VIEWS.cells, REGION_VIEWS.start, REGION_VIEWS.top
+R_BND_CELLS, R_BND_START, R_CENTRE = REGION_VIEWS.bnd_cells, REGION_VIEWS.bnd_start, REGION_VIEWS.centre
+R_ACC_CUT, R_ACC_FILL, R_ACC_FILL_T = REGION_VIEWS.acc_cut, REGION_VIEWS.acc_fill, REGION_VIEWS.acc_fill_t
+R_CUT, R_FILL = REGION_VIEWS.cut, REGION_VIEWS.fill
+# One thread's scratch (`views`; step.step_pan).
+SCRATCH_VIEWS = Layout(
+    "scratch views", elevation=1, delta_h=1, delta_t=1, cand=1, survivors=1, centroid=1, work=1, limits=1, flow=1,
+)  # fmt: skip
+S_ELEVATION, S_DELTA_H, S_DELTA_T = SCRATCH_VIEWS.elevation, SCRATCH_VIEWS.delta_h, SCRATCH_VIEWS.delta_t
+S_CAND, S_SURVIVORS, S_CENTROID = SCRATCH_VIEWS.cand, SCRATCH_VIEWS.survivors, SCRATCH_VIEWS.centroid
+S_WORK, S_LIMITS, S_FLOW = SCRATCH_VIEWS.work, SCRATCH_VIEWS.limits, SCRATCH_VIEWS.flow
+# The region collapse's work (`views`; region_collapse.collapse_region).
+WORK_VIEWS = Layout(
+    "work views", dist=1, done=1, foot=1, f_index=1, stamp=1, f_e=1, f_h=1, f_dist=1, level=1,
+    heap_keys=1, heap_items=1, regions=1,
+)  # fmt: skip
+W_DIST, W_DONE, W_FOOT, W_F_INDEX = WORK_VIEWS.dist, WORK_VIEWS.done, WORK_VIEWS.foot, WORK_VIEWS.f_index
+W_STAMP, W_F_E, W_F_H, W_F_DIST = WORK_VIEWS.stamp, WORK_VIEWS.f_e, WORK_VIEWS.f_h, WORK_VIEWS.f_dist
+W_LEVEL, W_HEAP_KEYS, W_HEAP_ITEMS = WORK_VIEWS.level, WORK_VIEWS.heap_keys, WORK_VIEWS.heap_items
+W_REGIONS = WORK_VIEWS.regions
 
 FS_ELEVATION, FS_DELTA_H = FLOAT_SCRATCH.span("elevation"), FLOAT_SCRATCH.span("delta_h")
 FS_DELTA_T, FS_DISTANCE = FLOAT_SCRATCH.span("delta_t"), FLOAT_SCRATCH.span("distance")
