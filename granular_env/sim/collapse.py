@@ -57,7 +57,7 @@ from .spill import spill_over_wall  # noqa: F401 (re-exported)
 from .workspace import R_TOP, W_REGIONS
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _lowest_bottom(inside, bx, by, xs, ys):
     """The lowest bottom elevation in the pan (m), which bounds how far a cone reaches."""
     b_min = np.inf

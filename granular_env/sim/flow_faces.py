@@ -191,74 +191,6 @@ def _resolve_support(code, vel, h, inside, axis, h_min, box):
 
 
 @njit(cache=True)
-def _new_velocity(h, vel, inside, axis, y, x, g_along, g_across, gn, k_act, k_pass, brake, cap, inv, dts, h_min):
-    """The new velocity of the moving (or freed) face of `axis` at (y, x): gravity, pressure
-    and upwind advection act over dts, then kinetic friction brakes it (never reversing it).
-
-    Parameters
-    ----------
-    h, vel, inside : in, the old field: (H, W) heights, (2, H, W) face velocities, pan cells.
-    axis, y, x : in, the face. g_along, g_across, gn : in, gravity along the face normal,
-    across it and into the bottom (m/s^2). k_act, k_pass : in, the earth-pressure
-    coefficients. brake : in, mu_k g_n dts. cap : in, the speed guard cell / dts.
-    inv : in, 1 / cell. dts : in, the sub-step (s). h_min : in, the flow film (m).
-
-    Returns
-    -------
-    The face's new velocity (m/s).
-    """
-    dy, dx = (1, 0) if axis == 0 else (0, 1)
-    u_along = vel[axis]
-    u, v, grad_along, grad_across = _face_terms(h, vel, inside, axis, y, x, inv)
-    # spreading (div u >= 0) takes the active pressure, converging the passive one
-    div = _divergence(vel, y, x) + _divergence(vel, y + dy, x + dx)
-    k = k_act if div >= 0.0 else k_pass
-    # the pressure's push per unit of the rice that this face moves (the upwind height
-    # h_up): the face's own rice is the mean height of its two cells, so the push is
-    # scaled by mean / h_up (capped at 1), which keeps the pressure's net push on a
-    # body zero (its forces are internal), as it is for a continuum
-    h0 = h[y, x]
-    h1 = h[y + dy, x + dx]
-    h_up = h0 if (u > 0.0 or (u == 0.0 and g_along - k * gn * grad_along > 0.0)) else h1
-    weight = min(0.5 * (h0 + h1) / h_up, 1.0) if h_up > 0.0 else 1.0
-    fa, fc = _face_drive(g_along, g_across, grad_along * weight, grad_across, gn, k)
-    du_a, du_c = _advection(h, u_along, y, x, dy, dx, u, v, h_min)
-    nu = u + (fa - (u * du_a + v * du_c) * inv) * dts
-    nv = v + fc * dts
-    speed = math.sqrt(nu * nu + nv * nv)
-    if speed <= brake:  # kinetic friction stops it, never reverses it
-        return 0.0
-    nu *= 1.0 - brake / speed
-    nu = min(max(nu, -cap), cap)
-    if abs(nu) < REST_SPEED:
-        nu = 0.0
-    # rice moves only out of a cell that holds some: a face with nothing upwind is at rest
-    if (h[y, x] if nu > 0.0 else h[y + dy, x + dx]) <= h_min:
-        nu = 0.0
-    return nu
-
-
-@njit(cache=True)
-def _advection(h, u_along, y, x, dy, dx, u, v, h_min):
-    """The upwind differences (du along, du across) of the face velocity u at (y, x) moved by
-    (u, v), from upwind faces that carry rice (an empty region has no velocity to bring)."""
-    du_a = 0.0
-    if u > 0.0:
-        if h[y - dy, x - dx] > h_min:
-            du_a = u - u_along[y - dy, x - dx]
-    elif u < 0.0:
-        if h[y + 2 * dy, x + 2 * dx] > h_min:
-            du_a = u_along[y + dy, x + dx] - u
-    du_c = 0.0
-    if v != 0.0:
-        s = 1 if v > 0.0 else -1
-        ny, nx = (y, x - s) if dy == 1 else (y - s, x)
-        if h[ny, nx] > h_min or h[ny + dy, nx + dx] > h_min:
-            du_c = (u - u_along[ny, nx]) * s
-    return du_a, du_c
-
-
-@njit(cache=True)
 def _update_faces(h, vel, new, inside, axis, gx, gy, gn, pr, cell, dts, code, excess, box):
     """New velocities of the faces normal to `axis` (0: y-faces, 1: x-faces) into new[axis],
     from the old field (h, vel) and the faces' states `code`; each face's code is then replaced
@@ -281,12 +213,15 @@ def _update_faces(h, vel, new, inside, axis, gx, gy, gn, pr, cell, dts, code, ex
     y0, y1, x0, x1 = box
     H, W = h.shape
     h_min = pr[P_FILM]
+    k_act = pr[P_K_ACT]
+    k_pass = pr[P_K_PASS]
     brake = pr[P_MU_K] * gn * dts
     cap = cell / dts  # a Courant number of 1: the scheme's stability bound (a guard)
     roll = min(pr[P_ROLL] * dts / cell, ROLL_CAP)
     inv = 1.0 / cell
     dy, dx = (1, 0) if axis == 0 else (0, 1)
     g_along, g_across = (gy, gx) if axis == 0 else (gx, gy)
+    u_along = vel[axis]
     out = new[axis]
     moving = False
     for y in range(y0, min(y1, H - dy)):
@@ -303,8 +238,47 @@ def _update_faces(h, vel, new, inside, axis, gx, gy, gn, pr, cell, dts, code, ex
                         code[y, x] = q * roll
                         moving = True
                 continue
-            nu = _new_velocity(h, vel, inside, axis, y, x, g_along, g_across, gn, pr[P_K_ACT], pr[P_K_PASS], brake, cap,
-                               inv, dts, h_min)  # fmt: skip
+            u, v, grad_along, grad_across = _face_terms(h, vel, inside, axis, y, x, inv)
+            # spreading (div u >= 0) takes the active pressure, converging the passive one
+            div = _divergence(vel, y, x) + _divergence(vel, y + dy, x + dx)
+            k = k_act if div >= 0.0 else k_pass
+            # the pressure's push per unit of the rice that this face moves (the upwind height
+            # h_up): the face's own rice is the mean height of its two cells, so the push is
+            # scaled by mean / h_up (capped at 1), which keeps the pressure's net push on a
+            # body zero (its forces are internal), as it is for a continuum
+            h0 = h[y, x]
+            h1 = h[y + dy, x + dx]
+            h_up = h0 if (u > 0.0 or (u == 0.0 and g_along - k * gn * grad_along > 0.0)) else h1
+            weight = min(0.5 * (h0 + h1) / h_up, 1.0) if h_up > 0.0 else 1.0
+            fa, fc = _face_drive(g_along, g_across, grad_along * weight, grad_across, gn, k)
+            # upwind advection of the face velocity by (u, v), from upwind faces that carry
+            # rice (an empty region has no velocity to bring)
+            du_a = 0.0
+            if u > 0.0:
+                if h[y - dy, x - dx] > h_min:
+                    du_a = u - u_along[y - dy, x - dx]
+            elif u < 0.0:
+                if h[y + 2 * dy, x + 2 * dx] > h_min:
+                    du_a = u_along[y + dy, x + dx] - u
+            du_c = 0.0
+            if v != 0.0:
+                s = 1 if v > 0.0 else -1
+                ny, nx = (y, x - s) if axis == 0 else (y - s, x)
+                if h[ny, nx] > h_min or h[ny + dy, nx + dx] > h_min:
+                    du_c = (u - u_along[ny, nx]) * s
+            nu = u + (fa - (u * du_a + v * du_c) * inv) * dts
+            nv = v + fc * dts
+            speed = math.sqrt(nu * nu + nv * nv)
+            if speed <= brake:  # kinetic friction stops it, never reverses it
+                out[y, x] = 0.0
+                continue
+            nu *= 1.0 - brake / speed
+            nu = min(max(nu, -cap), cap)
+            if abs(nu) < REST_SPEED:
+                nu = 0.0
+            # rice moves only out of a cell that holds some: a face with nothing upwind is at rest
+            if (h[y, x] if nu > 0.0 else h[y + dy, x + dx]) <= h_min:
+                nu = 0.0
             out[y, x] = nu
             moving |= nu != 0.0
     return moving

@@ -93,13 +93,13 @@ class Extent(tuple):
         return int(extent_at(tuple(self), H, W))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def extent_at(form, H, W):
     """The length an `Extent` `form` has for an (H, W) grid."""
     return form[0] * H * W + form[1] * H + form[2] * W + form[3]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def block(array, span, H, W):
     """The entries of a 1-D `array` that a `SizedLayout` field's `span` names, for an (H, W) grid."""
     start = extent_at(span[0], H, W)

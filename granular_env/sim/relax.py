@@ -39,7 +39,7 @@ def _is_candidate(e, inside, y, x):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _scan_limits(pr, cell, bx, by, cand_limits, find, small):
     """Fill small's target (the drop to each neighbour at exactly the repose slope), relax
     (drops beyond these pass rice) and gate (drops at or below this matter to neither test)."""
@@ -53,12 +53,11 @@ def _scan_limits(pr, cell, bx, by, cand_limits, find, small):
         gate[k] = min(relax_limit[k], cand_limits[k]) if find else relax_limit[k]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _cell_excess(e, inside, y, x, cand_limits, find, small):
     """Cell (y, x)'s drops to its 8 neighbours: small's excess[k] = the drop beyond the repose
     slope where it passes rice. Returns (sum of the excesses, sum of their squares, whether
     it is steeper than cand_limits towards some neighbour, the bits k of excess in use)."""
-    target, relax_limit, gate, excess = small[N_TARGET], small[N_RELAX], small[N_GATE], small[N_EXCESS]
     ev = e[y, x]
     total = 0.0
     total2 = 0.0
@@ -68,27 +67,28 @@ def _cell_excess(e, inside, y, x, cand_limits, find, small):
         ny = y + NEIGHBOURS_8[k, 0]
         nx = x + NEIGHBOURS_8[k, 1]
         drop = ev - e[ny, nx]
-        if drop <= gate[k] or not inside[ny, nx]:
+        if drop <= small[N_GATE, k] or not inside[ny, nx]:
             continue
         if find and drop > cand_limits[k]:
             steep = True
-        if drop > relax_limit[k]:
-            excess[k] = drop - target[k]
+        if drop > small[N_RELAX, k]:
+            small[N_EXCESS, k] = drop - small[N_TARGET, k]
             active |= 1 << k
-            total += excess[k]
-            total2 += excess[k] * excess[k]
+            total += small[N_EXCESS, k]
+            total2 += small[N_EXCESS, k] * small[N_EXCESS, k]
     return total, total2, steep, active
 
 
-@njit(cache=True)
-def _pass_downhill(h, tracer, delta_h, delta_t, y, x, out, excess, active, total, moment_y, moment_x):
+@njit(cache=True, inline="always")
+def _pass_downhill(h, tracer, delta_h, delta_t, y, x, out, small, active, total, moment_y, moment_x):
     """Cell (y, x) passes `out` of its rice to its neighbours in proportion to their excess.
 
     Parameters
     ----------
     h, tracer : (H, W) in: heights (m) and tracer (or None). delta_h, delta_t : (H, W) in/out:
-    the fluxes. y, x : in, the cell. out : in, the height it gives. excess : (8,) in, and
-    active : in, bits k of excess in use, and total : in, their sum (`_cell_excess`).
+    the fluxes. y, x : in, the cell. out : in, the height it gives. small : in, the limits
+    whose excess row, active : in, bits k of it in use, and total : in, their sum, are
+    `_cell_excess`'s.
     moment_y, moment_x : in, the moments of the fluxes so far (cells x m).
 
     Returns
@@ -99,8 +99,8 @@ def _pass_downhill(h, tracer, delta_h, delta_t, y, x, out, excess, active, total
     if tracer is not None:
         concentration = tracer[y, x] / h[y, x]
     for k in range(8):
-        if active & (1 << k) and excess[k] > 0.0:
-            q = out * excess[k] / total
+        if active & (1 << k) and small[N_EXCESS, k] > 0.0:
+            q = out * small[N_EXCESS, k] / total
             moment_y += q * NEIGHBOURS_8[k, 0]
             moment_x += q * NEIGHBOURS_8[k, 1]
             delta_h[y + NEIGHBOURS_8[k, 0], x + NEIGHBOURS_8[k, 1]] += q
@@ -164,7 +164,7 @@ def slope_scan(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t, can
             out = rate * total2 / total / (2.0 * cn)
             if out > h[y, x]:
                 out = h[y, x]
-            moment_y, moment_x = _pass_downhill(h, tracer, delta_h, delta_t, y, x, out, small[N_EXCESS], active, total,
+            moment_y, moment_x = _pass_downhill(h, tracer, delta_h, delta_t, y, x, out, small, active, total,
                                                 moment_y, moment_x)  # fmt: skip
             column = max(column, h[y, x])
             moved = True

@@ -19,7 +19,7 @@ from .readouts import NUM_TOTALS, step_read_outs
 from .toss import L_PLATE, L_PLATE_TRACER, L_TRACER_ADDED, NUM_FLIGHT, NUM_LEDGER, add_contact_time, toss_step
 from .transport import transport_step, update_pose
 from .transport_flow import flow_step
-from .workspace import S_CENTROID, S_DELTA_H, S_ELEVATION, S_FLOW, chunk_views
+from .workspace import chunk_views
 
 TRANSPORT_RIGID, TRANSPORT_FLOW = 0, 1
 TRANSPORTS = {"rigid": TRANSPORT_RIGID, "flow": TRANSPORT_FLOW}
@@ -56,7 +56,7 @@ def chunk_start(c, n_chunks, B):
 
 
 @njit(cache=True)
-def _transport(h, tracer, flow_vel, inside, row, pose, pr, cell, xs, ys, scratch, transport):
+def _transport(h, tracer, flow_vel, inside, row, pose, pr, cell, xs, ys, delta_h, flow_work, transport):
     """The transport of one physics step of one pan: the rigid body's shifts, or the flow
     (skipped, with its mean velocity zeroed, while the pan is settled).
 
@@ -65,14 +65,13 @@ def _transport(h, tracer, flow_vel, inside, row, pose, pr, cell, xs, ys, scratch
     h, tracer : (H, W) in/out: heights (m) and tracer (or None). flow_vel : (2, H, W) in/out.
     inside : (H, W) bool, in. row : (BODY_SIZE,) in/out: the pan's state row.
     pose : (2,) in: the pan's pose this step. pr : in, the packed parameter row. cell : in, m.
-    xs, ys : (W,), (H,) in: cell centres, m. scratch : in, `chunk_views`' scratch.
-    transport : in, a TRANSPORTS value.
+    xs, ys : (W,), (H,) in: cell centres, m. delta_h : (H, W) scratch. flow_work : in/out,
+    the flow's work grids (`chunk_views`). transport : in, a TRANSPORTS value.
 
     Returns
     -------
     Whether the flow moved rice or still moves (False for the rigid transport).
     """
-    delta_h, flow_work = scratch[S_DELTA_H], scratch[S_FLOW]
     if transport == TRANSPORT_RIGID:
         if transport_step(
             h,
@@ -98,31 +97,7 @@ def _transport(h, tracer, flow_vel, inside, row, pose, pr, cell, xs, ys, scratch
     return False
 
 
-@njit(cache=True)
-def _collapse(h, tracer, inside, row, pose, pr, cell, geometry, scratch, collapse_mode, surface, changed):
-    """The collapse of one physics step of one pan, unless it is settled; then marks it
-    settled when nothing changed (`changed`: the transport or the toss changed the field).
-
-    Parameters
-    ----------
-    h, tracer : (H, W) in/out: heights (m) and tracer (or None). inside : (H, W) bool, in.
-    row : (BODY_SIZE,) in/out: the pan's state row. pose : (2,) in. pr : in, the parameter row.
-    cell : in, m. geometry, scratch : in, `chunk_views`. collapse_mode : in, a COLLAPSE_MODES
-    value. surface : in, a SURFACES value. changed : in.
-    """
-    if row[C_SETTLED] != 0.0:
-        return
-    xs, ys, _, _, centre, _ = geometry
-    e, delta_h, delta_t, cand, survivors, _, work, small, _ = scratch
-    if collapse_mode == COLLAPSE_PROPOSED:
-        changed |= proposed_collapse(h, tracer, e, inside, pr, pose[0], pose[1], xs, ys, cell, surface, cand, survivors,
-                                     work, delta_h, delta_t, small)  # fmt: skip
-    elif collapse_mode == COLLAPSE_LEGACY:
-        changed |= legacy_collapse(h, tracer, inside, pr, centre[0], centre[1], cell, delta_h, delta_t)
-    row[C_SETTLED] = 0.0 if changed else 1.0
-
-
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _spill(h, tracer, row, ledger, wall_cells, plate_cells, has_plate, pr, cell):
     """Rice over the wall top leaves the pan: spilled, or onto the plate at the cells facing it."""
     amount, amount_t = spill_over_wall(h, tracer, wall_cells, pr[P_WALL])
@@ -161,7 +136,8 @@ def step_pan(b, h, tracer, flow_vel, body, params, inside, wall_cells, plate_cel
     -------
     1 while pan b's rice flies, else 0.
     """
-    xs, ys, rim_y, facing, _, plate_geom = geometry
+    xs, ys, rim_y, facing, centre, plate_geom = geometry
+    e, delta_h, delta_t, cand, survivors, centroid, work, small, flow_work = scratch
     pr, row, h_b, tr, air_tr = params[b], body[b], h[b], pan_row(tracer, b), pan_row(air_t, b)
     cell = pr[P_CELL]
     pose = row[C_POSE : C_POSE + 2]
@@ -171,11 +147,12 @@ def step_pan(b, h, tracer, flow_vel, body, params, inside, wall_cells, plate_cel
     for sub in range(substeps):
         if update_pose(pose, row[C_RATE : C_RATE + 2], commands[b], pr):
             row[C_SETTLED] = 0.0
-        flowing = _transport(h_b, tr, flow_vel[b], inside, row, pose, pr, cell, xs, ys, scratch, transport)
+        flowing = _transport(h_b, tr, flow_vel[b], inside, row, pose, pr, cell, xs, ys, delta_h, flow_work,
+                             transport)  # fmt: skip
         strength = flick[b] if sub == 0 else 0.0
         tossed, lost, lost_t = toss_step(h_b, tr, air_h[b], air_tr, inside, xs, ys, rim_y, facing, flight, ledger, pose,
-                                         strength, pr, plate_geom, cell, scratch[S_CENTROID], flow_vel[b],
-                                         scratch[S_ELEVATION], transport == TRANSPORT_FLOW)  # fmt: skip
+                                         strength, pr, plate_geom, cell, centroid, flow_vel[b], e,
+                                         transport == TRANSPORT_FLOW)  # fmt: skip
         if tossed:
             air_changed = True
             row[C_SETTLED] = 0.0
@@ -183,7 +160,13 @@ def step_pan(b, h, tracer, flow_vel, body, params, inside, wall_cells, plate_cel
             row[C_SPILLED_TRACER] += lost_t * cell * cell
         # the flow has not yet seen what a launch or a landing changed
         changed = flowing or (tossed and transport == TRANSPORT_FLOW)
-        _collapse(h_b, tr, inside, row, pose, pr, cell, geometry, scratch, collapse_mode, surface, changed)
+        if row[C_SETTLED] == 0.0:  # the collapse, then settled when nothing changed
+            if collapse_mode == COLLAPSE_PROPOSED:
+                changed |= proposed_collapse(h_b, tr, e, inside, pr, pose[0], pose[1], xs, ys, cell, surface, cand,
+                                             survivors, work, delta_h, delta_t, small)  # fmt: skip
+            elif collapse_mode == COLLAPSE_LEGACY:
+                changed |= legacy_collapse(h_b, tr, inside, pr, centre[0], centre[1], cell, delta_h, delta_t)
+            row[C_SETTLED] = 0.0 if changed else 1.0
         _spill(h_b, tr, row, ledger, wall_cells, plate_cells, plate_geom[G_HAS_PLATE] > 0.0, pr, cell)
         ledger[L_TRACER_ADDED] += add_contact_time(h_b, tr, inside, pr) * cell * cell
     return step_read_outs(h_b, air_h[b], flight, inside, cell, view[b], row[C_TOTALS : C_TOTALS + NUM_TOTALS],

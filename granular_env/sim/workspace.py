@@ -78,7 +78,7 @@ def new_workspace(threads: int, H: int, W: int) -> tuple[np.ndarray, np.ndarray]
     return wf, wi
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def views(wf, wi, H, W):
     """One thread's scratch as step_pan takes it, a tuple in S_* order: (elevation, delta_h,
     delta_t, candidates, survivors, column centroids, the region collapse's work tuple (W_*),
@@ -111,7 +111,7 @@ def views(wf, wi, H, W):
     )
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def region_views(wf, wi, H, W):
     """The apex regions' scratch (collapse.find_apex_regions), a tuple in R_* order."""
     n = H * W
@@ -147,7 +147,7 @@ def pack_geometry(xs, ys, rim_y, facing, centre_y, centre_x, plate_geom) -> np.n
     return geometry
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def geometry_views(geometry, H, W):
     """(xs, ys, rim_y, facing, centre, plate) of the packed geometry (packed.GEOMETRY)."""
     return (
