@@ -790,7 +790,7 @@ def steep_drops(tan_r, tol, cell, bx, by):
 
 
 def is_candidate(e, inside, y, x):
-    """Above the mean of its two x-neighbours and of its two y-neighbours (MODEL.md s.4.1), an
+    """Above the mean of its two x-neighbours and of its two y-neighbours (MODEL.md s.4, item 1), an
     outside neighbour left out of its mean (no test along an axis with none inside)."""
     for pair in (((-1, 0), (1, 0)), ((0, -1), (0, 1))):
         near = [e[y + dy, x + dx] for dy, dx in pair if inside[y + dy, x + dx]]
@@ -800,8 +800,8 @@ def is_candidate(e, inside, y, x):
 
 
 def slope_scan(h, tracer, e, inside, pr, cn, bx, by, cell, cand_limits=None):
-    """The slope-limited relaxation's fluxes (MODEL.md s.4.6) and, with `cand_limits`, the
-    candidate apexes (s.4.1), from one field. Each inside cell with more than P_MIN_H whose
+    """The slope-limited relaxation's fluxes (MODEL.md s.4, item 6) and, with `cand_limits`, the
+    candidate apexes (s.4, item 1), from one field. Each inside cell with more than P_MIN_H whose
     drop to an inside neighbour exceeds the relaxation limit tan(repose) (1 + talus_tolerance)
     has, towards each such neighbour, an excess (the drop beyond the exact repose slope); it
     gives out = P_TALUS_RATE sum(excess^2) / sum(excess) / (2 cn) (at most its rice), shared in
@@ -852,7 +852,7 @@ def slope_scan(h, tracer, e, inside, pr, cn, bx, by, cell, cand_limits=None):
 
 
 class Region:
-    """An apex region (MODEL.md s.4.2): a plateau's cells, its top elevation, and its boundary
+    """An apex region (MODEL.md s.4, item 2): a plateau's cells, its top elevation, and its boundary
     (the cells with an 8-neighbour outside it)."""
 
     def __init__(self, cells, top, boundary):
@@ -896,7 +896,7 @@ def distance_to_region(y, x, region, cell, bx, by):
 
 
 def surviving_regions(regions, tan_r, cell, bx, by):
-    """The regions inside no higher survivor's cone (MODEL.md s.4.3), highest first (ties in
+    """The regions inside no higher survivor's cone (MODEL.md s.4, item 3), highest first (ties in
     the regions' order, a stable sort: the kernel's): Q is covered by a kept P when
     top_Q <= top_P - gap tan(repose), gap the horizontal distance between their nearest cells."""
     kept = []
@@ -941,7 +941,7 @@ def cut_levels(region, foot, h, e, dist, tan_r, min_h):
 
 def cone_amounts(region, foot, h, e, dist, a_lo, pr, cn):
     """(cut, fill) per footprint cell relaxing the region `P_SPEED` of the way to the stable
-    cone holding the same rice (MODEL.md s.4.5), or None. The apex a: P_BISECT bisection steps
+    cone holding the same rice (MODEL.md s.4, item 5), or None. The apex a: P_BISECT bisection steps
     on [a_lo, top] keeping cut(a) <= fill(a) at the upper end (cut: the rice of the connected
     cells above the cone, fill: the room below it elsewhere), then a = the upper end; both
     sides then move speed x min(cut, fill), scaled alike."""
@@ -979,7 +979,7 @@ def cone_amounts(region, foot, h, e, dist, a_lo, pr, cn):
 
 
 def gaussian_amounts(region, foot, h, dist, strength, cell, min_h):
-    """(cut, fill) per footprint cell of the paper's surface (fig. 7; MODEL.md s.4.5), or None:
+    """(cut, fill) per footprint cell of the paper's surface (fig. 7; MODEL.md s.4, item 5), or None:
     a narrow Gaussian (sigma one cell) of distance from the region lowers it, a wide one
     (sigma half the footprint's reach, at least 1.5 cells) normalised over the footprint puts
     the same rice on the skirt; amplitude `strength` x the region's mean height, at most what
@@ -1022,7 +1022,7 @@ def footprint(region, h, inside, tan_r, cn, bx, by, xs, ys, cell):
 
 
 def region_collapse(region, h, tracer, e, inside, pr, cn, bx, by, xs, ys, cell, surface):
-    """Region's cuts and fills (H, W) and the fills' tracer, or None (MODEL.md s.4.4-5), on
+    """Region's cuts and fills (H, W) and the fills' tracer, or None (MODEL.md s.4, items 4-5), on
     the field as it stands, over its `footprint`; the region collapses when
     V_e / V_P < 1 - P_COLLAPSE_TOL. Its heap's centre of mass (the rice over the
     footprint) moves at most the gravity reach of its tallest column; the tracer leaves a cut
