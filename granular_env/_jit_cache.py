@@ -5,7 +5,7 @@ processes running different versions of the sources (a developer editing while a
 run goes on) would overwrite each other's entries. So the package's kernels cache in a
 folder named by a hash of all its sources: each version has its own, and a stale one is
 never read. numba's CACHE_DIR is set only while the kernels are defined, then restored.
-`serial_and_parallel` compiles a batch kernel twice under names of their own, for the same reason."""
+`serial_and_parallel` names its batch kernel's compilation for the same reason."""
 
 from __future__ import annotations
 
@@ -55,16 +55,28 @@ def versioned_cache() -> Iterator[None]:
 
 
 def serial_and_parallel(func):
-    """(serial, threaded) njit compilations of `func`, whose loop over pans is a prange.
+    """(one_thread, threaded): `func`'s parallel=True compilation (its loop over pans a prange),
+    run on the calling thread alone or on numba's pool.
 
-    numba keys its disk cache by the function's name, so each compilation gets a name of its
-    own (`func`'s with "_serial" or "_parallel"), or the one compiled first would be loaded
-    for both (a one-pan step then pays for thread launches)."""
+    One compilation serves both, because on one thread it runs a step faster than the plain
+    njit compilation of the same function (docs/PERFORMANCE.md, "one compilation"). `one_thread`
+    masks numba's pool to the calling thread for the call (numba.set_num_threads(1)), so no
+    worker wakes (a woken worker that waits behind another process holds the step up), and
+    restores the mask after. The compilation gets a name of its own (`func`'s + "_parallel"),
+    since numba keys its disk cache by name."""
+    name = f"{func.__name__}_parallel"
+    clone = types.FunctionType(func.__code__, func.__globals__, name, func.__defaults__, func.__closure__)
+    clone.__qualname__ = name
+    threaded = njit(cache=True, parallel=True)(clone)
 
-    def renamed(suffix: str):
-        name = f"{func.__name__}_{suffix}"
-        clone = types.FunctionType(func.__code__, func.__globals__, name, func.__defaults__, func.__closure__)
-        clone.__qualname__ = name
-        return clone
+    def one_thread(*args):
+        mask = numba.get_num_threads()
+        numba.set_num_threads(1)
+        try:
+            return threaded(*args)
+        finally:
+            numba.set_num_threads(mask)
 
-    return njit(cache=True)(renamed("serial")), njit(cache=True, parallel=True)(renamed("parallel"))
+    one_thread.__name__ = one_thread.__qualname__ = f"{func.__name__}_one_thread"
+    one_thread.__doc__ = func.__doc__
+    return one_thread, threaded
