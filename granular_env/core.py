@@ -320,7 +320,7 @@ class PanCore:
         kernel = self._step_kernels[threaded]
         readout = (*self._readout_inputs(sim.readout_sums), *self._new_outputs())
         start = time.perf_counter()
-        sim.num_airborne = kernel(args, readout)
+        sim.num_airborne = kernel(*args, readout)
         sim.thread_choice.done(time.perf_counter() - start)
 
     def evaluate_at_reset(self) -> tuple:

@@ -1,12 +1,13 @@
 """The env's compiled calls: the action split, and a task's step and read-out kernels, built
 per task from its compiled score (`task_kernels`).
 
-A step is one compiled call (`step_and_read_out`): each pan's physics (the simulator's
-`step_pan`), then its read-out (volumes, the observation, the task's score and reward) while
-its arrays are in cache. The kernels are templates whose global `task_score` is bound to a
-task's score: numba compiles a call to a global function into the caller, so each task gets
-kernels of its own with no branch on the task. They are bound through a copy of this module's
-globals, not a closure: numba's disk cache keys a closure by its pickled cells, and a
+A step is one compiled call (`step_and_read_out`): the simulator's pan loop (sim/step.py's
+`pan_loop`) with its per-pan hook bound to the env's read-out (volumes, the observation, the
+task's score and reward), made while each pan's arrays are in cache. The kernels are templates
+whose globals (`task_score`, `read_out_env`, the loop's `after_pan`) are bound per task: numba
+compiles a call to a global function into the caller, so each task gets kernels of its own
+with no branch on the task. They are bound through a copy of their module's globals
+(`_bound`), not a closure: numba's disk cache keys a closure by its pickled cells, and a
 compiled function pickles with a fresh id in every process, so a closure over the score would
 be compiled anew (and stored again) in every process.
 """
@@ -23,17 +24,8 @@ from numba import njit, prange
 
 from ._jit_cache import versioned_cache
 from .observation import OBSERVED_EXTRAS, V_INITIAL, observe_grid, observe_state
-from .sim.simulator import (
-    C_FLIGHT,
-    C_LEDGER,
-    C_SPILLED,
-    C_TOTALS,
-    chunk_start,
-    chunk_views,
-    serial_and_parallel,
-    step_pan,
-    volume_column,
-)
+from .sim import step as pan_step
+from .sim.simulator import C_FLIGHT, C_LEDGER, C_SPILLED, C_TOTALS, serial_and_parallel, volume_column
 from .sim.toss import F_ACTIVE, NUM_LEDGER
 from .tasks.base import finish_score, inverse_volume
 
@@ -162,40 +154,11 @@ def _read_out(advance, heights, airborne, body, readout):
         read_out_env(b, advance, heights, airborne, body, readout)
 
 
-def _step_and_read_out(sim_args, readout):
-    """The simulator's step of every pan with read_out_env made for each pan right after its
-    step, while its arrays are in cache: an env step is one compiled call.
-
-    Parameters
-    ----------
-    sim_args : tuple, in/out
-        The simulator's kernel arguments, `PanSimulator.kernel_args` (the simulator's
-        `_kernel` takes them, in this order; `step_pan` documents them).
-    readout : tuple, in/out
-        read_out_env's `readout`, with sums the simulator's readout_sums.
-
-    Returns
-    -------
-    The number of pans with rice in flight.
-    """
-    # PanSimulator.kernel_args' order, and step_pan's below
-    # fmt: off
-    (h, tracer, flow_vel, body, params, inside, wall_cells, plate_cells, geometry, air_h, air_t, ws_f, ws_i, view,
-     air_centroid, weights, sums, commands, flick, transport, collapse_mode, surface, substeps, threads) = sim_args
-    # fmt: on
-    B, H, W = h.shape
-    n_chunks = min(B, threads, ws_f.shape[0])
-    n_flying = 0
-    for c in prange(n_chunks):
-        pan_geometry, scratch = chunk_views(geometry, ws_f[c], ws_i[c], H, W)
-        for b in range(chunk_start(c, n_chunks, B), chunk_start(c + 1, n_chunks, B)):
-            # fmt: off
-            n_flying += step_pan(b, h, tracer, flow_vel, body, params, inside, wall_cells, plate_cells, air_h, air_t,
-                                 view, air_centroid, weights, sums, commands, flick, transport, collapse_mode, surface,
-                                 substeps, pan_geometry, scratch)
-            # fmt: on
-            read_out_env(b, True, h, view, body, readout)
-    return n_flying
+def _read_out_after_pan(b, h, view, body, readout):
+    """The env's hook in the simulator's pan loop (step.pan_loop's `after_pan`): env b's
+    read-out right after its step, while its arrays are in cache, so an env step is one
+    compiled call. `readout`: read_out_env's, with sums the simulator's readout_sums."""
+    read_out_env(b, True, h, view, body, readout)
 
 
 read_out_env: Any = None  # bound per task, like task_score
@@ -216,15 +179,17 @@ _KERNELS: dict[Any, TaskKernels] = {}  # task class -> its kernels
 def task_kernels(task_cls: Any) -> TaskKernels:
     """The kernels of the task class `task_cls`, made once per class (numba compiles each on its
     first call, or loads it from the disk cache). Their names carry the task's name and a hash
-    of its module's source: numba's cache checks only the kernels' own file (this one), so a
-    changed score must give a new name."""
+    of its module's source: numba's cache checks only the kernels' own files (this one, and
+    sim/step.py for the step's pan loop), so a changed score must give a new name."""
     if task_cls not in _KERNELS:
         tag = f"{task_cls.name}_{_source_hash(task_cls)}"
         scope = dict(globals(), task_score=task_cls.score)
         with versioned_cache():  # the package's cache folder, whichever module registers the task
             scope["read_out_env"] = njit(cache=True)(_bound(_read_out_env, scope, f"read_out_env_{tag}"))
             read_out = serial_and_parallel(_bound(_read_out, scope, f"read_out_{tag}"))
-            step = serial_and_parallel(_bound(_step_and_read_out, scope, f"step_and_read_out_{tag}"))
+            hook = njit(cache=True, inline="always")(_bound(_read_out_after_pan, scope, f"after_pan_{tag}"))
+            loop_scope = dict(vars(pan_step), after_pan=hook)
+            step = serial_and_parallel(_bound(pan_step.pan_loop, loop_scope, f"step_and_read_out_{tag}"))
         _KERNELS[task_cls] = TaskKernels(*read_out, *step)
     return _KERNELS[task_cls]
 
