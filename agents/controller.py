@@ -21,7 +21,15 @@ from typing import Any
 import numpy as np
 
 from granular_env import MATERIALS, Pan, SimParams
-from granular_env.actions import FLICK_THRESHOLD, check_action_mode, check_flick_threshold, flick_actions
+from granular_env.actions import (
+    A_FLICK,
+    A_TILT,
+    ACTION_SIZE,
+    FLICK_THRESHOLD,
+    check_action_mode,
+    check_flick_threshold,
+    flick_actions,
+)
 from granular_env.env import CTRL_DT, VELOCITY_SCALE
 from granular_env.observation import OBS_POSE, OBS_VEL
 from granular_env.pan import grid_coordinates
@@ -135,9 +143,9 @@ class PanController:
             rates = target / self.max_tilt
         else:
             rates = (target - state[:, OBS_POSE] * self.max_tilt) / (self.ctrl_dt * self.max_tilt_rate)
-        flicks = flick_actions(np.clip(flick, 0.0, 1.0), self.flick_threshold)
-        actions = np.concatenate([np.clip(rates, -1.0, 1.0), flicks[:, None]], axis=1)
-        actions = actions.astype(np.float32)
+        actions = np.empty((len(rates), ACTION_SIZE), dtype=np.float32)
+        actions[:, A_TILT] = np.clip(rates, -1.0, 1.0)
+        actions[:, A_FLICK] = flick_actions(np.clip(flick, 0.0, 1.0), self.flick_threshold)
         return actions if batched else actions[0]
 
     def plan(self, grid: np.ndarray, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from agents.controller import PanController, as_batch
+from granular_env.actions import ACTION_SIZE
 from granular_env.observation import OBS_AIRBORNE, OBS_GOAL, OBS_POSE, OBS_RATE
 from granular_env.tasks import MAX_CV
 
@@ -45,7 +46,7 @@ class ZeroPolicy:
 
     def act(self, obs: Any) -> np.ndarray:
         grid, _, batched = as_batch(obs)
-        actions = np.zeros((grid.shape[0], 3), dtype=np.float32)
+        actions = np.zeros((grid.shape[0], ACTION_SIZE), dtype=np.float32)
         return actions if batched else actions[0]
 
     def reset(self, env_ids: Any = None) -> None:
@@ -61,7 +62,7 @@ class RandomPolicy:
 
     def act(self, obs: Any) -> np.ndarray:
         grid, _, batched = as_batch(obs)
-        actions = self.rng.uniform(-1.0, 1.0, size=(grid.shape[0], 3)).astype(np.float32)
+        actions = self.rng.uniform(-1.0, 1.0, size=(grid.shape[0], ACTION_SIZE)).astype(np.float32)
         return actions if batched else actions[0]
 
     def reset(self, env_ids: Any = None) -> None:

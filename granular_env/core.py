@@ -18,9 +18,9 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from .actions import FLICK_THRESHOLD, check_action_mode, check_flick_threshold
+from .actions import ACTION_SIZE, FLICK_THRESHOLD, check_action_mode, check_flick_threshold
 from .kernels import split_action, split_actions, task_kernels
-from .materials import MATERIALS, Material
+from .materials import Material, as_material
 from .observation import K_EPISODE_STEPS, OBS_CONSTS, OBS_GRID, STATE_SIZE
 from .pan import ROUND_PRESETS, Pan
 from .randomisation import randomised_material
@@ -45,14 +45,6 @@ GRID_MAX = 4.0  # obs grid clip, in wall heights
 COMMON_RESET_OPTIONS = frozenset({"volume", "heights", "pose"})
 FIRST_ENV = 0  # PanEnv's one env
 READOUT_SUMS = 1  # the field sums' place in the read-out's inputs (`PanCore._readout_inputs`)
-
-
-def _check_material(material) -> Material:
-    if isinstance(material, Material):
-        return material
-    if isinstance(material, str) and material in MATERIALS:
-        return MATERIALS[material]
-    raise ValueError(f"material must be one of {sorted(MATERIALS)} or a Material, got {material!r}")
 
 
 def _is_integer(value) -> bool:
@@ -132,7 +124,7 @@ class PanCore:
         check_task_name(task)
         check_action_mode(action_mode)
         check_flick_threshold(flick_threshold)
-        self.base_material = _check_material(material)
+        self.base_material = as_material(material)
         _check_core_arguments(radius_cells, randomize_material, task_options, max_episode_steps)
         params = _env_params(params)
         self.pan = Pan.round(radius_cells)
@@ -185,7 +177,7 @@ class PanCore:
                 "state": spaces.Box(-1.0, 1.0, (STATE_SIZE,), np.float32),
             }
         )
-        self.action_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, (ACTION_SIZE,), np.float32)
         self.allowed_reset_options = COMMON_RESET_OPTIONS | self.task.reset_options
 
     def _make_buffers(self, reuse_outputs: bool) -> None:
@@ -273,11 +265,11 @@ class PanCore:
 
     # --- step ----------------------------------------------------------------------------
     def check_actions(self, actions: Any) -> np.ndarray:
-        """(B, 3) float64 actions; TypeError for anything but real numbers, ValueError for a wrong
+        """(B, ACTION_SIZE) float64 actions; TypeError for anything but real numbers, ValueError for a wrong
         shape or NaN/inf. Also splits them (clipped) into the rates and flicks that step() applies."""
         a = as_real_array(actions, "action", np.float64)
-        if a.shape != (self.num_envs, 3):
-            expected = "(3,)" if self.num_envs == 1 else f"({self.num_envs}, 3)"
+        if a.shape != (self.num_envs, ACTION_SIZE):
+            expected = f"({ACTION_SIZE},)" if self.num_envs == 1 else f"({self.num_envs}, {ACTION_SIZE})"
             raise ValueError(
                 f"action must have shape {expected} (pitch rate, roll rate, flick), got {np.shape(actions)}"
             )
@@ -287,7 +279,7 @@ class PanCore:
     def _split_actions(self, a: np.ndarray) -> None:
         pose_mode = self.action_mode == "pose"
         args = (pose_mode, self.sim.pose, 1.0 / self.ctrl_dt, self.max_tilt, self.flick_threshold)
-        if a.ndim == 1:  # the one env's (3,)
+        if a.ndim == 1:  # the one env's (ACTION_SIZE,)
             finite, self._any_flick = split_action(a, self.max_rate, self._rates, self._flick, 0, *args)
         else:
             finite, self._any_flick = split_actions(a, self.max_rate, self._rates, self._flick, *args)
@@ -295,15 +287,15 @@ class PanCore:
             raise ValueError("action must be finite (found NaN or inf)")
 
     def step(self, actions: np.ndarray) -> tuple:
-        """Apply (B, 3) actions for one control step; returns `results()`."""
+        """Apply (B, ACTION_SIZE) actions for one control step; returns `results()`."""
         self.check_actions(actions)
         self._advance()
         return self.results()
 
     def advance(self, actions: np.ndarray) -> None:
-        """step() without the dicts, for a float array of the right shape, (B, 3) or, with one
-        env, (3,) (PanEnv has checked it): ValueError for NaN/inf, else one step and its
-        read-out (`_read_out`)."""
+        """step() without the dicts, for a float array of the right shape, (B, ACTION_SIZE)
+        or, with one env, (ACTION_SIZE,) (PanEnv has checked it): ValueError for NaN/inf, else
+        one step and its read-out (`_read_out`)."""
         self._split_actions(actions)
         self._advance()
 

@@ -14,7 +14,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.utils import seeding
 
-from .actions import flick_action  # noqa: F401 (re-exported)
+from .actions import ACTION_SIZE, flick_action  # noqa: F401 (flick_action: re-exported)
 from .core import (  # noqa: F401 (CTRL_DT ... as_real_array: re-exported)
     COMMON_RESET_OPTIONS,
     CTRL_DT,
@@ -48,7 +48,7 @@ class PanEnv(gym.Env):
     sizes and thresholds were measured against this model (granular_env/tasks/, one module each).
 
     ## Action Space
-    `Box(-1, 1, (3,), float32)`, read by `action_mode` (granular_env/actions.py):
+    `Box(-1, 1, (3,), float32)` (laid out as actions.ACTION: tilt, flick), read by `action_mode`:
     - "rates" (default; the Wii Remote's axes): [pitch rate, roll rate] as fractions of the
       maximum tilt rate (pi rad/s);
     - "pose": [pitch, roll] targets as fractions of the maximum tilt (40 deg), reached at most
@@ -213,8 +213,8 @@ class PanEnv(gym.Env):
             a = action
         else:
             a = as_real_array(action, "action")
-        if a.shape != (3,):
-            raise ValueError(f"action must have shape (3,) (pitch rate, roll rate, flick), got {a.shape}")
+        if a.shape != (ACTION_SIZE,):
+            raise ValueError(f"action must have shape ({ACTION_SIZE},) (pitch rate, roll rate, flick), got {a.shape}")
         self.core.advance(a)
         reward, info = self._info()
         if self.render_mode == "human":

@@ -23,26 +23,30 @@ import numpy as np
 from numba import njit, prange
 
 from ._jit_cache import versioned_cache
+from .actions import A_FLICK, ACTION, ACTION_SIZE, NUM_TILT
 from .observation import OBSERVED_EXTRAS, V_INITIAL, observe_grid, observe_state
 from .sim import step as pan_step
+from .sim.readouts import TOTAL_AIRBORNE, TOTAL_PAN
 from .sim.simulator import C_FLIGHT, C_LEDGER, C_SPILLED, C_TOTALS, serial_and_parallel, volume_column
 from .sim.toss import F_ACTIVE, NUM_LEDGER
 from .tasks.base import finish_score, inverse_volume
 
+_TILT = ACTION.tilt  # the tilt's first entry (A_TILT's start), a compile-time constant
+
 
 @njit(cache=True)
 def split_action(action, max_rate, rates, flick, b, pose_mode, pose, to_rate, max_tilt, threshold):
-    """Clip env b's action (3,) to [-1, 1] into its tilt rates and flick strength.
+    """Clip env b's action (ACTION_SIZE,) to [-1, 1] into its tilt rates and flick strength.
 
-    Rates mode: rates = a[:2] x max_rate. Pose mode: a[:2] is the target (pitch, roll) /
-    max_tilt, and the rates are those that reach it in one control step from pose[b], clipped
-    to +-max_rate. Flick: none at a[2] <= threshold, else strength (a[2] - threshold) / (1 -
-    threshold) in (0, 1].
+    Rates mode: rates = a[A_TILT] x max_rate. Pose mode: a[A_TILT] is the target (pitch,
+    roll) / max_tilt, and the rates are those that reach it in one control step from pose[b],
+    clipped to +-max_rate. Flick: none at a[A_FLICK] <= threshold, else strength
+    (a[A_FLICK] - threshold) / (1 - threshold) in (0, 1].
 
     Parameters
     ----------
-    action : (3,) float, input
-        (pitch, roll, flick) in [-1, 1] (clipped).
+    action : (ACTION_SIZE,) float, input
+        (pitch, roll, flick) in [-1, 1] (clipped), laid out as actions.ACTION.
     max_rate : float
         The maximum tilt rate, rad/s.
     rates : (B, 2) float64, output
@@ -67,24 +71,24 @@ def split_action(action, max_rate, rates, flick, b, pose_mode, pose, to_rate, ma
     (finite, flicks): whether the action was finite, and whether env b flicks.
     """
     finite = True
-    for k in range(3):
-        v = action[k]
-        if not np.isfinite(v):
+    for k in range(ACTION_SIZE):
+        if not np.isfinite(action[k]):
             finite = False
-        v = min(max(v, -1.0), 1.0)
-        if k == 2:
-            flick[b] = (v - threshold) / (1.0 - threshold) if v > threshold else 0.0
-        elif pose_mode:
+    for k in range(NUM_TILT):  # pitch, roll: rates[b]'s and pose[b]'s axes too
+        v = min(max(action[_TILT + k], -1.0), 1.0)
+        if pose_mode:
             rate = (v * max_tilt - pose[b, k]) * to_rate
             rates[b, k] = min(max(rate, -max_rate), max_rate)
         else:
             rates[b, k] = v * max_rate
+    v = min(max(action[A_FLICK], -1.0), 1.0)
+    flick[b] = (v - threshold) / (1.0 - threshold) if v > threshold else 0.0
     return finite, flick[b] > 0.0
 
 
 @njit(cache=True)
 def split_actions(actions, max_rate, rates, flick, pose_mode, pose, to_rate, max_tilt, threshold):
-    """split_action for every row of (B, 3) actions. Returns (all finite, any flick)."""
+    """split_action for every row of (B, ACTION_SIZE) actions. Returns (all finite, any flick)."""
     finite = True
     any_flick = False
     for b in range(actions.shape[0]):
@@ -134,9 +138,8 @@ def _read_out_env(b, advance, heights, airborne, body, readout):
     row = body[b]
     if advance:
         elapsed[b] += 1
-    volume_column(
-        row[C_TOTALS], row[C_TOTALS + 1], row[C_SPILLED], row[C_LEDGER : C_LEDGER + NUM_LEDGER], initial[b], volumes, b
-    )
+    in_pan, in_air = row[C_TOTALS + TOTAL_PAN], row[C_TOTALS + TOTAL_AIRBORNE]  # the step's totals (packed.TOTALS_ROW)
+    volume_column(in_pan, in_air, row[C_SPILLED], row[C_LEDGER : C_LEDGER + NUM_LEDGER], initial[b], volumes, b)
     goal_sum = observe_grid(heights[b], airborne[b], row[C_FLIGHT + F_ACTIVE] > 0.0, goal[b], obs_consts, grid[b])
     inv = inverse_volume(volumes[V_INITIAL, b])
     progress, succeeded = task_score(b, sums[b], goal_sum, volumes, inv, consts, task_state[b], observed[b])

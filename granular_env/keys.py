@@ -20,7 +20,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from .actions import flick_action
+from .actions import A_FLICK, A_TILT, ACTION_SIZE, flick_action
 
 # (pitch sign, roll sign) -> the keys that lean that way
 LEAN_KEYS: dict[tuple[int, int], tuple[str, ...]] = {
@@ -33,7 +33,7 @@ FULL_KEYS = ("left shift", "right shift")
 FLICK_KEY = "space"
 PLAY_RATE = 0.5  # play(): pitch/roll rate per held key, a fraction of the max tilt rate
 PLAY_FLICK_STRENGTH = 0.7  # play(): flick strength while Space is held (the gamepad's default flick)
-PLAY_FLICK = flick_action(PLAY_FLICK_STRENGTH)  # its action value a[2] (above FLICK_THRESHOLD)
+PLAY_FLICK = flick_action(PLAY_FLICK_STRENGTH)  # its action value a[A_FLICK] (above FLICK_THRESHOLD)
 NOOP = np.zeros(3, dtype=np.float32)
 
 
@@ -56,8 +56,11 @@ def keys_to_action(key_code: Callable[[str], int]) -> dict[tuple[int, ...], np.n
     flicks with the pan held still. `key_code(name)` turns a key name into its code."""
     table: dict[tuple[int, ...], np.ndarray] = {}
     directions = list(LEAN_KEYS)
-    leans = [()] + [(d,) for d in directions] + [
-        (a, b) for a, b in itertools.combinations(directions, 2) if a[0] + b[0] != 0 or a[1] + b[1] != 0]
+    leans = (
+        [()]
+        + [(d,) for d in directions]
+        + [(a, b) for a, b in itertools.combinations(directions, 2) if a[0] + b[0] != 0 or a[1] + b[1] != 0]
+    )
     for lean in leans:
         for names in itertools.product(*(LEAN_KEYS[d] for d in lean)):
             for full in (None, *FULL_KEYS):
@@ -68,7 +71,8 @@ def keys_to_action(key_code: Callable[[str], int]) -> dict[tuple[int, ...], np.n
                     if not keys:
                         continue
                     rate = 1.0 if full else PLAY_RATE
-                    action = np.array([rate * sum(d[0] for d in lean), rate * sum(d[1] for d in lean),
-                                       PLAY_FLICK if flick else 0.0], dtype=np.float32)
+                    action = np.zeros(ACTION_SIZE, dtype=np.float32)
+                    action[A_TILT] = rate * sum(d[0] for d in lean), rate * sum(d[1] for d in lean)
+                    action[A_FLICK] = PLAY_FLICK if flick else 0.0
                     table[tuple(sorted(key_code(name) for name in keys))] = action
     return table

@@ -279,6 +279,9 @@ def test_unknown_names_raise_with_the_allowed_values():
         PanEnv(task="stir")
     with pytest.raises(ValueError, match=r"material must be one of \['dry_sand', 'fried_rice', 'stew'\]"):
         gym.make("granular_env/Gather-v1", material="lava")
+    # neither a name nor a Material: materials.as_material's TypeError (the env's own check said ValueError)
+    with pytest.raises(TypeError, match=r"material must be a Material or one of \['dry_sand', 'fried_rice', 'stew'\]"):
+        PanEnv(material=3)
     with pytest.raises(ValueError, match="collapse must be one of"):
         gym.make("granular_env/Gather-v1", collapse="fast")
     with pytest.raises(ValueError, match=r"allowed: \['heights', 'pose', 'target', 'volume'\]"):

@@ -8,6 +8,8 @@ from typing import Any
 
 import numpy as np
 
+from granular_env.actions import ACTION_SIZE
+
 from .checks import check_task
 
 # The seeds' convention: reported results are episodes EVALUATION_SEED + k; the evaluations
@@ -69,7 +71,7 @@ def run_episodes(
             success = np.zeros(batch, dtype=bool)
             spilled = np.zeros(batch)
             while not done[:n].all():
-                actions = np.asarray(policy.act(obs), dtype=np.float32).reshape(batch, 3)
+                actions = np.asarray(policy.act(obs), dtype=np.float32).reshape(batch, ACTION_SIZE)
                 obs, reward, terminated, truncated, info = venv.step(actions)
                 live = ~done
                 returns[live] += reward[live]

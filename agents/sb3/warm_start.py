@@ -8,6 +8,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from granular_env.actions import A_FLICK, ACTION_SIZE
+
 from .vec_env import PanSB3VecEnv
 
 
@@ -34,7 +36,7 @@ def pretrain_from_policy(
     teacher's with probability beta = 0.5**round (round 0: all teacher) and the student's
     deterministic action otherwise; every observation is labelled with the teacher's action,
     the data are aggregated and the policy trained `epochs` passes of MSE on the mean after
-    each round. A teacher flick of 0 is taught as -1 (the env applies max(a[2], 0)), so the
+    each round. A teacher flick of 0 is taught as -1 (the env applies max(a[A_FLICK], 0)), so the
     policy's exploration noise does not flick. The teacher sees every observation, so a
     stateful teacher (Spread's, which reads the CV at each reset) keeps its state. With
     `log_std`, the policy's action log-std is then set to it (the exploration noise of the
@@ -88,11 +90,12 @@ def _collect(
     labelling every observation with the teacher's action; returns the last observation."""
     num_envs = venv.num_envs
     for _ in range(steps):
-        target = np.asarray(teacher.act(obs), dtype=np.float32).reshape(num_envs, 3)
+        target = np.asarray(teacher.act(obs), dtype=np.float32).reshape(num_envs, ACTION_SIZE)
         data.grids.append(obs["grid"].astype(np.float16))
         data.states.append(obs["state"].copy())
         label = target.copy()
-        label[:, 2] = np.where(label[:, 2] <= 0.0, -1.0, label[:, 2])  # no flick: -1, below the threshold
+        flick = label[:, A_FLICK]
+        label[:, A_FLICK] = np.where(flick <= 0.0, -1.0, flick)  # no flick: -1, below the threshold
         data.labels.append(label)
         if beta < 1.0:
             student, _ = model.predict(obs, deterministic=True)

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from granular_env.actions import flick_action
+from granular_env.actions import A_FLICK, A_TILT, ACTION_SIZE, flick_action
 from granular_env.keys import FLICK_KEY, FULL_KEYS, lean_from_keys
 
 from .control import (
@@ -147,8 +147,8 @@ class KeyboardPolicy:
             self.end_requested = True
         lean = np.clip(np.asarray(c.lean, dtype=float), -1.0, 1.0)
         target = np.zeros(2) if c.recentre else np.clip(self.gain * lean, -1, 1) * self.max_tilt
-        action = np.zeros(3, dtype=np.float32)
-        action[:2] = tilt_rate_action(target, pose, self.max_tilt, self.max_tilt_rate, self.ctrl_dt)
+        action = np.zeros(ACTION_SIZE, dtype=np.float32)
+        action[A_TILT] = tilt_rate_action(target, pose, self.max_tilt, self.max_tilt_rate, self.ctrl_dt)
         flick = 0.0
         if c.flick_strength is not None and self._last.flick_strength is None:
             flick = float(np.clip(c.flick_strength, 0.0, 1.0))
@@ -159,7 +159,7 @@ class KeyboardPolicy:
             flick = max(flick, min(1.0, FLICK_MIN + (1 - FLICK_MIN) * held / FLICK_CHARGE_S))
             self._charge_steps = 0
         if flick > 0:
-            action[2] = flick_action(flick)  # the strength above the env's flick threshold
+            action[A_FLICK] = flick_action(flick)  # the strength above the env's flick threshold
             self.flicks += 1
         self._last = c
         return action

@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from granular_env.actions import flick_action
+from granular_env.actions import A_FLICK, A_TILT, ACTION_SIZE, flick_action
 
 from .control import (
     DEFAULT_CTRL_DT,
@@ -148,13 +148,13 @@ class WiimotePolicy:
         self._pan_pose = current_pose(obs, self.max_tilt)
         for sample in self.backend.poll():
             self._handle(sample)
-        action = np.zeros(3, dtype=np.float32)
+        action = np.zeros(ACTION_SIZE, dtype=np.float32)
         if not self.clutched:
-            action[:2] = tilt_rate_action(
+            action[A_TILT] = tilt_rate_action(
                 self.target_pose(), self._pan_pose, self.max_tilt, self.max_tilt_rate, self.ctrl_dt
             )
         if self._pending_flick > 0:
-            action[2] = flick_action(self._pending_flick)  # the strength above the flick threshold
+            action[A_FLICK] = flick_action(self._pending_flick)  # the strength above the flick threshold
             self._pending_flick = 0.0
             self.flicks += 1
             self.backend.pulse_rumble(FLICK_RUMBLE_S)

@@ -49,6 +49,7 @@ from ..observation import (
 )
 from ..pan import Pan
 from ..sim.layout import Layout
+from ..sim.readouts import SUM_AIRBORNE, SUM_HEIGHTS, SUM_SQUARES  # noqa: F401 (re-exported: the tasks)
 from ..sim.simulator import DEFAULT_POUR_VOLUME, serial_and_parallel, weighted_sums
 
 DEFAULT_SPILL_PENALTY = 10.0  # reward lost for spilling the whole initial volume (tuned)
@@ -84,9 +85,6 @@ S_PREV_SPILLED, S_PREV_POTENTIAL = TASK_STATE.prev_spilled, TASK_STATE.prev_pote
 # Task.extras (observation.TASK_EXTRAS), written by `finish_score` at every read-out
 X_SPILLED, X_SPILL_BUDGET, X_LANDED = TASK_EXTRAS.spilled, TASK_EXTRAS.spill_budget, TASK_EXTRAS.landed
 X_PLATE, X_PROGRESS, X_SUCCESS = TASK_EXTRAS.plate, TASK_EXTRAS.progress, TASK_EXTRAS.success
-# the columns of a weight field's sums (the simulator's `weighted_sums`): heights, airborne, squared heights
-FIELD_SUMS = Layout("field sums", heights=1, airborne=1, squares=1)
-SUM_HEIGHTS, SUM_AIRBORNE, SUM_SQUARES = FIELD_SUMS.heights, FIELD_SUMS.airborne, FIELD_SUMS.squares
 # the read-out's values (B columns): the reward's terms, then the reward (info["reward_terms"] in order)
 REWARD_VALUES = Layout("reward values", progress=1, success=1, spill=1, reward=1)
 R_PROGRESS, R_SUCCESS, R_SPILL, R_REWARD = (
@@ -143,8 +141,8 @@ def inverse_volume(initial):
 @njit(cache=True)
 def mean_distance(distance_sums, cell_area, inv, lost):
     """Volume-weighted mean distance (pan radii) of all the initial rice: the rice in the pan
-    and in the air at the distances of a distance field (its FIELD_SUMS row), the `lost`
-    share at LOST_DISTANCE."""
+    and in the air at the distances of a distance field (its row of `weighted_sums`, columns
+    packed.READOUT_SUMS), the `lost` share at LOST_DISTANCE."""
     return (distance_sums[SUM_HEIGHTS] + distance_sums[SUM_AIRBORNE]) * cell_area * inv + LOST_DISTANCE * max(lost, 0.0)
 
 
