@@ -1,12 +1,13 @@
 """The env's compiled calls: the action split, and a task's step and read-out kernels, built
 per task from its compiled score (`task_kernels`).
 
-A step is one compiled call (`step_and_read_out`): each pan's physics (the simulator's
-`step_pan`), then its read-out (volumes, the observation, the task's score and reward) while
-its arrays are in cache. The kernels are templates whose global `task_score` is bound to a
-task's score: numba compiles a call to a global function into the caller, so each task gets
-kernels of its own with no branch on the task. They are bound through a copy of this module's
-globals, not a closure: numba's disk cache keys a closure by its pickled cells, and a
+A step is one compiled call (`step_and_read_out`): the simulator's pan loop (sim/step.py's
+`pan_loop`) with its per-pan hook bound to the env's read-out (volumes, the observation, the
+task's score and reward), made while each pan's arrays are in cache. The kernels are templates
+whose globals (`task_score`, `read_out_env`, the loop's `after_pan`) are bound per task: numba
+compiles a call to a global function into the caller, so each task gets kernels of its own
+with no branch on the task. They are bound through a copy of their module's globals
+(`_bound`), not a closure: numba's disk cache keys a closure by its pickled cells, and a
 compiled function pickles with a fresh id in every process, so a closure over the score would
 be compiled anew (and stored again) in every process.
 """
@@ -22,35 +23,30 @@ import numpy as np
 from numba import njit, prange
 
 from ._jit_cache import versioned_cache
+from .actions import A_FLICK, ACTION, ACTION_SIZE, NUM_TILT
 from .observation import OBSERVED_EXTRAS, V_INITIAL, observe_grid, observe_state
-from .sim.simulator import (
-    C_FLIGHT,
-    C_LEDGER,
-    C_SPILLED,
-    C_TOTALS,
-    chunk_start,
-    chunk_views,
-    serial_and_parallel,
-    step_pan,
-    volume_column,
-)
+from .sim import step as pan_step
+from .sim.readouts import TOTAL_AIRBORNE, TOTAL_PAN
+from .sim.simulator import C_FLIGHT, C_LEDGER, C_SPILLED, C_TOTALS, serial_and_parallel, volume_column
 from .sim.toss import F_ACTIVE, NUM_LEDGER
 from .tasks.base import finish_score, inverse_volume
+
+_TILT = ACTION.tilt  # the tilt's first entry (A_TILT's start), a compile-time constant
 
 
 @njit(cache=True)
 def split_action(action, max_rate, rates, flick, b, pose_mode, pose, to_rate, max_tilt, threshold):
-    """Clip env b's action (3,) to [-1, 1] into its tilt rates and flick strength.
+    """Clip env b's action (ACTION_SIZE,) to [-1, 1] into its tilt rates and flick strength.
 
-    Rates mode: rates = a[:2] x max_rate. Pose mode: a[:2] is the target (pitch, roll) /
-    max_tilt, and the rates are those that reach it in one control step from pose[b], clipped
-    to +-max_rate. Flick: none at a[2] <= threshold, else strength (a[2] - threshold) / (1 -
-    threshold) in (0, 1].
+    Rates mode: rates = a[A_TILT] x max_rate. Pose mode: a[A_TILT] is the target (pitch,
+    roll) / max_tilt, and the rates are those that reach it in one control step from pose[b],
+    clipped to +-max_rate. Flick: none at a[A_FLICK] <= threshold, else strength
+    (a[A_FLICK] - threshold) / (1 - threshold) in (0, 1].
 
     Parameters
     ----------
-    action : (3,) float, input
-        (pitch, roll, flick) in [-1, 1] (clipped).
+    action : (ACTION_SIZE,) float, input
+        (pitch, roll, flick) in [-1, 1] (clipped), laid out as actions.ACTION.
     max_rate : float
         The maximum tilt rate, rad/s.
     rates : (B, 2) float64, output
@@ -75,24 +71,24 @@ def split_action(action, max_rate, rates, flick, b, pose_mode, pose, to_rate, ma
     (finite, flicks): whether the action was finite, and whether env b flicks.
     """
     finite = True
-    for k in range(3):
-        v = action[k]
-        if not np.isfinite(v):
+    for k in range(ACTION_SIZE):
+        if not np.isfinite(action[k]):
             finite = False
-        v = min(max(v, -1.0), 1.0)
-        if k == 2:
-            flick[b] = (v - threshold) / (1.0 - threshold) if v > threshold else 0.0
-        elif pose_mode:
+    for k in range(NUM_TILT):  # pitch, roll: rates[b]'s and pose[b]'s axes too
+        v = min(max(action[_TILT + k], -1.0), 1.0)
+        if pose_mode:
             rate = (v * max_tilt - pose[b, k]) * to_rate
             rates[b, k] = min(max(rate, -max_rate), max_rate)
         else:
             rates[b, k] = v * max_rate
+    v = min(max(action[A_FLICK], -1.0), 1.0)
+    flick[b] = (v - threshold) / (1.0 - threshold) if v > threshold else 0.0
     return finite, flick[b] > 0.0
 
 
 @njit(cache=True)
 def split_actions(actions, max_rate, rates, flick, pose_mode, pose, to_rate, max_tilt, threshold):
-    """split_action for every row of (B, 3) actions. Returns (all finite, any flick)."""
+    """split_action for every row of (B, ACTION_SIZE) actions. Returns (all finite, any flick)."""
     finite = True
     any_flick = False
     for b in range(actions.shape[0]):
@@ -142,9 +138,8 @@ def _read_out_env(b, advance, heights, airborne, body, readout):
     row = body[b]
     if advance:
         elapsed[b] += 1
-    volume_column(
-        row[C_TOTALS], row[C_TOTALS + 1], row[C_SPILLED], row[C_LEDGER : C_LEDGER + NUM_LEDGER], initial[b], volumes, b
-    )
+    in_pan, in_air = row[C_TOTALS + TOTAL_PAN], row[C_TOTALS + TOTAL_AIRBORNE]  # the step's totals (packed.TOTALS_ROW)
+    volume_column(in_pan, in_air, row[C_SPILLED], row[C_LEDGER : C_LEDGER + NUM_LEDGER], initial[b], volumes, b)
     goal_sum = observe_grid(heights[b], airborne[b], row[C_FLIGHT + F_ACTIVE] > 0.0, goal[b], obs_consts, grid[b])
     inv = inverse_volume(volumes[V_INITIAL, b])
     progress, succeeded = task_score(b, sums[b], goal_sum, volumes, inv, consts, task_state[b], observed[b])
@@ -162,40 +157,11 @@ def _read_out(advance, heights, airborne, body, readout):
         read_out_env(b, advance, heights, airborne, body, readout)
 
 
-def _step_and_read_out(sim_args, readout):
-    """The simulator's step of every pan with read_out_env made for each pan right after its
-    step, while its arrays are in cache: an env step is one compiled call.
-
-    Parameters
-    ----------
-    sim_args : tuple, in/out
-        The simulator's kernel arguments, `PanSimulator.kernel_args` (the simulator's
-        `_kernel` takes them, in this order; `step_pan` documents them).
-    readout : tuple, in/out
-        read_out_env's `readout`, with sums the simulator's readout_sums.
-
-    Returns
-    -------
-    The number of pans with rice in flight.
-    """
-    # PanSimulator.kernel_args' order, and step_pan's below
-    # fmt: off
-    (h, tracer, flow_vel, body, params, inside, wall_cells, plate_cells, geometry, air_h, air_t, ws_f, ws_i, view,
-     air_centroid, weights, sums, commands, flick, transport, collapse_mode, surface, substeps, threads) = sim_args
-    # fmt: on
-    B, H, W = h.shape
-    n_chunks = min(B, threads, ws_f.shape[0])
-    n_flying = 0
-    for c in prange(n_chunks):
-        pan_geometry, scratch = chunk_views(geometry, ws_f[c], ws_i[c], H, W)
-        for b in range(chunk_start(c, n_chunks, B), chunk_start(c + 1, n_chunks, B)):
-            # fmt: off
-            n_flying += step_pan(b, h, tracer, flow_vel, body, params, inside, wall_cells, plate_cells, air_h, air_t,
-                                 view, air_centroid, weights, sums, commands, flick, transport, collapse_mode, surface,
-                                 substeps, pan_geometry, scratch)
-            # fmt: on
-            read_out_env(b, True, h, view, body, readout)
-    return n_flying
+def _read_out_after_pan(b, h, view, body, readout):
+    """The env's hook in the simulator's pan loop (step.pan_loop's `after_pan`): env b's
+    read-out right after its step, while its arrays are in cache, so an env step is one
+    compiled call. `readout`: read_out_env's, with sums the simulator's readout_sums."""
+    read_out_env(b, True, h, view, body, readout)
 
 
 read_out_env: Any = None  # bound per task, like task_score
@@ -216,15 +182,17 @@ _KERNELS: dict[Any, TaskKernels] = {}  # task class -> its kernels
 def task_kernels(task_cls: Any) -> TaskKernels:
     """The kernels of the task class `task_cls`, made once per class (numba compiles each on its
     first call, or loads it from the disk cache). Their names carry the task's name and a hash
-    of its module's source: numba's cache checks only the kernels' own file (this one), so a
-    changed score must give a new name."""
+    of its module's source: numba's cache checks only the kernels' own files (this one, and
+    sim/step.py for the step's pan loop), so a changed score must give a new name."""
     if task_cls not in _KERNELS:
         tag = f"{task_cls.name}_{_source_hash(task_cls)}"
         scope = dict(globals(), task_score=task_cls.score)
         with versioned_cache():  # the package's cache folder, whichever module registers the task
             scope["read_out_env"] = njit(cache=True)(_bound(_read_out_env, scope, f"read_out_env_{tag}"))
             read_out = serial_and_parallel(_bound(_read_out, scope, f"read_out_{tag}"))
-            step = serial_and_parallel(_bound(_step_and_read_out, scope, f"step_and_read_out_{tag}"))
+            hook = njit(cache=True, inline="always")(_bound(_read_out_after_pan, scope, f"after_pan_{tag}"))
+            loop_scope = dict(vars(pan_step), after_pan=hook)
+            step = serial_and_parallel(_bound(pan_step.pan_loop, loop_scope, f"step_and_read_out_{tag}"))
         _KERNELS[task_cls] = TaskKernels(*read_out, *step)
     return _KERNELS[task_cls]
 
