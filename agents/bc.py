@@ -115,8 +115,8 @@ class BCPolicy:
         if single:
             grid, state = grid[None], state[None]
         with torch.no_grad():
-            action = self.network(torch.from_numpy(grid), torch.from_numpy(state)).numpy()
-        return action[0] if single else action
+            actions = self.network(torch.from_numpy(grid), torch.from_numpy(state)).numpy()
+        return actions[0] if single else actions
 
     def save(self, path: Any) -> None:
         torch = _torch()

@@ -22,7 +22,7 @@ import numpy as np
 
 from agents.controller import PanController, as_batch
 from granular_env.actions import ACTION_SIZE
-from granular_env.observation import OBS_AIRBORNE, OBS_GOAL, OBS_POSE, OBS_RATE
+from granular_env.observation import G_GOAL, G_HEIGHTS, OBS_AIRBORNE, OBS_GOAL, OBS_POSE, OBS_RATE
 from granular_env.tasks import MAX_CV
 
 __all__ = [
@@ -125,7 +125,7 @@ class GatherHeuristic(PanController):
         return self._plan_disk(grid, state)
 
     def _plan_segment(self, grid: Any, state: Any) -> tuple[np.ndarray, np.ndarray]:
-        heights, goal_mask = grid[:, 0], grid[:, 2]
+        heights, goal_mask = grid[:, G_HEIGHTS], grid[:, G_GOAL]
         mass = np.maximum(heights.sum(axis=(1, 2)), 1e-12)
         inside = (heights * goal_mask).sum(axis=(1, 2)) / mass
         bearing = state[:, OBS_GOAL].astype(float)
@@ -133,7 +133,7 @@ class GatherHeuristic(PanController):
         return self.tilt_towards(bearing, angle), np.zeros(len(state))
 
     def _plan_disk(self, grid: Any, state: Any) -> tuple[np.ndarray, np.ndarray]:
-        heights, goal_mask = grid[:, 0], grid[:, 2]
+        heights, goal_mask = grid[:, G_HEIGHTS], grid[:, G_GOAL]
         ys, xs, radius_cells = self.cell_coordinates(heights.shape[-2:])
         com = self.centre_of_mass(heights)
         target = state[:, OBS_GOAL].astype(float)
@@ -195,7 +195,7 @@ class SpreadHeuristic(PanController):
         return {} if ratio is None else {"cv_ratio": ratio}
 
     def plan(self, grid: Any, state: Any) -> tuple[np.ndarray, np.ndarray]:
-        heights, goal = grid[:, 0], grid[:, 2]
+        heights, goal = grid[:, G_HEIGHTS], grid[:, G_GOAL]
         ys, xs, _ = self.cell_coordinates(heights.shape[-2:])
         pan = goal > 0
         cells = np.maximum(pan.sum(axis=(1, 2)), 1)
@@ -254,7 +254,7 @@ class TossHeuristic(PanController):
         self.still_speed = float(still_speed)
 
     def plan(self, grid: Any, state: Any) -> tuple[np.ndarray, np.ndarray]:
-        com = self.centre_of_mass(grid[:, 0])
+        com = self.centre_of_mass(grid[:, G_HEIGHTS])
         still = np.linalg.norm(self.velocity(state), axis=1) < self.still_speed
         airborne = state[:, OBS_AIRBORNE] > 1e-3
         pitch = state[:, OBS_POSE.start] * self.max_tilt

@@ -71,7 +71,7 @@ def _features_extractor_class() -> type:
             safe = mass.clamp_min(1e-6)
             centre_y = (grid * coords[:, 0:1]).sum(dim=(2, 3)) / safe
             centre_x = (grid * coords[:, 1:2]).sum(dim=(2, 3)) / safe
-            moments = torch.cat([mass / grid[0, 0].numel(), centre_y, centre_x], dim=1)
+            moments = torch.cat([mass / (grid.shape[-2] * grid.shape[-1]), centre_y, centre_x], dim=1)
             return self.head(torch.cat([conv, self.state_net(observations["state"]), moments], dim=1))
 
     return GridStateExtractor
