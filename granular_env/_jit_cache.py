@@ -13,6 +13,7 @@ import contextlib
 import hashlib
 import os
 import shutil
+import threading
 import types
 from collections.abc import Iterator
 from pathlib import Path
@@ -54,29 +55,41 @@ def versioned_cache() -> Iterator[None]:
         numba.config.CACHE_DIR = previous
 
 
+_POOL = threading.local()  # this thread's numba mask: .one (masked to 1 by us), .top (the mask we found)
+
+
 def serial_and_parallel(func):
     """(one_thread, threaded): `func`'s parallel=True compilation (its loop over pans a prange),
     run on the calling thread alone or on numba's pool.
 
     One compilation serves both, because on one thread it runs a step faster than the plain
-    njit compilation of the same function (docs/PERFORMANCE.md, "one compilation"). `one_thread`
-    masks numba's pool to the calling thread for the call (numba.set_num_threads(1)), so no
-    worker wakes (a woken worker that waits behind another process holds the step up), and
-    restores the mask after. The compilation gets a name of its own (`func`'s + "_parallel"),
-    since numba keys its disk cache by name."""
+    njit compilation of the same function (docs/PERFORMANCE.md, "one compilation").
+    `one_thread` masks numba's pool to the calling thread (numba.set_num_threads(1)), so no
+    worker wakes (a woken worker that waits behind another process holds the step up);
+    `threaded` gives the pool back its threads. Each changes the mask only when the other
+    kind ran last, since a change costs about a microsecond, a few percent of an env step's
+    overhead: in between, numba's mask stays where the last call left it (other numba
+    parallel code run in between on this thread sees it). The compilation gets a name of its
+    own (`func`'s + "_parallel"), since numba keys its disk cache by name."""
     name = f"{func.__name__}_parallel"
     clone = types.FunctionType(func.__code__, func.__globals__, name, func.__defaults__, func.__closure__)
     clone.__qualname__ = name
-    threaded = njit(cache=True, parallel=True)(clone)
+    kernel = njit(cache=True, parallel=True)(clone)
 
     def one_thread(*args):
-        mask = numba.get_num_threads()
-        numba.set_num_threads(1)
-        try:
-            return threaded(*args)
-        finally:
-            numba.set_num_threads(mask)
+        if not getattr(_POOL, "one", False):
+            _POOL.top = numba.get_num_threads()
+            numba.set_num_threads(1)
+            _POOL.one = True
+        return kernel(*args)
 
-    one_thread.__name__ = one_thread.__qualname__ = f"{func.__name__}_one_thread"
-    one_thread.__doc__ = func.__doc__
+    def threaded(*args):
+        if getattr(_POOL, "one", False):
+            numba.set_num_threads(_POOL.top)
+            _POOL.one = False
+        return kernel(*args)
+
+    for wrapper, kind in ((one_thread, "one_thread"), (threaded, "threaded")):
+        wrapper.__name__ = wrapper.__qualname__ = f"{func.__name__}_{kind}"
+        wrapper.__doc__ = func.__doc__
     return one_thread, threaded
