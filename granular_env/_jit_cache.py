@@ -58,6 +58,12 @@ def versioned_cache() -> Iterator[None]:
 _POOL = threading.local()  # this thread's numba mask: .one (masked to 1 by us), .top (the mask we found)
 
 
+def pool_threads() -> int:
+    """numba's thread count for this thread as its user set it (NUMBA_NUM_THREADS or
+    numba.set_num_threads), not the 1 a one-thread call of `serial_and_parallel` leaves."""
+    return _POOL.top if getattr(_POOL, "one", False) else numba.get_num_threads()
+
+
 def serial_and_parallel(func):
     """(one_thread, threaded): `func`'s parallel=True compilation (its loop over pans a prange),
     run on the calling thread alone or on numba's pool.

@@ -13,7 +13,7 @@ from granular_env.sim.simulator import PARALLEL_MIN_ENVS
 
 def make_choice(monkeypatch, top=2, num_envs=16):
     monkeypatch.delenv(T.THREADS_ENV, raising=False)
-    monkeypatch.setattr(T, "get_num_threads", lambda: top)
+    monkeypatch.setattr(T, "pool_threads", lambda: top)
     return T.ThreadChoice(num_envs, PARALLEL_MIN_ENVS)
 
 
@@ -71,3 +71,25 @@ def test_the_thread_count_never_changes_a_trajectory():
     for a, b in zip(*runs):
         for x, y in zip(a, b):
             np.testing.assert_array_equal(x, y)
+
+
+def test_a_one_thread_call_leaves_later_choices_their_threads(monkeypatch):
+    """A one-thread kernel call masks numba's pool to 1 and leaves it so (a mask change costs a
+    microsecond, a settled env step about 15); a simulator made afterwards must still choose
+    among all of numba's threads, or a one-env step early in a process (a DummyVecEnv, a
+    heuristic's check) would pin every later batch to one thread."""
+    import numba
+
+    from granular_env import MATERIALS, Pan, PanSimulator
+    from granular_env._jit_cache import pool_threads
+
+    monkeypatch.delenv("GRANULAR_ENV_THREADS", raising=False)
+    top = numba.config.NUMBA_NUM_THREADS
+    if top < 2:
+        pytest.skip("numba has one thread here")
+    one = PanSimulator(Pan.round(10), MATERIALS["fried_rice"], num_envs=1, seed=0)
+    one.step(np.zeros((1, 2)), np.zeros(1))
+    assert numba.get_num_threads() == 1
+    assert pool_threads() == top
+    batch = PanSimulator(Pan.round(10), MATERIALS["fried_rice"], num_envs=16, seed=0)
+    assert batch.thread_choice.candidates == (1, top)

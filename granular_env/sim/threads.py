@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import os
 
-from numba import get_num_threads
+from .._jit_cache import pool_threads
 
 # OpenMP's idle threads sleep instead of spinning (module docstring). numba's omp layer reads
 # this when it first loads, at the first threaded kernel call, which comes after this import;
@@ -58,8 +58,8 @@ def max_threads() -> int:
             raise ValueError(f"{THREADS_ENV} must be an int >= 1, got {fixed!r}") from None
         if value < 1:
             raise ValueError(f"{THREADS_ENV} must be an int >= 1, got {fixed!r}")
-        return min(value, get_num_threads())
-    return get_num_threads()
+        return min(value, pool_threads())
+    return pool_threads()
 
 
 class ThreadChoice:
