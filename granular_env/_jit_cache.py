@@ -5,7 +5,7 @@ processes running different versions of the sources (a developer editing while a
 run goes on) would overwrite each other's entries. So the package's kernels cache in a
 folder named by a hash of all its sources: each version has its own, and a stale one is
 never read. numba's CACHE_DIR is set only while the kernels are defined, then restored.
-`serial_and_parallel` names its batch kernel's compilation for the same reason."""
+`serial_and_parallel` names its batch kernel's compilations for the same reason."""
 
 from __future__ import annotations
 
@@ -56,6 +56,7 @@ def versioned_cache() -> Iterator[None]:
 
 
 _POOL = threading.local()  # this thread's numba mask: .one (masked to 1 by us), .top (the mask we found)
+_POOL_STARTED = [False]  # whether this process has run a threaded call (started numba's OpenMP pool)
 
 
 def pool_threads() -> int:
@@ -65,24 +66,35 @@ def pool_threads() -> int:
 
 
 def serial_and_parallel(func):
-    """(one_thread, threaded): `func`'s parallel=True compilation (its loop over pans a prange),
-    run on the calling thread alone or on numba's pool.
+    """(one_thread, threaded): `func` (its loop over pans a prange) on the calling thread alone
+    or on numba's pool.
 
-    One compilation serves both, because on one thread it runs a step faster than the plain
-    njit compilation of the same function (docs/PERFORMANCE.md, "one compilation").
-    `one_thread` masks numba's pool to the calling thread (numba.set_num_threads(1)), so no
-    worker wakes (a woken worker that waits behind another process holds the step up);
-    `threaded` gives the pool back its threads. Each changes the mask only when the other
-    kind ran last, since a change costs about a microsecond, a few percent of an env step's
-    overhead: in between, numba's mask stays where the last call left it (other numba
-    parallel code run in between on this thread sees it). The compilation gets a name of its
-    own (`func`'s + "_parallel"), since numba keys its disk cache by name."""
-    name = f"{func.__name__}_parallel"
-    clone = types.FunctionType(func.__code__, func.__globals__, name, func.__defaults__, func.__closure__)
-    clone.__qualname__ = name
-    kernel = njit(cache=True, parallel=True)(clone)
+    `threaded` runs its parallel=True compilation. `one_thread` runs the plain njit
+    compilation until this process has made a threaded call, and the parallel=True one on one
+    thread after: that one is faster (docs/PERFORMANCE.md, "one compilation"), but calling it
+    starts numba's OpenMP pool, and a process that has started it cannot fork (libgomp;
+    gymnasium's AsyncVectorEnv and SB3's SubprocVecEnv fork), so a process that only steps
+    single envs never starts it. On the pool, a one-thread call masks numba's pool to the
+    calling thread (numba.set_num_threads(1)), so no worker wakes (a woken worker that waits
+    behind another process holds the step up), and a threaded call gives the pool its threads
+    back. Each changes the mask only when the other kind ran last, since a change costs about
+    a microsecond, a few percent of an env step's overhead: in between, numba's mask stays
+    where the last call left it (other numba parallel code run in between on this thread sees
+    it). Each compilation gets a name of its own (`func`'s + "_serial" / "_parallel"), since
+    numba keys its disk cache by name."""
+
+    def renamed(suffix: str):
+        name = f"{func.__name__}_{suffix}"
+        clone = types.FunctionType(func.__code__, func.__globals__, name, func.__defaults__, func.__closure__)
+        clone.__qualname__ = name
+        return clone
+
+    plain = njit(cache=True)(renamed("serial"))
+    kernel = njit(cache=True, parallel=True)(renamed("parallel"))
 
     def one_thread(*args):
+        if not _POOL_STARTED[0]:
+            return plain(*args)
         if not getattr(_POOL, "one", False):
             _POOL.top = numba.get_num_threads()
             numba.set_num_threads(1)
@@ -90,6 +102,7 @@ def serial_and_parallel(func):
         return kernel(*args)
 
     def threaded(*args):
+        _POOL_STARTED[0] = True
         if getattr(_POOL, "one", False):
             numba.set_num_threads(_POOL.top)
             _POOL.one = False

@@ -74,7 +74,7 @@ def test_the_thread_count_never_changes_a_trajectory():
 
 
 def test_a_one_thread_call_leaves_later_choices_their_threads(monkeypatch):
-    """A one-thread kernel call masks numba's pool to 1 and leaves it so (a mask change costs a
+    """Once the pool has started, a one-thread kernel call masks it to 1 and leaves it so (a mask change costs a
     microsecond, a settled env step about 15); a simulator made afterwards must still choose
     among all of numba's threads, or a one-env step early in a process (a DummyVecEnv, a
     heuristic's check) would pin every later batch to one thread."""
@@ -83,13 +83,33 @@ def test_a_one_thread_call_leaves_later_choices_their_threads(monkeypatch):
     from granular_env import MATERIALS, Pan, PanSimulator
     from granular_env._jit_cache import pool_threads
 
-    monkeypatch.delenv("GRANULAR_ENV_THREADS", raising=False)
     top = numba.config.NUMBA_NUM_THREADS
     if top < 2:
         pytest.skip("numba has one thread here")
+    monkeypatch.setenv("GRANULAR_ENV_THREADS", str(top))  # a threaded call starts the pool
+    warm = PanSimulator(Pan.round(10), MATERIALS["fried_rice"], num_envs=16, seed=0)
+    warm.step(np.zeros((16, 2)), np.zeros(16))
+    monkeypatch.delenv("GRANULAR_ENV_THREADS")
     one = PanSimulator(Pan.round(10), MATERIALS["fried_rice"], num_envs=1, seed=0)
     one.step(np.zeros((1, 2)), np.zeros(1))
     assert numba.get_num_threads() == 1
     assert pool_threads() == top
     batch = PanSimulator(Pan.round(10), MATERIALS["fried_rice"], num_envs=16, seed=0)
     assert batch.thread_choice.candidates == (1, top)
+
+
+def test_single_envs_leave_the_process_free_to_fork():
+    """A process that has only stepped single envs has not started numba's OpenMP pool, so
+    gymnasium's AsyncVectorEnv (fork) still works after it (libgomp cannot fork once used)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import numpy as np, gymnasium as gym, granular_env\n"
+        "env = gym.make('granular_env/Gather-v1'); env.reset(seed=0); env.step(np.zeros(3, np.float32))\n"
+        "venv = gym.make_vec('granular_env/Gather-v1', num_envs=2, vectorization_mode='async',\n"
+        "                    vector_kwargs={'context': 'fork'})\n"
+        "venv.reset(seed=1); venv.step(np.zeros((2, 3), np.float32)); venv.close(); print('forked fine')\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0 and "forked fine" in done.stdout, done.stderr[-2000:]
