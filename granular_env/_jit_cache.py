@@ -57,6 +57,9 @@ def versioned_cache() -> Iterator[None]:
 
 _POOL = threading.local()  # this thread's numba mask: .one (masked to 1 by us), .top (the mask we found)
 _POOL_STARTED = [False]  # whether this process has run a threaded call (started numba's OpenMP pool)
+# A forked child has no pool of its own (libgomp's threads are not copied, and it cannot
+# start one): it starts as a process that has never run a threaded call.
+os.register_at_fork(after_in_child=lambda: _POOL_STARTED.__setitem__(0, False))
 
 
 def pool_threads() -> int:
