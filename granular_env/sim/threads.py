@@ -1,6 +1,6 @@
 """How many threads the threaded kernels use: `ThreadChoice`, chosen per simulator by timing.
 
-The threaded kernels (`serial_and_parallel` in simulator.py) split the pans into one chunk
+The threaded kernels (`_jit_cache.serial_and_parallel`) split the pans into one chunk
 per thread and wait for the slowest chunk. On a machine whose cores are shared, a chunk
 whose thread waits behind another process holds up the whole step, and numba's OpenMP layer
 (the default where TBB is not installed) spins its idle threads, taking the CPU from the
