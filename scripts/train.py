@@ -9,7 +9,9 @@ steps and at the end, so a run too short for any episode to end still has one; t
 says why when there is none (--eval-episodes 0). `--resume PATH` continues a saved
 model; `--warm-start heuristic` (PPO) first clones the task's scripted controller into the
 policy (options via `--ws KEY=VALUE`, see agents/sb3/warm_start.py pretrain_from_policy); `--ship`
-also copies the final model to agents/models/<task>-<algo>.zip.
+also copies the final model to agents/models/<task>-<algo>.zip. Toss and Serve train through
+their success-threshold curricula (curriculum.csv; `--no-curriculum` turns it off);
+`--action-mode pose` trains on target-pose actions.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from agents.sb3 import ALGOS, TASKS, train  # noqa: E402
 from agents.video import VIDEO_FORMATS  # noqa: E402
+from granular_env.actions import ACTION_MODES  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -63,6 +66,13 @@ def main(argv=None) -> int:
         default=[],
         metavar="KEY=VALUE",
         help="warm-start options, e.g. samples=40000 iterations=4 epochs=4 log_std=-1.5",
+    )
+    parser.add_argument("--action-mode", choices=ACTION_MODES, default="rates", help="the env's action_mode")
+    parser.add_argument(
+        "--no-curriculum",
+        action="store_true",
+        help="train on the task as built from the start (Toss and Serve otherwise go through their "
+        "[curriculum.<task>] stages, agents/hyperparameters.toml)",
     )
     parser.add_argument("--ship", action="store_true", help="copy the model to agents/models/<task>-<algo>.zip")
     args = parser.parse_args(argv)
@@ -109,6 +119,8 @@ def main(argv=None) -> int:
         eval_freq=args.eval_freq,
         eval_episodes=args.eval_episodes,
         video_format=args.video_format,
+        env_kwargs={"action_mode": args.action_mode},
+        curriculum=not args.no_curriculum,
     )
     print(f"wrote {run_dir}: " + ", ".join(sorted(p.name for p in run_dir.iterdir())))
     print((run_dir / "train.txt").read_text().strip())

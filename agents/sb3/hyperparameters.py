@@ -1,4 +1,5 @@
-"""The training hyperparameters per algorithm and task, read from agents/hyperparameters.toml."""
+"""The training hyperparameters per algorithm and task, and each task's curriculum, read from
+agents/hyperparameters.toml."""
 
 from __future__ import annotations
 
@@ -43,3 +44,10 @@ def default_hyperparameters(algo: str, num_envs: int, task: str | None = None) -
 def params_gamma(algo: str, num_envs: int, hyperparameters: dict | None, task: str | None = None) -> float:
     """The discount training uses: an explicit hyperparameter, else the file's."""
     return float((hyperparameters or {}).get("gamma", default_hyperparameters(algo, num_envs, task)["gamma"]))
+
+
+def default_curriculum(task: str) -> dict | None:
+    """The file's [curriculum.<task>] table as SuccessCurriculum's arguments (stages, advance,
+    window), or None where the task trains without one."""
+    table = _table().get("curriculum", {}).get(check_task(task))
+    return None if table is None else dict(table)

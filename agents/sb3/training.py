@@ -17,9 +17,10 @@ from agents.video import record_video
 from granular_env import ENV_IDS
 
 from .checks import ALGOS, check_task
+from .curriculum import SuccessCurriculum, write_curriculum_csv
 from .curves import curve_notes, make_callbacks, plot_learning_curve, write_curve_csv
 from .extractor import policy_kwargs
-from .hyperparameters import default_hyperparameters, params_gamma
+from .hyperparameters import default_curriculum, default_hyperparameters, params_gamma
 from .model import SB3Policy
 from .vec_env import PanSB3VecEnv
 from .warm_start import pretrain_from_policy
@@ -47,6 +48,7 @@ def train(
     eval_freq: int = 25_000,
     eval_episodes: int = 10,
     video_format: str | None = None,
+    curriculum: bool | dict = True,
 ) -> tuple[Any, Path]:
     """Train `algo` on `task` with the native vectorised env; returns (model, run_dir).
 
@@ -60,8 +62,13 @@ def train(
     `warm_start="heuristic"` (PPO, new models only) first clones the task's scripted
     controller into the policy (`pretrain_from_policy`, options in `warm_start_kwargs`) and
     saves that model as checkpoints/model_0_steps.zip before PPO fine-tunes it.
+    `curriculum`: True trains through the task's [curriculum.<task>] stages of the
+    hyperparameter file where it has them (Toss, Serve: easier success thresholds first,
+    `SuccessCurriculum`; the stages reached go to curriculum.csv), False never, or a dict of
+    SuccessCurriculum's arguments. Evaluation always scores the task as built.
     """
     _check_train_args(task, algo, timesteps, warm_start, resume)
+    stages = _curriculum(task, curriculum)
     run_dir = Path(run_dir) if run_dir is not None else Path("runs") / f"{task}-{algo}-{seed}"
     run_dir.mkdir(parents=True, exist_ok=True)
     # One torch thread: on a shared 2-core machine a second one made a CNN update ~17x slower
@@ -76,7 +83,9 @@ def train(
     callbacks = make_callbacks(
         run_dir, checkpoint_freq, num_envs, task, eval_freq, eval_episodes, env_kwargs=env_kwargs
     )
-    elapsed = _learn(model, callbacks, int(timesteps), progress_bar, resume is None, f"{task}-{algo}")
+    elapsed = _learn(model, callbacks, stages, int(timesteps), progress_bar, resume is None, f"{task}-{algo}")
+    if stages is not None:
+        write_curriculum_csv(stages.rows, run_dir / "curriculum.csv")
     model.save(run_dir / "model.zip")
     run = f"task={task} algo={algo} seed={seed} timesteps={timesteps} num_envs={num_envs}"
     _write_curves(run_dir, callbacks, f"{algo.upper()} on {ENV_IDS[task]}", run, timesteps, elapsed)
@@ -159,12 +168,25 @@ def _warm_start(
     )
 
 
-def _learn(model: Any, callbacks: tuple, timesteps: int, progress_bar: bool, reset: bool, name: str) -> float:
+def _curriculum(task: str, curriculum: bool | dict) -> SuccessCurriculum | None:
+    """The curriculum callback `train`'s `curriculum` asks for, or None."""
+    if isinstance(curriculum, bool):
+        options = default_curriculum(task) if curriculum else None
+    elif isinstance(curriculum, dict):
+        options = curriculum
+    else:
+        raise TypeError(f"curriculum must be a bool or a dict of SuccessCurriculum arguments, got {curriculum!r}")
+    return None if options is None else SuccessCurriculum(**options)
+
+
+def _learn(
+    model: Any, callbacks: tuple, stages: Any, timesteps: int, progress_bar: bool, reset: bool, name: str
+) -> float:
     """Run SB3's learn; the seconds it took, less those spent evaluating."""
     start = time.perf_counter()
     model.learn(
         timesteps,
-        CallbackList([c for c in callbacks if c is not None]),
+        CallbackList([c for c in (*callbacks, stages) if c is not None]),
         progress_bar=progress_bar,
         reset_num_timesteps=reset,
         tb_log_name=name,

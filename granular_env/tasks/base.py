@@ -262,6 +262,10 @@ class Task:
     config_options: frozenset[str] = frozenset({"spill_penalty", "success_bonus", "gamma", "terminate_on_success"})
     consts_layout = TASK_CONSTS
     state_layout = TASK_STATE
+    # the success thresholds `set_difficulty` may change after construction (a training
+    # curriculum's knobs, with spill_penalty): name -> (consts column, zero allowed), each a
+    # fraction in [0, 1]; "max_spill" (T_MAX_SPILL) goes through `set_spill_limit`
+    threshold_columns: dict[str, tuple[int, bool]] = {}
     score: Any = None  # the compiled score (see above)
     reward_keys = REWARD_VALUES.fields[:R_REWARD]  # info["reward_terms"]' names, in order
     num_values = REWARD_VALUES.size  # rows of the read-out's values: the terms, then the reward
@@ -325,6 +329,37 @@ class Task:
         self.max_spill = float(max_spill)
         self.consts[T_MAX_SPILL] = self.max_spill
         self.consts[T_SPILL_LIMIT] = max(self.max_spill, 1e-9)
+
+    def set_difficulty(self, **options: float) -> None:
+        """Change what success asks and what a spill costs, between updates of a training
+        curriculum (agents/sb3/curriculum.py): the thresholds in `threshold_columns`
+        (fractions, as the constructor takes them) and `spill_penalty`, all checked before any
+        is set; the next step's score, reward and observation use them. ValueError for a name
+        the task does not list or a value out of range."""
+        allowed = {*self.threshold_columns, "spill_penalty"}
+        unknown = sorted(set(options) - allowed)
+        if unknown:
+            raise ValueError(
+                f"set_difficulty: unknown option(s) {unknown} for task {self.name!r}; allowed: {sorted(allowed)}"
+            )
+        for name, value in options.items():
+            if name == "spill_penalty":
+                self._check_reward_options(value, self.success_bonus, self.gamma, self.terminate_on_success, "dense")
+            else:
+                check_fraction(name, value, zero_allowed=self.threshold_columns[name][1])
+        for name, value in options.items():
+            if name == "max_spill":
+                self.set_spill_limit(value)
+            elif name == "spill_penalty":
+                self.spill_penalty = float(value)
+                self.consts[T_SPILL_PENALTY] = self.spill_penalty
+            else:
+                setattr(self, name, float(value))
+                self.consts[self.threshold_columns[name][0]] = float(value)
+
+    def difficulty(self) -> dict[str, float]:
+        """The current values of the options `set_difficulty` may change."""
+        return {name: float(getattr(self, name)) for name in (*self.threshold_columns, "spill_penalty")}
 
     @property
     def goal_state(self) -> np.ndarray:

@@ -18,7 +18,6 @@ from .base import (
     T_MAX_SPILL,
     TASK_CONSTS,
     Task,
-    check_fraction,
     is_number,
     mean_distance,
     staged_progress,
@@ -63,6 +62,7 @@ class Serve(Task):
     num_weights = WEIGHTS.size
     config_options = Task.config_options | {"plate_angle", "plate_gap", "plate_radius", "success_fraction", "max_spill"}
     consts_layout = CONSTS
+    threshold_columns = {"success_fraction": (T_SUCCESS_FRACTION, False), "max_spill": (T_MAX_SPILL, True)}
     score = staticmethod(score)
 
     def __init__(
@@ -84,14 +84,10 @@ class Serve(Task):
             raise ValueError(
                 f"plate_gap must be in [0, 1] m and plate_radius in (0, 1] m, got {plate_gap!r}, {plate_radius!r}"
             )
-        check_fraction("success_fraction", success_fraction, zero_allowed=False)
-        check_fraction("max_spill", max_spill, zero_allowed=True)
+        self.set_difficulty(success_fraction=success_fraction, max_spill=max_spill)
         self.plate_angle = float(plate_angle)
         self.plate_gap = float(plate_gap)
         self.plate_radius = float(plate_radius)
-        self.success_fraction = float(success_fraction)
-        self.consts[T_SUCCESS_FRACTION] = self.success_fraction
-        self.set_spill_limit(max_spill)
         direction = np.array([math.sin(self.plate_angle), math.cos(self.plate_angle)])
         self.goal_state[:] = direction
         # rim cells facing the plate: within the plate's angular half-width seen from the centre

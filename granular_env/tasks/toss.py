@@ -9,7 +9,7 @@ from numba import njit
 
 from ..observation import V_AIRBORNE, V_LANDED, V_SPILLED
 from ..pan import Pan
-from .base import T_MAX_SPILL, TASK_CONSTS, Task, check_fraction, task_layout
+from .base import T_MAX_SPILL, TASK_CONSTS, Task, task_layout
 
 AIRBORNE_CREDIT = 0.5  # rice in the air counts this much of landed rice towards progress
 CONSTS = task_layout("toss consts", TASK_CONSTS, landed_fraction=1)
@@ -40,14 +40,11 @@ class Toss(Task):
     max_episode_steps = 150
     config_options = Task.config_options | {"landed_fraction", "max_spill"}
     consts_layout = CONSTS
+    threshold_columns = {"landed_fraction": (T_LANDED_FRACTION, False), "max_spill": (T_MAX_SPILL, True)}
     score = staticmethod(score)
 
     def __init__(
         self, pan: Pan, num_envs: int, landed_fraction: float = 0.6, max_spill: float = 0.05, **reward_options: Any
     ) -> None:
         super().__init__(pan, num_envs, **reward_options)
-        check_fraction("landed_fraction", landed_fraction, zero_allowed=False)
-        check_fraction("max_spill", max_spill, zero_allowed=True)
-        self.landed_fraction = float(landed_fraction)
-        self.consts[T_LANDED_FRACTION] = self.landed_fraction
-        self.set_spill_limit(max_spill)
+        self.set_difficulty(landed_fraction=landed_fraction, max_spill=max_spill)

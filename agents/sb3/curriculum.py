@@ -1,0 +1,119 @@
+"""The success-threshold curriculum: a callback that raises the training task's thresholds and
+spill penalty (Task.set_difficulty) stage by stage as the agent meets each, ending on the task
+as built.
+
+Why (issue 12, measured with PPO from scratch): Toss and Serve pay their success bonus only
+for 60% landed / 90% on the plate with under 5% spilled, which random exploration never
+reaches, and their potential-based shaping cannot stand in for it: with a learned critic it
+cancels from the advantages (Ng et al. 1999), so the policy learns to keep still. Easier
+stages first (Bengio et al. 2009, "Curriculum learning"; Narvekar et al. 2020, JMLR 21:181)
+let the success bonus be found, and each stage moves the policy towards the next. Serve's
+stages also lower the spill penalty at first: its flick lands on the plate only from a narrow
+band of tilts (about 0.8 of the maximum; at 0.55 it spills 58%), and at the full penalty the
+first flicks teach the policy never to flick.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+
+CurriculumRow = tuple[int, int, dict]  # (timesteps, stage, the task's values from then on)
+
+
+def check_curriculum(stages: Any, advance: Any, window: Any) -> None:
+    """ValueError unless `stages` is a non-empty sequence of non-empty dicts of numbers,
+    `advance` a success rate in (0, 1] and `window` an int >= 1 (episodes)."""
+    if (
+        isinstance(stages, (str, bytes, Mapping))
+        or not isinstance(stages, Sequence)
+        or not stages
+        or not all(isinstance(s, Mapping) and s for s in stages)
+    ):
+        raise ValueError(f"stages must be a non-empty list of non-empty dicts of task options, got {stages!r}")
+    for stage in stages:
+        for name, value in stage.items():
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f"stages: option {name!r} must be a number, got {value!r}")
+    if isinstance(advance, bool) or not isinstance(advance, (int, float)) or not 0 < advance <= 1:
+        raise ValueError(f"advance must be a success rate in (0, 1], got {advance!r}")
+    if isinstance(window, bool) or not isinstance(window, int) or window < 1:
+        raise ValueError(f"window must be an int >= 1 (episodes), got {window!r}")
+
+
+def training_task(venv: Any) -> Any:
+    """The Task under an SB3 VecEnv stack whose innermost env is a PanSB3VecEnv."""
+    inner = venv.unwrapped
+    task = getattr(getattr(inner, "venv", None), "task", None)
+    if task is None or not hasattr(task, "set_difficulty"):
+        raise TypeError(f"a curriculum needs a PanSB3VecEnv under the training env, got {type(inner).__name__}")
+    return task
+
+
+class SuccessCurriculum(BaseCallback):
+    """Train on easier success thresholds first, then on the task as built.
+
+    `stages`: dicts of task options (`Task.set_difficulty`, e.g. {"landed_fraction": 0.15}),
+    easiest first; the task's own values, read at the start of training, are always the
+    last stage (an option a stage leaves out keeps the value it had). After each rollout,
+    once `window` training episodes have ended at the current stage and at least `advance`
+    of the last `window` succeeded, the next stage starts. `rows` records (timesteps, stage,
+    the task's values) at the start and at each change. A resumed run (train(resume=...))
+    starts again at the first stage. Evaluation (EvaluationRecorder) builds its own envs, so
+    it always scores the task as built; the training episodes' success (curve.csv) is at
+    the stage of their time.
+    """
+
+    def __init__(self, stages: Sequence[Mapping[str, float]], advance: float = 0.5, window: int = 64) -> None:
+        check_curriculum(stages, advance, window)
+        super().__init__()
+        self.stages = [dict(stage) for stage in stages]
+        self.advance, self.window = float(advance), int(window)
+        self.stage = 0
+        self.rows: list[CurriculumRow] = []
+        self._success: list[float] = []
+        self._task: Any = None
+
+    def _on_training_start(self) -> None:
+        self._task = training_task(self.training_env)
+        final = self._task.difficulty()
+        for stage in self.stages:  # every name is checked before training starts
+            unknown = sorted(set(stage) - set(final))
+            if unknown:
+                raise ValueError(
+                    f"stages: unknown option(s) {unknown} for task {self._task.name!r}; allowed: {sorted(final)}"
+                )
+        if {**final, **self.stages[-1]} != final:
+            self.stages.append(final)
+        self._enter(0)
+
+    def _enter(self, stage: int) -> None:
+        self.stage = stage
+        self._task.set_difficulty(**self.stages[stage])
+        self._success = []
+        self.rows.append((self.num_timesteps, stage, self._task.difficulty()))
+
+    def _on_step(self) -> bool:
+        for info, done in zip(self.locals["infos"], self.locals["dones"]):
+            if done:
+                self._success.append(float(info.get("is_success", False)))
+        return True
+
+    def _on_rollout_end(self) -> None:
+        self._success = self._success[-self.window :]
+        last = self.stage + 1 == len(self.stages)
+        if not last and len(self._success) >= self.window and np.mean(self._success) >= self.advance:
+            self._enter(self.stage + 1)
+
+
+def write_curriculum_csv(rows: Sequence[CurriculumRow], path: Any) -> None:
+    """The curriculum's stages as a CSV: timesteps, stage, then one column per task option."""
+    names = sorted({name for _, _, thresholds in rows for name in thresholds})
+    with open(path, "w") as f:
+        f.write(",".join(["timesteps", "stage", *names]) + "\n")
+        for timesteps, stage, thresholds in rows:
+            f.write(",".join([str(timesteps), str(stage), *(str(thresholds.get(n, "")) for n in names)]) + "\n")
