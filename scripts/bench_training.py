@@ -1,5 +1,7 @@
 """Training throughput: PPO env-steps/s with the native adapter (PanSB3VecEnv, one batched
-simulator) versus SB3's DummyVecEnv over single PanEnvs, same settings, same run.
+simulator) versus SB3's DummyVecEnv over single PanEnvs, same settings, same run; with PPO,
+two references in the same run: the native adapter under the extractor before its pooling
+(issue 12's "today"), and SB3's PPO on CartPole-v1 (MlpPolicy) with the same update sizes.
 
     python scripts/bench_training.py [--task gather] [--num-envs 16] [--timesteps 8192]
     python scripts/bench_training.py --num-envs 16 256 --neighbour [--no-ppo]
@@ -22,13 +24,22 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
-def ppo_steps_per_second(venv, timesteps: int, num_envs: int) -> float:
+# issue 12's reference: the extractor before its pooling (agents/sb3/extractor.py, pool=1)
+UNPOOLED = {"pool": 1}
+
+
+def ppo_steps_per_second(venv, timesteps: int, num_envs: int, task: str = "gather", extractor=None) -> float:
+    """PPO env steps/s with learning, the task's hyperparameters and the grid+state extractor
+    (`extractor`: its keyword arguments); MlpPolicy for a venv without the grid (CartPole)."""
     from stable_baselines3 import PPO
 
     from agents.sb3 import default_hyperparameters, policy_kwargs
 
-    params = default_hyperparameters("ppo", num_envs, "gather")
-    model = PPO("MultiInputPolicy", venv, seed=0, policy_kwargs=policy_kwargs(), **params)
+    params = default_hyperparameters("ppo", num_envs, task)
+    if extractor is None and not hasattr(venv.observation_space, "spaces"):
+        model = PPO("MlpPolicy", venv, seed=0, **params)
+    else:
+        model = PPO("MultiInputPolicy", venv, seed=0, policy_kwargs=policy_kwargs(**(extractor or {})), **params)
     model.learn(total_timesteps=params["n_steps"] * num_envs)  # warm-up
     start = time.perf_counter()
     model.learn(total_timesteps=timesteps, reset_num_timesteps=False)
@@ -39,6 +50,13 @@ def env_steps_per_second(venv, steps: int, num_envs: int) -> float:
     import numpy as np
 
     venv.reset()
+    if not hasattr(venv.action_space, "shape") or not venv.action_space.shape:  # CartPole: push left, right
+        pushes = [np.zeros(num_envs, dtype=np.int64), np.ones(num_envs, dtype=np.int64)]
+        venv.step(pushes[0])
+        start = time.perf_counter()
+        for k in range(steps // num_envs):
+            venv.step(pushes[k % 2])
+        return steps / (time.perf_counter() - start)
     actions = np.zeros((num_envs, 3), dtype=np.float32)
     actions[:, 0] = 0.5
     venv.step(actions)
@@ -76,14 +94,24 @@ def main(argv=None) -> int:
     if args.neighbour:
         columns = [f"{c}{tail}" for c in columns for tail in ("", ", neighbour busy")]
     for n in args.num_envs:
+        native = "native PanSB3VecEnv (one batched simulator)"
         makers = {
-            "native PanSB3VecEnv (one batched simulator)": lambda n=n: PanSB3VecEnv(args.task, num_envs=n, seed=0),
-            "SB3 DummyVecEnv over single PanEnvs": lambda n=n: DummyVecEnv([lambda: gym.make(env_id)] * n),
+            native: (lambda n=n: PanSB3VecEnv(args.task, num_envs=n, seed=0), None),
+            "SB3 DummyVecEnv over single PanEnvs": (lambda n=n: DummyVecEnv([lambda: gym.make(env_id)] * n), None),
         }
+        if not args.no_ppo:  # the references: the extractor before its pooling, and CartPole, same updates
+            makers[f"{native}, unpooled extractor (before)"] = makers[native][0], UNPOOLED
+            makers["CartPole-v1, SB3 DummyVecEnv, MlpPolicy"] = (
+                lambda n=n: DummyVecEnv([lambda: gym.make("CartPole-v1")] * n),
+                None,
+            )
         print(f"| {env_id}, {n} envs | " + " | ".join(columns) + " |")
         print("|---|" + "---|" * len(columns))
-        for name, make in makers.items():
-            measures = [env_steps_per_second] + ([] if args.no_ppo else [ppo_steps_per_second])
+        for name, (make, extractor) in makers.items():
+            def ppo(venv, steps, n, extractor=extractor):
+                return ppo_steps_per_second(venv, steps, n, args.task, extractor)
+
+            measures = [env_steps_per_second] + ([] if args.no_ppo else [ppo])
             figures = []
             for measure in measures:
                 quiet, busy = [], []

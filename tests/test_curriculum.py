@@ -137,13 +137,14 @@ def test_the_file_gives_toss_a_curriculum_and_gather_none():
     assert default_curriculum("gather") is None
 
 
-def test_train_writes_the_stages_and_rejects_a_bad_curriculum(tmp_path):
+def test_train_writes_the_stages_shapes_with_the_agents_discount_and_rejects_a_bad_curriculum(tmp_path):
     with pytest.raises(TypeError, match="curriculum must be a bool or a dict"):
         train("toss", "ppo", 10, run_dir=tmp_path / "bad", curriculum="yes")
     assert not (tmp_path / "bad").exists()  # rejected before anything was made
     stages = {"stages": [{"landed_fraction": 0.1}], "advance": 1.0, "window": 1000}
-    _, run_dir = train("toss", "ppo", 256, seed=0, num_envs=4, run_dir=tmp_path / "run", tensorboard=False,
-                       video=False, eval_episodes=0, curriculum=stages,
-                       hyperparameters={"n_steps": 64, "batch_size": 64, "n_epochs": 1})
+    model, run_dir = train("toss", "ppo", 256, seed=0, num_envs=4, run_dir=tmp_path / "run", tensorboard=False,
+                           video=False, eval_episodes=0, curriculum=stages,
+                           hyperparameters={"n_steps": 64, "batch_size": 64, "n_epochs": 1, "gamma": 0.99})
     lines = (run_dir / "curriculum.csv").read_text().splitlines()
     assert lines == ["timesteps,stage,landed_fraction,max_spill,spill_penalty", "0,0,0.1,0.05,10.0"]
+    assert model.get_env().unwrapped.venv.task.gamma == 0.99  # the shaping's discount is the agent's

@@ -28,16 +28,20 @@ def _features_extractor_class() -> type:
         """Features of {"grid": (3, H, W), "state": (S,)} (S = granular_env.env.STATE_SIZE).
 
         grid: two fixed channels of cell coordinates (CoordConv) are appended so the
-        convolutions know where in the pan the rice is; two stride-2 3x3 convolutions and a
-        linear layer. Beside them, the grid's per-channel mass and centre (first moments):
-        the centre of mass of the rice against the target is what Gather turns on, and a
-        CNN learns that slowly. state: one linear layer. All concatenated, then one layer.
+        convolutions know where in the pan the rice is; a `pool` x `pool` average pooling,
+        two stride-2 3x3 convolutions and a linear layer. The pooling makes the update 1.9x
+        faster on this machine (docs/PERFORMANCE.md): CPU convolution backward at these small
+        channel counts costs most of a PPO update, and a 2 x 2 average keeps the volume in
+        each block, which is what the tasks score. Beside them, the grid's per-channel mass
+        and centre (first moments): the centre of mass of the rice against the target is what
+        Gather turns on, and a CNN learns that slowly. state: one linear layer. All concatenated, then one layer.
         """
 
         def __init__(
             self,
             observation_space,
             channels: Sequence[int] = (16, 32),
+            pool: int = 2,
             grid_features: int = 64,
             state_features: int = 32,
             features_dim: int = 128,
@@ -49,7 +53,7 @@ def _features_extractor_class() -> type:
             ys = torch.linspace(-1.0, 1.0, h).view(1, 1, h, 1).expand(1, 1, h, w)
             xs = torch.linspace(-1.0, 1.0, w).view(1, 1, 1, w).expand(1, 1, h, w)
             self.register_buffer("coords", torch.cat([ys, xs], dim=1).contiguous())
-            layers: list[nn.Module] = []
+            layers: list[nn.Module] = [nn.AvgPool2d(pool, ceil_mode=True)] if pool > 1 else []
             prev = c + 2
             for out in channels:
                 layers += [nn.Conv2d(prev, out, kernel_size=3, stride=2, padding=1), nn.ReLU()]

@@ -74,7 +74,7 @@ def train(
     # One torch thread: on a shared 2-core machine a second one made a CNN update ~17x slower
     # (threads contend with the simulator's numba threads and other processes).
     torch.set_num_threads(1)
-    env_kwargs = env_kwargs or {}
+    env_kwargs = _shaping_discount(env_kwargs or {}, params_gamma(algo, num_envs, hyperparameters, task))
     venv = _make_venv(task, algo, num_envs, seed, hyperparameters, env_kwargs)
     tb = str(run_dir / "tb") if tensorboard else None
     model = _make_model(algo, task, venv, seed, device, tb, verbose, resume, hyperparameters)
@@ -106,6 +106,15 @@ def _check_train_args(task: str, algo: str, timesteps: Any, warm_start: str | No
             raise ValueError(f"warm_start must be None or 'heuristic', got {warm_start!r}")
         if algo != "ppo" or resume is not None:
             raise ValueError("warm_start needs algo='ppo' and no resume")
+
+
+def _shaping_discount(env_kwargs: dict, gamma: float) -> dict:
+    """env_kwargs with the task's shaping discount set to the agent's (task_options["gamma"]),
+    so the shaping stays potential-based for the discount the agent optimises (Ng et al. 1999);
+    a gamma the caller set in task_options is kept."""
+    options = dict(env_kwargs.get("task_options") or {})
+    options.setdefault("gamma", gamma)
+    return {**env_kwargs, "task_options": options}
 
 
 def _make_venv(task: str, algo: str, num_envs: int, seed: int, hyperparameters: dict | None, env_kwargs: dict) -> Any:
