@@ -44,7 +44,8 @@ def test_every_task_has_a_table_and_bad_names_are_refused():
 
     for algo in ("ppo", "sac"):
         for task in granular_env.ENV_IDS:
-            assert hp.default_hyperparameters(algo, 8, task)["gamma"] == DEFAULT_GAMMA
+            gamma = 0.995 if (algo, task) == ("ppo", "serve") else DEFAULT_GAMMA  # Serve: a longer horizon
+            assert hp.default_hyperparameters(algo, 8, task)["gamma"] == gamma
     with pytest.raises(ValueError, match="algo must be one of"):
         hp.default_hyperparameters("a2c", 8)
     with pytest.raises(ValueError, match="task must be one of"):
