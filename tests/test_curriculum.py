@@ -75,6 +75,8 @@ def test_check_curriculum_names_the_bad_argument():
         check_curriculum([{"landed_fraction": 0.1}], 0, 64)
     with pytest.raises(ValueError, match="window must be an int >= 1"):
         check_curriculum([{"landed_fraction": 0.1}], 0.5, 2.5)
+    with pytest.raises(ValueError, match=r"retreat must be None or a success rate in \[0, advance=0.5\), got 0.5"):
+        check_curriculum([{"landed_fraction": 0.1}], 0.5, 64, 0.5)
 
 
 def _started(curriculum, task="toss"):
@@ -122,6 +124,32 @@ def test_the_curriculum_advances_on_the_success_rate_and_ends_on_the_task_as_bui
     curriculum._on_rollout_end()
     assert curriculum.stage == 2  # the last stage is the task as built, and stays
     assert [(t, s) for t, s, _ in curriculum.rows] == [(0, 0), (1000, 1), (2000, 2)]
+
+
+def test_the_curriculum_retreats_a_stage_when_the_policy_stops_succeeding():
+    curriculum = SuccessCurriculum([{"landed_fraction": 0.2}, {"landed_fraction": 0.4}], advance=0.5, window=2,
+                                   retreat=0.25)
+    task = _started(curriculum)
+    _episodes_end(curriculum, [True, True])
+    curriculum._on_rollout_end()
+    assert curriculum.stage == 1
+    _episodes_end(curriculum, [False, True])  # 1 of 2 = advance
+    curriculum._on_rollout_end()
+    assert curriculum.stage == 2 and task.difficulty()["landed_fraction"] == 0.6
+    _episodes_end(curriculum, [False])  # fewer than the window: no decision
+    curriculum._on_rollout_end()
+    assert curriculum.stage == 2
+    _episodes_end(curriculum, [False])  # 0 of 2 < 0.25: back to the stage before
+    curriculum._on_rollout_end()
+    assert curriculum.stage == 1 and task.difficulty()["landed_fraction"] == 0.4
+    _episodes_end(curriculum, [False, False])
+    curriculum._on_rollout_end()
+    _episodes_end(curriculum, [False, False])
+    curriculum._on_rollout_end()
+    assert curriculum.stage == 0  # and never below the first
+    _episodes_end(curriculum, [False, False])
+    curriculum._on_rollout_end()
+    assert curriculum.stage == 0 and [s for _, s, _ in curriculum.rows] == [0, 1, 2, 1, 0]
 
 
 def test_the_curriculum_rejects_a_threshold_the_task_lacks_before_training():

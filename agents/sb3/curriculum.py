@@ -25,9 +25,10 @@ from stable_baselines3.common.callbacks import BaseCallback
 CurriculumRow = tuple[int, int, dict]  # (timesteps, stage, the task's values from then on)
 
 
-def check_curriculum(stages: Any, advance: Any, window: Any) -> None:
+def check_curriculum(stages: Any, advance: Any, window: Any, retreat: Any = None) -> None:
     """ValueError unless `stages` is a non-empty sequence of non-empty dicts of numbers,
-    `advance` a success rate in (0, 1] and `window` an int >= 1 (episodes)."""
+    `advance` a success rate in (0, 1], `window` an int >= 1 (episodes) and `retreat` None or
+    a success rate in [0, advance)."""
     if (
         isinstance(stages, (str, bytes, Mapping))
         or not isinstance(stages, Sequence)
@@ -43,6 +44,10 @@ def check_curriculum(stages: Any, advance: Any, window: Any) -> None:
         raise ValueError(f"advance must be a success rate in (0, 1], got {advance!r}")
     if isinstance(window, bool) or not isinstance(window, int) or window < 1:
         raise ValueError(f"window must be an int >= 1 (episodes), got {window!r}")
+    if retreat is not None and (
+        isinstance(retreat, bool) or not isinstance(retreat, (int, float)) or not 0 <= retreat < advance
+    ):
+        raise ValueError(f"retreat must be None or a success rate in [0, advance={advance!r}), got {retreat!r}")
 
 
 def training_task(venv: Any) -> Any:
@@ -61,18 +66,28 @@ class SuccessCurriculum(BaseCallback):
     easiest first; the task's own values, read at the start of training, are always the
     last stage (an option a stage leaves out keeps the value it had). After each rollout,
     once `window` training episodes have ended at the current stage and at least `advance`
-    of the last `window` succeeded, the next stage starts. `rows` records (timesteps, stage,
+    of the last `window` succeeded, the next stage starts; with `retreat`, once fewer than
+    `retreat` of them succeeded, the stage before starts again (a policy that has stopped
+    trying at a harder stage, as Serve's did at the full spill penalty, relearns on the
+    easier one instead of never succeeding again). `rows` records (timesteps, stage,
     the task's values) at the start and at each change. A resumed run (train(resume=...))
     starts again at the first stage. Evaluation (EvaluationRecorder) builds its own envs, so
     it always scores the task as built; the training episodes' success (curve.csv) is at
     the stage of their time.
     """
 
-    def __init__(self, stages: Sequence[Mapping[str, float]], advance: float = 0.5, window: int = 64) -> None:
-        check_curriculum(stages, advance, window)
+    def __init__(
+        self,
+        stages: Sequence[Mapping[str, float]],
+        advance: float = 0.5,
+        window: int = 64,
+        retreat: float | None = None,
+    ) -> None:
+        check_curriculum(stages, advance, window, retreat)
         super().__init__()
         self.stages = [dict(stage) for stage in stages]
         self.advance, self.window = float(advance), int(window)
+        self.retreat = None if retreat is None else float(retreat)
         self.stage = 0
         self.rows: list[CurriculumRow] = []
         self._success: list[float] = []
@@ -105,9 +120,13 @@ class SuccessCurriculum(BaseCallback):
 
     def _on_rollout_end(self) -> None:
         self._success = self._success[-self.window :]
-        last = self.stage + 1 == len(self.stages)
-        if not last and len(self._success) >= self.window and np.mean(self._success) >= self.advance:
+        if len(self._success) < self.window:
+            return
+        rate = np.mean(self._success)
+        if rate >= self.advance and self.stage + 1 < len(self.stages):
             self._enter(self.stage + 1)
+        elif self.retreat is not None and rate < self.retreat and self.stage > 0:
+            self._enter(self.stage - 1)
 
 
 def write_curriculum_csv(rows: Sequence[CurriculumRow], path: Any) -> None:
