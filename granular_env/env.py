@@ -136,7 +136,9 @@ class PanEnv(gym.Env):
     "pose"; reward_mode: "dense" or "sparse" (no progress term); other values raise
     ValueError naming the argument and the allowed values.
     `transport="rigid"` is the paper's one-object body; `collapse=None` is "none" under the
-    flow and "proposed" under the rigid body.
+    flow and "proposed" under the rigid body. After construction, `env.unwrapped.core.task.
+    set_difficulty(...)` changes Toss's and Serve's success thresholds and any task's
+    spill_penalty, for a training curriculum (docs/TASKS.md); the next step scores with them.
 
     ## Version History
     * v0: initial release. Revised (issue 5): Spread's OBS_GOAL carries the episode's CV

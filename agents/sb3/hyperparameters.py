@@ -17,6 +17,23 @@ HYPERPARAMETERS_FILE = Path(__file__).resolve().parent.parent / "hyperparameters
 MIN_N_STEPS = 16  # PPO: env steps per env per update at the least
 
 
+SCHEDULED = ("learning_rate", "clip_range")  # may be "lin_<start>", as in rl-zoo3's files
+
+
+def _schedule(key: str, value: str) -> Any:
+    """"lin_<start>": SB3's LinearSchedule from start to 0 over the run (progress_remaining 1 -> 0)."""
+    from stable_baselines3.common.utils import LinearSchedule
+
+    head, _, start = value.partition("_")
+    try:
+        number = float(start)
+    except ValueError:
+        number = float("nan")
+    if head != "lin" or not number > 0:
+        raise ValueError(f"{key} must be a number or 'lin_<start>' with start > 0, got {value!r}")
+    return LinearSchedule(number, 0.0, 1.0)
+
+
 @functools.cache
 def _table() -> dict[str, Any]:
     with HYPERPARAMETERS_FILE.open("rb") as handle:
@@ -35,6 +52,9 @@ def default_hyperparameters(algo: str, num_envs: int, task: str | None = None) -
     if task is not None:
         params.update(table.get(check_task(task), {}))
     params.setdefault("gamma", DEFAULT_GAMMA)
+    for key in SCHEDULED:
+        if isinstance(params.get(key), str):
+            params[key] = _schedule(key, params[key])
     samples = params.pop("rollout_samples", None)
     if samples is not None:
         params["n_steps"] = max(MIN_N_STEPS, int(samples) // num_envs)
