@@ -12,8 +12,38 @@ from .checks import require_sb3
 
 def PanFeaturesExtractor(observation_space: Any, **kwargs: Any) -> Any:  # noqa: N802 - a class factory for lazy torch
     """A small CNN over obs["grid"] (plus fixed coordinate channels and the grid's first
-    moments) and an MLP over obs["state"]; see `_features_extractor_class`."""
+    moments) and an MLP over obs["state"] (`_features_extractor_class`'s GridStateExtractor).
+
+    grid: two fixed channels of cell coordinates (CoordConv) are appended so the
+    convolutions know where in the pan the rice is; a `pool` x `pool` block average
+    (`block_mean`), two stride-2 3x3 convolutions (`channels`) and a linear layer. The
+    pooling halves a PPO update on this machine (docs/PERFORMANCE.md): CPU convolution
+    backward at these small channel counts costs most of it, and a 2 x 2 average keeps the
+    volume in each block, which is what the tasks score. Beside them, the grid's per-channel
+    mass and centre (first moments), on the full grid: the centre of mass of the rice against
+    the target is what Gather turns on, and a CNN learns that slowly. state: one linear
+    layer. All concatenated, then one layer.
+    """
     return _features_extractor_class()(observation_space, **kwargs)
+
+
+def block_mean(x: Any, k: int) -> Any:
+    """x (B, C, H, W) averaged over k x k blocks, zero-padded at the far edges to a multiple of
+    k: a sum of k^2 strided views (here 1.3x faster than avg_pool2d's ceil mode, 4x faster
+    than a reshape's mean)."""
+    if k == 1:
+        return x
+    from torch.nn import functional
+
+    pad_h, pad_w = -x.shape[2] % k, -x.shape[3] % k
+    if pad_h or pad_w:
+        x = functional.pad(x, (0, pad_w, 0, pad_h))
+    total = x[..., 0::k, 0::k]
+    for i in range(k):
+        for j in range(k):
+            if i or j:
+                total = total + x[..., i::k, j::k]
+    return total / (k * k)
 
 
 @functools.cache
@@ -25,17 +55,8 @@ def _features_extractor_class() -> type:
     from torch import nn
 
     class GridStateExtractor(BaseFeaturesExtractor):
-        """Features of {"grid": (3, H, W), "state": (S,)} (S = granular_env.env.STATE_SIZE).
-
-        grid: two fixed channels of cell coordinates (CoordConv) are appended so the
-        convolutions know where in the pan the rice is; a `pool` x `pool` average pooling,
-        two stride-2 3x3 convolutions and a linear layer. The pooling makes the update 1.9x
-        faster on this machine (docs/PERFORMANCE.md): CPU convolution backward at these small
-        channel counts costs most of a PPO update, and a 2 x 2 average keeps the volume in
-        each block, which is what the tasks score. Beside them, the grid's per-channel mass
-        and centre (first moments): the centre of mass of the rice against the target is what
-        Gather turns on, and a CNN learns that slowly. state: one linear layer. All concatenated, then one layer.
-        """
+        """Features of {"grid": (3, H, W), "state": (S,)} (S = granular_env.env.STATE_SIZE);
+        see `PanFeaturesExtractor`."""
 
         def __init__(
             self,
@@ -80,22 +101,6 @@ def _features_extractor_class() -> type:
             centre_x = (grid * coords[:, 1:2]).sum(dim=(2, 3)) / safe
             moments = torch.cat([mass / (grid.shape[-2] * grid.shape[-1]), centre_y, centre_x], dim=1)
             return self.head(torch.cat([conv, self.state_net(observations["state"]), moments], dim=1))
-
-    def block_mean(x, k: int):
-        """x (B, C, H, W) averaged over k x k blocks, zero-padded at the far edges to a multiple
-        of k: a sum of k^2 strided views (here 1.3x faster than avg_pool2d's ceil mode, 4x
-        faster than a reshape's mean)."""
-        if k == 1:
-            return x
-        pad_h, pad_w = -x.shape[2] % k, -x.shape[3] % k
-        if pad_h or pad_w:
-            x = nn.functional.pad(x, (0, pad_w, 0, pad_h))
-        total = x[..., 0::k, 0::k]
-        for i in range(k):
-            for j in range(k):
-                if i or j:
-                    total = total + x[..., i::k, j::k]
-        return total / (k * k)
 
     return GridStateExtractor
 

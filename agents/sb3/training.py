@@ -57,23 +57,18 @@ def train(
     ended in each rollout), eval_curve.csv (`eval_episodes` deterministic episodes every
     `eval_freq` env steps and at the end; 0 episodes: none), learning_curve.png (both against
     env steps; train.txt says why when there is nothing to plot), eval.mp4 (or eval.gif with
-    video_format="gif": one seeded episode).
-    `resume` continues from a saved model zip (its step counter carries on).
+    video_format="gif": one seeded episode). `resume` continues a saved model zip (its steps).
     `warm_start="heuristic"` (PPO, new models only) first clones the task's scripted
     controller into the policy (`pretrain_from_policy`, options in `warm_start_kwargs`) and
     saves that model as checkpoints/model_0_steps.zip before PPO fine-tunes it.
-    `curriculum`: True trains through the task's [curriculum.<task>] stages of the
-    hyperparameter file where it has them (Toss, Serve: easier success thresholds first,
-    `SuccessCurriculum`; the stages reached go to curriculum.csv), False never, or a dict of
-    SuccessCurriculum's arguments. Evaluation always scores the task as built.
+    `curriculum`: True trains through the task's [curriculum.<task>] stages of the file
+    where it has them (Toss, Serve: `SuccessCurriculum`, stages reached in curriculum.csv),
+    False never, a dict: SuccessCurriculum's arguments. Evaluation scores the task as built.
     """
     _check_train_args(task, algo, timesteps, warm_start, resume)
     stages = _curriculum(task, curriculum)
     run_dir = Path(run_dir) if run_dir is not None else Path("runs") / f"{task}-{algo}-{seed}"
     run_dir.mkdir(parents=True, exist_ok=True)
-    # One torch thread: on a shared 2-core machine a second one made a CNN update ~17x slower
-    # (threads contend with the simulator's numba threads and other processes).
-    torch.set_num_threads(1)
     env_kwargs = _shaping_discount(env_kwargs or {}, params_gamma(algo, num_envs, hyperparameters, task))
     venv = _make_venv(task, algo, num_envs, seed, hyperparameters, env_kwargs)
     tb = str(run_dir / "tb") if tensorboard else None
@@ -84,11 +79,9 @@ def train(
         run_dir, checkpoint_freq, num_envs, task, eval_freq, eval_episodes, env_kwargs=env_kwargs
     )
     elapsed = _learn(model, callbacks, stages, int(timesteps), progress_bar, resume is None, f"{task}-{algo}")
-    if stages is not None:
-        write_curriculum_csv(stages.rows, run_dir / "curriculum.csv")
     model.save(run_dir / "model.zip")
     run = f"task={task} algo={algo} seed={seed} timesteps={timesteps} num_envs={num_envs}"
-    _write_curves(run_dir, callbacks, f"{algo.upper()} on {ENV_IDS[task]}", run, timesteps, elapsed)
+    _write_curves(run_dir, (*callbacks, stages), f"{algo.upper()} on {ENV_IDS[task]}", run, timesteps, elapsed)
     if video:
         record_video(SB3Policy(model), task, run_dir / "eval", seed=seed, format=video_format, **env_kwargs)
     venv.close()
@@ -138,6 +131,9 @@ def _make_model(
     hyperparameters: dict | None,
 ) -> Any:
     """A new PPO or SAC model on `venv` (the grid+state extractor), or the one saved at `resume`."""
+    # One torch thread: on a shared 2-core machine a second one made a CNN update ~17x slower
+    # (threads contend with the simulator's numba threads and other processes).
+    torch.set_num_threads(1)
     cls = PPO if algo == "ppo" else SAC
     if resume is not None:
         return cls.load(resume, env=venv, device=device, tensorboard_log=tensorboard_log)
@@ -205,8 +201,11 @@ def _learn(
 
 
 def _write_curves(run_dir: Path, callbacks: tuple, title: str, run: str, timesteps: int, elapsed: float) -> None:
-    """curve.csv, eval_curve.csv (with evaluation), learning_curve.png and train.txt."""
-    curve, _, evaluation = callbacks
+    """curve.csv, eval_curve.csv (with evaluation), curriculum.csv (with a curriculum),
+    learning_curve.png and train.txt."""
+    curve, _, evaluation, stages = callbacks
+    if stages is not None:
+        write_curriculum_csv(stages.rows, run_dir / "curriculum.csv")
     write_curve_csv(curve.rows, run_dir / "curve.csv")
     eval_rows = evaluation.rows if evaluation is not None else []
     if evaluation is not None:
