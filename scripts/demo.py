@@ -1,14 +1,15 @@
 """The README's main job (`make demo`): watch an agent learn to gather fried rice.
 
-1. trains PPO from scratch on granular_env/Gather-v1 (default 100,000 env steps, about two
-   minutes on 2 CPU cores) with the native vectorised env, evaluating it every 25,000 steps;
+1. trains PPO from scratch on granular_env/Gather-v1 (default 150,000 env steps, about a
+   minute on 2 CPU cores) with the native vectorised env, evaluating it every 25,000 steps
+   (seed 0's evaluations: 0.6 at 100,000 steps, 1.0 from 125,000);
 2. evaluates that fresh model, the shipped model (agents/models/gather-ppo.zip), the
    scripted heuristic and the random policy on the same 100 seeded episodes, and the shipped
    models of the other tasks beside their heuristics;
 3. writes under runs/demo/: the learning curve, a rollout video of the fresh model, the
    results table (results.md), and prints the table.
 
-    python scripts/demo.py [--timesteps 100000] [--episodes 100] [--out runs/demo] [--video-format mp4|gif]
+    python scripts/demo.py [--timesteps 150000] [--episodes 100] [--out runs/demo] [--video-format mp4|gif]
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ MODELS = ROOT / "agents" / "models"
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--timesteps", type=int, default=100_000)
+    parser.add_argument("--timesteps", type=int, default=150_000)
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "demo")
