@@ -7,7 +7,8 @@
   evaluation.py  run_episodes, evaluate (with 95% intervals), markdown_table
   curves.py      the training callbacks that record learning curves, their CSV and plot
   training.py    train
-  hyperparameters.py  the per-task hyperparameters (agents/hyperparameters.toml)
+  curriculum.py  SuccessCurriculum: easier success thresholds first (Toss, Serve)
+  hyperparameters.py  the per-task hyperparameters and curricula (agents/hyperparameters.toml)
   warm_start.py  pretrain_from_policy: DAgger from a scripted controller into a PPO policy
 
 Every public name is importable from here (`from agents.sb3 import train, evaluate`).
@@ -18,6 +19,7 @@ without them raises an ImportError that says how to install them (checks.py, imp
 from __future__ import annotations
 
 from .checks import ALGOS, TASKS, check_task, require_sb3
+from .curriculum import SuccessCurriculum, check_curriculum, write_curriculum_csv
 from .curves import CurveRecorder, EvaluationRecorder, curve_notes, make_callbacks, plot_learning_curve, write_curve_csv
 from .evaluation import (
     EVALUATION_SEED,
@@ -29,7 +31,7 @@ from .evaluation import (
     wilson_interval,
 )
 from .extractor import PanFeaturesExtractor, _features_extractor_class, policy_kwargs
-from .hyperparameters import default_hyperparameters, params_gamma
+from .hyperparameters import default_curriculum, default_hyperparameters, params_gamma
 from .model import SB3Policy, load_model
 from .training import train
 from .vec_env import PanSB3VecEnv, make_sb3_vec_env
@@ -45,9 +47,12 @@ __all__ = [
     "PanFeaturesExtractor",
     "PanSB3VecEnv",
     "SB3Policy",
+    "SuccessCurriculum",
     "_features_extractor_class",
+    "check_curriculum",
     "check_task",
     "curve_notes",
+    "default_curriculum",
     "default_hyperparameters",
     "evaluate",
     "load_model",
@@ -63,5 +68,6 @@ __all__ = [
     "run_episodes",
     "train",
     "wilson_interval",
+    "write_curriculum_csv",
     "write_curve_csv",
 ]
