@@ -273,3 +273,24 @@ def test_controllers_accept_single_and_batched_obs():
         ZeroPolicy().act(np.zeros(3))
     with pytest.raises(ValueError, match=r"obs\['grid'\] must be"):
         ZeroPolicy().act({"grid": np.zeros((3, 4)), "state": np.zeros(10)})
+
+
+def test_the_extractor_pools_any_grid_and_names_a_bad_pool():
+    import torch
+
+    from agents.sb3 import PanFeaturesExtractor
+    from agents.sb3.extractor import block_mean
+
+    grid = torch.arange(2 * 1 * 5 * 5, dtype=torch.float32).reshape(2, 1, 5, 5)
+    pooled = block_mean(grid, 2)
+    assert pooled.shape == (2, 1, 3, 3)
+    assert float(pooled[0, 0, 0, 0]) == (0 + 1 + 5 + 6) / 4  # a whole block
+    assert float(pooled[0, 0, 2, 2]) == 24 / 4  # the far corner: one cell and three padded zeros
+    for radius in (10, 13):
+        venv = PanSB3VecEnv("gather", num_envs=1, radius_cells=radius)
+        features = PanFeaturesExtractor(venv.observation_space)
+        obs = {k: torch.as_tensor(v) for k, v in venv.reset().items()}
+        assert features(obs).shape == (1, 128)
+    for bad in (0, 2.5, "2", True):
+        with pytest.raises(ValueError, match=f"pool must be an int >= 1 .*, got {bad!r}"):
+            PanFeaturesExtractor(venv.observation_space, pool=bad)

@@ -115,7 +115,7 @@ def test_the_curriculum_advances_on_the_success_rate_and_ends_on_the_task_as_bui
     _episodes_end(curriculum, [True, False, False, False, True])  # the last 4: 1 of 4
     curriculum._on_rollout_end()
     assert curriculum.stage == 1
-    _episodes_end(curriculum, [True, True])  # the last 4: F F T T ... with the one before: 3 of 4
+    _episodes_end(curriculum, [True, True])  # the last 4: F T T T, 3 of 4
     curriculum.num_timesteps = 2000
     curriculum._on_rollout_end()
     assert curriculum.stage == 2
@@ -150,6 +150,26 @@ def test_the_curriculum_retreats_a_stage_when_the_policy_stops_succeeding():
     _episodes_end(curriculum, [False, False])
     curriculum._on_rollout_end()
     assert curriculum.stage == 0 and [s for _, s, _ in curriculum.rows] == [0, 1, 2, 1, 0]
+
+
+def test_a_stage_that_leaves_an_option_out_keeps_the_stage_befores_and_the_task_still_ends_it():
+    curriculum = SuccessCurriculum([{"landed_fraction": 0.3, "spill_penalty": 2.0}, {"landed_fraction": 0.6}],
+                                   advance=1.0, window=1, retreat=0.5)
+    task = _started(curriculum)
+    built = {"landed_fraction": 0.6, "max_spill": 0.05, "spill_penalty": 10.0}
+    assert curriculum.stages == [{"landed_fraction": 0.3, "max_spill": 0.05, "spill_penalty": 2.0},
+                                 {"landed_fraction": 0.6, "max_spill": 0.05, "spill_penalty": 2.0}, built]
+    for success, expected in ((True, 1), (True, 2), (False, 1)):  # then a retreat to stage 1's exact values
+        _episodes_end(curriculum, [success])
+        curriculum._on_rollout_end()
+        assert curriculum.stage == expected and task.difficulty() == curriculum.stages[expected]
+    curriculum._on_training_start()  # a second learn() call: no new stage, the same one
+    assert len(curriculum.stages) == 3 and curriculum.stage == 1
+
+
+def test_a_stage_out_of_range_is_refused_before_training():
+    with pytest.raises(ValueError, match=r"landed_fraction must be in \(0, 1\], got 1.5"):
+        _started(SuccessCurriculum([{"landed_fraction": 0.3}, {"landed_fraction": 1.5}]))
 
 
 def test_the_curriculum_rejects_a_threshold_the_task_lacks_before_training():

@@ -55,7 +55,7 @@ def test_every_task_has_a_table_and_bad_names_are_refused():
 def test_a_linear_schedule_decays_to_zero_and_a_bad_one_names_the_key():
     rate = hp.default_hyperparameters("ppo", 32, "serve")["learning_rate"]
     assert (rate(1.0), rate(0.5), rate(0.0)) == (3e-4, 1.5e-4, 0.0)  # SB3's progress_remaining, 1 -> 0
-    for bad in ("lin_x", "exp_1e-3", "lin_-1"):
-        message = f"learning_rate must be a number or 'lin_<start>' with start > 0, got '{bad}'"
+    for bad in ("lin_x", "exp_1e-3", "lin_-1", "lin_inf"):
+        message = f"learning_rate must be a number or 'lin_<start>' with a finite start > 0, got '{bad}'"
         with pytest.raises(ValueError, match=message):
             hp._schedule("learning_rate", bad)

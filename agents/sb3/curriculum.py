@@ -64,7 +64,8 @@ class SuccessCurriculum(BaseCallback):
 
     `stages`: dicts of task options (`Task.set_difficulty`, e.g. {"landed_fraction": 0.15}),
     easiest first; the task's own values, read at the start of training, are always the
-    last stage (an option a stage leaves out keeps the value it had). After each rollout,
+    last stage (an option a stage leaves out keeps the stage before's value; every stage's
+    values are checked at the start). After each rollout,
     once `window` training episodes have ended at the current stage and at least `advance`
     of the last `window` succeeded, the next stage starts; with `retreat`, once fewer than
     `retreat` of them succeeded, the stage before starts again (a policy that has stopped
@@ -94,16 +95,18 @@ class SuccessCurriculum(BaseCallback):
         self._task: Any = None
 
     def _on_training_start(self) -> None:
+        if self._task is not None:  # a later learn() call goes on from the stage it is at
+            return
         self._task = training_task(self.training_env)
         final = self._task.difficulty()
-        for stage in self.stages:  # every name is checked before training starts
-            unknown = sorted(set(stage) - set(final))
-            if unknown:
-                raise ValueError(
-                    f"stages: unknown option(s) {unknown} for task {self._task.name!r}; allowed: {sorted(final)}"
-                )
-        if {**final, **self.stages[-1]} != final:
-            self.stages.append(final)
+        complete, running = [], dict(final)
+        for stage in self.stages:  # every stage is checked before training starts
+            self._task.check_difficulty(**stage)
+            running = {**running, **stage}  # an option a stage leaves out keeps the one before's
+            complete.append(running)
+        if complete[-1] != final:
+            complete.append(final)
+        self.stages = complete
         self._enter(0)
 
     def _enter(self, stage: int) -> None:

@@ -30,7 +30,9 @@ def PanFeaturesExtractor(observation_space: Any, **kwargs: Any) -> Any:  # noqa:
 def block_mean(x: Any, k: int) -> Any:
     """x (B, C, H, W) averaged over k x k blocks, zero-padded at the far edges to a multiple of
     k: a sum of k^2 strided views (here 1.3x faster than avg_pool2d's ceil mode, 4x faster
-    than a reshape's mean)."""
+    than a reshape's mean). The padded blocks average the zeros in: the pooled coordinate
+    channels read about half their edge value in the far-edge blocks, which hold the padding.
+    Saved models call this by name: changing what it computes changes them."""
     if k == 1:
         return x
     from torch.nn import functional
@@ -67,6 +69,8 @@ def _features_extractor_class() -> type:
             state_features: int = 32,
             features_dim: int = 128,
         ):
+            if isinstance(pool, bool) or not isinstance(pool, int) or pool < 1:
+                raise ValueError(f"pool must be an int >= 1 (cells a side of the averaged blocks), got {pool!r}")
             super().__init__(observation_space, features_dim)
             grid_space = observation_space["grid"]
             state_space = observation_space["state"]
@@ -74,7 +78,7 @@ def _features_extractor_class() -> type:
             ys = torch.linspace(-1.0, 1.0, h).view(1, 1, h, 1).expand(1, 1, h, w)
             xs = torch.linspace(-1.0, 1.0, w).view(1, 1, 1, w).expand(1, 1, h, w)
             self.register_buffer("coords", torch.cat([ys, xs], dim=1).contiguous())
-            self.pool = int(pool)
+            self.pool = pool
             self.register_buffer("pooled_coords", block_mean(self.coords, self.pool).contiguous())
             layers: list[nn.Module] = []
             prev = c + 2

@@ -4,6 +4,7 @@ agents/hyperparameters.toml."""
 from __future__ import annotations
 
 import functools
+import math
 from pathlib import Path
 from typing import Any
 
@@ -21,16 +22,21 @@ SCHEDULED = ("learning_rate", "clip_range")  # may be "lin_<start>", as in rl-zo
 
 
 def _schedule(key: str, value: str) -> Any:
-    """"lin_<start>": SB3's LinearSchedule from start to 0 over the run (progress_remaining 1 -> 0)."""
-    from stable_baselines3.common.utils import LinearSchedule
-
+    """"lin_<start>": linear from start to 0 over the run (SB3's progress_remaining 1 -> 0):
+    SB3's LinearSchedule (2.6+), else its get_linear_fn."""
     head, _, start = value.partition("_")
     try:
         number = float(start)
     except ValueError:
         number = float("nan")
-    if head != "lin" or not number > 0:
-        raise ValueError(f"{key} must be a number or 'lin_<start>' with start > 0, got {value!r}")
+    if head != "lin" or not (number > 0 and math.isfinite(number)):
+        raise ValueError(f"{key} must be a number or 'lin_<start>' with a finite start > 0, got {value!r}")
+    try:
+        from stable_baselines3.common.utils import LinearSchedule
+    except ImportError:  # stable-baselines3 < 2.6
+        from stable_baselines3.common.utils import get_linear_fn
+
+        return get_linear_fn(number, 0.0, 1.0)
     return LinearSchedule(number, 0.0, 1.0)
 
 
@@ -68,6 +74,6 @@ def params_gamma(algo: str, num_envs: int, hyperparameters: dict | None, task: s
 
 def default_curriculum(task: str) -> dict | None:
     """The file's [curriculum.<task>] table as SuccessCurriculum's arguments (stages, advance,
-    window), or None where the task trains without one."""
+    window, retreat), or None where the task trains without one."""
     table = _table().get("curriculum", {}).get(check_task(task))
     return None if table is None else dict(table)

@@ -336,6 +336,19 @@ class Task:
         (fractions, as the constructor takes them) and `spill_penalty`, all checked before any
         is set; the next step's score, reward and observation use them. ValueError for a name
         the task does not list or a value out of range."""
+        self.check_difficulty(**options)
+        for name, value in options.items():
+            if name == "max_spill":
+                self.set_spill_limit(value)
+            elif name == "spill_penalty":
+                self.spill_penalty = float(value)
+                self.consts[T_SPILL_PENALTY] = self.spill_penalty
+            else:
+                setattr(self, name, float(value))
+                self.consts[self.threshold_columns[name][0]] = float(value)
+
+    def check_difficulty(self, **options: float) -> None:
+        """ValueError unless `set_difficulty(**options)` would take every option (changes nothing)."""
         allowed = {*self.threshold_columns, "spill_penalty"}
         unknown = sorted(set(options) - allowed)
         if unknown:
@@ -347,15 +360,6 @@ class Task:
                 self._check_reward_options(value, self.success_bonus, self.gamma, self.terminate_on_success, "dense")
             else:
                 check_fraction(name, value, zero_allowed=self.threshold_columns[name][1])
-        for name, value in options.items():
-            if name == "max_spill":
-                self.set_spill_limit(value)
-            elif name == "spill_penalty":
-                self.spill_penalty = float(value)
-                self.consts[T_SPILL_PENALTY] = self.spill_penalty
-            else:
-                setattr(self, name, float(value))
-                self.consts[self.threshold_columns[name][0]] = float(value)
 
     def difficulty(self) -> dict[str, float]:
         """The current values of the options `set_difficulty` may change."""
