@@ -47,23 +47,20 @@ def ppo_steps_per_second(venv, timesteps: int, num_envs: int, task: str = "gathe
 
 
 def env_steps_per_second(venv, steps: int, num_envs: int) -> float:
+    """Env steps/s under two actions in turns: CartPole pushes left and right every step, a pan
+    tilts at +-0.5 of the max pitch rate for 15 steps each."""
     import numpy as np
 
     venv.reset()
-    if not hasattr(venv.action_space, "shape") or not venv.action_space.shape:  # CartPole: push left, right
-        pushes = [np.zeros(num_envs, dtype=np.int64), np.ones(num_envs, dtype=np.int64)]
-        venv.step(pushes[0])
-        start = time.perf_counter()
-        for k in range(steps // num_envs):
-            venv.step(pushes[k % 2])
-        return steps / (time.perf_counter() - start)
-    actions = np.zeros((num_envs, 3), dtype=np.float32)
-    actions[:, 0] = 0.5
-    venv.step(actions)
+    if not hasattr(venv.action_space, "shape") or not venv.action_space.shape:  # CartPole (Discrete)
+        turns, period = [np.zeros(num_envs, dtype=np.int64), np.ones(num_envs, dtype=np.int64)], 1
+    else:
+        turns, period = [np.zeros((num_envs, 3), dtype=np.float32) for _ in range(2)], 15
+        turns[0][:, 0], turns[1][:, 0] = 0.5, -0.5
+    venv.step(turns[0])
     start = time.perf_counter()
     for k in range(steps // num_envs):
-        actions[:, 0] = 0.5 if (k // 15) % 2 == 0 else -0.5
-        venv.step(actions)
+        venv.step(turns[(k // period) % 2])
     return steps / (time.perf_counter() - start)
 
 

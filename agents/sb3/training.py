@@ -77,11 +77,11 @@ def train(
         _warm_start(model, task, run_dir, seed, env_kwargs, verbose, warm_start_kwargs)
     callbacks = make_callbacks(
         run_dir, checkpoint_freq, num_envs, task, eval_freq, eval_episodes, env_kwargs=env_kwargs
-    )
-    elapsed = _learn(model, callbacks, stages, int(timesteps), progress_bar, resume is None, f"{task}-{algo}")
+    ) + (stages,)  # (curve, checkpoint, evaluation, curriculum)
+    elapsed = _learn(model, callbacks, int(timesteps), progress_bar, resume is None, f"{task}-{algo}")
     model.save(run_dir / "model.zip")
     run = f"task={task} algo={algo} seed={seed} timesteps={timesteps} num_envs={num_envs}"
-    _write_curves(run_dir, (*callbacks, stages), f"{algo.upper()} on {ENV_IDS[task]}", run, timesteps, elapsed)
+    _write_curves(run_dir, callbacks, f"{algo.upper()} on {ENV_IDS[task]}", run, timesteps, elapsed)
     if video:
         record_video(SB3Policy(model), task, run_dir / "eval", seed=seed, format=video_format, **env_kwargs)
     venv.close()
@@ -184,14 +184,13 @@ def _curriculum(task: str, curriculum: bool | dict) -> SuccessCurriculum | None:
     return None if options is None else SuccessCurriculum(**options)
 
 
-def _learn(
-    model: Any, callbacks: tuple, stages: Any, timesteps: int, progress_bar: bool, reset: bool, name: str
-) -> float:
-    """Run SB3's learn; the seconds it took, less those spent evaluating."""
+def _learn(model: Any, callbacks: tuple, timesteps: int, progress_bar: bool, reset: bool, name: str) -> float:
+    """Run SB3's learn with (curve, checkpoint, evaluation, curriculum) callbacks (None: left
+    out); the seconds it took, less those spent evaluating."""
     start = time.perf_counter()
     model.learn(
         timesteps,
-        CallbackList([c for c in (*callbacks, stages) if c is not None]),
+        CallbackList([c for c in callbacks if c is not None]),
         progress_bar=progress_bar,
         reset_num_timesteps=reset,
         tb_log_name=name,
