@@ -24,6 +24,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 NUMBER = re.compile(r"^-?[\d,]*\.?\d+(?:e[-+]?\d+)?$")
+NUMBER_IN_TEXT = re.compile(r"\d[\d,.]*")
 
 
 def run_bench(tree: Path, args: list[str]) -> str:
@@ -46,7 +47,9 @@ def figures(output: str) -> dict[tuple[str, str, str], float]:
     for line in output.splitlines():
         if not line.startswith("|"):
             if line.strip():
-                heading, header = line.strip()[:60], []
+                # the text above a table names it, its figures masked: a sentence that
+                # quotes a reference's figure changes from run to run and would unkey it
+                heading, header = NUMBER_IN_TEXT.sub("#", line.strip())[:60], []
             continue
         cells = [c.strip() for c in line.strip().strip("|").split("|")]
         if not header:
