@@ -105,20 +105,7 @@ def test_file_length(path):
     assert lines <= MAX_FILE_LINES, f"{_name(path)}: {lines} lines (at most {MAX_FILE_LINES}): split it by concern"
 
 
-# A known conflict between this rule and speed (issue 13 asks for both): the flow's face update
-# keeps its per-face loop whole. Split into two passes or two functions it stayed bit-identical
-# but flow_step took 4.6-8% longer (30 saved states of a tilting pour, r=21, medians of 3-7
-# runs, 2026-12-15); the limit is 5% (docs/PERFORMANCE.md). strict: a split that keeps the
-# speed makes this fail, and the entry goes.
-SPEED_EXCEPTIONS = {"granular_env/sim/flow_faces.py": "_update_faces: a split costs 4.6-8% of flow_step"}
-
-
-def _length_case(path: Path):
-    reason = SPEED_EXCEPTIONS.get(_name(path))
-    return pytest.param(path, marks=pytest.mark.xfail(strict=True, reason=reason)) if reason else path
-
-
-@pytest.mark.parametrize("path", [_length_case(p) for p in SOURCES], ids=_name)
+@pytest.mark.parametrize("path", SOURCES, ids=_name)
 def test_function_length(path):
     tree = ast.parse(path.read_text())
     long = [

@@ -97,6 +97,13 @@ def _resting_state(g_along, g_across, grad_along, grad_across, gn, k_act, k_pass
 
 
 @njit(cache=True)
+def _axis_frame(axis, gx, gy):
+    """(dy, dx, g_along, g_across) for the faces normal to `axis` (0: y-faces, 1: x-faces):
+    the step to the cell ahead and gravity along and across the face normal."""
+    return (1, 0, gy, gx) if axis == 0 else (0, 1, gx, gy)
+
+
+@njit(cache=True)
 def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, excess, box):
     """code[y, x] = the FACE_* state of every face of `axis` from the old field. A face at
     rest (or slow enough that friction alone stops it within the sub-step: stick-slip) is
@@ -114,8 +121,7 @@ def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, excess
     """
     y0, y1, x0, x1 = box
     H, W = h.shape
-    dy, dx = (1, 0) if axis == 0 else (0, 1)
-    g_along, g_across = (gy, gx) if axis == 0 else (gx, gy)
+    dy, dx, g_along, g_across = _axis_frame(axis, gx, gy)
     h_min = pr[P_FILM]
     hold = (pr[P_MU_S] * gn) ** 2
     brake = pr[P_MU_K] * gn * dts
@@ -191,6 +197,43 @@ def _resolve_support(code, vel, h, inside, axis, h_min, box):
 
 
 @njit(cache=True)
+def _face_constants(pr, gn, cell, dts):
+    """(h_min, k_act, k_pass, brake, cap, roll, inv) of the face update: the film height, the
+    earth-pressure bounds, kinetic friction's speed loss per sub-step, the speed cap (a
+    Courant number of 1: the scheme's stability bound, a guard), the rolling layer's share
+    of its excess passed per sub-step (at most ROLL_CAP) and 1 / cell."""
+    brake = pr[P_MU_K] * gn * dts
+    roll = min(pr[P_ROLL] * dts / cell, ROLL_CAP)
+    return pr[P_FILM], pr[P_K_ACT], pr[P_K_PASS], brake, cell / dts, roll, 1.0 / cell
+
+
+@njit(cache=True, inline="always")
+def _upwind_weight(h0, h1, u, drive):
+    """The pressure's share for a face between cells of heights h0 (behind) and h1 (ahead):
+    its push per unit of the rice that the face moves, the upwind height h_up (h0 when the
+    face moves or is driven towards +). The face's own rice is the mean height of its two
+    cells, so the push is scaled by mean / h_up (capped at 1), which keeps the pressure's net
+    push on a body zero (its forces are internal), as it is for a continuum."""
+    h_up = h0 if (u > 0.0 or (u == 0.0 and drive > 0.0)) else h1
+    return min(0.5 * (h0 + h1) / h_up, 1.0) if h_up > 0.0 else 1.0
+
+
+@njit(cache=True, inline="always")
+def _braked(nu, nv, brake, cap, h0, h1, h_min):
+    """The normal velocity nu of a face between cells of heights h0 and h1 after kinetic
+    friction's loss `brake` on its speed |(nu, nv)| (it stops the face, never reverses it),
+    clipped to +-cap, 0 below REST_SPEED, and 0 when its upwind cell holds no more than
+    h_min: rice moves only out of a cell that holds some."""
+    speed = math.sqrt(nu * nu + nv * nv)
+    if speed <= brake:
+        return 0.0
+    nu = min(max(nu * (1.0 - brake / speed), -cap), cap)
+    if abs(nu) < REST_SPEED or (h0 if nu > 0.0 else h1) <= h_min:
+        return 0.0
+    return nu
+
+
+@njit(cache=True)
 def _update_faces(h, vel, new, inside, axis, gx, gy, gn, pr, cell, dts, code, excess, box):
     """New velocities of the faces normal to `axis` (0: y-faces, 1: x-faces) into new[axis],
     from the old field (h, vel) and the faces' states `code`; each face's code is then replaced
@@ -211,21 +254,12 @@ def _update_faces(h, vel, new, inside, axis, gx, gy, gn, pr, cell, dts, code, ex
     True when any face of this axis moves or rolls.
     """
     y0, y1, x0, x1 = box
-    H, W = h.shape
-    h_min = pr[P_FILM]
-    k_act = pr[P_K_ACT]
-    k_pass = pr[P_K_PASS]
-    brake = pr[P_MU_K] * gn * dts
-    cap = cell / dts  # a Courant number of 1: the scheme's stability bound (a guard)
-    roll = min(pr[P_ROLL] * dts / cell, ROLL_CAP)
-    inv = 1.0 / cell
-    dy, dx = (1, 0) if axis == 0 else (0, 1)
-    g_along, g_across = (gy, gx) if axis == 0 else (gx, gy)
-    u_along = vel[axis]
-    out = new[axis]
+    h_min, k_act, k_pass, brake, cap, roll, inv = _face_constants(pr, gn, cell, dts)
+    dy, dx, g_along, g_across = _axis_frame(axis, gx, gy)
+    u_along, out = vel[axis], new[axis]
     moving = False
-    for y in range(y0, min(y1, H - dy)):
-        for x in range(x0, min(x1, W - dx)):
+    for y in range(y0, min(y1, h.shape[0] - dy)):
+        for x in range(x0, min(x1, h.shape[1] - dx)):
             c = code[y, x]
             code[y, x] = 0.0
             if c == FACE_NONE or c == FACE_HELD:
@@ -239,47 +273,25 @@ def _update_faces(h, vel, new, inside, axis, gx, gy, gn, pr, cell, dts, code, ex
                         moving = True
                 continue
             u, v, grad_along, grad_across = _face_terms(h, vel, inside, axis, y, x, inv)
-            # spreading (div u >= 0) takes the active pressure, converging the passive one
             div = _divergence(vel, y, x) + _divergence(vel, y + dy, x + dx)
-            k = k_act if div >= 0.0 else k_pass
-            # the pressure's push per unit of the rice that this face moves (the upwind height
-            # h_up): the face's own rice is the mean height of its two cells, so the push is
-            # scaled by mean / h_up (capped at 1), which keeps the pressure's net push on a
-            # body zero (its forces are internal), as it is for a continuum
-            h0 = h[y, x]
-            h1 = h[y + dy, x + dx]
-            h_up = h0 if (u > 0.0 or (u == 0.0 and g_along - k * gn * grad_along > 0.0)) else h1
-            weight = min(0.5 * (h0 + h1) / h_up, 1.0) if h_up > 0.0 else 1.0
+            k = k_act if div >= 0.0 else k_pass  # spreading takes the active pressure, converging the passive
+            h0, h1 = h[y, x], h[y + dy, x + dx]
+            weight = _upwind_weight(h0, h1, u, g_along - k * gn * grad_along)
             fa, fc = _face_drive(g_along, g_across, grad_along * weight, grad_across, gn, k)
             # upwind advection of the face velocity by (u, v), from upwind faces that carry
             # rice (an empty region has no velocity to bring)
-            du_a = 0.0
-            if u > 0.0:
-                if h[y - dy, x - dx] > h_min:
-                    du_a = u - u_along[y - dy, x - dx]
-            elif u < 0.0:
-                if h[y + 2 * dy, x + 2 * dx] > h_min:
-                    du_a = u_along[y + dy, x + dx] - u
-            du_c = 0.0
+            du_a = du_c = 0.0
+            if u != 0.0:
+                s = 1 if u > 0.0 else -1
+                if h[y - dy if s > 0 else y + 2 * dy, x - dx if s > 0 else x + 2 * dx] > h_min:
+                    du_a = (u - u_along[y - s * dy, x - s * dx]) * s
             if v != 0.0:
                 s = 1 if v > 0.0 else -1
                 ny, nx = (y, x - s) if axis == 0 else (y - s, x)
                 if h[ny, nx] > h_min or h[ny + dy, nx + dx] > h_min:
                     du_c = (u - u_along[ny, nx]) * s
             nu = u + (fa - (u * du_a + v * du_c) * inv) * dts
-            nv = v + fc * dts
-            speed = math.sqrt(nu * nu + nv * nv)
-            if speed <= brake:  # kinetic friction stops it, never reverses it
-                out[y, x] = 0.0
-                continue
-            nu *= 1.0 - brake / speed
-            nu = min(max(nu, -cap), cap)
-            if abs(nu) < REST_SPEED:
-                nu = 0.0
-            # rice moves only out of a cell that holds some: a face with nothing upwind is at rest
-            if (h[y, x] if nu > 0.0 else h[y + dy, x + dx]) <= h_min:
-                nu = 0.0
-            out[y, x] = nu
+            out[y, x] = nu = _braked(nu, v + fc * dts, brake, cap, h0, h1, h_min)
             moving |= nu != 0.0
     return moving
 
