@@ -24,7 +24,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
-# issue 12's reference: the extractor before its pooling (agents/sb3/extractor.py, pool=1)
+# issue 12's reference: the extractor before its pooling (agents/sb3/extractor.py, pool=1),
+# under SB3's own (unfused) Adam, as it was
 UNPOOLED = {"pool": 1}
 
 
@@ -39,7 +40,10 @@ def ppo_steps_per_second(venv, timesteps: int, num_envs: int, task: str = "gathe
     if extractor is None and not hasattr(venv.observation_space, "spaces"):
         model = PPO("MlpPolicy", venv, seed=0, **params)
     else:
-        model = PPO("MultiInputPolicy", venv, seed=0, policy_kwargs=policy_kwargs(**(extractor or {})), **params)
+        kwargs = policy_kwargs(**(extractor or {}))
+        if extractor == UNPOOLED:
+            del kwargs["optimizer_kwargs"]  # SB3's default for PPO: Adam, eps 1e-5, one op at a time
+        model = PPO("MultiInputPolicy", venv, seed=0, policy_kwargs=kwargs, **params)
     model.learn(total_timesteps=params["n_steps"] * num_envs)  # warm-up
     start = time.perf_counter()
     model.learn(total_timesteps=timesteps, reset_num_timesteps=False)

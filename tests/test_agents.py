@@ -294,3 +294,34 @@ def test_the_extractor_pools_any_grid_and_names_a_bad_pool():
     for bad in (0, 2.5, "2", True):
         with pytest.raises(ValueError, match=f"pool must be an int >= 1 .*, got {bad!r}"):
             PanFeaturesExtractor(venv.observation_space, pool=bad)
+
+
+def test_policy_kwargs_give_sb3s_adam_settings_fused_and_name_a_bad_algo():
+    """PPO keeps SB3's own eps 1e-5 and SAC torch's default; both run Adam fused. A fused step
+    is the same update as the one-op-at-a-time step, to float rounding."""
+    import torch
+    from stable_baselines3 import PPO
+
+    from agents.sb3 import policy_kwargs
+
+    assert policy_kwargs()["optimizer_kwargs"] == {"eps": 1e-5, "fused": True}
+    assert policy_kwargs(log_std_init=None, algo="sac")["optimizer_kwargs"] == {"fused": True}
+    with pytest.raises(ValueError, match="algo must be 'ppo' or 'sac', got 'dqn'"):
+        policy_kwargs(algo="dqn")
+    fused = PPO("MultiInputPolicy", _adapter(num_envs=2), n_steps=SHORT, batch_size=SHORT * 2, n_epochs=1, seed=0,
+                policy_kwargs=policy_kwargs())
+    group = fused.policy.optimizer.param_groups[0]
+    assert group["fused"] and group["eps"] == 1e-5
+    # the same steps as SB3's default Adam on the policy's own parameters and one set of gradients
+    params = [[p.detach().clone().requires_grad_() for p in fused.policy.parameters()] for _ in range(2)]
+    optimizers = [torch.optim.Adam(params[0], lr=3e-4, eps=1e-5, fused=True)]
+    optimizers.append(torch.optim.Adam(params[1], lr=3e-4, eps=1e-5))
+    generator = torch.Generator().manual_seed(0)
+    for _ in range(3):
+        grads = [torch.randn(p.shape, generator=generator) for p in params[0]]
+        for copies, optimizer in zip(params, optimizers):
+            for p, g in zip(copies, grads):
+                p.grad = g.clone()
+            optimizer.step()
+    for a, b in zip(*params):
+        torch.testing.assert_close(a, b, rtol=1e-6, atol=1e-7)

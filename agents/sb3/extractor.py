@@ -110,18 +110,27 @@ def _features_extractor_class() -> type:
 
 
 def policy_kwargs(
-    net_arch: Sequence[int] = (64, 64), log_std_init: float | None = -1.0, **extractor_kwargs: Any
+    net_arch: Sequence[int] = (64, 64),
+    log_std_init: float | None = -1.0,
+    algo: str = "ppo",
+    **extractor_kwargs: Any,
 ) -> dict:
     """SB3 policy_kwargs that use the grid+state extractor and a small MLP head.
 
     log_std_init -1 (action noise std 0.37, PPO only): at SB3's default std 1 the first
     policies are nearly uniform random, which tips the pan to its limits and flicks half the
     time, spilling most of the rice, and the value function never sees a useful state.
+    algo ("ppo" or "sac"): SB3's own Adam settings for it (eps 1e-5 for PPO, torch's default
+    for SAC), run as torch's fused Adam: the same update in one kernel per parameter
+    instead of a dozen small ops (docs/PERFORMANCE.md).
     """
+    if algo not in ("ppo", "sac"):
+        raise ValueError(f"algo must be 'ppo' or 'sac', got {algo!r}")
     kwargs = {
         "features_extractor_class": _features_extractor_class(),
         "features_extractor_kwargs": extractor_kwargs,
         "net_arch": list(net_arch),
+        "optimizer_kwargs": {"eps": 1e-5, "fused": True} if algo == "ppo" else {"fused": True},
     }
     if log_std_init is not None:
         kwargs["log_std_init"] = log_std_init

@@ -139,7 +139,7 @@ def _make_model(
         return cls.load(resume, env=venv, device=device, tensorboard_log=tensorboard_log)
     params = default_hyperparameters(algo, venv.num_envs, task)
     params.update(hyperparameters or {})
-    kwargs = policy_kwargs(log_std_init=-1.0 if algo == "ppo" else None)
+    kwargs = policy_kwargs(log_std_init=-1.0 if algo == "ppo" else None, algo=algo)
     return cls(
         "MultiInputPolicy",
         venv,
