@@ -28,6 +28,7 @@ def test_a_sentence_quoting_a_reference_figure_keeps_the_tables_key():
     assert second[(heading, "317", "rigid, one pan steps/s")] == 70241.0
     assert first[(heading, "317", "flow cost vs rigid")] == 4.7
 
+
 def test_tables_under_different_text_stay_apart():
     out = figures("one env\n\n| row | a |\n|---|---|\n| x | 1 |\n\nB=16\n\n| row | a |\n|---|---|\n| x | 2 |\n")
     assert out == {("one env", "x", "a"): 1.0, ("B=#", "x", "a"): 2.0}

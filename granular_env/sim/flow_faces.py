@@ -104,6 +104,17 @@ def _axis_frame(axis, gx, gy):
 
 
 @njit(cache=True)
+def _face_constants(pr, gn, cell, dts):
+    """(h_min, k_act, k_pass, brake, cap, roll, inv) of the face update: the film height, the
+    earth-pressure bounds, kinetic friction's speed loss per sub-step, the speed cap (a
+    Courant number of 1: the scheme's stability bound, a guard), the rolling layer's share
+    of its excess passed per sub-step (at most ROLL_CAP) and 1 / cell."""
+    brake = pr[P_MU_K] * gn * dts
+    roll = min(pr[P_ROLL] * dts / cell, ROLL_CAP)
+    return pr[P_FILM], pr[P_K_ACT], pr[P_K_PASS], brake, cell / dts, roll, 1.0 / cell
+
+
+@njit(cache=True)
 def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, excess, box):
     """code[y, x] = the FACE_* state of every face of `axis` from the old field. A face at
     rest (or slow enough that friction alone stops it within the sub-step: stick-slip) is
@@ -122,13 +133,10 @@ def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, excess
     y0, y1, x0, x1 = box
     H, W = h.shape
     dy, dx, g_along, g_across = _axis_frame(axis, gx, gy)
-    h_min = pr[P_FILM]
-    hold = (pr[P_MU_S] * gn) ** 2
-    brake = pr[P_MU_K] * gn * dts
-    k_act = pr[P_K_ACT]
-    k_pass = pr[P_K_PASS]
-    tan_r = pr[P_TAN_REPOSE]
     cell = 1.0 / inv
+    h_min, k_act, k_pass, brake = _face_constants(pr, gn, cell, dts)[:4]
+    hold = (pr[P_MU_S] * gn) ** 2
+    tan_r = pr[P_TAN_REPOSE]
     roll_depth = pr[P_ROLL_DEPTH]
     for y in range(y0, min(y1, H - dy)):
         for x in range(x0, min(x1, W - dx)):
@@ -194,17 +202,6 @@ def _resolve_support(code, vel, h, inside, axis, h_min, box):
             y, x = (i, line) if axis == 0 else (line, i)
             if code[y, x] == FACE_PUSH_NEG:
                 code[y, x] = FACE_HELD if _backs(code, vel, h, inside, axis, y, x, -1, h_min) else FACE_FREE
-
-
-@njit(cache=True)
-def _face_constants(pr, gn, cell, dts):
-    """(h_min, k_act, k_pass, brake, cap, roll, inv) of the face update: the film height, the
-    earth-pressure bounds, kinetic friction's speed loss per sub-step, the speed cap (a
-    Courant number of 1: the scheme's stability bound, a guard), the rolling layer's share
-    of its excess passed per sub-step (at most ROLL_CAP) and 1 / cell."""
-    brake = pr[P_MU_K] * gn * dts
-    roll = min(pr[P_ROLL] * dts / cell, ROLL_CAP)
-    return pr[P_FILM], pr[P_K_ACT], pr[P_K_PASS], brake, cell / dts, roll, 1.0 / cell
 
 
 @njit(cache=True, inline="always")
