@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 # issue 12's reference: the extractor before its pooling (agents/sb3/extractor.py, pool=1),
 # under SB3's own (unfused) Adam, as it was
-UNPOOLED = {"pool": 1}
+UNPOOLED = {"pool": 1, "channels": (16, 32)}
 
 
 def ppo_steps_per_second(venv, timesteps: int, num_envs: int, task: str = "gather", extractor=None) -> float:

@@ -11,18 +11,20 @@ from .checks import require_sb3
 
 
 def PanFeaturesExtractor(observation_space: Any, **kwargs: Any) -> Any:  # noqa: N802 - a class factory for lazy torch
-    """A small CNN over obs["grid"] (plus fixed coordinate channels and the grid's first
-    moments) and an MLP over obs["state"] (`_features_extractor_class`'s GridStateExtractor).
+    """Features of obs["grid"] (its block averages and first moments) and obs["state"]
+    (`_features_extractor_class`'s GridStateExtractor).
 
-    grid: two fixed channels of cell coordinates (CoordConv) are appended so the
-    convolutions know where in the pan the rice is; a `pool` x `pool` block average
-    (`block_mean`), two stride-2 3x3 convolutions (`channels`) and a linear layer. The
-    pooling halves a PPO update on this machine (docs/PERFORMANCE.md): CPU convolution
-    backward at these small channel counts costs most of it, and a 2 x 2 average keeps the
-    volume in each block, which is what the tasks score. Beside them, the grid's per-channel
-    mass and centre (first moments), on the full grid: the centre of mass of the rice against
-    the target is what Gather turns on, and a CNN learns that slowly. state: one linear
-    layer. All concatenated, then one layer.
+    grid: a `pool` x `pool` block average (`block_mean`: it keeps the volume in each block,
+    which is what the tasks score), then by default (`channels=()`) one linear layer over
+    the averaged grid flattened. With `channels`, stride-2 3x3 convolutions of those widths
+    come first, with two fixed channels of cell coordinates appended (CoordConv) so they know
+    where in the pan the rice is: the extractor before issue 12's speed-up was pool 1 and
+    channels (16, 32). The linear layer alone trains about 1.5x faster on this 2-core machine
+    and learns the four tasks as well (docs/PERFORMANCE.md, agents/models/README.md): CPU
+    convolution backward at these small widths cost half a PPO update. Beside it, the
+    grid's per-channel mass and centre (first moments), on the full grid: the centre of mass
+    of the rice against the target is what Gather turns on. state: one linear layer. All
+    concatenated, then one layer.
     """
     return _features_extractor_class()(observation_space, **kwargs)
 
@@ -63,7 +65,7 @@ def _features_extractor_class() -> type:
         def __init__(
             self,
             observation_space,
-            channels: Sequence[int] = (16, 32),
+            channels: Sequence[int] = (),
             pool: int = 2,
             grid_features: int = 64,
             state_features: int = 32,
@@ -80,15 +82,17 @@ def _features_extractor_class() -> type:
             self.register_buffer("coords", torch.cat([ys, xs], dim=1).contiguous())
             self.pool = pool
             self.register_buffer("pooled_coords", block_mean(self.coords, self.pool).contiguous())
+            self.convolved = len(channels) > 0
+            in_channels = c + 2 if self.convolved else c
             layers: list[nn.Module] = []
-            prev = c + 2
+            prev = in_channels
             for out in channels:
                 layers += [nn.Conv2d(prev, out, kernel_size=3, stride=2, padding=1), nn.ReLU()]
                 prev = out
             layers.append(nn.Flatten())
             self.cnn = nn.Sequential(*layers)
             with torch.no_grad():
-                flat = self.cnn(torch.zeros(1, c + 2, *self.pooled_coords.shape[2:])).shape[1]
+                flat = self.cnn(torch.zeros(1, in_channels, *self.pooled_coords.shape[2:])).shape[1]
             self.grid_head = nn.Sequential(nn.Linear(flat, grid_features), nn.ReLU())
             self.state_net = nn.Sequential(nn.Linear(state_space.shape[0], state_features), nn.ReLU())
             moments = 3 * c
@@ -97,7 +101,10 @@ def _features_extractor_class() -> type:
         def forward(self, observations):
             grid = observations["grid"]
             coords = self.coords.expand(grid.shape[0], -1, -1, -1)
-            pooled = torch.cat([block_mean(grid, self.pool), self.pooled_coords.expand(grid.shape[0], -1, -1, -1)], 1)
+            pooled = block_mean(grid, self.pool)
+            if self.convolved:  # channels-last: oneDNN's convolution backward runs faster on it
+                pooled = torch.cat([pooled, self.pooled_coords.expand(grid.shape[0], -1, -1, -1)], 1)
+                pooled = pooled.contiguous(memory_format=torch.channels_last)
             conv = self.grid_head(self.cnn(pooled))
             mass = grid.sum(dim=(2, 3))
             safe = mass.clamp_min(1e-6)
