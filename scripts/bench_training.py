@@ -1,15 +1,19 @@
 """Training throughput: PPO env-steps/s with the native adapter (PanSB3VecEnv, one batched
 simulator) versus SB3's DummyVecEnv over single PanEnvs, same settings, same run; with PPO,
-two references in the same run: the native adapter under the extractor before its pooling
-(issue 12's "today"), and SB3's PPO on CartPole-v1 (MlpPolicy) with the same update sizes.
+three references in the same run: the native adapter under the extractor before its pooling
+(issue 12's "today": convolutions on the full grid), under the pooled convolutions that were
+the default from then until the linear grid layer, and SB3's PPO on CartPole-v1 (MlpPolicy)
+with the same update sizes. A last line gives the native adapter's PPO figure over each.
 
     python scripts/bench_training.py [--task gather] [--num-envs 16] [--timesteps 8192]
     python scripts/bench_training.py --num-envs 16 256 --neighbour [--no-ppo]
 
 Prints a markdown table. Each row first runs a short warm-up (numba compilation, torch
-start-up) that is not timed. --neighbour times every figure twice in turn: alone, and with
-a `python -c "while True: pass"` process busy on one core (bench.py's busy_neighbour, started
-and stopped here), as a learner or another job would be.
+start-up) that is not timed. --repeats R measures every row R times, all rows in turn each
+time (so a spell of the shared machine falls on every row), and prints medians.
+--neighbour times every figure twice in turn: alone, and with a `python -c "while True:
+pass"` process busy on one core (bench.py's busy_neighbour, started and stopped here), as a
+learner or another job would be.
 """
 
 from __future__ import annotations
@@ -27,6 +31,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 # issue 12's reference: the extractor before its pooling (agents/sb3/extractor.py, pool=1),
 # under SB3's own (unfused) Adam, as it was
 UNPOOLED = {"pool": 1, "channels": (16, 32)}
+# the extractor of 2026-12-15 to 2026-12-23: the same convolutions over the 2 x 2-averaged grid
+POOLED_CONVOLUTIONS = {"channels": (16, 32)}
 
 
 def ppo_steps_per_second(venv, timesteps: int, num_envs: int, task: str = "gather", extractor=None) -> float:
@@ -68,13 +74,42 @@ def env_steps_per_second(venv, steps: int, num_envs: int) -> float:
     return steps / (time.perf_counter() - start)
 
 
-def main(argv=None) -> int:
+NATIVE = "native PanSB3VecEnv (one batched simulator)"
+
+
+def _rows(task: str, env_id: str, n: int, with_references: bool) -> dict:
+    """name -> (make a fresh venv, the extractor's keyword arguments or None): the native
+    adapter and DummyVecEnv, and with PPO the references of the same run."""
     import gymnasium as gym
-    import torch
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    import granular_env
     from agents.sb3 import PanSB3VecEnv
+
+    def native():
+        return PanSB3VecEnv(task, num_envs=n, seed=0)
+
+    rows = {
+        NATIVE: (native, None),
+        "SB3 DummyVecEnv over single PanEnvs": (lambda: DummyVecEnv([lambda: gym.make(env_id)] * n), None),
+    }
+    if with_references:
+        rows[f"{NATIVE}, pooled convolutions (v1)"] = native, POOLED_CONVOLUTIONS
+        rows[f"{NATIVE}, unpooled convolutions (before)"] = native, UNPOOLED
+        cartpole = "CartPole-v1"
+        rows[f"{cartpole}, SB3 DummyVecEnv, MlpPolicy"] = (lambda: DummyVecEnv([lambda: gym.make(cartpole)] * n), None)
+    return rows
+
+
+def _measure(measure, venv, args, n: int, extractor) -> float:
+    if measure is env_steps_per_second:
+        return measure(venv, args.timesteps, n)
+    return measure(venv, args.timesteps, n, args.task, extractor)
+
+
+def main(argv=None) -> int:
+    import torch
+
+    import granular_env
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--task", default="gather", choices=sorted(granular_env.ENV_IDS))
@@ -95,35 +130,28 @@ def main(argv=None) -> int:
     if args.neighbour:
         columns = [f"{c}{tail}" for c in columns for tail in ("", ", neighbour busy")]
     for n in args.num_envs:
-        native = "native PanSB3VecEnv (one batched simulator)"
-        makers = {
-            native: (lambda n=n: PanSB3VecEnv(args.task, num_envs=n, seed=0), None),
-            "SB3 DummyVecEnv over single PanEnvs": (lambda n=n: DummyVecEnv([lambda: gym.make(env_id)] * n), None),
-        }
-        if not args.no_ppo:  # the references: the extractor before its pooling, and CartPole, same updates
-            makers[f"{native}, unpooled extractor (before)"] = makers[native][0], UNPOOLED
-            makers["CartPole-v1, SB3 DummyVecEnv, MlpPolicy"] = (
-                lambda n=n: DummyVecEnv([lambda: gym.make("CartPole-v1")] * n),
-                None,
-            )
+        rows = _rows(args.task, env_id, n, with_references=not args.no_ppo)
+        measures = [env_steps_per_second] + ([] if args.no_ppo else [ppo_steps_per_second])
+        cells = {(name, m): ([], []) for name in rows for m in range(len(measures))}
+        for _ in range(args.repeats):  # every row in turn, each repeat: the machine's spells fall on all
+            for (name, m), (quiet, busy) in cells.items():
+                make, extractor = rows[name]
+                quiet.append(_measure(measures[m], make(), args, n, extractor))
+                if args.neighbour:
+                    with busy_neighbour():
+                        busy.append(_measure(measures[m], make(), args, n, extractor))
         print(f"| {env_id}, {n} envs | " + " | ".join(columns) + " |")
         print("|---|" + "---|" * len(columns))
-        for name, (make, extractor) in makers.items():
-            def ppo(venv, steps, n, extractor=extractor):
-                return ppo_steps_per_second(venv, steps, n, args.task, extractor)
-
-            measures = [env_steps_per_second] + ([] if args.no_ppo else [ppo])
-            figures = []
-            for measure in measures:
-                quiet, busy = [], []
-                for _ in range(args.repeats):  # alone and beside the neighbour in turns: the same spells
-                    quiet.append(measure(make(), args.timesteps, n))
-                    if args.neighbour:
-                        with busy_neighbour():
-                            busy.append(measure(make(), args.timesteps, n))
-                figures += [statistics.median(quiet)] + ([statistics.median(busy)] if busy else [])
-            print(f"| {name} | " + " | ".join(f"{f:,.0f}" for f in figures) + " |", flush=True)
-        print()
+        medians = {key: [statistics.median(v) for v in pair if v] for key, pair in cells.items()}
+        for name in rows:
+            figures = [f for m in range(len(measures)) for f in medians[(name, m)]]
+            print(f"| {name} | " + " | ".join(f"{f:,.0f}" for f in figures) + " |")
+        if not args.no_ppo:
+            ppo = {name: medians[(name, 1)][0] for name in rows}
+            now = ppo[NATIVE]
+            against = [f"{name.split(', ', 1)[-1]} {now / ppo[name]:.2f}x" for name in rows if name != NATIVE]
+            print("\nPPO env steps/s, the native adapter now against: " + ", ".join(against))
+        print(flush=True)
     return 0
 
 

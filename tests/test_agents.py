@@ -3,6 +3,8 @@ saves and reloads, reproducible evaluation, and the scripted controllers' succes
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -294,6 +296,39 @@ def test_the_extractor_pools_any_grid_and_names_a_bad_pool():
     for bad in (0, 2.5, "2", True):
         with pytest.raises(ValueError, match=f"pool must be an int >= 1 .*, got {bad!r}"):
             PanFeaturesExtractor(venv.observation_space, pool=bad)
+
+
+def test_the_default_grid_layer_is_linear_and_the_convolutions_run_channels_last_to_the_same_result():
+    """By default no convolution: one linear layer over the 2 x 2-averaged grid (3 x 12 x 12 on
+    the default 23 x 23 grid). With `channels`, the convolutions take a channels-last input
+    (oneDNN's faster backward); their features equal the same modules on the plain layout."""
+    import torch
+    from torch import nn
+
+    from agents.sb3 import PanFeaturesExtractor
+    from agents.sb3.extractor import block_mean
+
+    venv = PanSB3VecEnv("gather", num_envs=3, seed=0)
+    obs = {k: torch.as_tensor(v) for k, v in venv.reset().items()}
+    linear = PanFeaturesExtractor(venv.observation_space)
+    assert not any(isinstance(m, nn.Conv2d) for m in linear.modules())
+    assert linear.grid_head[0].in_features == 3 * 12 * 12
+    expected = linear.grid_head(block_mean(obs["grid"], 2).flatten(1))
+    torch.testing.assert_close(linear.grid_head(linear.cnn(block_mean(obs["grid"], 2))), expected)
+    convolved = PanFeaturesExtractor(venv.observation_space, channels=(16, 32))
+    assert [m.out_channels for m in convolved.modules() if isinstance(m, nn.Conv2d)] == [16, 32]
+    seen = []
+    convolved.cnn.register_forward_hook(lambda module, inputs, output: seen.append((inputs[0], output)))
+    with torch.no_grad():
+        assert convolved(obs).shape == (3, 128)
+        plain = torch.cat([block_mean(obs["grid"], 2), convolved.pooled_coords.expand(3, -1, -1, -1)], 1)
+        assert plain.is_contiguous() and seen[0][0].is_contiguous(memory_format=torch.channels_last)
+        torch.testing.assert_close(seen[0][0], plain)
+        torch.testing.assert_close(seen[0][1], convolved.cnn(plain), rtol=1e-5, atol=1e-6)
+    for bad in ((0, 8), (8.0,), "16", None, (True,)):
+        message = r"channels must be a list or tuple of ints >= 1 .*, got " + re.escape(repr(bad))
+        with pytest.raises(ValueError, match=message):
+            PanFeaturesExtractor(venv.observation_space, channels=bad)
 
 
 def test_policy_kwargs_give_sb3s_adam_settings_fused_and_name_a_bad_algo():

@@ -73,6 +73,10 @@ def _features_extractor_class() -> type:
         ):
             if isinstance(pool, bool) or not isinstance(pool, int) or pool < 1:
                 raise ValueError(f"pool must be an int >= 1 (cells a side of the averaged blocks), got {pool!r}")
+            widths = channels if isinstance(channels, (list, tuple)) else None
+            if widths is None or not all(isinstance(w, int) and not isinstance(w, bool) and w >= 1 for w in widths):
+                raise ValueError(f"channels must be a list or tuple of ints >= 1 (convolution widths; () for none), "
+                                 f"got {channels!r}")  # fmt: skip
             super().__init__(observation_space, features_dim)
             grid_space = observation_space["grid"]
             state_space = observation_space["state"]
