@@ -37,16 +37,17 @@ POOLED_CONVOLUTIONS = {"channels": (16, 32)}
 
 def ppo_steps_per_second(venv, timesteps: int, num_envs: int, task: str = "gather", extractor=None) -> float:
     """PPO env steps/s with learning, the task's hyperparameters and the grid+state extractor
-    (`extractor`: its keyword arguments); MlpPolicy for a venv without the grid (CartPole)."""
+    (`extractor`: its keyword arguments; None: the task's, agents/hyperparameters.toml);
+    MlpPolicy for a venv without the grid (CartPole)."""
     from stable_baselines3 import PPO
 
-    from agents.sb3 import default_hyperparameters, policy_kwargs
+    from agents.sb3 import default_extractor, default_hyperparameters, policy_kwargs
 
     params = default_hyperparameters("ppo", num_envs, task)
     if extractor is None and not hasattr(venv.observation_space, "spaces"):
         model = PPO("MlpPolicy", venv, seed=0, **params)
     else:
-        kwargs = policy_kwargs(**(extractor or {}))
+        kwargs = policy_kwargs(**(default_extractor(task) if extractor is None else extractor))
         if extractor == UNPOOLED:
             del kwargs["optimizer_kwargs"]  # SB3's default for PPO: Adam, eps 1e-5, one op at a time
         model = PPO("MultiInputPolicy", venv, seed=0, policy_kwargs=kwargs, **params)

@@ -331,6 +331,20 @@ def test_the_default_grid_layer_is_linear_and_the_convolutions_run_channels_last
             PanFeaturesExtractor(venv.observation_space, channels=bad)
 
 
+def test_training_builds_each_tasks_extractor_from_the_file():
+    """agents/hyperparameters.toml's [extractor] tables: the linear grid layer for Gather, the
+    pooled convolutions for Toss."""
+    from torch import nn
+
+    from agents.sb3.training import _make_model
+
+    for task, widths in (("gather", []), ("toss", [16, 32])):
+        params = {"n_steps": SHORT, "batch_size": 2 * SHORT}
+        model = _make_model("ppo", task, _adapter(num_envs=2, task=task), 0, "cpu", None, 0, None, params)
+        convs = [m.out_channels for m in model.policy.features_extractor.modules() if isinstance(m, nn.Conv2d)]
+        assert convs == widths
+
+
 def test_policy_kwargs_give_sb3s_adam_settings_fused_and_name_a_bad_algo():
     """PPO keeps SB3's own eps 1e-5 and SAC torch's default; both run Adam fused. A fused step
     is the same update as the one-op-at-a-time step, to float rounding."""

@@ -59,3 +59,14 @@ def test_a_linear_schedule_decays_to_zero_and_a_bad_one_names_the_key():
         message = f"learning_rate must be a number or 'lin_<start>' with a finite start > 0, got '{bad}'"
         with pytest.raises(ValueError, match=message):
             hp._schedule("learning_rate", bad)
+
+
+def test_the_extractor_table_gives_the_linear_grid_layer_and_toss_its_convolutions(monkeypatch):
+    assert hp.default_extractor() == {"pool": 2, "channels": ()}
+    assert hp.default_extractor("gather") == {"pool": 2, "channels": ()}
+    assert hp.default_extractor("toss") == {"pool": 2, "channels": (16, 32)}
+    table = {"extractor": {"pool": 2, "channels": [], "spread": {"pool": 3, "grid_features": 32}}}
+    monkeypatch.setattr(hp, "_table", lambda: table)
+    assert hp.default_extractor("spread") == {"pool": 3, "channels": (), "grid_features": 32}
+    with pytest.raises(ValueError, match="task must be one of"):
+        hp.default_extractor("fry")

@@ -15,7 +15,7 @@ nodes) each hold their own. `env_config` carries the PanEnv keyword arguments (m
 randomize_material, task_options, ...).
 
 `GridStateModule` is the SB3 policy's network as an RLModule: the same features extractor
-(agents.sb3's grid CNN + moments + state MLP) shared by a policy MLP (64, 64, tanh) with a
+(agents.sb3's averaged grid + moments + state layers) shared by a policy MLP (64, 64, tanh) with a
 state-independent log-std (initially -1, as in SB3's PPO here) and a value MLP (64, 64, tanh).
 
 Only this package and the scripts that run it (train_rllib.py, bench_rllib.py, ray_loopback.py)

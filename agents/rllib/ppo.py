@@ -49,10 +49,13 @@ def ppo_config(
 
     Each of `num_env_runners` EnvRunners (0: sample in the driver) holds one PanVectorEnv of
     `num_envs_per_env_runner` pans; the defaults follow agents/sb3/training.py's PPO (1,024 samples
-    per update, minibatches of 256, 5 epochs, lr 3e-4, gamma DEFAULT_GAMMA, GAE 0.95)."""
+    per update, minibatches of 256, 5 epochs, lr 3e-4, gamma DEFAULT_GAMMA, GAE 0.95), and the
+    network's extractor is the task's (agents/hyperparameters.toml) unless model_config names one."""
     require_ray()
     from ray.rllib.algorithms.ppo import PPOConfig
     from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+
+    from agents.sb3.hyperparameters import default_extractor
 
     _check_arguments(task, num_env_runners, num_envs_per_env_runner, train_batch_size, minibatch_size, num_epochs)
     register_envs()
@@ -79,7 +82,10 @@ def ppo_config(
             vf_clip_param=float("inf"),
         )
         .rl_module(
-            rl_module_spec=RLModuleSpec(module_class=grid_state_module_class(), model_config=dict(model_config or {}))
+            rl_module_spec=RLModuleSpec(
+                module_class=grid_state_module_class(),
+                model_config={"extractor": default_extractor(task), **(model_config or {})},
+            )
         )
         .callbacks(success_callbacks_class())
         .debugging(seed=int(seed), log_level="ERROR")

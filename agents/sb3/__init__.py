@@ -31,7 +31,7 @@ from .evaluation import (
     wilson_interval,
 )
 from .extractor import PanFeaturesExtractor, _features_extractor_class, policy_kwargs
-from .hyperparameters import default_curriculum, default_hyperparameters, params_gamma
+from .hyperparameters import default_curriculum, default_extractor, default_hyperparameters, params_gamma
 from .model import SB3Policy, load_model
 from .training import train
 from .vec_env import PanSB3VecEnv, make_sb3_vec_env
@@ -53,6 +53,7 @@ __all__ = [
     "check_task",
     "curve_notes",
     "default_curriculum",
+    "default_extractor",
     "default_hyperparameters",
     "evaluate",
     "load_model",

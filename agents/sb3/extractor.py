@@ -19,9 +19,10 @@ def PanFeaturesExtractor(observation_space: Any, **kwargs: Any) -> Any:  # noqa:
     the averaged grid flattened. With `channels`, stride-2 3x3 convolutions of those widths
     come first, with two fixed channels of cell coordinates appended (CoordConv) so they know
     where in the pan the rice is: the extractor before issue 12's speed-up was pool 1 and
-    channels (16, 32). The linear layer alone trains about 1.5x faster on this 2-core machine
-    and learns the four tasks as well (docs/PERFORMANCE.md, agents/models/README.md): CPU
-    convolution backward at these small widths cost half a PPO update. Beside it, the
+    channels (16, 32). The linear layer alone makes a PPO update about half as long on this
+    2-core machine (CPU convolution backward at these small widths cost half of it) and
+    learned Gather, Spread and Serve from scratch; Toss trains with the pooled convolutions
+    (agents/hyperparameters.toml's [extractor] tables, docs/PERFORMANCE.md). Beside it, the
     grid's per-channel mass and centre (first moments), on the full grid: the centre of mass
     of the rice against the target is what Gather turns on. state: one linear layer. All
     concatenated, then one layer.

@@ -1,5 +1,5 @@
-"""The training hyperparameters per algorithm and task, and each task's curriculum, read from
-agents/hyperparameters.toml."""
+"""The training hyperparameters per algorithm and task, each task's features extractor and its
+curriculum, read from agents/hyperparameters.toml."""
 
 from __future__ import annotations
 
@@ -70,6 +70,16 @@ def default_hyperparameters(algo: str, num_envs: int, task: str | None = None) -
 def params_gamma(algo: str, num_envs: int, hyperparameters: dict | None, task: str | None = None) -> float:
     """The discount training uses: an explicit hyperparameter, else the file's."""
     return float((hyperparameters or {}).get("gamma", default_hyperparameters(algo, num_envs, task)["gamma"]))
+
+
+def default_extractor(task: str | None = None) -> dict:
+    """The features extractor's keyword arguments for `task` (None: the defaults): the file's
+    [extractor] table, then [extractor.<task>] over it, arrays as tuples (`policy_kwargs(**it)`)."""
+    table = _table().get("extractor", {})
+    kwargs = {key: value for key, value in table.items() if not isinstance(value, dict)}
+    if task is not None:
+        kwargs.update(table.get(check_task(task), {}))
+    return {key: tuple(value) if isinstance(value, list) else value for key, value in kwargs.items()}
 
 
 def default_curriculum(task: str) -> dict | None:

@@ -20,7 +20,7 @@ from .checks import ALGOS, check_task
 from .curriculum import SuccessCurriculum, write_curriculum_csv
 from .curves import curve_notes, make_callbacks, plot_learning_curve, write_curve_csv
 from .extractor import policy_kwargs
-from .hyperparameters import default_curriculum, default_hyperparameters, params_gamma
+from .hyperparameters import default_curriculum, default_extractor, default_hyperparameters, params_gamma
 from .model import SB3Policy
 from .vec_env import PanSB3VecEnv
 from .warm_start import pretrain_from_policy
@@ -130,7 +130,8 @@ def _make_model(
     resume: str | Path | None,
     hyperparameters: dict | None,
 ) -> Any:
-    """A new PPO or SAC model on `venv` (the grid+state extractor), or the one saved at `resume`."""
+    """A new PPO or SAC model on `venv` (the grid+state extractor, as the file sets it for `task`),
+    or the one saved at `resume`."""
     # One torch thread: on a shared 2-core machine a second one made a CNN update ~17x slower
     # (threads contend with the simulator's numba threads and other processes).
     torch.set_num_threads(1)
@@ -139,7 +140,7 @@ def _make_model(
         return cls.load(resume, env=venv, device=device, tensorboard_log=tensorboard_log)
     params = default_hyperparameters(algo, venv.num_envs, task)
     params.update(hyperparameters or {})
-    kwargs = policy_kwargs(log_std_init=-1.0 if algo == "ppo" else None, algo=algo)
+    kwargs = policy_kwargs(log_std_init=-1.0 if algo == "ppo" else None, algo=algo, **default_extractor(task))
     return cls(
         "MultiInputPolicy",
         venv,
