@@ -150,7 +150,7 @@ def main(argv=None) -> int:
         if not args.no_ppo:
             ppo = {name: medians[(name, 1)][0] for name in rows}
             now = ppo[NATIVE]
-            against = [f"{name.split(', ', 1)[-1]} {now / ppo[name]:.2f}x" for name in rows if name != NATIVE]
+            against = [f"{name.removeprefix(NATIVE + ', ')} {now / ppo[name]:.2f}x" for name in rows if name != NATIVE]
             print("\nPPO env steps/s, the native adapter now against: " + ", ".join(against))
         print(flush=True)
     return 0
