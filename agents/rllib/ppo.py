@@ -59,6 +59,8 @@ def ppo_config(
 
     _check_arguments(task, num_env_runners, num_envs_per_env_runner, train_batch_size, minibatch_size, num_epochs)
     register_envs()
+    network = {"extractor": default_extractor(task), **(model_config or {})}
+    module = RLModuleSpec(module_class=grid_state_module_class(), model_config=network)
     return (
         PPOConfig()
         .environment(RLLIB_ENV_IDS[task], env_config=dict(env_config or {}))
@@ -81,12 +83,7 @@ def ppo_config(
             vf_loss_coeff=0.5,
             vf_clip_param=float("inf"),
         )
-        .rl_module(
-            rl_module_spec=RLModuleSpec(
-                module_class=grid_state_module_class(),
-                model_config={"extractor": default_extractor(task), **(model_config or {})},
-            )
-        )
+        .rl_module(rl_module_spec=module)
         .callbacks(success_callbacks_class())
         .debugging(seed=int(seed), log_level="ERROR")
         .reporting(metrics_num_episodes_for_smoothing=100)

@@ -51,6 +51,17 @@ def block_mean(x: Any, k: int) -> Any:
     return total / (k * k)
 
 
+def _check_grid_arguments(pool: Any, channels: Any) -> None:
+    """ValueError unless pool is an int >= 1 and channels a list or tuple of ints >= 1. Saved
+    models' extractors call this by name when they are built again on loading."""
+    if isinstance(pool, bool) or not isinstance(pool, int) or pool < 1:
+        raise ValueError(f"pool must be an int >= 1 (cells a side of the averaged blocks), got {pool!r}")
+    widths = channels if isinstance(channels, (list, tuple)) else None
+    if widths is None or not all(isinstance(w, int) and not isinstance(w, bool) and w >= 1 for w in widths):
+        allowed = "a list or tuple of ints >= 1 (convolution widths; () for none)"
+        raise ValueError(f"channels must be {allowed}, got {channels!r}")
+
+
 @functools.cache
 def _features_extractor_class() -> type:
     """The GridStateExtractor class, built on first use (saved models pickle it by value)."""
@@ -72,12 +83,7 @@ def _features_extractor_class() -> type:
             state_features: int = 32,
             features_dim: int = 128,
         ):
-            if isinstance(pool, bool) or not isinstance(pool, int) or pool < 1:
-                raise ValueError(f"pool must be an int >= 1 (cells a side of the averaged blocks), got {pool!r}")
-            widths = channels if isinstance(channels, (list, tuple)) else None
-            if widths is None or not all(isinstance(w, int) and not isinstance(w, bool) and w >= 1 for w in widths):
-                raise ValueError(f"channels must be a list or tuple of ints >= 1 (convolution widths; () for none), "
-                                 f"got {channels!r}")  # fmt: skip
+            _check_grid_arguments(pool, channels)
             super().__init__(observation_space, features_dim)
             grid_space = observation_space["grid"]
             state_space = observation_space["state"]
@@ -88,16 +94,13 @@ def _features_extractor_class() -> type:
             self.pool = pool
             self.register_buffer("pooled_coords", block_mean(self.coords, self.pool).contiguous())
             self.convolved = len(channels) > 0
-            in_channels = c + 2 if self.convolved else c
+            widths = [c + 2 if self.convolved else c, *channels]
             layers: list[nn.Module] = []
-            prev = in_channels
-            for out in channels:
-                layers += [nn.Conv2d(prev, out, kernel_size=3, stride=2, padding=1), nn.ReLU()]
-                prev = out
-            layers.append(nn.Flatten())
-            self.cnn = nn.Sequential(*layers)
+            for into, out in zip(widths, widths[1:]):
+                layers += [nn.Conv2d(into, out, kernel_size=3, stride=2, padding=1), nn.ReLU()]
+            self.cnn = nn.Sequential(*layers, nn.Flatten())
             with torch.no_grad():
-                flat = self.cnn(torch.zeros(1, in_channels, *self.pooled_coords.shape[2:])).shape[1]
+                flat = self.cnn(torch.zeros(1, widths[0], *self.pooled_coords.shape[2:])).shape[1]
             self.grid_head = nn.Sequential(nn.Linear(flat, grid_features), nn.ReLU())
             self.state_net = nn.Sequential(nn.Linear(state_space.shape[0], state_features), nn.ReLU())
             moments = 3 * c
