@@ -11,18 +11,21 @@ from .checks import require_sb3
 
 
 def PanFeaturesExtractor(observation_space: Any, **kwargs: Any) -> Any:  # noqa: N802 - a class factory for lazy torch
-    """A small CNN over obs["grid"] (plus fixed coordinate channels and the grid's first
-    moments) and an MLP over obs["state"] (`_features_extractor_class`'s GridStateExtractor).
+    """Features of obs["grid"] (its block averages and first moments) and obs["state"]
+    (`_features_extractor_class`'s GridStateExtractor).
 
-    grid: two fixed channels of cell coordinates (CoordConv) are appended so the
-    convolutions know where in the pan the rice is; a `pool` x `pool` block average
-    (`block_mean`), two stride-2 3x3 convolutions (`channels`) and a linear layer. The
-    pooling halves a PPO update on this machine (docs/PERFORMANCE.md): CPU convolution
-    backward at these small channel counts costs most of it, and a 2 x 2 average keeps the
-    volume in each block, which is what the tasks score. Beside them, the grid's per-channel
-    mass and centre (first moments), on the full grid: the centre of mass of the rice against
-    the target is what Gather turns on, and a CNN learns that slowly. state: one linear
-    layer. All concatenated, then one layer.
+    grid: a `pool` x `pool` block average (`block_mean`: it keeps the volume in each block,
+    which is what the tasks score), then by default (`channels=()`) one linear layer over
+    the averaged grid flattened. With `channels`, stride-2 3x3 convolutions of those widths
+    come first, with two fixed channels of cell coordinates appended (CoordConv) so they know
+    where in the pan the rice is: the extractor before issue 12's speed-up was pool 1 and
+    channels (16, 32). The linear layer alone makes a PPO update about half as long on this
+    2-core machine (CPU convolution backward at these small widths cost half of it) and
+    learned Gather, Spread and Serve from scratch; Toss trains with the pooled convolutions
+    (agents/hyperparameters.toml's [extractor] tables, docs/PERFORMANCE.md). Beside it, the
+    grid's per-channel mass and centre (first moments), on the full grid: the centre of mass
+    of the rice against the target is what Gather turns on. state: one linear layer. All
+    concatenated, then one layer.
     """
     return _features_extractor_class()(observation_space, **kwargs)
 
@@ -48,6 +51,17 @@ def block_mean(x: Any, k: int) -> Any:
     return total / (k * k)
 
 
+def _check_grid_arguments(pool: Any, channels: Any) -> None:
+    """ValueError unless pool is an int >= 1 and channels a list or tuple of ints >= 1. Saved
+    models' extractors call this by name when they are built again on loading."""
+    if isinstance(pool, bool) or not isinstance(pool, int) or pool < 1:
+        raise ValueError(f"pool must be an int >= 1 (cells a side of the averaged blocks), got {pool!r}")
+    widths = channels if isinstance(channels, (list, tuple)) else None
+    if widths is None or not all(isinstance(w, int) and not isinstance(w, bool) and w >= 1 for w in widths):
+        allowed = "a list or tuple of ints >= 1 (convolution widths; () for none)"
+        raise ValueError(f"channels must be {allowed}, got {channels!r}")
+
+
 @functools.cache
 def _features_extractor_class() -> type:
     """The GridStateExtractor class, built on first use (saved models pickle it by value)."""
@@ -63,14 +77,13 @@ def _features_extractor_class() -> type:
         def __init__(
             self,
             observation_space,
-            channels: Sequence[int] = (16, 32),
+            channels: Sequence[int] = (),
             pool: int = 2,
             grid_features: int = 64,
             state_features: int = 32,
             features_dim: int = 128,
         ):
-            if isinstance(pool, bool) or not isinstance(pool, int) or pool < 1:
-                raise ValueError(f"pool must be an int >= 1 (cells a side of the averaged blocks), got {pool!r}")
+            _check_grid_arguments(pool, channels)
             super().__init__(observation_space, features_dim)
             grid_space = observation_space["grid"]
             state_space = observation_space["state"]
@@ -80,15 +93,14 @@ def _features_extractor_class() -> type:
             self.register_buffer("coords", torch.cat([ys, xs], dim=1).contiguous())
             self.pool = pool
             self.register_buffer("pooled_coords", block_mean(self.coords, self.pool).contiguous())
+            self.convolved = len(channels) > 0
+            widths = [c + 2 if self.convolved else c, *channels]
             layers: list[nn.Module] = []
-            prev = c + 2
-            for out in channels:
-                layers += [nn.Conv2d(prev, out, kernel_size=3, stride=2, padding=1), nn.ReLU()]
-                prev = out
-            layers.append(nn.Flatten())
-            self.cnn = nn.Sequential(*layers)
+            for into, out in zip(widths, widths[1:]):
+                layers += [nn.Conv2d(into, out, kernel_size=3, stride=2, padding=1), nn.ReLU()]
+            self.cnn = nn.Sequential(*layers, nn.Flatten())
             with torch.no_grad():
-                flat = self.cnn(torch.zeros(1, c + 2, *self.pooled_coords.shape[2:])).shape[1]
+                flat = self.cnn(torch.zeros(1, widths[0], *self.pooled_coords.shape[2:])).shape[1]
             self.grid_head = nn.Sequential(nn.Linear(flat, grid_features), nn.ReLU())
             self.state_net = nn.Sequential(nn.Linear(state_space.shape[0], state_features), nn.ReLU())
             moments = 3 * c
@@ -97,7 +109,10 @@ def _features_extractor_class() -> type:
         def forward(self, observations):
             grid = observations["grid"]
             coords = self.coords.expand(grid.shape[0], -1, -1, -1)
-            pooled = torch.cat([block_mean(grid, self.pool), self.pooled_coords.expand(grid.shape[0], -1, -1, -1)], 1)
+            pooled = block_mean(grid, self.pool)
+            if self.convolved:  # channels-last: oneDNN's convolution backward runs faster on it
+                pooled = torch.cat([pooled, self.pooled_coords.expand(grid.shape[0], -1, -1, -1)], 1)
+                pooled = pooled.contiguous(memory_format=torch.channels_last)
             conv = self.grid_head(self.cnn(pooled))
             mass = grid.sum(dim=(2, 3))
             safe = mass.clamp_min(1e-6)
