@@ -46,6 +46,14 @@ def _table() -> dict[str, Any]:
         return tomllib.load(handle)
 
 
+def _over_defaults(table: dict, task: str | None) -> dict:
+    """A table's own keys (its sub-tables left out), then its [<task>] sub-table over them."""
+    values = {key: value for key, value in table.items() if not isinstance(value, dict)}
+    if task is not None:
+        values.update(table.get(check_task(task), {}))
+    return values
+
+
 def default_hyperparameters(algo: str, num_envs: int, task: str | None = None) -> dict:
     """The SB3 constructor arguments for `algo` on `task` (None: the algorithm's defaults) with
     `num_envs` envs: the file's [algo] table, then [algo.task] over it, gamma DEFAULT_GAMMA
@@ -53,10 +61,7 @@ def default_hyperparameters(algo: str, num_envs: int, task: str | None = None) -
     `rollout_samples` becomes n_steps = max(16, rollout_samples // num_envs)."""
     if algo not in ALGOS:
         raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
-    table = _table()[algo]
-    params = {key: value for key, value in table.items() if not isinstance(value, dict)}
-    if task is not None:
-        params.update(table.get(check_task(task), {}))
+    params = _over_defaults(_table()[algo], task)
     params.setdefault("gamma", DEFAULT_GAMMA)
     for key in SCHEDULED:
         if isinstance(params.get(key), str):
@@ -75,10 +80,7 @@ def params_gamma(algo: str, num_envs: int, hyperparameters: dict | None, task: s
 def default_extractor(task: str | None = None) -> dict:
     """The features extractor's keyword arguments for `task` (None: the defaults): the file's
     [extractor] table, then [extractor.<task>] over it, arrays as tuples (`policy_kwargs(**it)`)."""
-    table = _table().get("extractor", {})
-    kwargs = {key: value for key, value in table.items() if not isinstance(value, dict)}
-    if task is not None:
-        kwargs.update(table.get(check_task(task), {}))
+    kwargs = _over_defaults(_table().get("extractor", {}), task)
     return {key: tuple(value) if isinstance(value, list) else value for key, value in kwargs.items()}
 
 
