@@ -101,12 +101,6 @@ def _rows(task: str, env_id: str, n: int, with_references: bool) -> dict:
     return rows
 
 
-def _measure(measure, venv, args, n: int, extractor) -> float:
-    if measure is env_steps_per_second:
-        return measure(venv, args.timesteps, n)
-    return measure(venv, args.timesteps, n, args.task, extractor)
-
-
 def main(argv=None) -> int:
     import torch
 
@@ -130,17 +124,20 @@ def main(argv=None) -> int:
     columns = ["env steps/s (no learning)"] + ([] if args.no_ppo else ["PPO env steps/s"])
     if args.neighbour:
         columns = [f"{c}{tail}" for c in columns for tail in ("", ", neighbour busy")]
+    steps = args.timesteps
     for n in args.num_envs:
         rows = _rows(args.task, env_id, n, with_references=not args.no_ppo)
-        measures = [env_steps_per_second] + ([] if args.no_ppo else [ppo_steps_per_second])
+        measures = [lambda venv, extractor, n=n: env_steps_per_second(venv, steps, n)]
+        if not args.no_ppo:
+            measures.append(lambda venv, extractor, n=n: ppo_steps_per_second(venv, steps, n, args.task, extractor))
         cells = {(name, m): ([], []) for name in rows for m in range(len(measures))}
         for _ in range(args.repeats):  # every row in turn, each repeat: the machine's spells fall on all
             for (name, m), (quiet, busy) in cells.items():
                 make, extractor = rows[name]
-                quiet.append(_measure(measures[m], make(), args, n, extractor))
+                quiet.append(measures[m](make(), extractor))
                 if args.neighbour:
                     with busy_neighbour():
-                        busy.append(_measure(measures[m], make(), args, n, extractor))
+                        busy.append(measures[m](make(), extractor))
         print(f"| {env_id}, {n} envs | " + " | ".join(columns) + " |")
         print("|---|" + "---|" * len(columns))
         medians = {key: [statistics.median(v) for v in pair if v] for key, pair in cells.items()}
