@@ -2,8 +2,8 @@
 and reset-option checks, seeded resets (material randomisation -> pour -> goal), and the
 batched observation and info.
 
-A step is one compiled call, the task's `step_and_read_out` (kernels.py): each pan's physics,
-then its read-out while its arrays are in cache. PanEnv (env.py) is PanCore with one pan;
+A step is two compiled calls: the simulator's step of every pan, then the task's read-out
+(kernels.py). PanEnv (env.py) is PanCore with one pan;
 PanVectorEnv (vector.py) is PanCore with B pans and autoreset.
 """
 
@@ -12,7 +12,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import numbers
-import time
 from typing import Any
 
 import numpy as np
@@ -300,20 +299,10 @@ class PanCore:
         self._advance()
 
     def _advance(self) -> None:
-        """One step and its read-out in one compiled call (`step_and_read_out`). The split made
-        the rates and flicks valid, so the simulator's input checks are skipped."""
-        sim, task = self.sim, self.task
-        flick = self._flick if self._any_flick else None
-        if sim.readout_weights is not task.weights:  # replaced by hand: step, then read out
-            sim.advance(self._rates, flick, self.substeps)
-            self._read_out(advance=True)
-            return
-        threaded, args = sim.kernel_args(self._rates, flick, self.substeps)
-        kernel = self._step_kernels[threaded]
-        readout = (*self._readout_inputs(sim.readout_sums), *self._new_outputs())
-        start = time.perf_counter()
-        sim.num_airborne = kernel(*args, readout)
-        sim.thread_choice.done(time.perf_counter() - start)
+        """One step of every pan, then its read-out. The split made the rates and flicks valid,
+        so the simulator's input checks are skipped."""
+        self.sim.advance(self._rates, self._flick if self._any_flick else None, self.substeps)
+        self._read_out(advance=True)
 
     def evaluate_at_reset(self) -> tuple:
         """The read-out of the state reset() left (spill terms 0, no step counted); returns `results()`."""
@@ -384,7 +373,7 @@ class PanCore:
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
         state["_outputs"] = state["_inputs"] = None
-        del state["kernels"], state["_step_kernels"]  # compiled functions: found again from the task's class
+        del state["kernels"]  # compiled functions: found again from the task's class
         return state
 
     def __setstate__(self, state: dict) -> None:
@@ -393,7 +382,6 @@ class PanCore:
 
     def _bind_kernels(self) -> None:
         self.kernels = task_kernels(type(self.task))
-        self._step_kernels = (self.kernels.step_and_read_out, self.kernels.step_and_read_out_parallel)
 
     def results(self) -> tuple:
         """The last read-out as (reward (B,), terms {name: (B,)}, success (B,), terminated (B,),

@@ -1,15 +1,17 @@
-"""The env's compiled calls: the action split, and a task's step and read-out kernels, built
-per task from its compiled score (`task_kernels`).
+"""The env's compiled calls: the action split, and a task's read-out kernels, built per task
+from its compiled score (`task_kernels`).
 
-A step is one compiled call (`step_and_read_out`): the simulator's pan loop (sim/step.py's
-`pan_loop`) with its per-pan hook bound to the env's read-out (volumes, the observation, the
-task's score and reward), made while each pan's arrays are in cache. The kernels are templates
-whose globals (`task_score`, `read_out_env`, the loop's `after_pan`) are bound per task: numba
+An env step is two compiled calls: the simulator's step (sim/step.py's `step_serial` or
+`step_parallel`, one compilation shared by every task and by PanSimulator), then the task's
+read-out (`read_out`: volumes, the observation, the task's score and reward). The read-out
+kernels are templates whose globals (`task_score`, `read_out_env`) are bound per task: numba
 compiles a call to a global function into the caller, so each task gets kernels of its own
 with no branch on the task. They are bound through a copy of their module's globals
 (`_bound`), not a closure: numba's disk cache keys a closure by its pickled cells, and a
 compiled function pickles with a fresh id in every process, so a closure over the score would
-be compiled anew (and stored again) in every process.
+be compiled anew (and stored again) in every process. The step is not fused with the
+read-out per task: numba optimises a kernel together with everything it calls, so each fused
+copy of the whole simulator took about 25 s to compile (docs/PERFORMANCE.md).
 """
 
 from __future__ import annotations
@@ -25,7 +27,6 @@ from numba import njit, prange
 from ._jit_cache import versioned_cache
 from .actions import A_FLICK, ACTION, ACTION_SIZE, NUM_TILT
 from .observation import OBSERVED_EXTRAS, V_INITIAL, observe_grid, observe_state
-from .sim import step as pan_step
 from .sim.readouts import TOTAL_AIRBORNE, TOTAL_PAN
 from .sim.simulator import C_FLIGHT, C_LEDGER, C_SPILLED, C_TOTALS, serial_and_parallel, volume_column
 from .sim.toss import F_ACTIVE, NUM_LEDGER
@@ -151,29 +152,20 @@ def _read_out_env(b, advance, heights, airborne, body, readout):
 
 
 def _read_out(advance, heights, airborne, body, readout):
-    """read_out_env for every env, in one compiled call (at reset; a step uses
-    `step_and_read_out`). Arguments: read_out_env's."""
+    """read_out_env for every env, in one compiled call (after each step, and at reset).
+    Arguments: read_out_env's."""
     for b in prange(heights.shape[0]):
         read_out_env(b, advance, heights, airborne, body, readout)
-
-
-def _read_out_after_pan(b, h, view, body, readout):
-    """The env's hook in the simulator's pan loop (step.pan_loop's `after_pan`): env b's
-    read-out right after its step, while its arrays are in cache, so an env step is one
-    compiled call. `readout`: read_out_env's, with sums the simulator's readout_sums."""
-    read_out_env(b, True, h, view, body, readout)
 
 
 read_out_env: Any = None  # bound per task, like task_score
 
 
 class TaskKernels(NamedTuple):
-    """A task's compiled read-out (at reset) and step kernels, serial and threaded."""
+    """A task's compiled read-out kernels, serial and threaded."""
 
     read_out: Any
     read_out_parallel: Any
-    step_and_read_out: Any
-    step_and_read_out_parallel: Any
 
 
 _KERNELS: dict[Any, TaskKernels] = {}  # task class -> its kernels
@@ -182,18 +174,15 @@ _KERNELS: dict[Any, TaskKernels] = {}  # task class -> its kernels
 def task_kernels(task_cls: Any) -> TaskKernels:
     """The kernels of the task class `task_cls`, made once per class (numba compiles each on its
     first call, or loads it from the disk cache). Their names carry the task's name and a hash
-    of its module's source: numba's cache checks only the kernels' own files (this one, and
-    sim/step.py for the step's pan loop), so a changed score must give a new name."""
+    of its module's source: numba's cache checks only the kernels' own file (this one), so a
+    changed score must give a new name."""
     if task_cls not in _KERNELS:
         tag = f"{task_cls.name}_{_source_hash(task_cls)}"
         scope = dict(globals(), task_score=task_cls.score)
         with versioned_cache():  # the package's cache folder, whichever module registers the task
             scope["read_out_env"] = njit(cache=True)(_bound(_read_out_env, scope, f"read_out_env_{tag}"))
             read_out = serial_and_parallel(_bound(_read_out, scope, f"read_out_{tag}"))
-            hook = njit(cache=True, inline="always")(_bound(_read_out_after_pan, scope, f"after_pan_{tag}"))
-            loop_scope = dict(vars(pan_step), after_pan=hook)
-            step = serial_and_parallel(_bound(pan_step.pan_loop, loop_scope, f"step_and_read_out_{tag}"))
-        _KERNELS[task_cls] = TaskKernels(*read_out, *step)
+        _KERNELS[task_cls] = TaskKernels(*read_out)
     return _KERNELS[task_cls]
 
 

@@ -258,19 +258,19 @@ def test_any_form_of_the_same_action_gives_the_same_step():
     np.testing.assert_allclose(obs["state"][2:4], [1.0, -1.0], rtol=1e-6)
 
 
-def test_one_call_step_reports_what_step_then_read_out_does():
-    """An env step is one compiled call that reads each pan out right after its physics; with
-    the simulator's read-out weights replaced it takes the two-call path (sim.advance, then the
-    read-out summing the task's weights itself). Both report the same bits."""
-    fused, split = PanEnv(task="gather"), PanEnv(task="gather")
+def test_a_step_with_the_read_out_weights_replaced_reports_the_same_bits():
+    """The simulator's step sums the task's weight fields while each pan is in cache; with its
+    read-out weights replaced by hand, the task's read-out sums them itself (Task.field_sums).
+    Both report the same bits."""
+    kept, split = PanEnv(task="gather"), PanEnv(task="gather")
     split.sim.set_readout_weights(split.task.weights.copy())
     rng = np.random.default_rng(4)
     for episode in range(2):
-        for env in (fused, split):
+        for env in (kept, split):
             env.reset(seed=episode)
         for _ in range(60):
             action = rng.uniform(-1, 1, 3).astype(np.float32)
-            for i, (u, v) in enumerate(zip(fused.step(action), split.step(action))):
+            for i, (u, v) in enumerate(zip(kept.step(action), split.step(action))):
                 assert_tree_equal(u, v, f"item {i}")
 
 

@@ -347,14 +347,13 @@ class PanSimulator:
         (B,) in [0, 1]; substeps an int >= 1."""
         threaded, args = self.kernel_args(tilt_rate, flick, substeps)
         start = time.perf_counter()
-        self.num_airborne = (step_parallel if threaded else step_serial)(*args, None)
+        self.num_airborne = (step_parallel if threaded else step_serial)(*args)
         self.thread_choice.done(time.perf_counter() - start)
 
     def kernel_args(self, tilt_rate: np.ndarray, flick: np.ndarray | None, substeps: int) -> tuple[bool, tuple]:
-        """(threaded, arguments) of the kernel call advance() makes (step.pan_loop's, all but
-        its hook's `extra`), for a kernel made from the same template (the env's, which adds
-        its read-out); its return value is num_airborne. The thread count is thread_choice's:
-        report the call's time to thread_choice.done()."""
+        """(threaded, arguments) of the kernel call advance() makes (step.pan_loop's); its
+        return value is num_airborne. The thread count is thread_choice's: report the call's
+        time to thread_choice.done()."""
         threads = self.thread_choice.next()
         return threads > 1, (
             *self._kernel_arrays(),

@@ -1,8 +1,8 @@
 """One step of one pan and of a batch: the kernels.
 
 `step_pan`: pose -> transport -> toss -> collapse -> spill -> tracer contact time ->
-read-outs; `pan_loop` runs it over the pans, serial or threaded, with a per-pan hook (the
-simulator's kernels: none; the env's, built from the same template in kernels.py: its read-out)."""
+read-outs; `pan_loop` runs it over the pans, serial or threaded. The simulator and the envs
+share these two compilations (an env reads its pans out after them: kernels.py)."""
 
 from __future__ import annotations
 
@@ -173,22 +173,12 @@ def step_pan(b, h, tracer, flow_vel, body, params, inside, wall_cells, plate_cel
                           air_centroid[b], air_changed, weights[b], sums[b])  # fmt: skip
 
 
-@njit(cache=True, inline="always")
-def after_pan(b, h, view, body, extra):
-    """`pan_loop`'s hook after pan b's step: nothing in the simulator's kernel. A kernel made
-    from the template binds its own in a copy of this module's globals (the env's read-out:
-    kernels.task_kernels); inlined, so the simulator's loop has no call."""
-    return None
-
-
 def pan_loop(h, tracer, flow_vel, body, params, inside, wall_cells, plate_cells, geometry, air_h, air_t, ws_f, ws_i,
-             view, air_centroid, weights, sums, commands, flick, transport, collapse_mode, surface, substeps, threads,
-             extra):  # fmt: skip
-    """One step of every pan, in chunks of pans (one per thread, each with its own scratch),
-    with the hook `after_pan(b, h, view, body, extra)` after each pan's step, while its arrays
-    are in cache. A template: compiled here (`step_serial`, `step_parallel`) with the no-op
-    hook, and by kernels.task_kernels with the env's read-out. The arguments up to `threads`
-    are `PanSimulator.kernel_args`, flat rather than one tuple: the dispatch types an array
+             view, air_centroid, weights, sums, commands, flick, transport, collapse_mode, surface, substeps,
+             threads):  # fmt: skip
+    """One step of every pan, in chunks of pans (one per thread, each with its own scratch).
+    Compiled serial and threaded (`step_serial`, `step_parallel`); the arguments are
+    `PanSimulator.kernel_args`, flat rather than one tuple: the dispatch types an array
     argument faster than a tuple of them.
 
     Parameters
@@ -199,7 +189,6 @@ def pan_loop(h, tracer, flow_vel, body, params, inside, wall_cells, plate_cells,
     geometry : in, the pan's fixed vectors (workspace.pack_geometry).
     ws_f, ws_i : (threads, ...) in/out: each thread's scratch (workspace.new_workspace).
     threads : in, how many chunks of pans to run at once (at most ws_f's rows).
-    extra : in/out, the hook's own arguments (None for the simulator's).
 
     Returns
     -------
@@ -214,7 +203,6 @@ def pan_loop(h, tracer, flow_vel, body, params, inside, wall_cells, plate_cells,
             n_flying += step_pan(b, h, tracer, flow_vel, body, params, inside, wall_cells, plate_cells, air_h, air_t,
                                  view, air_centroid, weights, sums, commands, flick, transport, collapse_mode, surface,
                                  substeps, pan_geometry, scratch)  # fmt: skip
-            after_pan(b, h, view, body, extra)
     return n_flying
 
 
