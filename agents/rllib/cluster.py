@@ -40,7 +40,7 @@ def worker_runtime_env(ship_code: bool = False) -> dict:
 def env_runner_report(algo: Any) -> list[dict]:
     """Per remote EnvRunner (or the local one when there are none): the node it runs on, its
     env's class, pans per env and per simulator, each pan's steps since its reset, the
-    batched step() calls its env took (each advances every pan in one compiled call) and
+    batched step() calls its env took (each advances every pan in one compiled step) and
     the env steps they made (batched steps x pans)."""
 
     def probe(runner: Any) -> dict:
