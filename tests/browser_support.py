@@ -41,6 +41,9 @@ def launch_chromium(playwright):
     return playwright.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
 
 
+STARTUP_TIMEOUT_S = 600
+
+
 class ServerThread:
     """A TeleopServer on 127.0.0.1 with its own event loop thread; `stop()` is the server's graceful stop."""
 
@@ -67,7 +70,9 @@ class ServerThread:
 
         self.thread = threading.Thread(target=run, daemon=True)
         self.thread.start()
-        started.wait(30)
+        # the server's env compiles its kernels on a cold numba cache (minutes on a fresh clone)
+        if not started.wait(STARTUP_TIMEOUT_S):
+            raise TimeoutError(f"the teleop server did not start within {STARTUP_TIMEOUT_S} s")
         if failure:
             raise failure[0]
 
