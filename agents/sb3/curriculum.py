@@ -17,10 +17,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
+
+from .curves import write_lines_atomically
 
 CurriculumRow = tuple[int, int, dict]  # (timesteps, stage, the task's values from then on)
 
@@ -71,10 +74,11 @@ class SuccessCurriculum(BaseCallback):
     `retreat` of them succeeded, the stage before starts again (a policy that has stopped
     trying at a harder stage, as Serve's did at the full spill penalty, relearns on the
     easier one instead of never succeeding again). `rows` records (timesteps, stage,
-    the task's values) at the start and at each change. A resumed run (train(resume=...))
-    starts again at the first stage. Evaluation (EvaluationRecorder) builds its own envs, so
-    it always scores the task as built; the training episodes' success (curve.csv) is at
-    the stage of their time.
+    the task's values) at the start and at each change, and with `path` they are written
+    there (`write_curriculum_csv`) at each. `rows`: a resumed run's earlier rows
+    (`read_curriculum_csv`): training goes on at the stage the last of them names.
+    Evaluation (EvaluationRecorder) builds its own envs, so it always scores the task as
+    built; the training episodes' success (curve.csv) is at the stage of their time.
     """
 
     def __init__(
@@ -83,6 +87,8 @@ class SuccessCurriculum(BaseCallback):
         advance: float = 0.5,
         window: int = 64,
         retreat: float | None = None,
+        path: Any = None,
+        rows: Sequence[CurriculumRow] = (),
     ) -> None:
         check_curriculum(stages, advance, window, retreat)
         super().__init__()
@@ -90,7 +96,8 @@ class SuccessCurriculum(BaseCallback):
         self.advance, self.window = float(advance), int(window)
         self.retreat = None if retreat is None else float(retreat)
         self.stage = 0
-        self.rows: list[CurriculumRow] = []
+        self.path = path
+        self.rows: list[CurriculumRow] = list(rows)
         self._success: list[float] = []
         self._task: Any = None
 
@@ -107,13 +114,15 @@ class SuccessCurriculum(BaseCallback):
         if complete[-1] != final:
             complete.append(final)
         self.stages = complete
-        self._enter(0)
+        self._enter(min(self.rows[-1][1], len(complete) - 1) if self.rows else 0)
 
     def _enter(self, stage: int) -> None:
         self.stage = stage
         self._task.set_difficulty(**self.stages[stage])
         self._success = []
         self.rows.append((self.num_timesteps, stage, self._task.difficulty()))
+        if self.path is not None:
+            write_curriculum_csv(self.rows, self.path)
 
     def _on_step(self) -> bool:
         for info, done in zip(self.locals["infos"], self.locals["dones"]):
@@ -133,9 +142,26 @@ class SuccessCurriculum(BaseCallback):
 
 
 def write_curriculum_csv(rows: Sequence[CurriculumRow], path: Any) -> None:
-    """The curriculum's stages as a CSV: timesteps, stage, then one column per task option."""
+    """The curriculum's stages as a CSV: timesteps, stage, then one column per task option
+    (written beside the file and renamed over it: never half a file)."""
     names = sorted({name for _, _, thresholds in rows for name in thresholds})
-    with open(path, "w") as f:
-        f.write(",".join(["timesteps", "stage", *names]) + "\n")
-        for timesteps, stage, thresholds in rows:
-            f.write(",".join([str(timesteps), str(stage), *(str(thresholds.get(n, "")) for n in names)]) + "\n")
+    lines = [",".join(["timesteps", "stage", *names])]
+    for timesteps, stage, thresholds in rows:
+        lines.append(",".join([str(timesteps), str(stage), *(str(thresholds.get(n, "")) for n in names)]))
+    write_lines_atomically(path, lines)
+
+
+def read_curriculum_csv(path: Any, up_to: int) -> list[CurriculumRow]:
+    """The rows of a curriculum CSV (`write_curriculum_csv`) at or before `up_to` env steps; []
+    when there is no such file."""
+    path = Path(path)
+    if not path.exists():
+        return []
+    header, *lines = path.read_text().splitlines()
+    names = header.split(",")[2:]
+    rows: list[CurriculumRow] = []
+    for line in lines:
+        steps, stage, *values = line.split(",")
+        if int(steps) <= up_to:
+            rows.append((int(steps), int(stage), {n: float(v) for n, v in zip(names, values) if v != ""}))
+    return rows

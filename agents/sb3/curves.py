@@ -3,7 +3,9 @@ CSV, their plot and train.txt's notes on them (agents/rllib/training.py writes t
 
 from __future__ import annotations
 
+import os
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -17,11 +19,14 @@ Row = tuple[int, float, float, int]  # (timesteps, mean return, success rate, ep
 
 
 class CurveRecorder(BaseCallback):
-    """Records (timesteps, mean return, success rate) over the episodes ended in each rollout."""
+    """Records (timesteps, mean return, success rate) over the episodes ended in each rollout.
+    With `path`, the CSV (`write_curve_csv`) is written again at every new row, so a run cut
+    short keeps its curve. `rows`: a resumed run's earlier rows, to go on from."""
 
-    def __init__(self) -> None:
+    def __init__(self, path: Path | None = None, rows: Sequence[Row] = ()) -> None:
         super().__init__()
-        self.rows: list[Row] = []
+        self.path = path
+        self.rows: list[Row] = list(rows)
         self._returns: list[float] = []
         self._success: list[bool] = []
 
@@ -34,31 +39,44 @@ class CurveRecorder(BaseCallback):
 
     def _on_rollout_end(self) -> None:
         if self._returns:
-            self.rows.append(
-                (self.num_timesteps, float(np.mean(self._returns)), float(np.mean(self._success)), len(self._returns))
-            )
+            row = (self.num_timesteps, float(np.mean(self._returns)), float(np.mean(self._success)), len(self._returns))
+            _add_row(self.rows, row, self.path)
             self._returns, self._success = [], []
 
 
 class EvaluationRecorder(BaseCallback):
-    """Evaluates the deterministic policy on `task` every `eval_freq` env steps and at the end."""
+    """Evaluates the deterministic policy on `task` every `eval_freq` env steps and at the end;
+    `path` and `rows` as CurveRecorder's."""
 
-    def __init__(self, task: str, eval_freq: int, eval_episodes: int, eval_seed: int, env_kwargs: dict | None) -> None:
+    def __init__(
+        self,
+        task: str,
+        eval_freq: int,
+        eval_episodes: int,
+        eval_seed: int,
+        env_kwargs: dict | None,
+        path: Path | None = None,
+        rows: Sequence[Row] = (),
+    ) -> None:
         super().__init__()
         self.task, self.eval_freq, self.eval_episodes, self.eval_seed = task, eval_freq, eval_episodes, eval_seed
         self.env_kwargs = env_kwargs or {}
-        self.rows: list[Row] = []
+        self.path = path
+        self.rows: list[Row] = list(rows)
         self.seconds = 0.0  # spent evaluating (train() leaves it out of the training throughput)
         self._next = eval_freq
+
+    def _on_training_start(self) -> None:
+        # a resumed model's count goes on: the next evaluation is the next multiple of eval_freq
+        self._next = max(self._next, (self.num_timesteps // self.eval_freq + 1) * self.eval_freq)
 
     def _evaluate(self) -> None:
         start = time.perf_counter()
         runs = run_episodes(
             SB3Policy(self.model), self.task, episodes=self.eval_episodes, seed=self.eval_seed, **self.env_kwargs
         )
-        self.rows.append(
-            (self.num_timesteps, float(runs["return"].mean()), float(runs["success"].mean()), self.eval_episodes)
-        )
+        row = (self.num_timesteps, float(runs["return"].mean()), float(runs["success"].mean()), self.eval_episodes)
+        _add_row(self.rows, row, self.path)
         self.seconds += time.perf_counter() - start
 
     def _on_step(self) -> bool:
@@ -81,13 +99,15 @@ def make_callbacks(
     eval_episodes: int = 10,
     eval_seed: int = VALIDATION_SEED,
     env_kwargs: dict | None = None,
+    earlier: dict[str, list[Row]] | None = None,
 ) -> tuple:
     """(curve, checkpoint, evaluation) callbacks; evaluation is None without a task or with
     eval_episodes 0. curve.rows: (timesteps, mean return, success rate, episodes) of the
     training episodes ended in each rollout; evaluation.rows: the same for `eval_episodes`
     deterministic episodes (seeds eval_seed + k, `run_episodes`) every `eval_freq` env steps
     and once at the end of training, so even a run in which no training episode ended has a
-    curve."""
+    curve. Both write run_dir's curve.csv and eval_curve.csv as they go; `earlier`: a resumed
+    run's rows by file name (`read_earlier_curves`), which they go on from."""
     checkpoint = CheckpointCallback(
         save_freq=max(1, checkpoint_freq // num_envs), save_path=str(run_dir / "checkpoints"), name_prefix="model"
     )
@@ -95,18 +115,62 @@ def make_callbacks(
         raise ValueError(f"eval_episodes must be an int >= 0, got {eval_episodes!r}")
     if isinstance(eval_freq, bool) or not isinstance(eval_freq, int) or eval_freq < 1:
         raise ValueError(f"eval_freq must be an int >= 1 (env steps), got {eval_freq!r}")
+    earlier = earlier or {}
     evaluation = None
     if task is not None and eval_episodes > 0:
-        evaluation = EvaluationRecorder(task, eval_freq, eval_episodes, eval_seed, env_kwargs)
-    return CurveRecorder(), checkpoint, evaluation
+        evaluation = EvaluationRecorder(task, eval_freq, eval_episodes, eval_seed, env_kwargs,
+                                        run_dir / EVAL_CSV, earlier.get(EVAL_CSV, ()))  # fmt: skip
+    return CurveRecorder(run_dir / CURVE_CSV, earlier.get(CURVE_CSV, ())), checkpoint, evaluation
+
+
+CURVE_CSV, EVAL_CSV = "curve.csv", "eval_curve.csv"
+CURVE_HEADER = "timesteps,mean_return,success_rate,episodes"
+
+
+def _add_row(rows: list, row: tuple, path: Path | None) -> None:
+    rows.append(row)
+    if path is not None:
+        write_curve_csv(rows, path)
 
 
 def write_curve_csv(rows: Any, path: Path) -> None:
     """rows of (timesteps, mean return, success rate, episodes) as a CSV with a header."""
-    with open(path, "w") as f:
-        f.write("timesteps,mean_return,success_rate,episodes\n")
-        for row in rows:
-            f.write(",".join(str(v) for v in row) + "\n")
+    write_lines_atomically(path, [CURVE_HEADER, *(",".join(str(v) for v in row) for row in rows)])
+
+
+def write_lines_atomically(path: Path, lines: Sequence[str]) -> None:
+    """`lines` as the text file `path`, written beside it and then renamed over it: a reader
+    (or a run killed mid-write) sees the old file or the new one, never half of one."""
+    path = Path(path)
+    part = path.with_name(path.name + ".part")
+    part.write_text("".join(line + "\n" for line in lines))
+    os.replace(part, path)
+
+
+def read_curve_csv(path: Path, up_to: int) -> list[Row]:
+    """The rows of a curve CSV (`write_curve_csv`) at or before `up_to` env steps; [] when there
+    is no such file."""
+    path = Path(path)
+    if not path.exists():
+        return []
+    rows = []
+    for line in path.read_text().splitlines()[1:]:
+        steps, mean_return, success, episodes = line.split(",")
+        if int(steps) <= up_to:
+            rows.append((int(steps), float(mean_return), float(success), int(episodes)))
+    return rows
+
+
+def read_earlier_curves(run_dir: Path, up_to: int) -> dict[str, list[Row]]:
+    """A run's curve.csv and eval_curve.csv rows at or before `up_to` env steps, by file name
+    (`make_callbacks`'s `earlier`)."""
+    return {name: read_curve_csv(Path(run_dir) / name, up_to) for name in (CURVE_CSV, EVAL_CSV)}
+
+
+def earlier_run_dir(model_zip: str | Path) -> Path:
+    """The run directory a saved model came from: its folder, or the run's for a checkpoint."""
+    folder = Path(model_zip).parent
+    return folder.parent if folder.name == "checkpoints" else folder
 
 
 def curve_notes(eval_rows: Any, plotted: bool, timesteps: int) -> str:

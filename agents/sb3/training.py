@@ -17,8 +17,15 @@ from agents.video import record_video
 from granular_env import ENV_IDS
 
 from .checks import ALGOS, check_task
-from .curriculum import SuccessCurriculum, write_curriculum_csv
-from .curves import curve_notes, make_callbacks, plot_learning_curve, write_curve_csv
+from .curriculum import SuccessCurriculum, read_curriculum_csv, write_curriculum_csv
+from .curves import (
+    curve_notes,
+    earlier_run_dir,
+    make_callbacks,
+    plot_learning_curve,
+    read_earlier_curves,
+    write_curve_csv,
+)
 from .extractor import policy_kwargs
 from .hyperparameters import default_curriculum, default_extractor, default_hyperparameters, params_gamma
 from .model import SB3Policy
@@ -57,7 +64,8 @@ def train(
     ended in each rollout), eval_curve.csv (`eval_episodes` deterministic episodes every
     `eval_freq` env steps and at the end; 0 episodes: none), learning_curve.png (both against
     env steps; train.txt says why when there is nothing to plot), eval.mp4 (or eval.gif with
-    video_format="gif": one seeded episode). `resume` continues a saved model zip (its steps).
+    video_format="gif": one seeded episode); the CSVs grow as it runs. `resume` continues a saved
+    model zip, with its run's curves and curriculum stage up to its steps (`_callbacks`).
     `warm_start="heuristic"` (PPO, new models only) first clones the task's scripted
     controller into the policy (`pretrain_from_policy`, options in `warm_start_kwargs`) and
     saves that model as checkpoints/model_0_steps.zip before PPO fine-tunes it.
@@ -66,7 +74,7 @@ def train(
     False never, a dict: SuccessCurriculum's arguments. Evaluation scores the task as built.
     """
     _check_train_args(task, algo, timesteps, warm_start, resume)
-    stages = _curriculum(task, curriculum)
+    options = _curriculum(task, curriculum)
     run_dir = Path(run_dir) if run_dir is not None else Path("runs") / f"{task}-{algo}-{seed}"
     run_dir.mkdir(parents=True, exist_ok=True)
     env_kwargs = _shaping_discount(env_kwargs or {}, params_gamma(algo, num_envs, hyperparameters, task))
@@ -75,9 +83,7 @@ def train(
     model = _make_model(algo, task, venv, seed, device, tb, verbose, resume, hyperparameters)
     if warm_start is not None:
         _warm_start(model, task, run_dir, seed, env_kwargs, verbose, warm_start_kwargs)
-    callbacks = make_callbacks(
-        run_dir, checkpoint_freq, num_envs, task, eval_freq, eval_episodes, env_kwargs=env_kwargs
-    ) + (stages,)  # (curve, checkpoint, evaluation, curriculum)
+    callbacks = _callbacks(run_dir, model, resume, options, checkpoint_freq, task, eval_freq, eval_episodes, env_kwargs)
     elapsed = _learn(model, callbacks, int(timesteps), progress_bar, resume is None, f"{task}-{algo}")
     model.save(run_dir / "model.zip")
     run = f"task={task} algo={algo} seed={seed} timesteps={timesteps} num_envs={num_envs}"
@@ -174,15 +180,46 @@ def _warm_start(
     )
 
 
-def _curriculum(task: str, curriculum: bool | dict) -> SuccessCurriculum | None:
-    """The curriculum callback `train`'s `curriculum` asks for, or None."""
+CURRICULUM_CSV = "curriculum.csv"
+
+
+def _callbacks(
+    run_dir: Path,
+    model: Any,
+    resume: str | Path | None,
+    curriculum: dict | None,
+    checkpoint_freq: int,
+    task: str,
+    eval_freq: int,
+    eval_episodes: int,
+    env_kwargs: dict,
+) -> tuple:
+    """(curve, checkpoint, evaluation, curriculum) callbacks (`make_callbacks`; the curriculum
+    None without one), writing run_dir's CSVs as they grow. A resumed model goes on from the
+    rows its run (the zip's folder, or the run's for a checkpoint) wrote up to its steps: the
+    curves, and the curriculum at the stage they reached."""
+    earlier, steps = (earlier_run_dir(resume) if resume is not None else None), model.num_timesteps
+    callbacks = make_callbacks(
+        run_dir, checkpoint_freq, model.get_env().num_envs, task, eval_freq, eval_episodes, env_kwargs=env_kwargs,
+        earlier=read_earlier_curves(earlier, steps) if earlier is not None else None,
+    )  # fmt: skip
+    if curriculum is None:
+        return (*callbacks, None)
+    rows = read_curriculum_csv(earlier / CURRICULUM_CSV, steps) if earlier is not None else []
+    return (*callbacks, SuccessCurriculum(**curriculum, path=run_dir / CURRICULUM_CSV, rows=rows))
+
+
+def _curriculum(task: str, curriculum: bool | dict) -> dict | None:
+    """The SuccessCurriculum arguments `train`'s `curriculum` asks for (checked), or None."""
     if isinstance(curriculum, bool):
         options = default_curriculum(task) if curriculum else None
     elif isinstance(curriculum, dict):
         options = curriculum
     else:
         raise TypeError(f"curriculum must be a bool or a dict of SuccessCurriculum arguments, got {curriculum!r}")
-    return None if options is None else SuccessCurriculum(**options)
+    if options is not None:
+        SuccessCurriculum(**options)  # its checks, before anything is made
+    return options
 
 
 def _learn(model: Any, callbacks: tuple, timesteps: int, progress_bar: bool, reset: bool, name: str) -> float:
@@ -205,7 +242,7 @@ def _write_curves(run_dir: Path, callbacks: tuple, title: str, run: str, timeste
     learning_curve.png and train.txt."""
     curve, _, evaluation, stages = callbacks
     if stages is not None:
-        write_curriculum_csv(stages.rows, run_dir / "curriculum.csv")
+        write_curriculum_csv(stages.rows, run_dir / CURRICULUM_CSV)
     write_curve_csv(curve.rows, run_dir / "curve.csv")
     eval_rows = evaluation.rows if evaluation is not None else []
     if evaluation is not None:

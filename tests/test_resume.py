@@ -1,0 +1,49 @@
+"""train() writes its curves as they grow, and a resumed run goes on from the run it came from:
+its curves, its curriculum stage and its step count."""
+
+from __future__ import annotations
+
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from agents.sb3 import train  # noqa: E402
+from agents.sb3 import training as training_module  # noqa: E402
+from agents.sb3.curriculum import read_curriculum_csv, write_curriculum_csv  # noqa: E402
+from agents.sb3.curves import earlier_run_dir, read_curve_csv  # noqa: E402
+
+SMALL = {"n_steps": 64, "batch_size": 64, "n_epochs": 1}
+STAGES = {"stages": [{"landed_fraction": 0.1}, {"landed_fraction": 0.2}], "advance": 1.0, "window": 1000}
+
+
+def _train(run_dir, **kwargs):
+    return train("toss", "ppo", 256, seed=0, num_envs=4, run_dir=run_dir, tensorboard=False, video=False,
+                 eval_episodes=1, eval_freq=256, curriculum=STAGES, hyperparameters=SMALL, **kwargs)  # fmt: skip
+
+
+def test_the_curves_are_written_as_they_grow_not_only_at_the_end(tmp_path, monkeypatch):
+    monkeypatch.setattr(training_module, "_write_curves", lambda *args: None)  # as if the run died at its end
+    _train(tmp_path / "run")
+    assert [row[0] for row in read_curve_csv(tmp_path / "run" / "eval_curve.csv", 10**9)] == [256]
+    assert [row[:2] for row in read_curriculum_csv(tmp_path / "run" / "curriculum.csv", 10**9)] == [(0, 0)]
+    assert not list((tmp_path / "run").glob("*.part"))
+
+
+def test_a_resumed_run_goes_on_from_its_runs_curves_and_curriculum_stage(tmp_path):
+    _, first = _train(tmp_path / "first")
+    rows = read_curriculum_csv(first / "curriculum.csv", 256)
+    assert [row[:2] for row in rows] == [(0, 0)] and rows[0][2]["landed_fraction"] == 0.1
+    # say the first run had reached the second stage at step 128, and had one more row after its end
+    reached = (128, 1, {**rows[0][2], "landed_fraction": 0.2})
+    write_curriculum_csv([*rows, reached, (999, 0, rows[0][2])], first / "curriculum.csv")
+    model, second = _train(tmp_path / "second", resume=first / "checkpoints" / ".." / "model.zip")
+    assert model.num_timesteps == 512
+    assert model.get_env().unwrapped.venv.task.difficulty()["landed_fraction"] == 0.2
+    resumed = read_curriculum_csv(second / "curriculum.csv", 10**9)
+    assert [row[:2] for row in resumed] == [(0, 0), (128, 1), (256, 1)]  # the row after the model's steps is gone
+    assert [row[0] for row in read_curve_csv(second / "eval_curve.csv", 10**9)] == [256, 512]
+
+
+def test_a_checkpoints_run_is_the_folder_above_it(tmp_path):
+    assert earlier_run_dir(tmp_path / "run" / "checkpoints" / "model_50000_steps.zip") == tmp_path / "run"
+    assert earlier_run_dir(tmp_path / "run" / "model.zip") == tmp_path / "run"
