@@ -119,3 +119,30 @@ def test_two_node_stand_in_samples_on_both_nodes(tmp_path):
     runners = [line for line in lines if line.startswith("env_runner ")]
     assert len(runners) == 2 and len({line.split()[1] for line in runners}) == 2  # one runner per node
     assert all("env=PanVectorEnv pans=16 batched_steps=128 env_steps_sampled=2048" in line for line in runners)
+
+
+def test_a_run_cut_short_keeps_the_curve_of_its_finished_iterations(tmp_path):
+    """_run writes curve.csv after every iteration: an Algorithm that dies in its third
+    train() leaves the two before it (the first, with no episode ended yet, not plotted)."""
+    from agents.rllib import training as rllib_training
+    from agents.sb3.curves import read_curve_csv
+
+    results = [
+        {"env_runners": {"num_env_steps_sampled_lifetime": 1024}},
+        {"env_runners": {"num_env_steps_sampled_lifetime": 2048, "episode_return_mean": -1.5, "is_success": 0.25,
+                         "num_episodes_lifetime": 8}},  # fmt: skip
+    ]
+
+    class DiesOnItsThirdIteration:
+        def train(self):
+            if not results:
+                raise RuntimeError("the cluster went away")
+            return results.pop(0)
+
+    class Config:
+        def build_algo(self):
+            return DiesOnItsThirdIteration()
+
+    with pytest.raises(RuntimeError, match="went away"):
+        rllib_training._run(Config(), 10_000, tmp_path, verbose=False)
+    assert read_curve_csv(tmp_path / "curve.csv", 10**9) == [(2048, -1.5, 0.25, 8)]

@@ -111,7 +111,10 @@ def _start_ray(address: str | None, num_cpus: int | None, verbose: bool, ship_co
 
 def _run(config: Any, timesteps: int, run_dir: Path, verbose: bool) -> tuple[list, float, list[dict], Path]:
     """Build the Algorithm and train it to `timesteps` env steps: (rows of `result_row`,
-    seconds, `env_runner_report`, the checkpoint saved in run_dir/checkpoint)."""
+    seconds, `env_runner_report`, the checkpoint saved in run_dir/checkpoint). curve.csv is
+    written again after every iteration, so a run cut short keeps its curve."""
+    from agents.sb3 import write_curve_csv
+
     algo = config.build_algo()
     rows: list[tuple[int, float, float, int]] = []
     start = time.perf_counter()
@@ -120,6 +123,7 @@ def _run(config: Any, timesteps: int, run_dir: Path, verbose: bool) -> tuple[lis
         row = result_row(algo.train())
         steps, mean_return, success, episodes = row
         rows.append(row)
+        write_curve_csv(_ended(rows), run_dir / "curve.csv")
         if verbose:
             print(
                 f"{steps} env steps: mean return {mean_return:.1f}, success {success:.2f} ({episodes} episodes)",
@@ -130,6 +134,11 @@ def _run(config: Any, timesteps: int, run_dir: Path, verbose: bool) -> tuple[lis
     checkpoint = Path(algo.save_to_path((run_dir / "checkpoint").resolve()))
     algo.stop()
     return rows, elapsed, runners, checkpoint
+
+
+def _ended(rows: list) -> list:
+    """The rows of iterations after which some episode had ended (a mean return to plot)."""
+    return [r for r in rows if np.isfinite(r[1])]
 
 
 def _write_run(
@@ -149,7 +158,7 @@ def _write_run(
     from agents.video import record_video
 
     steps = rows[-1][0]
-    ended = [r for r in rows if np.isfinite(r[1])]
+    ended = _ended(rows)
     write_curve_csv(ended, run_dir / "curve.csv")
     eval_rows = []
     if evaluation_episodes:
