@@ -12,10 +12,11 @@ import numpy as np
 from granular_env.env import PanEnv
 from granular_env.pan import Pan
 from granular_env.sim.simulator import PanSimulator
+from granular_env.sim.step import PARALLEL_MIN_ENVS
 from granular_env.tasks.registry import TASKS
 from granular_env.vector import PanVectorEnv
 
-BATCH = 8  # the smallest batch that runs the threaded kernels (sim/step.py's PARALLEL_MIN_ENVS)
+BATCH = PARALLEL_MIN_ENVS  # the smallest batch that runs the threaded kernels
 STEPS = 4  # the thread choice probes one thread and the pool in turn: a few steps run both
 
 
