@@ -152,14 +152,13 @@ def _write_run(
     elapsed: float,
     runners: list[dict],
 ) -> None:
-    """curve.csv, eval.md (with evaluation episodes), learning_curve.png, the video (`video_of`:
-    record_video's seed and format) and train.txt."""
-    from agents.sb3 import EVALUATION_SEED, curve_notes, evaluate, markdown_table, plot_learning_curve, write_curve_csv
+    """eval.md (with evaluation episodes), learning_curve.png, the video (`video_of`:
+    record_video's seed and format) and train.txt (`_run` has written curve.csv)."""
+    from agents.sb3 import EVALUATION_SEED, curve_notes, evaluate, markdown_table, plot_learning_curve
     from agents.video import record_video
 
     steps = rows[-1][0]
-    ended = _ended(rows)
-    write_curve_csv(ended, run_dir / "curve.csv")
+    ended = _ended(rows)  # curve.csv: written by _run after every iteration
     eval_rows = []
     if evaluation_episodes:
         result = evaluate(policy, task, episodes=evaluation_episodes, seed=EVALUATION_SEED)

@@ -30,6 +30,9 @@ class CurveRecorder(BaseCallback):
         self._returns: list[float] = []
         self._success: list[bool] = []
 
+    def _on_training_start(self) -> None:
+        _write_rows(self.rows, self.path)  # the file exists from the start, with any earlier rows
+
     def _on_step(self) -> bool:
         for info, done in zip(self.locals["infos"], self.locals["dones"]):
             if done and "episode" in info:
@@ -69,6 +72,7 @@ class EvaluationRecorder(BaseCallback):
     def _on_training_start(self) -> None:
         # a resumed model's count goes on: the next evaluation is the next multiple of eval_freq
         self._next = max(self._next, (self.num_timesteps // self.eval_freq + 1) * self.eval_freq)
+        _write_rows(self.rows, self.path)
 
     def _evaluate(self) -> None:
         start = time.perf_counter()
@@ -106,8 +110,9 @@ def make_callbacks(
     training episodes ended in each rollout; evaluation.rows: the same for `eval_episodes`
     deterministic episodes (seeds eval_seed + k, `run_episodes`) every `eval_freq` env steps
     and once at the end of training, so even a run in which no training episode ended has a
-    curve. Both write run_dir's curve.csv and eval_curve.csv as they go; `earlier`: a resumed
-    run's rows by file name (`read_earlier_curves`), which they go on from."""
+    curve. Both write run_dir's curve.csv and eval_curve.csv when training starts and at each
+    new row; `earlier`: a resumed run's rows by file name (`read_earlier_curves`), which they
+    go on from."""
     checkpoint = CheckpointCallback(
         save_freq=max(1, checkpoint_freq // num_envs), save_path=str(run_dir / "checkpoints"), name_prefix="model"
     )
@@ -129,6 +134,10 @@ CURVE_HEADER = "timesteps,mean_return,success_rate,episodes"
 
 def _add_row(rows: list, row: tuple, path: Path | None) -> None:
     rows.append(row)
+    _write_rows(rows, path)
+
+
+def _write_rows(rows: list, path: Path | None) -> None:
     if path is not None:
         write_curve_csv(rows, path)
 

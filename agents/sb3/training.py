@@ -17,15 +17,8 @@ from agents.video import record_video
 from granular_env import ENV_IDS
 
 from .checks import ALGOS, check_task
-from .curriculum import SuccessCurriculum, read_curriculum_csv, write_curriculum_csv
-from .curves import (
-    curve_notes,
-    earlier_run_dir,
-    make_callbacks,
-    plot_learning_curve,
-    read_earlier_curves,
-    write_curve_csv,
-)
+from .curriculum import SuccessCurriculum, read_curriculum_csv
+from .curves import curve_notes, earlier_run_dir, make_callbacks, plot_learning_curve, read_earlier_curves
 from .extractor import policy_kwargs
 from .hyperparameters import default_curriculum, default_extractor, default_hyperparameters, params_gamma
 from .model import SB3Policy
@@ -238,15 +231,9 @@ def _learn(model: Any, callbacks: tuple, timesteps: int, progress_bar: bool, res
 
 
 def _write_curves(run_dir: Path, callbacks: tuple, title: str, run: str, timesteps: int, elapsed: float) -> None:
-    """curve.csv, eval_curve.csv (with evaluation), curriculum.csv (with a curriculum),
-    learning_curve.png and train.txt."""
-    curve, _, evaluation, stages = callbacks
-    if stages is not None:
-        write_curriculum_csv(stages.rows, run_dir / CURRICULUM_CSV)
-    write_curve_csv(curve.rows, run_dir / "curve.csv")
+    """learning_curve.png and train.txt (the callbacks have written the CSVs as they went)."""
+    curve, _, evaluation, _ = callbacks
     eval_rows = evaluation.rows if evaluation is not None else []
-    if evaluation is not None:
-        write_curve_csv(eval_rows, run_dir / "eval_curve.csv")
     plotted = plot_learning_curve(curve.rows, run_dir / "learning_curve.png", title, eval_rows)
     extra = f" (evaluation {evaluation.seconds:.1f} s more)" if evaluation is not None else ""
     speed = timesteps / max(elapsed, 1e-9)
