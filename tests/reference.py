@@ -58,6 +58,7 @@ from granular_env.sim.params import (
     P_ROLL,
     P_ROLL_DEPTH,
     P_SPEED,
+    P_TALUS_PASSES,
     P_TALUS_RATE,
     P_TALUS_TOL,
     P_TAN_REPOSE,
@@ -69,7 +70,7 @@ from granular_env.sim.params import (
     P_WALL,
     pack_params,
 )
-from granular_env.sim.transport import BACK_SLOPE
+from granular_env.sim.transport import BACK_SLOPE, JAM_SHARE
 from granular_env.sim.transport_flow import REST_SPEED, ROLL_CAP
 
 # Face states (the kernel's codes, so the two classifications can be compared directly)
@@ -653,7 +654,8 @@ def transport_step(h, tracer, inside, vel, offset, pose, pr, cell, xs, ys, jam):
     while an axis's pending offset reaches half a cell the field shifts one cell along the axis
     with the larger pending |offset| (ties: rows, the kernel's choice), the offset losing that
     cell; each shift's blocked share is taken off the velocity along its axis, and a shift
-    that moves nothing (blocked share 1) drops that axis's offset and jams it."""
+    that moves (almost) nothing (blocked share at least JAM_SHARE) drops that axis's offset
+    and jams it."""
     vel, jam = update_bulk_velocity(vel, pose, pr, jam)
     offset = np.array(offset, dtype=float)
     h = np.array(h, dtype=float)
@@ -674,7 +676,7 @@ def transport_step(h, tracer, inside, vel, offset, pose, pr, cell, xs, ys, jam):
         h, tracer, blocked = shift_field(h, tracer, inside, dy, dx, climb[axis], cn, b, pr[P_WALL])
         moved |= blocked < 1.0
         vel[axis] *= 1.0 - blocked
-        if blocked >= 1.0:
+        if blocked >= JAM_SHARE:
             offset[axis] = 0.0
             jam[axis] = float(step)
     return moved, h, tracer, vel, offset, jam
@@ -1067,7 +1069,9 @@ def proposed_collapse(h, tracer, inside, pr, pitch, roll, xs, ys, cell, surface=
     applied at once, all scaled by the one share at which no cell is cut below 0 and the pan's
     centre of mass moves within the gravity reach of the tallest cut column. After a region
     collapse the relaxation is judged again on the new field, within what is left of the
-    reach; without one, the scan's fluxes are applied (within the whole reach)."""
+    reach; without one, the scan's fluxes are applied (within the whole reach). Then further
+    relaxation passes, up to P_TALUS_PASSES in all, each judged on the field the last left,
+    while one moves rice and the reach has room."""
     h = np.array(h, dtype=float)
     tracer = None if tracer is None else np.array(tracer, dtype=float)
     tan_r = pr[P_TAN_REPOSE]
@@ -1094,12 +1098,26 @@ def proposed_collapse(h, tracer, inside, pr, pitch, roll, xs, ys, cell, surface=
         if collapsed:
             used = apply_region_collapses(h, tracer, acc_cut, acc_fill, acc_fill_t, pr, cn, xs, ys)
             e = np.where(inside, cn * h + b, 0.0)
-    if collapsed:
-        _, delta_h, delta_t, moved, shift, column = slope_scan(h, tracer, e, inside, pr, cn, bx, by, cell)
+    passes = int(pr[P_TALUS_PASSES])
+    if not collapsed:  # the first pass's fluxes came with the candidates
+        passes -= 1
         if moved:
-            apply_fluxes(h, tracer, delta_h, delta_t, gravity_share(shift, column, used, pr, cn))
-    elif moved:
-        apply_fluxes(h, tracer, delta_h, delta_t, gravity_share(shift, column, 0.0, pr, cn))
+            share = gravity_share(shift, column, 0.0, pr, cn)
+            apply_fluxes(h, tracer, delta_h, delta_t, share)
+            used = share * shift
+    more = moved or collapsed
+    for _ in range(passes):
+        if not more:
+            break
+        e = np.where(inside, cn * h + b, 0.0)
+        _, delta_h, delta_t, more, shift, giving = slope_scan(h, tracer, e, inside, pr, cn, bx, by, cell)
+        column = min(giving, column)  # the reach is judged on the step's first scan's columns
+        share = gravity_share(shift, column, used, pr, cn) if more else 0.0
+        if share <= 0.0:
+            more = False
+            continue
+        apply_fluxes(h, tracer, delta_h, delta_t, share)
+        used += share * shift
     return collapsed or moved, h, tracer
 
 

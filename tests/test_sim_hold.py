@@ -18,13 +18,10 @@ from granular_env.sim.params import SimParams
 
 TRANSPORTS = ["rigid", "flow"]
 # The spill-rate criterion's known shortfalls, (transport, material): (strict, why). The
-# rigid body keeps at least V_fluid everywhere (up to 2.3x where rice rests above the level on
-# the slope), but the collapse's slope relaxation then drains that excess slowly (with
-# SimParams(talus_rate=2.0) a pour is done within about 7 s).
+# rigid body meets it since a shift that blocks 99% of the body jams it and the collapse's
+# relaxation makes its passes per 1/120 s at any step (before, 1000 mL pours drained 0.1-0.8%
+# of V0 per s over the last 5 s at 20-40 deg).
 RATE_SHORT = {
-    ("rigid", "stew"): (False, "drains 0.1-0.6% of V0 per s over the last 5 s at 20-40 deg"),
-    ("rigid", "fried_rice"): (False, "1000 mL pours drain 0.2-0.8% of V0 per s at 20-40 deg in some runs"),
-    ("rigid", "dry_sand"): (False, "1000 mL pours drain 0.1-0.3% of V0 per s at 25-35 deg in some runs"),
     # The flow meets it for rice and sand since its rolling layer and per-sub-step spill (before,
     # 2-5x V_fluid pours at 30-40 deg kept spilling 0.15-0.7% of V0 per s). Stew (repose 12 deg)
     # keeps rolling over the wall top once the rolling layer reads the exact world-frame slope

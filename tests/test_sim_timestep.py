@@ -10,7 +10,14 @@ from sim_helpers import settle
 from test_sim_collapse_speed import HEAP_HEIGHT, wall_heap
 
 from granular_env import MATERIALS, Pan, PanSimulator, SimParams
-from granular_env.sim.params import P_LEGACY_PASSES, P_SPEED, collapse_per_step, pack_params
+from granular_env.sim.params import (
+    P_LEGACY_PASSES,
+    P_SPEED,
+    P_TALUS_PASSES,
+    P_TALUS_RATE,
+    collapse_per_step,
+    pack_params,
+)
 
 CTRL_DT = 1.0 / 30.0
 FINE = SimParams()  # 1/120 s
@@ -26,6 +33,21 @@ def test_collapse_speed_compounds_over_the_reference_step():
     assert row[P_SPEED] == pytest.approx(0.82149375, abs=1e-12)
     assert row[P_LEGACY_PASSES] == 4
     assert pack_params(FINE, rice, 0.012, 0.05)[P_LEGACY_PASSES] == 1
+
+
+def test_the_relaxation_makes_its_passes_per_reference_step_at_any_step():
+    """A pass moves rice one cell, so a 1/30 s step makes the four passes of four 1/120 s
+    steps, each at the per-pass rate (talus_rate 2.0 x collapse_speed); a step shorter than
+    the reference makes one pass at the compounded-down rate."""
+    rice = MATERIALS["fried_rice"]  # collapse_speed 0.35: 0.7 of the excess per pass
+    coarse, fine = pack_params(COARSE, rice, 0.012, 0.05), pack_params(FINE, rice, 0.012, 0.05)
+    assert (coarse[P_TALUS_PASSES], fine[P_TALUS_PASSES]) == (4, 1)
+    assert coarse[P_TALUS_RATE] == fine[P_TALUS_RATE] == pytest.approx(0.7, abs=1e-15)
+    finer = pack_params(SimParams(sim_dt=1 / 480), rice, 0.012, 0.05)
+    assert finer[P_TALUS_PASSES] == 1
+    assert finer[P_TALUS_RATE] == pytest.approx(1 - 0.3**0.25, abs=1e-15)
+    twice = pack_params(SimParams(sim_dt=CTRL_DT, talus_passes=2), rice, 0.012, 0.05)
+    assert twice[P_TALUS_PASSES] == 8 and twice[P_TALUS_RATE] == pytest.approx(0.7, abs=1e-15)
 
 
 def _run(params, schedule, seconds, seed, heights=None, transport="flow"):

@@ -21,7 +21,9 @@ Proposed collapse, as implemented here:
    normalised over the region, limited so that no height goes negative).
 5. a slope-limited relaxation over the 8 neighbours then passes rice downhill wherever a
    slope still exceeds tan(repose) * (1 + talus_tolerance): ridges and cliffs have no
-   candidate apex, and the region collapse leaves cell-scale steps at its rim.
+   candidate apex, and the region collapse leaves cell-scale steps at its rim. A step makes
+   talus_passes passes per collapse_reference_dt, each judged on the field the last left,
+   all within the step's gravity reach.
 
 Modules: candidates and the relaxation in relax.py, apex regions in apex_regions.py, one
 region's collapse in region_collapse.py, the legacy rule in collapse_legacy.py.
@@ -43,7 +45,7 @@ from numba import njit
 from .apex_regions import TIE, clear_regions, find_apex_regions, prune_regions
 from .collapse_legacy import LEGACY_RELAXATION, legacy_collapse  # noqa: F401 (re-exported)
 from .frame import elevation, frame_terms, steep_limits
-from .params import P_MAX_REGIONS, P_MIN_H, P_REGION_TRIGGER, P_TAN_REPOSE
+from .params import P_MAX_REGIONS, P_MIN_H, P_REGION_TRIGGER, P_TALUS_PASSES, P_TAN_REPOSE
 from .region_collapse import (  # noqa: F401 (re-exported)
     SURFACE_CONE,
     SURFACE_GAUSSIAN,
@@ -138,7 +140,18 @@ def proposed_collapse(h, tracer, e, inside, pr, pitch, roll, xs, ys, cell, surfa
         collapsed, used = _collapse_regions(h, tracer, e, inside, pr, cn, bx, by, xs, ys, cell, surface, cand, n,
                                             survivors, work)  # fmt: skip
     if collapsed:
-        moved = relax_slopes(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t, cand, small, used)
+        # the reach is judged on the step's first columns (a region's fill may stand taller)
+        moved, used, column = relax_slopes(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t, cand, small,
+                                           used, column)  # fmt: skip
     elif moved:
-        apply_fluxes(h, tracer, delta_h, delta_t, gravity_share(shift, column, 0.0, pr, cn))
+        share = gravity_share(shift, column, 0.0, pr, cn)
+        apply_fluxes(h, tracer, delta_h, delta_t, share)
+        used = share * shift
+    more = moved
+    for _ in range(int(pr[P_TALUS_PASSES]) - 1):  # the step's further relaxation passes
+        if not more:
+            break
+        elevation(h, inside, cn, bx, by, xs, ys, e)
+        more, used, column = relax_slopes(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t, cand, small,
+                                          used, column)  # fmt: skip
     return collapsed or moved

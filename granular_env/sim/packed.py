@@ -29,6 +29,7 @@ PARAM_ROW = Layout(
     collapse_tol=1,
     talus_tol=1,
     talus_rate=1,
+    talus_passes=1,
     min_height=1,
     bisection_steps=1,
     legacy_passes=1,

@@ -62,10 +62,18 @@ class SimParams:
     max_regions_per_step: int = 2  # tuned
     # Slope-limited relaxation after the region collapses: cells steeper than
     # tan(repose) * (1 + talus_tolerance) pass rice downhill; talus_rate is the share of the
-    # excess moved per step (of collapse_reference_dt) at collapse_speed 1, scaled by the
-    # material's speed.
+    # excess moved per pass at collapse_speed 1, scaled by the material's speed, and
+    # talus_passes the passes per step of collapse_reference_dt (a longer step makes
+    # proportionally more). A pass moves rice one cell, so a 1/30 s step relaxes a long slope
+    # as fast as four 1/120 s steps (one compounded pass per step relaxed it 4x slower). At 2.0
+    # (tuned, the top of its range) a cell over-steep towards one neighbour passes its whole
+    # excess, which leaves the pair as far under repose as it was over: piles stop within
+    # +-10% of repose (tests/test_sim_repose.py), and a rigid pour held at 20-40 deg stops
+    # spilling within 5 s (tests/test_sim_hold.py; at 0.5, with one pass per step, 1000 mL
+    # pours still drained 0.1-0.8% of V0 per s after 5 s).
     talus_tolerance: float = 0.03  # tuned
-    talus_rate: float = 0.5  # tuned
+    talus_rate: float = 2.0  # tuned
+    talus_passes: int = 1  # tuned
     # Legacy collapse: threshold T = tan(repose) * cell, and passes per step of
     # collapse_reference_dt (paper s.2).
     legacy_passes: int = 1
@@ -196,7 +204,13 @@ _UNITS = {
 }
 # The integer fields' upper bounds (each at least 1): more bisection steps than float64's
 # precision, collapse passes or regions beyond these would only make a step hang.
-_INT_RANGES = {"bisection_steps": 64, "legacy_passes": 100, "max_regions_per_step": 1000, "flow_max_substeps": 10000}
+_INT_RANGES = {
+    "bisection_steps": 64,
+    "legacy_passes": 100,
+    "talus_passes": 100,
+    "max_regions_per_step": 1000,
+    "flow_max_substeps": 10000,
+}
 
 
 # The packed parameter row's columns (its layout: packed.PARAM_ROW), as the kernels read them.
@@ -205,6 +219,7 @@ P_DAMP, P_REST = PARAM_ROW.damping, PARAM_ROW.rest_speed
 P_MU_S, P_MU_K, P_TAN_REPOSE, P_SPEED = PARAM_ROW.mu_s, PARAM_ROW.mu_k, PARAM_ROW.tan_repose, PARAM_ROW.collapse_speed
 P_COLLAPSE_TOL, P_TALUS_TOL, P_TALUS_RATE = PARAM_ROW.collapse_tol, PARAM_ROW.talus_tol, PARAM_ROW.talus_rate
 P_MIN_H, P_BISECT, P_LEGACY_PASSES = PARAM_ROW.min_height, PARAM_ROW.bisection_steps, PARAM_ROW.legacy_passes
+P_TALUS_PASSES = PARAM_ROW.talus_passes
 P_CELL, P_WALL = PARAM_ROW.cell, PARAM_ROW.wall_height
 P_TOSS_LIFT, P_TOSS_THROW, P_TOSS_REACH = PARAM_ROW.toss_lift, PARAM_ROW.toss_throw, PARAM_ROW.toss_reach
 P_TOSS_SHARE, P_MAX_FLIGHT, P_CONTACT_DEPTH = PARAM_ROW.toss_share, PARAM_ROW.max_flight, PARAM_ROW.contact_depth
@@ -282,8 +297,9 @@ def earth_pressure_coefficients(tan_repose: float, mu_s: float, mu_k: float) -> 
 
 def pack_params(params: SimParams, material: Material, cell: float, wall_height: float) -> np.ndarray:
     """One pan's packed row. The collapse's rates are per collapse_reference_dt; the row holds
-    what one step of sim_dt does (the same per second), so P_TALUS_RATE is the talus share
-    per step (talus_rate x the step's speed)."""
+    what one step of sim_dt does (the same per second): P_TALUS_PASSES relaxation passes, each
+    moving the share P_TALUS_RATE (talus_rate x the material's speed, compounded over the
+    pass's length)."""
     row = np.zeros(NUM_PARAMS)
     for column, name in _SIM_COLUMNS:
         row[column] = getattr(params, name)
@@ -297,7 +313,9 @@ def pack_params(params: SimParams, material: Material, cell: float, wall_height:
         row[P_TAN_REPOSE], material.static_friction, material.kinetic_friction
     )
     row[P_SPEED] = collapse_per_step(material.collapse_speed, params)
-    row[P_TALUS_RATE] = _compounded(params.talus_rate * material.collapse_speed, steps)
+    passes = max(1, round(params.talus_passes * steps))
+    row[P_TALUS_PASSES] = passes
+    row[P_TALUS_RATE] = _compounded(params.talus_rate * material.collapse_speed, params.talus_passes * steps / passes)
     row[P_CELL] = cell
     row[P_WALL] = wall_height
     return row

@@ -191,22 +191,29 @@ _NO_LIMITS = np.empty(0)
 
 
 @njit(cache=True)
-def relax_slopes(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t, cand, small, used):
+def relax_slopes(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t, cand, small, used, tallest):
     """One Jacobi pass of slope-limited relaxation over 8 neighbours, within what is left of
     the step's gravity reach after `used` m.
 
     Parameters
     ----------
     h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t, small : as `slope_scan`
-    takes them (h, tracer in/out: the fluxes are applied). cand : (n, 2), untouched.
-    used : in, how far this step's region collapses moved the centre of mass (m).
+    takes them (h, tracer in/out: the fluxes are applied; e is read as it stands).
+    cand : (n, 2), untouched. used : in, how far this step has moved the centre of mass (m).
+    tallest : in, m: the reach is judged on no taller a column than this, the step's first
+    scan's (a column may have grown in the step; the bound is on the columns it began with).
 
     Returns
     -------
-    True if it moved rice.
+    (True if it moved rice, `used` with this pass's move added, the tallest giving column (m)).
     """
     _, moved, shift, column = slope_scan(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t, _NO_LIMITS, cand,
                                          small)  # fmt: skip
+    column = min(column, tallest)
     if moved:
-        apply_fluxes(h, tracer, delta_h, delta_t, gravity_share(shift, column, used, pr, cn))
-    return moved
+        share = gravity_share(shift, column, used, pr, cn)
+        if share <= 0.0:
+            return False, used, column
+        apply_fluxes(h, tracer, delta_h, delta_t, share)
+        used += share * shift
+    return moved, used, column

@@ -14,6 +14,8 @@ the source drops, so a rise of a few per cent of the repose slope remains), not 
 towards the wall at the angle of repose and not pushed over it. A body that a whole shift
 could not move is jammed: the wall takes the drive's component into it (`jam`, per axis)
 until the drive turns away, so a jammed body stays stopped instead of restarting every step.
+A shift that moves less than JAM_SHARE's complement (1%) of the body jams it too: that rice is
+a thin layer spreading over the stopped pile, not the body moving.
 
 Pan frame: x along columns (roll tilts it), y along rows (pitch tilts it); positive pitch
 lowers the +y rim, so gravity along the bottom is (g sin(roll) cos(pitch), g sin(pitch)) and
@@ -36,6 +38,11 @@ from .params import P_DAMP, P_DT, P_G, P_MAX_RATE, P_MAX_TILT, P_MU_K, P_MU_S, P
 # every preset's static friction (tan of its friction angle), so a layer that friction
 # cannot hold still slides.
 BACK_SLOPE = 0.25
+# A shift that blocks at least this share of the body jams it (tuned). Without it, a body
+# whose last 1% could still spread over the pile kept its velocity at that 1%, gravity sped
+# it up again each step, and the trickle fed the wall cells, from which the collapse spilled
+# 0.2-0.8% of V0 per s after 5 s of a hold (tests/test_sim_hold.py).
+JAM_SHARE = 0.99
 
 
 @njit(cache=True)
@@ -182,7 +189,8 @@ def transport_step(h, tracer, inside, vel, offset, pose, pr, cell, xs, ys, botto
     A step may move the body several cells (a coarse sim_dt, or a fast slide): the shifts
     are taken one cell at a time, always along the axis with the larger pending offset, so a
     diagonal slide runs as a staircase and meets a wall the way it would in finer steps. A
-    shift that moves nothing jams the body along its axis (`update_bulk_velocity`).
+    shift that moves (almost) nothing, at least JAM_SHARE of the body blocked, jams the body
+    along its axis (`update_bulk_velocity`).
 
     Parameters
     ----------
@@ -219,7 +227,7 @@ def transport_step(h, tracer, inside, vel, offset, pose, pr, cell, xs, ys, botto
         if blocked < 1.0:
             moved = True
         vel[axis] *= 1.0 - blocked
-        if blocked >= 1.0:
+        if blocked >= JAM_SHARE:
             offset[axis] = 0.0
             jam[axis] = float(step)
     return moved
