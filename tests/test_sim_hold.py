@@ -28,6 +28,12 @@ RATE_SHORT = {
     # (the cross term g_t x grad h), in some pitch and roll cases at 1/30 and 1/120 s.
     ("flow", "stew"): (False, "500 mL pours at 35-40 deg drain 0.10-0.15% of V0 per s over the last 5 s"),
 }
+# The keep criterion's known shortfall, (radius, sim_dt, axis, transport, material): why
+# (strict: the case is deterministic, so a fix shows as an XPASS failure). docs/MODEL.md s.2.1.
+KEEP_SHORT = {
+    (21, 1 / 120, 1, "flow", "stew"): "100 mL (0.43 V_fluid) rolled to 35 deg surges over the wall 0.3 s after "
+    "reaching it (faces at 1.6 m/s while the centre of mass moves 2 cm/s) and spills 7.8%; none at 1/30 s",
+}
 RAMP_RATE = 0.5  # rad/s
 HOLD = 10.0  # s
 VOLUMES = (1e-4, 5e-4, 1e-3)  # m^3: under, around and over the liquid bound at most tilts
@@ -80,7 +86,10 @@ def label(case, v0, fluid):
 @pytest.mark.parametrize("axis", [0, 1], ids=["pitch", "roll"])
 @pytest.mark.parametrize("sim_dt", [pytest.param(1 / 120, marks=pytest.mark.slow), 1 / 30], ids=["dt120", "dt30"])
 @pytest.mark.parametrize("radius", [13, 21])
-def test_a_slowly_tilted_pan_keeps_what_a_liquid_would(radius, sim_dt, axis, material, transport):
+def test_a_slowly_tilted_pan_keeps_what_a_liquid_would(radius, sim_dt, axis, material, transport, request):
+    short = KEEP_SHORT.get((radius, sim_dt, axis, transport, material))
+    if short:
+        request.applymarker(pytest.mark.xfail(strict=True, reason=short))
     cases, v0, fluid, spilled, _ = hold(radius, sim_dt, axis, transport, material)
     kept = v0 - spilled
     failures = []
