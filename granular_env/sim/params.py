@@ -68,9 +68,9 @@ class SimParams:
     # as fast as four 1/120 s steps (one compounded pass per step relaxed it 4x slower). At 2.0
     # (tuned, the top of its range) a cell over-steep towards one neighbour passes its whole
     # excess, which leaves the pair as far under repose as it was over: piles stop within
-    # +-10% of repose (tests/test_sim_repose.py), and a rigid pour held at 20-40 deg stops
-    # spilling within 5 s (tests/test_sim_hold.py; at 0.5, with one pass per step, 1000 mL
-    # pours still drained 0.1-0.8% of V0 per s after 5 s).
+    # +-10% of repose (tests/test_sim_repose.py), and a rigid pour held at 20-40 deg spills
+    # under 0.1% of V0 per s after 5 s (tests/test_sim_hold.py; at 0.5, with one pass per
+    # step, 1000 mL pours still drained 0.1-0.8% of V0 per s then).
     talus_tolerance: float = 0.03  # tuned
     talus_rate: float = 2.0  # tuned
     talus_passes: int = 1  # tuned
