@@ -54,7 +54,7 @@ from .region_collapse import (  # noqa: F401 (re-exported)
     collapse_region,
     gravity_reach,
 )
-from .relax import N_CANDIDATE, apply_fluxes, gravity_share, relax_slopes, slope_scan
+from .relax import N_CANDIDATE, apply_within_reach, relax_slopes, slope_scan
 from .spill import spill_over_wall  # noqa: F401 (re-exported)
 from .workspace import R_TOP, W_REGIONS
 
@@ -139,19 +139,19 @@ def proposed_collapse(h, tracer, e, inside, pr, pitch, roll, xs, ys, cell, surfa
     if n > 0:
         collapsed, used = _collapse_regions(h, tracer, e, inside, pr, cn, bx, by, xs, ys, cell, surface, cand, n,
                                             survivors, work)  # fmt: skip
-    if collapsed:
-        # the reach is judged on the step's first columns (a region's fill may stand taller)
-        moved, used, column = relax_slopes(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t, cand, small,
-                                           used, column)  # fmt: skip
-    elif moved:
-        share = gravity_share(shift, column, 0.0, pr, cn)
-        apply_fluxes(h, tracer, delta_h, delta_t, share)
-        used = share * shift
-    more = moved
-    for _ in range(int(pr[P_TALUS_PASSES]) - 1):  # the step's further relaxation passes
+    passes = int(pr[P_TALUS_PASSES])
+    if not collapsed:  # the scan's fluxes are the first pass
+        passes -= 1
+        if moved:
+            _, used = apply_within_reach(h, tracer, delta_h, delta_t, shift, column, used, pr, cn)
+    # every further pass is judged on the field the last left, its reach on the step's first
+    # columns (a region's fill may stand taller)
+    more = moved or collapsed
+    for k in range(passes):
         if not more:
             break
-        elevation(h, inside, cn, bx, by, xs, ys, e)
+        if k > 0 or not collapsed:  # a region collapse keeps e current; the passes' fluxes do not
+            elevation(h, inside, cn, bx, by, xs, ys, e)
         more, used, column = relax_slopes(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t, cand, small,
                                           used, column)  # fmt: skip
     return collapsed or moved

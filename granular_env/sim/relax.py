@@ -211,9 +211,18 @@ def relax_slopes(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t, c
                                          small)  # fmt: skip
     column = min(column, tallest)
     if moved:
-        share = gravity_share(shift, column, used, pr, cn)
-        if share <= 0.0:
-            return False, used, column
-        apply_fluxes(h, tracer, delta_h, delta_t, share)
-        used += share * shift
+        moved, used = apply_within_reach(h, tracer, delta_h, delta_t, shift, column, used, pr, cn)
     return moved, used, column
+
+
+@njit(cache=True)
+def apply_within_reach(h, tracer, delta_h, delta_t, shift, column, used, pr, cn):
+    """Apply a pass's fluxes (`slope_scan`'s delta_h, delta_t, moving the centre of mass by
+    `shift` m) at the share that fits within what is left, after `used` m, of the gravity reach
+    of a column `column` m tall. Returns (whether any of them was applied, `used` with this
+    move added)."""
+    share = gravity_share(shift, column, used, pr, cn)
+    if share <= 0.0:
+        return False, used
+    apply_fluxes(h, tracer, delta_h, delta_t, share)
+    return True, used + share * shift
