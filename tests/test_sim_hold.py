@@ -28,11 +28,12 @@ RATE_SHORT = {
     # (the cross term g_t x grad h), in some pitch and roll cases at 1/30 and 1/120 s.
     ("flow", "stew"): (False, "500 mL pours at 35-40 deg drain 0.10-0.15% of V0 per s over the last 5 s"),
 }
-# The keep criterion's known shortfall, (radius, sim_dt, axis, transport, material): why
-# (strict: the case is deterministic, so a fix shows as an XPASS failure). docs/MODEL.md s.2.1.
+# The keep criterion's known shortfall, (radius, sim_dt, axis, transport, material): (strict,
+# why); strict: the case is deterministic, so a fix shows as an XPASS failure. MODEL.md s.2.1.
 KEEP_SHORT = {
-    (21, 1 / 120, 1, "flow", "stew"): "100 mL (0.43 V_fluid) rolled to 35 deg surges over the wall 0.3 s after "
-    "reaching it (faces at 1.6 m/s while the centre of mass moves 2 cm/s) and spills 7.8%; none at 1/30 s",
+    (21, 1 / 120, 1, "flow", "stew"): (True, "100 mL (0.43 V_fluid) rolled to 35 deg surges over the wall 0.3 s "
+                                       "after reaching it (faces at 1.6 m/s while the centre of mass moves 2 cm/s) "
+                                       "and spills 7.8%; none at 1/30 s"),
 }
 RAMP_RATE = 0.5  # rad/s
 HOLD = 10.0  # s
@@ -81,15 +82,29 @@ def label(case, v0, fluid):
     return f"{math.degrees(tilt):.0f} deg V0={1e6 * v0:.0f} mL V_fluid={1e6 * fluid:.0f} mL"
 
 
-@pytest.mark.parametrize("transport", TRANSPORTS)
-@pytest.mark.parametrize("material", list(MATERIALS))
-@pytest.mark.parametrize("axis", [0, 1], ids=["pitch", "roll"])
-@pytest.mark.parametrize("sim_dt", [pytest.param(1 / 120, marks=pytest.mark.slow), 1 / 30], ids=["dt120", "dt30"])
-@pytest.mark.parametrize("radius", [13, 21])
-def test_a_slowly_tilted_pan_keeps_what_a_liquid_would(radius, sim_dt, axis, material, transport, request):
-    short = KEEP_SHORT.get((radius, sim_dt, axis, transport, material))
+def hold_cases(test):
+    """Parametrize `test` over every pan, step (1/120 s: slow), axis, material and transport."""
+    for decorator in (
+        pytest.mark.parametrize("radius", [13, 21]),
+        pytest.mark.parametrize("sim_dt", [pytest.param(1 / 120, marks=pytest.mark.slow), 1 / 30],
+                                ids=["dt120", "dt30"]),  # fmt: skip
+        pytest.mark.parametrize("axis", [0, 1], ids=["pitch", "roll"]),
+        pytest.mark.parametrize("material", list(MATERIALS)),
+        pytest.mark.parametrize("transport", TRANSPORTS),
+    ):
+        test = decorator(test)
+    return test
+
+
+def expect_shortfall(request, short) -> None:
+    """Mark the running case xfail when `short`, (strict, why) or None, names a known shortfall."""
     if short:
-        request.applymarker(pytest.mark.xfail(strict=True, reason=short))
+        request.applymarker(pytest.mark.xfail(strict=short[0], reason=short[1]))
+
+
+@hold_cases
+def test_a_slowly_tilted_pan_keeps_what_a_liquid_would(radius, sim_dt, axis, material, transport, request):
+    expect_shortfall(request, KEEP_SHORT.get((radius, sim_dt, axis, transport, material)))
     cases, v0, fluid, spilled, _ = hold(radius, sim_dt, axis, transport, material)
     kept = v0 - spilled
     failures = []
@@ -101,23 +116,10 @@ def test_a_slowly_tilted_pan_keeps_what_a_liquid_would(radius, sim_dt, axis, mat
     assert not failures, "\n".join(failures)
 
 
-def transports_for_rate(material) -> list:
-    params = []
-    for transport in TRANSPORTS:
-        short = RATE_SHORT.get((transport, material))
-        marks = [pytest.mark.xfail(strict=short[0], reason=short[1])] if short else []
-        params.append(pytest.param(transport, marks=marks, id=transport))
-    return params
-
-
-@pytest.mark.parametrize("material,transport",
-                         [pytest.param(m, *p.values, marks=p.marks, id=f"{m}-{p.id}")
-                          for m in MATERIALS for p in transports_for_rate(m)])
-@pytest.mark.parametrize("axis", [0, 1], ids=["pitch", "roll"])
-@pytest.mark.parametrize("sim_dt", [pytest.param(1 / 120, marks=pytest.mark.slow), 1 / 30], ids=["dt120", "dt30"])
-@pytest.mark.parametrize("radius", [13, 21])
-def test_a_held_pan_stops_spilling(radius, sim_dt, axis, material, transport):
+@hold_cases
+def test_a_held_pan_stops_spilling(radius, sim_dt, axis, material, transport, request):
     """Over the last 5 s of the hold the spill rate is under 0.1% of V0 per second."""
+    expect_shortfall(request, RATE_SHORT.get((transport, material)))
     cases, v0, fluid, spilled, spilled_late = hold(radius, sim_dt, axis, transport, material)
     rate = (spilled - spilled_late) / 5.0
     failures = [f"{label(case, v0[i], fluid[i])}: still spilling {rate[i] / v0[i]:.2%} of V0 per s"
