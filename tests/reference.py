@@ -160,7 +160,8 @@ class Faces:
     """The terms of every axis-0 face of (h, u_along, u_across, inside) from the old field:
     the face's velocity u, the across velocity v (mean of the four across faces of its two
     cells), grad h along the normal and across it (the mean of the two cells' central
-    differences), and its two cells' heights h0 (the - side) and h1 (the + side)."""
+    differences), its two cells' heights h0 (the - side) and h1 (the + side), and the share of
+    its two cells whose neighbour across it, towards + and towards -, is in the pan."""
 
     def __init__(self, h, u_along, u_across, inside, cell):
         inv = 1.0 / cell
@@ -174,6 +175,13 @@ class Faces:
         self.grad_along = (self.h1 - self.h0) * inv
         c = central_difference(h, inside, 0, 1)
         self.grad_across = 0.25 * (c + shifted(c, 1, 0)) * inv
+        self.open_pos = 0.5 * (shifted(inside, 0, 1, False).astype(float) + shifted(inside, 1, 1, False))
+        self.open_neg = 0.5 * (shifted(inside, 0, -1, False).astype(float) + shifted(inside, 1, -1, False))
+
+    def across_open(self, push):
+        """The share of the drive `push` across the face that the wall does not take: rice
+        pressed against a wall spends none of its bottom friction on the push into it."""
+        return np.where(push > 0.0, self.open_pos, self.open_neg)
 
 
 # --- 1. classification -----------------------------------------------------------------------
@@ -196,7 +204,8 @@ def rolling_excess(f, g_along, g_across, gn, pr):
     # |S| = d / n with d = |N x G|, N = (-grad h, 1) the surface normal and G = (g_t, -g_n):
     # d^2 = |g_t - gn grad h|^2 + (g_t x grad h)^2
     twist = g_along * f.grad_across - g_across * f.grad_along
-    d = np.sqrt(d_along**2 + d_across**2 + twist**2)
+    # a wall across the face takes its share of the tilt across it
+    d = np.sqrt(d_along**2 + f.across_open(d_across) ** 2 * (d_across**2 + twist**2))
     steeper = (n > 0.0) & (d > tan_r * n)
     with np.errstate(divide="ignore", invalid="ignore"):
         q = 0.5 * d_along * (1.0 - tan_r * n / d) * f.cell / gn
@@ -232,6 +241,7 @@ def classify(f, g_along, g_across, gn, pr, dts):
     # across the face, the least drive any admissible pressure leaves (that direction's own
     # faces decide whether it is held); along it, first the active pressure alone
     across = least_component(g_across, f.grad_across, gn, k_act, k_pass)
+    across = across * f.across_open(across)
     along_active = g_along - k_act * gn * grad_bed
     held = at_rest & (along_active**2 + across**2 <= hold)
     along_least = least_component(g_along, grad_bed, gn, k_act, k_pass)
@@ -318,6 +328,7 @@ def update_faces(f, code, outflow, g_along, g_across, gn, pr, cell, dts):
         weight = np.where(h_up > 0.0, np.minimum(0.5 * (h0 + h1) / h_up, 1.0), 1.0)
     fa = g_along - k * gn * (f.grad_along * weight)
     fc = g_across - k * gn * f.grad_across
+    fc = fc * f.across_open(fc)
 
     # upwind advection (u . grad) u, only from upwind faces that carry rice
     behind = shifted(u, -1, 0)  # the face between cells y - 1 and y

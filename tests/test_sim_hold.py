@@ -17,23 +17,19 @@ from granular_env import MATERIALS, Pan, PanSimulator
 from granular_env.sim.params import SimParams
 
 TRANSPORTS = ["rigid", "flow"]
-# The spill-rate criterion's known shortfalls, (transport, material): (strict, why). The
-# rigid body meets it since a shift that blocks 99% of the body jams it and the collapse's
-# relaxation makes its passes per 1/120 s at any step (before, 1000 mL pours drained 0.1-0.8%
-# of V0 per s over the last 5 s at 20-40 deg).
-RATE_SHORT = {
-    # The flow meets it for rice and sand since its rolling layer and per-sub-step spill (before,
-    # 2-5x V_fluid pours at 30-40 deg kept spilling 0.15-0.7% of V0 per s). Stew (repose 12 deg)
-    # keeps rolling over the wall top once the rolling layer reads the exact world-frame slope
-    # (the cross term g_t x grad h), in some pitch and roll cases at 1/30 and 1/120 s.
-    ("flow", "stew"): (False, "500 mL pours at 35-40 deg drain 0.10-0.15% of V0 per s over the last 5 s"),
-}
-# The keep criterion's known shortfall, (radius, sim_dt, axis, transport, material): (strict,
+# The spill-rate criterion's known shortfalls, (radius, sim_dt, axis, transport, material): (strict,
 # why); strict: the case is deterministic, so a fix shows as an XPASS failure. MODEL.md s.2.1.
-KEEP_SHORT = {
-    (21, 1 / 120, 1, "flow", "stew"): (True, "100 mL (0.43 V_fluid) rolled to 35 deg surges over the wall 0.3 s "
-                                       "after reaching it (faces at 1.6 m/s while the centre of mass moves 2 cm/s) "
-                                       "and spills 7.8%; none at 1/30 s"),
+# The rigid body meets it since a shift that blocks 99% of the body jams it and the
+# collapse's relaxation makes its passes per 1/120 s at any step (before, 1000 mL pours drained
+# 0.1-0.8% of V0 per s over the last 5 s at 20-40 deg). The flow meets it for rice and sand
+# since its rolling layer and per-sub-step spill (before, 2-5x V_fluid pours at 30-40 deg kept
+# spilling 0.15-0.7% of V0 per s), and for stew in all but one case since a wall takes the push
+# into it (before, the rice at the wall crept along it and rolled over the wall top: 500 mL
+# pours at 35-40 deg drained 0.10-0.15% of V0 per s in 6 cases, and a 100 mL pour rolled to 35
+# deg at 1/120 s surged over the wall and spilled 7.8%, failing the keep criterion).
+RATE_SHORT = {
+    (21, 1 / 30, 1, "flow", "stew"): (True, "500 mL (2.8 V_fluid) rolled to 40 deg keeps 87% of itself, a surface "
+                                     "steeper than repose, and its rolling layer drains it at 0.32% of V0 per s"),
 }
 RAMP_RATE = 0.5  # rad/s
 HOLD = 10.0  # s
@@ -104,7 +100,6 @@ def expect_shortfall(request, short) -> None:
 
 @hold_cases
 def test_a_slowly_tilted_pan_keeps_what_a_liquid_would(radius, sim_dt, axis, material, transport, request):
-    expect_shortfall(request, KEEP_SHORT.get((radius, sim_dt, axis, transport, material)))
     cases, v0, fluid, spilled, _ = hold(radius, sim_dt, axis, transport, material)
     kept = v0 - spilled
     failures = []
@@ -119,7 +114,7 @@ def test_a_slowly_tilted_pan_keeps_what_a_liquid_would(radius, sim_dt, axis, mat
 @hold_cases
 def test_a_held_pan_stops_spilling(radius, sim_dt, axis, material, transport, request):
     """Over the last 5 s of the hold the spill rate is under 0.1% of V0 per second."""
-    expect_shortfall(request, RATE_SHORT.get((transport, material)))
+    expect_shortfall(request, RATE_SHORT.get((radius, sim_dt, axis, transport, material)))
     cases, v0, fluid, spilled, spilled_late = hold(radius, sim_dt, axis, transport, material)
     rate = (spilled - spilled_late) / 5.0
     failures = [f"{label(case, v0[i], fluid[i])}: still spilling {rate[i] / v0[i]:.2%} of V0 per s"

@@ -59,11 +59,12 @@ def _face_terms(h, vel, inside, axis, y, x, inv):
 
 
 @njit(cache=True)
-def _rolling_excess(g_along, g_across, grad_along, grad_across, gn, tan_r, cell):
+def _rolling_excess(g_along, g_across, grad_along, grad_across, gn, tan_r, cell, open_share):
     """The rice (m of height, signed along the face normal) that stands above the angle of
     repose at a face: where its free surface is steeper than repose in the world frame, the
     height the face must pass to bring it back (half the excess drop across it, the along
-    share of the excess slope vector); 0 where the surface is at or below repose."""
+    share of the excess slope vector); 0 where the surface is at or below repose. open_share:
+    `_across_open` towards the surface's tilt across the face (a wall takes the rest)."""
     a = g_along - gn * grad_along  # the free surface's downhill tilt (pan frame, x g_n)
     c = g_across - gn * grad_across
     n = gn + g_along * grad_along + g_across * grad_across  # gravity into the free surface
@@ -72,21 +73,37 @@ def _rolling_excess(g_along, g_across, grad_along, grad_across, gn, tan_r, cell)
     # |S| = |N x G| / (N . -G) for the surface normal N = (-grad h, 1) and gravity G = (g_t, -g_n):
     # the cross product's third component is the tilt across the surface's own gradient
     twist = g_along * grad_across - g_across * grad_along
-    s2 = a * a + c * c + twist * twist
+    # a wall across the face takes its share of the tilt across (`_across_open`)
+    s2 = a * a + open_share * open_share * (c * c + twist * twist)
     t = tan_r * n
     if s2 <= t * t:
         return 0.0
     return 0.5 * a * (1.0 - t / math.sqrt(s2)) * cell / gn
 
 
+@njit(cache=True, inline="always")
+def _across_open(inside, axis, y, x, push):
+    """The share (0, 0.5 or 1) of the two cells of the face of `axis` at (y, x) whose
+    neighbour across the face, on the side the across drive `push` points to, is in the pan:
+    the wall's reaction takes the rest, so rice pressed against a wall spends none of its
+    bottom friction on the push into the wall."""
+    s = 1 if push > 0.0 else -1
+    if axis == 0:
+        return 0.5 * (int(inside[y, x + s]) + int(inside[y + 1, x + s]))
+    return 0.5 * (int(inside[y + s, x]) + int(inside[y + s, x + 1]))
+
+
 @njit(cache=True)
-def _resting_state(g_along, g_across, grad_along, grad_across, gn, k_act, k_pass, hold, u):
+def _resting_state(g_along, g_across, grad_along, grad_across, gn, k_act, k_pass, hold, u, open_pos, open_neg):
     """The FACE_* state of a face at rest (or slow: its velocity u) under the drive g_t - k g_n
     grad h: held when the active pressure leaves a drive within sqrt(hold) = mu_s g_n, free
-    when no admissible pressure would, else waiting on the rice it pushes against."""
+    when no admissible pressure would, else waiting on the rice it pushes against. open_pos,
+    open_neg: `_across_open` towards + and - across the face."""
     # across the face, the rice is taken as held by the faces of that direction (their
-    # own chains decide): the least drive any admissible pressure leaves
+    # own chains decide): the least drive any admissible pressure leaves, less what a wall
+    # takes (`_across_open`)
     fc = _least_component(g_across, grad_across, gn, k_act, k_pass)
+    fc *= open_pos if fc > 0.0 else open_neg
     fa = g_along - k_act * gn * grad_along
     if fa * fa + fc * fc <= hold:
         return FACE_HELD
@@ -151,12 +168,15 @@ def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, excess
             # the bottom carries the static bed's pressure: rice above the repose surface, up
             # to a rolling layer's depth and over rice (the cell it rolls onto holds at least
             # as much), rolls over the bed (`_update_faces`) instead
-            q = _rolling_excess(g_along, g_across, grad_along, grad_across, gn, tan_r, cell)
+            open_pos, open_neg = _across_open(inside, axis, y, x, 1.0), _across_open(inside, axis, y, x, -1.0)
+            open_share = open_pos if g_across - gn * grad_across > 0.0 else open_neg
+            q = _rolling_excess(g_along, g_across, grad_along, grad_across, gn, tan_r, cell, open_share)
             excess[y, x] = q
             if q != 0.0:
                 depth = min(roll_depth, h[y + dy, x + dx] if q > 0.0 else h[y, x])
                 grad_along += 2.0 * min(max(q, -depth), depth) * inv
-            code[y, x] = _resting_state(g_along, g_across, grad_along, grad_across, gn, k_act, k_pass, hold, u)
+            code[y, x] = _resting_state(g_along, g_across, grad_along, grad_across, gn, k_act, k_pass, hold, u,
+                                        open_pos, open_neg)  # fmt: skip
 
 
 @njit(cache=True)
@@ -275,8 +295,8 @@ def _update_faces(h, vel, new, inside, axis, gx, gy, gn, pr, cell, dts, code, ex
             h0, h1 = h[y, x], h[y + dy, x + dx]
             weight = _upwind_weight(h0, h1, u, g_along - k * gn * grad_along)
             fa, fc = _face_drive(g_along, g_across, grad_along * weight, grad_across, gn, k)
-            # upwind advection of the face velocity by (u, v), from upwind faces that carry
-            # rice (an empty region has no velocity to bring)
+            fc *= _across_open(inside, axis, y, x, fc)  # a wall takes the push into it
+            # upwind advection by (u, v), only from faces that carry rice (empty ones bring none)
             du_a = du_c = 0.0
             if u != 0.0:
                 s = 1 if u > 0.0 else -1
