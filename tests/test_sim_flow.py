@@ -302,3 +302,25 @@ def test_a_full_flick_flies_lands_back_and_the_flow_takes_its_momentum(transport
     sim.step(np.zeros((1, 2)))
     if transport == "flow":
         assert sim.velocity[0, 0] < 0.0
+
+
+def test_rice_resting_against_the_wall_does_not_creep_over_it():
+    """The wall takes the push into it (MODEL.md s.2.1, "Walls take the push into them"):
+    stew held at 40 deg against the curved low wall stops spilling. Before, the faces along
+    the wall spent their friction on the push into it, crept along it and rolled rice over
+    its lowest top: 0.15% of V0 per second 7-10 s into the hold."""
+    pan = Pan.round(13)
+    sim = PanSimulator(pan, "stew", seed=13, params=SimParams(sim_dt=1 / 30))
+    sim.reset(volume=5e-4)
+    tilt = math.radians(40.0)
+    rates = np.zeros((1, 2))
+
+    def hold(seconds):
+        for _ in range(round(seconds * 30)):
+            rates[0, 1] = np.clip((tilt - sim.pose[0, 1]) * 30, -0.5, 0.5)
+            sim.step(rates)
+
+    hold(7.0)
+    spilled = sim.volumes()["spilled"][0]
+    hold(3.0)
+    assert sim.volumes()["spilled"][0] - spilled < 1e-4 * sim.volumes()["initial"][0]  # 0.0033% of V0 per s
