@@ -1,8 +1,16 @@
-"""Helpers for the simulator tests: settling a pan and measuring its surface."""
+"""Helpers for the simulator tests: tilting and settling a pan and measuring its surface."""
 
 import math
 
 import numpy as np
+
+
+def ramp_rates(sim, target, axis, max_rate, rates):
+    """rates[:, axis] = the tilt rates that bring each pan's pose on `axis` to `target` (rad,
+    scalar or per pan) at no more than `max_rate` rad/s, reaching it exactly in the last step;
+    returns `rates` ((num_envs, 2), the other axis untouched)."""
+    rates[:, axis] = np.clip((target - sim.pose[:, axis]) / sim.dt, -max_rate, max_rate)
+    return rates
 
 
 def settle(sim, change_fraction, reference_height, limit=5000):

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from sim_helpers import ramp_rates
 
 from granular_env import MATERIALS, Pan, PanSimulator, SimParams
 from granular_env.sim.toss import F_TIME, Plate, advance_flight
@@ -317,8 +318,7 @@ def test_rice_resting_against_the_wall_does_not_creep_over_it():
 
     def hold(seconds):
         for _ in range(round(seconds * 30)):
-            rates[0, 1] = np.clip((tilt - sim.pose[0, 1]) * 30, -0.5, 0.5)
-            sim.step(rates)
+            sim.step(ramp_rates(sim, tilt, 1, 0.5, rates))
 
     hold(7.0)
     spilled = sim.volumes()["spilled"][0]

@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 import pytest
+from sim_helpers import ramp_rates
 
 from granular_env import MATERIALS, Pan, PanSimulator
 from granular_env.sim.params import SimParams
@@ -58,8 +59,7 @@ def hold(radius, sim_dt, axis, transport, material):
     rates = np.zeros((len(cases), 2))
     spilled_late = None
     for n in range(steps):
-        rates[:, axis] = np.clip((target - sim.pose[:, axis]) / sim_dt, -RAMP_RATE, RAMP_RATE)
-        sim.step(rates)
+        sim.step(ramp_rates(sim, target, axis, RAMP_RATE, rates))
         if n + 1 == late:
             spilled_late = sim.volumes()["spilled"].copy()
     assert np.allclose(sim.pose[:, axis], target)
@@ -99,7 +99,7 @@ def expect_shortfall(request, short) -> None:
 
 
 @hold_cases
-def test_a_slowly_tilted_pan_keeps_what_a_liquid_would(radius, sim_dt, axis, material, transport, request):
+def test_a_slowly_tilted_pan_keeps_what_a_liquid_would(radius, sim_dt, axis, material, transport):
     cases, v0, fluid, spilled, _ = hold(radius, sim_dt, axis, transport, material)
     kept = v0 - spilled
     failures = []
@@ -145,8 +145,7 @@ def test_a_jammed_rigid_body_stays_stopped_until_the_tilt_turns():
     rates = np.zeros((1, 2))
     speeds, spilled = [], []
     for _ in range(round((tilt / RAMP_RATE + 4.0) / sim.dt)):
-        rates[0, 0] = np.clip((tilt - sim.pose[0, 0]) / sim.dt, -RAMP_RATE, RAMP_RATE)
-        sim.step(rates)
+        sim.step(ramp_rates(sim, tilt, 0, RAMP_RATE, rates))
         speeds.append(np.hypot(*sim.velocity[0]))
         spilled.append(sim.volumes()["spilled"][0])
     last_second = round(1.0 / sim.dt)
@@ -154,6 +153,5 @@ def test_a_jammed_rigid_body_stays_stopped_until_the_tilt_turns():
     assert spilled[-1] == spilled[-last_second]
     assert sim.centre_of_mass()[0, 0] > 0.4 * pan.radius  # it rests against the +y wall
     for _ in range(round(2 * tilt / RAMP_RATE / sim.dt)):  # tilt back the other way
-        rates[0, 0] = np.clip((-tilt - sim.pose[0, 0]) / sim.dt, -RAMP_RATE, RAMP_RATE)
-        sim.step(rates)
+        sim.step(ramp_rates(sim, -tilt, 0, RAMP_RATE, rates))
     assert sim.centre_of_mass()[0, 0] < 0.0  # freed, it slid towards the new low wall
