@@ -8,13 +8,14 @@ import pytest
 from sim_helpers import world_elevation
 
 from granular_env import MATERIALS, Pan, PanSimulator
+from granular_env.sim.params import SimParams
 
 STEPS_3S = 360  # 3 s at sim.dt = 1/120 s
 LAYER = 0.006  # m, an even layer: its surface is as steep as the pan bottom
 
 
-def held_layer(pan, material, pose, transport="flow"):
-    sim = PanSimulator(pan, material, transport=transport)
+def held_layer(pan, material, pose, transport="flow", params=None):
+    sim = PanSimulator(pan, material, transport=transport, params=params)
     sim.reset(heights=np.where(pan.inside, LAYER, 0.0), pose=pose)
     start = sim.centre_of_mass()[0].copy()
     for _ in range(STEPS_3S):
@@ -48,17 +49,12 @@ def test_above_the_friction_angle_the_body_slides_downhill(material, axis, trans
     assert abs(moved[1 - axis]) < 0.02 * pan.radius
 
 
-@pytest.mark.parametrize("transport", ["flow", "rigid"])
-@pytest.mark.parametrize("material", ["fried_rice", "dry_sand", "stew"])
-def test_rice_rests_against_the_low_wall_with_a_level_or_backward_sloping_surface(material, transport):
-    """A straight wall (rectangular pan) so the heap is a wedge along it. Its surface does not
-    rise towards the wall at the angle of repose (the shape that holds the least; issue 11):
-    it is about level (a rise of up to a quarter of the repose slope is let through), or falls
-    towards the wall no steeper than the angle of repose (from the horizontal)."""
-    pan = Pan.rectangle(21, 21)
-    m = MATERIALS[material]
+def assert_wedge_rests_level_or_backward(pan, m, transport, params=None):
+    """Slide an even layer into the low (+y) wall of `pan` past the friction angle; its surface
+    along the middle column is about level (a rise of up to a quarter of the repose slope is
+    let through) or falls towards the wall no steeper than repose. Returns the simulator."""
     pitch = min(1.5 * m.friction_angle, 0.5 * (m.friction_angle + math.radians(40)))
-    sim, moved = held_layer(pan, m, (pitch, 0.0), transport)
+    sim, moved = held_layer(pan, m, (pitch, 0.0), transport, params)
     assert moved[0] > 0.2 * pan.radius
     e, x, y = world_elevation(sim)
     column = pan.shape[1] // 2
@@ -67,8 +63,19 @@ def test_rice_rests_against_the_low_wall_with_a_level_or_backward_sloping_surfac
     horizontal = y[:, column] * math.cos(pitch)
     slope = np.polyfit(horizontal[rice], e[:, column][rice], 1)[0]  # > 0: rising towards the wall
     tan_repose = math.tan(m.angle_of_repose)
-    assert -1.1 * tan_repose <= slope <= 0.25 * tan_repose, slope
+    assert -1.1 * tan_repose <= slope <= 0.25 * tan_repose, slope / tan_repose
     assert rice[-2], "the heap leans on the low (+y) wall"
+    return sim
+
+
+@pytest.mark.parametrize("transport", ["flow", "rigid"])
+@pytest.mark.parametrize("material", ["fried_rice", "dry_sand", "stew"])
+def test_rice_rests_against_the_low_wall_with_a_level_or_backward_sloping_surface(material, transport):
+    """A straight wall (rectangular pan) so the heap is a wedge along it. Its surface does not
+    rise towards the wall at the angle of repose (the shape that holds the least; issue 11):
+    `assert_wedge_rests_level_or_backward`. And it comes to rest."""
+    pan = Pan.rectangle(21, 21)
+    sim = assert_wedge_rests_level_or_backward(pan, MATERIALS[material], transport)
     # and it comes to rest (levelling closes its last gaps slowly: stew, barely past its
     # friction angle, takes about 4.5 s): after 6 s, another half second moves its centre by
     # under 1% of the pan's half-depth
@@ -78,3 +85,25 @@ def test_rice_rests_against_the_low_wall_with_a_level_or_backward_sloping_surfac
     for _ in range(STEPS_3S // 6):
         sim.step(np.zeros((1, 2)))
     assert np.hypot(*(sim.centre_of_mass()[0] - before)) < 0.01 * pan.radius
+
+
+# The flow's result at the default Courant number (flow_cfl 0.5) is not yet its converged one
+# for stew: at 0.35, 0.25 and 0.125 its wedge rises towards the wall at 0.32-0.33 x tan(repose)
+# (-0.07 at 0.5, where the test above passes): the run-up of a flow of mu_k 0.10, frozen by
+# static friction. MODEL.md s.2.1, known departures. Rice and sand keep their backward slope.
+FINE_COURANT_SHORT = "stew's wedge rises towards the wall at 0.32 x tan(repose) once the sub-steps are fine enough"
+
+
+def _fine_courant_cases():
+    for material in ("fried_rice", "dry_sand", "stew"):
+        marks = [pytest.mark.xfail(strict=True, reason=FINE_COURANT_SHORT)] if material == "stew" else []
+        for flow_cfl in (0.25, 0.125):
+            yield pytest.param(material, flow_cfl, marks=marks, id=f"{material}-cfl{flow_cfl}")
+
+
+@pytest.mark.parametrize(("material", "flow_cfl"), list(_fine_courant_cases()))
+def test_the_low_wall_surface_does_not_depend_on_a_coarse_sub_step(material, flow_cfl):
+    """The same wedge with finer sub-steps (a half and a quarter of the default Courant
+    number): the level-or-backward surface is the flow's, not its discretisation's."""
+    params = SimParams(flow_cfl=flow_cfl)
+    assert_wedge_rests_level_or_backward(Pan.rectangle(21, 21), MATERIALS[material], "flow", params)
