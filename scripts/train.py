@@ -2,15 +2,16 @@
 
     python scripts/train.py --task gather --timesteps 200000 --seed 0
 
-Writes runs/<task>-<algo>-<seed>/ (model.zip, checkpoints/, tb/, curve.csv,
+Writes runs/<task>-<algo>-<seed>/ (model.zip, vecnormalize.pkl, checkpoints/, tb/, curve.csv,
 eval_curve.csv, learning_curve.png, eval.mp4 (--video-format gif: eval.gif), train.txt). The curve
 has the training episodes that ended and a deterministic evaluation every --eval-freq env
 steps and at the end, so a run too short for any episode to end still has one; train.txt
-says why when there is none (--eval-episodes 0). `--resume PATH` continues a saved
-model; `--warm-start heuristic` (PPO) first clones the task's scripted controller into the
-policy (options via `--ws KEY=VALUE`, see agents/sb3/warm_start.py pretrain_from_policy); `--ship`
-also copies the final model to agents/models/<task>-<algo>.zip. Toss and Serve train through
-their success-threshold curricula (curriculum.csv; `--no-curriculum` turns it off);
+says why when there is none (--eval-episodes 0). `--resume PATH` continues a saved model, with
+the reward scale saved beside it (vecnormalize.pkl, or a checkpoint's own); `--warm-start
+heuristic` (PPO) first clones the task's scripted controller into the policy (options via `--ws
+KEY=VALUE`, see agents/sb3/warm_start.py pretrain_from_policy); `--ship` also copies the final
+model to agents/models/<task>-<algo>.zip. Toss and Serve train through their success-threshold
+curricula (curriculum.csv; `--no-curriculum` turns it off);
 `--action-mode pose` trains on target-pose actions.
 """
 

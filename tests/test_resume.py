@@ -10,7 +10,7 @@ pytest.importorskip("stable_baselines3")
 from agents.sb3 import train  # noqa: E402
 from agents.sb3 import training as training_module  # noqa: E402
 from agents.sb3.curriculum import read_curriculum_csv, write_curriculum_csv  # noqa: E402
-from agents.sb3.curves import earlier_run_dir, read_curve_csv  # noqa: E402
+from agents.sb3.curves import earlier_run_dir, read_curve_csv, reward_scale_path  # noqa: E402
 
 SMALL = {"n_steps": 64, "batch_size": 64, "n_epochs": 1}
 STAGES = {"stages": [{"landed_fraction": 0.1}, {"landed_fraction": 0.2}], "advance": 1.0, "window": 1000}
@@ -42,8 +42,31 @@ def test_a_resumed_run_goes_on_from_its_runs_curves_and_curriculum_stage(tmp_pat
     resumed = read_curriculum_csv(second / "curriculum.csv", 10**9)
     assert [row[:2] for row in resumed] == [(0, 0), (128, 1), (256, 1)]  # the row after the model's steps is gone
     assert [row[0] for row in read_curve_csv(second / "eval_curve.csv", 10**9)] == [256, 512]
+    # the reward scale goes on too: the first run's 256 returns, then the second's 256 (a fresh
+    # estimate would have seen only the second's)
+    assert model.get_env().ret_rms.count == pytest.approx(512, abs=1e-3)
+    assert (second / "vecnormalize.pkl").is_file()
 
 
 def test_a_checkpoints_run_is_the_folder_above_it(tmp_path):
     assert earlier_run_dir(tmp_path / "run" / "checkpoints" / "model_50000_steps.zip") == tmp_path / "run"
     assert earlier_run_dir(tmp_path / "run" / "model.zip") == tmp_path / "run"
+
+
+def test_the_reward_scale_lies_beside_the_model_it_was_saved_with(tmp_path):
+    checkpoint = tmp_path / "run" / "checkpoints" / "model_50000_steps.zip"
+    assert reward_scale_path(checkpoint) == checkpoint.with_name("model_vecnormalize_50000_steps.pkl")
+    assert reward_scale_path(tmp_path / "run" / "model.zip") == tmp_path / "run" / "vecnormalize.pkl"
+    assert reward_scale_path(tmp_path / "elsewhere" / "my_model.zip") == tmp_path / "elsewhere" / "vecnormalize.pkl"
+
+
+def test_a_resumed_checkpoint_takes_its_own_reward_scale_and_an_old_model_warns(tmp_path):
+    _, first = _train(tmp_path / "first", checkpoint_freq=128)
+    checkpoint = first / "checkpoints" / "model_128_steps.zip"
+    assert reward_scale_path(checkpoint).is_file()
+    model, _ = _train(tmp_path / "second", resume=checkpoint)
+    assert model.get_env().ret_rms.count == pytest.approx(128 + 256, abs=1e-3)
+    reward_scale_path(checkpoint).unlink()
+    with pytest.warns(UserWarning, match="no reward scale at"):
+        model, _ = _train(tmp_path / "third", resume=checkpoint)
+    assert model.get_env().ret_rms.count == pytest.approx(256, abs=1e-3)

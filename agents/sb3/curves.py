@@ -114,7 +114,10 @@ def make_callbacks(
     new row; `earlier`: a resumed run's rows by file name (`read_earlier_curves`), which they
     go on from."""
     checkpoint = CheckpointCallback(
-        save_freq=max(1, checkpoint_freq // num_envs), save_path=str(run_dir / "checkpoints"), name_prefix="model"
+        save_freq=max(1, checkpoint_freq // num_envs),
+        save_path=str(run_dir / "checkpoints"),
+        name_prefix="model",
+        save_vecnormalize=True,  # the reward scale beside each checkpoint (`reward_scale_path`)
     )
     if isinstance(eval_episodes, bool) or not isinstance(eval_episodes, int) or eval_episodes < 0:
         raise ValueError(f"eval_episodes must be an int >= 0, got {eval_episodes!r}")
@@ -174,6 +177,20 @@ def read_earlier_curves(run_dir: Path, up_to: int) -> dict[str, list[Row]]:
     """A run's curve.csv and eval_curve.csv rows at or before `up_to` env steps, by file name
     (`make_callbacks`'s `earlier`)."""
     return {name: read_curve_csv(Path(run_dir) / name, up_to) for name in (CURVE_CSV, EVAL_CSV)}
+
+
+REWARD_SCALE = "vecnormalize.pkl"
+
+
+def reward_scale_path(model_zip: str | Path) -> Path:
+    """Where the VecNormalize statistics (the reward scale) saved with a model lie: beside a
+    run's model.zip as vecnormalize.pkl, beside checkpoint model_N_steps.zip as
+    model_vecnormalize_N_steps.pkl (SB3's CheckpointCallback names)."""
+    path = Path(model_zip)
+    prefix, suffix = "model_", "_steps.zip"
+    if path.parent.name == "checkpoints" and path.name.startswith(prefix) and path.name.endswith(suffix):
+        return path.with_name(f"model_vecnormalize_{path.name[len(prefix) : -len(suffix)]}_steps.pkl")
+    return path.with_name(REWARD_SCALE)
 
 
 def earlier_run_dir(model_zip: str | Path) -> Path:

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -18,7 +19,14 @@ from granular_env import ENV_IDS
 
 from .checks import ALGOS, check_task
 from .curriculum import SuccessCurriculum, read_curriculum_csv
-from .curves import curve_notes, earlier_run_dir, make_callbacks, plot_learning_curve, read_earlier_curves
+from .curves import (
+    curve_notes,
+    earlier_run_dir,
+    make_callbacks,
+    plot_learning_curve,
+    read_earlier_curves,
+    reward_scale_path,
+)
 from .extractor import policy_kwargs
 from .hyperparameters import default_curriculum, default_extractor, default_hyperparameters, params_gamma
 from .model import SB3Policy
@@ -52,33 +60,34 @@ def train(
 ) -> tuple[Any, Path]:
     """Train `algo` on `task` with the native vectorised env; returns (model, run_dir).
 
-    Writes into run_dir (default runs/<task>-<algo>-<seed>/): model.zip, checkpoints/,
-    tb/ (TensorBoard), curve.csv (mean return and success rate of the training episodes
-    ended in each rollout), eval_curve.csv (`eval_episodes` deterministic episodes every
-    `eval_freq` env steps and at the end; 0 episodes: none), learning_curve.png (both against
-    env steps; train.txt says why when there is nothing to plot), eval.mp4 (or eval.gif with
-    video_format="gif": one seeded episode); the CSVs grow as it runs. `resume` continues a saved
-    model zip, with its run's curves and curriculum stage up to its steps (`_callbacks`).
-    `warm_start="heuristic"` (PPO, new models only) first clones the task's scripted
-    controller into the policy (`pretrain_from_policy`, options in `warm_start_kwargs`) and
-    saves that model as checkpoints/model_0_steps.zip before PPO fine-tunes it.
-    `curriculum`: True trains through the task's [curriculum.<task>] stages of the file
-    where it has them (Toss, Serve: `SuccessCurriculum`, stages reached in curriculum.csv),
-    False never, a dict: SuccessCurriculum's arguments. Evaluation scores the task as built.
+    Writes into run_dir (default runs/<task>-<algo>-<seed>/): model.zip, vecnormalize.pkl (the
+    reward scale, also beside each checkpoint), checkpoints/, tb/ (TensorBoard), curve.csv (mean
+    return and success rate of the training episodes ended in each rollout), eval_curve.csv
+    (`eval_episodes` deterministic episodes every `eval_freq` env steps and at the end; 0
+    episodes: none), learning_curve.png (both against env steps; train.txt says why when there
+    is nothing to plot), eval.mp4 (or eval.gif with video_format="gif": one seeded episode); the
+    CSVs grow as it runs. `resume` continues a saved model zip: its reward scale, and its run's
+    curves and curriculum stage up to its steps.
+    `warm_start="heuristic"` (PPO, new models only) first clones the task's scripted controller
+    into the policy (`pretrain_from_policy`, options in `warm_start_kwargs`) and saves that
+    model as checkpoints/model_0_steps.zip before PPO fine-tunes it. `curriculum`: True trains
+    through the task's [curriculum.<task>] stages of the file where it has them (Toss, Serve:
+    `SuccessCurriculum`, stages reached in curriculum.csv), False never, a dict:
+    SuccessCurriculum's arguments. Evaluation scores the task as built.
     """
     _check_train_args(task, algo, timesteps, warm_start, resume)
     options = _curriculum(task, curriculum)
     run_dir = Path(run_dir) if run_dir is not None else Path("runs") / f"{task}-{algo}-{seed}"
     run_dir.mkdir(parents=True, exist_ok=True)
     env_kwargs = _shaping_discount(env_kwargs or {}, params_gamma(algo, num_envs, hyperparameters, task))
-    venv = _make_venv(task, algo, num_envs, seed, hyperparameters, env_kwargs)
+    venv = _make_venv(task, algo, num_envs, seed, hyperparameters, env_kwargs, resume)
     tb = str(run_dir / "tb") if tensorboard else None
     model = _make_model(algo, task, venv, seed, device, tb, verbose, resume, hyperparameters)
     if warm_start is not None:
         _warm_start(model, task, run_dir, seed, env_kwargs, verbose, warm_start_kwargs)
     callbacks = _callbacks(run_dir, model, resume, options, checkpoint_freq, task, eval_freq, eval_episodes, env_kwargs)
     elapsed = _learn(model, callbacks, int(timesteps), progress_bar, resume is None, f"{task}-{algo}")
-    model.save(run_dir / "model.zip")
+    _save(model, venv, run_dir / "model.zip")
     run = f"task={task} algo={algo} seed={seed} timesteps={timesteps} num_envs={num_envs}"
     _write_curves(run_dir, callbacks, f"{algo.upper()} on {ENV_IDS[task]}", run, timesteps, elapsed)
     if video:
@@ -109,13 +118,37 @@ def _shaping_discount(env_kwargs: dict, gamma: float) -> dict:
     return {**env_kwargs, "task_options": options}
 
 
-def _make_venv(task: str, algo: str, num_envs: int, seed: int, hyperparameters: dict | None, env_kwargs: dict) -> Any:
+def _make_venv(
+    task: str, algo: str, num_envs: int, seed: int, hyperparameters: dict | None, env_kwargs: dict, resume: Any
+) -> Any:
     """The training env: PanSB3VecEnv with episode statistics and rewards scaled by a running
     estimate of the return's std (observations are already normalised by the env; the scaling
-    does not change the policy, so models load alone)."""
+    does not change the policy, so models load alone), resumed from the model's saved scale."""
     env = VecMonitor(PanSB3VecEnv(task, num_envs=num_envs, seed=seed, **env_kwargs))
     gamma = params_gamma(algo, num_envs, hyperparameters, task)
-    return VecNormalize(env, norm_obs=False, norm_reward=True, gamma=gamma)
+    venv = VecNormalize(env, norm_obs=False, norm_reward=True, gamma=gamma)
+    if resume is not None:
+        _restore_reward_scale(venv, resume)
+    return venv
+
+
+def _save(model: Any, venv: Any, path: Path) -> None:
+    """The model at `path` and its reward scale beside it (`reward_scale_path`)."""
+    model.save(path)
+    venv.save(reward_scale_path(path))
+
+
+def _restore_reward_scale(venv: Any, resume: str | Path) -> None:
+    """Give a resumed run the reward scale (VecNormalize's running return statistics) saved
+    with the model it resumes (`reward_scale_path`), so its first rollouts are scaled as the
+    saved run's last ones were; a model saved without them (before 2026-12-24) starts a
+    fresh estimate, with a warning."""
+    path = reward_scale_path(resume)
+    if not path.is_file():
+        warnings.warn(f"resume: no reward scale at {path}; the running return estimate starts afresh", stacklevel=3)
+        return
+    saved = VecNormalize.load(str(path), venv.venv)
+    venv.ret_rms = saved.ret_rms
 
 
 def _make_model(
