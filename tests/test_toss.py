@@ -92,6 +92,7 @@ def test_volume_invariant_over_random_steps_with_flicks(plate):
         flew += int(sim.airborne.sum())
         if step % 500 == 499:
             sim.reset(env_ids=np.arange(0, B, 2))
+            last_plate = sim.volumes()["plate"]  # a reset pan starts a new plate
     assert worst <= 1e-9
     assert flew > 100  # the run really had rice in the air
     assert np.all(sim.volumes()["launched"] >= sim.volumes()["landed"])
