@@ -149,7 +149,7 @@ def bench_sim(seconds: float) -> None:
         print(f"| {cells} | {PAPER_FPS[radius]} | {one:,.0f} | {one / PAPER_FPS[radius]:.0f}x | {batch:,.0f} | "
               f"{base / one:.2f}x | {tossing:,.0f} | {toss_cost:.2f}x | {flight_cost:.2f}x |")
     print("\nThe paper's own cost ratio from 317 to 1343 cells is 1015 / 203 = 5.0x (issue 11's floor for the"
-          " one-pan column).")
+          " 1373-cell row of 'one-pan cost vs 317').")
     print("Tossing: one pan flicked at every step (re-tossed as soon as the rice lands) against one never")
     print("flicked, same random tilt, stepped in turn: mean cost per step. Flight step: median step with")
     print("rice in the air (landing included) over a median step without, rice resting at the far rim.\n")
@@ -293,12 +293,12 @@ def bench_env(seconds: float) -> None:
     print("| PanSimulator.advance alone (the same random actions, a fresh pour every episode) | "
           + " | ".join(f"{r:,.0f}" for r in physics) + " |")
     one, b1024 = rows["random actions"][0], rows["random actions"][-1]
-    fine_one, fine_b1024 = rows["random actions, fine (4 x 1/120 s)"][0], rows["random actions, fine (4 x 1/120 s)"][-1]
+    fine_rates = rows["random actions, fine (4 x 1/120 s)"]
     # issue 11's floors, against CartPole-v1's single-env steps/s of this run
     print(f"\nOne env vs CartPole-v1 (random actions): {one / cartpole[0]:.2f}x (floor {ONE_ENV_FLOOR}x). "
           f"B=1024 random actions: {b1024:,.0f} env-steps/s, {b1024 / cartpole[0]:.2f}x CartPole-v1's one env "
-          f"(floor {B1024_FLOOR}x). Fine stepping, same run: {fine_one / cartpole[0]:.2f}x and "
-          f"{fine_b1024 / cartpole[0]:.2f}x.\n")
+          f"(floor {B1024_FLOOR}x). Fine stepping, same run: {fine_rates[0] / cartpole[0]:.2f}x and "
+          f"{fine_rates[-1] / cartpole[0]:.2f}x.\n")
 
 
 # --- neighbour section: the threaded kernels beside a busy process --------------------------

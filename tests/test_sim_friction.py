@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 from sim_helpers import world_elevation
 
-from granular_env import MATERIALS, Pan, PanSimulator
-from granular_env.sim.params import SimParams
+from granular_env import MATERIALS, Pan, PanSimulator, SimParams
 
 STEPS_3S = 360  # 3 s at sim.dt = 1/120 s
 LAYER = 0.006  # m, an even layer: its surface is as steep as the pan bottom
@@ -92,16 +91,11 @@ def test_rice_rests_against_the_low_wall_with_a_level_or_backward_sloping_surfac
 # (-0.07 at 0.5, where the test above passes): the run-up of a flow of mu_k 0.10, frozen by
 # static friction. MODEL.md s.2.1, known departures. Rice and sand keep their backward slope.
 FINE_COURANT_SHORT = "stew's wedge rises towards the wall at 0.32 x tan(repose) once the sub-steps are fine enough"
+STEW_SHORT = pytest.param("stew", marks=pytest.mark.xfail(strict=True, reason=FINE_COURANT_SHORT))
 
 
-def _fine_courant_cases():
-    for material in ("fried_rice", "dry_sand", "stew"):
-        marks = [pytest.mark.xfail(strict=True, reason=FINE_COURANT_SHORT)] if material == "stew" else []
-        for flow_cfl in (0.25, 0.125):
-            yield pytest.param(material, flow_cfl, marks=marks, id=f"{material}-cfl{flow_cfl}")
-
-
-@pytest.mark.parametrize(("material", "flow_cfl"), list(_fine_courant_cases()))
+@pytest.mark.parametrize("flow_cfl", [0.25, 0.125])
+@pytest.mark.parametrize("material", ["fried_rice", "dry_sand", STEW_SHORT])
 def test_the_low_wall_surface_does_not_depend_on_a_coarse_sub_step(material, flow_cfl):
     """The same wedge with finer sub-steps (a half and a quarter of the default Courant
     number): the level-or-backward surface is the flow's, not its discretisation's."""

@@ -198,7 +198,7 @@ def _warm_start(
         model, teacher, task, seed=seed + 1_000_000, env_kwargs=env_kwargs, verbose=verbose, **options
     )
     (run_dir / "checkpoints").mkdir(exist_ok=True)
-    model.save(run_dir / "checkpoints" / "model_0_steps.zip")
+    _save(model, model.get_env(), run_dir / "checkpoints" / "model_0_steps.zip")
     mse = [round(m, 5) for m in stats["mse"]]
     seconds = time.perf_counter() - start
     (run_dir / "warm_start.txt").write_text(
