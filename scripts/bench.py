@@ -37,36 +37,40 @@ def tilt_schedule(num_envs: int, steps: int, seed: int = 0) -> np.ndarray:
     return 1.2 * np.sin(2 * np.pi * freq * t + phase)
 
 
+BLOCK = 240  # steps (2 s at 1/120 s) per fresh pour in `sim_steps_per_second`
+
+
 def sim_steps_per_second(radius: int, num_envs: int, seconds: float = 1.5, flick_every: int = 0,
                          **sim_kwargs) -> float:
+    """Pan-steps/s over whole blocks of BLOCK steps, each from a fresh pour (the same tilt
+    schedule every block), so that every batch size times the same mix of a pour's spreading and
+    later sliding: a batch of 256 runs one block in a few seconds, where one pan runs many."""
     sim = PanSimulator(Pan.round(radius), MATERIALS["fried_rice"], num_envs=num_envs, seed=0, **sim_kwargs)
-    block = 240
-    rates = tilt_schedule(num_envs, block)
+    rates = tilt_schedule(num_envs, BLOCK)
     no_flick = np.zeros(num_envs)
     sim.step(rates[0], no_flick)  # compile / warm up
     steps = 0
     start = time.perf_counter()
     while time.perf_counter() - start < seconds:
-        for k in range(block):
+        sim.reset()
+        for k in range(BLOCK):
             flick = no_flick
             if flick_every and k % flick_every == 0:
                 flick = np.ones(num_envs)
             sim.step(rates[k], flick)
-        steps += block
-        if steps % (block * 10) == 0:
-            sim.reset()
+        steps += BLOCK
     elapsed = time.perf_counter() - start
     return steps * num_envs / elapsed
 
 
 def tossing_cost(radius: int, seconds: float = 1.5) -> tuple[float, float]:
     """Two pans under the same random tilt, stepped in turn: one flicked at every step (a flick
-    in flight is ignored, so it re-tosses as soon as the rice is down), one never. Returns the
-    tossing pan's steps/s and its mean cost per step over the plain pan's."""
+    in flight is ignored, so it re-tosses as soon as the rice is down), one never, in blocks
+    from a fresh pour as `sim_steps_per_second` times them. Returns the tossing pan's steps/s
+    and its mean cost per step over the plain pan's."""
     tossed = PanSimulator(Pan.round(radius), MATERIALS["fried_rice"], num_envs=1, seed=0)
     plain = PanSimulator(Pan.round(radius), MATERIALS["fried_rice"], num_envs=1, seed=0)
-    block = 240
-    rates = tilt_schedule(1, block)
+    rates = tilt_schedule(1, BLOCK)
     flick, no_flick = np.ones(1), np.zeros(1)
     tossed.step(rates[0], flick)  # compile / warm up
     plain.step(rates[0], no_flick)
@@ -74,17 +78,16 @@ def tossing_cost(radius: int, seconds: float = 1.5) -> tuple[float, float]:
     steps = 0
     start = time.perf_counter()
     while time.perf_counter() - start < seconds:
-        for k in range(block):
+        tossed.reset()
+        plain.reset()
+        for k in range(BLOCK):
             tic = time.perf_counter()
             tossed.step(rates[k], flick)
             toc = time.perf_counter()
             plain.step(rates[k], no_flick)
             plain_time += time.perf_counter() - toc
             toss_time += toc - tic
-        steps += block
-        if steps % (block * 10) == 0:
-            tossed.reset()
-            plain.reset()
+        steps += BLOCK
     return steps / toss_time, toss_time / plain_time
 
 
