@@ -29,8 +29,9 @@ def run(choice, cost, calls):
 
 def test_a_clearly_slower_threaded_kernel_is_dropped_after_one_probe_call(monkeypatch):
     choice = make_choice(monkeypatch)
-    used = run(choice, lambda n: 1e-3 if n == 1 else 10e-3, 2)  # busy machine: threads 10x slower
-    assert used == [1, 2] and choice.threads == 1 and choice.hold == 4 * T.MIN_HOLD  # the same winner: 4x
+    # busy machine: threads 10x slower (the first threaded call is the pool's start, not timed)
+    used = run(choice, lambda n: 1e-3 if n == 1 else 10e-3, 3)
+    assert used == [1, 2, 2] and choice.threads == 1 and choice.hold == 4 * T.MIN_HOLD  # the same winner: 4x
     used = run(choice, lambda n: 1e-3 if n == 1 else 10e-3, 5000)
     assert used.count(2) == 2  # one threaded call per probe, probes ever rarer: after 256, then 1024 calls
     assert choice.hold == T.MAX_HOLD
@@ -38,14 +39,27 @@ def test_a_clearly_slower_threaded_kernel_is_dropped_after_one_probe_call(monkey
 
 def test_a_faster_threaded_kernel_is_kept_and_a_change_is_followed(monkeypatch):
     choice = make_choice(monkeypatch)
-    used = run(choice, lambda n: 2e-3 if n == 1 else 1e-3, 6)
-    assert used == [1, 2, 1, 2, 1, 2] and choice.threads == 2 and choice.hold == T.MIN_HOLD
+    used = run(choice, lambda n: 2e-3 if n == 1 else 1e-3, 7)
+    assert used == [1, 2, 2, 1, 2, 1, 2] and choice.threads == 2 and choice.hold == T.MIN_HOLD
     used = run(choice, lambda n: 2e-3 if n == 1 else 1e-3, 64 + 6)
     assert choice.threads == 2 and choice.hold == 2 * T.MIN_HOLD
     # a neighbour arrives: within the hold and one probe, the serial kernel takes over
     used = run(choice, lambda n: 1e-3 if n == 1 else 10e-3, 2 * T.MIN_HOLD + 2)
     assert used[-2:] == [1, 2] and choice.threads == 1 and choice.hold == T.MIN_HOLD
     assert run(choice, lambda n: 1e-3 if n == 1 else 10e-3, 5) == [1] * 5
+
+
+def test_the_first_threaded_call_starts_the_pool_and_is_not_timed(monkeypatch):
+    choice = make_choice(monkeypatch)
+    calls = []
+
+    def cost(n):  # the pool's start makes the first threaded call 100x the serial one
+        calls.append(n)
+        return 100e-3 if calls.count(2) == 1 and n == 2 else (2e-3 if n == 1 else 1e-3)
+
+    used = run(choice, cost, 7)
+    assert used == [1, 2, 2, 1, 2, 1, 2] and choice.threads == 2  # kept: the slow start did not count
+    assert run(choice, cost, T.MIN_HOLD) == [2] * T.MIN_HOLD
 
 
 def test_small_batches_one_thread_and_the_environment_variable_fix_the_count(monkeypatch):

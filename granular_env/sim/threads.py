@@ -16,7 +16,10 @@ load average) knows what the neighbours do, so the choice is measured where it m
   `hold` doubles (up to MAX_HOLD) each time the same count wins again (4x, and the probe
   stops early, when threads lose by CLEAR_LOSS) and drops back to MIN_HOLD when the other
   wins, so a steady machine pays well under 1% for the probes and a changing one is
-  followed within about MIN_HOLD calls.
+  followed within about MIN_HOLD calls. A simulator's first threaded call is not timed: it
+  may start numba's pool or load the threaded compilation (in a bench, 89 ms against the
+  serial call's 25 ms), which would end the first probe at CLEAR_LOSS and hold a fast batch
+  serial for its first 4 x MIN_HOLD calls.
 
 OpenMP's idle threads also spin by default, taking the core from the serial kernel that a
 neighbour left it (and biasing a probe's serial calls right after threaded ones), so
@@ -78,6 +81,7 @@ class ThreadChoice:
         self._left = 0  # calls before the next probe
         self._probe: list[tuple[int, float]] | None = []  # (threads, seconds) of the probe under way
         self._pending: int | None = None
+        self._threads_warm = False  # whether a threaded call has run (the first is not timed)
 
     def next(self) -> int:
         if self.fixed:
@@ -97,6 +101,9 @@ class ThreadChoice:
             return
         threads, self._pending = self._pending, None
         assert self._probe is not None  # a pending call belongs to a probe under way
+        if threads > 1 and not self._threads_warm:
+            self._threads_warm = True  # the pool's start, not a measure: the probe asks again
+            return
         self._probe.append((threads, seconds))
         serial = [t for n, t in self._probe if n == 1]
         if threads > 1 and seconds > CLEAR_LOSS * min(serial):
