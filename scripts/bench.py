@@ -1,8 +1,10 @@
 """Benchmark: simulator steps per second against the paper's table 1 (not a test).
 
-Prints markdown tables. The workload is the default pour under a slow random tilt (the body
-slides, piles and collapses), so collapse and transport both run. CartPole-v1 steps/s is
-measured in the same run as a reference for the machine's speed.
+Prints markdown tables. The simulator's workload is the default pour under a slow random tilt
+(the rice slides and piles), timed in blocks of 2 s from a fresh pour for every batch size
+(figures before 2026-12-24 averaged one pan over 20 s cycles: about 1.5x the rate of these
+blocks); the envs' is whole episodes. CartPole-v1 steps/s is measured in the same run as a
+reference for the machine's speed.
 
     python scripts/bench.py               # all sections
     python scripts/bench.py --section sim
@@ -42,24 +44,26 @@ BLOCK = 240  # steps (2 s at 1/120 s) per fresh pour in `sim_steps_per_second`
 
 def sim_steps_per_second(radius: int, num_envs: int, seconds: float = 1.5, flick_every: int = 0,
                          **sim_kwargs) -> float:
-    """Pan-steps/s over whole blocks of BLOCK steps, each from a fresh pour (the same tilt
-    schedule every block), so that every batch size times the same mix of a pour's spreading and
-    later sliding: a batch of 256 runs one block in a few seconds, where one pan runs many."""
+    """Pan-steps/s over whole blocks of BLOCK steps, at least `seconds` of them, each block from
+    a fresh pour (untimed) under the same tilt schedule, so that every batch size times the same
+    mix of a pour's spreading and later sliding (one block of B=256 on the 1373-cell pan takes
+    about 30 s, where one pan runs many blocks)."""
     sim = PanSimulator(Pan.round(radius), MATERIALS["fried_rice"], num_envs=num_envs, seed=0, **sim_kwargs)
     rates = tilt_schedule(num_envs, BLOCK)
     no_flick = np.zeros(num_envs)
     sim.step(rates[0], no_flick)  # compile / warm up
     steps = 0
-    start = time.perf_counter()
-    while time.perf_counter() - start < seconds:
+    elapsed = 0.0
+    while elapsed < seconds:
         sim.reset()
+        start = time.perf_counter()
         for k in range(BLOCK):
             flick = no_flick
             if flick_every and k % flick_every == 0:
                 flick = np.ones(num_envs)
             sim.step(rates[k], flick)
+        elapsed += time.perf_counter() - start
         steps += BLOCK
-    elapsed = time.perf_counter() - start
     return steps * num_envs / elapsed
 
 

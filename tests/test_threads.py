@@ -27,7 +27,7 @@ def run(choice, cost, calls):
     return used
 
 
-def test_a_clearly_slower_threaded_kernel_is_dropped_after_one_probe_call(monkeypatch):
+def test_a_clearly_slower_threaded_kernel_is_dropped_after_one_timed_probe_call(monkeypatch):
     choice = make_choice(monkeypatch)
     # busy machine: threads 10x slower (the first threaded call is the pool's start, not timed)
     used = run(choice, lambda n: 1e-3 if n == 1 else 10e-3, 3)
