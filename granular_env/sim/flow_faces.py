@@ -59,14 +59,16 @@ def _face_terms(h, vel, inside, axis, y, x, inv):
 
 
 @njit(cache=True)
-def _rolling_excess(g_along, g_across, grad_along, grad_across, gn, tan_r, cell, open_share):
+def _rolling_excess(g_along, g_across, grad_along, grad_across, gn, tan_r, cell, open_pos, open_neg):
     """The rice (m of height, signed along the face normal) that stands above the angle of
     repose at a face: where its free surface is steeper than repose in the world frame, the
     height the face must pass to bring it back (half the excess drop across it, the along
-    share of the excess slope vector); 0 where the surface is at or below repose. open_share:
-    `_across_open` towards the surface's tilt across the face (a wall takes the rest)."""
+    share of the excess slope vector); 0 where the surface is at or below repose. open_pos,
+    open_neg: `_across_open` towards + and - across the face (a wall takes the rest of the
+    surface's tilt across it)."""
     a = g_along - gn * grad_along  # the free surface's downhill tilt (pan frame, x g_n)
     c = g_across - gn * grad_across
+    open_share = open_pos if c > 0.0 else open_neg
     n = gn + g_along * grad_along + g_across * grad_across  # gravity into the free surface
     if n <= 0.0:
         return 0.0
@@ -169,8 +171,7 @@ def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, excess
             # to a rolling layer's depth and over rice (the cell it rolls onto holds at least
             # as much), rolls over the bed (`_update_faces`) instead
             open_pos, open_neg = _across_open(inside, axis, y, x, 1.0), _across_open(inside, axis, y, x, -1.0)
-            open_share = open_pos if g_across - gn * grad_across > 0.0 else open_neg
-            q = _rolling_excess(g_along, g_across, grad_along, grad_across, gn, tan_r, cell, open_share)
+            q = _rolling_excess(g_along, g_across, grad_along, grad_across, gn, tan_r, cell, open_pos, open_neg)
             excess[y, x] = q
             if q != 0.0:
                 depth = min(roll_depth, h[y + dy, x + dx] if q > 0.0 else h[y, x])
