@@ -15,8 +15,8 @@ transport="rigid". Everything that selects the behaviour is named here (transpor
 surface, sim_dt, the tracer), so a change of the simulator's or the envs' defaults does not
 change the scenario. Every step records the volumes (pan, airborne, spilled, ...), the pose,
 the velocity row (the rigid body's bulk velocity; the flow's mean velocity) and the tracer's
-totals; every 20th step the height field and the tracer field; the last step the flow's face
-velocities.
+totals; every 20th step the height field, the tracer field and the flow's rolling layer; the
+last step the flow's face velocities.
 
 The envs' scenario: each of granular_env/{Gather,Spread,Toss,Serve}-v1 made by gym.make with
 its registered defaults (Serve has its plate), reset with seed ENV_SEED + its index, then
@@ -93,7 +93,8 @@ def trajectory(transport: str, initial: np.ndarray, rates: np.ndarray, flicks: n
     """Run the scenario from `initial` heights; the recorded arrays, named for the fixture."""
     sim = simulator(transport)
     sim.reset(heights=initial)
-    record: dict[str, list] = {k: [] for k in ("volumes", "pose", "velocity", "tracer_totals", "heights", "tracer")}
+    keys = ("volumes", "pose", "velocity", "tracer_totals", "heights", "tracer", "rolling")
+    record: dict[str, list] = {k: [] for k in keys}
     for k in range(len(rates)):
         sim.step(rates[k][None], flicks[k : k + 1])
         volumes = sim.volumes()
@@ -105,6 +106,7 @@ def trajectory(transport: str, initial: np.ndarray, rates: np.ndarray, flicks: n
         if (k + 1) % EVERY == 0:
             record["heights"].append(sim.heights[0].copy())
             record["tracer"].append(sim.tracer[0].copy())
+            record["rolling"].append(sim.flow_rolling[0].copy())
     out = {f"{transport}_{key}": np.array(value) for key, value in record.items()}
     out[f"{transport}_flow_velocity"] = sim.flow_velocity[0].copy()
     return out

@@ -223,19 +223,25 @@ def bed_gradient(f, q, pr):
     return f.grad_along + 2.0 * np.clip(q, -depth, depth) / f.cell
 
 
+def faces_at_rest(f, gn, pr, dts):
+    """(face, moving, at_rest) masks of the axis-0 faces: between two pan cells with rice on a
+    side; of those, moving faster than kinetic friction stops within the sub-step, or not (a
+    face whose speed friction alone would take off within the sub-step counts as at rest:
+    stick-slip, the kernel's docstring; MODEL.md only says "at rest")."""
+    film = pr[P_FILM]
+    brake = pr[P_MU_K] * gn * dts  # the speed kinetic friction takes off in one sub-step
+    face = f.valid & ((f.h0 > film) | (f.h1 > film))
+    moving = face & (np.abs(f.u) > brake)
+    return face, moving, face & ~moving
+
+
 def classify(f, g_along, g_across, gn, pr, dts):
     """Every face's state from the old field (MODEL.md s.2.1 step 1). The rest test reads the
     static bed's slope along the face (`bed_gradient`), the free surface's across it."""
-    film, k_act, k_pass = pr[P_FILM], pr[P_K_ACT], pr[P_K_PASS]
+    k_act, k_pass = pr[P_K_ACT], pr[P_K_PASS]
     hold = (pr[P_MU_S] * gn) ** 2  # |drive| within mu_s gn
-    brake = pr[P_MU_K] * gn * dts  # the speed kinetic friction takes off in one sub-step
     code = np.full(f.u.shape, NONE)
-    has_rice = (f.h0 > film) | (f.h1 > film)
-    face = f.valid & has_rice
-    # a face whose speed friction alone would take off within the sub-step counts as at rest
-    # (stick-slip: the kernel's docstring; MODEL.md only says "at rest")
-    moving = face & (np.abs(f.u) > brake)
-    at_rest = face & ~moving
+    _, moving, at_rest = faces_at_rest(f, gn, pr, dts)
     # the bottom under a rolling layer carries only the static bed's pressure
     grad_bed = bed_gradient(f, rolling_excess(f, g_along, g_across, gn, pr), pr)
     # across the face, the least drive any admissible pressure leaves (that direction's own
@@ -361,26 +367,55 @@ def update_faces(f, code, outflow, g_along, g_across, gn, pr, cell, dts):
     return new, bool(np.any(new != 0.0))
 
 
-def rolling_flux(f, code, q, pr, cell, dts):
-    """The rolling layer's flux (m of height, signed along +y) of every axis-0 face this
-    sub-step (MODEL.md s.2.1 step 3): a held face (after the support) whose |q| exceeds the
-    film, and whose donor (the cell q rolls out of) holds more than the film, passes
-    q min(v_r dts / cell, 1/4); every other face none."""
+def roll_share(pr, cell, dts):
+    """The share of its excess and of its rolling layer that a rolling face passes in a
+    sub-step: v_r dts / cell, at most ROLL_CAP (MODEL.md s.2.1 step 3)."""
+    return min(pr[P_ROLL] * dts / cell, ROLL_CAP)
+
+
+def out_excess(ex_y, ex_x, film):
+    """Every cell's rolling excess leaving it (m), summed over its four faces whose |excess|
+    exceeds the film (MODEL.md s.2.1 "Rolling layer": the layer's shares are in proportion to
+    it). ex_y, ex_x: the y- and x-faces' excess, in the grid's frame (a face's excess is 0 at
+    walls and at faces empty or moving faster than friction stops: `faces_at_rest`)."""
+    up, left = shifted(ex_y, -1, 0), shifted(ex_x, 0, -1)  # the faces between y - 1, y and x - 1, x
+    total = np.where(ex_y > film, ex_y, 0.0) + np.where(up < -film, -up, 0.0)
+    return total + np.where(ex_x > film, ex_x, 0.0) + np.where(left < -film, -left, 0.0)
+
+
+def rolling_flux(f, code, q, layer, out, pr, cell, dts):
+    """The rolling flux (m of height, signed along +y) of every axis-0 face this sub-step
+    (MODEL.md s.2.1 step 3): a held face (after the support) whose |q| exceeds the film, and
+    whose donor (the cell q rolls out of) holds more than the film, passes `roll_share` of q
+    and of the donor's share of its rolling layer, min(layer, donor's height) |q| / out
+    (`layer`, `out`: the rolling layer and `out_excess` arranged as f); every other face none."""
     film = pr[P_FILM]
-    donor = np.where(q > 0.0, f.h0, f.h1)
+    plus = q > 0.0
+    donor = np.where(plus, f.h0, f.h1)
     rolls = (code == HELD) & (np.abs(q) > film) & (donor > film)
-    return np.where(rolls, q * min(pr[P_ROLL] * dts / cell, ROLL_CAP), 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        share = np.minimum(np.where(plus, layer, shifted(layer, 1, 0)), donor) * np.abs(q) / np.where(
+            plus, out, shifted(out, 1, 0)
+        )
+    return np.where(rolls, (q + np.sign(q) * share) * roll_share(pr, cell, dts), 0.0)
+
+
+def layer_held(layer, h, film):
+    """The rolling layer held within each cell's rice: at most h, none where h is within the film."""
+    return np.where(h > film, np.minimum(layer, h), 0.0)
 
 
 # --- 4. volume -------------------------------------------------------------------------------
-def move_volume(h, tracer, vel, roll, wall, dts, cell, pr):
+def move_volume(h, tracer, layer, vel, roll, wall, dts, cell, pr):
     """Move volume across every face (MODEL.md s.2.1 step 4): velocity x upwind height x dts /
     cell plus the rolling flux `roll` (2, H, W), each cell's outflow scaled to what it holds,
-    and all of it sent when less than `film` would stay; then the rice above the wall top at
-    the wall cells (`wall`, bool) is set aside, with its share of the tracer. Returns
-    (h, tracer, moved_y, moved_x, over_h, over_t): the new fields, the summed signed fluxes
-    per axis (cell-heights moved along +y and +x) and what was set aside (over_t None without
-    a tracer)."""
+    and all of it sent when less than `film` would stay; what rolled (the limited flux of a
+    face with a rolling flux) joins the rolling layer `layer` of the cell it arrives in; then
+    the rice above the wall top at the wall cells (`wall`, bool) is set aside, with its share
+    of the tracer, and the layer is held within the new heights (`layer_held`). Returns
+    (h, tracer, layer, moved_y, moved_x, over_h, over_t): the new fields, the summed signed
+    fluxes per axis (cell-heights moved along +y and +x) and what was set aside (over_t None
+    without a tracer)."""
     film = pr[P_FILM]
     c = dts / cell
     flux = []
@@ -401,10 +436,13 @@ def move_volume(h, tracer, vel, roll, wall, dts, cell, pr):
     moved = []
     new_h = h.copy()
     new_t = None if tracer is None else tracer.copy()
+    layer = layer.copy()
     for axis, (dy, dx) in enumerate(((1, 0), (0, 1))):
         q = flux[axis]
         q = np.where(q > 0.0, q * scale, q * shifted(scale, dy, dx, 1.0))
         moved.append(float(q.sum()))
+        rolled = np.where(roll[axis] != 0.0, q, 0.0)
+        layer = layer + shifted(np.maximum(rolled, 0.0), -dy, -dx) - np.minimum(rolled, 0.0)
         # the same volume leaves the - cell and arrives in the + cell (a cell's inflow from
         # behind added before its outflow is taken: the kernel's order, a rounding detail)
         new_h = new_h + shifted(q, -dy, -dx) - q
@@ -428,7 +466,7 @@ def move_volume(h, tracer, vel, roll, wall, dts, cell, pr):
             over_t = np.where(cut, new_t * over_h / new_h, 0.0)
         new_t = new_t - over_t
     new_h = np.where(cut, top, new_h)
-    return new_h, new_t, moved[0], moved[1], over_h, over_t
+    return new_h, new_t, layer_held(layer, new_h, film), moved[0], moved[1], over_h, over_t
 
 
 # --- the step --------------------------------------------------------------------------------
@@ -469,11 +507,12 @@ def rice_box(h, vel, film, box=(0, 0, 0, 0)):
     return max(int(y0), 0), min(int(y1), H), max(int(x0), 0), min(int(x1), W)
 
 
-def flow_step(h, tracer, vel, inside, pose, rate, pr, cell, *, codes=None):
-    """One step of P_DT of the flow. Returns (moving, h, tracer, vel, mean_vel), new arrays
-    (the inputs are left alone); tracer may be None. `moving`: whether any face moved or
-    rolled in any sub-step, or the pose changed (False: the pan is at rest). `codes`, if a
-    list, receives each sub-step's resolved face states (axis 0, axis 1) for diagnosis."""
+def flow_step(h, tracer, vel, layer, inside, pose, rate, pr, cell, *, codes=None):
+    """One step of P_DT of the flow. Returns (moving, h, tracer, vel, layer, mean_vel), new
+    arrays (the inputs are left alone); tracer may be None; layer: the rolling layer (m).
+    `moving`: whether any face moved or rolled in any sub-step, or the pose changed (False:
+    the pan is at rest). `codes`, if a list, receives each sub-step's resolved face states
+    (axis 0, axis 1) for diagnosis."""
     h = np.array(h, dtype=float)
     tracer = None if tracer is None else np.array(tracer, dtype=float)
     vel = np.array(vel, dtype=float)
@@ -482,7 +521,9 @@ def flow_step(h, tracer, vel, inside, pose, rate, pr, cell, *, codes=None):
     _, _, gn_end = gravity_in_pan_frame(pose[0], pose[1], pr[P_G])
     n, total = flow_substeps(h, vel, gn_end, pr, cell)
     if n == 0:
-        return False, h, tracer, np.zeros_like(vel), np.zeros(2)
+        return False, h, tracer, np.zeros_like(vel), np.zeros_like(h), np.zeros(2)
+    # what the other stages of a step took from a cell may have been rolling
+    layer = layer_held(np.array(layer, dtype=float), h, film)
     dt = pr[P_DT]
     dts = dt / n
     wall = wall_cells(inside)
@@ -499,21 +540,33 @@ def flow_step(h, tracer, vel, inside, pose, rate, pr, cell, *, codes=None):
         roll = np.zeros_like(vel)
         step_codes = []
         any_moving = False
-        # unsplit: both axes from the same old field
+        # unsplit: both axes from the same old field. First every face's state and rolling
+        # excess (the excess of the faces classified at rest: `faces_at_rest`), in the frame
+        # of its axis and in the grid's (for the rolling layer's shares)
+        classified = []
+        excess = []
         for axis, (g_along, g_across) in enumerate(((gy, gx), (gx, gy))):
             hh, ua, uc, ins = faces_of_axis(h, vel, inside, axis)
             f = Faces(hh, ua, uc, ins, cell)
-            code = classify(f, g_along, g_across, gn, pr, dts)
-            code = resolve_support(code, ua, hh, ins, film)
+            code = resolve_support(classify(f, g_along, g_across, gn, pr, dts), ua, hh, ins, film)
+            q = np.where(faces_at_rest(f, gn, pr, dts)[2], rolling_excess(f, g_along, g_across, gn, pr), 0.0)
+            classified.append((f, code, q, g_along, g_across))
+            excess.append(q if axis == 0 else q.T)
+        out_q = out_excess(excess[0], excess[1], film)
+        for axis, (f, code, q, g_along, g_across) in enumerate(classified):
             out = outflow if axis == 0 else outflow.T
             u_new, any_axis = update_faces(f, code, out, g_along, g_across, gn, pr, cell, dts)
-            # a held face's rolling layer (its excess q from the same old field as its state)
-            rolled = rolling_flux(f, code, rolling_excess(f, g_along, g_across, gn, pr), pr, cell, dts)
-            new[axis] = u_new if axis == 0 else u_new.T
-            roll[axis] = rolled if axis == 0 else rolled.T
-            step_codes.append(code if axis == 0 else code.T)
+            # a held face's rolling flux: its excess and its donor's share of the rolling layer
+            on_axis = (lambda a: a) if axis == 0 else (lambda a: a.T)
+            rolled = rolling_flux(f, code, q, on_axis(layer), on_axis(out_q), pr, cell, dts)
+            new[axis] = on_axis(u_new)
+            roll[axis] = on_axis(rolled)
+            step_codes.append(on_axis(code))
             any_moving |= any_axis or bool(np.any(rolled != 0.0))  # rolling counts as moving
         vel = new
+        # the layer that rolls on keeps 1 - roll_share of itself (the rest went on in the
+        # fluxes); where nothing rolls on, it joins the bed
+        layer = np.where((h > film) & (out_q > 0.0), layer * (1.0 - roll_share(pr, cell, dts)), 0.0)
         if codes is not None:
             codes.append(step_codes)
         if not any_moving:
@@ -521,7 +574,7 @@ def flow_step(h, tracer, vel, inside, pose, rate, pr, cell, *, codes=None):
                 break  # at rest under a fixed pose: every later sub-step would be the same
             continue  # the pose still changes: a later sub-step may free the rice
         moving = True
-        h, tracer, my, mx, cut_h, cut_t = move_volume(h, tracer, vel, roll, wall, dts, cell, pr)
+        h, tracer, layer, my, mx, cut_h, cut_t = move_volume(h, tracer, layer, vel, roll, wall, dts, cell, pr)
         moved_y += my
         moved_x += mx
         over_h += cut_h
@@ -534,8 +587,10 @@ def flow_step(h, tracer, vel, inside, pose, rate, pr, cell, *, codes=None):
     mean_vel = np.zeros(2)
     if moving and total > 0.0:
         mean_vel[:] = moved_y * cell / (total * dt), moved_x * cell / (total * dt)
+    if not moving:
+        layer = np.zeros_like(h)  # nothing rolled: a pan at rest has no rolling layer
     # a step whose pose changed is not at rest: its last sub-step felt a pose short of the end one
-    return moving or not (rate[0] == 0.0 and rate[1] == 0.0), h, tracer, vel, mean_vel
+    return moving or not (rate[0] == 0.0 and rate[1] == 0.0), h, tracer, vel, layer, mean_vel
 
 
 # =============================================================================================

@@ -4,7 +4,8 @@ the film thickness, an empty pan, bumpy layers; tracer on and off; faces at rest
 (slower than one sub-step's friction) and moving; poses below and above the friction angle and
 random tilt rates; several pan sizes and every material; the simulator's 1/120 s and the
 envs' 1/30 s steps. The kernels are called as PanSimulator calls them (granular_env/sim/
-simulator.py): the packed parameter row of params.py and a zeroed (9, H, W) scratch.
+simulator.py): the packed parameter row of params.py, the flow's grids of packed.FLOW_STATE
+(face velocities and rolling layer) and a zeroed (9, H, W) scratch.
 
 Agreement is to 1e-12 (relative to the field's scale): the reference does the same arithmetic
 in (mostly) the same order, so the two differ by rounding only (measured: under 1e-16); any
@@ -17,6 +18,7 @@ import pytest
 import reference
 
 from granular_env import MATERIALS, Pan, SimParams
+from granular_env.sim.packed import FLOW_STATE
 from granular_env.sim.params import P_FILM, P_G, pack_params
 from granular_env.sim.transport import gravity_in_pan_frame
 from granular_env.sim.transport_flow import _classify_faces, _resolve_support, _rice_box, flow_step, flow_substeps
@@ -69,6 +71,21 @@ def random_velocities(rng, pan, h, scale):
     return vel
 
 
+def random_layer(rng, h):
+    """A rolling layer (m): none, or a random share of the rice of about half the cells."""
+    if rng.random() < 0.3:
+        return np.zeros_like(h)
+    return h * rng.random(h.shape) * (rng.random(h.shape) < 0.5)
+
+
+def flow_grids(vel, layer):
+    """The kernel's flow state (packed.FLOW_STATE) from face velocities and a rolling layer."""
+    flow = np.zeros((FLOW_STATE.size,) + layer.shape)
+    flow[FLOW_STATE.slice("vel")] = vel
+    flow[FLOW_STATE.rolling] = layer
+    return flow
+
+
 def random_case(rng, material, kind, radius, params):
     pan = Pan.round(radius)
     pr = pack_params(params, material, pan.cell, pan.wall_height)
@@ -97,22 +114,22 @@ def assert_close(kernel, ref, scale, what):
 @pytest.mark.parametrize("kind", KINDS)
 @pytest.mark.parametrize("material", sorted(MATERIALS))
 def test_flow_step_matches_the_reference(material, kind):
-    """A few steps from random states, each compared: heights, tracer, face velocities, the
-    mean velocity and the returned moving flag."""
+    """A few steps from random states (a rolling layer among them), each compared: heights,
+    tracer, face velocities, rolling layer, the mean velocity and the returned moving flag."""
     m = MATERIALS[material]
     rng = np.random.default_rng([sorted(MATERIALS).index(material), KINDS.index(kind)])
-    moved = 0
+    moved = rolled = 0
     for case in range(4):
         params = STEPS[case % 2]
         pan, pr, h, tracer, vel, pose, rate = random_case(rng, m, kind, RADII[case], params)
         H, W = pan.shape
-        state = [h.copy(), None if tracer is None else tracer.copy(), vel.copy()]
-        ref = (h, tracer, vel)
+        layer = random_layer(rng, h)
+        kh, kt, kf = h.copy(), None if tracer is None else tracer.copy(), flow_grids(vel, layer)
+        ref = (h, tracer, vel, layer)
         mean_vel, scratch = np.zeros(2), np.zeros((9, H, W))
         h_scale = max(h.max(), pr[P_FILM])
         for step in range(3):
-            kh, kt, kv = state
-            moving = flow_step(kh, kt, kv, pan.inside, pose, rate, pr, pan.cell, mean_vel, scratch)
+            moving = flow_step(kh, kt, kf, pan.inside, pose, rate, pr, pan.cell, mean_vel, scratch)
             ref_moving, *ref, ref_mean = reference.flow_step(*ref, pan.inside, pose, rate, pr, pan.cell)
             what = f"{material} {kind} case {case} step {step}"
             assert moving == ref_moving, what
@@ -121,12 +138,16 @@ def test_flow_step_matches_the_reference(material, kind):
             if tracer is not None:
                 assert_close(kt, ref[1], 1.0, what + ": tracer")
             v_scale = max(np.abs(ref[2]).max(), 1.0)
-            assert_close(kv, ref[2], v_scale, what + ": face velocities")
+            assert_close(kf[FLOW_STATE.slice("vel")], ref[2], v_scale, what + ": face velocities")
+            assert_close(kf[FLOW_STATE.rolling], ref[3], h_scale, what + ": rolling layer")
+            assert np.all(ref[3] <= np.where(ref[0] > pr[P_FILM], ref[0], 0.0)), what  # within the rice
             assert_close(mean_vel, ref_mean, v_scale, what + ": mean velocity")
             moved += moving
+            rolled += bool(np.any(ref[3] > 0.0))
             pose = np.clip(pose + rate * params.sim_dt, -params.max_tilt, params.max_tilt)
     if kind in ("heap", "wall_pile", "crater", "bumpy"):
         assert moved > 0  # the cases reach the moving branch
+        assert rolled > 0  # and carry a rolling layer on
 
 
 def _kernel_codes(h, vel, inside, axis, gx, gy, gn, pr, cell, dts):
@@ -140,15 +161,16 @@ def _kernel_codes(h, vel, inside, axis, gx, gy, gn, pr, cell, dts):
     valid = np.zeros((H, W), bool)  # the faces the kernel visits
     y0, y1, x0, x1 = box
     valid[y0 : min(y1, H - (axis == 0)), x0 : min(x1, W - (axis == 1))] = True
-    return before, code, valid
+    return before, code, excess, valid
 
 
 @pytest.mark.parametrize("material", sorted(MATERIALS))
 def test_face_states_and_support_match_the_recursion(material):
     """Every face's state, before and after the support sweep, against the reference's
     classification and its recursive support (not a sweep): the kernel's claim that its two
-    sweeps give the recursion's result. The cases reach every state, and the support both
-    holds and releases faces."""
+    sweeps give the recursion's result; and every face's rolling excess (0 where a face is
+    not classified at rest). The cases reach every state, and the support both holds and
+    releases faces."""
     m = MATERIALS[material]
     rng = np.random.default_rng(10 + sorted(MATERIALS).index(material))
     seen = set()
@@ -159,14 +181,17 @@ def test_face_states_and_support_match_the_recursion(material):
         gx, gy, gn = gravity_in_pan_frame(pose[0], pose[1], pr[P_G])
         dts = params.sim_dt / 8
         for axis in range(2):
-            before, after, visited = _kernel_codes(h, vel, pan.inside, axis, gx, gy, gn, pr, pan.cell, dts)
+            before, after, excess, visited = _kernel_codes(h, vel, pan.inside, axis, gx, gy, gn, pr, pan.cell, dts)
             hh, ua, uc, ins = reference.faces_of_axis(h, vel, pan.inside, axis)
             f = reference.Faces(hh, ua, uc, ins, pan.cell)
             g_along, g_across = (gy, gx) if axis == 0 else (gx, gy)
             ref_before = reference.classify(f, g_along, g_across, gn, pr, dts)
             ref_after = reference.resolve_support(ref_before, ua, hh, ins, pr[P_FILM])
+            at_rest = reference.faces_at_rest(f, gn, pr, dts)[2]
+            ref_excess = np.where(at_rest, reference.rolling_excess(f, g_along, g_across, gn, pr), 0.0)
             if axis == 1:
-                ref_before, ref_after = ref_before.T, ref_after.T
+                ref_before, ref_after, ref_excess = ref_before.T, ref_after.T, ref_excess.T
+            assert_close(excess[visited], ref_excess[visited], max(h.max(), pr[P_FILM]), "rolling excess")
             # outside the kernel's box every face is empty (the reference's NONE)
             assert np.all(ref_after[~visited] == 0.0)
             np.testing.assert_array_equal(before[visited], ref_before[visited])
@@ -221,15 +246,16 @@ def test_an_empty_pan_stops_every_face():
     h = np.zeros(pan.shape)
     vel = np.random.default_rng(0).normal(0, 0.1, (2,) + pan.shape)
     mean_vel = np.ones(2)
-    kv = vel.copy()
+    layer = np.full(pan.shape, 1e-4)  # stale: an empty pan has no rolling layer either
+    kf = flow_grids(vel, layer)
     moving = flow_step(
-        h, None, kv, pan.inside, np.array([0.3, 0.1]), np.zeros(2), pr, pan.cell, mean_vel, np.zeros((9,) + pan.shape)
+        h, None, kf, pan.inside, np.array([0.3, 0.1]), np.zeros(2), pr, pan.cell, mean_vel, np.zeros((9,) + pan.shape)
     )
-    ref_moving, _, _, ref_vel, ref_mean = reference.flow_step(
-        h, None, vel, pan.inside, np.array([0.3, 0.1]), np.zeros(2), pr, pan.cell
+    ref_moving, _, _, ref_vel, ref_layer, ref_mean = reference.flow_step(
+        h, None, vel, layer, pan.inside, np.array([0.3, 0.1]), np.zeros(2), pr, pan.cell
     )
     assert not moving and not ref_moving
-    assert np.all(kv == 0.0) and np.all(ref_vel == 0.0)
+    assert np.all(kf == 0.0) and np.all(ref_vel == 0.0) and np.all(ref_layer == 0.0)
     assert np.all(mean_vel == 0.0) and np.all(ref_mean == 0.0)
 
 
@@ -257,7 +283,7 @@ def test_a_step_ending_past_the_friction_angle_does_not_report_rest(dt):
     pan = Pan.round(10)
     pr = pack_params(SimParams(sim_dt=dt), m, pan.cell, pan.wall_height)
     h = np.where(pan.inside, 0.006, 0.0)
-    vel, mean_vel, scratch = np.zeros((2,) + pan.shape), np.zeros(2), np.zeros((9,) + pan.shape)
+    vel, mean_vel, scratch = np.zeros((FLOW_STATE.size,) + pan.shape), np.zeros(2), np.zeros((9,) + pan.shape)
     end = np.array([m.friction_angle + math.radians(0.3), 0.0])
     rate = np.array([math.radians(0.6) / dt, 0.0])
     at_rest = not flow_step(h, None, vel, pan.inside, end, rate, pr, pan.cell, mean_vel, scratch)
@@ -272,7 +298,7 @@ def test_flow_step_does_not_read_its_scratch():
     pr = pack_params(SimParams(), m, pan.cell, pan.wall_height)
     results = []
     for fill in (0.0, 1.0):
-        h, vel, mean_vel = np.where(pan.inside, 0.01, 0.0), np.zeros((2,) + pan.shape), np.zeros(2)
+        h, vel, mean_vel = np.where(pan.inside, 0.01, 0.0), np.zeros((FLOW_STATE.size,) + pan.shape), np.zeros(2)
         flow_step(
             h,
             None,

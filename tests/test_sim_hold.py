@@ -20,18 +20,18 @@ from granular_env.sim.params import SimParams
 TRANSPORTS = ["rigid", "flow"]
 # The spill-rate criterion's known shortfalls, (radius, sim_dt, axis, transport, material): (strict,
 # why); strict: the case is deterministic, so a fix shows as an XPASS failure. MODEL.md s.2.1.
-# The rigid body meets it since a shift that blocks 99% of the body jams it and the
+# None now. The rigid body meets it since a shift that blocks 99% of the body jams it and the
 # collapse's relaxation makes its passes per 1/120 s at any step (before, 1000 mL pours drained
 # 0.1-0.8% of V0 per s over the last 5 s at 20-40 deg). The flow meets it for rice and sand
 # since its rolling layer and per-sub-step spill (before, 2-5x V_fluid pours at 30-40 deg kept
-# spilling 0.15-0.7% of V0 per s), and for stew in all but one case since a wall takes the push
-# into it (before, the rice at the wall crept along it and rolled over the wall top: 500 mL
-# pours at 35-40 deg drained 0.10-0.15% of V0 per s in 6 cases, and a 100 mL pour rolled to 35
-# deg at 1/120 s surged over the wall and spilled 7.8%, failing the keep criterion).
-RATE_SHORT = {
-    (21, 1 / 30, 1, "flow", "stew"): (True, "500 mL (2.8 V_fluid) rolled to 40 deg keeps 87% of itself, a surface "
-                                     "steeper than repose, and its rolling layer drains it at 0.32% of V0 per s"),
-}
+# spilling 0.15-0.7% of V0 per s); for stew since a wall takes the push into it (before, the
+# rice at the wall crept along it and rolled over the wall top: 500 mL pours at 35-40 deg
+# drained 0.10-0.15% of V0 per s in 6 cases, and a 100 mL pour rolled to 35 deg at 1/120 s
+# surged over the wall and spilled 7.8%, failing the keep criterion) and, in its last case,
+# since the rolling layer is a field that carries what rolls down a slope on (before, a 500 mL
+# pour rolled to 40 deg on r=21 at 1/30 s kept a surface steeper than repose that the layer,
+# shed face by face, drained at 0.32% of V0 per s).
+RATE_SHORT: dict[tuple, tuple[bool, str]] = {}
 RAMP_RATE = 0.5  # rad/s
 HOLD = 10.0  # s
 VOLUMES = (1e-4, 5e-4, 1e-3)  # m^3: under, around and over the liquid bound at most tilts

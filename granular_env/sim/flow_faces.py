@@ -146,8 +146,9 @@ def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, excess
     h, vel, inside : in, the old field: (H, W) heights, (2, H, W) face velocities, pan cells.
     axis : in. gx, gy, gn : in, gravity along +x, +y and into the bottom (m/s^2).
     pr : in, the parameter row. inv : in, 1 / cell. dts : in, the sub-step (s).
-    code : (H, W) out: the faces' states. excess : (H, W) out: their rolling excess (m).
-    box : in, the rice's box (`_rice_box`).
+    code : (H, W) out: the faces' states. excess : (H, W) out: their rolling excess (m), 0
+    at walls and at faces empty or too fast to classify (the rolling layer's shares count it,
+    `_out_excess`). box : in, the rice's box (`_rice_box`).
     """
     y0, y1, x0, x1 = box
     H, W = h.shape
@@ -161,10 +162,12 @@ def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, excess
         for x in range(x0, min(x1, W - dx)):
             if not (inside[y, x] and inside[y + dy, x + dx]) or (h[y, x] <= h_min and h[y + dy, x + dx] <= h_min):
                 code[y, x] = FACE_NONE
+                excess[y, x] = 0.0
                 continue
             u = vel[axis, y, x]
             if abs(u) > brake:
                 code[y, x] = FACE_MOVING
+                excess[y, x] = 0.0
                 continue
             u, v, grad_along, grad_across = _face_terms(h, vel, inside, axis, y, x, inv)
             # the bottom carries the static bed's pressure: rice above the repose surface, up
@@ -176,8 +179,9 @@ def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, excess
             if q != 0.0:
                 depth = min(roll_depth, h[y + dy, x + dx] if q > 0.0 else h[y, x])
                 grad_along += 2.0 * min(max(q, -depth), depth) * inv
-            code[y, x] = _resting_state(g_along, g_across, grad_along, grad_across, gn, k_act, k_pass, hold, u,
-                                        open_pos, open_neg)  # fmt: skip
+            state = _resting_state(g_along, g_across, grad_along, grad_across, gn, k_act, k_pass, hold, u, open_pos,
+                                   open_neg)  # fmt: skip
+            code[y, x] = state
 
 
 @njit(cache=True)
@@ -252,20 +256,51 @@ def _braked(nu, nv, brake, cap, h0, h1, h_min):
 
 
 @njit(cache=True)
-def _update_faces(h, vel, new, inside, axis, gx, gy, gn, pr, cell, dts, code, excess, box):
+def _out_excess(ex_y, ex_x, y, x, film):
+    """The rolling excess (m) leaving cell (y, x) across its four faces, summed over the faces
+    whose |excess| exceeds `film` (those that roll): the rolling layer's shares are in
+    proportion to it. ex_y, ex_x: the y- and x-faces' excess (`_classify_faces`)."""
+    s = 0.0
+    if ex_y[y, x] > film:
+        s += ex_y[y, x]
+    if ex_y[y - 1, x] < -film:
+        s -= ex_y[y - 1, x]
+    if ex_x[y, x] > film:
+        s += ex_x[y, x]
+    if ex_x[y, x - 1] < -film:
+        s -= ex_x[y, x - 1]
+    return s
+
+
+@njit(cache=True)
+def _rolled(h, rolling, ex_y, ex_x, q, y, x, dy, dx, h_min, roll):
+    """The rolling flux (m of height, signed) of a held face at (y, x) with excess q: 0 unless
+    |q| exceeds h_min and its donor (the cell q rolls out of) holds more than that, else roll x
+    (q + the donor's rolling layer's share through this face, in proportion to its excess)."""
+    cy, cx = (y, x) if q > 0.0 else (y + dy, x + dx)
+    donor = h[cy, cx]
+    if abs(q) <= h_min or donor <= h_min:
+        return 0.0
+    layer = min(rolling[cy, cx], donor) * abs(q) / _out_excess(ex_y, ex_x, cy, cx, h_min)
+    return (q + layer if q > 0.0 else q - layer) * roll
+
+
+@njit(cache=True)
+def _update_faces(h, vel, rolling, new, inside, axis, gx, gy, gn, pr, cell, dts, code, ex_y, ex_x, box):
     """New velocities of the faces normal to `axis` (0: y-faces, 1: x-faces) into new[axis],
     from the old field (h, vel) and the faces' states `code`; each face's code is then replaced
     by its rolling layer's flux this sub-step (m of height, signed): a held face passes
-    roll speed x dts / cell of its rolling excess (`excess`, from `_classify_faces`), every
-    other face none.
+    roll speed x dts / cell of its rolling excess (from `_classify_faces`) and of its donor's
+    share of the rolling layer (`_rolled`), every other face none.
 
     Parameters
     ----------
     h, vel, inside : in, the old field: (H, W) heights, (2, H, W) face velocities, pan cells.
-    new : (2, H, W) out: new[axis] gets the new velocities. axis : in.
-    gx, gy, gn : in, gravity along +x, +y and into the bottom (m/s^2). pr : in, the parameter row.
-    cell, dts : in, m and s. code : (H, W) in/out: the FACE_* states, then the rolling fluxes.
-    excess : (H, W) in: the rolling excess (`_classify_faces`). box : in, the rice's box.
+    rolling : (H, W) in: the rolling layer (m). new : (2, H, W) out: new[axis] gets the new
+    velocities. axis : in. gx, gy, gn : in, gravity along +x, +y and into the bottom (m/s^2).
+    pr : in, the parameter row. cell, dts : in, m and s. code : (H, W) in/out: the FACE_*
+    states, then the rolling fluxes. ex_y, ex_x : (H, W) in: the y- and x-faces' rolling excess
+    (`_classify_faces`). box : in, the rice's box.
 
     Returns
     -------
@@ -275,6 +310,7 @@ def _update_faces(h, vel, new, inside, axis, gx, gy, gn, pr, cell, dts, code, ex
     h_min, k_act, k_pass, brake, cap, roll, inv = _face_constants(pr, gn, cell, dts)
     dy, dx, g_along, g_across = _axis_frame(axis, gx, gy)
     u_along, out = vel[axis], new[axis]
+    excess = ex_y if axis == 0 else ex_x
     moving = False
     for y in range(y0, min(y1, h.shape[0] - dy)):
         for x in range(x0, min(x1, h.shape[1] - dx)):
@@ -285,10 +321,8 @@ def _update_faces(h, vel, new, inside, axis, gx, gy, gn, pr, cell, dts, code, ex
                 if c == FACE_HELD:
                     # the rolling layer: the rice above the repose surface rolls down over the
                     # rice under it (a thin layer shearing on grains, not on the bottom)
-                    q = excess[y, x]
-                    if abs(q) > h_min and (h[y, x] if q > 0.0 else h[y + dy, x + dx]) > h_min:
-                        code[y, x] = q * roll
-                        moving = True
+                    code[y, x] = f = _rolled(h, rolling, ex_y, ex_x, excess[y, x], y, x, dy, dx, h_min, roll)
+                    moving |= f != 0.0
                 continue
             u, v, grad_along, grad_across = _face_terms(h, vel, inside, axis, y, x, inv)
             div = _divergence(vel, y, x) + _divergence(vel, y + dy, x + dx)

@@ -118,6 +118,11 @@ GEOMETRY = SizedLayout(
 # The collapse's per-neighbour elevation drops (collapse.slope_scan), one row of 8 each.
 NEIGHBOUR_LIMITS = Layout("per-neighbour limits", target=1, relax=1, gate=1, excess=1, candidate=1)
 
+# The flow's state per pan (PanSimulator's `_flow`, (B, FLOW_STATE.size, H, W); transport_flow.py),
+# each (H, W): the face velocities (v on y-faces, v on x-faces), m/s, and the rolling layer's
+# depth, m (the rolling rice of each cell, at most its height).
+FLOW_STATE = Layout("flow state grids", vel=2, rolling=1)
+
 # The flow's work grids (transport_flow.flow_step), each (H, W), per axis where 2 wide.
 FLOW_WORK = Layout("flow work grids", new_vel=2, flux=4, out_sum=1, over=2)
 # Inside `flux`: the volume fluxes per axis and the tracer's; while the faces are classified,

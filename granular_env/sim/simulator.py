@@ -21,7 +21,7 @@ from ..materials import MATERIALS, Material, as_material
 from ..pan import Pan
 from .collapse import SURFACES
 from .inputs import checked_heights, checked_options, checked_poses, checked_step_inputs, is_positive_number
-from .packed import STATE_ROW
+from .packed import FLOW_STATE, STATE_ROW
 from .params import NUM_PARAMS, SimParams, pack_params
 from .plate import Plate, far_rim, plate_facing_wall, plate_geometry
 from .pour import DEFAULT_POUR_VOLUME, POUR_AMOUNT_RANGE, pour_cells, pour_mound
@@ -72,7 +72,9 @@ class PanSimulator:
       velocity (B, 2) the body's bulk velocity (v_y, v_x) in m/s; offset (B, 2) its sub-cell
       displacement in cells; spilled (B,) m^3; airborne_heights (B, H, W) the flying rice
       over the pan cells it is above (a computed view); flight (B, NUM_FLIGHT) each pan's
-      flight state (columns: packed.FLIGHT_ROW); plate: the serving Plate or None (settable).
+      flight state (columns: packed.FLIGHT_ROW); flow_velocity (B, 2, H, W) the flow's face
+      velocities in m/s and flow_rolling (B, H, W) its rolling layer in m (transport_flow.py);
+      plate: the serving Plate or None (settable).
 
     A flick (step's `flick`) launches rice from the far rim on a ballistic flight that lands
     flipped (sim/toss.py); a flick while rice is airborne is ignored.
@@ -131,7 +133,7 @@ class PanSimulator:
     def _allocate_state(self, B: int, H: int, W: int) -> None:
         self.heights = np.zeros((B, H, W))
         self.tracer = np.zeros((B, H, W))
-        self.flow_velocity = np.zeros((B, 2, H, W))  # the flow's face velocities (transport_flow.py)
+        self._flow = np.zeros((B, FLOW_STATE.size, H, W))  # the flow's grids (packed.FLOW_STATE); views below
         self._body = np.zeros((B, BODY_SIZE))  # the state rows (packed.STATE_ROW); pose, rates, ... are views
         self._bind_body()
         self.initial_volume = np.zeros(B)
@@ -189,7 +191,7 @@ class PanSimulator:
         return self._readout_weights
 
     def _bind_body(self) -> None:
-        """The public per-pan arrays as views of the state rows (again after unpickling)."""
+        """The public per-pan arrays as views of the state rows and flow grids (again after unpickling)."""
         body = self._body
         self.pose = body[:, STATE_ROW.slice("pose")]
         self.rates = body[:, STATE_ROW.slice("rate")]
@@ -201,8 +203,11 @@ class PanSimulator:
         self._totals = body[:, STATE_ROW.slice("totals")]
         self.flight = body[:, STATE_ROW.slice("flight")]
         self._ledger = body[:, STATE_ROW.slice("ledger")]
+        self.flow_velocity = self._flow[:, FLOW_STATE.slice("vel")]
+        self.flow_rolling = self._flow[:, FLOW_STATE.rolling]
 
     _BODY_VIEWS = tuple("pose rates velocity offset spilled spilled_tracer _settled _totals flight _ledger".split())
+    _BODY_VIEWS += ("flow_velocity", "flow_rolling")  # (views of _flow)
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
@@ -220,7 +225,7 @@ class PanSimulator:
             self._fixed_args = (
                 self.heights,
                 tracer,
-                self.flow_velocity,
+                self._flow,
                 self._body,
                 self._params,
                 self._inside,
@@ -297,7 +302,7 @@ class PanSimulator:
         self.pose[ids] = poses
         for arr in (
             self.tracer,
-            self.flow_velocity,
+            self._flow,
             self.rates,
             self.velocity,
             self.offset,

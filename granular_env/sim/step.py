@@ -12,7 +12,7 @@ from numba.extending import overload
 
 from .._jit_cache import serial_and_parallel
 from .collapse import legacy_collapse, proposed_collapse, spill_over_wall
-from .packed import STATE_ROW
+from .packed import FLOW_STATE, STATE_ROW
 from .params import P_CELL, P_WALL
 from .plate import G_HAS_PLATE
 from .readouts import NUM_TOTALS, step_read_outs
@@ -31,6 +31,7 @@ COLLAPSE_MODES = {"legacy": COLLAPSE_LEGACY, "proposed": COLLAPSE_PROPOSED, "non
 C_POSE, C_RATE, C_VEL, C_OFFSET = STATE_ROW.pose, STATE_ROW.rate, STATE_ROW.vel, STATE_ROW.offset
 C_SPILLED, C_SPILLED_TRACER, C_SETTLED = STATE_ROW.spilled, STATE_ROW.spilled_tracer, STATE_ROW.settled
 C_TOTALS, C_FLIGHT, C_LEDGER, C_JAM = STATE_ROW.totals, STATE_ROW.flight, STATE_ROW.ledger, STATE_ROW.jam
+FS_VEL = FLOW_STATE.vel  # the face velocities in the flow's grids (packed.FLOW_STATE)
 BODY_SIZE = STATE_ROW.size
 
 PARALLEL_MIN_ENVS = 8  # batches this large use the threaded kernels; below, a thread launch costs more
@@ -56,14 +57,15 @@ def chunk_start(c, n_chunks, B):
 
 
 @njit(cache=True)
-def _transport(h, tracer, flow_vel, inside, row, pose, pr, cell, xs, ys, delta_h, flow_work, transport):
+def _transport(h, tracer, flow, inside, row, pose, pr, cell, xs, ys, delta_h, flow_work, transport):
     """The transport of one physics step of one pan: the rigid body's shifts, or the flow
     (skipped, with its mean velocity zeroed, while the pan is settled).
 
     Parameters
     ----------
-    h, tracer : (H, W) in/out: heights (m) and tracer (or None). flow_vel : (2, H, W) in/out.
-    inside : (H, W) bool, in. row : (BODY_SIZE,) in/out: the pan's state row.
+    h, tracer : (H, W) in/out: heights (m) and tracer (or None). flow : (FLOW_STATE.size, H, W)
+    in/out: the flow's grids (packed.FLOW_STATE). inside : (H, W) bool, in. row : (BODY_SIZE,)
+    in/out: the pan's state row.
     pose : (2,) in: the pan's pose this step. pr : in, the packed parameter row. cell : in, m.
     xs, ys : (W,), (H,) in: cell centres, m. delta_h : (H, W) scratch. flow_work : in/out,
     the flow's work grids (`chunk_views`). transport : in, a TRANSPORTS value.
@@ -90,7 +92,7 @@ def _transport(h, tracer, flow_vel, inside, row, pose, pr, cell, xs, ys, delta_h
             row[C_SETTLED] = 0.0
         return False
     if row[C_SETTLED] == 0.0:
-        return flow_step(h, tracer, flow_vel, inside, pose, row[C_RATE : C_RATE + 2], pr, cell, row[C_VEL : C_VEL + 2],
+        return flow_step(h, tracer, flow, inside, pose, row[C_RATE : C_RATE + 2], pr, cell, row[C_VEL : C_VEL + 2],
                          flow_work)  # fmt: skip
     row[C_VEL] = 0.0
     row[C_VEL + 1] = 0.0
@@ -114,7 +116,7 @@ def _spill(h, tracer, row, ledger, wall_cells, plate_cells, has_plate, pr, cell)
 
 
 @njit(cache=True)
-def step_pan(b, h, tracer, flow_vel, body, params, inside, wall_cells, plate_cells, air_h, air_t, view, air_centroid,
+def step_pan(b, h, tracer, flow, body, params, inside, wall_cells, plate_cells, air_h, air_t, view, air_centroid,
              weights, sums, commands, flick, transport, collapse_mode, surface, substeps, geometry,
              scratch):  # fmt: skip
     """One step of pan b: its `substeps` physics steps, then `step_read_outs`.
@@ -122,8 +124,9 @@ def step_pan(b, h, tracer, flow_vel, body, params, inside, wall_cells, plate_cel
     Parameters
     ----------
     b : in, the pan. h, tracer : (B, H, W) in/out: heights (m) and tracer (None when not
-    carried, PanSimulator(track_tracer=False)). flow_vel : (B, 2, H, W) in/out: the flow's
-    face velocities (transport_flow.py). body : (B, BODY_SIZE) in/out: the state rows.
+    carried, PanSimulator(track_tracer=False)). flow : (B, FLOW_STATE.size, H, W) in/out: the
+    flow's grids (packed.FLOW_STATE: face velocities, rolling layer; transport_flow.py).
+    body : (B, BODY_SIZE) in/out: the state rows.
     params : (B, NUM_PARAMS) in. inside : (H, W) bool, in. wall_cells, plate_cells : (n, 2)
     in: the wall cells that spill over the side and onto the plate. air_h, air_t : (B, H, W)
     in/out: the airborne layer and its tracer (or None). view : (B, H, W) out: the airborne
@@ -147,11 +150,11 @@ def step_pan(b, h, tracer, flow_vel, body, params, inside, wall_cells, plate_cel
     for sub in range(substeps):
         if update_pose(pose, row[C_RATE : C_RATE + 2], commands[b], pr):
             row[C_SETTLED] = 0.0
-        flowing = _transport(h_b, tr, flow_vel[b], inside, row, pose, pr, cell, xs, ys, delta_h, flow_work,
+        flowing = _transport(h_b, tr, flow[b], inside, row, pose, pr, cell, xs, ys, delta_h, flow_work,
                              transport)  # fmt: skip
         strength = flick[b] if sub == 0 else 0.0
         tossed, lost, lost_t = toss_step(h_b, tr, air_h[b], air_tr, inside, xs, ys, rim_y, facing, flight, ledger, pose,
-                                         strength, pr, plate_geom, cell, centroid, flow_vel[b], e,
+                                         strength, pr, plate_geom, cell, centroid, flow[b, FS_VEL : FS_VEL + 2], e,
                                          transport == TRANSPORT_FLOW)  # fmt: skip
         if tossed:
             air_changed = True
@@ -173,7 +176,7 @@ def step_pan(b, h, tracer, flow_vel, body, params, inside, wall_cells, plate_cel
                           air_centroid[b], air_changed, weights[b], sums[b])  # fmt: skip
 
 
-def pan_loop(h, tracer, flow_vel, body, params, inside, wall_cells, plate_cells, geometry, air_h, air_t, ws_f, ws_i,
+def pan_loop(h, tracer, flow, body, params, inside, wall_cells, plate_cells, geometry, air_h, air_t, ws_f, ws_i,
              view, air_centroid, weights, sums, commands, flick, transport, collapse_mode, surface, substeps,
              threads):  # fmt: skip
     """One step of every pan, in chunks of pans (one per thread, each with its own scratch).
@@ -183,7 +186,7 @@ def pan_loop(h, tracer, flow_vel, body, params, inside, wall_cells, plate_cells,
 
     Parameters
     ----------
-    h, tracer, flow_vel, body, params, inside, wall_cells, plate_cells, air_h, air_t, view,
+    h, tracer, flow, body, params, inside, wall_cells, plate_cells, air_h, air_t, view,
     air_centroid, weights, sums, commands, flick, transport, collapse_mode, surface, substeps :
         as `step_pan` takes them (in/out alike).
     geometry : in, the pan's fixed vectors (workspace.pack_geometry).
@@ -200,7 +203,7 @@ def pan_loop(h, tracer, flow_vel, body, params, inside, wall_cells, plate_cells,
     for c in prange(n_chunks):
         pan_geometry, scratch = chunk_views(geometry, ws_f[c], ws_i[c], H, W)
         for b in range(chunk_start(c, n_chunks, B), chunk_start(c + 1, n_chunks, B)):
-            n_flying += step_pan(b, h, tracer, flow_vel, body, params, inside, wall_cells, plate_cells, air_h, air_t,
+            n_flying += step_pan(b, h, tracer, flow, body, params, inside, wall_cells, plate_cells, air_h, air_t,
                                  view, air_centroid, weights, sums, commands, flick, transport, collapse_mode, surface,
                                  substeps, pan_geometry, scratch)  # fmt: skip
     return n_flying

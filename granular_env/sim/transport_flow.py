@@ -57,14 +57,16 @@ from .flow_faces import (  # noqa: F401 (re-exported: tests/test_naive_flow.py)
     REST_SPEED,
     ROLL_CAP,
     _classify_faces,
+    _out_excess,
     _resolve_support,
     _update_faces,
 )
-from .packed import FLOW_WORK, FLUX_GRIDS, OVER_GRIDS
+from .packed import FLOW_STATE, FLOW_WORK, FLUX_GRIDS, OVER_GRIDS
 from .params import P_CFL, P_DT, P_FILM, P_G, P_K_PASS, P_MAX_SUBSTEPS, P_MIN_H, P_ROLL, P_WALL
 from .transport import gravity_in_pan_frame
 
-# The work grids' places (packed.FLOW_WORK, FLUX_GRIDS, OVER_GRIDS).
+# The state's and the work grids' places (packed.FLOW_STATE, FLOW_WORK, FLUX_GRIDS, OVER_GRIDS).
+FS_VEL, FS_ROLLING = FLOW_STATE.vel, FLOW_STATE.rolling
 FW_NEW_VEL, FW_FLUX, FW_OUT_SUM, FW_OVER = FLOW_WORK.new_vel, FLOW_WORK.flux, FLOW_WORK.out_sum, FLOW_WORK.over
 FLUX_VOLUME, FLUX_TRACER, NUM_FLUX_GRIDS = FLUX_GRIDS.volume, FLUX_GRIDS.tracer, FLUX_GRIDS.size
 OVER_HEIGHT, OVER_TRACER, NUM_OVER_GRIDS = OVER_GRIDS.height, OVER_GRIDS.tracer, OVER_GRIDS.size
@@ -155,15 +157,17 @@ def _set_over(h, tracer, over, y, x, wall, cut):
 
 
 @njit(cache=True)
-def _apply_volume(h, tracer, vel, flux, over, inside, wall, cut, film, box):
-    """Apply the limited fluxes. A cell is final once its own two faces are applied (the other
-    two, shared with the cells above and to the left, came before it in the scan), so it is
-    clamped, its rice above the wall top set aside (`_set_over`), and joined into the new box
-    then.
+def _apply_volume(h, tracer, vel, rolling, flux, over, inside, wall, cut, film, box):
+    """Apply the limited fluxes; what rolls across a face (a face at rest with a flux) joins
+    the rolling layer of the cell it arrives in. A cell is final once its own two faces are
+    applied (the other two, shared with the cells above and to the left, came before it in the
+    scan), so it is clamped, its rice above the wall top set aside (`_set_over`), its rolling
+    layer held to its height (`_held_to`), and it is joined into the new box then.
 
     Parameters
     ----------
-    h, tracer : (H, W) in/out. vel : (2, H, W) in. flux : (4, H, W) in (FLUX_GRIDS).
+    h, tracer : (H, W) in/out. vel : (2, H, W) in. rolling : (H, W) in/out: the rolling layer
+    (m). flux : (4, H, W) in (FLUX_GRIDS).
     over : (2, H, W) in/out (OVER_GRIDS). inside : (H, W) bool, in. wall : in, m.
     cut : in, whether rice has gone over the rim so far. film : in, m. box : in.
 
@@ -183,6 +187,11 @@ def _apply_volume(h, tracer, vel, flux, over, inside, wall, cut, film, box):
                 dy, dx = (1, 0) if axis == 0 else (0, 1)
                 h[y, x] -= q
                 h[y + dy, x + dx] += q
+                if vel[axis, y, x] == 0.0:  # a rolling flux
+                    if q > 0.0:
+                        rolling[y + dy, x + dx] += q
+                    else:
+                        rolling[y, x] -= q
                 if tracer is not None:
                     t = flux[FLUX_TRACER + axis, y, x]
                     tracer[y, x] -= t
@@ -193,6 +202,7 @@ def _apply_volume(h, tracer, vel, flux, over, inside, wall, cut, film, box):
                 inside[y - 1, x] and inside[y + 1, x] and inside[y, x - 1] and inside[y, x + 1]
             ):
                 cut = _set_over(h, tracer, over, y, x, wall, cut)
+            rolling[y, x] = _held_to(rolling[y, x], h[y, x], film)
             if h[y, x] > film or vel[0, y, x] != 0.0 or vel[1, y, x] != 0.0:
                 ny0 = min(ny0, y - 2)
                 ny1 = max(ny1, y + 3)
@@ -204,7 +214,7 @@ def _apply_volume(h, tracer, vel, flux, over, inside, wall, cut, film, box):
 
 
 @njit(cache=True)
-def _move_volume(h, tracer, vel, flux, out_sum, over, inside, wall, cut, dts, cell, film, box):
+def _move_volume(h, tracer, vel, rolling, flux, out_sum, over, inside, wall, cut, dts, cell, film, box):
     """Move volume across every face (upwind height x velocity x dts / cell, plus the rolling
     layer's flux that `_update_faces` left in flux[0:2]), each cell's outflow limited to what
     it holds, and all of it sent when less than `film` would stay (a residue thinner than
@@ -217,6 +227,7 @@ def _move_volume(h, tracer, vel, flux, out_sum, over, inside, wall, cut, dts, ce
     Parameters
     ----------
     h, tracer : (H, W) in/out: heights (m) and tracer (or None). vel : (2, H, W) in.
+    rolling : (H, W) in/out: the rolling layer (m), which takes what rolled in.
     flux : (4, H, W) in/out (FLUX_GRIDS): the rolling fluxes in, the moved volumes out.
     out_sum : (H, W) scratch. over : (2, H, W) in/out (OVER_GRIDS): the rice over the rim.
     inside : (H, W) bool, in. wall : in, the wall height (m). cut : in, whether any rice has
@@ -229,7 +240,7 @@ def _move_volume(h, tracer, vel, flux, out_sum, over, inside, wall, cut, dts, ce
     """
     _raw_fluxes(h, vel, flux, out_sum, dts / cell, box)
     moved_y, moved_x = _limit_fluxes(h, tracer, flux, out_sum, film, box)
-    box, cut = _apply_volume(h, tracer, vel, flux, over, inside, wall, cut, film, box)
+    box, cut = _apply_volume(h, tracer, vel, rolling, flux, over, inside, wall, cut, film, box)
     return moved_y, moved_x, box, cut
 
 
@@ -280,15 +291,38 @@ def _rice_box(h, vel, film, box):
     return max(y0, 0), min(y1, H), max(x0, 0), min(x1, W)
 
 
+@njit(cache=True, inline="always")
+def _held_to(layer, h, film):
+    """A rolling layer within its cell's rice: at most h, and none where h is within `film`."""
+    return min(layer, h) if h > film else 0.0
+
+
 @njit(cache=True)
-def _face_substep(h, vel, new, flux, inside, gx, gy, gn, pr, cell, dts, box):
+def _roll_on(h, rolling, ex_y, ex_x, roll, film, box):
+    """The rolling layer after it has passed its shares on (`_update_faces`): a cell that rolls
+    on (rolling excess over `film` leaves it, `_out_excess`) keeps 1 - roll of it; in any other
+    the rolling rice joins the bed (BCRE's capture of rolling grains where the slope is at or
+    below repose, taken at once)."""
+    y0, y1, x0, x1 = box
+    for y in range(y0, y1):
+        for x in range(x0, x1):
+            if rolling[y, x] != 0.0:
+                if h[y, x] > film and _out_excess(ex_y, ex_x, y, x, film) > 0.0:
+                    rolling[y, x] *= 1.0 - roll
+                else:
+                    rolling[y, x] = 0.0
+
+
+@njit(cache=True)
+def _face_substep(h, vel, rolling, new, flux, inside, gx, gy, gn, pr, cell, dts, box):
     """Steps 1-2 of a sub-step: classify every face, resolve the waiting ones, and set the new
-    face velocities (into vel) and rolling fluxes (into flux's volume grids). Returns True
-    when any face moves or rolls.
+    face velocities (into vel) and rolling fluxes (into flux's volume grids); then the rolling
+    layer that went on keeps its rest (`_roll_on`). Returns True when any face moves or rolls.
 
     Parameters
     ----------
-    h : (H, W) in. vel : (2, H, W) in/out. new : (2, H, W) scratch. flux : (4, H, W) out
+    h : (H, W) in. vel : (2, H, W) in/out. rolling : (H, W) in/out: the rolling layer (m).
+    new : (2, H, W) scratch. flux : (4, H, W) out
     (FLUX_GRIDS). inside : (H, W) bool, in. gx, gy, gn : in, gravity at the sub-step's
     pose (m/s^2). pr : in, the parameter row. cell, dts : in, m and s. box : in.
     """
@@ -299,14 +333,27 @@ def _face_substep(h, vel, new, flux, inside, gx, gy, gn, pr, cell, dts, box):
         _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, flux[FLUX_VOLUME + axis],
                         flux[FLUX_TRACER + axis], box)  # fmt: skip
         _resolve_support(flux[FLUX_VOLUME + axis], vel, h, inside, axis, pr[P_FILM], box)
-    moving_y = _update_faces(h, vel, new, inside, 0, gx, gy, gn, pr, cell, dts, flux[FLUX_VOLUME], flux[FLUX_TRACER],
+    ex_y, ex_x = flux[FLUX_TRACER], flux[FLUX_TRACER + 1]  # the faces' rolling excess, from the classification
+    moving_y = _update_faces(h, vel, rolling, new, inside, 0, gx, gy, gn, pr, cell, dts, flux[FLUX_VOLUME], ex_y, ex_x,
                              box)  # fmt: skip
-    moving_x = _update_faces(h, vel, new, inside, 1, gx, gy, gn, pr, cell, dts, flux[FLUX_VOLUME + 1],
-                             flux[FLUX_TRACER + 1], box)  # fmt: skip
+    moving_x = _update_faces(h, vel, rolling, new, inside, 1, gx, gy, gn, pr, cell, dts, flux[FLUX_VOLUME + 1], ex_y,
+                             ex_x, box)  # fmt: skip
+    _roll_on(h, rolling, ex_y, ex_x, min(pr[P_ROLL] * dts / cell, ROLL_CAP), pr[P_FILM], box)
     # (the last row's y-faces and the last column's x-faces are walls: never written)
     vel[0, y0 : min(y1, H - 1), x0:x1] = new[0, y0 : min(y1, H - 1), x0:x1]
     vel[1, y0:y1, x0 : min(x1, W - 1)] = new[1, y0:y1, x0 : min(x1, W - 1)]
     return moving_y or moving_x
+
+
+@njit(cache=True)
+def _hold_rolling(h, rolling, film):
+    """Every cell's rolling layer within its rice (`_held_to`): what the other stages of a step
+    (the spill, a collapse, a launch) took from a cell may have been rolling."""
+    H, W = h.shape
+    for y in range(H):
+        for x in range(W):
+            if rolling[y, x] != 0.0:
+                rolling[y, x] = _held_to(rolling[y, x], h[y, x], film)
 
 
 @njit(cache=True)
@@ -322,7 +369,7 @@ def _put_back_over(h, tracer, over):
 
 
 @njit(cache=True)
-def flow_step(h, tracer, vel, inside, pose, rate, pr, cell, mean_vel, scratch):
+def flow_step(h, tracer, flow, inside, pose, rate, pr, cell, mean_vel, scratch):
     """One step of P_DT of the flow, in place: sub-steps of `_face_substep` and `_move_volume`.
     Each sub-step feels gravity at its own mid-time pose, so a coarse step tilts as smoothly
     as fine ones.
@@ -330,7 +377,8 @@ def flow_step(h, tracer, vel, inside, pose, rate, pr, cell, mean_vel, scratch):
     Parameters
     ----------
     h : (H, W) in/out: heights normal to the bottom, m. tracer : (H, W) or None, in/out:
-    moved with the volume. vel : (2, H, W) in/out: face velocities, m/s (module docstring).
+    moved with the volume. flow : (FLOW_STATE.size, H, W) in/out: the face velocities, m/s
+    (module docstring), and the rolling layer, m (packed.FLOW_STATE).
     inside : (H, W) bool, in. pose : (2,) in: pitch, roll (rad) at the end of the step,
     reached at `rate` : (2,) in, rad/s. pr : in, the packed parameter row (params.py).
     cell : in, m. mean_vel : (2,) out: the rice's mean velocity (v_y, v_x) over the step, m/s.
@@ -341,38 +389,40 @@ def flow_step(h, tracer, vel, inside, pose, rate, pr, cell, mean_vel, scratch):
     True when any rice moved, any face still moves or the pose changed during the step
     (False: the pan is at rest, and stays so until its pose or field changes).
     """
+    vel, rolling = flow[FS_VEL : FS_VEL + 2], flow[FS_ROLLING]
     gx, gy, gn = gravity_in_pan_frame(pose[0], pose[1], pr[P_G])
     n, total = flow_substeps(h, vel, gn, pr, cell)
     mean_vel[0] = 0.0
     mean_vel[1] = 0.0
     if n == 0:
-        vel[:] = 0.0
+        flow[:] = 0.0
         return False
+    _hold_rolling(h, rolling, pr[P_FILM])
     dts = pr[P_DT] / n
     new = scratch[FW_NEW_VEL : FW_NEW_VEL + 2]
     flux = scratch[FW_FLUX : FW_FLUX + NUM_FLUX_GRIDS]
     out_sum = scratch[FW_OUT_SUM]
     over = scratch[FW_OVER : FW_OVER + NUM_OVER_GRIDS]
-    cut = False
-    moving = False
-    moved_y = 0.0
-    moved_x = 0.0
+    cut = moving = False
+    moved_y = moved_x = 0.0
     box = _rice_box(h, vel, pr[P_FILM], (0, 0, 0, 0))
     still = rate[0] == 0.0 and rate[1] == 0.0
     for sub in range(n):
         back = pr[P_DT] * (1.0 - (sub + 0.5) / n)  # from this sub-step's middle to the step's end
         gx, gy, gn = gravity_in_pan_frame(pose[0] - rate[0] * back, pose[1] - rate[1] * back, pr[P_G])
-        if not _face_substep(h, vel, new, flux, inside, gx, gy, gn, pr, cell, dts, box):
+        if not _face_substep(h, vel, rolling, new, flux, inside, gx, gy, gn, pr, cell, dts, box):
             if still:
                 break  # at rest under a fixed pose: every later sub-step is the same
             continue  # a later sub-step's pose may free it
         moving = True
-        my, mx, box, cut = _move_volume(h, tracer, vel, flux, out_sum, over, inside, pr[P_WALL], cut, dts, cell,
-                                        pr[P_FILM], box)  # fmt: skip
+        my, mx, box, cut = _move_volume(h, tracer, vel, rolling, flux, out_sum, over, inside, pr[P_WALL], cut, dts,
+                                        cell, pr[P_FILM], box)  # fmt: skip
         moved_y += my
         moved_x += mx
     if cut:  # back above the wall top, where the step's spill takes it
         _put_back_over(h, tracer, over)
+    if not moving:
+        rolling[:] = 0.0  # nothing rolled: a pan at rest has no rolling layer
     if moving and total > 0.0:
         mean_vel[0] = moved_y * cell / (total * pr[P_DT])
         mean_vel[1] = moved_x * cell / (total * pr[P_DT])
