@@ -75,3 +75,42 @@ def test_a_slowly_poured_pile_stands_at_the_angle_of_repose(material, offset):
     assert v["pan"][0] == pytest.approx(v["initial"][0], rel=1e-12)
     assert v["spilled"][0] == 0.0
     assert np.all(sim.flow_velocity == 0.0)
+    assert np.all(sim.flow_rolling == 0.0)  # at rest: nothing rolls
+
+
+CONE_RADIUS = 0.07  # m: the steep cone's foot
+
+
+@pytest.mark.parametrize("radius", [13, 21, 31], ids=["10mm", "6mm", "4mm"])
+@pytest.mark.parametrize("material", ["fried_rice", "dry_sand", "stew"])
+def test_a_cone_steeper_than_repose_sheds_its_excess_in_about_its_length_over_the_rolling_speed(material, radius):
+    """A cone standing steeper than repose, but within the angle of maximum stability (static
+    friction holds its bed: MODEL.md s.2.1, atan(mu_s / mu_k tan(repose))), sheds its excess
+    through the rolling layer alone. In BCRE's picture the rolling grains run down the flank at
+    v_r, collecting the excess as they go, so the flank is back at repose within about the time
+    the layer takes to cross it, CONE_RADIUS / v_r (0.5 s), whatever the cells: within 3% of
+    tan(repose) by 2 CONE_RADIUS / v_r on 10, 6 and 4 mm cells. (A layer shed face by face, as
+    the excess at each face alone, is a diffusion of coefficient v_r cell / 2: it took 1.2-1.8 s
+    for rice on 10 and 6 mm cells and 2.5 s on 4 mm, the finer the slower.) The flank is the
+    steep cone's at 80% of the way from repose to the maximum stability, at most 1.2x repose
+    (rice and stew 1.2x, sand 1.1x); it ends at repose, not below it (the bed did not slide)."""
+    m = MATERIALS[material]
+    pan = Pan.round(radius)
+    params = SimParams(sim_dt=DT)
+    sim = PanSimulator(pan, material, transport="flow", params=params)
+    steep = min(1.0 + 0.8 * (m.static_friction / m.kinetic_friction - 1.0), 1.2) * m.repose_slope
+    yy, xx = np.indices(pan.shape)
+    cx, cy = pan.centre
+    r = np.hypot(yy - cy, xx - cx) * pan.cell
+    sim.reset(heights=np.where(pan.inside, np.maximum(steep * (CONE_RADIUS - r), 0.0), 0.0))
+    apex = (int(round(cy)), int(round(cx)))
+    bound = 2.0 * CONE_RADIUS / params.flow_roll_speed
+    slopes = []
+    for _ in range(int(math.ceil(bound / DT))):
+        sim.step(np.zeros((1, 2)))
+        slopes.append(flank_slope(sim, apex)[0] / m.repose_slope)
+    reached = next((k for k, s in enumerate(slopes) if s <= 1.03), None)
+    print(f"{material} r={radius}: {steep / m.repose_slope:.2f}x tan(repose) -> {slopes[-1]:.3f}x after {bound:.1f} "
+          f"s; within 3% after {None if reached is None else round((reached + 1) * DT, 2)} s")
+    assert reached is not None, f"the flank still stands at {slopes[-1]:.3f}x tan(repose) after {bound:.1f} s"
+    assert slopes[-1] >= 0.97
