@@ -321,8 +321,10 @@ def _update_faces(h, vel, rolling, new, inside, axis, gx, gy, gn, pr, cell, dts,
                 if c == FACE_HELD:
                     # the rolling layer: the rice above the repose surface rolls down over the
                     # rice under it (a thin layer shearing on grains, not on the bottom)
-                    code[y, x] = f = _rolled(h, rolling, ex_y, ex_x, excess[y, x], y, x, dy, dx, h_min, roll)
-                    moving |= f != 0.0
+                    q = excess[y, x]
+                    if abs(q) > h_min:  # (most held faces have none)
+                        code[y, x] = f = _rolled(h, rolling, ex_y, ex_x, q, y, x, dy, dx, h_min, roll)
+                        moving |= f != 0.0
                 continue
             u, v, grad_along, grad_across = _face_terms(h, vel, inside, axis, y, x, inv)
             div = _divergence(vel, y, x) + _divergence(vel, y + dy, x + dx)

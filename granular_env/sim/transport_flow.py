@@ -202,7 +202,8 @@ def _apply_volume(h, tracer, vel, rolling, flux, over, inside, wall, cut, film, 
                 inside[y - 1, x] and inside[y + 1, x] and inside[y, x - 1] and inside[y, x + 1]
             ):
                 cut = _set_over(h, tracer, over, y, x, wall, cut)
-            rolling[y, x] = _held_to(rolling[y, x], h[y, x], film)
+            if rolling[y, x] != 0.0:
+                rolling[y, x] = _held_to(rolling[y, x], h[y, x], film)
             if h[y, x] > film or vel[0, y, x] != 0.0 or vel[1, y, x] != 0.0:
                 ny0 = min(ny0, y - 2)
                 ny1 = max(ny1, y + 3)
