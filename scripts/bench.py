@@ -26,6 +26,7 @@ import numpy as np
 
 from granular_env import MATERIALS, Pan, PanSimulator
 from granular_env.pan import ROUND_PRESETS
+from granular_env.sim.packed import FLOW_STATE
 
 PAPER_FPS = {10: 1015, 13: 620, 17: 393, 21: 203}  # MODEL.md s.7: paper table 1 (i5-2400, with rendering)
 
@@ -433,7 +434,9 @@ def bench_transport(seconds: float) -> None:
         batch = {t: sim_steps_per_second(radius, 256, seconds, transport=t) for t in ("rigid", "flow")}
         cost = rates["rigid"] / rates["flow"]
         H, W = pan.shape
-        memory = 2 * H * W * 8  # face velocities; each thread's 7 work grids come on top, shared by its pans
+        # the flow's grids (face velocities, rolling layer); each thread's FLOW_WORK grids come on top,
+        # shared by its pans
+        memory = FLOW_STATE.size * H * W * 8
         print(f"| {pan.num_cells} | {rates['rigid']:,.0f} | {rates['flow']:,.0f} | {cost:.1f}x | "
               f"{1 - 1 / cost:.0%} | {batch['rigid']:,.0f} | {batch['flow']:,.0f} | {memory / 1024:.1f} KiB |")
     print("\nThe flow's share of a step is 1 - t_rigid / t_flow: the rigid body's own transport costs little.\n")
