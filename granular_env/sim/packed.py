@@ -179,7 +179,7 @@ INT_SCRATCH = SizedLayout(
 
 def tables() -> str:
     """Markdown tables of the fixed-width layouts (for docs/MODEL.md)."""
-    rows = (PARAM_ROW, STATE_ROW, FLIGHT_ROW, LEDGER_ROW, TOTALS_ROW, PLATE_ROW)
+    rows = (PARAM_ROW, STATE_ROW, FLIGHT_ROW, LEDGER_ROW, TOTALS_ROW, PLATE_ROW, FLOW_STATE)
     return "\n\n".join(layout.table() for layout in rows)
 
 
