@@ -291,25 +291,26 @@ def test_a_step_ending_past_the_friction_angle_does_not_report_rest(dt):
     assert not (at_rest and slides)
 
 
-def test_flow_step_does_not_read_its_scratch():
-    """scratch is documented as work space: what it held before the call should not matter."""
+@pytest.mark.parametrize("field", ["layer", "steep_cone"])
+def test_flow_step_does_not_read_its_scratch(field):
+    """scratch is documented as work space: what it held before the call should not matter,
+    on a sliding layer and on a cone steeper than repose whose rolling layer rolls (the
+    faces' excess grids are scratch, written only inside the rice's box)."""
     m = MATERIALS["fried_rice"]
-    pan = Pan.round(5)
-    pr = pack_params(SimParams(), m, pan.cell, pan.wall_height)
+    pan = Pan.round(8)
+    pr = pack_params(SimParams(sim_dt=1 / 30), m, pan.cell, pan.wall_height)
+    yy, xx = np.indices(pan.shape)
+    cone = np.maximum(1.2 * m.repose_slope * (0.05 - np.hypot(yy - pan.centre[1], xx - pan.centre[0]) * pan.cell), 0)
+    h0 = np.where(pan.inside, 0.01 if field == "layer" else cone, 0.0)
+    pose = np.array([0.5, 0.3]) if field == "layer" else np.zeros(2)
     results = []
-    for fill in (0.0, 1.0):
-        h, vel, mean_vel = np.where(pan.inside, 0.01, 0.0), np.zeros((FLOW_STATE.size,) + pan.shape), np.zeros(2)
-        flow_step(
-            h,
-            None,
-            vel,
-            pan.inside,
-            np.array([0.5, 0.3]),
-            np.zeros(2),
-            pr,
-            pan.cell,
-            mean_vel,
-            np.full((9,) + pan.shape, fill),
-        )
-        results.append(vel)
-    np.testing.assert_array_equal(results[0], results[1])
+    for fill in (0.0, 1.0, -1e-3, np.nan):
+        h, flow, mean_vel = h0.copy(), np.zeros((FLOW_STATE.size,) + pan.shape), np.zeros(2)
+        scratch = np.full((9,) + pan.shape, fill)
+        for _ in range(3):
+            flow_step(h, None, flow, pan.inside, pose, np.zeros(2), pr, pan.cell, mean_vel, scratch)
+        results.append((h, flow))
+    assert field == "layer" or np.any(results[0][1][FLOW_STATE.rolling] > 0.0)  # the layer rolled
+    for h, flow in results[1:]:
+        np.testing.assert_array_equal(h, results[0][0])
+        np.testing.assert_array_equal(flow, results[0][1])

@@ -69,7 +69,9 @@ def relative_error(v) -> np.ndarray:
 
 @pytest.mark.parametrize("plate", [None, Plate(angle=0.7)])
 def test_volume_invariant_over_random_steps_with_flicks(plate):
-    """pan + airborne + spilled + plate == V0 to 1e-9 relative every step, B=8, all materials."""
+    """pan + airborne + spilled + plate == V0 to 1e-9 relative every step, B=8, all materials;
+    and the flow's rolling layer (MODEL.md s.2.1) stays within the rice a launch, a landing or
+    the spill leaves: at most the height, none where the height is within the film."""
     names = sorted(MATERIALS)
     B = 8
     sim = PanSimulator(PAN, [names[i % len(names)] for i in range(B)], num_envs=B, seed=7, plate=plate)
@@ -77,6 +79,7 @@ def test_volume_invariant_over_random_steps_with_flicks(plate):
     max_rate = sim.sim_params.max_tilt_rate
     worst = 0.0
     flew = 0
+    rolled = False
     last_plate = np.zeros(B)
     for step in range(2000):
         # a random walk of the pose that keeps coming back towards level
@@ -87,6 +90,9 @@ def test_volume_invariant_over_random_steps_with_flicks(plate):
         worst = max(worst, float(relative_error(v).max()))
         for key in ("pan", "airborne", "spilled", "plate"):
             assert np.all(v[key] >= 0.0), key
+        held = np.where(sim.heights > sim.sim_params.flow_film, sim.heights, 0.0)
+        assert np.all((sim.flow_rolling >= 0.0) & (sim.flow_rolling <= held)), step
+        rolled |= bool(np.any(sim.flow_rolling > 0.0))
         assert np.all(v["plate"] >= last_plate)
         last_plate = v["plate"]
         flew += int(sim.airborne.sum())
@@ -95,6 +101,7 @@ def test_volume_invariant_over_random_steps_with_flicks(plate):
             last_plate = sim.volumes()["plate"]  # a reset pan starts a new plate
     assert worst <= 1e-9
     assert flew > 100  # the run really had rice in the air
+    assert rolled  # and a rolling layer
     assert np.all(sim.volumes()["launched"] >= sim.volumes()["landed"])
 
 

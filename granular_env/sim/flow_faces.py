@@ -258,8 +258,10 @@ def _braked(nu, nv, brake, cap, h0, h1, h_min):
 @njit(cache=True)
 def _out_excess(ex_y, ex_x, y, x, film):
     """The rolling excess (m) leaving cell (y, x) across its four faces, summed over the faces
-    whose |excess| exceeds `film` (those that roll): the rolling layer's shares are in
-    proportion to it. ex_y, ex_x: the y- and x-faces' excess (`_classify_faces`)."""
+    whose |excess| exceeds `film`: the rolling layer's shares are in proportion to it. A face
+    classified at rest that slides instead (freed, or waiting and not held) counts too and
+    passes nothing: its share joins the bed. ex_y, ex_x: the y- and x-faces' excess
+    (`_classify_faces`)."""
     s = 0.0
     if ex_y[y, x] > film:
         s += ex_y[y, x]
@@ -318,13 +320,10 @@ def _update_faces(h, vel, rolling, new, inside, axis, gx, gy, gn, pr, cell, dts,
             code[y, x] = 0.0
             if c == FACE_NONE or c == FACE_HELD:
                 out[y, x] = 0.0
-                if c == FACE_HELD:
-                    # the rolling layer: the rice above the repose surface rolls down over the
-                    # rice under it (a thin layer shearing on grains, not on the bottom)
-                    q = excess[y, x]
-                    if abs(q) > h_min:  # (most held faces have none)
-                        code[y, x] = f = _rolled(h, rolling, ex_y, ex_x, q, y, x, dy, dx, h_min, roll)
-                        moving |= f != 0.0
+                q = excess[y, x]  # the rice above the repose surface rolls over the rice under it
+                if c == FACE_HELD and abs(q) > h_min:  # (most held faces have none)
+                    code[y, x] = f = _rolled(h, rolling, ex_y, ex_x, q, y, x, dy, dx, h_min, roll)
+                    moving |= f != 0.0
                 continue
             u, v, grad_along, grad_across = _face_terms(h, vel, inside, axis, y, x, inv)
             div = _divergence(vel, y, x) + _divergence(vel, y + dy, x + dx)

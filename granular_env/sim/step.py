@@ -13,12 +13,12 @@ from numba.extending import overload
 from .._jit_cache import serial_and_parallel
 from .collapse import legacy_collapse, proposed_collapse, spill_over_wall
 from .packed import FLOW_STATE, STATE_ROW
-from .params import P_CELL, P_WALL
+from .params import P_CELL, P_FILM, P_WALL
 from .plate import G_HAS_PLATE
 from .readouts import NUM_TOTALS, step_read_outs
 from .toss import L_PLATE, L_PLATE_TRACER, L_TRACER_ADDED, NUM_FLIGHT, NUM_LEDGER, add_contact_time, toss_step
 from .transport import transport_step, update_pose
-from .transport_flow import flow_step
+from .transport_flow import flow_step, hold_rolling
 from .workspace import chunk_views
 
 TRANSPORT_RIGID, TRANSPORT_FLOW = 0, 1
@@ -31,7 +31,7 @@ COLLAPSE_MODES = {"legacy": COLLAPSE_LEGACY, "proposed": COLLAPSE_PROPOSED, "non
 C_POSE, C_RATE, C_VEL, C_OFFSET = STATE_ROW.pose, STATE_ROW.rate, STATE_ROW.vel, STATE_ROW.offset
 C_SPILLED, C_SPILLED_TRACER, C_SETTLED = STATE_ROW.spilled, STATE_ROW.spilled_tracer, STATE_ROW.settled
 C_TOTALS, C_FLIGHT, C_LEDGER, C_JAM = STATE_ROW.totals, STATE_ROW.flight, STATE_ROW.ledger, STATE_ROW.jam
-FS_VEL = FLOW_STATE.vel  # the face velocities in the flow's grids (packed.FLOW_STATE)
+FS_VEL, FS_ROLLING = FLOW_STATE.vel, FLOW_STATE.rolling  # the flow's grids (packed.FLOW_STATE)
 BODY_SIZE = STATE_ROW.size
 
 PARALLEL_MIN_ENVS = 8  # batches this large use the threaded kernels; below, a thread launch costs more
@@ -171,6 +171,8 @@ def step_pan(b, h, tracer, flow, body, params, inside, wall_cells, plate_cells, 
                 changed |= legacy_collapse(h_b, tr, inside, pr, centre[0], centre[1], cell, delta_h, delta_t)
             row[C_SETTLED] = 0.0 if changed else 1.0
         _spill(h_b, tr, row, ledger, wall_cells, plate_cells, plate_geom[G_HAS_PLATE] > 0.0, pr, cell)
+        if transport == TRANSPORT_FLOW:  # the toss, a collapse or the spill may have taken rolling rice
+            hold_rolling(h_b, flow[b, FS_ROLLING], pr[P_FILM])
         ledger[L_TRACER_ADDED] += add_contact_time(h_b, tr, inside, pr) * cell * cell
     return step_read_outs(h_b, air_h[b], flight, inside, cell, view[b], row[C_TOTALS : C_TOTALS + NUM_TOTALS],
                           air_centroid[b], air_changed, weights[b], sums[b])  # fmt: skip

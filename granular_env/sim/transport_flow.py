@@ -14,11 +14,13 @@ rice at rest, mu_k brakes it while it slides).
 Over rice that holds, a second, thin layer rolls (after Bouchaud, Cates, Ravi Prakash &
 Edwards 1994, J. Phys. I France 4: 1383): where the free surface stands steeper than the
 angle of repose in the world frame, the rice above the repose surface shears on grains, not
-on the bottom. It rolls down at the rolling speed (`flow_roll_speed`), in proportion to that
-excess, and the bottom under it carries only the static bed's pressure (the excess, up to
-the rolling layer's depth `flow_roll_depth`, is left out of the rest test). So rice poured
-slowly onto a heap runs down its flanks and stops at the angle of repose instead of setting
-the whole heap sliding on the steel.
+on the bottom. The layer is a field (`flow[FS_ROLLING]`, each cell's rolling rice): it rolls
+down at the rolling speed (`flow_roll_speed`), taking up the excess at each face it crosses
+and laid down where the surface is at or below repose, and the bottom under it carries only
+the static bed's pressure (the excess, up to the rolling layer's depth `flow_roll_depth`, is
+left out of the rest test). So rice poured slowly onto a heap runs down its flanks and stops
+at the angle of repose instead of setting the whole heap sliding on the steel, and a slope
+steeper than repose sheds its excess in about its length over the rolling speed.
 
 Scheme (why: correct at rest and cheap): a staggered (MAC) grid. Velocities live on the faces
 between cells (`vel[1]` on the face between (y, x) and (y, x + 1), `vel[0]` on the face
@@ -31,9 +33,12 @@ and pass no rice. Per sub-step:
    k in [k_act, k_pass], is within mu_s g_n (no creep); otherwise gravity, pressure and
    upwind momentum advection act and kinetic friction brakes it along the face-interpolated
    velocity vector (semi-implicitly: friction stops a face, never reverses it);
-2. a face at rest whose surface stands above repose passes its rolling layer's flux;
+2. a face at rest whose surface stands above repose passes its excess and its donor's share
+   of the rolling layer; the layer keeps the rest where it rolls on, and joins the bed where
+   it does not;
 3. volume moves across each face as velocity x the upwind height x dt / cell, plus the
-   rolling flux, with every cell's outflow limited to what it holds: nothing created or lost,
+   rolling flux (which joins the rolling layer where it arrives), with every cell's outflow
+   limited to what it holds: nothing created or lost,
    no negative height. Rice above the wall top at a wall cell is set aside as each sub-step
    ends (it is going over the rim) and put back at the step's end for the spill to count, so
    the spill does not depend on the step's length.
@@ -347,9 +352,10 @@ def _face_substep(h, vel, rolling, new, flux, inside, gx, gy, gn, pr, cell, dts,
 
 
 @njit(cache=True)
-def _hold_rolling(h, rolling, film):
+def hold_rolling(h, rolling, film):
     """Every cell's rolling layer within its rice (`_held_to`): what the other stages of a step
-    (the spill, a collapse, a launch) took from a cell may have been rolling."""
+    (the spill, a collapse, a launch) took from a cell may have been rolling (step.step_pan
+    calls it after them, and flow_step first, for heights edited between steps)."""
     H, W = h.shape
     for y in range(H):
         for x in range(W):
@@ -398,7 +404,7 @@ def flow_step(h, tracer, flow, inside, pose, rate, pr, cell, mean_vel, scratch):
     if n == 0:
         flow[:] = 0.0
         return False
-    _hold_rolling(h, rolling, pr[P_FILM])
+    hold_rolling(h, rolling, pr[P_FILM])
     dts = pr[P_DT] / n
     new = scratch[FW_NEW_VEL : FW_NEW_VEL + 2]
     flux = scratch[FW_FLUX : FW_FLUX + NUM_FLUX_GRIDS]
