@@ -129,8 +129,14 @@ def _face_constants(pr, gn, cell, dts):
     Courant number of 1: the scheme's stability bound, a guard), the rolling layer's share
     of its excess passed per sub-step (at most ROLL_CAP) and 1 / cell."""
     brake = pr[P_MU_K] * gn * dts
-    roll = min(pr[P_ROLL] * dts / cell, ROLL_CAP)
-    return pr[P_FILM], pr[P_K_ACT], pr[P_K_PASS], brake, cell / dts, roll, 1.0 / cell
+    return pr[P_FILM], pr[P_K_ACT], pr[P_K_PASS], brake, cell / dts, roll_share(pr, cell, dts), 1.0 / cell
+
+
+@njit(cache=True, inline="always")
+def roll_share(pr, cell, dts):
+    """The share of its excess and of its rolling layer a rolling face passes in a sub-step of
+    dts: v_r dts / cell, at most ROLL_CAP."""
+    return min(pr[P_ROLL] * dts / cell, ROLL_CAP)
 
 
 @njit(cache=True)
@@ -179,9 +185,8 @@ def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, excess
             if q != 0.0:
                 depth = min(roll_depth, h[y + dy, x + dx] if q > 0.0 else h[y, x])
                 grad_along += 2.0 * min(max(q, -depth), depth) * inv
-            state = _resting_state(g_along, g_across, grad_along, grad_across, gn, k_act, k_pass, hold, u, open_pos,
-                                   open_neg)  # fmt: skip
-            code[y, x] = state
+            code[y, x] = _resting_state(g_along, g_across, grad_along, grad_across, gn, k_act, k_pass, hold, u,
+                                        open_pos, open_neg)  # fmt: skip
 
 
 @njit(cache=True)
@@ -276,12 +281,13 @@ def _out_excess(ex_y, ex_x, y, x, film):
 
 @njit(cache=True)
 def _rolled(h, rolling, ex_y, ex_x, q, y, x, dy, dx, h_min, roll):
-    """The rolling flux (m of height, signed) of a held face at (y, x) with excess q: 0 unless
-    |q| exceeds h_min and its donor (the cell q rolls out of) holds more than that, else roll x
-    (q + the donor's rolling layer's share through this face, in proportion to its excess)."""
+    """The rolling flux (m of height, signed) of a held face at (y, x) with excess q, |q| over
+    h_min (the caller's test): 0 unless its donor (the cell q rolls out of) holds more than
+    h_min, else roll x (q + the donor's rolling layer's share through this face, in proportion
+    to its excess)."""
     cy, cx = (y, x) if q > 0.0 else (y + dy, x + dx)
     donor = h[cy, cx]
-    if abs(q) <= h_min or donor <= h_min:
+    if donor <= h_min:
         return 0.0
     layer = min(rolling[cy, cx], donor) * abs(q) / _out_excess(ex_y, ex_x, cy, cx, h_min)
     return (q + layer if q > 0.0 else q - layer) * roll

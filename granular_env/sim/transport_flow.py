@@ -65,6 +65,7 @@ from .flow_faces import (  # noqa: F401 (re-exported: tests/test_naive_flow.py)
     _out_excess,
     _resolve_support,
     _update_faces,
+    roll_share,
 )
 from .packed import FLOW_STATE, FLOW_WORK, FLUX_GRIDS, OVER_GRIDS
 from .params import P_CFL, P_DT, P_FILM, P_G, P_K_PASS, P_MAX_SUBSTEPS, P_MIN_H, P_ROLL, P_WALL
@@ -344,7 +345,7 @@ def _face_substep(h, vel, rolling, new, flux, inside, gx, gy, gn, pr, cell, dts,
                              box)  # fmt: skip
     moving_x = _update_faces(h, vel, rolling, new, inside, 1, gx, gy, gn, pr, cell, dts, flux[FLUX_VOLUME + 1], ex_y,
                              ex_x, box)  # fmt: skip
-    _roll_on(h, rolling, ex_y, ex_x, min(pr[P_ROLL] * dts / cell, ROLL_CAP), pr[P_FILM], box)
+    _roll_on(h, rolling, ex_y, ex_x, roll_share(pr, cell, dts), pr[P_FILM], box)
     # (the last row's y-faces and the last column's x-faces are walls: never written)
     vel[0, y0 : min(y1, H - 1), x0:x1] = new[0, y0 : min(y1, H - 1), x0:x1]
     vel[1, y0:y1, x0 : min(x1, W - 1)] = new[1, y0:y1, x0 : min(x1, W - 1)]
