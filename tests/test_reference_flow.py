@@ -21,7 +21,7 @@ from granular_env import MATERIALS, Pan, SimParams
 from granular_env.sim.packed import FLOW_STATE
 from granular_env.sim.params import P_FILM, P_G, pack_params
 from granular_env.sim.transport import gravity_in_pan_frame
-from granular_env.sim.transport_flow import _classify_faces, _resolve_support, _rice_box, flow_step, flow_substeps
+from granular_env.sim.transport_flow import FACE_PUSH_POS, _classify_faces, _resolve_support, _rice_box, flow_step, flow_substeps
 
 TOL = 1e-12
 RADII = (3, 5, 8, 13)
@@ -155,9 +155,11 @@ def _kernel_codes(h, vel, inside, axis, gx, gy, gn, pr, cell, dts):
     code = np.full((H, W), -1.0)
     excess = np.zeros((H, W))  # the faces' rolling excess (the kernel's scratch flux[2 + axis])
     box = _rice_box(h, vel, pr[P_FILM], (0, 0, 0, 0))
-    _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, 1.0 / cell, dts, code, excess, box)
+    waiting = _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, 1.0 / cell, dts, code, excess, box)
     before = code.copy()
-    _resolve_support(code, vel, h, inside, axis, pr[P_FILM], box)
+    ys, xs = np.nonzero(before >= FACE_PUSH_POS)  # the waiting faces: their box is the one returned
+    assert waiting == ((ys.min(), ys.max() + 1, xs.min(), xs.max() + 1) if len(ys) else (0, 0, 0, 0))
+    _resolve_support(code, vel, h, inside, axis, pr[P_FILM], waiting)
     valid = np.zeros((H, W), bool)  # the faces the kernel visits
     y0, y1, x0, x1 = box
     valid[y0 : min(y1, H - (axis == 0)), x0 : min(x1, W - (axis == 1))] = True

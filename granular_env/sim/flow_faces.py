@@ -155,6 +155,11 @@ def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, excess
     code : (H, W) out: the faces' states. excess : (H, W) out: their rolling excess (m), 0
     at walls and at faces empty or too fast to classify (the rolling layer's shares count it,
     `_out_excess`). box : in, the rice's box (`_rice_box`).
+
+    Returns
+    -------
+    The box (y0, y1, x0, x1), half-open, of the faces left waiting (FACE_PUSH_*), for
+    `_resolve_support`; (0, 0, 0, 0) when none waits.
     """
     y0, y1, x0, x1 = box
     H, W = h.shape
@@ -164,6 +169,7 @@ def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, excess
     hold = (pr[P_MU_S] * gn) ** 2
     tan_r = pr[P_TAN_REPOSE]
     roll_depth = pr[P_ROLL_DEPTH]
+    wy0, wy1, wx0, wx1 = H, 0, W, 0
     for y in range(y0, min(y1, H - dy)):
         for x in range(x0, min(x1, W - dx)):
             if not (inside[y, x] and inside[y + dy, x + dx]) or (h[y, x] <= h_min and h[y + dy, x + dx] <= h_min):
@@ -185,8 +191,11 @@ def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, excess
             if q != 0.0:
                 depth = min(roll_depth, h[y + dy, x + dx] if q > 0.0 else h[y, x])
                 grad_along += 2.0 * min(max(q, -depth), depth) * inv
-            code[y, x] = _resting_state(g_along, g_across, grad_along, grad_across, gn, k_act, k_pass, hold, u,
-                                        open_pos, open_neg)  # fmt: skip
+            code[y, x] = c = _resting_state(g_along, g_across, grad_along, grad_across, gn, k_act, k_pass, hold, u,
+                                            open_pos, open_neg)  # fmt: skip
+            if c >= FACE_PUSH_POS:
+                wy0, wy1, wx0, wx1 = min(wy0, y), max(wy1, y + 1), min(wx0, x), max(wx1, x + 1)
+    return (wy0, wy1, wx0, wx1) if wy1 > wy0 else (0, 0, 0, 0)
 
 
 @njit(cache=True)
@@ -214,10 +223,11 @@ def _backs(code, vel, h, inside, axis, y, x, sign, h_min):
 
 @njit(cache=True)
 def _resolve_support(code, vel, h, inside, axis, h_min, box):
-    """Turn every FACE_PUSH_* into FACE_HELD or FACE_FREE along each grid line: a face pushing
-    towards + is decided after the faces ahead of it (a sweep from the + end), so a chain of
-    resting rice against a wall holds as a whole, and a heap whose front slides away is
-    released at once. The result is the recursion's, whatever the sweep order."""
+    """Turn every FACE_PUSH_* in `box` (the waiting faces' box that `_classify_faces` returns)
+    into FACE_HELD or FACE_FREE along each grid line: a face pushing towards + is decided
+    after the faces ahead of it (a sweep from the + end), so a chain of resting rice against a
+    wall holds as a whole, and a heap whose front slides away is released at once. The result
+    is the recursion's, whatever the sweep order."""
     H, W = h.shape
     dy, dx = (1, 0) if axis == 0 else (0, 1)
     y0, y1, x0, x1 = box

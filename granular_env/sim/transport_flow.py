@@ -337,9 +337,10 @@ def _face_substep(h, vel, rolling, new, flux, inside, gx, gy, gn, pr, cell, dts,
     H, W = h.shape
     inv = 1.0 / cell
     for axis in range(2):
-        _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, flux[FLUX_VOLUME + axis],
-                        flux[FLUX_TRACER + axis], box)  # fmt: skip
-        _resolve_support(flux[FLUX_VOLUME + axis], vel, h, inside, axis, pr[P_FILM], box)
+        waiting = _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, flux[FLUX_VOLUME + axis],
+                                  flux[FLUX_TRACER + axis], box)  # fmt: skip
+        if waiting[1] > waiting[0]:
+            _resolve_support(flux[FLUX_VOLUME + axis], vel, h, inside, axis, pr[P_FILM], waiting)
     ex_y, ex_x = flux[FLUX_TRACER], flux[FLUX_TRACER + 1]  # the faces' rolling excess, from the classification
     moving_y = _update_faces(h, vel, rolling, new, inside, 0, gx, gy, gn, pr, cell, dts, flux[FLUX_VOLUME], ex_y, ex_x,
                              box)  # fmt: skip
