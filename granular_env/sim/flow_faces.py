@@ -41,21 +41,30 @@ FACE_PUSH_POS = 4.0  # at rest, held only if the rice ahead (+ side) can push ba
 FACE_PUSH_NEG = 5.0  # the same towards the - side
 
 
-@njit(cache=True)
-def _face_terms(h, vel, inside, axis, y, x, inv):
-    """(u, v, grad_along, grad_across) at the face of `axis` at (y, x): its velocity, the
-    across velocity (the mean of the four across faces of the two cells), grad h along the
-    normal, and grad h across (the mean of the two cells' central differences, a wall
-    neighbour mirroring the cell: no pressure from outside)."""
+@njit(cache=True, inline="always")
+def _face_grads(h, inside, axis, y, x, inv):
+    """(grad_along, grad_across) at the face of `axis` at (y, x): grad h along the normal, and
+    grad h across (the mean of the two cells' central differences, a wall neighbour mirroring
+    the cell: no pressure from outside)."""
     if axis == 0:
-        v = 0.25 * (vel[1, y, x] + vel[1, y, x - 1] + vel[1, y + 1, x] + vel[1, y + 1, x - 1])
         grad_along = (h[y + 1, x] - h[y, x]) * inv
         c0 = _central(h, inside, y, x, 0, 1) + _central(h, inside, y + 1, x, 0, 1)
     else:
-        v = 0.25 * (vel[0, y, x] + vel[0, y - 1, x] + vel[0, y, x + 1] + vel[0, y - 1, x + 1])
         grad_along = (h[y, x + 1] - h[y, x]) * inv
         c0 = _central(h, inside, y, x, 1, 0) + _central(h, inside, y, x + 1, 1, 0)
-    return vel[axis, y, x], v, grad_along, 0.25 * c0 * inv
+    return grad_along, 0.25 * c0 * inv
+
+
+@njit(cache=True, inline="always")
+def _face_terms(h, vel, inside, axis, y, x, inv):
+    """(u, v, grad_along, grad_across) at the face of `axis` at (y, x): its velocity, the
+    across velocity (the mean of the four across faces of the two cells) and `_face_grads`."""
+    if axis == 0:
+        v = 0.25 * (vel[1, y, x] + vel[1, y, x - 1] + vel[1, y + 1, x] + vel[1, y + 1, x - 1])
+    else:
+        v = 0.25 * (vel[0, y, x] + vel[0, y - 1, x] + vel[0, y, x + 1] + vel[0, y - 1, x + 1])
+    grad_along, grad_across = _face_grads(h, inside, axis, y, x, inv)
+    return vel[axis, y, x], v, grad_along, grad_across
 
 
 @njit(cache=True)
@@ -181,7 +190,7 @@ def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, excess
                 code[y, x] = FACE_MOVING
                 excess[y, x] = 0.0
                 continue
-            u, v, grad_along, grad_across = _face_terms(h, vel, inside, axis, y, x, inv)
+            grad_along, grad_across = _face_grads(h, inside, axis, y, x, inv)
             # the bottom carries the static bed's pressure: rice above the repose surface, up
             # to a rolling layer's depth and over rice (the cell it rolls onto holds at least
             # as much), rolls over the bed (`_update_faces`) instead
@@ -365,7 +374,7 @@ def _update_faces(h, vel, rolling, new, inside, axis, gx, gy, gn, pr, cell, dts,
     return moving
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _central(h, inside, y, x, dy, dx):
     """h(ahead) - h(behind) along (dy, dx) around cell (y, x), an outside neighbour reading as
     the cell itself."""
