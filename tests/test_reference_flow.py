@@ -21,7 +21,14 @@ from granular_env import MATERIALS, Pan, SimParams
 from granular_env.sim.packed import FLOW_STATE
 from granular_env.sim.params import P_FILM, P_G, pack_params
 from granular_env.sim.transport import gravity_in_pan_frame
-from granular_env.sim.transport_flow import FACE_PUSH_POS, _classify_faces, _resolve_support, _rice_box, flow_step, flow_substeps
+from granular_env.sim.transport_flow import (
+    FACE_PUSH_POS,
+    _classify_faces,
+    _resolve_support,
+    _rice_box,
+    flow_step,
+    flow_substeps,
+)
 
 TOL = 1e-12
 RADII = (3, 5, 8, 13)
