@@ -42,29 +42,35 @@ FACE_PUSH_NEG = 5.0  # the same towards the - side
 
 
 @njit(cache=True, inline="always")
-def _face_grads(h, inside, axis, y, x, inv):
-    """(grad_along, grad_across) at the face of `axis` at (y, x): grad h along the normal, and
-    grad h across (the mean of the two cells' central differences, a wall neighbour mirroring
-    the cell: no pressure from outside)."""
-    if axis == 0:
-        grad_along = (h[y + 1, x] - h[y, x]) * inv
-        c0 = _central(h, inside, y, x, 0, 1) + _central(h, inside, y + 1, x, 0, 1)
-    else:
-        grad_along = (h[y, x + 1] - h[y, x]) * inv
-        c0 = _central(h, inside, y, x, 1, 0) + _central(h, inside, y, x + 1, 1, 0)
-    return grad_along, 0.25 * c0 * inv
+def _face_slopes(h, inside, axis, y, x, inv):
+    """(grad_along, grad_across, open_pos, open_neg) at the face of `axis` at (y, x) between
+    cells a = (y, x) and b ahead of it: grad h along the normal; grad h across (the mean of
+    the two cells' central differences, a wall neighbour mirroring the cell: no pressure from
+    outside); and the share (0, 0.5 or 1) of a and b whose neighbour across the face, towards
+    + and towards -, is in the pan: the wall's reaction takes the rest, so rice pressed
+    against a wall spends none of its bottom friction on the push into the wall.
+
+    (Every array read is written out here: numba keeps reference counts on the arrays an
+    inlined helper passes on to another, a cost per face.)"""
+    dy, dx = (1, 0) if axis == 0 else (0, 1)
+    ey, ex = dx, dy  # across the face
+    yb, xb = y + dy, x + dx
+    in_ap, in_am = inside[y + ey, x + ex], inside[y - ey, x - ex]
+    in_bp, in_bm = inside[yb + ey, xb + ex], inside[yb - ey, xb - ex]
+    h_a, h_b = h[y, x], h[yb, xb]
+    c_a = (h[y + ey, x + ex] if in_ap else h_a) - (h[y - ey, x - ex] if in_am else h_a)
+    c_b = (h[yb + ey, xb + ex] if in_bp else h_b) - (h[yb - ey, xb - ex] if in_bm else h_b)
+    open_pos, open_neg = 0.5 * (int(in_ap) + int(in_bp)), 0.5 * (int(in_am) + int(in_bm))
+    return (h_b - h_a) * inv, 0.25 * (c_a + c_b) * inv, open_pos, open_neg
 
 
 @njit(cache=True, inline="always")
-def _face_terms(h, vel, inside, axis, y, x, inv):
-    """(u, v, grad_along, grad_across) at the face of `axis` at (y, x): its velocity, the
-    across velocity (the mean of the four across faces of the two cells) and `_face_grads`."""
+def _across_velocity(vel, axis, y, x):
+    """The velocity across the face of `axis` at (y, x): the mean of the four across faces of
+    its two cells."""
     if axis == 0:
-        v = 0.25 * (vel[1, y, x] + vel[1, y, x - 1] + vel[1, y + 1, x] + vel[1, y + 1, x - 1])
-    else:
-        v = 0.25 * (vel[0, y, x] + vel[0, y - 1, x] + vel[0, y, x + 1] + vel[0, y - 1, x + 1])
-    grad_along, grad_across = _face_grads(h, inside, axis, y, x, inv)
-    return vel[axis, y, x], v, grad_along, grad_across
+        return 0.25 * (vel[1, y, x] + vel[1, y, x - 1] + vel[1, y + 1, x] + vel[1, y + 1, x - 1])
+    return 0.25 * (vel[0, y, x] + vel[0, y - 1, x] + vel[0, y, x + 1] + vel[0, y - 1, x + 1])
 
 
 @njit(cache=True)
@@ -73,8 +79,8 @@ def _rolling_excess(g_along, g_across, grad_along, grad_across, gn, tan_r, cell,
     repose at a face: where its free surface is steeper than repose in the world frame, the
     height the face must pass to bring it back (half the excess drop across it, the along
     share of the excess slope vector); 0 where the surface is at or below repose. open_pos,
-    open_neg: `_across_open` towards + and - across the face (a wall takes the rest of the
-    surface's tilt across it)."""
+    open_neg: the face's open shares towards + and - across it (`_face_slopes`; a wall takes
+    the rest of the surface's tilt across it)."""
     a = g_along - gn * grad_along  # the free surface's downhill tilt (pan frame, x g_n)
     c = g_across - gn * grad_across
     open_share = open_pos if c > 0.0 else open_neg
@@ -84,7 +90,7 @@ def _rolling_excess(g_along, g_across, grad_along, grad_across, gn, tan_r, cell,
     # |S| = |N x G| / (N . -G) for the surface normal N = (-grad h, 1) and gravity G = (g_t, -g_n):
     # the cross product's third component is the tilt across the surface's own gradient
     twist = g_along * grad_across - g_across * grad_along
-    # a wall across the face takes its share of the tilt across (`_across_open`)
+    # a wall across the face takes its share of the tilt across (`_face_slopes`)
     s2 = a * a + open_share * open_share * (c * c + twist * twist)
     t = tan_r * n
     if s2 <= t * t:
@@ -92,27 +98,15 @@ def _rolling_excess(g_along, g_across, grad_along, grad_across, gn, tan_r, cell,
     return 0.5 * a * (1.0 - t / math.sqrt(s2)) * cell / gn
 
 
-@njit(cache=True, inline="always")
-def _across_open(inside, axis, y, x, push):
-    """The share (0, 0.5 or 1) of the two cells of the face of `axis` at (y, x) whose
-    neighbour across the face, on the side the across drive `push` points to, is in the pan:
-    the wall's reaction takes the rest, so rice pressed against a wall spends none of its
-    bottom friction on the push into the wall."""
-    s = 1 if push > 0.0 else -1
-    if axis == 0:
-        return 0.5 * (int(inside[y, x + s]) + int(inside[y + 1, x + s]))
-    return 0.5 * (int(inside[y + s, x]) + int(inside[y + s, x + 1]))
-
-
 @njit(cache=True)
 def _resting_state(g_along, g_across, grad_along, grad_across, gn, k_act, k_pass, hold, u, open_pos, open_neg):
     """The FACE_* state of a face at rest (or slow: its velocity u) under the drive g_t - k g_n
     grad h: held when the active pressure leaves a drive within sqrt(hold) = mu_s g_n, free
     when no admissible pressure would, else waiting on the rice it pushes against. open_pos,
-    open_neg: `_across_open` towards + and - across the face."""
+    open_neg: the face's open shares towards + and - across it (`_face_slopes`)."""
     # across the face, the rice is taken as held by the faces of that direction (their
     # own chains decide): the least drive any admissible pressure leaves, less what a wall
-    # takes (`_across_open`)
+    # takes (`_face_slopes`)
     fc = _least_component(g_across, grad_across, gn, k_act, k_pass)
     fc *= open_pos if fc > 0.0 else open_neg
     fa = g_along - k_act * gn * grad_along
@@ -190,11 +184,10 @@ def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, excess
                 code[y, x] = FACE_MOVING
                 excess[y, x] = 0.0
                 continue
-            grad_along, grad_across = _face_grads(h, inside, axis, y, x, inv)
+            grad_along, grad_across, open_pos, open_neg = _face_slopes(h, inside, axis, y, x, inv)
             # the bottom carries the static bed's pressure: rice above the repose surface, up
             # to a rolling layer's depth and over rice (the cell it rolls onto holds at least
             # as much), rolls over the bed (`_update_faces`) instead
-            open_pos, open_neg = _across_open(inside, axis, y, x, 1.0), _across_open(inside, axis, y, x, -1.0)
             q = _rolling_excess(g_along, g_across, grad_along, grad_across, gn, tan_r, cell, open_pos, open_neg)
             excess[y, x] = q
             if q != 0.0:
@@ -350,13 +343,14 @@ def _update_faces(h, vel, rolling, new, inside, axis, gx, gy, gn, pr, cell, dts,
                     code[y, x] = f = _rolled(h, rolling, ex_y, ex_x, q, y, x, dy, dx, h_min, roll)
                     moving |= f != 0.0
                 continue
-            u, v, grad_along, grad_across = _face_terms(h, vel, inside, axis, y, x, inv)
+            u, v = u_along[y, x], _across_velocity(vel, axis, y, x)
+            grad_along, grad_across, open_pos, open_neg = _face_slopes(h, inside, axis, y, x, inv)
             div = _divergence(vel, y, x) + _divergence(vel, y + dy, x + dx)
             k = k_act if div >= 0.0 else k_pass  # spreading takes the active pressure, converging the passive
             h0, h1 = h[y, x], h[y + dy, x + dx]
             weight = _upwind_weight(h0, h1, u, g_along - k * gn * grad_along)
             fa, fc = _face_drive(g_along, g_across, grad_along * weight, grad_across, gn, k)
-            fc *= _across_open(inside, axis, y, x, fc)  # a wall takes the push into it
+            fc *= open_pos if fc > 0.0 else open_neg  # a wall takes the push into it
             # upwind advection by (u, v), only from faces that carry rice (empty ones bring none)
             du_a = du_c = 0.0
             if u != 0.0:
@@ -372,15 +366,6 @@ def _update_faces(h, vel, rolling, new, inside, axis, gx, gy, gn, pr, cell, dts,
             out[y, x] = nu = _braked(nu, v + fc * dts, brake, cap, h0, h1, h_min)
             moving |= nu != 0.0
     return moving
-
-
-@njit(cache=True, inline="always")
-def _central(h, inside, y, x, dy, dx):
-    """h(ahead) - h(behind) along (dy, dx) around cell (y, x), an outside neighbour reading as
-    the cell itself."""
-    ahead = h[y + dy, x + dx] if inside[y + dy, x + dx] else h[y, x]
-    behind = h[y - dy, x - dx] if inside[y - dy, x - dx] else h[y, x]
-    return ahead - behind
 
 
 @njit(cache=True)
