@@ -5,7 +5,7 @@ the film thickness, an empty pan, bumpy layers; tracer on and off; faces at rest
 random tilt rates; several pan sizes and every material; the simulator's 1/120 s and the
 envs' 1/30 s steps. The kernels are called as PanSimulator calls them (granular_env/sim/
 simulator.py): the packed parameter row of params.py, the flow's grids of packed.FLOW_STATE
-(face velocities and rolling layer) and a zeroed (9, H, W) scratch.
+(face velocities and rolling layer) and a zeroed (FLOW_WORK.size, H, W) scratch.
 
 Agreement is to 1e-12 (relative to the field's scale): the reference does the same arithmetic
 in (mostly) the same order, so the two differ by rounding only (measured: under 1e-16); any
@@ -18,7 +18,7 @@ import pytest
 import reference
 
 from granular_env import MATERIALS, Pan, SimParams
-from granular_env.sim.packed import FLOW_STATE
+from granular_env.sim.packed import FLOW_STATE, FLOW_WORK
 from granular_env.sim.params import P_FILM, P_G, pack_params
 from granular_env.sim.transport import gravity_in_pan_frame
 from granular_env.sim.transport_flow import (
@@ -93,6 +93,11 @@ def flow_grids(vel, layer):
     return flow
 
 
+def work_grids(pan, fill=0.0):
+    """The kernel's scratch (packed.FLOW_WORK) for `pan`, filled with `fill`."""
+    return np.full((FLOW_WORK.size,) + pan.shape, fill)
+
+
 def random_case(rng, material, kind, radius, params):
     pan = Pan.round(radius)
     pr = pack_params(params, material, pan.cell, pan.wall_height)
@@ -133,7 +138,7 @@ def test_flow_step_matches_the_reference(material, kind):
         layer = random_layer(rng, h)
         kh, kt, kf = h.copy(), None if tracer is None else tracer.copy(), flow_grids(vel, layer)
         ref = (h, tracer, vel, layer)
-        mean_vel, scratch = np.zeros(2), np.zeros((9, H, W))
+        mean_vel, scratch = np.zeros(2), work_grids(pan)
         h_scale = max(h.max(), pr[P_FILM])
         for step in range(3):
             moving = flow_step(kh, kt, kf, pan.inside, pose, rate, pr, pan.cell, mean_vel, scratch)
@@ -162,11 +167,12 @@ def _kernel_codes(h, vel, inside, axis, gx, gy, gn, pr, cell, dts):
     code = np.full((H, W), -1.0)
     excess = np.zeros((H, W))  # the faces' rolling excess (the kernel's scratch flux[2 + axis])
     box = _rice_box(h, vel, pr[P_FILM], (0, 0, 0, 0))
-    waiting = _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, 1.0 / cell, dts, code, excess, box)
+    waiting = np.full((H, W), np.nan)
+    n = _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, 1.0 / cell, dts, code, excess, waiting, box)
     before = code.copy()
-    ys, xs = np.nonzero(before >= FACE_PUSH_POS)  # the waiting faces: their box is the one returned
-    assert waiting == ((ys.min(), ys.max() + 1, xs.min(), xs.max() + 1) if len(ys) else (0, 0, 0, 0))
-    _resolve_support(code, vel, h, inside, axis, pr[P_FILM], waiting)
+    # the waiting faces, listed in the order of the scan (row by row) as flat indices
+    assert np.array_equal(waiting.ravel()[:n], np.flatnonzero(before >= FACE_PUSH_POS))
+    _resolve_support(code, vel, h, inside, axis, pr[P_FILM], waiting, n)
     valid = np.zeros((H, W), bool)  # the faces the kernel visits
     y0, y1, x0, x1 = box
     valid[y0 : min(y1, H - (axis == 0)), x0 : min(x1, W - (axis == 1))] = True
@@ -258,7 +264,7 @@ def test_an_empty_pan_stops_every_face():
     layer = np.full(pan.shape, 1e-4)  # stale: an empty pan has no rolling layer either
     kf = flow_grids(vel, layer)
     moving = flow_step(
-        h, None, kf, pan.inside, np.array([0.3, 0.1]), np.zeros(2), pr, pan.cell, mean_vel, np.zeros((9,) + pan.shape)
+        h, None, kf, pan.inside, np.array([0.3, 0.1]), np.zeros(2), pr, pan.cell, mean_vel, work_grids(pan)
     )
     ref_moving, _, _, ref_vel, ref_layer, ref_mean = reference.flow_step(
         h, None, vel, layer, pan.inside, np.array([0.3, 0.1]), np.zeros(2), pr, pan.cell
@@ -292,7 +298,7 @@ def test_a_step_ending_past_the_friction_angle_does_not_report_rest(dt):
     pan = Pan.round(10)
     pr = pack_params(SimParams(sim_dt=dt), m, pan.cell, pan.wall_height)
     h = np.where(pan.inside, 0.006, 0.0)
-    vel, mean_vel, scratch = np.zeros((FLOW_STATE.size,) + pan.shape), np.zeros(2), np.zeros((9,) + pan.shape)
+    vel, mean_vel, scratch = np.zeros((FLOW_STATE.size,) + pan.shape), np.zeros(2), work_grids(pan)
     end = np.array([m.friction_angle + math.radians(0.3), 0.0])
     rate = np.array([math.radians(0.6) / dt, 0.0])
     at_rest = not flow_step(h, None, vel, pan.inside, end, rate, pr, pan.cell, mean_vel, scratch)
@@ -315,7 +321,7 @@ def test_flow_step_does_not_read_its_scratch(field):
     results = []
     for fill in (0.0, 1.0, -1e-3, np.nan):
         h, flow, mean_vel = h0.copy(), np.zeros((FLOW_STATE.size,) + pan.shape), np.zeros(2)
-        scratch = np.full((9,) + pan.shape, fill)
+        scratch = work_grids(pan, fill)
         for _ in range(3):
             flow_step(h, None, flow, pan.inside, pose, np.zeros(2), pr, pan.cell, mean_vel, scratch)
         results.append((h, flow))

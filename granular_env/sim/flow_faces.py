@@ -143,7 +143,7 @@ def roll_share(pr, cell, dts):
 
 
 @njit(cache=True)
-def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, excess, box):
+def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, excess, waiting, box):
     """code[y, x] = the FACE_* state of every face of `axis` from the old field. A face at
     rest (or slow enough that friction alone stops it within the sub-step: stick-slip) is
     held if the active earth pressure leaves a drive within mu_s g_n; if only a higher
@@ -157,12 +157,13 @@ def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, excess
     pr : in, the parameter row. inv : in, 1 / cell. dts : in, the sub-step (s).
     code : (H, W) out: the faces' states. excess : (H, W) out: their rolling excess (m), 0
     at walls and at faces empty or too fast to classify (the rolling layer's shares count it,
-    `_out_excess`). box : in, the rice's box (`_rice_box`).
+    `_out_excess`). waiting : (H, W) out: the faces left waiting (FACE_PUSH_*), in the order
+    of the scan, as flat indices y W + x (exact in float64), the k-th at [k // W, k % W], for
+    `_resolve_support`. box : in, the rice's box (`_rice_box`).
 
     Returns
     -------
-    The box (y0, y1, x0, x1), half-open, of the faces left waiting (FACE_PUSH_*), for
-    `_resolve_support`; (0, 0, 0, 0) when none waits.
+    The number of faces left waiting.
     """
     y0, y1, x0, x1 = box
     H, W = h.shape
@@ -172,7 +173,7 @@ def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, excess
     hold = (pr[P_MU_S] * gn) ** 2
     tan_r = pr[P_TAN_REPOSE]
     roll_depth = pr[P_ROLL_DEPTH]
-    wy0, wy1, wx0, wx1 = H, 0, W, 0
+    n = 0
     for y in range(y0, min(y1, H - dy)):
         for x in range(x0, min(x1, W - dx)):
             if not (inside[y, x] and inside[y + dy, x + dx]) or (h[y, x] <= h_min and h[y + dy, x + dx] <= h_min):
@@ -196,11 +197,12 @@ def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, excess
             code[y, x] = c = _resting_state(g_along, g_across, grad_along, grad_across, gn, k_act, k_pass, hold, u,
                                             open_pos, open_neg)  # fmt: skip
             if c >= FACE_PUSH_POS:
-                wy0, wy1, wx0, wx1 = min(wy0, y), max(wy1, y + 1), min(wx0, x), max(wx1, x + 1)
-    return (wy0, wy1, wx0, wx1) if wy1 > wy0 else (0, 0, 0, 0)
+                waiting[n // W, n % W] = y * W + x
+                n += 1
+    return n
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _backs(code, vel, h, inside, axis, y, x, sign, h_min):
     """Whether the rice that the face at (y, x) pushes towards `sign` can push back: the cell
     it pushes holds rice and that cell's far face is a wall, held, or moving back. (A face
@@ -224,26 +226,25 @@ def _backs(code, vel, h, inside, axis, y, x, sign, h_min):
 
 
 @njit(cache=True)
-def _resolve_support(code, vel, h, inside, axis, h_min, box):
-    """Turn every FACE_PUSH_* in `box` (the waiting faces' box that `_classify_faces` returns)
-    into FACE_HELD or FACE_FREE along each grid line: a face pushing towards + is decided
-    after the faces ahead of it (a sweep from the + end), so a chain of resting rice against a
-    wall holds as a whole, and a heap whose front slides away is released at once. The result
-    is the recursion's, whatever the sweep order."""
-    H, W = h.shape
-    dy, dx = (1, 0) if axis == 0 else (0, 1)
-    y0, y1, x0, x1 = box
-    lo, hi = (y0, min(y1, H - dy)) if axis == 0 else (x0, min(x1, W - dx))
-    first, last = (x0, x1) if axis == 0 else (y0, y1)
-    for line in range(first, last):
-        for i in range(hi - 1, lo - 1, -1):  # + pushes, from the + end
-            y, x = (i, line) if axis == 0 else (line, i)
-            if code[y, x] == FACE_PUSH_POS:
-                code[y, x] = FACE_HELD if _backs(code, vel, h, inside, axis, y, x, 1, h_min) else FACE_FREE
-        for i in range(lo, hi):  # - pushes, from the - end
-            y, x = (i, line) if axis == 0 else (line, i)
-            if code[y, x] == FACE_PUSH_NEG:
-                code[y, x] = FACE_HELD if _backs(code, vel, h, inside, axis, y, x, -1, h_min) else FACE_FREE
+def _resolve_support(code, vel, h, inside, axis, h_min, waiting, n):
+    """Turn each of the n faces `_classify_faces` left waiting (`waiting`, in the order of its
+    scan) into FACE_HELD or FACE_FREE: a face pushing towards + is decided after the faces
+    ahead of it on its grid line (the list backwards: the scan reaches them later), one
+    pushing towards - after those behind it, so a chain of resting rice against a wall holds
+    as a whole, and a heap whose front slides away is released at once. A face's decision
+    depends on its own line only, so the result is the recursion's, whatever the order of the
+    lines."""
+    W = h.shape[1]
+    for k in range(n - 1, -1, -1):  # + pushes
+        f = int(waiting[k // W, k % W])
+        y, x = f // W, f % W
+        if code[y, x] == FACE_PUSH_POS:
+            code[y, x] = FACE_HELD if _backs(code, vel, h, inside, axis, y, x, 1, h_min) else FACE_FREE
+    for k in range(n):  # - pushes
+        f = int(waiting[k // W, k % W])
+        y, x = f // W, f % W
+        if code[y, x] == FACE_PUSH_NEG:
+            code[y, x] = FACE_HELD if _backs(code, vel, h, inside, axis, y, x, -1, h_min) else FACE_FREE
 
 
 @njit(cache=True, inline="always")

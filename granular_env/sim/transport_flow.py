@@ -74,6 +74,7 @@ from .transport import gravity_in_pan_frame
 # The state's and the work grids' places (packed.FLOW_STATE, FLOW_WORK, FLUX_GRIDS, OVER_GRIDS).
 FS_VEL, FS_ROLLING = FLOW_STATE.vel, FLOW_STATE.rolling
 FW_NEW_VEL, FW_FLUX, FW_OUT_SUM, FW_OVER = FLOW_WORK.new_vel, FLOW_WORK.flux, FLOW_WORK.out_sum, FLOW_WORK.over
+FW_WAITING = FLOW_WORK.waiting
 FLUX_VOLUME, FLUX_TRACER, NUM_FLUX_GRIDS = FLUX_GRIDS.volume, FLUX_GRIDS.tracer, FLUX_GRIDS.size
 OVER_HEIGHT, OVER_TRACER, NUM_OVER_GRIDS = OVER_GRIDS.height, OVER_GRIDS.tracer, OVER_GRIDS.size
 
@@ -321,7 +322,7 @@ def _roll_on(h, rolling, ex_y, ex_x, roll, film, box):
 
 
 @njit(cache=True)
-def _face_substep(h, vel, rolling, new, flux, inside, gx, gy, gn, pr, cell, dts, box):
+def _face_substep(h, vel, rolling, new, flux, waiting, inside, gx, gy, gn, pr, cell, dts, box):
     """Steps 1-2 of a sub-step: classify every face, resolve the waiting ones, and set the new
     face velocities (into vel) and rolling fluxes (into flux's volume grids); then the rolling
     layer that went on keeps its rest (`_roll_on`). Returns True when any face moves or rolls.
@@ -329,18 +330,18 @@ def _face_substep(h, vel, rolling, new, flux, inside, gx, gy, gn, pr, cell, dts,
     Parameters
     ----------
     h : (H, W) in. vel : (2, H, W) in/out. rolling : (H, W) in/out: the rolling layer (m).
-    new : (2, H, W) scratch. flux : (4, H, W) out
-    (FLUX_GRIDS). inside : (H, W) bool, in. gx, gy, gn : in, gravity at the sub-step's
-    pose (m/s^2). pr : in, the parameter row. cell, dts : in, m and s. box : in.
+    new : (2, H, W) scratch. flux : (4, H, W) out (FLUX_GRIDS). waiting : (H, W) scratch
+    (the waiting faces' list). inside : (H, W) bool, in. gx, gy, gn : in, gravity at the
+    sub-step's pose (m/s^2). pr : in, the parameter row. cell, dts : in, m and s. box : in.
     """
     y0, y1, x0, x1 = box
     H, W = h.shape
     inv = 1.0 / cell
     for axis in range(2):
-        waiting = _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, flux[FLUX_VOLUME + axis],
-                                  flux[FLUX_TRACER + axis], box)  # fmt: skip
-        if waiting[1] > waiting[0]:
-            _resolve_support(flux[FLUX_VOLUME + axis], vel, h, inside, axis, pr[P_FILM], waiting)
+        n = _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, flux[FLUX_VOLUME + axis],
+                            flux[FLUX_TRACER + axis], waiting, box)  # fmt: skip
+        if n:
+            _resolve_support(flux[FLUX_VOLUME + axis], vel, h, inside, axis, pr[P_FILM], waiting, n)
     ex_y, ex_x = flux[FLUX_TRACER], flux[FLUX_TRACER + 1]  # the faces' rolling excess, from the classification
     moving_y = _update_faces(h, vel, rolling, new, inside, 0, gx, gy, gn, pr, cell, dts, flux[FLUX_VOLUME], ex_y, ex_x,
                              box)  # fmt: skip
@@ -410,7 +411,7 @@ def flow_step(h, tracer, flow, inside, pose, rate, pr, cell, mean_vel, scratch):
     dts = pr[P_DT] / n
     new = scratch[FW_NEW_VEL : FW_NEW_VEL + 2]
     flux = scratch[FW_FLUX : FW_FLUX + NUM_FLUX_GRIDS]
-    out_sum = scratch[FW_OUT_SUM]
+    out_sum, waiting = scratch[FW_OUT_SUM], scratch[FW_WAITING]
     over = scratch[FW_OVER : FW_OVER + NUM_OVER_GRIDS]
     cut = moving = False
     moved_y = moved_x = 0.0
@@ -419,7 +420,7 @@ def flow_step(h, tracer, flow, inside, pose, rate, pr, cell, mean_vel, scratch):
     for sub in range(n):
         back = pr[P_DT] * (1.0 - (sub + 0.5) / n)  # from this sub-step's middle to the step's end
         gx, gy, gn = gravity_in_pan_frame(pose[0] - rate[0] * back, pose[1] - rate[1] * back, pr[P_G])
-        if not _face_substep(h, vel, rolling, new, flux, inside, gx, gy, gn, pr, cell, dts, box):
+        if not _face_substep(h, vel, rolling, new, flux, waiting, inside, gx, gy, gn, pr, cell, dts, box):
             if still:
                 break  # at rest under a fixed pose: every later sub-step is the same
             continue  # a later sub-step's pose may free it
