@@ -202,49 +202,42 @@ def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, excess
     return n
 
 
-@njit(cache=True, inline="always")
-def _backs(code, vel, h, inside, axis, y, x, sign, h_min):
-    """Whether the rice that the face at (y, x) pushes towards `sign` can push back: the cell
-    it pushes holds rice and that cell's far face is a wall, held, or moving back. (A face
-    waits for support only when gravity along it beats the active pressure, so every waiting
-    face of a line pushes the way gravity does: two never push against each other.)"""
-    dy, dx = (1, 0) if axis == 0 else (0, 1)
-    cy, cx = (y + dy, x + dx) if sign > 0 else (y, x)  # the pushed cell
-    if h[cy, cx] <= h_min:
-        return False
-    ny, nx = (y + dy, x + dx) if sign > 0 else (y - dy, x - dx)  # its far face
-    if ny < 0 or nx < 0 or ny + dy >= h.shape[0] or nx + dx >= h.shape[1]:
-        return True
-    if not (inside[ny, nx] and inside[ny + dy, nx + dx]):
-        return True  # a wall
-    c = code[ny, nx]
-    if c == FACE_HELD:
-        return True
-    if c == FACE_MOVING:
-        return vel[axis, ny, nx] * sign < 0.0
-    return False
-
-
 @njit(cache=True)
 def _resolve_support(code, vel, h, inside, axis, h_min, waiting, n):
     """Turn each of the n faces `_classify_faces` left waiting (`waiting`, in the order of its
-    scan) into FACE_HELD or FACE_FREE: a face pushing towards + is decided after the faces
-    ahead of it on its grid line (the list backwards: the scan reaches them later), one
-    pushing towards - after those behind it, so a chain of resting rice against a wall holds
-    as a whole, and a heap whose front slides away is released at once. A face's decision
-    depends on its own line only, so the result is the recursion's, whatever the order of the
-    lines."""
-    W = h.shape[1]
-    for k in range(n - 1, -1, -1):  # + pushes
-        f = int(waiting[k // W, k % W])
-        y, x = f // W, f % W
-        if code[y, x] == FACE_PUSH_POS:
-            code[y, x] = FACE_HELD if _backs(code, vel, h, inside, axis, y, x, 1, h_min) else FACE_FREE
-    for k in range(n):  # - pushes
-        f = int(waiting[k // W, k % W])
-        y, x = f // W, f % W
-        if code[y, x] == FACE_PUSH_NEG:
-            code[y, x] = FACE_HELD if _backs(code, vel, h, inside, axis, y, x, -1, h_min) else FACE_FREE
+    scan) into FACE_HELD or FACE_FREE: held when the rice it pushes can push back, i.e. the
+    pushed cell holds rice and that cell's far face is a wall, held, or moving back. A face
+    pushing towards + is decided after the faces ahead of it on its grid line (the list
+    backwards: the scan reaches them later), one pushing towards - after those behind it, so
+    a chain of resting rice against a wall holds as a whole, and a heap whose front slides
+    away is released at once. A face's decision depends on its own line only, so the result
+    is the recursion's, whatever the order of the lines. (A face waits for support only when
+    gravity along it beats the active pressure, so every waiting face of a line pushes the way
+    gravity does: two never push against each other.)
+
+    The arrays are read here, not in a helper: numba keeps reference counts on the arrays an
+    inlined helper with several branches takes, a cost per face."""
+    H, W = h.shape
+    dy, dx = (1, 0) if axis == 0 else (0, 1)
+    for sign in (1, -1):
+        pushing = FACE_PUSH_POS if sign > 0 else FACE_PUSH_NEG
+        for j in range(n):
+            k = n - 1 - j if sign > 0 else j
+            f = int(waiting[k // W, k % W])
+            y, x = f // W, f % W
+            if code[y, x] != pushing:
+                continue
+            cy, cx = (y + dy, x + dx) if sign > 0 else (y, x)  # the pushed cell
+            ny, nx = (y + dy, x + dx) if sign > 0 else (y - dy, x - dx)  # its far face
+            backs = False
+            if h[cy, cx] > h_min:
+                off_grid = ny < 0 or nx < 0 or ny + dy >= H or nx + dx >= W
+                if off_grid or not (inside[ny, nx] and inside[ny + dy, nx + dx]):
+                    backs = True  # the grid's edge or a wall
+                else:
+                    c = code[ny, nx]
+                    backs = c == FACE_HELD or (c == FACE_MOVING and vel[axis, ny, nx] * sign < 0.0)
+            code[y, x] = FACE_HELD if backs else FACE_FREE
 
 
 @njit(cache=True, inline="always")
@@ -273,22 +266,22 @@ def _braked(nu, nv, brake, cap, h0, h1, h_min):
     return nu
 
 
-@njit(cache=True)
-def _out_excess(ex_y, ex_x, y, x, film):
-    """The rolling excess (m) leaving cell (y, x) across its four faces, summed over the faces
-    whose |excess| exceeds `film`: the rolling layer's shares are in proportion to it. A face
-    classified at rest that slides instead (freed, or waiting and not held) counts too and
-    passes nothing: its share joins the bed. ex_y, ex_x: the y- and x-faces' excess
-    (`_classify_faces`)."""
+@njit(cache=True, inline="always")
+def _out_excess(plus_y, minus_y, plus_x, minus_x, film):
+    """The rolling excess (m) leaving a cell across its four faces, from their signed excess
+    (`_classify_faces`; plus_y: its face towards +y, minus_y: towards -y, ...), summed over the
+    faces whose |excess| exceeds `film` and points out of the cell: the rolling layer's
+    shares are in proportion to it. A face classified at rest that slides instead (freed, or
+    waiting and not held) counts too and passes nothing: its share joins the bed."""
     s = 0.0
-    if ex_y[y, x] > film:
-        s += ex_y[y, x]
-    if ex_y[y - 1, x] < -film:
-        s -= ex_y[y - 1, x]
-    if ex_x[y, x] > film:
-        s += ex_x[y, x]
-    if ex_x[y, x - 1] < -film:
-        s -= ex_x[y, x - 1]
+    if plus_y > film:
+        s += plus_y
+    if minus_y < -film:
+        s -= minus_y
+    if plus_x > film:
+        s += plus_x
+    if minus_x < -film:
+        s -= minus_x
     return s
 
 
@@ -302,7 +295,8 @@ def _rolled(h, rolling, ex_y, ex_x, q, y, x, dy, dx, h_min, roll):
     donor = h[cy, cx]
     if donor <= h_min:
         return 0.0
-    layer = min(rolling[cy, cx], donor) * abs(q) / _out_excess(ex_y, ex_x, cy, cx, h_min)
+    out = _out_excess(ex_y[cy, cx], ex_y[cy - 1, cx], ex_x[cy, cx], ex_x[cy, cx - 1], h_min)
+    layer = min(rolling[cy, cx], donor) * abs(q) / out
     return (q + layer if q > 0.0 else q - layer) * roll
 
 
