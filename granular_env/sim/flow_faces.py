@@ -215,8 +215,8 @@ def _resolve_support(code, vel, h, inside, axis, h_min, waiting, n):
     gravity along it beats the active pressure, so every waiting face of a line pushes the way
     gravity does: two never push against each other.)
 
-    The arrays are read here, not in a helper: numba keeps reference counts on the arrays an
-    inlined helper with several branches takes, a cost per face."""
+    The arrays are read here, not in a helper: numba keeps reference counts, a cost per face,
+    on the arrays an inlined helper reads within its branches (`_out_excess` reads first)."""
     H, W = h.shape
     dy, dx = (1, 0) if axis == 0 else (0, 1)
     for sign in (1, -1):
@@ -267,12 +267,14 @@ def _braked(nu, nv, brake, cap, h0, h1, h_min):
 
 
 @njit(cache=True, inline="always")
-def _out_excess(plus_y, minus_y, plus_x, minus_x, film):
-    """The rolling excess (m) leaving a cell across its four faces, from their signed excess
-    (`_classify_faces`; plus_y: its face towards +y, minus_y: towards -y, ...), summed over the
-    faces whose |excess| exceeds `film` and points out of the cell: the rolling layer's
-    shares are in proportion to it. A face classified at rest that slides instead (freed, or
-    waiting and not held) counts too and passes nothing: its share joins the bed."""
+def _out_excess(ex_y, ex_x, y, x, film):
+    """The rolling excess (m) leaving cell (y, x) across its four faces, summed over the faces
+    whose |excess| exceeds `film` and points out of the cell: the rolling layer's shares are
+    in proportion to it. A face classified at rest that slides instead (freed, or waiting and
+    not held) counts too and passes nothing: its share joins the bed. ex_y, ex_x: the y- and
+    x-faces' signed excess (`_classify_faces`). (The four reads come first and there is one
+    return: numba then drops the arrays' reference counts as it inlines this into a loop.)"""
+    plus_y, minus_y, plus_x, minus_x = ex_y[y, x], ex_y[y - 1, x], ex_x[y, x], ex_x[y, x - 1]
     s = 0.0
     if plus_y > film:
         s += plus_y
@@ -295,8 +297,7 @@ def _rolled(h, rolling, ex_y, ex_x, q, y, x, dy, dx, h_min, roll):
     donor = h[cy, cx]
     if donor <= h_min:
         return 0.0
-    out = _out_excess(ex_y[cy, cx], ex_y[cy - 1, cx], ex_x[cy, cx], ex_x[cy, cx - 1], h_min)
-    layer = min(rolling[cy, cx], donor) * abs(q) / out
+    layer = min(rolling[cy, cx], donor) * abs(q) / _out_excess(ex_y, ex_x, cy, cx, h_min)
     return (q + layer if q > 0.0 else q - layer) * roll
 
 

@@ -315,7 +315,7 @@ def _roll_on(h, rolling, ex_y, ex_x, roll, film, box):
     for y in range(y0, y1):
         for x in range(x0, x1):
             if rolling[y, x] != 0.0:
-                if h[y, x] > film and _out_excess(ex_y[y, x], ex_y[y - 1, x], ex_x[y, x], ex_x[y, x - 1], film) > 0.0:
+                if h[y, x] > film and _out_excess(ex_y, ex_x, y, x, film) > 0.0:
                     rolling[y, x] *= 1.0 - roll
                 else:
                     rolling[y, x] = 0.0
