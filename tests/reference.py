@@ -74,7 +74,7 @@ from granular_env.sim.transport import BACK_SLOPE, JAM_SHARE
 from granular_env.sim.transport_flow import REST_SPEED, ROLL_CAP
 
 # Face states (the kernel's codes, so the two classifications can be compared directly)
-NONE, HELD, MOVING, FREE, PUSH_POS, PUSH_NEG = 0.0, 1.0, 2.0, 3.0, 4.0, 5.0
+NONE, HELD, MOVING, FREE, PUSH_POS, PUSH_NEG, BACKED = 0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0
 
 
 # --- pan frame -------------------------------------------------------------------------------
@@ -170,6 +170,7 @@ class Faces:
         self.h1 = shifted(h, 1, 0)
         # a face between two pan cells; the last row has no face (its + cell is off the grid)
         self.valid = inside & shifted(inside, 1, 0, False)
+        self.inside = inside
         self.u = u_along
         self.v = 0.25 * (u_across + shifted(u_across, 0, -1) + shifted(u_across, 1, 0) + shifted(u_across, 1, -1))
         self.grad_along = (self.h1 - self.h0) * inv
@@ -306,20 +307,36 @@ def resolve_support(code, u, h, inside, film):
 
     out = code.copy()
     for y, x in zip(*np.nonzero((code == PUSH_POS) | (code == PUSH_NEG))):
-        out[y, x] = HELD if held(y, x, 1 if code[y, x] == PUSH_POS else -1) else FREE
+        out[y, x] = BACKED if held(y, x, 1 if code[y, x] == PUSH_POS else -1) else FREE
     return out
 
 
 # --- 3. face update --------------------------------------------------------------------------
-def update_faces(f, code, outflow, g_along, g_across, gn, pr, cell, dts):
+def free_across(f, across_code):
+    """(free_pos, free_neg): the share of each axis-0 face's two cells whose neighbour across
+    it, towards + and towards -, is in the pan and does not push back: their face to it (the
+    other axis's, `across_code` arranged as f: the face at (y, x) leads from cell (y, x) to
+    (y, x + 1)) is not BACKED (held by the rice it pushes against). A wall or backed rice
+    takes the push into it; a face held by its own friction does not (the same bottom's)."""
+
+    def free(dx, face_dx):
+        a = shifted(f.inside, 0, dx, False) & (shifted(across_code, 0, face_dx, NONE) != BACKED)
+        b = shifted(f.inside, 1, dx, False) & (shifted(across_code, 1, face_dx, NONE) != BACKED)
+        return 0.5 * (a.astype(float) + b)
+
+    return free(1, 0), free(-1, -1)
+
+
+def update_faces(f, code, across_code, outflow, g_along, g_across, gn, pr, cell, dts):
     """New velocities of the axis-0 faces (MODEL.md s.2.1 step 3), from the old field, and
-    whether any of them moves. `outflow`: `cell_outflow` of the old velocities, arranged as f."""
+    whether any of them moves. `outflow`: `cell_outflow` of the old velocities, arranged as f;
+    `across_code`: the other axis's resolved states, arranged as f (`free_across`)."""
     film, k_act, k_pass = pr[P_FILM], pr[P_K_ACT], pr[P_K_PASS]
     inv = 1.0 / cell
     brake = pr[P_MU_K] * gn * dts
     cap = cell / dts  # Courant number 1: a guard
     u, v, h0, h1 = f.u, f.v, f.h0, f.h1
-    update = (code != NONE) & (code != HELD)
+    update = (code != NONE) & (code != HELD) & (code != BACKED)
 
     # earth pressure: active where the face's two cells spread (div u >= 0), passive where
     # they converge
@@ -334,7 +351,8 @@ def update_faces(f, code, outflow, g_along, g_across, gn, pr, cell, dts):
         weight = np.where(h_up > 0.0, np.minimum(0.5 * (h0 + h1) / h_up, 1.0), 1.0)
     fa = g_along - k * gn * (f.grad_along * weight)
     fc = g_across - k * gn * f.grad_across
-    fc = fc * f.across_open(fc)
+    free_pos, free_neg = free_across(f, across_code)
+    fc = fc * np.where(fc > 0.0, free_pos, free_neg)  # a wall, or backed rice, takes the push into it
 
     # upwind advection (u . grad) u, only from upwind faces that carry rice
     behind = shifted(u, -1, 0)  # the face between cells y - 1 and y
@@ -392,7 +410,7 @@ def rolling_flux(f, code, q, layer, out, pr, cell, dts):
     film = pr[P_FILM]
     plus = q > 0.0
     donor = np.where(plus, f.h0, f.h1)
-    rolls = (code == HELD) & (np.abs(q) > film) & (donor > film)
+    rolls = ((code == HELD) | (code == BACKED)) & (np.abs(q) > film) & (donor > film)
     with np.errstate(divide="ignore", invalid="ignore"):
         share = np.minimum(np.where(plus, layer, shifted(layer, 1, 0)), donor) * np.abs(q) / np.where(
             plus, out, shifted(out, 1, 0)
@@ -555,7 +573,10 @@ def flow_step(h, tracer, vel, layer, inside, pose, rate, pr, cell, *, codes=None
         out_q = out_excess(excess[0], excess[1], film)
         for axis, (f, code, q, g_along, g_across) in enumerate(classified):
             out = outflow if axis == 0 else outflow.T
-            u_new, any_axis = update_faces(f, code, out, g_along, g_across, gn, pr, cell, dts)
+            # the other axis's states, arranged as f (the other axis's code is in the grid's
+            # frame for axis 0 and transposed for axis 1, both its own frames)
+            across = classified[1 - axis][1].T
+            u_new, any_axis = update_faces(f, code, across, out, g_along, g_across, gn, pr, cell, dts)
             # a held face's rolling flux: its excess and its donor's share of the rolling layer
             on_axis = (lambda a: a) if axis == 0 else (lambda a: a.T)
             rolled = rolling_flux(f, code, q, on_axis(layer), on_axis(out_q), pr, cell, dts)

@@ -189,7 +189,7 @@ def test_face_states_and_support_match_the_recursion(material):
     m = MATERIALS[material]
     rng = np.random.default_rng(10 + sorted(MATERIALS).index(material))
     seen = set()
-    pushes = {reference.HELD: 0, reference.FREE: 0}
+    pushes = {reference.BACKED: 0, reference.FREE: 0}
     for case in range(30):
         params = STEPS[case % 2]
         pan, pr, h, _, vel, pose, _ = random_case(rng, m, KINDS[case % 5], RADII[case % 3], params)
@@ -224,7 +224,7 @@ def test_face_states_and_support_match_the_recursion(material):
         reference.PUSH_POS,
         reference.PUSH_NEG,
     }
-    assert pushes[reference.HELD] > 0 and pushes[reference.FREE] > 0
+    assert pushes[reference.BACKED] > 0 and pushes[reference.FREE] > 0
 
 
 def test_sub_steps_and_rice_box_match_the_reference():

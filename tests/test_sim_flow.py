@@ -309,7 +309,10 @@ def test_rice_resting_against_the_wall_does_not_creep_over_it():
     """The wall takes the push into it (MODEL.md s.2.1, "Walls take the push into them"):
     stew held at 40 deg against the curved low wall stops spilling. Before, the faces along
     the wall spent their friction on the push into it, crept along it and rolled rice over
-    its lowest top: 0.15% of V0 per second 7-10 s into the hold."""
+    its lowest top: 0.15% of V0 per second 7-10 s into the hold. And rice leaning on rice
+    that pushes back gets the same reaction, so the pool is still: before, the faces along
+    its thin uphill edge crept at about 7 mm/s, and 7-10 s into the hold the field changed
+    by up to 0.99 mm, 2.0e-3 of the rice (L1; now 0.026 mm and 4.2e-5)."""
     pan = Pan.round(13)
     sim = PanSimulator(pan, "stew", seed=13, params=SimParams(sim_dt=1 / 30))
     sim.reset(volume=5e-4)
@@ -322,5 +325,9 @@ def test_rice_resting_against_the_wall_does_not_creep_over_it():
 
     hold(7.0)
     spilled = sim.volumes()["spilled"][0]
+    before = sim.heights[0].copy()
     hold(3.0)
     assert sim.volumes()["spilled"][0] - spilled < 1e-4 * sim.volumes()["initial"][0]  # 0.0033% of V0 per s
+    change = np.abs(sim.heights[0] - before)
+    # no cell moves by a twentieth of a grain (contact_depth, 2 mm), the field by 2e-4 of itself
+    assert change.max() < 1e-4 and change.sum() < 2e-4 * before.sum(), (change.max(), change.sum() / before.sum())

@@ -39,6 +39,7 @@ FACE_MOVING = 2.0  # moving: gravity, pressure, advection and kinetic friction a
 FACE_FREE = 3.0  # at rest, but static friction cannot hold it: it starts to move
 FACE_PUSH_POS = 4.0  # at rest, held only if the rice ahead (+ side) can push back
 FACE_PUSH_NEG = 5.0  # the same towards the - side
+FACE_BACKED = 6.0  # at rest, held by the rice it pushes against (a FACE_PUSH_* that `_resolve_support` held)
 
 
 @njit(cache=True, inline="always")
@@ -62,6 +63,26 @@ def _face_slopes(h, inside, axis, y, x, inv):
     c_b = (h[yb + ey, xb + ex] if in_bp else h_b) - (h[yb - ey, xb - ex] if in_bm else h_b)
     open_pos, open_neg = 0.5 * (int(in_ap) + int(in_bp)), 0.5 * (int(in_am) + int(in_bm))
     return (h_b - h_a) * inv, 0.25 * (c_a + c_b) * inv, open_pos, open_neg
+
+
+@njit(cache=True, inline="always")
+def _free_across(inside, across_code, axis, y, x, positive):
+    """At the face of `axis` at (y, x) between cells a = (y, x) and b ahead of it: the share
+    (0, 0.5 or 1) of a and b whose neighbour across the face, towards + if `positive` else
+    towards -, is in the pan and does not push back, i.e. whose face to it (of the other
+    axis, `across_code` its FACE_* states) is not FACE_BACKED. A wall, or rice that leans on
+    rice that pushes back, takes the push into it (its reaction), so a moving face spends its
+    kinetic friction only on the motion they allow. (A face held by its own friction is not
+    counted: that friction is the same bottom's. The reads come first and there is one
+    return, so numba prunes the arrays' reference counts as it inlines this into a loop.)"""
+    dy, dx = (1, 0) if axis == 0 else (0, 1)
+    s = 1 if positive else -1
+    ey, ex = s * dx, s * dy  # towards the side across the face
+    fy, fx = (0, 0) if positive else (ey, ex)  # the across face of a cell on that side: at the cell, or behind it
+    yb, xb = y + dy, x + dx
+    in_a, in_b = inside[y + ey, x + ex], inside[yb + ey, xb + ex]
+    c_a, c_b = across_code[y + fy, x + fx], across_code[yb + fy, xb + fx]
+    return 0.5 * (int(in_a and c_a != FACE_BACKED) + int(in_b and c_b != FACE_BACKED))
 
 
 @njit(cache=True, inline="always")
@@ -205,7 +226,7 @@ def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, excess
 @njit(cache=True)
 def _resolve_support(code, vel, h, inside, axis, h_min, waiting, n):
     """Turn each of the n faces `_classify_faces` left waiting (`waiting`, in the order of its
-    scan) into FACE_HELD or FACE_FREE: held when the rice it pushes can push back, i.e. the
+    scan) into FACE_BACKED or FACE_FREE: held when the rice it pushes can push back, i.e. the
     pushed cell holds rice and that cell's far face is a wall, held, or moving back. A face
     pushing towards + is decided after the faces ahead of it on its grid line (the list
     backwards: the scan reaches them later), one pushing towards - after those behind it, so
@@ -236,8 +257,8 @@ def _resolve_support(code, vel, h, inside, axis, h_min, waiting, n):
                     backs = True  # the grid's edge or a wall
                 else:
                     c = code[ny, nx]
-                    backs = c == FACE_HELD or (c == FACE_MOVING and vel[axis, ny, nx] * sign < 0.0)
-            code[y, x] = FACE_HELD if backs else FACE_FREE
+                    backs = c == FACE_HELD or c == FACE_BACKED or (c == FACE_MOVING and vel[axis, ny, nx] * sign < 0.0)
+            code[y, x] = FACE_BACKED if backs else FACE_FREE
 
 
 @njit(cache=True, inline="always")
@@ -302,25 +323,25 @@ def _rolled(h, rolling, ex_y, ex_x, q, y, x, dy, dx, h_min, roll):
 
 
 @njit(cache=True)
-def _update_faces(h, vel, rolling, new, inside, axis, gx, gy, gn, pr, cell, dts, code, ex_y, ex_x, box):
+def _update_faces(
+    h, vel, rolling, new, inside, axis, gx, gy, gn, pr, cell, dts, code, across_code, fluxes, ex_y, ex_x, box
+):
     """New velocities of the faces normal to `axis` (0: y-faces, 1: x-faces) into new[axis],
-    from the old field (h, vel) and the faces' states `code`; each face's code is then replaced
-    by its rolling layer's flux this sub-step (m of height, signed): a held face passes
-    roll speed x dts / cell of its rolling excess (from `_classify_faces`) and of its donor's
-    share of the rolling layer (`_rolled`), every other face none.
+    from the old field (h, vel) and the faces' states `code`, and each face's rolling flux this
+    sub-step (m of height, signed) into `fluxes`: a held or backed face passes roll speed x
+    dts / cell of its rolling excess (from `_classify_faces`) and of its donor's share of the
+    rolling layer (`_rolled`), every other face none. Returns True when any face of this axis
+    moves or rolls.
 
     Parameters
     ----------
     h, vel, inside : in, the old field: (H, W) heights, (2, H, W) face velocities, pan cells.
     rolling : (H, W) in: the rolling layer (m). new : (2, H, W) out: new[axis] gets the new
     velocities. axis : in. gx, gy, gn : in, gravity along +x, +y and into the bottom (m/s^2).
-    pr : in, the parameter row. cell, dts : in, m and s. code : (H, W) in/out: the FACE_*
-    states, then the rolling fluxes. ex_y, ex_x : (H, W) in: the y- and x-faces' rolling excess
+    pr : in, the parameter row. cell, dts : in, m and s. code, across_code : (H, W) in: this
+    axis's FACE_* states and the other axis's (`_free_across`). fluxes : (H, W) out (it may be
+    code itself). ex_y, ex_x : (H, W) in: the y- and x-faces' rolling excess
     (`_classify_faces`). box : in, the rice's box.
-
-    Returns
-    -------
-    True when any face of this axis moves or rolls.
     """
     y0, y1, x0, x1 = box
     h_min, k_act, k_pass, brake, cap, roll, inv = _face_constants(pr, gn, cell, dts)
@@ -331,22 +352,22 @@ def _update_faces(h, vel, rolling, new, inside, axis, gx, gy, gn, pr, cell, dts,
     for y in range(y0, min(y1, h.shape[0] - dy)):
         for x in range(x0, min(x1, h.shape[1] - dx)):
             c = code[y, x]
-            code[y, x] = 0.0
-            if c == FACE_NONE or c == FACE_HELD:
+            fluxes[y, x] = 0.0
+            if c == FACE_NONE or c == FACE_HELD or c == FACE_BACKED:
                 out[y, x] = 0.0
                 q = excess[y, x]  # the rice above the repose surface rolls over the rice under it
-                if c == FACE_HELD and abs(q) > h_min:  # (most held faces have none)
-                    code[y, x] = f = _rolled(h, rolling, ex_y, ex_x, q, y, x, dy, dx, h_min, roll)
+                if c != FACE_NONE and abs(q) > h_min:  # (most held faces have none)
+                    fluxes[y, x] = f = _rolled(h, rolling, ex_y, ex_x, q, y, x, dy, dx, h_min, roll)
                     moving |= f != 0.0
                 continue
             u, v = u_along[y, x], _across_velocity(vel, axis, y, x)
-            grad_along, grad_across, open_pos, open_neg = _face_slopes(h, inside, axis, y, x, inv)
+            grad_along, grad_across = _face_slopes(h, inside, axis, y, x, inv)[:2]
             div = _divergence(vel, y, x) + _divergence(vel, y + dy, x + dx)
             k = k_act if div >= 0.0 else k_pass  # spreading takes the active pressure, converging the passive
             h0, h1 = h[y, x], h[y + dy, x + dx]
             weight = _upwind_weight(h0, h1, u, g_along - k * gn * grad_along)
             fa, fc = _face_drive(g_along, g_across, grad_along * weight, grad_across, gn, k)
-            fc *= open_pos if fc > 0.0 else open_neg  # a wall takes the push into it
+            fc *= _free_across(inside, across_code, axis, y, x, fc > 0.0)  # a wall, or backed rice, takes the push
             # upwind advection by (u, v), only from faces that carry rice (empty ones bring none)
             du_a = du_c = 0.0
             if u != 0.0:

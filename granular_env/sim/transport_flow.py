@@ -32,7 +32,8 @@ and pass no rice. Per sub-step:
    rest stays exactly at rest while the smallest admissible drive |g_t - k g_n grad h|,
    k in [k_act, k_pass], is within mu_s g_n (no creep); otherwise gravity, pressure and
    upwind momentum advection act and kinetic friction brakes it along the face-interpolated
-   velocity vector (semi-implicitly: friction stops a face, never reverses it);
+   velocity vector (semi-implicitly: friction stops a face, never reverses it), less the push
+   across it that a wall, or rice held by the rice it pushes against, takes;
 2. a face at rest whose surface stands above repose passes its excess and its donor's share
    of the rolling layer; the layer keeps the rest where it rolls on, and joins the bed where
    it does not;
@@ -53,6 +54,7 @@ import math
 from numba import njit
 
 from .flow_faces import (  # noqa: F401 (re-exported: tests/test_naive_flow.py)
+    FACE_BACKED,
     FACE_FREE,
     FACE_HELD,
     FACE_MOVING,
@@ -343,10 +345,14 @@ def _face_substep(h, vel, rolling, new, flux, waiting, inside, gx, gy, gn, pr, c
         if n:
             _resolve_support(flux[FLUX_VOLUME + axis], vel, h, inside, axis, pr[P_FILM], waiting, n)
     ex_y, ex_x = flux[FLUX_TRACER], flux[FLUX_TRACER + 1]  # the faces' rolling excess, from the classification
-    moving_y = _update_faces(h, vel, rolling, new, inside, 0, gx, gy, gn, pr, cell, dts, flux[FLUX_VOLUME], ex_y, ex_x,
-                             box)  # fmt: skip
-    moving_x = _update_faces(h, vel, rolling, new, inside, 1, gx, gy, gn, pr, cell, dts, flux[FLUX_VOLUME + 1], ex_y,
+    code_y, code_x = flux[FLUX_VOLUME], flux[FLUX_VOLUME + 1]
+    # each axis reads the other's states (`_free_across`): the y-faces' rolling fluxes go to
+    # `waiting` (its list is read) until the x-faces are done with code_y
+    moving_y = _update_faces(h, vel, rolling, new, inside, 0, gx, gy, gn, pr, cell, dts, code_y, code_x, waiting, ex_y,
                              ex_x, box)  # fmt: skip
+    moving_x = _update_faces(h, vel, rolling, new, inside, 1, gx, gy, gn, pr, cell, dts, code_x, code_y, code_x, ex_y,
+                             ex_x, box)  # fmt: skip
+    code_y[y0 : min(y1, H - 1), x0:x1] = waiting[y0 : min(y1, H - 1), x0:x1]
     _roll_on(h, rolling, ex_y, ex_x, roll_share(pr, cell, dts), pr[P_FILM], box)
     # (the last row's y-faces and the last column's x-faces are walls: never written)
     vel[0, y0 : min(y1, H - 1), x0:x1] = new[0, y0 : min(y1, H - 1), x0:x1]
