@@ -53,7 +53,7 @@ import math
 
 from numba import njit
 
-from .flow_faces import (  # noqa: F401 (re-exported: tests/test_naive_flow.py)
+from .flow_faces import (  # noqa: F401 (the face states, re-exported for tests/test_reference_flow.py)
     FACE_BACKED,
     FACE_FREE,
     FACE_HELD,
