@@ -170,7 +170,6 @@ class Faces:
         self.h1 = shifted(h, 1, 0)
         # a face between two pan cells; the last row has no face (its + cell is off the grid)
         self.valid = inside & shifted(inside, 1, 0, False)
-        self.inside = inside
         self.u = u_along
         self.v = 0.25 * (u_across + shifted(u_across, 0, -1) + shifted(u_across, 1, 0) + shifted(u_across, 1, -1))
         self.grad_along = (self.h1 - self.h0) * inv
@@ -312,25 +311,26 @@ def resolve_support(code, u, h, inside, film):
 
 
 # --- 3. face update --------------------------------------------------------------------------
-def free_across(f, across_code):
-    """(free_pos, free_neg): the share of each axis-0 face's two cells whose neighbour across
-    it, towards + and towards -, is in the pan and does not push back: their face to it (the
-    other axis's, `across_code` arranged as f: the face at (y, x) leads from cell (y, x) to
-    (y, x + 1)) is not BACKED (held by the rice it pushes against). A wall or backed rice
-    takes the push into it; a face held by its own friction does not (the same bottom's)."""
+def backed_across(f, across_code):
+    """(backed_pos, backed_neg): the share of each axis-0 face's two cells whose face across
+    it, towards + and towards -, is BACKED (held by the rice it pushes against), in the other
+    axis's states `across_code` arranged as f (the face at (y, x) leads from cell (y, x) to
+    (y, x + 1)). That rice takes the push into it as a wall does; a face held by its own
+    friction does not (the same bottom's). A backed face lies between two pan cells, so the
+    share comes off the face's open one (`Faces.across_open`)."""
 
-    def free(dx, face_dx):
-        a = shifted(f.inside, 0, dx, False) & (shifted(across_code, 0, face_dx, NONE) != BACKED)
-        b = shifted(f.inside, 1, dx, False) & (shifted(across_code, 1, face_dx, NONE) != BACKED)
+    def backed(face_dx):
+        a = shifted(across_code, 0, face_dx, NONE) == BACKED
+        b = shifted(across_code, 1, face_dx, NONE) == BACKED
         return 0.5 * (a.astype(float) + b)
 
-    return free(1, 0), free(-1, -1)
+    return backed(0), backed(-1)
 
 
 def update_faces(f, code, across_code, outflow, g_along, g_across, gn, pr, cell, dts):
     """New velocities of the axis-0 faces (MODEL.md s.2.1 step 3), from the old field, and
     whether any of them moves. `outflow`: `cell_outflow` of the old velocities, arranged as f;
-    `across_code`: the other axis's resolved states, arranged as f (`free_across`)."""
+    `across_code`: the other axis's resolved states, arranged as f (`backed_across`)."""
     film, k_act, k_pass = pr[P_FILM], pr[P_K_ACT], pr[P_K_PASS]
     inv = 1.0 / cell
     brake = pr[P_MU_K] * gn * dts
@@ -351,8 +351,8 @@ def update_faces(f, code, across_code, outflow, g_along, g_across, gn, pr, cell,
         weight = np.where(h_up > 0.0, np.minimum(0.5 * (h0 + h1) / h_up, 1.0), 1.0)
     fa = g_along - k * gn * (f.grad_along * weight)
     fc = g_across - k * gn * f.grad_across
-    free_pos, free_neg = free_across(f, across_code)
-    fc = fc * np.where(fc > 0.0, free_pos, free_neg)  # a wall, or backed rice, takes the push into it
+    backed_pos, backed_neg = backed_across(f, across_code)
+    fc = fc * (f.across_open(fc) - np.where(fc > 0.0, backed_pos, backed_neg))  # a wall, or backed rice, takes the push
 
     # upwind advection (u . grad) u, only from upwind faces that carry rice
     behind = shifted(u, -1, 0)  # the face between cells y - 1 and y

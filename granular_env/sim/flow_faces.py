@@ -66,23 +66,19 @@ def _face_slopes(h, inside, axis, y, x, inv):
 
 
 @njit(cache=True, inline="always")
-def _free_across(inside, across_code, axis, y, x, positive):
+def _backed_across(across_code, axis, y, x, positive):
     """At the face of `axis` at (y, x) between cells a = (y, x) and b ahead of it: the share
-    (0, 0.5 or 1) of a and b whose neighbour across the face, towards + if `positive` else
-    towards -, is in the pan and does not push back, i.e. whose face to it (of the other
-    axis, `across_code` its FACE_* states) is not FACE_BACKED. A wall, or rice that leans on
-    rice that pushes back, takes the push into it (its reaction), so a moving face spends its
-    kinetic friction only on the motion they allow. (A face held by its own friction is not
-    counted: that friction is the same bottom's. The reads come first and there is one
-    return, so numba prunes the arrays' reference counts as it inlines this into a loop.)"""
+    (0, 0.5 or 1) of a and b whose face across, towards + if `positive` else towards - (of the
+    other axis, `across_code` its FACE_* states), is FACE_BACKED: that rice leans on rice that
+    pushes back, which takes the push into it as a wall does (a backed face lies between two
+    pan cells, so this share is within `_face_slopes`' open one and comes off it). A face held
+    by its own friction is not counted: that friction is the same bottom's. (The reads come
+    first and there is one return, so numba prunes the arrays' reference counts as it inlines
+    this into a loop.)"""
     dy, dx = (1, 0) if axis == 0 else (0, 1)
-    s = 1 if positive else -1
-    ey, ex = s * dx, s * dy  # towards the side across the face
-    fy, fx = (0, 0) if positive else (ey, ex)  # the across face of a cell on that side: at the cell, or behind it
-    yb, xb = y + dy, x + dx
-    in_a, in_b = inside[y + ey, x + ex], inside[yb + ey, xb + ex]
-    c_a, c_b = across_code[y + fy, x + fx], across_code[yb + fy, xb + fx]
-    return 0.5 * (int(in_a and c_a != FACE_BACKED) + int(in_b and c_b != FACE_BACKED))
+    fy, fx = (0, 0) if positive else (-dx, -dy)  # a cell's across face on that side: at the cell, or behind it
+    c_a, c_b = across_code[y + fy, x + fx], across_code[y + dy + fy, x + dx + fx]
+    return 0.5 * (int(c_a == FACE_BACKED) + int(c_b == FACE_BACKED))
 
 
 @njit(cache=True, inline="always")
@@ -339,7 +335,7 @@ def _update_faces(
     rolling : (H, W) in: the rolling layer (m). new : (2, H, W) out: new[axis] gets the new
     velocities. axis : in. gx, gy, gn : in, gravity along +x, +y and into the bottom (m/s^2).
     pr : in, the parameter row. cell, dts : in, m and s. code, across_code : (H, W) in: this
-    axis's FACE_* states and the other axis's (`_free_across`). fluxes : (H, W) out (it may be
+    axis's FACE_* states and the other axis's (`_backed_across`). fluxes : (H, W) out (it may be
     code itself). ex_y, ex_x : (H, W) in: the y- and x-faces' rolling excess
     (`_classify_faces`). box : in, the rice's box.
     """
@@ -361,13 +357,13 @@ def _update_faces(
                     moving |= f != 0.0
                 continue
             u, v = u_along[y, x], _across_velocity(vel, axis, y, x)
-            grad_along, grad_across = _face_slopes(h, inside, axis, y, x, inv)[:2]
+            grad_along, grad_across, open_pos, open_neg = _face_slopes(h, inside, axis, y, x, inv)
             div = _divergence(vel, y, x) + _divergence(vel, y + dy, x + dx)
             k = k_act if div >= 0.0 else k_pass  # spreading takes the active pressure, converging the passive
             h0, h1 = h[y, x], h[y + dy, x + dx]
             weight = _upwind_weight(h0, h1, u, g_along - k * gn * grad_along)
             fa, fc = _face_drive(g_along, g_across, grad_along * weight, grad_across, gn, k)
-            fc *= _free_across(inside, across_code, axis, y, x, fc > 0.0)  # a wall, or backed rice, takes the push
+            fc *= (open_pos if fc > 0.0 else open_neg) - _backed_across(across_code, axis, y, x, fc > 0.0)
             # upwind advection by (u, v), only from faces that carry rice (empty ones bring none)
             du_a = du_c = 0.0
             if u != 0.0:

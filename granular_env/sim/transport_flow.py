@@ -346,7 +346,7 @@ def _face_substep(h, vel, rolling, new, flux, waiting, inside, gx, gy, gn, pr, c
             _resolve_support(flux[FLUX_VOLUME + axis], vel, h, inside, axis, pr[P_FILM], waiting, n)
     ex_y, ex_x = flux[FLUX_TRACER], flux[FLUX_TRACER + 1]  # the faces' rolling excess, from the classification
     code_y, code_x = flux[FLUX_VOLUME], flux[FLUX_VOLUME + 1]
-    # each axis reads the other's states (`_free_across`): the y-faces' rolling fluxes go to
+    # each axis reads the other's states (`_backed_across`): the y-faces' rolling fluxes go to
     # `waiting` (its list is read) until the x-faces are done with code_y
     moving_y = _update_faces(h, vel, rolling, new, inside, 0, gx, gy, gn, pr, cell, dts, code_y, code_x, waiting, ex_y,
                              ex_x, box)  # fmt: skip
