@@ -38,13 +38,14 @@ class PanEnv(gym.Env):
     """A frying pan of fried rice: tilt it (and flick it) to gather, spread, toss or serve.
 
     ## Description
-    The pan's contents are a height field on a round pan's grid, moved by deformation
-    surfaces (MODEL.md): tilting the pan makes the body slide as one object, over-steep
-    piles collapse to the angle of repose, rice heaped over the wall spills, and a flick
-    throws rice from the far rim back towards the handle. The tasks (`task=`):
-    "gather" (into a target disk of 0.6 pan radii), "spread" (an even layer), "toss"
-    (flick and catch), "serve" (onto a plate beyond the far rim, where the flick throws
-    from). Registered as granular_env/Gather-v1, Spread-v1, Toss-v1, Serve-v1; the
+    The pan's contents are a height field on a round pan's grid (docs/MODEL.md): tilting the
+    pan drives a per-cell granular flow (`transport="flow"`, the default since v1), held by
+    Coulomb friction below its friction angle, resting against the low wall and at the angle
+    of repose on a heap; rice heaped over the wall spills, and a flick throws rice from the
+    far rim back towards the handle (the paper's deformation surface is the field's net change
+    per step). The tasks (`task=`): "gather" (into the segment of the pan beyond a chord 0.3
+    pan radii from the centre, on a seeded side), "spread" (an even layer), "toss" (flick
+    and catch), "serve" (onto a plate beyond the far rim, where the flick throws from). Registered as granular_env/Gather-v1, Spread-v1, Toss-v1, Serve-v1; the
     sizes and thresholds were measured against this model (granular_env/tasks/, one module each).
 
     ## Action Space

@@ -16,7 +16,7 @@ info["reward_terms"]:
   step. Shaping of this form leaves the optimal policy of the discounted task unchanged, so
   no potential can be farmed: over an episode it sums (discounted) to gamma^T Phi(s_T) -
   Phi(s_0). `gamma` (task option, default 0.98) should be the agent's discount
-  (agents/sb3.py and agents/rllib.py use 0.98). With reward_mode="sparse" it is 0.
+  (agents/sb3/ and agents/rllib/ train at it). With reward_mode="sparse" it is 0.
 - "success" = `success_bonus` (10) at the step that ends the episode on success
   (`terminate_on_success`, default True); with terminate_on_success=False, (1 - gamma) x
   success_bonus at every step in success, which is worth the same bonus held forever.
@@ -54,7 +54,7 @@ from ..sim.simulator import DEFAULT_POUR_VOLUME, serial_and_parallel, weighted_s
 
 DEFAULT_SPILL_PENALTY = 10.0  # reward lost for spilling the whole initial volume (tuned)
 DEFAULT_SUCCESS_BONUS = 10.0  # reward for succeeding: >= the largest dense term (a whole spill)
-DEFAULT_GAMMA = 0.98  # the shaping's discount: the agents' (agents/sb3.py, agents/rllib.py)
+DEFAULT_GAMMA = 0.98  # the shaping's discount: the agents' (agents/sb3/, agents/rllib/)
 REWARD_MODES = ("dense", "sparse")  # dense: progress + success + spill; sparse: success + spill
 LOST_DISTANCE = 2.0  # pan radii: spilled rice counts as this far from any goal (the pan's diameter)
 MAX_SPILL_PENALTY = 1e6  # beyond, the spill term would swamp every other (and near 1e308 overflow)
