@@ -7,9 +7,11 @@ A cluster (`ray start --head` on one node, `ray start --address=HEAD:6379` on th
 granular-env installed on every node, or shipped with --ship-code):
     python scripts/train_rllib.py --task gather --address HEAD:6379 --num-env-runners 2
 
-Each EnvRunner holds one native PanVectorEnv of --num-envs-per-env-runner pans. Writes
-runs/<task>-rllib-ppo-<seed>/ (checkpoint/, curve.csv, learning_curve.png, eval.md,
-eval.mp4, train.txt with the env steps/s and which nodes sampled).
+Each EnvRunner holds one native PanVectorEnv of --num-envs-per-env-runner pans. PPO's
+settings and Toss's and Serve's curricula are agents/hyperparameters.toml's, as scripts/train.py
+trains with. Writes runs/<task>-rllib-ppo-<seed>/ (checkpoint/, curve.csv, learning_curve.png,
+eval.md, eval.mp4, train.txt with the env steps/s and which nodes sampled, and curriculum.csv
+where the task has a curriculum).
 """
 
 from __future__ import annotations
@@ -36,10 +38,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--ship-code", action="store_true",
                    help="with --address: upload granular_env/ and agents/ to the cluster's workers")
     p.add_argument("--run-dir", type=Path, default=None)
-    p.add_argument("--train-batch-size", type=int, default=1024, help="env steps per PPO update")
-    p.add_argument("--minibatch-size", type=int, default=256)
-    p.add_argument("--num-epochs", type=int, default=5)
-    p.add_argument("--lr", type=float, default=3e-4)
+    file = "default: agents/hyperparameters.toml's, as scripts/train.py"
+    p.add_argument("--train-batch-size", type=int, default=None, help=f"env steps per PPO update ({file})")
+    p.add_argument("--minibatch-size", type=int, default=None, help=f"({file})")
+    p.add_argument("--num-epochs", type=int, default=None, help=f"({file})")
+    p.add_argument("--lr", type=float, default=None, help=f"a constant learning rate ({file})")
+    p.add_argument("--no-curriculum", action="store_true",
+                   help="train on the task as built (default: Toss and Serve through their "
+                        "[curriculum.<task>] stages, agents/hyperparameters.toml)")
     p.add_argument("--randomize-material", action="store_true")
     p.add_argument("--eval-episodes", type=int, default=100, help="seeded evaluation episodes at the end (0: none)")
     p.add_argument("--no-video", action="store_true")
@@ -48,13 +54,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     args = p.parse_args(argv)
     for name, low in (("timesteps", 1), ("num_env_runners", 0), ("num_envs_per_env_runner", 1),
                       ("train_batch_size", 1), ("minibatch_size", 1), ("num_epochs", 1), ("eval_episodes", 0)):
-        if getattr(args, name) < low:
+        if getattr(args, name) is not None and getattr(args, name) < low:
             p.error(f"--{name.replace('_', '-')} must be >= {low}, got {getattr(args, name)}")
     if args.num_cpus is not None and (args.num_cpus < 1 or args.address is not None):
         p.error("--num-cpus must be >= 1 and only applies without --address")
     if args.ship_code and args.address is None:
         p.error("--ship-code needs --address")
-    if not args.lr > 0:
+    if args.lr is not None and not args.lr > 0:
         p.error(f"--lr must be > 0, got {args.lr}")
     return args
 
@@ -64,13 +70,14 @@ def main(argv: list[str] | None = None) -> int:
     from agents.rllib import train
 
     env_config = {"randomize_material": True} if args.randomize_material else {}
+    settings = {name: getattr(args, name) for name in ("train_batch_size", "minibatch_size", "num_epochs", "lr")}
     run_dir = train(args.task, args.timesteps, args.seed, num_env_runners=args.num_env_runners,
                     num_envs_per_env_runner=args.num_envs_per_env_runner, run_dir=args.run_dir,
                     address=args.address, num_cpus=args.num_cpus, ship_code=args.ship_code,
                     evaluation_episodes=args.eval_episodes, video=not args.no_video,
                     video_format=args.video_format, verbose=not args.quiet, env_config=env_config,
-                    train_batch_size=args.train_batch_size, minibatch_size=args.minibatch_size,
-                    num_epochs=args.num_epochs, lr=args.lr)
+                    curriculum=not args.no_curriculum,
+                    **{name: value for name, value in settings.items() if value is not None})
     print(f"wrote {run_dir}: " + ", ".join(sorted(p.name for p in run_dir.iterdir())))
     print((run_dir / "train.txt").read_text().strip())
     if (run_dir / "eval.md").exists():

@@ -146,3 +146,86 @@ def test_a_run_cut_short_keeps_the_curve_of_its_finished_iterations(tmp_path):
     with pytest.raises(RuntimeError, match="went away"):
         rllib_training._run(Config(), 10_000, tmp_path, verbose=False)
     assert read_curve_csv(tmp_path / "curve.csv", 10**9) == [(2048, -1.5, 0.25, 8)]
+
+
+def test_the_curriculum_sets_every_runners_task_from_the_episodes_they_ended(tmp_path):
+    """Toss through one easier stage on two stand-in EnvRunners (the creator's real envs, the
+    scripted controller driving them, no Ray): the stage is decided in the driver on the
+    episodes both runners ended, every runner's task takes the next stage, and curriculum.csv
+    records it. The stand-in dies in its third iteration (curriculum.csv is written at each
+    change, as curve.csv after each iteration)."""
+    from agents.heuristic import make_heuristic
+    from agents.rllib import training as rllib_training
+    from agents.sb3.curriculum import StageSchedule
+
+    class Runner:
+        def __init__(self, seed):
+            self.env = make_env_creator("toss")({"num_envs": 2})
+            self.controller = make_heuristic("toss", self.env.unwrapped)
+            self.obs, _ = self.env.reset(seed=seed)
+            self.controller.reset()
+
+        def sample(self, steps):
+            for _ in range(steps):
+                self.obs, *_ = self.env.step(self.controller.act(self.obs))
+
+    class Group:
+        runners = [Runner(0), Runner(1)]
+
+        def num_remote_env_runners(self):
+            return len(self.runners)
+
+        def foreach_env_runner(self, fn, local_env_runner):
+            assert not local_env_runner  # the remote runners sample
+            return [fn(runner) for runner in self.runners]
+
+    class Algo:
+        env_runner_group = Group()
+        steps = 0
+
+        def train(self):
+            if self.steps == 512:
+                raise RuntimeError("the cluster went away")
+            for runner in self.env_runner_group.runners:
+                runner.sample(64)  # the easier stage's flick lands within 60 steps, the task's takes ~100
+            self.steps += 256
+            return {"env_runners": {"num_env_steps_sampled_lifetime": self.steps}}
+
+    class Config:
+        env, env_config = "granular_env_rllib/toss", {"num_envs": 2}
+
+        def build_algo(self):
+            return Algo()
+
+    easier = {"landed_fraction": 0.15, "max_spill": 0.5, "spill_penalty": 4.0}
+    schedule = StageSchedule([easier], advance=0.5, window=4, path=tmp_path / "curriculum.csv")
+    with pytest.raises(RuntimeError, match="went away"):
+        rllib_training._run(Config(), 10_000, tmp_path, verbose=False, schedule=schedule)
+    built = {"landed_fraction": 0.6, "max_spill": 0.05, "spill_penalty": 10.0}
+    assert schedule.stage == 1
+    assert [runner.env.unwrapped.task.difficulty() for runner in Group.runners] == [built, built]
+    assert (tmp_path / "curriculum.csv").read_text().splitlines() == [
+        "timesteps,stage,landed_fraction,max_spill,spill_penalty", "0,0,0.15,0.5,4.0", "256,1,0.6,0.05,10.0"]
+    assert all(runner.env.take_outcomes() == [] for runner in Group.runners)  # the driver took every outcome
+
+
+def test_ppo_takes_the_hyperparameter_files_settings_as_sb3_does():
+    """Serve's gamma 0.995 reaches the agent and the task's shaping, its "lin_3e-4" learning
+    rate becomes RLlib's schedule to 0 at the run's end; bad settings are refused by name."""
+    from agents.rllib.ppo import file_ppo_settings
+
+    assert file_ppo_settings("gather") == {"train_batch_size": 1024, "minibatch_size": 256, "num_epochs": 5,
+                                           "lr": 3e-4, "gamma": 0.98, "lambda_": 0.95, "clip_param": 0.2,
+                                           "entropy_coeff": 0.0}  # fmt: skip
+    config = ppo_config("serve", timesteps=120_000)
+    assert config.gamma == 0.995 and config.lr == [[0, 3e-4], [120_000, 0.0]]
+    assert config.env_config["task_options"]["gamma"] == 0.995
+    assert config.train_batch_size_per_learner == 1024 and config.minibatch_size == 256
+    assert ppo_config("gather", lr=1e-3, env_config={"task_options": {"gamma": 0.9}}).env_config == {
+        "task_options": {"gamma": 0.9}}  # a discount the caller set is kept
+    with pytest.raises(ValueError, match=r"'serve' learning rate 'lin_3e-4' is a schedule: timesteps"):
+        ppo_config("serve")
+    with pytest.raises(ValueError, match=r"unknown PPO setting\(s\) \['learning_rate'\]; allowed: "):
+        ppo_config("gather", learning_rate=1e-3)
+    with pytest.raises(ValueError, match="minibatch_size must be an int >= 1, got 0"):
+        ppo_config("gather", minibatch_size=0)

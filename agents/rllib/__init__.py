@@ -3,7 +3,8 @@
   checks.py    the clear error without the "rllib" extra
   envs.py      the env creators: one PanVectorEnv of n pans per EnvRunner (RLLIB_ENV_IDS)
   module.py    the network as an RLModule, and RLlibPolicy (a trained one as a Policy)
-  ppo.py       ppo_config and the success-logging callback
+  ppo.py       ppo_config (the hyperparameter file's PPO settings) and the success-logging callback
+  curriculum.py  Toss's and Serve's curriculum: the driver's StageSchedule over every EnvRunner's task
   cluster.py   Ray on the loopback address, the workers' runtime_env, env_runner_report
   training.py  train and result_row
 

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from .checks import require_ray
+from .envs import runner_env_of
 
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost")
 
@@ -47,7 +48,7 @@ def env_runner_report(algo: Any) -> list[dict]:
         import ray
 
         env = runner.env.unwrapped
-        batched = _find_batched_steps(runner.env)
+        batched = int(runner_env_of(runner.env).batched_steps)
         return {
             "node_id": ray.get_runtime_context().get_node_id(),
             "env_class": type(env).__name__,
@@ -59,15 +60,11 @@ def env_runner_report(algo: Any) -> list[dict]:
             "env_steps_sampled": batched * int(env.num_envs),
         }
 
+    return foreach_sampling_runner(algo, probe)
+
+
+def foreach_sampling_runner(algo: Any, fn: Any) -> list:
+    """fn(runner) on each remote EnvRunner of `algo`, or on the local one when there are none
+    (it samples then): one result per runner."""
     group = algo.env_runner_group
-    remote = group.num_remote_env_runners() > 0
-    return list(group.foreach_env_runner(probe, local_env_runner=not remote))
-
-
-def _find_batched_steps(env: Any) -> int:
-    """The `batched_steps` of the RunnerEnv inside RLlib's wrappers around it."""
-    while env is not None:
-        if hasattr(env, "batched_steps"):
-            return int(env.batched_steps)
-        env = getattr(env, "env", None)
-    raise ValueError("this env was not made by agents.rllib's creator (no RunnerEnv inside)")
+    return list(group.foreach_env_runner(fn, local_env_runner=group.num_remote_env_runners() == 0))

@@ -31,16 +31,22 @@ PANVECTORENV_KEYS = frozenset(
 
 def _runner_env(env: Any) -> Any:
     """`env` (a PanVectorEnv) as an EnvRunner's env: reset(seed=s) with an int seeds pan i
-    with s * num_envs + i, and `batched_steps` counts its step() calls.
+    with s * num_envs + i, `batched_steps` counts its step() calls, and `take_outcomes()`
+    hands over the success flags of the episodes that ended since its last call.
 
     RLlib resets each EnvRunner's env with seed = config seed + runner index, and a vector
     env seeds pan i with seed + i, so two runners' pans would share seeds; this keeps every
     pan of every runner distinct. The count shows what each runner sampled (RLlib's own
-    lifetime counter is the whole algorithm's)."""
+    lifetime counter is the whole algorithm's); the outcomes are what a curriculum in the
+    driver decides on (agents/rllib/curriculum.py)."""
     import gymnasium as gym
 
     class RunnerEnv(gym.vector.VectorWrapper):
         batched_steps = 0
+
+        def __init__(self, env: Any) -> None:
+            super().__init__(env)
+            self.outcomes: list[bool] = []
 
         def reset(self, *, seed: Any = None, options: dict | None = None) -> Any:
             if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
@@ -49,9 +55,26 @@ def _runner_env(env: Any) -> Any:
 
         def step(self, actions: Any) -> Any:
             self.batched_steps += 1
-            return self.env.step(actions)
+            obs, reward, terminated, truncated, info = self.env.step(actions)
+            ended = np.logical_or(terminated, truncated)
+            if ended.any():
+                self.outcomes.extend(np.asarray(info["is_success"], dtype=bool)[ended].tolist())
+            return obs, reward, terminated, truncated, info
+
+        def take_outcomes(self) -> list[bool]:
+            outcomes, self.outcomes = self.outcomes, []
+            return outcomes
 
     return RunnerEnv(env)
+
+
+def runner_env_of(env: Any) -> Any:
+    """The RunnerEnv (`_runner_env`) inside RLlib's wrappers around an EnvRunner's env."""
+    while env is not None:
+        if hasattr(env, "take_outcomes"):
+            return env
+        env = getattr(env, "env", None)
+    raise ValueError("this env was not made by agents.rllib's creator (no RunnerEnv inside)")
 
 
 def make_env_creator(task: str) -> Callable[[dict], Any]:

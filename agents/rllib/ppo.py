@@ -1,5 +1,5 @@
-"""PPO on the native vector env: `ppo_config` (new API stack, the SB3 PPO's defaults) and the
-callback that logs each episode's success."""
+"""PPO on the native vector env: `ppo_config` (new API stack, the hyperparameter file's settings
+as SB3 trains with them) and the callback that logs each episode's success."""
 
 from __future__ import annotations
 
@@ -8,7 +8,6 @@ from typing import Any
 import numpy as np
 
 from granular_env import ENV_IDS
-from granular_env.tasks import DEFAULT_GAMMA
 
 from .checks import require_ray
 from .envs import RLLIB_ENV_IDS, register_envs
@@ -30,40 +29,82 @@ def success_callbacks_class() -> type:
     return EpisodeSuccess
 
 
+# agents/hyperparameters.toml's PPO keys (SB3's names) and RLlib's for them
+RLLIB_PPO_KEYS = {
+    "rollout_samples": "train_batch_size",
+    "batch_size": "minibatch_size",
+    "n_epochs": "num_epochs",
+    "learning_rate": "lr",
+    "gamma": "gamma",
+    "gae_lambda": "lambda_",
+    "clip_range": "clip_param",
+    "ent_coef": "entropy_coeff",
+}
+
+
+def file_ppo_settings(task: str, timesteps: int | None = None) -> dict:
+    """The hyperparameter file's PPO settings for `task` (agents.sb3's [ppo] and [ppo.<task>],
+    the same SB3 trains with) under RLlib's names (`RLLIB_PPO_KEYS`). A "lin_<start>"
+    learning rate becomes RLlib's schedule from start at step 0 to 0 at `timesteps` (which it
+    then needs); a scheduled clip range has no RLlib form and is refused."""
+    from agents.sb3.hyperparameters import file_hyperparameters, linear_start
+
+    table = file_hyperparameters("ppo", task)
+    unknown = sorted(set(table) - set(RLLIB_PPO_KEYS))
+    if unknown:
+        raise ValueError(f"[ppo] keys {unknown} have no RLlib setting here; known: {sorted(RLLIB_PPO_KEYS)}")
+    settings = {RLLIB_PPO_KEYS[key]: value for key, value in table.items()}
+    if isinstance(settings.get("clip_param"), str):
+        raise ValueError(f"clip_range {settings['clip_param']!r}: RLlib's PPO takes a constant clip_param")
+    if isinstance(settings.get("lr"), str):
+        start = linear_start("learning_rate", settings["lr"])
+        if isinstance(timesteps, bool) or not isinstance(timesteps, (int, np.integer)) or timesteps < 1:
+            raise ValueError(f"the {task!r} learning rate {settings['lr']!r} is a schedule: timesteps (an int >= 1) "
+                             f"sets its end, got {timesteps!r}")  # fmt: skip
+        settings["lr"] = [[0, start], [int(timesteps), 0.0]]
+    return settings
+
+
 def ppo_config(
     task: str,
     *,
     num_env_runners: int = 1,
     num_envs_per_env_runner: int = 16,
     seed: int = 0,
-    train_batch_size: int = 1024,
-    minibatch_size: int = 256,
-    num_epochs: int = 5,
-    lr: float = 3e-4,
-    gamma: float = DEFAULT_GAMMA,
-    lambda_: float = 0.95,
+    timesteps: int | None = None,
     env_config: dict | None = None,
     model_config: dict | None = None,
+    **training: Any,
 ) -> Any:
     """A PPOConfig (new API stack) over the native vector env of `task`.
 
     Each of `num_env_runners` EnvRunners (0: sample in the driver) holds one PanVectorEnv of
-    `num_envs_per_env_runner` pans; the defaults follow agents/sb3/training.py's PPO (1,024 samples
-    per update, minibatches of 256, 5 epochs, lr 3e-4, gamma DEFAULT_GAMMA, GAE 0.95), and the
+    `num_envs_per_env_runner` pans. PPO's settings are the hyperparameter file's for `task`,
+    as SB3 trains (`file_ppo_settings`: 1,024 samples per update, minibatches of 256, 5 epochs,
+    lr 3e-4, GAE 0.95, clip 0.2; Serve's gamma 0.995 and decaying lr, whose end is
+    `timesteps`), with `training` (RLlib's names: train_batch_size, minibatch_size, num_epochs,
+    lr, gamma, lambda_, ...) over them. The task's shaping takes the agent's discount
+    (task_options["gamma"], unless env_config sets one), as agents.sb3's train does. The
     network's extractor is the task's (agents/hyperparameters.toml) unless model_config names one."""
     require_ray()
     from ray.rllib.algorithms.ppo import PPOConfig
     from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 
-    from agents.sb3.hyperparameters import default_extractor
+    from agents.sb3.hyperparameters import default_extractor, with_shaping_discount
 
-    _check_arguments(task, num_env_runners, num_envs_per_env_runner, train_batch_size, minibatch_size, num_epochs)
+    if task not in ENV_IDS:
+        raise ValueError(f"task must be one of {sorted(ENV_IDS)}, got {task!r}")
+    unknown = sorted(set(training) - set(RLLIB_PPO_KEYS.values()))
+    if unknown:
+        raise ValueError(f"unknown PPO setting(s) {unknown}; allowed: {sorted(RLLIB_PPO_KEYS.values())}")
+    settings = {**file_ppo_settings(task, timesteps), **training}
+    _check_arguments(num_env_runners, num_envs_per_env_runner, settings)
     register_envs()
     network = {"extractor": default_extractor(task), **(model_config or {})}
     module = RLModuleSpec(module_class=grid_state_module_class(), model_config=network)
     return (
         PPOConfig()
-        .environment(RLLIB_ENV_IDS[task], env_config=dict(env_config or {}))
+        .environment(RLLIB_ENV_IDS[task], env_config=with_shaping_discount(dict(env_config or {}), settings["gamma"]))
         .env_runners(
             num_env_runners=int(num_env_runners),
             num_envs_per_env_runner=int(num_envs_per_env_runner),
@@ -72,14 +113,8 @@ def ppo_config(
             rollout_fragment_length="auto",
         )
         .training(
-            train_batch_size_per_learner=int(train_batch_size),
-            minibatch_size=int(minibatch_size),
-            num_epochs=int(num_epochs),
-            lr=lr,
-            gamma=gamma,
-            lambda_=lambda_,
-            clip_param=0.2,
-            entropy_coeff=0.0,
+            train_batch_size_per_learner=int(settings.pop("train_batch_size")),
+            **settings,
             vf_loss_coeff=0.5,
             vf_clip_param=float("inf"),
         )
@@ -90,12 +125,14 @@ def ppo_config(
     )
 
 
-def _check_arguments(task: str, *counts: Any) -> None:
-    """`task` is registered; the counts (ppo_config's, in its order) are ints, num_env_runners >= 0, the rest >= 1."""
-    if task not in ENV_IDS:
-        raise ValueError(f"task must be one of {sorted(ENV_IDS)}, got {task!r}")
-    names = ("num_env_runners", "num_envs_per_env_runner", "train_batch_size", "minibatch_size", "num_epochs")
-    for name, value in zip(names, counts, strict=True):
+def _check_arguments(num_env_runners: Any, num_envs_per_env_runner: Any, settings: dict) -> None:
+    """The counts are ints, num_env_runners >= 0, the rest >= 1."""
+    counts = {
+        "num_env_runners": num_env_runners,
+        "num_envs_per_env_runner": num_envs_per_env_runner,
+        **{name: settings.get(name) for name in ("train_batch_size", "minibatch_size", "num_epochs")},
+    }
+    for name, value in counts.items():
         low = 0 if name == "num_env_runners" else 1
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
             raise ValueError(f"{name} must be an int >= {low}, got {value!r}")

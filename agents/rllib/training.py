@@ -13,6 +13,7 @@ from granular_env import ENV_IDS
 
 from .checks import require_ray
 from .cluster import LOOPBACK_HOSTS, env_runner_report, use_loopback_only, worker_runtime_env
+from .curriculum import RunnerTasks, take_outcomes
 from .module import RLlibPolicy
 from .ppo import ppo_config
 
@@ -45,6 +46,8 @@ def train(
     video: bool = True,
     video_format: str | None = None,
     verbose: bool = False,
+    curriculum: bool | dict = True,
+    env_config: dict | None = None,
     **ppo_kwargs: Any,
 ) -> Path:
     """Train PPO on `task` for at least `timesteps` env steps; returns the run directory.
@@ -57,25 +60,31 @@ def train(
     learning_curve.png (mean return and success rate of the last 100 ended episodes after
     each iteration), eval.md (agents.sb3's evaluate on `evaluation_episodes` seeded
     episodes, seeds 10,000 + k), eval.mp4 and train.txt (steps, seconds, env steps/s, which
-    nodes sampled)."""
+    nodes sampled). `curriculum`, as agents.sb3's train: True trains through the task's
+    [curriculum.<task>] stages where the file has them (Toss, Serve; the stages reached in
+    curriculum.csv), False never, a dict: StageSchedule's arguments; the stage is decided
+    after each iteration from the episodes every EnvRunner saw end (agents/rllib/curriculum.py)."""
     require_ray()
     import ray
     import torch
 
+    from agents.sb3.curriculum import CURRICULUM_CSV, StageSchedule, curriculum_arguments
+
     if isinstance(timesteps, bool) or not isinstance(timesteps, (int, np.integer)) or timesteps < 1:
         raise ValueError(f"timesteps must be an int >= 1, got {timesteps!r}")
-    config = ppo_config(
-        task, num_env_runners=num_env_runners, num_envs_per_env_runner=num_envs_per_env_runner, seed=seed, **ppo_kwargs
-    )
+    stages = curriculum_arguments(task, curriculum)
+    config = ppo_config(task, num_env_runners=num_env_runners, num_envs_per_env_runner=num_envs_per_env_runner,
+                        seed=seed, timesteps=int(timesteps), env_config=env_config, **ppo_kwargs)  # fmt: skip
     run_dir = Path(run_dir) if run_dir is not None else Path("runs") / f"{task}-rllib-ppo-{seed}"
     run_dir.mkdir(parents=True, exist_ok=True)
+    schedule = None if stages is None else StageSchedule(**stages, path=run_dir / CURRICULUM_CSV)
     # The learner runs in this process: one torch thread, as agents.sb3's train (a second
     # contends with the simulator's numba threads on a small machine); Ray gives each
     # EnvRunner one thread per CPU it reserves.
     torch.set_num_threads(1)
     started_ray = _start_ray(address, num_cpus, verbose, ship_code)
     try:
-        rows, elapsed, runners, checkpoint = _run(config, timesteps, run_dir, verbose)
+        rows, elapsed, runners, checkpoint = _run(config, timesteps, run_dir, verbose, schedule)
     finally:
         if started_ray:
             ray.shutdown()
@@ -109,13 +118,21 @@ def _start_ray(address: str | None, num_cpus: int | None, verbose: bool, ship_co
     return True
 
 
-def _run(config: Any, timesteps: int, run_dir: Path, verbose: bool) -> tuple[list, float, list[dict], Path]:
+def _run(
+    config: Any, timesteps: int, run_dir: Path, verbose: bool, schedule: Any = None
+) -> tuple[list, float, list[dict], Path]:
     """Build the Algorithm and train it to `timesteps` env steps: (rows of `result_row`,
     seconds, `env_runner_report`, the checkpoint saved in run_dir/checkpoint). curve.csv is
-    written again after every iteration, so a run cut short keeps its curve."""
+    written again after every iteration, so a run cut short keeps its curve; with a
+    `schedule`, every EnvRunner's task starts at its first stage and it decides after each
+    iteration (curriculum.csv at each change)."""
     from agents.sb3 import write_curve_csv
 
     algo = config.build_algo()
+    tasks = None
+    if schedule is not None:
+        tasks = RunnerTasks(algo, _reference_task(config))
+        schedule.begin(tasks, 0)
     rows: list[tuple[int, float, float, int]] = []
     start = time.perf_counter()
     steps = 0
@@ -124,6 +141,10 @@ def _run(config: Any, timesteps: int, run_dir: Path, verbose: bool) -> tuple[lis
         steps, mean_return, success, episodes = row
         rows.append(row)
         write_curve_csv(_ended(rows), run_dir / "curve.csv")
+        if schedule is not None and tasks is not None:
+            schedule.record(take_outcomes(algo))
+            if schedule.update(tasks, steps) and verbose:
+                print(f"{steps} env steps: curriculum stage {schedule.stage}: {schedule.rows[-1][2]}", flush=True)
         if verbose:
             print(
                 f"{steps} env steps: mean return {mean_return:.1f}, success {success:.2f} ({episodes} episodes)",
@@ -134,6 +155,15 @@ def _run(config: Any, timesteps: int, run_dir: Path, verbose: bool) -> tuple[lis
     checkpoint = Path(algo.save_to_path((run_dir / "checkpoint").resolve()))
     algo.stop()
     return rows, elapsed, runners, checkpoint
+
+
+def _reference_task(config: Any) -> Any:
+    """A Task built here with the EnvRunners' env_config (one pan): the stages are checked
+    and completed against it (`RunnerTasks`)."""
+    from granular_env import PanVectorEnv
+
+    options = {key: value for key, value in dict(config.env_config).items() if key != "num_envs"}
+    return PanVectorEnv(1, task=config.env.rsplit("/", 1)[-1], **options).task
 
 
 def _ended(rows: list) -> list:

@@ -7,7 +7,8 @@
   evaluation.py  run_episodes, evaluate (with 95% intervals), markdown_table
   curves.py      the training callbacks that record learning curves, their CSV and plot
   training.py    train
-  curriculum.py  SuccessCurriculum: easier success thresholds first (Toss, Serve)
+  curriculum.py  StageSchedule (easier success thresholds first: Toss, Serve) and SB3's
+                 SuccessCurriculum callback over it (agents.rllib drives the same schedule)
   hyperparameters.py  the per-task hyperparameters and curricula (agents/hyperparameters.toml)
   warm_start.py  pretrain_from_policy: DAgger from a scripted controller into a PPO policy
 
@@ -19,7 +20,7 @@ without them raises an ImportError that says how to install them (checks.py, imp
 from __future__ import annotations
 
 from .checks import ALGOS, TASKS, check_task, require_sb3
-from .curriculum import SuccessCurriculum, check_curriculum, write_curriculum_csv
+from .curriculum import StageSchedule, SuccessCurriculum, check_curriculum, write_curriculum_csv
 from .curves import CurveRecorder, EvaluationRecorder, curve_notes, make_callbacks, plot_learning_curve, write_curve_csv
 from .evaluation import (
     EVALUATION_SEED,
@@ -47,6 +48,7 @@ __all__ = [
     "PanFeaturesExtractor",
     "PanSB3VecEnv",
     "SB3Policy",
+    "StageSchedule",
     "SuccessCurriculum",
     "_features_extractor_class",
     "check_curriculum",

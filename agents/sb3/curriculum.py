@@ -1,6 +1,7 @@
-"""The success-threshold curriculum: a callback that raises the training task's thresholds and
+"""The success-threshold curriculum: a schedule that raises the training task's thresholds and
 spill penalty (Task.set_difficulty) stage by stage as the agent meets each, ending on the task
-as built.
+as built (`StageSchedule`), and SB3's callback that drives it (`SuccessCurriculum`;
+agents/rllib/curriculum.py drives the same schedule from RLlib's training loop).
 
 Why (issue 12, measured with PPO from scratch): Toss and Serve pay their success bonus only
 for 60% landed / 90% on the plate with under 5% spilled, which random exploration never
@@ -24,8 +25,10 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
 from .curves import write_lines_atomically
+from .hyperparameters import default_curriculum
 
 CurriculumRow = tuple[int, int, dict]  # (timesteps, stage, the task's values from then on)
+CURRICULUM_CSV = "curriculum.csv"  # a run directory's stages (write_curriculum_csv)
 
 
 def check_curriculum(stages: Any, advance: Any, window: Any, retreat: Any = None) -> None:
@@ -62,23 +65,25 @@ def training_task(venv: Any) -> Any:
     return task
 
 
-class SuccessCurriculum(BaseCallback):
-    """Train on easier success thresholds first, then on the task as built.
+class StageSchedule:
+    """The stages of a success-threshold curriculum and when to change them, for any trainer:
+    SB3's `SuccessCurriculum` drives one after each rollout, agents.rllib's training loop after
+    each iteration.
 
     `stages`: dicts of task options (`Task.set_difficulty`, e.g. {"landed_fraction": 0.15}),
-    easiest first; the task's own values, read at the start of training, are always the
-    last stage (an option a stage leaves out keeps the stage before's value; every stage's
-    values are checked at the start). After each rollout,
-    once `window` training episodes have ended at the current stage and at least `advance`
-    of the last `window` succeeded, the next stage starts; with `retreat`, once fewer than
-    `retreat` of them succeeded, the stage before starts again (a policy that has stopped
-    trying at a harder stage, as Serve's did at the full spill penalty, relearns on the
-    easier one instead of never succeeding again). `rows` records (timesteps, stage,
-    the task's values) at the start and at each change, and with `path` they are written
-    there (`write_curriculum_csv`) at each. `rows`: a resumed run's earlier rows
-    (`read_curriculum_csv`): training goes on at the stage the last of them names.
-    Evaluation (EvaluationRecorder) builds its own envs, so it always scores the task as
-    built; the training episodes' success (curve.csv) is at the stage of their time.
+    easiest first; the task's own values, read by `begin`, are always the last stage (an
+    option a stage leaves out keeps the stage before's value; every stage's values are checked
+    by `begin`). `update`, once `window` training episodes have ended at the current stage
+    (`record`) and at least `advance` of the last `window` succeeded, starts the next stage;
+    with `retreat`, once fewer than `retreat` of them succeeded, the stage before starts again
+    (a policy that has stopped trying at a harder stage, as Serve's did at the full spill
+    penalty, relearns on the easier one instead of never succeeding again). `rows` records
+    (timesteps, stage, the task's values) at the start and at each change, and with `path`
+    they are written there (`write_curriculum_csv`) at each. `rows`: a resumed run's earlier
+    rows (`read_curriculum_csv`): training goes on at the stage the last of them names.
+
+    The task is passed in (anything with Task's `difficulty`, `check_difficulty` and
+    `set_difficulty`), so one schedule can set the task of envs in other processes.
     """
 
     def __init__(
@@ -91,54 +96,113 @@ class SuccessCurriculum(BaseCallback):
         rows: Sequence[CurriculumRow] = (),
     ) -> None:
         check_curriculum(stages, advance, window, retreat)
-        super().__init__()
         self.stages = [dict(stage) for stage in stages]
         self.advance, self.window = float(advance), int(window)
         self.retreat = None if retreat is None else float(retreat)
         self.stage = 0
         self.path = path
         self.rows: list[CurriculumRow] = list(rows)
+        self.started = False
         self._success: list[float] = []
-        self._task: Any = None
 
-    def _on_training_start(self) -> None:
-        if self._task is not None:  # a later learn() call goes on from the stage it is at
+    def begin(self, task: Any, timesteps: int) -> None:
+        """Complete the stages from `task`'s own values (each checked first) and set the first,
+        or a resumed run's stage; a second call changes nothing."""
+        if self.started:
             return
-        self._task = training_task(self.training_env)
-        final = self._task.difficulty()
+        final = task.difficulty()
         complete, running = [], dict(final)
-        for stage in self.stages:  # every stage is checked before training starts
-            self._task.check_difficulty(**stage)
+        for stage in self.stages:
+            task.check_difficulty(**stage)
             running = {**running, **stage}  # an option a stage leaves out keeps the one before's
             complete.append(running)
         if complete[-1] != final:
             complete.append(final)
         self.stages = complete
-        self._enter(min(self.rows[-1][1], len(complete) - 1) if self.rows else 0)
+        self.started = True
+        self._enter(task, min(self.rows[-1][1], len(complete) - 1) if self.rows else 0, timesteps)
 
-    def _enter(self, stage: int) -> None:
+    def record(self, successes: Any) -> None:
+        """Training episodes that ended since the last call: their success flags."""
+        self._success.extend(float(s) for s in successes)
+
+    def update(self, task: Any, timesteps: int) -> bool:
+        """Change the stage if the last `window` episodes ask for it; whether it changed."""
+        self._success = self._success[-self.window :]
+        if len(self._success) < self.window:
+            return False
+        rate = np.mean(self._success)
+        if rate >= self.advance and self.stage + 1 < len(self.stages):
+            self._enter(task, self.stage + 1, timesteps)
+        elif self.retreat is not None and rate < self.retreat and self.stage > 0:
+            self._enter(task, self.stage - 1, timesteps)
+        else:
+            return False
+        return True
+
+    def _enter(self, task: Any, stage: int, timesteps: int) -> None:
         self.stage = stage
-        self._task.set_difficulty(**self.stages[stage])
+        task.set_difficulty(**self.stages[stage])
         self._success = []
-        self.rows.append((self.num_timesteps, stage, self._task.difficulty()))
+        self.rows.append((int(timesteps), stage, task.difficulty()))
         if self.path is not None:
             write_curriculum_csv(self.rows, self.path)
 
+
+class SuccessCurriculum(BaseCallback):
+    """SB3's callback over a `StageSchedule` (its arguments; their meaning there): train on
+    easier success thresholds first, then on the task as built. The training episodes that end
+    are recorded at each step and the stage is decided after each rollout. `stage`, `stages`
+    and `rows` are the schedule's. Evaluation (EvaluationRecorder) builds its own envs, so it
+    always scores the task as built; the training episodes' success (curve.csv) is at the
+    stage of their time.
+    """
+
+    def __init__(
+        self,
+        stages: Sequence[Mapping[str, float]],
+        advance: float = 0.5,
+        window: int = 64,
+        retreat: float | None = None,
+        path: Any = None,
+        rows: Sequence[CurriculumRow] = (),
+    ) -> None:
+        self.schedule = StageSchedule(stages, advance, window, retreat, path, rows)
+        super().__init__()
+        self._task: Any = None
+
+    stage = property(lambda self: self.schedule.stage)
+    stages = property(lambda self: self.schedule.stages)
+    rows = property(lambda self: self.schedule.rows)
+
+    def _on_training_start(self) -> None:
+        if self._task is None:  # a later learn() call goes on from the stage it is at
+            self._task = training_task(self.training_env)
+        self.schedule.begin(self._task, self.num_timesteps)
+
     def _on_step(self) -> bool:
-        for info, done in zip(self.locals["infos"], self.locals["dones"]):
-            if done:
-                self._success.append(float(info.get("is_success", False)))
+        self.schedule.record(
+            info.get("is_success", False) for info, done in zip(self.locals["infos"], self.locals["dones"]) if done
+        )
         return True
 
     def _on_rollout_end(self) -> None:
-        self._success = self._success[-self.window :]
-        if len(self._success) < self.window:
-            return
-        rate = np.mean(self._success)
-        if rate >= self.advance and self.stage + 1 < len(self.stages):
-            self._enter(self.stage + 1)
-        elif self.retreat is not None and rate < self.retreat and self.stage > 0:
-            self._enter(self.stage - 1)
+        self.schedule.update(self._task, self.num_timesteps)
+
+
+def curriculum_arguments(task: str, curriculum: bool | dict) -> dict | None:
+    """The StageSchedule arguments a trainer's `curriculum` asks for (checked), or None: True
+    the task's [curriculum.<task>] table where the file has one (Toss, Serve), False none, a
+    dict the arguments themselves."""
+    if isinstance(curriculum, bool):
+        options = default_curriculum(task) if curriculum else None
+    elif isinstance(curriculum, dict):
+        options = curriculum
+    else:
+        raise TypeError(f"curriculum must be a bool or a dict of SuccessCurriculum arguments, got {curriculum!r}")
+    if options is not None:
+        StageSchedule(**options)  # its checks, before anything is made
+    return options
 
 
 def write_curriculum_csv(rows: Sequence[CurriculumRow], path: Any) -> None:

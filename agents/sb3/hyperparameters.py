@@ -21,9 +21,9 @@ MIN_N_STEPS = 16  # PPO: env steps per env per update at the least
 SCHEDULED = ("learning_rate", "clip_range")  # may be "lin_<start>", as in rl-zoo3's files
 
 
-def _schedule(key: str, value: str) -> Any:
-    """"lin_<start>": linear from start to 0 over the run (SB3's progress_remaining 1 -> 0):
-    SB3's LinearSchedule (2.6+), else its get_linear_fn."""
+def linear_start(key: str, value: str) -> float:
+    """The start of a "lin_<start>" schedule (linear from start to 0 over the run); ValueError
+    naming `key` unless `value` is one with a finite start > 0."""
     head, _, start = value.partition("_")
     try:
         number = float(start)
@@ -31,6 +31,13 @@ def _schedule(key: str, value: str) -> Any:
         number = float("nan")
     if head != "lin" or not (number > 0 and math.isfinite(number)):
         raise ValueError(f"{key} must be a number or 'lin_<start>' with a finite start > 0, got {value!r}")
+    return number
+
+
+def _schedule(key: str, value: str) -> Any:
+    """"lin_<start>": linear from start to 0 over the run (SB3's progress_remaining 1 -> 0):
+    SB3's LinearSchedule (2.6+), else its get_linear_fn."""
+    number = linear_start(key, value)
     try:
         from stable_baselines3.common.utils import LinearSchedule
     except ImportError:  # stable-baselines3 < 2.6
@@ -59,10 +66,7 @@ def default_hyperparameters(algo: str, num_envs: int, task: str | None = None) -
     `num_envs` envs: the file's [algo] table, then [algo.task] over it, gamma DEFAULT_GAMMA
     unless set; PPO's
     `rollout_samples` becomes n_steps = max(16, rollout_samples // num_envs)."""
-    if algo not in ALGOS:
-        raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
-    params = _over_defaults(_table()[algo], task)
-    params.setdefault("gamma", DEFAULT_GAMMA)
+    params = file_hyperparameters(algo, task)
     for key in SCHEDULED:
         if isinstance(params.get(key), str):
             params[key] = _schedule(key, params[key])
@@ -70,6 +74,26 @@ def default_hyperparameters(algo: str, num_envs: int, task: str | None = None) -
     if samples is not None:
         params["n_steps"] = max(MIN_N_STEPS, int(samples) // num_envs)
     return params
+
+
+def file_hyperparameters(algo: str, task: str | None = None) -> dict:
+    """The file's [algo] table, then [algo.task] over it, as written (schedules as
+    "lin_<start>", PPO's `rollout_samples`), gamma DEFAULT_GAMMA unless set: what
+    `default_hyperparameters` makes SB3's arguments of, and agents.rllib RLlib's."""
+    if algo not in ALGOS:
+        raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
+    params = _over_defaults(_table()[algo], task)
+    params.setdefault("gamma", DEFAULT_GAMMA)
+    return params
+
+
+def with_shaping_discount(env_kwargs: dict, gamma: float) -> dict:
+    """env_kwargs with the task's shaping discount set to the agent's (task_options["gamma"]),
+    so the shaping stays potential-based for the discount the agent optimises (Ng et al. 1999);
+    a gamma the caller set in task_options is kept."""
+    options = dict(env_kwargs.get("task_options") or {})
+    options.setdefault("gamma", gamma)
+    return {**env_kwargs, "task_options": options}
 
 
 def params_gamma(algo: str, num_envs: int, hyperparameters: dict | None, task: str | None = None) -> float:

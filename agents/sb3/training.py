@@ -18,7 +18,7 @@ from agents.video import record_video
 from granular_env import ENV_IDS
 
 from .checks import ALGOS, check_task
-from .curriculum import SuccessCurriculum, read_curriculum_csv
+from .curriculum import CURRICULUM_CSV, SuccessCurriculum, curriculum_arguments, read_curriculum_csv
 from .curves import (
     curve_notes,
     earlier_run_dir,
@@ -28,7 +28,7 @@ from .curves import (
     reward_scale_path,
 )
 from .extractor import policy_kwargs
-from .hyperparameters import default_curriculum, default_extractor, default_hyperparameters, params_gamma
+from .hyperparameters import default_extractor, default_hyperparameters, params_gamma, with_shaping_discount
 from .model import SB3Policy
 from .vec_env import PanSB3VecEnv
 from .warm_start import pretrain_from_policy
@@ -76,10 +76,10 @@ def train(
     SuccessCurriculum's arguments. Evaluation scores the task as built.
     """
     _check_train_args(task, algo, timesteps, warm_start, resume)
-    options = _curriculum(task, curriculum)
+    options = curriculum_arguments(task, curriculum)
     run_dir = Path(run_dir) if run_dir is not None else Path("runs") / f"{task}-{algo}-{seed}"
     run_dir.mkdir(parents=True, exist_ok=True)
-    env_kwargs = _shaping_discount(env_kwargs or {}, params_gamma(algo, num_envs, hyperparameters, task))
+    env_kwargs = with_shaping_discount(env_kwargs or {}, params_gamma(algo, num_envs, hyperparameters, task))
     venv = _make_venv(task, algo, num_envs, seed, hyperparameters, env_kwargs, resume)
     tb = str(run_dir / "tb") if tensorboard else None
     model = _make_model(algo, task, venv, seed, device, tb, verbose, resume, hyperparameters)
@@ -107,15 +107,6 @@ def _check_train_args(task: str, algo: str, timesteps: Any, warm_start: str | No
             raise ValueError(f"warm_start must be None or 'heuristic', got {warm_start!r}")
         if algo != "ppo" or resume is not None:
             raise ValueError("warm_start needs algo='ppo' and no resume")
-
-
-def _shaping_discount(env_kwargs: dict, gamma: float) -> dict:
-    """env_kwargs with the task's shaping discount set to the agent's (task_options["gamma"]),
-    so the shaping stays potential-based for the discount the agent optimises (Ng et al. 1999);
-    a gamma the caller set in task_options is kept."""
-    options = dict(env_kwargs.get("task_options") or {})
-    options.setdefault("gamma", gamma)
-    return {**env_kwargs, "task_options": options}
 
 
 def _make_venv(
@@ -206,9 +197,6 @@ def _warm_start(
     )
 
 
-CURRICULUM_CSV = "curriculum.csv"
-
-
 def _callbacks(
     run_dir: Path,
     model: Any,
@@ -233,19 +221,6 @@ def _callbacks(
         return (*callbacks, None)
     rows = read_curriculum_csv(earlier / CURRICULUM_CSV, steps) if earlier is not None else []
     return (*callbacks, SuccessCurriculum(**curriculum, path=run_dir / CURRICULUM_CSV, rows=rows))
-
-
-def _curriculum(task: str, curriculum: bool | dict) -> dict | None:
-    """The SuccessCurriculum arguments `train`'s `curriculum` asks for (checked), or None."""
-    if isinstance(curriculum, bool):
-        options = default_curriculum(task) if curriculum else None
-    elif isinstance(curriculum, dict):
-        options = curriculum
-    else:
-        raise TypeError(f"curriculum must be a bool or a dict of SuccessCurriculum arguments, got {curriculum!r}")
-    if options is not None:
-        SuccessCurriculum(**options)  # its checks, before anything is made
-    return options
 
 
 def _learn(model: Any, callbacks: tuple, timesteps: int, progress_bar: bool, reset: bool, name: str) -> float:
