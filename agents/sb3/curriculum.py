@@ -158,16 +158,8 @@ class SuccessCurriculum(BaseCallback):
     stage of their time.
     """
 
-    def __init__(
-        self,
-        stages: Sequence[Mapping[str, float]],
-        advance: float = 0.5,
-        window: int = 64,
-        retreat: float | None = None,
-        path: Any = None,
-        rows: Sequence[CurriculumRow] = (),
-    ) -> None:
-        self.schedule = StageSchedule(stages, advance, window, retreat, path, rows)
+    def __init__(self, *args: Any, **kwargs: Any) -> None:  # StageSchedule's (stages, advance, ...)
+        self.schedule = StageSchedule(*args, **kwargs)
         super().__init__()
         self._task: Any = None
 
