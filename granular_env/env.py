@@ -45,8 +45,9 @@ class PanEnv(gym.Env):
     far rim back towards the handle (the paper's deformation surface is the field's net change
     per step). The tasks (`task=`): "gather" (into the segment of the pan beyond a chord 0.3
     pan radii from the centre, on a seeded side), "spread" (an even layer), "toss" (flick
-    and catch), "serve" (onto a plate beyond the far rim, where the flick throws from). Registered as granular_env/Gather-v1, Spread-v1, Toss-v1, Serve-v1; the
-    sizes and thresholds were measured against this model (granular_env/tasks/, one module each).
+    and catch), "serve" (onto a plate beyond the far rim, where the flick throws from).
+    Registered as granular_env/Gather-v1, Spread-v1, Toss-v1, Serve-v1; the sizes and
+    thresholds were measured against this model (granular_env/tasks/, one module each).
 
     ## Action Space
     `Box(-1, 1, (3,), float32)` (laid out as actions.ACTION: tilt, flick), read by `action_mode`:

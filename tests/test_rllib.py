@@ -156,7 +156,6 @@ def test_the_curriculum_sets_every_runners_task_from_the_episodes_they_ended(tmp
     change, as curve.csv after each iteration)."""
     from agents.heuristic import make_heuristic
     from agents.rllib import training as rllib_training
-    from agents.sb3.curriculum import StageSchedule
 
     class Runner:
         def __init__(self, seed):
@@ -198,11 +197,9 @@ def test_the_curriculum_sets_every_runners_task_from_the_episodes_they_ended(tmp
             return Algo()
 
     easier = {"landed_fraction": 0.15, "max_spill": 0.5, "spill_penalty": 4.0}
-    schedule = StageSchedule([easier], advance=0.5, window=4, path=tmp_path / "curriculum.csv")
     with pytest.raises(RuntimeError, match="went away"):
-        rllib_training._run(Config(), 10_000, tmp_path, verbose=False, schedule=schedule)
+        rllib_training._run(Config(), 10_000, tmp_path, False, {"stages": [easier], "advance": 0.5, "window": 4})
     built = {"landed_fraction": 0.6, "max_spill": 0.05, "spill_penalty": 10.0}
-    assert schedule.stage == 1
     assert [runner.env.unwrapped.task.difficulty() for runner in Group.runners] == [built, built]
     assert (tmp_path / "curriculum.csv").read_text().splitlines() == [
         "timesteps,stage,landed_fraction,max_spill,spill_penalty", "0,0,0.15,0.5,4.0", "256,1,0.6,0.05,10.0"]

@@ -60,15 +60,14 @@ def train(
     learning_curve.png (mean return and success rate of the last 100 ended episodes after
     each iteration), eval.md (agents.sb3's evaluate on `evaluation_episodes` seeded
     episodes, seeds 10,000 + k), eval.mp4 and train.txt (steps, seconds, env steps/s, which
-    nodes sampled). `curriculum`, as agents.sb3's train: True trains through the task's
-    [curriculum.<task>] stages where the file has them (Toss, Serve; the stages reached in
-    curriculum.csv), False never, a dict: StageSchedule's arguments; the stage is decided
-    after each iteration from the episodes every EnvRunner saw end (agents/rllib/curriculum.py)."""
+    nodes sampled). `curriculum` as agents.sb3's train's (True: the file's stages for Toss and
+    Serve, in curriculum.csv; False: none; a dict: StageSchedule's arguments), decided after
+    each iteration on the episodes every EnvRunner ended (agents/rllib/curriculum.py)."""
     require_ray()
     import ray
     import torch
 
-    from agents.sb3.curriculum import CURRICULUM_CSV, StageSchedule, curriculum_arguments
+    from agents.sb3.curriculum import curriculum_arguments
 
     if isinstance(timesteps, bool) or not isinstance(timesteps, (int, np.integer)) or timesteps < 1:
         raise ValueError(f"timesteps must be an int >= 1, got {timesteps!r}")
@@ -77,22 +76,16 @@ def train(
                         seed=seed, timesteps=int(timesteps), env_config=env_config, **ppo_kwargs)  # fmt: skip
     run_dir = Path(run_dir) if run_dir is not None else Path("runs") / f"{task}-rllib-ppo-{seed}"
     run_dir.mkdir(parents=True, exist_ok=True)
-    schedule = None if stages is None else StageSchedule(**stages, path=run_dir / CURRICULUM_CSV)
-    # The learner runs in this process: one torch thread, as agents.sb3's train (a second
-    # contends with the simulator's numba threads on a small machine); Ray gives each
-    # EnvRunner one thread per CPU it reserves.
-    torch.set_num_threads(1)
+    torch.set_num_threads(1)  # the learner here, as agents.sb3's: a second contends with numba's threads
     started_ray = _start_ray(address, num_cpus, verbose, ship_code)
     try:
-        rows, elapsed, runners, checkpoint = _run(config, timesteps, run_dir, verbose, schedule)
+        rows, elapsed, runners, checkpoint = _run(config, timesteps, run_dir, verbose, stages)
     finally:
         if started_ray:
             ray.shutdown()
     steps = rows[-1][0]
-    run = (
-        f"task={task} algo=rllib-ppo seed={seed} timesteps={steps} num_env_runners={num_env_runners} "
-        f"num_envs_per_env_runner={num_envs_per_env_runner}"
-    )
+    run = f"task={task} algo=rllib-ppo seed={seed} timesteps={steps} num_env_runners={num_env_runners} "
+    run += f"num_envs_per_env_runner={num_envs_per_env_runner}"
     video_of = {"seed": seed, "format": video_format} if video else None
     _write_run(run_dir, task, rows, RLlibPolicy.load(checkpoint), evaluation_episodes, video_of, run, elapsed, runners)
     return run_dir
@@ -119,18 +112,20 @@ def _start_ray(address: str | None, num_cpus: int | None, verbose: bool, ship_co
 
 
 def _run(
-    config: Any, timesteps: int, run_dir: Path, verbose: bool, schedule: Any = None
+    config: Any, timesteps: int, run_dir: Path, verbose: bool, stages: dict | None = None
 ) -> tuple[list, float, list[dict], Path]:
     """Build the Algorithm and train it to `timesteps` env steps: (rows of `result_row`,
     seconds, `env_runner_report`, the checkpoint saved in run_dir/checkpoint). curve.csv is
-    written again after every iteration, so a run cut short keeps its curve; with a
-    `schedule`, every EnvRunner's task starts at its first stage and it decides after each
-    iteration (curriculum.csv at each change)."""
+    written again after every iteration, so a run cut short keeps its curve; with `stages`
+    (StageSchedule's arguments), every EnvRunner's task starts at the first stage, and the
+    schedule decides after each iteration (curriculum.csv at each change)."""
     from agents.sb3 import write_curve_csv
+    from agents.sb3.curriculum import CURRICULUM_CSV, StageSchedule
 
     algo = config.build_algo()
-    tasks = None
-    if schedule is not None:
+    schedule = tasks = None
+    if stages is not None:
+        schedule = StageSchedule(**stages, path=run_dir / CURRICULUM_CSV)
         tasks = RunnerTasks(algo, _reference_task(config))
         schedule.begin(tasks, 0)
     rows: list[tuple[int, float, float, int]] = []
