@@ -1,7 +1,7 @@
 """The README's main job (`make demo`): watch an agent learn to gather fried rice.
 
 1. trains PPO from scratch on granular_env/Gather-v1 (default 150,000 env steps, about a
-   minute on 2 CPU cores once numba has compiled, four on a fresh clone) with the native
+   minute on 2 CPU cores once numba has compiled, three on a fresh clone) with the native
    vectorised env, evaluating it every 25,000 steps (seed 0's evaluations with the linear
    grid layer: 0.4 at 25,000 steps, 1.0 from 50,000);
 2. evaluates that fresh model, the shipped model (agents/models/gather-ppo.zip), the
