@@ -134,17 +134,25 @@ def test_a_run_cut_short_keeps_the_curve_of_its_finished_iterations(tmp_path):
     ]
 
     class DiesOnItsThirdIteration:
+        stopped = False
+
+        def stop(self):
+            self.stopped = True
+
         def train(self):
             if not results:
                 raise RuntimeError("the cluster went away")
             return results.pop(0)
 
+    algo = DiesOnItsThirdIteration()
+
     class Config:
         def build_algo(self):
-            return DiesOnItsThirdIteration()
+            return algo
 
     with pytest.raises(RuntimeError, match="went away"):
         rllib_training._run(Config(), 10_000, tmp_path, verbose=False)
+    assert algo.stopped  # its actors are stopped, also when training fails
     assert read_curve_csv(tmp_path / "curve.csv", 10**9) == [(2048, -1.5, 0.25, 8)]
 
 
@@ -182,6 +190,9 @@ def test_the_curriculum_sets_every_runners_task_from_the_episodes_they_ended(tmp
         env_runner_group = Group()
         steps = 0
 
+        def stop(self):
+            pass
+
         def train(self):
             if self.steps == 512:
                 raise RuntimeError("the cluster went away")
@@ -217,7 +228,11 @@ def test_ppo_takes_the_hyperparameter_files_settings_as_sb3_does():
     config = ppo_config("serve", timesteps=120_000)
     assert config.gamma == 0.995 and config.lr == [[0, 3e-4], [120_000, 0.0]]
     assert config.env_config["task_options"]["gamma"] == 0.995
-    assert config.train_batch_size_per_learner == 1024 and config.minibatch_size == 256
+    built = (config.train_batch_size_per_learner, config.minibatch_size, config.num_epochs, config.lambda_,
+             config.clip_param, config.entropy_coeff)  # fmt: skip
+    assert built == (1024, 256, 5, 0.95, 0.2, 0.0)  # the file's, not RLlib's own defaults (e.g. 30 epochs)
+    assert ppo_config("serve", lr=1e-3).lr == 1e-3  # a constant rate given needs no run length
+    assert ppo_config("gather", lr="lin_1e-3", timesteps=10).lr == [[0, 1e-3], [10, 0.0]]
     assert ppo_config("gather", lr=1e-3, env_config={"task_options": {"gamma": 0.9}}).env_config == {
         "task_options": {"gamma": 0.9}}  # a discount the caller set is kept
     with pytest.raises(ValueError, match=r"'serve' learning rate 'lin_3e-4' is a schedule: timesteps"):
@@ -226,3 +241,66 @@ def test_ppo_takes_the_hyperparameter_files_settings_as_sb3_does():
         ppo_config("gather", learning_rate=1e-3)
     with pytest.raises(ValueError, match="minibatch_size must be an int >= 1, got 0"):
         ppo_config("gather", minibatch_size=0)
+
+
+def test_the_runner_env_hands_over_each_ended_episodes_success_once():
+    """Pan 0 flicks (the scripted controller, at an easier bar it meets within 60 steps), pan 1
+    keeps still until its 70-step limit: the flags handed over are the ending steps' own
+    info["is_success"], successes and time-outs alike, none counted again on the reset step."""
+    from agents.heuristic import make_heuristic
+
+    easier = {"landed_fraction": 0.15, "max_spill": 0.5, "spill_penalty": 4.0}
+    env = make_env_creator("toss")({"num_envs": 2, "max_episode_steps": 70, "task_options": easier})
+    controller = make_heuristic("toss", env.unwrapped)
+    obs, _ = env.reset(seed=0)
+    controller.reset()
+    expected = []
+    for _ in range(150):
+        actions = controller.act(obs)
+        actions[1] = 0.0
+        obs, _, terminated, truncated, info = env.step(actions)
+        ended = terminated | truncated
+        expected += [bool(flag) for flag in info["is_success"][ended]]
+    outcomes = env.take_outcomes()
+    assert outcomes == expected and True in outcomes and False in outcomes
+    assert env.take_outcomes() == []  # handed over once
+
+
+def test_a_runner_restarted_on_the_task_as_built_is_set_back_and_its_episodes_left_out():
+    """RLlib remakes a failed EnvRunner's env from env_config: its task is the task as built,
+    not the curriculum's stage. The driver's next collection sets it back and leaves out the
+    episodes it ended on the other task."""
+    from agents.rllib.curriculum import RunnerTasks
+
+    class Runner:
+        def __init__(self, outcomes):
+            self.env = make_env_creator("toss")({"num_envs": 1})
+            self.env.outcomes.extend(outcomes)
+
+    class Group:
+        runners = [Runner([True, False]), Runner([True, True, True])]
+
+        def num_remote_env_runners(self):
+            return 2
+
+        def foreach_env_runner(self, fn, local_env_runner):
+            return [fn(runner) for runner in self.runners]
+
+    class Algo:
+        env_runner_group = Group()
+
+    stage = {"landed_fraction": 0.15, "max_spill": 0.05, "spill_penalty": 10.0}
+    tasks = RunnerTasks(Algo(), PanVectorEnv(1, task="toss").task)
+    tasks.set_difficulty(**stage)
+    Group.runners[1].env.unwrapped.task.set_difficulty(landed_fraction=0.6)  # remade: the task as built
+    assert tasks.take_outcomes() == [True, False]  # the first runner's only
+    assert [runner.env.unwrapped.task.difficulty() for runner in Group.runners] == [stage, stage]
+    assert Group.runners[1].env.take_outcomes() == []
+
+
+def test_a_stage_the_task_lacks_is_refused_before_ray_starts(tmp_path):
+    from agents.rllib import train
+
+    with pytest.raises(ValueError, match=r"unknown option\(s\) \['success_fraction'\] for task 'toss'"):
+        train("toss", 100, run_dir=tmp_path / "run", curriculum={"stages": [{"success_fraction": 0.2}]})
+    assert not ray.is_initialized() and not (tmp_path / "run").exists()

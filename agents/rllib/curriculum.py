@@ -1,7 +1,8 @@
 """The success-threshold curriculum on RLlib: one StageSchedule (agents/sb3/curriculum.py) in the
 driver, fed by every EnvRunner's ended episodes after each iteration and setting every
 EnvRunner's task when it changes stage (Toss, Serve; SB3's SuccessCurriculum does the same
-after each rollout)."""
+after each rollout). A runner that RLlib restarts comes back on the task as built; the next
+collection puts it back on the stage."""
 
 from __future__ import annotations
 
@@ -38,9 +39,19 @@ class RunnerTasks:
         if any(v != self.reference.difficulty() for v in values):
             raise RuntimeError(f"an EnvRunner's task did not take the stage {options}: {values}")
 
+    def take_outcomes(self) -> list[bool]:
+        """The success flags of the training episodes every sampling EnvRunner ended since the
+        last call. A runner whose task is not at the current stage (RLlib restarted it: its env
+        was made anew, on the task as built) is set back to the stage, and its episodes, which
+        ended on another task, are left out."""
+        current = self.reference.difficulty()
 
-def take_outcomes(algo: Any) -> list[bool]:
-    """The success flags of the training episodes every sampling EnvRunner saw end since the
-    last call."""
-    per_runner = foreach_sampling_runner(algo, lambda runner: runner_env_of(runner.env).take_outcomes())
-    return [flag for flags in per_runner for flag in flags]
+        def take(runner: Any) -> list[bool]:
+            env = runner_env_of(runner.env)
+            outcomes = env.take_outcomes()
+            if env.unwrapped.task.difficulty() != current:
+                env.unwrapped.task.set_difficulty(**current)
+                return []
+            return outcomes
+
+        return [flag for flags in foreach_sampling_runner(self.algo, take) for flag in flags]

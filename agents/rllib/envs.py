@@ -4,6 +4,7 @@ apart and count its batched steps."""
 
 from __future__ import annotations
 
+import collections
 from collections.abc import Callable
 from typing import Any
 
@@ -14,6 +15,9 @@ from granular_env import ENV_IDS
 from .checks import require_ray
 
 RLLIB_ENV_IDS = {task: f"granular_env_rllib/{task}" for task in ENV_IDS}
+# a RunnerEnv keeps the latest ended episodes' success flags for the driver to take (it takes
+# them after every iteration where a curriculum runs; none takes them where none does)
+MAX_OUTCOMES = 10_000
 PANVECTORENV_KEYS = frozenset(
     {
         "material",
@@ -46,7 +50,7 @@ def _runner_env(env: Any) -> Any:
 
         def __init__(self, env: Any) -> None:
             super().__init__(env)
-            self.outcomes: list[bool] = []
+            self.outcomes: collections.deque[bool] = collections.deque(maxlen=MAX_OUTCOMES)
 
         def reset(self, *, seed: Any = None, options: dict | None = None) -> Any:
             if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
@@ -62,7 +66,8 @@ def _runner_env(env: Any) -> Any:
             return obs, reward, terminated, truncated, info
 
         def take_outcomes(self) -> list[bool]:
-            outcomes, self.outcomes = self.outcomes, []
+            outcomes = list(self.outcomes)
+            self.outcomes.clear()
             return outcomes
 
     return RunnerEnv(env)

@@ -42,22 +42,26 @@ RLLIB_PPO_KEYS = {
 }
 
 
-def file_ppo_settings(task: str, timesteps: int | None = None) -> dict:
+def file_ppo_settings(task: str, timesteps: int | None = None, **training: Any) -> dict:
     """The hyperparameter file's PPO settings for `task` (agents.sb3's [ppo] and [ppo.<task>],
-    the same SB3 trains with) under RLlib's names (`RLLIB_PPO_KEYS`). A "lin_<start>"
-    learning rate becomes RLlib's schedule from start at step 0 to 0 at `timesteps` (which it
-    then needs); a scheduled clip range has no RLlib form and is refused."""
+    the same SB3 trains with) under RLlib's names (`RLLIB_PPO_KEYS`), with `training` (RLlib's
+    names) over them. A "lin_<start>" learning rate becomes RLlib's schedule from start at step
+    0 to 0 at `timesteps` (which it then needs); a scheduled clip range has no RLlib form and is
+    refused, as is a name RLlib's PPO would not take from here."""
     from agents.sb3.hyperparameters import file_hyperparameters, linear_start
 
     table = file_hyperparameters("ppo", task)
     unknown = sorted(set(table) - set(RLLIB_PPO_KEYS))
     if unknown:
         raise ValueError(f"[ppo] keys {unknown} have no RLlib setting here; known: {sorted(RLLIB_PPO_KEYS)}")
-    settings = {RLLIB_PPO_KEYS[key]: value for key, value in table.items()}
+    unknown = sorted(set(training) - set(RLLIB_PPO_KEYS.values()))
+    if unknown:
+        raise ValueError(f"unknown PPO setting(s) {unknown}; allowed: {sorted(RLLIB_PPO_KEYS.values())}")
+    settings = {**{RLLIB_PPO_KEYS[key]: value for key, value in table.items()}, **training}
     if isinstance(settings.get("clip_param"), str):
-        raise ValueError(f"clip_range {settings['clip_param']!r}: RLlib's PPO takes a constant clip_param")
+        raise ValueError(f"clip_param {settings['clip_param']!r}: RLlib's PPO takes a constant clip_param")
     if isinstance(settings.get("lr"), str):
-        start = linear_start("learning_rate", settings["lr"])
+        start = linear_start("lr", settings["lr"])
         if isinstance(timesteps, bool) or not isinstance(timesteps, (int, np.integer)) or timesteps < 1:
             raise ValueError(f"the {task!r} learning rate {settings['lr']!r} is a schedule: timesteps (an int >= 1) "
                              f"sets its end, got {timesteps!r}")  # fmt: skip
@@ -85,7 +89,10 @@ def ppo_config(
     `timesteps`), with `training` (RLlib's names: train_batch_size, minibatch_size, num_epochs,
     lr, gamma, lambda_, ...) over them. The task's shaping takes the agent's discount
     (task_options["gamma"], unless env_config sets one), as agents.sb3's train does. The
-    network's extractor is the task's (agents/hyperparameters.toml) unless model_config names one."""
+    network's extractor is the task's (agents/hyperparameters.toml) unless model_config names one.
+    Where the file says nothing RLlib's own defaults stay, and some differ from SB3's: RLlib's
+    PPO adds an adaptive KL penalty (SB3's has none), clips no gradient (SB3 at norm 0.5), and
+    nothing here scales the rewards (agents.sb3's train wraps VecNormalize)."""
     require_ray()
     from ray.rllib.algorithms.ppo import PPOConfig
     from ray.rllib.core.rl_module.rl_module import RLModuleSpec
@@ -94,10 +101,7 @@ def ppo_config(
 
     if task not in ENV_IDS:
         raise ValueError(f"task must be one of {sorted(ENV_IDS)}, got {task!r}")
-    unknown = sorted(set(training) - set(RLLIB_PPO_KEYS.values()))
-    if unknown:
-        raise ValueError(f"unknown PPO setting(s) {unknown}; allowed: {sorted(RLLIB_PPO_KEYS.values())}")
-    settings = {**file_ppo_settings(task, timesteps), **training}
+    settings = file_ppo_settings(task, timesteps, **training)
     _check_arguments(num_env_runners, num_envs_per_env_runner, settings)
     register_envs()
     network = {"extractor": default_extractor(task), **(model_config or {})}

@@ -13,7 +13,7 @@ from granular_env import ENV_IDS
 
 from .checks import require_ray
 from .cluster import LOOPBACK_HOSTS, env_runner_report, use_loopback_only, worker_runtime_env
-from .curriculum import RunnerTasks, take_outcomes
+from .curriculum import RunnerTasks
 from .module import RLlibPolicy
 from .ppo import ppo_config
 
@@ -74,6 +74,7 @@ def train(
     stages = curriculum_arguments(task, curriculum)
     config = ppo_config(task, num_env_runners=num_env_runners, num_envs_per_env_runner=num_envs_per_env_runner,
                         seed=seed, timesteps=int(timesteps), env_config=env_config, **ppo_kwargs)  # fmt: skip
+    check_stages(stages, config)
     run_dir = Path(run_dir) if run_dir is not None else Path("runs") / f"{task}-rllib-ppo-{seed}"
     run_dir.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)  # the learner here, as agents.sb3's: a second contends with numba's threads
@@ -123,33 +124,42 @@ def _run(
     from agents.sb3.curriculum import CURRICULUM_CSV, StageSchedule
 
     algo = config.build_algo()
-    schedule = tasks = None
-    if stages is not None:
-        schedule = StageSchedule(**stages, path=run_dir / CURRICULUM_CSV)
-        tasks = RunnerTasks(algo, _reference_task(config))
-        schedule.begin(tasks, 0)
-    rows: list[tuple[int, float, float, int]] = []
-    start = time.perf_counter()
-    steps = 0
-    while steps < timesteps:
-        row = result_row(algo.train())
-        steps, mean_return, success, episodes = row
-        rows.append(row)
-        write_curve_csv(_ended(rows), run_dir / "curve.csv")
-        if schedule is not None and tasks is not None:
-            schedule.record(take_outcomes(algo))
-            if schedule.update(tasks, steps) and verbose:
-                print(f"{steps} env steps: curriculum stage {schedule.stage}: {schedule.rows[-1][2]}", flush=True)
-        if verbose:
-            print(
-                f"{steps} env steps: mean return {mean_return:.1f}, success {success:.2f} ({episodes} episodes)",
-                flush=True,
-            )
-    elapsed = time.perf_counter() - start
-    runners = env_runner_report(algo)
-    checkpoint = Path(algo.save_to_path((run_dir / "checkpoint").resolve()))
-    algo.stop()
+    try:
+        schedule = tasks = None
+        if stages is not None:
+            schedule = StageSchedule(**stages, path=run_dir / CURRICULUM_CSV)
+            tasks = RunnerTasks(algo, _reference_task(config))
+            schedule.begin(tasks, 0)
+        rows: list[tuple[int, float, float, int]] = []
+        start = time.perf_counter()
+        steps = 0
+        while steps < timesteps:
+            row = result_row(algo.train())
+            steps, mean_return, success, episodes = row
+            rows.append(row)
+            write_curve_csv(_ended(rows), run_dir / "curve.csv")
+            if schedule is not None and tasks is not None:
+                schedule.record(tasks.take_outcomes())
+                if schedule.update(tasks, steps) and verbose:
+                    print(f"{steps} env steps: curriculum stage {schedule.stage}: {schedule.rows[-1][2]}", flush=True)
+            if verbose:
+                print(f"{steps} env steps: mean return {mean_return:.1f}, success {success:.2f} ({episodes} episodes)",
+                      flush=True)  # fmt: skip
+        elapsed = time.perf_counter() - start
+        runners = env_runner_report(algo)
+        checkpoint = Path(algo.save_to_path((run_dir / "checkpoint").resolve()))
+    finally:  # its actors stop with it, also when training fails (a caller's Ray goes on)
+        algo.stop()
     return rows, elapsed, runners, checkpoint
+
+
+def check_stages(stages: dict | None, config: Any) -> None:
+    """ValueError unless every stage of `stages` (StageSchedule's arguments) is one the task
+    of `config`'s EnvRunners takes: checked before Ray starts."""
+    if stages is not None:
+        reference = _reference_task(config)
+        for stage in stages["stages"]:
+            reference.check_difficulty(**stage)
 
 
 def _reference_task(config: Any) -> Any:
