@@ -5,7 +5,9 @@
 
 A policy is "random", "zero", "heuristic" or the path of a saved SB3 model zip. Episode k
 of every policy uses seed + k, so rows compare on the same pours and goals. A progress bar
-on stderr counts the batched steps of every policy (--no-progress hides it).
+on stderr counts the batched steps of every policy (--no-progress hides it). Every policy
+acts in --action-mode (default rates): a model trained with `train.py --action-mode pose`
+needs `--action-mode pose` here too (its actions read as rates would be another policy).
 """
 
 from __future__ import annotations
@@ -17,18 +19,22 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from agents.heuristic import RandomPolicy, ZeroPolicy, make_heuristic  # noqa: E402
+from granular_env.actions import ACTION_MODES  # noqa: E402
 
 BUILTIN = ("random", "zero", "heuristic")
 
 
-def make_policy(spec: str, task: str, seed: int):
-    """(name, policy) for a policy spec: a builtin name or a model path."""
+def make_policy(spec: str, task: str, seed: int, action_mode: str = "rates"):
+    """(name, policy) for a policy spec: a builtin name or a model path (the heuristic acts in
+    `action_mode`; a model acts in the mode it was trained in, which the caller names)."""
     if spec == "random":
         return "random", RandomPolicy(seed)
     if spec == "zero":
         return "zero", ZeroPolicy()
     if spec == "heuristic":
-        return "heuristic", make_heuristic(task)
+        from granular_env.core import PanCore
+
+        return "heuristic", make_heuristic(task, PanCore(1, task=task, action_mode=action_mode))
     path = Path(spec)
     if not path.exists():
         raise ValueError(f"policy must be one of {BUILTIN} or an existing model zip, got {spec!r}")
@@ -51,7 +57,8 @@ class CountedPolicy:
         return getattr(self.policy, name)
 
 
-def evaluate_table(task: str, specs, episodes: int, seed: int, num_envs: int = 50, progress: bool = False) -> str:
+def evaluate_table(task: str, specs, episodes: int, seed: int, num_envs: int = 50, progress: bool = False,
+                   action_mode: str = "rates") -> str:  # fmt: skip
     from tqdm import tqdm
 
     import granular_env
@@ -63,9 +70,10 @@ def evaluate_table(task: str, specs, episodes: int, seed: int, num_envs: int = 5
     rows = {}
     with tqdm(total=steps * len(specs), desc=f"evaluating {task}", unit="step", disable=not progress) as bar:
         for spec in specs:
-            name, policy = make_policy(spec, task, seed)
+            name, policy = make_policy(spec, task, seed, action_mode)
             bar.set_postfix(policy=name)
-            rows[name] = evaluate(CountedPolicy(policy, bar), task, episodes=episodes, seed=seed, num_envs=num_envs)
+            rows[name] = evaluate(CountedPolicy(policy, bar), task, episodes=episodes, seed=seed, num_envs=num_envs,
+                                  action_mode=action_mode)  # fmt: skip
     return markdown_table(rows, task)
 
 
@@ -79,6 +87,9 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--num-envs", type=int, default=50, help="pans stepped together")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    parser.add_argument("--action-mode", choices=ACTION_MODES, default="rates",
+                        help="the env's action_mode for every policy: a model trained with "
+                             "`train.py --action-mode pose` is evaluated with pose")  # fmt: skip
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error("--episodes must be >= 1")
@@ -86,7 +97,7 @@ def main(argv=None) -> int:
         parser.error("--num-envs must be >= 1")
     try:
         print(evaluate_table(args.task, args.policies, args.episodes, args.seed, args.num_envs,
-                             progress=not args.no_progress))
+                             progress=not args.no_progress, action_mode=args.action_mode))
     except ValueError as exc:
         parser.error(str(exc))
     return 0

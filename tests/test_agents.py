@@ -374,3 +374,24 @@ def test_policy_kwargs_give_sb3s_adam_settings_fused_and_name_a_bad_algo():
             optimizer.step()
     for a, b in zip(*params):
         torch.testing.assert_close(a, b, rtol=1e-6, atol=1e-7)
+
+
+def test_the_evaluator_runs_every_policy_in_the_action_mode_it_is_given():
+    """A model trained on target poses is scored on target poses (`--action-mode pose`): the
+    scripted controller steers in either mode, and the same actions read as rates or as poses
+    are different policies."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    from evaluate import evaluate_table, main, make_policy
+
+    _, heuristic = make_policy("heuristic", "gather", 0, action_mode="pose")
+    assert heuristic.action_mode == "pose"
+    rates = evaluate_table("gather", ["heuristic"], episodes=4, seed=10, num_envs=4)
+    pose = evaluate_table("gather", ["heuristic"], episodes=4, seed=10, num_envs=4, action_mode="pose")
+    assert "| gather | heuristic | 1.00" in pose and "| gather | heuristic | 1.00" in rates
+    assert evaluate_table("gather", ["random"], episodes=4, seed=10, num_envs=4, action_mode="pose") != \
+        evaluate_table("gather", ["random"], episodes=4, seed=10, num_envs=4)  # fmt: skip
+    with pytest.raises(SystemExit):
+        main(["--action-mode", "torque", "--episodes", "1"])
