@@ -155,11 +155,12 @@ def _run(
 
 def check_stages(stages: dict | None, config: Any) -> None:
     """ValueError unless every stage of `stages` (StageSchedule's arguments) is one the task
-    of `config`'s EnvRunners takes: checked before Ray starts."""
+    of `config`'s EnvRunners takes: the schedule's own check (`begin`, on a throwaway Task),
+    run before Ray starts."""
     if stages is not None:
-        reference = _reference_task(config)
-        for stage in stages["stages"]:
-            reference.check_difficulty(**stage)
+        from agents.sb3.curriculum import StageSchedule
+
+        StageSchedule(**stages).begin(_reference_task(config), 0)
 
 
 def _reference_task(config: Any) -> Any:
