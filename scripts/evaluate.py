@@ -5,15 +5,18 @@
 
 A policy is "random", "zero", "heuristic" or the path of a saved SB3 model zip. Episode k
 of every policy uses seed + k, so rows compare on the same pours and goals. A progress bar
-on stderr counts the batched steps of every policy (--no-progress hides it). Every policy
-acts in --action-mode (default rates): a model trained with `train.py --action-mode pose`
-needs `--action-mode pose` here too (its actions read as rates would be another policy).
+on stderr counts the batched steps of every policy (--no-progress hides it). A model acts in
+the action mode its zip records (`train.py --action-mode pose` records pose; its actions read
+as rates would be another policy), and a row acting in pose says so; random, zero and the
+heuristic act in --action-mode (default rates), which also sets the mode of a model zip saved
+before 2026-12-24 (it records none), and is refused where a zip records another.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -24,23 +27,33 @@ from granular_env.actions import ACTION_MODES  # noqa: E402
 BUILTIN = ("random", "zero", "heuristic")
 
 
-def make_policy(spec: str, task: str, seed: int, action_mode: str = "rates"):
-    """(name, policy) for a policy spec: a builtin name or a model path (the heuristic acts in
-    `action_mode`; a model acts in the mode it was trained in, which the caller names)."""
+def make_policy(spec: str, task: str, seed: int, action_mode: str | None = None):
+    """(name, policy, mode) for a policy spec: a builtin name, acting in `action_mode` (None:
+    rates), or a model path, acting in the mode its zip records (`action_mode` where it records
+    none; a ValueError where it records another)."""
+    mode = action_mode or "rates"
     if spec == "random":
-        return "random", RandomPolicy(seed)
+        return "random", RandomPolicy(seed), mode
     if spec == "zero":
-        return "zero", ZeroPolicy()
+        return "zero", ZeroPolicy(), mode
     if spec == "heuristic":
         from granular_env.core import PanCore
 
-        return "heuristic", make_heuristic(task, PanCore(1, task=task, action_mode=action_mode))
+        return "heuristic", make_heuristic(task, PanCore(1, task=task, action_mode=mode)), mode
     path = Path(spec)
     if not path.exists():
         raise ValueError(f"policy must be one of {BUILTIN} or an existing model zip, got {spec!r}")
-    from agents.sb3 import SB3Policy
+    from agents.sb3 import SB3Policy, saved_env_settings
 
-    return f"{path.stem} ({path.parent.name})" if path.stem == "model" else path.stem, SB3Policy.load(path)
+    settings = saved_env_settings(path)
+    saved = settings.get("action_mode")
+    if saved is not None and action_mode is not None and saved != action_mode:
+        raise ValueError(f"{spec} was trained with action_mode={saved!r}; --action-mode {action_mode} would score "
+                         f"another policy (leave --action-mode out, or name {saved})")  # fmt: skip
+    if settings.get("task", task) != task:
+        warnings.warn(f"{spec} was trained on {settings['task']}, evaluated on {task}", stacklevel=2)
+    name = f"{path.stem} ({path.parent.name})" if path.stem == "model" else path.stem
+    return name, SB3Policy.load(path), saved or mode
 
 
 class CountedPolicy:
@@ -58,7 +71,8 @@ class CountedPolicy:
 
 
 def evaluate_table(task: str, specs, episodes: int, seed: int, num_envs: int = 50, progress: bool = False,
-                   action_mode: str = "rates") -> str:  # fmt: skip
+                   action_mode: str | None = None) -> str:  # fmt: skip
+    """The markdown table of `specs` on `task` (`make_policy` sets each one's action mode)."""
     from tqdm import tqdm
 
     import granular_env
@@ -70,10 +84,11 @@ def evaluate_table(task: str, specs, episodes: int, seed: int, num_envs: int = 5
     rows = {}
     with tqdm(total=steps * len(specs), desc=f"evaluating {task}", unit="step", disable=not progress) as bar:
         for spec in specs:
-            name, policy = make_policy(spec, task, seed, action_mode)
+            name, policy, mode = make_policy(spec, task, seed, action_mode)
+            name += " [pose]" if mode == "pose" else ""
             bar.set_postfix(policy=name)
             rows[name] = evaluate(CountedPolicy(policy, bar), task, episodes=episodes, seed=seed, num_envs=num_envs,
-                                  action_mode=action_mode)  # fmt: skip
+                                  action_mode=mode)  # fmt: skip
     return markdown_table(rows, task)
 
 
@@ -87,9 +102,9 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--num-envs", type=int, default=50, help="pans stepped together")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
-    parser.add_argument("--action-mode", choices=ACTION_MODES, default="rates",
-                        help="the env's action_mode for every policy: a model trained with "
-                             "`train.py --action-mode pose` is evaluated with pose")  # fmt: skip
+    parser.add_argument("--action-mode", choices=ACTION_MODES, default=None,
+                        help="the env's action_mode for random, zero, the heuristic and a model zip "
+                             "that records none (default rates); a zip that records one acts in it")  # fmt: skip
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error("--episodes must be >= 1")

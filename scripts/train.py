@@ -12,7 +12,8 @@ heuristic` (PPO) first clones the task's scripted controller into the policy (op
 KEY=VALUE`, see agents/sb3/warm_start.py pretrain_from_policy); `--ship` also copies the final
 model to agents/models/<task>-<algo>.zip. Toss and Serve train through their success-threshold
 curricula (curriculum.csv; `--no-curriculum` turns it off);
-`--action-mode pose` trains on target-pose actions.
+`--action-mode pose` trains on target-pose actions (the zips record the mode, and a resumed
+model goes on in its own).
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from agents.sb3 import ALGOS, TASKS, train  # noqa: E402
+from agents.sb3 import ALGOS, TASKS, saved_env_settings, train  # noqa: E402
 from agents.video import VIDEO_FORMATS  # noqa: E402
 from granular_env.actions import ACTION_MODES  # noqa: E402
 
@@ -68,7 +69,8 @@ def main(argv=None) -> int:
         metavar="KEY=VALUE",
         help="warm-start options, e.g. samples=40000 iterations=4 epochs=4 log_std=-1.5",
     )
-    parser.add_argument("--action-mode", choices=ACTION_MODES, default="rates", help="the env's action_mode")
+    parser.add_argument("--action-mode", choices=ACTION_MODES, default=None,
+                        help="the env's action_mode (default: rates, or with --resume the model's own)")  # fmt: skip
     parser.add_argument(
         "--no-curriculum",
         action="store_true",
@@ -83,6 +85,12 @@ def main(argv=None) -> int:
         parser.error(f"--eval-episodes must be >= 0, got {args.eval_episodes}")
     if args.resume is not None and not args.resume.exists():
         parser.error(f"--resume: no such file {args.resume}")
+    if args.action_mode is None:
+        try:
+            saved = saved_env_settings(args.resume) if args.resume is not None else {}
+        except ValueError as exc:
+            parser.error(f"--resume: {exc}")
+        args.action_mode = saved.get("action_mode", "rates")
 
     def numbers(items, flag):
         out = {}

@@ -340,7 +340,7 @@ def test_training_builds_each_tasks_extractor_from_the_file():
 
     for task, widths in (("gather", []), ("toss", [16, 32])):
         params = {"n_steps": SHORT, "batch_size": 2 * SHORT}
-        model = _make_model("ppo", task, _adapter(num_envs=2, task=task), 0, "cpu", None, 0, None, params)
+        model = _make_model("ppo", task, _adapter(num_envs=2, task=task), 0, "cpu", None, 0, None, params, {})
         convs = [m.out_channels for m in model.policy.features_extractor.modules() if isinstance(m, nn.Conv2d)]
         assert convs == widths
 
@@ -386,11 +386,11 @@ def test_the_evaluator_runs_every_policy_in_the_action_mode_it_is_given():
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
     from evaluate import evaluate_table, main, make_policy
 
-    _, heuristic = make_policy("heuristic", "gather", 0, action_mode="pose")
-    assert heuristic.action_mode == "pose"
+    _, heuristic, mode = make_policy("heuristic", "gather", 0, action_mode="pose")
+    assert heuristic.action_mode == mode == "pose"
     rates = evaluate_table("gather", ["heuristic"], episodes=4, seed=10, num_envs=4)
     pose = evaluate_table("gather", ["heuristic"], episodes=4, seed=10, num_envs=4, action_mode="pose")
-    assert "| gather | heuristic | 1.00" in pose and "| gather | heuristic | 1.00" in rates
+    assert "| gather | heuristic [pose] | 1.00" in pose and "| gather | heuristic | 1.00" in rates
     assert evaluate_table("gather", ["random"], episodes=4, seed=10, num_envs=4, action_mode="pose") != \
         evaluate_table("gather", ["random"], episodes=4, seed=10, num_envs=4)  # fmt: skip
     with pytest.raises(SystemExit):

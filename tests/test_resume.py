@@ -70,3 +70,54 @@ def test_a_resumed_checkpoint_takes_its_own_reward_scale_and_an_old_model_warns(
     with pytest.warns(UserWarning, match="no reward scale at"):
         model, _ = _train(tmp_path / "third", resume=checkpoint)
     assert model.get_env().ret_rms.count == pytest.approx(256, abs=1e-3)
+
+
+def test_a_zip_records_its_action_mode_and_the_evaluator_and_a_resume_keep_to_it(tmp_path, monkeypatch):
+    """A model's actions mean something in one action mode: its zips (the model and each
+    checkpoint) record it, the evaluator scores the model in it and refuses another, and a
+    resumed run must train in it; a zip saved before the record acts in the mode asked for."""
+    import sys
+    from pathlib import Path
+
+    from agents.sb3 import SB3Policy, saved_env_settings
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    from evaluate import evaluate_table, make_policy
+
+    model, run = _train(tmp_path / "pose", env_kwargs={"action_mode": "pose"}, checkpoint_freq=128)
+    for path in (run / "model.zip", *(run / "checkpoints").glob("model_*_steps.zip")):
+        assert saved_env_settings(path) == {"task": "toss", "action_mode": "pose"}, path
+    assert SB3Policy.load(run / "model.zip").action_mode == "pose"
+    assert make_policy(str(run / "model.zip"), "toss", 0)[2] == "pose"
+    assert make_policy(str(run / "model.zip"), "toss", 0, action_mode="pose")[2] == "pose"
+    with pytest.raises(ValueError, match="trained with action_mode='pose'; --action-mode rates"):
+        make_policy(str(run / "model.zip"), "toss", 0, action_mode="rates")
+    with pytest.warns(UserWarning, match="trained on toss, evaluated on gather"):
+        make_policy(str(run / "model.zip"), "gather", 0)
+    table = evaluate_table("toss", ["zero", str(run / "model.zip")], episodes=2, seed=0, num_envs=2)
+    assert "| toss | zero |" in table and "| toss | model (pose) [pose] |" in table
+
+    with pytest.raises(ValueError, match="action_mode='rates', but the model at .* was trained with action_mode='pose"):
+        _train(tmp_path / "resumed", resume=run / "model.zip")
+    assert not (tmp_path / "resumed").exists()  # refused before the run's folder was made
+    resumed, _ = _train(tmp_path / "resumed", resume=run / "model.zip", env_kwargs={"action_mode": "pose"})
+    assert resumed.get_env().unwrapped.venv.core.action_mode == "pose"
+    import train as train_script  # scripts/train.py: --resume without --action-mode goes on in the zip's
+
+    asked = []
+    (tmp_path / "train.txt").write_text("a stand-in run\n")
+    monkeypatch.setattr(train_script, "train", lambda *a, **kw: asked.append(kw["env_kwargs"]) or (None, tmp_path))
+    resume = ["--resume", str(run / "model.zip")]
+    for argv, mode in ((resume, "pose"), ([], "rates"), (["--action-mode", "pose"], "pose")):
+        train_script.main(argv)
+        assert asked.pop() == {"action_mode": mode}, argv
+
+    delattr(model, "granular_env_settings")  # as a zip saved before 2026-12-24
+    model.save(tmp_path / "old.zip")
+    assert saved_env_settings(tmp_path / "old.zip") == {}
+    assert SB3Policy.load(tmp_path / "old.zip").action_mode is None
+    assert make_policy(str(tmp_path / "old.zip"), "toss", 0)[2] == "rates"
+    assert make_policy(str(tmp_path / "old.zip"), "toss", 0, action_mode="pose")[2] == "pose"
+    (tmp_path / "broken.zip").write_text("not a zip")
+    with pytest.raises(ValueError, match="broken.zip is not a saved SB3 model zip"):
+        saved_env_settings(tmp_path / "broken.zip")

@@ -3,7 +3,8 @@
   checks.py      the task and algorithm names, the clear error without the "training" extra
   vec_env.py     PanSB3VecEnv: the SB3 VecEnv adapter over PanVectorEnv (make_sb3_vec_env)
   extractor.py   the features extractor for the height grid plus pan state, policy_kwargs
-  model.py       load_model and SB3Policy (a saved model behind agents/policy.py's interface)
+  model.py       load_model and SB3Policy (a saved model behind agents/policy.py's interface),
+                 the env settings a zip records (record_env_settings, saved_env_settings)
   evaluation.py  run_episodes, evaluate (with 95% intervals), markdown_table
   curves.py      the training callbacks that record learning curves, their CSV and plot
   training.py    train
@@ -33,7 +34,7 @@ from .evaluation import (
 )
 from .extractor import PanFeaturesExtractor, _features_extractor_class, policy_kwargs
 from .hyperparameters import default_curriculum, default_extractor, default_hyperparameters, params_gamma
-from .model import SB3Policy, load_model
+from .model import SB3Policy, load_model, record_env_settings, saved_env_settings, trained_env_settings
 from .training import train
 from .vec_env import PanSB3VecEnv, make_sb3_vec_env
 from .warm_start import pretrain_from_policy
@@ -67,9 +68,12 @@ __all__ = [
     "plot_learning_curve",
     "policy_kwargs",
     "pretrain_from_policy",
+    "record_env_settings",
     "require_sb3",
     "run_episodes",
+    "saved_env_settings",
     "train",
+    "trained_env_settings",
     "wilson_interval",
     "write_curriculum_csv",
     "write_curve_csv",

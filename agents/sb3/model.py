@@ -1,14 +1,23 @@
 """A saved SB3 model: `load_model` reads a PPO or SAC zip, `SB3Policy` acts with it through
-agents/policy.py's interface."""
+agents/policy.py's interface, and the env settings a model was trained with travel in its zip
+(`record_env_settings`, `saved_env_settings`)."""
 
 from __future__ import annotations
 
+import json
+import zipfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from granular_env.actions import check_action_mode
+
 from .checks import require_sb3
+
+# The model attribute that holds the env settings its actions mean something in. SB3 saves a
+# model's plain attributes as JSON in the zip's "data" entry and sets them again on load.
+ENV_SETTINGS = "granular_env_settings"
 
 
 class SB3Policy:
@@ -21,6 +30,12 @@ class SB3Policy:
     @classmethod
     def load(cls, path: str | Path, device: str = "cpu", deterministic: bool = True) -> SB3Policy:
         return cls(load_model(path, device=device), deterministic=deterministic)
+
+    @property
+    def action_mode(self) -> str | None:
+        """The env's action_mode the model was trained in, or None for a model saved without it
+        (before 2026-12-24: trained in "rates" unless its run said `--action-mode pose`)."""
+        return trained_env_settings(self.model).get("action_mode")
 
     def act(self, obs: Any) -> np.ndarray:
         size = _model_state_size(self.model)
@@ -41,6 +56,34 @@ def _model_state_size(model: Any) -> int | None:
         return int(space["state"].shape[0])
     except (TypeError, KeyError, IndexError, AttributeError):
         return None
+
+
+def record_env_settings(model: Any, task: str, env_kwargs: dict) -> None:
+    """Keep on `model` (and so in every zip saved from it) the task and the env's action_mode
+    it trains in: a policy's actions read in another mode would be another policy."""
+    mode = check_action_mode(env_kwargs.get("action_mode", "rates"))
+    setattr(model, ENV_SETTINGS, {"task": task, "action_mode": mode})
+
+
+def trained_env_settings(model: Any) -> dict:
+    """The settings `record_env_settings` kept on a model ({} for a model saved without them)."""
+    settings = getattr(model, ENV_SETTINGS, None)
+    return dict(settings) if isinstance(settings, dict) else {}
+
+
+def saved_env_settings(path: str | Path) -> dict:
+    """The settings recorded in a saved model zip, read without loading the model ({} where it
+    records none); a missing or unreadable file raises a ValueError that names it."""
+    path = Path(path)
+    if not path.exists() and path.with_suffix(".zip").exists():
+        path = path.with_suffix(".zip")
+    try:
+        with zipfile.ZipFile(path) as archive:
+            data = json.loads(archive.read("data"))
+    except (OSError, KeyError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path} is not a saved SB3 model zip: {exc}") from exc
+    settings = data.get(ENV_SETTINGS)
+    return dict(settings) if isinstance(settings, dict) else {}
 
 
 def load_model(path: str | Path, device: str = "cpu") -> Any:

@@ -29,7 +29,7 @@ from .curves import (
 )
 from .extractor import policy_kwargs
 from .hyperparameters import default_extractor, default_hyperparameters, params_gamma, with_shaping_discount
-from .model import SB3Policy
+from .model import SB3Policy, record_env_settings, saved_env_settings
 from .vec_env import PanSB3VecEnv
 from .warm_start import pretrain_from_policy
 
@@ -66,8 +66,9 @@ def train(
     (`eval_episodes` deterministic episodes every `eval_freq` env steps and at the end; 0
     episodes: none), learning_curve.png (both against env steps; train.txt says why when there
     is nothing to plot), eval.mp4 (or eval.gif with video_format="gif": one seeded episode); the
-    CSVs grow as it runs. `resume` continues a saved model zip: its reward scale, and its run's
-    curves and curriculum stage up to its steps.
+    CSVs grow as it runs; the zips record the task and action_mode (`record_env_settings`).
+    `resume` continues a saved model zip in the action_mode it records: its reward scale, and
+    its run's curves and curriculum stage up to its steps.
     `warm_start="heuristic"` (PPO, new models only) first clones the task's scripted controller
     into the policy (`pretrain_from_policy`, options in `warm_start_kwargs`) and saves that
     model as checkpoints/model_0_steps.zip before PPO fine-tunes it. `curriculum`: True trains
@@ -75,14 +76,13 @@ def train(
     `SuccessCurriculum`, stages reached in curriculum.csv), False never, a dict:
     SuccessCurriculum's arguments. Evaluation scores the task as built.
     """
-    _check_train_args(task, algo, timesteps, warm_start, resume)
+    _check_train_args(task, algo, timesteps, warm_start, resume, env_kwargs or {})
     options = curriculum_arguments(task, curriculum)
-    run_dir = Path(run_dir) if run_dir is not None else Path("runs") / f"{task}-{algo}-{seed}"
-    run_dir.mkdir(parents=True, exist_ok=True)
+    run_dir = _made_run_dir(run_dir, task, algo, seed)
     env_kwargs = with_shaping_discount(env_kwargs or {}, params_gamma(algo, num_envs, hyperparameters, task))
     venv = _make_venv(task, algo, num_envs, seed, hyperparameters, env_kwargs, resume)
     tb = str(run_dir / "tb") if tensorboard else None
-    model = _make_model(algo, task, venv, seed, device, tb, verbose, resume, hyperparameters)
+    model = _make_model(algo, task, venv, seed, device, tb, verbose, resume, hyperparameters, env_kwargs)
     if warm_start is not None:
         _warm_start(model, task, run_dir, seed, env_kwargs, verbose, warm_start_kwargs)
     callbacks = _callbacks(run_dir, model, resume, options, checkpoint_freq, task, eval_freq, eval_episodes, env_kwargs)
@@ -96,7 +96,9 @@ def train(
     return model, run_dir
 
 
-def _check_train_args(task: str, algo: str, timesteps: Any, warm_start: str | None, resume: Any) -> None:
+def _check_train_args(
+    task: str, algo: str, timesteps: Any, warm_start: str | None, resume: Any, env_kwargs: dict
+) -> None:
     check_task(task)
     if algo not in ALGOS:
         raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
@@ -107,6 +109,27 @@ def _check_train_args(task: str, algo: str, timesteps: Any, warm_start: str | No
             raise ValueError(f"warm_start must be None or 'heuristic', got {warm_start!r}")
         if algo != "ppo" or resume is not None:
             raise ValueError("warm_start needs algo='ppo' and no resume")
+    if resume is not None:
+        _check_resume_mode(resume, env_kwargs)
+
+
+def _made_run_dir(run_dir: str | Path | None, task: str, algo: str, seed: int) -> Path:
+    """run_dir (default runs/<task>-<algo>-<seed>/), made where it is missing."""
+    path = Path(run_dir) if run_dir is not None else Path("runs") / f"{task}-{algo}-{seed}"
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def _check_resume_mode(resume: str | Path, env_kwargs: dict) -> None:
+    """A resumed model goes on in the action_mode its zip records (one saved without a record
+    goes on in the mode asked for)."""
+    saved = saved_env_settings(resume).get("action_mode")
+    asked = env_kwargs.get("action_mode", "rates")
+    if saved is not None and asked != saved:
+        raise ValueError(
+            f"env_kwargs action_mode={asked!r}, but the model at {resume} was trained with "
+            f"action_mode={saved!r}: resume it with action_mode={saved!r}"
+        )
 
 
 def _make_venv(
@@ -152,19 +175,22 @@ def _make_model(
     verbose: int,
     resume: str | Path | None,
     hyperparameters: dict | None,
+    env_kwargs: dict,
 ) -> Any:
     """A new PPO or SAC model on `venv` (the grid+state extractor, as the file sets it for `task`),
-    or the one saved at `resume`."""
+    or the one saved at `resume`, with the task and `env_kwargs`' action_mode recorded on it."""
     # One torch thread: on a shared 2-core machine a second one made a CNN update ~17x slower
     # (threads contend with the simulator's numba threads and other processes).
     torch.set_num_threads(1)
     cls = PPO if algo == "ppo" else SAC
     if resume is not None:
-        return cls.load(resume, env=venv, device=device, tensorboard_log=tensorboard_log)
+        model = cls.load(resume, env=venv, device=device, tensorboard_log=tensorboard_log)
+        record_env_settings(model, task, env_kwargs)
+        return model
     params = default_hyperparameters(algo, venv.num_envs, task)
     params.update(hyperparameters or {})
     kwargs = policy_kwargs(log_std_init=-1.0 if algo == "ppo" else None, algo=algo, **default_extractor(task))
-    return cls(
+    model = cls(
         "MultiInputPolicy",
         venv,
         seed=seed,
@@ -174,6 +200,8 @@ def _make_model(
         policy_kwargs=kwargs,
         **params,
     )
+    record_env_settings(model, task, env_kwargs)
+    return model
 
 
 def _warm_start(
