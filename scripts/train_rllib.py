@@ -7,11 +7,15 @@ A cluster (`ray start --head` on one node, `ray start --address=HEAD:6379` on th
 granular-env installed on every node, or shipped with --ship-code):
     python scripts/train_rllib.py --task gather --address HEAD:6379 --num-env-runners 2
 
+A run that dies keeps its checkpoints (every --checkpoint-freq env steps); `--resume
+runs/<run>/checkpoints/checkpoint_<steps>_steps` (or a run's checkpoint/) trains --timesteps
+more from one, with its run's curve and curriculum stage.
+
 Each EnvRunner holds one native PanVectorEnv of --num-envs-per-env-runner pans. PPO's
 settings and Toss's and Serve's curricula are agents/hyperparameters.toml's, as scripts/train.py
 trains with. Writes runs/<task>-rllib-ppo-<seed>/ (checkpoint/, curve.csv, learning_curve.png,
-eval.md, eval.mp4, train.txt with the env steps/s and which nodes sampled, and curriculum.csv
-where the task has a curriculum).
+checkpoints/, eval.md, eval.mp4, train.txt with the env steps/s and which nodes sampled, and
+curriculum.csv where the task has a curriculum).
 """
 
 from __future__ import annotations
@@ -38,6 +42,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--ship-code", action="store_true",
                    help="with --address: upload granular_env/ and agents/ to the cluster's workers")
     p.add_argument("--run-dir", type=Path, default=None)
+    p.add_argument("--resume", type=Path, default=None,
+                   help="a checkpoint folder of an earlier run to go on from (--timesteps more env steps)")
+    p.add_argument("--checkpoint-freq", type=int, default=50_000,
+                   help="env steps between the checkpoints kept in checkpoints/ (0: only the final one)")
     file = "default: agents/hyperparameters.toml's, as scripts/train.py"
     p.add_argument("--train-batch-size", type=int, default=None, help=f"env steps per PPO update ({file})")
     p.add_argument("--minibatch-size", type=int, default=None, help=f"({file})")
@@ -53,7 +61,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--quiet", action="store_true", help="no line per iteration")
     args = p.parse_args(argv)
     for name, low in (("timesteps", 1), ("num_env_runners", 0), ("num_envs_per_env_runner", 1),
-                      ("train_batch_size", 1), ("minibatch_size", 1), ("num_epochs", 1), ("eval_episodes", 0)):
+                      ("train_batch_size", 1), ("minibatch_size", 1), ("num_epochs", 1), ("eval_episodes", 0),
+                      ("checkpoint_freq", 0)):
         if getattr(args, name) is not None and getattr(args, name) < low:
             p.error(f"--{name.replace('_', '-')} must be >= {low}, got {getattr(args, name)}")
     if args.num_cpus is not None and (args.num_cpus < 1 or args.address is not None):
@@ -62,6 +71,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error("--ship-code needs --address")
     if args.lr is not None and not args.lr > 0:
         p.error(f"--lr must be > 0, got {args.lr}")
+    if args.resume is not None and not args.resume.is_dir():
+        p.error(f"--resume: no such checkpoint folder {args.resume}")
     return args
 
 
@@ -76,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
                     address=args.address, num_cpus=args.num_cpus, ship_code=args.ship_code,
                     evaluation_episodes=args.eval_episodes, video=not args.no_video,
                     video_format=args.video_format, verbose=not args.quiet, env_config=env_config,
-                    curriculum=not args.no_curriculum,
+                    curriculum=not args.no_curriculum, resume=args.resume, checkpoint_freq=args.checkpoint_freq,
                     **{name: value for name, value in settings.items() if value is not None})
     print(f"wrote {run_dir}: " + ", ".join(sorted(p.name for p in run_dir.iterdir())))
     print((run_dir / "train.txt").read_text().strip())

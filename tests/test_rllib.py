@@ -304,3 +304,72 @@ def test_a_stage_the_task_lacks_is_refused_before_ray_starts(tmp_path):
     with pytest.raises(ValueError, match=r"unknown option\(s\) \['success_fraction'\] for task 'toss'"):
         train("toss", 100, run_dir=tmp_path / "run", curriculum={"stages": [{"success_fraction": 0.2}]})
     assert not ray.is_initialized() and not (tmp_path / "run").exists()
+
+
+def test_a_run_keeps_checkpoints_and_a_resumed_one_goes_on_from_its_state_curve_and_stage(tmp_path):
+    """Toss through a one-stage curriculum on a local Ray, sampling in the driver: a checkpoint
+    each time the env steps pass a multiple of checkpoint_freq, each with the steps it was saved
+    at; a run resumed from one trains `timesteps` more from the restored weights, with the
+    first run's curve and curriculum stage up to those steps."""
+    import json
+
+    from agents.rllib import RLlibPolicy, train
+    from agents.rllib.checkpoints import RUN_JSON
+    from agents.sb3.curriculum import read_curriculum_csv, write_curriculum_csv
+    from agents.sb3.curves import read_curve_csv
+
+    small = {"train_batch_size": 256, "minibatch_size": 128, "num_epochs": 1}
+    stages = {"stages": [{"landed_fraction": 0.15}], "advance": 1.0, "window": 10_000}
+    common = {"num_env_runners": 0, "num_envs_per_env_runner": 4, "num_cpus": 2, "evaluation_episodes": 0,
+              "video": False, "curriculum": stages, "checkpoint_freq": 512, **small}  # fmt: skip
+    first = train("toss", 1024, run_dir=tmp_path / "first", **common)
+    saved = sorted((first / "checkpoints").iterdir(), key=lambda path: int(path.name.split("_")[1]))
+    steps = [json.loads((path / RUN_JSON).read_text())["env_steps"] for path in saved]
+    assert [path.name for path in saved] == [f"checkpoint_{n}_steps" for n in steps] and len(steps) == 2
+    assert steps[0] >= 512 and steps[1] >= 1024 > steps[0]  # the first past each multiple of 512
+    assert json.loads((first / "checkpoint" / RUN_JSON).read_text()) == {"task": "toss", "env_steps": steps[1]}
+    # say the first run had reached the task as built at 300 env steps
+    rows = read_curriculum_csv(first / "curriculum.csv", 10**9)
+    write_curriculum_csv([*rows, (300, 1, {**rows[0][2], "landed_fraction": 0.6})], first / "curriculum.csv")
+
+    # another seed: a network built afresh would start from other weights
+    resumed = train("toss", 256, seed=1, run_dir=tmp_path / "second", resume=saved[1], **common)
+    earlier = read_curve_csv(first / "curve.csv", steps[1])
+    assert earlier and read_curve_csv(resumed / "curve.csv", 10**9)[: len(earlier)] == earlier
+    stage_rows = read_curriculum_csv(resumed / "curriculum.csv", 10**9)
+    assert [row[:2] for row in stage_rows] == [(0, 0), (300, 1), (steps[1], 1)]
+    assert stage_rows[-1][2]["landed_fraction"] == 0.6
+    assert f"timesteps={steps[1] + 256} " in (resumed / "train.txt").read_text()  # the lifetime count went on
+    assert f"resumed_at={steps[1]}" in (resumed / "train.txt").read_text()
+    assert "batched_steps=64 " in (resumed / "train.txt").read_text()  # one iteration: 256 env steps of 4 pans
+    # one more PPO update moved the weights on from the checkpoint's, not from a fresh network
+    before = RLlibPolicy.load(saved[1]).module.state_dict()
+    after = RLlibPolicy.load(resumed / "checkpoint").module.state_dict()
+    drift = max(float((before[k] - after[k]).abs().max()) for k in before)
+    assert 0 < drift < 0.05
+
+    with pytest.raises(ValueError, match="was trained on 'toss', not on task 'gather'"):
+        train("gather", 256, run_dir=tmp_path / "third", resume=saved[0])
+    with pytest.raises(ValueError, match="resume must be a checkpoint folder of agents.rllib's train"):
+        train("toss", 256, run_dir=tmp_path / "third", resume=tmp_path)
+    (saved[0] / RUN_JSON).unlink()  # as if the run had died while saving it
+    with pytest.raises(ValueError, match="has no granular_env_run.json: its save did not finish"):
+        train("toss", 256, run_dir=tmp_path / "third", resume=saved[0])
+    assert not (tmp_path / "third").exists()
+
+
+def test_the_rllib_script_names_a_bad_resume_or_checkpoint_frequency(tmp_path, capsys):
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    from train_rllib import parse_args
+
+    args = parse_args(["--resume", str(tmp_path), "--checkpoint-freq", "0"])
+    assert args.resume == tmp_path and args.checkpoint_freq == 0
+    assert parse_args([]).checkpoint_freq == 50_000 and parse_args([]).resume is None
+    for argv, message in ((["--resume", str(tmp_path / "nope")], "--resume: no such checkpoint folder"),
+                          (["--checkpoint-freq", "-1"], "--checkpoint-freq must be >= 0, got -1")):  # fmt: skip
+        with pytest.raises(SystemExit):
+            parse_args(argv)
+        assert message in capsys.readouterr().err

@@ -6,6 +6,7 @@
   ppo.py       ppo_config (the hyperparameter file's PPO settings) and the success-logging callback
   curriculum.py  Toss's and Serve's curriculum: the driver's StageSchedule over every EnvRunner's task
   cluster.py   Ray on the loopback address, the workers' runtime_env, env_runner_report
+  checkpoints.py  a run's checkpoints with the task and env steps they were saved at (resume)
   training.py  train and result_row
 
 RLlib's SingleAgentEnvRunner builds its envs with `gym.make_vec(..., vectorization_mode=

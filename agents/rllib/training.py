@@ -11,6 +11,7 @@ import numpy as np
 
 from granular_env import ENV_IDS
 
+from .checkpoints import checkpoint_path, checkpoint_steps, save_checkpoint
 from .checks import require_ray
 from .cluster import LOOPBACK_HOSTS, env_runner_report, use_loopback_only, worker_runtime_env
 from .curriculum import RunnerTasks
@@ -48,6 +49,8 @@ def train(
     verbose: bool = False,
     curriculum: bool | dict = True,
     env_config: dict | None = None,
+    resume: str | Path | None = None,
+    checkpoint_freq: int = 50_000,
     **ppo_kwargs: Any,
 ) -> Path:
     """Train PPO on `task` for at least `timesteps` env steps; returns the run directory.
@@ -62,34 +65,57 @@ def train(
     episodes, seeds 10,000 + k), eval.mp4 and train.txt (steps, seconds, env steps/s, which
     nodes sampled). `curriculum` as agents.sb3's train's (True: the file's stages for Toss and
     Serve, in curriculum.csv; False: none; a dict: StageSchedule's arguments), decided after
-    each iteration on the episodes every EnvRunner ended (agents/rllib/curriculum.py)."""
+    each iteration on the episodes every EnvRunner ended (agents/rllib/curriculum.py).
+    checkpoints/checkpoint_<steps>_steps/ each `checkpoint_freq` env steps (0: none) outlive a
+    run that dies. `resume` (one of them, or a run's checkpoint/) trains `timesteps` more env
+    steps from its Algorithm state, its run's curve and curriculum stage, as agents.sb3's train
+    does; a decaying learning rate then ends at the resumed run's last step."""
     require_ray()
     import ray
     import torch
 
-    from agents.sb3.curriculum import curriculum_arguments
-
-    if isinstance(timesteps, bool) or not isinstance(timesteps, (int, np.integer)) or timesteps < 1:
-        raise ValueError(f"timesteps must be an int >= 1, got {timesteps!r}")
-    stages = curriculum_arguments(task, curriculum)
-    config = ppo_config(task, num_env_runners=num_env_runners, num_envs_per_env_runner=num_envs_per_env_runner,
-                        seed=seed, timesteps=int(timesteps), env_config=env_config, **ppo_kwargs)  # fmt: skip
-    check_stages(stages, config)
+    settings = {"num_env_runners": num_env_runners, "num_envs_per_env_runner": num_envs_per_env_runner, **ppo_kwargs}
+    config, stages, begun = _planned(task, timesteps, seed, checkpoint_freq, resume, curriculum, settings, env_config)
     run_dir = Path(run_dir) if run_dir is not None else Path("runs") / f"{task}-rllib-ppo-{seed}"
     run_dir.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)  # the learner here, as agents.sb3's: a second contends with numba's threads
     started_ray = _start_ray(address, num_cpus, verbose, ship_code)
     try:
-        rows, elapsed, runners, checkpoint = _run(config, timesteps, run_dir, verbose, stages)
+        resumed = (Path(resume), begun) if resume is not None else None
+        rows, elapsed, runners, checkpoint = _run(config, timesteps, run_dir, verbose, stages, resumed, checkpoint_freq)
     finally:
         if started_ray:
             ray.shutdown()
-    steps = rows[-1][0]
-    run = f"task={task} algo=rllib-ppo seed={seed} timesteps={steps} num_env_runners={num_env_runners} "
-    run += f"num_envs_per_env_runner={num_envs_per_env_runner}"
+    run = f"task={task} algo=rllib-ppo seed={seed} timesteps={rows[-1][0]} num_env_runners={num_env_runners} "
+    run += f"num_envs_per_env_runner={num_envs_per_env_runner}" + (f" resumed_at={begun}" if resume else "")
     video_of = {"seed": seed, "format": video_format} if video else None
-    _write_run(run_dir, task, rows, RLlibPolicy.load(checkpoint), evaluation_episodes, video_of, run, elapsed, runners)
+    _write_run(run_dir, task, rows, RLlibPolicy.load(checkpoint), evaluation_episodes, video_of, run, (elapsed, begun),
+               runners)  # fmt: skip
     return run_dir
+
+
+def _planned(
+    task: str,
+    timesteps: Any,
+    seed: int,
+    checkpoint_freq: Any,
+    resume: Any,
+    curriculum: Any,
+    settings: dict,
+    env_config: dict | None,
+) -> tuple[Any, dict | None, int]:
+    """(the PPOConfig, the curriculum's StageSchedule arguments or None, the env steps a resumed
+    checkpoint was saved at or 0), every argument checked before Ray starts."""
+    from agents.sb3.curriculum import curriculum_arguments
+
+    for name, value, low in (("timesteps", timesteps, 1), ("checkpoint_freq", checkpoint_freq, 0)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+            raise ValueError(f"{name} must be an int >= {low}, got {value!r}")
+    begun = checkpoint_steps(resume, task) if resume is not None else 0
+    stages = curriculum_arguments(task, curriculum)
+    config = ppo_config(task, seed=seed, timesteps=begun + int(timesteps), env_config=env_config, **settings)
+    check_stages(stages, config)
+    return config, stages, begun
 
 
 def _start_ray(address: str | None, num_cpus: int | None, verbose: bool, ship_code: bool) -> bool:
@@ -113,44 +139,73 @@ def _start_ray(address: str | None, num_cpus: int | None, verbose: bool, ship_co
 
 
 def _run(
-    config: Any, timesteps: int, run_dir: Path, verbose: bool, stages: dict | None = None
+    config: Any,
+    timesteps: int,
+    run_dir: Path,
+    verbose: bool,
+    stages: dict | None = None,
+    resume: tuple[Path, int] | None = None,
+    checkpoint_freq: int = 0,
 ) -> tuple[list, float, list[dict], Path]:
-    """Build the Algorithm and train it to `timesteps` env steps: (rows of `result_row`,
+    """Build the Algorithm and train it for `timesteps` env steps: (rows of `result_row`,
     seconds, `env_runner_report`, the checkpoint saved in run_dir/checkpoint). curve.csv is
-    written again after every iteration, so a run cut short keeps its curve; with `stages`
-    (StageSchedule's arguments), every EnvRunner's task starts at the first stage, and the
-    schedule decides after each iteration (curriculum.csv at each change)."""
-    from agents.sb3 import write_curve_csv
-    from agents.sb3.curriculum import CURRICULUM_CSV, StageSchedule
+    written again after every iteration, so a run cut short keeps its curve, and with
+    `checkpoint_freq` a checkpoint is saved each time the env steps pass a multiple of it
+    (`checkpoint_path`). With `stages` (StageSchedule's arguments), every EnvRunner's task
+    starts at the first stage, and the schedule decides after each iteration (curriculum.csv at
+    each change). `resume`: (a checkpoint folder, its env steps): the Algorithm restored from
+    it goes on from there, with its run's curve and curriculum stage up to those steps."""
+    from agents.sb3.curriculum import CURRICULUM_CSV, StageSchedule, read_curriculum_csv
+    from agents.sb3.curves import earlier_run_dir, read_curve_csv
 
     algo = config.build_algo()
     try:
+        begun, earlier = 0, None
+        if resume is not None:
+            algo.restore_from_path(Path(resume[0]).resolve())
+            begun, earlier = resume[1], earlier_run_dir(resume[0])
+        rows = read_curve_csv(earlier / "curve.csv", begun) if earlier is not None else []
         schedule = tasks = None
         if stages is not None:
-            schedule = StageSchedule(**stages, path=run_dir / CURRICULUM_CSV)
+            done = read_curriculum_csv(earlier / CURRICULUM_CSV, begun) if earlier is not None else []
+            schedule = StageSchedule(**stages, path=run_dir / CURRICULUM_CSV, rows=done)
             tasks = RunnerTasks(algo, _reference_task(config))
-            schedule.begin(tasks, 0)
-        rows: list[tuple[int, float, float, int]] = []
+            schedule.begin(tasks, begun)
         start = time.perf_counter()
-        steps = 0
-        while steps < timesteps:
-            row = result_row(algo.train())
-            steps, mean_return, success, episodes = row
-            rows.append(row)
-            write_curve_csv(_ended(rows), run_dir / "curve.csv")
-            if schedule is not None and tasks is not None:
-                schedule.record(tasks.take_outcomes())
-                if schedule.update(tasks, steps) and verbose:
-                    print(f"{steps} env steps: curriculum stage {schedule.stage}: {schedule.rows[-1][2]}", flush=True)
-            if verbose:
-                print(f"{steps} env steps: mean return {mean_return:.1f}, success {success:.2f} ({episodes} episodes)",
-                      flush=True)  # fmt: skip
+        steps = begun
+        while steps < begun + timesteps:
+            before, steps = steps, _iteration(algo, rows, run_dir, schedule, tasks, verbose)
+            if checkpoint_freq and steps // checkpoint_freq > before // checkpoint_freq:
+                save_checkpoint(algo, checkpoint_path(run_dir, steps), _task_name(config), steps)
         elapsed = time.perf_counter() - start
         runners = env_runner_report(algo)
-        checkpoint = Path(algo.save_to_path((run_dir / "checkpoint").resolve()))
+        checkpoint = save_checkpoint(algo, run_dir / "checkpoint", _task_name(config), steps)
     finally:  # its actors stop with it, also when training fails (a caller's Ray goes on)
         algo.stop()
     return rows, elapsed, runners, checkpoint
+
+
+def _iteration(algo: Any, rows: list, run_dir: Path, schedule: Any, tasks: Any, verbose: bool) -> int:
+    """One `algo.train()`: its row appended to `rows` and curve.csv, the curriculum fed (where
+    `schedule` is not None); the env steps sampled so far."""
+    from agents.sb3 import write_curve_csv
+
+    row = result_row(algo.train())
+    steps, mean_return, success, episodes = row
+    rows.append(row)
+    write_curve_csv(_ended(rows), run_dir / "curve.csv")
+    if schedule is not None:
+        schedule.record(tasks.take_outcomes())
+        if schedule.update(tasks, steps) and verbose:
+            print(f"{steps} env steps: curriculum stage {schedule.stage}: {schedule.rows[-1][2]}", flush=True)
+    if verbose:
+        print(f"{steps} env steps: mean return {mean_return:.1f}, success {success:.2f} ({episodes} episodes)",
+              flush=True)  # fmt: skip
+    return steps
+
+
+def _task_name(config: Any) -> str:
+    return config.env.rsplit("/", 1)[-1]
 
 
 def check_stages(stages: dict | None, config: Any) -> None:
@@ -169,7 +224,7 @@ def _reference_task(config: Any) -> Any:
     from granular_env import PanVectorEnv
 
     options = {key: value for key, value in dict(config.env_config).items() if key != "num_envs"}
-    return PanVectorEnv(1, task=config.env.rsplit("/", 1)[-1], **options).task
+    return PanVectorEnv(1, task=_task_name(config), **options).task
 
 
 def _ended(rows: list) -> list:
@@ -185,11 +240,12 @@ def _write_run(
     evaluation_episodes: int,
     video_of: dict | None,
     run: str,
-    elapsed: float,
+    timing: tuple[float, int],
     runners: list[dict],
 ) -> None:
     """eval.md (with evaluation episodes), learning_curve.png, the video (`video_of`:
-    record_video's seed and format) and train.txt (`_run` has written curve.csv)."""
+    record_video's seed and format) and train.txt (`_run` has written curve.csv); `timing`:
+    (the seconds this run trained, the env steps it began at)."""
     from agents.sb3 import EVALUATION_SEED, curve_notes, evaluate, markdown_table, plot_learning_curve
     from agents.video import record_video
 
@@ -205,7 +261,9 @@ def _write_run(
         record_video(policy, task, run_dir / "eval", **video_of)
     nodes = sorted({r["node_id"] for r in runners})
     with open(run_dir / "train.txt", "w") as f:
-        f.write(f"{run} seconds={elapsed:.1f} steps_per_s={steps / max(elapsed, 1e-9):.0f} nodes={len(nodes)}\n")
+        elapsed, begun = timing
+        speed = (steps - begun) / max(elapsed, 1e-9)
+        f.write(f"{run} seconds={elapsed:.1f} steps_per_s={speed:.0f} nodes={len(nodes)}\n")
         f.write(curve_notes(eval_rows, plotted, steps))
         for r in runners:
             f.write(
