@@ -3,13 +3,15 @@
     python scripts/evaluate.py --task gather --policies random zero heuristic \
         agents/models/gather-ppo.zip --episodes 100 --seed 0
 
-A policy is "random", "zero", "heuristic" or the path of a saved SB3 model zip. Episode k
-of every policy uses seed + k, so rows compare on the same pours and goals. A progress bar
-on stderr counts the batched steps of every policy (--no-progress hides it). A model acts in
-the action mode its zip records (`train.py --action-mode pose` records pose; its actions read
-as rates would be another policy), and a row acting in pose says so; random, zero and the
-heuristic act in --action-mode (default rates), which also sets the mode of a model zip saved
-before 2026-12-24 (it records none), and is refused where a zip records another.
+A policy is "random", "zero", "heuristic", the path of a saved SB3 model zip or of an RLlib
+checkpoint folder (train_rllib.py's checkpoint/ or checkpoints/checkpoint_<steps>_steps/).
+Episode k of every policy uses seed + k, so rows compare on the same pours and goals. A
+progress bar on stderr counts the batched steps of every policy (--no-progress hides it). A
+model acts in the action mode its zip or checkpoint records (`--action-mode pose` at training
+records pose; its actions read as rates would be another policy), and a row acting in pose
+says so; random, zero and the heuristic act in --action-mode (default rates), which also sets
+the mode of a model zip saved before 2026-12-24 (it records none), and is refused where a
+model records another.
 """
 
 from __future__ import annotations
@@ -42,7 +44,9 @@ def make_policy(spec: str, task: str, seed: int, action_mode: str | None = None)
         return "heuristic", make_heuristic(task, PanCore(1, task=task, action_mode=mode)), mode
     path = Path(spec)
     if not path.exists():
-        raise ValueError(f"policy must be one of {BUILTIN} or an existing model zip, got {spec!r}")
+        raise ValueError(f"policy must be one of {BUILTIN}, an existing model zip or RLlib checkpoint, got {spec!r}")
+    if path.is_dir():
+        return rllib_policy(path, task, action_mode)
     from agents.sb3 import SB3Policy, saved_env_settings
 
     settings = saved_env_settings(path)
@@ -54,6 +58,27 @@ def make_policy(spec: str, task: str, seed: int, action_mode: str | None = None)
         warnings.warn(f"{spec} was trained on {settings['task']}, evaluated on {task}", stacklevel=2)
     name = f"{path.stem} ({path.parent.name})" if path.stem == "model" else path.stem
     return name, SB3Policy.load(path), saved or mode
+
+
+def rllib_policy(path: Path, task: str, action_mode: str | None):
+    """(name, policy, mode) for an RLlib checkpoint folder, acting in the mode it records
+    (agents/rllib/checkpoints.py: rates where it records none)."""
+    if not (path / "rllib_checkpoint.json").is_file():
+        raise ValueError(f"{path} is a folder but not an RLlib checkpoint (no rllib_checkpoint.json)")
+    from agents.rllib import RLlibPolicy
+    from agents.rllib.checkpoints import checkpoint_run
+
+    run = checkpoint_run(path)
+    saved = run.get("action_mode", "rates")
+    if action_mode is not None and action_mode != saved:
+        raise ValueError(f"{path} was trained with action_mode={saved!r}; --action-mode {action_mode} would score "
+                         f"another policy (leave --action-mode out, or name {saved})")  # fmt: skip
+    if run.get("task", task) != task:
+        warnings.warn(f"{path} was trained on {run['task']}, evaluated on {task}", stacklevel=2)
+
+    run = path.parent.parent if path.parent.name == "checkpoints" else path.parent
+    name = f"{path.name} ({run.name})" if path.name != "checkpoint" else f"rllib ({run.name})"
+    return name, RLlibPolicy.load(path), saved
 
 
 class CountedPolicy:

@@ -9,7 +9,8 @@ granular-env installed on every node, or shipped with --ship-code):
 
 A run that dies keeps its checkpoints (every --checkpoint-freq env steps); `--resume
 runs/<run>/checkpoints/checkpoint_<steps>_steps` (or a run's checkpoint/) trains --timesteps
-more from one, with its run's curve and curriculum stage.
+more from one, with its run's curve and curriculum stage. `--action-mode pose` trains on
+target-pose actions; each checkpoint records its mode, and scripts/evaluate.py scores it in it.
 
 Each EnvRunner holds one native PanVectorEnv of --num-envs-per-env-runner pans. PPO's
 settings and Toss's and Serve's curricula are agents/hyperparameters.toml's, as scripts/train.py
@@ -28,6 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from agents.video import VIDEO_FORMATS  # noqa: E402
 from granular_env import ENV_IDS  # noqa: E402
+from granular_env.actions import ACTION_MODES  # noqa: E402
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -55,6 +57,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="train on the task as built (default: Toss and Serve through their "
                         "[curriculum.<task>] stages, agents/hyperparameters.toml)")
     p.add_argument("--randomize-material", action="store_true")
+    p.add_argument("--action-mode", choices=ACTION_MODES, default=None,
+                   help="the env's action_mode (default: rates, or with --resume the checkpoint's own)")
     p.add_argument("--eval-episodes", type=int, default=100, help="seeded evaluation episodes at the end (0: none)")
     p.add_argument("--no-video", action="store_true")
     p.add_argument("--video-format", choices=VIDEO_FORMATS, default="mp4")
@@ -73,6 +77,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error(f"--lr must be > 0, got {args.lr}")
     if args.resume is not None and not args.resume.is_dir():
         p.error(f"--resume: no such checkpoint folder {args.resume}")
+    if args.action_mode is None:
+        from agents.rllib.checkpoints import checkpoint_run
+
+        args.action_mode = checkpoint_run(args.resume).get("action_mode", "rates") if args.resume else "rates"
     return args
 
 
@@ -81,6 +89,8 @@ def main(argv: list[str] | None = None) -> int:
     from agents.rllib import train
 
     env_config = {"randomize_material": True} if args.randomize_material else {}
+    if args.action_mode != "rates":
+        env_config["action_mode"] = args.action_mode
     settings = {name: getattr(args, name) for name in ("train_batch_size", "minibatch_size", "num_epochs", "lr")}
     run_dir = train(args.task, args.timesteps, args.seed, num_env_runners=args.num_env_runners,
                     num_envs_per_env_runner=args.num_envs_per_env_runner, run_dir=args.run_dir,

@@ -29,6 +29,7 @@ def test_creator_builds_one_native_vector_env_with_distinct_seeds_per_runner():
     reference = PanVectorEnv(4, task="gather", task_options={"target_radius": 0.5})
     expected, _ = reference.reset(seed=[8, 9, 10, 11])  # pans 2 * 4 + i: no two runners share one
     np.testing.assert_array_equal(obs["grid"], expected["grid"])
+    assert make_env_creator("gather")({"num_envs": 2, "action_mode": "pose"}).unwrapped.core.action_mode == "pose"
     single = make_env_creator("toss")({})
     assert single.num_envs == 1 and single.unwrapped.task_name == "toss"
     with pytest.raises(ValueError, match=r"env_config: unknown key\(s\) \['colour'\]"):
@@ -312,6 +313,8 @@ def test_a_run_keeps_checkpoints_and_a_resumed_one_goes_on_from_its_state_curve_
     at; a run resumed from one trains `timesteps` more from the restored weights, with the
     first run's curve and curriculum stage up to those steps."""
     import json
+    import sys
+    from pathlib import Path
 
     from agents.rllib import RLlibPolicy, train
     from agents.rllib.checkpoints import RUN_JSON
@@ -327,7 +330,16 @@ def test_a_run_keeps_checkpoints_and_a_resumed_one_goes_on_from_its_state_curve_
     steps = [json.loads((path / RUN_JSON).read_text())["env_steps"] for path in saved]
     assert [path.name for path in saved] == [f"checkpoint_{n}_steps" for n in steps] and len(steps) == 2
     assert steps[0] >= 512 and steps[1] >= 1024 > steps[0]  # the first past each multiple of 512
-    assert json.loads((first / "checkpoint" / RUN_JSON).read_text()) == {"task": "toss", "env_steps": steps[1]}
+    record = {"task": "toss", "action_mode": "rates", "env_steps": steps[1]}
+    assert json.loads((first / "checkpoint" / RUN_JSON).read_text()) == record
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    from evaluate import evaluate_table, make_policy  # the evaluator takes a checkpoint folder
+
+    assert make_policy(str(saved[0]), "toss", 0)[::2] == (f"checkpoint_{steps[0]}_steps (first)", "rates")
+    table = evaluate_table("toss", [str(first / "checkpoint")], episodes=2, seed=0, num_envs=2)
+    assert "| toss | rllib (first) |" in table
+    with pytest.raises(ValueError, match="was trained with action_mode='rates'; --action-mode pose would score"):
+        make_policy(str(first / "checkpoint"), "toss", 0, action_mode="pose")
     # say the first run had reached the task as built at 300 env steps
     rows = read_curriculum_csv(first / "curriculum.csv", 10**9)
     write_curriculum_csv([*rows, (300, 1, {**rows[0][2], "landed_fraction": 0.6})], first / "curriculum.csv")
@@ -350,6 +362,8 @@ def test_a_run_keeps_checkpoints_and_a_resumed_one_goes_on_from_its_state_curve_
 
     with pytest.raises(ValueError, match="was trained on 'toss', not on task 'gather'"):
         train("gather", 256, run_dir=tmp_path / "third", resume=saved[0])
+    with pytest.raises(ValueError, match="was trained with action_mode='rates', and env_config asks for .*'pose'"):
+        train("toss", 256, run_dir=tmp_path / "third", resume=saved[0], env_config={"action_mode": "pose"})
     with pytest.raises(ValueError, match="resume must be a checkpoint folder of agents.rllib's train"):
         train("toss", 256, run_dir=tmp_path / "third", resume=tmp_path)
     (saved[0] / RUN_JSON).unlink()  # as if the run had died while saving it
@@ -366,8 +380,10 @@ def test_the_rllib_script_names_a_bad_resume_or_checkpoint_frequency(tmp_path, c
     from train_rllib import parse_args
 
     args = parse_args(["--resume", str(tmp_path), "--checkpoint-freq", "0"])
-    assert args.resume == tmp_path and args.checkpoint_freq == 0
+    assert args.resume == tmp_path and args.checkpoint_freq == 0 and args.action_mode == "rates"
     assert parse_args([]).checkpoint_freq == 50_000 and parse_args([]).resume is None
+    (tmp_path / "granular_env_run.json").write_text('{"task": "gather", "action_mode": "pose", "env_steps": 9}')
+    assert parse_args(["--resume", str(tmp_path)]).action_mode == "pose"  # a resume goes on in its own mode
     for argv, message in ((["--resume", str(tmp_path / "nope")], "--resume: no such checkpoint folder"),
                           (["--checkpoint-freq", "-1"], "--checkpoint-freq must be >= 0, got -1")):  # fmt: skip
         with pytest.raises(SystemExit):

@@ -29,6 +29,7 @@ PANVECTORENV_KEYS = frozenset(
         "randomize_material",
         "task_options",
         "max_episode_steps",
+        "action_mode",
     }
 )
 

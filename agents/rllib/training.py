@@ -111,7 +111,8 @@ def _planned(
     for name, value, low in (("timesteps", timesteps, 1), ("checkpoint_freq", checkpoint_freq, 0)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
             raise ValueError(f"{name} must be an int >= {low}, got {value!r}")
-    begun = checkpoint_steps(resume, task) if resume is not None else 0
+    mode = (env_config or {}).get("action_mode", "rates")
+    begun = checkpoint_steps(resume, task, mode) if resume is not None else 0
     stages = curriculum_arguments(task, curriculum)
     config = ppo_config(task, seed=seed, timesteps=begun + int(timesteps), env_config=env_config, **settings)
     check_stages(stages, config)
@@ -176,10 +177,10 @@ def _run(
         while steps < begun + timesteps:
             before, steps = steps, _iteration(algo, rows, run_dir, schedule, tasks, verbose)
             if checkpoint_freq and steps // checkpoint_freq > before // checkpoint_freq:
-                save_checkpoint(algo, checkpoint_path(run_dir, steps), _task_name(config), steps)
+                save_checkpoint(algo, checkpoint_path(run_dir, steps), _run_record(config), steps)
         elapsed = time.perf_counter() - start
         runners = env_runner_report(algo)
-        checkpoint = save_checkpoint(algo, run_dir / "checkpoint", _task_name(config), steps)
+        checkpoint = save_checkpoint(algo, run_dir / "checkpoint", _run_record(config), steps)
     finally:  # its actors stop with it, also when training fails (a caller's Ray goes on)
         algo.stop()
     return rows, elapsed, runners, checkpoint
@@ -206,6 +207,11 @@ def _iteration(algo: Any, rows: list, run_dir: Path, schedule: Any, tasks: Any, 
 
 def _task_name(config: Any) -> str:
     return config.env.rsplit("/", 1)[-1]
+
+
+def _run_record(config: Any) -> dict:
+    """What a checkpoint's policy acts in: the task and the EnvRunners' action_mode."""
+    return {"task": _task_name(config), "action_mode": dict(config.env_config).get("action_mode", "rates")}
 
 
 def check_stages(stages: dict | None, config: Any) -> None:
