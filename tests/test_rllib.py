@@ -389,3 +389,29 @@ def test_the_rllib_script_names_a_bad_resume_or_checkpoint_frequency(tmp_path, c
         with pytest.raises(SystemExit):
             parse_args(argv)
         assert message in capsys.readouterr().err
+
+
+def test_the_runs_own_evaluation_and_video_use_the_env_runners_env_options(tmp_path, monkeypatch):
+    """A pose-mode run is scored and filmed in pose mode (it had been scored in rates: another
+    policy), with the EnvRunners' other options, less their pan count."""
+    import agents.sb3
+    import agents.video
+    from agents.rllib import training as rllib_training
+
+    config = ppo_config("gather", num_envs_per_env_runner=4, env_config={"action_mode": "pose", "material": "sand"})
+    options = rllib_training._env_options(config)
+    assert options["action_mode"] == "pose" and options["material"] == "sand" and "num_envs" not in options
+    seen = {}
+
+    def fake_evaluate(policy, task, **kwargs):
+        seen["evaluate"] = kwargs
+        return {"mean_return": 1.0, "success_rate": 0.5, "episodes": kwargs["episodes"], "success_ci": (0.1, 0.9),
+                "return_ci": (0.5, 1.5), "spilled_fraction": 0.0, "spilled_ci": (0.0, 0.0)}  # fmt: skip
+
+    monkeypatch.setattr(agents.sb3, "evaluate", fake_evaluate)
+    monkeypatch.setattr(agents.video, "record_video", lambda policy, task, path, **kwargs: seen.update(video=kwargs))
+    rllib_training._write_run(tmp_path, "gather", [(1024, 1.0, 0.5, 3)], None, {"episodes": 2, **options},
+                              {"seed": 0, "format": "gif", **options}, "task=gather", (2.0, 0), [])  # fmt: skip
+    assert seen["evaluate"]["action_mode"] == "pose" and seen["evaluate"]["material"] == "sand"
+    assert seen["video"]["action_mode"] == "pose" and seen["video"]["format"] == "gif"
+    assert "steps_per_s=512 " in (tmp_path / "train.txt").read_text()

@@ -61,9 +61,9 @@ def train(
     Writes into run_dir (default runs/<task>-rllib-ppo-<seed>/) what agents.sb3's train
     does: checkpoint/ (the Algorithm; `RLlibPolicy.load` reads its RLModule), curve.csv and
     learning_curve.png (mean return and success rate of the last 100 ended episodes after
-    each iteration), eval.md (agents.sb3's evaluate on `evaluation_episodes` seeded
-    episodes, seeds 10,000 + k), eval.mp4 and train.txt (steps, seconds, env steps/s, which
-    nodes sampled). `curriculum` as agents.sb3's train's (True: the file's stages for Toss and
+    each iteration), eval.md (agents.sb3's evaluate, `evaluation_episodes` seeded episodes in
+    env_config's envs), eval.mp4, train.txt (steps, seconds, env steps/s, which nodes sampled).
+    `curriculum` as agents.sb3's train's (True: the file's stages for Toss and
     Serve, in curriculum.csv; False: none; a dict: StageSchedule's arguments), decided after
     each iteration on the episodes every EnvRunner ended (agents/rllib/curriculum.py).
     checkpoints/checkpoint_<steps>_steps/ each `checkpoint_freq` env steps (0: none) outlive a
@@ -72,13 +72,12 @@ def train(
     does; a decaying learning rate then ends at the resumed run's last step."""
     require_ray()
     import ray
-    import torch
+
+    from agents.sb3.curves import made_run_dir
 
     settings = {"num_env_runners": num_env_runners, "num_envs_per_env_runner": num_envs_per_env_runner, **ppo_kwargs}
     config, stages, begun = _planned(task, timesteps, seed, checkpoint_freq, resume, curriculum, settings, env_config)
-    run_dir = Path(run_dir) if run_dir is not None else Path("runs") / f"{task}-rllib-ppo-{seed}"
-    run_dir.mkdir(parents=True, exist_ok=True)
-    torch.set_num_threads(1)  # the learner here, as agents.sb3's: a second contends with numba's threads
+    run_dir = made_run_dir(run_dir, f"{task}-rllib-ppo-{seed}")
     started_ray = _start_ray(address, num_cpus, verbose, ship_code)
     try:
         resumed = (Path(resume), begun) if resume is not None else None
@@ -88,8 +87,9 @@ def train(
             ray.shutdown()
     run = f"task={task} algo=rllib-ppo seed={seed} timesteps={rows[-1][0]} num_env_runners={num_env_runners} "
     run += f"num_envs_per_env_runner={num_envs_per_env_runner}" + (f" resumed_at={begun}" if resume else "")
-    video_of = {"seed": seed, "format": video_format} if video else None
-    _write_run(run_dir, task, rows, RLlibPolicy.load(checkpoint), evaluation_episodes, video_of, run, (elapsed, begun),
+    video_of = {"seed": seed, "format": video_format, **_env_options(config)} if video else None
+    evaluation_of = {"episodes": evaluation_episodes, **_env_options(config)}
+    _write_run(run_dir, task, rows, RLlibPolicy.load(checkpoint), evaluation_of, video_of, run, (elapsed, begun),
                runners)  # fmt: skip
     return run_dir
 
@@ -156,9 +156,12 @@ def _run(
     starts at the first stage, and the schedule decides after each iteration (curriculum.csv at
     each change). `resume`: (a checkpoint folder, its env steps): the Algorithm restored from
     it goes on from there, with its run's curve and curriculum stage up to those steps."""
+    import torch
+
     from agents.sb3.curriculum import CURRICULUM_CSV, StageSchedule, read_curriculum_csv
     from agents.sb3.curves import earlier_run_dir, read_curve_csv
 
+    torch.set_num_threads(1)  # the learner here, as agents.sb3's: a second contends with numba's threads
     algo = config.build_algo()
     try:
         begun, earlier = 0, None
@@ -229,8 +232,13 @@ def _reference_task(config: Any) -> Any:
     and completed against it (`RunnerTasks`)."""
     from granular_env import PanVectorEnv
 
-    options = {key: value for key, value in dict(config.env_config).items() if key != "num_envs"}
-    return PanVectorEnv(1, task=_task_name(config), **options).task
+    return PanVectorEnv(1, task=_task_name(config), **_env_options(config)).task
+
+
+def _env_options(config: Any) -> dict:
+    """The EnvRunners' env options (env_config less its pan count): what the driver's own
+    envs (the reference task, the evaluation, the video) are built with."""
+    return {key: value for key, value in dict(config.env_config).items() if key != "num_envs"}
 
 
 def _ended(rows: list) -> list:
@@ -243,23 +251,24 @@ def _write_run(
     task: str,
     rows: list,
     policy: Any,
-    evaluation_episodes: int,
+    evaluation_of: dict,
     video_of: dict | None,
     run: str,
     timing: tuple[float, int],
     runners: list[dict],
 ) -> None:
-    """eval.md (with evaluation episodes), learning_curve.png, the video (`video_of`:
-    record_video's seed and format) and train.txt (`_run` has written curve.csv); `timing`:
-    (the seconds this run trained, the env steps it began at)."""
+    """eval.md (with `evaluation_of`'s episodes, in the envs its other keys build: the
+    EnvRunners' action_mode and options), learning_curve.png, the video (`video_of`:
+    record_video's seed, format and env options) and train.txt (`_run` has written
+    curve.csv); `timing`: (the seconds this run trained, the env steps it began at)."""
     from agents.sb3 import EVALUATION_SEED, curve_notes, evaluate, markdown_table, plot_learning_curve
     from agents.video import record_video
 
     steps = rows[-1][0]
     ended = _ended(rows)  # curve.csv: written by _run after every iteration
     eval_rows = []
-    if evaluation_episodes:
-        result = evaluate(policy, task, episodes=evaluation_episodes, seed=EVALUATION_SEED)
+    if evaluation_of["episodes"]:
+        result = evaluate(policy, task, seed=EVALUATION_SEED, **evaluation_of)
         (run_dir / "eval.md").write_text(markdown_table({"rllib ppo": result}, task) + "\n")
         eval_rows.append((steps, result["mean_return"], result["success_rate"], result["episodes"]))
     plotted = plot_learning_curve(ended, run_dir / "learning_curve.png", f"RLlib PPO on {ENV_IDS[task]}", eval_rows)

@@ -193,6 +193,13 @@ def reward_scale_path(model_zip: str | Path) -> Path:
     return path.with_name(REWARD_SCALE)
 
 
+def made_run_dir(run_dir: str | Path | None, name: str) -> Path:
+    """run_dir (default runs/<name>/), made where it is missing."""
+    path = Path(run_dir) if run_dir is not None else Path("runs") / name
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
 def earlier_run_dir(model_zip: str | Path) -> Path:
     """The run directory a saved model came from: its folder, or the run's for a checkpoint."""
     folder = Path(model_zip).parent

@@ -22,6 +22,7 @@ from .curriculum import CURRICULUM_CSV, SuccessCurriculum, curriculum_arguments,
 from .curves import (
     curve_notes,
     earlier_run_dir,
+    made_run_dir,
     make_callbacks,
     plot_learning_curve,
     read_earlier_curves,
@@ -78,7 +79,7 @@ def train(
     """
     _check_train_args(task, algo, timesteps, warm_start, resume, env_kwargs or {})
     options = curriculum_arguments(task, curriculum)
-    run_dir = _made_run_dir(run_dir, task, algo, seed)
+    run_dir = made_run_dir(run_dir, f"{task}-{algo}-{seed}")
     env_kwargs = with_shaping_discount(env_kwargs or {}, params_gamma(algo, num_envs, hyperparameters, task))
     venv = _make_venv(task, algo, num_envs, seed, hyperparameters, env_kwargs, resume)
     tb = str(run_dir / "tb") if tensorboard else None
@@ -111,13 +112,6 @@ def _check_train_args(
             raise ValueError("warm_start needs algo='ppo' and no resume")
     if resume is not None:
         _check_resume_mode(resume, env_kwargs)
-
-
-def _made_run_dir(run_dir: str | Path | None, task: str, algo: str, seed: int) -> Path:
-    """run_dir (default runs/<task>-<algo>-<seed>/), made where it is missing."""
-    path = Path(run_dir) if run_dir is not None else Path("runs") / f"{task}-{algo}-{seed}"
-    path.mkdir(parents=True, exist_ok=True)
-    return path
 
 
 def _check_resume_mode(resume: str | Path, env_kwargs: dict) -> None:
