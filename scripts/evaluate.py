@@ -106,11 +106,16 @@ def evaluate_table(task: str, specs, episodes: int, seed: int, num_envs: int = 5
     max_steps = granular_env.TASKS[task].max_episode_steps
     batch = min(num_envs, episodes)
     steps = -(-episodes // batch) * max_steps  # batched steps per policy
+    policies = {}  # every policy is made (and its mode checked) before any is run
+    for spec in specs:
+        name, policy, mode = make_policy(spec, task, seed, action_mode)
+        name += " [pose]" if mode == "pose" else ""
+        if name in policies:  # the same spec twice, or two runs whose folders share a name
+            name = f"{name} ({spec})" if f"{name} ({spec})" not in policies else f"{name} #{len(policies) + 1}"
+        policies[name] = (policy, mode)
     rows = {}
     with tqdm(total=steps * len(specs), desc=f"evaluating {task}", unit="step", disable=not progress) as bar:
-        for spec in specs:
-            name, policy, mode = make_policy(spec, task, seed, action_mode)
-            name += " [pose]" if mode == "pose" else ""
+        for name, (policy, mode) in policies.items():
             bar.set_postfix(policy=name)
             rows[name] = evaluate(CountedPolicy(policy, bar), task, episodes=episodes, seed=seed, num_envs=num_envs,
                                   action_mode=mode)  # fmt: skip
@@ -129,7 +134,8 @@ def main(argv=None) -> int:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     parser.add_argument("--action-mode", choices=ACTION_MODES, default=None,
                         help="the env's action_mode for random, zero, the heuristic and a model zip "
-                             "that records none (default rates); a zip that records one acts in it")  # fmt: skip
+                             "that records none (default rates); a zip or RLlib checkpoint that records "
+                             "one acts in it")  # fmt: skip
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error("--episodes must be >= 1")

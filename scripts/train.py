@@ -32,7 +32,7 @@ from granular_env.actions import ACTION_MODES  # noqa: E402
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--task", choices=TASKS, default="gather")
+    parser.add_argument("--task", choices=TASKS, default=None, help="default: gather, or with --resume its task")
     parser.add_argument("--algo", choices=ALGOS, default="ppo")
     parser.add_argument("--timesteps", type=int, default=200_000)
     parser.add_argument("--seed", type=int, default=0)
@@ -85,12 +85,16 @@ def main(argv=None) -> int:
         parser.error(f"--eval-episodes must be >= 0, got {args.eval_episodes}")
     if args.resume is not None and not args.resume.exists():
         parser.error(f"--resume: no such file {args.resume}")
-    if args.action_mode is None:
-        try:
-            saved = saved_env_settings(args.resume) if args.resume is not None else {}
-        except ValueError as exc:
-            parser.error(f"--resume: {exc}")
-        args.action_mode = saved.get("action_mode", "rates")
+    try:  # a resume goes on with its zip's task and action mode unless they are named, and only with them
+        saved = saved_env_settings(args.resume) if args.resume is not None else {}
+    except ValueError as exc:
+        parser.error(f"--resume: {exc}")
+    args.task = args.task or saved.get("task", "gather")
+    args.action_mode = args.action_mode or saved.get("action_mode", "rates")
+    for name in ("task", "action_mode"):
+        asked = getattr(args, name)
+        if saved.get(name, asked) != asked:
+            parser.error(f"--resume: {args.resume} was trained with {name} {saved[name]!r}, not {asked!r}")
 
     def numbers(items, flag):
         out = {}

@@ -9,14 +9,15 @@ granular-env installed on every node, or shipped with --ship-code):
 
 A run that dies keeps its checkpoints (every --checkpoint-freq env steps); `--resume
 runs/<run>/checkpoints/checkpoint_<steps>_steps` (or a run's checkpoint/) trains --timesteps
-more from one, with its run's curve and curriculum stage. `--action-mode pose` trains on
+more from one, with its run's curve and curriculum stage (and its task and action mode, unless
+named); back into the run folder it came from only where that holds no later checkpoint. `--action-mode pose` trains on
 target-pose actions; each checkpoint records its mode, and scripts/evaluate.py scores it in it.
 
 Each EnvRunner holds one native PanVectorEnv of --num-envs-per-env-runner pans. PPO's
 settings and Toss's and Serve's curricula are agents/hyperparameters.toml's, as scripts/train.py
 trains with. Writes runs/<task>-rllib-ppo-<seed>/ (checkpoint/, curve.csv, learning_curve.png,
-checkpoints/, eval.md, eval.mp4, train.txt with the env steps/s and which nodes sampled, and
-curriculum.csv where the task has a curriculum).
+checkpoints/ unless --checkpoint-freq 0, eval.md, eval.mp4, train.txt with the env steps/s and
+which nodes sampled, and curriculum.csv where the task has a curriculum).
 """
 
 from __future__ import annotations
@@ -34,7 +35,8 @@ from granular_env.actions import ACTION_MODES  # noqa: E402
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--task", choices=tuple(ENV_IDS), default="gather")
+    p.add_argument("--task", choices=tuple(ENV_IDS), default=None,
+                   help="default: gather, or with --resume the checkpoint's task")
     p.add_argument("--timesteps", type=int, default=300_000, help="env steps (at least; whole iterations)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--num-env-runners", type=int, default=1, help="remote EnvRunners (0: sample in the driver)")
@@ -77,10 +79,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error(f"--lr must be > 0, got {args.lr}")
     if args.resume is not None and not args.resume.is_dir():
         p.error(f"--resume: no such checkpoint folder {args.resume}")
-    if args.action_mode is None:
-        from agents.rllib.checkpoints import checkpoint_run
+    from agents.rllib.checkpoints import checkpoint_run, checkpoint_steps
 
-        args.action_mode = checkpoint_run(args.resume).get("action_mode", "rates") if args.resume else "rates"
+    try:  # a resume goes on with its checkpoint's task and mode unless they are named
+        run = checkpoint_run(args.resume) if args.resume is not None else {}
+        args.task = args.task or run.get("task", "gather")
+        args.action_mode = args.action_mode or run.get("action_mode", "rates")
+        if args.resume is not None:
+            checkpoint_steps(args.resume, args.task, args.action_mode)
+    except ValueError as exc:
+        p.error(f"--resume: {exc}")
     return args
 
 

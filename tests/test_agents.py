@@ -376,7 +376,7 @@ def test_policy_kwargs_give_sb3s_adam_settings_fused_and_name_a_bad_algo():
         torch.testing.assert_close(a, b, rtol=1e-6, atol=1e-7)
 
 
-def test_the_evaluator_runs_every_policy_in_the_action_mode_it_is_given():
+def test_the_evaluator_runs_every_policy_in_the_action_mode_it_is_given(monkeypatch):
     """A model trained on target poses is scored on target poses (`--action-mode pose`): the
     scripted controller steers in either mode, and the same actions read as rates or as poses
     are different policies."""
@@ -395,3 +395,12 @@ def test_the_evaluator_runs_every_policy_in_the_action_mode_it_is_given():
         evaluate_table("gather", ["random"], episodes=4, seed=10, num_envs=4)  # fmt: skip
     with pytest.raises(SystemExit):
         main(["--action-mode", "torque", "--episodes", "1"])
+    twice = evaluate_table("gather", ["zero", "zero"], episodes=2, seed=10, num_envs=2)
+    assert "| gather | zero |" in twice and "| gather | zero (zero) |" in twice  # two rows, not one over the other
+    import agents.sb3
+
+    ran = []
+    monkeypatch.setattr(agents.sb3, "evaluate", lambda *args, **kwargs: ran.append(args))
+    with pytest.raises(ValueError, match="policy must be one of"):
+        evaluate_table("gather", ["zero", "no/such/model.zip"], episodes=2, seed=10, num_envs=2)
+    assert ran == []  # a bad policy is refused before any policy has run

@@ -72,7 +72,7 @@ def test_a_resumed_checkpoint_takes_its_own_reward_scale_and_an_old_model_warns(
     assert model.get_env().ret_rms.count == pytest.approx(256, abs=1e-3)
 
 
-def test_a_zip_records_its_action_mode_and_the_evaluator_and_a_resume_keep_to_it(tmp_path, monkeypatch):
+def test_a_zip_records_its_action_mode_and_the_evaluator_and_a_resume_keep_to_it(tmp_path, monkeypatch, capsys):
     """A model's actions mean something in one action mode: its zips (the model and each
     checkpoint) record it, the evaluator scores the model in it and refuses another, and a
     resumed run must train in it; a zip saved before the record acts in the mode asked for."""
@@ -97,20 +97,32 @@ def test_a_zip_records_its_action_mode_and_the_evaluator_and_a_resume_keep_to_it
     table = evaluate_table("toss", ["zero", str(run / "model.zip")], episodes=2, seed=0, num_envs=2)
     assert "| toss | zero |" in table and "| toss | model (pose) [pose] |" in table
 
-    with pytest.raises(ValueError, match="action_mode='rates', but the model at .* was trained with action_mode='pose"):
+    with pytest.raises(ValueError, match="action_mode='rates' .*, but the model at .* was trained with .*'pose"):
         _train(tmp_path / "resumed", resume=run / "model.zip")
     assert not (tmp_path / "resumed").exists()  # refused before the run's folder was made
     resumed, _ = _train(tmp_path / "resumed", resume=run / "model.zip", env_kwargs={"action_mode": "pose"})
     assert resumed.get_env().unwrapped.venv.core.action_mode == "pose"
-    import train as train_script  # scripts/train.py: --resume without --action-mode goes on in the zip's
+    with pytest.raises(ValueError, match="trained on task 'toss', not 'gather'"):
+        train("gather", "ppo", 256, run_dir=tmp_path / "other", resume=run / "model.zip",
+              env_kwargs={"action_mode": "pose"})
+    # back into its own folder from a checkpoint older than the folder's others: their history is not the new run's
+    with pytest.raises(ValueError, match=r"holds checkpoints saved after it \(at \[256\] env steps\)"):
+        _train(run, resume=run / "checkpoints" / "model_128_steps.zip", env_kwargs={"action_mode": "pose"})
+    import train as train_script  # scripts/train.py: --resume goes on with the zip's task and mode
 
     asked = []
     (tmp_path / "train.txt").write_text("a stand-in run\n")
-    monkeypatch.setattr(train_script, "train", lambda *a, **kw: asked.append(kw["env_kwargs"]) or (None, tmp_path))
+    monkeypatch.setattr(train_script, "train", lambda *a, **kw: asked.append((a[0], kw["env_kwargs"])) or (0, tmp_path))
     resume = ["--resume", str(run / "model.zip")]
-    for argv, mode in ((resume, "pose"), ([], "rates"), (["--action-mode", "pose"], "pose")):
+    cases = ((resume, "toss", "pose"), ([], "gather", "rates"), (["--action-mode", "pose"], "gather", "pose"))
+    for argv, task, mode in cases:
         train_script.main(argv)
-        assert asked.pop() == {"action_mode": mode}, argv
+        assert asked.pop() == (task, {"action_mode": mode}), argv
+    for argv, message in ((["--task", "gather"], "trained with task 'toss', not 'gather'"),
+                          (["--action-mode", "rates"], "trained with action_mode 'pose', not 'rates'")):  # fmt: skip
+        with pytest.raises(SystemExit):
+            train_script.main(resume + argv)
+        assert message in capsys.readouterr().err
 
     delattr(model, "granular_env_settings")  # as a zip saved before 2026-12-24
     model.save(tmp_path / "old.zip")

@@ -360,9 +360,16 @@ def test_a_run_keeps_checkpoints_and_a_resumed_one_goes_on_from_its_state_curve_
     drift = max(float((before[k] - after[k]).abs().max()) for k in before)
     assert 0 < drift < 0.05
 
+    # back into its own folder: from its final checkpoint it goes on (the checkpoint saved over stays whole
+    # until the new one is), from an older one it is refused (the folder's later checkpoints are another history)
+    train("toss", 256, run_dir=first, resume=first / "checkpoint", **common)
+    assert json.loads((first / "checkpoint" / RUN_JSON).read_text())["env_steps"] == steps[1] + 256
+    assert sorted(path.name for path in first.iterdir() if "checkpoint" in path.name) == ["checkpoint", "checkpoints"]
+    with pytest.raises(ValueError, match=rf"holds checkpoints saved after it \(at \[{steps[1]}\] env steps"):
+        train("toss", 256, run_dir=first, resume=saved[0], **common)
     with pytest.raises(ValueError, match="was trained on 'toss', not on task 'gather'"):
         train("gather", 256, run_dir=tmp_path / "third", resume=saved[0])
-    with pytest.raises(ValueError, match="was trained with action_mode='rates', and env_config asks for .*'pose'"):
+    with pytest.raises(ValueError, match="was trained with action_mode='rates', and env_config .* asks for .*'pose'"):
         train("toss", 256, run_dir=tmp_path / "third", resume=saved[0], env_config={"action_mode": "pose"})
     with pytest.raises(ValueError, match="resume must be a checkpoint folder of agents.rllib's train"):
         train("toss", 256, run_dir=tmp_path / "third", resume=tmp_path)
@@ -379,13 +386,18 @@ def test_the_rllib_script_names_a_bad_resume_or_checkpoint_frequency(tmp_path, c
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
     from train_rllib import parse_args
 
-    args = parse_args(["--resume", str(tmp_path), "--checkpoint-freq", "0"])
-    assert args.resume == tmp_path and args.checkpoint_freq == 0 and args.action_mode == "rates"
     assert parse_args([]).checkpoint_freq == 50_000 and parse_args([]).resume is None
-    (tmp_path / "granular_env_run.json").write_text('{"task": "gather", "action_mode": "pose", "env_steps": 9}')
-    assert parse_args(["--resume", str(tmp_path)]).action_mode == "pose"  # a resume goes on in its own mode
+    assert (parse_args([]).task, parse_args([]).action_mode) == ("gather", "rates")
+    (tmp_path / "rllib_checkpoint.json").write_text("{}")  # a stand-in checkpoint folder
+    (tmp_path / "granular_env_run.json").write_text('{"task": "toss", "action_mode": "pose", "env_steps": 9}')
+    args = parse_args(["--resume", str(tmp_path), "--checkpoint-freq", "0"])
+    assert args.resume == tmp_path and args.checkpoint_freq == 0
+    assert (args.task, args.action_mode) == ("toss", "pose")  # a resume goes on with its own task and mode
+    resume = ["--resume", str(tmp_path)]
     for argv, message in ((["--resume", str(tmp_path / "nope")], "--resume: no such checkpoint folder"),
-                          (["--checkpoint-freq", "-1"], "--checkpoint-freq must be >= 0, got -1")):  # fmt: skip
+                          (["--checkpoint-freq", "-1"], "--checkpoint-freq must be >= 0, got -1"),
+                          ([*resume, "--task", "gather"], "was trained on 'toss', not on task 'gather'"),
+                          ([*resume, "--action-mode", "rates"], "--action-mode) asks for")):  # fmt: skip
         with pytest.raises(SystemExit):
             parse_args(argv)
         assert message in capsys.readouterr().err
@@ -410,8 +422,42 @@ def test_the_runs_own_evaluation_and_video_use_the_env_runners_env_options(tmp_p
 
     monkeypatch.setattr(agents.sb3, "evaluate", fake_evaluate)
     monkeypatch.setattr(agents.video, "record_video", lambda policy, task, path, **kwargs: seen.update(video=kwargs))
-    rllib_training._write_run(tmp_path, "gather", [(1024, 1.0, 0.5, 3)], None, {"episodes": 2, **options},
-                              {"seed": 0, "format": "gif", **options}, "task=gather", (2.0, 0), [])  # fmt: skip
+    # train() itself, with the training stood in for (no Ray): what it hands the evaluation and the video
+    monkeypatch.setattr(rllib_training, "_start_ray", lambda *args: False)
+    monkeypatch.setattr(rllib_training, "_run", lambda *args: ([(1024, 1.0, 0.5, 3)], 2.0, [], tmp_path / "checkpoint"))
+    monkeypatch.setattr(rllib_training.RLlibPolicy, "load", classmethod(lambda cls, path: "a policy"))
+    rllib_training.train("gather", 1024, run_dir=tmp_path, evaluation_episodes=2, video_format="gif",
+                         env_config={"action_mode": "pose", "material": "sand"})  # fmt: skip
     assert seen["evaluate"]["action_mode"] == "pose" and seen["evaluate"]["material"] == "sand"
+    assert seen["evaluate"]["episodes"] == 2 and "num_envs" not in seen["evaluate"]
     assert seen["video"]["action_mode"] == "pose" and seen["video"]["format"] == "gif"
     assert "steps_per_s=512 " in (tmp_path / "train.txt").read_text()
+
+
+def test_a_checkpoint_saved_over_stays_whole_until_the_new_one_is(tmp_path):
+    """A run killed while saving over its checkpoint (a resumed run's final save, where it came
+    from) leaves the old checkpoint as it was, and the next save goes through."""
+    from agents.rllib.checkpoints import checkpoint_run, checkpoint_steps, save_checkpoint
+
+    class Algo:
+        def __init__(self, dies=False):
+            self.dies = dies
+
+        def save_to_path(self, path):
+            path.mkdir(parents=True)
+            (path / "rllib_checkpoint.json").write_text("{}")
+            if self.dies:
+                raise KeyboardInterrupt  # a signal in the middle of RLlib's files
+            return str(path)
+
+    run = {"task": "toss", "action_mode": "rates"}
+    save_checkpoint(Algo(), tmp_path / "checkpoint", run, 100)
+    with pytest.raises(KeyboardInterrupt):
+        save_checkpoint(Algo(dies=True), tmp_path / "checkpoint", run, 200)
+    assert checkpoint_steps(tmp_path / "checkpoint", "toss") == 100
+    assert save_checkpoint(Algo(), tmp_path / "checkpoint", run, 300) == (tmp_path / "checkpoint").resolve()
+    assert checkpoint_run(tmp_path / "checkpoint")["env_steps"] == 300
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["checkpoint"]
+    (tmp_path / "checkpoint" / "granular_env_run.json").write_text('{"task": "toss"}')
+    with pytest.raises(ValueError, match="granular_env_run.json is not a run record of agents.rllib's train"):
+        checkpoint_steps(tmp_path / "checkpoint", "toss")

@@ -4,6 +4,7 @@ env steps it was saved at, and read back (checked) to resume or evaluate it."""
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -20,21 +21,37 @@ def checkpoint_path(run_dir: Path, steps: int) -> Path:
 
 
 def save_checkpoint(algo: Any, path: Path, run: dict, steps: int) -> Path:
-    """Save `algo` (RLlib's `save_to_path`) at `path`, then its RUN_JSON (`run`: the task and
-    action_mode, with the env steps); the folder saved."""
+    """Save `algo` (RLlib's `save_to_path`) and then its RUN_JSON (`run`: the task and
+    action_mode, with the env steps) beside `path`, then put it at `path`: a checkpoint saved
+    over (a resumed run's final one, where it came from) stays whole until the new one is."""
     from agents.sb3.curves import write_lines_atomically
 
-    (Path(path) / RUN_JSON).unlink(missing_ok=True)  # a folder saved over is unfinished until its new one
-    saved = Path(algo.save_to_path(Path(path).resolve()))
+    final = Path(path).resolve()
+    part, old = final.with_name(final.name + ".part"), final.with_name(final.name + ".old")
+    shutil.rmtree(part, ignore_errors=True)
+    saved = Path(algo.save_to_path(part))
     write_lines_atomically(saved / RUN_JSON, [json.dumps({**run, "env_steps": int(steps)})])
-    return saved
+    if final.exists():
+        shutil.rmtree(old, ignore_errors=True)
+        final.rename(old)
+    saved.rename(final)
+    shutil.rmtree(old, ignore_errors=True)
+    return final
 
 
 def checkpoint_run(path: str | Path) -> dict:
-    """A checkpoint's RUN_JSON ({} where it has none); "action_mode" is "rates" where it names
-    none (agents.rllib trained in rates only before 2026-12-24)."""
+    """A checkpoint's RUN_JSON ({} where it has none), or a ValueError that names it where it
+    cannot be read; "action_mode" is "rates" where it names none (agents.rllib trained in
+    rates only before 2026-12-24)."""
     record = Path(path) / RUN_JSON
-    return {"action_mode": "rates", **json.loads(record.read_text())} if record.is_file() else {}
+    if not record.is_file():
+        return {}
+    try:
+        run = json.loads(record.read_text())
+        steps = int(run["env_steps"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ValueError(f"{record} is not a run record of agents.rllib's train ({exc!r})") from exc
+    return {"action_mode": "rates", **run, "env_steps": steps}
 
 
 def checkpoint_steps(resume: str | Path, task: str, action_mode: str = "rates") -> int:
@@ -54,5 +71,5 @@ def checkpoint_steps(resume: str | Path, task: str, action_mode: str = "rates") 
         raise ValueError(f"resume: {str(resume)!r} was trained on {run.get('task')!r}, not on task {task!r}")
     if run["action_mode"] != action_mode:
         raise ValueError(f"resume: {str(resume)!r} was trained with action_mode={run['action_mode']!r}, and "
-                         f"env_config asks for action_mode={action_mode!r}")  # fmt: skip
-    return int(run["env_steps"])
+                         f"env_config (train_rllib.py --action-mode) asks for action_mode={action_mode!r}")  # fmt: skip
+    return run["env_steps"]

@@ -73,11 +73,9 @@ def train(
     require_ray()
     import ray
 
-    from agents.sb3.curves import made_run_dir
-
     settings = {"num_env_runners": num_env_runners, "num_envs_per_env_runner": num_envs_per_env_runner, **ppo_kwargs}
-    config, stages, begun = _planned(task, timesteps, seed, checkpoint_freq, resume, curriculum, settings, env_config)
-    run_dir = made_run_dir(run_dir, f"{task}-rllib-ppo-{seed}")
+    config, stages, begun, run_dir = _planned(task, timesteps, seed, checkpoint_freq, resume, curriculum, settings,
+                                              env_config, run_dir)  # fmt: skip
     started_ray = _start_ray(address, num_cpus, verbose, ship_code)
     try:
         resumed = (Path(resume), begun) if resume is not None else None
@@ -103,10 +101,13 @@ def _planned(
     curriculum: Any,
     settings: dict,
     env_config: dict | None,
-) -> tuple[Any, dict | None, int]:
+    run_dir: str | Path | None,
+) -> tuple[Any, dict | None, int, Path]:
     """(the PPOConfig, the curriculum's StageSchedule arguments or None, the env steps a resumed
-    checkpoint was saved at or 0), every argument checked before Ray starts."""
+    checkpoint was saved at or 0, the run folder, made), every argument checked before Ray
+    starts (a resume into its own folder by `check_resume_folder`)."""
     from agents.sb3.curriculum import curriculum_arguments
+    from agents.sb3.curves import check_resume_folder, made_run_dir
 
     for name, value, low in (("timesteps", timesteps, 1), ("checkpoint_freq", checkpoint_freq, 0)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
@@ -116,7 +117,10 @@ def _planned(
     stages = curriculum_arguments(task, curriculum)
     config = ppo_config(task, seed=seed, timesteps=begun + int(timesteps), env_config=env_config, **settings)
     check_stages(stages, config)
-    return config, stages, begun
+    folder = made_run_dir(run_dir, f"{task}-rllib-ppo-{seed}")
+    if resume is not None:
+        check_resume_folder(resume, folder, begun)
+    return config, stages, begun, folder
 
 
 def _start_ray(address: str | None, num_cpus: int | None, verbose: bool, ship_code: bool) -> bool:

@@ -4,6 +4,7 @@ CSV, their plot and train.txt's notes on them (agents/rllib/training.py writes t
 from __future__ import annotations
 
 import os
+import re
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -204,6 +205,22 @@ def earlier_run_dir(model_zip: str | Path) -> Path:
     """The run directory a saved model came from: its folder, or the run's for a checkpoint."""
     folder = Path(model_zip).parent
     return folder.parent if folder.name == "checkpoints" else folder
+
+
+def check_resume_folder(resume: str | Path, run_dir: str | Path, steps: int) -> None:
+    """ValueError where a run resumed from `resume` (saved at `steps` env steps) would write into
+    the run folder it came from while that holds checkpoints saved after those steps: their
+    history is not the new run's, which would rewrite the folder's curves and keep them."""
+    folder = Path(run_dir) / "checkpoints"
+    if Path(run_dir).resolve() != earlier_run_dir(resume).resolve() or not folder.is_dir():
+        return
+    names = (re.fullmatch(r"(?:model|checkpoint)_(\d+)_steps(?:\.zip)?", path.name) for path in folder.iterdir())
+    later = sorted(int(m.group(1)) for m in names if m is not None and int(m.group(1)) > steps)
+    if later:
+        raise ValueError(
+            f"resume: {str(resume)!r} was saved at {steps} env steps, but run_dir {str(run_dir)!r} holds checkpoints "
+            f"saved after it (at {later} env steps): resume into another run_dir, or remove those"
+        )
 
 
 def curve_notes(eval_rows: Any, plotted: bool, timesteps: int) -> str:

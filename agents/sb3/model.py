@@ -71,18 +71,22 @@ def trained_env_settings(model: Any) -> dict:
     return dict(settings) if isinstance(settings, dict) else {}
 
 
-def saved_env_settings(path: str | Path) -> dict:
-    """The settings recorded in a saved model zip, read without loading the model ({} where it
-    records none); a missing or unreadable file raises a ValueError that names it."""
+def saved_model_data(path: str | Path) -> dict:
+    """A saved model zip's JSON "data" entry (its plain attributes), read without loading the
+    model; a missing or unreadable file raises a ValueError that names it."""
     path = Path(path)
     if not path.exists() and path.with_suffix(".zip").exists():
         path = path.with_suffix(".zip")
     try:
         with zipfile.ZipFile(path) as archive:
-            data = json.loads(archive.read("data"))
+            return dict(json.loads(archive.read("data")))
     except (OSError, KeyError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
         raise ValueError(f"{path} is not a saved SB3 model zip: {exc}") from exc
-    settings = data.get(ENV_SETTINGS)
+
+
+def saved_env_settings(path: str | Path) -> dict:
+    """The settings recorded in a saved model zip ({} where it records none; `saved_model_data`)."""
+    settings = saved_model_data(path).get(ENV_SETTINGS)
     return dict(settings) if isinstance(settings, dict) else {}
 
 

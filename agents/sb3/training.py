@@ -20,6 +20,7 @@ from granular_env import ENV_IDS
 from .checks import ALGOS, check_task
 from .curriculum import CURRICULUM_CSV, SuccessCurriculum, curriculum_arguments, read_curriculum_csv
 from .curves import (
+    check_resume_folder,
     curve_notes,
     earlier_run_dir,
     made_run_dir,
@@ -30,7 +31,7 @@ from .curves import (
 )
 from .extractor import policy_kwargs
 from .hyperparameters import default_extractor, default_hyperparameters, params_gamma, with_shaping_discount
-from .model import SB3Policy, record_env_settings, saved_env_settings
+from .model import ENV_SETTINGS, SB3Policy, record_env_settings, saved_model_data
 from .vec_env import PanSB3VecEnv
 from .warm_start import pretrain_from_policy
 
@@ -68,8 +69,8 @@ def train(
     episodes: none), learning_curve.png (both against env steps; train.txt says why when there
     is nothing to plot), eval.mp4 (or eval.gif with video_format="gif": one seeded episode); the
     CSVs grow as it runs; the zips record the task and action_mode (`record_env_settings`).
-    `resume` continues a saved model zip in the action_mode it records: its reward scale, and
-    its run's curves and curriculum stage up to its steps.
+    `resume` continues a saved model zip of `task` in its action_mode (`_check_resume`): its
+    reward scale, and its run's curves and curriculum stage up to its steps.
     `warm_start="heuristic"` (PPO, new models only) first clones the task's scripted controller
     into the policy (`pretrain_from_policy`, options in `warm_start_kwargs`) and saves that
     model as checkpoints/model_0_steps.zip before PPO fine-tunes it. `curriculum`: True trains
@@ -79,7 +80,7 @@ def train(
     """
     _check_train_args(task, algo, timesteps, warm_start, resume, env_kwargs or {})
     options = curriculum_arguments(task, curriculum)
-    run_dir = made_run_dir(run_dir, f"{task}-{algo}-{seed}")
+    run_dir = _run_folder(run_dir, f"{task}-{algo}-{seed}", resume)
     env_kwargs = with_shaping_discount(env_kwargs or {}, params_gamma(algo, num_envs, hyperparameters, task))
     venv = _make_venv(task, algo, num_envs, seed, hyperparameters, env_kwargs, resume)
     tb = str(run_dir / "tb") if tensorboard else None
@@ -111,19 +112,32 @@ def _check_train_args(
         if algo != "ppo" or resume is not None:
             raise ValueError("warm_start needs algo='ppo' and no resume")
     if resume is not None:
-        _check_resume_mode(resume, env_kwargs)
+        _check_resume(resume, task, env_kwargs)
 
 
-def _check_resume_mode(resume: str | Path, env_kwargs: dict) -> None:
-    """A resumed model goes on in the action_mode its zip records (one saved without a record
-    goes on in the mode asked for)."""
-    saved = saved_env_settings(resume).get("action_mode")
-    asked = env_kwargs.get("action_mode", "rates")
+def _run_folder(run_dir: str | Path | None, name: str, resume: str | Path | None) -> Path:
+    """`made_run_dir`, with a resume into its own folder checked at the zip's env steps
+    (`check_resume_folder`)."""
+    path = made_run_dir(run_dir, name)
+    if resume is not None:
+        check_resume_folder(resume, path, int(saved_model_data(resume).get("num_timesteps", 0)))
+    return path
+
+
+def _check_resume(resume: str | Path, task: str, env_kwargs: dict) -> None:
+    """A resumed model goes on with the task and in the action_mode its zip records (one saved
+    without a record, in those asked for)."""
+    data = saved_model_data(resume)
+    record = data.get(ENV_SETTINGS)
+    recorded: dict = record if isinstance(record, dict) else {}
+    saved, asked = recorded.get("action_mode"), env_kwargs.get("action_mode", "rates")
     if saved is not None and asked != saved:
         raise ValueError(
-            f"env_kwargs action_mode={asked!r}, but the model at {resume} was trained with "
-            f"action_mode={saved!r}: resume it with action_mode={saved!r}"
+            f"env_kwargs action_mode={asked!r} (train.py --action-mode), but the model at {resume} was trained "
+            f"with action_mode={saved!r}: resume it with action_mode={saved!r}"
         )
+    if recorded.get("task", task) != task:
+        raise ValueError(f"resume: the model at {resume} was trained on task {recorded['task']!r}, not {task!r}")
 
 
 def _make_venv(
