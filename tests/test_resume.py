@@ -133,3 +133,27 @@ def test_a_zip_records_its_action_mode_and_the_evaluator_and_a_resume_keep_to_it
     (tmp_path / "broken.zip").write_text("not a zip")
     with pytest.raises(ValueError, match="broken.zip is not a saved SB3 model zip"):
         saved_env_settings(tmp_path / "broken.zip")
+
+
+def test_a_model_saved_over_stays_whole_until_the_new_one_is(tmp_path):
+    """A run killed while saving over the model.zip it resumed from keeps the old one (and its
+    reward scale) whole; the next save goes through."""
+    from pathlib import Path
+
+    class Saves:
+        def __init__(self, text, dies=False):
+            self.text, self.dies = text, dies
+
+        def save(self, path):
+            Path(path).write_text(self.text[:3])
+            if self.dies:
+                raise KeyboardInterrupt  # a signal in the middle of the write
+            Path(path).write_text(self.text)
+
+    model = tmp_path / "model.zip"
+    training_module._save(Saves("old model"), Saves("old scale"), model)
+    with pytest.raises(KeyboardInterrupt):
+        training_module._save(Saves("new model", dies=True), Saves("new scale"), model)
+    assert model.read_text() == "old model" and reward_scale_path(model).read_text() == "old scale"
+    training_module._save(Saves("new model"), Saves("new scale"), model)
+    assert model.read_text() == "new model" and reward_scale_path(model).read_text() == "new scale"

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 import warnings
 from pathlib import Path
@@ -155,9 +156,13 @@ def _make_venv(
 
 
 def _save(model: Any, venv: Any, path: Path) -> None:
-    """The model at `path` and its reward scale beside it (`reward_scale_path`)."""
-    model.save(path)
-    venv.save(reward_scale_path(path))
+    """The model at `path` and its reward scale beside it (`reward_scale_path`), each written
+    beside its place and then renamed onto it: a run killed while saving over the model it was
+    resumed from keeps that model whole."""
+    for target, write in ((path, model.save), (reward_scale_path(path), venv.save)):
+        part = target.with_name(f"{target.stem}.part{target.suffix}")  # SB3 keeps a .zip suffix as given
+        write(part)
+        os.replace(part, target)
 
 
 def _restore_reward_scale(venv: Any, resume: str | Path) -> None:
