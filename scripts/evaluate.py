@@ -49,13 +49,7 @@ def make_policy(spec: str, task: str, seed: int, action_mode: str | None = None)
         return rllib_policy(path, task, action_mode)
     from agents.sb3 import SB3Policy, saved_env_settings
 
-    settings = saved_env_settings(path)
-    saved = settings.get("action_mode")
-    if saved is not None and action_mode is not None and saved != action_mode:
-        raise ValueError(f"{spec} was trained with action_mode={saved!r}; --action-mode {action_mode} would score "
-                         f"another policy (leave --action-mode out, or name {saved})")  # fmt: skip
-    if settings.get("task", task) != task:
-        warnings.warn(f"{spec} was trained on {settings['task']}, evaluated on {task}", stacklevel=2)
+    saved = recorded_mode(spec, saved_env_settings(path), task, action_mode)
     name = f"{path.stem} ({path.parent.name})" if path.stem == "model" else path.stem
     return name, SB3Policy.load(path), saved or mode
 
@@ -67,18 +61,24 @@ def rllib_policy(path: Path, task: str, action_mode: str | None):
         raise ValueError(f"{path} is a folder but not an RLlib checkpoint (no rllib_checkpoint.json)")
     from agents.rllib import RLlibPolicy
     from agents.rllib.checkpoints import checkpoint_run
+    from agents.sb3.curves import earlier_run_dir
 
-    run = checkpoint_run(path)
-    saved = run.get("action_mode", "rates")
-    if action_mode is not None and action_mode != saved:
-        raise ValueError(f"{path} was trained with action_mode={saved!r}; --action-mode {action_mode} would score "
-                         f"another policy (leave --action-mode out, or name {saved})")  # fmt: skip
-    if run.get("task", task) != task:
-        warnings.warn(f"{path} was trained on {run['task']}, evaluated on {task}", stacklevel=2)
-
-    run = path.parent.parent if path.parent.name == "checkpoints" else path.parent
-    name = f"{path.name} ({run.name})" if path.name != "checkpoint" else f"rllib ({run.name})"
+    saved = recorded_mode(str(path), {"action_mode": "rates", **checkpoint_run(path)}, task, action_mode)
+    run = earlier_run_dir(path).name
+    name = f"{path.name} ({run})" if path.name != "checkpoint" else f"rllib ({run})"
     return name, RLlibPolicy.load(path), saved
+
+
+def recorded_mode(spec: str, record: dict, task: str, action_mode: str | None) -> str | None:
+    """The action mode a model's `record` (its task and mode) names, or None; a ValueError
+    where `action_mode` names another, a warning where it was trained on another task."""
+    saved = record.get("action_mode")
+    if saved is not None and action_mode is not None and saved != action_mode:
+        raise ValueError(f"{spec} was trained with action_mode={saved!r}; --action-mode {action_mode} would score "
+                         f"another policy (leave --action-mode out, or name {saved})")  # fmt: skip
+    if record.get("task", task) != task:
+        warnings.warn(f"{spec} was trained on {record['task']}, evaluated on {task}", stacklevel=3)
+    return saved
 
 
 class CountedPolicy:

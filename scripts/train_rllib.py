@@ -10,8 +10,9 @@ granular-env installed on every node, or shipped with --ship-code):
 A run that dies keeps its checkpoints (every --checkpoint-freq env steps); `--resume
 runs/<run>/checkpoints/checkpoint_<steps>_steps` (or a run's checkpoint/) trains --timesteps
 more from one, with its run's curve and curriculum stage (and its task and action mode, unless
-named); back into the run folder it came from only where that holds no later checkpoint. `--action-mode pose` trains on
-target-pose actions; each checkpoint records its mode, and scripts/evaluate.py scores it in it.
+named); back into the run folder it came from only where that holds no later checkpoint.
+`--action-mode pose` trains on target-pose actions; each checkpoint records its mode, and
+scripts/evaluate.py scores it in it.
 
 Each EnvRunner holds one native PanVectorEnv of --num-envs-per-env-runner pans. PPO's
 settings and Toss's and Serve's curricula are agents/hyperparameters.toml's, as scripts/train.py

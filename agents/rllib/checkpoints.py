@@ -61,12 +61,12 @@ def checkpoint_steps(resume: str | Path, task: str, action_mode: str = "rates") 
     where = "run_dir/checkpoint or run_dir/checkpoints/checkpoint_<steps>_steps"
     if not (path / "rllib_checkpoint.json").is_file():
         raise ValueError(f"resume must be a checkpoint folder of agents.rllib's train ({where}), got {str(resume)!r}")
-    if not (path / RUN_JSON).is_file():
+    run = checkpoint_run(path)
+    if not run:
         raise ValueError(
             f"resume: {str(resume)!r} has no {RUN_JSON}: its save did not finish, or it was saved before "
             "2026-12-24 or not by agents.rllib's train, so its env steps are unknown"
         )
-    run = checkpoint_run(path)
     if run.get("task") != task:
         raise ValueError(f"resume: {str(resume)!r} was trained on {run.get('task')!r}, not on task {task!r}")
     if run["action_mode"] != action_mode:

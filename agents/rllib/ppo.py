@@ -131,12 +131,16 @@ def ppo_config(
 
 def _check_arguments(num_env_runners: Any, num_envs_per_env_runner: Any, settings: dict) -> None:
     """The counts are ints, num_env_runners >= 0, the rest >= 1."""
-    counts = {
-        "num_env_runners": num_env_runners,
-        "num_envs_per_env_runner": num_envs_per_env_runner,
-        **{name: settings.get(name) for name in ("train_batch_size", "minibatch_size", "num_epochs")},
-    }
-    for name, value in counts.items():
-        low = 0 if name == "num_env_runners" else 1
+    check_counts(
+        num_env_runners=(num_env_runners, 0),
+        num_envs_per_env_runner=(num_envs_per_env_runner, 1),
+        **{name: (settings.get(name), 1) for name in ("train_batch_size", "minibatch_size", "num_epochs")},
+    )
+
+
+def check_counts(**counts: tuple[Any, int]) -> None:
+    """ValueError naming the first of `counts` (name=(value, lowest allowed)) that is not an int
+    at or above its lowest."""
+    for name, (value, low) in counts.items():
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
             raise ValueError(f"{name} must be an int >= {low}, got {value!r}")

@@ -16,7 +16,7 @@ from .checks import require_ray
 from .cluster import LOOPBACK_HOSTS, env_runner_report, use_loopback_only, worker_runtime_env
 from .curriculum import RunnerTasks
 from .module import RLlibPolicy
-from .ppo import ppo_config
+from .ppo import check_counts, ppo_config
 
 
 def result_row(result: dict) -> tuple[int, float, float, int]:
@@ -109,9 +109,7 @@ def _planned(
     from agents.sb3.curriculum import curriculum_arguments
     from agents.sb3.curves import check_resume_folder, made_run_dir
 
-    for name, value, low in (("timesteps", timesteps, 1), ("checkpoint_freq", checkpoint_freq, 0)):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-            raise ValueError(f"{name} must be an int >= {low}, got {value!r}")
+    check_counts(timesteps=(timesteps, 1), checkpoint_freq=(checkpoint_freq, 0))
     mode = (env_config or {}).get("action_mode", "rates")
     begun = checkpoint_steps(resume, task, mode) if resume is not None else 0
     stages = curriculum_arguments(task, curriculum)

@@ -32,7 +32,7 @@ from .curves import (
 )
 from .extractor import policy_kwargs
 from .hyperparameters import default_extractor, default_hyperparameters, params_gamma, with_shaping_discount
-from .model import ENV_SETTINGS, SB3Policy, record_env_settings, saved_model_data
+from .model import SB3Policy, record_env_settings, saved_env_settings, saved_model_data
 from .vec_env import PanSB3VecEnv
 from .warm_start import pretrain_from_policy
 
@@ -128,9 +128,7 @@ def _run_folder(run_dir: str | Path | None, name: str, resume: str | Path | None
 def _check_resume(resume: str | Path, task: str, env_kwargs: dict) -> None:
     """A resumed model goes on with the task and in the action_mode its zip records (one saved
     without a record, in those asked for)."""
-    data = saved_model_data(resume)
-    record = data.get(ENV_SETTINGS)
-    recorded: dict = record if isinstance(record, dict) else {}
+    recorded = saved_env_settings(resume)
     saved, asked = recorded.get("action_mode"), env_kwargs.get("action_mode", "rates")
     if saved is not None and asked != saved:
         raise ValueError(
