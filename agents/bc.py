@@ -21,6 +21,8 @@ from typing import Any
 
 import numpy as np
 
+from granular_env.checks import check_int
+
 
 def _torch():
     try:
@@ -160,8 +162,7 @@ def train_bc(
     """Fit a BCPolicy to the dataset's actions (MSE); `history` holds (train, validation) loss per epoch.
     progress: a tqdm bar of epochs on stderr."""
     torch = _torch()
-    if isinstance(epochs, bool) or not isinstance(epochs, int) or epochs < 1:
-        raise ValueError(f"epochs must be an int >= 1, got {epochs!r}")
+    check_int("epochs", epochs, 1)
     if not 0 <= validation_fraction < 1:
         raise ValueError(f"validation_fraction must be in [0, 1), got {validation_fraction!r}")
     if threads is not None:

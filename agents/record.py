@@ -62,6 +62,7 @@ from agents.datasets import (
     recording_metadata,
 )
 from agents.teleop.control import DeviceDisconnected
+from granular_env.checks import check_int
 
 __all__ = [
     "CODE_PERMALINK",
@@ -263,8 +264,7 @@ def _collector(env: gym.Env, policy: Any, dataset_id: str | None, episodes: Any,
     """(collector, ender): the env that records (a minari.DataCollector; the bare wrapper when
     only playing) and the wrapper under it that ends an episode on request; checks the inputs."""
     minari = _minari()
-    if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes < 1:
-        raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
+    check_int("episodes", episodes, 1)
     if not callable(getattr(policy, "act", None)):
         raise TypeError(f"policy must have act(obs) (agents.policy.Policy), got {type(policy).__name__}")
     ender = EndEpisodeOnRequest(env)

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from granular_env import ENV_IDS
+from granular_env.checks import check_int, is_real
 
 VIDEO_FORMATS = ("mp4", "gif")
 DEFAULT_FORMAT = "mp4"
@@ -63,8 +64,7 @@ def write_video(path: str | Path, frames: Iterable[np.ndarray], fps: float = 30,
     MP4 is H.264 in yuv420p, which needs an even width and height: frames of odd size get
     their last row or column repeated (the pan's frames are 269 x 341 pixels, so its MP4s
     are 270 x 342). GIF frame delays are whole hundredths of a second (30 fps plays as 33.3)."""
-    if isinstance(fps, bool) or not isinstance(fps, (int, float, np.integer, np.floating)) \
-            or not math.isfinite(fps) or fps <= 0:
+    if not is_real(fps) or not math.isfinite(fps) or fps <= 0:
         raise ValueError(f"fps must be a finite number > 0, got {fps!r}")
     target = video_path(path, format)
     imageio = _imageio()
@@ -101,8 +101,8 @@ def record_video(policy: Any, task: str, path: str | Path, seed: int = 0, max_fr
 
     if task not in ENV_IDS:
         raise ValueError(f"task must be one of {sorted(ENV_IDS)}, got {task!r}")
-    if max_frames is not None and (isinstance(max_frames, bool) or not isinstance(max_frames, int) or max_frames < 1):
-        raise ValueError(f"max_frames must be None or an int >= 1, got {max_frames!r}")
+    if max_frames is not None:
+        check_int("max_frames", max_frames, 1, note=" or None")
     target = video_path(path, format)  # a bad path fails before the episode is run
     env = gym.make(ENV_IDS[task], render_mode="rgb_array", **env_kwargs)
     frames = []

@@ -8,10 +8,9 @@ the inverse, for controllers and key maps that think in strengths.
 
 from __future__ import annotations
 
-import numbers
-
 import numpy as np
 
+from .checks import is_real
 from .sim.layout import Layout
 
 ACTION = Layout("action", tilt=2, flick=1)  # tilt: (pitch, roll)
@@ -35,11 +34,7 @@ def check_action_mode(action_mode: object) -> str:
 
 def check_flick_threshold(threshold: object) -> float:
     """threshold as a float, or ValueError unless it is a real number (numpy scalars too) in [0, 1)."""
-    if (
-        isinstance(threshold, (bool, np.bool_))
-        or not isinstance(threshold, numbers.Real)
-        or not 0.0 <= float(threshold) < 1.0
-    ):
+    if not is_real(threshold) or not 0.0 <= float(threshold) < 1.0:
         raise ValueError(f"flick_threshold must be a number in [0, 1), got {threshold!r}")
     return float(threshold)
 
@@ -47,7 +42,7 @@ def check_flick_threshold(threshold: object) -> float:
 def flick_action(strength: float, threshold: float = FLICK_THRESHOLD) -> float:
     """The action value a[A_FLICK] that flicks with `strength` in (0, 1] (0: no flick, 0.0) under
     `threshold`."""
-    if isinstance(strength, bool) or not isinstance(strength, numbers.Real) or not 0.0 <= strength <= 1.0:
+    if not is_real(strength) or not 0.0 <= strength <= 1.0:
         raise ValueError(f"strength must be a number in [0, 1], got {strength!r}")
     return float(flick_actions(np.array([strength], dtype=float), threshold)[0])
 

@@ -11,13 +11,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import numbers
 from typing import Any
 
 import numpy as np
 from gymnasium import spaces
 
 from .actions import ACTION_SIZE, FLICK_THRESHOLD, check_action_mode, check_flick_threshold
+from .checks import check_int, is_real
 from .kernels import split_action, split_actions, task_kernels
 from .materials import Material, as_material
 from .observation import K_EPISODE_STEPS, OBS_CONSTS, OBS_GRID, STATE_SIZE
@@ -44,10 +44,6 @@ GRID_MAX = 4.0  # obs grid clip, in wall heights
 COMMON_RESET_OPTIONS = frozenset({"volume", "heights", "pose"})
 FIRST_ENV = 0  # PanEnv's one env
 READOUT_SUMS = 1  # the field sums' place in the read-out's inputs (`PanCore._readout_inputs`)
-
-
-def _is_integer(value) -> bool:
-    return isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_))
 
 
 def as_real_array(values: Any, name: str, dtype: Any = None) -> np.ndarray:
@@ -83,14 +79,14 @@ def _env_params(params) -> SimParams:
 
 
 def _check_core_arguments(radius_cells, randomize_material, task_options, max_episode_steps) -> None:
-    if isinstance(radius_cells, bool) or not isinstance(radius_cells, (int, float, np.integer, np.floating)):
+    if not is_real(radius_cells):
         raise TypeError(f"radius_cells must be a number (presets {ROUND_PRESETS}), got {type(radius_cells).__name__}")
     if not isinstance(randomize_material, bool):
         raise TypeError(f"randomize_material must be a bool, got {type(randomize_material).__name__}")
     if task_options is not None and not isinstance(task_options, dict):
         raise TypeError(f"task_options must be a dict, got {type(task_options).__name__}")
-    if max_episode_steps is not None and not (_is_integer(max_episode_steps) and max_episode_steps >= 1):
-        raise ValueError(f"max_episode_steps must be an int >= 1 or None (the task's), got {max_episode_steps!r}")
+    if max_episode_steps is not None:
+        check_int("max_episode_steps", max_episode_steps, 1, note=" or None (the task's)")
 
 
 class PanCore:
@@ -204,11 +200,7 @@ class PanCore:
 
     # --- reset ---------------------------------------------------------------------------
     def check_volume(self, name: str, volume: Any) -> None:
-        if (
-            isinstance(volume, (bool, np.bool_))
-            or not isinstance(volume, numbers.Real)
-            or not (math.isfinite(volume) and 0 < float(volume) <= self.max_volume)
-        ):
+        if not is_real(volume) or not (math.isfinite(volume) and 0 < float(volume) <= self.max_volume):
             raise ValueError(
                 f"{name} must be a volume in (0, {self.max_volume:.3g}] m^3 (the pan filled "
                 f"{GRID_MAX:g} wall heights deep), got {volume!r}"

@@ -10,6 +10,8 @@ import math
 from dataclasses import asdict, dataclass, replace
 from typing import Any
 
+from .checks import is_real
+
 
 @dataclass(frozen=True)
 class Material:
@@ -41,7 +43,7 @@ class Material:
         }
         for key, (lo, hi, lo_closed) in checks.items():
             value = getattr(self, key)
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
+            if not is_real(value):
                 raise TypeError(f"Material.{key} must be a number, got {type(value).__name__}")
             ok = math.isfinite(value) and (value >= lo if lo_closed else value > lo) and value <= hi
             if key == "angle_of_repose":

@@ -12,6 +12,8 @@ from functools import cached_property
 
 import numpy as np
 
+from .checks import is_int, is_real
+
 # Circle presets: the paper's grids of 317, 529 and 901 cells are exactly the lattice points
 # within 10, 13 and 17 cells of a centre; 21 stands in for its 1343-cell pan (MODEL.md s.1).
 ROUND_PRESETS = (10, 13, 17, 21)
@@ -21,7 +23,7 @@ DEFAULT_WALL_HEIGHT_M = 0.05  # 5 cm side wall, typical of a 26 cm frying pan
 
 
 def _check_positive(name: str, value: float) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+    if not is_real(value):
         raise TypeError(f"{name} must be a number, got {type(value).__name__}")
     value = float(value)
     if not np.isfinite(value) or value <= 0:
@@ -95,7 +97,7 @@ class Pan:
         radius 10/13/17/21 give 317/529/901/1373 cells (the paper's 317/529/901/~1343).
         The bottom `diameter` (m) spans 2 * radius_cells + 1 cells.
         """
-        if isinstance(radius_cells, bool) or not isinstance(radius_cells, (int, float, np.integer, np.floating)):
+        if not is_real(radius_cells):
             raise TypeError(f"radius_cells must be a number, got {type(radius_cells).__name__}")
         if not np.isfinite(radius_cells) or radius_cells < 2:
             raise ValueError(f"radius_cells must be >= 2, got {radius_cells}")
@@ -122,7 +124,7 @@ class Pan:
     ) -> Pan:
         """A rectangular pan (a tamagoyaki or sheet pan) of width x depth cells."""
         for name, value in (("width_cells", width_cells), ("depth_cells", depth_cells)):
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+            if not is_int(value):
                 raise TypeError(f"{name} must be an int, got {type(value).__name__}")
             if value < 3:
                 raise ValueError(f"{name} must be >= 3, got {value}")

@@ -15,6 +15,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
+from .checks import check_int, is_int
 from .core import PanCore
 from .env import make_rngs
 
@@ -82,8 +83,7 @@ class PanVectorEnv(gym.vector.VectorEnv):
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         **kwargs: Any,
     ) -> None:
-        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
-            raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
+        check_int("num_envs", num_envs, 1)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         try:
@@ -144,7 +144,7 @@ class PanVectorEnv(gym.vector.VectorEnv):
                 if len(seed) != self.num_envs:
                     raise ValueError(f"seed: got {len(seed)} seeds for {self.num_envs} envs")
                 seeds = [None if s is None else int(s) for s in seed]
-            elif isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+            elif is_int(seed):
                 seeds = [int(seed) + i for i in range(self.num_envs)]
             else:
                 raise TypeError(f"seed must be an int, a list of ints or None, got {type(seed).__name__}")

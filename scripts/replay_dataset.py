@@ -18,6 +18,8 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import numpy as np  # noqa: E402
 
+from granular_env.checks import is_int
+
 
 def replay_episode(env, episode, seed, frames=None):
     """Rewards from replaying one EpisodeData's actions after reset(seed=seed)."""
@@ -68,7 +70,7 @@ def replay_dataset(dataset_id: str, episodes=None, video=None, atol: float = 0.0
     dataset = minari.load_dataset(dataset_id)
     total = dataset.total_episodes
     ids = list(range(total)) if episodes is None else list(episodes)
-    bad = [i for i in ids if isinstance(i, bool) or not isinstance(i, (int, np.integer)) or not 0 <= i < total]
+    bad = [i for i in ids if not is_int(i) or not 0 <= i < total]
     if bad:
         raise DatasetError(f"episodes {bad} out of range: {dataset_id!r} has {total} episode(s), "
                            f"indices 0..{total - 1}")

@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from granular_env import ENV_IDS
+from granular_env.checks import is_int
 
 from .checks import require_ray
 
@@ -54,7 +55,7 @@ def _runner_env(env: Any) -> Any:
             self.outcomes: collections.deque[bool] = collections.deque(maxlen=MAX_OUTCOMES)
 
         def reset(self, *, seed: Any = None, options: dict | None = None) -> Any:
-            if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+            if is_int(seed):
                 seed = [int(seed) * self.num_envs + i for i in range(self.num_envs)]
             return self.env.reset(seed=seed, options=options)
 

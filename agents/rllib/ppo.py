@@ -5,9 +5,8 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
-
 from granular_env import ENV_IDS
+from granular_env.checks import check_int, is_int
 
 from .checks import require_ray
 from .envs import RLLIB_ENV_IDS, register_envs
@@ -62,7 +61,7 @@ def file_ppo_settings(task: str, timesteps: int | None = None, **training: Any) 
         raise ValueError(f"clip_param {settings['clip_param']!r}: RLlib's PPO takes a constant clip_param")
     if isinstance(settings.get("lr"), str):
         start = linear_start("lr", settings["lr"])
-        if isinstance(timesteps, bool) or not isinstance(timesteps, (int, np.integer)) or timesteps < 1:
+        if not is_int(timesteps) or timesteps < 1:
             raise ValueError(f"the {task!r} learning rate {settings['lr']!r} is a schedule: timesteps (an int >= 1) "
                              f"sets its end, got {timesteps!r}")  # fmt: skip
         settings["lr"] = [[0, start], [int(timesteps), 0.0]]
@@ -142,5 +141,4 @@ def check_counts(**counts: tuple[Any, int]) -> None:
     """ValueError naming the first of `counts` (name=(value, lowest allowed)) that is not an int
     at or above its lowest."""
     for name, (value, low) in counts.items():
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-            raise ValueError(f"{name} must be an int >= {low}, got {value!r}")
+        check_int(name, value, low)

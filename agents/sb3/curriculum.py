@@ -24,6 +24,8 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
+from granular_env.checks import check_int, is_real
+
 from .curves import write_lines_atomically
 from .hyperparameters import default_curriculum
 
@@ -44,15 +46,12 @@ def check_curriculum(stages: Any, advance: Any, window: Any, retreat: Any = None
         raise ValueError(f"stages must be a non-empty list of non-empty dicts of task options, got {stages!r}")
     for stage in stages:
         for name, value in stage.items():
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            if not is_real(value) or not math.isfinite(value):
                 raise ValueError(f"stages: option {name!r} must be a number, got {value!r}")
-    if isinstance(advance, bool) or not isinstance(advance, (int, float)) or not 0 < advance <= 1:
+    if not is_real(advance) or not 0 < advance <= 1:
         raise ValueError(f"advance must be a success rate in (0, 1], got {advance!r}")
-    if isinstance(window, bool) or not isinstance(window, int) or window < 1:
-        raise ValueError(f"window must be an int >= 1 (episodes), got {window!r}")
-    if retreat is not None and (
-        isinstance(retreat, bool) or not isinstance(retreat, (int, float)) or not 0 <= retreat < advance
-    ):
+    check_int("window", window, 1, note=" (episodes)")
+    if retreat is not None and (not is_real(retreat) or not 0 <= retreat < advance):
         raise ValueError(f"retreat must be None or a success rate in [0, advance={advance!r}), got {retreat!r}")
 
 

@@ -13,6 +13,8 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 
+from granular_env.checks import check_int
+
 from .evaluation import VALIDATION_SEED, run_episodes
 from .model import SB3Policy
 
@@ -120,10 +122,8 @@ def make_callbacks(
         name_prefix="model",
         save_vecnormalize=True,  # the reward scale beside each checkpoint (`reward_scale_path`)
     )
-    if isinstance(eval_episodes, bool) or not isinstance(eval_episodes, int) or eval_episodes < 0:
-        raise ValueError(f"eval_episodes must be an int >= 0, got {eval_episodes!r}")
-    if isinstance(eval_freq, bool) or not isinstance(eval_freq, int) or eval_freq < 1:
-        raise ValueError(f"eval_freq must be an int >= 1 (env steps), got {eval_freq!r}")
+    check_int("eval_episodes", eval_episodes, 0)
+    check_int("eval_freq", eval_freq, 1, note=" (env steps)")
     earlier = earlier or {}
     evaluation = None
     if task is not None and eval_episodes > 0:

@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from granular_env.actions import ACTION_SIZE
+from granular_env.checks import check_int
 
 from .checks import check_task
 
@@ -51,8 +52,7 @@ def run_episodes(
     from granular_env import PanVectorEnv
 
     check_task(task)
-    if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes < 1:
-        raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
+    check_int("episodes", episodes, 1)
     if not hasattr(policy, "act"):
         raise TypeError(f"policy must have an act(obs) method, got {type(policy).__name__}")
     batch = int(min(num_envs, episodes))

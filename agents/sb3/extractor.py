@@ -7,6 +7,8 @@ import functools
 from collections.abc import Sequence
 from typing import Any
 
+from granular_env.checks import check_int, is_int
+
 from .checks import require_sb3
 
 
@@ -54,10 +56,9 @@ def block_mean(x: Any, k: int) -> Any:
 def _check_grid_arguments(pool: Any, channels: Any) -> None:
     """ValueError unless pool is an int >= 1 and channels a list or tuple of ints >= 1. Saved
     models' extractors call this by name when they are built again on loading."""
-    if isinstance(pool, bool) or not isinstance(pool, int) or pool < 1:
-        raise ValueError(f"pool must be an int >= 1 (cells a side of the averaged blocks), got {pool!r}")
+    check_int("pool", pool, 1, note=" (cells a side of the averaged blocks)")
     widths = channels if isinstance(channels, (list, tuple)) else None
-    if widths is None or not all(isinstance(w, int) and not isinstance(w, bool) and w >= 1 for w in widths):
+    if widths is None or not all(is_int(w) and w >= 1 for w in widths):
         allowed = "a list or tuple of ints >= 1 (convolution widths; () for none)"
         raise ValueError(f"channels must be {allowed}, got {channels!r}")
 

@@ -9,7 +9,6 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.callbacks import CallbackList
@@ -17,6 +16,7 @@ from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
 from agents.video import record_video
 from granular_env import ENV_IDS
+from granular_env.checks import check_int
 
 from .checks import ALGOS, check_task
 from .curriculum import CURRICULUM_CSV, SuccessCurriculum, curriculum_arguments, read_curriculum_csv
@@ -105,8 +105,7 @@ def _check_train_args(
     check_task(task)
     if algo not in ALGOS:
         raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
-    if isinstance(timesteps, bool) or not isinstance(timesteps, (int, np.integer)) or timesteps < 1:
-        raise ValueError(f"timesteps must be an int >= 1, got {timesteps!r}")
+    check_int("timesteps", timesteps, 1)
     if warm_start is not None:
         if warm_start != "heuristic":
             raise ValueError(f"warm_start must be None or 'heuristic', got {warm_start!r}")

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from granular_env.checks import is_real
 from granular_env.env import CTRL_DT
 from granular_env.observation import OBS_POSE
 from granular_env.sim import SimParams
@@ -33,11 +34,7 @@ class DeviceDisconnected(RuntimeError):
 
 def check_control_params(max_tilt: float, max_tilt_rate: float, ctrl_dt: float) -> None:
     for name, value in (("max_tilt", max_tilt), ("max_tilt_rate", max_tilt_rate), ("ctrl_dt", ctrl_dt)):
-        if (
-            isinstance(value, bool)
-            or not isinstance(value, (int, float, np.floating))
-            or not (math.isfinite(value) and value > 0)
-        ):
+        if not is_real(value) or not (math.isfinite(value) and value > 0):
             raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
     if max_tilt >= math.pi / 2:
         raise ValueError(f"max_tilt must be < pi/2 rad, got {max_tilt!r}")

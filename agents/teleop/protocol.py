@@ -32,6 +32,8 @@ from typing import Any
 
 import numpy as np
 
+from granular_env.checks import check_int
+
 VENDOR_ID = 0x057E
 PRODUCT_IDS = (0x0306, 0x0330)
 
@@ -218,8 +220,7 @@ def mode_report(mode: int = MODE_BUTTONS_ACCEL, continuous: bool = True, rumble:
 
 def leds_report(mask: int, rumble: bool = False) -> bytes:
     """`11 LL`: LEDs 1-4 from bits 0-3 of `mask` (sent in the high nibble)."""
-    if not (isinstance(mask, (int, np.integer)) and 0 <= mask <= 0xF):
-        raise ValueError(f"mask must be an int in 0..15 (bit i = LED i+1), got {mask!r}")
+    check_int("mask", mask, 0, 0xF, note=" (bit i = LED i+1)")
     return bytes([OUT_LEDS, (int(mask) << 4) | _rumble(rumble)])
 
 

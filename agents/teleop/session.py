@@ -34,6 +34,8 @@ import warnings
 from dataclasses import dataclass
 from typing import Any
 
+from granular_env.checks import is_int
+
 from .control import DEFAULT_CTRL_DT, DeviceDisconnected
 from .protocol import (
     ABS_RX,
@@ -176,7 +178,7 @@ def parse_calibration_header(text: str) -> Calibration:
     for name in ("zero", "one_g"):
         value = spec[name]
         if not (isinstance(value, list) and len(value) == 3
-                and all(isinstance(v, int) and not isinstance(v, bool) for v in value)
+                and all(is_int(v) for v in value)
                 and all(COUNT_RANGE[0] <= v <= COUNT_RANGE[1] for v in value)):
             lo, hi = COUNT_RANGE
             raise ValueError(f"calibration.{name} must be 3 integer 10-bit counts in {lo}..{hi}, got {value!r}")

@@ -9,6 +9,7 @@ import math
 
 import numpy as np
 
+from ..checks import check_int, is_real
 from ..pan import Pan
 from .collapse import SURFACES
 from .params import SimParams
@@ -16,20 +17,14 @@ from .step import COLLAPSE_MODES, TRANSPORTS
 
 
 def is_positive_number(value) -> bool:
-    return bool(
-        isinstance(value, (int, float, np.integer, np.floating))
-        and not isinstance(value, bool)
-        and np.isfinite(value)
-        and value > 0
-    )
+    return bool(is_real(value) and np.isfinite(value) and value > 0)
 
 
 def checked_options(pan, num_envs, transport, collapse, surface, params, pour_volume, track_tracer):
     """PanSimulator's options checked; returns (collapse, params) with their defaults filled in."""
     if not isinstance(pan, Pan):
         raise TypeError(f"pan must be a Pan, got {type(pan).__name__}")
-    if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
-        raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
+    check_int("num_envs", num_envs, 1)
     if not isinstance(transport, str) or transport not in TRANSPORTS:
         raise ValueError(f"transport must be one of {sorted(TRANSPORTS)}, got {transport!r}")
     if collapse is None:
@@ -103,6 +98,5 @@ def checked_step_inputs(tilt_rate, flick, substeps, B: int) -> tuple[np.ndarray,
         if not (strength.min() >= 0.0 and strength.max() <= 1.0):  # NaN fails both
             raise ValueError("flick must be finite and in [0, 1]")
         strength = np.ascontiguousarray(strength)
-    if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
-        raise ValueError(f"substeps must be an int >= 1, got {substeps!r}")
+    check_int("substeps", substeps, 1)
     return np.ascontiguousarray(rates), strength

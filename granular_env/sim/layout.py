@@ -22,6 +22,8 @@ from __future__ import annotations
 
 from numba import njit
 
+from ..checks import is_int
+
 
 class Layout:
     """Consecutive named fields of one packed axis: `Layout(name, field=width, ...)`.
@@ -37,7 +39,7 @@ class Layout:
         self._fields: dict[str, tuple[int, int]] = {}
         start = 0
         for field, width in widths.items():
-            if not isinstance(width, int) or isinstance(width, bool) or width < 1:
+            if not is_int(width) or width < 1:
                 raise ValueError(f"layout {name!r}: field {field!r} needs a positive int width, got {width!r}")
             self._fields[field] = (start, width)
             start += width

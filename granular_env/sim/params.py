@@ -7,11 +7,11 @@ mix materials (domain randomisation) without a Python loop over pans.
 from __future__ import annotations
 
 import math
-import numbers
 from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from ..checks import check_int, is_real
 from ..materials import Material
 from .packed import PARAM_ROW
 
@@ -121,7 +121,7 @@ class SimParams:
     def __post_init__(self):
         for key, (lo, lo_closed, hi, hi_closed) in _RANGES.items():
             value = getattr(self, key)
-            if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+            if not is_real(value):
                 raise TypeError(f"SimParams.{key} must be a number, got {type(value).__name__}")
             if type(value) is not DefaultStep:
                 value = float(value)  # numpy scalars, Fractions: plain floats from here on
@@ -133,9 +133,7 @@ class SimParams:
                 raise ValueError(f"SimParams.{key} must be in {allowed}{_UNITS.get(key, '')}, got {value!r}")
         for key, high in _INT_RANGES.items():
             value = getattr(self, key)
-            if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral) or not 1 <= value <= high:
-                raise ValueError(f"SimParams.{key} must be an int in 1..{high}, got {value!r}")
-            object.__setattr__(self, key, int(value))
+            object.__setattr__(self, key, check_int(f"SimParams.{key}", value, 1, high))
 
     @property
     def names_sim_dt(self) -> bool:

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..checks import is_real
 from .packed import PLATE_ROW
 
 # The plate's geometry row (packed.PLATE_ROW), as the kernels read it.
@@ -34,7 +35,7 @@ class Plate:
     def __post_init__(self):
         for key in ("angle", "gap", "radius"):
             value = getattr(self, key)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+            if not is_real(value):
                 raise TypeError(f"Plate.{key} must be a number, got {type(value).__name__}")
             if not math.isfinite(value):
                 raise ValueError(f"Plate.{key} must be finite, got {value!r}")

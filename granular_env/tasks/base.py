@@ -33,12 +33,12 @@ success with no rice in the air, and only if terminate_on_success.
 
 from __future__ import annotations
 
-import numbers
 from typing import Any
 
 import numpy as np
 from numba import njit, prange
 
+from ..checks import is_real
 from ..observation import (
     TASK_EXTRAS,
     TASK_OBSERVED,
@@ -101,14 +101,9 @@ def task_layout(name: str, base: Layout, **fields: int) -> Layout:
     return Layout(name, **{field: base.width(field) for field in base.fields}, **fields)
 
 
-def is_number(value) -> bool:
-    """A real number (numpy scalars included), not a bool."""
-    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
-
-
 def check_fraction(name: str, value, zero_allowed: bool) -> None:
     """ValueError unless value is a number in [0, 1] (or (0, 1] when zero is not allowed)."""
-    if not is_number(value) or not ((value >= 0 if zero_allowed else value > 0) and value <= 1):
+    if not is_real(value) or not ((value >= 0 if zero_allowed else value > 0) and value <= 1):
         raise ValueError(f"{name} must be in {'[' if zero_allowed else '('}0, 1], got {value!r}")
 
 
@@ -312,11 +307,11 @@ class Task:
 
     @staticmethod
     def _check_reward_options(spill_penalty, success_bonus, gamma, terminate_on_success, reward_mode) -> None:
-        if not (is_number(spill_penalty) and 0 <= spill_penalty <= MAX_SPILL_PENALTY):
+        if not (is_real(spill_penalty) and 0 <= spill_penalty <= MAX_SPILL_PENALTY):
             raise ValueError(f"spill_penalty must be a number in [0, {MAX_SPILL_PENALTY:g}], got {spill_penalty!r}")
-        if not (is_number(success_bonus) and 0 <= success_bonus <= MAX_SPILL_PENALTY):
+        if not (is_real(success_bonus) and 0 <= success_bonus <= MAX_SPILL_PENALTY):
             raise ValueError(f"success_bonus must be a number in [0, {MAX_SPILL_PENALTY:g}], got {success_bonus!r}")
-        if not (is_number(gamma) and 0 < gamma <= 1):
+        if not (is_real(gamma) and 0 < gamma <= 1):
             raise ValueError(f"gamma must be a number in (0, 1] (the agent's discount), got {gamma!r}")
         if not isinstance(terminate_on_success, (bool, np.bool_)):
             raise ValueError(f"terminate_on_success must be a bool, got {terminate_on_success!r}")

@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from ..checks import is_real
 from ..observation import V_AIRBORNE, V_PAN
 from ..pan import Pan
 from ..sim.layout import Layout
@@ -18,7 +19,6 @@ from .base import (
     TASK_CONSTS,
     Task,
     check_fraction,
-    is_number,
     mean_distance,
     staged_progress,
     task_layout,
@@ -128,12 +128,12 @@ class Gather(Task):
         super().__init__(pan, num_envs, **reward_options)
         if region not in self.regions:
             raise ValueError(f"region must be one of {self.regions}, got {region!r}")
-        if not (is_number(chord) and 0.0 <= chord <= 0.8):
+        if not (is_real(chord) and 0.0 <= chord <= 0.8):
             raise ValueError(f"chord must be a number in [0, 0.8] pan radii, got {chord!r}")
-        if not (is_number(target_radius) and 0.1 <= target_radius <= 1.0):
+        if not (is_real(target_radius) and 0.1 <= target_radius <= 1.0):
             raise ValueError(f"target_radius must be a number in [0.1, 1] pan radii, got {target_radius!r}")
         check_fraction("success_fraction", success_fraction, zero_allowed=False)
-        if not (is_number(max_initial_inside) and 0 < max_initial_inside < success_fraction):
+        if not (is_real(max_initial_inside) and 0 < max_initial_inside < success_fraction):
             raise ValueError(f"max_initial_inside must be in (0, success_fraction), got {max_initial_inside!r}")
         self.region = region
         self.chord = float(chord)

@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from ..checks import is_real
 from ..observation import V_PLATE, V_SPILLED
 from ..pan import Pan
 from ..sim.layout import Layout
@@ -18,7 +19,6 @@ from .base import (
     T_MAX_SPILL,
     TASK_CONSTS,
     Task,
-    is_number,
     mean_distance,
     staged_progress,
     task_layout,
@@ -78,7 +78,7 @@ class Serve(Task):
     ) -> None:
         super().__init__(pan, num_envs, **reward_options)
         for key, value in (("plate_angle", plate_angle), ("plate_gap", plate_gap), ("plate_radius", plate_radius)):
-            if not is_number(value) or not math.isfinite(value):
+            if not is_real(value) or not math.isfinite(value):
                 raise ValueError(f"{key} must be a finite number, got {value!r}")
         if not (0 <= plate_gap <= 1.0 and 0 < plate_radius <= 1.0):
             raise ValueError(

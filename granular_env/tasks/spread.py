@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from ..checks import is_real
 from ..observation import OBSERVED_GOAL, V_SPILLED
 from ..pan import Pan
 from ..sim.layout import Layout
@@ -20,7 +21,6 @@ from .base import (
     TASK_STATE,
     Task,
     check_fraction,
-    is_number,
     task_layout,
 )
 
@@ -100,9 +100,9 @@ class Spread(Task):
         **reward_options: Any,
     ) -> None:
         super().__init__(pan, num_envs, **reward_options)
-        if not (is_number(cv_ratio) and 0 < cv_ratio < 1):
+        if not (is_real(cv_ratio) and 0 < cv_ratio < 1):
             raise ValueError(f"cv_ratio must be in (0, 1), got {cv_ratio!r}")
-        if cv_threshold is not None and not (is_number(cv_threshold) and 0 < cv_threshold < MAX_CV):
+        if cv_threshold is not None and not (is_real(cv_threshold) and 0 < cv_threshold < MAX_CV):
             raise ValueError(f"cv_threshold must be None or in (0, {MAX_CV}), got {cv_threshold!r}")
         check_fraction("max_spill", max_spill, zero_allowed=True)
         self.cv_ratio = float(cv_ratio)

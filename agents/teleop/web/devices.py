@@ -38,6 +38,8 @@ import time
 
 import numpy as np
 
+from granular_env.checks import check_int, is_real
+
 from ..backends import HidrawBackend
 from ..control import DeviceDisconnected
 from ..protocol import Sample
@@ -50,7 +52,7 @@ MAX_REPORT_BYTES = 64  # a Wii Remote input report is at most 22 bytes
 
 
 def _finite(name: str, value, lo: float = -math.inf, hi: float = math.inf) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+    if not is_real(value) or not math.isfinite(value):
         raise ValueError(f"{name} must be a finite number, got {value!r}")
     if not lo <= value <= hi:
         raise ValueError(f"{name} must be in [{lo:g}, {hi:g}], got {value!r}")
@@ -100,8 +102,8 @@ class PhoneBackend:
     def orientation(self, beta, gamma, t_ms, seq: int | None = None) -> None:
         """A `deviceorientation` reading: beta in [-180, 180], gamma in [-90, 90] degrees."""
         pitch, roll = phone_orientation(_finite("beta", beta, -180, 180), _finite("gamma", gamma, -90, 90))
-        if seq is not None and (isinstance(seq, bool) or not isinstance(seq, int) or seq < 0):
-            raise ValueError(f"seq must be an int >= 0 (the page's count of orientation events), got {seq!r}")
+        if seq is not None:
+            seq = check_int("seq", seq, 0, note=" (the page's count of orientation events)")
         t = _finite("t", t_ms)
         with self._lock:
             t = self._time(t)

@@ -20,6 +20,8 @@ import json
 import os
 from typing import Any
 
+from granular_env.checks import check_int, is_real
+
 from .player import DEVICES, PlayerSession
 from .recording import MAX_PLAYER_NAME, DatasetNames
 
@@ -65,14 +67,10 @@ class TeleopServer:
 
     def __init__(self, *, task_id: str, record_prefix: str | None, episodes: int = 5, seed: int = 0,
                  countdown: float = 3.0, max_players: int = 8, jpeg_quality: int = 80, log=print):
-        if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
-            raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
-        if isinstance(max_players, bool) or not isinstance(max_players, int) or max_players < 1:
-            raise ValueError(f"max_players must be an int >= 1, got {max_players!r}")
-        if not (isinstance(countdown, (int, float)) and 0 <= countdown <= 60):
+        episodes, max_players = check_int("episodes", episodes, 1), check_int("max_players", max_players, 1)
+        if not (is_real(countdown) and 0 <= countdown <= 60):
             raise ValueError(f"countdown must be 0 to 60 seconds, got {countdown!r}")
-        if not (isinstance(jpeg_quality, int) and 1 <= jpeg_quality <= 95):
-            raise ValueError(f"jpeg_quality must be an int in 1..95, got {jpeg_quality!r}")
+        jpeg_quality = check_int("jpeg_quality", jpeg_quality, 1, 95)
         self.task_id, self.episodes, self.seed, self.countdown = task_id, episodes, seed, float(countdown)
         self.max_players, self.jpeg_quality, self.log = max_players, jpeg_quality, log
         self.names = DatasetNames(record_prefix) if record_prefix is not None else None

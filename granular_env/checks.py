@@ -1,0 +1,29 @@
+"""The argument checks the env and the agents share: what counts as an integer or a real number,
+and one message for an integer out of its range."""
+
+from __future__ import annotations
+
+import numbers
+from typing import Any, TypeGuard
+
+import numpy as np
+
+
+def is_int(value: Any) -> TypeGuard[int]:
+    """An integer, Python's or numpy's, but not a bool (True and False are ints to Python). The
+    TypeGuard lets a type checker read the value as an int after the check."""
+    return isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_))
+
+
+def is_real(value: Any) -> TypeGuard[float]:
+    """A real number (int, float, numpy's, Fraction), not a bool; it may still be NaN or inf."""
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+
+
+def check_int(name: str, value: Any, low: int, high: int | None = None, note: str = "") -> int:
+    """`value` as a Python int when it is an integer in low..high (no upper end when None); else
+    a ValueError naming `name` and the allowed values, with `note` after them (" (env steps)")."""
+    if not is_int(value) or value < low or (high is not None and value > high):
+        allowed = f"an int >= {low}" if high is None else f"an int in {low}..{high}"
+        raise ValueError(f"{name} must be {allowed}{note}, got {value!r}")
+    return int(value)
