@@ -60,6 +60,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="train on the task as built (default: Toss and Serve through their "
                         "[curriculum.<task>] stages, agents/hyperparameters.toml)")
     p.add_argument("--randomize-material", action="store_true")
+    p.add_argument("--raw-rewards", action="store_true",
+                   help="no reward scaling (default: scaled as train.py's VecNormalize scales them; "
+                        "with --resume, as its checkpoint was)")
     p.add_argument("--action-mode", choices=ACTION_MODES, default=None,
                    help="the env's action_mode (default: rates, or with --resume the checkpoint's own)")
     p.add_argument("--eval-episodes", type=int, default=100, help="seeded evaluation episodes at the end (0: none)")
@@ -80,14 +83,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error(f"--lr must be > 0, got {args.lr}")
     if args.resume is not None and not args.resume.is_dir():
         p.error(f"--resume: no such checkpoint folder {args.resume}")
-    from agents.rllib.checkpoints import checkpoint_run, checkpoint_steps
+    from agents.rllib.checkpoints import REWARD_SCALE, checkpoint_run, checkpoint_steps
 
-    try:  # a resume goes on with its checkpoint's task and mode unless they are named
+    try:  # a resume goes on with its checkpoint's task, mode and reward scaling unless they are named
         run = checkpoint_run(args.resume) if args.resume is not None else {}
         args.task = args.task or run.get("task", "gather")
         args.action_mode = args.action_mode or run.get("action_mode", "rates")
         if args.resume is not None:
-            checkpoint_steps(args.resume, args.task, args.action_mode)
+            args.raw_rewards = args.raw_rewards or REWARD_SCALE not in run
+            checkpoint_steps(args.resume, args.task, args.action_mode, not args.raw_rewards)
     except ValueError as exc:
         p.error(f"--resume: {exc}")
     return args
@@ -98,6 +102,8 @@ def main(argv: list[str] | None = None) -> int:
     from agents.rllib import train
 
     env_config = {"randomize_material": True} if args.randomize_material else {}
+    if args.raw_rewards:
+        env_config["normalize_reward"] = None
     if args.action_mode != "rates":
         env_config["action_mode"] = args.action_mode
     settings = {name: getattr(args, name) for name in ("train_batch_size", "minibatch_size", "num_epochs", "lr")}

@@ -123,18 +123,34 @@ def test_two_node_stand_in_samples_on_both_nodes(tmp_path):
 
 
 def test_a_run_cut_short_keeps_the_curve_of_its_finished_iterations(tmp_path):
-    """_run writes curve.csv after every iteration: an Algorithm that dies in its third
-    train() leaves the two before it (the first, with no episode ended yet, not plotted)."""
+    """_run writes curve.csv after every iteration: an Algorithm that dies in its fourth
+    train() leaves the three before it (the first, with no episode ended yet, not plotted).
+    A row's return and success are the last 100 episodes' the runner ended (RLlib's own
+    episode_return_mean, of the scaled rewards, is not read)."""
     from agents.rllib import training as rllib_training
     from agents.sb3.curves import read_curve_csv
 
     results = [
         {"env_runners": {"num_env_steps_sampled_lifetime": 1024}},
-        {"env_runners": {"num_env_steps_sampled_lifetime": 2048, "episode_return_mean": -1.5, "is_success": 0.25,
+        {"env_runners": {"num_env_steps_sampled_lifetime": 2048, "episode_return_mean": 9.0,
                          "num_episodes_lifetime": 8}},  # fmt: skip
+        {"env_runners": {"num_env_steps_sampled_lifetime": 3072, "num_episodes_lifetime": 98}},
     ]
+    ended = [[], [(True, -1.0)] * 2 + [(False, -1.5)] * 6, [(True, 4.0)] * 92]
 
-    class DiesOnItsThirdIteration:
+    class Runner:
+        class env:  # the RunnerEnv's hand-over, scripted
+            take_episodes = staticmethod(lambda: ended.pop(0))
+
+    class Group:
+        def num_remote_env_runners(self):
+            return 1
+
+        def foreach_env_runner(self, fn, local_env_runner):
+            return [fn(Runner)]
+
+    class DiesOnItsFourthIteration:
+        env_runner_group = Group()
         stopped = False
 
         def stop(self):
@@ -145,7 +161,7 @@ def test_a_run_cut_short_keeps_the_curve_of_its_finished_iterations(tmp_path):
                 raise RuntimeError("the cluster went away")
             return results.pop(0)
 
-    algo = DiesOnItsThirdIteration()
+    algo = DiesOnItsFourthIteration()
 
     class Config:
         def build_algo(self):
@@ -154,7 +170,11 @@ def test_a_run_cut_short_keeps_the_curve_of_its_finished_iterations(tmp_path):
     with pytest.raises(RuntimeError, match="went away"):
         rllib_training._run(Config(), 10_000, tmp_path, verbose=False)
     assert algo.stopped  # its actors are stopped, also when training fails
-    assert read_curve_csv(tmp_path / "curve.csv", 10**9) == [(2048, -1.5, 0.25, 8)]
+    # the third row's 100: 8 of the second iteration's, 92 of its own
+    window = [-1.0] * 2 + [-1.5] * 6 + [4.0] * 92
+    rows = [(2048, -1.375, 0.25, 8), (3072, sum(window) / 100, 0.94, 98)]
+    curve = read_curve_csv(tmp_path / "curve.csv", 10**9)
+    assert len(curve) == 2 and all(row == pytest.approx(expected) for row, expected in zip(curve, rows))
 
 
 def test_the_curriculum_sets_every_runners_task_from_the_episodes_they_ended(tmp_path):
@@ -215,7 +235,7 @@ def test_the_curriculum_sets_every_runners_task_from_the_episodes_they_ended(tmp
     assert [runner.env.unwrapped.task.difficulty() for runner in Group.runners] == [built, built]
     assert (tmp_path / "curriculum.csv").read_text().splitlines() == [
         "timesteps,stage,landed_fraction,max_spill,spill_penalty", "0,0,0.15,0.5,4.0", "256,1,0.6,0.05,10.0"]
-    assert all(runner.env.take_outcomes() == [] for runner in Group.runners)  # the driver took every outcome
+    assert all(runner.env.take_episodes() == [] for runner in Group.runners)  # the driver took every episode
 
 
 def test_ppo_takes_the_hyperparameter_files_settings_as_sb3_does():
@@ -235,7 +255,12 @@ def test_ppo_takes_the_hyperparameter_files_settings_as_sb3_does():
     assert ppo_config("serve", lr=1e-3).lr == 1e-3  # a constant rate given needs no run length
     assert ppo_config("gather", lr="lin_1e-3", timesteps=10).lr == [[0, 1e-3], [10, 0.0]]
     assert ppo_config("gather", lr=1e-3, env_config={"task_options": {"gamma": 0.9}}).env_config == {
-        "task_options": {"gamma": 0.9}}  # a discount the caller set is kept
+        "normalize_reward": 0.98, "task_options": {"gamma": 0.9}}  # a shaping discount the caller set is kept
+    # the rewards are scaled at the agent's discount, as agents.sb3's VecNormalize scales them, unless turned off
+    assert config.env_config["normalize_reward"] == 0.995
+    assert ppo_config("gather", env_config={"normalize_reward": None}).env_config["normalize_reward"] is None
+    with pytest.raises(ValueError, match=r"normalize_reward must be None or a discount in \(0, 1\], got 2"):
+        ppo_config("gather", env_config={"normalize_reward": 2})
     with pytest.raises(ValueError, match=r"'serve' learning rate 'lin_3e-4' is a schedule: timesteps"):
         ppo_config("serve")
     with pytest.raises(ValueError, match=r"unknown PPO setting\(s\) \['learning_rate'\]; allowed: "):
@@ -244,10 +269,11 @@ def test_ppo_takes_the_hyperparameter_files_settings_as_sb3_does():
         ppo_config("gather", minibatch_size=0)
 
 
-def test_the_runner_env_hands_over_each_ended_episodes_success_once():
+def test_the_runner_env_hands_over_each_ended_episodes_success_and_return_once():
     """Pan 0 flicks (the scripted controller, at an easier bar it meets within 60 steps), pan 1
     keeps still until its 70-step limit: the flags handed over are the ending steps' own
-    info["is_success"], successes and time-outs alike, none counted again on the reset step."""
+    info["is_success"], successes and time-outs alike, none counted again on the reset step,
+    each with its episode's return (the rewards' sum from its reset to its end)."""
     from agents.heuristic import make_heuristic
 
     easier = {"landed_fraction": 0.15, "max_spill": 0.5, "spill_penalty": 4.0}
@@ -255,16 +281,20 @@ def test_the_runner_env_hands_over_each_ended_episodes_success_once():
     controller = make_heuristic("toss", env.unwrapped)
     obs, _ = env.reset(seed=0)
     controller.reset()
-    expected = []
+    expected, sums = [], np.zeros(2)
     for _ in range(150):
         actions = controller.act(obs)
         actions[1] = 0.0
-        obs, _, terminated, truncated, info = env.step(actions)
+        obs, reward, terminated, truncated, info = env.step(actions)
         ended = terminated | truncated
-        expected += [bool(flag) for flag in info["is_success"][ended]]
-    outcomes = env.take_outcomes()
-    assert outcomes == expected and True in outcomes and False in outcomes
-    assert env.take_outcomes() == []  # handed over once
+        sums += reward
+        expected += [(bool(info["is_success"][i]), sums[i]) for i in np.nonzero(ended)[0]]
+        sums[ended] = 0.0  # the reset step's reward is 0
+    episodes = env.take_episodes()
+    assert [flag for flag, _ in episodes] == [flag for flag, _ in expected]
+    assert [r for _, r in episodes] == pytest.approx([r for _, r in expected], rel=1e-12)
+    assert {flag for flag, _ in episodes} == {True, False}
+    assert env.take_episodes() == []  # handed over once
 
 
 def test_a_runner_restarted_on_the_task_as_built_is_set_back_and_its_episodes_left_out():
@@ -276,7 +306,7 @@ def test_a_runner_restarted_on_the_task_as_built_is_set_back_and_its_episodes_le
     class Runner:
         def __init__(self, outcomes):
             self.env = make_env_creator("toss")({"num_envs": 1})
-            self.env.outcomes.extend(outcomes)
+            self.env.episodes.extend((flag, 1.0) for flag in outcomes)
 
     class Group:
         runners = [Runner([True, False]), Runner([True, True, True])]
@@ -294,9 +324,9 @@ def test_a_runner_restarted_on_the_task_as_built_is_set_back_and_its_episodes_le
     tasks = RunnerTasks(Algo(), PanVectorEnv(1, task="toss").task)
     tasks.set_difficulty(**stage)
     Group.runners[1].env.unwrapped.task.set_difficulty(landed_fraction=0.6)  # remade: the task as built
-    assert tasks.take_outcomes() == [True, False]  # the first runner's only
+    assert tasks.take_episodes() == [(True, 1.0), (False, 1.0)]  # the first runner's only
     assert [runner.env.unwrapped.task.difficulty() for runner in Group.runners] == [stage, stage]
-    assert Group.runners[1].env.take_outcomes() == []
+    assert Group.runners[1].env.take_episodes() == []
 
 
 def test_a_stage_the_task_lacks_is_refused_before_ray_starts(tmp_path):
@@ -330,8 +360,10 @@ def test_a_run_keeps_checkpoints_and_a_resumed_one_goes_on_from_its_state_curve_
     steps = [json.loads((path / RUN_JSON).read_text())["env_steps"] for path in saved]
     assert [path.name for path in saved] == [f"checkpoint_{n}_steps" for n in steps] and len(steps) == 2
     assert steps[0] >= 512 and steps[1] >= 1024 > steps[0]  # the first past each multiple of 512
-    record = {"task": "toss", "action_mode": "rates", "env_steps": steps[1]}
-    assert json.loads((first / "checkpoint" / RUN_JSON).read_text()) == record
+    record = json.loads((first / "checkpoint" / RUN_JSON).read_text())
+    scale = record.pop("reward_scale")  # the runner's reward statistics: a return for each pan's step
+    assert record == {"task": "toss", "action_mode": "rates", "env_steps": steps[1]}
+    assert steps[1] / 2 < scale["count"] <= steps[1] + 1 and scale["var"] > 0
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
     from evaluate import evaluate_table, make_policy  # the evaluator takes a checkpoint folder
 
@@ -359,6 +391,10 @@ def test_a_run_keeps_checkpoints_and_a_resumed_one_goes_on_from_its_state_curve_
     after = RLlibPolicy.load(resumed / "checkpoint").module.state_dict()
     drift = max(float((before[k] - after[k]).abs().max()) for k in before)
     assert 0 < drift < 0.05
+    # and its reward scale went on from the checkpoint's statistics, not from a fresh start
+    assert json.loads((saved[1] / RUN_JSON).read_text())["reward_scale"] == scale
+    resumed_scale = json.loads((resumed / "checkpoint" / RUN_JSON).read_text())["reward_scale"]
+    assert scale["count"] + 128 < resumed_scale["count"] <= scale["count"] + 257
 
     # back into its own folder: from its final checkpoint it goes on (the checkpoint saved over stays whole
     # until the new one is), from an older one it is refused (the folder's later checkpoints are another history)
@@ -371,6 +407,8 @@ def test_a_run_keeps_checkpoints_and_a_resumed_one_goes_on_from_its_state_curve_
         train("gather", 256, run_dir=tmp_path / "third", resume=saved[0])
     with pytest.raises(ValueError, match="was trained with action_mode='rates', and env_config .* asks for .*'pose'"):
         train("toss", 256, run_dir=tmp_path / "third", resume=saved[0], env_config={"action_mode": "pose"})
+    with pytest.raises(ValueError, match="was trained on scaled rewards, and env_config does not"):
+        train("toss", 256, run_dir=tmp_path / "third", resume=saved[0], env_config={"normalize_reward": None})
     with pytest.raises(ValueError, match="resume must be a checkpoint folder of agents.rllib's train"):
         train("toss", 256, run_dir=tmp_path / "third", resume=tmp_path)
     (saved[0] / RUN_JSON).unlink()  # as if the run had died while saving it
@@ -380,6 +418,7 @@ def test_a_run_keeps_checkpoints_and_a_resumed_one_goes_on_from_its_state_curve_
 
 
 def test_the_rllib_script_names_a_bad_resume_or_checkpoint_frequency(tmp_path, capsys):
+    import json
     import sys
     from pathlib import Path
 
@@ -393,11 +432,16 @@ def test_the_rllib_script_names_a_bad_resume_or_checkpoint_frequency(tmp_path, c
     args = parse_args(["--resume", str(tmp_path), "--checkpoint-freq", "0"])
     assert args.resume == tmp_path and args.checkpoint_freq == 0
     assert (args.task, args.action_mode) == ("toss", "pose")  # a resume goes on with its own task and mode
+    assert args.raw_rewards and not parse_args([]).raw_rewards  # and scaling: this record has no reward statistics
+    scaled = {"task": "toss", "action_mode": "pose", "env_steps": 9, "reward_scale": {"mean": 0, "var": 1, "count": 9}}
+    (tmp_path / "granular_env_run.json").write_text(json.dumps(scaled))
+    assert not parse_args(["--resume", str(tmp_path)]).raw_rewards
     resume = ["--resume", str(tmp_path)]
     for argv, message in ((["--resume", str(tmp_path / "nope")], "--resume: no such checkpoint folder"),
                           (["--checkpoint-freq", "-1"], "--checkpoint-freq must be >= 0, got -1"),
                           ([*resume, "--task", "gather"], "was trained on 'toss', not on task 'gather'"),
-                          ([*resume, "--action-mode", "rates"], "--action-mode) asks for")):  # fmt: skip
+                          ([*resume, "--action-mode", "rates"], "--action-mode) asks for"),
+                          ([*resume, "--raw-rewards"], "trained on scaled rewards, and env_config does")):  # fmt: skip
         with pytest.raises(SystemExit):
             parse_args(argv)
         assert message in capsys.readouterr().err
@@ -450,7 +494,7 @@ def test_a_checkpoint_saved_over_stays_whole_until_the_new_one_is(tmp_path):
                 raise KeyboardInterrupt  # a signal in the middle of RLlib's files
             return str(path)
 
-    run = {"task": "toss", "action_mode": "rates"}
+    run = {"task": "toss", "action_mode": "rates", "reward_scale": {"mean": 0.0, "var": 1.0, "count": 1e-4}}
     save_checkpoint(Algo(), tmp_path / "checkpoint", run, 100)
     with pytest.raises(KeyboardInterrupt):
         save_checkpoint(Algo(dies=True), tmp_path / "checkpoint", run, 200)

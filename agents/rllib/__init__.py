@@ -2,6 +2,7 @@
 
   checks.py    the clear error without the "rllib" extra
   envs.py      the env creators: one PanVectorEnv of n pans per EnvRunner (RLLIB_ENV_IDS)
+  rewards.py   the rewards scaled as agents.sb3's VecNormalize scales them, kept over a resume
   module.py    the network as an RLModule, and RLlibPolicy (a trained one as a Policy)
   ppo.py       ppo_config (the hyperparameter file's PPO settings) and the success-logging callback
   curriculum.py  Toss's and Serve's curriculum: the driver's StageSchedule over every EnvRunner's task
@@ -14,7 +15,9 @@ RLlib's SingleAgentEnvRunner builds its envs with `gym.make_vec(..., vectorizati
 n}`. `register_envs()` registers one creator per task that returns one PanVectorEnv of n
 pans: one batched simulator is an EnvRunner's whole batch, and more EnvRunners (on more
 nodes) each hold their own. `env_config` carries the PanEnv keyword arguments (material,
-randomize_material, task_options, ...).
+randomize_material, task_options, ...) and `normalize_reward`: the discount of the return
+whose running std divides the rewards (ppo_config sets the agent's, as agents.sb3's train
+does with VecNormalize; None: the raw rewards).
 
 `GridStateModule` is the SB3 policy's network as an RLModule: the same features extractor
 (agents.sb3's averaged grid + moments + state layers) shared by a policy MLP (64, 64, tanh) with a

@@ -12,6 +12,7 @@ from typing import Any
 # save did not finish (a run killed mid-save), or one not saved by agents.rllib's train.
 RUN_JSON = "granular_env_run.json"
 CHECKPOINTS = "checkpoints"
+REWARD_SCALE = "reward_scale"  # a run record's key for the EnvRunners' reward statistics (rewards.py)
 
 
 def checkpoint_path(run_dir: Path, steps: int) -> Path:
@@ -54,9 +55,10 @@ def checkpoint_run(path: str | Path) -> dict:
     return {"action_mode": "rates", **run, "env_steps": steps}
 
 
-def checkpoint_steps(resume: str | Path, task: str, action_mode: str = "rates") -> int:
+def checkpoint_steps(resume: str | Path, task: str, action_mode: str = "rates", scaled: bool = True) -> int:
     """The env steps the checkpoint at `resume` was saved at, or a ValueError naming `resume`
-    where it is not a finished checkpoint of agents.rllib's train on `task` in `action_mode`."""
+    where it is not a finished checkpoint of agents.rllib's train on `task` in `action_mode`,
+    with its rewards `scaled` (its record holds their statistics) or not."""
     path = Path(resume)
     where = "run_dir/checkpoint or run_dir/checkpoints/checkpoint_<steps>_steps"
     if not (path / "rllib_checkpoint.json").is_file():
@@ -72,4 +74,10 @@ def checkpoint_steps(resume: str | Path, task: str, action_mode: str = "rates") 
     if run["action_mode"] != action_mode:
         raise ValueError(f"resume: {str(resume)!r} was trained with action_mode={run['action_mode']!r}, and "
                          f"env_config (train_rllib.py --action-mode) asks for action_mode={action_mode!r}")  # fmt: skip
+    if (REWARD_SCALE in run) != scaled:
+        raw = "raw rewards (saved before 2026-12-24, or without scaling)"
+        trained = "scaled rewards" if REWARD_SCALE in run else raw
+        asked = "scales them" if scaled else "does not (normalize_reward None, train_rllib.py --raw-rewards)"
+        raise ValueError(f"resume: {str(resume)!r} was trained on {trained}, and env_config {asked}: its value "
+                         "function would read returns of another size")  # fmt: skip
     return run["env_steps"]

@@ -39,19 +39,31 @@ class RunnerTasks:
         if any(v != self.reference.difficulty() for v in values):
             raise RuntimeError(f"an EnvRunner's task did not take the stage {options}: {values}")
 
-    def take_outcomes(self) -> list[bool]:
-        """The success flags of the training episodes every sampling EnvRunner ended since the
+    def take_episodes(self) -> list[tuple[bool, float]]:
+        """(success, return) of the training episodes every sampling EnvRunner ended since the
         last call. A runner whose task is not at the current stage (RLlib restarted it: its env
         was made anew, on the task as built) is set back to the stage, and its episodes, which
         ended on another task, are left out."""
         current = self.reference.difficulty()
 
-        def take(runner: Any) -> list[bool]:
+        def take(runner: Any) -> list[tuple[bool, float]]:
             env = runner_env_of(runner.env)
-            outcomes = env.take_outcomes()
+            episodes = env.take_episodes()
             if env.unwrapped.task.difficulty() != current:
                 env.unwrapped.task.set_difficulty(**current)
                 return []
-            return outcomes
+            return episodes
 
-        return [flag for flags in foreach_sampling_runner(self.algo, take) for flag in flags]
+        return [episode for episodes in foreach_sampling_runner(self.algo, take) for episode in episodes]
+
+
+def take_runner_episodes(algo: Any, tasks: RunnerTasks | None) -> list[tuple[bool, float]]:
+    """(success, return) of the training episodes every sampling EnvRunner of `algo` ended since
+    the last call: through `tasks` where a curriculum runs (`RunnerTasks.take_episodes`)."""
+    if tasks is not None:
+        return tasks.take_episodes()
+
+    def take(runner: Any) -> list[tuple[bool, float]]:
+        return runner_env_of(runner.env).take_episodes()
+
+    return [episode for episodes in foreach_sampling_runner(algo, take) for episode in episodes]

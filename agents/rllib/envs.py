@@ -14,11 +14,12 @@ from granular_env import ENV_IDS
 from granular_env.checks import is_int
 
 from .checks import require_ray
+from .rewards import RewardScale, check_reward_gamma
 
 RLLIB_ENV_IDS = {task: f"granular_env_rllib/{task}" for task in ENV_IDS}
-# a RunnerEnv keeps the latest ended episodes' success flags for the driver to take (it takes
-# them after every iteration where a curriculum runs; none takes them where none does)
-MAX_OUTCOMES = 10_000
+# a RunnerEnv keeps its latest ended episodes for the driver, which takes them after every iteration
+MAX_EPISODES = 10_000
+NORMALIZE_REWARD = "normalize_reward"  # env_config's key for the creator's reward scaling, not PanVectorEnv's
 PANVECTORENV_KEYS = frozenset(
     {
         "material",
@@ -35,16 +36,18 @@ PANVECTORENV_KEYS = frozenset(
 )
 
 
-def _runner_env(env: Any) -> Any:
+def _runner_env(env: Any, reward_gamma: float | None = None) -> Any:
     """`env` (a PanVectorEnv) as an EnvRunner's env: reset(seed=s) with an int seeds pan i
-    with s * num_envs + i, `batched_steps` counts its step() calls, and `take_outcomes()`
-    hands over the success flags of the episodes that ended since its last call.
+    with s * num_envs + i, `batched_steps` counts its step() calls, and `take_episodes()`
+    hands over (success, return) of the episodes that ended since its last call, the return
+    the env's rewards' sum. With `reward_gamma` the rewards RLlib gets are scaled as SB3's
+    VecNormalize scales them (`RewardScale`, its `reward_scale`).
 
     RLlib resets each EnvRunner's env with seed = config seed + runner index, and a vector
     env seeds pan i with seed + i, so two runners' pans would share seeds; this keeps every
     pan of every runner distinct. The count shows what each runner sampled (RLlib's own
-    lifetime counter is the whole algorithm's); the outcomes are what a curriculum in the
-    driver decides on (agents/rllib/curriculum.py)."""
+    lifetime counter is the whole algorithm's); the episodes are what the driver's curve and
+    curriculum read (agents/rllib/training.py, curriculum.py), as SB3's read its Monitor's."""
     import gymnasium as gym
 
     class RunnerEnv(gym.vector.VectorWrapper):
@@ -52,25 +55,40 @@ def _runner_env(env: Any) -> Any:
 
         def __init__(self, env: Any) -> None:
             super().__init__(env)
-            self.outcomes: collections.deque[bool] = collections.deque(maxlen=MAX_OUTCOMES)
+            self.episodes: collections.deque[tuple[bool, float]] = collections.deque(maxlen=MAX_EPISODES)
+            self.reward_scale = RewardScale(env.num_envs, reward_gamma) if reward_gamma is not None else None
+            self._returns = np.zeros(env.num_envs)
+            self._resetting = np.zeros(env.num_envs, dtype=bool)
 
         def reset(self, *, seed: Any = None, options: dict | None = None) -> Any:
             if is_int(seed):
                 seed = [int(seed) * self.num_envs + i for i in range(self.num_envs)]
-            return self.env.reset(seed=seed, options=options)
+            reset = self.env.reset(seed=seed, options=options)  # a bad reset_mask is refused first
+            mask = (options or {}).get("reset_mask")
+            pans = slice(None) if mask is None else np.asarray(mask, dtype=bool)
+            self._returns[pans], self._resetting[pans] = 0.0, False
+            if self.reward_scale is not None:
+                self.reward_scale.restart(mask)
+            return reset
 
         def step(self, actions: Any) -> Any:
             self.batched_steps += 1
             obs, reward, terminated, truncated, info = self.env.step(actions)
             ended = np.logical_or(terminated, truncated)
+            self._returns += np.where(self._resetting, 0.0, reward)  # a reset step's reward is not the episode's
             if ended.any():
-                self.outcomes.extend(np.asarray(info["is_success"], dtype=bool)[ended].tolist())
+                success = np.asarray(info["is_success"], dtype=bool)[ended].tolist()
+                self.episodes.extend(zip(success, self._returns[ended].tolist()))
+                self._returns[ended] = 0.0
+            self._resetting = ended
+            if self.reward_scale is not None:
+                reward = self.reward_scale(reward, ended)
             return obs, reward, terminated, truncated, info
 
-        def take_outcomes(self) -> list[bool]:
-            outcomes = list(self.outcomes)
-            self.outcomes.clear()
-            return outcomes
+        def take_episodes(self) -> list[tuple[bool, float]]:
+            episodes = list(self.episodes)
+            self.episodes.clear()
+            return episodes
 
     return RunnerEnv(env)
 
@@ -78,7 +96,7 @@ def _runner_env(env: Any) -> Any:
 def runner_env_of(env: Any) -> Any:
     """The RunnerEnv (`_runner_env`) inside RLlib's wrappers around an EnvRunner's env."""
     while env is not None:
-        if hasattr(env, "take_outcomes"):
+        if hasattr(env, "take_episodes"):
             return env
         env = getattr(env, "env", None)
     raise ValueError("this env was not made by agents.rllib's creator (no RunnerEnv inside)")
@@ -86,7 +104,9 @@ def runner_env_of(env: Any) -> Any:
 
 def make_env_creator(task: str) -> Callable[[dict], Any]:
     """RLlib's env creator for `task`: env_config -> a PanVectorEnv of env_config["num_envs"]
-    pans (1 when RLlib asks for a single env), with the other keys passed to PanEnv's options."""
+    pans (1 when RLlib asks for a single env), its rewards scaled as SB3's VecNormalize scales
+    them where env_config["normalize_reward"] is a discount (`RewardScale`; None or absent: the
+    raw rewards), with the other keys passed to PanEnv's options."""
     if task not in ENV_IDS:
         raise ValueError(f"task must be one of {sorted(ENV_IDS)}, got {task!r}")
 
@@ -95,10 +115,12 @@ def make_env_creator(task: str) -> Callable[[dict], Any]:
 
         config = dict(env_config or {})
         num_envs = config.pop("num_envs", 1)
+        reward_gamma = check_reward_gamma(config.pop(NORMALIZE_REWARD, None))
         unknown = sorted(set(config) - PANVECTORENV_KEYS)
         if unknown:
-            raise ValueError(f"env_config: unknown key(s) {unknown}; allowed: num_envs, {sorted(PANVECTORENV_KEYS)}")
-        return _runner_env(PanVectorEnv(num_envs, task=task, **config))
+            allowed = f"num_envs, {NORMALIZE_REWARD}, {sorted(PANVECTORENV_KEYS)}"
+            raise ValueError(f"env_config: unknown key(s) {unknown}; allowed: {allowed}")
+        return _runner_env(PanVectorEnv(num_envs, task=task, **config), reward_gamma)
 
     return create
 

@@ -9,8 +9,9 @@ from granular_env import ENV_IDS
 from granular_env.checks import check_int, is_int
 
 from .checks import require_ray
-from .envs import RLLIB_ENV_IDS, register_envs
+from .envs import NORMALIZE_REWARD, RLLIB_ENV_IDS, register_envs
 from .module import grid_state_module_class
+from .rewards import check_reward_gamma
 
 
 def success_callbacks_class() -> type:
@@ -89,14 +90,16 @@ def ppo_config(
     lr, gamma, lambda_, ...) over them. The task's shaping takes the agent's discount
     (task_options["gamma"], unless env_config sets one), as agents.sb3's train does. The
     network's extractor is the task's (agents/hyperparameters.toml) unless model_config names one.
-    Where the file says nothing RLlib's own defaults stay, and some differ from SB3's: RLlib's
-    PPO adds an adaptive KL penalty (SB3's has none), clips no gradient (SB3 at norm 0.5), and
-    nothing here scales the rewards (agents.sb3's train wraps VecNormalize)."""
+    The EnvRunners scale the rewards as agents.sb3's train does (VecNormalize's running std of
+    the return at the agent's discount: env_config["normalize_reward"], None for the raw
+    rewards). Where the file says nothing RLlib's own defaults stay, and some differ from
+    SB3's: RLlib's PPO adds an adaptive KL penalty (SB3's has none) and clips no gradient
+    (SB3 at norm 0.5)."""
     require_ray()
     from ray.rllib.algorithms.ppo import PPOConfig
     from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 
-    from agents.sb3.hyperparameters import default_extractor, with_shaping_discount
+    from agents.sb3.hyperparameters import default_extractor
 
     if task not in ENV_IDS:
         raise ValueError(f"task must be one of {sorted(ENV_IDS)}, got {task!r}")
@@ -107,7 +110,7 @@ def ppo_config(
     module = RLModuleSpec(module_class=grid_state_module_class(), model_config=network)
     return (
         PPOConfig()
-        .environment(RLLIB_ENV_IDS[task], env_config=with_shaping_discount(dict(env_config or {}), settings["gamma"]))
+        .environment(RLLIB_ENV_IDS[task], env_config=_env_config(env_config, settings["gamma"]))
         .env_runners(
             num_env_runners=int(num_env_runners),
             num_envs_per_env_runner=int(num_envs_per_env_runner),
@@ -126,6 +129,15 @@ def ppo_config(
         .debugging(seed=int(seed), log_level="ERROR")
         .reporting(metrics_num_episodes_for_smoothing=100)
     )
+
+
+def _env_config(env_config: dict | None, gamma: float) -> dict:
+    """env_config with the agent's discount as the shaping's and the reward scaling's, unless it sets them."""
+    from agents.sb3.hyperparameters import with_shaping_discount
+
+    config = {NORMALIZE_REWARD: gamma, **with_shaping_discount(dict(env_config or {}), gamma)}
+    check_reward_gamma(config[NORMALIZE_REWARD])  # here, not first in a remote EnvRunner
+    return config
 
 
 def _check_arguments(num_env_runners: Any, num_envs_per_env_runner: Any, settings: dict) -> None:

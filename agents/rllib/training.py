@@ -3,7 +3,9 @@ that agents/sb3's train writes (checkpoint, curves, evaluation, video, train.txt
 
 from __future__ import annotations
 
+import collections
 import time
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -11,25 +13,29 @@ import numpy as np
 
 from granular_env import ENV_IDS
 
-from .checkpoints import checkpoint_path, checkpoint_steps, save_checkpoint
+from .checkpoints import REWARD_SCALE, checkpoint_path, checkpoint_run, checkpoint_steps, save_checkpoint
 from .checks import require_ray
 from .cluster import LOOPBACK_HOSTS, env_runner_report, use_loopback_only, worker_runtime_env
-from .curriculum import RunnerTasks
+from .curriculum import RunnerTasks, take_runner_episodes
+from .envs import NORMALIZE_REWARD
 from .module import RLlibPolicy
 from .ppo import check_counts, ppo_config
+from .rewards import runners_reward_scale, set_runners_reward_scale
+
+CURVE_WINDOW = 100  # ended episodes a curve row's mean return and success rate are over (SB3's stats window)
 
 
-def result_row(result: dict) -> tuple[int, float, float, int]:
-    """(env steps sampled so far, mean return, success rate, episodes) of one train() result;
-    NaN while no episode has ended."""
+def result_row(result: dict, last_episodes: Iterable[tuple[bool, float]] = ()) -> tuple[int, float, float, int]:
+    """(env steps sampled so far, mean return, success rate, episodes ended so far) after one
+    train() `result`: the mean return (the env's rewards, before any scaling) and success rate
+    of `last_episodes`, (success, return) of the last CURVE_WINDOW the EnvRunners ended, as
+    SB3's curve reads its last 100; NaN while none has ended."""
     runners = result.get("env_runners", {})
     steps = int(result.get("num_env_steps_sampled_lifetime", runners.get("num_env_steps_sampled_lifetime", 0)))
-    return (
-        steps,
-        float(runners.get("episode_return_mean", float("nan"))),
-        float(runners.get("is_success", float("nan"))),
-        int(runners.get("num_episodes_lifetime", 0)),
-    )
+    episodes = list(last_episodes)
+    success = float(np.mean([s for s, _ in episodes])) if episodes else float("nan")
+    mean_return = float(np.mean([r for _, r in episodes])) if episodes else float("nan")
+    return steps, mean_return, success, int(runners.get("num_episodes_lifetime", 0))
 
 
 def train(
@@ -111,7 +117,8 @@ def _planned(
 
     check_counts(timesteps=(timesteps, 1), checkpoint_freq=(checkpoint_freq, 0))
     mode = (env_config or {}).get("action_mode", "rates")
-    begun = checkpoint_steps(resume, task, mode) if resume is not None else 0
+    scaled = (env_config or {}).get(NORMALIZE_REWARD, "the agent's discount") is not None  # ppo_config's default
+    begun = checkpoint_steps(resume, task, mode, scaled) if resume is not None else 0
     stages = curriculum_arguments(task, curriculum)
     config = ppo_config(task, seed=seed, timesteps=begun + int(timesteps), env_config=env_config, **settings)
     check_stages(stages, config)
@@ -169,6 +176,7 @@ def _run(
         begun, earlier = 0, None
         if resume is not None:
             algo.restore_from_path(Path(resume[0]).resolve())
+            _restore_reward_scale(algo, resume[0])
             begun, earlier = resume[1], earlier_run_dir(resume[0])
         rows = read_curve_csv(earlier / "curve.csv", begun) if earlier is not None else []
         schedule = tasks = None
@@ -177,31 +185,34 @@ def _run(
             schedule = StageSchedule(**stages, path=run_dir / CURRICULUM_CSV, rows=done)
             tasks = RunnerTasks(algo, _reference_task(config))
             schedule.begin(tasks, begun)
-        start = time.perf_counter()
-        steps = begun
+        last: collections.deque[tuple[bool, float]] = collections.deque(maxlen=CURVE_WINDOW)
+        start, steps = time.perf_counter(), begun
         while steps < begun + timesteps:
-            before, steps = steps, _iteration(algo, rows, run_dir, schedule, tasks, verbose)
+            before, steps = steps, _iteration(algo, rows, last, run_dir, schedule, tasks, verbose)
             if checkpoint_freq and steps // checkpoint_freq > before // checkpoint_freq:
-                save_checkpoint(algo, checkpoint_path(run_dir, steps), _run_record(config), steps)
+                save_checkpoint(algo, checkpoint_path(run_dir, steps), _run_record(config, algo), steps)
         elapsed = time.perf_counter() - start
         runners = env_runner_report(algo)
-        checkpoint = save_checkpoint(algo, run_dir / "checkpoint", _run_record(config), steps)
+        checkpoint = save_checkpoint(algo, run_dir / "checkpoint", _run_record(config, algo), steps)
     finally:  # its actors stop with it, also when training fails (a caller's Ray goes on)
         algo.stop()
     return rows, elapsed, runners, checkpoint
 
 
-def _iteration(algo: Any, rows: list, run_dir: Path, schedule: Any, tasks: Any, verbose: bool) -> int:
-    """One `algo.train()`: its row appended to `rows` and curve.csv, the curriculum fed (where
+def _iteration(algo: Any, rows: list, last: Any, run_dir: Path, schedule: Any, tasks: Any, verbose: bool) -> int:
+    """One `algo.train()`: the episodes the EnvRunners ended into `last` (a deque of
+    CURVE_WINDOW), its row appended to `rows` and curve.csv, the curriculum fed (where
     `schedule` is not None); the env steps sampled so far."""
     from agents.sb3 import write_curve_csv
 
-    row = result_row(algo.train())
+    result, ended = algo.train(), take_runner_episodes(algo, tasks)
+    last.extend(ended)
+    row = result_row(result, last)
     steps, mean_return, success, episodes = row
     rows.append(row)
     write_curve_csv(_ended(rows), run_dir / "curve.csv")
     if schedule is not None:
-        schedule.record(tasks.take_outcomes())
+        schedule.record([flag for flag, _ in ended])
         if schedule.update(tasks, steps) and verbose:
             print(f"{steps} env steps: curriculum stage {schedule.stage}: {schedule.rows[-1][2]}", flush=True)
     if verbose:
@@ -214,9 +225,20 @@ def _task_name(config: Any) -> str:
     return config.env.rsplit("/", 1)[-1]
 
 
-def _run_record(config: Any) -> dict:
-    """What a checkpoint's policy acts in: the task and the EnvRunners' action_mode."""
-    return {"task": _task_name(config), "action_mode": dict(config.env_config).get("action_mode", "rates")}
+def _run_record(config: Any, algo: Any) -> dict:
+    """What a checkpoint's policy acts in (the task and the EnvRunners' action_mode) and, where
+    the rewards are scaled, the EnvRunners' reward statistics that a resumed run goes on with."""
+    record = {"task": _task_name(config), "action_mode": dict(config.env_config).get("action_mode", "rates")}
+    scale = runners_reward_scale(algo)
+    return record if scale is None else {**record, REWARD_SCALE: scale}
+
+
+def _restore_reward_scale(algo: Any, checkpoint: Path) -> None:
+    """The reward statistics saved with `checkpoint` into every EnvRunner (one saved before
+    2026-12-24, or without scaling, has none: they start afresh)."""
+    state = checkpoint_run(checkpoint).get(REWARD_SCALE)
+    if state is not None:
+        set_runners_reward_scale(algo, state)
 
 
 def check_stages(stages: dict | None, config: Any) -> None:
@@ -238,9 +260,9 @@ def _reference_task(config: Any) -> Any:
 
 
 def _env_options(config: Any) -> dict:
-    """The EnvRunners' env options (env_config less its pan count): what the driver's own
-    envs (the reference task, the evaluation, the video) are built with."""
-    return {key: value for key, value in dict(config.env_config).items() if key != "num_envs"}
+    """The EnvRunners' env options (env_config less its pan count and reward scaling): what
+    the driver's own envs (the reference task, the evaluation, the video) are built with."""
+    return {key: value for key, value in dict(config.env_config).items() if key not in ("num_envs", NORMALIZE_REWARD)}
 
 
 def _ended(rows: list) -> list:
