@@ -124,9 +124,10 @@ def test_two_node_stand_in_samples_on_both_nodes(tmp_path):
 
 def test_a_run_cut_short_keeps_the_curve_of_its_finished_iterations(tmp_path):
     """_run writes curve.csv after every iteration: an Algorithm that dies in its fourth
-    train() leaves the three before it (the first, with no episode ended yet, not plotted).
-    A row's return and success are the last 100 episodes' the runner ended (RLlib's own
-    episode_return_mean, of the scaled rewards, is not read)."""
+    train() leaves the three before it (the first, with no episode ended, not plotted). A
+    row's return, success and count are those of the episodes the runner ended in its
+    iteration, as SB3's of a rollout (RLlib's own episode_return_mean, of the scaled
+    rewards, is not read)."""
     from agents.rllib import training as rllib_training
     from agents.sb3.curves import read_curve_csv
 
@@ -170,9 +171,7 @@ def test_a_run_cut_short_keeps_the_curve_of_its_finished_iterations(tmp_path):
     with pytest.raises(RuntimeError, match="went away"):
         rllib_training._run(Config(), 10_000, tmp_path, verbose=False)
     assert algo.stopped  # its actors are stopped, also when training fails
-    # the third row's 100: 8 of the second iteration's, 92 of its own
-    window = [-1.0] * 2 + [-1.5] * 6 + [4.0] * 92
-    rows = [(2048, -1.375, 0.25, 8), (3072, sum(window) / 100, 0.94, 98)]
+    rows = [(2048, -1.375, 0.25, 8), (3072, 4.0, 1.0, 92)]
     curve = read_curve_csv(tmp_path / "curve.csv", 10**9)
     assert len(curve) == 2 and all(row == pytest.approx(expected) for row, expected in zip(curve, rows))
 

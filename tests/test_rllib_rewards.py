@@ -176,18 +176,17 @@ def test_runners_statistics_combine_as_one_stream():
         combined_state([])
 
 
-def test_a_curve_row_reads_the_last_episodes_the_runners_ended():
-    """A row's mean return and success rate are the window's (the raw returns the RunnerEnvs
-    handed over), not RLlib's episode_return_mean, which is of the scaled rewards; NaN with
-    none."""
+def test_a_curve_row_reads_the_episodes_the_runners_ended_in_its_iteration():
+    """A row's mean return, success rate and count are those of the episodes the RunnerEnvs
+    handed over (their raw returns), not RLlib's episode_return_mean (of the scaled rewards)
+    or lifetime count; NaN with none."""
     from agents.rllib import result_row
 
-    runners = {"num_env_steps_sampled_lifetime": 64, "episode_return_mean": 1.5, "num_episodes_lifetime": 3}
-    assert result_row({"env_runners": runners}, [(True, 9.0), (False, 3.0), (True, 6.0)]) == pytest.approx(
-        (64, 6.0, 2 / 3, 3)
-    )
+    runners = {"num_env_steps_sampled_lifetime": 64, "episode_return_mean": 1.5, "num_episodes_lifetime": 30}
+    row = result_row({"env_runners": runners}, [(True, 9.0), (False, 3.0), (True, 6.0)])
+    assert row == pytest.approx((64, 6.0, 2 / 3, 3))
     steps, mean_return, success, episodes = result_row({"env_runners": runners})
-    assert (steps, episodes) == (64, 3) and math.isnan(mean_return) and math.isnan(success)
+    assert (steps, episodes) == (64, 0) and math.isnan(mean_return) and math.isnan(success)
 
 
 def test_a_reset_restarts_the_returns_of_the_pans_it_resets_and_keeps_the_statistics():

@@ -3,7 +3,6 @@ that agents/sb3's train writes (checkpoint, curves, evaluation, video, train.txt
 
 from __future__ import annotations
 
-import collections
 import time
 from collections.abc import Iterable
 from pathlib import Path
@@ -22,20 +21,18 @@ from .module import RLlibPolicy
 from .ppo import check_counts, ppo_config
 from .rewards import runners_reward_scale, set_runners_reward_scale
 
-CURVE_WINDOW = 100  # ended episodes a curve row's mean return and success rate are over (SB3's stats window)
 
-
-def result_row(result: dict, last_episodes: Iterable[tuple[bool, float]] = ()) -> tuple[int, float, float, int]:
-    """(env steps sampled so far, mean return, success rate, episodes ended so far) after one
-    train() `result`: the mean return (the env's rewards, before any scaling) and success rate
-    of `last_episodes`, (success, return) of the last CURVE_WINDOW the EnvRunners ended, as
-    SB3's curve reads its last 100; NaN while none has ended."""
+def result_row(result: dict, ended: Iterable[tuple[bool, float]] = ()) -> tuple[int, float, float, int]:
+    """(env steps sampled so far, mean return, success rate, episodes) of one train() `result`
+    and the episodes the EnvRunners `ended` in it, (success, return) each, the return the env's
+    rewards' sum before any scaling: SB3's curve row of one rollout (agents.sb3's CurveRecorder).
+    NaN while none has ended."""
     runners = result.get("env_runners", {})
     steps = int(result.get("num_env_steps_sampled_lifetime", runners.get("num_env_steps_sampled_lifetime", 0)))
-    episodes = list(last_episodes)
+    episodes = list(ended)
     success = float(np.mean([s for s, _ in episodes])) if episodes else float("nan")
     mean_return = float(np.mean([r for _, r in episodes])) if episodes else float("nan")
-    return steps, mean_return, success, int(runners.get("num_episodes_lifetime", 0))
+    return steps, mean_return, success, len(episodes)
 
 
 def train(
@@ -66,8 +63,8 @@ def train(
     and agents/ uploaded (a cluster whose nodes do not have the package installed).
     Writes into run_dir (default runs/<task>-rllib-ppo-<seed>/) what agents.sb3's train
     does: checkpoint/ (the Algorithm; `RLlibPolicy.load` reads its RLModule), curve.csv and
-    learning_curve.png (mean return and success rate of the last 100 ended episodes after
-    each iteration), eval.md (agents.sb3's evaluate, `evaluation_episodes` seeded episodes in
+    learning_curve.png (mean return and success rate of the episodes ended in each iteration,
+    as agents.sb3's of each rollout), eval.md (agents.sb3's evaluate, `evaluation_episodes` seeded episodes in
     env_config's envs), eval.mp4, train.txt (steps, seconds, env steps/s, which nodes sampled).
     `curriculum` as agents.sb3's train's (True: the file's stages for Toss and
     Serve, in curriculum.csv; False: none; a dict: StageSchedule's arguments), decided after
@@ -185,10 +182,9 @@ def _run(
             schedule = StageSchedule(**stages, path=run_dir / CURRICULUM_CSV, rows=done)
             tasks = RunnerTasks(algo, _reference_task(config))
             schedule.begin(tasks, begun)
-        last: collections.deque[tuple[bool, float]] = collections.deque(maxlen=CURVE_WINDOW)
         start, steps = time.perf_counter(), begun
         while steps < begun + timesteps:
-            before, steps = steps, _iteration(algo, rows, last, run_dir, schedule, tasks, verbose)
+            before, steps = steps, _iteration(algo, rows, run_dir, schedule, tasks, verbose)
             if checkpoint_freq and steps // checkpoint_freq > before // checkpoint_freq:
                 save_checkpoint(algo, checkpoint_path(run_dir, steps), _run_record(config, algo), steps)
         elapsed = time.perf_counter() - start
@@ -199,15 +195,14 @@ def _run(
     return rows, elapsed, runners, checkpoint
 
 
-def _iteration(algo: Any, rows: list, last: Any, run_dir: Path, schedule: Any, tasks: Any, verbose: bool) -> int:
-    """One `algo.train()`: the episodes the EnvRunners ended into `last` (a deque of
-    CURVE_WINDOW), its row appended to `rows` and curve.csv, the curriculum fed (where
-    `schedule` is not None); the env steps sampled so far."""
+def _iteration(algo: Any, rows: list, run_dir: Path, schedule: Any, tasks: Any, verbose: bool) -> int:
+    """One `algo.train()`: its row (over the episodes the EnvRunners ended in it) appended to
+    `rows` and curve.csv, the curriculum fed (where `schedule` is not None); the env steps
+    sampled so far."""
     from agents.sb3 import write_curve_csv
 
     result, ended = algo.train(), take_runner_episodes(algo, tasks)
-    last.extend(ended)
-    row = result_row(result, last)
+    row = result_row(result, ended)
     steps, mean_return, success, episodes = row
     rows.append(row)
     write_curve_csv(_ended(rows), run_dir / "curve.csv")
@@ -266,7 +261,7 @@ def _env_options(config: Any) -> dict:
 
 
 def _ended(rows: list) -> list:
-    """The rows of iterations after which some episode had ended (a mean return to plot)."""
+    """The rows of iterations in which some episode ended (a mean return to plot)."""
     return [r for r in rows if np.isfinite(r[1])]
 
 
