@@ -251,6 +251,8 @@ def test_ppo_takes_the_hyperparameter_files_settings_as_sb3_does():
     built = (config.train_batch_size_per_learner, config.minibatch_size, config.num_epochs, config.lambda_,
              config.clip_param, config.entropy_coeff)  # fmt: skip
     assert built == (1024, 256, 5, 0.95, 0.2, 0.0)  # the file's, not RLlib's own defaults (e.g. 30 epochs)
+    # a first sample that compiles the env's kernels (about 75 s) is waited for, not dropped at RLlib's 60 s
+    assert config.sample_timeout_s == 900.0
     assert ppo_config("serve", lr=1e-3).lr == 1e-3  # a constant rate given needs no run length
     assert ppo_config("gather", lr="lin_1e-3", timesteps=10).lr == [[0, 1e-3], [10, 0.0]]
     assert ppo_config("gather", lr=1e-3, env_config={"task_options": {"gamma": 0.9}}).env_config == {

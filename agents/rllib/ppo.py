@@ -29,6 +29,12 @@ def success_callbacks_class() -> type:
     return EpisodeSuccess
 
 
+# RLlib drops a remote EnvRunner's sample that takes longer than its 60 s default, and goes on with
+# the runner's episodes advanced: an EnvRunner's first sample compiles the env's numba kernels where
+# their cache is cold (about 75 s on a 2-core machine), so a fresh checkout's run lost its first
+# iteration and went another way than the same run on a warm cache.
+SAMPLE_TIMEOUT_S = 900.0
+
 # agents/hyperparameters.toml's PPO keys (SB3's names) and RLlib's for them
 RLLIB_PPO_KEYS = {
     "rollout_samples": "train_batch_size",
@@ -117,6 +123,7 @@ def ppo_config(
             gym_env_vectorize_mode="vector_entry_point",
             num_cpus_per_env_runner=1,
             rollout_fragment_length="auto",
+            sample_timeout_s=SAMPLE_TIMEOUT_S,
         )
         .training(
             train_batch_size_per_learner=int(settings.pop("train_batch_size")),
