@@ -60,9 +60,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="train on the task as built (default: Toss and Serve through their "
                         "[curriculum.<task>] stages, agents/hyperparameters.toml)")
     p.add_argument("--randomize-material", action="store_true")
-    p.add_argument("--raw-rewards", action="store_true",
-                   help="no reward scaling (default: scaled as train.py's VecNormalize scales them; "
-                        "with --resume, as its checkpoint was)")
+    p.add_argument("--scale-rewards", action="store_true",
+                   help="scale the rewards as train.py's VecNormalize does (not the default: README); with "
+                        "--resume, as its checkpoint was")
     p.add_argument("--action-mode", choices=ACTION_MODES, default=None,
                    help="the env's action_mode (default: rates, or with --resume the checkpoint's own)")
     p.add_argument("--eval-episodes", type=int, default=100, help="seeded evaluation episodes at the end (0: none)")
@@ -90,8 +90,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         args.task = args.task or run.get("task", "gather")
         args.action_mode = args.action_mode or run.get("action_mode", "rates")
         if args.resume is not None:
-            args.raw_rewards = args.raw_rewards or REWARD_SCALE not in run
-            checkpoint_steps(args.resume, args.task, args.action_mode, not args.raw_rewards)
+            args.scale_rewards = args.scale_rewards or REWARD_SCALE in run
+            checkpoint_steps(args.resume, args.task, args.action_mode, args.scale_rewards)
     except ValueError as exc:
         p.error(f"--resume: {exc}")
     return args
@@ -102,8 +102,8 @@ def main(argv: list[str] | None = None) -> int:
     from agents.rllib import train
 
     env_config = {"randomize_material": True} if args.randomize_material else {}
-    if args.raw_rewards:
-        env_config["normalize_reward"] = None
+    if args.scale_rewards:
+        env_config["normalize_reward"] = True
     if args.action_mode != "rates":
         env_config["action_mode"] = args.action_mode
     settings = {name: getattr(args, name) for name in ("train_batch_size", "minibatch_size", "num_epochs", "lr")}

@@ -256,11 +256,12 @@ def test_ppo_takes_the_hyperparameter_files_settings_as_sb3_does():
     assert ppo_config("serve", lr=1e-3).lr == 1e-3  # a constant rate given needs no run length
     assert ppo_config("gather", lr="lin_1e-3", timesteps=10).lr == [[0, 1e-3], [10, 0.0]]
     assert ppo_config("gather", lr=1e-3, env_config={"task_options": {"gamma": 0.9}}).env_config == {
-        "normalize_reward": 0.98, "task_options": {"gamma": 0.9}}  # a shaping discount the caller set is kept
-    # the rewards are scaled at the agent's discount, as agents.sb3's VecNormalize scales them, unless turned off
-    assert config.env_config["normalize_reward"] == 0.995
-    assert ppo_config("gather", env_config={"normalize_reward": None}).env_config["normalize_reward"] is None
-    with pytest.raises(ValueError, match=r"normalize_reward must be None or a discount in \(0, 1\], got 2"):
+        "task_options": {"gamma": 0.9}}  # a shaping discount the caller set is kept; the rewards stay raw
+    # True scales them at the agent's discount, as agents.sb3's VecNormalize does; a discount given is kept
+    scaled = ppo_config("serve", timesteps=10, env_config={"normalize_reward": True}).env_config
+    assert scaled["normalize_reward"] == 0.995 and scaled["task_options"]["gamma"] == 0.995
+    assert ppo_config("gather", env_config={"normalize_reward": 0.9}).env_config["normalize_reward"] == 0.9
+    with pytest.raises(ValueError, match=r"normalize_reward must be None, False or a discount in \(0, 1\] .*, got 2"):
         ppo_config("gather", env_config={"normalize_reward": 2})
     with pytest.raises(ValueError, match=r"'serve' learning rate 'lin_3e-4' is a schedule: timesteps"):
         ppo_config("serve")
@@ -355,7 +356,8 @@ def test_a_run_keeps_checkpoints_and_a_resumed_one_goes_on_from_its_state_curve_
     small = {"train_batch_size": 256, "minibatch_size": 128, "num_epochs": 1}
     stages = {"stages": [{"landed_fraction": 0.15}], "advance": 1.0, "window": 10_000}
     common = {"num_env_runners": 0, "num_envs_per_env_runner": 4, "num_cpus": 2, "evaluation_episodes": 0,
-              "video": False, "curriculum": stages, "checkpoint_freq": 512, **small}  # fmt: skip
+              "video": False, "curriculum": stages, "checkpoint_freq": 512, "env_config": {"normalize_reward": True},
+              **small}  # fmt: skip
     first = train("toss", 1024, run_dir=tmp_path / "first", **common)
     saved = sorted((first / "checkpoints").iterdir(), key=lambda path: int(path.name.split("_")[1]))
     steps = [json.loads((path / RUN_JSON).read_text())["env_steps"] for path in saved]
@@ -408,8 +410,8 @@ def test_a_run_keeps_checkpoints_and_a_resumed_one_goes_on_from_its_state_curve_
         train("gather", 256, run_dir=tmp_path / "third", resume=saved[0])
     with pytest.raises(ValueError, match="was trained with action_mode='rates', and env_config .* asks for .*'pose'"):
         train("toss", 256, run_dir=tmp_path / "third", resume=saved[0], env_config={"action_mode": "pose"})
-    with pytest.raises(ValueError, match="was trained on scaled rewards, and env_config does not"):
-        train("toss", 256, run_dir=tmp_path / "third", resume=saved[0], env_config={"normalize_reward": None})
+    with pytest.raises(ValueError, match="was trained on scaled rewards, and env_config does not scale them"):
+        train("toss", 256, run_dir=tmp_path / "third", resume=saved[0])
     with pytest.raises(ValueError, match="resume must be a checkpoint folder of agents.rllib's train"):
         train("toss", 256, run_dir=tmp_path / "third", resume=tmp_path)
     (saved[0] / RUN_JSON).unlink()  # as if the run had died while saving it
@@ -433,16 +435,18 @@ def test_the_rllib_script_names_a_bad_resume_or_checkpoint_frequency(tmp_path, c
     args = parse_args(["--resume", str(tmp_path), "--checkpoint-freq", "0"])
     assert args.resume == tmp_path and args.checkpoint_freq == 0
     assert (args.task, args.action_mode) == ("toss", "pose")  # a resume goes on with its own task and mode
-    assert args.raw_rewards and not parse_args([]).raw_rewards  # and scaling: this record has no reward statistics
+    assert not args.scale_rewards and parse_args(["--scale-rewards"]).scale_rewards  # a record with no statistics
+    raw_record = (tmp_path / "granular_env_run.json").read_text()
     scaled = {"task": "toss", "action_mode": "pose", "env_steps": 9, "reward_scale": {"mean": 0, "var": 1, "count": 9}}
     (tmp_path / "granular_env_run.json").write_text(json.dumps(scaled))
-    assert not parse_args(["--resume", str(tmp_path)]).raw_rewards
+    assert parse_args(["--resume", str(tmp_path)]).scale_rewards  # goes on scaling
+    (tmp_path / "granular_env_run.json").write_text(raw_record)
     resume = ["--resume", str(tmp_path)]
     for argv, message in ((["--resume", str(tmp_path / "nope")], "--resume: no such checkpoint folder"),
                           (["--checkpoint-freq", "-1"], "--checkpoint-freq must be >= 0, got -1"),
                           ([*resume, "--task", "gather"], "was trained on 'toss', not on task 'gather'"),
                           ([*resume, "--action-mode", "rates"], "--action-mode) asks for"),
-                          ([*resume, "--raw-rewards"], "trained on scaled rewards, and env_config does")):  # fmt: skip
+                          ([*resume, "--scale-rewards"], "was trained on raw rewards (saved before")):  # fmt: skip
         with pytest.raises(SystemExit):
             parse_args(argv)
         assert message in capsys.readouterr().err

@@ -147,11 +147,12 @@ def test_the_runner_env_scales_the_rewards_and_hands_over_the_raw_returns():
 def test_a_bad_discount_is_refused_by_name(bad):
     from agents.rllib import make_env_creator
 
-    with pytest.raises(ValueError, match=r"normalize_reward must be None or a discount in \(0, 1\], got"):
+    with pytest.raises(ValueError, match=r"normalize_reward must be None, False or a discount in \(0, 1\] .*, got"):
         check_reward_gamma(bad)
-    with pytest.raises(ValueError, match="normalize_reward must be None or a discount"):
+    with pytest.raises(ValueError, match="normalize_reward must be None, False or a discount"):
         make_env_creator("gather")({"num_envs": 1, "normalize_reward": bad})
-    assert check_reward_gamma(None) is None and check_reward_gamma(np.float32(0.5)) == 0.5
+    assert check_reward_gamma(None) is None and check_reward_gamma(False) is None
+    assert check_reward_gamma(np.float32(0.5)) == 0.5
 
 
 def test_runners_statistics_combine_as_one_stream():

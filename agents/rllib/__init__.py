@@ -16,8 +16,8 @@ n}`. `register_envs()` registers one creator per task that returns one PanVector
 pans: one batched simulator is an EnvRunner's whole batch, and more EnvRunners (on more
 nodes) each hold their own. `env_config` carries the PanEnv keyword arguments (material,
 randomize_material, task_options, ...) and `normalize_reward`: the discount of the return
-whose running std divides the rewards (ppo_config sets the agent's, as agents.sb3's train
-does with VecNormalize; None: the raw rewards).
+whose running std divides the rewards as agents.sb3's VecNormalize does (ppo_config reads True
+as the agent's; None, the default: the raw rewards).
 
 `GridStateModule` is the SB3 policy's network as an RLModule: the same features extractor
 (agents.sb3's averaged grid + moments + state layers) shared by a policy MLP (64, 64, tanh) with a

@@ -77,7 +77,9 @@ def checkpoint_steps(resume: str | Path, task: str, action_mode: str = "rates", 
     if (REWARD_SCALE in run) != scaled:
         raw = "raw rewards (saved before 2026-12-24, or without scaling)"
         trained = "scaled rewards" if REWARD_SCALE in run else raw
-        asked = "scales them" if scaled else "does not (normalize_reward None, train_rllib.py --raw-rewards)"
-        raise ValueError(f"resume: {str(resume)!r} was trained on {trained}, and env_config {asked}: its value "
-                         "function would read returns of another size")  # fmt: skip
+        asked = "scales them" if scaled else "does not scale them"
+        raise ValueError(
+            f"resume: {str(resume)!r} was trained on {trained}, and env_config {asked} (normalize_reward; "
+            "train_rllib.py --scale-rewards): its value function would read returns of another size"
+        )
     return run["env_steps"]

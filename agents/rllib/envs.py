@@ -105,8 +105,8 @@ def runner_env_of(env: Any) -> Any:
 def make_env_creator(task: str) -> Callable[[dict], Any]:
     """RLlib's env creator for `task`: env_config -> a PanVectorEnv of env_config["num_envs"]
     pans (1 when RLlib asks for a single env), its rewards scaled as SB3's VecNormalize scales
-    them where env_config["normalize_reward"] is a discount (`RewardScale`; None or absent: the
-    raw rewards), with the other keys passed to PanEnv's options."""
+    them where env_config["normalize_reward"] is a discount (`RewardScale`; None, False or
+    absent: the raw rewards), with the other keys passed to PanEnv's options."""
     if task not in ENV_IDS:
         raise ValueError(f"task must be one of {sorted(ENV_IDS)}, got {task!r}")
 

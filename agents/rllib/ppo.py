@@ -96,11 +96,9 @@ def ppo_config(
     lr, gamma, lambda_, ...) over them. The task's shaping takes the agent's discount
     (task_options["gamma"], unless env_config sets one), as agents.sb3's train does. The
     network's extractor is the task's (agents/hyperparameters.toml) unless model_config names one.
-    The EnvRunners scale the rewards as agents.sb3's train does (VecNormalize's running std of
-    the return at the agent's discount: env_config["normalize_reward"], None for the raw
-    rewards). Where the file says nothing RLlib's own defaults stay, and some differ from
-    SB3's: RLlib's PPO adds an adaptive KL penalty (SB3's has none) and clips no gradient
-    (SB3 at norm 0.5)."""
+    Where the file says nothing RLlib's own defaults stay, and three differ from SB3's: an
+    adaptive KL penalty, no gradient clip, and the env's rewards as they are unless
+    env_config["normalize_reward"] is True (agents.sb3's VecNormalize scaling; README)."""
     require_ray()
     from ray.rllib.algorithms.ppo import PPOConfig
     from ray.rllib.core.rl_module.rl_module import RLModuleSpec
@@ -139,11 +137,14 @@ def ppo_config(
 
 
 def _env_config(env_config: dict | None, gamma: float) -> dict:
-    """env_config with the agent's discount as the shaping's and the reward scaling's, unless it sets them."""
+    """env_config with the agent's discount as the shaping's (unless it sets one) and as the
+    reward scaling's where normalize_reward is True."""
     from agents.sb3.hyperparameters import with_shaping_discount
 
-    config = {NORMALIZE_REWARD: gamma, **with_shaping_discount(dict(env_config or {}), gamma)}
-    check_reward_gamma(config[NORMALIZE_REWARD])  # here, not first in a remote EnvRunner
+    config = with_shaping_discount(dict(env_config or {}), gamma)
+    if config.get(NORMALIZE_REWARD) is True:
+        config[NORMALIZE_REWARD] = gamma
+    check_reward_gamma(config.get(NORMALIZE_REWARD))  # here, not first in a remote EnvRunner
     return config
 
 

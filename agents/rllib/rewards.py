@@ -17,12 +17,16 @@ EPSILON = 1e-8
 
 
 def check_reward_gamma(value: Any) -> float | None:
-    """env_config["normalize_reward"]: None (the raw rewards), or the discount in (0, 1] of the
-    return whose running std scales them; ValueError otherwise."""
-    if value is None:
+    """env_config["normalize_reward"] as the creator reads it: None or False (the raw rewards),
+    or the discount in (0, 1] of the return whose running std scales them (ppo_config puts the
+    agent's for True); ValueError otherwise."""
+    if value is None or value is False:
         return None
     if not is_real(value) or not 0 < value <= 1:
-        raise ValueError(f"env_config: normalize_reward must be None or a discount in (0, 1], got {value!r}")
+        raise ValueError(
+            "env_config: normalize_reward must be None, False or a discount in (0, 1] (ppo_config reads True "
+            f"as the agent's discount), got {value!r}"
+        )
     return float(value)
 
 

@@ -114,7 +114,7 @@ def _planned(
 
     check_counts(timesteps=(timesteps, 1), checkpoint_freq=(checkpoint_freq, 0))
     mode = (env_config or {}).get("action_mode", "rates")
-    scaled = (env_config or {}).get(NORMALIZE_REWARD, "the agent's discount") is not None  # ppo_config's default
+    scaled = (env_config or {}).get(NORMALIZE_REWARD) not in (None, False)
     begun = checkpoint_steps(resume, task, mode, scaled) if resume is not None else 0
     stages = curriculum_arguments(task, curriculum)
     config = ppo_config(task, seed=seed, timesteps=begun + int(timesteps), env_config=env_config, **settings)
