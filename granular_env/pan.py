@@ -7,6 +7,7 @@ neighbours in the array; those outside cells always hold zero rice.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -99,8 +100,9 @@ class Pan:
         """
         if not is_real(radius_cells):
             raise TypeError(f"radius_cells must be a number, got {type(radius_cells).__name__}")
-        if not np.isfinite(radius_cells) or radius_cells < 2:
+        if not math.isfinite(radius_cells) or radius_cells < 2:
             raise ValueError(f"radius_cells must be >= 2, got {radius_cells}")
+        radius_cells = float(radius_cells)  # numpy scalars, Fractions: a plain float from here on
         diameter = _check_positive("diameter", diameter)
         r = float(radius_cells)
         # Circumradius a hair above r, with enough sides that the inscribed radius is still

@@ -57,6 +57,8 @@ def test_the_arguments_follow_the_one_rule():
     from agents.sb3.curriculum import check_curriculum
     from agents.teleop.protocol import leds_report
     from agents.teleop.web.server import TeleopServer
+    from granular_env.pan import Pan
+    from granular_env.sim import PanSimulator
     from granular_env.sim.params import SimParams
 
     with pytest.raises(ValueError, match="mask must be an int in 0..15"):
@@ -68,5 +70,8 @@ def test_the_arguments_follow_the_one_rule():
     assert (server.episodes, server.max_players, server.jpeg_quality) == (2, 3, 70)
     assert all(type(v) is int for v in (server.episodes, server.max_players, server.jpeg_quality))
     assert SimParams(bisection_steps=np.int16(8)).bisection_steps == 8
+    assert Pan.round(fractions.Fraction(21, 2)).name == "round10.5"  # a Fraction is a real number, read as a float
+    with pytest.raises(ValueError, match="pour_volume must be a finite volume > 0"):
+        PanSimulator(Pan.round(10), pour_volume=fractions.Fraction(-1, 2))
     with pytest.raises(ValueError, match=r"SimParams.bisection_steps must be an int in 1..64, got True"):
         SimParams(bisection_steps=True)

@@ -303,32 +303,20 @@ def test_a_runner_restarted_on_the_task_as_built_is_set_back_and_its_episodes_le
     """RLlib remakes a failed EnvRunner's env from env_config: its task is the task as built,
     not the curriculum's stage. The driver's next collection sets it back and leaves out the
     episodes it ended on the other task."""
+    from rllib_stand_ins import stand_in_algo
+
     from agents.rllib.curriculum import RunnerTasks
 
-    class Runner:
-        def __init__(self, outcomes):
-            self.env = make_env_creator("toss")({"num_envs": 1})
-            self.env.episodes.extend((flag, 1.0) for flag in outcomes)
-
-    class Group:
-        runners = [Runner([True, False]), Runner([True, True, True])]
-
-        def num_remote_env_runners(self):
-            return 2
-
-        def foreach_env_runner(self, fn, local_env_runner):
-            return [fn(runner) for runner in self.runners]
-
-    class Algo:
-        env_runner_group = Group()
-
+    envs = [make_env_creator("toss")({"num_envs": 1}) for _ in range(2)]
+    for env, outcomes in zip(envs, ([True, False], [True, True, True])):
+        env.episodes.extend((flag, 1.0) for flag in outcomes)
     stage = {"landed_fraction": 0.15, "max_spill": 0.05, "spill_penalty": 10.0}
-    tasks = RunnerTasks(Algo(), PanVectorEnv(1, task="toss").task)
+    tasks = RunnerTasks(stand_in_algo(envs), PanVectorEnv(1, task="toss").task)
     tasks.set_difficulty(**stage)
-    Group.runners[1].env.unwrapped.task.set_difficulty(landed_fraction=0.6)  # remade: the task as built
+    envs[1].unwrapped.task.set_difficulty(landed_fraction=0.6)  # remade: the task as built
     assert tasks.take_episodes() == [(True, 1.0), (False, 1.0)]  # the first runner's only
-    assert [runner.env.unwrapped.task.difficulty() for runner in Group.runners] == [stage, stage]
-    assert Group.runners[1].env.take_episodes() == []
+    assert [env.unwrapped.task.difficulty() for env in envs] == [stage, stage]
+    assert envs[1].take_episodes() == []
 
 
 def test_a_stage_the_task_lacks_is_refused_before_ray_starts(tmp_path):
@@ -350,6 +338,7 @@ def test_a_run_keeps_checkpoints_and_a_resumed_one_goes_on_from_its_state_curve_
 
     from agents.rllib import RLlibPolicy, train
     from agents.rllib.checkpoints import RUN_JSON
+    from agents.rllib.ppo import file_ppo_settings
     from agents.sb3.curriculum import read_curriculum_csv, write_curriculum_csv
     from agents.sb3.curves import read_curve_csv
 
@@ -367,6 +356,7 @@ def test_a_run_keeps_checkpoints_and_a_resumed_one_goes_on_from_its_state_curve_
     scale = record.pop("reward_scale")  # the runner's reward statistics: a return for each pan's step
     assert record == {"task": "toss", "action_mode": "rates", "env_steps": steps[1]}
     assert steps[1] / 2 < scale["count"] <= steps[1] + 1 and scale["var"] > 0
+    assert scale["gamma"] == file_ppo_settings("toss")["gamma"]  # the agent's discount, for True
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
     from evaluate import evaluate_table, make_policy  # the evaluator takes a checkpoint folder
 
@@ -412,6 +402,8 @@ def test_a_run_keeps_checkpoints_and_a_resumed_one_goes_on_from_its_state_curve_
         train("toss", 256, run_dir=tmp_path / "third", resume=saved[0], env_config={"action_mode": "pose"})
     with pytest.raises(ValueError, match="was trained on scaled rewards, and env_config does not scale them"):
         train("toss", 256, run_dir=tmp_path / "third", resume=saved[0])
+    with pytest.raises(ValueError, match=r"scaled its rewards at discount 0.98, and env_config .* asks for 0.5"):
+        train("toss", 256, run_dir=tmp_path / "third", resume=saved[0], env_config={"normalize_reward": 0.5})
     with pytest.raises(ValueError, match="resume must be a checkpoint folder of agents.rllib's train"):
         train("toss", 256, run_dir=tmp_path / "third", resume=tmp_path)
     (saved[0] / RUN_JSON).unlink()  # as if the run had died while saving it
@@ -499,7 +491,7 @@ def test_a_checkpoint_saved_over_stays_whole_until_the_new_one_is(tmp_path):
                 raise KeyboardInterrupt  # a signal in the middle of RLlib's files
             return str(path)
 
-    run = {"task": "toss", "action_mode": "rates", "reward_scale": {"mean": 0.0, "var": 1.0, "count": 1e-4}}
+    run = {"task": "toss", "action_mode": "rates"}
     save_checkpoint(Algo(), tmp_path / "checkpoint", run, 100)
     with pytest.raises(KeyboardInterrupt):
         save_checkpoint(Algo(dies=True), tmp_path / "checkpoint", run, 200)

@@ -205,3 +205,17 @@ def test_a_reset_restarts_the_returns_of_the_pans_it_resets_and_keeps_the_statis
     assert scale.returns[0] == 0 and scale.returns[1] == kept_return
     env.reset(seed=1)
     assert np.all(scale.returns == 0) and scale.state() == stats
+
+
+def test_a_resume_shares_the_saved_count_among_the_runners_so_the_next_save_counts_each_return_once():
+    """Two EnvRunners restored from one saved state each take half its count: combined again
+    (the next checkpoint) they count the saved returns once, not twice."""
+    from rllib_stand_ins import stand_in_algo
+
+    from agents.rllib import make_env_creator
+    from agents.rllib.rewards import runners_reward_scale, set_runners_reward_scale
+
+    algo = stand_in_algo([make_env_creator("gather")({"num_envs": 1, "normalize_reward": 0.98}) for _ in range(2)])
+    set_runners_reward_scale(algo, {"gamma": 0.98, "mean": 0.5, "var": 2.0, "count": 1200.0})
+    assert [runner.env.reward_scale.state()["count"] for runner in algo.runners] == [600.0, 600.0]
+    assert runners_reward_scale(algo) == pytest.approx({"mean": 0.5, "var": 2.0, "count": 1200.0})

@@ -55,7 +55,7 @@ def checkpoint_run(path: str | Path) -> dict:
     return {"action_mode": "rates", **run, "env_steps": steps}
 
 
-def checkpoint_steps(resume: str | Path, task: str, action_mode: str = "rates", scaled: bool = True) -> int:
+def checkpoint_steps(resume: str | Path, task: str, action_mode: str = "rates", scaled: bool = False) -> int:
     """The env steps the checkpoint at `resume` was saved at, or a ValueError naming `resume`
     where it is not a finished checkpoint of agents.rllib's train on `task` in `action_mode`,
     with its rewards `scaled` (its record holds their statistics) or not."""
@@ -83,3 +83,12 @@ def checkpoint_steps(resume: str | Path, task: str, action_mode: str = "rates", 
             "train_rllib.py --scale-rewards): its value function would read returns of another size"
         )
     return run["env_steps"]
+
+
+def check_reward_discount(resume: str | Path, gamma: float | None) -> None:
+    """ValueError where the checkpoint at `resume` scaled its rewards at another discount than
+    `gamma` (a record without one, saved earlier on 2026-12-24, is not checked)."""
+    saved = checkpoint_run(resume).get(REWARD_SCALE, {}).get("gamma")
+    if saved is not None and gamma is not None and float(saved) != float(gamma):
+        raise ValueError(f"resume: {str(resume)!r} scaled its rewards at discount {saved}, and env_config "
+                         f"(normalize_reward) asks for {gamma}")  # fmt: skip

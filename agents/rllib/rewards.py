@@ -102,14 +102,19 @@ def runners_reward_scale(algo: Any) -> dict[str, float] | None:
 
 def set_runners_reward_scale(algo: Any, state: dict) -> None:
     """Give every sampling EnvRunner of `algo` the reward statistics `state` (a resumed run's,
-    saved in its checkpoint); a runner RLlib restarts later begins its own again."""
+    saved in its checkpoint), its count shared among them, so that the next save's combination
+    counts each return once; a runner RLlib restarts later begins its own again."""
     from .cluster import foreach_sampling_runner
     from .envs import runner_env_of
 
-    def load(runner: Any) -> bool:
+    def scaled(runner: Any) -> bool:
+        return runner_env_of(runner.env).reward_scale is not None
+
+    share = {**state, "count": float(state["count"]) / max(1, sum(foreach_sampling_runner(algo, scaled)))}
+
+    def load(runner: Any) -> None:
         scale = runner_env_of(runner.env).reward_scale
         if scale is not None:
-            scale.load(state)
-        return scale is not None
+            scale.load(share)
 
     foreach_sampling_runner(algo, load)

@@ -12,14 +12,21 @@ import numpy as np
 
 from granular_env import ENV_IDS
 
-from .checkpoints import REWARD_SCALE, checkpoint_path, checkpoint_run, checkpoint_steps, save_checkpoint
+from .checkpoints import (
+    REWARD_SCALE,
+    check_reward_discount,
+    checkpoint_path,
+    checkpoint_run,
+    checkpoint_steps,
+    save_checkpoint,
+)
 from .checks import require_ray
 from .cluster import LOOPBACK_HOSTS, env_runner_report, use_loopback_only, worker_runtime_env
 from .curriculum import RunnerTasks, take_runner_episodes
 from .envs import NORMALIZE_REWARD
 from .module import RLlibPolicy
 from .ppo import check_counts, ppo_config
-from .rewards import runners_reward_scale, set_runners_reward_scale
+from .rewards import check_reward_gamma, runners_reward_scale, set_runners_reward_scale
 
 
 def result_row(result: dict, ended: Iterable[tuple[bool, float]] = ()) -> tuple[int, float, float, int]:
@@ -119,6 +126,8 @@ def _planned(
     stages = curriculum_arguments(task, curriculum)
     config = ppo_config(task, seed=seed, timesteps=begun + int(timesteps), env_config=env_config, **settings)
     check_stages(stages, config)
+    if resume is not None:
+        check_reward_discount(resume, config.env_config.get(NORMALIZE_REWARD))
     folder = made_run_dir(run_dir, f"{task}-rllib-ppo-{seed}")
     if resume is not None:
         check_resume_folder(resume, folder, begun)
@@ -222,17 +231,19 @@ def _task_name(config: Any) -> str:
 
 def _run_record(config: Any, algo: Any) -> dict:
     """What a checkpoint's policy acts in (the task and the EnvRunners' action_mode) and, where
-    the rewards are scaled, the EnvRunners' reward statistics that a resumed run goes on with."""
-    record = {"task": _task_name(config), "action_mode": dict(config.env_config).get("action_mode", "rates")}
-    scale = runners_reward_scale(algo)
-    return record if scale is None else {**record, REWARD_SCALE: scale}
+    the config scales the rewards, its discount and the EnvRunners' reward statistics (none
+    where no runner answered) that a resumed run goes on with."""
+    env_config = dict(config.env_config)
+    record = {"task": _task_name(config), "action_mode": env_config.get("action_mode", "rates")}
+    gamma = check_reward_gamma(env_config.get(NORMALIZE_REWARD))
+    return record if gamma is None else {**record, REWARD_SCALE: {"gamma": gamma, **(runners_reward_scale(algo) or {})}}
 
 
 def _restore_reward_scale(algo: Any, checkpoint: Path) -> None:
     """The reward statistics saved with `checkpoint` into every EnvRunner (one saved before
     2026-12-24, or without scaling, has none: they start afresh)."""
     state = checkpoint_run(checkpoint).get(REWARD_SCALE)
-    if state is not None:
+    if state is not None and "count" in state:
         set_runners_reward_scale(algo, state)
 
 

@@ -17,7 +17,7 @@ from .step import COLLAPSE_MODES, TRANSPORTS
 
 
 def is_positive_number(value) -> bool:
-    return bool(is_real(value) and np.isfinite(value) and value > 0)
+    return bool(is_real(value) and math.isfinite(value) and value > 0)
 
 
 def checked_options(pan, num_envs, transport, collapse, surface, params, pour_volume, track_tracer):
