@@ -72,9 +72,9 @@ def test_the_scaled_rewards_are_sb3s_vecnormalize_ones():
     scale, got, t = RewardScale(num_envs, gamma), [], 0
     for length in lengths:
         for _ in range(length):
-            got.append(scale(rewards[t], dones[t]))
+            got.append(scale(rewards[t], np.ones(num_envs, dtype=bool), dones[t]))
             t += 1
-        resetting = scale(np.zeros(num_envs), np.zeros(num_envs, dtype=bool))
+        resetting = scale(np.zeros(num_envs), np.zeros(num_envs, dtype=bool), np.zeros(num_envs, dtype=bool))
         assert np.all(resetting == 0)  # the reset step's 0 stays 0, and is not counted
     assert expected.dtype == np.float32
     np.testing.assert_allclose(np.array(got), expected, rtol=2e-7, atol=1e-12)
@@ -93,7 +93,7 @@ def test_pans_that_end_apart_match_a_numpy_reference():
         # a late spike outweighs the returns before it enough to be clipped
         reward = np.where(resetting, 0.0, rng.normal(0.0, 1000.0 if t == 110 else 1.0, 2))
         ended = ~resetting & np.array([t % 4 == 2, t % 6 == 4])
-        scaled = scale(reward, ended)
+        scaled = scale(reward, ~resetting, ended)
         live = ~resetting
         returns[live] = returns[live] * gamma + reward[live]
         seen += returns[live].tolist()
@@ -125,7 +125,7 @@ def test_the_runner_env_scales_the_rewards_and_hands_over_the_raw_returns():
         env.reset(seed=5)
     reference.reset(seed=[10, 11])  # the RunnerEnv seeds pan i with 5 * 2 + i
     mirror, rng, sums, ended_returns = RewardScale(2, 0.98), np.random.default_rng(1), np.zeros(2), []
-    differs = False
+    differs, resetting = False, np.zeros(2, dtype=bool)
     for _ in range(16):
         actions = rng.uniform(-1, 1, (2, 3)).astype(np.float32)
         _, raw, terminated, truncated, _ = reference.step(actions)
@@ -134,7 +134,8 @@ def test_the_runner_env_scales_the_rewards_and_hands_over_the_raw_returns():
         ended = terminated | truncated
         np.testing.assert_array_equal(plain, raw)
         differs |= not np.allclose(reward, raw)
-        np.testing.assert_allclose(reward, mirror(raw, ended), rtol=1e-6)
+        np.testing.assert_allclose(reward, mirror(raw, ~resetting, ended), rtol=1e-6)
+        resetting = ended
         sums += raw
         ended_returns += [sums[i] for i in np.nonzero(ended)[0]]
         sums[ended] = 0.0

@@ -68,3 +68,8 @@ def foreach_sampling_runner(algo: Any, fn: Any) -> list:
     (it samples then): one result per runner."""
     group = algo.env_runner_group
     return list(group.foreach_env_runner(fn, local_env_runner=group.num_remote_env_runners() == 0))
+
+
+def sampling_runner_count(algo: Any) -> int:
+    """How many EnvRunners of `algo` sample: its remote ones, or the local one when there are none."""
+    return algo.env_runner_group.num_remote_env_runners() or 1

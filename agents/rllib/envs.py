@@ -68,21 +68,22 @@ def _runner_env(env: Any, reward_gamma: float | None = None) -> Any:
             pans = slice(None) if mask is None else np.asarray(mask, dtype=bool)
             self._returns[pans], self._resetting[pans] = 0.0, False
             if self.reward_scale is not None:
-                self.reward_scale.restart(mask)
+                self.reward_scale.restart(pans)
             return reset
 
         def step(self, actions: Any) -> Any:
             self.batched_steps += 1
             obs, reward, terminated, truncated, info = self.env.step(actions)
             ended = np.logical_or(terminated, truncated)
-            self._returns += np.where(self._resetting, 0.0, reward)  # a reset step's reward is not the episode's
+            live = ~self._resetting  # a reset step's reward (the reset's 0) is no episode's
+            self._returns[live] += reward[live]
             if ended.any():
                 success = np.asarray(info["is_success"], dtype=bool)[ended].tolist()
                 self.episodes.extend(zip(success, self._returns[ended].tolist()))
                 self._returns[ended] = 0.0
             self._resetting = ended
             if self.reward_scale is not None:
-                reward = self.reward_scale(reward, ended)
+                reward = self.reward_scale(reward, live, ended)
             return obs, reward, terminated, truncated, info
 
         def take_episodes(self) -> list[tuple[bool, float]]:

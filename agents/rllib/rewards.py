@@ -36,8 +36,9 @@ class RewardScale:
     Each step every live pan's discounted return takes its reward, the running statistics take
     those returns, and the rewards come back divided by sqrt(var + EPSILON) and clipped to
     +-REWARD_CLIP; a pan's return restarts when its episode ends. A pan being reset (it ended
-    the step before: its reward is the reset's 0, which RLlib drops) is left out of both, so the
-    statistics see what VecNormalize's, over envs that reset in the same step, would see."""
+    the step before: its reward is the reset's 0, which RLlib drops) is not live: it is left
+    out of both, so the statistics see what VecNormalize's, over envs that reset in the same
+    step, would see. The caller (the RunnerEnv) knows which pans are live."""
 
     def __init__(self, num_envs: int, gamma: float) -> None:
         from stable_baselines3.common.running_mean_std import RunningMeanStd
@@ -45,25 +46,21 @@ class RewardScale:
         self.gamma = gamma
         self.stats = RunningMeanStd(shape=())
         self.returns = np.zeros(num_envs)
-        self._resetting = np.zeros(num_envs, dtype=bool)
 
-    def __call__(self, reward: np.ndarray, ended: np.ndarray) -> np.ndarray:
-        """The scaled rewards of one step (`ended`: the pans whose episodes ended in it)."""
-        live = ~self._resetting
+    def __call__(self, reward: np.ndarray, live: np.ndarray, ended: np.ndarray) -> np.ndarray:
+        """The scaled rewards of one step (`live`: the pans not being reset in it; `ended`: the
+        pans whose episodes ended in it)."""
         self.returns[live] = self.returns[live] * self.gamma + reward[live]
         if live.any():
             self.stats.update(self.returns[live])
         scaled = np.clip(reward / np.sqrt(self.stats.var + EPSILON), -REWARD_CLIP, REWARD_CLIP)
-        self._resetting = np.asarray(ended, dtype=bool).copy()
-        self.returns[self._resetting] = 0.0
+        self.returns[ended] = 0.0
         return scaled.astype(np.asarray(reward).dtype, copy=False)
 
-    def restart(self, mask: Any = None) -> None:
-        """The returns of the pans the env resets (`mask`; None: all) from zero, the statistics
+    def restart(self, pans: Any) -> None:
+        """The returns of `pans` (an index: the pans the env resets) from zero, the statistics
         kept, as VecNormalize.reset does."""
-        pans = slice(None) if mask is None else np.asarray(mask, dtype=bool)
         self.returns[pans] = 0.0
-        self._resetting[pans] = False
 
     def state(self) -> dict[str, float]:
         return {"mean": float(self.stats.mean), "var": float(self.stats.var), "count": float(self.stats.count)}
@@ -104,13 +101,10 @@ def set_runners_reward_scale(algo: Any, state: dict) -> None:
     """Give every sampling EnvRunner of `algo` the reward statistics `state` (a resumed run's,
     saved in its checkpoint), its count shared among them, so that the next save's combination
     counts each return once; a runner RLlib restarts later begins its own again."""
-    from .cluster import foreach_sampling_runner
+    from .cluster import foreach_sampling_runner, sampling_runner_count
     from .envs import runner_env_of
 
-    def scaled(runner: Any) -> bool:
-        return runner_env_of(runner.env).reward_scale is not None
-
-    share = {**state, "count": float(state["count"]) / max(1, sum(foreach_sampling_runner(algo, scaled)))}
+    share = {**state, "count": float(state["count"]) / sampling_runner_count(algo)}
 
     def load(runner: Any) -> None:
         scale = runner_env_of(runner.env).reward_scale
