@@ -8,8 +8,10 @@ STAMP := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	# CPU wheel first: a bare torch requirement would pull a multi-GB CUDA build.
-	$(PY) -m pip install -q torch==2.13.0
+	# CPU wheel first: a bare torch requirement would pull a multi-GB CUDA build. PyPI has no
+	# "+cpu" build: a local wheelhouse may (pip's find-links), else PyTorch's CPU index has it.
+	$(PY) -m pip install -q torch==2.13.0+cpu 2>/dev/null || \
+		$(PY) -m pip install -q torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu
 	$(PY) -m pip install -q -e ".[dev]"
 	touch $(STAMP)
 
