@@ -1,5 +1,5 @@
 """MODEL.md s.4: a column collapses into a cone at the angle of repose (the collapse rules, under
-the one-object body; the flow's piles are tests/test_sim_flow.py's)."""
+the one-object body; the flow's piles are tests/test_sim_flow_repose.py's)."""
 
 import math
 
@@ -69,6 +69,6 @@ def test_paper_gaussian_surface_also_collapses_and_conserves_volume():
 
 
 def test_legacy_rule_never_collapses_a_heap_in_the_middle_of_a_level_pan():
-    """MODEL.md s.4: the legacy rule moves rice only towards the centre."""
+    """MODEL.md s.3: the legacy rule moves rice only towards the centre."""
     sim, steps, apex = settled_cone(MATERIALS["fried_rice"], collapse="legacy")
     assert sim.heights[0][apex] == COLUMN_HEIGHT

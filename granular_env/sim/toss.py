@@ -25,7 +25,8 @@ level pan a full flick lifts the rice toss_lift = 10 cm and keeps it aloft 0.29 
 pan's pose at launch turns that velocity into the world frame; the pan's pose at each step
 decides where the rice is in the pan frame, so tilting during a flight moves the landing
 (the pan pivots about its centre; its translation during the jerk is not modelled). The
-rice lands when its centroid comes back down to the bottom plane (or after max_flight_time).
+rice lands when its centroid comes back down to the rice surface under it, or to the bottom
+plane where the pan is bare (`flight.advance_flight`; or after max_flight_time).
 
 Landing: each column's strip of the layer is reversed front-to-back about its own centroid
 (the half turn a tossed layer makes, Ko & Hu's "angular displacement of the rice"), moved by

@@ -7,11 +7,11 @@ passes half a cell the field shifts one cell. That is exact (no numerical diffus
 pile keeps its shape as "one object") and conserves volume to the last bit. Rice whose
 target cell is outside the pan stays in its cell against the wall; the share of the volume
 so blocked is taken off the velocity along that axis (an inelastic stop at the wall).
-Moving rice piles onto stopped rice only up to its own surface's world elevation, and never
-above the wall height in a wall cell: a pile slid against the low wall rests with a nearly
-level surface (what a liquid would keep; each cell is filled to its source's level before
-the source drops, so a rise of a few per cent of the repose slope remains), not rising
-towards the wall at the angle of repose and not pushed over it. A body that a whole shift
+Moving rice piles onto stopped rice only until the target's surface stands BACK_SLOPE x
+tan(repose) below its source's in world elevation, and never above the wall height in a wall
+cell: a pile slid against the low wall rests with a level or slightly backward-sloping surface
+(at least what a liquid would keep), not rising towards the wall at the angle of repose and
+not pushed over it. A body that a whole shift
 could not move is jammed: the wall takes the drive's component into it (`jam`, per axis)
 until the drive turns away, so a jammed body stays stopped instead of restarting every step.
 A shift that moves less than JAM_SHARE's complement (1%) of the body jams it too: that rice is
@@ -130,7 +130,8 @@ def shift_field(h, tracer, inside, dy, dx, climb_limit, cn, b, wall_height):
     before rice arrives there, and a cell still holds its own rice when its turn comes. Rice
     stays where it is when its target is outside the pan, and in part when the target holds
     stopped rice: it may pile onto it only until the target's surface stands `climb_limit`
-    above the source's (transport_step passes 0: a level surface), and never above
+    above the source's (transport_step passes -BACK_SLOPE x tan(repose) x the cells' horizontal
+    distance: slightly below it), and never above
     `wall_height` in a wall cell (the wall stops the body; rice leaves over it only when the
     collapse moves it there, s.6; the pan's ring of outside cells keeps the test in bounds).
     So a body that slides into a wall jams cell by cell into a pile whose surface is about

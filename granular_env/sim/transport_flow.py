@@ -44,7 +44,7 @@ and pass no rice. Per sub-step:
    ends (it is going over the rim) and put back at the step's end for the spill to count, so
    the spill does not depend on the step's length.
 The faces (steps 1-2) are in flow_faces.py. Sub-steps keep the Courant number
-(|u| + v_roll + sqrt(k_pass g_n h)) dt / cell under `flow_cfl`.
+(|u| + v_roll + sqrt(k_pass g_n h) + g dt) dt / cell under `flow_cfl` (`flow_substeps`).
 """
 
 from __future__ import annotations
@@ -257,9 +257,10 @@ def _move_volume(h, tracer, vel, rolling, flux, out_sum, over, inside, wall, cut
 @njit(cache=True)
 def flow_substeps(h, vel, gn, pr, cell):
     """Sub-steps for one step of P_DT: the Courant number (|u| + v_roll + sqrt(k_pass g_n
-    h_max)) dt / (cell n) stays under P_CFL (faces that speed up within the step are held to a
-    Courant number of 1 by `_update_faces`), 0 when the pan holds no rice; and the rice's height-sum
-    (the flow conserves it, so it is the same after the step)."""
+    h_max) + g dt) dt / (cell n) stays under P_CFL, g dt being what gravity can add to |u| within
+    the step (faces that speed up further are held to a Courant number of 1 by `_update_faces`),
+    0 when the pan holds no rice; and the rice's height-sum (the flow conserves it, so it is the
+    same after the step)."""
     H, W = h.shape
     h_max = 0.0
     u_max = 0.0
