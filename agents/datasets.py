@@ -85,7 +85,7 @@ def check_dataset_id(dataset_id: str, overwrite: bool = False, *, delete: bool =
 
     try:
         parse_dataset_id(dataset_id)
-    except (ValueError, AssertionError) as err:
+    except (ValueError, AssertionError, TypeError) as err:  # minari 0.5 raises TypeError for a missing -v<N>
         raise ValueError(
             f"dataset_id {dataset_id!r} is not a Minari id '(namespace/)(env_name/)name-v<version>': {err}"
         ) from err
@@ -109,3 +109,15 @@ def episode_seeds(dataset) -> list:
     """The reset seed of each episode, from Minari's episode metadata."""
     metas = dataset.storage.get_episode_metadata(dataset.episode_indices)
     return [int(m["seed"]) if m.get("seed") is not None else None for m in metas]
+
+
+def recorded_env(dataset, **options):
+    """The env a dataset was recorded in, made again from its EnvSpec: the id with the recorded
+    keyword arguments (material, sim_dt, ...) and time limit, without the recorder's wrappers;
+    `options` (e.g. render_mode) go to gym.make over them."""
+    import gymnasium as gym
+
+    spec = dataset.spec.env_spec
+    if spec is None:
+        raise ValueError(f"dataset {dataset.spec.dataset_id!r} keeps no env spec: its env cannot be made again")
+    return gym.make(spec.id, max_episode_steps=spec.max_episode_steps, **{**spec.kwargs, **options})

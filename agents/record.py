@@ -100,11 +100,13 @@ class RecordingFailed(RuntimeError):
         self.summary = summary
 
 
-class EndEpisodeOnRequest(gym.Wrapper):
-    """Truncates the episode at the next step once `request_end()` was called."""
+class EndEpisodeOnRequest(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """Truncates the episode at the next step once `request_end()` was called. It records its
+    (no) arguments, so the env spec a dataset keeps can be rebuilt (`recover_environment`)."""
 
     def __init__(self, env: gym.Env):
-        super().__init__(env)
+        gym.utils.RecordConstructorArgs.__init__(self)
+        gym.Wrapper.__init__(self, env)
         self._end = False
 
     def request_end(self) -> None:

@@ -45,10 +45,10 @@ def replay_dataset(dataset_id: str, episodes=None, video=None, atol: float = 0.0
                    progress: bool = False):
     """[(episode id, stored rewards, replayed rewards, match)] for the chosen episodes (progress: a
     tqdm bar on stderr)."""
-    import gymnasium as gym
     from tqdm import tqdm
 
     import granular_env  # noqa: F401  (registers the ids)
+    from agents.datasets import recorded_env
     from agents.record import (
         _minari,
         dataset_exists,
@@ -56,7 +56,6 @@ def replay_dataset(dataset_id: str, episodes=None, video=None, atol: float = 0.0
         episode_seeds,
         incomplete_message,
         incomplete_reason,
-        recording_metadata,
     )
 
     minari = _minari()
@@ -74,9 +73,7 @@ def replay_dataset(dataset_id: str, episodes=None, video=None, atol: float = 0.0
     if bad:
         raise DatasetError(f"episodes {bad} out of range: {dataset_id!r} has {total} episode(s), "
                            f"indices 0..{total - 1}")
-    meta = recording_metadata(dataset)
-    env_id = meta.get("env_id") or dataset.spec.env_spec.id
-    env = gym.make(env_id, render_mode="rgb_array" if video else None)
+    env = recorded_env(dataset, render_mode="rgb_array" if video else None)
     seeds = episode_seeds(dataset)
     frames = [] if video else None
     results = []

@@ -205,6 +205,9 @@ def test_teleop_record_target_is_checked_before_playing(datasets, capsys):
     pytest.importorskip("minari")
     assert teleop.main(["--headless", "--device", f"replay:{FIXTURE}", "--record", "not an id"]) == 2
     assert capsys.readouterr().err.startswith("teleop.py: error: --record: dataset_id 'not an id' is not a Minari id")
+    for bad in ("foo", "granular/gather/x"):  # no -v<N>: minari raises a TypeError, named here as a usage error
+        assert teleop.main(["--headless", "--device", f"replay:{FIXTURE}", "--record", bad]) == 2
+        assert capsys.readouterr().err.startswith(f"teleop.py: error: --record: dataset_id {bad!r} is not a Minari id")
     assert teleop.main(["--headless", "--device", f"replay:{FIXTURE}", "--record", "test/gather/one-v0",
                         "--episodes", "1"]) == 0
     capsys.readouterr()
