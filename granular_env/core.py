@@ -10,6 +10,7 @@ PanVectorEnv (vector.py) is PanCore with B pans and autoreset.
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
 from typing import Any
 
@@ -76,6 +77,18 @@ def _env_params(params) -> SimParams:
             f"{MAX_SUBSTEPS} physics steps per 1/30 s control step), got {params.sim_dt!r}"
         )
     return params
+
+
+def check_env_keywords(owner: str, kwargs: dict, own: tuple[str, ...]) -> None:
+    """TypeError naming `owner` (PanEnv, PanVectorEnv) and every keyword it takes (`own` and
+    PanCore's), for a keyword it does not take, before anything is built."""
+    core = [name for name in inspect.signature(PanCore.__init__).parameters if name not in _CORE_INTERNAL]
+    unknown = sorted(set(kwargs) - set(core))
+    if unknown:
+        raise TypeError(f"{owner} got unexpected keyword argument(s) {unknown}; allowed: {sorted({*own, *core})}")
+
+
+_CORE_INTERNAL = ("self", "num_envs", "reuse_outputs")  # PanCore's arguments that the envs set themselves
 
 
 def _check_core_arguments(radius_cells, randomize_material, task_options, max_episode_steps) -> None:

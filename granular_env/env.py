@@ -25,6 +25,7 @@ from .core import (  # noqa: F401 (CTRL_DT ... as_real_array: re-exported)
     VELOCITY_SCALE,
     PanCore,
     as_real_array,
+    check_env_keywords,
 )
 from .keys import keys_to_action
 from .observation import STATE_SIZE  # noqa: F401 (re-exported)
@@ -169,6 +170,7 @@ class PanEnv(gym.Env):
     def __init__(self, task: str = "gather", render_mode: str | None = None, **kwargs: Any) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        check_env_keywords("PanEnv", kwargs, ("task", "render_mode"))
         self.core = PanCore(1, task=task, reuse_outputs=True, **kwargs)
         # a bare PanEnv(max_episode_steps=n) truncates by itself; else the TimeLimit gym.make adds does
         self._truncates = kwargs.get("max_episode_steps") is not None

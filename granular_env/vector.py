@@ -16,7 +16,7 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
 from .checks import check_int, is_int
-from .core import PanCore
+from .core import PanCore, check_env_keywords
 from .env import make_rngs
 
 
@@ -91,6 +91,7 @@ class PanVectorEnv(gym.vector.VectorEnv):
         except ValueError:
             allowed = [m.value for m in AutoresetMode]
             raise ValueError(f"autoreset_mode must be one of {allowed}, got {autoreset_mode!r}") from None
+        check_env_keywords("PanVectorEnv", kwargs, ("num_envs", "task", "render_mode", "autoreset_mode"))
         self.core = PanCore(int(num_envs), task=task, **kwargs)
         self.num_envs = self.core.num_envs
         self.task_name = task

@@ -11,6 +11,8 @@ import pytest
 import granular_env  # noqa: F401
 from granular_env import PanEnv, PanVectorEnv, SimParams
 from granular_env.env import CTRL_DT
+from granular_env.pan import Pan
+from granular_env.sim import PanSimulator
 
 GATHER = "granular_env/Gather-v1"
 FLICK = np.array([0.3, -0.2, 0.8], dtype=np.float32)  # tilts and a flick: the step draws random numbers
@@ -194,6 +196,23 @@ def test_gym_make_max_episode_steps_reaches_the_time_feature_in_every_mode():
         np.testing.assert_array_equal(last[mode]["state"], last["sync"]["state"])
         np.testing.assert_array_equal(last[mode]["grid"], last["sync"]["grid"])
     np.testing.assert_array_equal(last["sync"]["state"][0], single["state"])
+
+
+def test_an_unknown_keyword_names_the_env_and_the_keywords_it_takes():
+    with pytest.raises(TypeError, match=r"^PanEnv got unexpected keyword argument\(s\) \['foo'\]; allowed: "
+                                        r"\['action_mode', 'collapse', .*'render_mode', .*'task', 'task_options', "
+                                        r"'transport'\]$"):
+        PanEnv(foo=1)
+    with pytest.raises(TypeError, match=r"^PanVectorEnv got .*\['reuse_outputs', 'spead'\]; allowed: .*'autoreset"):
+        PanVectorEnv(2, spead=1, reuse_outputs=True)  # an internal PanCore argument is not the user's
+    with pytest.raises(TypeError, match=r"PanEnv got unexpected keyword argument\(s\) \['foo'\]"):
+        gym.make("granular_env/Gather-v1", foo=1)
+
+
+@pytest.mark.parametrize("seed", ["x", -1, 1.5])
+def test_a_simulator_seed_that_numpy_would_refuse_is_named(seed):
+    with pytest.raises(ValueError, match=f"seed must be an int >= 0 or None, got {seed!r}"):
+        PanSimulator(Pan.round(10), seed=seed)
 
 
 def test_a_bare_pan_env_honours_its_max_episode_steps():
