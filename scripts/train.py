@@ -26,6 +26,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from agents.sb3 import ALGOS, TASKS, saved_env_settings, train  # noqa: E402
+from agents.sb3.training import check_hyperparameters  # noqa: E402
 from agents.video import VIDEO_FORMATS  # noqa: E402
 from granular_env.actions import ACTION_MODES  # noqa: E402
 
@@ -79,8 +80,11 @@ def main(argv=None) -> int:
     )
     parser.add_argument("--ship", action="store_true", help="copy the model to agents/models/<task>-<algo>.zip")
     args = parser.parse_args(argv)
-    if args.eval_freq < 1:
-        parser.error(f"--eval-freq must be >= 1 env step, got {args.eval_freq}")
+    for flag, value, unit in (("--timesteps", args.timesteps, " env step"), ("--num-envs", args.num_envs, ""),
+                              ("--checkpoint-freq", args.checkpoint_freq, " env step"),
+                              ("--eval-freq", args.eval_freq, " env step")):  # fmt: skip
+        if value < 1:
+            parser.error(f"{flag} must be >= 1{unit}, got {value}")
     if args.eval_episodes < 0:
         parser.error(f"--eval-episodes must be >= 0, got {args.eval_episodes}")
     if args.resume is not None and not args.resume.exists():
@@ -109,6 +113,10 @@ def main(argv=None) -> int:
         return out
 
     hyperparameters = numbers(args.hp, "--hp")
+    try:
+        check_hyperparameters(args.algo, hyperparameters)
+    except ValueError as exc:
+        parser.error(f"--hp: {exc}")
     warm_start_kwargs = numbers(args.ws, "--ws")
     if warm_start_kwargs and args.warm_start is None:
         parser.error("--ws needs --warm-start")

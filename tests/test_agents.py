@@ -229,6 +229,16 @@ def test_wilson_interval_known_values():
         wilson_interval(0, 0)
 
 
+def test_mean_interval_known_values_and_a_fraction_kept_in_its_range():
+    from agents.sb3.evaluation import mean_interval
+
+    # 1 spill of 0.5 in 10 episodes: mean 0.05, sd 0.1581, half-width 1.96 x 0.05 = 0.098
+    mean, low, high = mean_interval(np.array([0.5] + [0.0] * 9))
+    assert mean == pytest.approx(0.05)
+    assert low == pytest.approx(-0.048, abs=1e-3) and high == pytest.approx(0.148, abs=1e-3)
+    assert mean_interval(np.array([0.5] + [0.0] * 9), bounds=(0.0, 1.0))[1:] == (0.0, pytest.approx(0.148, abs=1e-3))
+
+
 # --- the scripted controllers --------------------------------------------------------------
 # 100 seeds (10000-10099) measured on the flow: gather 1.00, spread 0.99, toss 1.00, serve
 # 1.00. Under the rigid body (its jam fixed): the segment Gather 1.00; v0's disk Gather 0.77

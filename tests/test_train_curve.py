@@ -37,6 +37,11 @@ def test_without_evaluation_train_txt_says_why_there_is_no_curve(tmp_path, capsy
     assert not (run / "learning_curve.png").exists() and not (run / "eval_curve.csv").exists()
     assert ("no learning_curve.png: no training episode ended in 512 env steps and evaluation is off"
             in capsys.readouterr().out)
-    with pytest.raises(SystemExit):
-        train.main([*SHORT, "--eval-freq", "0"])
-    assert "--eval-freq must be >= 1 env step, got 0" in capsys.readouterr().err
+    for argv, message in ((["--eval-freq", "0"], "--eval-freq must be >= 1 env step, got 0"),
+                          (["--timesteps", "0"], "--timesteps must be >= 1 env step, got 0"),
+                          (["--num-envs", "0"], "--num-envs must be >= 1, got 0"),
+                          (["--checkpoint-freq", "0"], "--checkpoint-freq must be >= 1 env step, got 0"),
+                          (["--hp", "bogus=1"], "--hp: hyperparameters ['bogus'] are not PPO's; allowed: [")):
+        with pytest.raises(SystemExit) as exited:
+            train.main([*SHORT, *argv])
+        assert exited.value.code == 2 and message in capsys.readouterr().err

@@ -116,6 +116,7 @@ def make_callbacks(
     curve. Both write run_dir's curve.csv and eval_curve.csv when training starts and at each
     new row; `earlier`: a resumed run's rows by file name (`read_earlier_curves`), which they
     go on from."""
+    check_int("checkpoint_freq", checkpoint_freq, 1, note=" (env steps)")
     checkpoint = CheckpointCallback(
         save_freq=max(1, checkpoint_freq // num_envs),
         save_path=str(run_dir / "checkpoints"),

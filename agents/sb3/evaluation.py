@@ -30,12 +30,15 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
-def mean_interval(values: np.ndarray, z: float = 1.96) -> tuple[float, float, float]:
-    """(mean, low, high): the normal-approximation 95% interval of the mean."""
+def mean_interval(
+    values: np.ndarray, z: float = 1.96, bounds: tuple[float, float] = (-math.inf, math.inf)
+) -> tuple[float, float, float]:
+    """(mean, low, high): the normal-approximation 95% interval of the mean, cut to `bounds`, the
+    values' own range (a spilled fraction's [0, 1]: a mean of such values cannot lie outside it)."""
     values = np.asarray(values, dtype=float)
     mean = float(values.mean())
     half = z * float(values.std(ddof=1)) / math.sqrt(len(values)) if len(values) > 1 else 0.0
-    return mean, mean - half, mean + half
+    return mean, max(bounds[0], mean - half), min(bounds[1], mean + half)
 
 
 def run_episodes(
@@ -108,7 +111,7 @@ def evaluate(policy: Any, task: str, episodes: int = 100, seed: int = 0, **kwarg
         "mean_return": mean_interval(runs["return"])[0],
         "return_ci": mean_interval(runs["return"])[1:],
         "spilled_fraction": mean_interval(runs["spilled"])[0],
-        "spilled_ci": mean_interval(runs["spilled"])[1:],
+        "spilled_ci": mean_interval(runs["spilled"], bounds=(0.0, 1.0))[1:],
     }
 
 

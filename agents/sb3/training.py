@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import inspect
 import os
 import time
 import warnings
@@ -80,6 +81,8 @@ def train(
     SuccessCurriculum's arguments. Evaluation scores the task as built.
     """
     _check_train_args(task, algo, timesteps, warm_start, resume, env_kwargs or {})
+    check_int("num_envs", num_envs, 1)
+    check_hyperparameters(algo, hyperparameters or {})
     options = curriculum_arguments(task, curriculum)
     run_dir = _run_folder(run_dir, f"{task}-{algo}-{seed}", resume)
     env_kwargs = with_shaping_discount(env_kwargs or {}, params_gamma(algo, num_envs, hyperparameters, task))
@@ -113,6 +116,21 @@ def _check_train_args(
             raise ValueError("warm_start needs algo='ppo' and no resume")
     if resume is not None:
         _check_resume(resume, task, env_kwargs)
+
+
+# the SB3 constructor's arguments that train() sets itself
+SET_BY_TRAIN = frozenset({"self", "policy", "env", "seed", "device", "tensorboard_log", "verbose", "policy_kwargs",
+                          "_init_setup_model"})  # fmt: skip
+
+
+def check_hyperparameters(algo: str, hyperparameters: dict) -> None:
+    """ValueError naming the `hyperparameters` that are not the SB3 `algo` constructor's own
+    (train() sets the policy, env, seed, device, logging and policy_kwargs), and the allowed ones."""
+    cls = PPO if algo == "ppo" else SAC
+    allowed = sorted(set(inspect.signature(cls.__init__).parameters) - SET_BY_TRAIN)
+    unknown = sorted(set(hyperparameters) - set(allowed))
+    if unknown:
+        raise ValueError(f"hyperparameters {unknown} are not {cls.__name__}'s; allowed: {allowed}")
 
 
 def _run_folder(run_dir: str | Path | None, name: str, resume: str | Path | None) -> Path:
