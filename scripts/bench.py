@@ -446,7 +446,7 @@ SECTIONS = {"sim": bench_sim, "env": bench_env, "neighbour": bench_neighbour, "t
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--section", choices=["all", *SECTIONS], default="all")
     parser.add_argument("--seconds", type=float, default=1.5, help="time per measurement")
     parser.add_argument("--repeats", type=int, default=3, help="env section: measurements per row (median)")

@@ -65,7 +65,7 @@ def figures(output: str) -> dict[tuple[str, str, str], float]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("rev", help="the commit to compare against, e.g. HEAD~3 or a hash")
     parser.add_argument("--section", default="env", help="bench.py's --section (default env)")
     parser.add_argument("--rounds", type=int, default=3)

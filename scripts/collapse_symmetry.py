@@ -7,6 +7,7 @@ largest one-step jump of the centre of mass of stew on a tilted pan.
 
 from __future__ import annotations
 
+import argparse
 import math
 
 import numpy as np
@@ -64,7 +65,8 @@ def largest_jump(material: str, pitch_deg: float, dt=1 / 120, seconds=2.0, radiu
     return worst, bound
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter).parse_args(argv)
     print("symmetric column on a level round(21) pan, R0 = 4 cells, 3 s at 1/120 s")
     print(f"{'material':<11} {'collapse':<9} {'surface':<9} {'a':>3} {'COM shift (cells)':>18} {'asymmetry':>10}")
     for material in MATERIALS:

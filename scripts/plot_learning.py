@@ -20,6 +20,8 @@ import numpy as np
 def read_eval_curve(run_dir: Path) -> tuple[np.ndarray, np.ndarray]:
     """(env steps, success rate) rows of a run's eval_curve.csv."""
     path = Path(run_dir) / "eval_curve.csv"
+    if not path.is_file():
+        raise ValueError(f"{path}: no such file (a run trained with --eval-episodes 0 has no evaluation curve)")
     with open(path) as f:
         rows = [(int(r["timesteps"]), float(r["success_rate"])) for r in csv.DictReader(f)]
     if not rows:
@@ -40,7 +42,7 @@ def seed_band(curves: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, 
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--runs", action="append", required=True, metavar="TASK=DIR[,DIR...]",
                         help="a task and its run directories (one per training seed)")
     parser.add_argument("--out", type=Path, default=Path("docs/learning_curves.png"))
@@ -50,7 +52,10 @@ def main(argv=None) -> int:
         task, _, dirs = spec.partition("=")
         if not task or not dirs:
             parser.error(f"--runs must look like TASK=DIR[,DIR...], got {spec!r}")
-        tasks[task] = [read_eval_curve(Path(d)) for d in dirs.split(",")]
+        try:
+            tasks[task] = [read_eval_curve(Path(d)) for d in dirs.split(",")]
+        except ValueError as exc:
+            parser.error(f"--runs {task}: {exc}")
 
     import matplotlib
 

@@ -58,7 +58,7 @@ def runout(material: str, aspect: float, radius_cells: int = 8, cell: float = 0.
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", type=Path, default=Path("docs"))
     args = parser.parse_args(argv)
     import matplotlib

@@ -95,7 +95,8 @@ def replay_dataset(dataset_id: str, episodes=None, video=None, atol: float = 0.0
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="replay_dataset.py", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="replay_dataset.py", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("dataset_id")
     p.add_argument("--episodes", type=int, nargs="*", help="episode indices (default: all)")
     p.add_argument("--video", help="write the replay to this .mp4 (or .gif)")

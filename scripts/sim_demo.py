@@ -32,7 +32,7 @@ def schedule(t: float, max_rate: float) -> np.ndarray:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", type=Path, default=Path("runs/sim_demo.png"))
     parser.add_argument("--seconds", type=float, default=6.0)
     args = parser.parse_args()

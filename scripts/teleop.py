@@ -42,7 +42,7 @@ class UsageError(Exception):
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", choices=sorted(ENV_IDS), default="gather")
     p.add_argument(
         "--device", default="auto", help="auto | evdev | hidraw | hid | keyboard | replay:FILE (default: auto)"

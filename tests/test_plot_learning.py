@@ -37,3 +37,12 @@ def test_bad_runs_are_refused(tmp_path):
         plot_learning.read_eval_curve(tmp_path / "empty")
     with pytest.raises(SystemExit):
         plot_learning.main(["--runs", "gather"])
+
+
+def test_a_run_without_evaluations_is_a_usage_error(tmp_path, capsys):
+    (tmp_path / "run").mkdir()  # trained with --eval-episodes 0: no eval_curve.csv
+    with pytest.raises(SystemExit) as exited:
+        plot_learning.main(["--runs", f"gather={tmp_path / 'run'}"])
+    err = capsys.readouterr().err
+    assert exited.value.code == 2
+    assert "error: --runs gather: " in err and "no such file (a run trained with --eval-episodes 0" in err
