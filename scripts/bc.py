@@ -22,7 +22,8 @@ from granular_env import ENV_IDS  # noqa: E402
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="bc.py", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--dataset", default="granular/gather/heuristic-v0", help="a Minari dataset id")
+    p.add_argument("--dataset", default="granular/gather/heuristic-v0",
+                   help="a Minari dataset id (default: %(default)s)")
     p.add_argument("--record-heuristic", type=int, default=0, metavar="N",
                    help="first record N episodes of --task's scripted controller as --dataset (overwrites it)")
     p.add_argument("--task", choices=tuple(ENV_IDS), default=None,

@@ -1,4 +1,4 @@
-"""Evaluate policies on a granular-env task and print a markdown table with 95% CIs.
+r"""Evaluate policies on a granular-env task and print a markdown table with 95% CIs.
 
     python scripts/evaluate.py --task gather --policies random zero heuristic \
         agents/models/gather-ppo.zip --episodes 100 --seed 0

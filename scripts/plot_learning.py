@@ -1,4 +1,4 @@
-"""Plot learning curves over training seeds: the evaluation success rate against env steps.
+r"""Plot learning curves over training seeds: the evaluation success rate against env steps.
 
 Reads each run's eval_curve.csv (written by scripts/train.py: deterministic episodes every
 --eval-freq env steps) and draws the mean over the runs with the band from the lowest to the

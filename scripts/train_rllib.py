@@ -17,8 +17,9 @@ scripts/evaluate.py scores it in it.
 Each EnvRunner holds one native PanVectorEnv of --num-envs-per-env-runner pans. PPO's
 settings and Toss's and Serve's curricula are agents/hyperparameters.toml's, as scripts/train.py
 trains with. Writes runs/<task>-rllib-ppo-<seed>/ (checkpoint/, curve.csv, learning_curve.png,
-checkpoints/ unless --checkpoint-freq 0, eval.md, eval.mp4, train.txt with the env steps/s and
-which nodes sampled, and curriculum.csv where the task has a curriculum).
+checkpoints/ once the run passes --checkpoint-freq env steps (never with 0), eval.md, eval.mp4,
+train.txt with the env steps/s and which nodes sampled, and curriculum.csv where the task has a
+curriculum).
 """
 
 from __future__ import annotations
