@@ -62,8 +62,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         "[curriculum.<task>] stages, agents/hyperparameters.toml)")
     p.add_argument("--randomize-material", action="store_true")
     p.add_argument("--scale-rewards", action="store_true",
-                   help="scale the rewards as train.py's VecNormalize does (not the default: README); with "
-                        "--resume, as its checkpoint was")
+                   help="scale the rewards as train.py's VecNormalize does, and clip the gradient at SB3's norm "
+                        "0.5 (not the default: README); with --resume, as its checkpoint was")
     p.add_argument("--action-mode", choices=ACTION_MODES, default=None,
                    help="the env's action_mode (default: rates, or with --resume the checkpoint's own)")
     p.add_argument("--eval-episodes", type=int, default=100, help="seeded evaluation episodes at the end (0: none)")

@@ -260,6 +260,11 @@ def test_ppo_takes_the_hyperparameter_files_settings_as_sb3_does():
     # True scales them at the agent's discount, as agents.sb3's VecNormalize does; a discount given is kept
     scaled = ppo_config("serve", timesteps=10, env_config={"normalize_reward": True}).env_config
     assert scaled["normalize_reward"] == 0.995 and scaled["task_options"]["gamma"] == 0.995
+    # scaled rewards bring SB3's gradient clip (max_grad_norm 0.5); raw ones keep RLlib's none
+    assert ppo_config("gather", env_config={"normalize_reward": True}).grad_clip == 0.5
+    assert ppo_config("gather", env_config={"normalize_reward": True}, grad_clip=2.0).grad_clip == 2.0
+    assert ppo_config("gather").grad_clip is None and ppo_config("gather", grad_clip=0.5).grad_clip == 0.5
+    assert ppo_config("gather", env_config={"normalize_reward": False}).grad_clip is None
     assert ppo_config("gather", env_config={"normalize_reward": 0.9}).env_config["normalize_reward"] == 0.9
     with pytest.raises(ValueError, match=r"normalize_reward must be None, False or a discount in \(0, 1\] .*, got 2"):
         ppo_config("gather", env_config={"normalize_reward": 2})

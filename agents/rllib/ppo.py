@@ -35,6 +35,13 @@ def success_callbacks_class() -> type:
 # iteration and went another way than the same run on a warm cache.
 SAMPLE_TIMEOUT_S = 900.0
 
+# SB3's PPO clips the gradient's global norm at 0.5 (max_grad_norm); RLlib does not by default. With
+# the rewards scaled by the running std of the return, which is small (about 0.2) while a policy has
+# not yet succeeded, the scaled rewards are large, and the unclipped value gradient took over the
+# shared extractor: Serve never left its first stage in 1.2M steps, where with this clip it left it at
+# 28k (raw: 22k; docs/PERFORMANCE.md).
+SCALED_GRAD_CLIP = 0.5
+
 # agents/hyperparameters.toml's PPO keys (SB3's names) and RLlib's for them
 RLLIB_PPO_KEYS = {
     "rollout_samples": "train_batch_size",
@@ -45,6 +52,7 @@ RLLIB_PPO_KEYS = {
     "gae_lambda": "lambda_",
     "clip_range": "clip_param",
     "ent_coef": "entropy_coeff",
+    "max_grad_norm": "grad_clip",
 }
 
 
@@ -96,9 +104,9 @@ def ppo_config(
     lr, gamma, lambda_, ...) over them. The task's shaping takes the agent's discount
     (task_options["gamma"], unless env_config sets one), as agents.sb3's train does. The
     network's extractor is the task's (agents/hyperparameters.toml) unless model_config names one.
-    Where the file says nothing RLlib's own defaults stay, and three differ from SB3's: an
-    adaptive KL penalty, no gradient clip, and the env's rewards as they are unless
-    env_config["normalize_reward"] is True (agents.sb3's VecNormalize scaling; README)."""
+    Where the file says nothing RLlib's defaults stay; three differ from SB3's: an adaptive KL
+    penalty, no gradient clip and raw rewards, unless env_config["normalize_reward"] is True
+    (VecNormalize's scaling, README), which brings SB3's clip (`SCALED_GRAD_CLIP`) with it."""
     require_ray()
     from ray.rllib.algorithms.ppo import PPOConfig
     from ray.rllib.core.rl_module.rl_module import RLModuleSpec
@@ -109,12 +117,13 @@ def ppo_config(
         raise ValueError(f"task must be one of {sorted(ENV_IDS)}, got {task!r}")
     settings = file_ppo_settings(task, timesteps, **training)
     _check_arguments(num_env_runners, num_envs_per_env_runner, settings)
+    env_config = _env_config(env_config, settings)
     register_envs()
     network = {"extractor": default_extractor(task), **(model_config or {})}
     module = RLModuleSpec(module_class=grid_state_module_class(), model_config=network)
     return (
         PPOConfig()
-        .environment(RLLIB_ENV_IDS[task], env_config=_env_config(env_config, settings["gamma"]))
+        .environment(RLLIB_ENV_IDS[task], env_config=env_config)
         .env_runners(
             num_env_runners=int(num_env_runners),
             num_envs_per_env_runner=int(num_envs_per_env_runner),
@@ -136,15 +145,17 @@ def ppo_config(
     )
 
 
-def _env_config(env_config: dict | None, gamma: float) -> dict:
-    """env_config with the agent's discount as the shaping's (unless it sets one) and as the
-    reward scaling's where normalize_reward is True."""
+def _env_config(env_config: dict | None, settings: dict) -> dict:
+    """env_config with the agent's discount (settings["gamma"]) as the shaping's (unless it sets
+    one) and as the reward scaling's where normalize_reward is True; scaled rewards set
+    SCALED_GRAD_CLIP in `settings` unless it names a grad_clip."""
     from agents.sb3.hyperparameters import with_shaping_discount
 
-    config = with_shaping_discount(dict(env_config or {}), gamma)
+    config = with_shaping_discount(dict(env_config or {}), settings["gamma"])
     if config.get(NORMALIZE_REWARD) is True:
-        config[NORMALIZE_REWARD] = gamma
-    check_reward_gamma(config.get(NORMALIZE_REWARD))  # here, not first in a remote EnvRunner
+        config[NORMALIZE_REWARD] = settings["gamma"]
+    if check_reward_gamma(config.get(NORMALIZE_REWARD)) is not None:  # here, not first in a remote EnvRunner
+        settings.setdefault("grad_clip", SCALED_GRAD_CLIP)
     return config
 
 

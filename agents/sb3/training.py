@@ -80,9 +80,7 @@ def train(
     `SuccessCurriculum`, stages reached in curriculum.csv), False never, a dict:
     SuccessCurriculum's arguments. Evaluation scores the task as built.
     """
-    _check_train_args(task, algo, timesteps, warm_start, resume, env_kwargs or {})
-    check_int("num_envs", num_envs, 1)
-    check_hyperparameters(algo, hyperparameters or {})
+    _check_train_args(task, algo, timesteps, num_envs, hyperparameters or {}, warm_start, resume, env_kwargs or {})
     options = curriculum_arguments(task, curriculum)
     run_dir = _run_folder(run_dir, f"{task}-{algo}-{seed}", resume)
     env_kwargs = with_shaping_discount(env_kwargs or {}, params_gamma(algo, num_envs, hyperparameters, task))
@@ -103,12 +101,15 @@ def train(
 
 
 def _check_train_args(
-    task: str, algo: str, timesteps: Any, warm_start: str | None, resume: Any, env_kwargs: dict
-) -> None:
+    task: str, algo: str, timesteps: Any, num_envs: Any, hyperparameters: dict, warm_start: str | None, resume: Any,
+    env_kwargs: dict,
+) -> None:  # fmt: skip
     check_task(task)
     if algo not in ALGOS:
         raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
     check_int("timesteps", timesteps, 1)
+    check_int("num_envs", num_envs, 1)
+    check_hyperparameters(algo, hyperparameters)
     if warm_start is not None:
         if warm_start != "heuristic":
             raise ValueError(f"warm_start must be None or 'heuristic', got {warm_start!r}")

@@ -20,11 +20,13 @@ def is_positive_number(value) -> bool:
     return bool(is_real(value) and math.isfinite(value) and value > 0)
 
 
-def checked_options(pan, num_envs, transport, collapse, surface, params, pour_volume, track_tracer):
+def checked_options(pan, num_envs, transport, collapse, surface, params, pour_volume, track_tracer, seed=None):
     """PanSimulator's options checked; returns (collapse, params) with their defaults filled in."""
     if not isinstance(pan, Pan):
         raise TypeError(f"pan must be a Pan, got {type(pan).__name__}")
     check_int("num_envs", num_envs, 1)
+    if seed is not None:
+        check_int("seed", seed, 0, note=" or None")
     if not isinstance(transport, str) or transport not in TRANSPORTS:
         raise ValueError(f"transport must be one of {sorted(TRANSPORTS)}, got {transport!r}")
     if collapse is None:

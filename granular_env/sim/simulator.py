@@ -17,7 +17,6 @@ import numpy as np
 from numba import config
 
 from .._jit_cache import serial_and_parallel  # noqa: F401 (re-exported: env.py, tasks.py)
-from ..checks import check_int
 from ..materials import MATERIALS, Material, as_material
 from ..pan import Pan
 from .collapse import SURFACES
@@ -100,10 +99,8 @@ class PanSimulator:
         transport: str = "flow",
     ):
         collapse, params = checked_options(
-            pan, num_envs, transport, collapse, surface, params, pour_volume, track_tracer
+            pan, num_envs, transport, collapse, surface, params, pour_volume, track_tracer, seed
         )
-        if seed is not None:
-            check_int("seed", seed, 0, note=" or None")
         self.pan = pan
         self.num_envs = B = int(num_envs)
         self.collapse = collapse
