@@ -26,6 +26,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from agents.sb3 import ALGOS, TASKS, saved_env_settings, train  # noqa: E402
+from agents.sb3.curves import ResumeFolderError  # noqa: E402
 from agents.sb3.training import check_hyperparameters  # noqa: E402
 from agents.video import VIDEO_FORMATS  # noqa: E402
 from granular_env.actions import ACTION_MODES  # noqa: E402
@@ -120,29 +121,32 @@ def main(argv=None) -> int:
     warm_start_kwargs = numbers(args.ws, "--ws")
     if warm_start_kwargs and args.warm_start is None:
         parser.error("--ws needs --warm-start")
-    _, run_dir = train(
-        args.task,
-        args.algo,
-        args.timesteps,
-        args.seed,
-        num_envs=args.num_envs,
-        device=args.device,
-        run_dir=args.run_dir,
-        resume=args.resume,
-        checkpoint_freq=args.checkpoint_freq,
-        progress_bar=not args.no_progress,
-        tensorboard=not args.no_tensorboard,
-        video=not args.no_video,
-        hyperparameters=hyperparameters,
-        warm_start=args.warm_start,
-        warm_start_kwargs=warm_start_kwargs,
-        verbose=1 if args.warm_start else 0,
-        eval_freq=args.eval_freq,
-        eval_episodes=args.eval_episodes,
-        video_format=args.video_format,
-        env_kwargs={"action_mode": args.action_mode},
-        curriculum=not args.no_curriculum,
-    )
+    try:
+        _, run_dir = train(
+            args.task,
+            args.algo,
+            args.timesteps,
+            args.seed,
+            num_envs=args.num_envs,
+            device=args.device,
+            run_dir=args.run_dir,
+            resume=args.resume,
+            checkpoint_freq=args.checkpoint_freq,
+            progress_bar=not args.no_progress,
+            tensorboard=not args.no_tensorboard,
+            video=not args.no_video,
+            hyperparameters=hyperparameters,
+            warm_start=args.warm_start,
+            warm_start_kwargs=warm_start_kwargs,
+            verbose=1 if args.warm_start else 0,
+            eval_freq=args.eval_freq,
+            eval_episodes=args.eval_episodes,
+            video_format=args.video_format,
+            env_kwargs={"action_mode": args.action_mode},
+            curriculum=not args.no_curriculum,
+        )
+    except ResumeFolderError as exc:  # before anything trained
+        parser.error(str(exc))
     print(f"wrote {run_dir}: " + ", ".join(sorted(p.name for p in run_dir.iterdir())))
     print((run_dir / "train.txt").read_text().strip())
     if args.ship:

@@ -101,6 +101,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     from agents.rllib import train
+    from agents.sb3.curves import ResumeFolderError
 
     env_config = {"randomize_material": True} if args.randomize_material else {}
     if args.scale_rewards:
@@ -108,13 +109,17 @@ def main(argv: list[str] | None = None) -> int:
     if args.action_mode != "rates":
         env_config["action_mode"] = args.action_mode
     settings = {name: getattr(args, name) for name in ("train_batch_size", "minibatch_size", "num_epochs", "lr")}
-    run_dir = train(args.task, args.timesteps, args.seed, num_env_runners=args.num_env_runners,
-                    num_envs_per_env_runner=args.num_envs_per_env_runner, run_dir=args.run_dir,
-                    address=args.address, num_cpus=args.num_cpus, ship_code=args.ship_code,
-                    evaluation_episodes=args.eval_episodes, video=not args.no_video,
-                    video_format=args.video_format, verbose=not args.quiet, env_config=env_config,
-                    curriculum=not args.no_curriculum, resume=args.resume, checkpoint_freq=args.checkpoint_freq,
-                    **{name: value for name, value in settings.items() if value is not None})
+    try:
+        run_dir = train(args.task, args.timesteps, args.seed, num_env_runners=args.num_env_runners,
+                        num_envs_per_env_runner=args.num_envs_per_env_runner, run_dir=args.run_dir,
+                        address=args.address, num_cpus=args.num_cpus, ship_code=args.ship_code,
+                        evaluation_episodes=args.eval_episodes, video=not args.no_video,
+                        video_format=args.video_format, verbose=not args.quiet, env_config=env_config,
+                        curriculum=not args.no_curriculum, resume=args.resume, checkpoint_freq=args.checkpoint_freq,
+                        **{name: value for name, value in settings.items() if value is not None})
+    except ResumeFolderError as exc:  # before Ray started
+        print(f"train_rllib.py: error: {exc}", file=sys.stderr)
+        return 2
     print(f"wrote {run_dir}: " + ", ".join(sorted(p.name for p in run_dir.iterdir())))
     print((run_dir / "train.txt").read_text().strip())
     if (run_dir / "eval.md").exists():

@@ -110,6 +110,10 @@ def test_a_zip_records_its_action_mode_and_the_evaluator_and_a_resume_keep_to_it
         _train(run, resume=run / "checkpoints" / "model_128_steps.zip", env_kwargs={"action_mode": "pose"})
     import train as train_script  # scripts/train.py: --resume goes on with the zip's task and mode
 
+    with pytest.raises(SystemExit) as exited:  # the same refusal, from the command line: a usage error
+        train_script.main(["--resume", str(run / "checkpoints" / "model_128_steps.zip"), "--run-dir", str(run)])
+    assert exited.value.code == 2 and "error: resume: " in capsys.readouterr().err
+
     asked = []
     (tmp_path / "train.txt").write_text("a stand-in run\n")
     monkeypatch.setattr(train_script, "train", lambda *a, **kw: asked.append((a[0], kw["env_kwargs"])) or (0, tmp_path))

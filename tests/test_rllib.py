@@ -449,6 +449,26 @@ def test_the_rllib_script_names_a_bad_resume_or_checkpoint_frequency(tmp_path, c
         assert message in capsys.readouterr().err
 
 
+def test_the_rllib_script_reports_a_resume_into_a_later_history_as_a_usage_error(monkeypatch, capsys):
+    import sys
+    from pathlib import Path
+
+    import agents.rllib
+    from agents.sb3.curves import ResumeFolderError
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    from train_rllib import main
+
+    def refused(*args, **kwargs):  # what agents.rllib.train raises before Ray starts (tests above: the real one)
+        raise ResumeFolderError("resume: 'c' was saved at 9 env steps, but run_dir 'r' holds checkpoints "
+                                "saved after it")
+
+    monkeypatch.setattr(agents.rllib, "train", refused)
+    assert main(["--no-video"]) == 2
+    assert capsys.readouterr().err == ("train_rllib.py: error: resume: 'c' was saved at 9 env steps, but run_dir 'r' "
+                                       "holds checkpoints saved after it\n")
+
+
 def test_the_runs_own_evaluation_and_video_use_the_env_runners_env_options(tmp_path, monkeypatch):
     """A pose-mode run is scored and filmed in pose mode (it had been scored in rates: another
     policy), with the EnvRunners' other options, less their pan count."""

@@ -208,8 +208,13 @@ def earlier_run_dir(model_zip: str | Path) -> Path:
     return folder.parent if folder.name == "checkpoints" else folder
 
 
+class ResumeFolderError(ValueError):
+    """A resume into the run folder it came from, which holds a later history (`check_resume_folder`);
+    raised before anything trains, so the command lines report it as a usage error."""
+
+
 def check_resume_folder(resume: str | Path, run_dir: str | Path, steps: int) -> None:
-    """ValueError where a run resumed from `resume` (saved at `steps` env steps) would write into
+    """ResumeFolderError where a run resumed from `resume` (saved at `steps` env steps) would write into
     the run folder it came from while that holds checkpoints saved after those steps: their
     history is not the new run's, which would rewrite the folder's curves and keep them."""
     folder = Path(run_dir) / "checkpoints"
@@ -218,7 +223,7 @@ def check_resume_folder(resume: str | Path, run_dir: str | Path, steps: int) -> 
     names = (re.fullmatch(r"(?:model|checkpoint)_(\d+)_steps(?:\.zip)?", path.name) for path in folder.iterdir())
     later = sorted(int(m.group(1)) for m in names if m is not None and int(m.group(1)) > steps)
     if later:
-        raise ValueError(
+        raise ResumeFolderError(
             f"resume: {str(resume)!r} was saved at {steps} env steps, but run_dir {str(run_dir)!r} holds checkpoints "
             f"saved after it (at {later} env steps): resume into another run_dir, or remove those"
         )
