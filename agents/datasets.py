@@ -112,12 +112,19 @@ def episode_seeds(dataset) -> list:
 
 
 def recorded_env(dataset, **options):
-    """The env a dataset was recorded in, made again from its EnvSpec: the id with the recorded
-    keyword arguments (material, sim_dt, ...) and time limit, without the recorder's wrappers;
-    `options` (e.g. render_mode) go to gym.make over them."""
+    """The env a dataset was recorded in, made again from its EnvSpec: its entry point, keyword
+    arguments (their JSON form: PanEnv reads params and material back from dicts), time limit
+    and wrappers, less the recorder's own (EndEpisodeOnRequest); `options` (e.g. render_mode)
+    go to gym.make over them. ValueError where the dataset keeps no env spec."""
+    import dataclasses
+
     import gymnasium as gym
 
     spec = dataset.spec.env_spec
     if spec is None:
         raise ValueError(f"dataset {dataset.spec.dataset_id!r} keeps no env spec: its env cannot be made again")
-    return gym.make(spec.id, max_episode_steps=spec.max_episode_steps, **{**spec.kwargs, **options})
+    wrappers = tuple(w for w in spec.additional_wrappers if w.name != RECORDER_WRAPPER)
+    return gym.make(dataclasses.replace(spec, additional_wrappers=wrappers), **options)
+
+
+RECORDER_WRAPPER = "EndEpisodeOnRequest"  # agents/record.py's wrapper under the DataCollector

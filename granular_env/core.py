@@ -67,6 +67,8 @@ def _env_params(params) -> SimParams:
     the envs' 1/30 s step unless they name sim_dt, which must leave at most MAX_SUBSTEPS steps."""
     if params is None:
         return ENV_SIM_PARAMS
+    if isinstance(params, dict):  # the JSON form of a recorded env spec
+        params = SimParams.from_dict(params)
     if not isinstance(params, SimParams):
         raise TypeError(f"params must be a SimParams, got {type(params).__name__}")
     if not params.names_sim_dt:

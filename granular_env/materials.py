@@ -113,12 +113,18 @@ MATERIALS: dict[str, Material] = {
 }
 
 
-def as_material(material: Material | str) -> Material:
-    """`material` itself, or the preset named so: the one check of a material argument (the
-    simulator's and the envs'). Raises ValueError for an unknown name, TypeError for
-    anything that is neither a Material nor a str."""
+def as_material(material: Material | str | dict) -> Material:
+    """`material` itself, the preset named so, or a Material from a dict of its fields (the JSON
+    form a recorded env spec keeps): the one check of a material argument (the simulator's and
+    the envs'). Raises ValueError for an unknown name or field, TypeError for anything else."""
     if isinstance(material, Material):
         return material
+    if isinstance(material, dict):
+        unknown = sorted(set(material) - set(Material.__dataclass_fields__))
+        if unknown:
+            allowed = list(Material.__dataclass_fields__)
+            raise ValueError(f"material: unknown Material field(s) {unknown}; allowed: {allowed}")
+        return Material(**material)
     if isinstance(material, str):
         if material not in MATERIALS:
             raise ValueError(f"material must be one of {sorted(MATERIALS)} or a Material, got {material!r}")

@@ -45,6 +45,7 @@ def replay_dataset(dataset_id: str, episodes=None, video=None, atol: float = 0.0
                    progress: bool = False):
     """[(episode id, stored rewards, replayed rewards, match)] for the chosen episodes (progress: a
     tqdm bar on stderr)."""
+    import gymnasium as gym
     from tqdm import tqdm
 
     import granular_env  # noqa: F401  (registers the ids)
@@ -73,7 +74,10 @@ def replay_dataset(dataset_id: str, episodes=None, video=None, atol: float = 0.0
     if bad:
         raise DatasetError(f"episodes {bad} out of range: {dataset_id!r} has {total} episode(s), "
                            f"indices 0..{total - 1}")
-    env = recorded_env(dataset, render_mode="rgb_array" if video else None)
+    try:
+        env = recorded_env(dataset, render_mode="rgb_array" if video else None)
+    except (ValueError, TypeError, gym.error.Error) as err:  # no spec, or one this install cannot make
+        raise DatasetError(f"{dataset_id!r}: the env it was recorded in cannot be made again: {err}") from err
     seeds = episode_seeds(dataset)
     frames = [] if video else None
     results = []

@@ -1,5 +1,6 @@
-"""A dataset keeps the env it was recorded in: Minari's recover_environment rebuilds it, and the
-replay steps the recorded env (its keyword arguments and time limit), not the id's defaults."""
+"""A dataset keeps the env it was recorded in: Minari's recover_environment and our replay rebuild
+it from the recorded EnvSpec (keyword arguments in their JSON form, time limit, wrappers less the
+recorder's), not from the id's defaults."""
 
 from __future__ import annotations
 
@@ -7,15 +8,18 @@ import os
 import sys
 
 import gymnasium as gym
+import numpy as np
 import pytest
 
 import granular_env  # noqa: F401
+from agents.datasets import recorded_env
 from agents.heuristic import make_heuristic
 from agents.record import record_episodes
+from granular_env import MATERIALS, SimParams
 
 minari = pytest.importorskip("minari")
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "scripts"))
-from replay_dataset import replay_dataset  # noqa: E402
+from replay_dataset import DatasetError, replay_dataset  # noqa: E402
 
 
 def test_a_dataset_recorded_on_stew_is_rebuilt_and_replayed_on_stew(datasets):
@@ -28,3 +32,39 @@ def test_a_dataset_recorded_on_stew_is_rebuilt_and_replayed_on_stew(datasets):
     assert recovered.unwrapped.core.sim.material.name == "stew"
     # the default material (fried rice) replays other rewards: the replay must read the spec's kwargs
     assert [match for *_, match in replay_dataset("test/spread/stew-v0")] == [True, True]
+
+
+def test_params_and_a_material_given_as_objects_and_a_users_wrapper_come_back(datasets):
+    """The spec keeps SimParams and Material as dicts (EnvSpec.to_json); PanEnv reads them back.
+    The user's RescaleAction stays (the stored actions are its inputs); the recorder's wrapper goes."""
+    inner = gym.make("granular_env/Spread-v1", params=SimParams(sim_dt=1 / 60, flow_cfl=0.4),
+                     material=MATERIALS["dry_sand"], max_episode_steps=25)  # fmt: skip
+    env = gym.wrappers.RescaleAction(inner, np.float32(-2.0), np.float32(2.0))
+    record_episodes(env, make_heuristic("spread", inner), "test/spread/objects-v0", episodes=1)
+    dataset = minari.load_dataset("test/spread/objects-v0")
+    assert isinstance(dataset.spec.env_spec.kwargs["params"], dict)  # the JSON form
+    for made in (recorded_env(dataset), dataset.recover_environment()):
+        core = made.unwrapped.core
+        assert (core.sim.sim_params.sim_dt, core.sim.sim_params.flow_cfl) == (1 / 60, 0.4)
+        assert core.sim.material.name == "dry_sand" and made.spec.max_episode_steps == 25
+    assert [w.name for w in recorded_env(dataset).spec.additional_wrappers] == ["RescaleAction"]
+    assert [match for *_, match in replay_dataset("test/spread/objects-v0")] == [True]
+
+
+def test_default_params_in_json_keep_the_envs_own_step():
+    """SimParams() names no sim_dt, so the envs step at 1/30 s; its dict (sim_dt 1/120) must too."""
+    assert granular_env.PanEnv(params=SimParams().to_dict()).core.ctrl_dt == pytest.approx(1 / 30)
+    assert granular_env.PanEnv(params=SimParams().to_dict()).core.sim.sim_params.sim_dt == pytest.approx(1 / 30)
+    with pytest.raises(ValueError, match=r"params: unknown SimParams field\(s\) \['flow_speed'\]; allowed: "):
+        granular_env.PanEnv(params={"flow_speed": 1.0})
+    with pytest.raises(ValueError, match=r"material: unknown Material field\(s\) \['colour'\]"):
+        granular_env.PanEnv(material={"colour": "brown"})
+    assert np.isclose(granular_env.PanEnv(material=MATERIALS["stew"].__dict__).core.sim.material.static_friction,
+                      MATERIALS["stew"].static_friction)  # fmt: skip
+
+
+def test_a_dataset_without_an_env_spec_is_a_dataset_error(datasets):
+    env = granular_env.PanEnv(task="gather", max_episode_steps=10)  # no gym.make: no spec
+    record_episodes(env, make_heuristic("gather", env), "test/gather/bare-v0", episodes=1)
+    with pytest.raises(DatasetError, match="the env it was recorded in cannot be made again"):
+        replay_dataset("test/gather/bare-v0")

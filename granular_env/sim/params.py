@@ -143,6 +143,20 @@ class SimParams:
     def to_dict(self) -> dict:
         return asdict(self)
 
+    @classmethod
+    def from_dict(cls, fields: dict) -> SimParams:
+        """SimParams from `to_dict`'s form, the one a JSON env spec keeps (a Minari dataset's). JSON
+        cannot mark sim_dt as not named, so the default 1/120 s reads as not named: the envs then
+        step at their 1/30 s, as they did for the params recorded (unless those named 1/120 s)."""
+        if not isinstance(fields, dict) or not all(isinstance(key, str) for key in fields):
+            raise TypeError(f"params must be a SimParams or a dict of its fields, got {type(fields).__name__}")
+        unknown = sorted(set(fields) - set(cls.__dataclass_fields__))
+        if unknown:
+            allowed = sorted(cls.__dataclass_fields__)
+            raise ValueError(f"params: unknown SimParams field(s) {unknown}; allowed: {allowed}")
+        named = {k: v for k, v in fields.items() if not (k == "sim_dt" and v == DEFAULT_SIM_DT)}
+        return cls(**named)
+
 
 # Allowed ranges of the float fields: (low, low included, high, high included); physical
 # bounds, wide around the defaults, so no accepted value overflows a step or hangs it.
