@@ -45,3 +45,29 @@ def test_without_evaluation_train_txt_says_why_there_is_no_curve(tmp_path, capsy
         with pytest.raises(SystemExit) as exited:
             train.main([*SHORT, *argv])
         assert exited.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_train_refuses_bad_arguments_before_making_its_run_folder(tmp_path):
+    from agents.sb3 import train as train_api
+
+    run = tmp_path / "run"
+    for kwargs, message in ((dict(checkpoint_freq=0), r"checkpoint_freq must be an int >= 1 \(env steps\), got 0"),
+                            (dict(eval_freq=0), r"eval_freq must be an int >= 1 \(env steps\), got 0"),
+                            (dict(eval_episodes=-1), "eval_episodes must be an int >= 0, got -1"),
+                            (dict(num_envs=0), "num_envs must be an int >= 1, got 0"),
+                            (dict(hyperparameters={"bogus": 1}), r"\['bogus'\] are not PPO's")):  # fmt: skip
+        with pytest.raises(ValueError, match=message):
+            train_api("gather", "ppo", 256, run_dir=run, **kwargs)
+        assert not run.exists()
+
+
+def test_the_files_own_ppo_keys_are_accepted_as_hyperparameters():
+    """rollout_samples is the file's (agents/hyperparameters.toml) and an explicit one wins as the file's does."""
+    from agents.sb3.hyperparameters import constructor_arguments, file_hyperparameters
+    from agents.sb3.training import check_hyperparameters
+
+    check_hyperparameters("ppo", file_hyperparameters("ppo", "serve"))  # no error: the file's keys are PPO's
+    assert constructor_arguments({"rollout_samples": 2048, "gamma": 0.9}, 32) == {"n_steps": 64, "gamma": 0.9}
+    assert constructor_arguments({"rollout_samples": 100}, 32) == {"n_steps": 16}  # at least MIN_N_STEPS
+    with pytest.raises(ValueError, match=r"hyperparameters \['rollout_samples'\] are not SAC's"):
+        check_hyperparameters("sac", {"rollout_samples": 1024})

@@ -64,9 +64,15 @@ def _over_defaults(table: dict, task: str | None) -> dict:
 def default_hyperparameters(algo: str, num_envs: int, task: str | None = None) -> dict:
     """The SB3 constructor arguments for `algo` on `task` (None: the algorithm's defaults) with
     `num_envs` envs: the file's [algo] table, then [algo.task] over it, gamma DEFAULT_GAMMA
-    unless set; PPO's
-    `rollout_samples` becomes n_steps = max(16, rollout_samples // num_envs)."""
-    params = file_hyperparameters(algo, task)
+    unless set (`constructor_arguments`)."""
+    return constructor_arguments(file_hyperparameters(algo, task), num_envs)
+
+
+def constructor_arguments(table: dict, num_envs: int) -> dict:
+    """A table in the file's terms (the file's own, or train()'s `hyperparameters=`) as SB3's
+    constructor takes it: "lin_<start>" schedules as functions, and PPO's `rollout_samples` as
+    n_steps = max(16, rollout_samples // num_envs)."""
+    params = dict(table)
     for key in SCHEDULED:
         if isinstance(params.get(key), str):
             params[key] = _schedule(key, params[key])

@@ -32,7 +32,13 @@ from .curves import (
     reward_scale_path,
 )
 from .extractor import policy_kwargs
-from .hyperparameters import default_extractor, default_hyperparameters, params_gamma, with_shaping_discount
+from .hyperparameters import (
+    constructor_arguments,
+    default_extractor,
+    default_hyperparameters,
+    params_gamma,
+    with_shaping_discount,
+)
 from .model import SB3Policy, record_env_settings, saved_env_settings, saved_model_data
 from .vec_env import PanSB3VecEnv
 from .warm_start import pretrain_from_policy
@@ -80,7 +86,8 @@ def train(
     `SuccessCurriculum`, stages reached in curriculum.csv), False never, a dict:
     SuccessCurriculum's arguments. Evaluation scores the task as built.
     """
-    _check_train_args(task, algo, timesteps, num_envs, hyperparameters or {}, warm_start, resume, env_kwargs or {})
+    counts = (timesteps, num_envs, checkpoint_freq, eval_freq, eval_episodes)
+    _check_train_args(task, algo, counts, hyperparameters or {}, warm_start, resume, env_kwargs or {})
     options = curriculum_arguments(task, curriculum)
     run_dir = _run_folder(run_dir, f"{task}-{algo}-{seed}", resume)
     env_kwargs = with_shaping_discount(env_kwargs or {}, params_gamma(algo, num_envs, hyperparameters, task))
@@ -101,15 +108,20 @@ def train(
 
 
 def _check_train_args(
-    task: str, algo: str, timesteps: Any, num_envs: Any, hyperparameters: dict, warm_start: str | None, resume: Any,
-    env_kwargs: dict,
-) -> None:  # fmt: skip
+    task: str, algo: str, counts: tuple, hyperparameters: dict, warm_start: str | None, resume: Any, env_kwargs: dict
+) -> None:
+    """Every argument of train() checked before anything is made; `counts`: (timesteps, num_envs,
+    checkpoint_freq, eval_freq, eval_episodes)."""
+    timesteps, num_envs, checkpoint_freq, eval_freq, eval_episodes = counts
     check_task(task)
     if algo not in ALGOS:
         raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
     check_int("timesteps", timesteps, 1)
     check_int("num_envs", num_envs, 1)
     check_hyperparameters(algo, hyperparameters)
+    check_int("checkpoint_freq", checkpoint_freq, 1, note=" (env steps)")
+    check_int("eval_freq", eval_freq, 1, note=" (env steps)")
+    check_int("eval_episodes", eval_episodes, 0)
     if warm_start is not None:
         if warm_start != "heuristic":
             raise ValueError(f"warm_start must be None or 'heuristic', got {warm_start!r}")
@@ -126,9 +138,11 @@ SET_BY_TRAIN = frozenset({"self", "policy", "env", "seed", "device", "tensorboar
 
 def check_hyperparameters(algo: str, hyperparameters: dict) -> None:
     """ValueError naming the `hyperparameters` that are not the SB3 `algo` constructor's own
-    (train() sets the policy, env, seed, device, logging and policy_kwargs), and the allowed ones."""
+    (train() sets the policy, env, seed, device, logging and policy_kwargs) nor the file's
+    rollout_samples (PPO), and the allowed ones."""
     cls = PPO if algo == "ppo" else SAC
-    allowed = sorted(set(inspect.signature(cls.__init__).parameters) - SET_BY_TRAIN)
+    own = {"rollout_samples"} if algo == "ppo" else set()
+    allowed = sorted((set(inspect.signature(cls.__init__).parameters) - SET_BY_TRAIN) | own)
     unknown = sorted(set(hyperparameters) - set(allowed))
     if unknown:
         raise ValueError(f"hyperparameters {unknown} are not {cls.__name__}'s; allowed: {allowed}")
@@ -217,7 +231,7 @@ def _make_model(
         record_env_settings(model, task, env_kwargs)
         return model
     params = default_hyperparameters(algo, venv.num_envs, task)
-    params.update(hyperparameters or {})
+    params.update(constructor_arguments(hyperparameters or {}, venv.num_envs))
     kwargs = policy_kwargs(log_std_init=-1.0 if algo == "ppo" else None, algo=algo, **default_extractor(task))
     model = cls(
         "MultiInputPolicy",
