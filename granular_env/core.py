@@ -81,11 +81,17 @@ def _env_params(params) -> SimParams:
     return params
 
 
+def core_keywords() -> frozenset[str]:
+    """The env options PanCore takes from a user (through PanEnv, PanVectorEnv, gym.make and the
+    RLlib creator): its arguments less those the envs set themselves."""
+    return frozenset(inspect.signature(PanCore.__init__).parameters) - frozenset(_CORE_INTERNAL)
+
+
 def check_env_keywords(owner: str, kwargs: dict, own: tuple[str, ...]) -> None:
     """TypeError naming `owner` (PanEnv, PanVectorEnv) and every keyword it takes (`own` and
     PanCore's), for a keyword it does not take, before anything is built."""
-    core = [name for name in inspect.signature(PanCore.__init__).parameters if name not in _CORE_INTERNAL]
-    unknown = sorted(set(kwargs) - set(core))
+    core = core_keywords()
+    unknown = sorted(set(kwargs) - core)
     if unknown:
         raise TypeError(f"{owner} got unexpected keyword argument(s) {unknown}; allowed: {sorted({*own, *core})}")
 

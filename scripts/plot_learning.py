@@ -20,6 +20,8 @@ import numpy as np
 def read_eval_curve(run_dir: Path) -> tuple[np.ndarray, np.ndarray]:
     """(env steps, success rate) rows of a run's eval_curve.csv."""
     path = Path(run_dir) / "eval_curve.csv"
+    if not Path(run_dir).is_dir():
+        raise ValueError(f"{run_dir}: no such run folder")
     if not path.is_file():
         raise ValueError(f"{path}: no such file (a run trained with --eval-episodes 0 has no evaluation curve)")
     with open(path) as f:

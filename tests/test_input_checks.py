@@ -4,6 +4,8 @@ feature, and the envs' 1/30 s step whatever SimParams field is given."""
 
 from __future__ import annotations
 
+import re
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -209,10 +211,16 @@ def test_an_unknown_keyword_names_the_env_and_the_keywords_it_takes():
         gym.make("granular_env/Gather-v1", foo=1)
 
 
-@pytest.mark.parametrize("seed", ["x", -1, 1.5])
+@pytest.mark.parametrize("seed", ["x", -1, 1.5, [1, -2]])
 def test_a_simulator_seed_that_numpy_would_refuse_is_named(seed):
-    with pytest.raises(ValueError, match=f"seed must be an int >= 0 or None, got {seed!r}"):
+    with pytest.raises(ValueError, match=r"seed must be None, an int >= 0 or a sequence of them \(numpy's "
+                                         rf"SeedSequence\), got {re.escape(repr(seed))}$"):
         PanSimulator(Pan.round(10), seed=seed)
+
+
+def test_a_simulator_takes_what_numpy_seeds_with():
+    a, b = (PanSimulator(Pan.round(10), num_envs=2, seed=seed) for seed in ([1, 2], np.int64(7)))
+    assert not np.array_equal(a.heights, b.heights)  # both seeded their pours
 
 
 def test_a_bare_pan_env_honours_its_max_episode_steps():

@@ -30,6 +30,10 @@ def test_creator_builds_one_native_vector_env_with_distinct_seeds_per_runner():
     expected, _ = reference.reset(seed=[8, 9, 10, 11])  # pans 2 * 4 + i: no two runners share one
     np.testing.assert_array_equal(obs["grid"], expected["grid"])
     assert make_env_creator("gather")({"num_envs": 2, "action_mode": "pose"}).unwrapped.core.action_mode == "pose"
+    # every option PanVectorEnv takes from a user reaches it (these three were refused until 2026-12-24)
+    other = make_env_creator("gather")({"num_envs": 2, "reward_mode": "sparse", "transport": "rigid",
+                                        "flick_threshold": 0.9}).unwrapped.core  # fmt: skip
+    assert (other.task.reward_mode, other.sim.transport, other.flick_threshold) == ("sparse", "rigid", 0.9)
     single = make_env_creator("toss")({})
     assert single.num_envs == 1 and single.unwrapped.task_name == "toss"
     with pytest.raises(ValueError, match=r"env_config: unknown key\(s\) \['colour'\]"):
@@ -345,7 +349,7 @@ def test_a_run_keeps_checkpoints_and_a_resumed_one_goes_on_from_its_state_curve_
     from agents.rllib.checkpoints import RUN_JSON
     from agents.rllib.ppo import file_ppo_settings
     from agents.sb3.curriculum import read_curriculum_csv, write_curriculum_csv
-    from agents.sb3.curves import read_curve_csv
+    from agents.sb3.curves import ResumeFolderError, read_curve_csv
 
     small = {"train_batch_size": 256, "minibatch_size": 128, "num_epochs": 1}
     stages = {"stages": [{"landed_fraction": 0.15}], "advance": 1.0, "window": 10_000}
@@ -399,8 +403,8 @@ def test_a_run_keeps_checkpoints_and_a_resumed_one_goes_on_from_its_state_curve_
     train("toss", 256, run_dir=first, resume=first / "checkpoint", **common)
     assert json.loads((first / "checkpoint" / RUN_JSON).read_text())["env_steps"] == steps[1] + 256
     assert sorted(path.name for path in first.iterdir() if "checkpoint" in path.name) == ["checkpoint", "checkpoints"]
-    with pytest.raises(ValueError, match=rf"holds checkpoints saved after it \(at \[{steps[1]}\] env steps"):
-        train("toss", 256, run_dir=first, resume=saved[0], **common)
+    with pytest.raises(ResumeFolderError, match=rf"holds checkpoints saved after it \(at \[{steps[1]}\] env steps"):
+        train("toss", 256, run_dir=first, resume=saved[0], **common)  # train_rllib.py's usage error (test below)
     with pytest.raises(ValueError, match="was trained on 'toss', not on task 'gather'"):
         train("gather", 256, run_dir=tmp_path / "third", resume=saved[0])
     with pytest.raises(ValueError, match="was trained with action_mode='rates', and env_config .* asks for .*'pose'"):

@@ -12,6 +12,7 @@ import numpy as np
 
 from granular_env import ENV_IDS
 from granular_env.checks import is_int
+from granular_env.core import core_keywords
 
 from .checks import require_ray
 from .rewards import RewardScale, check_reward_gamma
@@ -20,20 +21,7 @@ RLLIB_ENV_IDS = {task: f"granular_env_rllib/{task}" for task in ENV_IDS}
 # a RunnerEnv keeps its latest ended episodes for the driver, which takes them after every iteration
 MAX_EPISODES = 10_000
 NORMALIZE_REWARD = "normalize_reward"  # env_config's key for the creator's reward scaling, not PanVectorEnv's
-PANVECTORENV_KEYS = frozenset(
-    {
-        "material",
-        "radius_cells",
-        "collapse",
-        "surface",
-        "params",
-        "pour_volume",
-        "randomize_material",
-        "task_options",
-        "max_episode_steps",
-        "action_mode",
-    }
-)
+PANVECTORENV_KEYS = core_keywords() - {"task"}  # env_config's PanVectorEnv options (the creator sets the task)
 
 
 def _runner_env(env: Any, reward_gamma: float | None = None) -> Any:

@@ -105,8 +105,8 @@ def ppo_config(
     (task_options["gamma"], unless env_config sets one), as agents.sb3's train does. The
     network's extractor is the task's (agents/hyperparameters.toml) unless model_config names one.
     Where the file says nothing RLlib's defaults stay; three differ from SB3's: an adaptive KL
-    penalty, no gradient clip and raw rewards, unless env_config["normalize_reward"] is True
-    (VecNormalize's scaling, README), which brings SB3's clip (`SCALED_GRAD_CLIP`) with it."""
+    penalty, no gradient clip and raw rewards, unless env_config["normalize_reward"] is True or a
+    discount (VecNormalize's scaling, README), which brings SB3's clip (`SCALED_GRAD_CLIP`)."""
     require_ray()
     from ray.rllib.algorithms.ppo import PPOConfig
     from ray.rllib.core.rl_module.rl_module import RLModuleSpec

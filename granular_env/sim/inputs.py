@@ -20,13 +20,22 @@ def is_positive_number(value) -> bool:
     return bool(is_real(value) and math.isfinite(value) and value > 0)
 
 
+def _is_seed(seed) -> bool:
+    """Whether numpy's SeedSequence takes `seed` (an int >= 0 or a sequence of them)."""
+    try:
+        np.random.SeedSequence(seed)
+    except (TypeError, ValueError):
+        return False
+    return True
+
+
 def checked_options(pan, num_envs, transport, collapse, surface, params, pour_volume, track_tracer, seed=None):
     """PanSimulator's options checked; returns (collapse, params) with their defaults filled in."""
     if not isinstance(pan, Pan):
         raise TypeError(f"pan must be a Pan, got {type(pan).__name__}")
     check_int("num_envs", num_envs, 1)
-    if seed is not None:
-        check_int("seed", seed, 0, note=" or None")
+    if seed is not None and not _is_seed(seed):
+        raise ValueError(f"seed must be None, an int >= 0 or a sequence of them (numpy's SeedSequence), got {seed!r}")
     if not isinstance(transport, str) or transport not in TRANSPORTS:
         raise ValueError(f"transport must be one of {sorted(TRANSPORTS)}, got {transport!r}")
     if collapse is None:
