@@ -34,12 +34,13 @@ def test_a_dataset_recorded_on_stew_is_rebuilt_and_replayed_on_stew(datasets):
     assert [match for *_, match in replay_dataset("test/spread/stew-v0")] == [True, True]
 
 
+@pytest.mark.filterwarnings("ignore:.*precision lowered by casting to float32")  # RescaleAction's float bounds
 def test_params_and_a_material_given_as_objects_and_a_users_wrapper_come_back(datasets):
     """The spec keeps SimParams and Material as dicts (EnvSpec.to_json); PanEnv reads them back.
     The user's RescaleAction stays (the stored actions are its inputs); the recorder's wrapper goes."""
     inner = gym.make("granular_env/Spread-v1", params=SimParams(sim_dt=1 / 60, flow_cfl=0.4),
                      material=MATERIALS["dry_sand"], max_episode_steps=25)  # fmt: skip
-    env = gym.wrappers.RescaleAction(inner, np.float32(-2.0), np.float32(2.0))
+    env = gym.wrappers.RescaleAction(inner, -2.0, 2.0)  # floats: a spec with numpy scalars is not JSON
     record_episodes(env, make_heuristic("spread", inner), "test/spread/objects-v0", episodes=1)
     dataset = minari.load_dataset("test/spread/objects-v0")
     assert isinstance(dataset.spec.env_spec.kwargs["params"], dict)  # the JSON form

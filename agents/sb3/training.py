@@ -84,8 +84,7 @@ def train(
     model as checkpoints/model_0_steps.zip before PPO fine-tunes it. `curriculum`: True trains
     through the task's [curriculum.<task>] stages of the file where it has them (Toss, Serve:
     `SuccessCurriculum`, stages reached in curriculum.csv), False never, a dict:
-    SuccessCurriculum's arguments. Evaluation scores the task as built.
-    """
+    SuccessCurriculum's arguments. Evaluation scores the task as built."""
     counts = (timesteps, num_envs, checkpoint_freq, eval_freq, eval_episodes)
     _check_train_args(task, algo, counts, hyperparameters or {}, warm_start, resume, env_kwargs or {})
     options = curriculum_arguments(task, curriculum)
