@@ -57,6 +57,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--minibatch-size", type=int, default=None, help=f"({file})")
     p.add_argument("--num-epochs", type=int, default=None, help=f"({file})")
     p.add_argument("--lr", type=float, default=None, help=f"a constant learning rate ({file})")
+    p.add_argument("--grad-clip", type=float, default=None,
+                   help="clip the gradient's global norm at this (default: none, or SB3's 0.5 with --scale-rewards)")
     p.add_argument("--no-curriculum", action="store_true",
                    help="train on the task as built (default: Toss and Serve through their "
                         "[curriculum.<task>] stages, agents/hyperparameters.toml)")
@@ -80,8 +82,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error("--num-cpus must be >= 1 and only applies without --address")
     if args.ship_code and args.address is None:
         p.error("--ship-code needs --address")
-    if args.lr is not None and not args.lr > 0:
-        p.error(f"--lr must be > 0, got {args.lr}")
+    for name in ("lr", "grad_clip"):
+        if getattr(args, name) is not None and not getattr(args, name) > 0:
+            p.error(f"--{name.replace('_', '-')} must be > 0, got {getattr(args, name)}")
     if args.resume is not None and not args.resume.is_dir():
         p.error(f"--resume: no such checkpoint folder {args.resume}")
     from agents.rllib.checkpoints import REWARD_SCALE, checkpoint_run, checkpoint_steps
@@ -108,7 +111,8 @@ def main(argv: list[str] | None = None) -> int:
         env_config["normalize_reward"] = True
     if args.action_mode != "rates":
         env_config["action_mode"] = args.action_mode
-    settings = {name: getattr(args, name) for name in ("train_batch_size", "minibatch_size", "num_epochs", "lr")}
+    names = ("train_batch_size", "minibatch_size", "num_epochs", "lr", "grad_clip")
+    settings = {name: getattr(args, name) for name in names}
     try:
         run_dir = train(args.task, args.timesteps, args.seed, num_env_runners=args.num_env_runners,
                         num_envs_per_env_runner=args.num_envs_per_env_runner, run_dir=args.run_dir,

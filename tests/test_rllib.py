@@ -445,6 +445,7 @@ def test_the_rllib_script_names_a_bad_resume_or_checkpoint_frequency(tmp_path, c
     resume = ["--resume", str(tmp_path)]
     for argv, message in ((["--resume", str(tmp_path / "nope")], "--resume: no such checkpoint folder"),
                           (["--checkpoint-freq", "-1"], "--checkpoint-freq must be >= 0, got -1"),
+                          (["--grad-clip", "0"], "--grad-clip must be > 0, got 0.0"),
                           ([*resume, "--task", "gather"], "was trained on 'toss', not on task 'gather'"),
                           ([*resume, "--action-mode", "rates"], "--action-mode) asks for"),
                           ([*resume, "--scale-rewards"], "was trained on raw rewards (saved before")):  # fmt: skip
@@ -471,6 +472,10 @@ def test_the_rllib_script_reports_a_resume_into_a_later_history_as_a_usage_error
     assert main(["--no-video"]) == 2
     assert capsys.readouterr().err == ("train_rllib.py: error: resume: 'c' was saved at 9 env steps, but run_dir 'r' "
                                        "holds checkpoints saved after it\n")
+    asked = []
+    monkeypatch.setattr(agents.rllib, "train", lambda *a, **kw: asked.append(kw) or refused())
+    main(["--grad-clip", "0.5", "--lr", "1e-4"])  # the settings reach train(), RLlib's names
+    assert (asked[0]["grad_clip"], asked[0]["lr"]) == (0.5, 1e-4) and "minibatch_size" not in asked[0]
 
 
 def test_the_runs_own_evaluation_and_video_use_the_env_runners_env_options(tmp_path, monkeypatch):
