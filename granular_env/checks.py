@@ -1,5 +1,5 @@
 """The argument checks the env and the agents share: what counts as an integer or a real number,
-and one message for an integer out of its range."""
+one message for an integer out of its range, and one for a dict that is not a dataclass's fields."""
 
 from __future__ import annotations
 
@@ -27,3 +27,12 @@ def check_int(name: str, value: Any, low: int, high: int | None = None, note: st
         allowed = f"an int >= {low}" if high is None else f"an int in {low}..{high}"
         raise ValueError(f"{name} must be {allowed}{note}, got {value!r}")
     return int(value)
+
+
+def check_fields(name: str, cls: type, fields: dict) -> None:
+    """ValueError naming `name` and the allowed fields where `fields` (a dataclass `cls`'s
+    keyword arguments, e.g. from a JSON env spec) has keys `cls` does not."""
+    allowed = cls.__dataclass_fields__  # type: ignore[attr-defined]
+    unknown = sorted(set(fields) - set(allowed))
+    if unknown:
+        raise ValueError(f"{name}: unknown {cls.__name__} field(s) {unknown}; allowed: {sorted(allowed)}")

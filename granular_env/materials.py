@@ -10,7 +10,7 @@ import math
 from dataclasses import asdict, dataclass, replace
 from typing import Any
 
-from .checks import is_real
+from .checks import check_fields, is_real
 
 
 @dataclass(frozen=True)
@@ -120,10 +120,7 @@ def as_material(material: Material | str | dict) -> Material:
     if isinstance(material, Material):
         return material
     if isinstance(material, dict):
-        unknown = sorted(set(material) - set(Material.__dataclass_fields__))
-        if unknown:
-            allowed = list(Material.__dataclass_fields__)
-            raise ValueError(f"material: unknown Material field(s) {unknown}; allowed: {allowed}")
+        check_fields("material", Material, material)
         return Material(**material)
     if isinstance(material, str):
         if material not in MATERIALS:

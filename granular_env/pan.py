@@ -104,7 +104,7 @@ class Pan:
             raise ValueError(f"radius_cells must be >= 2, got {radius_cells}")
         radius_cells = float(radius_cells)  # numpy scalars, Fractions: a plain float from here on
         diameter = _check_positive("diameter", diameter)
-        r = float(radius_cells)
+        r = radius_cells
         # Circumradius a hair above r, with enough sides that the inscribed radius is still
         # >= r: points at distance r are in, the next lattice distance sqrt(r^2+1) is out.
         eps = min(1e-3, 0.25 / r**2)

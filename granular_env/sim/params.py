@@ -11,7 +11,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from ..checks import check_int, is_real
+from ..checks import check_fields, check_int, is_real
 from ..materials import Material
 from .packed import PARAM_ROW
 
@@ -150,10 +150,7 @@ class SimParams:
         step at their 1/30 s, as they did for the params recorded (unless those named 1/120 s)."""
         if not isinstance(fields, dict) or not all(isinstance(key, str) for key in fields):
             raise TypeError(f"params must be a SimParams or a dict of its fields, got {type(fields).__name__}")
-        unknown = sorted(set(fields) - set(cls.__dataclass_fields__))
-        if unknown:
-            allowed = sorted(cls.__dataclass_fields__)
-            raise ValueError(f"params: unknown SimParams field(s) {unknown}; allowed: {allowed}")
+        check_fields("params", cls, fields)
         named = {k: v for k, v in fields.items() if not (k == "sim_dt" and v == DEFAULT_SIM_DT)}
         return cls(**named)
 
