@@ -116,21 +116,27 @@ def make_callbacks(
     curve. Both write run_dir's curve.csv and eval_curve.csv when training starts and at each
     new row; `earlier`: a resumed run's rows by file name (`read_earlier_curves`), which they
     go on from."""
-    check_int("checkpoint_freq", checkpoint_freq, 1, note=" (env steps)")
+    check_callback_counts(checkpoint_freq, eval_freq, eval_episodes)
     checkpoint = CheckpointCallback(
         save_freq=max(1, checkpoint_freq // num_envs),
         save_path=str(run_dir / "checkpoints"),
         name_prefix="model",
         save_vecnormalize=True,  # the reward scale beside each checkpoint (`reward_scale_path`)
     )
-    check_int("eval_episodes", eval_episodes, 0)
-    check_int("eval_freq", eval_freq, 1, note=" (env steps)")
     earlier = earlier or {}
     evaluation = None
     if task is not None and eval_episodes > 0:
         evaluation = EvaluationRecorder(task, eval_freq, eval_episodes, eval_seed, env_kwargs,
                                         run_dir / EVAL_CSV, earlier.get(EVAL_CSV, ()))  # fmt: skip
     return CurveRecorder(run_dir / CURVE_CSV, earlier.get(CURVE_CSV, ())), checkpoint, evaluation
+
+
+def check_callback_counts(checkpoint_freq: Any, eval_freq: Any, eval_episodes: Any) -> None:
+    """ValueError naming the first of `make_callbacks`' counts out of its range (train() checks
+    them before it makes anything)."""
+    check_int("checkpoint_freq", checkpoint_freq, 1, note=" (env steps)")
+    check_int("eval_freq", eval_freq, 1, note=" (env steps)")
+    check_int("eval_episodes", eval_episodes, 0)
 
 
 CURVE_CSV, EVAL_CSV = "curve.csv", "eval_curve.csv"

@@ -104,14 +104,15 @@ def evaluate(policy: Any, task: str, episodes: int = 100, seed: int = 0, **kwarg
     runs = run_episodes(policy, task, episodes=episodes, seed=seed, **kwargs)
     n = len(runs["success"])
     successes = int(runs["success"].sum())
+    returns, spilled = mean_interval(runs["return"]), mean_interval(runs["spilled"], bounds=(0.0, 1.0))
     return {
         "episodes": n,
         "success_rate": successes / n,
         "success_ci": wilson_interval(successes, n),
-        "mean_return": mean_interval(runs["return"])[0],
-        "return_ci": mean_interval(runs["return"])[1:],
-        "spilled_fraction": mean_interval(runs["spilled"])[0],
-        "spilled_ci": mean_interval(runs["spilled"], bounds=(0.0, 1.0))[1:],
+        "mean_return": returns[0],
+        "return_ci": returns[1:],
+        "spilled_fraction": spilled[0],
+        "spilled_ci": spilled[1:],
     }
 
 

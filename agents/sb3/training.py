@@ -22,6 +22,7 @@ from granular_env.checks import check_int
 from .checks import ALGOS, check_task
 from .curriculum import CURRICULUM_CSV, SuccessCurriculum, curriculum_arguments, read_curriculum_csv
 from .curves import (
+    check_callback_counts,
     check_resume_folder,
     curve_notes,
     earlier_run_dir,
@@ -118,9 +119,7 @@ def _check_train_args(
     check_int("timesteps", timesteps, 1)
     check_int("num_envs", num_envs, 1)
     check_hyperparameters(algo, hyperparameters)
-    check_int("checkpoint_freq", checkpoint_freq, 1, note=" (env steps)")
-    check_int("eval_freq", eval_freq, 1, note=" (env steps)")
-    check_int("eval_episodes", eval_episodes, 0)
+    check_callback_counts(checkpoint_freq, eval_freq, eval_episodes)
     if warm_start is not None:
         if warm_start != "heuristic":
             raise ValueError(f"warm_start must be None or 'heuristic', got {warm_start!r}")
@@ -130,6 +129,7 @@ def _check_train_args(
         _check_resume(resume, task, env_kwargs)
 
 
+ALGO_CLASSES = {"ppo": PPO, "sac": SAC}  # ALGOS' SB3 classes
 # the SB3 constructor's arguments that train() sets itself
 SET_BY_TRAIN = frozenset({"self", "policy", "env", "seed", "device", "tensorboard_log", "verbose", "policy_kwargs",
                           "_init_setup_model"})  # fmt: skip
@@ -139,7 +139,7 @@ def check_hyperparameters(algo: str, hyperparameters: dict) -> None:
     """ValueError naming the `hyperparameters` that are not the SB3 `algo` constructor's own
     (train() sets the policy, env, seed, device, logging and policy_kwargs) nor the file's
     rollout_samples (PPO), and the allowed ones."""
-    cls = PPO if algo == "ppo" else SAC
+    cls = ALGO_CLASSES[algo]
     own = {"rollout_samples"} if algo == "ppo" else set()
     allowed = sorted((set(inspect.signature(cls.__init__).parameters) - SET_BY_TRAIN) | own)
     unknown = sorted(set(hyperparameters) - set(allowed))
@@ -224,7 +224,7 @@ def _make_model(
     # One torch thread: on a shared 2-core machine a second one made a CNN update ~17x slower
     # (threads contend with the simulator's numba threads and other processes).
     torch.set_num_threads(1)
-    cls = PPO if algo == "ppo" else SAC
+    cls = ALGO_CLASSES[algo]
     if resume is not None:
         model = cls.load(resume, env=venv, device=device, tensorboard_log=tensorboard_log)
         record_env_settings(model, task, env_kwargs)
