@@ -120,11 +120,10 @@ def recorded_env(dataset, **options):
 
     import gymnasium as gym
 
+    from agents.record import EndEpisodeOnRequest  # here: agents.record imports this module
+
     spec = dataset.spec.env_spec
     if spec is None:
         raise ValueError(f"dataset {dataset.spec.dataset_id!r} keeps no env spec: its env cannot be made again")
-    wrappers = tuple(w for w in spec.additional_wrappers if w.name != RECORDER_WRAPPER)
+    wrappers = tuple(w for w in spec.additional_wrappers if w.name != EndEpisodeOnRequest.__name__)
     return gym.make(dataclasses.replace(spec, additional_wrappers=wrappers), **options)
-
-
-RECORDER_WRAPPER = "EndEpisodeOnRequest"  # agents/record.py's wrapper under the DataCollector

@@ -54,7 +54,7 @@ class RunnerTasks:
                 return []
             return episodes
 
-        return [episode for episodes in foreach_sampling_runner(self.algo, take) for episode in episodes]
+        return _every_runners(self.algo, take)
 
 
 def take_runner_episodes(algo: Any, tasks: RunnerTasks | None) -> list[tuple[bool, float]]:
@@ -62,8 +62,9 @@ def take_runner_episodes(algo: Any, tasks: RunnerTasks | None) -> list[tuple[boo
     the last call: through `tasks` where a curriculum runs (`RunnerTasks.take_episodes`)."""
     if tasks is not None:
         return tasks.take_episodes()
+    return _every_runners(algo, lambda runner: runner_env_of(runner.env).take_episodes())
 
-    def take(runner: Any) -> list[tuple[bool, float]]:
-        return runner_env_of(runner.env).take_episodes()
 
+def _every_runners(algo: Any, take: Any) -> list[tuple[bool, float]]:
+    """The episodes `take(runner)` hands over from each sampling EnvRunner of `algo`, as one list."""
     return [episode for episodes in foreach_sampling_runner(algo, take) for episode in episodes]

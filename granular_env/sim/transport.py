@@ -11,9 +11,9 @@ Moving rice piles onto stopped rice only until the target's surface stands BACK_
 tan(repose) below its source's in world elevation, and never above the wall height in a wall
 cell: a pile slid against the low wall rests with a level or slightly backward-sloping surface
 (at least what a liquid would keep), not rising towards the wall at the angle of repose and
-not pushed over it. A body that a whole shift
-could not move is jammed: the wall takes the drive's component into it (`jam`, per axis)
-until the drive turns away, so a jammed body stays stopped instead of restarting every step.
+not pushed over it. A body that a whole shift could not move is jammed: the wall takes the
+drive's component into it (`jam`, per axis) until the drive turns away, so a jammed body
+stays stopped instead of restarting every step.
 A shift that moves less than JAM_SHARE's complement (1%) of the body jams it too: that rice is
 a thin layer spreading over the stopped pile, not the body moving.
 
