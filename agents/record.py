@@ -34,6 +34,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import ctypes
+import dataclasses
 import json
 import os
 import shutil
@@ -102,12 +103,18 @@ class RecordingFailed(RuntimeError):
 
 class EndEpisodeOnRequest(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Truncates the episode at the next step once `request_end()` was called. It records its
-    (no) arguments, so the env spec a dataset keeps can be rebuilt (`recover_environment`)."""
+    (no) arguments, and its spec holds numpy scalars as Python numbers (`plain_spec`), so the
+    env spec a dataset keeps is JSON and can be rebuilt (`recover_environment`)."""
 
     def __init__(self, env: gym.Env):
         gym.utils.RecordConstructorArgs.__init__(self)
         gym.Wrapper.__init__(self, env)
         self._end = False
+
+    @property
+    def spec(self):
+        spec = super().spec
+        return None if spec is None else plain_spec(spec)
 
     def request_end(self) -> None:
         self._end = True
@@ -186,8 +193,29 @@ class StopSignals:
         return False
 
 
+def _plain(value):
+    """`value` with numpy scalars as the Python numbers they hold, in dicts, lists and tuples too."""
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, dict):
+        return {key: _plain(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return type(value)(_plain(item) for item in value)
+    return value
+
+
+def plain_spec(spec: gym.envs.registration.EnvSpec) -> gym.envs.registration.EnvSpec:
+    """A copy of `spec` whose kwargs and wrappers' kwargs hold numpy scalars as Python numbers
+    (EnvSpec.to_json refuses numpy scalars, and Minari then keeps no spec; the wrappers take
+    either). Arrays stay arrays: a wrapper given a list in their place may refuse it."""
+    wrappers = tuple(
+        dataclasses.replace(wrapper, kwargs=_plain(wrapper.kwargs)) for wrapper in spec.additional_wrappers
+    )
+    return dataclasses.replace(spec, kwargs=_plain(spec.kwargs), additional_wrappers=wrappers)
+
+
 def _jsonable(value):
-    return json.loads(json.dumps(value, default=lambda o: o.tolist() if isinstance(o, np.ndarray) else str(o)))
+    return json.loads(json.dumps(_plain(value), default=lambda o: o.tolist() if isinstance(o, np.ndarray) else str(o)))
 
 
 def _progress(total: int, enabled: bool):

@@ -14,7 +14,7 @@ import pytest
 import granular_env  # noqa: F401
 from agents.datasets import recorded_env
 from agents.heuristic import make_heuristic
-from agents.record import record_episodes
+from agents.record import record_episodes, recording_metadata
 from granular_env import MATERIALS, SimParams
 
 minari = pytest.importorskip("minari")
@@ -50,6 +50,21 @@ def test_params_and_a_material_given_as_objects_and_a_users_wrapper_come_back(da
         assert core.sim.material.name == "dry_sand" and made.spec.max_episode_steps == 25
     assert [w.name for w in recorded_env(dataset).spec.additional_wrappers] == ["RescaleAction"]
     assert [match for *_, match in replay_dataset("test/spread/objects-v0")] == [True]
+
+
+@pytest.mark.filterwarnings("error:env_spec is not serializable")
+def test_numpy_scalars_in_the_kwargs_and_a_wrappers_arguments_keep_the_spec(datasets):
+    """EnvSpec.to_json refuses numpy scalars; the recorder keeps them as the numbers they hold."""
+    inner = gym.make("granular_env/Gather-v1", radius_cells=np.int64(7), max_episode_steps=12)
+    env = gym.wrappers.RescaleAction(inner, np.float32(-2.0), np.float32(2.0))
+    record_episodes(env, make_heuristic("gather", inner), "test/gather/numpy-v0", episodes=1,
+                    device_info={"report_hz": np.int64(100), "calibrated": np.bool_(True)})  # fmt: skip
+    dataset = minari.load_dataset("test/gather/numpy-v0")
+    assert recording_metadata(dataset)["device_info"] == {"report_hz": 100, "calibrated": True}  # not "100", "True"
+    spec = dataset.spec.env_spec
+    assert spec is not None and spec.kwargs["radius_cells"] == 7 and type(spec.kwargs["radius_cells"]) is int
+    assert spec.additional_wrappers[0].kwargs == {"min_action": -2.0, "max_action": 2.0}
+    assert [match for *_, match in replay_dataset("test/gather/numpy-v0")] == [True]
 
 
 def test_default_params_in_json_keep_the_envs_own_step():
