@@ -63,6 +63,31 @@ def test_gymnasium_checker_passes_in_pose_mode(env_id):
     assert [str(w.message) for w in caught] == []
 
 
+def test_the_rigid_transport_runs_the_envs_and_the_gather_heuristic_wins_on_it():
+    """README, "Speed over fidelity": transport="rigid" through gym.make passes the checker and
+    the Gather heuristic succeeds on it (on 30 of 30 seeds there; 5 here)."""
+    from gymnasium.utils.env_checker import check_env
+
+    from agents.heuristic import make_heuristic
+
+    env = gym.make("granular_env/Gather-v1", transport="rigid")
+    assert env.unwrapped.core.sim.transport == "rigid"
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env.unwrapped)
+    assert [str(w.message) for w in caught] == []
+    policy = make_heuristic("gather", env)
+    wins = []
+    for seed in range(5):
+        obs, _ = env.reset(seed=seed)
+        policy.reset()
+        terminated = truncated = False
+        while not (terminated or truncated):
+            obs, _, terminated, truncated, info = env.step(policy.act(obs))
+        wins.append(bool(info["is_success"]))
+    assert wins == [True] * 5
+
+
 @pytest.mark.parametrize("action_mode", ["rates", "pose"])
 @pytest.mark.parametrize("env_id", IDS)
 def test_sb3_checker_passes_with_only_the_image_warnings(env_id, action_mode):
