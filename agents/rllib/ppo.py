@@ -117,7 +117,7 @@ def ppo_config(
         raise ValueError(f"task must be one of {sorted(ENV_IDS)}, got {task!r}")
     settings = file_ppo_settings(task, timesteps, **training)
     _check_arguments(num_env_runners, num_envs_per_env_runner, settings)
-    env_config = _env_config(env_config, settings)
+    env_config, settings = _env_config(env_config, settings)
     register_envs()
     network = {"extractor": default_extractor(task), **(model_config or {})}
     module = RLModuleSpec(module_class=grid_state_module_class(), model_config=network)
@@ -145,18 +145,18 @@ def ppo_config(
     )
 
 
-def _env_config(env_config: dict | None, settings: dict) -> dict:
-    """env_config with the agent's discount (settings["gamma"]) as the shaping's (unless it sets
-    one) and as the reward scaling's where normalize_reward is True; scaled rewards set
-    SCALED_GRAD_CLIP in `settings` unless it names a grad_clip."""
+def _env_config(env_config: dict | None, settings: dict) -> tuple[dict, dict]:
+    """(env_config, settings), copies: env_config with the agent's discount (settings["gamma"])
+    as the shaping's (unless it sets one) and as the reward scaling's where normalize_reward is
+    True; settings with SCALED_GRAD_CLIP where the rewards are scaled, unless it names a grad_clip."""
     from agents.sb3.hyperparameters import with_shaping_discount
 
     config = with_shaping_discount(dict(env_config or {}), settings["gamma"])
     if config.get(NORMALIZE_REWARD) is True:
         config[NORMALIZE_REWARD] = settings["gamma"]
     if check_reward_gamma(config.get(NORMALIZE_REWARD)) is not None:  # here, not first in a remote EnvRunner
-        settings.setdefault("grad_clip", SCALED_GRAD_CLIP)
-    return config
+        settings = {"grad_clip": SCALED_GRAD_CLIP, **settings}
+    return config, settings
 
 
 def _check_arguments(num_env_runners: Any, num_envs_per_env_runner: Any, settings: dict) -> None:
