@@ -281,10 +281,8 @@ class PanCore:
         shape or NaN/inf. Also splits them (clipped) into the rates and flicks that step() applies."""
         a = as_real_array(actions, "action", np.float64)
         if a.shape != (self.num_envs, ACTION_SIZE):
-            expected = f"({ACTION_SIZE},)" if self.num_envs == 1 else f"({self.num_envs}, {ACTION_SIZE})"
-            raise ValueError(
-                f"action must have shape {expected} (pitch rate, roll rate, flick), got {np.shape(actions)}"
-            )
+            raise ValueError(f"action must have shape ({self.num_envs}, {ACTION_SIZE}) (pitch rate, roll rate, "
+                             f"flick per env), got {np.shape(actions)}")  # fmt: skip
         self._split_actions(a)
         return a
 

@@ -12,7 +12,6 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from gymnasium.utils import seeding
 
 from .actions import ACTION_SIZE, flick_action  # noqa: F401 (flick_action: re-exported)
 from .core import (  # noqa: F401 (CTRL_DT ... as_real_array: re-exported)
@@ -301,10 +300,3 @@ def enclosing_time_limit(env: gym.Env) -> int | None:
             return int(owner._max_episode_steps)
         frame = frame.f_back
     return None
-
-
-def make_rngs(seed: int | None, num_envs: int) -> list[np.random.Generator]:
-    """One Generator per sub-env, seeded seed + i exactly as SyncVectorEnv seeds its envs."""
-    if seed is None:
-        return [seeding.np_random(None)[0] for _ in range(num_envs)]
-    return [seeding.np_random(seed + i)[0] for i in range(num_envs)]

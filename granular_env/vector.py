@@ -12,12 +12,12 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
 from .checks import check_int, is_int
 from .core import PanCore, check_env_keywords
-from .env import make_rngs
 
 
 def _with_masks(info: dict, mask: np.ndarray) -> dict:
@@ -50,7 +50,8 @@ class PanVectorEnv(gym.vector.VectorEnv):
     Spaces, rewards, success and the per-pan info are those of PanEnv (see its docstring and
     granular_env/tasks/), batched: observations {"grid": (B, 3, H, W), "state": (B, 16)},
     info {"is_success": (B,), "reward_terms": {name: (B,)}, "spilled_fraction": (B,),
-    "volumes": {name: (B,)}} with Gymnasium's "_key" masks (all True).
+    "volumes": {name: (B,)}} with Gymnasium's "_key" masks (all True; after a reset with a
+    reset_mask, True for the envs reset, whose entries alone the info holds, as SyncVectorEnv).
 
     Episodes are truncated after `max_episode_steps` (the registered value: Gather, Spread,
     Serve 300, Toss 150) and terminate on success with no rice in the air (unless the task
@@ -107,7 +108,7 @@ class PanVectorEnv(gym.vector.VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.max_episode_steps = self.core.max_episode_steps
-        self._rngs = make_rngs(None, self.num_envs)
+        self._rngs, self._seeds = map(list, zip(*(seeding.np_random(None) for _ in range(self.num_envs))))
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
         self._all = np.ones(self.num_envs, dtype=bool)
         self._reset_done = False
@@ -139,31 +140,46 @@ class PanVectorEnv(gym.vector.VectorEnv):
         options = self.core.check_options(
             options, extra=frozenset({"reset_mask"}), num_reset=int(np.count_nonzero(mask))
         )
-        saved_rngs = list(self._rngs)
-        if seed is not None:
-            if isinstance(seed, (list, tuple, np.ndarray)):
-                if len(seed) != self.num_envs:
-                    raise ValueError(f"seed: got {len(seed)} seeds for {self.num_envs} envs")
-                seeds = [None if s is None else int(s) for s in seed]
-            elif is_int(seed):
-                seeds = [int(seed) + i for i in range(self.num_envs)]
-            else:
-                raise TypeError(f"seed must be an int, a list of ints or None, got {type(seed).__name__}")
-            for i in np.nonzero(mask)[0]:
-                if seeds[i] is not None:
-                    self._rngs[i] = make_rngs(seeds[i], 1)[0]
+        seeds = self._check_seeds(seed)
+        saved_rngs, saved_seeds = list(self._rngs), list(self._seeds)
         ids = np.nonzero(mask)[0]
         try:
+            for i in ids:
+                if seeds[i] is not None:
+                    self._rngs[i], self._seeds[i] = seeding.np_random(seeds[i])
             self._reset_envs(ids, options)
         except Exception:
-            self._rngs = saved_rngs
+            self._rngs, self._seeds = saved_rngs, saved_seeds
             self.core.sim.rngs = list(saved_rngs)
             raise
         self._autoreset[ids] = False
         self._reset_done = True
         _, terms, success, _, volumes = self.core.evaluate_at_reset()
-        info = _with_masks(self.core.batched_info(success, terms, volumes), self._all)
+        # as SyncVectorEnv: the envs not reset are left out of the info (masks False, zeros)
+        info = _select(self.core.batched_info(success, terms, volumes), mask)
         return self.core.observe(), info
+
+    def _check_seeds(self, seed: Any) -> list:
+        """Each env's seed (None: its generator goes on) from reset's `seed`: an int s (env i
+        gets s + i, as SyncVectorEnv), a sequence of num_envs ints >= 0 or Nones, or None."""
+        if seed is None:
+            return [None] * self.num_envs
+        if is_int(seed):
+            seed = [int(seed) + i for i in range(self.num_envs)]
+        elif not isinstance(seed, (list, tuple, np.ndarray)):
+            raise TypeError(f"seed must be an int, a list of ints or None, got {type(seed).__name__}")
+        if len(seed) != self.num_envs:
+            raise ValueError(f"seed: got {len(seed)} seeds for {self.num_envs} envs")
+        for i, s in enumerate(seed):
+            if s is not None:
+                check_int(f"seed[{i}]", s, 0)
+        return [None if s is None else int(s) for s in seed]
+
+    @property
+    def np_random_seed(self) -> tuple:
+        """Each env's seed, as SyncVectorEnv's: the one its last seeded reset gave, else the
+        entropy numpy drew for its generator."""
+        return tuple(self._seeds)
 
     def _reset_envs(self, ids: np.ndarray, options: dict) -> None:
         rngs = [self._rngs[i] for i in ids]
@@ -220,11 +236,12 @@ class PanVectorEnv(gym.vector.VectorEnv):
         return obs, reward.astype(np.float64), terminated, truncated, info
 
     # --- render, close -------------------------------------------------------------------
-    def render(self) -> tuple[np.ndarray, ...] | None:
-        """rgb_array: a tuple of one frame per env (as SyncVectorEnv returns)."""
+    def render(self) -> tuple[np.ndarray | None, ...]:
+        """rgb_array: a tuple of one frame per env (as SyncVectorEnv returns); without a
+        render_mode, one None per env (SyncVectorEnv's envs each return None), with a warning."""
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array'")
-            return None
+            return (None,) * self.num_envs
         if self._renderer is None:
             self._renderer = self.core.make_renderer(self.metadata["render_fps"])
         return tuple(self._renderer.frame_from_sim(self.core.sim, i, self.core.task) for i in range(self.num_envs))
