@@ -39,6 +39,17 @@ def _rows(info: dict, n: int) -> list[dict]:
     return rows
 
 
+def _option_groups(options: list, n: int) -> list[tuple[dict, list[int]]]:
+    """SB3's per-env reset options (`set_options`: one dict object for all, or one per env) as
+    (options, env ids) groups, one per distinct dict object (every empty one in one group), in
+    the order of their first env."""
+    groups: dict[int | None, tuple[dict, list[int]]] = {}
+    for i in range(n):
+        given = options[i] if options and i < len(options) else None
+        groups.setdefault(id(given) if given else None, (dict(given or {}), []))[1].append(i)
+    return list(groups.values())
+
+
 def _plain(item: Any) -> Any:
     return item.item() if isinstance(item, np.generic) else item
 
@@ -56,8 +67,12 @@ class PanSB3VecEnv(VecEnv):
     ended envs already reset, with infos[i]["terminal_observation"] and
     infos[i]["TimeLimit.truncated"]. Seeds set by `seed(s)` apply at the next reset (env i
     gets s + i), as in SB3's DummyVecEnv. Attributes and methods are those of the one
-    batched env: `get_attr(name)` returns that attribute once per requested index, and
-    `env_method(name)` calls the batched env's method once and returns its result per index.
+    batched env: `get_attr(name)` returns that attribute once per requested index,
+    `set_attr(name, value)` sets it on the batched env whatever the indices, and
+    `env_method(name)` calls the batched env's method once and returns its result per index;
+    `env_is_wrapped` is False for every wrapper (the time limit is the batched env's own).
+    Actions are (num_envs, 3) arrays, taken as they come (no cast: float64 steps as
+    DummyVecEnv's do); per-env `set_options` dicts each reach their own env.
     """
 
     def __init__(
@@ -78,16 +93,32 @@ class PanSB3VecEnv(VecEnv):
 
     # --- the VecEnv API ------------------------------------------------------------------
     def reset(self) -> dict[str, np.ndarray]:
+        """Every env, seeded and with its options as `seed` and `set_options` left them (then
+        cleared, as DummyVecEnv does). Envs given different option dicts are reset a group at a
+        time after the first group's reset of all, each env re-seeded with its own seed, so an
+        env's episode is the one its seed and options give."""
         seeds = None if all(s is None for s in self._seeds) else list(self._seeds)
-        options = self._options[0] if self._options and self._options[0] else None
-        obs, info = self.venv.reset(seed=seeds, options=options)
+        groups = _option_groups(self._options, self.num_envs)
+        obs, info = self.venv.reset(seed=seeds, options=groups[0][0])
         self.reset_infos = _rows(info, self.num_envs)
+        for options, ids in groups[1:]:
+            mask = np.zeros(self.num_envs, dtype=bool)
+            mask[ids] = True
+            group_seeds = None if seeds is None else [s if m else None for s, m in zip(seeds, mask)]
+            obs, info = self.venv.reset(seed=group_seeds, options={**options, "reset_mask": mask})
+            rows = _rows(info, self.num_envs)
+            for i in ids:
+                self.reset_infos[i] = rows[i]
         self._reset_seeds()
         self._reset_options()
         return obs
 
     def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.asarray(actions, dtype=np.float32).reshape(self.num_envs, -1)
+        actions = np.asarray(actions)
+        if actions.shape != self.venv.action_space.shape:
+            raise ValueError(f"actions must have shape {self.venv.action_space.shape} (one row per env), "
+                             f"got {actions.shape}")  # fmt: skip
+        self._actions = actions
 
     def step_wait(self) -> Any:
         if self._actions is None:
@@ -103,8 +134,9 @@ class PanSB3VecEnv(VecEnv):
                 ended = final_infos[i]
                 ended["terminal_observation"] = final_obs[i]
                 ended["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
+                # SAME_STEP: an ended env's row is its new episode's reset info, beside the ended one's
+                self.reset_infos[i] = {k: v for k, v in infos[i].items() if k not in ("final_obs", "final_info")}
                 infos[i] = ended
-                self.reset_infos[i] = {k: v for k, v in infos[i].items() if k not in ("terminal_observation",)}
         for i in np.nonzero(~dones)[0]:
             infos[i]["TimeLimit.truncated"] = False
         return obs, rewards.astype(np.float32), dones, infos

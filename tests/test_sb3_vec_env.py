@@ -1,0 +1,73 @@
+"""PanSB3VecEnv against SB3's DummyVecEnv over the same single envs, where the adapter tests
+(test_agents.py) do not reach: the reset infos after an autoreset, per-env reset options,
+float64 actions and a wrong action shape."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+from stable_baselines3.common.vec_env import DummyVecEnv  # noqa: E402
+
+import granular_env  # noqa: E402, F401
+from agents.sb3 import PanSB3VecEnv  # noqa: E402
+
+SHORT = 4
+
+
+def _pair(num_envs=3, seed=5):
+    ours = PanSB3VecEnv("gather", num_envs=num_envs, seed=seed, max_episode_steps=SHORT)
+    dummy = DummyVecEnv([lambda: gym.make("granular_env/Gather-v1", max_episode_steps=SHORT)] * num_envs)
+    dummy.seed(seed)
+    return ours, dummy
+
+
+def _assert_same(a, b, path):
+    if isinstance(a, dict):
+        assert set(a) == set(b), path
+        for key in a:
+            _assert_same(a[key], b[key], f"{path}.{key}")
+    else:
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=path)
+
+
+def test_reset_infos_after_an_autoreset_are_the_new_episodes():
+    ours, dummy = _pair()
+    for env in (ours, dummy):
+        env.reset()
+    actions = np.tile([0.6, -0.2, 0.0], (3, 1))  # float64: no cast, the same steps as DummyVecEnv's
+    for _ in range(SHORT):
+        out_ours, out_dummy = ours.step(actions), dummy.step(actions)
+        _assert_same(out_ours[0], out_dummy[0], "obs")
+        np.testing.assert_array_equal(out_ours[1], out_dummy[1])
+    assert out_ours[2].all()
+    for i in range(3):
+        _assert_same(ours.reset_infos[i], dummy.reset_infos[i], f"reset_infos[{i}]")
+        assert "TimeLimit.truncated" not in ours.reset_infos[i]
+
+
+def test_per_env_reset_options_reach_their_own_env():
+    ours, dummy = _pair()
+    options = [{"volume": 1.0e-4}, {"volume": 2.0e-4}, {}]
+    for env in (ours, dummy):
+        env.set_options(options)
+    obs_ours, obs_dummy = ours.reset(), dummy.reset()
+    _assert_same(obs_ours, obs_dummy, "obs")
+    for i in range(3):
+        _assert_same(ours.reset_infos[i], dummy.reset_infos[i], f"reset_infos[{i}]")
+    initial = [info["volumes"]["initial"] for info in ours.reset_infos]
+    assert initial[0] == pytest.approx(1.0e-4) and initial[1] == pytest.approx(2.0e-4) and initial[2] > 2.0e-4
+    ours.set_options({"volume": 1.5e-4})  # one dict for every env: one reset
+    ours.reset()
+    assert [info["volumes"]["initial"] for info in ours.reset_infos] == pytest.approx([1.5e-4] * 3)
+
+
+def test_a_flat_or_short_action_array_is_refused_by_shape():
+    ours, _ = _pair()
+    ours.reset()
+    with pytest.raises(ValueError, match=r"actions must have shape \(3, 3\) \(one row per env\), got \(9,\)"):
+        ours.step(np.zeros(9))
+    with pytest.raises(ValueError, match=r"got \(2, 3\)"):
+        ours.step(np.zeros((2, 3)))
