@@ -10,9 +10,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.vector import AutoresetMode
+from test_env import _vector_pair, assert_tree_equal
 
 from granular_env import PanVectorEnv
-from test_env import _vector_pair, assert_tree_equal
 
 
 def test_a_masked_reset_reports_only_the_envs_it_reset_as_sync_does():
