@@ -656,7 +656,7 @@ def update_pose(pose, command, pr):
 def update_bulk_velocity(vel, pose, pr, jam):
     """(vel, jam) after one step of the bulk velocity (v_y, v_x) (MODEL.md s.2.2): gravity
     along the bottom minus Coulomb friction minus damping, explicit Euler; a body at rest
-    (slower than P_REST) stays at rest while the drive is within mu_s gn, and starts with the
+    (no faster than P_REST) stays at rest while the drive is within mu_s gn, and starts with the
     drive less kinetic friction along it; a moving body stops where friction would reverse it
     within the step. Jam: along an axis jammed towards a wall (jam +-1) the wall takes a drive
     into it (and the velocity along it); a drive away from it ends the jam."""
@@ -674,7 +674,7 @@ def update_bulk_velocity(vel, pose, pr, jam):
                 jam[axis] = 0.0
     gy, gx = drive
     speed = math.sqrt(vel[0] ** 2 + vel[1] ** 2)
-    if speed < pr[P_REST]:
+    if speed <= pr[P_REST]:
         g_t = math.sqrt(gx**2 + gy**2)
         if g_t <= pr[P_MU_S] * gn:
             return np.zeros(2), jam
@@ -778,10 +778,11 @@ NEIGHBOURS_8 = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1
 
 def apply_fluxes(h, tracer, delta_h, delta_t, share=1.0):
     """h + share delta_h (and the tracer's), in place, a cell cut to below 0 by rounding left
-    at 0 with no tracer; cells with no flux untouched."""
+    at 0 with no tracer; cells with no flux untouched (a tracer flux alone counts)."""
     changed = delta_h != 0.0
     h[changed] = np.maximum(h[changed] + share * delta_h[changed], 0.0)
     if tracer is not None:
+        changed |= delta_t != 0.0
         tracer[changed] += share * delta_t[changed]
         tracer[changed & (h == 0.0)] = 0.0
 

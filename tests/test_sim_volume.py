@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from granular_env import MATERIALS, Pan, PanSimulator
+from granular_env import MATERIALS, Pan, PanSimulator, SimParams
+from granular_env.sim import params as params_module
 
 
 @pytest.mark.parametrize("collapse", ["proposed", "legacy"])
@@ -45,3 +46,30 @@ def test_each_pan_of_a_batch_evolves_exactly_like_a_single_pan(surface):
             single.step(rates[k, i][None])
         np.testing.assert_array_equal(single.heights[0], batch.heights[i])
         np.testing.assert_array_equal(single.pose[0], batch.pose[i])
+
+
+def _included_range_ends():
+    """(field, value) for each included end of every SimParams range, floats and ints."""
+    ends = []
+    for key, (low, low_closed, high, high_closed) in params_module._RANGES.items():
+        ends += [(key, low)] * low_closed + [(key, high)] * high_closed
+    for key, high in params_module._INT_RANGES.items():
+        ends += [(key, 1), (key, high)]
+    return ends
+
+
+@pytest.mark.parametrize("transport", ["flow", "rigid"])
+def test_every_included_range_end_of_simparams_steps_and_conserves_volume(transport):
+    """Each accepted extreme (rest_speed 0 once divided by zero on the rigid body) runs a tilt,
+    a flick and a slide without an error, keeps every height finite and >= 0, and conserves the
+    volume."""
+    pan = Pan.round(5)
+    for key, value in _included_range_ends():
+        sim = PanSimulator(pan, "dry_sand", seed=1, transport=transport, params=SimParams(**{key: value}))
+        rates = np.array([[0.0, sim.sim_params.max_tilt_rate]])
+        for step in range(12):
+            sim.step(rates if step < 8 else -rates, np.array([1.0 if step == 2 else 0.0]))
+        v = sim.volumes()
+        assert np.all(np.isfinite(sim.heights)) and sim.heights.min() >= 0.0, (key, value)
+        total = v["pan"] + v["airborne"] + v["spilled"] + v["plate"]
+        np.testing.assert_allclose(total, v["initial"], rtol=1e-12, atol=0, err_msg=f"{key}={value}")

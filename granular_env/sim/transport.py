@@ -101,7 +101,7 @@ def update_bulk_velocity(vel, pose, pr, jam):
     gy = _jammed_drive(gy, vel, jam, 0)
     gx = _jammed_drive(gx, vel, jam, 1)
     speed = math.sqrt(vel[0] ** 2 + vel[1] ** 2)
-    if speed < pr[P_REST]:
+    if speed <= pr[P_REST]:  # (rest_speed 0: a body at rest is at rest)
         drive = math.sqrt(gx**2 + gy**2)
         if drive <= pr[P_MU_S] * gn:
             vel[0] = 0.0
