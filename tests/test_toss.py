@@ -409,13 +409,21 @@ def test_contact_time_model_adds_exactly_dt_per_grain_layer():
         assert added == pytest.approx(PAN.num_cells * gain * PAN.cell**2, rel=1e-12)
 
 
-def test_tracer_total_is_what_the_model_added():
-    sim = PanSimulator(PAN, "dry_sand", num_envs=2, seed=4)
+@pytest.mark.parametrize(
+    ("material", "transport", "sim_dt"),
+    [("dry_sand", "flow", 1 / 120), ("stew", "flow", 1 / 30), ("stew", "rigid", 1 / 30)],
+)
+def test_tracer_total_is_what_the_model_added(material, transport, sim_dt):
+    """Stew on the rigid body at 1/30 s swaps rice of unequal tracer between cells whose
+    heights stay put in the slope relaxation: the tracer must move all the same."""
+    sim = PanSimulator(
+        Pan.round(13), material, num_envs=2, seed=4, transport=transport, params=SimParams(sim_dt=sim_dt), plate=Plate()
+    )
     rng = np.random.default_rng(5)
     for _ in range(300):
         sim.step(rng.uniform(-1, 1, (2, 2)) * 2.0 - 4.0 * sim.pose, np.where(rng.uniform(size=2) < 0.1, 1.0, 0.0))
         totals = sim.tracer_totals()
-        np.testing.assert_allclose(totals["total"], totals["initial"] + totals["added"], rtol=1e-9)
+        np.testing.assert_allclose(totals["total"], totals["initial"] + totals["added"], rtol=1e-12)
     assert np.all(totals["added"] > 0)
 
 

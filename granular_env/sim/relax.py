@@ -174,17 +174,18 @@ def slope_scan(h, tracer, e, inside, pr, cn, bx, by, cell, delta_h, delta_t, can
 
 @njit(cache=True)
 def apply_fluxes(h, tracer, delta_h, delta_t, share=1.0):
-    """Add `share` of the fluxes delta_h (and the tracer's delta_t)."""
+    """Add `share` of the fluxes delta_h (and the tracer's delta_t: a cell that gives as much
+    rice as it takes, from rice of another tracer content, has a tracer flux alone)."""
     H, W = h.shape
     for y in range(H):
         for x in range(W):
             if delta_h[y, x] != 0.0:
                 new_h = h[y, x] + share * delta_h[y, x]
                 h[y, x] = new_h if new_h > 0.0 else 0.0
-                if tracer is not None:
-                    tracer[y, x] += share * delta_t[y, x]
-                    if h[y, x] == 0.0:
-                        tracer[y, x] = 0.0
+            if tracer is not None and (delta_h[y, x] != 0.0 or delta_t[y, x] != 0.0):
+                tracer[y, x] += share * delta_t[y, x]
+                if h[y, x] == 0.0:
+                    tracer[y, x] = 0.0
 
 
 _NO_LIMITS = np.empty(0)
