@@ -1,12 +1,17 @@
 """Local Minari datasets by id: where they live, whether one exists or is half-written, the
-check made before anyone plays (`check_dataset_id`), and reading back what agents/record.py
-stored. Minari is imported lazily, with a clear error when it is missing."""
+check made before anyone plays (`check_dataset_id`), reading back what agents/record.py
+stored, and the JSON-safe forms it stores (`plain_spec`, `jsonable`). Minari is imported
+lazily, with a clear error when it is missing."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
+
+import gymnasium as gym
+import numpy as np
 
 RECORDING_KEY = "recording"
 CODE_PERMALINK = "granular-env: agents/record.py"
@@ -127,3 +132,30 @@ def recorded_env(dataset, **options):
         raise ValueError(f"dataset {dataset.spec.dataset_id!r} keeps no env spec: its env cannot be made again")
     wrappers = tuple(w for w in spec.additional_wrappers if w.name != EndEpisodeOnRequest.__name__)
     return gym.make(dataclasses.replace(spec, additional_wrappers=wrappers), **options)
+
+
+def _plain(value):
+    """`value` with numpy scalars as the Python numbers they hold, in dicts, lists and tuples too."""
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, dict):
+        return {key: _plain(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return type(value)(_plain(item) for item in value)
+    return value
+
+
+def plain_spec(spec: gym.envs.registration.EnvSpec) -> gym.envs.registration.EnvSpec:
+    """A copy of `spec` whose kwargs and wrappers' kwargs hold numpy scalars as Python numbers
+    (EnvSpec.to_json refuses numpy scalars, and Minari then keeps no spec; the wrappers take
+    either). Arrays stay arrays: a wrapper given a list in their place may refuse it."""
+    wrappers = tuple(
+        dataclasses.replace(wrapper, kwargs=_plain(wrapper.kwargs)) for wrapper in spec.additional_wrappers
+    )
+    return dataclasses.replace(spec, kwargs=_plain(spec.kwargs), additional_wrappers=wrappers)
+
+
+def jsonable(value):
+    """`value` as JSON would give it back: numpy scalars as numbers, arrays as lists, anything else
+    JSON lacks as its str."""
+    return json.loads(json.dumps(_plain(value), default=lambda o: o.tolist() if isinstance(o, np.ndarray) else str(o)))

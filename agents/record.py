@@ -34,8 +34,6 @@ from __future__ import annotations
 import contextlib
 import copy
 import ctypes
-import dataclasses
-import json
 import os
 import shutil
 import signal
@@ -47,7 +45,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import gymnasium as gym
-import numpy as np
 
 from agents.datasets import (
     CODE_PERMALINK,
@@ -60,6 +57,8 @@ from agents.datasets import (
     episode_seeds,
     incomplete_message,
     incomplete_reason,
+    jsonable,
+    plain_spec,
     recording_metadata,
 )
 from agents.teleop.control import DeviceDisconnected
@@ -191,31 +190,6 @@ class StopSignals:
         for sig, handler in self._previous.items():
             signal.signal(sig, handler)
         return False
-
-
-def _plain(value):
-    """`value` with numpy scalars as the Python numbers they hold, in dicts, lists and tuples too."""
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, dict):
-        return {key: _plain(item) for key, item in value.items()}
-    if isinstance(value, (list, tuple)):
-        return type(value)(_plain(item) for item in value)
-    return value
-
-
-def plain_spec(spec: gym.envs.registration.EnvSpec) -> gym.envs.registration.EnvSpec:
-    """A copy of `spec` whose kwargs and wrappers' kwargs hold numpy scalars as Python numbers
-    (EnvSpec.to_json refuses numpy scalars, and Minari then keeps no spec; the wrappers take
-    either). Arrays stay arrays: a wrapper given a list in their place may refuse it."""
-    wrappers = tuple(
-        dataclasses.replace(wrapper, kwargs=_plain(wrapper.kwargs)) for wrapper in spec.additional_wrappers
-    )
-    return dataclasses.replace(spec, kwargs=_plain(spec.kwargs), additional_wrappers=wrappers)
-
-
-def _jsonable(value):
-    return json.loads(json.dumps(_plain(value), default=lambda o: o.tolist() if isinstance(o, np.ndarray) else str(o)))
 
 
 def _progress(total: int, enabled: bool):
@@ -378,7 +352,7 @@ def _save(collector, env, dataset_id, summary, *, device, player, device_info, d
             summary.drop_last()
         collector._save_to_disk(data, metadata)  # flushes the unfinished episode, truncated
         entry = _recording_entry(env, summary, device, device_info, player)
-        MinariStorage.read(data).update_metadata({RECORDING_KEY: _jsonable(entry)})
+        MinariStorage.read(data).update_metadata({RECORDING_KEY: jsonable(entry)})
         namespace = parse_dataset_id(dataset_id)[0]
         if namespace is not None and namespace not in list_local_namespaces():
             create_namespace(namespace)
