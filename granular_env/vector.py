@@ -8,6 +8,7 @@ for step on the same seed.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -123,7 +124,9 @@ class PanVectorEnv(gym.vector.VectorEnv):
         return self.core.task
 
     # --- reset ---------------------------------------------------------------------------
-    def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None) -> tuple[dict, dict]:
+    def reset(
+        self, *, seed: int | Sequence[int | None] | None = None, options: dict | None = None
+    ) -> tuple[dict, dict]:
         options = dict(options) if isinstance(options, dict) else options
         mask = options.pop("reset_mask", None) if isinstance(options, dict) else None
         if mask is None:
