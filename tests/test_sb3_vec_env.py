@@ -71,3 +71,25 @@ def test_a_flat_or_short_action_array_is_refused_by_shape():
         ours.step(np.zeros(9))
     with pytest.raises(ValueError, match=r"got \(2, 3\)"):
         ours.step(np.zeros((2, 3)))
+
+
+def test_unseeded_per_env_options_draw_each_envs_generator_once_as_dummy():
+    """After a seeded reset, an unseeded reset with per-env options resets each env once (a
+    reset of all with env 0's options first made the others draw twice)."""
+    ours, dummy = _pair()
+    for env in (ours, dummy):
+        env.reset()
+        env.set_options([{"volume": 1.0e-4}, {}, {"volume": 2.0e-4}])
+    _assert_same(ours.reset(), dummy.reset(), "obs")
+    for i in range(3):
+        _assert_same(ours.reset_infos[i], dummy.reset_infos[i], f"reset_infos[{i}]")
+    actions = np.tile([0.3, 0.5, 0.0], (3, 1))
+    _assert_same(ours.step(actions)[0], dummy.step(actions)[0], "obs after a step")
+
+
+def test_too_few_per_env_options_are_refused_naming_set_options():
+    ours, _ = _pair()
+    ours.reset()
+    ours.set_options([{"volume": 1.0e-4}])
+    with pytest.raises(ValueError, match=r"set_options: got 1 option dicts for 3 envs"):
+        ours.reset()

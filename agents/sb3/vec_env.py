@@ -43,9 +43,13 @@ def _option_groups(options: list, n: int) -> list[tuple[dict, list[int]]]:
     """SB3's per-env reset options (`set_options`: one dict object for all, or one per env) as
     (options, env ids) groups, one per distinct dict object (every empty one in one group), in
     the order of their first env."""
+    if len(options) < n:  # DummyVecEnv's reset fails on the first env without options
+        raise ValueError(
+            f"set_options: got {len(options)} option dicts for {n} envs (one dict for all, or one per env)"
+        )
     groups: dict[int | None, tuple[dict, list[int]]] = {}
     for i in range(n):
-        given = options[i] if options and i < len(options) else None
+        given = options[i]
         groups.setdefault(id(given) if given else None, (dict(given or {}), []))[1].append(i)
     return list(groups.values())
 
@@ -95,19 +99,22 @@ class PanSB3VecEnv(VecEnv):
     def reset(self) -> dict[str, np.ndarray]:
         """Every env, seeded and with its options as `seed` and `set_options` left them (then
         cleared, as DummyVecEnv does). Envs given different option dicts are reset a group at a
-        time after the first group's reset of all, each env re-seeded with its own seed, so an
-        env's episode is the one its seed and options give."""
+        time, each once (its seed, if any, with it), so an env's episode is the one its seed,
+        options and generator give, as DummyVecEnv's. Only the batch's first reset, which must
+        reset every env, resets all with the first group's options before the other groups."""
         seeds = None if all(s is None for s in self._seeds) else list(self._seeds)
         groups = _option_groups(self._options, self.num_envs)
-        obs, info = self.venv.reset(seed=seeds, options=groups[0][0])
-        self.reset_infos = _rows(info, self.num_envs)
-        for options, ids in groups[1:]:
+        obs: Any = None
+        for k, (options, ids) in enumerate(groups):
             mask = np.zeros(self.num_envs, dtype=bool)
             mask[ids] = True
+            if k == 0 and (len(groups) == 1 or not self.venv._reset_done):
+                mask[:] = True  # the first reset of all: the others are reset again below
             group_seeds = None if seeds is None else [s if m else None for s, m in zip(seeds, mask)]
-            obs, info = self.venv.reset(seed=group_seeds, options={**options, "reset_mask": mask})
+            masked = {"reset_mask": mask} if not mask.all() else {}
+            obs, info = self.venv.reset(seed=group_seeds, options={**options, **masked})
             rows = _rows(info, self.num_envs)
-            for i in ids:
+            for i in np.flatnonzero(mask):
                 self.reset_infos[i] = rows[i]
         self._reset_seeds()
         self._reset_options()
