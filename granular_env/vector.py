@@ -184,6 +184,11 @@ class PanVectorEnv(gym.vector.VectorEnv):
         entropy numpy drew for its generator."""
         return tuple(self._seeds)
 
+    @property
+    def np_random(self) -> tuple[np.random.Generator, ...]:
+        """Each env's generator (the ones its resets draw from), as SyncVectorEnv's."""
+        return tuple(self._rngs)
+
     def _reset_envs(self, ids: np.ndarray, options: dict) -> None:
         rngs = [self._rngs[i] for i in ids]
         self.core.sim.rngs = list(self._rngs)

@@ -61,6 +61,16 @@ def test_np_random_seed_is_each_envs_as_sync_reports_it():
     assert native.unwrapped.np_random_seed == sync.unwrapped.np_random_seed == (0, 9, 2)
 
 
+def test_np_random_is_each_envs_generator_as_sync():
+    native, sync = _vector_pair("granular_env/Gather-v1", 2, AutoresetMode.NEXT_STEP)
+    native.reset(seed=[4, None])
+    sync.reset(seed=[4, None])
+    rngs = native.unwrapped.np_random
+    assert isinstance(rngs, tuple) and len(rngs) == 2
+    assert rngs[0].random() == sync.unwrapped.np_random[0].random()  # the generator env 0's reset left
+    assert rngs[1] is native.unwrapped.core.sim.rngs[1]
+
+
 def test_one_pans_batch_names_its_own_action_shape():
     venv = PanVectorEnv(1)
     venv.reset(seed=0)
