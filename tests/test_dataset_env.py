@@ -4,6 +4,7 @@ recorder's), not from the id's defaults."""
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import sys
 
@@ -65,6 +66,21 @@ def test_numpy_scalars_in_the_kwargs_and_a_wrappers_arguments_keep_the_spec(data
     assert spec is not None and spec.kwargs["radius_cells"] == 7 and type(spec.kwargs["radius_cells"]) is int
     assert spec.additional_wrappers[0].kwargs == {"min_action": -2.0, "max_action": 2.0}
     assert [match for *_, match in replay_dataset("test/gather/numpy-v0")] == [True]
+
+
+def test_plain_spec_keeps_a_namedtuple_in_the_arguments():
+    """A namedtuple among a wrapper's arguments stays that namedtuple, its numpy scalars numbers
+    (rebuilding it from one iterable raised TypeError, and the recording with it)."""
+    import collections
+
+    from agents.datasets import jsonable, plain_spec
+
+    Limits = collections.namedtuple("Limits", "low high")
+    spec = gym.make("granular_env/Gather-v1", max_episode_steps=5).spec
+    spec = dataclasses.replace(spec, kwargs={**spec.kwargs, "limits": Limits(np.float32(-1.0), np.int64(2))})
+    plain = plain_spec(spec).kwargs["limits"]
+    assert plain == Limits(-1.0, 2) and type(plain) is Limits and type(plain.high) is int
+    assert jsonable({"limits": Limits(np.int64(1), 2)}) == {"limits": [1, 2]}
 
 
 def test_default_params_in_json_keep_the_envs_own_step():

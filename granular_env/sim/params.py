@@ -48,7 +48,7 @@ class SimParams:
     max_tilt: float = math.radians(40.0)
     max_tilt_rate: float = math.pi  # rad/s
     bulk_damping: float = 1.5  # 1/s, tuned: internal losses of the sliding body
-    rest_speed: float = 1e-4  # m/s: below this the body is at rest and static friction applies
+    rest_speed: float = 1e-4  # m/s: at or below this the body is at rest and static friction applies
     # Proposed collapse: a region collapses when R = Ve / VP < 1 - collapse_tolerance.
     collapse_tolerance: float = 0.02  # tuned
     # A candidate apex must be this much steeper than the repose slope towards a neighbour:
