@@ -145,7 +145,10 @@ def test_closing_the_tab_mid_episode_keeps_the_finished_episodes_while_another_p
         orientation(other_cdp, 0.0, 12.0)  # the other player rolls right all along
         wait_state(page, "s.step >= 8")
         orientation(cdp, -10.0)
-        wait_state(page, "s.step >= 16")
+        # the tilt reaches the actions only once the server has it: on a busy machine that can be
+        # after step 16, so wait for the commanded target too
+        wait_state(page, "s.step >= 16 && Math.abs(s.target_deg[0]) > 5")
+        wait_state(page, f"s.step >= {page.evaluate('window.teleop.state.step') + 2}")
         page.click("#end")
         wait_state(page, "s.episode === 1 && s.step >= 5")
         page.close()  # mid-episode 2
