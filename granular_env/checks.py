@@ -1,9 +1,11 @@
-"""The argument checks the env and the agents share: what counts as an integer or a real number,
-one message for an integer out of its range, and one for a dict that is not a dataclass's fields."""
+"""The argument checks the env and the agents share: what counts as a bool, an integer or a real
+number, one message for an integer out of its range, and one for a dict that is not a
+dataclass's fields."""
 
 from __future__ import annotations
 
 import numbers
+from dataclasses import MISSING
 from typing import Any, TypeGuard
 
 import numpy as np
@@ -13,6 +15,11 @@ def is_int(value: Any) -> TypeGuard[int]:
     """An integer, Python's or numpy's, but not a bool (True and False are ints to Python). The
     TypeGuard lets a type checker read the value as an int after the check."""
     return isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_))
+
+
+def is_bool(value: Any) -> TypeGuard[bool]:
+    """True or False, Python's or numpy's (np.True_ is not a bool to Python)."""
+    return isinstance(value, (bool, np.bool_))
 
 
 def is_real(value: Any) -> TypeGuard[float]:
@@ -31,8 +38,12 @@ def check_int(name: str, value: Any, low: int, high: int | None = None, note: st
 
 def check_fields(name: str, cls: type, fields: dict) -> None:
     """ValueError naming `name` and the allowed fields where `fields` (a dataclass `cls`'s
-    keyword arguments, e.g. from a JSON env spec) has keys `cls` does not."""
+    keyword arguments, e.g. from a JSON env spec) has keys `cls` does not, or lacks one it needs."""
     allowed = cls.__dataclass_fields__  # type: ignore[attr-defined]
     unknown = sorted(set(fields) - set(allowed))
     if unknown:
         raise ValueError(f"{name}: unknown {cls.__name__} field(s) {unknown}; allowed: {sorted(allowed)}")
+    required = (key for key, f in allowed.items() if f.default is MISSING and f.default_factory is MISSING)
+    missing = sorted(set(required) - set(fields))
+    if missing:
+        raise ValueError(f"{name}: missing {cls.__name__} field(s) {missing}")

@@ -18,7 +18,7 @@ import numpy as np
 from gymnasium import spaces
 
 from .actions import ACTION_SIZE, FLICK_THRESHOLD, check_action_mode, check_flick_threshold
-from .checks import check_int, is_real
+from .checks import check_int, is_bool, is_real
 from .kernels import split_action, split_actions, task_kernels
 from .materials import Material, as_material
 from .observation import K_EPISODE_STEPS, OBS_CONSTS, OBS_GRID, STATE_SIZE
@@ -102,8 +102,8 @@ _CORE_INTERNAL = ("self", "num_envs", "reuse_outputs")  # PanCore's arguments th
 def _check_core_arguments(radius_cells, randomize_material, task_options, max_episode_steps) -> None:
     if not is_real(radius_cells):
         raise TypeError(f"radius_cells must be a number (presets {ROUND_PRESETS}), got {type(radius_cells).__name__}")
-    if not isinstance(randomize_material, bool):
-        raise TypeError(f"randomize_material must be a bool, got {type(randomize_material).__name__}")
+    if not is_bool(randomize_material):
+        raise TypeError(f"randomize_material must be a bool (True or False), got {type(randomize_material).__name__}")
     if task_options is not None and not isinstance(task_options, dict):
         raise TypeError(f"task_options must be a dict, got {type(task_options).__name__}")
     if max_episode_steps is not None:
@@ -149,7 +149,7 @@ class PanCore:
         self.action_mode = action_mode
         self.flick_threshold = float(flick_threshold)
         self.max_episode_steps = int(max_episode_steps or self.task.max_episode_steps)
-        self.randomize_material = randomize_material
+        self.randomize_material = bool(randomize_material)
         self._make_simulator(
             num_envs, pour_volume, dict(collapse=collapse, transport=transport, surface=surface, params=params)
         )
@@ -227,6 +227,18 @@ class PanCore:
                 f"{GRID_MAX:g} wall heights deep), got {volume!r}"
             )
 
+    def _check_heights_volume(self, heights: Any) -> None:
+        """options['heights'] hold at most max_volume a pan (their shape and values are the
+        simulator's to check)."""
+        fields = np.asarray(heights)
+        if fields.dtype.kind in "iuf" and fields.ndim in (2, 3) and np.all(np.isfinite(fields)):
+            most = float(fields.sum(axis=(-2, -1)).max()) * self.pan.cell**2
+            if most > self.max_volume:
+                raise ValueError(
+                    f"options['heights'] must hold at most {self.max_volume:.3g} m^3 a pan (the pan filled "
+                    f"{GRID_MAX:g} wall heights deep), got {most:.3g} m^3"
+                )
+
     def check_options(self, options: dict | None, extra: frozenset = frozenset(), num_reset: int | None = None) -> dict:
         """The reset options, all checked before anything changes: names, the volume, the task's
         (Gather's target, for `num_reset` envs; default all). heights and pose are checked by
@@ -241,6 +253,8 @@ class PanCore:
             raise ValueError(f"unknown reset option(s) {unknown}; allowed: {sorted(allowed)}")
         if options.get("volume") is not None:
             self.check_volume("options['volume']", options["volume"])
+        if options.get("heights") is not None:
+            self._check_heights_volume(options["heights"])
         self.task.check_reset_options(options, self.num_envs if num_reset is None else num_reset)
         return options
 

@@ -14,6 +14,7 @@ import gymnasium as gym
 import numpy as np
 
 from .actions import ACTION_SIZE, flick_action  # noqa: F401 (flick_action: re-exported)
+from .checks import check_int
 from .core import (  # noqa: F401 (CTRL_DT ... as_real_array: re-exported)
     COMMON_RESET_OPTIONS,
     CTRL_DT,
@@ -191,6 +192,8 @@ class PanEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict[str, np.ndarray], dict]:
         options = self.core.check_options(options)  # first: a refused reset changes nothing
+        if seed is not None:  # gymnasium's own check raises its Error, takes True and refuses numpy ints
+            seed = check_int("seed", seed, 0, note=" or None")
         saved: tuple = (self._np_random, self._np_random_seed, self.core.sim.rngs)
         super().reset(seed=seed)
         try:

@@ -113,7 +113,7 @@ MATERIALS: dict[str, Material] = {
 }
 
 
-def as_material(material: Material | str | dict) -> Material:
+def as_material(material: Any) -> Material:
     """`material` itself, the preset named so, or a Material from a dict of its fields (the JSON
     form a recorded env spec keeps): the one check of a material argument (the simulator's and
     the envs'). Raises ValueError for an unknown name or field, TypeError for anything else."""

@@ -45,6 +45,10 @@ def _convex_orientation(vertices: np.ndarray) -> float:
     return float(np.sign(cross[0]))
 
 
+# A 403 x 403 grid (126k cells, 400x the default pan) takes seconds to build; 1000 took minutes.
+MAX_RADIUS_CELLS = 200
+
+
 @dataclass(frozen=True, eq=False)
 class Pan:
     """A flat-bottomed pan: `polygon` (N, 2) vertices in cells (x, y), `cell` side in metres.
@@ -100,8 +104,8 @@ class Pan:
         """
         if not is_real(radius_cells):
             raise TypeError(f"radius_cells must be a number, got {type(radius_cells).__name__}")
-        if not math.isfinite(radius_cells) or radius_cells < 2:
-            raise ValueError(f"radius_cells must be >= 2, got {radius_cells}")
+        if not math.isfinite(radius_cells) or not 2 <= radius_cells <= MAX_RADIUS_CELLS:
+            raise ValueError(f"radius_cells must be in [2, {MAX_RADIUS_CELLS}], got {radius_cells}")
         radius_cells = float(radius_cells)  # numpy scalars, Fractions: a plain float from here on
         diameter = _check_positive("diameter", diameter)
         r = radius_cells

@@ -169,8 +169,9 @@ class PanVectorEnv(gym.vector.VectorEnv):
             return [None] * self.num_envs
         if is_int(seed):
             seed = [int(seed) + i for i in range(self.num_envs)]
-        elif not isinstance(seed, (list, tuple, np.ndarray)):
-            raise TypeError(f"seed must be an int, a list of ints or None, got {type(seed).__name__}")
+        elif not isinstance(seed, (list, tuple, np.ndarray)) or getattr(seed, "ndim", 1) != 1:
+            got = f"an array of shape {seed.shape}" if isinstance(seed, np.ndarray) else type(seed).__name__
+            raise TypeError(f"seed must be an int, a list of ints or None, got {got}")
         if len(seed) != self.num_envs:
             raise ValueError(f"seed: got {len(seed)} seeds for {self.num_envs} envs")
         for i, s in enumerate(seed):

@@ -51,7 +51,7 @@ def test_pan_pickles():
 @pytest.mark.parametrize(
     "make, message",
     [
-        (lambda: Pan.round(radius_cells=1.5), "radius_cells must be >= 2"),
+        (lambda: Pan.round(radius_cells=1.5), r"radius_cells must be in \[2, 200\]"),
         (lambda: Pan.round(radius_cells=10, diameter=0), "diameter must be a finite number > 0"),
         (lambda: Pan([[0, 0], [8, 0], [2, 2], [0, 8]], cell=0.01, wall_height=0.05), "convex"),
         (lambda: Pan([[0, 0], [8, 0], [0, 8]], cell=0.0, wall_height=0.05), "cell must be a finite number > 0"),

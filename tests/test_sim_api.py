@@ -103,7 +103,7 @@ H, W = PAN.shape
         (lambda s: s.step(np.zeros((2, 2)), flick=np.array([0.5])), ValueError, r"flick must have shape \(2,\)"),
         (lambda s: s.step(np.zeros((2, 2)), flick=np.array([1.5, 0.0])), ValueError,
          r"flick must be finite and in \[0, 1\]"),
-        (lambda s: s.step(np.zeros((2, 2)), substeps=0), ValueError, "substeps must be an int >= 1"),
+        (lambda s: s.step(np.zeros((2, 2)), substeps=0), ValueError, r"substeps must be an int in 1\.\.1000000"),
         (lambda s: s.set_materials("lava"), ValueError, "material must be one of"),
     ],
 )

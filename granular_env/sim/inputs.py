@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 
-from ..checks import check_int, is_real
+from ..checks import check_int, is_bool, is_real
 from ..pan import Pan
 from .collapse import SURFACES
 from .params import SimParams
@@ -20,8 +20,19 @@ def is_positive_number(value) -> bool:
     return bool(is_real(value) and math.isfinite(value) and value > 0)
 
 
+def _holds_bool(value) -> bool:
+    if isinstance(value, np.ndarray):
+        return value.dtype.kind == "b"
+    if isinstance(value, (list, tuple)):
+        return any(_holds_bool(item) for item in value)
+    return is_bool(value)
+
+
 def _is_seed(seed) -> bool:
-    """Whether numpy's SeedSequence takes `seed` (an int >= 0 or a sequence of them)."""
+    """Whether numpy's SeedSequence takes `seed` (an int >= 0 or a sequence of them), bools
+    refused (numpy takes True as 1)."""
+    if _holds_bool(seed):
+        return False
     try:
         np.random.SeedSequence(seed)
     except (TypeError, ValueError):
@@ -50,16 +61,26 @@ def checked_options(pan, num_envs, transport, collapse, surface, params, pour_vo
         raise TypeError(f"params must be a SimParams, got {type(params).__name__}")
     if not is_positive_number(pour_volume):
         raise ValueError(f"pour_volume must be a finite volume > 0 in m^3, got {pour_volume!r}")
-    if not isinstance(track_tracer, bool):
-        raise TypeError(f"track_tracer must be a bool, got {type(track_tracer).__name__}")
+    if not is_bool(track_tracer):
+        raise TypeError(f"track_tracer must be a bool (True or False), got {type(track_tracer).__name__}")
     return collapse, params
+
+
+def real_array(values, name: str) -> np.ndarray:
+    """`values` as a float64 array; TypeError naming `name` for bool, complex, text or object
+    values, which numpy would cast (True as 1, "0.1" as 0.1, a complex's real part) or refuse
+    with a message that names nothing."""
+    a = np.asarray(values)
+    if a.dtype.kind not in "iuf":
+        raise TypeError(f"{name} must hold real numbers (an int or float dtype), got dtype {a.dtype}")
+    return a.astype(float, copy=False)
 
 
 def checked_heights(heights, n: int, inside: np.ndarray) -> np.ndarray:
     """(n, H, W): `heights` (one (H, W) for all or one per pan), checked against the pan's
     `inside` cells."""
     H, W = inside.shape
-    fields = np.array(heights, dtype=float)
+    fields = real_array(heights, "heights")
     if fields.shape == (H, W):
         fields = np.broadcast_to(fields, (n, H, W))
     if fields.shape != (n, H, W):
@@ -78,7 +99,7 @@ def checked_poses(pose, n: int, limit: float) -> np.ndarray:
     """(n, 2): `pose` (None: level; one (2,) for all or one per pan), checked."""
     if pose is None:
         return np.zeros((n, 2))
-    poses = np.array(pose, dtype=float)
+    poses = real_array(pose, "pose")
     if poses.shape == (2,):
         poses = np.broadcast_to(poses, (n, 2))
     if poses.shape != (n, 2):
@@ -88,10 +109,31 @@ def checked_poses(pose, n: int, limit: float) -> np.ndarray:
     return poses
 
 
+def checked_pour_inputs(volume, rngs, n: int) -> list | None:
+    """A reset's pour `volume` (None, or a finite volume > 0 in m^3) checked, and its `rngs` (None:
+    the simulator's own; else one numpy Generator per pan) as a list."""
+    if volume is not None and not is_positive_number(volume):
+        raise ValueError(f"volume must be a finite volume > 0 in m^3, got {volume!r}")
+    if rngs is None:
+        return None
+    if isinstance(rngs, np.random.Generator) or not hasattr(rngs, "__iter__"):
+        raise TypeError(f"rngs must be a sequence of numpy Generators, one per pan, or None, got {type(rngs).__name__}")
+    rngs = list(rngs)
+    if len(rngs) != n:
+        raise ValueError(f"rngs: got {len(rngs)} generators for {n} pans")
+    for rng in rngs:
+        if not isinstance(rng, np.random.Generator):
+            raise TypeError(f"rngs must hold numpy Generators (np.random.default_rng(seed)), got {type(rng).__name__}")
+    return rngs
+
+
+MAX_SUBSTEPS = 1_000_000  # 2.3 h of simulated time at 1/120 s: more in one call only looks like a hang
+
+
 def checked_step_inputs(tilt_rate, flick, substeps, B: int) -> tuple[np.ndarray, np.ndarray | None]:
     """(tilt rates (B, 2), flick strengths (B,) or None): PanSimulator.step's inputs checked,
     as C-contiguous float64 arrays."""
-    rates = np.asarray(tilt_rate, dtype=float)
+    rates = real_array(tilt_rate, "tilt_rate")
     if rates.shape == (2,) and B == 1:
         rates = rates[None]
     if rates.shape != (B, 2):
@@ -101,7 +143,7 @@ def checked_step_inputs(tilt_rate, flick, substeps, B: int) -> tuple[np.ndarray,
             raise ValueError("tilt_rate must be finite (found NaN or inf)")
     strength = None
     if flick is not None:
-        strength = np.asarray(flick, dtype=float)
+        strength = real_array(flick, "flick")
         if strength.shape == () and B == 1:
             strength = strength[None]
         if strength.shape != (B,):
@@ -109,5 +151,5 @@ def checked_step_inputs(tilt_rate, flick, substeps, B: int) -> tuple[np.ndarray,
         if not (strength.min() >= 0.0 and strength.max() <= 1.0):  # NaN fails both
             raise ValueError("flick must be finite and in [0, 1]")
         strength = np.ascontiguousarray(strength)
-    check_int("substeps", substeps, 1)
+    check_int("substeps", substeps, 1, MAX_SUBSTEPS, note=" (steps of sim_dt a call)")
     return np.ascontiguousarray(rates), strength

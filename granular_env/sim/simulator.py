@@ -20,7 +20,7 @@ from .._jit_cache import serial_and_parallel  # noqa: F401 (re-exported: env.py,
 from ..materials import MATERIALS, Material, as_material
 from ..pan import Pan
 from .collapse import SURFACES
-from .inputs import checked_heights, checked_options, checked_poses, checked_step_inputs, is_positive_number
+from .inputs import checked_heights, checked_options, checked_poses, checked_pour_inputs, checked_step_inputs
 from .packed import FLOW_STATE, STATE_ROW
 from .params import NUM_PARAMS, SimParams, pack_params
 from .plate import Plate, far_rim, plate_facing_wall, plate_geometry
@@ -108,7 +108,7 @@ class PanSimulator:
         self.surface = surface
         self.sim_params = params
         self.pour_volume = float(pour_volume)
-        self.track_tracer = track_tracer
+        self.track_tracer = bool(track_tracer)
         H, W = pan.shape
         self._inside = np.ascontiguousarray(pan.inside)
         self._wall = np.ascontiguousarray(pan.wall)
@@ -158,7 +158,7 @@ class PanSimulator:
     @plate.setter
     def plate(self, plate: Plate | None) -> None:
         if plate is not None and not isinstance(plate, Plate):
-            raise TypeError(f"plate must be a granular_env.sim.toss.Plate or None, got {type(plate).__name__}")
+            raise TypeError(f"plate must be a granular_env.sim.plate.Plate or None, got {type(plate).__name__}")
         self._plate = plate
         self._plate_geom = plate_geometry(self.pan, plate)
         plate_wall = plate_facing_wall(self.pan, plate)
@@ -254,7 +254,7 @@ class PanSimulator:
     def set_materials(self, material, env_ids=None) -> None:
         """One material for the selected pans, or a sequence with one per selected pan."""
         ids = self._env_ids(env_ids)
-        if isinstance(material, (Material, str)) or not isinstance(material, Sequence):
+        if isinstance(material, (Material, str, bytes)) or not isinstance(material, Sequence):
             chosen = [as_material(material)] * len(ids)
         else:
             chosen = [as_material(m) for m in material]
@@ -269,6 +269,8 @@ class PanSimulator:
         if env_ids is None:
             return np.arange(self.num_envs)
         ids = np.atleast_1d(np.asarray(env_ids))
+        if ids.size == 0:
+            return np.arange(0)
         if ids.dtype == bool:
             if ids.shape != (self.num_envs,):
                 raise ValueError(f"env_ids mask must have shape ({self.num_envs},), got {ids.shape}")
@@ -289,15 +291,12 @@ class PanSimulator:
         rngs: one numpy Generator per selected pan for the pour (default: the simulator's).
         """
         ids = self._env_ids(env_ids)
-        if rngs is not None:
-            rngs = list(rngs)
-            if len(rngs) != len(ids):
-                raise ValueError(f"rngs: got {len(rngs)} generators for {len(ids)} pans")
+        rngs = checked_pour_inputs(volume, rngs, len(ids))
+        poses = checked_poses(pose, len(ids), self.sim_params.max_tilt)  # before the pour draws
         if heights is None:
             fields = self._poured(ids, volume, rngs)
         else:
             fields = checked_heights(heights, len(ids), self._inside)
-        poses = checked_poses(pose, len(ids), self.sim_params.max_tilt)
         self.heights[ids] = fields
         self.pose[ids] = poses
         for arr in (
@@ -326,8 +325,6 @@ class PanSimulator:
 
     def _poured(self, ids: np.ndarray, volume, rngs) -> np.ndarray:
         """(n, H, W): a seeded pour for each selected pan (`pour_mound`)."""
-        if volume is not None and not is_positive_number(volume):
-            raise ValueError(f"volume must be a finite volume > 0 in m^3, got {volume!r}")
         fields = np.empty((len(ids), *self.pan.shape))
         for k, i in enumerate(ids):
             rng = self.rngs[i] if rngs is None else rngs[k]

@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 from numba import njit, prange
 
-from ..checks import is_real
+from ..checks import is_bool, is_real
 from ..observation import (
     TASK_EXTRAS,
     TASK_OBSERVED,
@@ -313,7 +313,7 @@ class Task:
             raise ValueError(f"success_bonus must be a number in [0, {MAX_SPILL_PENALTY:g}], got {success_bonus!r}")
         if not (is_real(gamma) and 0 < gamma <= 1):
             raise ValueError(f"gamma must be a number in (0, 1] (the agent's discount), got {gamma!r}")
-        if not isinstance(terminate_on_success, (bool, np.bool_)):
+        if not is_bool(terminate_on_success):
             raise ValueError(f"terminate_on_success must be a bool, got {terminate_on_success!r}")
         if not isinstance(reward_mode, str) or reward_mode not in REWARD_MODES:
             raise ValueError(f"reward_mode must be one of {list(REWARD_MODES)}, got {reward_mode!r}")
