@@ -453,6 +453,8 @@ def main() -> None:
     args = parser.parse_args()
     if args.repeats < 1:
         parser.error(f"--repeats must be >= 1, got {args.repeats}")
+    if not 0 < args.seconds < float("inf"):  # NaN too: a measurement of no time divides by zero
+        parser.error(f"--seconds must be a finite number of seconds > 0, got {args.seconds}")
     ENV_REPEATS[0] = args.repeats
     for name, section in SECTIONS.items():
         if args.section in ("all", name):

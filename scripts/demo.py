@@ -39,6 +39,10 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "demo")
     parser.add_argument("--video-format", choices=VIDEO_FORMATS, default="mp4")
     args = parser.parse_args(argv)
+    for flag, value, low in (("--timesteps", args.timesteps, 1), ("--episodes", args.episodes, 1),
+                             ("--seed", args.seed, 0)):  # fmt: skip
+        if value < low:
+            parser.error(f"{flag} must be >= {low}, got {value}")
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()

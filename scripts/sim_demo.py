@@ -36,6 +36,8 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("runs/sim_demo.png"))
     parser.add_argument("--seconds", type=float, default=6.0)
     args = parser.parse_args()
+    if not 0 <= args.seconds < float("inf"):
+        parser.error(f"--seconds must be a finite number of seconds >= 0, got {args.seconds}")
 
     pan = Pan.round(10)
     sim = PanSimulator(pan, MATERIALS["fried_rice"], seed=0)

@@ -28,6 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from agents.sb3 import ALGOS, TASKS, saved_env_settings, train  # noqa: E402
 from agents.sb3.curves import ResumeFolderError  # noqa: E402
 from agents.sb3.training import check_hyperparameters  # noqa: E402
+from agents.sb3.warm_start import check_warm_start_options  # noqa: E402
 from agents.video import VIDEO_FORMATS  # noqa: E402
 from granular_env.actions import ACTION_MODES  # noqa: E402
 
@@ -88,6 +89,15 @@ def main(argv=None) -> int:
             parser.error(f"{flag} must be >= 1{unit}, got {value}")
     if args.eval_episodes < 0:
         parser.error(f"--eval-episodes must be >= 0, got {args.eval_episodes}")
+    if not 0 <= args.seed < 2**32:  # SB3 seeds numpy's legacy generator with it
+        parser.error(f"--seed must be in 0..{2**32 - 1}, got {args.seed}")
+    if args.device != "auto":  # SB3's own name; torch.device parses the rest
+        import torch
+
+        try:
+            torch.device(args.device)
+        except RuntimeError as exc:
+            parser.error(f"--device: {exc}")
     if args.resume is not None and not args.resume.exists():
         parser.error(f"--resume: no such file {args.resume}")
     try:  # a resume goes on with its zip's task and action mode unless they are named, and only with them
@@ -121,6 +131,12 @@ def main(argv=None) -> int:
     warm_start_kwargs = numbers(args.ws, "--ws")
     if warm_start_kwargs and args.warm_start is None:
         parser.error("--ws needs --warm-start")
+    try:
+        check_warm_start_options(warm_start_kwargs)
+    except ValueError as exc:
+        parser.error(f"--ws: {exc}")
+    if args.run_dir is not None and args.run_dir.exists() and not args.run_dir.is_dir():
+        parser.error(f"--run-dir: {args.run_dir} is a file, not a folder")
     try:
         _, run_dir = train(
             args.task,

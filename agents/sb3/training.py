@@ -42,7 +42,7 @@ from .hyperparameters import (
 )
 from .model import SB3Policy, record_env_settings, saved_env_settings, saved_model_data
 from .vec_env import PanSB3VecEnv
-from .warm_start import pretrain_from_policy
+from .warm_start import check_warm_start_options, pretrain_from_policy
 
 
 def train(
@@ -87,7 +87,7 @@ def train(
     `SuccessCurriculum`, stages reached in curriculum.csv), False never, a dict:
     SuccessCurriculum's arguments. Evaluation scores the task as built."""
     counts = (timesteps, num_envs, checkpoint_freq, eval_freq, eval_episodes)
-    _check_train_args(task, algo, counts, hyperparameters or {}, warm_start, resume, env_kwargs or {})
+    _check_train_args(task, algo, counts, hyperparameters, (warm_start, warm_start_kwargs), resume, env_kwargs)
     options = curriculum_arguments(task, curriculum)
     run_dir = _run_folder(run_dir, f"{task}-{algo}-{seed}", resume)
     env_kwargs = with_shaping_discount(env_kwargs or {}, params_gamma(algo, num_envs, hyperparameters, task))
@@ -108,25 +108,29 @@ def train(
 
 
 def _check_train_args(
-    task: str, algo: str, counts: tuple, hyperparameters: dict, warm_start: str | None, resume: Any, env_kwargs: dict
+    task: str, algo: str, counts: tuple, hyperparameters: dict | None, warm: tuple, resume: Any, env_kwargs: dict | None
 ) -> None:
     """Every argument of train() checked before anything is made; `counts`: (timesteps, num_envs,
-    checkpoint_freq, eval_freq, eval_episodes)."""
+    checkpoint_freq, eval_freq, eval_episodes); `warm`: (warm_start, warm_start_kwargs)."""
     timesteps, num_envs, checkpoint_freq, eval_freq, eval_episodes = counts
+    warm_start, warm_start_kwargs = warm
     check_task(task)
     if algo not in ALGOS:
         raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
     check_int("timesteps", timesteps, 1)
     check_int("num_envs", num_envs, 1)
-    check_hyperparameters(algo, hyperparameters)
+    check_hyperparameters(algo, hyperparameters or {})
     check_callback_counts(checkpoint_freq, eval_freq, eval_episodes)
     if warm_start is not None:
         if warm_start != "heuristic":
             raise ValueError(f"warm_start must be None or 'heuristic', got {warm_start!r}")
         if algo != "ppo" or resume is not None:
             raise ValueError("warm_start needs algo='ppo' and no resume")
+    if warm_start_kwargs and warm_start is None:
+        raise ValueError("warm_start_kwargs need warm_start='heuristic'")
+    check_warm_start_options(warm_start_kwargs or {})
     if resume is not None:
-        _check_resume(resume, task, env_kwargs)
+        _check_resume(resume, task, env_kwargs or {})
 
 
 ALGO_CLASSES = {"ppo": PPO, "sac": SAC}  # ALGOS' SB3 classes

@@ -15,6 +15,8 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 
+from granular_env.checks import check_int, is_int
+
 from .checks import check_task, require_sb3
 
 
@@ -50,6 +52,8 @@ def _option_groups(options: list, n: int) -> list[tuple[dict, list[int]]]:
     groups: dict[int | None, tuple[dict, list[int]]] = {}
     for i in range(n):
         given = options[i]
+        if given is not None and not isinstance(given, dict):
+            raise TypeError(f"set_options: env {i}'s reset options must be a dict or None, got {type(given).__name__}")
         groups.setdefault(id(given) if given else None, (dict(given or {}), []))[1].append(i)
     return list(groups.values())
 
@@ -104,12 +108,13 @@ class PanSB3VecEnv(VecEnv):
         reset every env, resets all with the first group's options before the other groups."""
         seeds = None if all(s is None for s in self._seeds) else list(self._seeds)
         groups = _option_groups(self._options, self.num_envs)
+        masks = [np.isin(np.arange(self.num_envs), ids) for _, ids in groups]
+        if len(groups) == 1 or not self.venv._reset_done:
+            masks[0][:] = True  # the first reset of all: the others are reset again below
+        for (options, _), mask in zip(groups, masks):  # all checked before the first reset changes anything
+            self._check_options(options, int(mask.sum()))
         obs: Any = None
-        for k, (options, ids) in enumerate(groups):
-            mask = np.zeros(self.num_envs, dtype=bool)
-            mask[ids] = True
-            if k == 0 and (len(groups) == 1 or not self.venv._reset_done):
-                mask[:] = True  # the first reset of all: the others are reset again below
+        for (options, _), mask in zip(groups, masks):
             group_seeds = None if seeds is None else [s if m else None for s, m in zip(seeds, mask)]
             masked = {"reset_mask": mask} if not mask.all() else {}
             obs, info = self.venv.reset(seed=group_seeds, options={**options, **masked})
@@ -119,6 +124,17 @@ class PanSB3VecEnv(VecEnv):
         self._reset_seeds()
         self._reset_options()
         return obs
+
+    def _check_options(self, options: dict, n: int) -> None:
+        """ValueError or TypeError for reset options that PanVectorEnv.reset would refuse for `n`
+        envs (checked again there), so a later group's refusal comes before the first group's reset."""
+        from granular_env.sim.inputs import checked_heights, checked_poses
+
+        core = self.venv.core
+        core.check_options(options, extra=frozenset({"reset_mask"}), num_reset=n)
+        checked_poses(options.get("pose"), n, core.sim.sim_params.max_tilt)
+        if options.get("heights") is not None:
+            checked_heights(options["heights"], n, core.pan.inside)
 
     def step_async(self, actions: np.ndarray) -> None:
         actions = np.asarray(actions)
@@ -152,15 +168,22 @@ class PanSB3VecEnv(VecEnv):
         self.venv.close()
 
     def get_images(self) -> Sequence[np.ndarray | None]:
-        frames = self.venv.render()
-        return list(frames) if frames is not None else [None] * self.num_envs
+        return list(self.venv.render())  # one None per env without a render mode
+
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        """As VecEnv.seed (env i gets seed + i at its next reset), with the seed checked by name."""
+        return super().seed(None if seed is None else check_int("seed", seed, 0, note=" or None"))
 
     def _indices(self, indices) -> list[int]:
+        """The env ids that DummyVecEnv's list indexing gives (an int or ints in -N..N-1)."""
+        n = self.num_envs
         if indices is None:
-            return list(range(self.num_envs))
-        if isinstance(indices, (int, np.integer)):
-            return [int(indices)]
-        return [int(i) for i in indices]
+            return list(range(n))
+        listed = [indices] if is_int(indices) else indices
+        sequence = isinstance(listed, (list, tuple, range, np.ndarray))
+        if not (sequence and all(is_int(i) and -n <= i < n for i in listed)):
+            raise ValueError(f"indices must be None, an int or a sequence of ints in {-n}..{n - 1}, got {indices!r}")
+        return [int(i) % n for i in listed]
 
     def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
         value = getattr(self.venv, attr_name)

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import inspect
 from typing import Any
 
 import numpy as np
@@ -11,6 +12,18 @@ import torch
 from granular_env.actions import A_FLICK, ACTION_SIZE
 
 from .vec_env import PanSB3VecEnv
+
+# pretrain_from_policy's arguments that train() sets itself (the rest are warm_start_kwargs)
+SET_BY_TRAIN = frozenset({"model", "teacher", "task", "seed", "env_kwargs", "verbose"})
+
+
+def check_warm_start_options(options: dict) -> None:
+    """ValueError naming the warm-start options that are not pretrain_from_policy's own (less
+    those train() sets), and the allowed ones."""
+    allowed = sorted(set(inspect.signature(pretrain_from_policy).parameters) - SET_BY_TRAIN)
+    unknown = sorted(set(options) - set(allowed))
+    if unknown:
+        raise ValueError(f"warm-start options {unknown} are not pretrain_from_policy's; allowed: {allowed}")
 
 
 def pretrain_from_policy(

@@ -1,0 +1,205 @@
+"""Bad arguments found by fuzzing the public entry points: each is a ValueError or TypeError
+naming the argument (a usage error, exit status 2, on a command line), raised before any state
+changes."""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import pytest
+
+import granular_env  # noqa: F401
+from granular_env import PanEnv, PanVectorEnv
+from granular_env.pan import Pan
+from granular_env.sim import PanSimulator
+
+
+def _rng_states(sim):
+    return [rng.bit_generator.state for rng in sim.rngs]
+
+
+@pytest.mark.parametrize("pose", [(9.0, 0.0), (0.1,), np.zeros((3, 2))])
+def test_a_refused_simulator_reset_pose_draws_nothing(pose):
+    sim = PanSimulator(Pan.round(10), num_envs=2, seed=0)
+    heights, states = sim.heights.copy(), _rng_states(sim)
+    with pytest.raises(ValueError, match="pose must"):
+        sim.reset(pose=pose)  # a pour: it would draw from the generators before the pose was checked
+    np.testing.assert_array_equal(sim.heights, heights)
+    assert _rng_states(sim) == states
+
+
+@pytest.mark.parametrize(
+    "rngs, error, message",
+    [
+        ([1, 2], TypeError, r"rngs must hold numpy Generators .*got int"),
+        ([None, None], TypeError, r"rngs must hold numpy Generators .*got NoneType"),
+        (5, TypeError, r"rngs must be a sequence of numpy Generators, one per pan, or None, got int"),
+        (np.random.default_rng(0), TypeError, r"rngs must be a sequence .*got Generator"),
+        ([np.random.default_rng(0)], ValueError, r"rngs: got 1 generators for 2 pans"),
+    ],
+)
+def test_simulator_reset_rngs_are_checked(rngs, error, message):
+    sim = PanSimulator(Pan.round(10), num_envs=2, seed=0)
+    with pytest.raises(error, match=message):
+        sim.reset(rngs=rngs)
+
+
+@pytest.mark.parametrize("kind", [bool, str, complex, object])
+def test_simulator_inputs_of_bools_text_or_complex_are_type_errors(kind):
+    pan = Pan.round(10)
+    sim = PanSimulator(pan, num_envs=1, seed=0)
+    heights, pose = sim.heights.copy(), sim.pose.copy()
+    zeros = np.zeros((1, 2)).astype(kind)
+    with pytest.raises(TypeError, match="tilt_rate must hold real numbers"):
+        sim.step(zeros)
+    with pytest.raises(TypeError, match="flick must hold real numbers"):
+        sim.step(np.zeros((1, 2)), flick=np.zeros(1).astype(kind))
+    with pytest.raises(TypeError, match="heights must hold real numbers"):
+        sim.reset(np.zeros(pan.shape).astype(kind))
+    with pytest.raises(TypeError, match="pose must hold real numbers"):
+        sim.reset(pose=np.zeros(2).astype(kind))
+    np.testing.assert_array_equal(sim.heights, heights)
+    np.testing.assert_array_equal(sim.pose, pose)
+
+
+def test_env_reset_heights_of_bools_are_refused():
+    env = PanEnv()
+    env.reset(seed=0)
+    with pytest.raises(TypeError, match="heights must hold real numbers"):
+        env.reset(options={"heights": env.sim.pan.inside})  # True would have been 1 m of rice
+
+
+@pytest.mark.parametrize(
+    "seed, message",
+    [(-1, "got -1"), (1.5, "got 1.5"), ("0", "got '0'"), (True, "got True"), ([1, 2], r"got \[1, 2\]")],
+)
+def test_pan_env_reset_seed_is_a_value_error_naming_it(seed, message):
+    env = PanEnv()
+    env.reset(seed=0)
+    heights = env.sim.heights.copy()
+    with pytest.raises(ValueError, match=rf"seed must be an int >= 0 or None, {message}"):
+        env.reset(seed=seed)
+    np.testing.assert_array_equal(env.sim.heights, heights)
+
+
+def test_pan_env_reset_takes_a_numpy_int_seed_as_the_int():
+    a, b = PanEnv(), PanEnv()
+    np.testing.assert_array_equal(a.reset(seed=np.int64(3))[0]["grid"], b.reset(seed=3)[0]["grid"])
+
+
+def test_vector_env_reset_seed_of_a_0d_array_is_named():
+    venv = PanVectorEnv(2)
+    with pytest.raises(TypeError, match=r"seed must be an int, a list of ints or None, got an array of shape \(\)"):
+        venv.reset(seed=np.array(5))
+
+
+def test_sb3_per_env_options_are_all_checked_before_any_env_resets():
+    pytest.importorskip("stable_baselines3")
+    from agents.sb3 import PanSB3VecEnv
+
+    venv = PanSB3VecEnv("gather", num_envs=3, seed=0)
+    venv.reset()
+    venv.step(np.zeros((3, 3)))
+    heights, elapsed = venv.venv.sim.heights.copy(), venv.venv.core.elapsed.copy()
+    for options, error in (([{}, {"pose": [9.0, 9.0]}, {}], ValueError), ([{}, {"bogus": 1}, {}], ValueError),
+                           ("xyz", TypeError)):  # fmt: skip
+        venv.set_options(options)
+        with pytest.raises(error):
+            venv.reset()
+        np.testing.assert_array_equal(venv.venv.sim.heights, heights)
+        np.testing.assert_array_equal(venv.venv.core.elapsed, elapsed)
+
+
+# should a check be missing, the run stays short and writes under the test's folder
+DEMO = ["--out", "{tmp}/demo"]
+TRAIN = ["--timesteps", "1", "--num-envs", "1", "--eval-episodes", "0", "--no-video", "--no-tensorboard",
+         "--no-progress", "--run-dir", "{tmp}/run"]  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "script, argv, message",
+    [
+        ("bench", ["--section", "sim", "--seconds", "-1"], "--seconds must be a finite number of seconds > 0"),
+        ("bench", ["--section", "sim", "--seconds", "nan"], "--seconds must be a finite number of seconds > 0"),
+        ("sim_demo", ["--seconds", "nan"], "--seconds must be a finite number of seconds >= 0"),
+        ("demo", ["--timesteps", "-5", *DEMO], "--timesteps must be >= 1, got -5"),
+        ("demo", ["--timesteps", "1", "--episodes", "0", *DEMO], "--episodes must be >= 1, got 0"),
+        ("train", ["--seed", "-1", *TRAIN], "--seed must be in 0..4294967295, got -1"),
+        ("train", ["--device", "bogus", *TRAIN], "--device: "),
+        ("teleop", ["--device", "keyboard", "--seed", "-1"], "--seed must be >= 0, got -1"),
+        ("train", ["--warm-start", "heuristic", "--ws", "bogus=1", *TRAIN], "--ws: warm-start options ['bogus']"),
+        ("train", [*TRAIN, "--run-dir", "{tmp}/file.txt"], "is a file, not a folder"),
+    ],
+)
+def test_a_bad_flag_is_a_usage_error(script, argv, message, monkeypatch, capsys, tmp_path):
+    from agents.cli import run_script
+
+    (tmp_path / "file.txt").write_text("not a run folder")
+    monkeypatch.chdir(tmp_path)  # nothing may be written, but if it were, not into the checkout
+    monkeypatch.setattr(sys, "argv", [f"{script}.py", *(arg.replace("{tmp}", str(tmp_path)) for arg in argv)])
+    with pytest.raises(SystemExit) as exited:
+        run_script(script)
+    assert exited.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("flag", [np.True_, np.False_])
+def test_numpy_bools_are_bools(flag):
+    """np.True_ was refused as "must be a bool, got bool" (it is not a Python bool)."""
+    assert PanEnv(randomize_material=flag).core.randomize_material is bool(flag)
+    assert PanSimulator(Pan.round(5), track_tracer=flag).track_tracer is bool(flag)
+    with pytest.raises(TypeError, match=r"randomize_material must be a bool \(True or False\), got int"):
+        PanEnv(randomize_material=1)
+
+
+@pytest.mark.parametrize("seed", [True, [1, True], np.array([True])])
+def test_a_bool_simulator_seed_is_refused(seed):
+    with pytest.raises(ValueError, match="seed must be None, an int >= 0"):
+        PanSimulator(Pan.round(5), seed=seed)
+
+
+def test_huge_substeps_and_pans_are_refused_by_name():
+    sim = PanSimulator(Pan.round(5))
+    with pytest.raises(ValueError, match=r"substeps must be an int in 1\.\.1000000"):
+        sim.step(np.zeros((1, 2)), substeps=2**63)
+    with pytest.raises(ValueError, match=r"radius_cells must be in \[2, 200\], got 1000"):
+        PanEnv(radius_cells=1000)
+
+
+def test_env_reset_heights_beyond_the_pans_volume_are_refused():
+    env = PanEnv()
+    env.reset(seed=0)
+    heights = env.sim.heights.copy()
+    with pytest.raises(ValueError, match=r"options\['heights'\] must hold at most .* m\^3 a pan"):
+        env.reset(options={"heights": np.where(env.sim.pan.inside, 1e4, 0.0)})
+    np.testing.assert_array_equal(env.sim.heights, heights)
+
+
+def test_material_arguments_name_what_is_wrong():
+    from granular_env.materials import as_material
+
+    sim = PanSimulator(Pan.round(5))
+    with pytest.raises(TypeError, match="material must be a Material or one of .* got bytes"):
+        sim.set_materials(b"stew")
+    with pytest.raises(ValueError, match=r"material: missing Material field\(s\) \['angle_of_repose'"):
+        as_material({"name": "x"})
+    sim.reset(env_ids=[])  # no pan selected: nothing to do, no error
+    with pytest.raises(TypeError, match="granular_env.sim.plate.Plate or None"):
+        sim.plate = "plate"
+
+
+def test_sb3_seed_and_indices_are_checked():
+    pytest.importorskip("stable_baselines3")
+    from agents.sb3 import PanSB3VecEnv
+
+    venv = PanSB3VecEnv("gather", num_envs=3)
+    with pytest.raises(ValueError, match="seed must be an int >= 0 or None, got '1'"):
+        venv.seed("1")
+    with pytest.raises(ValueError, match="seed must be an int >= 0 or None, got True"):
+        PanSB3VecEnv("gather", num_envs=3, seed=True)
+    for bad in ([99], [-4], "ab", 1.5, [True]):
+        with pytest.raises(ValueError, match=r"indices must be None, an int or a sequence of ints in -3\.\.2"):
+            venv.get_attr("num_envs", indices=bad)
+    assert venv.env_is_wrapped(object, indices=[-1, 0]) == [False, False]
+    assert len(venv.env_method("__repr__", indices=2)) == 1
