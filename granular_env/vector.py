@@ -3,7 +3,9 @@
 No Python loop over envs in `step`: actions, physics, task evaluation, observations and
 infos are all (B, ...) arrays. Seeding and autoreset follow SyncVectorEnv exactly, so
 `gym.make_vec(id, n, vectorization_mode="vector_entry_point")` and `"sync"` agree step
-for step on the same seed.
+for step on the same seed: the same observations, flags and heights, and the same rewards
+but for Spread's, which can differ by about 1e-16 (its reset CV is a NumPy mean and std over
+the batch, whose rounding depends on the array's layout).
 """
 
 from __future__ import annotations
