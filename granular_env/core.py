@@ -232,8 +232,10 @@ class PanCore:
         simulator's to check)."""
         fields = np.asarray(heights)
         if fields.dtype.kind in "iuf" and fields.ndim in (2, 3) and np.all(np.isfinite(fields)):
-            most = float(fields.sum(axis=(-2, -1)).max()) * self.pan.cell**2
-            if most > self.max_volume:
+            # summed in float64, with room for rounding: a pan filled exactly to the cap (in float32,
+            # or with a sum that rounds a hair above max_volume) is taken, as check_volume takes it
+            most = float(fields.astype(np.float64).sum(axis=(-2, -1)).max()) * self.pan.cell**2
+            if most > self.max_volume * (1 + 1e-6):
                 raise ValueError(
                     f"options['heights'] must hold at most {self.max_volume:.3g} m^3 a pan (the pan filled "
                     f"{GRID_MAX:g} wall heights deep), got {most:.3g} m^3"
@@ -241,8 +243,9 @@ class PanCore:
 
     def check_options(self, options: dict | None, extra: frozenset = frozenset(), num_reset: int | None = None) -> dict:
         """The reset options, all checked before anything changes: names, the volume, the task's
-        (Gather's target, for `num_reset` envs; default all). heights and pose are checked by
-        the simulator, before it changes anything; `reset` undoes the draws made before that."""
+        (Gather's target, for `num_reset` envs; default all), the heights' total volume. The
+        heights' shape and values and the pose are checked by the simulator, before it changes
+        anything; `reset` undoes the draws made before that."""
         if options is None:
             return {}
         if not isinstance(options, dict):

@@ -39,10 +39,11 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "demo")
     parser.add_argument("--video-format", choices=VIDEO_FORMATS, default="mp4")
     args = parser.parse_args(argv)
-    for flag, value, low in (("--timesteps", args.timesteps, 1), ("--episodes", args.episodes, 1),
-                             ("--seed", args.seed, 0)):  # fmt: skip
+    for flag, value, low in (("--timesteps", args.timesteps, 1), ("--episodes", args.episodes, 1)):
         if value < low:
             parser.error(f"{flag} must be >= {low}, got {value}")
+    if not 0 <= args.seed < 2**32:  # SB3 seeds numpy's legacy generator with it (as train.py)
+        parser.error(f"--seed must be in 0..{2**32 - 1}, got {args.seed}")
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()

@@ -125,6 +125,7 @@ TRAIN = ["--timesteps", "1", "--num-envs", "1", "--eval-episodes", "0", "--no-vi
         ("sim_demo", ["--seconds", "nan"], "--seconds must be a finite number of seconds >= 0"),
         ("demo", ["--timesteps", "-5", *DEMO], "--timesteps must be >= 1, got -5"),
         ("demo", ["--timesteps", "1", "--episodes", "0", *DEMO], "--episodes must be >= 1, got 0"),
+        ("demo", ["--timesteps", "1", "--seed", str(2**32), *DEMO], "--seed must be in 0..4294967295, got 4294967296"),
         ("train", ["--seed", "-1", *TRAIN], "--seed must be in 0..4294967295, got -1"),
         ("train", ["--device", "bogus", *TRAIN], "--device: "),
         ("teleop", ["--device", "keyboard", "--seed", "-1"], "--seed must be >= 0, got -1"),
@@ -142,6 +143,15 @@ def test_a_bad_flag_is_a_usage_error(script, argv, message, monkeypatch, capsys,
         run_script(script)
     assert exited.value.code == 2
     assert message in capsys.readouterr().err
+
+
+def test_train_refuses_a_seed_numpy_cannot_take_before_making_its_folder(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    from agents.sb3 import train
+
+    with pytest.raises(ValueError, match=r"seed must be an int in 0\.\.4294967295 .*, got 4294967296"):
+        train("gather", timesteps=1, seed=2**32, num_envs=1, run_dir=tmp_path / "run", video=False)
+    assert not (tmp_path / "run").exists()
 
 
 @pytest.mark.parametrize("flag", [np.True_, np.False_])
@@ -174,6 +184,19 @@ def test_env_reset_heights_beyond_the_pans_volume_are_refused():
     with pytest.raises(ValueError, match=r"options\['heights'\] must hold at most .* m\^3 a pan"):
         env.reset(options={"heights": np.where(env.sim.pan.inside, 1e4, 0.0)})
     np.testing.assert_array_equal(env.sim.heights, heights)
+
+
+@pytest.mark.parametrize("radius, dtype", [(3, np.float64), (10, np.float32)])
+def test_env_reset_heights_filling_the_pan_to_its_max_volume_are_taken(radius, dtype):
+    """Exactly at the cap (GRID_MAX wall heights in every cell): float32's 0.2 is a hair above
+    0.2, and radius 3's float64 sum rounds above max_volume; both were refused."""
+    from granular_env.core import GRID_MAX
+
+    env = PanEnv(radius_cells=radius)
+    pan = env.sim.pan
+    full = np.where(pan.inside, GRID_MAX * pan.wall_height, 0.0).astype(dtype)
+    env.reset(seed=0, options={"heights": full})
+    np.testing.assert_array_equal(env.sim.heights[0], full.astype(np.float64))
 
 
 def test_material_arguments_name_what_is_wrong():

@@ -87,7 +87,7 @@ def train(
     `SuccessCurriculum`, stages reached in curriculum.csv), False never, a dict:
     SuccessCurriculum's arguments. Evaluation scores the task as built."""
     counts = (timesteps, num_envs, checkpoint_freq, eval_freq, eval_episodes)
-    _check_train_args(task, algo, counts, hyperparameters, (warm_start, warm_start_kwargs), resume, env_kwargs)
+    _check_train_args(task, algo, seed, counts, hyperparameters, (warm_start, warm_start_kwargs), resume, env_kwargs)
     options = curriculum_arguments(task, curriculum)
     run_dir = _run_folder(run_dir, f"{task}-{algo}-{seed}", resume)
     env_kwargs = with_shaping_discount(env_kwargs or {}, params_gamma(algo, num_envs, hyperparameters, task))
@@ -108,7 +108,14 @@ def train(
 
 
 def _check_train_args(
-    task: str, algo: str, counts: tuple, hyperparameters: dict | None, warm: tuple, resume: Any, env_kwargs: dict | None
+    task: str,
+    algo: str,
+    seed: Any,
+    counts: tuple,
+    hyperparameters: dict | None,
+    warm: tuple,
+    resume: Any,
+    env_kwargs: dict | None,
 ) -> None:
     """Every argument of train() checked before anything is made; `counts`: (timesteps, num_envs,
     checkpoint_freq, eval_freq, eval_episodes); `warm`: (warm_start, warm_start_kwargs)."""
@@ -117,6 +124,7 @@ def _check_train_args(
     check_task(task)
     if algo not in ALGOS:
         raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
+    check_int("seed", seed, 0, 2**32 - 1, note=" (SB3 seeds numpy's legacy generator with it)")
     check_int("timesteps", timesteps, 1)
     check_int("num_envs", num_envs, 1)
     check_hyperparameters(algo, hyperparameters or {})
