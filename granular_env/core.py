@@ -25,6 +25,7 @@ from .observation import K_EPISODE_STEPS, OBS_CONSTS, OBS_GRID, STATE_SIZE
 from .pan import ROUND_PRESETS, Pan
 from .randomisation import randomised_material
 from .sim import PanSimulator, SimParams
+from .sim.inputs import checked_heights, checked_poses
 from .sim.simulator import VOLUME_KEYS
 from .tasks import check_task_name, make_task
 from .tasks.base import R_REWARD
@@ -227,25 +228,24 @@ class PanCore:
                 f"{GRID_MAX:g} wall heights deep), got {volume!r}"
             )
 
-    def _check_heights_volume(self, heights: Any) -> None:
-        """options['heights'] hold at most max_volume a pan (their shape and values are the
-        simulator's to check)."""
-        fields = np.asarray(heights)
-        if fields.dtype.kind in "iuf" and fields.ndim in (2, 3) and np.all(np.isfinite(fields)):
-            # summed in float64, with room for rounding: a pan filled exactly to the cap (in float32,
-            # or with a sum that rounds a hair above max_volume) is taken, as check_volume takes it
-            most = float(fields.astype(np.float64).sum(axis=(-2, -1)).max()) * self.pan.cell**2
-            if most > self.max_volume * (1 + 1e-6):
-                raise ValueError(
-                    f"options['heights'] must hold at most {self.max_volume:.3g} m^3 a pan (the pan filled "
-                    f"{GRID_MAX:g} wall heights deep), got {most:.3g} m^3"
-                )
+    def _check_heights(self, heights: Any, n: int) -> None:
+        """options['heights'] for `n` envs as the simulator checks them (shape, values), holding at
+        most max_volume a pan."""
+        fields = checked_heights(heights, n, self.pan.inside)  # float64
+        most = float(fields.sum(axis=(1, 2)).max()) * self.pan.cell**2
+        # room for rounding: a pan filled exactly to the cap (in float32, or with a sum that rounds
+        # a hair above max_volume) is taken, as check_volume takes it
+        if most > self.max_volume * (1 + 1e-6):
+            raise ValueError(
+                f"options['heights'] must hold at most {self.max_volume:.3g} m^3 a pan (the pan filled "
+                f"{GRID_MAX:g} wall heights deep), got {most:.3g} m^3"
+            )
 
     def check_options(self, options: dict | None, extra: frozenset = frozenset(), num_reset: int | None = None) -> dict:
-        """The reset options, all checked before anything changes: names, the volume, the task's
-        (Gather's target, for `num_reset` envs; default all), the heights' total volume. The
-        heights' shape and values and the pose are checked by the simulator, before it changes
-        anything; `reset` undoes the draws made before that."""
+        """The reset options for `num_reset` envs (default all), all checked before anything
+        changes: names, the volume, the heights (as the simulator checks them, and their total
+        volume), the pose and the task's (Gather's target). The simulator checks heights and
+        pose again; `reset` undoes the draws made before a refusal of its."""
         if options is None:
             return {}
         if not isinstance(options, dict):
@@ -254,11 +254,13 @@ class PanCore:
         unknown = sorted(set(options) - allowed)
         if unknown:
             raise ValueError(f"unknown reset option(s) {unknown}; allowed: {sorted(allowed)}")
+        n = self.num_envs if num_reset is None else num_reset
         if options.get("volume") is not None:
             self.check_volume("options['volume']", options["volume"])
         if options.get("heights") is not None:
-            self._check_heights_volume(options["heights"])
-        self.task.check_reset_options(options, self.num_envs if num_reset is None else num_reset)
+            self._check_heights(options["heights"], n)
+        checked_poses(options.get("pose"), n, self.sim.sim_params.max_tilt)
+        self.task.check_reset_options(options, n)
         return options
 
     def reset(self, env_ids: np.ndarray, rngs: list, options: dict) -> None:

@@ -112,7 +112,7 @@ class PanSB3VecEnv(VecEnv):
         if len(groups) == 1 or not self.venv._reset_done:
             masks[0][:] = True  # the first reset of all: the others are reset again below
         for (options, _), mask in zip(groups, masks):  # all checked before the first reset changes anything
-            self._check_options(options, int(mask.sum()))
+            self.venv.core.check_options(options, extra=frozenset({"reset_mask"}), num_reset=int(mask.sum()))
         obs: Any = None
         for (options, _), mask in zip(groups, masks):
             group_seeds = None if seeds is None else [s if m else None for s, m in zip(seeds, mask)]
@@ -124,17 +124,6 @@ class PanSB3VecEnv(VecEnv):
         self._reset_seeds()
         self._reset_options()
         return obs
-
-    def _check_options(self, options: dict, n: int) -> None:
-        """ValueError or TypeError for reset options that PanVectorEnv.reset would refuse for `n`
-        envs (checked again there), so a later group's refusal comes before the first group's reset."""
-        from granular_env.sim.inputs import checked_heights, checked_poses
-
-        core = self.venv.core
-        core.check_options(options, extra=frozenset({"reset_mask"}), num_reset=n)
-        checked_poses(options.get("pose"), n, core.sim.sim_params.max_tilt)
-        if options.get("heights") is not None:
-            checked_heights(options["heights"], n, core.pan.inside)
 
     def step_async(self, actions: np.ndarray) -> None:
         actions = np.asarray(actions)
