@@ -121,10 +121,6 @@ def recorded_env(dataset, **options):
     arguments (their JSON form: PanEnv reads params and material back from dicts), time limit
     and wrappers, less the recorder's own (EndEpisodeOnRequest); `options` (e.g. render_mode)
     go to gym.make over them. ValueError where the dataset keeps no env spec."""
-    import dataclasses
-
-    import gymnasium as gym
-
     from agents.record import EndEpisodeOnRequest  # here: agents.record imports this module
 
     spec = dataset.spec.env_spec
