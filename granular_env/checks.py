@@ -1,9 +1,10 @@
 """The argument checks the env and the agents share: what counts as a bool, an integer or a real
-number, one message for an integer out of its range, and one for a dict that is not a
-dataclass's fields."""
+number, one message for an integer out of its range, the keywords a function does not take,
+and one message for a dict that is not a dataclass's fields."""
 
 from __future__ import annotations
 
+import inspect
 import numbers
 from dataclasses import MISSING
 from typing import Any, TypeGuard
@@ -34,6 +35,13 @@ def check_int(name: str, value: Any, low: int, high: int | None = None, note: st
         allowed = f"an int >= {low}" if high is None else f"an int in {low}..{high}"
         raise ValueError(f"{name} must be {allowed}{note}, got {value!r}")
     return int(value)
+
+
+def keywords_not_taken(given: Any, function: Any, set_by_caller: Any = (), extra: Any = ()) -> tuple[list, list]:
+    """(unknown, allowed), sorted: the keys of `given` that `function` takes no argument for,
+    and those it does, less `set_by_caller` (the ones its caller sets itself), plus `extra`."""
+    allowed = sorted((set(inspect.signature(function).parameters) - set(set_by_caller)) | set(extra))
+    return sorted(set(given) - set(allowed)), allowed
 
 
 def check_fields(name: str, cls: type, fields: dict) -> None:

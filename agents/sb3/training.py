@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import inspect
 import os
 import time
 import warnings
@@ -17,7 +16,7 @@ from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
 from agents.video import record_video
 from granular_env import ENV_IDS
-from granular_env.checks import check_int
+from granular_env.checks import check_int, keywords_not_taken
 
 from .checks import ALGOS, check_task
 from .curriculum import CURRICULUM_CSV, SuccessCurriculum, curriculum_arguments, read_curriculum_csv
@@ -153,8 +152,7 @@ def check_hyperparameters(algo: str, hyperparameters: dict) -> None:
     rollout_samples (PPO), and the allowed ones."""
     cls = ALGO_CLASSES[algo]
     own = {"rollout_samples"} if algo == "ppo" else set()
-    allowed = sorted((set(inspect.signature(cls.__init__).parameters) - SET_BY_TRAIN) | own)
-    unknown = sorted(set(hyperparameters) - set(allowed))
+    unknown, allowed = keywords_not_taken(hyperparameters, cls.__init__, SET_BY_TRAIN, own)
     if unknown:
         raise ValueError(f"hyperparameters {unknown} are not {cls.__name__}'s; allowed: {allowed}")
 

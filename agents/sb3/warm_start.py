@@ -3,13 +3,13 @@
 
 from __future__ import annotations
 
-import inspect
 from typing import Any
 
 import numpy as np
 import torch
 
 from granular_env.actions import A_FLICK, ACTION_SIZE
+from granular_env.checks import keywords_not_taken
 
 from .vec_env import PanSB3VecEnv
 
@@ -20,8 +20,7 @@ SET_BY_TRAIN = frozenset({"model", "teacher", "task", "seed", "env_kwargs", "ver
 def check_warm_start_options(options: dict) -> None:
     """ValueError naming the warm-start options that are not pretrain_from_policy's own (less
     those train() sets), and the allowed ones."""
-    allowed = sorted(set(inspect.signature(pretrain_from_policy).parameters) - SET_BY_TRAIN)
-    unknown = sorted(set(options) - set(allowed))
+    unknown, allowed = keywords_not_taken(options, pretrain_from_policy, SET_BY_TRAIN)
     if unknown:
         raise ValueError(f"warm-start options {unknown} are not pretrain_from_policy's; allowed: {allowed}")
 
