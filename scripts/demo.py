@@ -25,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from agents.heuristic import RandomPolicy, make_heuristic  # noqa: E402
-from agents.sb3 import EVALUATION_SEED, TASKS, SB3Policy, evaluate, markdown_table, train  # noqa: E402
+from agents.sb3 import EVALUATION_SEED, MAX_SEED, TASKS, SB3Policy, evaluate, markdown_table, train  # noqa: E402
 from agents.video import VIDEO_FORMATS, record_video  # noqa: E402
 
 MODELS = ROOT / "agents" / "models"
@@ -42,8 +42,8 @@ def main(argv=None) -> int:
     for flag, value, low in (("--timesteps", args.timesteps, 1), ("--episodes", args.episodes, 1)):
         if value < low:
             parser.error(f"{flag} must be >= {low}, got {value}")
-    if not 0 <= args.seed < 2**32:  # SB3 seeds numpy's legacy generator with it (as train.py)
-        parser.error(f"--seed must be in 0..{2**32 - 1}, got {args.seed}")
+    if not 0 <= args.seed <= MAX_SEED:
+        parser.error(f"--seed must be in 0..{MAX_SEED}, got {args.seed}")
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()

@@ -25,7 +25,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from agents.sb3 import ALGOS, TASKS, saved_env_settings, train  # noqa: E402
+from agents.sb3 import ALGOS, MAX_SEED, TASKS, saved_env_settings, train  # noqa: E402
 from agents.sb3.curves import ResumeFolderError  # noqa: E402
 from agents.sb3.training import check_hyperparameters  # noqa: E402
 from agents.sb3.warm_start import check_warm_start_options  # noqa: E402
@@ -89,8 +89,8 @@ def main(argv=None) -> int:
             parser.error(f"{flag} must be >= 1{unit}, got {value}")
     if args.eval_episodes < 0:
         parser.error(f"--eval-episodes must be >= 0, got {args.eval_episodes}")
-    if not 0 <= args.seed < 2**32:  # SB3 seeds numpy's legacy generator with it
-        parser.error(f"--seed must be in 0..{2**32 - 1}, got {args.seed}")
+    if not 0 <= args.seed <= MAX_SEED:
+        parser.error(f"--seed must be in 0..{MAX_SEED}, got {args.seed}")
     if args.device != "auto":  # SB3's own name; torch.device parses the rest
         import torch
 

@@ -20,7 +20,7 @@ without them raises an ImportError that says how to install them (checks.py, imp
 
 from __future__ import annotations
 
-from .checks import ALGOS, TASKS, check_task, require_sb3
+from .checks import ALGOS, MAX_SEED, TASKS, check_task, require_sb3
 from .curriculum import StageSchedule, SuccessCurriculum, check_curriculum, write_curriculum_csv
 from .curves import CurveRecorder, EvaluationRecorder, curve_notes, make_callbacks, plot_learning_curve, write_curve_csv
 from .evaluation import (
@@ -41,6 +41,7 @@ from .warm_start import pretrain_from_policy
 
 __all__ = [
     "ALGOS",
+    "MAX_SEED",
     "TASKS",
     "CurveRecorder",
     "EVALUATION_SEED",

@@ -7,6 +7,7 @@ from granular_env import ENV_IDS
 
 ALGOS = ("ppo", "sac")
 TASKS = tuple(ENV_IDS)
+MAX_SEED = 2**32 - 1  # SB3 seeds numpy's legacy generator (np.random.seed) with a run's seed
 
 
 def require_sb3() -> None:

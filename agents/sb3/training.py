@@ -18,7 +18,7 @@ from agents.video import record_video
 from granular_env import ENV_IDS
 from granular_env.checks import check_int, keywords_not_taken
 
-from .checks import ALGOS, check_task
+from .checks import ALGOS, MAX_SEED, check_task
 from .curriculum import CURRICULUM_CSV, SuccessCurriculum, curriculum_arguments, read_curriculum_csv
 from .curves import (
     check_callback_counts,
@@ -123,7 +123,7 @@ def _check_train_args(
     check_task(task)
     if algo not in ALGOS:
         raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
-    check_int("seed", seed, 0, 2**32 - 1, note=" (SB3 seeds numpy's legacy generator with it)")
+    check_int("seed", seed, 0, MAX_SEED, note=" (SB3 seeds numpy's legacy generator with it)")
     check_int("timesteps", timesteps, 1)
     check_int("num_envs", num_envs, 1)
     check_hyperparameters(algo, hyperparameters or {})
