@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
-import math
 from typing import Any
 
 import numpy as np
@@ -22,10 +21,10 @@ from .checks import check_int, is_bool, is_real
 from .kernels import split_action, split_actions, task_kernels
 from .materials import Material, as_material
 from .observation import K_EPISODE_STEPS, OBS_CONSTS, OBS_GRID, STATE_SIZE
-from .pan import ROUND_PRESETS, Pan
+from .pan import MAX_FILL_WALL_HEIGHTS, ROUND_PRESETS, Pan
 from .randomisation import randomised_material
 from .sim import PanSimulator, SimParams
-from .sim.inputs import checked_heights, checked_poses
+from .sim.inputs import check_volume, checked_heights, checked_poses
 from .sim.simulator import VOLUME_KEYS
 from .tasks import check_task_name, make_task
 from .tasks.base import R_REWARD
@@ -42,7 +41,7 @@ MAX_SUBSTEPS = 1000  # physics steps per control step at most: sim_dt >= CTRL_DT
 # m/s (Ko & Hu 2020, see SimParams.toss_lift), about what a slide across the pan reaches at
 # the max tilt (clipped to +-1 beyond).
 VELOCITY_SCALE = 1.4
-GRID_MAX = 4.0  # obs grid clip, in wall heights
+GRID_MAX = MAX_FILL_WALL_HEIGHTS  # obs grid clip, in wall heights: the deepest fill a pour may make
 COMMON_RESET_OPTIONS = frozenset({"volume", "heights", "pose"})
 FIRST_ENV = 0  # PanEnv's one env
 READOUT_SUMS = 1  # the field sums' place in the read-out's inputs (`PanCore._readout_inputs`)
@@ -160,11 +159,10 @@ class PanCore:
 
     def _make_simulator(self, num_envs: int, pour_volume: float | None, options: dict) -> None:
         """The simulator of the task's pour (and plate), its kernel summing the reward's fields."""
-        # m^3: more than fills the pan GRID_MAX wall heights deep is no pour (and overflows the sums)
-        self.max_volume = GRID_MAX * self.pan.num_cells * self.pan.cell**2 * self.pan.wall_height
+        self.max_volume = self.pan.max_volume
         if pour_volume is None:
             pour_volume = self.task.pour_volume
-        self.check_volume("pour_volume", pour_volume)
+        check_volume("pour_volume", pour_volume, self.max_volume)
         plate = self.task.plate()
         if plate is not None:
             options["plate"] = plate
@@ -221,26 +219,6 @@ class PanCore:
             self._obs_consts[getattr(OBS_CONSTS, field)] = value
 
     # --- reset ---------------------------------------------------------------------------
-    def check_volume(self, name: str, volume: Any) -> None:
-        if not is_real(volume) or not (math.isfinite(volume) and 0 < float(volume) <= self.max_volume):
-            raise ValueError(
-                f"{name} must be a volume in (0, {self.max_volume:.3g}] m^3 (the pan filled "
-                f"{GRID_MAX:g} wall heights deep), got {volume!r}"
-            )
-
-    def _check_heights(self, heights: Any, n: int) -> None:
-        """options['heights'] for `n` envs as the simulator checks them (shape, values), holding at
-        most max_volume a pan."""
-        fields = checked_heights(heights, n, self.pan.inside)  # float64
-        most = float(fields.sum(axis=(1, 2)).max()) * self.pan.cell**2
-        # room for rounding: a pan filled exactly to the cap (in float32, or with a sum that rounds
-        # a hair above max_volume) is taken, as check_volume takes it
-        if most > self.max_volume * (1 + 1e-6):
-            raise ValueError(
-                f"options['heights'] must hold at most {self.max_volume:.3g} m^3 a pan (the pan filled "
-                f"{GRID_MAX:g} wall heights deep), got {most:.3g} m^3"
-            )
-
     def check_options(self, options: dict | None, extra: frozenset = frozenset(), num_reset: int | None = None) -> dict:
         """The reset options for `num_reset` envs (default all), all checked before anything
         changes: names, the volume, the heights (as the simulator checks them, and their total
@@ -256,9 +234,9 @@ class PanCore:
             raise ValueError(f"unknown reset option(s) {unknown}; allowed: {sorted(allowed)}")
         n = self.num_envs if num_reset is None else num_reset
         if options.get("volume") is not None:
-            self.check_volume("options['volume']", options["volume"])
+            check_volume("options['volume']", options["volume"], self.max_volume)
         if options.get("heights") is not None:
-            self._check_heights(options["heights"], n)
+            checked_heights(options["heights"], n, self.pan, "options['heights']")
         checked_poses(options.get("pose"), n, self.sim.sim_params.max_tilt)
         self.task.check_reset_options(options, n)
         return options

@@ -34,6 +34,8 @@ class Material:
     bulk_density: float
 
     def __post_init__(self):
+        if not isinstance(self.name, str):
+            raise TypeError(f"Material.name must be a str, got {type(self.name).__name__}")
         checks = {
             "angle_of_repose": (0.0, math.pi / 2, False),
             "static_friction": (0.0, math.inf, True),

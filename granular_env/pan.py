@@ -47,6 +47,10 @@ def _convex_orientation(vertices: np.ndarray) -> float:
 
 # A 403 x 403 grid (126k cells, 400x the default pan) takes seconds to build; 1000 took minutes.
 MAX_RADIUS_CELLS = 200
+MAX_GRID_SIDE = 2 * MAX_RADIUS_CELLS + 3  # cells a side of any pan's grid (a round pan's with its outside ring)
+# The deepest fill any pour or given field may make, in wall heights: more is no pour (it
+# overflows the envs' observation grid, which clips at this depth, and the volume sums).
+MAX_FILL_WALL_HEIGHTS = 4.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -71,11 +75,19 @@ class Pan:
             raise ValueError("polygon vertices must be finite")
         _check_positive("cell", self.cell)
         _check_positive("wall_height", self.wall_height)
+        if not isinstance(self.name, str):
+            raise TypeError(f"name must be a str, got {type(self.name).__name__}")
         orientation = _convex_orientation(polygon)
         if orientation < 0:
             polygon = polygon[::-1]
         lo = np.floor(polygon.min(axis=0) - 0.5).astype(int)  # one outside ring all round
         hi = np.ceil(polygon.max(axis=0) + 0.5).astype(int)
+        sides = hi - lo + 1
+        if sides.max() > MAX_GRID_SIDE:
+            raise ValueError(
+                f"polygon spans a grid of {sides[0]} x {sides[1]} cells (x by y, its outside ring included); "
+                f"at most {MAX_GRID_SIDE} a side"
+            )
         xs = np.arange(lo[0], hi[0] + 1)
         ys = np.arange(lo[1], hi[1] + 1)
         gx, gy = np.meshgrid(xs, ys)
@@ -132,8 +144,8 @@ class Pan:
         for name, value in (("width_cells", width_cells), ("depth_cells", depth_cells)):
             if not is_int(value):
                 raise TypeError(f"{name} must be an int, got {type(value).__name__}")
-            if value < 3:
-                raise ValueError(f"{name} must be >= 3, got {value}")
+            if not 3 <= value <= MAX_GRID_SIDE - 2:  # its grid adds one outside ring all round
+                raise ValueError(f"{name} must be in 3..{MAX_GRID_SIDE - 2}, got {value}")
         half_w, half_d = (width_cells - 1) / 2 + 0.25, (depth_cells - 1) / 2 + 0.25
         polygon = np.array([[-half_w, -half_d], [half_w, -half_d], [half_w, half_d], [-half_w, half_d]])
         return cls(polygon, cell, wall_height, name=f"rect{width_cells}x{depth_cells}")
@@ -151,6 +163,12 @@ class Pan:
     def area(self) -> float:
         """Bottom area in m^2 as the grid sees it (inside cells times cell area)."""
         return self.num_cells * self.cell**2
+
+    @property
+    def max_volume(self) -> float:
+        """m^3: the most rice a pour or a given field may hold, the pan filled
+        MAX_FILL_WALL_HEIGHTS wall heights deep."""
+        return MAX_FILL_WALL_HEIGHTS * self.area * self.wall_height
 
     @property
     def centre(self) -> np.ndarray:

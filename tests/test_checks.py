@@ -71,7 +71,7 @@ def test_the_arguments_follow_the_one_rule():
     assert all(type(v) is int for v in (server.episodes, server.max_players, server.jpeg_quality))
     assert SimParams(bisection_steps=np.int16(8)).bisection_steps == 8
     assert Pan.round(fractions.Fraction(21, 2)).name == "round10.5"  # a Fraction is a real number, read as a float
-    with pytest.raises(ValueError, match="pour_volume must be a finite volume > 0"):
+    with pytest.raises(ValueError, match=r"pour_volume must be a volume in \(0, "):
         PanSimulator(Pan.round(10), pour_volume=fractions.Fraction(-1, 2))
     with pytest.raises(ValueError, match=r"SimParams.bisection_steps must be an int in 1..64, got True"):
         SimParams(bisection_steps=True)

@@ -342,7 +342,7 @@ def test_bad_option_values_raise():
         gym.make("granular_env/Gather-v1", task_options={"region": "ring"})
     with pytest.raises(ValueError, match=r"chord must be a number in \[0, 0.8\] pan radii"):
         gym.make("granular_env/Gather-v1", task_options={"chord": 0.9})
-    with pytest.raises(ValueError, match=r"options\['volume'\] must be a volume in \(0, 0.00972\] m\^3"):
+    with pytest.raises(ValueError, match=r"options\['volume'\] must be a volume in \(0, 0.009718458\] m\^3"):
         env.reset(seed=0, options={"volume": -1.0})
     with pytest.raises(ValueError, match="target_radius must be"):
         gym.make("granular_env/Gather-v1", task_options={"target_radius": 2.0})

@@ -32,8 +32,8 @@ BAD_RESETS = [
     ({"target": (0.0, 0.0)}, ValueError, r"options\['target'\] must be a non-zero \(y, x\) bearing"),
     ({"target": "centre"}, ValueError, r"options\['target'\] must be real \(y, x\)"),
     ({"pose": (0.0, 2.0)}, ValueError, r"pose must be finite pitch, roll within \+-max_tilt"),
-    ({"heights": np.full((3, 3), 0.01)}, ValueError, r"heights must have shape"),
-    ({"volume": 1e200}, ValueError, r"options\['volume'\] must be a volume in \(0, 0.00972\] m\^3"),
+    ({"heights": np.full((3, 3), 0.01)}, ValueError, r"options\['heights'\] must have shape"),
+    ({"volume": 1e200}, ValueError, r"options\['volume'\] must be a volume in \(0, 0.009718458\] m\^3"),
     ({"volume": True}, ValueError, r"options\['volume'\] must be a volume"),
     ({"amount": 1}, ValueError, r"unknown reset option\(s\) \['amount'\]"),
 ]
@@ -120,7 +120,7 @@ def test_numpy_scalars_are_accepted_where_numbers_are():
     assert env.unwrapped.core.substeps == 2
     assert env.unwrapped.task.spill_penalty == 5.0
     env.reset(seed=0, options={"volume": np.float64(3e-4)})
-    with pytest.raises(ValueError, match=r"must be a volume in \(0, 0.00972\] .*got np.int64\(1\)$"):
+    with pytest.raises(ValueError, match=r"must be a volume in \(0, 0.009718458\] .*got np.int64\(1\)$"):
         env.reset(seed=0, options={"volume": np.int64(1)})  # 1 m^3: refused for its size, not its type
     PanEnv(max_episode_steps=np.int64(50))
 
@@ -142,7 +142,7 @@ def test_simparams_have_physical_ranges(field, value, message):
 
 
 @pytest.mark.parametrize("kwargs, message", [
-    (dict(pour_volume=1e200), r"pour_volume must be a volume in \(0, 0.00972\] m\^3"),
+    (dict(pour_volume=1e200), r"pour_volume must be a volume in \(0, 0.009718458\] m\^3"),
     (dict(pour_volume=0.0), r"pour_volume must be a volume in \(0, "),
     (dict(params=SimParams(sim_dt=1e-300)), r"params.sim_dt must be in \[3.33e-05, 0.1\] s in the envs"),
     (dict(params="fast"), r"params must be a SimParams, got str"),

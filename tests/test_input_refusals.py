@@ -66,7 +66,7 @@ def test_simulator_inputs_of_bools_text_or_complex_are_type_errors(kind):
 def test_env_reset_heights_of_bools_are_refused():
     env = PanEnv()
     env.reset(seed=0)
-    with pytest.raises(TypeError, match="heights must hold real numbers"):
+    with pytest.raises(TypeError, match=r"options\['heights'\] must hold real numbers"):
         env.reset(options={"heights": env.sim.pan.inside})  # True would have been 1 m of rice
 
 
@@ -226,3 +226,63 @@ def test_sb3_seed_and_indices_are_checked():
             venv.get_attr("num_envs", indices=bad)
     assert venv.env_is_wrapped(object, indices=[-1, 0]) == [False, False]
     assert len(venv.env_method("__repr__", indices=2)) == 1
+
+
+def test_the_simulator_caps_every_pour_at_the_pans_max_volume():
+    """The envs capped a pour at the pan filled MAX_FILL_WALL_HEIGHTS wall heights deep; the
+    simulator took 1e300 m^3 (its sums overflow). Its constructor, a reset's volume and given
+    heights now keep the same cap, Pan.max_volume, and a refused reset changes nothing."""
+    from granular_env.pan import MAX_FILL_WALL_HEIGHTS
+
+    pan = Pan.round(10)
+    assert pan.max_volume == MAX_FILL_WALL_HEIGHTS * pan.num_cells * pan.cell**2 * pan.wall_height
+    with pytest.raises(ValueError, match=r"^pour_volume must be a volume in \(0, 0.009718458\] m\^3 .* got 1e\+300$"):
+        PanSimulator(pan, pour_volume=1e300)
+    sim = PanSimulator(pan, num_envs=2, seed=0, pour_volume=pan.max_volume)  # the cap itself is a pour
+    heights, states = sim.heights.copy(), _rng_states(sim)
+    assert sim.volumes()["initial"].max() <= pan.max_volume * (1 + 1e-12)  # the random amount is capped too
+    with pytest.raises(ValueError, match=r"^volume must be a volume in \(0, 0.009718458\]"):
+        sim.reset(volume=pan.max_volume * 1.01)
+    full = np.where(pan.inside, MAX_FILL_WALL_HEIGHTS * pan.wall_height, 0.0)
+    cap = r"^heights must hold at most 0.009718458 m\^3 a pan .* got 0.0098156426 m\^3$"
+    with pytest.raises(ValueError, match=cap):
+        sim.reset(heights=full * 1.01)
+    np.testing.assert_array_equal(sim.heights, heights)
+    assert _rng_states(sim) == states
+    sim.reset(heights=full)  # exactly at the cap is taken
+    sim.reset(volume=pan.max_volume)
+    assert sim.volumes()["initial"] == pytest.approx(pan.max_volume, rel=1e-12)
+
+
+def test_the_heights_cap_message_tells_a_value_just_above_the_cap_from_the_cap():
+    """At three significant figures a field 1e-5 above the cap read 'at most 0.00972 m^3, got
+    0.00972 m^3'."""
+    env = PanEnv()
+    env.reset(seed=0)
+    pan = env.sim.pan
+    over = np.where(pan.inside, 4 * pan.wall_height * (1 + 1e-5), 0.0)
+    with pytest.raises(ValueError, match=r"at most 0.009718458 m\^3 a pan .* got 0.0097185552 m\^3$"):
+        env.reset(options={"heights": over})
+
+
+def test_pan_and_material_names_and_sizes_are_checked():
+    from granular_env.materials import MATERIALS
+
+    triangle = np.array([[0.0, 0.0], [5.0, 0.0], [0.0, 5.0]])
+    with pytest.raises(TypeError, match="^name must be a str, got int$"):
+        Pan(triangle, 0.01, 0.05, name=5)
+    with pytest.raises(TypeError, match="^Material.name must be a str, got NoneType$"):
+        MATERIALS["stew"].replace(name=None)
+    # a 5,003-cell-wide grid took gigabytes before it was refused for anything
+    with pytest.raises(ValueError, match=r"^polygon spans a grid of 5003 x 5003 cells .*; at most 403 a side$"):
+        Pan(triangle * 1000, 0.01, 0.05)
+    assert Pan.round(200).shape == (403, 403) and Pan.rectangle(401, 3).shape == (5, 403)
+    with pytest.raises(ValueError, match="^width_cells must be in 3..401, got 402$"):
+        Pan.rectangle(402, 3)
+
+
+def test_simparams_from_a_dict_with_a_key_that_is_not_text_names_the_key():
+    from granular_env.sim.params import SimParams
+
+    with pytest.raises(TypeError, match=r"^params: the field names must be str, got \[1\]$"):
+        SimParams.from_dict({1: 2, "gravity": 9.8})

@@ -58,7 +58,7 @@ def test_pan_pickles():
         (lambda: Pan([[0, 0], [8, 0], [0, 8]], cell=-1, wall_height=0.05), "cell must be a finite number > 0"),
         (lambda: Pan([[0, 0], [8, 0], [0, 8]], cell=0.01, wall_height=0), "wall_height"),
         (lambda: Pan([[0, 0], [8, 0]], cell=0.01, wall_height=0.05), r"shape \(N >= 3, 2\)"),
-        (lambda: Pan.rectangle(2, 10), "width_cells must be >= 3"),
+        (lambda: Pan.rectangle(2, 10), "width_cells must be in 3..401, got 2"),
     ],
 )
 def test_bad_geometry_raises_value_error(make, message):

@@ -95,8 +95,8 @@ H, W = PAN.shape
         (lambda s: s.reset(heights=np.ones((H, W))), ValueError, "heights must be 0 outside the pan"),
         (lambda s: s.reset(pose=[0.0]), ValueError, r"pose must have shape \(2,\)"),
         (lambda s: s.reset(pose=[2.0, 0.0]), ValueError, "within"),
-        (lambda s: s.reset(volume=-1.0), ValueError, "volume must be a finite volume > 0"),
-        (lambda s: s.reset(volume="x"), ValueError, "volume must be a finite volume > 0"),
+        (lambda s: s.reset(volume=-1.0), ValueError, r"^volume must be a volume in \(0, 0.009718458\] m\^3"),
+        (lambda s: s.reset(volume="x"), ValueError, r"^volume must be a volume in \(0, 0.009718458\] m\^3"),
         (lambda s: s.reset(env_ids=[3]), ValueError, r"env_ids must lie in \[0, 2\)"),
         (lambda s: s.step(np.zeros((3, 2))), ValueError, r"tilt_rate must have shape \(2, 2\)"),
         (lambda s: s.step(np.full((2, 2), np.nan)), ValueError, "tilt_rate must be finite"),
@@ -122,7 +122,7 @@ def test_bad_input_raises_with_a_clear_message(call, error, message):
         (dict(material=3), TypeError, "material must be a Material"),
         (dict(params={"sim_dt": 0.01}), TypeError, "params must be a SimParams"),
         (dict(surface=[]), ValueError, "surface must be one of"),
-        (dict(pour_volume="x"), ValueError, "pour_volume must be a finite volume > 0"),
+        (dict(pour_volume="x"), ValueError, r"pour_volume must be a volume in \(0, "),
     ],
 )
 def test_bad_constructor_arguments(kwargs, error, message):

@@ -10,14 +10,20 @@ import math
 import numpy as np
 
 from ..checks import check_int, is_bool, is_real
-from ..pan import Pan
+from ..pan import MAX_FILL_WALL_HEIGHTS, Pan
 from .collapse import SURFACES
 from .params import SimParams
 from .step import COLLAPSE_MODES, TRANSPORTS
 
 
-def is_positive_number(value) -> bool:
-    return bool(is_real(value) and math.isfinite(value) and value > 0)
+def check_volume(name: str, volume, max_volume: float) -> None:
+    """ValueError naming `name` unless `volume` is a real number in (0, max_volume] m^3 (the
+    pan's `max_volume`)."""
+    if not (is_real(volume) and math.isfinite(volume) and 0 < volume <= max_volume):
+        raise ValueError(
+            f"{name} must be a volume in (0, {max_volume:.8g}] m^3 (the pan filled {MAX_FILL_WALL_HEIGHTS:g} "
+            f"wall heights deep), got {volume!r}"
+        )
 
 
 def _holds_bool(value) -> bool:
@@ -59,8 +65,7 @@ def checked_options(pan, num_envs, transport, collapse, surface, params, pour_vo
         params = SimParams()
     if not isinstance(params, SimParams):
         raise TypeError(f"params must be a SimParams, got {type(params).__name__}")
-    if not is_positive_number(pour_volume):
-        raise ValueError(f"pour_volume must be a finite volume > 0 in m^3, got {pour_volume!r}")
+    check_volume("pour_volume", pour_volume, pan.max_volume)
     if not is_bool(track_tracer):
         raise TypeError(f"track_tracer must be a bool (True or False), got {type(track_tracer).__name__}")
     return collapse, params
@@ -76,22 +81,31 @@ def real_array(values, name: str) -> np.ndarray:
     return a.astype(float, copy=False)
 
 
-def checked_heights(heights, n: int, inside: np.ndarray) -> np.ndarray:
-    """(n, H, W): `heights` (one (H, W) for all or one per pan), checked against the pan's
-    `inside` cells."""
-    H, W = inside.shape
-    fields = real_array(heights, "heights")
+def checked_heights(heights, n: int, pan: Pan, name: str = "heights") -> np.ndarray:
+    """(n, H, W) float64: `heights` (one (H, W) for all or one per pan), checked against `pan`:
+    finite, >= 0, 0 outside its cells, and at most its max_volume a pan. ValueErrors name
+    `name`."""
+    H, W = pan.shape
+    fields = real_array(heights, name)
     if fields.shape == (H, W):
         fields = np.broadcast_to(fields, (n, H, W))
     if fields.shape != (n, H, W):
-        raise ValueError(f"heights must have shape ({H}, {W}) or ({n}, {H}, {W}), got {fields.shape}")
+        raise ValueError(f"{name} must have shape ({H}, {W}) or ({n}, {H}, {W}), got {fields.shape}")
     if not np.all(np.isfinite(fields)):
-        raise ValueError("heights must be finite (found NaN or inf)")
+        raise ValueError(f"{name} must be finite (found NaN or inf)")
     if np.any(fields < 0):
-        raise ValueError(f"heights must be >= 0 (min {fields.min():.3g} m)")
-    outside = fields[:, ~inside]
+        raise ValueError(f"{name} must be >= 0 (min {fields.min():.3g} m)")
+    outside = fields[:, ~pan.inside]
     if np.any(outside != 0):
-        raise ValueError(f"heights must be 0 outside the pan ({int(np.count_nonzero(outside))} outside cells are not)")
+        raise ValueError(f"{name} must be 0 outside the pan ({int(np.count_nonzero(outside))} outside cells are not)")
+    most = float(fields.sum(axis=(1, 2)).max()) * pan.cell**2 if n else 0.0
+    # room for rounding: a pan filled exactly to the cap (in float32, or with a sum that rounds a
+    # hair above max_volume) is taken
+    if most > pan.max_volume * (1 + 1e-6):
+        raise ValueError(
+            f"{name} must hold at most {pan.max_volume:.8g} m^3 a pan (the pan filled {MAX_FILL_WALL_HEIGHTS:g} "
+            f"wall heights deep), got {most:.8g} m^3"
+        )
     return fields
 
 
@@ -109,11 +123,11 @@ def checked_poses(pose, n: int, limit: float) -> np.ndarray:
     return poses
 
 
-def checked_pour_inputs(volume, rngs, n: int) -> list | None:
-    """A reset's pour `volume` (None, or a finite volume > 0 in m^3) checked, and its `rngs` (None:
-    the simulator's own; else one numpy Generator per pan) as a list."""
-    if volume is not None and not is_positive_number(volume):
-        raise ValueError(f"volume must be a finite volume > 0 in m^3, got {volume!r}")
+def checked_pour_inputs(volume, rngs, n: int, max_volume: float) -> list | None:
+    """A reset's pour `volume` (None, or a volume in (0, max_volume] m^3) checked, and its `rngs`
+    (None: the simulator's own; else one numpy Generator per pan) as a list."""
+    if volume is not None:
+        check_volume("volume", volume, max_volume)
     if rngs is None:
         return None
     if isinstance(rngs, np.random.Generator) or not hasattr(rngs, "__iter__"):

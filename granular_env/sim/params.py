@@ -148,8 +148,11 @@ class SimParams:
         """SimParams from `to_dict`'s form, the one a JSON env spec keeps (a Minari dataset's). JSON
         cannot mark sim_dt as not named, so the default 1/120 s reads as not named: the envs then
         step at their 1/30 s, as they did for the params recorded (unless those named 1/120 s)."""
-        if not isinstance(fields, dict) or not all(isinstance(key, str) for key in fields):
+        if not isinstance(fields, dict):
             raise TypeError(f"params must be a SimParams or a dict of its fields, got {type(fields).__name__}")
+        keys = [key for key in fields if not isinstance(key, str)]
+        if keys:
+            raise TypeError(f"params: the field names must be str, got {keys!r}")
         check_fields("params", cls, fields)
         named = {k: v for k, v in fields.items() if not (k == "sim_dt" and v == DEFAULT_SIM_DT)}
         return cls(**named)

@@ -286,17 +286,18 @@ class PanSimulator:
         """Start the selected pans (all by default) from `heights` or a seeded pour.
 
         heights: None (pour), (H, W) for every selected pan, or (n, H, W); metres, >= 0,
-        finite, zero outside the pan. pose: None (level), (2,) or (n, 2) pitch, roll in rad,
-        within the max tilt. volume: the pour's m^3 (None: random amount around the default).
+        finite, zero outside the pan, at most pan.max_volume a pan. pose: None (level), (2,) or
+        (n, 2) pitch, roll in rad, within the max tilt. volume: the pour's m^3, at most
+        pan.max_volume (None: random amount around the default).
         rngs: one numpy Generator per selected pan for the pour (default: the simulator's).
         """
         ids = self._env_ids(env_ids)
-        rngs = checked_pour_inputs(volume, rngs, len(ids))
+        rngs = checked_pour_inputs(volume, rngs, len(ids), self.pan.max_volume)
         poses = checked_poses(pose, len(ids), self.sim_params.max_tilt)  # before the pour draws
         if heights is None:
             fields = self._poured(ids, volume, rngs)
         else:
-            fields = checked_heights(heights, len(ids), self._inside)
+            fields = checked_heights(heights, len(ids), self.pan)
         self.heights[ids] = fields
         self.pose[ids] = poses
         for arr in (
@@ -328,7 +329,10 @@ class PanSimulator:
         fields = np.empty((len(ids), *self.pan.shape))
         for k, i in enumerate(ids):
             rng = self.rngs[i] if rngs is None else rngs[k]
-            amount = volume if volume is not None else self.pour_volume * rng.uniform(*POUR_AMOUNT_RANGE)
+            if volume is None:  # a random amount around pour_volume, within the pan's cap
+                amount = min(self.pour_volume * rng.uniform(*POUR_AMOUNT_RANGE), self.pan.max_volume)
+            else:
+                amount = volume
             fields[k] = pour_mound(self.pan, rng, amount, self.materials[i].repose_slope, self._pour_cells)
         return fields
 
