@@ -126,7 +126,7 @@ def main(argv=None) -> int:
     hyperparameters = numbers(args.hp, "--hp")
     try:
         check_hyperparameters(args.algo, hyperparameters)
-    except ValueError as exc:
+    except (TypeError, ValueError) as exc:
         parser.error(f"--hp: {exc}")
     warm_start_kwargs = numbers(args.ws, "--ws")
     if warm_start_kwargs and args.warm_start is None:

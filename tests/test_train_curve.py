@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import sys
 
 import pytest
@@ -41,7 +42,9 @@ def test_without_evaluation_train_txt_says_why_there_is_no_curve(tmp_path, capsy
                           (["--timesteps", "0"], "--timesteps must be >= 1 env step, got 0"),
                           (["--num-envs", "0"], "--num-envs must be >= 1, got 0"),
                           (["--checkpoint-freq", "0"], "--checkpoint-freq must be >= 1 env step, got 0"),
-                          (["--hp", "bogus=1"], "--hp: hyperparameters ['bogus'] are not PPO's; allowed: [")):
+                          (["--hp", "bogus=1"], "--hp: hyperparameters ['bogus'] are not PPO's; allowed: ["),
+                          (["--hp", "n_steps=0"], "--hp: hyperparameter n_steps must be an int >= 1, got 0"),
+                          (["--hp", "n_epochs=2.5"], "--hp: hyperparameter n_epochs must be an int >= 1, got float")):
         with pytest.raises(SystemExit) as exited:
             train.main([*SHORT, *argv])
         assert exited.value.code == 2 and message in capsys.readouterr().err
@@ -71,3 +74,32 @@ def test_the_files_own_ppo_keys_are_accepted_as_hyperparameters():
     assert constructor_arguments({"rollout_samples": 100}, 32) == {"n_steps": 16}  # at least MIN_N_STEPS
     with pytest.raises(ValueError, match=r"hyperparameters \['rollout_samples'\] are not SAC's"):
         check_hyperparameters("sac", {"rollout_samples": 1024})
+
+
+def test_hyperparameter_values_outside_what_sb3_takes_are_refused_by_name():
+    """n_steps=0 or learning_rate=nan ended in SB3's or torch's own errors mid-construction; the
+    file's own tables and the forms SB3 takes besides numbers (None, schedules, SAC's 'auto')
+    still pass."""
+    from agents.sb3.hyperparameters import file_hyperparameters
+    from agents.sb3.training import check_hyperparameters
+
+    for algo in ("ppo", "sac"):
+        for task in (None, "gather", "spread", "toss", "serve"):
+            check_hyperparameters(algo, file_hyperparameters(algo, task))
+    check_hyperparameters("ppo", {"target_kl": None, "clip_range": lambda progress: 0.1 * progress, "gamma": 1})
+    check_hyperparameters("sac", {"ent_coef": "auto_0.1", "train_freq": (1, "episode"), "gradient_steps": -1})
+    for algo, given, error, message in (
+        ("ppo", {"n_steps": 0}, ValueError, "n_steps must be an int >= 1, got 0"),
+        ("ppo", {"learning_rate": float("nan")}, ValueError, "learning_rate must be a finite number > 0, got nan"),
+        ("ppo", {"learning_rate": "lin_x"}, ValueError, "learning_rate must be a number or 'lin_<start>'"),
+        ("ppo", {"batch_size": 1}, ValueError, "batch_size must be an int >= 2, got 1"),
+        ("ppo", {"gamma": 1.5}, ValueError, "gamma must be a finite number >= 0 and <= 1, got 1.5"),
+        ("ppo", {"n_steps": True}, TypeError, "n_steps must be an int >= 1, got bool"),
+        ("ppo", {"clip_range_vf": 0.0}, ValueError, "clip_range_vf must be a finite number > 0, got 0.0"),
+        ("sac", {"tau": 0}, ValueError, "tau must be a finite number > 0 and <= 1, got 0"),
+        ("sac", {"gradient_steps": 0}, ValueError, "gradient_steps must be -1 (as many as env steps) or >= 1"),
+        ("sac", {"buffer_size": "big"}, TypeError, "buffer_size must be an int >= 1, got str"),
+    ):
+        full = message if "lin_<start>" in message else f"hyperparameter {message}"
+        with pytest.raises(error, match="^" + re.escape(full)):
+            check_hyperparameters(algo, given)

@@ -10,6 +10,7 @@ from typing import Any
 
 import tomllib
 
+from granular_env.checks import is_bool, is_int, is_real
 from granular_env.tasks import DEFAULT_GAMMA
 
 from .checks import ALGOS, check_task
@@ -45,6 +46,65 @@ def _schedule(key: str, value: str) -> Any:
 
         return get_linear_fn(number, 0.0, 1.0)
     return LinearSchedule(number, 0.0, 1.0)
+
+
+# The numeric hyperparameters' allowed values: (int?, low, low included, high); high is included.
+# From SB3's documented meanings and its own checks (ppo.py asserts batch_size > 1 and n_steps x
+# num_envs > 1; clip_range_vf > 0): outside them SB3 or torch fails mid-construction or the
+# run learns nothing (learning_rate nan). None is taken where SB3 takes it (the "or None" keys).
+_ANY = (False, -math.inf, False, math.inf)
+_PROBABILITY = (False, 0.0, True, 1.0)
+_POSITIVE = (False, 0.0, False, math.inf)
+_NON_NEGATIVE = (False, 0.0, True, math.inf)
+_COUNT = (True, 1, True, math.inf)
+VALUE_RANGES = {
+    "ppo": {"learning_rate": _POSITIVE, "n_steps": _COUNT, "batch_size": (True, 2, True, math.inf),
+            "n_epochs": _COUNT, "gamma": _PROBABILITY, "gae_lambda": _PROBABILITY, "clip_range": _POSITIVE,
+            "clip_range_vf": _POSITIVE, "ent_coef": _NON_NEGATIVE, "vf_coef": _NON_NEGATIVE,
+            "max_grad_norm": _POSITIVE, "target_kl": _POSITIVE, "sde_sample_freq": (True, -1, True, math.inf),
+            "stats_window_size": _COUNT, "rollout_samples": _COUNT},
+    "sac": {"learning_rate": _POSITIVE, "buffer_size": _COUNT, "learning_starts": (True, 0, True, math.inf),
+            "batch_size": _COUNT, "tau": (False, 0.0, False, 1.0), "gamma": _PROBABILITY, "train_freq": _COUNT,
+            "gradient_steps": (True, -1, True, math.inf), "ent_coef": _POSITIVE, "target_update_interval": _COUNT,
+            "target_entropy": _ANY, "sde_sample_freq": (True, -1, True, math.inf), "stats_window_size": _COUNT},
+}  # fmt: skip
+TAKES_NONE = frozenset({"clip_range_vf", "target_kl"})
+# non-numeric forms SB3 takes, left to it: schedules (functions; "lin_<start>" is checked here),
+# SAC's "auto" / "auto_<start>" entropy terms and its (frequency, unit) train_freq
+_OTHER_FORMS = {"ent_coef": str, "target_entropy": str, "train_freq": tuple}
+
+
+def _allowed(int_only: bool, low: float, low_in: bool, high: float) -> str:
+    kind = "an int" if int_only else "a finite number"
+    if low == -math.inf:
+        return kind
+    return f"{kind} {'>=' if low_in else '>'} {low:g}" + ("" if high == math.inf else f" and <= {high:g}")
+
+
+def _in_range(value: float, int_only: bool, low: float, low_in: bool, high: float) -> bool:
+    return math.isfinite(value) and (value >= low if low_in else value > low) and value <= high
+
+
+def check_hyperparameter_values(algo: str, hyperparameters: dict) -> None:
+    """ValueError naming the first of `hyperparameters` (SB3's `algo` constructor's, in the
+    file's terms) whose value lies outside VALUE_RANGES, with the values allowed; TypeError
+    where a number is expected and something else is given."""
+    ranges = VALUE_RANGES[algo]
+    for key, value in hyperparameters.items():
+        if key not in ranges or (value is None and key in TAKES_NONE) or callable(value):
+            continue
+        if key in SCHEDULED and isinstance(value, str):
+            linear_start(key, value)
+            continue
+        if isinstance(value, _OTHER_FORMS.get(key, ())):
+            continue
+        int_only = ranges[key][0]
+        if is_bool(value) or not (is_int(value) if int_only else is_real(value)):
+            raise TypeError(f"hyperparameter {key} must be {_allowed(*ranges[key])}, got {type(value).__name__}")
+        if not _in_range(value, *ranges[key]):
+            raise ValueError(f"hyperparameter {key} must be {_allowed(*ranges[key])}, got {value!r}")
+        if algo == "sac" and key == "gradient_steps" and value == 0:
+            raise ValueError("hyperparameter gradient_steps must be -1 (as many as env steps) or >= 1, got 0")
 
 
 @functools.cache

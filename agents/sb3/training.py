@@ -33,6 +33,7 @@ from .curves import (
 )
 from .extractor import policy_kwargs
 from .hyperparameters import (
+    check_hyperparameter_values,
     constructor_arguments,
     default_extractor,
     default_hyperparameters,
@@ -149,12 +150,13 @@ SET_BY_TRAIN = frozenset({"self", "policy", "env", "seed", "device", "tensorboar
 def check_hyperparameters(algo: str, hyperparameters: dict) -> None:
     """ValueError naming the `hyperparameters` that are not the SB3 `algo` constructor's own
     (train() sets the policy, env, seed, device, logging and policy_kwargs) nor the file's
-    rollout_samples (PPO), and the allowed ones."""
+    rollout_samples (PPO), and the allowed ones; then their values (`check_hyperparameter_values`)."""
     cls = ALGO_CLASSES[algo]
     own = {"rollout_samples"} if algo == "ppo" else set()
     unknown, allowed = keywords_not_taken(hyperparameters, cls.__init__, SET_BY_TRAIN, own)
     if unknown:
         raise ValueError(f"hyperparameters {unknown} are not {cls.__name__}'s; allowed: {allowed}")
+    check_hyperparameter_values(algo, hyperparameters)
 
 
 def _run_folder(run_dir: str | Path | None, name: str, resume: str | Path | None) -> Path:
