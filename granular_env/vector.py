@@ -139,6 +139,8 @@ class PanVectorEnv(gym.vector.VectorEnv):
                 raise ValueError(
                     f"options['reset_mask'] must be a bool array of shape ({self.num_envs},), got {mask!r}"
                 )
+            if not mask.any():  # as SyncVectorEnv, which asserts it
+                raise ValueError("options['reset_mask'] must reset at least one env (all False resets none)")
             if not self._reset_done and not mask.all():
                 raise ValueError("the first reset must reset every env (reset_mask all True or absent)")
         # every option checked before any state changes (the target for the envs being reset)

@@ -183,6 +183,10 @@ def test_vector_env_reset_mask_resets_only_selected_envs():
     assert fresh["state"][1, 9] == -1.0 and fresh["state"][1, 0] == 0.0
     with pytest.raises(ValueError, match="reset_mask"):
         venv.reset(options={"reset_mask": np.array([1, 0, 1])})
+    states = [rng.bit_generator.state for rng in venv.np_random]
+    with pytest.raises(ValueError, match=r"^options\['reset_mask'\] must reset at least one env"):
+        venv.reset(seed=5, options={"reset_mask": np.zeros(3, dtype=bool)})  # SyncVectorEnv asserts it
+    assert [rng.bit_generator.state for rng in venv.np_random] == states
 
 
 def _rollout(env, seed, steps, vector=False):
