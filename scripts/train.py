@@ -3,7 +3,9 @@
     python scripts/train.py --task gather --timesteps 200000 --seed 0
 
 Writes runs/<task>-<algo>-<seed>/ (model.zip, vecnormalize.pkl, checkpoints/, tb/, curve.csv,
-eval_curve.csv, learning_curve.png, eval.mp4 (--video-format gif: eval.gif), train.txt). The curve
+eval_curve.csv, curriculum.csv, learning_curve.png, eval.mp4 (--video-format gif: eval.gif),
+train.txt); an earlier run's outputs there move into earlier-<k>/ first, unless this run resumes
+one of that folder's own models. The curve
 has the training episodes that ended and a deterministic evaluation every --eval-freq env
 steps and at the end, so a run too short for any episode to end still has one; train.txt
 says why when there is none (--eval-episodes 0). `--resume PATH` continues a saved model, with

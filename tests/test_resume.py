@@ -161,3 +161,27 @@ def test_a_model_saved_over_stays_whole_until_the_new_one_is(tmp_path):
     assert model.read_text() == "old model" and reward_scale_path(model).read_text() == "old scale"
     training_module._save(Saves("new model"), Saves("new scale"), model)
     assert model.read_text() == "new model" and reward_scale_path(model).read_text() == "new scale"
+
+
+def test_a_fresh_run_into_a_used_folder_moves_the_earlier_runs_outputs_aside(tmp_path, capsys):
+    """A second run into a run folder kept the first's learning_curve.png, eval_curve.csv and video
+    beside its own, and listed them as its own. Its outputs (and only those) now move into
+    earlier-<k>/ first; a resume into the folder it came from keeps them (it goes on with them)."""
+    run = tmp_path / "run"
+    _train(run)
+    (run / "notes.txt").write_text("mine")
+    first = sorted(path.name for path in run.iterdir())
+    train("serve", "ppo", 64, seed=0, num_envs=4, run_dir=run, tensorboard=False, video=False, eval_episodes=0,
+          hyperparameters=SMALL)  # fmt: skip
+    assert f"{run} held an earlier run: its outputs moved to {run / 'earlier-1'}" in capsys.readouterr().out
+    moved = sorted(path.name for path in (run / "earlier-1").iterdir())
+    assert moved == [name for name in first if name != "notes.txt"]
+    assert (run / "notes.txt").read_text() == "mine"
+    assert not (run / "learning_curve.png").exists() and not (run / "eval_curve.csv").exists()  # no curve this time
+    assert "no learning_curve.png" in (run / "train.txt").read_text()
+    _train(run)
+    assert (run / "earlier-2" / "model.zip").is_file() and (run / "earlier-1" / "learning_curve.png").is_file()
+    kept = sorted(path.name for path in run.iterdir())
+    _train(run, resume=run / "model.zip")  # back into its own folder: nothing moves
+    assert not (run / "earlier-3").exists() and sorted(path.name for path in run.iterdir()) == kept
+    assert [row[0] for row in read_curve_csv(run / "eval_curve.csv", 10**9)] == [256, 512]

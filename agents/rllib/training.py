@@ -115,9 +115,9 @@ def _planned(
 ) -> tuple[Any, dict | None, int, Path]:
     """(the PPOConfig, the curriculum's StageSchedule arguments or None, the env steps a resumed
     checkpoint was saved at or 0, the run folder, made), every argument checked before Ray
-    starts (a resume into its own folder by `check_resume_folder`)."""
+    starts (a resume into its own folder by `made_run_dir`)."""
     from agents.sb3.curriculum import curriculum_arguments
-    from agents.sb3.curves import check_resume_folder, made_run_dir
+    from agents.sb3.curves import made_run_dir
 
     check_counts(timesteps=(timesteps, 1), checkpoint_freq=(checkpoint_freq, 0))
     mode = (env_config or {}).get("action_mode", "rates")
@@ -128,9 +128,7 @@ def _planned(
     check_stages(stages, config)
     if resume is not None:
         check_reward_discount(resume, config.env_config.get(NORMALIZE_REWARD))
-    folder = made_run_dir(run_dir, f"{task}-rllib-ppo-{seed}")
-    if resume is not None:
-        check_resume_folder(resume, folder, begun)
+    folder = made_run_dir(run_dir, f"{task}-rllib-ppo-{seed}", resume, begun)
     return config, stages, begun, folder
 
 

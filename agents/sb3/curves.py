@@ -201,9 +201,36 @@ def reward_scale_path(model_zip: str | Path) -> Path:
     return path.with_name(REWARD_SCALE)
 
 
-def made_run_dir(run_dir: str | Path | None, name: str) -> Path:
-    """run_dir (default runs/<name>/), made where it is missing."""
+# What the trainers (this package's and agents/rllib's) write into a run folder
+RUN_OUTPUTS = (
+    "model.zip", "vecnormalize.pkl", "checkpoint", "checkpoints", "tb", "curve.csv", "eval_curve.csv", "curriculum.csv",
+    "learning_curve.png", "eval.mp4", "eval.gif", "eval.md", "train.txt", "warm_start.txt",
+)  # fmt: skip
+
+
+def made_run_dir(run_dir: str | Path | None, name: str, resume: str | Path | None = None, steps: int = 0) -> Path:
+    """run_dir (default runs/<name>/), made where it is missing, for a run resumed from `resume`
+    (saved at `steps` env steps) or a fresh one (None). A resume into the folder it came from goes
+    on with that run's history (`check_resume_folder` first refuses one holding a later one).
+    Anywhere else an earlier run's outputs there (RUN_OUTPUTS; nothing else is touched) first
+    move into run_dir/earlier-<k>/, k the first free, so the folder holds this run's alone and
+    nothing of the earlier one is lost."""
     path = Path(run_dir) if run_dir is not None else Path("runs") / name
+    if resume is not None:
+        check_resume_folder(resume, path, steps)
+        if path.resolve() == earlier_run_dir(resume).resolve():
+            path.mkdir(parents=True, exist_ok=True)
+            return path
+    earlier = [path / item for item in RUN_OUTPUTS if (path / item).exists()]
+    if earlier:
+        k = 1
+        while (path / f"earlier-{k}").exists():
+            k += 1
+        aside = path / f"earlier-{k}"
+        aside.mkdir()
+        for item in earlier:
+            item.rename(aside / item.name)
+        print(f"{path} held an earlier run: its outputs moved to {aside}", flush=True)
     path.mkdir(parents=True, exist_ok=True)
     return path
 

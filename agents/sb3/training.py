@@ -22,7 +22,6 @@ from .checks import ALGOS, MAX_SEED, check_task
 from .curriculum import CURRICULUM_CSV, SuccessCurriculum, curriculum_arguments, read_curriculum_csv
 from .curves import (
     check_callback_counts,
-    check_resume_folder,
     curve_notes,
     earlier_run_dir,
     made_run_dir,
@@ -77,9 +76,9 @@ def train(
     (`eval_episodes` deterministic episodes every `eval_freq` env steps and at the end; 0
     episodes: none), learning_curve.png (both against env steps; train.txt says why when there
     is nothing to plot), eval.mp4 (or eval.gif with video_format="gif": one seeded episode); the
-    CSVs grow as it runs; the zips record the task and action_mode (`record_env_settings`).
-    `resume` continues a saved model zip of `task` in its action_mode (`_check_resume`): its
-    reward scale, and its run's curves and curriculum stage up to its steps.
+    CSVs grow as it runs; the zips record the task and action_mode (`record_env_settings`); an earlier
+    run's outputs there move aside first (`made_run_dir`). `resume` continues a saved model zip of `task` in
+    its action_mode (`_check_resume`): its reward scale, and its run's curves and curriculum stage up to its steps.
     `warm_start="heuristic"` (PPO, new models only) first clones the task's scripted controller
     into the policy (`pretrain_from_policy`, options in `warm_start_kwargs`) and saves that
     model as checkpoints/model_0_steps.zip before PPO fine-tunes it. `curriculum`: True trains
@@ -160,12 +159,9 @@ def check_hyperparameters(algo: str, hyperparameters: dict) -> None:
 
 
 def _run_folder(run_dir: str | Path | None, name: str, resume: str | Path | None) -> Path:
-    """`made_run_dir`, with a resume into its own folder checked at the zip's env steps
-    (`check_resume_folder`)."""
-    path = made_run_dir(run_dir, name)
-    if resume is not None:
-        check_resume_folder(resume, path, int(saved_model_data(resume).get("num_timesteps", 0)))
-    return path
+    """`made_run_dir`, a resume's folder checked at the zip's env steps."""
+    steps = int(saved_model_data(resume).get("num_timesteps", 0)) if resume is not None else 0
+    return made_run_dir(run_dir, name, resume, steps)
 
 
 def _check_resume(resume: str | Path, task: str, env_kwargs: dict) -> None:
