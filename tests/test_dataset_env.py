@@ -53,6 +53,17 @@ def test_params_and_a_material_given_as_objects_and_a_users_wrapper_come_back(da
     assert [match for *_, match in replay_dataset("test/spread/objects-v0")] == [True]
 
 
+def test_a_named_sim_dt_of_1_120_comes_back_from_a_dataset(datasets):
+    """The env docstring's own example, four physics steps of 1/120 s: its JSON spec read it as
+    not named, so recover_environment() stepped once at 1/30 s and the replay missed rewards."""
+    inner = gym.make("granular_env/Spread-v1", params=SimParams(sim_dt=1 / 120), max_episode_steps=10)
+    record_episodes(inner, make_heuristic("spread", inner), "test/spread/fine-v0", episodes=1)
+    dataset = minari.load_dataset("test/spread/fine-v0")
+    for made in (recorded_env(dataset), dataset.recover_environment()):
+        assert made.unwrapped.core.substeps == 4 and made.unwrapped.core.sim.sim_params.sim_dt == 1 / 120
+    assert [match for *_, match in replay_dataset("test/spread/fine-v0")] == [True]
+
+
 @pytest.mark.filterwarnings("error:env_spec is not serializable")
 def test_numpy_scalars_in_the_kwargs_and_a_wrappers_arguments_keep_the_spec(datasets):
     """EnvSpec.to_json refuses numpy scalars; the recorder keeps them as the numbers they hold."""

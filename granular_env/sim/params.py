@@ -7,11 +7,11 @@ mix materials (domain randomisation) without a Python loop over pans.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from ..checks import check_fields, check_int, is_real
+from ..checks import check_fields, check_int, is_bool, is_real
 from ..materials import Material
 from .packed import PARAM_ROW
 
@@ -117,6 +117,10 @@ class SimParams:
     # rolls over the bed, while the bottom under it carries only the bed's pressure (tuned:
     # one grain, see contact_depth; BCRE's rolling grains).
     flow_roll_depth: float = 0.002  # m
+    # Whether sim_dt was given (False: the default 1/120 s, which the envs replace by their 1/30
+    # s). A field, not only sim_dt's type, so the dict form (`to_dict`, dataclasses.asdict, the
+    # JSON env spec a Minari dataset keeps) tells a default 1/120 s from a named one.
+    names_sim_dt: bool = field(init=False, default=False)
 
     def __post_init__(self):
         for key, (lo, lo_closed, hi, hi_closed) in _RANGES.items():
@@ -134,27 +138,29 @@ class SimParams:
         for key, high in _INT_RANGES.items():
             value = getattr(self, key)
             object.__setattr__(self, key, check_int(f"SimParams.{key}", value, 1, high))
-
-    @property
-    def names_sim_dt(self) -> bool:
-        """Whether sim_dt was given (False: the default 1/120 s, which the envs replace by 1/30 s)."""
-        return type(self.sim_dt) is not DefaultStep
+        object.__setattr__(self, "names_sim_dt", type(self.sim_dt) is not DefaultStep)
 
     def to_dict(self) -> dict:
         return asdict(self)
 
     @classmethod
     def from_dict(cls, fields: dict) -> SimParams:
-        """SimParams from `to_dict`'s form, the one a JSON env spec keeps (a Minari dataset's). JSON
-        cannot mark sim_dt as not named, so the default 1/120 s reads as not named: the envs then
-        step at their 1/30 s, as they did for the params recorded (unless those named 1/120 s)."""
+        """SimParams from `to_dict`'s form, the one a JSON env spec keeps (a Minari dataset's):
+        `names_sim_dt` says whether its sim_dt was named (the envs step at their 1/30 s where it
+        was not). A dict without it (recorded before that field) reads a sim_dt of 1/120 s as not
+        named, as it was then read."""
         if not isinstance(fields, dict):
             raise TypeError(f"params must be a SimParams or a dict of its fields, got {type(fields).__name__}")
         keys = [key for key in fields if not isinstance(key, str)]
         if keys:
             raise TypeError(f"params: the field names must be str, got {keys!r}")
         check_fields("params", cls, fields)
-        named = {k: v for k, v in fields.items() if not (k == "sim_dt" and v == DEFAULT_SIM_DT)}
+        named = {k: v for k, v in fields.items() if k != "names_sim_dt"}
+        marked = fields.get("names_sim_dt")
+        if marked is not None and not is_bool(marked):
+            raise TypeError(f"params: names_sim_dt must be a bool, got {type(marked).__name__}")
+        if "sim_dt" in named and not (marked if marked is not None else named["sim_dt"] != DEFAULT_SIM_DT):
+            del named["sim_dt"]
         return cls(**named)
 
 
