@@ -37,6 +37,7 @@ CTRL_DT = 1.0 / 30.0  # s: control at 30 Hz, the rate a Wii Remote's reports are
 # params that do not name sim_dt keep this step (SimParams.names_sim_dt).
 ENV_SIM_PARAMS = SimParams(sim_dt=CTRL_DT)
 MAX_SUBSTEPS = 1000  # physics steps per control step at most: sim_dt >= CTRL_DT / 1000 in the envs
+SUBSTEP_TOLERANCE = 1e-6  # relative: how near a whole number of steps a named sim_dt must put a control step
 # Observed bulk velocity unit, m/s: the launch speed of a full toss, sqrt(2 g 0.10 m) = 1.40
 # m/s (Ko & Hu 2020, see SimParams.toss_lift), about what a slide across the pan reaches at
 # the max tilt (clipped to +-1 beyond).
@@ -73,10 +74,13 @@ def _env_params(params) -> SimParams:
         raise TypeError(f"params must be a SimParams, got {type(params).__name__}")
     if not params.names_sim_dt:
         return dataclasses.replace(params, sim_dt=CTRL_DT)
-    if CTRL_DT / params.sim_dt > MAX_SUBSTEPS + 0.5:
+    steps = CTRL_DT / params.sim_dt
+    # a float32 1/60 is 2 steps to 4e-8: room for a step given in single precision
+    if not (1 <= round(steps) <= MAX_SUBSTEPS and abs(steps - round(steps)) <= SUBSTEP_TOLERANCE * steps):
         raise ValueError(
-            f"params.sim_dt must be in [{CTRL_DT / MAX_SUBSTEPS:.3g}, 0.1] s in the envs (at most "
-            f"{MAX_SUBSTEPS} physics steps per 1/30 s control step), got {params.sim_dt!r}"
+            f"params.sim_dt must be the 1/30 s control step divided by a whole number n in 1..{MAX_SUBSTEPS} in "
+            f"the envs (1/30, 1/60, 1/120, ... s; the envs step 1/30 s whatever it is), got {params.sim_dt!r}"
+            f" ({steps:.7g} steps a control step)"
         )
     return params
 

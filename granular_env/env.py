@@ -63,7 +63,8 @@ class PanEnv(gym.Env):
     values are clipped; any int or float dtype, in either byte order, is taken as float64; a
     wrong shape or NaN raises ValueError, complex, bool, text or object values TypeError. One
     step is 1/30 s (one physics step of 1/30 s by default, whatever other SimParams field is
-    given; `params=SimParams(sim_dt=1/120)` runs four finer ones).
+    given; `params=SimParams(sim_dt=1/120)` runs four finer ones; a sim_dt that does not divide
+    1/30 s is refused).
 
     ## Observation Space
     `Dict("grid": Box(0, 4, (3, H, W), float32), "state": Box(-1, 1, (16,), float32))`.
@@ -288,18 +289,21 @@ MAX_WRAPPER_FRAMES = 24  # how far up the call stack a reset looks for the TimeL
 
 
 def enclosing_time_limit(env: gym.Env) -> int | None:
-    """max_episode_steps of the TimeLimit wrapper whose reset() is calling `env`'s, if any.
+    """The least max_episode_steps of the TimeLimit wrappers whose reset() is calling `env`'s, if
+    any: the episode is truncated at the first of them.
 
     gym.make(id, max_episode_steps=n) puts the limit in a TimeLimit around the env and tells
-    the env nothing (its spec says None); the time feature (OBS_TIME) must count to that n,
-    in the single env and in "sync"/"async" vector envs alike. The wrapper's reset is a
-    caller of this reset, so its frame is on the stack."""
+    the env nothing (its spec says None), and a TimeLimit a user wraps around gym.make(id) stands
+    outside the registered one; the time feature (OBS_TIME) must count to the limit that ends
+    the episode, in the single env and in "sync"/"async" vector envs alike. The wrappers' resets
+    are callers of this reset, so their frames are on the stack."""
     frame: Any = sys._getframe(1)
+    limits = []
     for _ in range(MAX_WRAPPER_FRAMES):
         if frame is None:
-            return None
+            break
         owner = frame.f_locals.get("self")
         if isinstance(owner, gym.wrappers.TimeLimit) and owner.unwrapped is env:
-            return int(owner._max_episode_steps)
+            limits.append(int(owner._max_episode_steps))
         frame = frame.f_back
-    return None
+    return min(limits, default=None)

@@ -144,7 +144,10 @@ def test_simparams_have_physical_ranges(field, value, message):
 @pytest.mark.parametrize("kwargs, message", [
     (dict(pour_volume=1e200), r"pour_volume must be a volume in \(0, 0.009718458\] m\^3"),
     (dict(pour_volume=0.0), r"pour_volume must be a volume in \(0, "),
-    (dict(params=SimParams(sim_dt=1e-300)), r"params.sim_dt must be in \[3.33e-05, 0.1\] s in the envs"),
+    (dict(params=SimParams(sim_dt=1e-300)), r"params.sim_dt must be the 1/30 s control step divided by a whole"),
+    # a step that does not divide 1/30 s changed the control step (2 of 1/45: 0.044 s, render_fps 22)
+    (dict(params=SimParams(sim_dt=1 / 45)), r"divided by a whole number n in 1..1000 .* \(1.5 steps a control step\)$"),
+    (dict(params=SimParams(sim_dt=0.1)), r"got 0.1 \(0.3333333 steps a control step\)$"),
     (dict(params="fast"), r"params must be a SimParams, got str"),
     (dict(task_options={"spill_penalty": 1e300}), r"spill_penalty must be a number in \[0, 1e\+06\]"),
     (dict(task_options={"spill_penalty": np.float32("nan")}), r"spill_penalty must be a number in"),
@@ -168,6 +171,49 @@ def test_the_envs_step_stays_one_30th_unless_sim_dt_is_named():
     assert named.substeps == 4 and named.sim.sim_params.sim_dt == 1 / 120 and named.ctrl_dt == pytest.approx(CTRL_DT)
     # the simulator itself keeps its own default step
     assert SimParams().sim_dt == 1 / 120 and not SimParams().names_sim_dt and SimParams(sim_dt=1 / 120).names_sim_dt
+    assert gym.make(GATHER, params=SimParams(sim_dt=np.float32(1 / 60))).unwrapped.core.substeps == 2
+
+
+@pytest.mark.parametrize("params, substeps", [(SimParams(sim_dt=1 / 120), 4), (SimParams(gravity=9.0), 1),
+                                              (SimParams(sim_dt=1 / 60), 2)])
+def test_an_env_made_again_from_its_json_spec_steps_as_the_recorded_one(params, substeps):
+    """A named sim_dt of 1/120 s (the env docstring's own example) read as not named from JSON: an
+    env made again from its spec, or by Minari's recover_environment(), stepped once at 1/30 s."""
+    from gymnasium.envs.registration import EnvSpec
+
+    def single(spec, **kwargs):
+        return gym.make(spec, **kwargs)
+
+    def vector(spec, **kwargs):
+        return gym.make_vec(spec, 2, vectorization_mode="vector_entry_point", **kwargs)
+
+    for make in (single, vector):
+        recorded = make(GATHER, params=params)
+        again = make(EnvSpec.from_json(recorded.spec.to_json()))
+        for env in (recorded, again):
+            core = env.unwrapped.core
+            assert core.substeps == substeps and core.sim.sim_params == recorded.unwrapped.core.sim.sim_params
+
+
+def test_a_params_dict_recorded_before_names_sim_dt_reads_1_120_as_not_named():
+    old = {key: value for key, value in SimParams(gravity=9.0).to_dict().items() if key != "names_sim_dt"}
+    assert old["sim_dt"] == 1 / 120
+    assert gym.make(GATHER, params=old).unwrapped.core.substeps == 1  # as it was recorded: the envs' 1/30 s
+    assert gym.make(GATHER, params={**old, "sim_dt": 1 / 60}).unwrapped.core.substeps == 2
+    with pytest.raises(TypeError, match="^params: names_sim_dt must be a bool, got str$"):
+        SimParams.from_dict({**old, "names_sim_dt": "yes"})
+
+
+def test_a_time_limit_wrapped_around_gym_make_ends_the_time_feature_at_its_own_limit():
+    """TimeLimit(gym.make(id), 7) truncated at 7 steps while state[9] counted to the registered 300."""
+    keep_going = {"terminate_on_success": False}
+    inner = gym.make(GATHER, max_episode_steps=50, task_options=keep_going)
+    for env, steps in ((gym.wrappers.TimeLimit(gym.make(GATHER, task_options=keep_going), 7), 7),
+                       (gym.wrappers.TimeLimit(inner, 400), 50)):
+        env.reset(seed=0)
+        for _ in range(steps):
+            obs, _, terminated, truncated, _ = env.step(np.zeros(3, dtype=np.float32))
+        assert truncated and not terminated and obs["state"][9] == 1.0
 
 
 # --- the episode length --------------------------------------------------------------------------
