@@ -65,7 +65,8 @@ def as_real_array(values: Any, name: str, dtype: Any = None) -> np.ndarray:
 
 def _env_params(params) -> SimParams:
     """The envs' SimParams: ENV_SIM_PARAMS by default; given params keep their fields, and
-    the envs' 1/30 s step unless they name sim_dt, which must leave at most MAX_SUBSTEPS steps."""
+    the envs' 1/30 s step unless they name sim_dt, which must divide it into a whole number of
+    steps, at most MAX_SUBSTEPS."""
     if params is None:
         return ENV_SIM_PARAMS
     if isinstance(params, dict):  # the JSON form of a recorded env spec

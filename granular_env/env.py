@@ -106,10 +106,10 @@ class PanEnv(gym.Env):
     discounted return (or pass task_options={"gamma": 1.0} for plain differences).
 
     ## Starting State
-    A seeded pour: the simulator's heap of a random amount (0.8-1.2 x `pour_volume`) at a
-    random spot, the pan level and at rest, and a seeded goal (Gather's bearing is redrawn
-    while the pour already fills half of its segment). `reset(options=...)` accepts
-    "volume" (m^3, exact pour), "heights" ((H, W) m), "pose" ((2,) rad) and, for Gather,
+    A seeded pour: the simulator's heap of a random amount (0.8-1.2 x `pour_volume`, at most the
+    pan's max_volume, 4 wall heights deep) at a random spot, the pan level and at rest, and a
+    seeded goal (Gather's bearing is redrawn while the pour already fills half of its segment).
+    `reset(options=...)` accepts "volume" (m^3, exact pour), "heights" ((H, W) m), "pose" ((2,) rad) and, for Gather,
     "target" ((y, x): the bearing, or with region="disk" the centre in pan radii); other
     names raise ValueError listing these. Every option is checked before anything changes:
     a refused reset leaves the env (its pans, materials and generator) as it was.
@@ -175,6 +175,7 @@ class PanEnv(gym.Env):
         self.core = PanCore(1, task=task, reuse_outputs=True, **kwargs)
         # a bare PanEnv(max_episode_steps=n) truncates by itself; else the TimeLimit gym.make adds does
         self._truncates = kwargs.get("max_episode_steps") is not None
+        self._own_limit = self.core.max_episode_steps if self._truncates else None
         self.task_name = task
         self.render_mode = render_mode
         self.observation_space = self.core.observation_space
@@ -203,10 +204,10 @@ class PanEnv(gym.Env):
         except Exception:
             self._np_random, self._np_random_seed, self.core.sim.rngs = saved
             raise
-        if not self._truncates:
-            limit = enclosing_time_limit(self)
-            if limit is not None and limit != self.core.max_episode_steps:
-                self.core.set_max_episode_steps(limit)
+        # the time feature counts to the first limit that ends the episode: its own, or a TimeLimit's
+        limit = min((n for n in (self._own_limit, enclosing_time_limit(self)) if n is not None), default=None)
+        if limit is not None and limit != self.core.max_episode_steps:
+            self.core.set_max_episode_steps(limit)
         self._reset_done = True
         self.core.evaluate_at_reset()
         _, info = self._info()

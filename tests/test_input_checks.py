@@ -209,7 +209,9 @@ def test_a_time_limit_wrapped_around_gym_make_ends_the_time_feature_at_its_own_l
     keep_going = {"terminate_on_success": False}
     inner = gym.make(GATHER, max_episode_steps=50, task_options=keep_going)
     for env, steps in ((gym.wrappers.TimeLimit(gym.make(GATHER, task_options=keep_going), 7), 7),
-                       (gym.wrappers.TimeLimit(inner, 400), 50)):
+                       (gym.wrappers.TimeLimit(inner, 400), 50),
+                       (gym.wrappers.TimeLimit(PanEnv(max_episode_steps=50, task_options=keep_going), 7), 7),
+                       (PanEnv(max_episode_steps=50, task_options=keep_going), 50)):
         env.reset(seed=0)
         for _ in range(steps):
             obs, _, terminated, truncated, _ = env.step(np.zeros(3, dtype=np.float32))

@@ -286,3 +286,29 @@ def test_simparams_from_a_dict_with_a_key_that_is_not_text_names_the_key():
 
     with pytest.raises(TypeError, match=r"^params: the field names must be str, got \[1\]$"):
         SimParams.from_dict({1: 2, "gravity": 9.8})
+
+
+def test_a_small_pan_takes_the_default_pour_up_to_its_max_volume():
+    """The default pour (5e-4 m^3) is more than a 3 x 3 pan's cap: PanSimulator(Pan.rectangle(3, 3))
+    was refused for a pour_volume it was never given."""
+    pan = Pan.rectangle(3, 3)
+    sim = PanSimulator(pan, seed=0)
+    assert sim.pour_volume == pan.max_volume < 5e-4
+    assert sim.volumes()["initial"][0] == pytest.approx(pan.max_volume, rel=1e-12)
+    assert PanSimulator(Pan.round(10)).pour_volume == 5e-4
+
+
+def test_simparams_pickled_before_names_sim_dt_was_a_field_keep_whether_sim_dt_was_named():
+    """A pickle made before the field holds no names_sim_dt (pickle sets the instance's dict, as
+    here): it read the class default False, and an env stepped once at 1/30 s for a named 1/120 s."""
+    import pickle
+
+    from granular_env.sim.params import SimParams
+
+    for params, named in ((SimParams(sim_dt=1 / 120), True), (SimParams(), False), (SimParams(sim_dt=1 / 60), True)):
+        state = dict(params.__dict__)
+        del state["names_sim_dt"]
+        old = SimParams.__new__(SimParams)
+        old.__setstate__(state)
+        assert old.names_sim_dt is named and pickle.loads(pickle.dumps(params)).names_sim_dt is named
+        assert PanEnv(params=old).core.substeps == (4 if params.sim_dt == 1 / 120 and named else 2 if named else 1)

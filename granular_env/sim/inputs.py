@@ -13,6 +13,7 @@ from ..checks import check_int, is_bool, is_real
 from ..pan import MAX_FILL_WALL_HEIGHTS, Pan
 from .collapse import SURFACES
 from .params import SimParams
+from .pour import DEFAULT_POUR_VOLUME
 from .step import COLLAPSE_MODES, TRANSPORTS
 
 
@@ -47,7 +48,8 @@ def _is_seed(seed) -> bool:
 
 
 def checked_options(pan, num_envs, transport, collapse, surface, params, pour_volume, track_tracer, seed=None):
-    """PanSimulator's options checked; returns (collapse, params) with their defaults filled in."""
+    """PanSimulator's options checked; returns (collapse, params, pour_volume) with their defaults
+    filled in (pour_volume: DEFAULT_POUR_VOLUME, or the pan's max_volume where that is less)."""
     if not isinstance(pan, Pan):
         raise TypeError(f"pan must be a Pan, got {type(pan).__name__}")
     check_int("num_envs", num_envs, 1)
@@ -65,10 +67,12 @@ def checked_options(pan, num_envs, transport, collapse, surface, params, pour_vo
         params = SimParams()
     if not isinstance(params, SimParams):
         raise TypeError(f"params must be a SimParams, got {type(params).__name__}")
+    if pour_volume is None:
+        pour_volume = min(DEFAULT_POUR_VOLUME, pan.max_volume)
     check_volume("pour_volume", pour_volume, pan.max_volume)
     if not is_bool(track_tracer):
         raise TypeError(f"track_tracer must be a bool (True or False), got {type(track_tracer).__name__}")
-    return collapse, params
+    return collapse, params, float(pour_volume)
 
 
 def real_array(values, name: str) -> np.ndarray:

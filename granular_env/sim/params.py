@@ -120,7 +120,7 @@ class SimParams:
     # Whether sim_dt was given (False: the default 1/120 s, which the envs replace by their 1/30
     # s). A field, not only sim_dt's type, so the dict form (`to_dict`, dataclasses.asdict, the
     # JSON env spec a Minari dataset keeps) tells a default 1/120 s from a named one.
-    names_sim_dt: bool = field(init=False, default=False)
+    names_sim_dt: bool = field(init=False, default=False, repr=False)
 
     def __post_init__(self):
         for key, (lo, lo_closed, hi, hi_closed) in _RANGES.items():
@@ -138,6 +138,12 @@ class SimParams:
         for key, high in _INT_RANGES.items():
             value = getattr(self, key)
             object.__setattr__(self, key, check_int(f"SimParams.{key}", value, 1, high))
+        object.__setattr__(self, "names_sim_dt", type(self.sim_dt) is not DefaultStep)
+
+    def __setstate__(self, state: dict) -> None:
+        """Unpickling: names_sim_dt from sim_dt's type, which a pickle made before the field keeps."""
+        for key, value in state.items():
+            object.__setattr__(self, key, value)
         object.__setattr__(self, "names_sim_dt", type(self.sim_dt) is not DefaultStep)
 
     def to_dict(self) -> dict:
@@ -159,8 +165,12 @@ class SimParams:
         marked = fields.get("names_sim_dt")
         if marked is not None and not is_bool(marked):
             raise TypeError(f"params: names_sim_dt must be a bool, got {type(marked).__name__}")
-        if "sim_dt" in named and not (marked if marked is not None else named["sim_dt"] != DEFAULT_SIM_DT):
-            del named["sim_dt"]
+        step = named.get("sim_dt", DEFAULT_SIM_DT)
+        if marked is None:  # a dict recorded before the field: 1/120 s was read as not named
+            marked = step != DEFAULT_SIM_DT
+        elif not marked and step != DEFAULT_SIM_DT:
+            raise ValueError(f"params: names_sim_dt is False (the default step, 1/120 s), but sim_dt is {step!r}")
+        named["sim_dt"] = float(step) if marked else DEFAULT_SIM_DT
         return cls(**named)
 
 

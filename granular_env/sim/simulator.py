@@ -24,7 +24,7 @@ from .inputs import checked_heights, checked_options, checked_poses, checked_pou
 from .packed import FLOW_STATE, STATE_ROW
 from .params import NUM_PARAMS, SimParams, pack_params
 from .plate import Plate, far_rim, plate_facing_wall, plate_geometry
-from .pour import DEFAULT_POUR_VOLUME, POUR_AMOUNT_RANGE, pour_cells, pour_mound
+from .pour import POUR_AMOUNT_RANGE, pour_cells, pour_mound
 from .readouts import (  # noqa: F401 (re-exported: env.py, tasks.py)
     NUM_TOTALS,
     TOTAL_AIRBORNE,
@@ -93,12 +93,12 @@ class PanSimulator:
         collapse: str | None = None,
         surface: str = "cone",
         params: SimParams | None = None,
-        pour_volume: float = DEFAULT_POUR_VOLUME,
+        pour_volume: float | None = None,
         plate: Plate | None = None,
         track_tracer: bool = True,
         transport: str = "flow",
     ):
-        collapse, params = checked_options(
+        collapse, params, pour_volume = checked_options(
             pan, num_envs, transport, collapse, surface, params, pour_volume, track_tracer, seed
         )
         self.pan = pan

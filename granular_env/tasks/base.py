@@ -49,8 +49,9 @@ from ..observation import (
 )
 from ..pan import Pan
 from ..sim.layout import Layout
+from ..sim.pour import DEFAULT_POUR_VOLUME
 from ..sim.readouts import SUM_AIRBORNE, SUM_HEIGHTS, SUM_SQUARES  # noqa: F401 (re-exported: the tasks)
-from ..sim.simulator import DEFAULT_POUR_VOLUME, serial_and_parallel, weighted_sums
+from ..sim.simulator import serial_and_parallel, weighted_sums
 
 DEFAULT_SPILL_PENALTY = 10.0  # reward lost for spilling the whole initial volume (tuned)
 DEFAULT_SUCCESS_BONUS = 10.0  # reward for succeeding: >= the largest dense term (a whole spill)
