@@ -44,7 +44,7 @@ def test_without_evaluation_train_txt_says_why_there_is_no_curve(tmp_path, capsy
                           (["--checkpoint-freq", "0"], "--checkpoint-freq must be >= 1 env step, got 0"),
                           (["--hp", "bogus=1"], "--hp: hyperparameters ['bogus'] are not PPO's; allowed: ["),
                           (["--hp", "n_steps=0"], "--hp: hyperparameter n_steps must be an int >= 1, got 0"),
-                          (["--hp", "n_epochs=2.5"], "--hp: hyperparameter n_epochs must be an int >= 1, got float")):
+                          (["--hp", "n_epochs=2.5"], "--hp: hyperparameter n_epochs must be an int >= 1, got 2.5")):
         with pytest.raises(SystemExit) as exited:
             train.main([*SHORT, *argv])
         assert exited.value.code == 2 and message in capsys.readouterr().err
@@ -80,24 +80,33 @@ def test_hyperparameter_values_outside_what_sb3_takes_are_refused_by_name():
     """n_steps=0 or learning_rate=nan ended in SB3's or torch's own errors mid-construction; the
     file's own tables and the forms SB3 takes besides numbers (None, schedules, SAC's 'auto')
     still pass."""
-    from agents.sb3.hyperparameters import file_hyperparameters
+    from agents.sb3.hyperparameters import constructor_arguments, file_hyperparameters
     from agents.sb3.training import check_hyperparameters
 
     for algo in ("ppo", "sac"):
         for task in (None, "gather", "spread", "toss", "serve"):
             check_hyperparameters(algo, file_hyperparameters(algo, task))
-    check_hyperparameters("ppo", {"target_kl": None, "clip_range": lambda progress: 0.1 * progress, "gamma": 1})
+    check_hyperparameters("ppo", {"target_kl": None, "clip_range": lambda progress: 0.1 * progress, "gamma": 1,
+                                  "learning_rate": 0, "batch_size": 1, "normalize_advantage": False})
     check_hyperparameters("sac", {"ent_coef": "auto_0.1", "train_freq": (1, "episode"), "gradient_steps": -1})
+    check_hyperparameters("sac", {"ent_coef": 0.0, "gradient_steps": 0, "learning_starts": 1e4, "target_entropy": -2})
+    # a whole number written as a float (--hp learning_starts=1e4) reaches SB3 as that int
+    assert constructor_arguments({"learning_starts": 1e4, "rollout_samples": 2e3, "learning_rate": 1.0}, 32) == {
+        "learning_starts": 10000, "n_steps": 62, "learning_rate": 1.0}
     for algo, given, error, message in (
         ("ppo", {"n_steps": 0}, ValueError, "n_steps must be an int >= 1, got 0"),
-        ("ppo", {"learning_rate": float("nan")}, ValueError, "learning_rate must be a finite number > 0, got nan"),
+        ("ppo", {"learning_rate": float("nan")}, ValueError, "learning_rate must be a finite number >= 0, got nan"),
         ("ppo", {"learning_rate": "lin_x"}, ValueError, "learning_rate must be a number or 'lin_<start>'"),
-        ("ppo", {"batch_size": 1}, ValueError, "batch_size must be an int >= 2, got 1"),
+        ("ppo", {"batch_size": 1}, ValueError, "batch_size must be >= 2 where advantages are normalised"),
+        ("ppo", {"n_epochs": 2.5}, TypeError, "n_epochs must be an int >= 1, got 2.5"),
+        ("ppo", {"ent_coef": "auto"}, TypeError, "ent_coef must be a finite number >= 0, got str"),  # SAC's form
+        ("sac", {"ent_coef": "bogus"}, ValueError, "ent_coef must be a number >= 0, 'auto' or 'auto_<start>'"),
+        ("sac", {"train_freq": [1, "step"]}, TypeError, "train_freq must be an int >= 1 or a tuple (n >= 1, 'step'"),
         ("ppo", {"gamma": 1.5}, ValueError, "gamma must be a finite number >= 0 and <= 1, got 1.5"),
         ("ppo", {"n_steps": True}, TypeError, "n_steps must be an int >= 1, got bool"),
         ("ppo", {"clip_range_vf": 0.0}, ValueError, "clip_range_vf must be a finite number > 0, got 0.0"),
         ("sac", {"tau": 0}, ValueError, "tau must be a finite number > 0 and <= 1, got 0"),
-        ("sac", {"gradient_steps": 0}, ValueError, "gradient_steps must be -1 (as many as env steps) or >= 1"),
+        ("sac", {"gradient_steps": -2}, ValueError, "gradient_steps must be an int >= -1, got -2"),
         ("sac", {"buffer_size": "big"}, TypeError, "buffer_size must be an int >= 1, got str"),
     ):
         full = message if "lin_<start>" in message else f"hyperparameter {message}"

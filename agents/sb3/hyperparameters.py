@@ -49,29 +49,29 @@ def _schedule(key: str, value: str) -> Any:
 
 
 # The numeric hyperparameters' allowed values: (int?, low, low included, high); high is included.
-# From SB3's documented meanings and its own checks (ppo.py asserts batch_size > 1 and n_steps x
-# num_envs > 1; clip_range_vf > 0): outside them SB3 or torch fails mid-construction or the
-# run learns nothing (learning_rate nan). None is taken where SB3 takes it (the "or None" keys).
+# From SB3's documented meanings and its own checks (ppo.py asserts n_steps x num_envs > 1, and
+# batch_size > 1 where it normalises advantages; clip_range_vf > 0): outside them SB3 or torch
+# fails mid-construction or mid-run, or the run learns nothing (learning_rate nan). None is taken
+# where SB3 takes it (TAKES_NONE), a function (a schedule) wherever SB3 calls one, and a whole
+# number given as a float (1e4 from --hp) as that int (`constructor_arguments`).
 _ANY = (False, -math.inf, False, math.inf)
 _PROBABILITY = (False, 0.0, True, 1.0)
-_POSITIVE = (False, 0.0, False, math.inf)
 _NON_NEGATIVE = (False, 0.0, True, math.inf)
+_POSITIVE = (False, 0.0, False, math.inf)
 _COUNT = (True, 1, True, math.inf)
+_FROM_MINUS_ONE = (True, -1, True, math.inf)
 VALUE_RANGES = {
-    "ppo": {"learning_rate": _POSITIVE, "n_steps": _COUNT, "batch_size": (True, 2, True, math.inf),
-            "n_epochs": _COUNT, "gamma": _PROBABILITY, "gae_lambda": _PROBABILITY, "clip_range": _POSITIVE,
-            "clip_range_vf": _POSITIVE, "ent_coef": _NON_NEGATIVE, "vf_coef": _NON_NEGATIVE,
-            "max_grad_norm": _POSITIVE, "target_kl": _POSITIVE, "sde_sample_freq": (True, -1, True, math.inf),
-            "stats_window_size": _COUNT, "rollout_samples": _COUNT},
-    "sac": {"learning_rate": _POSITIVE, "buffer_size": _COUNT, "learning_starts": (True, 0, True, math.inf),
+    "ppo": {"learning_rate": _NON_NEGATIVE, "n_steps": _COUNT, "batch_size": _COUNT, "n_epochs": _COUNT,
+            "gamma": _PROBABILITY, "gae_lambda": _PROBABILITY, "clip_range": _POSITIVE, "clip_range_vf": _POSITIVE,
+            "ent_coef": _NON_NEGATIVE, "vf_coef": _NON_NEGATIVE, "max_grad_norm": _POSITIVE, "target_kl": _POSITIVE,
+            "sde_sample_freq": _FROM_MINUS_ONE, "stats_window_size": _COUNT, "rollout_samples": _COUNT},
+    "sac": {"learning_rate": _NON_NEGATIVE, "buffer_size": _COUNT, "learning_starts": (True, 0, True, math.inf),
             "batch_size": _COUNT, "tau": (False, 0.0, False, 1.0), "gamma": _PROBABILITY, "train_freq": _COUNT,
-            "gradient_steps": (True, -1, True, math.inf), "ent_coef": _POSITIVE, "target_update_interval": _COUNT,
-            "target_entropy": _ANY, "sde_sample_freq": (True, -1, True, math.inf), "stats_window_size": _COUNT},
+            "gradient_steps": _FROM_MINUS_ONE, "ent_coef": _NON_NEGATIVE, "target_update_interval": _COUNT,
+            "target_entropy": _ANY, "sde_sample_freq": _FROM_MINUS_ONE, "stats_window_size": _COUNT},
 }  # fmt: skip
 TAKES_NONE = frozenset({"clip_range_vf", "target_kl"})
-# non-numeric forms SB3 takes, left to it: schedules (functions; "lin_<start>" is checked here),
-# SAC's "auto" / "auto_<start>" entropy terms and its (frequency, unit) train_freq
-_OTHER_FORMS = {"ent_coef": str, "target_entropy": str, "train_freq": tuple}
+INT_KEYS = frozenset(key for ranges in VALUE_RANGES.values() for key, (int_only, *_) in ranges.items() if int_only)
 
 
 def _allowed(int_only: bool, low: float, low_in: bool, high: float) -> str:
@@ -81,8 +81,46 @@ def _allowed(int_only: bool, low: float, low_in: bool, high: float) -> str:
     return f"{kind} {'>=' if low_in else '>'} {low:g}" + ("" if high == math.inf else f" and <= {high:g}")
 
 
-def _in_range(value: float, int_only: bool, low: float, low_in: bool, high: float) -> bool:
-    return math.isfinite(value) and (value >= low if low_in else value > low) and value <= high
+def _is_whole(value: Any) -> bool:
+    """An int, or a real number that is one (1e4 as --hp writes it), not a bool."""
+    return is_int(value) or (is_real(value) and math.isfinite(value) and float(value).is_integer())
+
+
+def _check_number(key: str, value: Any, int_only: bool, low: float, low_in: bool, high: float) -> None:
+    allowed = _allowed(int_only, low, low_in, high)
+    if is_bool(value) or not (_is_whole(value) if int_only else is_real(value)):
+        got = type(value).__name__ if is_bool(value) or not is_real(value) else repr(value)
+        raise TypeError(f"hyperparameter {key} must be {allowed}, got {got}")
+    if not (math.isfinite(value) and (value >= low if low_in else value > low) and value <= high):
+        raise ValueError(f"hyperparameter {key} must be {allowed}, got {value!r}")
+
+
+def _check_sac_form(key: str, value: Any) -> bool:
+    """Whether `value` is one of SAC's non-numeric forms of `key`, checked: ent_coef "auto" or
+    "auto_<start>" (start > 0), target_entropy "auto", train_freq (n >= 1, "step" or "episode")."""
+    if key == "ent_coef" and isinstance(value, str):
+        head, _, start = value.partition("_")
+        if head != "auto" or (start and not (_number(start) > 0 and math.isfinite(_number(start)))):
+            raise ValueError(f"hyperparameter ent_coef must be a number >= 0, 'auto' or 'auto_<start>', got {value!r}")
+        return True
+    if key == "target_entropy" and isinstance(value, str):
+        if value != "auto":
+            raise ValueError(f"hyperparameter target_entropy must be a number or 'auto', got {value!r}")
+        return True
+    if key == "train_freq" and not is_real(value):
+        if not (isinstance(value, tuple) and len(value) == 2 and is_int(value[0]) and value[0] >= 1
+                and value[1] in ("step", "episode")):  # fmt: skip
+            raise TypeError(f"hyperparameter train_freq must be an int >= 1 or a tuple (n >= 1, 'step' or 'episode'), "
+                            f"got {value!r}")  # fmt: skip
+        return True
+    return False
+
+
+def _number(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        return math.nan
 
 
 def check_hyperparameter_values(algo: str, hyperparameters: dict) -> None:
@@ -95,16 +133,11 @@ def check_hyperparameter_values(algo: str, hyperparameters: dict) -> None:
             continue
         if key in SCHEDULED and isinstance(value, str):
             linear_start(key, value)
-            continue
-        if isinstance(value, _OTHER_FORMS.get(key, ())):
-            continue
-        int_only = ranges[key][0]
-        if is_bool(value) or not (is_int(value) if int_only else is_real(value)):
-            raise TypeError(f"hyperparameter {key} must be {_allowed(*ranges[key])}, got {type(value).__name__}")
-        if not _in_range(value, *ranges[key]):
-            raise ValueError(f"hyperparameter {key} must be {_allowed(*ranges[key])}, got {value!r}")
-        if algo == "sac" and key == "gradient_steps" and value == 0:
-            raise ValueError("hyperparameter gradient_steps must be -1 (as many as env steps) or >= 1, got 0")
+        elif not (algo == "sac" and _check_sac_form(key, value)):
+            _check_number(key, value, *ranges[key])
+    if algo == "ppo" and hyperparameters.get("batch_size") == 1 and hyperparameters.get("normalize_advantage", True):
+        raise ValueError("hyperparameter batch_size must be >= 2 where advantages are normalised "
+                         "(normalize_advantage, SB3's default), got 1")  # fmt: skip
 
 
 @functools.cache
@@ -132,7 +165,7 @@ def constructor_arguments(table: dict, num_envs: int) -> dict:
     """A table in the file's terms (the file's own, or train()'s `hyperparameters=`) as SB3's
     constructor takes it: "lin_<start>" schedules as functions, and PPO's `rollout_samples` as
     n_steps = max(16, rollout_samples // num_envs)."""
-    params = dict(table)
+    params: dict[str, Any] = {k: int(v) if k in INT_KEYS and _is_whole(v) else v for k, v in table.items()}
     for key in SCHEDULED:
         if isinstance(params.get(key), str):
             params[key] = _schedule(key, params[key])
