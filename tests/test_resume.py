@@ -185,3 +185,22 @@ def test_a_fresh_run_into_a_used_folder_moves_the_earlier_runs_outputs_aside(tmp
     _train(run, resume=run / "model.zip")  # back into its own folder: nothing moves
     assert not (run / "earlier-3").exists() and sorted(path.name for path in run.iterdir()) == kept
     assert [row[0] for row in read_curve_csv(run / "eval_curve.csv", 10**9)] == [256, 512]
+
+
+def test_a_resume_through_a_link_to_a_runs_model_moves_nothing_of_that_run(tmp_path):
+    """made_run_dir took a link's own folder for the run's: a resume from latest.zip -> run/model.zip
+    into run/ moved run/model.zip aside, and SB3 then failed to load it."""
+    from agents.sb3.curves import ResumeFolderError, made_run_dir
+
+    run = tmp_path / "run"
+    (run / "tb").mkdir(parents=True)
+    for name in ("model.zip", "train.txt"):
+        (run / name).write_text(name)
+    (tmp_path / "latest.zip").symlink_to(run / "model.zip")
+    assert made_run_dir(run, "x", tmp_path / "latest.zip", 100) == run
+    assert sorted(path.name for path in run.iterdir()) == ["model.zip", "tb", "train.txt"]
+    # a model inside the outputs a run would move aside is refused before anything moves
+    (run / "tb" / "old.zip").write_text("old")
+    with pytest.raises(ResumeFolderError, match=r"lies among the earlier run's outputs in"):
+        made_run_dir(run, "x", run / "tb" / "old.zip", 100)
+    assert sorted(path.name for path in run.iterdir()) == ["model.zip", "tb", "train.txt"]

@@ -217,11 +217,15 @@ def made_run_dir(run_dir: str | Path | None, name: str, resume: str | Path | Non
     nothing of the earlier one is lost."""
     path = Path(run_dir) if run_dir is not None else Path("runs") / name
     if resume is not None:
+        resume = Path(resume).resolve()  # a link to a run's model: that run's folder
         check_resume_folder(resume, path, steps)
-        if path.resolve() == earlier_run_dir(resume).resolve():
+        if path.resolve() == earlier_run_dir(resume):
             path.mkdir(parents=True, exist_ok=True)
             return path
-    earlier = [path / item for item in RUN_OUTPUTS if (path / item).exists()]
+    earlier = [path / item for item in RUN_OUTPUTS if (path / item).exists() or (path / item).is_symlink()]
+    if resume is not None and any(resume.is_relative_to(item.resolve()) for item in earlier):
+        raise ResumeFolderError(f"resume: {str(resume)!r} lies among the earlier run's outputs in {str(path)!r}, "
+                                "which this run would move aside: resume into that run's own folder, or another")
     if earlier:
         k = 1
         while (path / f"earlier-{k}").exists():
