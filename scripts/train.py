@@ -127,7 +127,7 @@ def main(argv=None) -> int:
 
     hyperparameters = numbers(args.hp, "--hp")
     try:
-        check_hyperparameters(args.algo, hyperparameters)
+        check_hyperparameters(args.algo, hyperparameters, args.num_envs)
     except (TypeError, ValueError) as exc:
         parser.error(f"--hp: {exc}")
     warm_start_kwargs = numbers(args.ws, "--ws")

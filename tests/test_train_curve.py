@@ -44,7 +44,9 @@ def test_without_evaluation_train_txt_says_why_there_is_no_curve(tmp_path, capsy
                           (["--checkpoint-freq", "0"], "--checkpoint-freq must be >= 1 env step, got 0"),
                           (["--hp", "bogus=1"], "--hp: hyperparameters ['bogus'] are not PPO's; allowed: ["),
                           (["--hp", "n_steps=0"], "--hp: hyperparameter n_steps must be an int >= 1, got 0"),
-                          (["--hp", "n_epochs=2.5"], "--hp: hyperparameter n_epochs must be an int >= 1, got 2.5")):
+                          (["--hp", "n_epochs=2.5"], "--hp: hyperparameter n_epochs must be an int >= 1, got 2.5"),
+                          (["--num-envs", "1", "--hp", "n_steps=1"],
+                           "--hp: hyperparameter n_steps x num_envs must be >= 2 (SB3's rollout), got 1 x 1")):
         with pytest.raises(SystemExit) as exited:
             train.main([*SHORT, *argv])
         assert exited.value.code == 2 and message in capsys.readouterr().err
@@ -58,7 +60,8 @@ def test_train_refuses_bad_arguments_before_making_its_run_folder(tmp_path):
                             (dict(eval_freq=0), r"eval_freq must be an int >= 1 \(env steps\), got 0"),
                             (dict(eval_episodes=-1), "eval_episodes must be an int >= 0, got -1"),
                             (dict(num_envs=0), "num_envs must be an int >= 1, got 0"),
-                            (dict(hyperparameters={"bogus": 1}), r"\['bogus'\] are not PPO's")):  # fmt: skip
+                            (dict(hyperparameters={"bogus": 1}), r"\['bogus'\] are not PPO's"),
+                            (dict(num_envs=1, hyperparameters={"n_steps": 1}), "n_steps x num_envs")):  # fmt: skip
         with pytest.raises(ValueError, match=message):
             train_api("gather", "ppo", 256, run_dir=run, **kwargs)
         assert not run.exists()

@@ -16,7 +16,7 @@ from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
 from agents.video import record_video
 from granular_env import ENV_IDS
-from granular_env.checks import check_int, keywords_not_taken
+from granular_env.checks import check_int, is_int, keywords_not_taken
 
 from .checks import ALGOS, MAX_SEED, check_task
 from .curriculum import CURRICULUM_CSV, SuccessCurriculum, curriculum_arguments, read_curriculum_csv
@@ -126,7 +126,7 @@ def _check_train_args(
     check_int("seed", seed, 0, MAX_SEED, note=" (SB3 seeds numpy's legacy generator with it)")
     check_int("timesteps", timesteps, 1)
     check_int("num_envs", num_envs, 1)
-    check_hyperparameters(algo, hyperparameters or {})
+    check_hyperparameters(algo, hyperparameters or {}, num_envs)
     check_callback_counts(checkpoint_freq, eval_freq, eval_episodes)
     if warm_start is not None:
         if warm_start != "heuristic":
@@ -146,16 +146,20 @@ SET_BY_TRAIN = frozenset({"self", "policy", "env", "seed", "device", "tensorboar
                           "_init_setup_model"})  # fmt: skip
 
 
-def check_hyperparameters(algo: str, hyperparameters: dict) -> None:
+def check_hyperparameters(algo: str, hyperparameters: dict, num_envs: int | None = None) -> None:
     """ValueError naming the `hyperparameters` that are not the SB3 `algo` constructor's own
     (train() sets the policy, env, seed, device, logging and policy_kwargs) nor the file's
-    rollout_samples (PPO), and the allowed ones; then their values (`check_hyperparameter_values`)."""
+    rollout_samples (PPO), and the allowed ones; then their values (`check_hyperparameter_values`),
+    and with `num_envs` PPO's rollout: SB3 asserts n_steps x num_envs > 1."""
     cls = ALGO_CLASSES[algo]
     own = {"rollout_samples"} if algo == "ppo" else set()
     unknown, allowed = keywords_not_taken(hyperparameters, cls.__init__, SET_BY_TRAIN, own)
     if unknown:
         raise ValueError(f"hyperparameters {unknown} are not {cls.__name__}'s; allowed: {allowed}")
     check_hyperparameter_values(algo, hyperparameters)
+    n_steps = constructor_arguments(hyperparameters, num_envs or 1).get("n_steps") if algo == "ppo" else None
+    if num_envs is not None and is_int(n_steps) and n_steps * num_envs < 2:
+        raise ValueError(f"hyperparameter n_steps x num_envs must be >= 2 (SB3's rollout), got {n_steps} x {num_envs}")
 
 
 def _run_folder(run_dir: str | Path | None, name: str, resume: str | Path | None) -> Path:
