@@ -286,6 +286,11 @@ def test_simparams_from_a_dict_with_a_key_that_is_not_text_names_the_key():
 
     with pytest.raises(TypeError, match=r"^params: the field names must be str, got \[1\]$"):
         SimParams.from_dict({1: 2, "gravity": 9.8})
+    for step in ("0.01", None, [0.01], True):  # the constructor's own check, not a float() of it
+        with pytest.raises(TypeError, match="^SimParams.sim_dt must be a number, got "):
+            SimParams.from_dict({"sim_dt": step, "names_sim_dt": True})
+    with pytest.raises(TypeError, match="^SimParams.sim_dt must be a number, got str$"):
+        SimParams.from_dict({"sim_dt": "0.01"})
 
 
 def test_a_small_pan_takes_the_default_pour_up_to_its_max_volume():

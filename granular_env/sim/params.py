@@ -170,7 +170,9 @@ class SimParams:
             marked = step != DEFAULT_SIM_DT
         elif not marked and step != DEFAULT_SIM_DT:
             raise ValueError(f"params: names_sim_dt is False (the default step, 1/120 s), but sim_dt is {step!r}")
-        named["sim_dt"] = float(step) if marked else DEFAULT_SIM_DT
+        # named: a plain float where it is the default's value (a DefaultStep is not named); any
+        # other value goes to the constructor as given, which checks it
+        named["sim_dt"] = (float(step) if type(step) is DefaultStep else step) if marked else DEFAULT_SIM_DT
         return cls(**named)
 
 
