@@ -199,6 +199,14 @@ def test_a_resume_through_a_link_to_a_runs_model_moves_nothing_of_that_run(tmp_p
     (tmp_path / "latest.zip").symlink_to(run / "model.zip")
     assert made_run_dir(run, "x", tmp_path / "latest.zip", 100) == run
     assert sorted(path.name for path in run.iterdir()) == ["model.zip", "tb", "train.txt"]
+    # a run whose own outputs are links (a model kept on another disk) resumes in its own folder
+    store = tmp_path / "store"
+    store.mkdir()
+    (store / "model.zip").write_text("model")
+    linked = tmp_path / "linked"
+    linked.mkdir()
+    (linked / "model.zip").symlink_to(store / "model.zip")
+    assert made_run_dir(linked, "x", linked / "model.zip", 100) == linked and not (linked / "earlier-1").exists()
     # a model inside the outputs a run would move aside is refused before anything moves
     (run / "tb" / "old.zip").write_text("old")
     with pytest.raises(ResumeFolderError, match=r"lies among the earlier run's outputs in"):

@@ -92,6 +92,7 @@ def test_hyperparameter_values_outside_what_sb3_takes_are_refused_by_name():
     check_hyperparameters("ppo", {"target_kl": None, "clip_range": lambda progress: 0.1 * progress, "gamma": 1,
                                   "learning_rate": 0, "batch_size": 1, "normalize_advantage": False})
     check_hyperparameters("sac", {"ent_coef": "auto_0.1", "train_freq": (1, "episode"), "gradient_steps": -1})
+    check_hyperparameters("ppo", {"n_steps": 1, "batch_size": 1, "normalize_advantage": False}, num_envs=1)  # SB3 runs
     check_hyperparameters("sac", {"ent_coef": 0.0, "gradient_steps": 0, "learning_starts": 1e4, "target_entropy": -2})
     # a whole number written as a float (--hp learning_starts=1e4) reaches SB3 as that int
     assert constructor_arguments({"learning_starts": 1e4, "rollout_samples": 2e3, "learning_rate": 1.0}, 32) == {
@@ -104,6 +105,7 @@ def test_hyperparameter_values_outside_what_sb3_takes_are_refused_by_name():
         ("ppo", {"n_epochs": 2.5}, TypeError, "n_epochs must be an int >= 1, got 2.5"),
         ("ppo", {"ent_coef": "auto"}, TypeError, "ent_coef must be a finite number >= 0, got str"),  # SAC's form
         ("sac", {"ent_coef": "bogus"}, ValueError, "ent_coef must be a number >= 0, 'auto' or 'auto_<start>'"),
+        ("sac", {"ent_coef": "auto_"}, ValueError, "ent_coef must be a number >= 0, 'auto' or 'auto_<start>'"),
         ("sac", {"train_freq": [1, "step"]}, TypeError, "train_freq must be an int >= 1 or a tuple (n >= 1, 'step'"),
         ("ppo", {"gamma": 1.5}, ValueError, "gamma must be a finite number >= 0 and <= 1, got 1.5"),
         ("ppo", {"n_steps": True}, TypeError, "n_steps must be an int >= 1, got bool"),

@@ -217,13 +217,17 @@ def made_run_dir(run_dir: str | Path | None, name: str, resume: str | Path | Non
     nothing of the earlier one is lost."""
     path = Path(run_dir) if run_dir is not None else Path("runs") / name
     if resume is not None:
-        resume = Path(resume).resolve()  # a link to a run's model: that run's folder
+        # the folder it came from, as named (a run's own outputs may be links) or through a link
+        # to a run's model
+        named_as = (Path(resume), Path(resume).resolve())
+        own = [given for given in named_as if earlier_run_dir(given).resolve() == path.resolve()]
+        resume = own[0] if own else Path(resume).resolve()
         check_resume_folder(resume, path, steps)
-        if path.resolve() == earlier_run_dir(resume):
+        if own:
             path.mkdir(parents=True, exist_ok=True)
             return path
     earlier = [path / item for item in RUN_OUTPUTS if (path / item).exists() or (path / item).is_symlink()]
-    if resume is not None and any(resume.is_relative_to(item.resolve()) for item in earlier):
+    if resume is not None and any(Path(resume).is_relative_to(item.resolve()) for item in earlier):
         raise ResumeFolderError(f"resume: {str(resume)!r} lies among the earlier run's outputs in {str(path)!r}, "
                                 "which this run would move aside: resume into that run's own folder, or another")
     if earlier:

@@ -99,8 +99,8 @@ def _check_sac_form(key: str, value: Any) -> bool:
     """Whether `value` is one of SAC's non-numeric forms of `key`, checked: ent_coef "auto" or
     "auto_<start>" (start > 0), target_entropy "auto", train_freq (n >= 1, "step" or "episode")."""
     if key == "ent_coef" and isinstance(value, str):
-        head, _, start = value.partition("_")
-        if head != "auto" or (start and not (_number(start) > 0 and math.isfinite(_number(start)))):
+        head, sep, start = value.partition("_")
+        if head != "auto" or (sep and not (_number(start) > 0 and math.isfinite(_number(start)))):
             raise ValueError(f"hyperparameter ent_coef must be a number >= 0, 'auto' or 'auto_<start>', got {value!r}")
         return True
     if key == "target_entropy" and isinstance(value, str):

@@ -150,7 +150,7 @@ def check_hyperparameters(algo: str, hyperparameters: dict, num_envs: int | None
     """ValueError naming the `hyperparameters` that are not the SB3 `algo` constructor's own
     (train() sets the policy, env, seed, device, logging and policy_kwargs) nor the file's
     rollout_samples (PPO), and the allowed ones; then their values (`check_hyperparameter_values`),
-    and with `num_envs` PPO's rollout: SB3 asserts n_steps x num_envs > 1."""
+    and with `num_envs` PPO's rollout: SB3 asserts n_steps x num_envs > 1 where it normalises advantages."""
     cls = ALGO_CLASSES[algo]
     own = {"rollout_samples"} if algo == "ppo" else set()
     unknown, allowed = keywords_not_taken(hyperparameters, cls.__init__, SET_BY_TRAIN, own)
@@ -158,7 +158,8 @@ def check_hyperparameters(algo: str, hyperparameters: dict, num_envs: int | None
         raise ValueError(f"hyperparameters {unknown} are not {cls.__name__}'s; allowed: {allowed}")
     check_hyperparameter_values(algo, hyperparameters)
     n_steps = constructor_arguments(hyperparameters, num_envs or 1).get("n_steps") if algo == "ppo" else None
-    if num_envs is not None and is_int(n_steps) and n_steps * num_envs < 2:
+    normalised = hyperparameters.get("normalize_advantage", True)  # SB3 asserts a rollout of 2 only for it
+    if num_envs is not None and is_int(n_steps) and n_steps * num_envs < 2 and normalised:
         raise ValueError(f"hyperparameter n_steps x num_envs must be >= 2 (SB3's rollout), got {n_steps} x {num_envs}")
 
 
