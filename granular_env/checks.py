@@ -1,6 +1,6 @@
 """The argument checks the env and the agents share: what counts as a bool, an integer or a real
-number, one message for an integer out of its range, the keywords a function does not take,
-and one message for a dict that is not a dataclass's fields."""
+number (and an array of real numbers), one message for an integer out of its range, the keywords
+a function does not take, and one message for a dict that is not a dataclass's fields."""
 
 from __future__ import annotations
 
@@ -35,6 +35,21 @@ def check_int(name: str, value: Any, low: int, high: int | None = None, note: st
         allowed = f"an int >= {low}" if high is None else f"an int in {low}..{high}"
         raise ValueError(f"{name} must be {allowed}{note}, got {value!r}")
     return int(value)
+
+
+def as_real_array(values: Any, name: str, dtype: Any = None) -> np.ndarray:
+    """`values` as an array of real numbers in native byte order (cast to `dtype` when given, else
+    float32/float64 kept and other dtypes cast to float64); TypeError naming `name` for complex,
+    bool, text or object values, which would otherwise be cast with a warning or not at all."""
+    a = np.asarray(values)
+    if a.dtype.kind not in "iuf":
+        kind = {"c": "complex", "b": "bool", "U": "text", "S": "bytes", "O": "object"}.get(a.dtype.kind, "")
+        raise TypeError(f"{name} must hold real numbers (an int or float dtype), got {kind} dtype {a.dtype}")
+    if dtype is not None:
+        return a.astype(dtype, copy=False)
+    if a.dtype.char in "fd" and a.dtype.isnative:
+        return a
+    return a.astype(np.float64)
 
 
 def keywords_not_taken(given: Any, function: Any, set_by_caller: Any = (), extra: Any = ()) -> tuple[list, list]:

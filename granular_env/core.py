@@ -17,7 +17,7 @@ import numpy as np
 from gymnasium import spaces
 
 from .actions import ACTION_SIZE, FLICK_THRESHOLD, check_action_mode, check_flick_threshold
-from .checks import check_int, is_bool, is_real
+from .checks import as_real_array, check_int, is_bool, is_real
 from .kernels import split_action, split_actions, task_kernels
 from .materials import Material, as_material
 from .observation import K_EPISODE_STEPS, OBS_CONSTS, OBS_GRID, STATE_SIZE
@@ -46,21 +46,6 @@ GRID_MAX = MAX_FILL_WALL_HEIGHTS  # obs grid clip, in wall heights: the deepest 
 COMMON_RESET_OPTIONS = frozenset({"volume", "heights", "pose"})
 FIRST_ENV = 0  # PanEnv's one env
 READOUT_SUMS = 1  # the field sums' place in the read-out's inputs (`PanCore._readout_inputs`)
-
-
-def as_real_array(values: Any, name: str, dtype: Any = None) -> np.ndarray:
-    """`values` as an array of real numbers in native byte order (cast to `dtype` when given, else
-    float32/float64 kept and other dtypes cast to float64); TypeError naming `name` for complex,
-    bool, text or object values, which would otherwise be cast with a warning or not at all."""
-    a = np.asarray(values)
-    if a.dtype.kind not in "iuf":
-        kind = {"c": "complex", "b": "bool", "U": "text", "S": "bytes", "O": "object"}.get(a.dtype.kind, "")
-        raise TypeError(f"{name} must hold real numbers (an int or float dtype), got {kind} dtype {a.dtype}")
-    if dtype is not None:
-        return a.astype(dtype, copy=False)
-    if a.dtype.char in "fd" and a.dtype.isnative:
-        return a
-    return a.astype(np.float64)
 
 
 def _env_params(params) -> SimParams:

@@ -14,8 +14,8 @@ import gymnasium as gym
 import numpy as np
 
 from .actions import ACTION_SIZE, flick_action  # noqa: F401 (flick_action: re-exported)
-from .checks import check_int
-from .core import (  # noqa: F401 (CTRL_DT ... as_real_array: re-exported)
+from .checks import as_real_array, check_int
+from .core import (  # noqa: F401 (CTRL_DT ... VELOCITY_SCALE: re-exported)
     COMMON_RESET_OPTIONS,
     CTRL_DT,
     ENV_SIM_PARAMS,
@@ -24,7 +24,6 @@ from .core import (  # noqa: F401 (CTRL_DT ... as_real_array: re-exported)
     MAX_SUBSTEPS,
     VELOCITY_SCALE,
     PanCore,
-    as_real_array,
     check_env_keywords,
 )
 from .keys import keys_to_action

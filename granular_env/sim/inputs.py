@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 
-from ..checks import check_int, is_bool, is_real
+from ..checks import as_real_array, check_int, is_bool, is_real
 from ..pan import MAX_FILL_WALL_HEIGHTS, Pan
 from .collapse import SURFACES
 from .params import SimParams
@@ -75,22 +75,12 @@ def checked_options(pan, num_envs, transport, collapse, surface, params, pour_vo
     return collapse, params, float(pour_volume)
 
 
-def real_array(values, name: str) -> np.ndarray:
-    """`values` as a float64 array; TypeError naming `name` for bool, complex, text or object
-    values, which numpy would cast (True as 1, "0.1" as 0.1, a complex's real part) or refuse
-    with a message that names nothing."""
-    a = np.asarray(values)
-    if a.dtype.kind not in "iuf":
-        raise TypeError(f"{name} must hold real numbers (an int or float dtype), got dtype {a.dtype}")
-    return a.astype(float, copy=False)
-
-
 def checked_heights(heights, n: int, pan: Pan, name: str = "heights") -> np.ndarray:
     """(n, H, W) float64: `heights` (one (H, W) for all or one per pan), checked against `pan`:
     finite, >= 0, 0 outside its cells, and at most its max_volume a pan. ValueErrors name
     `name`."""
     H, W = pan.shape
-    fields = real_array(heights, name)
+    fields = as_real_array(heights, name, np.float64)
     if fields.shape == (H, W):
         fields = np.broadcast_to(fields, (n, H, W))
     if fields.shape != (n, H, W):
@@ -117,7 +107,7 @@ def checked_poses(pose, n: int, limit: float) -> np.ndarray:
     """(n, 2): `pose` (None: level; one (2,) for all or one per pan), checked."""
     if pose is None:
         return np.zeros((n, 2))
-    poses = real_array(pose, "pose")
+    poses = as_real_array(pose, "pose", np.float64)
     if poses.shape == (2,):
         poses = np.broadcast_to(poses, (n, 2))
     if poses.shape != (n, 2):
@@ -151,7 +141,7 @@ MAX_SUBSTEPS = 1_000_000  # 2.3 h of simulated time at 1/120 s: more in one call
 def checked_step_inputs(tilt_rate, flick, substeps, B: int) -> tuple[np.ndarray, np.ndarray | None]:
     """(tilt rates (B, 2), flick strengths (B,) or None): PanSimulator.step's inputs checked,
     as C-contiguous float64 arrays."""
-    rates = real_array(tilt_rate, "tilt_rate")
+    rates = as_real_array(tilt_rate, "tilt_rate", np.float64)
     if rates.shape == (2,) and B == 1:
         rates = rates[None]
     if rates.shape != (B, 2):
@@ -161,7 +151,7 @@ def checked_step_inputs(tilt_rate, flick, substeps, B: int) -> tuple[np.ndarray,
             raise ValueError("tilt_rate must be finite (found NaN or inf)")
     strength = None
     if flick is not None:
-        strength = real_array(flick, "flick")
+        strength = as_real_array(flick, "flick", np.float64)
         if strength.shape == () and B == 1:
             strength = strength[None]
         if strength.shape != (B,):
