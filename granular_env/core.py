@@ -149,10 +149,9 @@ class PanCore:
 
     def _make_simulator(self, num_envs: int, pour_volume: float | None, options: dict) -> None:
         """The simulator of the task's pour (and plate), its kernel summing the reward's fields."""
-        self.max_volume = self.pan.max_volume
         if pour_volume is None:
             pour_volume = self.task.pour_volume
-        check_volume("pour_volume", pour_volume, self.max_volume)
+        check_volume("pour_volume", pour_volume, self.pan.max_volume)
         plate = self.task.plate()
         if plate is not None:
             options["plate"] = plate
@@ -224,7 +223,7 @@ class PanCore:
             raise ValueError(f"unknown reset option(s) {unknown}; allowed: {sorted(allowed)}")
         n = self.num_envs if num_reset is None else num_reset
         if options.get("volume") is not None:
-            check_volume("options['volume']", options["volume"], self.max_volume)
+            check_volume("options['volume']", options["volume"], self.pan.max_volume)
         if options.get("heights") is not None:
             checked_heights(options["heights"], n, self.pan, "options['heights']")
         checked_poses(options.get("pose"), n, self.sim.sim_params.max_tilt)

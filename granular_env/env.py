@@ -173,8 +173,7 @@ class PanEnv(gym.Env):
         check_env_keywords("PanEnv", kwargs, ("task", "render_mode"))
         self.core = PanCore(1, task=task, reuse_outputs=True, **kwargs)
         # a bare PanEnv(max_episode_steps=n) truncates by itself; else the TimeLimit gym.make adds does
-        self._truncates = kwargs.get("max_episode_steps") is not None
-        self._own_limit = self.core.max_episode_steps if self._truncates else None
+        self._own_limit = self.core.max_episode_steps if kwargs.get("max_episode_steps") is not None else None
         self.task_name = task
         self.render_mode = render_mode
         self.observation_space = self.core.observation_space
@@ -230,7 +229,7 @@ class PanEnv(gym.Env):
             self.render()
         # terminated: success with nothing in the air (PanCore.results); the TimeLimit truncates
         terminated = bool(self.core._terminated[FIRST_ENV])
-        truncated = self._truncates and self.core.elapsed[FIRST_ENV] >= self.core.max_episode_steps
+        truncated = self._own_limit is not None and self.core.elapsed[FIRST_ENV] >= self.core.max_episode_steps
         return self._obs(), reward, terminated, truncated, info
 
     def _obs(self) -> dict[str, np.ndarray]:
