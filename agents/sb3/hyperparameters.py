@@ -22,17 +22,22 @@ MIN_N_STEPS = 16  # PPO: env steps per env per update at the least
 SCHEDULED = ("learning_rate", "clip_range")  # may be "lin_<start>", as in rl-zoo3's files
 
 
-def linear_start(key: str, value: str) -> float:
-    """The start of a "lin_<start>" schedule (linear from start to 0 over the run); ValueError
-    naming `key` unless `value` is one with a finite start > 0."""
-    head, _, start = value.partition("_")
+def _positive_start(value: str, head: str) -> bool:
+    """Whether `value` is "<head>_<start>" with a finite start > 0 ("lin_3e-4", "auto_0.1")."""
+    prefix, sep, start = value.partition("_")
     try:
         number = float(start)
     except ValueError:
-        number = float("nan")
-    if head != "lin" or not (number > 0 and math.isfinite(number)):
+        return False
+    return prefix == head and bool(sep) and number > 0 and math.isfinite(number)
+
+
+def linear_start(key: str, value: str) -> float:
+    """The start of a "lin_<start>" schedule (linear from start to 0 over the run); ValueError
+    naming `key` unless `value` is one with a finite start > 0."""
+    if not _positive_start(value, "lin"):
         raise ValueError(f"{key} must be a number or 'lin_<start>' with a finite start > 0, got {value!r}")
-    return number
+    return float(value.partition("_")[2])
 
 
 def _schedule(key: str, value: str) -> Any:
@@ -99,8 +104,7 @@ def _check_sac_form(key: str, value: Any) -> bool:
     """Whether `value` is one of SAC's non-numeric forms of `key`, checked: ent_coef "auto" or
     "auto_<start>" (start > 0), target_entropy "auto", train_freq (n >= 1, "step" or "episode")."""
     if key == "ent_coef" and isinstance(value, str):
-        head, sep, start = value.partition("_")
-        if head != "auto" or (sep and not (_number(start) > 0 and math.isfinite(_number(start)))):
+        if value != "auto" and not _positive_start(value, "auto"):
             raise ValueError(f"hyperparameter ent_coef must be a number >= 0, 'auto' or 'auto_<start>', got {value!r}")
         return True
     if key == "target_entropy" and isinstance(value, str):
@@ -114,13 +118,6 @@ def _check_sac_form(key: str, value: Any) -> bool:
                             f"got {value!r}")  # fmt: skip
         return True
     return False
-
-
-def _number(text: str) -> float:
-    try:
-        return float(text)
-    except ValueError:
-        return math.nan
 
 
 def check_hyperparameter_values(algo: str, hyperparameters: dict) -> None:
