@@ -697,11 +697,13 @@ def update_bulk_velocity(vel, pose, pr, jam):
 
 
 def shift_field(h, tracer, inside, dy, dx, climb_limit, cn, b, wall_height):
-    """(h, tracer, blocked share): the rice moved one cell by (dy, dx) (MODEL.md s.2.2), new
+    """(h, tracer, blocked share, free share): the rice moved one cell by (dy, dx) (MODEL.md s.2.2), new
     arrays. Each cell sends its rice to the target cell unless the target is outside the pan;
     onto the target's rice it sends only as much as keeps the target's surface at most
     `climb_limit` above the source's (world elevation, `b` the bottom's), and never above
-    `wall_height` in a wall cell; the rest stays (with its share of the tracer).
+    `wall_height` in a wall cell; the rest stays (with its share of the tracer). The free
+    share is the rice that moved into a cell holding none (bare bottom, or rice that moved on)
+    over the body's volume.
 
     Order (the kernel's, and part of the result): along each line the cells are taken from the
     downstream end, so a target has already sent its own rice on (or kept it) when rice
@@ -714,7 +716,7 @@ def shift_field(h, tracer, inside, dy, dx, climb_limit, cn, b, wall_height):
     # downstream first: lines along the move are independent, so one order by the position
     # along the move, farthest first (a stable sort), serves them all
     cells = sorted(((y, x) for y in range(H) for x in range(W)), key=lambda c: -(c[0] * dy + c[1] * dx))
-    total = blocked = 0.0
+    total = blocked = free = 0.0
     for src in cells:
         v = h[src]
         if v <= 0.0:  # no rice: a stray negative height, or a tracer left without rice, is cleared
@@ -733,6 +735,8 @@ def shift_field(h, tracer, inside, dy, dx, climb_limit, cn, b, wall_height):
         sent = min(v, max(room, 0.0))
         share = sent / v
         if sent > 0.0:
+            if h[dst] <= 0.0:
+                free += sent
             h[dst] += sent
             if tracer is not None:
                 tracer[dst] += tracer[src] * share
@@ -741,7 +745,7 @@ def shift_field(h, tracer, inside, dy, dx, climb_limit, cn, b, wall_height):
         h[src] = kept
         if tracer is not None:
             tracer[src] = tracer[src] * (1.0 - share) if kept > 0.0 else 0.0
-    return h, tracer, (blocked / total if total > 0.0 else 0.0)
+    return h, tracer, (blocked / total if total > 0.0 else 0.0), (free / total if total > 0.0 else 0.0)
 
 
 def transport_step(h, tracer, inside, vel, offset, pose, pr, cell, xs, ys, jam):
@@ -750,8 +754,8 @@ def transport_step(h, tracer, inside, vel, offset, pose, pr, cell, xs, ys, jam):
     while an axis's pending offset reaches half a cell the field shifts one cell along the axis
     with the larger pending |offset| (ties: rows, the kernel's choice), the offset losing that
     cell; each shift's blocked share is taken off the velocity along its axis, and a shift
-    that moves (almost) nothing (blocked share at least JAM_SHARE) drops that axis's offset
-    and jams it."""
+    that moves (almost) nothing over bare bottom (free share under 1 - JAM_SHARE, some rice
+    blocked: the rest piles onto stopped rice) drops that axis's offset and jams it."""
     vel, jam = update_bulk_velocity(vel, pose, pr, jam)
     offset = np.array(offset, dtype=float)
     h = np.array(h, dtype=float)
@@ -769,10 +773,10 @@ def transport_step(h, tracer, inside, vel, offset, pose, pr, cell, xs, ys, jam):
         step = 1 if offset[axis] > 0.0 else -1
         offset[axis] -= step
         dy, dx = (step, 0) if axis == 0 else (0, step)
-        h, tracer, blocked = shift_field(h, tracer, inside, dy, dx, climb[axis], cn, b, pr[P_WALL])
+        h, tracer, blocked, free = shift_field(h, tracer, inside, dy, dx, climb[axis], cn, b, pr[P_WALL])
         moved |= blocked < 1.0
         vel[axis] *= 1.0 - blocked
-        if blocked >= JAM_SHARE:
+        if blocked > 0.0 and free < 1.0 - JAM_SHARE:
             offset[axis] = 0.0
             jam[axis] = float(step)
     return moved, h, tracer, vel, offset, jam

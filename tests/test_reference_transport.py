@@ -118,7 +118,7 @@ def test_transport_step_matches_the_reference(material, kind):
 @pytest.mark.parametrize("radius", RADII)
 def test_shift_field_matches_the_reference_in_every_direction(radius):
     """One shift each way, onto rice, against the wall and into it, with climb limits from far
-    below to above 0 and tilted frames: heights, tracer and the blocked share."""
+    below to above 0 and tilted frames: heights, tracer, the blocked share and the free share."""
     pan = Pan.round(radius)
     xs, ys = reference.grid_coordinates(pan)
     rng = np.random.default_rng(40 + radius)
@@ -132,13 +132,14 @@ def test_shift_field_matches_the_reference_in_every_direction(radius):
         climb = rng.choice([-0.01, -1e-3, 0.0, 2e-3])
         dy, dx = [(1, 0), (-1, 0), (0, 1), (0, -1)][case % 4]
         kh, kt = h.copy(), None if tracer is None else tracer.copy()
-        blocked = shift_field(kh, kt, pan.inside, dy, dx, climb, cn, b, pan.wall_height)
-        rh, rt, ref_blocked = reference.shift_field(h, tracer, pan.inside, dy, dx, climb, cn, b, pan.wall_height)
+        blocked, free = shift_field(kh, kt, pan.inside, dy, dx, climb, cn, b, pan.wall_height)
+        rh, rt, ref_blocked, ref_free = reference.shift_field(h, tracer, pan.inside, dy, dx, climb, cn, b, pan.wall_height)
         what = f"r{radius} case {case} ({dy}, {dx})"
         reference.assert_close(kh, rh, max(h.max(), 1e-3), what)
         if tracer is not None:
             reference.assert_close(kt, rt, 1.0, what + ": tracer")
         assert blocked == pytest.approx(ref_blocked, rel=TOL, abs=TOL), what
+        assert free == pytest.approx(ref_free, rel=TOL, abs=TOL), what
 
 
 def test_a_body_slid_into_the_wall_jams_alike():

@@ -22,7 +22,10 @@ TRANSPORTS = ["rigid", "flow"]
 # why); strict: the case is deterministic, so a fix shows as an XPASS failure. MODEL.md s.2.1.
 # Stew's four (below), since 2026-12-25. The rigid body meets it since a shift that blocks
 # 99% of the body jams it and the collapse's relaxation makes its passes per 1/120 s at any
-# step (before, 1000 mL pours drained 0.1-0.8% of V0 per s over the last 5 s at 20-40 deg).
+# step (before, 1000 mL pours drained 0.1-0.8% of V0 per s over the last 5 s at 20-40 deg),
+# and since 2026-12-25 two passes (the jam that holds rice piled onto the pile left 1000 mL
+# pours at 40 deg on r=21 with a wedge at the relaxation's tolerance that drained 0.13-0.18%
+# of V0 per s at one pass).
 # The flow meets it for rice and sand since its rolling layer and per-sub-step spill (before,
 # 2-5x V_fluid pours at 30-40 deg kept spilling 0.15-0.7% of V0 per s); and met it for stew
 # (until the bore's advection below) since a wall takes the push into it (before, the
@@ -45,16 +48,13 @@ RATE_SHORT: dict[tuple, tuple[bool, str]] = {
     (21, 1 / 30, 1, "flow", "stew"): STEEP_DEPOSIT,
     (21, 1 / 120, 1, "flow", "stew"): STEEP_DEPOSIT,
 }
-# The boundary pours' known shortfalls (0.9 V_fluid spills over 1%), keyed as RATE_SHORT; MODEL.md
-# s.2.2, known departures. The rigid body: fried rice just past its friction angle keeps
-# sliding into its pile, and the relaxation passes the pile's top over the rim (with the
-# relaxation off, none spills). The flow meets it: scripts/shallow_water_check.py steps the same
-# pours with a textbook well-balanced shallow-water solver and the same Coulomb friction.
-RIGID_CREEP = (True, "the rigid body's pile relaxed over the rim while the body still slides")
-BOUNDARY_SHORT: dict[tuple, tuple[bool, str]] = {
-    **{(13, dt, axis, "rigid", "fried_rice"): RIGID_CREEP for dt in (1 / 30, 1 / 120) for axis in (0, 1)},
-    **{(21, 1 / 120, axis, "rigid", "fried_rice"): RIGID_CREEP for axis in (0, 1)},
-}
+# The boundary pours' known shortfalls (0.9 V_fluid spills over 1%), keyed as RATE_SHORT: none.
+# The rigid body meets it since rice piling onto its stopped pile counts as held by the jam
+# (MODEL.md s.2.2; before, fried rice just past its friction angle kept creeping into its pile,
+# whose top the relaxation passed over the rim: 1.03-1.39% of V0 in 6 cases). The flow meets
+# it: scripts/shallow_water_check.py steps the same pours with a textbook well-balanced
+# shallow-water solver and the same Coulomb friction.
+BOUNDARY_SHORT: dict[tuple, tuple[bool, str]] = {}
 RAMP_RATE = 0.5  # rad/s
 HOLD = 10.0  # s
 VOLUMES = (1e-4, 5e-4, 1e-3)  # m^3: under, around and over the liquid bound at most tilts

@@ -36,18 +36,18 @@ def test_collapse_speed_compounds_over_the_reference_step():
 
 
 def test_the_relaxation_makes_its_passes_per_reference_step_at_any_step():
-    """A pass moves rice one cell, so a 1/30 s step makes the four passes of four 1/120 s
-    steps, each at the per-pass rate (talus_rate 2.0 x collapse_speed); a step shorter than
-    the reference makes one pass at the compounded-down rate."""
+    """A pass moves rice one cell, so a 1/30 s step makes the eight passes of four 1/120 s
+    steps (talus_passes 2), each at the per-pass rate (talus_rate 2.0 x collapse_speed); a
+    step shorter than half the reference makes one pass at the compounded-down rate."""
     rice = MATERIALS["fried_rice"]  # collapse_speed 0.35: 0.7 of the excess per pass
     coarse, fine = pack_params(COARSE, rice, 0.012, 0.05), pack_params(FINE, rice, 0.012, 0.05)
-    assert (coarse[P_TALUS_PASSES], fine[P_TALUS_PASSES]) == (4, 1)
+    assert (coarse[P_TALUS_PASSES], fine[P_TALUS_PASSES]) == (8, 2)
     assert coarse[P_TALUS_RATE] == fine[P_TALUS_RATE] == pytest.approx(0.7, abs=1e-15)
     finer = pack_params(SimParams(sim_dt=1 / 480), rice, 0.012, 0.05)
     assert finer[P_TALUS_PASSES] == 1
-    assert finer[P_TALUS_RATE] == pytest.approx(1 - 0.3**0.25, abs=1e-15)
-    twice = pack_params(SimParams(sim_dt=CTRL_DT, talus_passes=2), rice, 0.012, 0.05)
-    assert twice[P_TALUS_PASSES] == 8 and twice[P_TALUS_RATE] == pytest.approx(0.7, abs=1e-15)
+    assert finer[P_TALUS_RATE] == pytest.approx(1 - 0.3**0.5, abs=1e-15)
+    once = pack_params(SimParams(sim_dt=CTRL_DT, talus_passes=1), rice, 0.012, 0.05)
+    assert once[P_TALUS_PASSES] == 4 and once[P_TALUS_RATE] == pytest.approx(0.7, abs=1e-15)
 
 
 def _run(params, schedule, seconds, seed, heights=None, transport="flow"):

@@ -329,32 +329,29 @@ def test_plate_geometry_sits_beyond_the_rim_and_faces_the_right_wall():
 
 @pytest.mark.parametrize("transport", ["rigid", "flow"])
 def test_serving_towards_the_plate_fills_it_and_the_plate_never_gives_back(transport):
-    """The rigid body pours over the rim at the max tilt; the flow's rice rests against the
-    wall there (the pan keeps more than a liquid would), so it is served by flicks from the
-    tilted pan, as a cook tosses rice onto a plate."""
+    """Rice rests against the low wall of a tilted pan (both transports keep more than a liquid
+    would, MODEL.md s.2), so it is served by flicks from the tilted pan, as a cook tosses rice
+    onto a plate. The rigid body's one velocity throws less of it: at least 5% of the pour
+    reaches the plate (the flow: 10%)."""
     runs = {}
     for plate in (None, Plate(angle=0.0)):
         sim = PanSimulator(PAN, "fried_rice", seed=5, plate=plate, transport=transport)
-        plates, pans = [], []
-        tilt = sim.sim_params.max_tilt if transport == "rigid" else math.radians(30.0)
-        target = np.array([0.0, tilt])
+        plates = []
+        target = np.array([0.0, math.radians(20.0 if transport == "rigid" else 30.0)])
         for step in range(480):
             if step == 360:
                 target = np.zeros(2)  # tilt back: nothing may come back from the plate
-            flick = np.ones(1) if transport == "flow" and step < 360 and step % 30 == 29 else None
+            flick = np.ones(1) if step < 360 and step % 30 == 29 else None
             sim.step((target - sim.pose) / sim.dt, flick)
             v = sim.volumes()
             plates.append(v["plate"][0])
-            pans.append(v["pan"][0])
             assert relative_error(v)[0] <= 1e-12
-        runs[plate is None] = (sim, np.array(plates), np.array(pans))
-    sim, plates, pans = runs[False]
-    assert plates[-1] > 0.1 * sim.volumes()["initial"][0]
+        runs[plate is None] = (sim, np.array(plates))
+    sim, plates = runs[False]
+    assert plates[-1] > (0.05 if transport == "rigid" else 0.1) * sim.volumes()["initial"][0]
     assert np.all(np.diff(plates) >= 0.0)
-    if transport == "rigid":  # (flicked rice lands back in the pan)
-        assert np.all(np.diff(pans) <= 1e-18)
     # the plate only re-labels spill: the pan evolves exactly as without it
-    bare, _, _ = runs[True]
+    bare, _ = runs[True]
     np.testing.assert_array_equal(sim.heights, bare.heights)
     assert sim.volumes()["spilled"][0] + plates[-1] == pytest.approx(bare.volumes()["spilled"][0], rel=1e-12)
 

@@ -70,10 +70,12 @@ class SimParams:
     # excess, which leaves the pair as far under repose as it was over: piles stop within
     # +-10% of repose (tests/test_sim_repose.py), and a rigid pour held at 20-40 deg spills
     # under 0.1% of V0 per s after 5 s (tests/test_sim_hold.py; at 0.5, with one pass per
-    # step, 1000 mL pours still drained 0.1-0.8% of V0 per s then).
+    # step, 1000 mL pours still drained 0.1-0.8% of V0 per s then). Two passes (was one):
+    # a rigid body jammed against its pile (sim/transport.py, JAM_SHARE) left 1000 mL pours
+    # at 40 deg with a wedge at the tolerance that one pass drained at 0.13-0.18% of V0 per s.
     talus_tolerance: float = 0.03  # tuned
     talus_rate: float = 2.0  # tuned
-    talus_passes: int = 1  # tuned
+    talus_passes: int = 2  # tuned
     # Legacy collapse: threshold T = tan(repose) * cell, and passes per step of
     # collapse_reference_dt (paper s.2).
     legacy_passes: int = 1

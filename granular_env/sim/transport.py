@@ -14,8 +14,9 @@ cell: a pile slid against the low wall rests with a level or slightly backward-s
 not pushed over it. A body that a whole shift could not move is jammed: the wall takes the
 drive's component into it (`jam`, per axis) until the drive turns away, so a jammed body
 stays stopped instead of restarting every step.
-A shift that moves less than JAM_SHARE's complement (1%) of the body jams it too: that rice is
-a thin layer spreading over the stopped pile, not the body moving.
+A shift in which less than JAM_SHARE's complement (1%) of the body moves over bare bottom
+jams it too: the rest is blocked or piles onto stopped rice, so it is the pile that the wall
+holds, not a body sliding on the pan.
 
 Pan frame: x along columns (roll tilts it), y along rows (pitch tilts it); positive pitch
 lowers the +y rim, so gravity along the bottom is (g sin(roll) cos(pitch), g sin(pitch)) and
@@ -38,10 +39,15 @@ from .params import P_DAMP, P_DT, P_G, P_MAX_RATE, P_MAX_TILT, P_MU_K, P_MU_S, P
 # every preset's static friction (tan of its friction angle), so a layer that friction
 # cannot hold still slides.
 BACK_SLOPE = 0.25
-# A shift that blocks at least this share of the body jams it (tuned). Without it, a body
-# whose last 1% could still spread over the pile kept its velocity at that 1%, gravity sped
-# it up again each step, and the trickle fed the wall cells, from which the collapse spilled
-# 0.2-0.8% of V0 per s after 5 s of a hold (tests/test_sim_hold.py).
+# A shift in which all but less than 1 - JAM_SHARE of the body is blocked or piles onto
+# stopped rice jams it (tuned). Without it, a body whose last 1% could still spread over the
+# pile kept its velocity at that 1%, gravity sped it up again each step, and the trickle fed
+# the wall cells, from which the collapse spilled 0.2-0.8% of V0 per s after 5 s of a hold
+# (tests/test_sim_hold.py). Counting the rice that piles onto stopped rice as held (since
+# 2026-12-25; before, only the blocked share counted): a body just past its friction angle
+# that still piled 2-7% of itself per shift onto its pile kept creeping into it (0.06-0.1
+# m/s), and the collapse passed the pile's top over the rim: 0.9 V_fluid pours of fried rice
+# spilled 1.03-1.39% of V0 at 20 deg, now at most 0.08%.
 JAM_SHARE = 0.99
 
 
@@ -124,24 +130,24 @@ def update_bulk_velocity(vel, pose, pr, jam):
 
 @njit(cache=True)
 def shift_field(h, tracer, inside, dy, dx, climb_limit, cn, b, wall_height):
-    """Move the rice one cell by (dy, dx) (one of them +-1), in place; return the blocked share.
+    """Move the rice one cell by (dy, dx) (one of them +-1), in place; return (the blocked
+    share, the free share) of the body's volume.
 
     Cells are taken from the downstream end, so a target's own rice has moved on (or stayed)
     before rice arrives there, and a cell still holds its own rice when its turn comes. Rice
     stays where it is when its target is outside the pan, and in part when the target holds
     stopped rice: it may pile onto it only until the target's surface stands `climb_limit`
     above the source's (transport_step passes -BACK_SLOPE x tan(repose) x the cells' horizontal
-    distance: slightly below it), and never above
-    `wall_height` in a wall cell (the wall stops the body; rice leaves over it only when the
-    collapse moves it there, s.6; the pan's ring of outside cells keeps the test in bounds).
-    So a body that slides into a wall jams cell by cell into a pile whose surface is about
-    level, instead of being pushed up and over the wall. `b` is the bottom's elevation.
-    tracer: its field, moved along,
-    or None (not carried: numba compiles that case without the tracer's work).
+    distance: slightly below it), and never above `wall_height` in a wall cell (the wall stops
+    the body; rice leaves over it only when the collapse moves it there, s.6; the pan's ring of
+    outside cells keeps the test in bounds). So a body that slides into a wall jams cell by
+    cell into a pile whose surface is about level, instead of being pushed up and over the
+    wall. The free share moved into cells holding no rice (bare bottom, or rice that moved
+    on); the rest of what moved piled onto stopped rice. `b` is the bottom's elevation. tracer:
+    its field, moved along, or None (not carried: numba compiles it without the tracer's work).
     """
     H, W = h.shape
-    total = 0.0
-    blocked = 0.0
+    total = blocked = free = 0.0
     n_lines = W if dy != 0 else H
     n_along = H if dy != 0 else W
     step = dy + dx
@@ -165,6 +171,8 @@ def shift_field(h, tracer, inside, dy, dx, climb_limit, cn, b, wall_height):
                     room = min(room, wall_height - h[ty, tx])  # a wall cell (Pan.wall)
                 accepted = min(v, max(room, 0.0))
             if accepted > 0.0:
+                if h[ty, tx] <= 0.0:
+                    free += accepted
                 h[ty, tx] += accepted
                 if tracer is not None:
                     tracer[ty, tx] += tracer[y, x] * (accepted / v)
@@ -179,8 +187,8 @@ def shift_field(h, tracer, inside, dy, dx, climb_limit, cn, b, wall_height):
                 if tracer is not None:
                     tracer[y, x] = 0.0
     if total <= 0.0:
-        return 0.0
-    return blocked / total
+        return 0.0, 0.0
+    return blocked / total, free / total
 
 
 @njit(cache=True)
@@ -190,8 +198,8 @@ def transport_step(h, tracer, inside, vel, offset, pose, pr, cell, xs, ys, botto
     A step may move the body several cells (a coarse sim_dt, or a fast slide): the shifts
     are taken one cell at a time, always along the axis with the larger pending offset, so a
     diagonal slide runs as a staircase and meets a wall the way it would in finer steps. A
-    shift that moves (almost) nothing, at least JAM_SHARE of the body blocked, jams the body
-    along its axis (`update_bulk_velocity`).
+    shift in which under 1 - JAM_SHARE of the body moves over bare bottom (the rest blocked,
+    or piling onto stopped rice) jams the body along its axis (`update_bulk_velocity`).
 
     Parameters
     ----------
@@ -222,13 +230,13 @@ def transport_step(h, tracer, inside, vel, offset, pose, pr, cell, xs, ys, botto
             prepared = True
         offset[axis] -= step
         if axis == 0:
-            blocked = shift_field(h, tracer, inside, step, 0, climb_y, cn, bottom, pr[P_WALL])
+            blocked, free = shift_field(h, tracer, inside, step, 0, climb_y, cn, bottom, pr[P_WALL])
         else:
-            blocked = shift_field(h, tracer, inside, 0, step, climb_x, cn, bottom, pr[P_WALL])
+            blocked, free = shift_field(h, tracer, inside, 0, step, climb_x, cn, bottom, pr[P_WALL])
         if blocked < 1.0:
             moved = True
         vel[axis] *= 1.0 - blocked
-        if blocked >= JAM_SHARE:
+        if blocked > 0.0 and free < 1.0 - JAM_SHARE:
             offset[axis] = 0.0
             jam[axis] = float(step)
     return moved
