@@ -10,7 +10,7 @@ the batch, whose rounding depends on the array's layout).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -21,6 +21,7 @@ from gymnasium.vector.utils import batch_space
 
 from .checks import check_int, is_int
 from .core import PanCore, check_env_keywords
+from .vector_attrs import PerEnvAttributes
 
 
 def _with_masks(info: dict, mask: np.ndarray) -> dict:
@@ -47,7 +48,7 @@ def _select(info: dict, mask: np.ndarray) -> dict:
     return out
 
 
-class PanVectorEnv(gym.vector.VectorEnv):
+class PanVectorEnv(PerEnvAttributes, gym.vector.VectorEnv):
     """`num_envs` pans of one task, stepped together in one simulator.
 
     Spaces, rewards, success and the per-pan info are those of PanEnv (see its docstring and
@@ -75,6 +76,19 @@ class PanVectorEnv(gym.vector.VectorEnv):
     SyncVectorEnv over PanEnv); `reset(options={"reset_mask": mask})` resets only the envs
     in the bool mask (B,) and returns the full batch with the others unchanged. Other
     options are those of PanEnv.reset, applied to every env being reset.
+
+    Per-env attributes (vector_attrs.py) are those SyncVectorEnv over PanEnv gives, a tuple of
+    num_envs: `get_attr(name)` (which is `call(name)`, as Sync's) of render_mode, task_name,
+    metadata, spec (each env's EnvSpec, as gym.make(id) gives it), observation_space and
+    action_space (the single env's), np_random and np_random_seed (each env's own) and
+    max_episode_steps (the batch's limit, held in Sync's TimeLimits); `call("render")` is each
+    env's frame, `call("close")` drops the renderer. sim, task and core are one object for all
+    envs here (env.unwrapped.sim, ...), not one each, so they are refused (AttributeError naming
+    the name and num_envs), as are step, reset, unwrapped and names no env has. `set_attr(name,
+    values)` takes one value for all or a list/tuple of num_envs (else ValueError); of the names
+    above only np_random is set (a numpy Generator per env; its seed reads -1, as gym.Env's), the
+    others are read-only (AttributeError); other names are kept per env, as Sync keeps them on each
+    env's outer wrapper. Every check is made before anything changes.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 30, "autoreset_mode": AutoresetMode.NEXT_STEP}
@@ -116,6 +130,7 @@ class PanVectorEnv(gym.vector.VectorEnv):
         self._all = np.ones(self.num_envs, dtype=bool)
         self._reset_done = False
         self._renderer: Any = None  # a PanRenderer, made on the first render()
+        self._env_attrs: dict[str, list] = {}  # set_attr's names of the user's own (vector_attrs.py)
 
     @property
     def sim(self) -> Any:
@@ -252,12 +267,17 @@ class PanVectorEnv(gym.vector.VectorEnv):
     def render(self) -> tuple[np.ndarray | None, ...]:
         """rgb_array: a tuple of one frame per env (as SyncVectorEnv returns); without a
         render_mode, one None per env (SyncVectorEnv's envs each return None), with a warning."""
+        return tuple(self._frames(range(self.num_envs)))
+
+    def _frames(self, ids: Iterable[int]) -> list[np.ndarray | None]:
+        """The frames of the envs `ids` (render; call("render") and SB3's env_method pick some)."""
+        ids = list(ids)
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array'")
-            return (None,) * self.num_envs
+            return [None] * len(ids)
         if self._renderer is None:
             self._renderer = self.core.make_renderer(self.metadata["render_fps"])
-        return tuple(self._renderer.frame_from_sim(self.core.sim, i, self.core.task) for i in range(self.num_envs))
+        return [self._renderer.frame_from_sim(self.core.sim, i, self.core.task) for i in ids]
 
     def close_extras(self, **kwargs: Any) -> None:
         self._renderer = None

@@ -1,6 +1,6 @@
 """PanVectorEnv against SyncVectorEnv where the step-for-step tests (test_env.py) do not reach:
-a masked reset's info, the seeds (their checks before any state changes, np_random_seed) and
-render without a render_mode."""
+a masked reset's info, the seeds (their checks before any state changes, np_random_seed),
+render without a render_mode, and the per-env attributes (call, get_attr, set_attr)."""
 
 from __future__ import annotations
 
@@ -86,3 +86,91 @@ def test_render_without_a_render_mode_gives_one_none_per_env_as_sync():
         warnings.simplefilter("ignore")
         assert native.render() == sync.render() == (None, None)
     assert isinstance(native.unwrapped, gym.vector.VectorEnv)
+
+
+PER_ENV_NAMES = ("render_mode", "task_name", "spec", "observation_space", "action_space", "np_random_seed")
+
+
+def test_get_attr_gives_each_envs_value_as_sync():
+    native, sync = _vector_pair(
+        "granular_env/Gather-v1", 3, AutoresetMode.NEXT_STEP, render_mode="rgb_array", max_episode_steps=40
+    )
+    native.reset(seed=[4, None, 6])
+    sync.reset(seed=[4, None, 6])
+    for name in PER_ENV_NAMES:
+        got = native.get_attr(name)
+        assert isinstance(got, tuple) and len(got) == 3, name
+        if name == "np_random_seed":  # env 1's: the entropy each drew at construction
+            assert got[0::2] == sync.get_attr(name)[0::2] == (4, 6)
+        else:
+            assert got == sync.get_attr(name), name
+    assert native.get_attr("spec")[0].max_episode_steps == 40 and "num_envs" not in native.get_attr("spec")[0].kwargs
+    assert native.get_attr("metadata")[0]["render_fps"] == sync.get_attr("metadata")[0]["render_fps"] == 30
+    rngs, sync_rngs = native.get_attr("np_random"), sync.get_attr("np_random")
+    assert rngs == native.unwrapped.np_random and rngs[0].random() == sync_rngs[0].random()
+    frames, sync_frames = native.call("render"), sync.call("render")
+    assert len(frames) == 3 and frames[1].shape == sync_frames[1].shape  # env 1's pour is unseeded
+    for i in (0, 2):
+        np.testing.assert_array_equal(frames[i], sync_frames[i])
+    assert native.call("task_name", "ignored") == sync.call("task_name", "ignored")  # a value: as it is
+    assert native.call("close") == sync.call("close") == (None, None, None)
+
+
+def test_attributes_with_no_per_env_answer_are_refused_by_name():
+    native, sync = _vector_pair("granular_env/Gather-v1", 3, AutoresetMode.NEXT_STEP)
+    native.reset(seed=0)
+    sync.reset(seed=0)
+    with pytest.raises(AttributeError):
+        sync.get_attr("no_such_thing")
+    with pytest.raises(AttributeError, match=r"'no_such_thing'.*num_envs=3"):
+        native.get_attr("no_such_thing")
+    for name in ("sim", "task", "core"):  # one batched object here, one per env in sync
+        with pytest.raises(AttributeError, match=rf"'{name}'.*num_envs=3.*env\.unwrapped\.{name}"):
+            native.get_attr(name)
+    state = native.unwrapped.sim.heights.copy()
+    for name, args in (("step", (np.zeros((3, 3), np.float32),)), ("reset", ()), ("unwrapped", ())):
+        with pytest.raises(AttributeError, match=rf"'{name}'.*num_envs=3"):
+            native.call(name, *args)
+    np.testing.assert_array_equal(native.unwrapped.sim.heights, state)  # nothing stepped nor reset
+    with pytest.raises(TypeError, match=r"render\(\) takes no arguments"):
+        native.call("render", 1)
+
+
+def test_set_attr_stores_each_envs_value_as_sync():
+    native, sync = _vector_pair("granular_env/Gather-v1", 3, AutoresetMode.NEXT_STEP)
+    for env in (native, sync):
+        env.set_attr("label", ["a", "b", "c"])
+        env.set_attr("flag", 5)  # one value for all
+    assert native.get_attr("label") == sync.get_attr("label") == ("a", "b", "c")
+    assert native.get_attr("flag") == sync.get_attr("flag") == (5, 5, 5)
+    with pytest.raises(ValueError, match=r"Got `2` values for 3"):
+        sync.set_attr("label", ["x", "y"])
+    with pytest.raises(ValueError, match=r"set_attr\('label'\): got 2 values for num_envs=3"):
+        native.set_attr("label", ["x", "y"])
+    assert native.get_attr("label") == ("a", "b", "c")
+
+
+def test_set_attr_np_random_gives_the_envs_resets_new_generators_as_sync():
+    native, sync = _vector_pair("granular_env/Spread-v1", 3, AutoresetMode.NEXT_STEP)
+    for env in (native, sync):
+        env.reset(seed=0)
+        env.set_attr("np_random", [np.random.default_rng(10 + i) for i in range(3)])
+    assert native.get_attr("np_random_seed") == sync.get_attr("np_random_seed") == (-1, -1, -1)
+    assert_tree_equal(native.reset()[0], sync.reset()[0])  # drawn from the new generators
+    kept = native.get_attr("np_random")
+    with pytest.raises(TypeError, match=r"np_random\[2\] must be a numpy Generator, got int"):
+        native.set_attr("np_random", [np.random.default_rng(1), np.random.default_rng(2), 3])
+    assert native.get_attr("np_random") == kept  # no generator replaced
+
+
+@pytest.mark.parametrize("name", ["render_mode", "spec", "np_random_seed", "sim"])
+def test_set_attr_of_a_read_only_name_is_refused_as_sync(name):
+    native, sync = _vector_pair("granular_env/Gather-v1", 3, AutoresetMode.NEXT_STEP)
+    before = native.get_attr(name) if name != "sim" else None
+    if name != "sim":  # sync's PanEnv takes its own
+        with pytest.raises(AttributeError):
+            sync.set_attr(name, None)
+    with pytest.raises(AttributeError, match=rf"'{name}'.*num_envs=3"):
+        native.set_attr(name, None)
+    if before is not None:
+        assert native.get_attr(name) == before
