@@ -225,7 +225,7 @@ def test_sb3_seed_and_indices_are_checked():
         with pytest.raises(ValueError, match=r"indices must be None, an int or a sequence of ints in -3\.\.2"):
             venv.get_attr("num_envs", indices=bad)
     assert venv.env_is_wrapped(object, indices=[-1, 0]) == [False, False]
-    assert len(venv.env_method("__repr__", indices=2)) == 1
+    assert venv.env_method("close", indices=2) == [None]  # one result per index
 
 
 def test_the_simulator_caps_every_pour_at_the_pans_max_volume():

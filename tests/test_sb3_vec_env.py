@@ -1,6 +1,6 @@
 """PanSB3VecEnv against SB3's DummyVecEnv over the same single envs, where the adapter tests
 (test_agents.py) do not reach: the reset infos after an autoreset, per-env reset options,
-float64 actions and a wrong action shape."""
+float64 actions, a wrong action shape, and get_attr/set_attr/env_method per env and index."""
 
 from __future__ import annotations
 
@@ -17,9 +17,9 @@ from agents.sb3 import PanSB3VecEnv  # noqa: E402
 SHORT = 4
 
 
-def _pair(num_envs=3, seed=5):
-    ours = PanSB3VecEnv("gather", num_envs=num_envs, seed=seed, max_episode_steps=SHORT)
-    dummy = DummyVecEnv([lambda: gym.make("granular_env/Gather-v1", max_episode_steps=SHORT)] * num_envs)
+def _pair(num_envs=3, seed=5, **kwargs):
+    ours = PanSB3VecEnv("gather", num_envs=num_envs, seed=seed, max_episode_steps=SHORT, **kwargs)
+    dummy = DummyVecEnv([lambda: gym.make("granular_env/Gather-v1", max_episode_steps=SHORT, **kwargs)] * num_envs)
     dummy.seed(seed)
     return ours, dummy
 
@@ -93,3 +93,47 @@ def test_too_few_per_env_options_are_refused_naming_set_options():
     ours.set_options([{"volume": 1.0e-4}])
     with pytest.raises(ValueError, match=r"set_options: got 1 option dicts for 3 envs"):
         ours.reset()
+
+
+def test_get_attr_and_env_method_answer_per_env_and_index_as_dummy():
+    ours, dummy = _pair(render_mode="rgb_array")
+    for env in (ours, dummy):
+        env.reset()
+    for name, indices in (("np_random_seed", [2, 0]), ("observation_space", None), ("action_space", 1),
+                          ("render_mode", [-1])):  # fmt: skip
+        got = ours.get_attr(name, indices=indices)
+        assert isinstance(got, list) and got == dummy.get_attr(name, indices=indices), name
+    assert ours.get_attr("np_random_seed", indices=[2, 0]) == [7, 5]
+    frames = ours.env_method("render", indices=[2, 0])
+    for frame, dummy_frame in zip(frames, dummy.env_method("render", indices=[2, 0]), strict=True):
+        np.testing.assert_array_equal(frame, dummy_frame)
+    assert ours.has_attr("render") and callable(ours.get_attr("render", indices=1)[0])  # uncalled, as dummy's
+    np.testing.assert_array_equal(ours.get_attr("render", indices=1)[0](), ours.env_method("render", indices=1)[0])
+
+
+def test_set_attr_sets_only_the_indexed_envs_as_dummy():
+    ours, dummy = _pair()
+    for env in (ours, dummy):
+        env.set_attr("label", "x", indices=[1])
+        assert env.get_attr("label", indices=1) == ["x"]
+        with pytest.raises(AttributeError):
+            env.get_attr("label")  # envs 0 and 2 have none
+        env.set_attr("label", "y")
+        assert env.get_attr("label") == ["y", "y", "y"]
+        env.reset()
+    kept = ours.get_attr("np_random")
+    ours.set_attr("np_random", np.random.default_rng(1), indices=[0, 2])
+    dummy.set_attr("np_random", np.random.default_rng(1), indices=[0, 2])
+    assert ours.get_attr("np_random_seed") == dummy.get_attr("np_random_seed") == [-1, 6, -1]
+    assert ours.get_attr("np_random", indices=1) == [kept[1]]
+
+
+def test_bad_indices_are_refused_before_anything_changes():
+    ours, _ = _pair()
+    ours.reset()
+    with pytest.raises(ValueError, match=r"indices must be None, an int or a sequence of ints in -3\.\.2"):
+        ours.set_attr("label", "x", indices=[0, 9])
+    with pytest.raises(AttributeError):
+        ours.get_attr("label", indices=0)  # env 0 was not set either
+    with pytest.raises(ValueError, match=r"indices must be"):
+        ours.env_method("close", indices=[5])

@@ -74,10 +74,10 @@ class PanSB3VecEnv(VecEnv):
     reset() -> obs dict of (B, ...) arrays; step -> (obs, rewards (B,), dones (B,), infos),
     ended envs already reset, with infos[i]["terminal_observation"] and
     infos[i]["TimeLimit.truncated"]. Seeds set by `seed(s)` apply at the next reset (env i
-    gets s + i), as in SB3's DummyVecEnv. Attributes and methods are those of the one
-    batched env: `get_attr(name)` returns that attribute once per requested index,
-    `set_attr(name, value)` sets it on the batched env whatever the indices, and
-    `env_method(name)` calls the batched env's method once and returns its result per index;
+    gets s + i), as in SB3's DummyVecEnv. `get_attr`, `set_attr` and `env_method` are
+    PanVectorEnv's per-env attributes (its call, get_attr and set_attr) for the envs `indices`
+    picks, as DummyVecEnv's over PanEnv: a list, one entry per index; set_attr sets its one
+    value on the indexed envs alone; the indices are checked before anything happens.
     `env_is_wrapped` is False for every wrapper (the time limit is the batched env's own).
     Actions are (num_envs, 3) arrays, taken as they come (no cast: float64 steps as
     DummyVecEnv's do); per-env `set_options` dicts each reach their own env.
@@ -175,15 +175,20 @@ class PanSB3VecEnv(VecEnv):
         return [int(i) % n for i in listed]
 
     def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
-        value = getattr(self.venv, attr_name)
-        return [value for _ in self._indices(indices)]
+        """Each indexed env's attribute (PanVectorEnv's per-env attributes), as DummyVecEnv's: a
+        method uncalled, as a callable of that env."""
+        ids = self._indices(indices)
+        return self.venv._env_values(attr_name, ids)
 
     def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
-        setattr(self.venv, attr_name, value)
+        """`value` on each indexed env, as DummyVecEnv's (PanVectorEnv.set_attr says which names)."""
+        ids = self._indices(indices)
+        self.venv._set_env_attr(attr_name, [value] * len(ids), ids)
 
     def env_method(self, method_name: str, *method_args: Any, indices: Any = None, **method_kwargs: Any) -> list[Any]:
-        result = getattr(self.venv, method_name)(*method_args, **method_kwargs)
-        return [result for _ in self._indices(indices)]
+        """Each indexed env's method called (PanVectorEnv.call: render, close), as DummyVecEnv's."""
+        ids = self._indices(indices)
+        return self.venv._env_call(method_name, ids, method_args, method_kwargs)
 
     def env_is_wrapped(self, wrapper_class: Any, indices: Any = None) -> list[bool]:
         return [False for _ in self._indices(indices)]
