@@ -130,7 +130,7 @@ class PanVectorEnv(PerEnvAttributes, gym.vector.VectorEnv):
         self._all = np.ones(self.num_envs, dtype=bool)
         self._reset_done = False
         self._renderer: Any = None  # a PanRenderer, made on the first render()
-        self._env_attrs: dict[str, list] = {}  # set_attr's names of the user's own (vector_attrs.py)
+        self._env_attrs: dict[str, dict[int, Any]] = {}  # set_attr's names of the user's own (vector_attrs.py)
 
     @property
     def sim(self) -> Any:

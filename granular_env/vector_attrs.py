@@ -45,7 +45,6 @@ _METHODS: dict[str, Callable[[Any, list[int]], list]] = {"render": _render, "clo
 _SHARED = {"core": "PanCore", "sim": "PanSimulator", "task": "Task"}
 _WHOLE_BATCH = ("reset", "step", "unwrapped")
 _VECTOR_KEYWORDS = ("num_envs", "vectorization_mode", "autoreset_mode")
-_MISSING = object()  # the entry of an env a name was not set on (set_attr with some indices)
 
 
 def single_env_spec(spec: Any) -> Any:
@@ -75,7 +74,7 @@ class PerEnvAttributes:
     """The mixin of PanVectorEnv's `call`, `get_attr` and `set_attr` (module docstring)."""
 
     num_envs: int
-    _env_attrs: dict[str, list]  # the names set_attr stored: a value per env (_MISSING where unset)
+    _env_attrs: dict[str, dict[int, Any]]  # the names set_attr stored: env id -> value (SB3's indices set some)
     _rngs: list
     _seeds: list
 
@@ -123,7 +122,7 @@ class PerEnvAttributes:
                 f"{name!r}: not an attribute of PanVectorEnv's num_envs={self.num_envs} envs (theirs: "
                 f"{sorted({*_VALUES, *_METHODS, *self._env_attrs})}; set_attr adds others)"
             )
-        unset = [i for i in ids if stored[i] is _MISSING]
+        unset = [i for i in ids if i not in stored]
         if unset:
             raise AttributeError(f"{name!r} was not set on envs {unset} of num_envs={self.num_envs}")
         return [stored[i] for i in ids]
@@ -149,6 +148,4 @@ class PerEnvAttributes:
                 f"set_attr: {name!r} of PanVectorEnv's num_envs={self.num_envs} envs is read-only (it is read "
                 "off the batch; of its names only np_random can be set, and names of your own)"
             )
-        stored = self._env_attrs.setdefault(name, [_MISSING] * self.num_envs)
-        for i, value in zip(ids, values):
-            stored[i] = value
+        self._env_attrs.setdefault(name, {}).update(zip(ids, values))

@@ -4,6 +4,8 @@ float64 actions, a wrong action shape, and get_attr/set_attr/env_method per env 
 
 from __future__ import annotations
 
+import pickle
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -126,6 +128,15 @@ def test_set_attr_sets_only_the_indexed_envs_as_dummy():
     dummy.set_attr("np_random", np.random.default_rng(1), indices=[0, 2])
     assert ours.get_attr("np_random_seed") == dummy.get_attr("np_random_seed") == [-1, 6, -1]
     assert ours.get_attr("np_random", indices=1) == [kept[1]]
+
+
+def test_a_name_set_on_some_envs_stays_theirs_through_a_pickle():
+    ours, _ = _pair()
+    ours.set_attr("label", "x", indices=[1])
+    copy = pickle.loads(pickle.dumps(ours))
+    assert copy.get_attr("label", indices=1) == ["x"]
+    with pytest.raises(AttributeError, match=r"'label' was not set on envs \[0, 2\] of num_envs=3"):
+        copy.get_attr("label")
 
 
 def test_bad_indices_are_refused_before_anything_changes():
