@@ -22,6 +22,9 @@ from that seed (scripts/replay_dataset.py) gives the same rewards.
   - any other exception stops it too: what was played is saved, then `RecordingFailed`
     (with .dataset, .summary, chained to the cause) is raised.
   The unfinished episode is kept, truncated at its last step.
+- Nothing finished is lost to a kill either (SIGKILL, the OOM killer, a power loss): each episode
+  is flushed to the disk as it ends, and a journal beside it names its dataset, so
+  `granular-recover` (agents/recovery.py) saves them; only the episode in progress is lost.
 - A half-written dataset (an older version's interrupted save) is reported by
   `check_dataset_id` (agents/datasets.py, with the dataset paths; re-exported here) with the
   one-line fix.
@@ -59,6 +62,7 @@ from agents.datasets import (
     plain_spec,
     recording_metadata,
 )
+from agents.recovery import Journal
 from agents.teleop.control import DeviceDisconnected
 from granular_env.checks import check_int, is_int
 
@@ -140,7 +144,7 @@ class RecordingSummary:
     lengths: list = field(default_factory=list)
     successes: list = field(default_factory=list)
     seeds: list = field(default_factory=list)
-    ended_by: str = "done"  # "done", "interrupted" (a signal), "disconnected" or "error"
+    ended_by: str = "done"  # "done", "interrupted" (a signal), "disconnected", "error" or "killed" (recovered)
     detail: str = ""
     signals: int = 0  # stop signals received while recording and saving
     signals_during_save: int = 0  # of which held until the dataset was in place
@@ -293,10 +297,16 @@ def record_episodes(
         "description": description,
         "overwrite": overwrite,
     }
-    with StopSignals() as signals:
-        play = (collector, ender, policy, summary, signals, int(episodes), int(seed), on_step, before_episode, progress)
-        failure = _stopped_by(summary, signals, lambda: _play(*play))
-        dataset = _keep(collector, env, summary, signals, failure, about)
+    journal = None if dataset_id is None else Journal.start(collector, dataset_save.env_facts(env), dataset_id, about)
+    try:
+        with StopSignals() as signals:
+            play = (collector, ender, policy, summary, signals, int(episodes), int(seed), on_step, before_episode,
+                    progress, journal)
+            failure = _stopped_by(summary, signals, lambda: _play(*play))
+            dataset = _keep(collector, env, summary, signals, failure, about, journal)
+    finally:
+        if journal is not None:
+            journal.close()
     if failure is not None:
         raise RecordingFailed(
             f"the recording stopped at episode {summary.episodes} by {summary.detail}; the {summary.episodes} "
@@ -307,7 +317,8 @@ def record_episodes(
     return dataset, summary
 
 
-def _keep(collector, env, summary: RecordingSummary, signals: StopSignals, failure: Exception | None, about: dict):
+def _keep(collector, env, summary: RecordingSummary, signals: StopSignals, failure: Exception | None, about: dict,
+          journal: Journal | None):
     """After playing: save what was played (None when only playing; a failure is raised there
     as it is), holding the signals that arrive meanwhile."""
     signals.saving = True
@@ -325,7 +336,7 @@ def _keep(collector, env, summary: RecordingSummary, signals: StopSignals, failu
             f"nothing recorded for {summary.dataset_id!r}: stopped ({summary.ended_by}"
             f"{': ' + summary.detail if failure else ''}) before the first step"
         ) from failure
-    dataset = dataset_save.save(collector, env, summary.dataset_id, summary, **about)
+    dataset = dataset_save.save(collector, env, summary.dataset_id, summary, journal=journal, **about)
     if dataset is None:
         raise NothingRecorded(
             f"nothing recorded for {summary.dataset_id!r}: no episode could be stored ({summary.ended_by}"
@@ -388,7 +399,8 @@ def _stopped_by(summary: RecordingSummary, signals: StopSignals, play: Callable[
     return None
 
 
-def _play(collector, ender, policy, summary, signals, episodes, seed, on_step, before_episode, progress) -> None:
+def _play(collector, ender, policy, summary, signals, episodes, seed, on_step, before_episode, progress,
+          journal) -> None:
     """The recording loop; returns early when a stop signal arrived (summary.ended_by says so)."""
     with _progress(episodes, progress) as bar:
         for episode in range(episodes):
@@ -411,6 +423,8 @@ def _play(collector, ender, policy, summary, signals, episodes, seed, on_step, b
                 summary.returns[-1] += float(reward)
                 summary.lengths[-1] = step
                 summary.successes[-1] = bool(info.get("is_success", False))
+                if (terminated or truncated) and journal is not None:
+                    journal.episode_stored()  # Minari stored it: on the disk before the next one starts
                 if on_step is not None:
                     on_step(obs, reward, info, step, episode)
                 if terminated or truncated or signals.stop_requested:

@@ -374,7 +374,7 @@ def test_a_dataset_saved_under_the_same_id_meanwhile_is_kept_without_overwrite(d
     assert dataset.total_episodes == 2 and minari.load_dataset(second).total_episodes == 1
     assert_replays("test/gather/web-ann-v1", [40, 40])
 
-    rename, raced = dataset_save._rename_noreplace, []
+    rename, raced = dataset_save.rename_noreplace, []
 
     def taken_just_before_the_rename(staged, target):  # the race inside the save itself
         if not raced:
@@ -382,7 +382,7 @@ def test_a_dataset_saved_under_the_same_id_meanwhile_is_kept_without_overwrite(d
         return rename(staged, target)
 
     with pytest.MonkeyPatch.context() as patch:
-        patch.setattr(dataset_save, "_rename_noreplace", taken_just_before_the_rename)
+        patch.setattr(dataset_save, "rename_noreplace", taken_just_before_the_rename)
         dataset, summary = record_episodes(env, fixture_policy(), "test/gather/web-bo-v0", episodes=1)
     assert summary.dataset_id == "test/gather/web-bo-v1" == dataset.spec.dataset_id
     assert minari.load_dataset("test/gather/web-bo-v1").total_episodes == 1

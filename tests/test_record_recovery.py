@@ -1,0 +1,128 @@
+"""A recorder killed outright (SIGKILL: the OOM killer, `kill -9`, a power loss) loses no finished
+episode: each is on disk as it ends, with a journal naming its dataset, and granular-recover
+(scripts/recover.py, agents/recovery.py) saves them as that dataset."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+
+import gymnasium as gym
+import h5py
+import numpy as np
+import pytest
+
+import granular_env  # noqa: F401
+from agents import recovery
+from agents.record import episode_seeds, record_episodes, recording_metadata
+from agents.teleop.session import ReplayBackend
+from agents.teleop.wiimote import WiimotePolicy
+
+minari = pytest.importorskip("minari")
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+FIXTURE = os.path.join(ROOT, "tests", "data", "wiimote_gather_session.txt")
+SCRIPTS = os.path.join(ROOT, "scripts")
+sys.path.insert(0, SCRIPTS)
+from replay_dataset import replay_dataset  # noqa: E402
+
+
+def environment(datasets) -> dict:
+    path = os.pathsep.join(p for p in (ROOT, os.environ.get("PYTHONPATH")) if p)
+    return dict(os.environ, MINARI_DATASETS_PATH=str(datasets), SDL_VIDEODRIVER="dummy", PYTHONPATH=path)
+
+
+def left_in(datasets) -> list[str]:
+    """What a recording or a recovery left in the datasets root besides the datasets' namespaces."""
+    return sorted(name for name in os.listdir(datasets) if name != "test")
+
+
+def assert_replays(dataset_id: str, count: int):
+    dataset = minari.load_dataset(dataset_id)
+    assert [len(e.actions) for e in dataset.iterate_episodes()] == [40] * count  # finished episodes only
+    assert [match for *_, match in replay_dataset(dataset_id)] == [True] * count
+    return dataset
+
+
+def killed_recording(datasets, *, kill_at: str, episodes: int = 5, overwrite: bool = False) -> int:
+    """A process that records the fixture's session as test/gather/k-v0 and SIGKILLs itself at
+    `kill_at` (see the snippet); returns its exit status."""
+    snippet = textwrap.dedent(f"""
+        import os, signal
+        import gymnasium as gym
+        import granular_env
+        from agents import dataset_save
+        from agents.record import record_episodes
+        from agents.teleop.session import ReplayBackend
+        from agents.teleop.wiimote import WiimotePolicy
+
+        def die(*args, **kwargs):
+            os.kill(os.getpid(), signal.SIGKILL)
+
+        def on_step(obs, reward, info, step, episode):
+            if {kill_at!r} == "episode 3" and episode == 2 and step == 10:
+                die()
+
+        if {kill_at!r} == "save":  # the save began: the journal names the staging folder
+            import minari
+            minari.DataCollector._save_to_disk = die
+        if {kill_at!r} == "staged":  # the episodes are in the staging folder
+            dataset_save._move_in = dataset_save._swap_in = die
+        record_episodes(gym.make("granular_env/Gather-v1"), WiimotePolicy(ReplayBackend({FIXTURE!r})),
+                        "test/gather/k-v0", episodes={episodes}, seed=3, device="replay", player="pat",
+                        overwrite={overwrite}, on_step=on_step)
+        """)
+    return subprocess.run([sys.executable, "-c", snippet], env=environment(datasets), timeout=300).returncode
+
+
+@pytest.mark.parametrize("kill_at", ["save", "staged"])
+def test_a_kill_during_the_save_is_recovered_from_where_the_episodes_were(datasets, kill_at):
+    """SIGKILL inside the save, before or after the episodes moved to the staging folder: the
+    journal names both places."""
+    assert killed_recording(datasets, kill_at=kill_at, episodes=3) == -signal.SIGKILL
+    [found] = recovery.recover_all()
+    assert (found.status, found.saved_as, found.episodes) == ("recovered", "test/gather/k-v0", 3)
+    dataset = assert_replays("test/gather/k-v0", 3)
+    assert recording_metadata(dataset)["seeds"] == [3, 4, 5] and recording_metadata(dataset)["ended_by"] == "killed"
+    assert left_in(datasets) == []
+
+
+def test_what_a_kill_while_minari_stores_an_episode_leaves_is_recovered_up_to_that_episode(datasets):
+    """A kill while Minari writes an episode leaves its group half-made and metadata.json (rewritten in
+    place after each episode) possibly empty: the complete episodes before it are saved all the same,
+    under the next free version when the id was taken meanwhile."""
+    assert killed_recording(datasets, kill_at="episode 3") == -signal.SIGKILL
+    [journal] = recovery.journals()
+    storage = json.load(open(journal))["storage"]
+    open(os.path.join(storage, "metadata.json"), "w").close()  # truncated, not yet rewritten
+    with h5py.File(os.path.join(storage, "main_data.hdf5"), "a") as f:  # the third episode, cut short
+        f.create_group("episode_2").create_dataset("rewards", data=np.zeros(7))
+    record_episodes(gym.make("granular_env/Gather-v1"), WiimotePolicy(ReplayBackend(FIXTURE)), "test/gather/k-v0",
+                    episodes=1)
+    [found] = recovery.recover_all()
+    assert (found.status, found.dataset_id, found.saved_as, found.episodes) == ("recovered", "test/gather/k-v0",
+                                                                                "test/gather/k-v1", 2)
+    assert found.line() == "recovered 'test/gather/k-v0': 2 episode(s) (that id was taken: saved as 'test/gather/k-v1')"
+    assert episode_seeds(assert_replays("test/gather/k-v1", 2)) == [3, 4]
+    assert minari.load_dataset("test/gather/k-v0").total_episodes == 1  # the other one, untouched
+    assert left_in(datasets) == []
+
+
+def test_a_recording_still_running_is_left_alone(datasets):
+    """A recovery while another recorder plays (its journal is locked) must not take its episodes."""
+    seen = []
+
+    def recover_meanwhile(obs, reward, info, step, episode):
+        if episode == 1 and step == 1:
+            seen.extend(recovery.recover_all())
+
+    dataset, _ = record_episodes(gym.make("granular_env/Gather-v1"), WiimotePolicy(ReplayBackend(FIXTURE)),
+                                 "test/gather/live-v0", episodes=2, on_step=recover_meanwhile)
+    [found] = seen
+    assert found.status == "recording" and found.dataset_id == "test/gather/live-v0"
+    assert found.line().startswith(f"recording 'test/gather/live-v0': still recording (process {os.getpid()})")
+    assert dataset.total_episodes == 2 and recovery.journals() == [] and left_in(datasets) == []
