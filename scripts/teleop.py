@@ -10,7 +10,8 @@ agents/teleop/session.py) or keyboard. --record-raw FILE writes the live remote'
 Each episode starts after a countdown (the window shows the pan; press A to centre the
 remote); Home / Escape ends an episode; closing the window, Ctrl-C, SIGTERM or SIGHUP (a closed
 terminal) stops and keeps what was recorded (the dataset appears only once complete; signals during its save wait for
-it; an unexpected error also saves what was played, then exits 1 with its traceback).
+it; an unexpected error also saves what was played, then exits 1 with its traceback). Killed outright (SIGKILL, the
+OOM killer, a power loss), it keeps every finished episode on disk: granular-recover (scripts/recover.py) saves them.
 --headless runs without a window and without pacing (tests, replays), with a progress bar;
 there --device auto never falls back to the keyboard. A user error (no remote, a missing file or
 library, a dataset id in use) is one message on stderr and exit status 2, no traceback.
@@ -341,6 +342,11 @@ def _run(args) -> int:
 
     if args.record:
         check_record_target(args)
+        from agents.recovery import unsaved_note
+
+        note = unsaved_note(PROG)  # a recording of an earlier run that was killed
+        if note is not None:
+            print(note, file=sys.stderr)
     windowed = not args.headless or bool(args.screenshot)  # a screenshot draws to a dummy window
     env = gym.make(ENV_IDS[args.task], render_mode="rgb_array" if windowed else None)
     window = policy = None

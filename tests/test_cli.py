@@ -15,7 +15,7 @@ COMMANDS = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scri
 
 def test_every_documented_command_is_declared():
     assert set(COMMANDS) == {"granular-train", "granular-train-rllib", "granular-evaluate", "granular-teleop",
-                             "granular-replay", "granular-bc", "granular-bench", "granular-demo",
+                             "granular-replay", "granular-recover", "granular-bc", "granular-bench", "granular-demo",
                              "granular-serve-teleop"}
 
 

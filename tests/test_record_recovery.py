@@ -4,6 +4,7 @@ episode: each is on disk as it ends, with a journal naming its dataset, and gran
 
 from __future__ import annotations
 
+import asyncio
 import json
 import os
 import signal
@@ -29,11 +30,17 @@ FIXTURE = os.path.join(ROOT, "tests", "data", "wiimote_gather_session.txt")
 SCRIPTS = os.path.join(ROOT, "scripts")
 sys.path.insert(0, SCRIPTS)
 from replay_dataset import replay_dataset  # noqa: E402
+from test_record_transactional import long_session  # noqa: E402
 
 
 def environment(datasets) -> dict:
     path = os.pathsep.join(p for p in (ROOT, os.environ.get("PYTHONPATH")) if p)
     return dict(os.environ, MINARI_DATASETS_PATH=str(datasets), SDL_VIDEODRIVER="dummy", PYTHONPATH=path)
+
+
+def granular_recover(datasets, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, os.path.join(SCRIPTS, "recover.py"), *args], capture_output=True,
+                          text=True, env=environment(datasets), timeout=300)  # fmt: skip
 
 
 def left_in(datasets) -> list[str]:
@@ -46,6 +53,42 @@ def assert_replays(dataset_id: str, count: int):
     assert [len(e.actions) for e in dataset.iterate_episodes()] == [40] * count  # finished episodes only
     assert [match for *_, match in replay_dataset(dataset_id)] == [True] * count
     return dataset
+
+
+def test_teleop_killed_with_sigkill_keeps_its_finished_episodes_and_granular_recover_saves_them(datasets, tmp_path):
+    """kill -9 of scripts/teleop.py after three episodes: Minari's temporary storage held them with no
+    dataset id, player or device, and nothing in the project could make them a dataset."""
+    session = long_session(tmp_path / "long.txt", repeats=20)  # 60 episodes: the kill lands mid-recording
+    teleop = [sys.executable, os.path.join(SCRIPTS, "teleop.py"), "--device", f"replay:{session}", "--headless"]
+    cmd = teleop + ["--record", "test/gather/killed-v0", "--episodes", "60", "--seed", "5", "--player", "kim"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=environment(datasets))
+    seen = b""
+    while b" 3/60 " not in seen:  # the progress bar: three episodes finished
+        chunk = proc.stderr.read1(4096)
+        assert chunk, f"teleop ended early: {seen[-2000:]!r}"
+        seen += chunk
+    proc.kill()
+    assert proc.wait(timeout=60) == -signal.SIGKILL
+    assert not os.path.exists(datasets / "test")  # no dataset: the save never ran
+
+    listed = granular_recover(datasets, "--list")
+    assert listed.returncode == 0 and listed.stdout.startswith("unsaved 'test/gather/killed-v0': ")
+    count = int(listed.stdout.split(": ")[1].split()[0])
+    assert 3 <= count < 60
+    again = subprocess.run(teleop + ["--record", "test/gather/other-v0", "--episodes", "1"], capture_output=True,
+                           text=True, env=environment(datasets), timeout=300)  # the next session says so
+    assert again.returncode == 0 and "teleop.py: note: 1 recording(s) stopped without saving" in again.stderr
+    assert "'test/gather/killed-v0'; save them with granular-recover" in again.stderr
+
+    done = granular_recover(datasets)
+    assert done.returncode == 0 and done.stdout == f"recovered 'test/gather/killed-v0': {count} episode(s)\n"
+    dataset = assert_replays("test/gather/killed-v0", count)
+    meta = recording_metadata(dataset)
+    assert meta["ended_by"] == "killed" and meta["player"] == "kim" and meta["device"] == "replay:long.txt"
+    assert meta["seeds"] == episode_seeds(dataset) == list(range(5, 5 + count))
+    assert dataset.storage.metadata["author"] == {"kim"} and dataset.recover_environment() is not None
+    assert left_in(datasets) == []  # no journal, no temporary storage
+    assert granular_recover(datasets).stdout == f"nothing to recover in {datasets}\n"
 
 
 def killed_recording(datasets, *, kill_at: str, episodes: int = 5, overwrite: bool = False) -> int:
@@ -126,3 +169,45 @@ def test_a_recording_still_running_is_left_alone(datasets):
     assert found.status == "recording" and found.dataset_id == "test/gather/live-v0"
     assert found.line().startswith(f"recording 'test/gather/live-v0': still recording (process {os.getpid()})")
     assert dataset.total_episodes == 2 and recovery.journals() == [] and left_in(datasets) == []
+
+
+def test_serve_teleop_killed_with_sigkill_keeps_the_finished_episodes_of_its_player(datasets):
+    """kill -9 of scripts/serve_teleop.py while a phone plays its third episode: its two finished
+    episodes are saved by granular-recover as the player's dataset."""
+    pytest.importorskip("aiohttp")
+    import aiohttp
+    from browser_support import serve_teleop_process
+
+    async def play_two_episodes(url: str, server: subprocess.Popen) -> None:
+        async with aiohttp.ClientSession() as client, client.ws_connect(url.replace("http", "ws") + "ws") as ws:
+            await ws.send_json({"type": "hello", "player": "Noor", "device": "phone"})
+            t = 1000.0
+            while True:
+                t += 1000 / 30
+                await ws.send_json({"type": "orientation", "beta": 5.0, "gamma": 3.0, "t": t})
+                try:
+                    reply = await ws.receive(timeout=1 / 30)
+                except asyncio.TimeoutError:
+                    continue
+                if reply.type == aiohttp.WSMsgType.BINARY:
+                    await ws.send_json({"type": "ack"})
+                    continue
+                data = json.loads(reply.data)
+                if data["type"] == "state" and data["step"] == 4:
+                    if data["episode"] == 2:
+                        server.kill()
+                        return
+                    await ws.send_json({"type": "button", "name": "end", "down": True})
+
+    args = ("--episodes", "5", "--countdown", "0", "--record", "test/gather/phone", "--no-qr")
+    with serve_teleop_process(datasets, *args) as (server, url):
+        asyncio.run(play_two_episodes(url, server))
+        assert server.wait(timeout=60) == -signal.SIGKILL
+    done = granular_recover(datasets)
+    assert done.returncode == 0 and done.stdout == "recovered 'test/gather/phone-noor-v0': 2 episode(s)\n"
+    dataset = minari.load_dataset("test/gather/phone-noor-v0")
+    lengths = [len(e.actions) for e in dataset.iterate_episodes()]
+    assert len(lengths) == 2 and min(lengths) >= 5  # each ended by End, sent at its 4th step
+    meta = recording_metadata(dataset)
+    assert meta["device"] == "phone" and meta["player"] == "Noor" and meta["seeds"] == [0, 1]
+    assert left_in(datasets) == []

@@ -7,8 +7,9 @@ Prints the address to open on a phone with a QR code of it. Each page that joins
 --episodes episodes (reset with seed + i) recorded as the Minari dataset
 <record>-<player>-v<n>. Ctrl-C, SIGTERM or SIGHUP (a closed terminal) ends every session like
 a Ctrl-C in scripts/teleop.py: every finished episode is kept, the current one truncated, each
-dataset written before the server exits (status 0; 129 after SIGHUP). A user error is one line
-on stderr, status 2.
+dataset written before the server exits (status 0; 129 after SIGHUP). Killed outright (SIGKILL,
+the OOM killer, a power loss), it keeps every finished episode on disk: granular-recover saves
+them. A user error is one line on stderr, status 2.
 """
 
 from __future__ import annotations
@@ -144,6 +145,12 @@ async def serve(args) -> int:
         raise UsageError(f"--record: {err}" if prefix and "prefix" in str(err) else str(err)) from err
     except ImportError as err:
         raise UsageError(str(err)) from err
+    if prefix is not None:
+        from agents.recovery import unsaved_note
+
+        note = unsaved_note(PROG)  # a recording of an earlier run that was killed
+        if note is not None:
+            say(note)
     lan = lan_address() if args.host in WILDCARD_HOSTS else None
     context = _ssl_context(args, [h for h in (lan, args.host) if h and h not in WILDCARD_HOSTS])
     print(f"loading {ENV_IDS[args.task]}...", flush=True)
