@@ -220,8 +220,9 @@ class StopRequested(KeyboardInterrupt):
 class StopSignals:
     """SIGINT, SIGTERM and SIGHUP while recording (main thread only; elsewhere Python's default
     KeyboardInterrupt is caught instead). The first asks the loop to stop after the current
-    step; GIVE_UP_SIGNALS of them before it does raise KeyboardInterrupt (a hung step); during
-    the save (`saving`) they are only counted."""
+    step; GIVE_UP_SIGNALS of them before it does raise KeyboardInterrupt (a hung step), once:
+    after it, as during the save (`saving`), they are only counted (another raise, before the
+    save began, would have lost every episode)."""
 
     SIGNALS = tuple(SIGNAL_NAMES)
 
@@ -235,6 +236,7 @@ class StopSignals:
         if signum == getattr(signal, "SIGHUP", None):  # the terminal is gone: its writes fail from now on
             leave_the_terminal()
         if not self.saving and len(self.received) >= GIVE_UP_SIGNALS:
+            self.saving = True  # the play is given up: what comes next is the save
             raise KeyboardInterrupt
 
     @property

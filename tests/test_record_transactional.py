@@ -93,6 +93,29 @@ def test_three_signals_in_one_step_are_named_as_received(datasets, sig, label):
     assert teleop_exit_status(summary) == {"SIGTERM": 143, "SIGHUP": 129, "Ctrl-C": 0}[label]
 
 
+def test_a_fourth_signal_just_after_the_third_gave_up_the_step_still_saves(datasets, monkeypatch):
+    """The third signal abandons the step (KeyboardInterrupt); a fourth that came before the save
+    began (a key held down, a script's kill loop) raised again, out of record_episodes: every
+    episode was lost, the finished ones too. Here it lands as the recorder names the stop."""
+    named = record.stop_detail
+
+    def a_fourth_meanwhile(received, default="Ctrl-C"):
+        os.kill(os.getpid(), signal.SIGINT)
+        return named(received, default)
+
+    def burst(obs, reward, info, step, episode):
+        if episode == 1 and step == 10:
+            for _ in range(3):
+                os.kill(os.getpid(), signal.SIGINT)
+
+    monkeypatch.setattr(record, "stop_detail", a_fourth_meanwhile)
+    env = gym.make("granular_env/Gather-v1")
+    dataset, summary = record_episodes(env, fixture_policy(), "test/gather/fourth-v0", episodes=3, on_step=burst)
+    assert (summary.ended_by, summary.detail, summary.signals) == ("interrupted", "Ctrl-C", 4)
+    assert_replays("test/gather/fourth-v0", [40, 10])
+    assert leftovers(datasets) == []
+
+
 @pytest.mark.parametrize("delay", [0.0, 0.05, 0.2])
 def test_a_second_sigint_during_the_save_is_held_until_it_is_done(datasets, monkeypatch, delay):
     move_in = dataset_save._move_in
