@@ -27,7 +27,12 @@ import aiohttp  # noqa: E402
 
 from agents.teleop.control import DEFAULT_MAX_TILT, DeviceDisconnected  # noqa: E402
 from agents.teleop.web import cli  # noqa: E402
-from agents.teleop.web.devices import PhoneBackend, RelayedHidDevice, phone_orientation  # noqa: E402
+from agents.teleop.web.devices import (  # noqa: E402
+    REANCHOR_READINGS,
+    PhoneBackend,
+    RelayedHidDevice,
+    phone_orientation,
+)
 from agents.teleop.web.player import PlayerSession  # noqa: E402
 from agents.teleop.web.recording import DatasetNames, player_slug  # noqa: E402
 from agents.teleop.web.server import TeleopServer, parse_hello  # noqa: E402
@@ -157,6 +162,33 @@ def test_a_t_far_ahead_of_the_pages_clock_is_refused_and_the_pan_keeps_following
         backend.orientation(0.0, 12.0, t)
         policy.act(level_obs())
     assert np.degrees(policy.remote_pose) == pytest.approx([0.0, 12.0], abs=0.01)
+
+
+@pytest.mark.parametrize("first_t, page_t", [(1e9, 2000.0), (0.0, 3.6e6)], ids=["far-ahead", "far-behind"])
+def test_a_bogus_first_t_does_not_set_the_pages_clock_for_the_session(first_t, page_t):
+    """The first reading is free (a page's clock may be at any time), and it set the lead the later
+    ones were held to: after one stamped 1e9 ms every real reading was stale (the pan froze for the
+    session), after one stamped 0 on a page whose clock was at an hour every real one was refused
+    as ahead. A few readings in a row that agree with each other move the page's clock to theirs."""
+    now = [100.0]
+    backend = PhoneBackend(clock=lambda: now[0])
+    policy = WiimotePolicy(backend)
+    backend.orientation(0.0, 0.0, first_t, seq=1)
+    policy.act(level_obs())
+    refused, t = 0, page_t
+    for k in range(90):  # three seconds of readings tilted 12 degrees, on the page's real clock
+        now[0] += 1 / 30
+        t += 1000 / 30
+        try:
+            backend.orientation(0.0, 12.0, t, seq=2 + k)
+        except ValueError:
+            refused += 1
+        policy.act(level_obs())
+    assert refused == (REANCHOR_READINGS - 1 if first_t < page_t else 0)  # then the page's clock is theirs
+    assert np.degrees(policy.remote_pose) == pytest.approx([0.0, 12.0], abs=0.01)
+    assert backend.poll()[0].t == pytest.approx(t / 1000, abs=0.05)
+    with pytest.raises(ValueError, match="t must follow the page's clock"):  # and one bogus t is refused again
+        backend.orientation(0.0, 12.0, t + 60_000.0)
 
 
 def test_a_reading_that_came_late_does_not_freeze_the_readings_after_it():

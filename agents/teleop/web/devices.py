@@ -60,6 +60,11 @@ MAX_REPORT_BYTES = 64  # a Wii Remote input report is at most 22 bytes
 # ahead would set the clock the pan's filter follows there, and every later reading would count
 # as stale: the pan froze.
 MAX_T_LEAD_S = 5.0
+# The first reading sets that lead, whatever its t: a bogus one (t = 1e9 ms, or 0 on a page whose
+# clock is at an hour) had every later reading stale, or refused as ahead, for the whole session.
+# So this many readings in a row that are off the lead so far by more than MAX_T_LEAD_S, either way,
+# and within MAX_T_LEAD_S of each other, move it to theirs (one bogus t, or a few, never does).
+REANCHOR_READINGS = 5
 
 
 def _finite(name: str, value, lo: float = -math.inf, hi: float = math.inf) -> float:
@@ -93,8 +98,9 @@ class PhoneBackend:
         self._buttons: frozenset = frozenset()
         self._t = 0.0
         # the largest t less this clock's time at its arrival, s (MAX_T_LEAD_S); -inf until a reading
-        # is accepted (the first one, on the page's clock, is free)
+        # is accepted (the first one, on the page's clock, is free; REANCHOR_READINGS in a row move it)
         self._lead = -math.inf
+        self._off: tuple[float, int] | None = None  # (the lead, count) of the readings in a row off the lead
         self._received_seq = 0
         self._closed: str | None = None
         self.applied_seq = 0  # the last orientation message the policy has been given
@@ -105,20 +111,36 @@ class PhoneBackend:
         return self._closed is None
 
     def _time(self, t_ms: float) -> float:
-        """The reading's time on the page's clock, in s; ValueError (nothing changes) for a t before the
-        page's time origin, or running ahead of this server's clock by MAX_T_LEAD_S more than any
-        accepted reading has."""
+        """The reading's time on the page's clock, in s; ValueError (the reading is not used) for a t
+        before the page's time origin, or running ahead of this server's clock by MAX_T_LEAD_S more
+        than any accepted reading has, unless REANCHOR_READINGS readings in a row say the page's clock
+        is there (then it is: the lead and the time so far were a bogus t's)."""
         now, t = self._clock(), t_ms / 1000.0
         if t < 0:
             raise ValueError(f"t must be >= 0 (ms on the page's clock, performance.now()), got {t_ms!r}")
-        if self._lead != -math.inf and t - now > self._lead + MAX_T_LEAD_S:
-            ahead = t - now - self._lead
-            raise ValueError(f"t must follow the page's clock: {t_ms!r} ms runs {ahead:.3g} s further ahead of "
-                             f"this server's clock than the page's readings have (at most {MAX_T_LEAD_S:g} s)")
+        lead = t - now
+        if self._lead != -math.inf and abs(lead - self._lead) > MAX_T_LEAD_S:
+            if self._off_the_lead(lead):
+                self._lead, self._t = lead, t
+            elif lead > self._lead:
+                raise ValueError(f"t must follow the page's clock: {t_ms!r} ms runs {lead - self._lead:.3g} s further "
+                                 f"ahead of this server's clock than the page's readings have (at most "
+                                 f"{MAX_T_LEAD_S:g} s)")
+        else:
+            self._off = None
         self._t = max(self._t, t)  # event times from one page only grow; never go back
-        self._lead = max(self._lead, t - now)
+        self._lead = max(self._lead, lead)
         self._received_at = now
         return self._t
+
+    def _off_the_lead(self, lead: float) -> bool:
+        """Count a reading off the lead so far; whether it is the REANCHOR_READINGS-th in a row, each
+        within MAX_T_LEAD_S of the first (the page's clock is theirs)."""
+        first, count = self._off if self._off is not None else (lead, 0)
+        if abs(lead - first) > MAX_T_LEAD_S:
+            first, count = lead, 0
+        self._off = (first, count + 1) if count + 1 < REANCHOR_READINGS else None
+        return self._off is None
 
     def _emit(self, t: float) -> None:
         if self._direction is not None:
