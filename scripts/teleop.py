@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import errno
 import os
 import signal
 import sys
@@ -185,6 +186,10 @@ def _open_recorder(path, source, shown=None, **kwargs):
         raise UsageError(f"--record-raw {shown or path}: cannot write it ({err.strerror or err})") from err
 
 
+# What link() says on a file system without hard links (FAT/exFAT: EPERM; some network and FUSE ones)
+NO_HARD_LINKS = {errno.EPERM, errno.EOPNOTSUPP, getattr(errno, "ENOTSUP", errno.EOPNOTSUPP), errno.ENOSYS}
+
+
 def _with_recorder(args, source, open_backend):
     """open_backend(recorder) with the --record-raw recorder (None without). The session is
     written to a new file beside FILE that becomes FILE once the backend is open, so a backend
@@ -194,22 +199,43 @@ def _with_recorder(args, source, open_backend):
     path = args.record_raw
     partial = os.path.join(os.path.dirname(path) or ".", f".{os.path.basename(path)}.opening-{os.getpid()}")
     recorder = _open_recorder(partial, source, shown=path)
+    backend = None
     try:
         backend = open_backend(recorder)
         if args.overwrite:
             os.replace(partial, path)
-        else:  # never replaces a file made since parse_args checked: link fails if FILE exists
-            os.link(partial, path)
-            os.remove(partial)
+        else:
+            _name_new_file(partial, path)
     except BaseException as err:
         recorder.close()
+        if hasattr(backend, "close"):  # the remote opened, but its session file could not take the name
+            backend.close()
         with contextlib.suppress(OSError):
             os.remove(partial)
+        if isinstance(err, FileExistsError):
+            raise UsageError(f"--record-raw {path}: the file appeared meanwhile; pick a new name or pass "
+                             "--overwrite") from err
         if isinstance(err, OSError) and not isinstance(err, FileNotFoundError):
             raise UsageError(f"--record-raw {path}: cannot write it ({err.strerror or err})") from err
         raise
     recorder.path = path
     return backend
+
+
+def _name_new_file(partial: str, path: str) -> None:
+    """Give the written file `partial` the name `path`, never replacing a file made there since
+    parse_args checked (FileExistsError): a hard link, or where the file system has none (FAT,
+    exFAT, some network ones), a rename that refuses to replace (atomic where the kernel can)."""
+    from agents.dataset_save import rename_noreplace
+
+    try:
+        os.link(partial, path)
+    except OSError as err:
+        if err.errno not in NO_HARD_LINKS:
+            raise
+        rename_noreplace(partial, path)
+    else:
+        os.remove(partial)
 
 
 class TeleopWindow:

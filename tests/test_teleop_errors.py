@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import os
 import re
 import subprocess
@@ -325,6 +326,44 @@ def test_teleop_record_raw_never_replaces_or_deletes_a_file_it_did_not_make(no_r
     opened[0].close()
     assert opened[0].path == str(tmp_path / "new.txt") and sorted(os.listdir(tmp_path)) == ["new.txt", "session.txt"]
     assert (tmp_path / "new.txt").read_text().startswith(FORMAT_LINE)
+
+
+class OpenedRemote:
+    closed = False
+
+    def close(self):
+        self.closed = True
+
+
+@pytest.mark.parametrize("refusal", [errno.EPERM, errno.EOPNOTSUPP], ids=["EPERM", "EOPNOTSUPP"])
+def test_record_raw_on_a_file_system_without_hard_links_still_writes_the_session(tmp_path, monkeypatch, capsys,
+                                                                                 refusal):
+    """The new session file took its name through a hard link (which never replaces a file), and a
+    FAT/exFAT stick or a network share has none: link() failed (EPERM), and the remote, just opened,
+    was refused with "cannot write it (Operation not permitted)". Now a rename that never replaces."""
+    def no_hard_links(src, dst, *args, **kwargs):
+        raise OSError(refusal, os.strerror(refusal), src, None, dst)
+
+    monkeypatch.setattr(teleop.os, "link", no_hard_links)
+    opened = []
+    args = teleop.parse_args(["--device", "hidraw", "--record-raw", str(tmp_path / "new.txt")])
+    assert teleop._with_recorder(args, "hidraw", lambda recorder: opened.append(recorder) or "backend") == "backend"
+    opened[0].close()
+    assert opened[0].path == str(tmp_path / "new.txt") and os.listdir(tmp_path) == ["new.txt"]
+    assert (tmp_path / "new.txt").read_text().startswith(FORMAT_LINE)
+
+    remote = OpenedRemote()  # a file of that name made since the check is never replaced, and the remote closed
+    args = teleop.parse_args(["--device", "hidraw", "--record-raw", str(tmp_path / "other.txt")])
+
+    def opened_meanwhile(recorder):
+        (tmp_path / "other.txt").write_text("another program's\n")
+        return remote
+
+    with pytest.raises(teleop.UsageError, match=r"other.txt: the file appeared meanwhile; pick a new name or pass "
+                                                r"--overwrite"):
+        teleop._with_recorder(args, "hidraw", opened_meanwhile)
+    assert (tmp_path / "other.txt").read_text() == "another program's\n" and remote.closed
+    assert sorted(os.listdir(tmp_path)) == ["new.txt", "other.txt"]  # no half-written session either
 
 
 @pytest.mark.parametrize("bad", [dict(seed=-1), dict(seed=1.0), dict(seed=2**64 - 1, episodes=2), dict(player=123),
