@@ -93,8 +93,9 @@ def _write_locked(path: str, content: dict) -> int:
 class Journal:
     """The journal of one recording in progress (see the module doc)."""
 
-    def __init__(self, path: str, content: dict, fd: int):
+    def __init__(self, path: str, content: dict, fd: int, about: dict | None = None):
         self.path, self.content, self._fd = path, content, fd
+        self._about = about  # record_episodes' own: a phone's calibration changes as it plays
         self.placed = False  # the dataset is in place: the journal is gone
         self.kept = False  # a failed save kept the episodes: the journal stays, for recover()
 
@@ -113,15 +114,23 @@ class Journal:
         }  # fmt: skip
         _fsync(storage, folder=True)  # its files' names, as the journal's
         path = journal_path(storage)
-        return cls(path, content, _write_locked(path, content))
+        return cls(path, content, _write_locked(path, content), about)
 
     def episode_stored(self) -> None:
-        """An episode ended and Minari stored it: flush the storage file to the disk."""
+        """An episode ended and Minari stored it: flush the storage file to the disk, and the
+        journal's metadata when it changed (a phone's Centre sets its calibration)."""
         _fsync(os.path.join(self.content["storage"], DATA_FILE))
+        about = jsonable(self._about) if self._about is not None else self.content["about"]
+        if about != self.content["about"]:
+            self.content["about"] = about
+            self._rewrite()
 
     def saving_to(self, staging: str) -> None:
         """The save begins: the episodes move to the staging folder `staging`."""
         self.content["staging"] = os.path.abspath(staging)
+        self._rewrite()
+
+    def _rewrite(self) -> None:
         fd = _write_locked(self.path, self.content)
         os.close(self._fd)
         self._fd = fd

@@ -173,7 +173,8 @@ def test_a_recording_still_running_is_left_alone(datasets):
 
 def test_serve_teleop_killed_with_sigkill_keeps_the_finished_episodes_of_its_player(datasets):
     """kill -9 of scripts/serve_teleop.py while a phone plays its third episode: its two finished
-    episodes are saved by granular-recover as the player's dataset."""
+    episodes are saved by granular-recover as the player's dataset, with the calibration its Centre
+    set in the first."""
     pytest.importorskip("aiohttp")
     import aiohttp
     from browser_support import serve_teleop_process
@@ -193,6 +194,9 @@ def test_serve_teleop_killed_with_sigkill_keeps_the_finished_episodes_of_its_pla
                     await ws.send_json({"type": "ack"})
                     continue
                 data = json.loads(reply.data)
+                if data["type"] == "state" and data["episode"] == 0 and data["step"] == 2:  # level = as held now
+                    await ws.send_json({"type": "button", "name": "centre", "down": True, "t": t})
+                    await ws.send_json({"type": "button", "name": "centre", "down": False, "t": t})
                 if data["type"] == "state" and data["step"] == 4:
                     if data["episode"] == 2:
                         server.kill()
@@ -210,4 +214,5 @@ def test_serve_teleop_killed_with_sigkill_keeps_the_finished_episodes_of_its_pla
     assert len(lengths) == 2 and min(lengths) >= 5  # each ended by End, sent at its 4th step
     meta = recording_metadata(dataset)
     assert meta["device"] == "phone" and meta["player"] == "Noor" and meta["seeds"] == [0, 1]
+    assert meta["device_info"]["calibration"]["zero_pose_deg"] == pytest.approx([-5.0, 3.0], abs=0.5)
     assert left_in(datasets) == []
