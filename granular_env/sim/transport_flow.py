@@ -43,9 +43,10 @@ and pass no rice. Per sub-step:
    no negative height. Rice above the wall top at a wall cell is set aside as each sub-step
    ends (it is going over the rim) and put back at the step's end for the spill to count, so
    the spill does not depend on the step's length.
-The faces (steps 1-2) are in flow_faces.py; the kernels of both files compile with NumPy's
-error model (flow_faces.py says why). Sub-steps keep the Courant number
-(|u| + v_roll + sqrt(k_pass g_n h) + g dt) dt / cell under `flow_cfl` (`flow_substeps`).
+The faces (steps 1-2) are in flow_faces.py, the volume's move (step 3) in flow_volume.py;
+the kernels of all three files compile with NumPy's error model (flow_faces.py says why).
+Sub-steps keep the Courant number (|u| + v_roll + sqrt(k_pass g_n h) + g dt) dt / cell under
+`flow_cfl` (`flow_substeps`).
 """
 
 from __future__ import annotations
@@ -70,6 +71,7 @@ from .flow_faces import (  # noqa: F401 (the face states, re-exported for tests/
     _update_faces,
     roll_share,
 )
+from .flow_volume import _held_to, _move_volume, _put_back_over
 from .packed import FLOW_STATE, FLOW_WORK, FLUX_GRIDS, OVER_GRIDS
 from .params import P_CFL, P_DT, P_FILM, P_G, P_K_PASS, P_MAX_SUBSTEPS, P_MIN_H, P_ROLL, P_WALL
 from .transport import gravity_in_pan_frame
@@ -79,180 +81,7 @@ FS_VEL, FS_ROLLING = FLOW_STATE.vel, FLOW_STATE.rolling
 FW_NEW_VEL, FW_FLUX, FW_OUT_SUM, FW_OVER = FLOW_WORK.new_vel, FLOW_WORK.flux, FLOW_WORK.out_sum, FLOW_WORK.over
 FW_WAITING = FLOW_WORK.waiting
 FLUX_VOLUME, FLUX_TRACER, NUM_FLUX_GRIDS = FLUX_GRIDS.volume, FLUX_GRIDS.tracer, FLUX_GRIDS.size
-OVER_HEIGHT, OVER_TRACER, NUM_OVER_GRIDS = OVER_GRIDS.height, OVER_GRIDS.tracer, OVER_GRIDS.size
-
-
-@njit(cache=True, error_model="numpy")
-def _face_flux(h, u, y, x, dy, dx, c):
-    """Upwind flux across the face at (y, x) of velocity u (cell-heights, signed)."""
-    if u > 0.0:
-        return u * c * h[y, x]
-    if u < 0.0:
-        return u * c * h[y + dy, x + dx]
-    return 0.0
-
-
-@njit(cache=True, error_model="numpy")
-def _raw_fluxes(h, vel, flux, out_sum, c, box):
-    """flux[0:2] += every face's upwind flux (velocity x upwind height x c = dts / cell, in
-    cell-heights, on top of the rolling flux already there); out_sum = each cell's outflow."""
-    y0, y1, x0, x1 = box
-    H, W = h.shape
-    for y in range(y0, y1):
-        for x in range(x0, x1):
-            out_sum[y, x] = 0.0
-    for y in range(y0, y1):
-        for x in range(x0, x1):
-            q0 = _face_flux(h, vel[0, y, x], y, x, 1, 0, c) + flux[0, y, x] if y < H - 1 else 0.0
-            q1 = _face_flux(h, vel[1, y, x], y, x, 0, 1, c) + flux[1, y, x] if x < W - 1 else 0.0
-            flux[0, y, x] = q0
-            flux[1, y, x] = q1
-            if q0 > 0.0:
-                out_sum[y, x] += q0
-            elif q0 < 0.0:
-                out_sum[y + 1, x] -= q0
-            if q1 > 0.0:
-                out_sum[y, x] += q1
-            elif q1 < 0.0:
-                out_sum[y, x + 1] -= q1
-
-
-@njit(cache=True, error_model="numpy")
-def _limit_fluxes(h, tracer, flux, out_sum, film, box):
-    """Scale each cell's outflows to what it holds (all of it when less than `film` would
-    stay), and give the tracer its share, read from the old heights. Returns the limited
-    fluxes' sums per axis (cell-heights moved along +y and +x)."""
-    y0, y1, x0, x1 = box
-    for y in range(y0, y1):
-        for x in range(x0, x1):
-            s = out_sum[y, x]
-            out_sum[y, x] = h[y, x] / s if s > 0.0 and h[y, x] - s < film else 1.0
-    moved_y = 0.0
-    moved_x = 0.0
-    for y in range(y0, y1):
-        for x in range(x0, x1):
-            for axis in range(2):
-                q = flux[FLUX_VOLUME + axis, y, x]
-                if q == 0.0:
-                    continue
-                dy, dx = (1, 0) if axis == 0 else (0, 1)
-                donor_y, donor_x = (y, x) if q > 0.0 else (y + dy, x + dx)
-                q *= out_sum[donor_y, donor_x]
-                flux[FLUX_VOLUME + axis, y, x] = q
-                if axis == 0:
-                    moved_y += q
-                else:
-                    moved_x += q
-                if tracer is not None:
-                    hd = h[donor_y, donor_x]
-                    flux[FLUX_TRACER + axis, y, x] = tracer[donor_y, donor_x] * (q / hd if hd > 0.0 else 0.0)
-    return moved_y, moved_x
-
-
-@njit(cache=True, error_model="numpy")
-def _set_over(h, tracer, over, y, x, wall, cut):
-    """Take the rice above the wall top at wall cell (y, x) out into `over` (zeroed at the
-    step's first cut); returns cut (True from then on)."""
-    if not cut:
-        over[:] = 0.0
-        cut = True
-    excess = h[y, x] - wall
-    over[OVER_HEIGHT, y, x] += excess
-    if tracer is not None:
-        t = tracer[y, x] * excess / h[y, x]
-        tracer[y, x] -= t
-        over[OVER_TRACER, y, x] += t
-    h[y, x] = wall
-    return cut
-
-
-@njit(cache=True, error_model="numpy")
-def _apply_volume(h, tracer, vel, rolling, flux, over, inside, wall, cut, film, box):
-    """Apply the limited fluxes; what rolls across a face (a face at rest with a flux) joins
-    the rolling layer of the cell it arrives in. A cell is final once its own two faces are
-    applied (the other two, shared with the cells above and to the left, came before it in the
-    scan), so it is clamped, its rice above the wall top set aside (`_set_over`), its rolling
-    layer held to its height (`_held_to`), and it is joined into the new box then.
-
-    Parameters
-    ----------
-    h, tracer : (H, W) in/out. vel : (2, H, W) in. rolling : (H, W) in/out: the rolling layer
-    (m). flux : (4, H, W) in (FLUX_GRIDS).
-    over : (2, H, W) in/out (OVER_GRIDS). inside : (H, W) bool, in. wall : in, m.
-    cut : in, whether rice has gone over the rim so far. film : in, m. box : in.
-
-    Returns
-    -------
-    (the new box, which only grows: a face that stopped inside it may start again; cut).
-    """
-    y0, y1, x0, x1 = box
-    H, W = h.shape
-    ny0, ny1, nx0, nx1 = H, 0, W, 0
-    for y in range(y0, y1):
-        for x in range(x0, x1):
-            for axis in range(2):
-                q = flux[FLUX_VOLUME + axis, y, x]
-                if q == 0.0:
-                    continue
-                dy, dx = (1, 0) if axis == 0 else (0, 1)
-                h[y, x] -= q
-                h[y + dy, x + dx] += q
-                if vel[axis, y, x] == 0.0:  # a rolling flux
-                    if q > 0.0:
-                        rolling[y + dy, x + dx] += q
-                    else:
-                        rolling[y, x] -= q
-                if tracer is not None:
-                    t = flux[FLUX_TRACER + axis, y, x]
-                    tracer[y, x] -= t
-                    tracer[y + dy, x + dx] += t
-            if h[y, x] < 0.0:  # rounding of a fully emptied cell
-                h[y, x] = 0.0
-            elif h[y, x] > wall and not (
-                inside[y - 1, x] and inside[y + 1, x] and inside[y, x - 1] and inside[y, x + 1]
-            ):
-                cut = _set_over(h, tracer, over, y, x, wall, cut)
-            if rolling[y, x] != 0.0:
-                rolling[y, x] = _held_to(rolling[y, x], h[y, x], film)
-            if h[y, x] > film or vel[0, y, x] != 0.0 or vel[1, y, x] != 0.0:
-                ny0 = min(ny0, y - 2)
-                ny1 = max(ny1, y + 3)
-                nx0 = min(nx0, x - 2)
-                nx1 = max(nx1, x + 3)
-    if ny1 > ny0:
-        y0, y1, x0, x1 = min(y0, max(ny0, 0)), max(y1, min(ny1, H)), min(x0, max(nx0, 0)), max(x1, min(nx1, W))
-    return (y0, y1, x0, x1), cut
-
-
-@njit(cache=True, error_model="numpy")
-def _move_volume(h, tracer, vel, rolling, flux, out_sum, over, inside, wall, cut, dts, cell, film, box):
-    """Move volume across every face (upwind height x velocity x dts / cell, plus the rolling
-    layer's flux that `_update_faces` left in flux[0:2]), each cell's outflow limited to what
-    it holds, and all of it sent when less than `film` would stay (a residue thinner than
-    that never moves: `_update_faces`).
-
-    Rice above the wall top at a wall cell is going over the rim: it is taken out of the field
-    into `over` as each sub-step ends, so it cannot flow back in within a long step, and
-    `flow_step` puts it back at the step's end for the spill (s.6) to count.
-
-    Parameters
-    ----------
-    h, tracer : (H, W) in/out: heights (m) and tracer (or None). vel : (2, H, W) in.
-    rolling : (H, W) in/out: the rolling layer (m), which takes what rolled in.
-    flux : (4, H, W) in/out (FLUX_GRIDS): the rolling fluxes in, the moved volumes out.
-    out_sum : (H, W) scratch. over : (2, H, W) in/out (OVER_GRIDS): the rice over the rim.
-    inside : (H, W) bool, in. wall : in, the wall height (m). cut : in, whether any rice has
-    gone over the rim this step so far. dts, cell : in, s and m. film : in, m.
-    box : in, the rice's box (`_rice_box`).
-
-    Returns
-    -------
-    (cell-heights moved along +y, along +x, the new box, cut).
-    """
-    _raw_fluxes(h, vel, flux, out_sum, dts / cell, box)
-    moved_y, moved_x = _limit_fluxes(h, tracer, flux, out_sum, film, box)
-    box, cut = _apply_volume(h, tracer, vel, rolling, flux, over, inside, wall, cut, film, box)
-    return moved_y, moved_x, box, cut
+NUM_OVER_GRIDS = OVER_GRIDS.size
 
 
 @njit(cache=True, error_model="numpy")
@@ -301,12 +130,6 @@ def _rice_box(h, vel, film, box):
     if y1 <= y0:
         return 0, 0, 0, 0
     return max(y0, 0), min(y1, H), max(x0, 0), min(x1, W)
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def _held_to(layer, h, film):
-    """A rolling layer within its cell's rice: at most h, and none where h is within `film`."""
-    return min(layer, h) if h > film else 0.0
 
 
 @njit(cache=True, error_model="numpy")
@@ -372,18 +195,6 @@ def hold_rolling(h, rolling, film):
         for x in range(W):
             if rolling[y, x] != 0.0:
                 rolling[y, x] = _held_to(rolling[y, x], h[y, x], film)
-
-
-@njit(cache=True, error_model="numpy")
-def _put_back_over(h, tracer, over):
-    """The rice set aside over the rim goes back above the wall top, where the spill takes it."""
-    H, W = h.shape
-    for y in range(H):
-        for x in range(W):
-            if over[OVER_HEIGHT, y, x] != 0.0:
-                h[y, x] += over[OVER_HEIGHT, y, x]
-                if tracer is not None:
-                    tracer[y, x] += over[OVER_TRACER, y, x]
 
 
 @njit(cache=True, error_model="numpy")
