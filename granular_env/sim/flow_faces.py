@@ -195,6 +195,7 @@ def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, excess
     hold = (pr[P_MU_S] * gn) ** 2
     tan_r = pr[P_TAN_REPOSE]
     roll_depth = pr[P_ROLL_DEPTH]
+    listed = waiting.reshape(H * W)  # the list, flat (a view)
     n = 0
     for y in range(y0, min(y1, H - dy)):
         for x in range(x0, min(x1, W - dx)):
@@ -219,7 +220,7 @@ def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, excess
             code[y, x] = c = _resting_state(g_along, g_across, grad_along, grad_across, gn, k_act, k_pass, hold, u,
                                             open_pos, open_neg)  # fmt: skip
             if c >= FACE_PUSH_POS:
-                waiting[n // W, n % W] = y * W + x
+                listed[n] = y * W + x
                 n += 1
     return n
 
@@ -241,12 +242,13 @@ def _resolve_support(code, vel, h, inside, axis, h_min, waiting, n):
     on the arrays an inlined helper reads within its branches (`_out_excess` reads first)."""
     H, W = h.shape
     dy, dx = (1, 0) if axis == 0 else (0, 1)
+    listed = waiting.reshape(H * W)  # the list, flat (a view: one division a face, not four)
     for sign in (1, -1):
         pushing = FACE_PUSH_POS if sign > 0 else FACE_PUSH_NEG
         for j in range(n):
-            k = n - 1 - j if sign > 0 else j
-            f = int(waiting[k // W, k % W])
-            y, x = f // W, f % W
+            f = int(listed[n - 1 - j if sign > 0 else j])
+            y = f // W
+            x = f - y * W
             if code[y, x] != pushing:
                 continue
             cy, cx = (y + dy, x + dx) if sign > 0 else (y, x)  # the pushed cell
