@@ -20,8 +20,8 @@ in cells; face velocities vel[0, y, x] on the face between cells (y, x) and (y +
 vel[1, y, x] between (y, x) and (y, x + 1). A face of axis 1 is a face of axis 0 of the
 transposed grid, so the face computations are written once, for axis 0, and run on the
 transposed grid for axis 1. Unlike the kernel, the reference visits the whole grid, not the
-rice's bounding box (`rice_box` is given separately, for its own check): the box is an
-optimisation, and the comparison with the whole-grid reference is what shows it changes nothing.
+rows around the rice (`rice_rows` is given separately, for its own check): the rows are an
+optimisation, and the comparison with the whole-grid reference is what shows they change nothing.
 The same holds for the proposed collapse's scan box around a region.
 """
 
@@ -514,24 +514,18 @@ def flow_substeps(h, vel, gn, pr, cell):
     return min(max(n, 1), int(pr[P_MAX_SUBSTEPS])), total
 
 
-def rice_box(h, vel, film, box=(0, 0, 0, 0)):
-    """(y0, y1, x0, x1), half-open: the cells holding more than `film` or with a moving face
-    at their index (vel[0] or vel[1] nonzero), widened by 2 and clipped to the grid, joined
-    with `box`; (0, 0, 0, 0) when there are none (the kernel's `_rice_box`)."""
+def rice_rows(h, vel, film):
+    """The cells the kernel's sub-steps visit (its `rice_rows`), as a (H, W) bool mask: in each
+    row, from the first to the last cell that holds more than `film` or has a moving face at
+    its index (vel[0] or vel[1] nonzero), or is one of the eight around such a cell."""
+    marked = (h > film) | (vel[0] != 0.0) | (vel[1] != 0.0)
+    padded = np.pad(marked, 1)
     H, W = h.shape
-    ys, xs = np.nonzero((h > film) | (vel[0] != 0.0) | (vel[1] != 0.0))
-    boxes = [] if box[1] <= box[0] else [box]
-    if len(ys):
-        boxes.append((ys.min() - 2, ys.max() + 3, xs.min() - 2, xs.max() + 3))
-    if not boxes:
-        return 0, 0, 0, 0
-    y0, y1, x0, x1 = (
-        min(b[0] for b in boxes),
-        max(b[1] for b in boxes),
-        min(b[2] for b in boxes),
-        max(b[3] for b in boxes),
-    )
-    return max(int(y0), 0), min(int(y1), H), max(int(x0), 0), min(int(x1), W)
+    near = np.any([padded[1 + dy : 1 + dy + H, 1 + dx : 1 + dx + W] for dy in (-1, 0, 1) for dx in (-1, 0, 1)], axis=0)
+    columns = np.arange(W)
+    first = np.where(near.any(axis=1), np.argmax(near, axis=1), W)
+    last = np.where(near.any(axis=1), W - 1 - np.argmax(near[:, ::-1], axis=1), -1)
+    return (columns >= first[:, None]) & (columns <= last[:, None])
 
 
 def flow_step(h, tracer, vel, layer, inside, pose, rate, pr, cell, *, codes=None):

@@ -25,9 +25,9 @@ from granular_env.sim.transport_flow import (
     FACE_PUSH_POS,
     _classify_faces,
     _resolve_support,
-    _rice_box,
     flow_step,
     flow_substeps,
+    rice_rows,
 )
 
 TOL = 1e-12
@@ -166,17 +166,31 @@ def _kernel_codes(h, vel, inside, axis, gx, gy, gn, pr, cell, dts):
     H, W = h.shape
     code = np.full((H, W), -1.0)
     excess = np.zeros((H, W))  # the faces' rolling excess (the kernel's scratch flux[2 + axis])
-    box = _rice_box(h, vel, pr[P_FILM], (0, 0, 0, 0))
+    band, spans = visited_rows(h, vel, pr[P_FILM])
     waiting = np.full((H, W), np.nan)
-    n = _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, 1.0 / cell, dts, code, excess, waiting, box)
+    n = _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, 1.0 / cell, dts, code, excess, waiting, band, spans)
     before = code.copy()
     # the waiting faces, listed in the order of the scan (row by row) as flat indices
     assert np.array_equal(waiting.ravel()[:n], np.flatnonzero(before >= FACE_PUSH_POS))
     _resolve_support(code, vel, h, inside, axis, pr[P_FILM], waiting, n)
-    valid = np.zeros((H, W), bool)  # the faces the kernel visits
-    y0, y1, x0, x1 = box
-    valid[y0 : min(y1, H - (axis == 0)), x0 : min(x1, W - (axis == 1))] = True
+    valid = span_mask(band, spans)  # the faces the kernel visits
+    valid[H - 1 :] &= axis != 0  # (the last row's y-faces and the last column's x-faces are walls)
+    valid[:, W - 1 :] &= axis != 1
     return before, code, excess, valid
+
+
+def visited_rows(h, vel, film):
+    """The kernel's rows around the rice (band, spans), from scratch filled with garbage."""
+    spans, marks = np.full(h.shape, np.nan), np.full(h.shape, np.nan)
+    return rice_rows(h, vel, film, spans, marks), spans
+
+
+def span_mask(band, spans):
+    """The cells in the rows' spans, as a bool mask."""
+    mask = np.zeros(spans.shape, bool)
+    for y in range(*band):
+        mask[y, int(spans[y, 0]) : int(spans[y, 1])] = True
+    return mask
 
 
 @pytest.mark.parametrize("material", sorted(MATERIALS))
@@ -227,7 +241,7 @@ def test_face_states_and_support_match_the_recursion(material):
     assert pushes[reference.BACKED] > 0 and pushes[reference.FREE] > 0
 
 
-def test_sub_steps_and_rice_box_match_the_reference():
+def test_sub_steps_and_rice_rows_match_the_reference():
     rng = np.random.default_rng(20)
     for case in range(40):
         m = MATERIALS[sorted(MATERIALS)[case % 3]]
@@ -239,20 +253,11 @@ def test_sub_steps_and_rice_box_match_the_reference():
         assert n == ref_n
         assert total == pytest.approx(ref_total, rel=TOL, abs=1e-300)
         film = pr[P_FILM]
-        box = _rice_box(h, vel, film, (0, 0, 0, 0))
-        assert box == reference.rice_box(h, vel, film)
-        # joined with an earlier box (within a step the box only grows)
-        H, W = pan.shape
-        earlier = tuple(
-            int(v)
-            for v in (
-                rng.integers(0, H // 2),
-                rng.integers(H // 2, H + 1),
-                rng.integers(0, W // 2),
-                rng.integers(W // 2, W + 1),
-            )
-        )
-        assert _rice_box(h, vel, film, earlier) == reference.rice_box(h, vel, film, earlier)
+        band, spans = visited_rows(h, vel, film)
+        visited = reference.rice_rows(h, vel, film)
+        np.testing.assert_array_equal(span_mask(band, spans), visited)
+        rows = np.flatnonzero(visited.any(axis=1))
+        assert band == ((rows[0], rows[-1] + 1) if len(rows) else (0, 0))
 
 
 def test_an_empty_pan_stops_every_face():

@@ -16,6 +16,7 @@ import math
 
 from numba import njit
 
+from .flow_volume import HI, LO
 from .params import P_FILM, P_K_ACT, P_K_PASS, P_MU_K, P_MU_S, P_ROLL, P_ROLL_DEPTH, P_TAN_REPOSE
 
 
@@ -165,7 +166,7 @@ def roll_share(pr, cell, dts):
 
 
 @njit(cache=True, error_model="numpy")
-def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, excess, waiting, box):
+def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, excess, waiting, band, spans):
     """code[y, x] = the FACE_* state of every face of `axis` from the old field. A face at
     rest (or slow enough that friction alone stops it within the sub-step: stick-slip) is
     held if the active earth pressure leaves a drive within mu_s g_n; if only a higher
@@ -181,13 +182,13 @@ def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, excess
     at walls and at faces empty or too fast to classify (the rolling layer's shares count it,
     `_out_excess`). waiting : (H, W) out: the faces left waiting (FACE_PUSH_*), in the order
     of the scan, as flat indices y W + x (exact in float64), the k-th at [k // W, k % W], for
-    `_resolve_support`. box : in, the rice's box (`_rice_box`).
+    `_resolve_support`. band, spans : in, the rows to visit (flow_volume.rice_rows).
 
     Returns
     -------
     The number of faces left waiting.
     """
-    y0, y1, x0, x1 = box
+    y0, y1 = band
     H, W = h.shape
     dy, dx, g_along, g_across = _axis_frame(axis, gx, gy)
     cell = 1.0 / inv
@@ -198,7 +199,7 @@ def _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, code, excess
     listed = waiting.reshape(H * W)  # the list, flat (a view)
     n = 0
     for y in range(y0, min(y1, H - dy)):
-        for x in range(x0, min(x1, W - dx)):
+        for x in range(int(spans[y, LO]), min(int(spans[y, HI]), W - dx)):
             if not (inside[y, x] and inside[y + dy, x + dx]) or (h[y, x] <= h_min and h[y + dy, x + dx] <= h_min):
                 code[y, x] = FACE_NONE
                 excess[y, x] = 0.0
@@ -342,7 +343,7 @@ def _rolled(h, rolling, ex_y, ex_x, q, y, x, dy, dx, h_min, roll):
 
 @njit(cache=True, error_model="numpy")
 def _update_faces(
-    h, vel, rolling, new, inside, axis, gx, gy, gn, pr, cell, dts, code, across_code, fluxes, ex_y, ex_x, box
+    h, vel, rolling, new, inside, axis, gx, gy, gn, pr, cell, dts, code, across_code, fluxes, ex_y, ex_x, band, spans
 ):
     """New velocities of the faces normal to `axis` (0: y, 1: x) into new[axis] from the old
     field and the faces' states `code`, and each face's rolling flux this sub-step (m, signed)
@@ -356,15 +357,16 @@ def _update_faces(
     gx, gy, gn : in, gravity along +x, +y and into the bottom (m/s^2). pr : in, the parameter
     row. cell, dts : in, m and s. code, across_code : (H, W) in: this axis's FACE_* states and
     the other axis's (`_backed_across`). fluxes : (H, W) out (it may be code itself). ex_y,
-    ex_x : (H, W) in: the faces' rolling excess (`_classify_faces`). box : in, the rice's box.
+    ex_x : (H, W) in: the faces' rolling excess (`_classify_faces`). band, spans : in, the rows
+    to visit (flow_volume.rice_rows).
     """
-    y0, y1, x0, x1 = box
+    y0, y1 = band
     h_min, k_act, k_pass, brake, cap, roll, inv = _face_constants(pr, gn, cell, dts)
     dy, dx, g_along, g_across = _axis_frame(axis, gx, gy)
     u_along, out = vel[axis], new[axis]
     excess, moving = (ex_y if axis == 0 else ex_x), False
     for y in range(y0, min(y1, h.shape[0] - dy)):
-        for x in range(x0, min(x1, h.shape[1] - dx)):
+        for x in range(int(spans[y, LO]), min(int(spans[y, HI]), h.shape[1] - dx)):
             c = code[y, x]
             fluxes[y, x] = 0.0
             if c == FACE_NONE or c == FACE_HELD or c == FACE_BACKED:

@@ -124,10 +124,12 @@ NEIGHBOUR_LIMITS = Layout("per-neighbour limits", target=1, relax=1, gate=1, exc
 FLOW_STATE = Layout("flow state grids", vel=2, rolling=1)
 
 # The flow's work grids (transport_flow.flow_step), each (H, W), per axis where 2 wide.
-FLOW_WORK = Layout("flow work grids", new_vel=2, flux=4, out_sum=1, over=2, waiting=1)
+FLOW_WORK = Layout("flow work grids", new_vel=2, flux=4, out_sum=1, over=2, waiting=1, spans=1, marks=1)
 # Inside `flux`: the volume fluxes per axis and the tracer's; while the faces are classified,
 # the same grids hold the faces' states and their rolling excess. `waiting`: the faces of one
 # axis left waiting on the rice they push, a list of flat indices (flow_faces._classify_faces).
+# `spans`: the cells a sub-step visits, one span per row; `marks`: each row's marked cells
+# (flow_volume.rice_rows).
 FLUX_GRIDS = Layout("flux grids", volume=2, tracer=2)
 # Inside `over`: the rice set aside above the wall top this step, and its tracer.
 OVER_GRIDS = Layout("over the rim", height=1, tracer=1)

@@ -71,7 +71,7 @@ from .flow_faces import (  # noqa: F401 (the face states, re-exported for tests/
     _update_faces,
     roll_share,
 )
-from .flow_volume import _held_to, _move_volume, _put_back_over
+from .flow_volume import HI, LO, _held_to, _move_volume, _put_back_over, rice_rows
 from .packed import FLOW_STATE, FLOW_WORK, FLUX_GRIDS, OVER_GRIDS
 from .params import P_CFL, P_DT, P_FILM, P_G, P_K_PASS, P_MAX_SUBSTEPS, P_MIN_H, P_ROLL, P_WALL
 from .transport import gravity_in_pan_frame
@@ -79,7 +79,7 @@ from .transport import gravity_in_pan_frame
 # The state's and the work grids' places (packed.FLOW_STATE, FLOW_WORK, FLUX_GRIDS, OVER_GRIDS).
 FS_VEL, FS_ROLLING = FLOW_STATE.vel, FLOW_STATE.rolling
 FW_NEW_VEL, FW_FLUX, FW_OUT_SUM, FW_OVER = FLOW_WORK.new_vel, FLOW_WORK.flux, FLOW_WORK.out_sum, FLOW_WORK.over
-FW_WAITING = FLOW_WORK.waiting
+FW_WAITING, FW_SPANS, FW_MARKS = FLOW_WORK.waiting, FLOW_WORK.spans, FLOW_WORK.marks
 FLUX_VOLUME, FLUX_TRACER, NUM_FLUX_GRIDS = FLUX_GRIDS.volume, FLUX_GRIDS.tracer, FLUX_GRIDS.size
 NUM_OVER_GRIDS = OVER_GRIDS.size
 
@@ -112,35 +112,23 @@ def flow_substeps(h, vel, gn, pr, cell):
 
 
 @njit(cache=True, error_model="numpy")
-def _rice_box(h, vel, film, box):
-    """The cells (y0, y1, x0, x1), half-open, that hold more than `film` or touch a moving
-    face, widened by 2 cells and joined with `box` (an empty box is (0, 0, 0, 0)): every
-    face outside it is empty and at rest, so the sub-steps skip it."""
-    H, W = h.shape
-    y0, y1, x0, x1 = box
-    if y1 <= y0:
-        y0, y1, x0, x1 = H, 0, W, 0
-    for y in range(H):
-        for x in range(W):
-            if h[y, x] > film or vel[0, y, x] != 0.0 or vel[1, y, x] != 0.0:
-                y0 = min(y0, y - 2)
-                y1 = max(y1, y + 3)
-                x0 = min(x0, x - 2)
-                x1 = max(x1, x + 3)
-    if y1 <= y0:
-        return 0, 0, 0, 0
-    return max(y0, 0), min(y1, H), max(x0, 0), min(x1, W)
-
-
-@njit(cache=True, error_model="numpy")
-def _roll_on(h, rolling, ex_y, ex_x, roll, film, box):
-    """The rolling layer after it has passed its shares on (`_update_faces`): a cell that rolls
-    on (rolling excess over `film` leaves it, `_out_excess`) keeps 1 - roll of it; in any other
+def _finish_faces(h, vel, rolling, new, code_y, y_fluxes, ex_y, ex_x, roll, film, band, spans):
+    """The sub-step's faces done, in one sweep of the rows: the new velocities into vel, the
+    y-faces' rolling fluxes (left in `y_fluxes` while the x-faces read code_y) into code_y, and
+    the rolling layer after it has passed its shares on (`_update_faces`): a cell that rolls on
+    (rolling excess over `film` leaves it, `_out_excess`) keeps 1 - roll of it; in any other
     the rolling rice joins the bed (BCRE's capture of rolling grains where the slope is at or
-    below repose, taken at once)."""
-    y0, y1, x0, x1 = box
+    below repose, taken at once). (The last row's y-faces and the last column's x-faces are
+    walls: never written.)"""
+    y0, y1 = band
+    H, W = h.shape
     for y in range(y0, y1):
-        for x in range(x0, x1):
+        for x in range(int(spans[y, LO]), int(spans[y, HI])):
+            if y < H - 1:
+                code_y[y, x] = y_fluxes[y, x]
+                vel[0, y, x] = new[0, y, x]
+            if x < W - 1:
+                vel[1, y, x] = new[1, y, x]
             if rolling[y, x] != 0.0:
                 if h[y, x] > film and _out_excess(ex_y, ex_x, y, x, film) > 0.0:
                     rolling[y, x] *= 1.0 - roll
@@ -149,24 +137,23 @@ def _roll_on(h, rolling, ex_y, ex_x, roll, film, box):
 
 
 @njit(cache=True, error_model="numpy")
-def _face_substep(h, vel, rolling, new, flux, waiting, inside, gx, gy, gn, pr, cell, dts, box):
+def _face_substep(h, vel, rolling, new, flux, waiting, inside, gx, gy, gn, pr, cell, dts, band, spans):
     """Steps 1-2 of a sub-step: classify every face, resolve the waiting ones, and set the new
     face velocities (into vel) and rolling fluxes (into flux's volume grids); then the rolling
-    layer that went on keeps its rest (`_roll_on`). Returns True when any face moves or rolls.
+    layer that went on keeps its rest (`_finish_faces`). Returns True when any face moves or rolls.
 
     Parameters
     ----------
     h : (H, W) in. vel : (2, H, W) in/out. rolling : (H, W) in/out: the rolling layer (m).
     new : (2, H, W) scratch. flux : (4, H, W) out (FLUX_GRIDS). waiting : (H, W) scratch
     (the waiting faces' list). inside : (H, W) bool, in. gx, gy, gn : in, gravity at the
-    sub-step's pose (m/s^2). pr : in, the parameter row. cell, dts : in, m and s. box : in.
+    sub-step's pose (m/s^2). pr : in, the parameter row. cell, dts : in, m and s. band, spans :
+    in, the rows to visit (flow_volume.rice_rows).
     """
-    y0, y1, x0, x1 = box
-    H, W = h.shape
     inv = 1.0 / cell
     for axis in range(2):
         n = _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, flux[FLUX_VOLUME + axis],
-                            flux[FLUX_TRACER + axis], waiting, box)  # fmt: skip
+                            flux[FLUX_TRACER + axis], waiting, band, spans)  # fmt: skip
         if n:
             _resolve_support(flux[FLUX_VOLUME + axis], vel, h, inside, axis, pr[P_FILM], waiting, n)
     ex_y, ex_x = flux[FLUX_TRACER], flux[FLUX_TRACER + 1]  # the faces' rolling excess, from the classification
@@ -174,14 +161,10 @@ def _face_substep(h, vel, rolling, new, flux, waiting, inside, gx, gy, gn, pr, c
     # each axis reads the other's states (`_backed_across`): the y-faces' rolling fluxes go to
     # `waiting` (its list is read) until the x-faces are done with code_y
     moving_y = _update_faces(h, vel, rolling, new, inside, 0, gx, gy, gn, pr, cell, dts, code_y, code_x, waiting, ex_y,
-                             ex_x, box)  # fmt: skip
+                             ex_x, band, spans)  # fmt: skip
     moving_x = _update_faces(h, vel, rolling, new, inside, 1, gx, gy, gn, pr, cell, dts, code_x, code_y, code_x, ex_y,
-                             ex_x, box)  # fmt: skip
-    code_y[y0 : min(y1, H - 1), x0:x1] = waiting[y0 : min(y1, H - 1), x0:x1]
-    _roll_on(h, rolling, ex_y, ex_x, roll_share(pr, cell, dts), pr[P_FILM], box)
-    # (the last row's y-faces and the last column's x-faces are walls: never written)
-    vel[0, y0 : min(y1, H - 1), x0:x1] = new[0, y0 : min(y1, H - 1), x0:x1]
-    vel[1, y0:y1, x0 : min(x1, W - 1)] = new[1, y0:y1, x0 : min(x1, W - 1)]
+                             ex_x, band, spans)  # fmt: skip
+    _finish_faces(h, vel, rolling, new, code_y, waiting, ex_y, ex_x, roll_share(pr, cell, dts), pr[P_FILM], band, spans)
     return moving_y or moving_x
 
 
@@ -234,18 +217,19 @@ def flow_step(h, tracer, flow, inside, pose, rate, pr, cell, mean_vel, scratch):
     over = scratch[FW_OVER : FW_OVER + NUM_OVER_GRIDS]
     cut = moving = False
     moved_y = moved_x = 0.0
-    box = _rice_box(h, vel, pr[P_FILM], (0, 0, 0, 0))
+    spans, marks = scratch[FW_SPANS], scratch[FW_MARKS]
+    band = rice_rows(h, vel, pr[P_FILM], spans, marks)
     still = rate[0] == 0.0 and rate[1] == 0.0
     for sub in range(n):
         back = pr[P_DT] * (1.0 - (sub + 0.5) / n)  # from this sub-step's middle to the step's end
         gx, gy, gn = gravity_in_pan_frame(pose[0] - rate[0] * back, pose[1] - rate[1] * back, pr[P_G])
-        if not _face_substep(h, vel, rolling, new, flux, waiting, inside, gx, gy, gn, pr, cell, dts, box):
+        if not _face_substep(h, vel, rolling, new, flux, waiting, inside, gx, gy, gn, pr, cell, dts, band, spans):
             if still:
                 break  # at rest under a fixed pose: every later sub-step is the same
             continue  # a later sub-step's pose may free it
         moving = True
-        my, mx, box, cut = _move_volume(h, tracer, vel, rolling, flux, out_sum, over, inside, pr[P_WALL], cut, dts,
-                                        cell, pr[P_FILM], box)  # fmt: skip
+        my, mx, band, cut = _move_volume(h, tracer, vel, rolling, flux, out_sum, over, inside, pr[P_WALL], cut, dts,
+                                         cell, pr[P_FILM], band, spans, marks)  # fmt: skip
         moved_y += my
         moved_x += mx
     if cut:  # back above the wall top, where the step's spill takes it
