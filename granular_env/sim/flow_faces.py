@@ -356,9 +356,8 @@ def _update_faces(
     rolling : (H, W) in: the rolling layer (m). new : (2, H, W) out: new[axis]. axis : in.
     gx, gy, gn : in, gravity along +x, +y and into the bottom (m/s^2). pr : in, the parameter
     row. cell, dts : in, m and s. code, across_code : (H, W) in: this axis's FACE_* states and
-    the other axis's (`_backed_across`). fluxes : (H, W) out (it may be code itself). ex_y,
-    ex_x : (H, W) in: the faces' rolling excess (`_classify_faces`). band, spans : in, the rows
-    to visit (flow_volume.rice_rows).
+    the other axis's (`_backed_across`). fluxes : (H, W) out (it may be code itself). ex_y, ex_x
+    : (H, W) in: the faces' excess (`_classify_faces`). band, spans : in, the rows (rice_rows).
     """
     y0, y1 = band
     h_min, k_act, k_pass, brake, cap, roll, inv = _face_constants(pr, gn, cell, dts)

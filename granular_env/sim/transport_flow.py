@@ -213,11 +213,10 @@ def flow_step(h, tracer, flow, inside, pose, rate, pr, cell, mean_vel, scratch):
     dts = pr[P_DT] / n
     new = scratch[FW_NEW_VEL : FW_NEW_VEL + 2]
     flux = scratch[FW_FLUX : FW_FLUX + NUM_FLUX_GRIDS]
-    out_sum, waiting = scratch[FW_OUT_SUM], scratch[FW_WAITING]
+    out_sum, waiting, spans, marks = scratch[FW_OUT_SUM], scratch[FW_WAITING], scratch[FW_SPANS], scratch[FW_MARKS]
     over = scratch[FW_OVER : FW_OVER + NUM_OVER_GRIDS]
     cut = moving = False
     moved_y = moved_x = 0.0
-    spans, marks = scratch[FW_SPANS], scratch[FW_MARKS]
     band = rice_rows(h, vel, pr[P_FILM], spans, marks)
     still = rate[0] == 0.0 and rate[1] == 0.0
     for sub in range(n):
