@@ -43,9 +43,10 @@ and pass no rice. Per sub-step:
    no negative height. Rice above the wall top at a wall cell is set aside as each sub-step
    ends (it is going over the rim) and put back at the step's end for the spill to count, so
    the spill does not depend on the step's length.
-The faces (steps 1-2) are in flow_faces.py; the kernels of both files compile with NumPy's
-error model (flow_faces.py says why). Sub-steps keep the Courant number
-(|u| + v_roll + sqrt(k_pass g_n h) + g dt) dt / cell under `flow_cfl` (`flow_substeps`).
+The faces (steps 1-2) are in flow_faces.py, the volume's move (step 3) in flow_volume.py;
+the kernels of all three files compile with NumPy's error model (flow_faces.py says why).
+Sub-steps keep the Courant number (|u| + v_roll + sqrt(k_pass g_n h) + g dt) dt / cell under
+`flow_cfl` (`flow_substeps`).
 """
 
 from __future__ import annotations
@@ -70,6 +71,7 @@ from .flow_faces import (  # noqa: F401 (the face states, re-exported for tests/
     _update_faces,
     roll_share,
 )
+from .flow_volume import HI, LO, _held_to, _move_volume, _put_back_over, rice_rows
 from .packed import FLOW_STATE, FLOW_WORK, FLUX_GRIDS, OVER_GRIDS
 from .params import P_CFL, P_DT, P_FILM, P_G, P_K_PASS, P_MAX_SUBSTEPS, P_MIN_H, P_ROLL, P_WALL
 from .transport import gravity_in_pan_frame
@@ -77,182 +79,9 @@ from .transport import gravity_in_pan_frame
 # The state's and the work grids' places (packed.FLOW_STATE, FLOW_WORK, FLUX_GRIDS, OVER_GRIDS).
 FS_VEL, FS_ROLLING = FLOW_STATE.vel, FLOW_STATE.rolling
 FW_NEW_VEL, FW_FLUX, FW_OUT_SUM, FW_OVER = FLOW_WORK.new_vel, FLOW_WORK.flux, FLOW_WORK.out_sum, FLOW_WORK.over
-FW_WAITING = FLOW_WORK.waiting
+FW_WAITING, FW_SPANS, FW_MARKS = FLOW_WORK.waiting, FLOW_WORK.spans, FLOW_WORK.marks
 FLUX_VOLUME, FLUX_TRACER, NUM_FLUX_GRIDS = FLUX_GRIDS.volume, FLUX_GRIDS.tracer, FLUX_GRIDS.size
-OVER_HEIGHT, OVER_TRACER, NUM_OVER_GRIDS = OVER_GRIDS.height, OVER_GRIDS.tracer, OVER_GRIDS.size
-
-
-@njit(cache=True, error_model="numpy")
-def _face_flux(h, u, y, x, dy, dx, c):
-    """Upwind flux across the face at (y, x) of velocity u (cell-heights, signed)."""
-    if u > 0.0:
-        return u * c * h[y, x]
-    if u < 0.0:
-        return u * c * h[y + dy, x + dx]
-    return 0.0
-
-
-@njit(cache=True, error_model="numpy")
-def _raw_fluxes(h, vel, flux, out_sum, c, box):
-    """flux[0:2] += every face's upwind flux (velocity x upwind height x c = dts / cell, in
-    cell-heights, on top of the rolling flux already there); out_sum = each cell's outflow."""
-    y0, y1, x0, x1 = box
-    H, W = h.shape
-    for y in range(y0, y1):
-        for x in range(x0, x1):
-            out_sum[y, x] = 0.0
-    for y in range(y0, y1):
-        for x in range(x0, x1):
-            q0 = _face_flux(h, vel[0, y, x], y, x, 1, 0, c) + flux[0, y, x] if y < H - 1 else 0.0
-            q1 = _face_flux(h, vel[1, y, x], y, x, 0, 1, c) + flux[1, y, x] if x < W - 1 else 0.0
-            flux[0, y, x] = q0
-            flux[1, y, x] = q1
-            if q0 > 0.0:
-                out_sum[y, x] += q0
-            elif q0 < 0.0:
-                out_sum[y + 1, x] -= q0
-            if q1 > 0.0:
-                out_sum[y, x] += q1
-            elif q1 < 0.0:
-                out_sum[y, x + 1] -= q1
-
-
-@njit(cache=True, error_model="numpy")
-def _limit_fluxes(h, tracer, flux, out_sum, film, box):
-    """Scale each cell's outflows to what it holds (all of it when less than `film` would
-    stay), and give the tracer its share, read from the old heights. Returns the limited
-    fluxes' sums per axis (cell-heights moved along +y and +x)."""
-    y0, y1, x0, x1 = box
-    for y in range(y0, y1):
-        for x in range(x0, x1):
-            s = out_sum[y, x]
-            out_sum[y, x] = h[y, x] / s if s > 0.0 and h[y, x] - s < film else 1.0
-    moved_y = 0.0
-    moved_x = 0.0
-    for y in range(y0, y1):
-        for x in range(x0, x1):
-            for axis in range(2):
-                q = flux[FLUX_VOLUME + axis, y, x]
-                if q == 0.0:
-                    continue
-                dy, dx = (1, 0) if axis == 0 else (0, 1)
-                donor_y, donor_x = (y, x) if q > 0.0 else (y + dy, x + dx)
-                q *= out_sum[donor_y, donor_x]
-                flux[FLUX_VOLUME + axis, y, x] = q
-                if axis == 0:
-                    moved_y += q
-                else:
-                    moved_x += q
-                if tracer is not None:
-                    hd = h[donor_y, donor_x]
-                    flux[FLUX_TRACER + axis, y, x] = tracer[donor_y, donor_x] * (q / hd if hd > 0.0 else 0.0)
-    return moved_y, moved_x
-
-
-@njit(cache=True, error_model="numpy")
-def _set_over(h, tracer, over, y, x, wall, cut):
-    """Take the rice above the wall top at wall cell (y, x) out into `over` (zeroed at the
-    step's first cut); returns cut (True from then on)."""
-    if not cut:
-        over[:] = 0.0
-        cut = True
-    excess = h[y, x] - wall
-    over[OVER_HEIGHT, y, x] += excess
-    if tracer is not None:
-        t = tracer[y, x] * excess / h[y, x]
-        tracer[y, x] -= t
-        over[OVER_TRACER, y, x] += t
-    h[y, x] = wall
-    return cut
-
-
-@njit(cache=True, error_model="numpy")
-def _apply_volume(h, tracer, vel, rolling, flux, over, inside, wall, cut, film, box):
-    """Apply the limited fluxes; what rolls across a face (a face at rest with a flux) joins
-    the rolling layer of the cell it arrives in. A cell is final once its own two faces are
-    applied (the other two, shared with the cells above and to the left, came before it in the
-    scan), so it is clamped, its rice above the wall top set aside (`_set_over`), its rolling
-    layer held to its height (`_held_to`), and it is joined into the new box then.
-
-    Parameters
-    ----------
-    h, tracer : (H, W) in/out. vel : (2, H, W) in. rolling : (H, W) in/out: the rolling layer
-    (m). flux : (4, H, W) in (FLUX_GRIDS).
-    over : (2, H, W) in/out (OVER_GRIDS). inside : (H, W) bool, in. wall : in, m.
-    cut : in, whether rice has gone over the rim so far. film : in, m. box : in.
-
-    Returns
-    -------
-    (the new box, which only grows: a face that stopped inside it may start again; cut).
-    """
-    y0, y1, x0, x1 = box
-    H, W = h.shape
-    ny0, ny1, nx0, nx1 = H, 0, W, 0
-    for y in range(y0, y1):
-        for x in range(x0, x1):
-            for axis in range(2):
-                q = flux[FLUX_VOLUME + axis, y, x]
-                if q == 0.0:
-                    continue
-                dy, dx = (1, 0) if axis == 0 else (0, 1)
-                h[y, x] -= q
-                h[y + dy, x + dx] += q
-                if vel[axis, y, x] == 0.0:  # a rolling flux
-                    if q > 0.0:
-                        rolling[y + dy, x + dx] += q
-                    else:
-                        rolling[y, x] -= q
-                if tracer is not None:
-                    t = flux[FLUX_TRACER + axis, y, x]
-                    tracer[y, x] -= t
-                    tracer[y + dy, x + dx] += t
-            if h[y, x] < 0.0:  # rounding of a fully emptied cell
-                h[y, x] = 0.0
-            elif h[y, x] > wall and not (
-                inside[y - 1, x] and inside[y + 1, x] and inside[y, x - 1] and inside[y, x + 1]
-            ):
-                cut = _set_over(h, tracer, over, y, x, wall, cut)
-            if rolling[y, x] != 0.0:
-                rolling[y, x] = _held_to(rolling[y, x], h[y, x], film)
-            if h[y, x] > film or vel[0, y, x] != 0.0 or vel[1, y, x] != 0.0:
-                ny0 = min(ny0, y - 2)
-                ny1 = max(ny1, y + 3)
-                nx0 = min(nx0, x - 2)
-                nx1 = max(nx1, x + 3)
-    if ny1 > ny0:
-        y0, y1, x0, x1 = min(y0, max(ny0, 0)), max(y1, min(ny1, H)), min(x0, max(nx0, 0)), max(x1, min(nx1, W))
-    return (y0, y1, x0, x1), cut
-
-
-@njit(cache=True, error_model="numpy")
-def _move_volume(h, tracer, vel, rolling, flux, out_sum, over, inside, wall, cut, dts, cell, film, box):
-    """Move volume across every face (upwind height x velocity x dts / cell, plus the rolling
-    layer's flux that `_update_faces` left in flux[0:2]), each cell's outflow limited to what
-    it holds, and all of it sent when less than `film` would stay (a residue thinner than
-    that never moves: `_update_faces`).
-
-    Rice above the wall top at a wall cell is going over the rim: it is taken out of the field
-    into `over` as each sub-step ends, so it cannot flow back in within a long step, and
-    `flow_step` puts it back at the step's end for the spill (s.6) to count.
-
-    Parameters
-    ----------
-    h, tracer : (H, W) in/out: heights (m) and tracer (or None). vel : (2, H, W) in.
-    rolling : (H, W) in/out: the rolling layer (m), which takes what rolled in.
-    flux : (4, H, W) in/out (FLUX_GRIDS): the rolling fluxes in, the moved volumes out.
-    out_sum : (H, W) scratch. over : (2, H, W) in/out (OVER_GRIDS): the rice over the rim.
-    inside : (H, W) bool, in. wall : in, the wall height (m). cut : in, whether any rice has
-    gone over the rim this step so far. dts, cell : in, s and m. film : in, m.
-    box : in, the rice's box (`_rice_box`).
-
-    Returns
-    -------
-    (cell-heights moved along +y, along +x, the new box, cut).
-    """
-    _raw_fluxes(h, vel, flux, out_sum, dts / cell, box)
-    moved_y, moved_x = _limit_fluxes(h, tracer, flux, out_sum, film, box)
-    box, cut = _apply_volume(h, tracer, vel, rolling, flux, over, inside, wall, cut, film, box)
-    return moved_y, moved_x, box, cut
+NUM_OVER_GRIDS = OVER_GRIDS.size
 
 
 @njit(cache=True, error_model="numpy")
@@ -283,41 +112,23 @@ def flow_substeps(h, vel, gn, pr, cell):
 
 
 @njit(cache=True, error_model="numpy")
-def _rice_box(h, vel, film, box):
-    """The cells (y0, y1, x0, x1), half-open, that hold more than `film` or touch a moving
-    face, widened by 2 cells and joined with `box` (an empty box is (0, 0, 0, 0)): every
-    face outside it is empty and at rest, so the sub-steps skip it."""
-    H, W = h.shape
-    y0, y1, x0, x1 = box
-    if y1 <= y0:
-        y0, y1, x0, x1 = H, 0, W, 0
-    for y in range(H):
-        for x in range(W):
-            if h[y, x] > film or vel[0, y, x] != 0.0 or vel[1, y, x] != 0.0:
-                y0 = min(y0, y - 2)
-                y1 = max(y1, y + 3)
-                x0 = min(x0, x - 2)
-                x1 = max(x1, x + 3)
-    if y1 <= y0:
-        return 0, 0, 0, 0
-    return max(y0, 0), min(y1, H), max(x0, 0), min(x1, W)
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def _held_to(layer, h, film):
-    """A rolling layer within its cell's rice: at most h, and none where h is within `film`."""
-    return min(layer, h) if h > film else 0.0
-
-
-@njit(cache=True, error_model="numpy")
-def _roll_on(h, rolling, ex_y, ex_x, roll, film, box):
-    """The rolling layer after it has passed its shares on (`_update_faces`): a cell that rolls
-    on (rolling excess over `film` leaves it, `_out_excess`) keeps 1 - roll of it; in any other
+def _finish_faces(h, vel, rolling, new, code_y, y_fluxes, ex_y, ex_x, roll, film, band, spans):
+    """The sub-step's faces done, in one sweep of the rows: the new velocities into vel, the
+    y-faces' rolling fluxes (left in `y_fluxes` while the x-faces read code_y) into code_y, and
+    the rolling layer after it has passed its shares on (`_update_faces`): a cell that rolls on
+    (rolling excess over `film` leaves it, `_out_excess`) keeps 1 - roll of it; in any other
     the rolling rice joins the bed (BCRE's capture of rolling grains where the slope is at or
-    below repose, taken at once)."""
-    y0, y1, x0, x1 = box
+    below repose, taken at once). (The last row's y-faces and the last column's x-faces are
+    walls: never written.)"""
+    y0, y1 = band
+    H, W = h.shape
     for y in range(y0, y1):
-        for x in range(x0, x1):
+        for x in range(int(spans[y, LO]), int(spans[y, HI])):
+            if y < H - 1:
+                code_y[y, x] = y_fluxes[y, x]
+                vel[0, y, x] = new[0, y, x]
+            if x < W - 1:
+                vel[1, y, x] = new[1, y, x]
             if rolling[y, x] != 0.0:
                 if h[y, x] > film and _out_excess(ex_y, ex_x, y, x, film) > 0.0:
                     rolling[y, x] *= 1.0 - roll
@@ -326,24 +137,23 @@ def _roll_on(h, rolling, ex_y, ex_x, roll, film, box):
 
 
 @njit(cache=True, error_model="numpy")
-def _face_substep(h, vel, rolling, new, flux, waiting, inside, gx, gy, gn, pr, cell, dts, box):
+def _face_substep(h, vel, rolling, new, flux, waiting, inside, gx, gy, gn, pr, cell, dts, band, spans):
     """Steps 1-2 of a sub-step: classify every face, resolve the waiting ones, and set the new
     face velocities (into vel) and rolling fluxes (into flux's volume grids); then the rolling
-    layer that went on keeps its rest (`_roll_on`). Returns True when any face moves or rolls.
+    layer that went on keeps its rest (`_finish_faces`). Returns True when any face moves or rolls.
 
     Parameters
     ----------
     h : (H, W) in. vel : (2, H, W) in/out. rolling : (H, W) in/out: the rolling layer (m).
     new : (2, H, W) scratch. flux : (4, H, W) out (FLUX_GRIDS). waiting : (H, W) scratch
     (the waiting faces' list). inside : (H, W) bool, in. gx, gy, gn : in, gravity at the
-    sub-step's pose (m/s^2). pr : in, the parameter row. cell, dts : in, m and s. box : in.
+    sub-step's pose (m/s^2). pr : in, the parameter row. cell, dts : in, m and s. band, spans :
+    in, the rows to visit (flow_volume.rice_rows).
     """
-    y0, y1, x0, x1 = box
-    H, W = h.shape
     inv = 1.0 / cell
     for axis in range(2):
         n = _classify_faces(h, vel, inside, axis, gx, gy, gn, pr, inv, dts, flux[FLUX_VOLUME + axis],
-                            flux[FLUX_TRACER + axis], waiting, box)  # fmt: skip
+                            flux[FLUX_TRACER + axis], waiting, band, spans)  # fmt: skip
         if n:
             _resolve_support(flux[FLUX_VOLUME + axis], vel, h, inside, axis, pr[P_FILM], waiting, n)
     ex_y, ex_x = flux[FLUX_TRACER], flux[FLUX_TRACER + 1]  # the faces' rolling excess, from the classification
@@ -351,14 +161,10 @@ def _face_substep(h, vel, rolling, new, flux, waiting, inside, gx, gy, gn, pr, c
     # each axis reads the other's states (`_backed_across`): the y-faces' rolling fluxes go to
     # `waiting` (its list is read) until the x-faces are done with code_y
     moving_y = _update_faces(h, vel, rolling, new, inside, 0, gx, gy, gn, pr, cell, dts, code_y, code_x, waiting, ex_y,
-                             ex_x, box)  # fmt: skip
+                             ex_x, band, spans)  # fmt: skip
     moving_x = _update_faces(h, vel, rolling, new, inside, 1, gx, gy, gn, pr, cell, dts, code_x, code_y, code_x, ex_y,
-                             ex_x, box)  # fmt: skip
-    code_y[y0 : min(y1, H - 1), x0:x1] = waiting[y0 : min(y1, H - 1), x0:x1]
-    _roll_on(h, rolling, ex_y, ex_x, roll_share(pr, cell, dts), pr[P_FILM], box)
-    # (the last row's y-faces and the last column's x-faces are walls: never written)
-    vel[0, y0 : min(y1, H - 1), x0:x1] = new[0, y0 : min(y1, H - 1), x0:x1]
-    vel[1, y0:y1, x0 : min(x1, W - 1)] = new[1, y0:y1, x0 : min(x1, W - 1)]
+                             ex_x, band, spans)  # fmt: skip
+    _finish_faces(h, vel, rolling, new, code_y, waiting, ex_y, ex_x, roll_share(pr, cell, dts), pr[P_FILM], band, spans)
     return moving_y or moving_x
 
 
@@ -372,18 +178,6 @@ def hold_rolling(h, rolling, film):
         for x in range(W):
             if rolling[y, x] != 0.0:
                 rolling[y, x] = _held_to(rolling[y, x], h[y, x], film)
-
-
-@njit(cache=True, error_model="numpy")
-def _put_back_over(h, tracer, over):
-    """The rice set aside over the rim goes back above the wall top, where the spill takes it."""
-    H, W = h.shape
-    for y in range(H):
-        for x in range(W):
-            if over[OVER_HEIGHT, y, x] != 0.0:
-                h[y, x] += over[OVER_HEIGHT, y, x]
-                if tracer is not None:
-                    tracer[y, x] += over[OVER_TRACER, y, x]
 
 
 @njit(cache=True, error_model="numpy")
@@ -419,22 +213,22 @@ def flow_step(h, tracer, flow, inside, pose, rate, pr, cell, mean_vel, scratch):
     dts = pr[P_DT] / n
     new = scratch[FW_NEW_VEL : FW_NEW_VEL + 2]
     flux = scratch[FW_FLUX : FW_FLUX + NUM_FLUX_GRIDS]
-    out_sum, waiting = scratch[FW_OUT_SUM], scratch[FW_WAITING]
+    out_sum, waiting, spans, marks = scratch[FW_OUT_SUM], scratch[FW_WAITING], scratch[FW_SPANS], scratch[FW_MARKS]
     over = scratch[FW_OVER : FW_OVER + NUM_OVER_GRIDS]
     cut = moving = False
     moved_y = moved_x = 0.0
-    box = _rice_box(h, vel, pr[P_FILM], (0, 0, 0, 0))
+    band = rice_rows(h, vel, pr[P_FILM], spans, marks)
     still = rate[0] == 0.0 and rate[1] == 0.0
     for sub in range(n):
         back = pr[P_DT] * (1.0 - (sub + 0.5) / n)  # from this sub-step's middle to the step's end
         gx, gy, gn = gravity_in_pan_frame(pose[0] - rate[0] * back, pose[1] - rate[1] * back, pr[P_G])
-        if not _face_substep(h, vel, rolling, new, flux, waiting, inside, gx, gy, gn, pr, cell, dts, box):
+        if not _face_substep(h, vel, rolling, new, flux, waiting, inside, gx, gy, gn, pr, cell, dts, band, spans):
             if still:
                 break  # at rest under a fixed pose: every later sub-step is the same
             continue  # a later sub-step's pose may free it
         moving = True
-        my, mx, box, cut = _move_volume(h, tracer, vel, rolling, flux, out_sum, over, inside, pr[P_WALL], cut, dts,
-                                        cell, pr[P_FILM], box)  # fmt: skip
+        my, mx, band, cut = _move_volume(h, tracer, vel, rolling, flux, out_sum, over, inside, pr[P_WALL], cut, dts,
+                                         cell, pr[P_FILM], band, spans, marks)  # fmt: skip
         moved_y += my
         moved_x += mx
     if cut:  # back above the wall top, where the step's spill takes it
