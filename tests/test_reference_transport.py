@@ -133,7 +133,8 @@ def test_shift_field_matches_the_reference_in_every_direction(radius):
         dy, dx = [(1, 0), (-1, 0), (0, 1), (0, -1)][case % 4]
         kh, kt = h.copy(), None if tracer is None else tracer.copy()
         blocked, free = shift_field(kh, kt, pan.inside, dy, dx, climb, cn, b, pan.wall_height)
-        rh, rt, ref_blocked, ref_free = reference.shift_field(h, tracer, pan.inside, dy, dx, climb, cn, b, pan.wall_height)
+        reference_shift = reference.shift_field(h, tracer, pan.inside, dy, dx, climb, cn, b, pan.wall_height)
+        rh, rt, ref_blocked, ref_free = reference_shift
         what = f"r{radius} case {case} ({dy}, {dx})"
         reference.assert_close(kh, rh, max(h.max(), 1e-3), what)
         if tracer is not None:
