@@ -161,6 +161,9 @@ class PanEnv(gym.Env):
       episodes end on success; the extras OBS_SPILLED ... OBS_SUCCESS appended (spilled, spill
       budget, landed, plate, progress, success); a flick only above a[2] = 0.5 (was any a[2] >
       0); action_mode="pose".
+      Revised (2026-12-25): `transport="rigid"`'s jam holds a body whose moving rice all piles
+      onto its stopped pile at the wall, and it moves whole over bare bottom (docs/MODEL.md
+      s.2.2); the default flow is unchanged.
     """
 
     metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 30}

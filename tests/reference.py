@@ -695,7 +695,8 @@ def shift_field(h, tracer, inside, dy, dx, climb_limit, cn, b, wall_height):
     arrays. Each cell sends its rice to the target cell unless the target is outside the pan;
     onto the target's rice it sends only as much as keeps the target's surface at most
     `climb_limit` above the source's (world elevation, `b` the bottom's), and never above
-    `wall_height` in a wall cell; the rest stays (with its share of the tracer). The free
+    `wall_height` in a wall cell; onto bare bottom inland, all of it; the rest stays (with its
+    share of the tracer). The free
     share is the rice that moved into a cell holding none (bare bottom, or rice that moved on)
     over the body's volume.
 
@@ -726,6 +727,8 @@ def shift_field(h, tracer, inside, dy, dx, climb_limit, cn, b, wall_height):
             room = (cn * v + b[src] + climb_limit - cn * h[dst] - b[dst]) / cn
             if wall[dst]:
                 room = min(room, wall_height - h[dst])
+            elif h[dst] <= 0.0:  # bare bottom inland: the limit is for piling onto stopped rice
+                room = v
         sent = min(v, max(room, 0.0))
         share = sent / v
         if sent > 0.0:

@@ -240,9 +240,10 @@ def test_mean_interval_known_values_and_a_fraction_kept_in_its_range():
 
 
 # --- the scripted controllers --------------------------------------------------------------
-# 100 seeds (10000-10099) measured on the flow: gather 1.00, spread 0.99, toss 1.00, serve
-# 1.00. Under the rigid body (its jam fixed): the segment Gather 1.00; v0's disk Gather 0.77
-# (0.00 under the flow: a slid heap spreads); v0's Spread (cv_ratio 0.8) 0.91
+# 100 seeds (10000-10099) measured on the flow (2026-12-25): gather 0.97, spread 0.99, toss
+# 1.00, serve 0.99. Under the rigid body (its jam holding the rice piled onto its pile,
+# 2026-12-25): the segment Gather 1.00; v0's disk Gather 0.91 (0.77 before; 0.00 under the
+# flow: a slid heap spreads); v0's Spread (cv_ratio 0.8) 0.99
 V0_GATHER = {"transport": "rigid", "task_options": {"region": "disk"}}
 V0_SPREAD = {"transport": "rigid", "task_options": {"cv_ratio": 0.8}}
 

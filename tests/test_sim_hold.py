@@ -20,8 +20,9 @@ from granular_env.sim.params import SimParams
 TRANSPORTS = ["rigid", "flow"]
 # The spill-rate criterion's known shortfalls, (radius, sim_dt, axis, transport, material): (strict,
 # why); strict: the case is deterministic, so a fix shows as an XPASS failure. MODEL.md s.2.1.
-# Stew's four (below), since 2026-12-25. The rigid body meets it since a shift that blocks
-# 99% of the body jams it and the collapse's relaxation makes its passes per 1/120 s at any
+# Stew's four (below), since 2026-12-25. The rigid body meets it since a shift that moves
+# under 1% of the body onto bare bottom jams it (until 2026-12-25: one that blocks 99%) and
+# the collapse's relaxation makes its passes per 1/120 s at any
 # step (before, 1000 mL pours drained 0.1-0.8% of V0 per s over the last 5 s at 20-40 deg),
 # and since 2026-12-25 two passes (the jam that holds rice piled onto the pile left 1000 mL
 # pours at 40 deg on r=21 with a wedge at the relaxation's tolerance that drained 0.13-0.18%
@@ -201,3 +202,25 @@ def test_a_jammed_rigid_body_stays_stopped_until_the_tilt_turns():
     for _ in range(round(2 * tilt / RAMP_RATE / sim.dt)):  # tilt back the other way
         sim.step(ramp_rates(sim, -tilt, 0, RAMP_RATE, rates))
     assert sim.centre_of_mass()[0, 0] < 0.0  # freed, it slid towards the new low wall
+
+
+@pytest.mark.parametrize("material", ["fried_rice", "dry_sand"])
+@pytest.mark.parametrize("sim_dt", [1 / 120, 1 / 30], ids=["dt120", "dt30"])
+def test_a_rigid_body_eased_mid_pan_slides_on_to_the_wall_when_tilted_again(material, sim_dt):
+    """A heap rolled to 25 deg, eased to 5 deg while it slides (it stops mid-pan), and rolled
+    to 25 deg again slides on to the +x wall: the jam holds a pile, never a body on bare
+    bottom. (A climb margin onto empty cells left a residue behind every cell along the gently
+    tilted axis, which the jam took for rice piling onto a pile: the body stayed mid-pan at
+    +0.08 R with the pan at 25 deg.)"""
+    pan = Pan.round(13)
+    sim = PanSimulator(pan, material, seed=0, transport="rigid", params=SimParams(sim_dt=sim_dt))
+    rows, cols = np.indices(pan.shape)
+    centre_y, centre_x = pan.centre
+    r = np.hypot(cols - centre_x + 0.6 * pan.radius / pan.cell, rows - centre_y) * pan.cell
+    cone = np.maximum(0.0, 1.0 - r / (0.35 * pan.radius)) * pan.inside  # a heap at x = -0.6 R
+    sim.reset(heights=cone * 2e-4 / (cone.sum() * pan.cell**2))
+    rates = np.zeros((1, 2))
+    for roll, seconds in ((25.0, 0.35), (5.0, 0.4), (25.0, 3.0)):
+        for _ in range(round(seconds / sim.dt)):
+            sim.step(ramp_rates(sim, math.radians(roll), 1, math.pi, rates))
+    assert sim.centre_of_mass()[0, 1] > 0.5 * pan.radius

@@ -47,7 +47,7 @@ BACK_SLOPE = 0.25
 # 2026-12-25; before, only the blocked share counted): a body just past its friction angle
 # that still piled 2-7% of itself per shift onto its pile kept creeping into it (0.06-0.1
 # m/s), and the collapse passed the pile's top over the rim: 0.9 V_fluid pours of fried rice
-# spilled 1.03-1.39% of V0 at 20 deg, now at most 0.08%.
+# spilled 1.03-1.60% of V0 at 20-35 deg, now at most 0.08%.
 JAM_SHARE = 0.99
 
 
@@ -134,17 +134,17 @@ def shift_field(h, tracer, inside, dy, dx, climb_limit, cn, b, wall_height):
     share, the free share) of the body's volume.
 
     Cells are taken from the downstream end, so a target's own rice has moved on (or stayed)
-    before rice arrives there, and a cell still holds its own rice when its turn comes. Rice
-    stays where it is when its target is outside the pan, and in part when the target holds
-    stopped rice: it may pile onto it only until the target's surface stands `climb_limit`
-    above the source's (transport_step passes -BACK_SLOPE x tan(repose) x the cells' horizontal
-    distance: slightly below it), and never above `wall_height` in a wall cell (the wall stops
-    the body; rice leaves over it only when the collapse moves it there, s.6; the pan's ring of
-    outside cells keeps the test in bounds). So a body that slides into a wall jams cell by
-    cell into a pile whose surface is about level, instead of being pushed up and over the
-    wall. The free share moved into cells holding no rice (bare bottom, or rice that moved
-    on); the rest of what moved piled onto stopped rice. `b` is the bottom's elevation. tracer:
-    its field, moved along, or None (not carried: numba compiles it without the tracer's work).
+    before rice arrives there. Rice stays where it is when its target is outside the pan, and
+    in part when the target holds stopped rice: it may pile onto it only until the target's
+    surface stands `climb_limit` above the source's (transport_step passes -BACK_SLOPE x
+    tan(repose) x the cells' horizontal distance: slightly below it), and never above
+    `wall_height` in a wall cell (the wall stops the body; rice leaves over it only when the
+    collapse moves it there, s.6; the pan's ring of outside cells keeps the test in bounds).
+    So a body that slides into a wall jams cell by cell into a pile whose surface is about
+    level. Onto bare bottom inland it all moves (a body sliding along a gently tilted axis
+    leaves nothing behind). The free share moved into cells holding no rice (bare bottom, or
+    rice that moved on). `b` is the bottom's elevation. tracer: its field, moved along, or
+    None (not carried: numba compiles it without the tracer's work).
     """
     H, W = h.shape
     total = blocked = free = 0.0
@@ -166,26 +166,23 @@ def shift_field(h, tracer, inside, dy, dx, climb_limit, cn, b, wall_height):
             ty, tx = y + dy, x + dx
             accepted = 0.0
             if 0 <= ty < H and 0 <= tx < W and inside[ty, tx]:
+                wall = not (inside[ty - 1, tx] and inside[ty + 1, tx] and inside[ty, tx - 1] and inside[ty, tx + 1])
                 room = (cn * v + b[y, x] + climb_limit - cn * h[ty, tx] - b[ty, tx]) / cn
-                if not (inside[ty - 1, tx] and inside[ty + 1, tx] and inside[ty, tx - 1] and inside[ty, tx + 1]):
+                if wall:
                     room = min(room, wall_height - h[ty, tx])  # a wall cell (Pan.wall)
+                elif h[ty, tx] <= 0.0:
+                    room = v  # bare bottom inland: the margin is for piling onto stopped rice
                 accepted = min(v, max(room, 0.0))
             if accepted > 0.0:
-                if h[ty, tx] <= 0.0:
-                    free += accepted
+                free += accepted if h[ty, tx] <= 0.0 else 0.0
                 h[ty, tx] += accepted
                 if tracer is not None:
                     tracer[ty, tx] += tracer[y, x] * (accepted / v)
-            stay = v - accepted
-            if stay > 0.0:
-                h[y, x] = stay
-                if tracer is not None:
-                    tracer[y, x] = tracer[y, x] * (1.0 - accepted / v)
-                blocked += stay
-            else:
-                h[y, x] = 0.0
-                if tracer is not None:
-                    tracer[y, x] = 0.0
+            stay = v - accepted  # (0.0 exactly when it all moved, and so is the tracer's share)
+            h[y, x] = stay
+            blocked += stay
+            if tracer is not None:
+                tracer[y, x] = tracer[y, x] * (1.0 - accepted / v)
     if total <= 0.0:
         return 0.0, 0.0
     return blocked / total, free / total
