@@ -696,9 +696,8 @@ def shift_field(h, tracer, inside, dy, dx, climb_limit, cn, b, wall_height):
     onto the target's rice it sends only as much as keeps the target's surface at most
     `climb_limit` above the source's (world elevation, `b` the bottom's), and never above
     `wall_height` in a wall cell; onto bare bottom inland, all of it; the rest stays (with its
-    share of the tracer). The free
-    share is the rice that moved into a cell holding none (bare bottom, or rice that moved on)
-    over the body's volume.
+    share of the tracer). The free share is the rice that moved into a cell holding none (bare
+    bottom, or rice that moved on) over the body's volume.
 
     Order (the kernel's, and part of the result): along each line the cells are taken from the
     downstream end, so a target has already sent its own rice on (or kept it) when rice

@@ -46,3 +46,10 @@ def pour_onto(sim, cell, volume, env=0):
     sim.heights[env][cell] += volume / sim.pan.cell**2
     sim.initial_volume[env] += volume
     sim._settled[env] = 0.0
+
+
+def cone(pan, centre, radius, slope):
+    """A cone of `slope` and base `radius` (m) at cell `centre` (y, x), zero outside the pan."""
+    yy, xx = np.indices(pan.shape)
+    r = np.hypot(yy - centre[0], xx - centre[1]) * pan.cell
+    return np.where(pan.inside, np.maximum(slope * (radius - r), 0.0), 0.0)

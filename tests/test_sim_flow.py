@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from sim_helpers import ramp_rates
+from sim_helpers import cone, ramp_rates
 
 from granular_env import MATERIALS, Pan, PanSimulator, SimParams
 from granular_env.sim.toss import F_TIME, Plate, advance_flight
@@ -17,13 +17,6 @@ GRANULAR = ["fried_rice", "dry_sand"]  # Lube et al.'s law is for dry granular c
 
 def flow_sim(pan, material, dt=1 / 120, **kwargs):
     return PanSimulator(pan, material, transport="flow", params=SimParams(sim_dt=dt), **kwargs)
-
-
-def cone(pan, centre, radius, slope):
-    """A cone of `slope` and base `radius` (m) at cell `centre` (y, x), zero outside the pan."""
-    yy, xx = np.indices(pan.shape)
-    r = np.hypot(yy - centre[0], xx - centre[1]) * pan.cell
-    return np.where(pan.inside, np.maximum(slope * (radius - r), 0.0), 0.0)
 
 
 def _row_centre(sim, mask):

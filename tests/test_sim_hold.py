@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 import pytest
-from sim_helpers import ramp_rates
+from sim_helpers import cone, ramp_rates
 
 from granular_env import MATERIALS, Pan, PanSimulator
 from granular_env.sim.params import SimParams
@@ -22,11 +22,10 @@ TRANSPORTS = ["rigid", "flow"]
 # why); strict: the case is deterministic, so a fix shows as an XPASS failure. MODEL.md s.2.1.
 # Stew's four (below), since 2026-12-25. The rigid body meets it since a shift that moves
 # under 1% of the body onto bare bottom jams it (until 2026-12-25: one that blocks 99%) and
-# the collapse's relaxation makes its passes per 1/120 s at any
-# step (before, 1000 mL pours drained 0.1-0.8% of V0 per s over the last 5 s at 20-40 deg),
-# and since 2026-12-25 two passes (the jam that holds rice piled onto the pile left 1000 mL
-# pours at 40 deg on r=21 with a wedge at the relaxation's tolerance that drained 0.13-0.18%
-# of V0 per s at one pass).
+# the collapse's relaxation makes its passes per 1/120 s at any step (before, 1000 mL pours
+# drained 0.1-0.8% of V0 per s over the last 5 s at 20-40 deg), two of them since 2026-12-25
+# (with the jam that holds rice piled onto the pile, 1000 mL pours at 40 deg on r=21 kept a
+# wedge at the relaxation's tolerance that one pass drained at 0.13-0.18% of V0 per s).
 # The flow meets it for rice and sand since its rolling layer and per-sub-step spill (before,
 # 2-5x V_fluid pours at 30-40 deg kept spilling 0.15-0.7% of V0 per s); and met it for stew
 # (until the bore's advection below) since a wall takes the push into it (before, the
@@ -52,7 +51,7 @@ RATE_SHORT: dict[tuple, tuple[bool, str]] = {
 # The boundary pours' known shortfalls (0.9 V_fluid spills over 1%), keyed as RATE_SHORT: none.
 # The rigid body meets it since rice piling onto its stopped pile counts as held by the jam
 # (MODEL.md s.2.2; before, fried rice just past its friction angle kept creeping into its pile,
-# whose top the relaxation passed over the rim: 1.03-1.39% of V0 in 6 cases). The flow meets
+# whose top the relaxation passed over the rim: 1.03-1.60% of V0 in 6 cases). The flow meets
 # it: scripts/shallow_water_check.py steps the same pours with a textbook well-balanced
 # shallow-water solver and the same Coulomb friction.
 BOUNDARY_SHORT: dict[tuple, tuple[bool, str]] = {}
@@ -214,11 +213,9 @@ def test_a_rigid_body_eased_mid_pan_slides_on_to_the_wall_when_tilted_again(mate
     +0.08 R with the pan at 25 deg.)"""
     pan = Pan.round(13)
     sim = PanSimulator(pan, material, seed=0, transport="rigid", params=SimParams(sim_dt=sim_dt))
-    rows, cols = np.indices(pan.shape)
-    centre_y, centre_x = pan.centre
-    r = np.hypot(cols - centre_x + 0.6 * pan.radius / pan.cell, rows - centre_y) * pan.cell
-    cone = np.maximum(0.0, 1.0 - r / (0.35 * pan.radius)) * pan.inside  # a heap at x = -0.6 R
-    sim.reset(heights=cone * 2e-4 / (cone.sum() * pan.cell**2))
+    cx, cy = pan.centre
+    heap = cone(pan, (cy, cx - 0.6 * pan.radius / pan.cell), 0.35 * pan.radius, 1.0)  # at x = -0.6 R
+    sim.reset(heights=heap * 2e-4 / (heap.sum() * pan.cell**2))
     rates = np.zeros((1, 2))
     for roll, seconds in ((25.0, 0.35), (5.0, 0.4), (25.0, 3.0)):
         for _ in range(round(seconds / sim.dt)):
