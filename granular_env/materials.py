@@ -24,6 +24,10 @@ class Material:
         stable cone covered in one simulator step of SimParams.collapse_reference_dt
         (1/120 s; MODEL.md s.4, item 5); coarser steps cover the compounded fraction.
     bulk_density: kg/m^3, mass per volume of the loose body (for masses in info).
+    rolling_speed: m/s, the speed of the surface layer that rolls over resting rice where the
+        surface stands steeper than the angle of repose (the flow's rolling layer, MODEL.md
+        s.2.1): of the order of sqrt(g d) for grains d across. Defaults to fried rice's, so a
+        material written before the field (a recorded env spec's) steps as it did.
     """
 
     name: str
@@ -32,6 +36,7 @@ class Material:
     kinetic_friction: float
     collapse_speed: float
     bulk_density: float
+    rolling_speed: float = 0.14
 
     def __post_init__(self):
         if not isinstance(self.name, str):
@@ -42,6 +47,7 @@ class Material:
             "kinetic_friction": (0.0, math.inf, True),
             "collapse_speed": (0.0, 1.0, False),
             "bulk_density": (0.0, math.inf, False),
+            "rolling_speed": (0.0, 10.0, False),
         }
         for key, (lo, hi, lo_closed) in checks.items():
             value = getattr(self, key)
@@ -91,6 +97,9 @@ MATERIALS: dict[str, Material] = {
         # USDA FoodData Central, "Rice, white, long-grain, regular, cooked": 1 cup = 158 g,
         # 1 US cup = 236.6 mL -> 668 kg/m^3.
         bulk_density=668.0,
+        # sqrt(g d) for grains d = 2 mm thick (1.9-2.2 mm: Ghasemi Varnamkhasti et al. 2008, as
+        # above); BCRE's rolling grains move at a constant speed (tuned; MODEL.md s.2.1)
+        rolling_speed=0.14,
     ),
     "dry_sand": Material(
         name="dry_sand",
@@ -103,6 +112,7 @@ MATERIALS: dict[str, Material] = {
         kinetic_friction=0.40,  # tuned: interface friction of sand drops little once sliding
         collapse_speed=0.7,  # tuned: dry sand avalanches quickly
         bulk_density=1600.0,  # loose dry sand 1500-1700 kg/m^3 (Al-Hashemi & Al-Amoudi 2018)
+        rolling_speed=0.14,  # tuned: as fried rice (at 0.07 m/s a 6 mL/s pour sets its heap sliding)
     ),
     "stew": Material(
         name="stew",
@@ -111,6 +121,10 @@ MATERIALS: dict[str, Material] = {
         kinetic_friction=0.10,  # tuned
         collapse_speed=1.0,  # tuned: the paper's "fast" material
         bulk_density=1050.0,  # tuned: water-like, a little denser for the solids
+        # tuned: sqrt(g d) for chunks d of about 3.7 cm; at fried rice's 0.14 m/s (grains 2 mm)
+        # an over-full pour held at 40 deg kept draining its steep deposit over the rim at
+        # 0.14-0.25% of V0 per s 5-10 s into the hold (0.45 m/s: up to 0.10%; MODEL.md s.2.1)
+        rolling_speed=0.6,
     ),
 }
 

@@ -5,6 +5,7 @@ import math
 import pytest
 
 from granular_env import MATERIALS, Material
+from granular_env.materials import as_material
 
 
 def test_presets_are_physical():
@@ -31,6 +32,8 @@ def test_presets_are_physical():
         ("static_friction", -0.1, "static_friction must be in"),
         ("bulk_density", float("nan"), "bulk_density must be in"),
         ("kinetic_friction", 0.9, "must not exceed static_friction"),
+        ("rolling_speed", 0.0, r"rolling_speed must be in \(0.0, 10.0\], got 0.0"),
+        ("rolling_speed", 11.0, r"rolling_speed must be in \(0.0, 10.0\], got 11.0"),
     ],
 )
 def test_bad_material_values_raise(field, value, message):
@@ -41,3 +44,13 @@ def test_bad_material_values_raise(field, value, message):
 def test_non_numbers_raise_type_error():
     with pytest.raises(TypeError, match="collapse_speed must be a number"):
         Material("x", 0.5, 0.3, 0.2, "fast", 700.0)
+
+
+def test_a_material_written_before_its_rolling_speed_rolls_as_fried_rice():
+    """A material dict recorded before the field (a Minari dataset's env spec) loads with
+    fried rice's rolling speed, the one every material had then."""
+    old = {k: v for k, v in MATERIALS["stew"].to_dict().items() if k != "rolling_speed"}
+    assert as_material(old).rolling_speed == MATERIALS["fried_rice"].rolling_speed == 0.14
+    assert MATERIALS["stew"].rolling_speed == 0.6
+    with pytest.raises(TypeError, match="rolling_speed must be a number, got str"):
+        MATERIALS["stew"].replace(rolling_speed="fast")

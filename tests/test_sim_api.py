@@ -9,6 +9,7 @@ import pytest
 import granular_env
 from granular_env import MATERIALS, Pan, PanSimulator, SimParams
 from granular_env._jit_cache import sources_digest
+from granular_env.sim.params import P_ROLL
 
 
 def run(seed, steps=300, num_envs=4):
@@ -152,6 +153,21 @@ def test_bad_params(field, value, message):
 def test_params_must_be_numbers():
     with pytest.raises(TypeError, match="SimParams.gravity must be a number, got str"):
         SimParams(gravity="9.81")
+    with pytest.raises(TypeError, match="SimParams.flow_roll_speed must be a number or None, got str"):
+        SimParams(flow_roll_speed="fast")
+    with pytest.raises(ValueError, match=r"SimParams.flow_roll_speed must be in \[0, 10\] m/s, got -1.0"):
+        SimParams(flow_roll_speed=-1.0)
+
+
+def test_each_material_rolls_at_its_own_speed_unless_the_params_name_one():
+    """The packed row's rolling speed is the material's (Material.rolling_speed), or
+    SimParams.flow_roll_speed for every pan where that is given (a dict recorded when the
+    speed was a SimParams field keeps it, and steps as it did)."""
+    sim = PanSimulator(PAN, material=["fried_rice", "stew"], num_envs=2)
+    assert list(sim._params[:, P_ROLL]) == [0.14, 0.6]
+    sim = PanSimulator(PAN, material=["fried_rice", "stew"], num_envs=2, params=SimParams(flow_roll_speed=0.3))
+    assert list(sim._params[:, P_ROLL]) == [0.3, 0.3]
+    assert SimParams.from_dict({**SimParams().to_dict(), "flow_roll_speed": 0.14}).flow_roll_speed == 0.14
 
 
 def test_the_compiled_cache_is_keyed_by_every_module_of_the_package(tmp_path):

@@ -298,15 +298,9 @@ def test_a_full_flick_flies_lands_back_and_the_flow_takes_its_momentum(transport
         assert sim.velocity[0, 0] < 0.0
 
 
-STEEP_DEPOSIT_SHORT = "the deposit stands steeper than repose: tests/test_sim_hold.py STEEP_DEPOSIT"
-
-
 # 250 mL is 1.38 V_fluid at 40 deg, under what a surface at stew's 12 deg repose through the
 # lowest wall top holds (1.78 V_fluid on this pan); 500 mL is 2.75 V_fluid
-STEEP = pytest.mark.xfail(strict=True, reason=STEEP_DEPOSIT_SHORT)
-
-
-@pytest.mark.parametrize("volume", [2.5e-4, pytest.param(5e-4, marks=STEEP)])
+@pytest.mark.parametrize("volume", [2.5e-4, 5e-4])
 def test_rice_resting_against_the_wall_does_not_creep_over_it(volume):
     """The wall takes the push into it (MODEL.md s.2.1, "Walls take the push into them"):
     stew held at 40 deg against the curved low wall stops spilling. Before, the faces along

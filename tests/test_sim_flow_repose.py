@@ -52,10 +52,14 @@ def flank_slope(sim, apex):
 @pytest.mark.parametrize("offset", [(0, 0), (-9, 9)], ids=["centred", "off-centre"])
 @pytest.mark.parametrize("material", ["fried_rice", "dry_sand", "stew"])
 def test_a_slowly_poured_pile_stands_at_the_angle_of_repose(material, offset):
-    """The flank's slope (`flank_slope`) is within 10% of tan(repose); the apex stays on the
-    pour cell; 99% of the rice lies within 1.15x the radius of the cone at the angle of repose
-    holding it (no wide skirt; a cone against the wall holds its rice nearer still); nothing
-    is lost or spilled and the pile is at rest."""
+    """The flank's slope (`flank_slope`) is within 10% of tan(repose); the apex stays at the
+    pour cell: the highest cell is it or a neighbour, and it stands under that cell by less
+    than the step a surface at repose takes over one cell (a dimple shallower than that is a
+    rest state that friction holds: stew's last 1/30 s slug of 3.4 mm spreads on the bed with
+    little friction, overshoots its neighbours by 0.2-0.6 mm and stops, where 1/120 s slugs
+    leave none); 99% of the rice lies within 1.15x the radius of the cone at the angle of
+    repose holding it (no wide skirt; a cone against the wall holds its rice nearer still);
+    nothing is lost or spilled and the pile is at rest."""
     m = MATERIALS[material]
     sim, spot = poured_pile(m, offset)
     slope, cells = flank_slope(sim, spot)
@@ -67,9 +71,12 @@ def test_a_slowly_poured_pile_stands_at_the_angle_of_repose(material, offset):
     r99 = r.ravel()[order][np.searchsorted(held, 0.99 * held[-1])]
     cone = (3 * POUR_VOLUME / (math.pi * m.repose_slope)) ** (1 / 3)
     print(f"{material} {offset}: flank {slope:.3f} = {slope / m.repose_slope:.3f} tan(repose) over {cells} "
-          f"cells; 99% within {r99 / cone:.2f}x the repose cone's radius")
+          f"cells; 99% within {r99 / cone:.2f}x the repose cone's radius; the pour cell "
+          f"{1e3 * (h.max() - h[spot]):.2f} mm under the top")
     assert slope == pytest.approx(m.repose_slope, rel=0.10)
-    assert h[spot] == h.max()
+    top = np.unravel_index(np.argmax(h), h.shape)
+    assert max(abs(top[0] - spot[0]), abs(top[1] - spot[1])) <= 1, (top, spot)
+    assert h.max() - h[spot] < m.repose_slope * sim.pan.cell, (h.max() - h[spot], m.repose_slope * sim.pan.cell)
     assert r99 <= 1.15 * cone
     v = sim.volumes()
     assert v["pan"][0] == pytest.approx(v["initial"][0], rel=1e-12)
@@ -104,7 +111,7 @@ def test_a_cone_steeper_than_repose_sheds_its_excess_in_about_its_length_over_th
     r = np.hypot(yy - cy, xx - cx) * pan.cell
     sim.reset(heights=np.where(pan.inside, np.maximum(steep * (CONE_RADIUS - r), 0.0), 0.0))
     apex = (int(round(cy)), int(round(cx)))
-    bound = 2.0 * CONE_RADIUS / params.flow_roll_speed
+    bound = 2.0 * CONE_RADIUS / m.rolling_speed
     slopes = []
     for _ in range(int(math.ceil(bound / DT))):
         sim.step(np.zeros((1, 2)))

@@ -36,18 +36,12 @@ TRANSPORTS = ["rigid", "flow"]
 # pour rolled to 40 deg on r=21 at 1/30 s kept a surface steeper than repose that the layer,
 # shed face by face, drained at 0.32% of V0 per s).
 # Since the flow's advection conserves momentum at a bore (MODEL.md s.2.1), stew's 500 mL pour
-# (2.7-2.8 V_fluid) rolled or pitched to 40 deg keeps 2.4 V_fluid, more than a surface at repose
-# through the lowest wall top holds, on a bed that friction and the passive pressure hold; the
-# rolling layer sheds the excess over the rim for seconds: 0.14-0.25% of V0 per s over the last
-# 5 s in these four cases (before, the surge up the wall spilled it at once, and 0.9 V_fluid
-# pours spilled up to 10%: the boundary test below).
-STEEP_DEPOSIT = (True, "stew's deposit at 40 deg stands steeper than repose and drains through the rolling layer")
-RATE_SHORT: dict[tuple, tuple[bool, str]] = {
-    (13, 1 / 30, 1, "flow", "stew"): STEEP_DEPOSIT,
-    (21, 1 / 30, 0, "flow", "stew"): STEEP_DEPOSIT,
-    (21, 1 / 30, 1, "flow", "stew"): STEEP_DEPOSIT,
-    (21, 1 / 120, 1, "flow", "stew"): STEEP_DEPOSIT,
-}
+# (2.7-2.8 V_fluid) rolled or pitched to 40 deg keeps more than a surface at repose through the
+# lowest wall top holds, on a bed that friction and the passive pressure hold, and the rolling
+# layer sheds the excess over the rim; it meets the criterion since stew's layer rolls at its
+# own speed (Material.rolling_speed 0.6 m/s; before, at fried rice's 0.14 m/s, it drained 0.14-0.25%
+# of V0 per s over the last 5 s in 4 cases: r=13 roll and r=21 pitch at 1/30 s, r=21 roll at both).
+RATE_SHORT: dict[tuple, tuple[bool, str]] = {}
 # The boundary pours' known shortfalls (0.9 V_fluid spills over 1%), keyed as RATE_SHORT: none.
 # The rigid body meets it since rice piling onto its stopped pile counts as held by the jam
 # (MODEL.md s.2.2; before, fried rice just past its friction angle kept creeping into its pile,

@@ -111,10 +111,9 @@ class SimParams:
     # the upwind scheme's thinning tail stops instead of creeping on (tuned).
     flow_film: float = 1e-5  # m
     # Rice standing above the angle of repose over rice that holds rolls down as a surface
-    # layer at this speed (docs/MODEL.md s.2.1; Bouchaud, Cates, Ravi Prakash & Edwards 1994
-    # take the rolling grains' speed as a constant): tuned, of the order of sqrt(g d) for
-    # grains d = 2 mm thick (0.14 m/s).
-    flow_roll_speed: float = 0.14  # m/s
+    # layer (docs/MODEL.md s.2.1) at each material's `Material.rolling_speed`; a speed here
+    # overrides it for every material (None: the material's).
+    flow_roll_speed: float | None = None  # m/s
     # The rolling layer is at most this deep: rice above the repose surface up to this depth
     # rolls over the bed, while the bottom under it carries only the bed's pressure (tuned:
     # one grain, see contact_depth; BCRE's rolling grains).
@@ -127,8 +126,11 @@ class SimParams:
     def __post_init__(self):
         for key, (lo, lo_closed, hi, hi_closed) in _RANGES.items():
             value = getattr(self, key)
+            if value is None and key in _OPTIONAL:
+                continue
             if not is_real(value):
-                raise TypeError(f"SimParams.{key} must be a number, got {type(value).__name__}")
+                kind = "a number or None" if key in _OPTIONAL else "a number"
+                raise TypeError(f"SimParams.{key} must be {kind}, got {type(value).__name__}")
             if type(value) is not DefaultStep:
                 value = float(value)  # numpy scalars, Fractions: plain floats from here on
                 object.__setattr__(self, key, value)
@@ -214,6 +216,8 @@ _RANGES = {
     "flow_roll_speed": _from_zero(10.0),
     "flow_roll_depth": _from_zero(1.0),
 }
+_OPTIONAL = {"flow_roll_speed"}  # None allowed: the material's own value
+
 _UNITS = {
     "sim_dt": " s",
     "collapse_reference_dt": " s",
@@ -288,7 +292,6 @@ _SIM_COLUMNS = (
     (P_CFL, "flow_cfl"),
     (P_MAX_SUBSTEPS, "flow_max_substeps"),
     (P_FILM, "flow_film"),
-    (P_ROLL, "flow_roll_speed"),
     (P_ROLL_DEPTH, "flow_roll_depth"),
 )
 
@@ -348,6 +351,7 @@ def pack_params(params: SimParams, material: Material, cell: float, wall_height:
     passes = max(1, round(params.talus_passes * steps))
     row[P_TALUS_PASSES] = passes
     row[P_TALUS_RATE] = _compounded(params.talus_rate * material.collapse_speed, params.talus_passes * steps / passes)
+    row[P_ROLL] = material.rolling_speed if params.flow_roll_speed is None else params.flow_roll_speed
     row[P_CELL] = cell
     row[P_WALL] = wall_height
     return row
