@@ -163,7 +163,9 @@ class PanEnv(gym.Env):
       0); action_mode="pose".
       Revised (2026-12-25): `transport="rigid"`'s jam holds a body whose moving rice all piles
       onto its stopped pile at the wall, and it moves whole over bare bottom (docs/MODEL.md
-      s.2.2); the default flow is unchanged.
+      s.2.2); the default flow is unchanged. Each material's rolling layer rolls at its own
+      `Material.rolling_speed`: stew's at 0.6 m/s (was 0.14, fried rice's), so its over-full
+      pours held steep stop spilling; fried rice and sand are unchanged.
     """
 
     metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 30}

@@ -309,9 +309,10 @@ def test_rice_resting_against_the_wall_does_not_creep_over_it(volume):
     that pushes back gets the same reaction, so the pool is still: before, the faces along
     its thin uphill edge crept at about 7 mm/s, and 7-10 s into the hold the field changed
     by up to 0.99 mm, 2.0e-3 of the rice (L1; then 0.026 mm and 4.2e-5). Since the advection
-    conserves momentum at a bore the 500 mL pour keeps 2.2 V_fluid on a bed steeper than repose,
-    which drains (1.3x the spill bound, 4.8x the stillness one): a strict xfail; 250 mL meets
-    both (0 and 0.26x)."""
+    conserves momentum at a bore the 500 mL pour keeps 2.2-2.3 V_fluid on a bed steeper than
+    repose, whose excess the rolling layer sheds: at fried rice's rolling speed it still drained
+    7-10 s in (1.3x the spill bound, 4.8x the stillness one); at stew's own (Material.rolling_speed)
+    0 and 0.30x, and 250 mL 0 and 0.24x."""
     pan = Pan.round(13)
     sim = PanSimulator(pan, "stew", seed=13, params=SimParams(sim_dt=1 / 30))
     sim.reset(volume=volume)
