@@ -14,7 +14,7 @@ import inspect
 from typing import Any
 
 import numpy as np
-from gymnasium import spaces
+from gymnasium import error, spaces
 
 from .actions import ACTION_SIZE, FLICK_THRESHOLD, check_action_mode, check_flick_threshold
 from .checks import as_real_array, check_int, is_bool, is_real
@@ -84,6 +84,18 @@ def check_env_keywords(owner: str, kwargs: dict, own: tuple[str, ...]) -> None:
     unknown = sorted(set(kwargs) - core)
     if unknown:
         raise TypeError(f"{owner} got unexpected keyword argument(s) {unknown}; allowed: {sorted({*own, *core})}")
+
+
+class ResetNeeded(error.ResetNeeded, RuntimeError):
+    """step() or render() before the first reset(): gymnasium's ResetNeeded, as gym.make's
+    OrderEnforcing (and so SyncVectorEnv's envs) raise it, and a RuntimeError, as this package
+    raised before."""
+
+
+def check_reset_done(done: bool, call: str) -> None:
+    """ResetNeeded for `call` (step, render) unless a reset has been done."""
+    if not done:
+        raise ResetNeeded(f"call reset() before {call}()")
 
 
 _CORE_INTERNAL = ("self", "num_envs", "reuse_outputs")  # PanCore's arguments that the envs set themselves

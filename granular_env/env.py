@@ -25,6 +25,7 @@ from .core import (  # noqa: F401 (CTRL_DT ... VELOCITY_SCALE: re-exported)
     VELOCITY_SCALE,
     PanCore,
     check_env_keywords,
+    check_reset_done,
 )
 from .keys import keys_to_action
 from .observation import STATE_SIZE  # noqa: F401 (re-exported)
@@ -165,7 +166,11 @@ class PanEnv(gym.Env):
       onto its stopped pile at the wall, and it moves whole over bare bottom (docs/MODEL.md
       s.2.2); the default flow is unchanged. Each material's rolling layer rolls at its own
       `Material.rolling_speed`: stew's at 0.6 m/s (was 0.14, fried rice's), so its over-full
-      pours held steep stop spilling; fried rice and sand are unchanged.
+      pours held steep stop spilling; fried rice and sand are unchanged. A stew recording made
+      before replays with `params=SimParams(flow_roll_speed=0.14)` given to
+      `agents.datasets.recorded_env` (over the recorded params' other fields, if it kept any).
+      step() and render() before reset() raise gymnasium's ResetNeeded (a RuntimeError, as
+      step() raised before; the vector env's render returned frames).
     """
 
     metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 30}
@@ -219,8 +224,7 @@ class PanEnv(gym.Env):
         return self._obs(), info
 
     def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict]:
-        if not self._reset_done:
-            raise RuntimeError("call reset() before step()")
+        check_reset_done(self._reset_done, "step")
         # native float32 and float64 arrays go to the compiled split as they are, uncast
         if type(action) is np.ndarray and action.dtype.char in "fd" and action.dtype.isnative:
             a = action

@@ -20,7 +20,7 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
 from .checks import check_int, is_int
-from .core import PanCore, check_env_keywords
+from .core import PanCore, check_env_keywords, check_reset_done
 from .vector_attrs import PerEnvAttributes
 
 
@@ -216,8 +216,7 @@ class PanVectorEnv(PerEnvAttributes, gym.vector.VectorEnv):
 
     # --- step ----------------------------------------------------------------------------
     def step(self, actions: Any) -> tuple[dict, np.ndarray, np.ndarray, np.ndarray, dict]:
-        if not self._reset_done:
-            raise RuntimeError("call reset() before step()")
+        check_reset_done(self._reset_done, "step")
         actions = self.core.check_actions(actions)  # ValueError before any state changes
         core = self.core
         if self.autoreset_mode == AutoresetMode.DISABLED and self._autoreset.any():
@@ -266,11 +265,13 @@ class PanVectorEnv(PerEnvAttributes, gym.vector.VectorEnv):
     # --- render, close -------------------------------------------------------------------
     def render(self) -> tuple[np.ndarray | None, ...]:
         """rgb_array: a tuple of one frame per env (as SyncVectorEnv returns); without a
-        render_mode, one None per env (SyncVectorEnv's envs each return None), with a warning."""
+        render_mode, one None per env (SyncVectorEnv's envs each return None), with a warning.
+        Before the first reset, ResetNeeded, as SyncVectorEnv's envs raise it."""
         return tuple(self._frames(range(self.num_envs)))
 
     def _frames(self, ids: Iterable[int]) -> list[np.ndarray | None]:
         """The frames of the envs `ids` (render; call("render") and SB3's env_method pick some)."""
+        check_reset_done(self._reset_done, "render")
         ids = list(ids)
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array'")

@@ -12,7 +12,7 @@ import pytest
 from gymnasium.vector import AutoresetMode
 from test_env import _vector_pair, assert_tree_equal
 
-from granular_env import PanVectorEnv
+from granular_env import PanEnv, PanVectorEnv
 
 
 def test_a_masked_reset_reports_only_the_envs_it_reset_as_sync_does():
@@ -76,6 +76,28 @@ def test_one_pans_batch_names_its_own_action_shape():
     venv.reset(seed=0)
     with pytest.raises(ValueError, match=r"action must have shape \(1, 3\) .* got \(3,\)"):
         venv.step(np.zeros(3, np.float32))
+
+
+@pytest.mark.parametrize("call", ["step", "render", "call_render"])
+def test_stepping_or_rendering_before_reset_raises_reset_needed_as_sync(call):
+    """SyncVectorEnv's envs (gym.make's OrderEnforcing) raise gymnasium's ResetNeeded; so does
+    the native env, whose error is also the RuntimeError it raised before."""
+    native, sync = _vector_pair("granular_env/Gather-v1", 2, AutoresetMode.NEXT_STEP, render_mode="rgb_array")
+    calls = {
+        "step": lambda venv: venv.step(np.zeros((2, 3), np.float32)),
+        "render": lambda venv: venv.render(),
+        "call_render": lambda venv: venv.call("render"),
+    }
+    for venv in (native, sync):
+        with pytest.raises(gym.error.ResetNeeded):
+            calls[call](venv)
+    with pytest.raises(RuntimeError, match=rf"call reset\(\) before {call.removeprefix('call_')}\(\)"):
+        calls[call](native)
+    native.reset(seed=0)
+    assert len(native.render()) == 2
+    bare = PanEnv()
+    with pytest.raises(gym.error.ResetNeeded, match=r"call reset\(\) before step\(\)"):
+        bare.step(np.zeros(3, np.float32))
 
 
 def test_render_without_a_render_mode_gives_one_none_per_env_as_sync():
