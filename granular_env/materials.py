@@ -121,9 +121,9 @@ MATERIALS: dict[str, Material] = {
         kinetic_friction=0.10,  # tuned
         collapse_speed=1.0,  # tuned: the paper's "fast" material
         bulk_density=1050.0,  # tuned: water-like, a little denser for the solids
-        # tuned: sqrt(g d) for chunks d of about 3.7 cm; at fried rice's 0.14 m/s (grains 2 mm)
-        # an over-full pour held at 40 deg kept draining its steep deposit over the rim at
-        # 0.14-0.25% of V0 per s 5-10 s into the hold (0.45 m/s: up to 0.10%; MODEL.md s.2.1)
+        # tuned: at fried rice's 0.14 m/s an over-full pour held at 40 deg kept draining its
+        # steep deposit over the rim at 0.14-0.25% of V0 per s 5-10 s into the hold (0.45 m/s:
+        # up to 0.10%; MODEL.md s.2.1)
         rolling_speed=0.6,
     ),
 }

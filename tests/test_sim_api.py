@@ -155,7 +155,8 @@ def test_params_must_be_numbers():
         SimParams(gravity="9.81")
     with pytest.raises(TypeError, match="SimParams.flow_roll_speed must be a number or None, got str"):
         SimParams(flow_roll_speed="fast")
-    with pytest.raises(ValueError, match=r"SimParams.flow_roll_speed must be in \[0, 10\] m/s, got -1.0"):
+    allowed = r"SimParams.flow_roll_speed must be in \[0, 10\] m/s or None \(each material's own\), got -1.0"
+    with pytest.raises(ValueError, match=allowed):
         SimParams(flow_roll_speed=-1.0)
 
 

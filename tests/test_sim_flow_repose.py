@@ -52,14 +52,10 @@ def flank_slope(sim, apex):
 @pytest.mark.parametrize("offset", [(0, 0), (-9, 9)], ids=["centred", "off-centre"])
 @pytest.mark.parametrize("material", ["fried_rice", "dry_sand", "stew"])
 def test_a_slowly_poured_pile_stands_at_the_angle_of_repose(material, offset):
-    """The flank's slope (`flank_slope`) is within 10% of tan(repose); the apex stays at the
-    pour cell: the highest cell is it or a neighbour, and it stands under that cell by less
-    than the step a surface at repose takes over one cell (a dimple shallower than that is a
-    rest state that friction holds: stew's last 1/30 s slug of 3.4 mm spreads on the bed with
-    little friction, overshoots its neighbours by 0.2-0.6 mm and stops, where 1/120 s slugs
-    leave none); 99% of the rice lies within 1.15x the radius of the cone at the angle of
-    repose holding it (no wide skirt; a cone against the wall holds its rice nearer still);
-    nothing is lost or spilled and the pile is at rest."""
+    """The flank's slope (`flank_slope`) is within 10% of tan(repose); the apex stays on the
+    pour cell (for stew, within a cell of it: below); 99% of the rice lies within 1.15x the
+    radius of the cone at the angle of repose holding it (no wide skirt; a cone against the
+    wall holds its rice nearer still); nothing is lost or spilled and the pile is at rest."""
     m = MATERIALS[material]
     sim, spot = poured_pile(m, offset)
     slope, cells = flank_slope(sim, spot)
@@ -74,9 +70,17 @@ def test_a_slowly_poured_pile_stands_at_the_angle_of_repose(material, offset):
           f"cells; 99% within {r99 / cone:.2f}x the repose cone's radius; the pour cell "
           f"{1e3 * (h.max() - h[spot]):.2f} mm under the top")
     assert slope == pytest.approx(m.repose_slope, rel=0.10)
-    top = np.unravel_index(np.argmax(h), h.shape)
-    assert max(abs(top[0] - spot[0]), abs(top[1] - spot[1])) <= 1, (top, spot)
-    assert h.max() - h[spot] < m.repose_slope * sim.pan.cell, (h.max() - h[spot], m.repose_slope * sim.pan.cell)
+    if material == "stew":
+        # A known error of the explicit sub-steps (MODEL.md s.2.1, known departures): each 1/30 s
+        # slug (3.4 mm on a 6 mm cell) spreads on a bed of little friction and overshoots its
+        # neighbours, and the last one's dip stays: 0.2-0.7 mm near the wall at flow_cfl 0.5,
+        # under 0.05 mm at 0.125. The top is then a neighbour, above the pour cell by less than
+        # one cell's step at repose. Rice and sand show none.
+        top = np.unravel_index(np.argmax(h), h.shape)
+        assert max(abs(top[0] - spot[0]), abs(top[1] - spot[1])) <= 1, (top, spot)
+        assert h.max() - h[spot] < m.repose_slope * sim.pan.cell, (h.max() - h[spot], m.repose_slope * sim.pan.cell)
+    else:
+        assert h[spot] == h.max()
     assert r99 <= 1.15 * cone
     v = sim.volumes()
     assert v["pan"][0] == pytest.approx(v["initial"][0], rel=1e-12)

@@ -20,7 +20,7 @@ from granular_env.sim.params import SimParams
 TRANSPORTS = ["rigid", "flow"]
 # The spill-rate criterion's known shortfalls, (radius, sim_dt, axis, transport, material): (strict,
 # why); strict: the case is deterministic, so a fix shows as an XPASS failure. MODEL.md s.2.1.
-# Stew's four (below), since 2026-12-25. The rigid body meets it since a shift that moves
+# None since 2026-12-25 (stew's four: below). The rigid body meets it since a shift that moves
 # under 1% of the body onto bare bottom jams it (until 2026-12-25: one that blocks 99%) and
 # the collapse's relaxation makes its passes per 1/120 s at any step (before, 1000 mL pours
 # drained 0.1-0.8% of V0 per s over the last 5 s at 20-40 deg), two of them since 2026-12-25

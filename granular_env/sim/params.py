@@ -112,7 +112,7 @@ class SimParams:
     flow_film: float = 1e-5  # m
     # Rice standing above the angle of repose over rice that holds rolls down as a surface
     # layer (docs/MODEL.md s.2.1) at each material's `Material.rolling_speed`; a speed here
-    # overrides it for every material (None: the material's).
+    # overrides it for every material (None: the material's; 0 turns the layer off).
     flow_roll_speed: float | None = None  # m/s
     # The rolling layer is at most this deep: rice above the repose surface up to this depth
     # rolls over the bed, while the bottom under it carries only the bed's pressure (tuned:
@@ -138,7 +138,8 @@ class SimParams:
             below = value <= hi if hi_closed else value < hi
             if not (math.isfinite(value) and above and below):
                 allowed = f"{'[' if lo_closed else '('}{lo:g}, {hi:g}{']' if hi_closed else ')'}"
-                raise ValueError(f"SimParams.{key} must be in {allowed}{_UNITS.get(key, '')}, got {value!r}")
+                alone = " or None (each material's own)" if key in _OPTIONAL else ""
+                raise ValueError(f"SimParams.{key} must be in {allowed}{_UNITS.get(key, '')}{alone}, got {value!r}")
         for key, high in _INT_RANGES.items():
             value = getattr(self, key)
             object.__setattr__(self, key, check_int(f"SimParams.{key}", value, 1, high))

@@ -15,8 +15,9 @@ Over rice that holds, a second, thin layer rolls (after Bouchaud, Cates, Ravi Pr
 Edwards 1994, J. Phys. I France 4: 1383): where the free surface stands steeper than the
 angle of repose in the world frame, the rice above the repose surface shears on grains, not
 on the bottom. The layer is a field (`flow[FS_ROLLING]`, each cell's rolling rice): it rolls
-down at the rolling speed (`flow_roll_speed`), taking up the excess at each face it crosses
-and laid down where the surface is at or below repose, and the bottom under it carries only
+down at the material's rolling speed (`Material.rolling_speed`), taking up the excess at
+each face it crosses and laid down where the surface is at or below repose, and the bottom
+under it carries only
 the static bed's pressure (the excess, up to the rolling layer's depth `flow_roll_depth`, is
 left out of the rest test). So rice poured slowly onto a heap runs down its flanks and stops
 at the angle of repose instead of setting the whole heap sliding on the steel, and a slope
