@@ -220,13 +220,18 @@ def recorded_env(dataset, **options):
     """The env a dataset was recorded in, made again from its EnvSpec: its entry point, keyword
     arguments (their JSON form: PanEnv reads params and material back from dicts), time limit
     and wrappers, less the recorder's own (EndEpisodeOnRequest); `options` (e.g. render_mode)
-    go to gym.make over them. ValueError where the dataset keeps no env spec."""
+    go to gym.make over them. A `params` dict goes over the recorded params' fields, one by one
+    (e.g. {"flow_roll_speed": 0.14} replays a stew recording made before stew rolled at its own
+    speed); a SimParams replaces them. ValueError where the dataset keeps no env spec."""
     from agents.record import EndEpisodeOnRequest  # here: agents.record imports this module
 
     spec = dataset.spec.env_spec
     if spec is None:
         raise ValueError(f"dataset {dataset.spec.dataset_id!r} keeps no env spec: its env cannot be made again")
     wrappers = tuple(w for w in spec.additional_wrappers if w.name != EndEpisodeOnRequest.__name__)
+    recorded = spec.kwargs.get("params")
+    if isinstance(options.get("params"), dict) and isinstance(recorded, dict):
+        options = {**options, "params": {**recorded, **options["params"]}}
     return gym.make(dataclasses.replace(spec, additional_wrappers=wrappers), **options)
 
 

@@ -167,8 +167,8 @@ class PanEnv(gym.Env):
       s.2.2); the default flow is unchanged. Each material's rolling layer rolls at its own
       `Material.rolling_speed`: stew's at 0.6 m/s (was 0.14, fried rice's), so its over-full
       pours held steep stop spilling; fried rice and sand are unchanged. A stew recording made
-      before replays with `params=SimParams(flow_roll_speed=0.14)` given to
-      `agents.datasets.recorded_env` (over the recorded params' other fields, if it kept any).
+      before replays with `scripts/replay_dataset.py ID --params '{"flow_roll_speed": 0.14}'`
+      (`agents.datasets.recorded_env(dataset, params={...})`: over the recorded fields).
       step() and render() before reset() raise gymnasium's ResetNeeded (a RuntimeError, as
       step() raised before; the vector env's render returned frames).
     """

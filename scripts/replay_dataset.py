@@ -1,16 +1,20 @@
 """Play a recorded Minari dataset back through its env: same seeds and actions, same rewards.
 
     python scripts/replay_dataset.py granular/gather/alice-v0 [--video out.mp4] [--episodes 0 2]
+        [--params '{"flow_roll_speed": 0.14}']
 
 Each episode is reset with its recorded seed and stepped with its recorded actions; the
 rewards are compared with the stored ones (exactly, unless --atol is given) and the script
 exits with status 1 on any mismatch. --video renders the replay with the env's rgb_array
-frames to an MP4 (agents/video.py; a .gif path writes a GIF).
+frames to an MP4 (agents/video.py; a .gif path writes a GIF). --params sets SimParams fields
+over the recorded ones, e.g. to replay a recording made before a physics change that left its
+old setting as an option (granular_env/env.py's version history says which).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 
@@ -42,9 +46,9 @@ class DatasetError(ValueError):
 
 
 def replay_dataset(dataset_id: str, episodes=None, video=None, atol: float = 0.0, fps: int | None = None,
-                   progress: bool = False):
+                   progress: bool = False, params: dict | None = None):
     """[(episode id, stored rewards, replayed rewards, match)] for the chosen episodes (progress: a
-    tqdm bar on stderr)."""
+    tqdm bar on stderr; params: SimParams fields over the recorded ones, `recorded_env`)."""
     import gymnasium as gym
     from tqdm import tqdm
 
@@ -78,7 +82,8 @@ def replay_dataset(dataset_id: str, episodes=None, video=None, atol: float = 0.0
         raise DatasetError(f"episodes {bad} out of range: {dataset_id!r} has {total} episode(s), "
                            f"indices 0..{total - 1}")
     try:
-        env = recorded_env(dataset, render_mode="rgb_array" if video else None)
+        options = {} if params is None else {"params": params}
+        env = recorded_env(dataset, render_mode="rgb_array" if video else None, **options)
     except (ValueError, TypeError, gym.error.Error) as err:  # no spec, or one this install cannot make
         raise DatasetError(f"{dataset_id!r}: the env it was recorded in cannot be made again: {err}") from err
     seeds = episode_seeds(dataset)
@@ -109,7 +114,17 @@ def main(argv=None) -> int:
     p.add_argument("--video", help="write the replay to this .mp4 (or .gif)")
     p.add_argument("--fps", type=int, default=None)
     p.add_argument("--atol", type=float, default=0.0, help="reward tolerance (default: exact)")
+    p.add_argument("--params", metavar="JSON",
+                   help="""SimParams fields over the recorded ones, a JSON object: '{"flow_roll_speed": 0.14}'""")
     args = p.parse_args(argv)
+    params = None
+    if args.params is not None:
+        try:
+            params = json.loads(args.params)
+        except json.JSONDecodeError as err:
+            p.error(f"--params must be a JSON object of SimParams fields, got {args.params!r}: {err}")
+        if not isinstance(params, dict):
+            p.error(f"--params must be a JSON object of SimParams fields, got {args.params!r}")
     if not args.atol >= 0:
         p.error(f"--atol must be >= 0, got {args.atol}")
     if args.fps is not None and args.fps < 1:
@@ -119,7 +134,8 @@ def main(argv=None) -> int:
     if args.video and os.path.splitext(args.video)[1].lower() not in (".mp4", ".gif"):
         p.error(f"--video must end in .mp4 or .gif, got {args.video!r}")
     try:
-        results = replay_dataset(args.dataset_id, args.episodes, args.video, args.atol, args.fps, progress=True)
+        results = replay_dataset(args.dataset_id, args.episodes, args.video, args.atol, args.fps, progress=True,
+                                 params=params)
     except (DatasetError, ImportError) as err:
         p.exit(2, f"{p.prog}: error: {err}\n")
     bad = 0

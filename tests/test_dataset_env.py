@@ -53,6 +53,22 @@ def test_params_and_a_material_given_as_objects_and_a_users_wrapper_come_back(da
     assert [match for *_, match in replay_dataset("test/spread/objects-v0")] == [True]
 
 
+def test_a_replay_sets_params_fields_over_the_recorded_ones(datasets):
+    """A stew recording made at the rolling speed every material had before stew had its own
+    (SimParams.flow_roll_speed 0.14) replays exactly; set back to stew's own speed it does not,
+    so the override reaches the env, and the recorded fields it does not name (sim_dt) stay."""
+    inner = gym.make("granular_env/Spread-v1", material="stew", radius_cells=7, max_episode_steps=40,
+                     params=SimParams(sim_dt=1 / 60, flow_roll_speed=0.14))  # fmt: skip
+    record_episodes(inner, make_heuristic("spread", inner), "test/spread/roll-v0", episodes=1)
+    dataset = minari.load_dataset("test/spread/roll-v0")
+    made = recorded_env(dataset, params={"flow_roll_speed": None}).unwrapped.core.sim.sim_params
+    assert (made.sim_dt, made.flow_roll_speed) == (1 / 60, None)
+    assert [match for *_, match in replay_dataset("test/spread/roll-v0")] == [True]
+    assert [match for *_, match in replay_dataset("test/spread/roll-v0", params={"flow_roll_speed": None})] == [False]
+    with pytest.raises(DatasetError, match="cannot be made again: .*wet"):
+        replay_dataset("test/spread/roll-v0", params={"wet": 1.0})
+
+
 def test_a_named_sim_dt_of_1_120_comes_back_from_a_dataset(datasets):
     """The env docstring's own example, four physics steps of 1/120 s: its JSON spec read it as
     not named, so recover_environment() stepped once at 1/30 s and the replay missed rewards."""
