@@ -170,6 +170,7 @@ class Faces:
         self.h1 = shifted(h, 1, 0)
         # a face between two pan cells; the last row has no face (its + cell is off the grid)
         self.valid = inside & shifted(inside, 1, 0, False)
+        self.inside = inside
         self.u = u_along
         self.v = 0.25 * (u_across + shifted(u_across, 0, -1) + shifted(u_across, 1, 0) + shifted(u_across, 1, -1))
         self.grad_along = (self.h1 - self.h0) * inv
@@ -327,6 +328,21 @@ def backed_across(f, across_code):
     return backed(0), backed(-1)
 
 
+def pushes_backed(f, film):
+    """Every axis-0 face that moves into rice its own grid line backs (MODEL.md s.2.1 step 3:
+    it takes the passive pressure whatever its cells' divergence): the cell it moves into holds
+    more than the film, and that cell's far face along the line is a wall (the cell beyond is
+    outside the pan), or has rice beyond it and was at rest or moving back."""
+    u = f.u
+    forward = u > 0.0
+    pushed = np.where(forward, f.h1, f.h0)
+    far_u = np.where(forward, shifted(u, 1, 0), shifted(u, -1, 0))
+    beyond = np.where(forward, shifted(f.h0, 2, 0), shifted(f.h0, -1, 0))
+    beyond_inside = np.where(forward, shifted(f.inside, 2, 0, False), shifted(f.inside, -1, 0, False))
+    backs = ~beyond_inside | ((beyond > film) & (far_u * np.sign(u) <= 0.0))
+    return (u != 0.0) & (pushed > film) & backs
+
+
 def update_faces(f, code, across_code, outflow, g_along, g_across, gn, pr, cell, dts):
     """New velocities of the axis-0 faces (MODEL.md s.2.1 step 3), from the old field, and
     whether any of them moves. `outflow`: `cell_outflow` of the old velocities, arranged as f;
@@ -339,9 +355,10 @@ def update_faces(f, code, across_code, outflow, g_along, g_across, gn, pr, cell,
     update = (code != NONE) & (code != HELD) & (code != BACKED)
 
     # earth pressure: active where the face's two cells spread (div u >= 0), passive where
-    # they converge
+    # they converge or where the face moves up the surface into rice its line backs
     div = outflow + shifted(outflow, 1, 0)
-    k = np.where(div >= 0.0, k_act, k_pass)
+    backed = (f.grad_along * u > 0.0) & pushes_backed(f, film)
+    k = np.where((div >= 0.0) & ~backed, k_act, k_pass)
     # the pressure's push per unit of the rice this face moves: scaled by the face's mean
     # height over its upwind height, capped at 1 (a body's internal pressure has no net push).
     # Upwind: the face's direction, or (from rest) the way the drive points.

@@ -377,8 +377,7 @@ def _update_faces(
                 continue
             u, v = u_along[y, x], _across_velocity(vel, axis, y, x)
             grad_along, grad_across, open_pos, open_neg = _face_slopes(h, inside, axis, y, x, inv)
-            div = _divergence(vel, y, x) + _divergence(vel, y + dy, x + dx)
-            k = k_act if div >= 0.0 else k_pass  # spreading takes the active pressure, converging the passive
+            k = _earth_pressure(h, vel, inside, axis, u, grad_along, y, x, h_min, k_act, k_pass)
             h0, h1 = h[y, x], h[y + dy, x + dx]
             weight = _upwind_weight(h0, h1, u, g_along - k * gn * grad_along)
             fa, fc = _face_drive(g_along, g_across, grad_along * weight, grad_across, gn, k)
@@ -402,6 +401,29 @@ def _update_faces(
             out[y, x] = nu = _braked(nu, v + fc * dts, brake, cap, h0, h1, h_min)
             moving |= nu != 0.0
     return moving
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _earth_pressure(h, vel, inside, axis, u, grad_along, y, x, h_min, k_act, k_pass):
+    """k at a moving face of `axis` at (y, x) (velocity u, grad h along it grad_along), from the
+    old field: k_act where its two cells spread (div u >= 0), k_pass where they converge, and
+    k_pass where it moves up the surface into rice that its own grid line backs: the cell it
+    moves into holds rice and that cell's far face is a wall, or has rice beyond it and is at
+    rest or moving back (`_resolve_support`'s test, on velocities). That rice does not make way,
+    so it pushes back with up to the passive pressure, whatever leaves it across: the two cells'
+    divergence cancels the face's own velocity and counts the outflow across from the cell
+    ahead, so on a diagonal, where every cell has two downhill faces, a face sliding into a held
+    bed read as spreading and slid on at k_act (MODEL.md s.2.1). (The reads come first and
+    there is one return, as in `_backed_across`.)"""
+    dy, dx = (1, 0) if axis == 0 else (0, 1)
+    s = 1 if u > 0.0 else -1
+    cy, cx = (y + dy, x + dx) if s > 0 else (y, x)  # the cell it moves into
+    fy, fx = (y + dy, x + dx) if s > 0 else (y - dy, x - dx)  # that cell's far face
+    ey, ex = cy + s * dy, cx + s * dx  # the cell beyond it
+    h_c, h_e, in_e, u_f = h[cy, cx], h[ey, ex], inside[ey, ex], vel[axis, fy, fx]
+    div = _divergence(vel, y, x) + _divergence(vel, y + dy, x + dx)
+    backed = grad_along * u > 0.0 and h_c > h_min and (not in_e or (h_e > h_min and u_f * s <= 0.0))
+    return k_act if div >= 0.0 and not backed else k_pass
 
 
 @njit(cache=True, error_model="numpy")
