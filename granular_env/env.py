@@ -169,6 +169,9 @@ class PanEnv(gym.Env):
       pours held steep stop spilling; fried rice and sand are unchanged. A stew recording made
       before replays with `scripts/replay_dataset.py ID --params '{"flow_roll_speed": 0.14}'`
       (`agents.datasets.recorded_env(dataset, params={...})`: over the recorded fields).
+      The flow's moving faces take the passive pressure where they slide up the surface into
+      rice their grid line backs (docs/MODEL.md s.2.1), so stew held on a diagonal tilt no
+      longer creeps over the rim: every flow trajectory changes a little.
       step() and render() before reset() raise gymnasium's ResetNeeded (a RuntimeError, as
       step() raised before; the vector env's render returned frames).
     """
