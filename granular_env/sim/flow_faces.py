@@ -409,12 +409,13 @@ def _earth_pressure(h, vel, inside, axis, u, grad_along, y, x, h_min, k_act, k_p
     old field: k_act where its two cells spread (div u >= 0), k_pass where they converge, and
     k_pass where it moves up the surface into rice that its own grid line backs: the cell it
     moves into holds rice and that cell's far face is a wall, or has rice beyond it and is at
-    rest or moving back (`_resolve_support`'s test, on velocities). That rice does not make way,
-    so it pushes back with up to the passive pressure, whatever leaves it across: the two cells'
-    divergence cancels the face's own velocity and counts the outflow across from the cell
-    ahead, so on a diagonal, where every cell has two downhill faces, a face sliding into a held
-    bed read as spreading and slid on at k_act (MODEL.md s.2.1). (The reads come first and
-    there is one return, as in `_backed_across`.)"""
+    rest or moving back (after `_resolve_support`'s test, but on the old velocities rather than
+    the faces' states: a far face just freed counts, a held one with no rice beyond does not).
+    That rice does not make way, so it pushes back with up to the passive pressure, whatever
+    leaves it across: the two cells' divergence cancels the face's own velocity and counts the
+    outflow across from the cell ahead, so on a diagonal, where every cell has two downhill
+    faces, a face sliding into a held bed read as spreading and slid on at k_act (MODEL.md
+    s.2.1). (The reads come first and there is one return, as in `_backed_across`.)"""
     dy, dx = (1, 0) if axis == 0 else (0, 1)
     s = 1 if u > 0.0 else -1
     cy, cx = (y + dy, x + dx) if s > 0 else (y, x)  # the cell it moves into
