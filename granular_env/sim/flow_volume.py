@@ -9,6 +9,7 @@ from __future__ import annotations
 from numba import njit
 
 from .packed import FLUX_GRIDS, OVER_GRIDS
+from .spill import is_wall_cell
 
 FLUX_VOLUME, FLUX_TRACER = FLUX_GRIDS.volume, FLUX_GRIDS.tracer
 OVER_HEIGHT, OVER_TRACER = OVER_GRIDS.height, OVER_GRIDS.tracer
@@ -143,9 +144,7 @@ def _apply_volume(h, tracer, vel, rolling, flux, over, inside, wall, cut, film, 
                     tracer[y + dy, x + dx] += t
             if h[y, x] < 0.0:  # rounding of a fully emptied cell
                 h[y, x] = 0.0
-            elif h[y, x] > wall and not (
-                inside[y - 1, x] and inside[y + 1, x] and inside[y, x - 1] and inside[y, x + 1]
-            ):
+            elif h[y, x] > wall and is_wall_cell(inside, y, x):
                 cut = _set_over(h, tracer, over, y, x, wall, cut)
             if rolling[y, x] != 0.0:
                 rolling[y, x] = _held_to(rolling[y, x], h[y, x], film)

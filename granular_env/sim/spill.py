@@ -5,6 +5,14 @@ from __future__ import annotations
 from numba import njit
 
 
+@njit(cache=True, inline="always")
+def is_wall_cell(inside, y, x):
+    """Whether pan cell (y, x) is a wall cell (Pan.wall's rule: an outside 4-neighbour), for the
+    kernels, which are not handed that mask (the pan's ring of outside cells keeps the reads on
+    the grid)."""
+    return not (inside[y - 1, x] and inside[y + 1, x] and inside[y, x - 1] and inside[y, x + 1])
+
+
 @njit(cache=True)
 def spill_over_wall(h, tracer, wall_cells, wall_height):
     """Rice above the wall at the wall cells (n, 2) leaves the pan. Returns (height-sum,

@@ -31,6 +31,7 @@ from numba import njit
 
 from .frame import frame_terms, horizontal_distance
 from .params import P_DAMP, P_DT, P_G, P_MAX_RATE, P_MAX_TILT, P_MU_K, P_MU_S, P_REST, P_TAN_REPOSE, P_WALL
+from .spill import is_wall_cell
 
 # Moving rice stops on stopped rice where its surface would fall towards the target by less
 # than BACK_SLOPE x tan(repose) (tuned). Each cell is filled to its source's level before the
@@ -166,10 +167,10 @@ def shift_field(h, tracer, inside, dy, dx, climb_limit, cn, b, wall_height):
             ty, tx = y + dy, x + dx
             accepted = 0.0
             if 0 <= ty < H and 0 <= tx < W and inside[ty, tx]:
-                wall = not (inside[ty - 1, tx] and inside[ty + 1, tx] and inside[ty, tx - 1] and inside[ty, tx + 1])
+                wall = is_wall_cell(inside, ty, tx)
                 room = (cn * v + b[y, x] + climb_limit - cn * h[ty, tx] - b[ty, tx]) / cn
                 if wall:
-                    room = min(room, wall_height - h[ty, tx])  # a wall cell (Pan.wall)
+                    room = min(room, wall_height - h[ty, tx])
                 elif h[ty, tx] <= 0.0:
                     room = v  # bare bottom inland: the margin is for piling onto stopped rice
                 accepted = min(v, max(room, 0.0))
