@@ -9,7 +9,7 @@ from __future__ import annotations
 from numba import njit
 
 from .packed import FLUX_GRIDS, OVER_GRIDS
-from .spill import is_wall_cell
+from .spill import is_wall_cell, take_over_wall
 
 FLUX_VOLUME, FLUX_TRACER = FLUX_GRIDS.volume, FLUX_GRIDS.tracer
 OVER_HEIGHT, OVER_TRACER = OVER_GRIDS.height, OVER_GRIDS.tracer
@@ -90,13 +90,9 @@ def _set_over(h, tracer, over, y, x, wall, cut):
     if not cut:
         over[:] = 0.0
         cut = True
-    excess = h[y, x] - wall
+    excess, t = take_over_wall(h, tracer, y, x, wall)
     over[OVER_HEIGHT, y, x] += excess
-    if tracer is not None:
-        t = tracer[y, x] * excess / h[y, x]
-        tracer[y, x] -= t
-        over[OVER_TRACER, y, x] += t
-    h[y, x] = wall
+    over[OVER_TRACER, y, x] += t
     return cut
 
 

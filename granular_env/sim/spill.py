@@ -13,6 +13,19 @@ def is_wall_cell(inside, y, x):
     return not (inside[y - 1, x] and inside[y + 1, x] and inside[y, x - 1] and inside[y, x + 1])
 
 
+@njit(cache=True, inline="always")
+def take_over_wall(h, tracer, y, x, wall_height):
+    """Take the rice above `wall_height` at cell (y, x) (its height exceeds it) off the field,
+    with its share of the tracer (None: not carried). Returns (height, tracer) taken."""
+    excess = h[y, x] - wall_height
+    t = 0.0
+    if tracer is not None:
+        t = tracer[y, x] * excess / h[y, x]
+        tracer[y, x] -= t
+    h[y, x] = wall_height
+    return excess, t
+
+
 @njit(cache=True)
 def spill_over_wall(h, tracer, wall_cells, wall_height):
     """Rice above the wall at the wall cells (n, 2) leaves the pan. Returns (height-sum,
@@ -22,12 +35,7 @@ def spill_over_wall(h, tracer, wall_cells, wall_height):
     for i in range(wall_cells.shape[0]):
         y, x = wall_cells[i, 0], wall_cells[i, 1]
         if h[y, x] > wall_height:
-            excess = h[y, x] - wall_height
-            t = 0.0
-            if tracer is not None:
-                t = tracer[y, x] * excess / h[y, x]
-                tracer[y, x] -= t
-            h[y, x] = wall_height
+            excess, t = take_over_wall(h, tracer, y, x, wall_height)
             spilled += excess
             spilled_t += t
     return spilled, spilled_t
