@@ -144,8 +144,7 @@ class Journal:
         """The recording is over: the journal goes unless a failed save kept the episodes; the
         lock is released."""
         if not (self.placed or self.kept):
-            with contextlib.suppress(OSError):
-                os.remove(self.path)
+            _remove(self.path)
         os.close(self._fd)
 
 
