@@ -514,21 +514,26 @@ def move_volume(h, tracer, layer, vel, roll, wall, dts, cell, pr):
 
 
 # --- the step --------------------------------------------------------------------------------
-def flow_substeps(h, vel, gn, pr, cell):
-    """(sub-steps, height sum) for one step of P_DT (MODEL.md s.2.1 "Sub-steps"):
-    n = ceil((u_max + v_r + sqrt(k_pass gn h_max) + g dt) dt / (flow_cfl cell)), 1..flow_max_substeps,
-    0 when the pan holds no rice (h_max <= min_height). u_max: the kernel takes the largest
-    |vel[0]| + |vel[1]| at one index (the y-face below and the x-face right of a cell): a
-    bound on any face's speed, which the documents call u_max / |u|."""
-    h_max = float(h.max())
-    total = float(h.sum())
-    if h_max <= pr[P_MIN_H]:
-        return 0, total
-    u_max = float((np.abs(vel[0]) + np.abs(vel[1])).max())
-    dt = pr[P_DT]
-    speed = u_max + pr[P_ROLL] + math.sqrt(pr[P_K_PASS] * gn * h_max) + pr[P_G] * dt
-    n = math.ceil(speed * dt / (pr[P_CFL] * cell))
-    return min(max(n, 1), int(pr[P_MAX_SUBSTEPS])), total
+def signal_speed(h, vel, wave, film):
+    """The field's largest signal speed (MODEL.md s.2.1 "Sub-steps"): over the cells, the
+    fastest of a cell's two y-faces plus the fastest of its two x-faces, plus wave sqrt(h)
+    where h > film (wave = sqrt(k_pass g_n))."""
+    a0 = np.abs(vel[0])
+    a1 = np.abs(vel[1])
+    below = np.vstack([a0[:1], a0[:-1]])  # the face at y - 1 (a first-row cell: its own again)
+    left = np.hstack([a1[:, :1], a1[:, :-1]])
+    u = np.maximum(a0, below) + np.maximum(a1, left)
+    return float(np.max(u + np.where(h > film, wave * np.sqrt(np.maximum(h, 0.0)), 0.0)))
+
+
+def substeps_left(speed, pr, cell, left, most):
+    """Sub-steps splitting the `left` seconds so that each keeps (speed + v_r + g dts) dts / cell
+    under flow_cfl, the g dts with the dts of the count without it; 1..most."""
+    limit = pr[P_CFL] * cell
+    speed += pr[P_ROLL]
+    n = max(math.ceil(speed * left / limit), 1)
+    n = math.ceil((speed + pr[P_G] * left / n) * left / limit)
+    return min(max(n, 1), most)
 
 
 def rice_rows(h, vel, film):
@@ -556,22 +561,27 @@ def flow_step(h, tracer, vel, layer, inside, pose, rate, pr, cell, *, codes=None
     vel = np.array(vel, dtype=float)
     inside = np.asarray(inside, dtype=bool)
     film = pr[P_FILM]
-    _, _, gn_end = gravity_in_pan_frame(pose[0], pose[1], pr[P_G])
-    n, total = flow_substeps(h, vel, gn_end, pr, cell)
-    if n == 0:
+    dt = pr[P_DT]
+    gn_start = gravity_in_pan_frame(pose[0] - rate[0] * dt, pose[1] - rate[1] * dt, pr[P_G])[2]
+    total = float(h.sum())
+    if float(h.max()) <= pr[P_MIN_H]:
         return False, h, tracer, np.zeros_like(vel), np.zeros_like(h), np.zeros(2)
+    speed = signal_speed(h, vel, math.sqrt(pr[P_K_PASS] * gn_start), film)
     # what the other stages of a step took from a cell may have been rolling
     layer = layer_held(np.array(layer, dtype=float), h, film)
-    dt = pr[P_DT]
-    dts = dt / n
     wall = wall_cells(inside)
     over_h = np.zeros_like(h)  # the rice set aside above the wall top, back at the step's end
     over_t = None if tracer is None else np.zeros_like(tracer)
     moving = False
     moved_y = moved_x = 0.0
-    for sub in range(n):
+    left, sub = dt, 0  # the step's time not yet run; the count is made again after every sub-step
+    while left > 0.0:
+        n = substeps_left(speed, pr, cell, left, int(pr[P_MAX_SUBSTEPS]) - sub)
+        dts = left / n
         # gravity at this sub-step's mid-time pose (the pose is the step's end one, reached at `rate`)
-        back = dt * (1.0 - (sub + 0.5) / n)
+        back = left - 0.5 * dts
+        left = left - dts if n > 1 else 0.0
+        sub += 1
         gx, gy, gn = gravity_in_pan_frame(pose[0] - rate[0] * back, pose[1] - rate[1] * back, pr[P_G])
         outflow = cell_outflow(vel)
         new = np.zeros_like(vel)
@@ -610,17 +620,18 @@ def flow_step(h, tracer, vel, layer, inside, pose, rate, pr, cell, *, codes=None
         layer = np.where((h > film) & (out_q > 0.0), layer * (1.0 - roll_share(pr, cell, dts)), 0.0)
         if codes is not None:
             codes.append(step_codes)
-        if not any_moving:
-            if rate[0] == 0.0 and rate[1] == 0.0:
-                break  # at rest under a fixed pose: every later sub-step would be the same
-            continue  # the pose still changes: a later sub-step may free the rice
-        moving = True
-        h, tracer, layer, my, mx, cut_h, cut_t = move_volume(h, tracer, layer, vel, roll, wall, dts, cell, pr)
-        moved_y += my
-        moved_x += mx
-        over_h += cut_h
-        if tracer is not None:
-            over_t += cut_t
+        if not any_moving and rate[0] == 0.0 and rate[1] == 0.0:
+            break  # at rest under a fixed pose: every later sub-step would be the same
+        if any_moving:  # (else the pose still changes: a later sub-step may free the rice)
+            moving = True
+            h, tracer, layer, my, mx, cut_h, cut_t = move_volume(h, tracer, layer, vel, roll, wall, dts, cell, pr)
+            moved_y += my
+            moved_x += mx
+            over_h += cut_h
+            if tracer is not None:
+                over_t += cut_t
+        # the next sub-step's count, from this one's g_n
+        speed = signal_speed(h, vel, math.sqrt(pr[P_K_PASS] * gn), film)
     # back above the wall top, where the step's spill (s.6) takes it
     h = h + over_h
     if tracer is not None:

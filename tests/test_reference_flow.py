@@ -19,15 +19,17 @@ import reference
 
 from granular_env import MATERIALS, Pan, SimParams
 from granular_env.sim.packed import FLOW_STATE, FLOW_WORK
-from granular_env.sim.params import P_FILM, P_G, pack_params
+from granular_env.sim.params import P_DT, P_FILM, P_G, P_K_PASS, pack_params
 from granular_env.sim.transport import gravity_in_pan_frame
 from granular_env.sim.transport_flow import (
     FACE_PUSH_POS,
     _classify_faces,
     _resolve_support,
+    flow_speed,
     flow_step,
-    flow_substeps,
     rice_rows,
+    rows_speed,
+    substeps_left,
 )
 
 TOL = 1e-12
@@ -247,13 +249,19 @@ def test_sub_steps_and_rice_rows_match_the_reference():
         m = MATERIALS[sorted(MATERIALS)[case % 3]]
         params = STEPS[case % 2]
         pan, pr, h, _, vel, pose, _ = random_case(rng, m, KINDS[case % 6], RADII[case % 4], params)
-        gn = gravity_in_pan_frame(pose[0], pose[1], pr[P_G])[2]
-        n, total = flow_substeps(h, vel, gn, pr, pan.cell)
-        ref_n, ref_total = reference.flow_substeps(h, vel, gn, pr, pan.cell)
-        assert n == ref_n
-        assert total == pytest.approx(ref_total, rel=TOL, abs=1e-300)
+        wave = math.sqrt(pr[P_K_PASS] * gravity_in_pan_frame(pose[0], pose[1], pr[P_G])[2])
         film = pr[P_FILM]
+        speed, h_max, total = flow_speed(h, vel, wave, film)
+        ref_speed = reference.signal_speed(h, vel, wave, film)
+        assert speed == pytest.approx(ref_speed, rel=TOL, abs=1e-300)
+        assert (h_max, total) == (h.max(), pytest.approx(h.sum(), rel=TOL, abs=1e-300))
+        for left in (pr[P_DT], pr[P_DT] * rng.uniform(0.01, 1.0)):
+            most = int(rng.integers(1, 80))
+            assert substeps_left(speed, pr, pan.cell, left, most) == reference.substeps_left(ref_speed, pr, pan.cell,
+                                                                                                left, most)
         band, spans = visited_rows(h, vel, film)
+        # over the rows alone the same speed: every cell beyond holds at most the film and is at rest
+        assert rows_speed(h, vel, wave, film, band, spans) == speed
         visited = reference.rice_rows(h, vel, film)
         np.testing.assert_array_equal(span_mask(band, spans), visited)
         rows = np.flatnonzero(visited.any(axis=1))

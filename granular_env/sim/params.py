@@ -101,9 +101,9 @@ class SimParams:
     # Ghasemi Varnamkhasti et al., J. Cereal Science 47 (2008) 496-501). 0 turns it off.
     contact_depth: float = 0.002  # m
     # Flow transport (docs/MODEL.md s.2.1): sub-steps keep the Courant number
-    # (|u| + v_r + sqrt(k_pass g_n h) + g dt) dt / cell under flow_cfl (0.5: the explicit scheme's usual
-    # margin), at most flow_max_substeps per step (a guard; the outflow limiter keeps heights
-    # >= 0 beyond it).
+    # (max over the cells of |u| + sqrt(k_pass g_n h), + v_r + g dts) dts / cell under flow_cfl (0.5:
+    # the explicit scheme's usual margin), at most flow_max_substeps per step (a guard; the outflow
+    # limiter keeps heights >= 0 beyond it).
     flow_cfl: float = 0.5
     flow_max_substeps: int = 64
     # Rice flows only out of a cell holding more than this: a residue under 1/200 of a grain

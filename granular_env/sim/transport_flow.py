@@ -46,9 +46,9 @@ and pass no rice. Per sub-step:
    the spill does not depend on the step's length.
 The faces (steps 1-2) are in flow_faces.py, the volume's move (step 3) in flow_volume.py;
 the kernels of all three files compile with NumPy's error model (flow_faces.py says why).
-Sub-steps keep the Courant number (|u| + v_roll + sqrt(k_pass g_n h) + g dt) dt / cell under
-`flow_cfl` (`flow_substeps`).
-"""
+Sub-steps keep the Courant number (s + v_roll + g dts) dts / cell under `flow_cfl`, s being the
+field's largest signal speed |u| + sqrt(k_pass g_n h) over the cells (`flow_speed`), counted
+again after every sub-step from the field as it is then (`substeps_left`)."""
 
 from __future__ import annotations
 
@@ -85,31 +85,60 @@ FLUX_VOLUME, FLUX_TRACER, NUM_FLUX_GRIDS = FLUX_GRIDS.volume, FLUX_GRIDS.tracer,
 NUM_OVER_GRIDS = OVER_GRIDS.size
 
 
+@njit(cache=True, inline="always", error_model="numpy")
+def _cell_speed(h, vel, y, x, wave, film):
+    """Cell (y, x)'s signal speed: the fastest of its two y-faces and of its two x-faces, summed
+    (a bound on its rice's speed), plus its pressure wave's, wave sqrt(h) (none within `film`,
+    which never moves). (A cell in the grid's first row or column reads its own face twice for
+    the missing one: branches inside the max cost 15x here.)"""
+    ym, xm = max(y - 1, 0), max(x - 1, 0)
+    u = max(abs(vel[0, y, x]), abs(vel[0, ym, x])) + max(abs(vel[1, y, x]), abs(vel[1, y, xm]))
+    hy = h[y, x]
+    return u + wave * math.sqrt(hy) if hy > film else u
+
+
 @njit(cache=True, error_model="numpy")
-def flow_substeps(h, vel, gn, pr, cell):
-    """Sub-steps for one step of P_DT: the Courant number (|u| + v_roll + sqrt(k_pass g_n
-    h_max) + g dt) dt / (cell n) stays under P_CFL, g dt being what gravity can add to |u| within
-    the step (faces that speed up further are held to a Courant number of 1 by `_update_faces`),
-    0 when the pan holds no rice; and the rice's height-sum (the flow conserves it, so it is the
-    same after the step)."""
+def flow_speed(h, vel, wave, film):
+    """(speed, h_max, total) over the grid: the largest signal speed (`_cell_speed`, with wave =
+    sqrt(k_pass g_n)), the largest height and the height-sum (the flow conserves it, so it is
+    the same after the step)."""
     H, W = h.shape
+    speed = 0.0
     h_max = 0.0
-    u_max = 0.0
     total = 0.0
     for y in range(H):
         for x in range(W):
             total += h[y, x]
-            if h[y, x] > h_max:
-                h_max = h[y, x]
-            a = abs(vel[0, y, x]) + abs(vel[1, y, x])
-            if a > u_max:
-                u_max = a
-    if h_max <= pr[P_MIN_H]:
-        return 0, total
-    dt = pr[P_DT]
-    speed = u_max + pr[P_ROLL] + math.sqrt(pr[P_K_PASS] * gn * h_max) + pr[P_G] * dt
-    n = int(math.ceil(speed * dt / (pr[P_CFL] * cell)))
-    return min(max(n, 1), int(pr[P_MAX_SUBSTEPS])), total
+            h_max = max(h_max, h[y, x])
+            speed = max(speed, _cell_speed(h, vel, y, x, wave, film))
+    return speed, h_max, total
+
+
+@njit(cache=True, error_model="numpy")
+def rows_speed(h, vel, wave, film, band, spans):
+    """`flow_speed`'s speed over the rows the sub-steps visit (`rice_rows`): the grid's, since a
+    cell beyond holds at most `film` and its faces are at rest (a moving face marks the cells
+    on both sides)."""
+    y0, y1 = band
+    speed = 0.0
+    for y in range(y0, y1):
+        for x in range(int(spans[y, LO]), int(spans[y, HI])):
+            speed = max(speed, _cell_speed(h, vel, y, x, wave, film))
+    return speed
+
+
+@njit(cache=True, error_model="numpy")
+def substeps_left(speed, pr, cell, left, most):
+    """The sub-steps, at least 1 and at most `most`, that split the `left` seconds of the step
+    so that each keeps the Courant number (speed + v_roll + g dts) dts / cell under P_CFL,
+    speed being the field's largest signal speed as it is now (`flow_speed`; the step counts
+    again after every sub-step): g dts is what gravity can add to |u| within one (faces that
+    speed up further are held to a Courant number of 1 by `_update_faces`)."""
+    limit = pr[P_CFL] * cell
+    speed += pr[P_ROLL]
+    n = max(int(math.ceil(speed * left / limit)), 1)
+    n = int(math.ceil((speed + pr[P_G] * left / n) * left / limit))  # g dts with the first count's dts
+    return min(max(n, 1), most)
 
 
 @njit(cache=True, error_model="numpy")
@@ -181,11 +210,18 @@ def hold_rolling(h, rolling, film):
                 rolling[y, x] = _held_to(rolling[y, x], h[y, x], film)
 
 
+@njit(cache=True, inline="always", error_model="numpy")
+def _gravity_before(pose, rate, back, pr):
+    """Gravity (gx, gy, gn) in the pan frame `back` seconds before the step's end, where the
+    pose (pitch, roll) is `pose`, reached at `rate`."""
+    return gravity_in_pan_frame(pose[0] - rate[0] * back, pose[1] - rate[1] * back, pr[P_G])
+
+
 @njit(cache=True, error_model="numpy")
 def flow_step(h, tracer, flow, inside, pose, rate, pr, cell, mean_vel, scratch):
-    """One step of P_DT of the flow, in place: sub-steps of `_face_substep` and `_move_volume`.
-    Each sub-step feels gravity at its own mid-time pose, so a coarse step tilts as smoothly
-    as fine ones.
+    """One step of P_DT of the flow, in place: sub-steps of `_face_substep` and `_move_volume`,
+    counted again after each from the field as it is then (`substeps_left`). Each feels gravity
+    at its own mid-time pose, so a coarse step tilts as smoothly as fine ones.
 
     Parameters
     ----------
@@ -197,48 +233,48 @@ def flow_step(h, tracer, flow, inside, pose, rate, pr, cell, mean_vel, scratch):
     cell : in, m. mean_vel : (2,) out: the rice's mean velocity (v_y, v_x) over the step, m/s.
     scratch : (FLOW_WORK.size, H, W) float64 scratch (packed.FLOW_WORK).
 
-    Returns
-    -------
-    True when any rice moved, any face still moves or the pose changed during the step
-    (False: the pan is at rest, and stays so until its pose or field changes).
-    """
+    Returns True when any rice moved, any face still moves or the pose changed during the
+    step (False: the pan is at rest, and stays so until its pose or field changes)."""
     vel, rolling = flow[FS_VEL : FS_VEL + 2], flow[FS_ROLLING]
-    gx, gy, gn = gravity_in_pan_frame(pose[0], pose[1], pr[P_G])
-    n, total = flow_substeps(h, vel, gn, pr, cell)
-    mean_vel[0] = 0.0
-    mean_vel[1] = 0.0
-    if n == 0:
+    film = pr[P_FILM]
+    gn = _gravity_before(pose, rate, pr[P_DT], pr)[2]  # at the step's start
+    speed, h_max, total = flow_speed(h, vel, math.sqrt(pr[P_K_PASS] * gn), film)
+    mean_vel[:] = 0.0
+    if h_max <= pr[P_MIN_H]:
         flow[:] = 0.0
         return False
-    hold_rolling(h, rolling, pr[P_FILM])
-    dts = pr[P_DT] / n
-    new = scratch[FW_NEW_VEL : FW_NEW_VEL + 2]
-    flux = scratch[FW_FLUX : FW_FLUX + NUM_FLUX_GRIDS]
+    hold_rolling(h, rolling, film)
+    new, flux = scratch[FW_NEW_VEL : FW_NEW_VEL + 2], scratch[FW_FLUX : FW_FLUX + NUM_FLUX_GRIDS]
     out_sum, waiting, spans, marks = scratch[FW_OUT_SUM], scratch[FW_WAITING], scratch[FW_SPANS], scratch[FW_MARKS]
     over = scratch[FW_OVER : FW_OVER + NUM_OVER_GRIDS]
     cut = moving = False
     moved_y = moved_x = 0.0
-    band = rice_rows(h, vel, pr[P_FILM], spans, marks)
+    band = rice_rows(h, vel, film, spans, marks)
     still = rate[0] == 0.0 and rate[1] == 0.0
-    for sub in range(n):
-        back = pr[P_DT] * (1.0 - (sub + 0.5) / n)  # from this sub-step's middle to the step's end
-        gx, gy, gn = gravity_in_pan_frame(pose[0] - rate[0] * back, pose[1] - rate[1] * back, pr[P_G])
-        if not _face_substep(h, vel, rolling, new, flux, waiting, inside, gx, gy, gn, pr, cell, dts, band, spans):
-            if still:
-                break  # at rest under a fixed pose: every later sub-step is the same
-            continue  # a later sub-step's pose may free it
-        moving = True
-        my, mx, band, cut = _move_volume(h, tracer, vel, rolling, flux, out_sum, over, inside, pr[P_WALL], cut, dts,
-                                         cell, pr[P_FILM], band, spans, marks)  # fmt: skip
-        moved_y += my
-        moved_x += mx
+    left, sub = pr[P_DT], 0  # the step's time not yet run, the sub-steps run
+    while left > 0.0:
+        n = substeps_left(speed, pr, cell, left, int(pr[P_MAX_SUBSTEPS]) - sub)
+        dts = left / n
+        gx, gy, gn = _gravity_before(pose, rate, left - 0.5 * dts, pr)  # at the sub-step's middle
+        left = left - dts if n > 1 else 0.0
+        sub += 1
+        faces_move = _face_substep(h, vel, rolling, new, flux, waiting, inside, gx, gy, gn, pr, cell, dts, band, spans)
+        if not faces_move and still:
+            break  # at rest under a fixed pose: every later sub-step is the same
+        if faces_move:  # (else every face is at rest, and a later sub-step's pose may free it)
+            moving = True
+            my, mx, band, cut = _move_volume(h, tracer, vel, rolling, flux, out_sum, over, inside, pr[P_WALL], cut,
+                                             dts, cell, film, band, spans, marks)  # fmt: skip
+            moved_y += my
+            moved_x += mx
+        # the next count, from this sub-step's g_n (the pose turns by at most max_rate dts within one)
+        speed = rows_speed(h, vel, math.sqrt(pr[P_K_PASS] * gn), film, band, spans)
     if cut:  # back above the wall top, where the step's spill takes it
         _put_back_over(h, tracer, over)
     if not moving:
         rolling[:] = 0.0  # nothing rolled: a pan at rest has no rolling layer
     if moving and total > 0.0:
-        mean_vel[0] = moved_y * cell / (total * pr[P_DT])
-        mean_vel[1] = moved_x * cell / (total * pr[P_DT])
+        mean_vel[0], mean_vel[1] = moved_y * cell / (total * pr[P_DT]), moved_x * cell / (total * pr[P_DT])
     # a pan that tilted in this step is not at rest yet: its last sub-step felt a pose short of
     # the end pose, where the rice may slide
     return moving or not still
