@@ -51,11 +51,13 @@ def single_env_spec(spec: Any) -> Any:
     """The EnvSpec each env of gym.make_vec(id, n, vectorization_mode="sync") has, from this
     vector env's: less make_vec's keys and the vector env's own (autoreset_mode: sync's takes it
     in vector_kwargs), its max_episode_steps (which make_vec passes the vector entry point as a
-    keyword) the spec's. None for a PanVectorEnv made directly."""
+    keyword) the spec's; a max_episode_steps=None keyword, which the envs and gym.make both read
+    as the registered limit, gives the registered one. None for a PanVectorEnv made directly."""
     if spec is None:
         return None
     kwargs = {k: v for k, v in spec.kwargs.items() if k not in _VECTOR_KEYWORDS}
-    steps = kwargs.pop("max_episode_steps", spec.max_episode_steps)
+    steps = kwargs.pop("max_episode_steps", None)
+    steps = spec.max_episode_steps if steps is None else steps
     return dataclasses.replace(spec, kwargs=kwargs, max_episode_steps=steps)
 
 

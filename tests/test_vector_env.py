@@ -138,6 +138,12 @@ def test_get_attr_gives_each_envs_value_as_sync():
     assert native.call("close") == sync.call("close") == (None, None, None)
 
 
+def test_a_max_episode_steps_of_none_gives_each_env_the_registered_limit_in_its_spec_as_sync():
+    native, sync = _vector_pair("granular_env/Toss-v1", 2, AutoresetMode.NEXT_STEP, max_episode_steps=None)
+    assert native.get_attr("spec") == sync.get_attr("spec")  # its max_episode_steps was None: no TimeLimit
+    assert native.get_attr("spec")[0].max_episode_steps == native.get_attr("max_episode_steps")[0] == 150
+
+
 def test_attributes_with_no_per_env_answer_are_refused_by_name():
     native, sync = _vector_pair("granular_env/Gather-v1", 3, AutoresetMode.NEXT_STEP)
     native.reset(seed=0)
