@@ -1,6 +1,7 @@
 """PanSB3VecEnv against SB3's DummyVecEnv over the same single envs, where the adapter tests
 (test_agents.py) do not reach: the reset infos after an autoreset, per-env reset options,
-float64 actions, a wrong action shape, and get_attr/set_attr/env_method per env and index."""
+float64 actions, a wrong action shape, get_attr/set_attr/env_method per env and index, and each
+env's spec."""
 
 from __future__ import annotations
 
@@ -148,3 +149,27 @@ def test_bad_indices_are_refused_before_anything_changes():
         ours.get_attr("label", indices=0)  # env 0 was not set either
     with pytest.raises(ValueError, match=r"indices must be"):
         ours.env_method("close", indices=[5])
+
+
+@pytest.mark.parametrize("kwargs", [{}, {"render_mode": "rgb_array", "transport": "rigid"}])
+def test_get_attr_spec_is_each_envs_gym_make_spec_as_dummy(kwargs):
+    ours, dummy = _pair(**kwargs)
+    specs = ours.get_attr("spec")
+    assert specs == dummy.get_attr("spec")  # it was [None, None, None]
+    assert specs[1].id == "granular_env/Gather-v1" and specs[1].max_episode_steps == SHORT
+    assert specs[1].kwargs == {"task": "gather", **kwargs}
+    remade = gym.make(specs[1])  # the spec makes the env again, time limit and all
+    assert remade.spec == specs[1] and remade.get_wrapper_attr("_max_episode_steps") == SHORT
+
+
+def test_a_max_episode_steps_of_none_gives_the_registered_limit_in_the_spec_as_dummy():
+    ours = PanSB3VecEnv("toss", num_envs=2, max_episode_steps=None)
+    dummy = DummyVecEnv([lambda: gym.make("granular_env/Toss-v1", max_episode_steps=None)] * 2)
+    assert ours.get_attr("spec") == dummy.get_attr("spec")
+    assert ours.get_attr("spec", indices=0)[0].max_episode_steps == ours.get_attr("max_episode_steps")[0] == 150
+
+
+def test_keywords_of_gym_make_vec_itself_are_refused_by_name():
+    for name, value in (("vectorization_mode", "sync"), ("wrappers", [])):
+        with pytest.raises(TypeError, match=rf"PanSB3VecEnv got unexpected keyword argument\(s\) \['{name}'\]"):
+            PanSB3VecEnv("gather", num_envs=2, **{name: value})

@@ -78,6 +78,8 @@ class PanSB3VecEnv(VecEnv):
     PanVectorEnv's per-env attributes (its call, get_attr and set_attr) for the envs `indices`
     picks, as DummyVecEnv's over PanEnv: a list, one entry per index; set_attr sets its one
     value on the indexed envs alone; the indices are checked before anything happens.
+    get_attr("spec") is each env's EnvSpec as DummyVecEnv's over gym.make(id, **env_kwargs) gives
+    it (id, kwargs, max_episode_steps): the batch is built by gym.make_vec, which records its spec.
     `env_is_wrapped` is False for every wrapper (the time limit is the batched env's own).
     Actions are (num_envs, 3) arrays, taken as they come (no cast: float64 steps as
     DummyVecEnv's do); per-env `set_options` dicts each reach their own env.
@@ -86,14 +88,22 @@ class PanSB3VecEnv(VecEnv):
     def __init__(
         self, task: str, num_envs: int = 16, seed: int | None = None, render_mode: str | None = None, **env_kwargs: Any
     ) -> None:
+        import gymnasium as gym
         from gymnasium.vector import AutoresetMode
 
-        from granular_env import PanVectorEnv
+        from granular_env import ENV_IDS
+        from granular_env.core import check_env_keywords
 
         self.task = check_task(task)
-        self.venv = PanVectorEnv(
-            num_envs, task=task, render_mode=render_mode, autoreset_mode=AutoresetMode.SAME_STEP, **env_kwargs
-        )
+        # make_vec's own keywords (vectorization_mode, wrappers, ...) would not reach PanVectorEnv
+        check_env_keywords("PanSB3VecEnv", env_kwargs, ("task", "num_envs", "seed", "render_mode"))
+        # gym.make_vec, not PanVectorEnv(...): the batch then has the spec gym.make_vec gives it,
+        # from which get_attr("spec") answers each env's as gym.make(id, **env_kwargs) does
+        rendering = {} if render_mode is None else {"render_mode": render_mode}
+        self.venv = gym.make_vec(
+            ENV_IDS[task], num_envs, vectorization_mode="vector_entry_point",
+            autoreset_mode=AutoresetMode.SAME_STEP, **rendering, **env_kwargs,
+        )  # fmt: skip
         super().__init__(self.venv.num_envs, self.venv.single_observation_space, self.venv.single_action_space)
         self._actions: np.ndarray | None = None
         if seed is not None:
