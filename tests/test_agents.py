@@ -7,8 +7,10 @@ import re
 
 import numpy as np
 import pytest
+from gymnasium.wrappers import TimeLimit
 
 pytest.importorskip("stable_baselines3")
+from stable_baselines3.common.monitor import Monitor  # noqa: E402
 
 from agents.heuristic import RandomPolicy, ZeroPolicy, make_heuristic  # noqa: E402
 from agents.sb3 import (  # noqa: E402
@@ -88,7 +90,8 @@ def test_adapter_get_attr_set_attr_env_method():
     assert venv.get_attr("render_mode", indices=1) == [None]
     venv.set_attr("custom_flag", 5)
     assert venv.get_attr("custom_flag") == [5, 5, 5]
-    assert venv.env_is_wrapped(object) == [False] * 3
+    assert venv.env_is_wrapped(Monitor) == [False] * 3  # as DummyVecEnv's over gym.make: no Monitor,
+    assert venv.env_is_wrapped(TimeLimit) == [True] * 3  # but the time limit (test_sb3_vec_env.py)
     frames_free = venv.env_method("close", indices=[0, 1])
     assert frames_free == [None, None]
     with pytest.raises(AttributeError):

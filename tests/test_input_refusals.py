@@ -224,7 +224,7 @@ def test_sb3_seed_and_indices_are_checked():
     for bad in ([99], [-4], "ab", 1.5, [True]):
         with pytest.raises(ValueError, match=r"indices must be None, an int or a sequence of ints in -3\.\.2"):
             venv.get_attr("num_envs", indices=bad)
-    assert venv.env_is_wrapped(object, indices=[-1, 0]) == [False, False]
+    assert venv.env_is_wrapped(dict, indices=[-1, 0]) == [False, False]  # no env is wrapped in a dict
     assert venv.env_method("close", indices=2) == [None]  # one result per index
 
 

@@ -1,7 +1,7 @@
 """PanSB3VecEnv against SB3's DummyVecEnv over the same single envs, where the adapter tests
 (test_agents.py) do not reach: the reset infos after an autoreset, per-env reset options,
-float64 actions, a wrong action shape, get_attr/set_attr/env_method per env and index, and each
-env's spec."""
+float64 actions, a wrong action shape, get_attr/set_attr/env_method per env and index, each
+env's spec, and env_is_wrapped."""
 
 from __future__ import annotations
 
@@ -12,10 +12,14 @@ import numpy as np
 import pytest
 
 pytest.importorskip("stable_baselines3")
+from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker, TimeLimit  # noqa: E402
+from stable_baselines3.common.evaluation import evaluate_policy  # noqa: E402
+from stable_baselines3.common.monitor import Monitor  # noqa: E402
 from stable_baselines3.common.vec_env import DummyVecEnv  # noqa: E402
 
 import granular_env  # noqa: E402, F401
 from agents.sb3 import PanSB3VecEnv  # noqa: E402
+from granular_env import PanEnv  # noqa: E402
 
 SHORT = 4
 
@@ -173,3 +177,46 @@ def test_keywords_of_gym_make_vec_itself_are_refused_by_name():
     for name, value in (("vectorization_mode", "sync"), ("wrappers", [])):
         with pytest.raises(TypeError, match=rf"PanSB3VecEnv got unexpected keyword argument\(s\) \['{name}'\]"):
             PanSB3VecEnv("gather", num_envs=2, **{name: value})
+
+
+def test_env_is_wrapped_answers_as_dummy_for_the_wrappers_whose_work_the_batch_does():
+    ours, dummy = _pair(render_mode="rgb_array")  # rgb_array: dummy's get_images renders
+    for cls in (TimeLimit, OrderEnforcing, gym.Wrapper, gym.Env, object, Monitor, PanEnv, dict, (Monitor, TimeLimit)):
+        assert ours.env_is_wrapped(cls, indices=[2, 0]) == dummy.env_is_wrapped(cls, indices=[2, 0]), cls
+    assert ours.env_is_wrapped(TimeLimit) == [True] * 3  # it was False
+    # the one difference: gym.make's checker of the outputs, which nothing here runs
+    assert ours.env_is_wrapped(PassiveEnvChecker) == [False] * 3
+    assert dummy.env_is_wrapped(PassiveEnvChecker) == [True] * 3
+    refusal = r"^env_is_wrapped: wrapper_class must be a class or a tuple of classes, got 'x'$"
+    with pytest.raises(TypeError, match=refusal):
+        ours.env_is_wrapped("x")
+    # what the answers promise: OrderEnforcing's ResetNeeded before a reset ...
+    actions = np.zeros((3, 3))
+    for env in (ours, dummy):
+        with pytest.raises(gym.error.ResetNeeded):
+            env.step(actions)
+        with pytest.raises(gym.error.ResetNeeded):
+            env.get_images()
+        env.reset()
+    # ... TimeLimit's truncation at max_episode_steps, flagged for bootstrapping ...
+    for _ in range(SHORT):
+        (_, _, dones, infos), (_, _, dummy_dones, dummy_infos) = ours.step(actions), dummy.step(actions)
+    assert dones.all() and dummy_dones.all()
+    assert [i["TimeLimit.truncated"] for i in infos] == [i["TimeLimit.truncated"] for i in dummy_infos] == [True] * 3
+
+
+class _Still:
+    """A policy for evaluate_policy: the zero action."""
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=False):
+        return np.zeros((len(obs["state"]), 3), np.float32), state
+
+
+def test_evaluate_policy_warns_of_no_monitor_and_scores_as_over_dummy():
+    """... and no Monitor: SB3's evaluate_policy counts the episodes itself (said True, it would
+    wait for Monitor's info["episode"], which never comes)."""
+    scores = []
+    for env in _pair():
+        with pytest.warns(UserWarning, match="not wrapped with a ``Monitor`` wrapper"):
+            scores.append(evaluate_policy(_Still(), env, n_eval_episodes=3, return_episode_rewards=True))
+    assert scores[0] == scores[1] and scores[0][1] == [SHORT] * 3

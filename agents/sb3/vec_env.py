@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+from gymnasium.wrappers import OrderEnforcing, TimeLimit
 from stable_baselines3.common.vec_env import VecEnv
 
 from granular_env.checks import check_int, is_int
@@ -58,6 +59,15 @@ def _option_groups(options: list, n: int) -> list[tuple[dict, list[int]]]:
     return list(groups.values())
 
 
+# gym.make's wrappers whose work the batch does itself, so that env_is_wrapped says True for them
+# as DummyVecEnv's over gym.make(id) does: each env is truncated at max_episode_steps with
+# info["TimeLimit.truncated"] (TimeLimit), and step and render before reset raise ResetNeeded
+# (OrderEnforcing). Not PassiveEnvChecker: nothing checks the env's outputs as it runs (the tests
+# run Gymnasium's and SB3's checkers on PanEnv). Not SB3's Monitor: no info["episode"] here
+# (evaluate_policy then counts the episodes itself, and VecMonitor adds the statistics).
+_BUILT_IN_WRAPPERS: tuple[type, ...] = (TimeLimit, OrderEnforcing)
+
+
 def _plain(item: Any) -> Any:
     return item.item() if isinstance(item, np.generic) else item
 
@@ -80,7 +90,8 @@ class PanSB3VecEnv(VecEnv):
     value on the indexed envs alone; the indices are checked before anything happens.
     get_attr("spec") is each env's EnvSpec as DummyVecEnv's over gym.make(id, **env_kwargs) gives
     it (id, kwargs, max_episode_steps): the batch is built by gym.make_vec, which records its spec.
-    `env_is_wrapped` is False for every wrapper (the time limit is the batched env's own).
+    `env_is_wrapped` is True for TimeLimit and OrderEnforcing (and their base classes), whose work
+    the batch does itself, as DummyVecEnv's over gym.make(id); False for Monitor and the others.
     Actions are (num_envs, 3) arrays, taken as they come (no cast: float64 steps as
     DummyVecEnv's do); per-env `set_options` dicts each reach their own env.
     """
@@ -201,4 +212,15 @@ class PanSB3VecEnv(VecEnv):
         return self.venv._env_call(method_name, ids, method_args, method_kwargs)
 
     def env_is_wrapped(self, wrapper_class: Any, indices: Any = None) -> list[bool]:
-        return [False for _ in self._indices(indices)]
+        """Whether each indexed env is wrapped in `wrapper_class`, as DummyVecEnv's over gym.make(id)
+        answers for the wrappers whose work the batch does itself (`_BUILT_IN_WRAPPERS`) and the
+        classes they derive from (gymnasium.Wrapper, object); False for any other (SB3's Monitor,
+        gym.make's PassiveEnvChecker)."""
+        ids = self._indices(indices)
+        try:
+            wrapped = any(issubclass(built_in, wrapper_class) for built_in in _BUILT_IN_WRAPPERS)
+        except TypeError:
+            raise TypeError(
+                f"env_is_wrapped: wrapper_class must be a class or a tuple of classes, got {wrapper_class!r}"
+            ) from None
+        return [wrapped] * len(ids)
