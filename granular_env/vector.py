@@ -86,9 +86,12 @@ class PanVectorEnv(PerEnvAttributes, gym.vector.VectorEnv):
     envs here (env.unwrapped.sim, ...), not one each, so they are refused (AttributeError naming
     the name and num_envs), as are step, reset, unwrapped and names no env has. `set_attr(name,
     values)` takes one value for all or a list/tuple of num_envs (else ValueError); of the names
-    above only np_random is set (a numpy Generator per env; its seed reads -1, as gym.Env's), the
-    others are read-only (AttributeError); other names are kept per env, as Sync keeps them on each
-    env's outer wrapper. Every check is made before anything changes.
+    above np_random is set (a numpy Generator per env; its seed reads -1, as gym.Env's), and
+    metadata, observation_space and action_space (a dict, a Space; None: the env's own again) are
+    read back as Sync's outer wrappers keep them, changing nothing the batch does (its observations,
+    its own spaces and metadata) as in Sync; the others are read-only (AttributeError); other names
+    are kept per env, as Sync keeps them on each env's outer wrapper. Every check is made before
+    anything changes.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 30, "autoreset_mode": AutoresetMode.NEXT_STEP}

@@ -14,10 +14,11 @@ from collections.abc import Callable, Iterable
 from typing import Any
 
 import numpy as np
+from gymnasium import spaces
 
 # Env i's value of a name, read off the batch: what its PanEnv (under gym.make's wrappers, as
 # SyncVectorEnv holds it) gives. max_episode_steps is the batch's own time limit (sync's envs
-# keep it in their TimeLimit); np_random is the one of these set_attr sets.
+# keep it in their TimeLimit); set_attr sets np_random and the _WRAPPER_OWN names.
 _VALUES: dict[str, Callable[[Any, int], Any]] = {
     "render_mode": lambda venv, i: venv.render_mode,
     "task_name": lambda venv, i: venv.task_name,
@@ -28,6 +29,18 @@ _VALUES: dict[str, Callable[[Any, int], Any]] = {
     "action_space": lambda venv, i: venv.single_action_space,
     "np_random": lambda venv, i: venv._rngs[i],
     "np_random_seed": lambda venv, i: venv._seeds[i],
+}
+
+
+# The names of _VALUES that SyncVectorEnv's set_attr sets on each env's outer wrapper (gym.make's
+# TimeLimit), which keeps a value of its own (gymnasium.Wrapper's setters): get_attr then reads it,
+# while the env under it (its observations, actions, frames) and the vector env's own spaces and
+# metadata stay as they were; None gives the env's own again. The same here: kept per env in
+# _env_attrs and read back, the batch unchanged. Each value is checked (Sync takes anything).
+_WRAPPER_OWN: dict[str, tuple[type, str]] = {
+    "metadata": (dict, "a dict"),
+    "observation_space": (spaces.Space, "a gymnasium Space"),
+    "action_space": (spaces.Space, "a gymnasium Space"),
 }
 
 
@@ -115,7 +128,8 @@ class PerEnvAttributes:
         if refusal is not None:
             raise AttributeError(refusal)
         if name in _VALUES:
-            return [_VALUES[name](self, i) for i in ids]
+            own = self._env_attrs.get(name, {})  # a _WRAPPER_OWN name set_attr gave these envs
+            return [own[i] if i in own else _VALUES[name](self, i) for i in ids]
         if name in _METHODS:
             return [functools.partial(self._call_one, name, i) for i in ids]
         stored = self._env_attrs.get(name)
@@ -145,9 +159,27 @@ class PerEnvAttributes:
             for i, value in zip(ids, values):  # as gym.Env's np_random setter: the seed is then -1
                 self._rngs[i], self._seeds[i] = value, -1
             return
+        if name in _WRAPPER_OWN:
+            self._set_wrapper_own(name, values, ids)
+            return
         if name in _VALUES or name in _METHODS:
             raise AttributeError(
                 f"set_attr: {name!r} of PanVectorEnv's num_envs={self.num_envs} envs is read-only (it is read "
-                "off the batch; of its names only np_random can be set, and names of your own)"
+                f"off the batch; of its names only np_random, {', '.join(_WRAPPER_OWN)} can be set, and names "
+                "of your own)"
             )
         self._env_attrs.setdefault(name, {}).update(zip(ids, values))
+
+    def _set_wrapper_own(self, name: str, values: list, ids: list[int]) -> None:
+        """A _WRAPPER_OWN name: values[k] is what env ids[k] reads for it from now on (None: its own
+        again), as the outer wrapper of SyncVectorEnv's env keeps it."""
+        kind, described = _WRAPPER_OWN[name]
+        for i, value in zip(ids, values):
+            if value is not None and not isinstance(value, kind):
+                raise TypeError(f"set_attr: {name}[{i}] must be {described} or None, got {type(value).__name__}")
+        own = self._env_attrs.setdefault(name, {})
+        for i, value in zip(ids, values):
+            if value is None:
+                own.pop(i, None)
+            else:
+                own[i] = value

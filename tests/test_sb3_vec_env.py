@@ -220,3 +220,14 @@ def test_evaluate_policy_warns_of_no_monitor_and_scores_as_over_dummy():
         with pytest.warns(UserWarning, match="not wrapped with a ``Monitor`` wrapper"):
             scores.append(evaluate_policy(_Still(), env, n_eval_episodes=3, return_episode_rewards=True))
     assert scores[0] == scores[1] and scores[0][1] == [SHORT] * 3
+
+
+def test_set_attr_of_metadata_and_spaces_on_some_envs_reads_back_as_dummy():
+    ours, dummy = _pair()
+    for env in (ours, dummy):
+        env.set_attr("metadata", {"render_fps": 15}, indices=[1])
+        env.set_attr("observation_space", gym.spaces.Discrete(2), indices=[0, 2])
+    assert ours.get_attr("metadata", indices=1) == dummy.get_attr("metadata", indices=1) == [{"render_fps": 15}]
+    assert ours.get_attr("metadata", indices=0)[0]["render_fps"] == 30
+    assert ours.get_attr("observation_space") == dummy.get_attr("observation_space")
+    assert ours.get_attr("observation_space", indices=1) == [ours.observation_space]  # the VecEnv's own: unchanged

@@ -202,3 +202,38 @@ def test_set_attr_of_a_read_only_name_is_refused_as_sync(name):
         native.set_attr(name, None)
     if before is not None:
         assert native.get_attr(name) == before
+
+
+def test_set_attr_of_metadata_and_spaces_is_read_back_and_changes_nothing_else_as_sync():
+    """Sync sets them on each env's outer wrapper, which keeps its own value: they read back, None
+    gives the env's own again, and the envs' observations and the vector env's spaces stay."""
+    native, sync = _vector_pair("granular_env/Gather-v1", 3, AutoresetMode.NEXT_STEP)
+    single_spaces = native.single_observation_space, native.single_action_space
+    values = {
+        "observation_space": [gym.spaces.Discrete(2), None, gym.spaces.Discrete(4)],
+        "action_space": gym.spaces.Discrete(5),
+        "metadata": [{"render_fps": 15}, None, {"label": "x"}],
+    }
+    for env in (native, sync):
+        for name, value in values.items():
+            env.set_attr(name, value)  # were refused as read-only
+    assert native.get_attr("observation_space") == sync.get_attr("observation_space")
+    assert native.get_attr("observation_space")[1] == single_spaces[0]
+    assert native.get_attr("action_space") == sync.get_attr("action_space") == (gym.spaces.Discrete(5),) * 3
+    meta, sync_meta = native.get_attr("metadata"), sync.get_attr("metadata")
+    assert meta[0::2] == sync_meta[0::2] == ({"render_fps": 15}, {"label": "x"})
+    assert meta[1]["render_fps"] == sync_meta[1]["render_fps"] == native.metadata["render_fps"] == 30
+    assert (native.single_observation_space, native.single_action_space) == single_spaces
+    actions = np.tile(np.float32([0.5, 0.2, 0.0]), (3, 1))  # still the Box's actions, as sync's envs take
+    assert_tree_equal(native.reset(seed=1)[0], sync.reset(seed=1)[0])
+    assert_tree_equal(native.step(actions)[0], sync.step(actions)[0])
+    for env in (native, sync):
+        env.set_attr("action_space", [None, gym.spaces.Discrete(3), None])
+    assert native.get_attr("action_space") == sync.get_attr("action_space")
+    assert native.get_attr("action_space")[0::2] == (single_spaces[1],) * 2
+    sync.set_attr("observation_space", [None, None, "a box"])  # Sync takes anything; here it is checked
+    with pytest.raises(TypeError, match=r"set_attr: observation_space\[2\] must be a gymnasium Space or None, got str"):
+        native.set_attr("observation_space", [None, None, "a box"])
+    with pytest.raises(TypeError, match=r"set_attr: metadata\[0\] must be a dict or None, got int"):
+        native.set_attr("metadata", 30)
+    assert native.get_attr("observation_space")[0] == gym.spaces.Discrete(2)  # nothing set: env 0 kept its own

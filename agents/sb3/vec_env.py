@@ -87,7 +87,9 @@ class PanSB3VecEnv(VecEnv):
     gets s + i), as in SB3's DummyVecEnv. `get_attr`, `set_attr` and `env_method` are
     PanVectorEnv's per-env attributes (its call, get_attr and set_attr) for the envs `indices`
     picks, as DummyVecEnv's over PanEnv: a list, one entry per index; set_attr sets its one
-    value on the indexed envs alone; the indices are checked before anything happens.
+    value on the indexed envs alone (metadata and the spaces are then what get_attr reads, as on
+    DummyVecEnv's wrappers; the VecEnv's own spaces and the observations stay); the indices are
+    checked before anything happens.
     get_attr("spec") is each env's EnvSpec as DummyVecEnv's over gym.make(id, **env_kwargs) gives
     it (id, kwargs, max_episode_steps): the batch is built by gym.make_vec, which records its spec.
     `env_is_wrapped` is True for TimeLimit and OrderEnforcing (and their base classes), whose work
