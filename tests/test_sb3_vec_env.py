@@ -1,6 +1,7 @@
 """PanSB3VecEnv against SB3's DummyVecEnv over the same single envs, where the adapter tests
 (test_agents.py) do not reach: the reset infos after an autoreset, per-env reset options,
-float64 actions, a wrong action shape, and get_attr/set_attr/env_method per env and index."""
+float64 actions, a wrong action shape, get_attr/set_attr/env_method per env and index, each
+env's spec, and env_is_wrapped."""
 
 from __future__ import annotations
 
@@ -11,10 +12,14 @@ import numpy as np
 import pytest
 
 pytest.importorskip("stable_baselines3")
+from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker, TimeLimit  # noqa: E402
+from stable_baselines3.common.evaluation import evaluate_policy  # noqa: E402
+from stable_baselines3.common.monitor import Monitor  # noqa: E402
 from stable_baselines3.common.vec_env import DummyVecEnv  # noqa: E402
 
 import granular_env  # noqa: E402, F401
 from agents.sb3 import PanSB3VecEnv  # noqa: E402
+from granular_env import PanEnv  # noqa: E402
 
 SHORT = 4
 
@@ -148,3 +153,81 @@ def test_bad_indices_are_refused_before_anything_changes():
         ours.get_attr("label", indices=0)  # env 0 was not set either
     with pytest.raises(ValueError, match=r"indices must be"):
         ours.env_method("close", indices=[5])
+
+
+@pytest.mark.parametrize("kwargs", [{}, {"render_mode": "rgb_array", "transport": "rigid"}])
+def test_get_attr_spec_is_each_envs_gym_make_spec_as_dummy(kwargs):
+    ours, dummy = _pair(**kwargs)
+    specs = ours.get_attr("spec")
+    assert specs == dummy.get_attr("spec")  # it was [None, None, None]
+    assert specs[1].id == "granular_env/Gather-v1" and specs[1].max_episode_steps == SHORT
+    assert specs[1].kwargs == {"task": "gather", **kwargs}
+    remade = gym.make(specs[1])  # the spec makes the env again, time limit and all
+    assert remade.spec == specs[1] and remade.get_wrapper_attr("_max_episode_steps") == SHORT
+
+
+def test_a_max_episode_steps_of_none_gives_the_registered_limit_in_the_spec_as_dummy():
+    ours = PanSB3VecEnv("toss", num_envs=2, max_episode_steps=None)
+    dummy = DummyVecEnv([lambda: gym.make("granular_env/Toss-v1", max_episode_steps=None)] * 2)
+    assert ours.get_attr("spec") == dummy.get_attr("spec")
+    assert ours.get_attr("spec", indices=0)[0].max_episode_steps == ours.get_attr("max_episode_steps")[0] == 150
+
+
+def test_keywords_of_gym_make_vec_itself_are_refused_by_name():
+    for name, value in (("vectorization_mode", "sync"), ("wrappers", [])):
+        with pytest.raises(TypeError, match=rf"PanSB3VecEnv got unexpected keyword argument\(s\) \['{name}'\]"):
+            PanSB3VecEnv("gather", num_envs=2, **{name: value})
+
+
+def test_env_is_wrapped_answers_as_dummy_for_the_wrappers_whose_work_the_batch_does():
+    ours, dummy = _pair(render_mode="rgb_array")  # rgb_array: dummy's get_images renders
+    for cls in (TimeLimit, OrderEnforcing, gym.Wrapper, gym.Env, object, Monitor, PanEnv, dict, (Monitor, TimeLimit)):
+        assert ours.env_is_wrapped(cls, indices=[2, 0]) == dummy.env_is_wrapped(cls, indices=[2, 0]), cls
+    assert ours.env_is_wrapped(TimeLimit) == [True] * 3  # it was False
+    # the one difference: gym.make's checker of the outputs, which nothing here runs
+    assert ours.env_is_wrapped(PassiveEnvChecker) == [False] * 3
+    assert dummy.env_is_wrapped(PassiveEnvChecker) == [True] * 3
+    refusal = r"^env_is_wrapped: wrapper_class must be a class or a tuple of classes, got 'x'$"
+    with pytest.raises(TypeError, match=refusal):
+        ours.env_is_wrapped("x")
+    # what the answers promise: OrderEnforcing's ResetNeeded before a reset ...
+    actions = np.zeros((3, 3))
+    for env in (ours, dummy):
+        with pytest.raises(gym.error.ResetNeeded):
+            env.step(actions)
+        with pytest.raises(gym.error.ResetNeeded):
+            env.get_images()
+        env.reset()
+    # ... TimeLimit's truncation at max_episode_steps, flagged for bootstrapping ...
+    for _ in range(SHORT):
+        (_, _, dones, infos), (_, _, dummy_dones, dummy_infos) = ours.step(actions), dummy.step(actions)
+    assert dones.all() and dummy_dones.all()
+    assert [i["TimeLimit.truncated"] for i in infos] == [i["TimeLimit.truncated"] for i in dummy_infos] == [True] * 3
+
+
+class _Still:
+    """A policy for evaluate_policy: the zero action."""
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=False):
+        return np.zeros((len(obs["state"]), 3), np.float32), state
+
+
+def test_evaluate_policy_warns_of_no_monitor_and_scores_as_over_dummy():
+    """... and no Monitor: SB3's evaluate_policy counts the episodes itself (said True, it would
+    wait for Monitor's info["episode"], which never comes)."""
+    scores = []
+    for env in _pair():
+        with pytest.warns(UserWarning, match="not wrapped with a ``Monitor`` wrapper"):
+            scores.append(evaluate_policy(_Still(), env, n_eval_episodes=3, return_episode_rewards=True))
+    assert scores[0] == scores[1] and scores[0][1] == [SHORT] * 3
+
+
+def test_set_attr_of_metadata_and_spaces_on_some_envs_reads_back_as_dummy():
+    ours, dummy = _pair()
+    for env in (ours, dummy):
+        env.set_attr("metadata", {"render_fps": 15}, indices=[1])
+        env.set_attr("observation_space", gym.spaces.Discrete(2), indices=[0, 2])
+    assert ours.get_attr("metadata", indices=1) == dummy.get_attr("metadata", indices=1) == [{"render_fps": 15}]
+    assert ours.get_attr("metadata", indices=0)[0]["render_fps"] == 30
+    assert ours.get_attr("observation_space") == dummy.get_attr("observation_space")
+    assert ours.get_attr("observation_space", indices=1) == [ours.observation_space]  # the VecEnv's own: unchanged

@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+from gymnasium.wrappers import OrderEnforcing, TimeLimit
 from stable_baselines3.common.vec_env import VecEnv
 
 from granular_env.checks import check_int, is_int
@@ -58,6 +59,15 @@ def _option_groups(options: list, n: int) -> list[tuple[dict, list[int]]]:
     return list(groups.values())
 
 
+# gym.make's wrappers whose work the batch does itself, so that env_is_wrapped says True for them
+# as DummyVecEnv's over gym.make(id) does: each env is truncated at max_episode_steps with
+# info["TimeLimit.truncated"] (TimeLimit), and step and render before reset raise ResetNeeded
+# (OrderEnforcing). Not PassiveEnvChecker: nothing checks the env's outputs as it runs (the tests
+# run Gymnasium's and SB3's checkers on PanEnv). Not SB3's Monitor: no info["episode"] here
+# (evaluate_policy then counts the episodes itself, and VecMonitor adds the statistics).
+_BUILT_IN_WRAPPERS: tuple[type, ...] = (TimeLimit, OrderEnforcing)
+
+
 def _plain(item: Any) -> Any:
     return item.item() if isinstance(item, np.generic) else item
 
@@ -77,8 +87,13 @@ class PanSB3VecEnv(VecEnv):
     gets s + i), as in SB3's DummyVecEnv. `get_attr`, `set_attr` and `env_method` are
     PanVectorEnv's per-env attributes (its call, get_attr and set_attr) for the envs `indices`
     picks, as DummyVecEnv's over PanEnv: a list, one entry per index; set_attr sets its one
-    value on the indexed envs alone; the indices are checked before anything happens.
-    `env_is_wrapped` is False for every wrapper (the time limit is the batched env's own).
+    value on the indexed envs alone (metadata and the spaces are then what get_attr reads, as on
+    DummyVecEnv's wrappers; the VecEnv's own spaces and the observations stay); the indices are
+    checked before anything happens.
+    get_attr("spec") is each env's EnvSpec as DummyVecEnv's over gym.make(id, **env_kwargs) gives
+    it (id, kwargs, max_episode_steps): the batch is built by gym.make_vec, which records its spec.
+    `env_is_wrapped` is True for TimeLimit and OrderEnforcing (and their base classes), whose work
+    the batch does itself, as DummyVecEnv's over gym.make(id); False for Monitor and the others.
     Actions are (num_envs, 3) arrays, taken as they come (no cast: float64 steps as
     DummyVecEnv's do); per-env `set_options` dicts each reach their own env.
     """
@@ -86,14 +101,22 @@ class PanSB3VecEnv(VecEnv):
     def __init__(
         self, task: str, num_envs: int = 16, seed: int | None = None, render_mode: str | None = None, **env_kwargs: Any
     ) -> None:
+        import gymnasium as gym
         from gymnasium.vector import AutoresetMode
 
-        from granular_env import PanVectorEnv
+        from granular_env import ENV_IDS
+        from granular_env.core import check_env_keywords
 
         self.task = check_task(task)
-        self.venv = PanVectorEnv(
-            num_envs, task=task, render_mode=render_mode, autoreset_mode=AutoresetMode.SAME_STEP, **env_kwargs
-        )
+        # make_vec's own keywords (vectorization_mode, wrappers, ...) would not reach PanVectorEnv
+        check_env_keywords("PanSB3VecEnv", env_kwargs, ("task", "num_envs", "seed", "render_mode"))
+        # gym.make_vec, not PanVectorEnv(...): the batch then has the spec gym.make_vec gives it,
+        # from which get_attr("spec") answers each env's as gym.make(id, **env_kwargs) does
+        rendering = {} if render_mode is None else {"render_mode": render_mode}
+        self.venv = gym.make_vec(
+            ENV_IDS[task], num_envs, vectorization_mode="vector_entry_point",
+            autoreset_mode=AutoresetMode.SAME_STEP, **rendering, **env_kwargs,
+        )  # fmt: skip
         super().__init__(self.venv.num_envs, self.venv.single_observation_space, self.venv.single_action_space)
         self._actions: np.ndarray | None = None
         if seed is not None:
@@ -191,4 +214,15 @@ class PanSB3VecEnv(VecEnv):
         return self.venv._env_call(method_name, ids, method_args, method_kwargs)
 
     def env_is_wrapped(self, wrapper_class: Any, indices: Any = None) -> list[bool]:
-        return [False for _ in self._indices(indices)]
+        """Whether each indexed env is wrapped in `wrapper_class`, as DummyVecEnv's over gym.make(id)
+        answers for the wrappers whose work the batch does itself (`_BUILT_IN_WRAPPERS`) and the
+        classes they derive from (gymnasium.Wrapper, object); False for any other (SB3's Monitor,
+        gym.make's PassiveEnvChecker)."""
+        ids = self._indices(indices)
+        try:
+            wrapped = any(issubclass(built_in, wrapper_class) for built_in in _BUILT_IN_WRAPPERS)
+        except TypeError:
+            raise TypeError(
+                f"env_is_wrapped: wrapper_class must be a class or a tuple of classes, got {wrapper_class!r}"
+            ) from None
+        return [wrapped] * len(ids)
