@@ -1,0 +1,94 @@
+"""The signals that stop a recording (agents/record.py): SIGINT, SIGTERM and SIGHUP, how a recording's
+summary names them, and the terminal a hang-up leaves behind. Re-exported by agents.record."""
+
+from __future__ import annotations
+
+import os
+import signal
+import stat
+import threading
+
+GIVE_UP_SIGNALS = 3  # this many signals before the current step ends abandon the step
+
+# The signals that stop a recording, and how summary.detail names them. SIGHUP is a closed terminal
+# or a dropped SSH session: without it the default action kills the process, and the session is lost.
+SIGNAL_NAMES = {
+    getattr(signal, name): label
+    for name, label in (("SIGINT", "Ctrl-C"), ("SIGTERM", "SIGTERM"), ("SIGHUP", "SIGHUP"))
+    if hasattr(signal, name)  # Windows has no SIGHUP
+}
+
+
+def stop_detail(received: list[int], default: str = "Ctrl-C") -> str:
+    """How summary.detail names a stop: the first of the `received` signals (SIGNAL_NAMES), or
+    `default` when none was received."""
+    return SIGNAL_NAMES.get(received[0], "a signal") if received else default
+
+
+def leave_the_terminal(fds: tuple[int, ...] = (1, 2), *, ttys_only: bool = True) -> None:
+    """Point `fds` (stdout, stderr) at os.devnull. Once the terminal has hung up, every write to it
+    raises OSError (EIO): a progress bar, a log line, a summary or the interpreter's last flush
+    would then stop a save, or change the exit status. ttys_only: only those that are a terminal
+    (after a SIGHUP, output to a file or a pipe is still read). A terminal is told by its kind of
+    file, a character device: once hung up, isatty() is False (tcgetattr fails with EIO)."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        for fd in fds:
+            if not ttys_only or _is_character_device(fd):
+                os.dup2(devnull, fd)
+    finally:
+        os.close(devnull)
+
+
+def _is_character_device(fd: int) -> bool:
+    try:
+        return stat.S_ISCHR(os.fstat(fd).st_mode)
+    except OSError:  # a closed fd: nothing to point elsewhere
+        return False
+
+
+class StopRequested(KeyboardInterrupt):
+    """A stop asked for by whoever runs the recording (a server stopping on a signal): it ends the
+    recording as a Ctrl-C does, and summary.detail is its `detail` ("Ctrl-C", "SIGTERM", "SIGHUP")."""
+
+    def __init__(self, detail: str = "Ctrl-C"):
+        super().__init__(detail)
+        self.detail = detail
+
+
+class StopSignals:
+    """SIGINT, SIGTERM and SIGHUP while recording (main thread only; elsewhere Python's default
+    KeyboardInterrupt is caught instead). The first asks the loop to stop after the current
+    step; GIVE_UP_SIGNALS of them before it does raise KeyboardInterrupt (a hung step), once:
+    after it, as during the save (`saving`), they are only counted (another raise, before the
+    save began, would have lost every episode)."""
+
+    SIGNALS = tuple(SIGNAL_NAMES)
+
+    def __init__(self):
+        self.received: list[int] = []
+        self.saving = False
+        self._previous: dict = {}
+
+    def _handle(self, signum, frame):
+        self.received.append(signum)
+        if signum == getattr(signal, "SIGHUP", None):  # the terminal is gone: its writes fail from now on
+            leave_the_terminal()
+        if not self.saving and len(self.received) >= GIVE_UP_SIGNALS:
+            self.saving = True  # the play is given up: what comes next is the save
+            raise KeyboardInterrupt
+
+    @property
+    def stop_requested(self) -> bool:
+        return bool(self.received)
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for sig in self.SIGNALS:
+                self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(self, *exc):
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        return False
