@@ -15,7 +15,8 @@ from that seed (scripts/replay_dataset.py) gives the same rewards.
   the next free version: summary.dataset_id names it). So:
   - Ctrl-C (SIGINT), SIGTERM or SIGHUP (a closed terminal) stops the recording at the end of
     the current step (a third signal before that step ends gives up on it); signals during
-    the save are held until the dataset is in place; summary.detail says which ("Ctrl-C",
+    the save are held until the dataset is in place (with StopSignals(hold_after_save=True),
+    until the caller has said where it is); summary.detail says which ("Ctrl-C",
     "SIGTERM" or "SIGHUP", for the caller to exit as a terminated process should);
   - a disconnect (DeviceDisconnected, which a replayed session raises when it runs out)
     stops it the same way;
@@ -199,12 +200,15 @@ def record_episodes(
     on_step: Callable | None = None,
     before_episode: Callable | None = None,
     progress: bool = False,
+    signals: StopSignals | None = None,
 ):
     """Play `episodes` episodes of `policy` in `env` and save them as `dataset_id` (None: play only).
 
     on_step(obs, reward, info, step, episode) runs after every env step (rendering, HUD,
     rumble on spill); before_episode(episode) before every reset (a countdown). Either may
-    raise KeyboardInterrupt to stop. progress: a tqdm bar of episodes on stderr. Returns
+    raise KeyboardInterrupt to stop. progress: a tqdm bar of episodes on stderr. signals: a
+    fresh StopSignals(hold_after_save=True) keeps them held once the dataset is saved, until
+    the caller's release() (default: a StopSignals of its own, released as it returns). Returns
     (MinariDataset or None, RecordingSummary); raises NothingRecorded when no step was
     played, RecordingFailed (after saving) when an exception stopped it.
     """
@@ -221,15 +225,16 @@ def record_episodes(
         "overwrite": overwrite,
     }
     journal = None if dataset_id is None else Journal.start(collector, dataset_save.env_facts(env), dataset_id, about)
-    try:
-        with StopSignals() as signals:
+    signals = StopSignals() if signals is None else signals
+    with signals:
+        try:
             play = (collector, ender, policy, summary, signals, int(episodes), int(seed), on_step, before_episode,
                     progress, journal)
             failure = _stopped_by(summary, signals, lambda: _play(*play))
             dataset = _keep(collector, env, summary, signals, failure, about, journal)
-    finally:
-        if journal is not None:
-            journal.close()
+        finally:  # still under the signals' handlers: a signal here would cut the end of a saved recording
+            if journal is not None:
+                journal.close()
     if failure is not None:
         raise RecordingFailed(
             f"the recording stopped at episode {summary.episodes} by {summary.detail}; the {summary.episodes} "
@@ -265,6 +270,7 @@ def _keep(collector, env, summary: RecordingSummary, signals: StopSignals, failu
             f"nothing recorded for {summary.dataset_id!r}: no episode could be stored ({summary.ended_by}"
             f"{': ' + summary.detail if summary.detail else ''}); no dataset was written"
         ) from failure
+    signals.saved = True  # from now on, signals only count against the hold (hold_after_save)
     summary.signals = len(signals.received)
     summary.signals_during_save = summary.signals - held_before_save
     return dataset

@@ -3,9 +3,11 @@ summary names them, and the terminal a hang-up leaves behind. Re-exported by age
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import stat
+import sys
 import threading
 
 GIVE_UP_SIGNALS = 3  # this many signals before the current step ends abandon the step
@@ -61,20 +63,32 @@ class StopSignals:
     KeyboardInterrupt is caught instead). The first asks the loop to stop after the current
     step; GIVE_UP_SIGNALS of them before it does raise KeyboardInterrupt (a hung step), once:
     after it, as during the save (`saving`), they are only counted (another raise, before the
-    save began, would have lost every episode)."""
+    save began, would have lost every episode).
+
+    hold_after_save: once the dataset is saved (`saved`), they stay held past the recording,
+    until the caller has said where the dataset is and calls release() (scripts/teleop.py): a
+    SIGTERM there killed the process before its "saved dataset" line, a Ctrl-C said "nothing
+    recorded". They are counted in `after_save`; GIVE_UP_SIGNALS of them (a hung close) end the
+    hold, and the last one then acts as it would have without it."""
 
     SIGNALS = tuple(SIGNAL_NAMES)
 
-    def __init__(self):
+    def __init__(self, *, hold_after_save: bool = False):
         self.received: list[int] = []
         self.saving = False
+        self.hold_after_save, self.saved, self.after_save = hold_after_save, False, 0
         self._previous: dict = {}
 
     def _handle(self, signum, frame):
         self.received.append(signum)
         if signum == getattr(signal, "SIGHUP", None):  # the terminal is gone: its writes fail from now on
             leave_the_terminal()
-        if not self.saving and len(self.received) >= GIVE_UP_SIGNALS:
+        if self.saved:
+            self.after_save += 1
+            if self.after_save >= GIVE_UP_SIGNALS:
+                self.release()
+                signal.raise_signal(signum)  # to the handler from before the recording
+        elif not self.saving and len(self.received) >= GIVE_UP_SIGNALS:
             self.saving = True  # the play is given up: what comes next is the save
             raise KeyboardInterrupt
 
@@ -89,6 +103,16 @@ class StopSignals:
         return self
 
     def __exit__(self, *exc):
-        for sig, handler in self._previous.items():
-            signal.signal(sig, handler)
+        if not (self.hold_after_save and self.saved):
+            self.release()
         return False
+
+    def release(self) -> None:
+        """Give the signals back to the handlers they had before (again: nothing), once what was
+        written to stdout and stderr meanwhile is out (a signal's default action does not flush)."""
+        for stream in (sys.stdout, sys.stderr):
+            with contextlib.suppress(Exception):  # a closed pipe, a hung-up terminal: nothing more to say
+                stream.flush()
+        previous, self._previous = self._previous, {}
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)

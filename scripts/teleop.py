@@ -9,9 +9,10 @@ agents/teleop/session.py) or keyboard. --record-raw FILE writes the live remote'
 (to a new FILE; an existing one only with --overwrite, and only once the remote is open).
 Each episode starts after a countdown (the window shows the pan; press A to centre the
 remote); Home / Escape ends an episode; closing the window, Ctrl-C, SIGTERM or SIGHUP (a closed
-terminal) stops and keeps what was recorded (the dataset appears only once complete; signals during its save wait for
-it; an unexpected error also saves what was played, then exits 1 with its traceback). Killed outright (SIGKILL, the
-OOM killer, a power loss), it keeps every finished episode on disk: granular-recover (scripts/recover.py) saves them.
+terminal) stops and keeps what was recorded (the dataset appears only once complete; signals during its save, and
+after it until the lines saying where it is are out, wait for them and change no exit status; an unexpected error
+also saves what was played, then exits 1 with its traceback). Killed outright (SIGKILL, the OOM killer, a power
+loss), it keeps every finished episode on disk: granular-recover (scripts/recover.py) saves them.
 --headless runs without a window and without pacing (tests, replays), with a progress bar;
 there --device auto never falls back to the keyboard. A user error (no remote, a missing file or
 library, a dataset id in use) is one message on stderr and exit status 2, no traceback.
@@ -323,6 +324,7 @@ def main(argv=None) -> int:
     129 SIGHUP (after saving)."""
     args = parse_args(argv)
     args.saved = None  # the dataset id once it is saved
+    args.signals = None  # agents.record.StopSignals: from the save until the lines saying where it is are out
     try:
         return _run(args)
     except UsageError as err:
@@ -334,6 +336,9 @@ def main(argv=None) -> int:
         else:
             print(f"{PROG}: interrupted before the first episode; nothing recorded", file=sys.stderr)
         return 130
+    finally:
+        if args.signals is not None:
+            args.signals.release()
 
 
 def check_record_target(args) -> None:
@@ -364,7 +369,7 @@ def _run(args) -> int:
     import gymnasium as gym
 
     import granular_env  # noqa: F401  (registers the ids)
-    from agents.record import NothingRecorded, RecordingFailed, record_episodes
+    from agents.record import NothingRecorded, RecordingFailed, StopSignals, record_episodes
 
     if args.record:
         check_record_target(args)
@@ -408,6 +413,7 @@ def _run(args) -> int:
             env.reset(seed=args.seed)
             window = TeleopWindow(env.render().shape, args.scale, f"granular-env teleop: {args.task}")
         policy, device_name, device_info = open_policy(args.device, env, args)
+        args.signals = StopSignals(hold_after_save=True)  # a signal after the save waits for the lines below
         try:
             dataset, summary = record_episodes(
                 env,
@@ -423,6 +429,7 @@ def _run(args) -> int:
                 on_step=on_step,
                 before_episode=before_episode,
                 progress=args.headless,
+                signals=args.signals,
             )
         except NothingRecorded as err:
             print(f"{PROG}: {err}", file=sys.stderr)

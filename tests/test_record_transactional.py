@@ -453,3 +453,57 @@ def test_a_namespace_another_saver_creates_meanwhile_is_taken(datasets, monkeypa
     assert summary.dataset_id == "race/gather-v0" and "race" in minari.namespace.list_local_namespaces()
     assert_replays("race/gather-v0", [40])
     assert leftovers(datasets) == []
+
+
+def teleop_signalled_after_the_save(datasets, dataset_id: str, at: str, signals: list[str]):
+    """scripts/teleop.py recording one episode, which sends itself `signals` once the dataset is saved: at "journal"
+    (record_episodes closing the journal, before it returns) or "print" (just before the "saved dataset" line)."""
+    snippet = f"""
+import builtins, os, signal, sys
+sys.argv = ["teleop.py", "--device", "replay:{FIXTURE}", "--headless", "--record", "{dataset_id}", "--episodes", "1"]
+sys.path.insert(0, {SCRIPTS!r})
+import teleop
+from agents import recovery
+
+def send():
+    for name in {signals!r}:
+        os.kill(os.getpid(), getattr(signal, name))
+
+close = recovery.Journal.close
+if {at!r} == "journal":
+    recovery.Journal.close = lambda self: (close(self), send())
+
+def print_after(*args, **kwargs):
+    if {at!r} == "print" and str(args[0]).startswith("saved dataset"):
+        send()
+    builtins.print(*args, **kwargs)
+
+teleop.print = print_after
+sys.exit(teleop.main())
+"""
+    env_vars = dict(os.environ, MINARI_DATASETS_PATH=str(datasets), SDL_VIDEODRIVER="dummy",
+                    PYTHONPATH=os.pathsep.join(p for p in (ROOT, os.environ.get("PYTHONPATH")) if p))
+    return subprocess.run([sys.executable, "-c", snippet], capture_output=True, text=True, env=env_vars, timeout=300)
+
+
+@pytest.mark.parametrize("at, sig", [("journal", "SIGTERM"), ("journal", "SIGINT"), ("print", "SIGTERM"),
+                                     ("print", "SIGHUP")])
+def test_teleop_cli_a_signal_once_the_dataset_is_saved_waits_for_the_line_that_says_where(datasets, at, sig):
+    """A SIGTERM once the dataset was in place killed teleop.py before its "saved dataset" line (the user never
+    learnt where the episodes went), and a Ctrl-C there printed "interrupted before the first episode; nothing
+    recorded" of a saved dataset. Now the signal waits for the line, and the recording's exit status stands."""
+    done = teleop_signalled_after_the_save(datasets, "test/gather/told-v0", at, [sig])
+    assert done.returncode == 0, done.stderr[-2000:]  # a finished recording, held signal or not
+    assert "saved dataset 'test/gather/told-v0': 1 episodes, 40 steps" in done.stdout
+    assert "nothing recorded" not in done.stderr and "interrupted" not in done.stderr
+    assert_replays("test/gather/told-v0", [40])
+    assert leftovers(datasets) == []
+
+
+def test_teleop_cli_three_signals_after_the_save_end_the_hold_as_the_signal_would(datasets):
+    """The hold after the save has the recording's escape too: a third signal (a close that hangs) ends it."""
+    done = teleop_signalled_after_the_save(datasets, "test/gather/gone-v0", "print", ["SIGTERM"] * 3)
+    assert done.returncode == -signal.SIGTERM
+    assert "1 episode(s), ended by done" in done.stdout  # what was printed before is out
+    assert_replays("test/gather/gone-v0", [40])
+    assert leftovers(datasets) == []
