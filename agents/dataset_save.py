@@ -5,7 +5,7 @@ place only when complete; an existing one (with overwrite) is swapped out only t
 atomically where the kernel can exchange two paths. A save that fails keeps the episodes
 played and names where: the collector's temporary storage before they were moved into the
 staging folder, that folder (a complete Minari dataset, with the command that moves it into
-place) after; only a save that succeeds removes it. The recording's journal (agents/recovery.py)
+place) after; only a save that succeeds removes it. The recording's journal (agents/journal.py)
 names the staging folder from the start of the save, and goes the moment the dataset is in place.
 """
 
@@ -46,7 +46,7 @@ def save(collector, env, dataset_id, summary, *, overwrite, device, player, devi
     saved under `dataset_id` since the recording began (another process) is never replaced: the
     episodes go to the next free version, which summary.dataset_id then names. Returns the
     loaded MinariDataset, or None (and writes nothing) when no episode could be stored.
-    journal: the recording's (agents/recovery.py): it is told of the staging folder and of the
+    journal: the recording's (agents/journal.py): it is told of the staging folder and of the
     dataset in place, and its `kept` set when a failed save kept the episodes."""
     minari = _minari()
     from minari.dataset.minari_storage import MinariStorage

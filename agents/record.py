@@ -59,7 +59,7 @@ from agents.datasets import (
     plain_spec,
     recording_metadata,
 )
-from agents.recovery import Journal
+from agents.journal import Journal
 from agents.stop_signals import (
     GIVE_UP_SIGNALS,
     SIGNAL_NAMES,

@@ -1,15 +1,8 @@
-"""A recording's journal, and the recovery of the episodes a killed recorder left unsaved.
+"""The recovery of the episodes a killed recorder left unsaved, from its journal (agents/journal.py:
+beside the temporary storage of the episodes, it names their dataset; the recorder holds a lock
+on it while it runs, and removes it once the dataset is in place).
 
-While `record_episodes` (agents/record.py) plays, every finished episode is in the collector's
-temporary Minari storage, <datasets root>/tmpXXXXXXXX/main_data.hdf5, flushed to the disk
-(fsync) as the episode ends. Beside it, <datasets root>/.unsaved-tmpXXXXXXXX.json is the
-recording's journal: the dataset id, what the save would write as metadata (the spaces and the
-env spec too), and where the episodes are (the save's staging folder as well, once the save
-began). The recording process holds a lock on the journal (flock) for as long as it runs; the
-save removes it the moment the dataset is in place, and a failed save that kept the episodes
-leaves it, unlocked.
-
-So a recorder that dies without saving (SIGKILL, the OOM killer, a power loss, a crashed
+A recorder that dies without saving (SIGKILL, the OOM killer, a power loss, a crashed
 interpreter) leaves a journal nobody holds, and `recover()` (granular-recover, scripts/recover.py)
 saves its finished episodes as their dataset: under the id they were recorded for, or its next
 free version when that is taken (nothing is ever replaced, --overwrite or not). The journal and
@@ -27,125 +20,20 @@ import os
 import pathlib
 import shutil
 import tempfile
-import threading
-import time
 from dataclasses import dataclass
 from typing import Any
 
 from agents import dataset_save
 from agents.datasets import RECORDING_KEY, _minari, datasets_root, jsonable
+from agents.journal import DATA_FILE, FORMAT, JOURNAL_PREFIX, JOURNAL_SUFFIX, _remove
 
 try:
     import fcntl
 except ImportError:  # Windows: no advisory locks; there run granular-recover only while nothing records
     fcntl = None  # type: ignore[assignment]
 
-JOURNAL_PREFIX = ".unsaved-"
-JOURNAL_SUFFIX = ".json"
-FORMAT = "granular-env unsaved recording 1"
-DATA_FILE = "main_data.hdf5"
 KILLED = "killed"  # summary.ended_by of a recovered recording
 RECOVER_COMMAND = "granular-recover (python scripts/recover.py)"
-
-
-def journal_path(storage: str) -> str:
-    """The journal of the recording whose temporary storage folder is `storage`."""
-    root, name = os.path.split(os.path.abspath(storage))
-    return os.path.join(root, f"{JOURNAL_PREFIX}{name}{JOURNAL_SUFFIX}")
-
-
-def _fsync(path: str, *, folder: bool = False) -> None:
-    """Flush a file (or a folder's entries) to the disk. A folder that cannot be (Windows, some
-    file systems) is skipped; a file that cannot is an error (the disk fails)."""
-    try:
-        fd = os.open(path, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-    except OSError:
-        if not folder:
-            raise
-
-
-def _write_locked(path: str, content: dict) -> int:
-    """Write `content` as JSON to `path` through a new file, locked before it takes the name (the
-    name never shows a half-written or unlocked journal); returns its fd, which holds the lock."""
-    partial = f"{path}.{os.getpid()}-{threading.get_ident()}.partial"
-    fd = os.open(partial, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o644)
-    try:
-        if fcntl is not None:
-            fcntl.flock(fd, fcntl.LOCK_EX)
-        data = json.dumps(content, indent=1).encode()
-        while data:
-            data = data[os.write(fd, data):]
-        os.fsync(fd)
-        os.replace(partial, path)
-    except BaseException:
-        os.close(fd)
-        with contextlib.suppress(OSError):
-            os.remove(partial)
-        raise
-    _fsync(os.path.dirname(path), folder=True)
-    return fd
-
-
-class Journal:
-    """The journal of one recording in progress (see the module doc)."""
-
-    def __init__(self, path: str, content: dict, fd: int, about: dict | None = None):
-        self.path, self.content, self._fd = path, content, fd
-        self._about = about  # record_episodes' own: a phone's calibration changes as it plays
-        self.placed = False  # the dataset is in place: the journal is gone
-        self.kept = False  # a failed save kept the episodes: the journal stays, for recover()
-
-    @classmethod
-    def start(cls, collector, facts: dict, dataset_id: str, about: dict) -> Journal:
-        """The journal of a recording into `collector` (a minari.DataCollector) for `dataset_id`;
-        facts: dataset_save.env_facts(env); about: record_episodes' device, player, device_info,
-        description and overwrite."""
-        from minari.dataset.minari_storage import MinariStorage
-
-        storage = os.path.abspath(collector._tmp_dir.name)
-        content = {
-            "format": FORMAT, "dataset_id": dataset_id, "pid": os.getpid(), "started": time.time(),
-            "storage": storage, "staging": None, "storage_metadata": MinariStorage.read_raw_metadata(storage),
-            "about": jsonable(about), "env": facts,
-        }  # fmt: skip
-        _fsync(storage, folder=True)  # its files' names, as the journal's
-        path = journal_path(storage)
-        return cls(path, content, _write_locked(path, content), about)
-
-    def episode_stored(self) -> None:
-        """An episode ended and Minari stored it: flush the storage file to the disk, and the
-        journal's metadata when it changed (a phone's Centre sets its calibration)."""
-        _fsync(os.path.join(self.content["storage"], DATA_FILE))
-        about = jsonable(self._about) if self._about is not None else self.content["about"]
-        if about != self.content["about"]:
-            self.content["about"] = about
-            self._rewrite()
-
-    def saving_to(self, staging: str) -> None:
-        """The save begins: the episodes move to the staging folder `staging`."""
-        self.content["staging"] = os.path.abspath(staging)
-        self._rewrite()
-
-    def _rewrite(self) -> None:
-        fd = _write_locked(self.path, self.content)
-        os.close(self._fd)
-        self._fd = fd
-
-    def dataset_placed(self) -> None:
-        """The dataset is in place: the journal goes (never raises: the dataset is saved)."""
-        self.placed = True
-        _remove(self.path)
-
-    def close(self) -> None:
-        """The recording is over: the journal goes unless a failed save kept the episodes; the
-        lock is released."""
-        if not (self.placed or self.kept):
-            _remove(self.path)
-        os.close(self._fd)
 
 
 @dataclass
@@ -389,9 +277,3 @@ def _copy_episode(source, target, index: int) -> None:
         id=index, seed=meta.get("seed"), observations=episode["observations"], actions=episode["actions"],
         rewards=episode["rewards"], terminations=episode["terminations"], truncations=episode["truncations"],
         infos=episode.get("infos"))])
-
-
-def _remove(path: str) -> None:
-    with contextlib.suppress(OSError):
-        os.remove(path)
-        _fsync(os.path.dirname(path), folder=True)

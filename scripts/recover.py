@@ -5,7 +5,7 @@
 
 A recording whose process was killed (SIGKILL, the OOM killer, a power loss) keeps its finished
 episodes in the datasets folder (MINARI_DATASETS_PATH, else ~/.minari/datasets), with a journal
-naming their dataset (agents/recovery.py). This saves each as that dataset, or as its next free
+naming their dataset (agents/journal.py). This saves each as that dataset, or as its next free
 version when the id has been taken since (nothing is replaced, even for an --overwrite
 recording), and removes the journal and the temporary files only once the dataset is in place.
 A recording still running is left alone; the episode that was in progress is lost. Exit status

@@ -463,15 +463,15 @@ import builtins, os, signal, sys
 sys.argv = ["teleop.py", "--device", "replay:{FIXTURE}", "--headless", "--record", "{dataset_id}", "--episodes", "1"]
 sys.path.insert(0, {SCRIPTS!r})
 import teleop
-from agents import recovery
+from agents import journal
 
 def send():
     for name in {signals!r}:
         os.kill(os.getpid(), getattr(signal, name))
 
-close = recovery.Journal.close
+close = journal.Journal.close
 if {at!r} == "journal":
-    recovery.Journal.close = lambda self: (close(self), send())
+    journal.Journal.close = lambda self: (close(self), send())
 
 def print_after(*args, **kwargs):
     if {at!r} == "print" and str(args[0]).startswith("saved dataset"):
