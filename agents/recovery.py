@@ -5,26 +5,27 @@ on it while it runs, and removes it once the dataset is in place).
 A recorder that dies without saving (SIGKILL, the OOM killer, a power loss, a crashed
 interpreter) leaves a journal nobody holds, and `recover()` (granular-recover, scripts/recover.py)
 saves its finished episodes as their dataset: under the id they were recorded for, or its next
-free version when that is taken (nothing is ever replaced, --overwrite or not). The journal and
-the temporary files go only once that dataset is in place; a journal still locked is a recording
-still running, and is left alone. The episode in progress (in memory) is lost. The episodes are
+free version when that is taken (nothing is ever replaced, --overwrite or not). The temporary
+files go only once that dataset is in place, and the journal after them: the dataset's "recording"
+entry names the journal (recovered_from), so a recovery killed before it removed them is finished by
+the next, which saves nothing twice. A journal still locked is a recording still running, and is
+left alone. The episode in progress (in memory) is lost. The episodes are
 read back one by one up to the first incomplete one, and Minari's own metadata.json, rewritten in
 place after every episode (a kill can leave it empty), is not needed.
 """
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import pathlib
+import re
 import shutil
-import tempfile
 from dataclasses import dataclass
 from typing import Any
 
 from agents import dataset_save
-from agents.datasets import RECORDING_KEY, _minari, datasets_root, jsonable
+from agents.datasets import RECORDING_KEY, _minari, dataset_path, datasets_root, jsonable
 from agents.journal import DATA_FILE, FORMAT, JOURNAL_PREFIX, JOURNAL_SUFFIX, _remove
 
 try:
@@ -33,6 +34,9 @@ except ImportError:  # Windows: no advisory locks; there run granular-recover on
     fcntl = None  # type: ignore[assignment]
 
 KILLED = "killed"  # summary.ended_by of a recovered recording
+RECOVERED_FROM = "recovered_from"  # a recovered dataset's "recording" entry: the journal it was saved from
+RECOVERY_STAGING = dataset_save.STAGING_PREFIX + "recovery-"  # + the storage's name: a recovery's staging folder
+KILLED_RECOVERY = "by a granular-recover killed before it removed the journal"
 RECOVER_COMMAND = "granular-recover (python scripts/recover.py)"
 
 
@@ -41,7 +45,8 @@ class Recovery:
     """What `recover` found at one journal, and did."""
 
     journal: str
-    status: str  # "recovered", "unsaved" (found, with dry_run), "recording" (left alone), "empty", "failed"
+    status: str  # "recovered", "unsaved" (found, with dry_run), "saved" (found placed, with dry_run), "recording"
+    # (left alone), "empty", "failed"
     dataset_id: str | None = None  # the dataset it was recorded for
     saved_as: str | None = None  # where the episodes are now (a later version when that id was taken)
     episodes: int = 0
@@ -51,7 +56,9 @@ class Recovery:
         what = f"{self.dataset_id!r}" if self.dataset_id else os.path.basename(self.journal)
         if self.status == "recovered":
             taken = "" if self.saved_as == self.dataset_id else f" (that id was taken: saved as {self.saved_as!r})"
-            return f"recovered {what}: {self.episodes} episode(s){taken}"
+            return f"recovered {what}: {self.episodes} episode(s){f' ({self.detail})' if self.detail else taken}"
+        if self.status == "saved":
+            return f"saved {what} as {self.saved_as!r}: {self.episodes} episode(s), {self.detail}"
         if self.status == "unsaved":
             return f"unsaved {what}: {self.episodes} finished episode(s), {self.detail}"
         return f"{self.status} {what}: {self.detail}"
@@ -133,6 +140,9 @@ def _read(f, path: str, quiet: bool = False) -> dict[str, Any]:
 
 def _recover_locked(path: str, content: dict, dry_run: bool) -> Recovery:
     dataset_id = content["dataset_id"]
+    placed = _placed_before(path, content)
+    if placed is not None:
+        return _finish_placed(path, content, *placed, dry_run)
     source = _source(path, content)
     if source is None:
         if not dry_run:
@@ -160,6 +170,56 @@ def _recover_locked(path: str, content: dict, dry_run: bool) -> Recovery:
     return Recovery(path, "recovered", dataset_id, saved_as, count)
 
 
+def _origin(path: str, content: dict) -> dict:
+    """What names this journal in the dataset recovered from it (its RECOVERED_FROM)."""
+    return {"journal": os.path.basename(path), "pid": content.get("pid"), "started": content.get("started")}
+
+
+def _placed_before(path: str, content: dict) -> tuple[str, int] | None:
+    """(id, episodes) of the dataset an earlier recovery of this journal placed (at the journal's id or a later
+    version: its "recording" entry names the journal), or None: a kill between placing it and removing the
+    journal left the journal."""
+    from minari.dataset.minari_dataset import gen_dataset_id, parse_dataset_id
+
+    try:
+        namespace, name, version = parse_dataset_id(content["dataset_id"])
+        names = os.listdir(os.path.dirname(dataset_path(content["dataset_id"])))
+    except (OSError, ValueError):
+        return None
+    later = sorted(int(n[len(name) + 2:]) for n in names if re.fullmatch(rf"{re.escape(name)}-v\d+", n))
+    for dataset_id in (gen_dataset_id(namespace, name, v) for v in later if v >= version):
+        try:
+            with open(os.path.join(dataset_path(dataset_id), "data", "metadata.json"), encoding="utf-8") as f:
+                meta = json.load(f)
+        except (OSError, ValueError):
+            continue
+        entry = meta.get(RECORDING_KEY) if isinstance(meta, dict) else None
+        if isinstance(entry, dict) and entry.get(RECOVERED_FROM) == _origin(path, content):
+            return dataset_id, int(meta.get("total_episodes", 0))
+    return None
+
+
+def _finish_placed(path: str, content: dict, saved_as: str, episodes: int, dry_run: bool) -> Recovery:
+    """The journal's episodes are saved already (`_placed_before`): remove what is left, once it is sure the
+    dataset holds every one of them."""
+    dataset_id, source = content["dataset_id"], _source(path, content)
+    try:
+        left = 0 if source is None else complete_episodes(_open_storage(source, content["storage_metadata"]))
+    except (OSError, ValueError, KeyError, TypeError):
+        left = -1
+    if source is not None and left != episodes:
+        return Recovery(path, "failed", dataset_id, saved_as, episodes, detail=(
+            f"{saved_as!r} names this journal but holds {episodes} episode(s), {source} "
+            f"{'is unreadable' if left < 0 else f'{left}'}; left as it is"))
+    if dry_run:
+        return Recovery(path, "saved", dataset_id, saved_as, episodes,
+                        detail=f"{KILLED_RECOVERY}; granular-recover removes that journal and its files")
+    _discard(path, content)
+    also = "" if saved_as == dataset_id else f" as {saved_as!r}"
+    return Recovery(path, "recovered", dataset_id, saved_as, episodes,
+                    detail=f"saved already{also}, {KILLED_RECOVERY}: only that journal and its files were left")
+
+
 def _ours(path: str, journal: str) -> bool:
     """Whether `path` is a folder the recorder made beside its journal (a journal names no other)."""
     if not path:
@@ -178,13 +238,18 @@ def _source(path: str, content: dict) -> str | None:
     return next((folder for folder in folders if os.path.isfile(os.path.join(folder, DATA_FILE))), None)
 
 
+def _recovery_staging(path: str, content: dict) -> str:
+    """Where a recovery of this journal assembles its dataset: one name, for a later one to remove."""
+    return os.path.join(os.path.dirname(path), RECOVERY_STAGING + os.path.basename(content["storage"]))
+
+
 def _discard(path: str, content: dict) -> None:
-    """Remove the journal, then the temporary storage and staging folders it names."""
-    with contextlib.suppress(FileNotFoundError):
-        os.remove(path)
-    for folder in (content.get("staging") or "", content["storage"]):
+    """Remove the temporary storage and staging folders the journal names (and its recovery's), then the
+    journal: a kill in between leaves the journal, and the next recovery finishes the job."""
+    for folder in (content.get("staging") or "", content["storage"], _recovery_staging(path, content)):
         if _ours(folder, path):
             shutil.rmtree(folder, ignore_errors=True)
+    _remove(path)
 
 
 def _open_storage(folder: str, metadata: dict):
@@ -234,7 +299,8 @@ def complete_episodes(storage) -> int:
 def _save(storage, count: int, content: dict, journal: str) -> str:
     """Write the first `count` episodes of `storage` as a new dataset in a staging folder, and move
     it into the place of the journal's dataset id (its next free version when that is taken);
-    returns the id it has. The journal goes the moment the dataset is in place."""
+    returns the id it has. Its "recording" entry names the journal (RECOVERED_FROM), which stays
+    until the caller has removed the temporary files (`_discard`)."""
     from gymnasium.envs.registration import EnvSpec
     from minari.data_collector.callbacks import EpisodeMetadataCallback
     from minari.dataset.minari_storage import MinariStorage
@@ -243,7 +309,8 @@ def _save(storage, count: int, content: dict, journal: str) -> str:
 
     meta, about = content["storage_metadata"], content["about"]
     dataset_id = dataset_save._free_id(content["dataset_id"])
-    staging = tempfile.mkdtemp(prefix=dataset_save.STAGING_PREFIX, dir=os.path.dirname(journal))
+    staging = _recovery_staging(journal, content)
+    shutil.rmtree(staging, ignore_errors=True)  # what a recovery killed before it placed the dataset left: a copy
     staged = os.path.join(staging, "dataset")
     try:
         os.makedirs(os.path.join(staged, "data"))
@@ -263,8 +330,8 @@ def _save(storage, count: int, content: dict, journal: str) -> str:
                                                               about["description"]))
         entry = dataset_save._recording_entry(content["env"], summary, about["device"], about["device_info"],
                                               about["player"])
-        target.update_metadata({RECORDING_KEY: jsonable(entry)})
-        return dataset_save.place(staged, dataset_id, False, on_placed=lambda: _remove(journal))
+        target.update_metadata({RECORDING_KEY: jsonable({**entry, RECOVERED_FROM: _origin(journal, content)})})
+        return dataset_save.place(staged, dataset_id, False)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
 

@@ -7,7 +7,8 @@ A recording whose process was killed (SIGKILL, the OOM killer, a power loss) kee
 episodes in the datasets folder (MINARI_DATASETS_PATH, else ~/.minari/datasets), with a journal
 naming their dataset (agents/journal.py). This saves each as that dataset, or as its next free
 version when the id has been taken since (nothing is replaced, even for an --overwrite
-recording), and removes the journal and the temporary files only once the dataset is in place.
+recording), and removes the journal and the temporary files only once the dataset is in place
+(a recovery killed before it removed them is finished by the next, which saves nothing twice).
 A recording still running is left alone; the episode that was in progress is lost. Exit status
 0, or 1 when a recording could not be saved (it is kept as it was, and named).
 """

@@ -115,6 +115,9 @@ def killed_recording(datasets, *, kill_at: str, episodes: int = 5, overwrite: bo
             minari.DataCollector._save_to_disk = die
         if {kill_at!r} == "staged":  # the episodes are in the staging folder
             dataset_save._move_in = dataset_save._swap_in = die
+        if {kill_at!r} == "placed":  # the dataset is in place, the journal not yet removed
+            from agents import journal
+            journal.Journal.dataset_placed = die
         record_episodes(gym.make("granular_env/Gather-v1"), WiimotePolicy(ReplayBackend({FIXTURE!r})),
                         "test/gather/k-v0", episodes={episodes}, seed=3, device="replay", player="pat",
                         overwrite={overwrite}, on_step=on_step)
@@ -215,4 +218,74 @@ def test_serve_teleop_killed_with_sigkill_keeps_the_finished_episodes_of_its_pla
     meta = recording_metadata(dataset)
     assert meta["device"] == "phone" and meta["player"] == "Noor" and meta["seeds"] == [0, 1]
     assert meta["device_info"]["calibration"]["zero_pose_deg"] == pytest.approx([-5.0, 3.0], abs=0.5)
+    assert left_in(datasets) == []
+
+
+def test_a_kill_once_the_save_placed_the_dataset_leaves_nothing_to_recover_twice(datasets):
+    """The recorder's own window: SIGKILL once its dataset is in place, before its journal goes."""
+    assert killed_recording(datasets, kill_at="placed", episodes=2) == -signal.SIGKILL
+    assert minari.load_dataset("test/gather/k-v0").total_episodes == 2
+    done = granular_recover(datasets)
+    assert done.returncode == 0 and done.stdout.startswith("empty 'test/gather/k-v0': no episode left to save")
+    assert sorted(os.listdir(datasets / "test" / "gather")) == ["k-v0", "namespace_metadata.json"]
+    assert left_in(datasets) == []
+
+
+def recover_killed(datasets, at: str) -> int:
+    """granular-recover SIGKILLing itself at `at`: "copying" (its second episode into its staging folder), "placed"
+    (its dataset just renamed into place) or "journal" (as it removes the journal, the temporary files already
+    gone); returns its exit status."""
+    snippet = textwrap.dedent(f"""
+        import os, signal, sys
+        sys.path.insert(0, {SCRIPTS!r})
+        import recover
+        from agents import dataset_save, recovery
+
+        def die(*args, **kwargs):
+            os.kill(os.getpid(), signal.SIGKILL)
+
+        place, remove, copy = dataset_save.place, recovery._remove, recovery._copy_episode
+        if {at!r} == "copying":  # its dataset half-written in its staging folder
+            recovery._copy_episode = lambda source, target, index: die() if index == 1 else copy(source, target, index)
+        if {at!r} == "placed":
+            dataset_save.place = lambda *args, **kwargs: (place(*args, **kwargs), die())
+        if {at!r} == "journal":
+            recovery._remove = lambda path: die() if path.endswith(".json") else remove(path)
+        sys.exit(recover.main([]))
+        """)
+    return subprocess.run([sys.executable, "-c", snippet], env=environment(datasets), timeout=300).returncode
+
+
+@pytest.mark.parametrize("at", ["placed", "journal"])
+def test_a_recovery_killed_before_it_removed_the_journal_is_not_saved_twice(datasets, at):
+    """granular-recover killed between placing the dataset and removing its journal: the next one placed the
+    same episodes again, as test/gather/k-v1. Now it finds them in place (the dataset names its journal), and
+    only removes what is left."""
+    assert killed_recording(datasets, kill_at="episode 3") == -signal.SIGKILL
+    assert recover_killed(datasets, at) == -signal.SIGKILL
+    assert minari.load_dataset("test/gather/k-v0").total_episodes == 2
+    assert len(recovery.journals()) == 1  # what the kill left
+    listed = granular_recover(datasets, "--list")
+    assert listed.returncode == 0 and listed.stdout.startswith("saved 'test/gather/k-v0' as 'test/gather/k-v0': ")
+    done = granular_recover(datasets)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout == ("recovered 'test/gather/k-v0': 2 episode(s) (saved already, by a granular-recover "
+                           "killed before it removed the journal: only that journal and its files were left)\n")
+    assert sorted(os.listdir(datasets / "test" / "gather")) == ["k-v0", "namespace_metadata.json"]  # no k-v1
+    assert episode_seeds(assert_replays("test/gather/k-v0", 2)) == [3, 4]
+    assert left_in(datasets) == []
+
+
+def test_a_recovery_killed_while_it_copies_the_episodes_leaves_nothing_behind_the_next_one(datasets):
+    """Its half-made copy was in a staging folder of a random name that nothing named: every later recovery left
+    it there. Now it has the journal's name, and the next recovery replaces it."""
+    assert killed_recording(datasets, kill_at="episode 3") == -signal.SIGKILL
+    assert recover_killed(datasets, "copying") == -signal.SIGKILL
+    assert any(name.startswith(".recording-recovery-tmp") for name in left_in(datasets))
+    assert not os.path.exists(datasets / "test" / "gather" / "k-v0")
+    done = granular_recover(datasets)
+    assert done.returncode == 0 and done.stdout == "recovered 'test/gather/k-v0': 2 episode(s)\n"
+    assert episode_seeds(assert_replays("test/gather/k-v0", 2)) == [3, 4]
+    assert recording_metadata(minari.load_dataset("test/gather/k-v0"))["recovered_from"]["journal"].startswith(
+        ".unsaved-tmp")
     assert left_in(datasets) == []
