@@ -229,15 +229,20 @@ def _keep_staged(staged: str, dataset_id: str, err: BaseException) -> None:
     with contextlib.suppress(OSError, ValueError, KeyError, TypeError):
         with open(os.path.join(staged, "data", "metadata.json"), encoding="utf-8") as f:
             dataset_id = json.load(f)["dataset_id"]  # _move_in's later version, where it got that far
-    target = dataset_path(dataset_id)
-    quoted = [shlex.quote(path) for path in (os.path.dirname(target), staged, target, os.path.dirname(staged))]
-    taken = " (something is there now: move it away first)" if os.path.lexists(target) else ""
     err.add_note(
         f"the episodes played are kept in {staged} (a complete Minari dataset folder, {dataset_id!r}); to recover "
         f"them, run granular-recover (scripts/recover.py), or move it into place under the datasets root: "
-        f"mkdir -p {quoted[0]} && mv {quoted[1]} {quoted[2]} "
-        f"&& rmdir {quoted[3]}{taken}"
+        f"{move_command(staged, dataset_id)}"
     )
+
+
+def move_command(staged: str, dataset_id: str) -> str:
+    """The shell line that moves the dataset folder `staged` (in a staging folder of the datasets root)
+    into the place of `dataset_id`, and removes the staging folder."""
+    target = dataset_path(dataset_id)
+    quoted = [shlex.quote(path) for path in (os.path.dirname(target), staged, target, os.path.dirname(staged))]
+    taken = " (something is there now: move it away first)" if os.path.lexists(target) else ""
+    return f"mkdir -p {quoted[0]} && mv {quoted[1]} {quoted[2]} && rmdir {quoted[3]}{taken}"
 
 
 def _exchange(a: str, b: str) -> bool:

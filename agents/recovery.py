@@ -16,6 +16,7 @@ place after every episode (a kill can leave it empty), is not needed.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import pathlib
@@ -37,6 +38,7 @@ KILLED = "killed"  # summary.ended_by of a recovered recording
 RECOVERED_FROM = "recovered_from"  # a recovered dataset's "recording" entry: the journal it was saved from
 RECOVERY_STAGING = dataset_save.STAGING_PREFIX + "recovery-"  # + the storage's name: a recovery's staging folder
 KILLED_RECOVERY = "by a granular-recover killed before it removed the journal"
+TMP_NAME = re.compile(r"tmp[a-z0-9_]{8}")  # tempfile's names: a Minari DataCollector's temporary storage
 RECOVER_COMMAND = "granular-recover (python scripts/recover.py)"
 
 
@@ -46,7 +48,7 @@ class Recovery:
 
     journal: str
     status: str  # "recovered", "unsaved" (found, with dry_run), "saved" (found placed, with dry_run), "recording"
-    # (left alone), "empty", "failed"
+    # (left alone), "empty", "failed", "unjournaled" (a folder with episodes that no journal names: only listed)
     dataset_id: str | None = None  # the dataset it was recorded for
     saved_as: str | None = None  # where the episodes are now (a later version when that id was taken)
     episodes: int = 0
@@ -57,6 +59,8 @@ class Recovery:
         if self.status == "recovered":
             taken = "" if self.saved_as == self.dataset_id else f" (that id was taken: saved as {self.saved_as!r})"
             return f"recovered {what}: {self.episodes} episode(s){f' ({self.detail})' if self.detail else taken}"
+        if self.status == "unjournaled":
+            return f"no journal for {self.journal}: {self.detail}"
         if self.status == "saved":
             return f"saved {what} as {self.saved_as!r}: {self.episodes} episode(s), {self.detail}"
         if self.status == "unsaved":
@@ -75,9 +79,72 @@ def journals(root: str | None = None) -> list[str]:
 
 
 def recover_all(*, dry_run: bool = False) -> list[Recovery]:
-    """`recover` every journal in the datasets folder."""
+    """`recover` every journal in the datasets folder, then list the folders no journal names (`unjournaled`)."""
     _minari()  # the clear error when Minari is missing
-    return [recover(path, dry_run=dry_run) for path in journals()]
+    return [recover(path, dry_run=dry_run) for path in journals()] + unjournaled()
+
+
+def unjournaled(root: str | None = None) -> list[Recovery]:
+    """The temporary storage (tmpXXXXXXXX/) and staging (.recording-*/) folders in the datasets folder that
+    hold episodes but that no journal names: left by a recorder from before journals (or by a save of one that
+    failed), or by another program's Minari DataCollector, running or killed. Only listed, never touched: nothing
+    says which dataset the episodes were for, nor whether their writer is gone (the storage file is not even
+    opened: a reader's lock would fail a live writer). The counts are their metadata.json's."""
+    root = os.path.abspath(datasets_root() if root is None else root)
+    named = set()
+    for path in journals(root):
+        named |= {os.path.join(root, _storage_name(path)), _recovery_staging(path)}
+        with contextlib.suppress(OSError, ValueError, AttributeError, TypeError):
+            with open(path, "rb") as f:
+                named.add(os.path.abspath(json.loads(f.read()).get("staging") or path))
+    found = []
+    for name in sorted(os.listdir(root)) if os.path.isdir(root) else []:
+        folder = os.path.join(root, name)
+        if folder in named or not os.path.isdir(folder):
+            continue
+        if TMP_NAME.fullmatch(name) and os.path.isfile(os.path.join(folder, DATA_FILE)):
+            found += _unjournaled_storage(folder)
+        elif name.startswith(dataset_save.STAGING_PREFIX) and os.path.isfile(os.path.join(folder, "dataset", "data",
+                                                                                          DATA_FILE)):
+            found.append(_unjournaled_staging(folder))
+    return found
+
+
+def _metadata(folder: str) -> dict | None:
+    """A Minari storage folder's metadata.json, or None when it is unreadable."""
+    try:
+        with open(os.path.join(folder, "metadata.json"), encoding="utf-8") as f:
+            meta = json.load(f)
+    except (OSError, ValueError):
+        return None
+    return meta if isinstance(meta, dict) else None
+
+
+def _unjournaled_storage(folder: str) -> list[Recovery]:
+    meta = _metadata(folder)
+    count = meta.get("total_episodes") if meta is not None else None
+    if count == 0:
+        return []  # a collector's fresh storage: no episode to lose
+    episodes = f"{count} episode(s) by its metadata.json" if isinstance(count, int) else (
+        "episodes (its metadata.json is unreadable: how many, unknown)")
+    return [Recovery(folder, "unjournaled", episodes=count if isinstance(count, int) else 0, detail=(
+        f"{episodes}, in Minari's temporary storage of a recording from before journals, or of another program's "
+        f"Minari DataCollector, running or killed; granular-recover cannot tell their dataset and leaves them as "
+        f"they are (read them with minari's MinariStorage.read; remove the folder once nothing records, if they "
+        f"are not wanted)"))]
+
+
+def _unjournaled_staging(folder: str) -> Recovery:
+    staged = os.path.join(folder, "dataset")
+    meta = _metadata(os.path.join(staged, "data")) or {}
+    dataset_id, count = meta.get("dataset_id"), meta.get("total_episodes", "?")
+    if isinstance(dataset_id, str) and isinstance(meta.get(RECORDING_KEY), dict):
+        return Recovery(folder, "unjournaled", dataset_id, episodes=count if isinstance(count, int) else 0, detail=(
+            f"a complete dataset {dataset_id!r} of {count} episode(s), kept by a save that failed; granular-recover "
+            f"leaves it as it is: move it into place with: {dataset_save.move_command(staged, dataset_id)}"))
+    return Recovery(folder, "unjournaled", dataset_id if isinstance(dataset_id, str) else None, detail=(
+        f"the dataset files of a save that stopped before it was complete ({count} episode(s) by its "
+        f"metadata.json), in {staged}; granular-recover leaves them as they are"))
 
 
 def unsaved_note(prog: str) -> str | None:
@@ -238,15 +305,20 @@ def _source(path: str, content: dict) -> str | None:
     return next((folder for folder in folders if os.path.isfile(os.path.join(folder, DATA_FILE))), None)
 
 
-def _recovery_staging(path: str, content: dict) -> str:
-    """Where a recovery of this journal assembles its dataset: one name, for a later one to remove."""
-    return os.path.join(os.path.dirname(path), RECOVERY_STAGING + os.path.basename(content["storage"]))
+def _storage_name(path: str) -> str:
+    """The name of the temporary storage folder of the journal at `path` (journal_path's inverse)."""
+    return os.path.basename(path)[len(JOURNAL_PREFIX) : -len(JOURNAL_SUFFIX)]
+
+
+def _recovery_staging(path: str) -> str:
+    """Where a recovery of the journal at `path` assembles its dataset: one name, for a later one to remove."""
+    return os.path.join(os.path.dirname(os.path.abspath(path)), RECOVERY_STAGING + _storage_name(path))
 
 
 def _discard(path: str, content: dict) -> None:
     """Remove the temporary storage and staging folders the journal names (and its recovery's), then the
     journal: a kill in between leaves the journal, and the next recovery finishes the job."""
-    for folder in (content.get("staging") or "", content["storage"], _recovery_staging(path, content)):
+    for folder in (content.get("staging") or "", content["storage"], _recovery_staging(path)):
         if _ours(folder, path):
             shutil.rmtree(folder, ignore_errors=True)
     _remove(path)
@@ -309,7 +381,7 @@ def _save(storage, count: int, content: dict, journal: str) -> str:
 
     meta, about = content["storage_metadata"], content["about"]
     dataset_id = dataset_save._free_id(content["dataset_id"])
-    staging = _recovery_staging(journal, content)
+    staging = _recovery_staging(journal)
     shutil.rmtree(staging, ignore_errors=True)  # what a recovery killed before it placed the dataset left: a copy
     staged = os.path.join(staging, "dataset")
     try:

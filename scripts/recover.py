@@ -9,7 +9,9 @@ naming their dataset (agents/journal.py). This saves each as that dataset, or as
 version when the id has been taken since (nothing is replaced, even for an --overwrite
 recording), and removes the journal and the temporary files only once the dataset is in place
 (a recovery killed before it removed them is finished by the next, which saves nothing twice).
-A recording still running is left alone; the episode that was in progress is lost. Exit status
+A recording still running is left alone; the episode that was in progress is lost. Folders with
+episodes that no journal names (a recorder's from before journals, another program's Minari
+DataCollector) are listed, "no journal for <folder>: ...", and left as they are. Exit status
 0, or 1 when a recording could not be saved (it is kept as it was, and named).
 """
 

@@ -289,3 +289,33 @@ def test_a_recovery_killed_while_it_copies_the_episodes_leaves_nothing_behind_th
     assert recording_metadata(minari.load_dataset("test/gather/k-v0"))["recovered_from"]["journal"].startswith(
         ".unsaved-tmp")
     assert left_in(datasets) == []
+
+
+def test_folders_with_episodes_that_no_journal_names_are_listed_and_never_touched(datasets):
+    """A recorder from before journals, killed, left its temporary storage (and a failed save of one, its staging
+    folder) with no journal: granular-recover said "nothing to recover", though they held finished episodes. Now
+    it names each, with what it holds, and leaves it as it is (it cannot tell their dataset, nor whether another
+    program's Minari DataCollector still writes there); a complete staged dataset comes with its move command."""
+    assert killed_recording(datasets, kill_at="episode 3") == -signal.SIGKILL
+    [journal] = recovery.journals()
+    storage = json.load(open(journal))["storage"]
+    os.remove(journal)  # as a recorder from before journals left it
+    assert killed_recording(datasets, kill_at="staged", episodes=1) == -signal.SIGKILL
+    [journal] = recovery.journals()
+    staging = json.load(open(journal))["staging"]
+    os.remove(journal)
+    before = {folder: sorted(os.listdir(folder)) for folder in (storage, staging)}
+
+    for args in (("--list",), ()):
+        done = granular_recover(datasets, *args)
+        assert done.returncode == 0, done.stderr
+        lines = sorted(done.stdout.splitlines())
+        assert len(lines) == 2, done.stdout
+        assert lines[0].startswith(f"no journal for {staging}: a complete dataset 'test/gather/k-v0' of 1 episode(s)")
+        assert lines[1].startswith(f"no journal for {storage}: 2 episode(s) by its metadata.json, in Minari's "
+                                   "temporary storage of a recording from before journals")
+        assert "leaves them as they are" in lines[1]
+        assert {folder: sorted(os.listdir(folder)) for folder in before} == before  # nothing touched
+    subprocess.run(lines[0].split("move it into place with: ")[1], shell=True, check=True)
+    assert episode_seeds(assert_replays("test/gather/k-v0", 1)) == [3]
+    assert granular_recover(datasets).stdout.startswith(f"no journal for {storage}: 2 episode(s)")
