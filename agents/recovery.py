@@ -9,9 +9,11 @@ free version when that is taken (nothing is ever replaced, --overwrite or not). 
 files go only once that dataset is in place, and the journal after them: the dataset's "recording"
 entry names the journal (recovered_from), so a recovery killed before it removed them is finished by
 the next, which saves nothing twice. A journal still locked is a recording still running, and is
-left alone. The episode in progress (in memory) is lost. The episodes are
-read back one by one up to the first incomplete one, and Minari's own metadata.json, rewritten in
-place after every episode (a kill can leave it empty), is not needed.
+left alone; without file locks (no fcntl: Windows) none can be told from a killed recording's, so
+nothing is saved without the caller's word that nothing records (NoFileLocks). The episode in
+progress (in memory) is lost. The episodes are read back one by one up to the first incomplete
+one, and Minari's own metadata.json, rewritten in place after every episode (a kill can leave it
+empty), is not needed.
 """
 
 from __future__ import annotations
@@ -31,15 +33,22 @@ from agents.journal import DATA_FILE, FORMAT, JOURNAL_PREFIX, JOURNAL_SUFFIX, _r
 
 try:
     import fcntl
-except ImportError:  # Windows: no advisory locks; there run granular-recover only while nothing records
+except ImportError:  # Windows: no advisory locks; there granular-recover saves only when told nothing records
     fcntl = None  # type: ignore[assignment]
 
 KILLED = "killed"  # summary.ended_by of a recovered recording
 RECOVERED_FROM = "recovered_from"  # a recovered dataset's "recording" entry: the journal it was saved from
 RECOVERY_STAGING = dataset_save.STAGING_PREFIX + "recovery-"  # + the storage's name: a recovery's staging folder
 KILLED_RECOVERY = "by a granular-recover killed before it removed the journal"
+NO_LOCKS = "no file locks here (no fcntl, as on Windows)"
+NOTHING_RECORDS = "--nothing-records"  # granular-recover's word, where there are no locks, that no recorder runs
 TMP_NAME = re.compile(r"tmp[a-z0-9_]{8}")  # tempfile's names: a Minari DataCollector's temporary storage
 RECOVER_COMMAND = "granular-recover (python scripts/recover.py)"
+
+
+class NoFileLocks(RuntimeError):
+    """Without file locks a recording still running looks like a killed one: granular-recover would take its
+    episodes (and remove its files) while it plays. It saves only when told that nothing records."""
 
 
 @dataclass
@@ -78,10 +87,19 @@ def journals(root: str | None = None) -> list[str]:
     return sorted(os.path.join(root, n) for n in names if n.startswith(JOURNAL_PREFIX) and n.endswith(JOURNAL_SUFFIX))
 
 
-def recover_all(*, dry_run: bool = False) -> list[Recovery]:
-    """`recover` every journal in the datasets folder, then list the folders no journal names (`unjournaled`)."""
+def recover_all(*, dry_run: bool = False, nothing_records: bool = False) -> list[Recovery]:
+    """`recover` every journal in the datasets folder, then list the folders no journal names (`unjournaled`).
+    nothing_records: where there are no file locks, the caller's word that no recorder runs (NoFileLocks)."""
     _minari()  # the clear error when Minari is missing
-    return [recover(path, dry_run=dry_run) for path in journals()] + unjournaled()
+    _check_locks(dry_run, nothing_records)
+    return [recover(path, dry_run=dry_run, nothing_records=nothing_records) for path in journals()] + unjournaled()
+
+
+def _check_locks(dry_run: bool, nothing_records: bool) -> None:
+    if fcntl is None and not (dry_run or nothing_records):
+        raise NoFileLocks(f"{NO_LOCKS}: a recording still running cannot be told from a killed one, and saving it "
+                          f"would take its episodes while it plays; stop every teleop.py and granular-serve-teleop, "
+                          f"then run granular-recover {NOTHING_RECORDS} (--list changes nothing)")
 
 
 def unjournaled(root: str | None = None) -> list[Recovery]:
@@ -154,13 +172,16 @@ def unsaved_note(prog: str) -> str | None:
     if not left:
         return None
     names = ", ".join(repr(r.dataset_id) for r in left[:3]) + (" ..." if len(left) > 3 else "")
+    unsure = "" if fcntl is not None else f" ({NO_LOCKS}: some may be recordings still running)"
     return (f"{prog}: note: {len(left)} recording(s) stopped without saving (a killed process) are in "
-            f"{datasets_root()}: {names}; save them with {RECOVER_COMMAND}")
+            f"{datasets_root()}: {names}{unsure}; save them with {RECOVER_COMMAND}")
 
 
-def recover(path: str, *, dry_run: bool = False) -> Recovery:
+def recover(path: str, *, dry_run: bool = False, nothing_records: bool = False) -> Recovery:
     """Save the finished episodes the journal at `path` names as their dataset, then remove the
-    journal and the temporary files (see the module doc); dry_run: only say what is there."""
+    journal and the temporary files (see the module doc); dry_run: only say what is there.
+    nothing_records: see recover_all (NoFileLocks without it, where there are no file locks)."""
+    _check_locks(dry_run, nothing_records)
     try:
         f = open(path, "r+b")
     except FileNotFoundError:
@@ -174,12 +195,15 @@ def recover(path: str, *, dry_run: bool = False) -> Recovery:
                 return Recovery(path, "recording", content.get("dataset_id"),
                                 detail=f"still recording (process {content.get('pid', '?')}): left alone")
         if not _same_file(f.fileno(), path):  # saved or rewritten between the open and the lock
-            return recover(path, dry_run=dry_run)
+            return recover(path, dry_run=dry_run, nothing_records=nothing_records)
         try:
             content = _read(f, path)
         except ValueError as err:
             return Recovery(path, "failed", detail=f"{err}; left as it is")
-        return _recover_locked(path, content, dry_run)
+        found = _recover_locked(path, content, dry_run)
+    if fcntl is None and found.status == "unsaved":
+        found.detail += f" ({NO_LOCKS}: it may be a recording still running)"
+    return found
 
 
 def _same_file(fd: int, path: str) -> bool:

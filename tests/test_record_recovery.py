@@ -38,9 +38,17 @@ def environment(datasets) -> dict:
     return dict(os.environ, MINARI_DATASETS_PATH=str(datasets), SDL_VIDEODRIVER="dummy", PYTHONPATH=path)
 
 
-def granular_recover(datasets, *args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, os.path.join(SCRIPTS, "recover.py"), *args], capture_output=True,
-                          text=True, env=environment(datasets), timeout=300)  # fmt: skip
+NO_FCNTL = "import sys; sys.modules['fcntl'] = None  # as on Windows: import fcntl raises ImportError\n"
+
+
+def granular_recover(datasets, *args: str, fcntl: bool = True) -> subprocess.CompletedProcess:
+    """scripts/recover.py `args`; fcntl=False: in an interpreter without fcntl (no file locks, as on Windows)."""
+    run = [os.path.join(SCRIPTS, "recover.py")] if fcntl else ["-c", NO_FCNTL + textwrap.dedent(f"""
+        sys.path.insert(0, {SCRIPTS!r})
+        import recover
+        sys.exit(recover.main(sys.argv[1:]))""")]
+    return subprocess.run([sys.executable, *run, *args], capture_output=True, text=True, env=environment(datasets),
+                          timeout=300)  # fmt: skip
 
 
 def left_in(datasets) -> list[str]:
@@ -91,10 +99,10 @@ def test_teleop_killed_with_sigkill_keeps_its_finished_episodes_and_granular_rec
     assert granular_recover(datasets).stdout == f"nothing to recover in {datasets}\n"
 
 
-def killed_recording(datasets, *, kill_at: str, episodes: int = 5, overwrite: bool = False) -> int:
+def killed_recording(datasets, *, kill_at: str, episodes: int = 5, overwrite: bool = False, fcntl: bool = True) -> int:
     """A process that records the fixture's session as test/gather/k-v0 and SIGKILLs itself at
-    `kill_at` (see the snippet); returns its exit status."""
-    snippet = textwrap.dedent(f"""
+    `kill_at` (see the snippet); fcntl=False: without fcntl (as on Windows); returns its exit status."""
+    snippet = ("" if fcntl else NO_FCNTL) + textwrap.dedent(f"""
         import os, signal
         import gymnasium as gym
         import granular_env
@@ -319,3 +327,45 @@ def test_folders_with_episodes_that_no_journal_names_are_listed_and_never_touche
     subprocess.run(lines[0].split("move it into place with: ")[1], shell=True, check=True)
     assert episode_seeds(assert_replays("test/gather/k-v0", 1)) == [3]
     assert granular_recover(datasets).stdout.startswith(f"no journal for {storage}: 2 episode(s)")
+
+
+def test_without_file_locks_granular_recover_saves_only_when_told_nothing_records(datasets):
+    """Without fcntl (Windows) a recording still running looked like a killed one: granular-recover took its
+    episodes and removed its files while it played. Now it refuses, says why and what to do; --list still works,
+    and says that a recording found may be running; --nothing-records saves. The recorder itself records and
+    journals without fcntl."""
+    assert killed_recording(datasets, kill_at="episode 3", fcntl=False) == -signal.SIGKILL
+    [journal] = recovery.journals()
+    refused = granular_recover(datasets, fcntl=False)
+    assert refused.returncode == 2 and refused.stdout == ""
+    assert refused.stderr == ("recover.py: error: no file locks here (no fcntl, as on Windows): a recording still "
+                              "running cannot be told from a killed one, and saving it would take its episodes while "
+                              "it plays; stop every teleop.py and granular-serve-teleop, then run granular-recover "
+                              "--nothing-records (--list changes nothing)\n")
+    listed = granular_recover(datasets, "--list", fcntl=False)
+    assert listed.returncode == 0 and listed.stdout.startswith("unsaved 'test/gather/k-v0': 2 finished episode(s)")
+    assert listed.stdout.endswith("(no file locks here (no fcntl, as on Windows): it may be a recording still "
+                                  "running)\n")
+    assert recovery.journals() == [journal] and not os.path.exists(datasets / "test")
+    done = granular_recover(datasets, "--nothing-records", fcntl=False)
+    assert done.returncode == 0 and done.stdout == "recovered 'test/gather/k-v0': 2 episode(s)\n"
+    assert episode_seeds(assert_replays("test/gather/k-v0", 2)) == [3, 4]
+    assert left_in(datasets) == []
+
+
+def test_without_file_locks_a_recording_still_running_is_not_taken(datasets, monkeypatch):
+    """The same, in the recorder's own process: without locks, a recovery while it plays refuses to save."""
+    monkeypatch.setattr(recovery, "fcntl", None)
+    seen = []
+
+    def recover_meanwhile(obs, reward, info, step, episode):
+        if episode == 1 and step == 1:
+            with pytest.raises(recovery.NoFileLocks, match="granular-recover --nothing-records"):
+                recovery.recover_all()
+            seen.extend(recovery.recover_all(dry_run=True))
+
+    dataset, _ = record_episodes(gym.make("granular_env/Gather-v1"), WiimotePolicy(ReplayBackend(FIXTURE)),
+                                 "test/gather/live-v0", episodes=2, on_step=recover_meanwhile)
+    [found] = seen
+    assert found.status == "unsaved" and found.detail.endswith("it may be a recording still running)")
+    assert dataset.total_episodes == 2 and recovery.journals() == [] and left_in(datasets) == []
