@@ -363,9 +363,12 @@ def test_without_file_locks_a_recording_still_running_is_not_taken(datasets, mon
             with pytest.raises(recovery.NoFileLocks, match="granular-recover --nothing-records"):
                 recovery.recover_all()
             seen.extend(recovery.recover_all(dry_run=True))
+            seen.append(recovery.unsaved_note("teleop.py"))  # what a recorder starting now would say
 
     dataset, _ = record_episodes(gym.make("granular_env/Gather-v1"), WiimotePolicy(ReplayBackend(FIXTURE)),
                                  "test/gather/live-v0", episodes=2, on_step=recover_meanwhile)
-    [found] = seen
+    [found, note] = seen
     assert found.status == "unsaved" and found.detail.endswith("it may be a recording still running)")
+    assert "'test/gather/live-v0' (no file locks here (no fcntl, as on Windows): some may be recordings still " \
+           "running); save them with granular-recover" in note
     assert dataset.total_episodes == 2 and recovery.journals() == [] and left_in(datasets) == []
