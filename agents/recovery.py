@@ -114,7 +114,7 @@ def unjournaled(root: str | None = None) -> list[Recovery]:
         named |= {os.path.join(root, _storage_name(path)), _recovery_staging(path)}
         with contextlib.suppress(OSError, ValueError, AttributeError, TypeError):
             with open(path, "rb") as f:
-                named.add(os.path.abspath(json.loads(f.read()).get("staging") or path))
+                named.add(_beside(path, json.loads(f.read()).get("staging")) or path)
     found = []
     for name in sorted(os.listdir(root)) if os.path.isdir(root) else []:
         folder = os.path.join(root, name)
@@ -311,21 +311,22 @@ def _finish_placed(path: str, content: dict, saved_as: str, episodes: int, dry_r
                     detail=f"saved already{also}, {KILLED_RECOVERY}: only that journal and its files were left")
 
 
-def _ours(path: str, journal: str) -> bool:
-    """Whether `path` is a folder the recorder made beside its journal (a journal names no other)."""
-    if not path:
-        return False
-    name = os.path.basename(path)
-    return (os.path.dirname(os.path.abspath(path)) == os.path.dirname(os.path.abspath(journal))
-            and (name.startswith("tmp") or name.startswith(dataset_save.STAGING_PREFIX)))
+def _beside(path: str, folder: str | None) -> str | None:
+    """The folder the journal at `path` names (by its absolute path then), beside the journal now, where the
+    recorder made it (a moved datasets folder, or one reached by another path, has both); None when it names
+    none, or not one the recorder makes (tmp*, .recording-*)."""
+    name = os.path.basename(folder or "")
+    if not (name.startswith("tmp") or name.startswith(dataset_save.STAGING_PREFIX)):
+        return None
+    return os.path.join(os.path.dirname(os.path.abspath(path)), name)
 
 
 def _source(path: str, content: dict) -> str | None:
     """The folder holding the episodes' storage file: the staging folder's once the save moved it
     there, else the temporary storage; None when neither has it."""
-    staging, storage = content.get("staging") or "", content["storage"]
-    folders = [os.path.join(staging, "dataset", "data")] if _ours(staging, path) else []
-    folders += [storage] if _ours(storage, path) else []
+    staging, storage = _beside(path, content.get("staging")), _beside(path, content["storage"])
+    folders = [os.path.join(staging, "dataset", "data")] if staging else []
+    folders += [storage] if storage else []
     return next((folder for folder in folders if os.path.isfile(os.path.join(folder, DATA_FILE))), None)
 
 
@@ -342,8 +343,8 @@ def _recovery_staging(path: str) -> str:
 def _discard(path: str, content: dict) -> None:
     """Remove the temporary storage and staging folders the journal names (and its recovery's), then the
     journal: a kill in between leaves the journal, and the next recovery finishes the job."""
-    for folder in (content.get("staging") or "", content["storage"], _recovery_staging(path)):
-        if _ours(folder, path):
+    for folder in (_beside(path, content.get("staging")), _beside(path, content["storage"]), _recovery_staging(path)):
+        if folder is not None:
             shutil.rmtree(folder, ignore_errors=True)
     _remove(path)
 

@@ -372,3 +372,17 @@ def test_without_file_locks_a_recording_still_running_is_not_taken(datasets, mon
     assert "'test/gather/live-v0' (no file locks here (no fcntl, as on Windows): some may be recordings still " \
            "running); save them with granular-recover" in note
     assert dataset.total_episodes == 2 and recovery.journals() == [] and left_in(datasets) == []
+
+
+def test_a_datasets_folder_moved_since_the_kill_is_recovered_where_it_is_now(datasets, tmp_path, monkeypatch):
+    """The journal names its folders by absolute path: once the datasets folder was moved (or reached through
+    another path, a symlink), granular-recover found "no episode left to save" there and deleted the journal,
+    leaving the episodes with nothing that named their dataset. Its folders are beside it, by name."""
+    assert killed_recording(datasets, kill_at="episode 3") == -signal.SIGKILL
+    moved = tmp_path / "moved"
+    os.rename(datasets, moved)
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(moved))
+    done = granular_recover(moved)
+    assert done.returncode == 0 and done.stdout == "recovered 'test/gather/k-v0': 2 episode(s)\n"
+    assert episode_seeds(assert_replays("test/gather/k-v0", 2)) == [3, 4]
+    assert left_in(moved) == []
