@@ -286,7 +286,8 @@ def _placed_before(path: str, content: dict) -> tuple[str, int] | None:
             continue
         entry = meta.get(RECORDING_KEY) if isinstance(meta, dict) else None
         if isinstance(entry, dict) and entry.get(RECOVERED_FROM) == _origin(path, content):
-            return dataset_id, int(meta.get("total_episodes", 0))
+            episodes = meta.get("total_episodes")
+            return dataset_id, episodes if isinstance(episodes, int) else -1  # -1: _finish_placed keeps all
     return None
 
 
@@ -298,10 +299,11 @@ def _finish_placed(path: str, content: dict, saved_as: str, episodes: int, dry_r
         left = 0 if source is None else complete_episodes(_open_storage(source, content["storage_metadata"]))
     except (OSError, ValueError, KeyError, TypeError):
         left = -1
-    if source is not None and left != episodes:
-        return Recovery(path, "failed", dataset_id, saved_as, episodes, detail=(
-            f"{saved_as!r} names this journal but holds {episodes} episode(s), {source} "
-            f"{'is unreadable' if left < 0 else f'{left}'}; left as it is"))
+    if source is not None and (left < 0 or left != episodes):
+        holds = f"holds {episodes} episode(s)" if episodes >= 0 else "has an unreadable metadata.json"
+        return Recovery(path, "failed", dataset_id, saved_as, max(episodes, 0), detail=(
+            f"{saved_as!r} names this journal but {holds}, and {source} "
+            f"{'is unreadable' if left < 0 else f'holds {left}'}; left as it is"))
     if dry_run:
         return Recovery(path, "saved", dataset_id, saved_as, episodes,
                         detail=f"{KILLED_RECOVERY}; granular-recover removes that journal and its files")

@@ -386,3 +386,19 @@ def test_a_datasets_folder_moved_since_the_kill_is_recovered_where_it_is_now(dat
     assert done.returncode == 0 and done.stdout == "recovered 'test/gather/k-v0': 2 episode(s)\n"
     assert episode_seeds(assert_replays("test/gather/k-v0", 2)) == [3, 4]
     assert left_in(moved) == []
+
+
+def test_a_placed_dataset_that_names_the_journal_but_differs_keeps_everything(datasets):
+    """The journal's episodes are removed only when the dataset that names it holds as many: else it says so."""
+    assert killed_recording(datasets, kill_at="episode 3") == -signal.SIGKILL
+    assert recover_killed(datasets, "placed") == -signal.SIGKILL
+    meta_file = datasets / "test" / "gather" / "k-v0" / "data" / "metadata.json"
+    meta = json.loads(meta_file.read_text())
+    meta_file.write_text(json.dumps({**meta, "total_episodes": 1}))  # not what a recovery writes
+    [journal] = recovery.journals()
+    storage = json.load(open(journal))["storage"]
+    done = granular_recover(datasets)
+    assert done.returncode == 1
+    assert done.stdout == (f"failed 'test/gather/k-v0': 'test/gather/k-v0' names this journal but holds 1 "
+                           f"episode(s), and {storage} holds 2; left as it is\n")
+    assert recovery.journals() == [journal] and os.path.isfile(os.path.join(storage, "main_data.hdf5"))
