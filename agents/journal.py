@@ -62,7 +62,7 @@ def _write_locked(path: str, content: dict) -> int:
             fcntl.flock(fd, fcntl.LOCK_EX)
         data = json.dumps(content, indent=1).encode()
         while data:
-            data = data[os.write(fd, data):]
+            data = data[os.write(fd, data) :]
         os.fsync(fd)
         os.replace(partial, path)
     except BaseException:
