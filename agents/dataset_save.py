@@ -5,7 +5,7 @@ place only when complete; an existing one (with overwrite) is swapped out only t
 atomically where the kernel can exchange two paths. A save that fails keeps the episodes
 played and names where: the collector's temporary storage before they were moved into the
 staging folder, that folder (a complete Minari dataset, with the command that moves it into
-place) after; only a save that succeeds removes it. The recording's journal (agents/recovery.py)
+place) after; only a save that succeeds removes it. The recording's journal (agents/journal.py)
 names the staging folder from the start of the save, and goes the moment the dataset is in place.
 """
 
@@ -46,7 +46,7 @@ def save(collector, env, dataset_id, summary, *, overwrite, device, player, devi
     saved under `dataset_id` since the recording began (another process) is never replaced: the
     episodes go to the next free version, which summary.dataset_id then names. Returns the
     loaded MinariDataset, or None (and writes nothing) when no episode could be stored.
-    journal: the recording's (agents/recovery.py): it is told of the staging folder and of the
+    journal: the recording's (agents/journal.py): it is told of the staging folder and of the
     dataset in place, and its `kept` set when a failed save kept the episodes."""
     minari = _minari()
     from minari.dataset.minari_storage import MinariStorage
@@ -229,15 +229,20 @@ def _keep_staged(staged: str, dataset_id: str, err: BaseException) -> None:
     with contextlib.suppress(OSError, ValueError, KeyError, TypeError):
         with open(os.path.join(staged, "data", "metadata.json"), encoding="utf-8") as f:
             dataset_id = json.load(f)["dataset_id"]  # _move_in's later version, where it got that far
-    target = dataset_path(dataset_id)
-    quoted = [shlex.quote(path) for path in (os.path.dirname(target), staged, target, os.path.dirname(staged))]
-    taken = " (something is there now: move it away first)" if os.path.lexists(target) else ""
     err.add_note(
         f"the episodes played are kept in {staged} (a complete Minari dataset folder, {dataset_id!r}); to recover "
         f"them, run granular-recover (scripts/recover.py), or move it into place under the datasets root: "
-        f"mkdir -p {quoted[0]} && mv {quoted[1]} {quoted[2]} "
-        f"&& rmdir {quoted[3]}{taken}"
+        f"{move_command(staged, dataset_id)}"
     )
+
+
+def move_command(staged: str, dataset_id: str) -> str:
+    """The shell line that moves the dataset folder `staged` (in a staging folder of the datasets root)
+    into the place of `dataset_id`, and removes the staging folder."""
+    target = dataset_path(dataset_id)
+    quoted = [shlex.quote(path) for path in (os.path.dirname(target), staged, target, os.path.dirname(staged))]
+    taken = " (something is there now: move it away first)" if os.path.lexists(target) else ""
+    return f"mkdir -p {quoted[0]} && mv {quoted[1]} {quoted[2]} && rmdir {quoted[3]}{taken}"
 
 
 def _exchange(a: str, b: str) -> bool:

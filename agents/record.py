@@ -15,7 +15,8 @@ from that seed (scripts/replay_dataset.py) gives the same rewards.
   the next free version: summary.dataset_id names it). So:
   - Ctrl-C (SIGINT), SIGTERM or SIGHUP (a closed terminal) stops the recording at the end of
     the current step (a third signal before that step ends gives up on it); signals during
-    the save are held until the dataset is in place; summary.detail says which ("Ctrl-C",
+    the save are held until the dataset is in place (with StopSignals(hold_after_save=True),
+    until the caller has said where it is); summary.detail says which ("Ctrl-C",
     "SIGTERM" or "SIGHUP", for the caller to exit as a terminated process should);
   - a disconnect (DeviceDisconnected, which a replayed session raises when it runs out)
     stops it the same way;
@@ -37,10 +38,6 @@ Minari is imported lazily, with a clear error when it is missing.
 from __future__ import annotations
 
 import contextlib
-import os
-import signal
-import stat
-import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -62,13 +59,23 @@ from agents.datasets import (
     plain_spec,
     recording_metadata,
 )
-from agents.recovery import Journal
+from agents.journal import Journal
+from agents.stop_signals import (
+    GIVE_UP_SIGNALS,
+    SIGNAL_NAMES,
+    StopRequested,
+    StopSignals,
+    leave_the_terminal,
+    stop_detail,
+)
 from agents.teleop.control import DeviceDisconnected
 from granular_env.checks import check_int, is_int
 
 __all__ = [
     "CODE_PERMALINK",
+    "GIVE_UP_SIGNALS",
     "RECORDING_KEY",
+    "SIGNAL_NAMES",
     "EndEpisodeOnRequest",
     "NothingRecorded",
     "RecordingFailed",
@@ -91,7 +98,6 @@ __all__ = [
 ]
 
 MAX_SEED = 2**64 - 1  # Minari stores each episode's seed as a uint64
-GIVE_UP_SIGNALS = 3  # this many signals before the current step ends abandon the step
 
 
 class NothingRecorded(RuntimeError):
@@ -165,94 +171,10 @@ class RecordingSummary:
             values.pop()
 
 
-# The signals that stop a recording, and how summary.detail names them. SIGHUP is a closed terminal
-# or a dropped SSH session: without it the default action kills the process, and the session is lost.
-SIGNAL_NAMES = {
-    getattr(signal, name): label
-    for name, label in (("SIGINT", "Ctrl-C"), ("SIGTERM", "SIGTERM"), ("SIGHUP", "SIGHUP"))
-    if hasattr(signal, name)  # Windows has no SIGHUP
-}
-
-
-def stop_detail(received: list[int], default: str = "Ctrl-C") -> str:
-    """How summary.detail names a stop: the first of the `received` signals (SIGNAL_NAMES), or
-    `default` when none was received."""
-    return SIGNAL_NAMES.get(received[0], "a signal") if received else default
-
-
 def max_first_seed(episodes: int) -> int:
     """The largest seed a recording of `episodes` episodes can start from: episode i is reset with
     seed + i, and Minari stores each seed as a uint64."""
     return MAX_SEED - (episodes - 1)
-
-
-def leave_the_terminal(fds: tuple[int, ...] = (1, 2), *, ttys_only: bool = True) -> None:
-    """Point `fds` (stdout, stderr) at os.devnull. Once the terminal has hung up, every write to it
-    raises OSError (EIO): a progress bar, a log line, a summary or the interpreter's last flush
-    would then stop a save, or change the exit status. ttys_only: only those that are a terminal
-    (after a SIGHUP, output to a file or a pipe is still read). A terminal is told by its kind of
-    file, a character device: once hung up, isatty() is False (tcgetattr fails with EIO)."""
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    try:
-        for fd in fds:
-            if not ttys_only or _is_character_device(fd):
-                os.dup2(devnull, fd)
-    finally:
-        os.close(devnull)
-
-
-def _is_character_device(fd: int) -> bool:
-    try:
-        return stat.S_ISCHR(os.fstat(fd).st_mode)
-    except OSError:  # a closed fd: nothing to point elsewhere
-        return False
-
-
-class StopRequested(KeyboardInterrupt):
-    """A stop asked for by whoever runs the recording (a server stopping on a signal): it ends the
-    recording as a Ctrl-C does, and summary.detail is its `detail` ("Ctrl-C", "SIGTERM", "SIGHUP")."""
-
-    def __init__(self, detail: str = "Ctrl-C"):
-        super().__init__(detail)
-        self.detail = detail
-
-
-class StopSignals:
-    """SIGINT, SIGTERM and SIGHUP while recording (main thread only; elsewhere Python's default
-    KeyboardInterrupt is caught instead). The first asks the loop to stop after the current
-    step; GIVE_UP_SIGNALS of them before it does raise KeyboardInterrupt (a hung step), once:
-    after it, as during the save (`saving`), they are only counted (another raise, before the
-    save began, would have lost every episode)."""
-
-    SIGNALS = tuple(SIGNAL_NAMES)
-
-    def __init__(self):
-        self.received: list[int] = []
-        self.saving = False
-        self._previous: dict = {}
-
-    def _handle(self, signum, frame):
-        self.received.append(signum)
-        if signum == getattr(signal, "SIGHUP", None):  # the terminal is gone: its writes fail from now on
-            leave_the_terminal()
-        if not self.saving and len(self.received) >= GIVE_UP_SIGNALS:
-            self.saving = True  # the play is given up: what comes next is the save
-            raise KeyboardInterrupt
-
-    @property
-    def stop_requested(self) -> bool:
-        return bool(self.received)
-
-    def __enter__(self):
-        if threading.current_thread() is threading.main_thread():
-            for sig in self.SIGNALS:
-                self._previous[sig] = signal.signal(sig, self._handle)
-        return self
-
-    def __exit__(self, *exc):
-        for sig, handler in self._previous.items():
-            signal.signal(sig, handler)
-        return False
 
 
 def _progress(total: int, enabled: bool):
@@ -278,12 +200,15 @@ def record_episodes(
     on_step: Callable | None = None,
     before_episode: Callable | None = None,
     progress: bool = False,
+    signals: StopSignals | None = None,
 ):
     """Play `episodes` episodes of `policy` in `env` and save them as `dataset_id` (None: play only).
 
     on_step(obs, reward, info, step, episode) runs after every env step (rendering, HUD,
     rumble on spill); before_episode(episode) before every reset (a countdown). Either may
-    raise KeyboardInterrupt to stop. progress: a tqdm bar of episodes on stderr. Returns
+    raise KeyboardInterrupt to stop. progress: a tqdm bar of episodes on stderr. signals: a
+    fresh StopSignals(hold_after_save=True) keeps them held once the dataset is saved, until
+    the caller's release() (default: a StopSignals of its own, released as it returns). Returns
     (MinariDataset or None, RecordingSummary); raises NothingRecorded when no step was
     played, RecordingFailed (after saving) when an exception stopped it.
     """
@@ -300,15 +225,16 @@ def record_episodes(
         "overwrite": overwrite,
     }
     journal = None if dataset_id is None else Journal.start(collector, dataset_save.env_facts(env), dataset_id, about)
-    try:
-        with StopSignals() as signals:
+    signals = StopSignals() if signals is None else signals
+    with signals:
+        try:
             play = (collector, ender, policy, summary, signals, int(episodes), int(seed), on_step, before_episode,
                     progress, journal)
             failure = _stopped_by(summary, signals, lambda: _play(*play))
             dataset = _keep(collector, env, summary, signals, failure, about, journal)
-    finally:
-        if journal is not None:
-            journal.close()
+        finally:  # still under the signals' handlers: a signal here would cut the end of a saved recording
+            if journal is not None:
+                journal.close()
     if failure is not None:
         raise RecordingFailed(
             f"the recording stopped at episode {summary.episodes} by {summary.detail}; the {summary.episodes} "
@@ -344,6 +270,7 @@ def _keep(collector, env, summary: RecordingSummary, signals: StopSignals, failu
             f"nothing recorded for {summary.dataset_id!r}: no episode could be stored ({summary.ended_by}"
             f"{': ' + summary.detail if summary.detail else ''}); no dataset was written"
         ) from failure
+    signals.saved = True  # from now on, signals only count against the hold (hold_after_save)
     summary.signals = len(signals.received)
     summary.signals_during_save = summary.signals - held_before_save
     return dataset

@@ -1,22 +1,19 @@
-"""A recording's journal, and the recovery of the episodes a killed recorder left unsaved.
+"""The recovery of the episodes a killed recorder left unsaved, from its journal (agents/journal.py:
+beside the temporary storage of the episodes, it names their dataset; the recorder holds a lock
+on it while it runs, and removes it once the dataset is in place).
 
-While `record_episodes` (agents/record.py) plays, every finished episode is in the collector's
-temporary Minari storage, <datasets root>/tmpXXXXXXXX/main_data.hdf5, flushed to the disk
-(fsync) as the episode ends. Beside it, <datasets root>/.unsaved-tmpXXXXXXXX.json is the
-recording's journal: the dataset id, what the save would write as metadata (the spaces and the
-env spec too), and where the episodes are (the save's staging folder as well, once the save
-began). The recording process holds a lock on the journal (flock) for as long as it runs; the
-save removes it the moment the dataset is in place, and a failed save that kept the episodes
-leaves it, unlocked.
-
-So a recorder that dies without saving (SIGKILL, the OOM killer, a power loss, a crashed
+A recorder that dies without saving (SIGKILL, the OOM killer, a power loss, a crashed
 interpreter) leaves a journal nobody holds, and `recover()` (granular-recover, scripts/recover.py)
 saves its finished episodes as their dataset: under the id they were recorded for, or its next
-free version when that is taken (nothing is ever replaced, --overwrite or not). The journal and
-the temporary files go only once that dataset is in place; a journal still locked is a recording
-still running, and is left alone. The episode in progress (in memory) is lost. The episodes are
-read back one by one up to the first incomplete one, and Minari's own metadata.json, rewritten in
-place after every episode (a kill can leave it empty), is not needed.
+free version when that is taken (nothing is ever replaced, --overwrite or not). The temporary
+files go only once that dataset is in place, and the journal after them: the dataset's "recording"
+entry names the journal (recovered_from), so a recovery killed before it removed them is finished by
+the next, which saves nothing twice. A journal still locked is a recording still running, and is
+left alone; without file locks (no fcntl: Windows) none can be told from a killed recording's, so
+nothing is saved without the caller's word that nothing records (NoFileLocks). The episode in
+progress (in memory) is lost. The episodes are read back one by one up to the first incomplete
+one, and Minari's own metadata.json, rewritten in place after every episode (a kill can leave it
+empty), is not needed.
 """
 
 from __future__ import annotations
@@ -25,127 +22,33 @@ import contextlib
 import json
 import os
 import pathlib
+import re
 import shutil
-import tempfile
-import threading
-import time
 from dataclasses import dataclass
 from typing import Any
 
 from agents import dataset_save
-from agents.datasets import RECORDING_KEY, _minari, datasets_root, jsonable
+from agents.datasets import RECORDING_KEY, _minari, dataset_path, datasets_root, jsonable
+from agents.journal import DATA_FILE, FORMAT, JOURNAL_PREFIX, JOURNAL_SUFFIX, _remove
 
 try:
     import fcntl
-except ImportError:  # Windows: no advisory locks; there run granular-recover only while nothing records
+except ImportError:  # Windows: no advisory locks; there granular-recover saves only when told nothing records
     fcntl = None  # type: ignore[assignment]
 
-JOURNAL_PREFIX = ".unsaved-"
-JOURNAL_SUFFIX = ".json"
-FORMAT = "granular-env unsaved recording 1"
-DATA_FILE = "main_data.hdf5"
 KILLED = "killed"  # summary.ended_by of a recovered recording
+RECOVERED_FROM = "recovered_from"  # a recovered dataset's "recording" entry: the journal it was saved from
+RECOVERY_STAGING = dataset_save.STAGING_PREFIX + "recovery-"  # + the storage's name: a recovery's staging folder
+KILLED_RECOVERY = "by a granular-recover killed before it removed the journal"
+NO_LOCKS = "no file locks here (no fcntl, as on Windows)"
+NOTHING_RECORDS = "--nothing-records"  # granular-recover's word, where there are no locks, that no recorder runs
+TMP_NAME = re.compile(r"tmp[a-z0-9_]{8}")  # tempfile's names: a Minari DataCollector's temporary storage
 RECOVER_COMMAND = "granular-recover (python scripts/recover.py)"
 
 
-def journal_path(storage: str) -> str:
-    """The journal of the recording whose temporary storage folder is `storage`."""
-    root, name = os.path.split(os.path.abspath(storage))
-    return os.path.join(root, f"{JOURNAL_PREFIX}{name}{JOURNAL_SUFFIX}")
-
-
-def _fsync(path: str, *, folder: bool = False) -> None:
-    """Flush a file (or a folder's entries) to the disk. A folder that cannot be (Windows, some
-    file systems) is skipped; a file that cannot is an error (the disk fails)."""
-    try:
-        fd = os.open(path, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-    except OSError:
-        if not folder:
-            raise
-
-
-def _write_locked(path: str, content: dict) -> int:
-    """Write `content` as JSON to `path` through a new file, locked before it takes the name (the
-    name never shows a half-written or unlocked journal); returns its fd, which holds the lock."""
-    partial = f"{path}.{os.getpid()}-{threading.get_ident()}.partial"
-    fd = os.open(partial, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o644)
-    try:
-        if fcntl is not None:
-            fcntl.flock(fd, fcntl.LOCK_EX)
-        data = json.dumps(content, indent=1).encode()
-        while data:
-            data = data[os.write(fd, data):]
-        os.fsync(fd)
-        os.replace(partial, path)
-    except BaseException:
-        os.close(fd)
-        with contextlib.suppress(OSError):
-            os.remove(partial)
-        raise
-    _fsync(os.path.dirname(path), folder=True)
-    return fd
-
-
-class Journal:
-    """The journal of one recording in progress (see the module doc)."""
-
-    def __init__(self, path: str, content: dict, fd: int, about: dict | None = None):
-        self.path, self.content, self._fd = path, content, fd
-        self._about = about  # record_episodes' own: a phone's calibration changes as it plays
-        self.placed = False  # the dataset is in place: the journal is gone
-        self.kept = False  # a failed save kept the episodes: the journal stays, for recover()
-
-    @classmethod
-    def start(cls, collector, facts: dict, dataset_id: str, about: dict) -> Journal:
-        """The journal of a recording into `collector` (a minari.DataCollector) for `dataset_id`;
-        facts: dataset_save.env_facts(env); about: record_episodes' device, player, device_info,
-        description and overwrite."""
-        from minari.dataset.minari_storage import MinariStorage
-
-        storage = os.path.abspath(collector._tmp_dir.name)
-        content = {
-            "format": FORMAT, "dataset_id": dataset_id, "pid": os.getpid(), "started": time.time(),
-            "storage": storage, "staging": None, "storage_metadata": MinariStorage.read_raw_metadata(storage),
-            "about": jsonable(about), "env": facts,
-        }  # fmt: skip
-        _fsync(storage, folder=True)  # its files' names, as the journal's
-        path = journal_path(storage)
-        return cls(path, content, _write_locked(path, content), about)
-
-    def episode_stored(self) -> None:
-        """An episode ended and Minari stored it: flush the storage file to the disk, and the
-        journal's metadata when it changed (a phone's Centre sets its calibration)."""
-        _fsync(os.path.join(self.content["storage"], DATA_FILE))
-        about = jsonable(self._about) if self._about is not None else self.content["about"]
-        if about != self.content["about"]:
-            self.content["about"] = about
-            self._rewrite()
-
-    def saving_to(self, staging: str) -> None:
-        """The save begins: the episodes move to the staging folder `staging`."""
-        self.content["staging"] = os.path.abspath(staging)
-        self._rewrite()
-
-    def _rewrite(self) -> None:
-        fd = _write_locked(self.path, self.content)
-        os.close(self._fd)
-        self._fd = fd
-
-    def dataset_placed(self) -> None:
-        """The dataset is in place: the journal goes (never raises: the dataset is saved)."""
-        self.placed = True
-        _remove(self.path)
-
-    def close(self) -> None:
-        """The recording is over: the journal goes unless a failed save kept the episodes; the
-        lock is released."""
-        if not (self.placed or self.kept):
-            _remove(self.path)
-        os.close(self._fd)
+class NoFileLocks(RuntimeError):
+    """Without file locks a recording still running looks like a killed one: granular-recover would take its
+    episodes (and remove its files) while it plays. It saves only when told that nothing records."""
 
 
 @dataclass
@@ -153,7 +56,8 @@ class Recovery:
     """What `recover` found at one journal, and did."""
 
     journal: str
-    status: str  # "recovered", "unsaved" (found, with dry_run), "recording" (left alone), "empty", "failed"
+    status: str  # "recovered", "unsaved" (found, with dry_run), "saved" (found placed, with dry_run), "recording"
+    # (left alone), "empty", "failed", "unjournaled" (a folder with episodes that no journal names: only listed)
     dataset_id: str | None = None  # the dataset it was recorded for
     saved_as: str | None = None  # where the episodes are now (a later version when that id was taken)
     episodes: int = 0
@@ -163,7 +67,11 @@ class Recovery:
         what = f"{self.dataset_id!r}" if self.dataset_id else os.path.basename(self.journal)
         if self.status == "recovered":
             taken = "" if self.saved_as == self.dataset_id else f" (that id was taken: saved as {self.saved_as!r})"
-            return f"recovered {what}: {self.episodes} episode(s){taken}"
+            return f"recovered {what}: {self.episodes} episode(s){f' ({self.detail})' if self.detail else taken}"
+        if self.status == "unjournaled":
+            return f"no journal for {self.journal}: {self.detail}"
+        if self.status == "saved":
+            return f"saved {what} as {self.saved_as!r}: {self.episodes} episode(s), {self.detail}"
         if self.status == "unsaved":
             return f"unsaved {what}: {self.episodes} finished episode(s), {self.detail}"
         return f"{self.status} {what}: {self.detail}"
@@ -179,10 +87,82 @@ def journals(root: str | None = None) -> list[str]:
     return sorted(os.path.join(root, n) for n in names if n.startswith(JOURNAL_PREFIX) and n.endswith(JOURNAL_SUFFIX))
 
 
-def recover_all(*, dry_run: bool = False) -> list[Recovery]:
-    """`recover` every journal in the datasets folder."""
+def recover_all(*, dry_run: bool = False, nothing_records: bool = False) -> list[Recovery]:
+    """`recover` every journal in the datasets folder, then list the folders no journal names (`unjournaled`).
+    nothing_records: where there are no file locks, the caller's word that no recorder runs (NoFileLocks)."""
     _minari()  # the clear error when Minari is missing
-    return [recover(path, dry_run=dry_run) for path in journals()]
+    _check_locks(dry_run, nothing_records)
+    return [recover(path, dry_run=dry_run, nothing_records=nothing_records) for path in journals()] + unjournaled()
+
+
+def _check_locks(dry_run: bool, nothing_records: bool) -> None:
+    if fcntl is None and not (dry_run or nothing_records):
+        raise NoFileLocks(f"{NO_LOCKS}: a recording still running cannot be told from a killed one, and saving it "
+                          f"would take its episodes while it plays; stop every teleop.py and granular-serve-teleop, "
+                          f"then run granular-recover {NOTHING_RECORDS} (--list changes nothing)")
+
+
+def unjournaled(root: str | None = None) -> list[Recovery]:
+    """The temporary storage (tmpXXXXXXXX/) and staging (.recording-*/) folders in the datasets folder that
+    hold episodes but that no journal names: left by a recorder from before journals (or by a save of one that
+    failed), or by another program's Minari DataCollector, running or killed. Only listed, never touched: nothing
+    says which dataset the episodes were for, nor whether their writer is gone (the storage file is not even
+    opened: a reader's lock would fail a live writer). The counts are their metadata.json's."""
+    root = os.path.abspath(datasets_root() if root is None else root)
+    named = set()
+    for path in journals(root):
+        named |= {os.path.join(root, _storage_name(path)), _recovery_staging(path)}
+        with contextlib.suppress(OSError, ValueError, AttributeError, TypeError):
+            with open(path, "rb") as f:
+                named.add(_beside(path, json.loads(f.read()).get("staging")) or path)
+    found = []
+    for name in sorted(os.listdir(root)) if os.path.isdir(root) else []:
+        folder = os.path.join(root, name)
+        if folder in named or not os.path.isdir(folder):
+            continue
+        if TMP_NAME.fullmatch(name) and os.path.isfile(os.path.join(folder, DATA_FILE)):
+            found += _unjournaled_storage(folder)
+        elif name.startswith(dataset_save.STAGING_PREFIX) and os.path.isfile(os.path.join(folder, "dataset", "data",
+                                                                                          DATA_FILE)):
+            found.append(_unjournaled_staging(folder))
+    return found
+
+
+def _metadata(folder: str) -> dict | None:
+    """A Minari storage folder's metadata.json, or None when it is unreadable."""
+    try:
+        with open(os.path.join(folder, "metadata.json"), encoding="utf-8") as f:
+            meta = json.load(f)
+    except (OSError, ValueError):
+        return None
+    return meta if isinstance(meta, dict) else None
+
+
+def _unjournaled_storage(folder: str) -> list[Recovery]:
+    meta = _metadata(folder)
+    count = meta.get("total_episodes") if meta is not None else None
+    if count == 0:
+        return []  # a collector's fresh storage: no episode to lose
+    episodes = f"{count} episode(s) by its metadata.json" if isinstance(count, int) else (
+        "episodes (its metadata.json is unreadable: how many, unknown)")
+    return [Recovery(folder, "unjournaled", episodes=count if isinstance(count, int) else 0, detail=(
+        f"{episodes}, in Minari's temporary storage of a recording from before journals, or of another program's "
+        f"Minari DataCollector, running or killed; granular-recover cannot tell their dataset and leaves them as "
+        f"they are (read them with minari's MinariStorage.read; remove the folder once nothing records, if they "
+        f"are not wanted)"))]
+
+
+def _unjournaled_staging(folder: str) -> Recovery:
+    staged = os.path.join(folder, "dataset")
+    meta = _metadata(os.path.join(staged, "data")) or {}
+    dataset_id, count = meta.get("dataset_id"), meta.get("total_episodes", "?")
+    if isinstance(dataset_id, str) and isinstance(meta.get(RECORDING_KEY), dict):
+        return Recovery(folder, "unjournaled", dataset_id, episodes=count if isinstance(count, int) else 0, detail=(
+            f"a complete dataset {dataset_id!r} of {count} episode(s), kept by a save that failed; granular-recover "
+            f"leaves it as it is: move it into place with: {dataset_save.move_command(staged, dataset_id)}"))
+    return Recovery(folder, "unjournaled", dataset_id if isinstance(dataset_id, str) else None, detail=(
+        f"the dataset files of a save that stopped before it was complete ({count} episode(s) by its "
+        f"metadata.json), in {staged}; granular-recover leaves them as they are"))
 
 
 def unsaved_note(prog: str) -> str | None:
@@ -192,13 +172,16 @@ def unsaved_note(prog: str) -> str | None:
     if not left:
         return None
     names = ", ".join(repr(r.dataset_id) for r in left[:3]) + (" ..." if len(left) > 3 else "")
+    unsure = "" if fcntl is not None else f" ({NO_LOCKS}: some may be recordings still running)"
     return (f"{prog}: note: {len(left)} recording(s) stopped without saving (a killed process) are in "
-            f"{datasets_root()}: {names}; save them with {RECOVER_COMMAND}")
+            f"{datasets_root()}: {names}{unsure}; save them with {RECOVER_COMMAND}")
 
 
-def recover(path: str, *, dry_run: bool = False) -> Recovery:
+def recover(path: str, *, dry_run: bool = False, nothing_records: bool = False) -> Recovery:
     """Save the finished episodes the journal at `path` names as their dataset, then remove the
-    journal and the temporary files (see the module doc); dry_run: only say what is there."""
+    journal and the temporary files (see the module doc); dry_run: only say what is there.
+    nothing_records: see recover_all (NoFileLocks without it, where there are no file locks)."""
+    _check_locks(dry_run, nothing_records)
     try:
         f = open(path, "r+b")
     except FileNotFoundError:
@@ -212,12 +195,15 @@ def recover(path: str, *, dry_run: bool = False) -> Recovery:
                 return Recovery(path, "recording", content.get("dataset_id"),
                                 detail=f"still recording (process {content.get('pid', '?')}): left alone")
         if not _same_file(f.fileno(), path):  # saved or rewritten between the open and the lock
-            return recover(path, dry_run=dry_run)
+            return recover(path, dry_run=dry_run, nothing_records=nothing_records)
         try:
             content = _read(f, path)
         except ValueError as err:
             return Recovery(path, "failed", detail=f"{err}; left as it is")
-        return _recover_locked(path, content, dry_run)
+        found = _recover_locked(path, content, dry_run)
+    if fcntl is None and found.status == "unsaved":
+        found.detail += f" ({NO_LOCKS}: it may be a recording still running)"
+    return found
 
 
 def _same_file(fd: int, path: str) -> bool:
@@ -245,6 +231,9 @@ def _read(f, path: str, quiet: bool = False) -> dict[str, Any]:
 
 def _recover_locked(path: str, content: dict, dry_run: bool) -> Recovery:
     dataset_id = content["dataset_id"]
+    placed = _placed_before(path, content)
+    if placed is not None:
+        return _finish_placed(path, content, *placed, dry_run)
     source = _source(path, content)
     if source is None:
         if not dry_run:
@@ -272,31 +261,94 @@ def _recover_locked(path: str, content: dict, dry_run: bool) -> Recovery:
     return Recovery(path, "recovered", dataset_id, saved_as, count)
 
 
-def _ours(path: str, journal: str) -> bool:
-    """Whether `path` is a folder the recorder made beside its journal (a journal names no other)."""
-    if not path:
-        return False
-    name = os.path.basename(path)
-    return (os.path.dirname(os.path.abspath(path)) == os.path.dirname(os.path.abspath(journal))
-            and (name.startswith("tmp") or name.startswith(dataset_save.STAGING_PREFIX)))
+def _origin(path: str, content: dict) -> dict:
+    """What names this journal in the dataset recovered from it (its RECOVERED_FROM)."""
+    return {"journal": os.path.basename(path), "pid": content.get("pid"), "started": content.get("started")}
+
+
+def _placed_before(path: str, content: dict) -> tuple[str, int] | None:
+    """(id, episodes) of the dataset an earlier recovery of this journal placed (at the journal's id or a later
+    version: its "recording" entry names the journal), or None: a kill between placing it and removing the
+    journal left the journal."""
+    from minari.dataset.minari_dataset import gen_dataset_id, parse_dataset_id
+
+    try:
+        namespace, name, version = parse_dataset_id(content["dataset_id"])
+        names = os.listdir(os.path.dirname(dataset_path(content["dataset_id"])))
+    except (OSError, ValueError):
+        return None
+    later = sorted(int(n[len(name) + 2:]) for n in names if re.fullmatch(rf"{re.escape(name)}-v\d+", n))
+    for dataset_id in (gen_dataset_id(namespace, name, v) for v in later if v >= version):
+        try:
+            with open(os.path.join(dataset_path(dataset_id), "data", "metadata.json"), encoding="utf-8") as f:
+                meta = json.load(f)
+        except (OSError, ValueError):
+            continue
+        entry = meta.get(RECORDING_KEY) if isinstance(meta, dict) else None
+        if isinstance(entry, dict) and entry.get(RECOVERED_FROM) == _origin(path, content):
+            episodes = meta.get("total_episodes")
+            return dataset_id, episodes if isinstance(episodes, int) else -1  # -1: _finish_placed keeps all
+    return None
+
+
+def _finish_placed(path: str, content: dict, saved_as: str, episodes: int, dry_run: bool) -> Recovery:
+    """The journal's episodes are saved already (`_placed_before`): remove what is left, once it is sure the
+    dataset holds every one of them."""
+    dataset_id, source = content["dataset_id"], _source(path, content)
+    try:
+        left = 0 if source is None else complete_episodes(_open_storage(source, content["storage_metadata"]))
+    except (OSError, ValueError, KeyError, TypeError):
+        left = -1
+    if source is not None and (left < 0 or left != episodes):
+        holds = f"holds {episodes} episode(s)" if episodes >= 0 else "has an unreadable metadata.json"
+        return Recovery(path, "failed", dataset_id, saved_as, max(episodes, 0), detail=(
+            f"{saved_as!r} names this journal but {holds}, and {source} "
+            f"{'is unreadable' if left < 0 else f'holds {left}'}; left as it is"))
+    if dry_run:
+        return Recovery(path, "saved", dataset_id, saved_as, episodes,
+                        detail=f"{KILLED_RECOVERY}; granular-recover removes that journal and its files")
+    _discard(path, content)
+    also = "" if saved_as == dataset_id else f" as {saved_as!r}"
+    return Recovery(path, "recovered", dataset_id, saved_as, episodes,
+                    detail=f"saved already{also}, {KILLED_RECOVERY}: only that journal and its files were left")
+
+
+def _beside(path: str, folder: str | None) -> str | None:
+    """The folder the journal at `path` names (by its absolute path then), beside the journal now, where the
+    recorder made it (a moved datasets folder, or one reached by another path, has both); None when it names
+    none, or not one the recorder makes (tmp*, .recording-*)."""
+    name = os.path.basename(folder or "")
+    if not (name.startswith("tmp") or name.startswith(dataset_save.STAGING_PREFIX)):
+        return None
+    return os.path.join(os.path.dirname(os.path.abspath(path)), name)
 
 
 def _source(path: str, content: dict) -> str | None:
     """The folder holding the episodes' storage file: the staging folder's once the save moved it
     there, else the temporary storage; None when neither has it."""
-    staging, storage = content.get("staging") or "", content["storage"]
-    folders = [os.path.join(staging, "dataset", "data")] if _ours(staging, path) else []
-    folders += [storage] if _ours(storage, path) else []
+    staging, storage = _beside(path, content.get("staging")), _beside(path, content["storage"])
+    folders = [os.path.join(staging, "dataset", "data")] if staging else []
+    folders += [storage] if storage else []
     return next((folder for folder in folders if os.path.isfile(os.path.join(folder, DATA_FILE))), None)
 
 
+def _storage_name(path: str) -> str:
+    """The name of the temporary storage folder of the journal at `path` (journal_path's inverse)."""
+    return os.path.basename(path)[len(JOURNAL_PREFIX) : -len(JOURNAL_SUFFIX)]
+
+
+def _recovery_staging(path: str) -> str:
+    """Where a recovery of the journal at `path` assembles its dataset: one name, for a later one to remove."""
+    return os.path.join(os.path.dirname(os.path.abspath(path)), RECOVERY_STAGING + _storage_name(path))
+
+
 def _discard(path: str, content: dict) -> None:
-    """Remove the journal, then the temporary storage and staging folders it names."""
-    with contextlib.suppress(FileNotFoundError):
-        os.remove(path)
-    for folder in (content.get("staging") or "", content["storage"]):
-        if _ours(folder, path):
+    """Remove the temporary storage and staging folders the journal names (and its recovery's), then the
+    journal: a kill in between leaves the journal, and the next recovery finishes the job."""
+    for folder in (_beside(path, content.get("staging")), _beside(path, content["storage"]), _recovery_staging(path)):
+        if folder is not None:
             shutil.rmtree(folder, ignore_errors=True)
+    _remove(path)
 
 
 def _open_storage(folder: str, metadata: dict):
@@ -346,7 +398,8 @@ def complete_episodes(storage) -> int:
 def _save(storage, count: int, content: dict, journal: str) -> str:
     """Write the first `count` episodes of `storage` as a new dataset in a staging folder, and move
     it into the place of the journal's dataset id (its next free version when that is taken);
-    returns the id it has. The journal goes the moment the dataset is in place."""
+    returns the id it has. Its "recording" entry names the journal (RECOVERED_FROM), which stays
+    until the caller has removed the temporary files (`_discard`)."""
     from gymnasium.envs.registration import EnvSpec
     from minari.data_collector.callbacks import EpisodeMetadataCallback
     from minari.dataset.minari_storage import MinariStorage
@@ -355,7 +408,8 @@ def _save(storage, count: int, content: dict, journal: str) -> str:
 
     meta, about = content["storage_metadata"], content["about"]
     dataset_id = dataset_save._free_id(content["dataset_id"])
-    staging = tempfile.mkdtemp(prefix=dataset_save.STAGING_PREFIX, dir=os.path.dirname(journal))
+    staging = _recovery_staging(journal)
+    shutil.rmtree(staging, ignore_errors=True)  # what a recovery killed before it placed the dataset left: a copy
     staged = os.path.join(staging, "dataset")
     try:
         os.makedirs(os.path.join(staged, "data"))
@@ -375,8 +429,8 @@ def _save(storage, count: int, content: dict, journal: str) -> str:
                                                               about["description"]))
         entry = dataset_save._recording_entry(content["env"], summary, about["device"], about["device_info"],
                                               about["player"])
-        target.update_metadata({RECORDING_KEY: jsonable(entry)})
-        return dataset_save.place(staged, dataset_id, False, on_placed=lambda: _remove(journal))
+        target.update_metadata({RECORDING_KEY: jsonable({**entry, RECOVERED_FROM: _origin(journal, content)})})
+        return dataset_save.place(staged, dataset_id, False)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
 
@@ -389,9 +443,3 @@ def _copy_episode(source, target, index: int) -> None:
         id=index, seed=meta.get("seed"), observations=episode["observations"], actions=episode["actions"],
         rewards=episode["rewards"], terminations=episode["terminations"], truncations=episode["truncations"],
         infos=episode.get("infos"))])
-
-
-def _remove(path: str) -> None:
-    with contextlib.suppress(OSError):
-        os.remove(path)
-        _fsync(os.path.dirname(path), folder=True)

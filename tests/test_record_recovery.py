@@ -38,9 +38,17 @@ def environment(datasets) -> dict:
     return dict(os.environ, MINARI_DATASETS_PATH=str(datasets), SDL_VIDEODRIVER="dummy", PYTHONPATH=path)
 
 
-def granular_recover(datasets, *args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, os.path.join(SCRIPTS, "recover.py"), *args], capture_output=True,
-                          text=True, env=environment(datasets), timeout=300)  # fmt: skip
+NO_FCNTL = "import sys; sys.modules['fcntl'] = None  # as on Windows: import fcntl raises ImportError\n"
+
+
+def granular_recover(datasets, *args: str, fcntl: bool = True) -> subprocess.CompletedProcess:
+    """scripts/recover.py `args`; fcntl=False: in an interpreter without fcntl (no file locks, as on Windows)."""
+    run = [os.path.join(SCRIPTS, "recover.py")] if fcntl else ["-c", NO_FCNTL + textwrap.dedent(f"""
+        sys.path.insert(0, {SCRIPTS!r})
+        import recover
+        sys.exit(recover.main(sys.argv[1:]))""")]
+    return subprocess.run([sys.executable, *run, *args], capture_output=True, text=True, env=environment(datasets),
+                          timeout=300)  # fmt: skip
 
 
 def left_in(datasets) -> list[str]:
@@ -91,10 +99,10 @@ def test_teleop_killed_with_sigkill_keeps_its_finished_episodes_and_granular_rec
     assert granular_recover(datasets).stdout == f"nothing to recover in {datasets}\n"
 
 
-def killed_recording(datasets, *, kill_at: str, episodes: int = 5, overwrite: bool = False) -> int:
+def killed_recording(datasets, *, kill_at: str, episodes: int = 5, overwrite: bool = False, fcntl: bool = True) -> int:
     """A process that records the fixture's session as test/gather/k-v0 and SIGKILLs itself at
-    `kill_at` (see the snippet); returns its exit status."""
-    snippet = textwrap.dedent(f"""
+    `kill_at` (see the snippet); fcntl=False: without fcntl (as on Windows); returns its exit status."""
+    snippet = ("" if fcntl else NO_FCNTL) + textwrap.dedent(f"""
         import os, signal
         import gymnasium as gym
         import granular_env
@@ -115,6 +123,9 @@ def killed_recording(datasets, *, kill_at: str, episodes: int = 5, overwrite: bo
             minari.DataCollector._save_to_disk = die
         if {kill_at!r} == "staged":  # the episodes are in the staging folder
             dataset_save._move_in = dataset_save._swap_in = die
+        if {kill_at!r} == "placed":  # the dataset is in place, the journal not yet removed
+            from agents import journal
+            journal.Journal.dataset_placed = die
         record_episodes(gym.make("granular_env/Gather-v1"), WiimotePolicy(ReplayBackend({FIXTURE!r})),
                         "test/gather/k-v0", episodes={episodes}, seed=3, device="replay", player="pat",
                         overwrite={overwrite}, on_step=on_step)
@@ -216,3 +227,178 @@ def test_serve_teleop_killed_with_sigkill_keeps_the_finished_episodes_of_its_pla
     assert meta["device"] == "phone" and meta["player"] == "Noor" and meta["seeds"] == [0, 1]
     assert meta["device_info"]["calibration"]["zero_pose_deg"] == pytest.approx([-5.0, 3.0], abs=0.5)
     assert left_in(datasets) == []
+
+
+def test_a_kill_once_the_save_placed_the_dataset_leaves_nothing_to_recover_twice(datasets):
+    """The recorder's own window: SIGKILL once its dataset is in place, before its journal goes."""
+    assert killed_recording(datasets, kill_at="placed", episodes=2) == -signal.SIGKILL
+    assert minari.load_dataset("test/gather/k-v0").total_episodes == 2
+    done = granular_recover(datasets)
+    assert done.returncode == 0 and done.stdout.startswith("empty 'test/gather/k-v0': no episode left to save")
+    assert sorted(os.listdir(datasets / "test" / "gather")) == ["k-v0", "namespace_metadata.json"]
+    assert left_in(datasets) == []
+
+
+def recover_killed(datasets, at: str) -> int:
+    """granular-recover SIGKILLing itself at `at`: "copying" (its second episode into its staging folder), "placed"
+    (its dataset just renamed into place) or "journal" (as it removes the journal, the temporary files already
+    gone); returns its exit status."""
+    snippet = textwrap.dedent(f"""
+        import os, signal, sys
+        sys.path.insert(0, {SCRIPTS!r})
+        import recover
+        from agents import dataset_save, recovery
+
+        def die(*args, **kwargs):
+            os.kill(os.getpid(), signal.SIGKILL)
+
+        place, remove, copy = dataset_save.place, recovery._remove, recovery._copy_episode
+        if {at!r} == "copying":  # its dataset half-written in its staging folder
+            recovery._copy_episode = lambda source, target, index: die() if index == 1 else copy(source, target, index)
+        if {at!r} == "placed":
+            dataset_save.place = lambda *args, **kwargs: (place(*args, **kwargs), die())
+        if {at!r} == "journal":
+            recovery._remove = lambda path: die() if path.endswith(".json") else remove(path)
+        sys.exit(recover.main([]))
+        """)
+    return subprocess.run([sys.executable, "-c", snippet], env=environment(datasets), timeout=300).returncode
+
+
+@pytest.mark.parametrize("at", ["placed", "journal"])
+def test_a_recovery_killed_before_it_removed_the_journal_is_not_saved_twice(datasets, at):
+    """granular-recover killed between placing the dataset and removing its journal: the next one placed the
+    same episodes again, as test/gather/k-v1. Now it finds them in place (the dataset names its journal), and
+    only removes what is left."""
+    assert killed_recording(datasets, kill_at="episode 3") == -signal.SIGKILL
+    assert recover_killed(datasets, at) == -signal.SIGKILL
+    assert minari.load_dataset("test/gather/k-v0").total_episodes == 2
+    assert len(recovery.journals()) == 1  # what the kill left
+    listed = granular_recover(datasets, "--list")
+    assert listed.returncode == 0 and listed.stdout.startswith("saved 'test/gather/k-v0' as 'test/gather/k-v0': ")
+    done = granular_recover(datasets)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout == ("recovered 'test/gather/k-v0': 2 episode(s) (saved already, by a granular-recover "
+                           "killed before it removed the journal: only that journal and its files were left)\n")
+    assert sorted(os.listdir(datasets / "test" / "gather")) == ["k-v0", "namespace_metadata.json"]  # no k-v1
+    assert episode_seeds(assert_replays("test/gather/k-v0", 2)) == [3, 4]
+    assert left_in(datasets) == []
+
+
+def test_a_recovery_killed_while_it_copies_the_episodes_leaves_nothing_behind_the_next_one(datasets):
+    """Its half-made copy was in a staging folder of a random name that nothing named: every later recovery left
+    it there. Now it has the journal's name, and the next recovery replaces it."""
+    assert killed_recording(datasets, kill_at="episode 3") == -signal.SIGKILL
+    assert recover_killed(datasets, "copying") == -signal.SIGKILL
+    assert any(name.startswith(".recording-recovery-tmp") for name in left_in(datasets))
+    assert not os.path.exists(datasets / "test" / "gather" / "k-v0")
+    done = granular_recover(datasets)
+    assert done.returncode == 0 and done.stdout == "recovered 'test/gather/k-v0': 2 episode(s)\n"
+    assert episode_seeds(assert_replays("test/gather/k-v0", 2)) == [3, 4]
+    assert recording_metadata(minari.load_dataset("test/gather/k-v0"))["recovered_from"]["journal"].startswith(
+        ".unsaved-tmp")
+    assert left_in(datasets) == []
+
+
+def test_folders_with_episodes_that_no_journal_names_are_listed_and_never_touched(datasets):
+    """A recorder from before journals, killed, left its temporary storage (and a failed save of one, its staging
+    folder) with no journal: granular-recover said "nothing to recover", though they held finished episodes. Now
+    it names each, with what it holds, and leaves it as it is (it cannot tell their dataset, nor whether another
+    program's Minari DataCollector still writes there); a complete staged dataset comes with its move command."""
+    assert killed_recording(datasets, kill_at="episode 3") == -signal.SIGKILL
+    [journal] = recovery.journals()
+    storage = json.load(open(journal))["storage"]
+    os.remove(journal)  # as a recorder from before journals left it
+    assert killed_recording(datasets, kill_at="staged", episodes=1) == -signal.SIGKILL
+    [journal] = recovery.journals()
+    staging = json.load(open(journal))["staging"]
+    os.remove(journal)
+    before = {folder: sorted(os.listdir(folder)) for folder in (storage, staging)}
+
+    for args in (("--list",), ()):
+        done = granular_recover(datasets, *args)
+        assert done.returncode == 0, done.stderr
+        lines = sorted(done.stdout.splitlines())
+        assert len(lines) == 2, done.stdout
+        assert lines[0].startswith(f"no journal for {staging}: a complete dataset 'test/gather/k-v0' of 1 episode(s)")
+        assert lines[1].startswith(f"no journal for {storage}: 2 episode(s) by its metadata.json, in Minari's "
+                                   "temporary storage of a recording from before journals")
+        assert "leaves them as they are" in lines[1]
+        assert {folder: sorted(os.listdir(folder)) for folder in before} == before  # nothing touched
+    subprocess.run(lines[0].split("move it into place with: ")[1], shell=True, check=True)
+    assert episode_seeds(assert_replays("test/gather/k-v0", 1)) == [3]
+    assert granular_recover(datasets).stdout.startswith(f"no journal for {storage}: 2 episode(s)")
+
+
+def test_without_file_locks_granular_recover_saves_only_when_told_nothing_records(datasets):
+    """Without fcntl (Windows) a recording still running looked like a killed one: granular-recover took its
+    episodes and removed its files while it played. Now it refuses, says why and what to do; --list still works,
+    and says that a recording found may be running; --nothing-records saves. The recorder itself records and
+    journals without fcntl."""
+    assert killed_recording(datasets, kill_at="episode 3", fcntl=False) == -signal.SIGKILL
+    [journal] = recovery.journals()
+    refused = granular_recover(datasets, fcntl=False)
+    assert refused.returncode == 2 and refused.stdout == ""
+    assert refused.stderr == ("recover.py: error: no file locks here (no fcntl, as on Windows): a recording still "
+                              "running cannot be told from a killed one, and saving it would take its episodes while "
+                              "it plays; stop every teleop.py and granular-serve-teleop, then run granular-recover "
+                              "--nothing-records (--list changes nothing)\n")
+    listed = granular_recover(datasets, "--list", fcntl=False)
+    assert listed.returncode == 0 and listed.stdout.startswith("unsaved 'test/gather/k-v0': 2 finished episode(s)")
+    assert listed.stdout.endswith("(no file locks here (no fcntl, as on Windows): it may be a recording still "
+                                  "running)\n")
+    assert recovery.journals() == [journal] and not os.path.exists(datasets / "test")
+    done = granular_recover(datasets, "--nothing-records", fcntl=False)
+    assert done.returncode == 0 and done.stdout == "recovered 'test/gather/k-v0': 2 episode(s)\n"
+    assert episode_seeds(assert_replays("test/gather/k-v0", 2)) == [3, 4]
+    assert left_in(datasets) == []
+
+
+def test_without_file_locks_a_recording_still_running_is_not_taken(datasets, monkeypatch):
+    """The same, in the recorder's own process: without locks, a recovery while it plays refuses to save."""
+    monkeypatch.setattr(recovery, "fcntl", None)
+    seen = []
+
+    def recover_meanwhile(obs, reward, info, step, episode):
+        if episode == 1 and step == 1:
+            with pytest.raises(recovery.NoFileLocks, match="granular-recover --nothing-records"):
+                recovery.recover_all()
+            seen.extend(recovery.recover_all(dry_run=True))
+            seen.append(recovery.unsaved_note("teleop.py"))  # what a recorder starting now would say
+
+    dataset, _ = record_episodes(gym.make("granular_env/Gather-v1"), WiimotePolicy(ReplayBackend(FIXTURE)),
+                                 "test/gather/live-v0", episodes=2, on_step=recover_meanwhile)
+    [found, note] = seen
+    assert found.status == "unsaved" and found.detail.endswith("it may be a recording still running)")
+    assert "'test/gather/live-v0' (no file locks here (no fcntl, as on Windows): some may be recordings still " \
+           "running); save them with granular-recover" in note
+    assert dataset.total_episodes == 2 and recovery.journals() == [] and left_in(datasets) == []
+
+
+def test_a_datasets_folder_moved_since_the_kill_is_recovered_where_it_is_now(datasets, tmp_path, monkeypatch):
+    """The journal names its folders by absolute path: once the datasets folder was moved (or reached through
+    another path, a symlink), granular-recover found "no episode left to save" there and deleted the journal,
+    leaving the episodes with nothing that named their dataset. Its folders are beside it, by name."""
+    assert killed_recording(datasets, kill_at="episode 3") == -signal.SIGKILL
+    moved = tmp_path / "moved"
+    os.rename(datasets, moved)
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(moved))
+    done = granular_recover(moved)
+    assert done.returncode == 0 and done.stdout == "recovered 'test/gather/k-v0': 2 episode(s)\n"
+    assert episode_seeds(assert_replays("test/gather/k-v0", 2)) == [3, 4]
+    assert left_in(moved) == []
+
+
+def test_a_placed_dataset_that_names_the_journal_but_differs_keeps_everything(datasets):
+    """The journal's episodes are removed only when the dataset that names it holds as many: else it says so."""
+    assert killed_recording(datasets, kill_at="episode 3") == -signal.SIGKILL
+    assert recover_killed(datasets, "placed") == -signal.SIGKILL
+    meta_file = datasets / "test" / "gather" / "k-v0" / "data" / "metadata.json"
+    meta = json.loads(meta_file.read_text())
+    meta_file.write_text(json.dumps({**meta, "total_episodes": 1}))  # not what a recovery writes
+    [journal] = recovery.journals()
+    storage = json.load(open(journal))["storage"]
+    done = granular_recover(datasets)
+    assert done.returncode == 1
+    assert done.stdout == (f"failed 'test/gather/k-v0': 'test/gather/k-v0' names this journal but holds 1 "
+                           f"episode(s), and {storage} holds 2; left as it is\n")
+    assert recovery.journals() == [journal] and os.path.isfile(os.path.join(storage, "main_data.hdf5"))
