@@ -387,7 +387,7 @@ def update_faces(f, code, across_code, outflow, g_along, g_across, gn, pr, cell,
     u_up, h_behind = np.where(forward, behind, ahead), np.where(forward, h_back, h_ahead)
     h_mid = np.where(forward, h0, h1)  # the cell between the two faces
     with np.errstate(divide="ignore", invalid="ignore"):
-        adv = np.where(du_along < 0.0, (u * h_mid + u_up * h_behind) / (h0 + h1), u)
+        adv = np.where(du_along < 0.0, np.clip((u * h_mid + u_up * h_behind) / (h0 + h1), -cap, cap), u)
     s = np.sign(v)  # across: the neighbouring face in the column the across flow comes from
     left, right = shifted(u, 0, -1), shifted(u, 0, 1)
     left_rice = (shifted(h0, 0, -1) > film) | (shifted(h0, 1, -1) > film)
@@ -533,6 +533,7 @@ def substeps_left(speed, pr, cell, left, most):
     speed += pr[P_ROLL]
     n = max(math.ceil(speed * left / limit), 1)
     n = math.ceil((speed + pr[P_G] * left / n) * left / limit)
+    n = max(n, math.ceil(pr[P_ROLL] * left / (ROLL_CAP * cell)))  # v_r dts / cell within ROLL_CAP
     return min(max(n, 1), most)
 
 

@@ -342,3 +342,29 @@ def test_flow_step_does_not_read_its_scratch(field):
     for h, flow in results[1:]:
         np.testing.assert_array_equal(h, results[0][0])
         np.testing.assert_array_equal(flow, results[0][1])
+
+
+@pytest.mark.parametrize("dt", [1 / 120, 1 / 180, 1 / 240])
+def test_a_thin_front_fed_by_a_faster_flow_does_not_overshoot_it(dt):
+    """A 0.05 mm front cell fed through a 0.4 mm cell at 0.5 m/s, pitched past the friction
+    angle, one sub-step of dt: the bore's advecting speed (the flux over the front's mean
+    height, 4 m/s: a Courant number of 1.7-3.5 here) is held to a Courant number of 1, so the
+    front face ends within the forces' difference of the face behind it (without the hold 1.7x
+    it at 1/240 s, 2.2x at 1/120 s: MODEL.md s.2.1 step 3), and the kernel matches the
+    reference."""
+    m = MATERIALS["fried_rice"]
+    pan = Pan.round(13)
+    pr = pack_params(SimParams(sim_dt=dt, flow_max_substeps=1), m, pan.cell, pan.wall_height)
+    y, x = 14, 14
+    h = np.zeros(pan.shape)
+    h[y - 1, x], h[y, x] = 4e-4, 5e-5
+    vel = np.zeros((2,) + pan.shape)
+    vel[0, y - 1, x], vel[0, y, x] = 0.5, 0.02
+    layer = np.zeros(pan.shape)
+    kf, mean_vel = flow_grids(vel, layer), np.zeros(2)
+    pose = np.array([math.radians(30.0), 0.0])
+    flow_step(h.copy(), None, kf, pan.inside, pose, np.zeros(2), pr, pan.cell, mean_vel, work_grids(pan))
+    _, _, _, ref_vel, _, _ = reference.flow_step(h, None, vel, layer, pan.inside, pose, np.zeros(2), pr, pan.cell)
+    assert_close(kf[FLOW_STATE.slice("vel")], ref_vel, 1.0, "face velocities")
+    front, behind = ref_vel[0, y, x], ref_vel[0, y - 1, x]
+    assert 0.0 < front <= 1.01 * behind < pan.cell / dt

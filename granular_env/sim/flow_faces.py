@@ -277,7 +277,7 @@ def _upwind_weight(h0, h1, u, drive):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _bore_speed(u, u_up, s, h_behind, h0, h1):
+def _bore_speed(u, u_up, s, h_behind, h0, h1, cap):
     """The speed that carries a face's velocity u (towards s = +-1) along where it is slower than
     u_up, the face behind it (so u_up runs the same way; the cell behind that face holds
     h_behind, the face's own cells h0, h1): the flux through the cell between the two faces
@@ -285,10 +285,12 @@ def _bore_speed(u, u_up, s, h_behind, h0, h1):
     momentum across the jump, as a bore does; u itself there (the energy-head form, kept where
     the flow speeds up) carries the rice up the wall by its velocity head (Stelling & Duinmeijer
     2003, Int. J. Numer. Meth. Fluids 43: 1329-1354, for flow one way; MODEL.md s.2.1). Where a
-    thick cell behind feeds thin ones it can pass |u_up|, which the sub-step count bounds (the
-    speed cap of `_braked` still holds the face)."""
+    thick cell behind feeds thin ones it can pass |u_up| many times over (a thin front fed by a
+    thicker flow), which the sub-step count does not bound: it is held to +-cap, a Courant
+    number of 1, as `_braked` holds the faces, so the face does not overshoot the one behind
+    it (past 1 it did: MODEL.md s.2.1 step 3)."""
     h_mid = h0 if s > 0 else h1
-    return (u * h_mid + u_up * h_behind) / (h0 + h1)
+    return min(max((u * h_mid + u_up * h_behind) / (h0 + h1), -cap), cap)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -391,7 +393,7 @@ def _update_faces(
                     u_up = u_along[y - s * dy, x - s * dx]
                     du_a = (u - u_up) * s
                     if du_a < 0.0:  # slower than the face behind it
-                        adv = _bore_speed(u, u_up, s, h_behind, h0, h1)
+                        adv = _bore_speed(u, u_up, s, h_behind, h0, h1, cap)
             if v != 0.0:
                 s = 1 if v > 0.0 else -1
                 ny, nx = (y, x - s) if axis == 0 else (y - s, x)

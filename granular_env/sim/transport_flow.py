@@ -130,7 +130,8 @@ def rows_speed(h, vel, wave, film, band, spans):
 @njit(cache=True, error_model="numpy")
 def substeps_left(speed, pr, cell, left, most):
     """The sub-steps, at least 1 and at most `most`, that split the `left` seconds of the step
-    so that each keeps the Courant number (speed + v_roll + g dts) dts / cell under P_CFL,
+    so that each keeps the Courant number (speed + v_roll + g dts) dts / cell under P_CFL, and
+    the rolling share v_roll dts / cell within ROLL_CAP (`roll_share`'s guard),
     speed being the field's largest signal speed as it is now (`flow_speed`; the step counts
     again after every sub-step): g dts is what gravity can add to |u| within one (faces that
     speed up further are held to a Courant number of 1 by `_update_faces`)."""
@@ -138,6 +139,8 @@ def substeps_left(speed, pr, cell, left, most):
     speed += pr[P_ROLL]
     n = max(int(math.ceil(speed * left / limit)), 1)
     n = int(math.ceil((speed + pr[P_G] * left / n) * left / limit))  # g dts with the first count's dts
+    # and the rolling layer's share v_roll dts / cell within ROLL_CAP (its guard then never binds)
+    n = max(n, int(math.ceil(pr[P_ROLL] * left / (ROLL_CAP * cell))))
     return min(max(n, 1), most)
 
 
