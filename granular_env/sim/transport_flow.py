@@ -270,8 +270,8 @@ def flow_step(h, tracer, flow, inside, pose, rate, pr, cell, mean_vel, scratch):
                                              dts, cell, film, band, spans, marks)  # fmt: skip
             moved_y += my
             moved_x += mx
-        # the next count, from this sub-step's g_n (the pose turns by at most max_rate dts within one)
-        speed = rows_speed(h, vel, math.sqrt(pr[P_K_PASS] * gn), film, band, spans)
+        if left > 0.0:  # the next count, from this sub-step's g_n (the pose turns by at most max_rate dts within one)
+            speed = rows_speed(h, vel, math.sqrt(pr[P_K_PASS] * gn), film, band, spans)
     if cut:  # back above the wall top, where the step's spill takes it
         _put_back_over(h, tracer, over)
     if not moving:
