@@ -279,12 +279,10 @@ def _placed_before(path: str, content: dict) -> tuple[str, int] | None:
         return None
     later = sorted(int(n[len(name) + 2:]) for n in names if re.fullmatch(rf"{re.escape(name)}-v\d+", n))
     for dataset_id in (gen_dataset_id(namespace, name, v) for v in later if v >= version):
-        try:
-            with open(os.path.join(dataset_path(dataset_id), "data", "metadata.json"), encoding="utf-8") as f:
-                meta = json.load(f)
-        except (OSError, ValueError):
+        meta = _metadata(os.path.join(dataset_path(dataset_id), "data"))
+        if meta is None:
             continue
-        entry = meta.get(RECORDING_KEY) if isinstance(meta, dict) else None
+        entry = meta.get(RECORDING_KEY)
         if isinstance(entry, dict) and entry.get(RECOVERED_FROM) == _origin(path, content):
             episodes = meta.get("total_episodes")
             return dataset_id, episodes if isinstance(episodes, int) else -1  # -1: _finish_placed keeps all
