@@ -537,6 +537,16 @@ def substeps_left(speed, pr, cell, left, most):
     return min(max(n, 1), most)
 
 
+def largest_gn(pose, rate, left, g):
+    """A bound on g_n over the step's last `left` seconds (the pose is `pose` at its end, reached
+    at `rate`): each angle at its least |value| in that time, 0 where it changes sign."""
+    least = []
+    for end, r in zip(pose, rate):
+        start = end - r * left
+        least.append(0.0 if start * end <= 0.0 else min(abs(start), abs(end)))
+    return g * math.cos(least[0]) * math.cos(least[1])
+
+
 def rice_rows(h, vel, film):
     """The cells the kernel's sub-steps visit (its `rice_rows`), as a (H, W) bool mask: in each
     row, from the first to the last cell that holds more than `film` or has a moving face at
@@ -563,11 +573,10 @@ def flow_step(h, tracer, vel, layer, inside, pose, rate, pr, cell, *, codes=None
     inside = np.asarray(inside, dtype=bool)
     film = pr[P_FILM]
     dt = pr[P_DT]
-    gn_start = gravity_in_pan_frame(pose[0] - rate[0] * dt, pose[1] - rate[1] * dt, pr[P_G])[2]
     total = float(h.sum())
     if float(h.max()) <= pr[P_MIN_H]:
         return False, h, tracer, np.zeros_like(vel), np.zeros_like(h), np.zeros(2)
-    speed = signal_speed(h, vel, math.sqrt(pr[P_K_PASS] * gn_start), film)
+    speed = signal_speed(h, vel, math.sqrt(pr[P_K_PASS] * largest_gn(pose, rate, dt, pr[P_G])), film)
     # what the other stages of a step took from a cell may have been rolling
     layer = layer_held(np.array(layer, dtype=float), h, film)
     wall = wall_cells(inside)
@@ -631,8 +640,8 @@ def flow_step(h, tracer, vel, layer, inside, pose, rate, pr, cell, *, codes=None
             over_h += cut_h
             if tracer is not None:
                 over_t += cut_t
-        # the next sub-step's count, from this one's g_n
-        speed = signal_speed(h, vel, math.sqrt(pr[P_K_PASS] * gn), film)
+        # the next sub-step's count, from the largest g_n still to come
+        speed = signal_speed(h, vel, math.sqrt(pr[P_K_PASS] * largest_gn(pose, rate, left, pr[P_G])), film)
     # back above the wall top, where the step's spill (s.6) takes it
     h = h + over_h
     if tracer is not None:

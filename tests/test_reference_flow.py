@@ -24,6 +24,7 @@ from granular_env.sim.transport import gravity_in_pan_frame
 from granular_env.sim.transport_flow import (
     FACE_PUSH_POS,
     _classify_faces,
+    _largest_gn,
     _resolve_support,
     flow_speed,
     flow_step,
@@ -266,6 +267,29 @@ def test_sub_steps_and_rice_rows_match_the_reference():
         np.testing.assert_array_equal(span_mask(band, spans), visited)
         rows = np.flatnonzero(visited.any(axis=1))
         assert band == ((rows[0], rows[-1] + 1) if len(rows) else (0, 0))
+
+
+def test_the_count_takes_the_largest_g_n_still_to_come():
+    """The wave speed of a count of the sub-steps left is sqrt(k_pass g_n h) with g_n the largest
+    over the time those sub-steps span (a pan levelling raises it as it goes): never below
+    g_n anywhere in that time, exact where one angle moves or both reach their least together."""
+    rng = np.random.default_rng(21)
+    pr = pack_params(SimParams(sim_dt=1 / 30), MATERIALS["fried_rice"], 0.006, 0.05)
+    g = pr[P_G]
+    for _ in range(300):
+        pose, rate = rng.uniform(-0.8, 0.8, 2), rng.uniform(-3.0, 3.0, 2) * (rng.random(2) < 0.7)
+        left = pr[P_DT] * rng.uniform(0.01, 1.0)
+        bound = _largest_gn(pose, rate, left, pr)
+        assert bound == pytest.approx(reference.largest_gn(pose, rate, left, g), rel=1e-15)
+        t = np.linspace(0.0, left, 2001)
+        sampled = g * np.cos(pose[0] - rate[0] * t) * np.cos(pose[1] - rate[1] * t)
+        assert sampled.max() <= bound * (1 + 1e-15) and bound <= g
+        if rate[1] == 0.0 or rate[0] == 0.0:
+            assert bound == pytest.approx(sampled.max(), rel=2e-6)  # the dense samples' own error
+    # levelling from 40 deg pitch at the rate limit within a 1/30 s step: g cos(40 deg - rate dt)
+    pose, rate = np.array([math.radians(40) - 1.0 / 30, 0.0]), np.array([-1.0, 0.0])
+    assert _largest_gn(pose, rate, 1 / 30, pr) == pytest.approx(g * math.cos(pose[0]), rel=1e-15)
+    assert _largest_gn(np.array([0.01, 0.0]), np.array([1.0, 0.0]), 1 / 30, pr) == g  # crosses level
 
 
 def test_an_empty_pan_stops_every_face():

@@ -47,8 +47,9 @@ and pass no rice. Per sub-step:
 The faces (steps 1-2) are in flow_faces.py, the volume's move (step 3) in flow_volume.py;
 the kernels of all three files compile with NumPy's error model (flow_faces.py says why).
 Sub-steps keep the Courant number (s + v_roll + g dts) dts / cell under `flow_cfl`, s being the
-field's largest signal speed |u| + sqrt(k_pass g_n h) over the cells (`flow_speed`), counted
-again after every sub-step from the field as it is then (`substeps_left`)."""
+field's largest signal speed |u| + sqrt(k_pass g_n h) over the cells (`flow_speed`), g_n the
+largest in the time left (`_largest_gn`), counted again after every sub-step from the field as
+it is then (`substeps_left`)."""
 
 from __future__ import annotations
 
@@ -220,6 +221,18 @@ def _gravity_before(pose, rate, back, pr):
     return gravity_in_pan_frame(pose[0] - rate[0] * back, pose[1] - rate[1] * back, pr[P_G])
 
 
+@njit(cache=True, inline="always", error_model="numpy")
+def _largest_gn(pose, rate, left, pr):
+    """The largest g_n over the step's last `left` seconds (the pose is `pose` at the step's end,
+    reached at `rate`): g cos(pitch) cos(roll) with each angle at its least |value| in that time
+    (0 where it changes sign). The wave speed sqrt(k_pass g_n h) of a count of the sub-steps
+    left must hold for all of them; a pan levelling raises g_n as it goes."""
+    p0, r0 = pose[0] - rate[0] * left, pose[1] - rate[1] * left
+    p = 0.0 if p0 * pose[0] <= 0.0 else min(abs(p0), abs(pose[0]))
+    r = 0.0 if r0 * pose[1] <= 0.0 else min(abs(r0), abs(pose[1]))
+    return pr[P_G] * math.cos(p) * math.cos(r)
+
+
 @njit(cache=True, error_model="numpy")
 def flow_step(h, tracer, flow, inside, pose, rate, pr, cell, mean_vel, scratch):
     """One step of P_DT of the flow, in place: sub-steps of `_face_substep` and `_move_volume`,
@@ -240,8 +253,7 @@ def flow_step(h, tracer, flow, inside, pose, rate, pr, cell, mean_vel, scratch):
     step (False: the pan is at rest, and stays so until its pose or field changes)."""
     vel, rolling = flow[FS_VEL : FS_VEL + 2], flow[FS_ROLLING]
     film = pr[P_FILM]
-    gn = _gravity_before(pose, rate, pr[P_DT], pr)[2]  # at the step's start
-    speed, h_max, total = flow_speed(h, vel, math.sqrt(pr[P_K_PASS] * gn), film)
+    speed, h_max, total = flow_speed(h, vel, math.sqrt(pr[P_K_PASS] * _largest_gn(pose, rate, pr[P_DT], pr)), film)
     mean_vel[:] = 0.0
     if h_max <= pr[P_MIN_H]:
         flow[:] = 0.0
@@ -270,8 +282,8 @@ def flow_step(h, tracer, flow, inside, pose, rate, pr, cell, mean_vel, scratch):
                                              dts, cell, film, band, spans, marks)  # fmt: skip
             moved_y += my
             moved_x += mx
-        if left > 0.0:  # the next count, from this sub-step's g_n (the pose turns by at most max_rate dts within one)
-            speed = rows_speed(h, vel, math.sqrt(pr[P_K_PASS] * gn), film, band, spans)
+        if left > 0.0:  # the next count, from the field now and the largest g_n still to come
+            speed = rows_speed(h, vel, math.sqrt(pr[P_K_PASS] * _largest_gn(pose, rate, left, pr)), film, band, spans)
     if cut:  # back above the wall top, where the step's spill takes it
         _put_back_over(h, tracer, over)
     if not moving:
