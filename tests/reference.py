@@ -312,20 +312,21 @@ def resolve_support(code, u, h, inside, film):
 
 
 # --- 3. face update --------------------------------------------------------------------------
-def backed_across(f, across_code):
-    """(backed_pos, backed_neg): the share of each axis-0 face's two cells whose face across
-    it, towards + and towards -, is BACKED (held by the rice it pushes against), in the other
-    axis's states `across_code` arranged as f (the face at (y, x) leads from cell (y, x) to
-    (y, x + 1)). That rice takes the push into it as a wall does; a face held by its own
-    friction does not (the same bottom's). A backed face lies between two pan cells, so the
-    share comes off the face's open one (`Faces.across_open`)."""
+def held_across(f, across_code, film):
+    """(held_pos, held_neg): the share of each axis-0 face's two cells whose rice stays where it
+    is across it, towards + and towards -, though the pan goes on there, in the other axis's
+    states `across_code` arranged as f (the face at (y, x) leads from cell (y, x) to (y, x + 1)):
+    the cell's face across is BACKED (held by the rice it pushes against), whose rice takes the
+    push into it as a wall does, or the cell holds no more than the film (rice that never
+    moves). A face held by its own friction does not count (the same bottom's). The share
+    comes off the face's open one (`Faces.across_open`)."""
 
-    def backed(face_dx):
-        a = shifted(across_code, 0, face_dx, NONE) == BACKED
-        b = shifted(across_code, 1, face_dx, NONE) == BACKED
+    def held(face_dx, side):  # the cells' faces across at x + face_dx, their neighbours there at x + side
+        a = (shifted(across_code, 0, face_dx, NONE) == BACKED) | (shifted(f.inside, 0, side, False) & (f.h0 <= film))
+        b = (shifted(across_code, 1, face_dx, NONE) == BACKED) | (shifted(f.inside, 1, side, False) & (f.h1 <= film))
         return 0.5 * (a.astype(float) + b)
 
-    return backed(0), backed(-1)
+    return held(0, 1), held(-1, -1)
 
 
 def pushes_backed(f, film):
@@ -346,7 +347,7 @@ def pushes_backed(f, film):
 def update_faces(f, code, across_code, outflow, g_along, g_across, gn, pr, cell, dts):
     """New velocities of the axis-0 faces (MODEL.md s.2.1 step 3), from the old field, and
     whether any of them moves. `outflow`: `cell_outflow` of the old velocities, arranged as f;
-    `across_code`: the other axis's resolved states, arranged as f (`backed_across`)."""
+    `across_code`: the other axis's resolved states, arranged as f (`held_across`)."""
     film, k_act, k_pass = pr[P_FILM], pr[P_K_ACT], pr[P_K_PASS]
     inv = 1.0 / cell
     brake = pr[P_MU_K] * gn * dts
@@ -368,8 +369,8 @@ def update_faces(f, code, across_code, outflow, g_along, g_across, gn, pr, cell,
         weight = np.where(h_up > 0.0, np.minimum(0.5 * (h0 + h1) / h_up, 1.0), 1.0)
     fa = g_along - k * gn * (f.grad_along * weight)
     fc = g_across - k * gn * f.grad_across
-    backed_pos, backed_neg = backed_across(f, across_code)
-    fc = fc * (f.across_open(fc) - np.where(fc > 0.0, backed_pos, backed_neg))  # a wall, or backed rice, takes the push
+    held_pos, held_neg = held_across(f, across_code, film)
+    fc = fc * (f.across_open(fc) - np.where(fc > 0.0, held_pos, held_neg))  # a wall, backed rice, a film take it
 
     # upwind advection (u . grad) u, only from upwind faces that carry rice
     behind = shifted(u, -1, 0)  # the face between cells y - 1 and y

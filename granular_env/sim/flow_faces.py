@@ -72,19 +72,24 @@ def _face_slopes(h, inside, axis, y, x, inv):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _backed_across(across_code, axis, y, x, positive):
-    """At the face of `axis` at (y, x) between cells a = (y, x) and b ahead of it: the share
-    (0, 0.5 or 1) of a and b whose face across, towards + if `positive` else towards - (of the
-    other axis, `across_code` its FACE_* states), is FACE_BACKED: that rice leans on rice that
-    pushes back, which takes the push into it as a wall does (a backed face lies between two
-    pan cells, so this share is within `_face_slopes`' open one and comes off it). A face held
-    by its own friction is not counted: that friction is the same bottom's. (The reads come
-    first and there is one return, so numba prunes the arrays' reference counts as it inlines
-    this into a loop.)"""
+def _held_across(across_code, inside, h_a, h_b, h_min, axis, y, x, positive):
+    """At the face of `axis` at (y, x) between cells a = (y, x) and b ahead of it (heights h_a,
+    h_b): the share (0, 0.5 or 1) of a and b whose rice stays where it is across the face,
+    towards + if `positive` else towards -, though the pan goes on there: the cell's face across
+    (of the other axis, `across_code` its FACE_* states) is FACE_BACKED, so that rice leans on
+    rice that pushes back, which takes the push into it as a wall does; or the cell holds no
+    more than h_min, rice that never moves (`_braked`). This share is within `_face_slopes`'
+    open one and comes off it. A face held by its own friction is not counted: that friction
+    is the same bottom's. (The reads come first and there is one return, so numba prunes the
+    arrays' reference counts as it inlines this into a loop.)"""
     dy, dx = (1, 0) if axis == 0 else (0, 1)
+    s = 1 if positive else -1
     fy, fx = (0, 0) if positive else (-dx, -dy)  # a cell's across face on that side: at the cell, or behind it
     c_a, c_b = across_code[y + fy, x + fx], across_code[y + dy + fy, x + dx + fx]
-    return 0.5 * (int(c_a == FACE_BACKED) + int(c_b == FACE_BACKED))
+    in_a, in_b = inside[y + s * dx, x + s * dy], inside[y + dy + s * dx, x + dx + s * dy]  # their neighbours there
+    held_a = c_a == FACE_BACKED or (in_a and h_a <= h_min)
+    held_b = c_b == FACE_BACKED or (in_b and h_b <= h_min)
+    return 0.5 * (int(held_a) + int(held_b))
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -358,7 +363,7 @@ def _update_faces(
     rolling : (H, W) in: the rolling layer (m). new : (2, H, W) out: new[axis]. axis : in.
     gx, gy, gn : in, gravity along +x, +y and into the bottom (m/s^2). pr : in, the parameter
     row. cell, dts : in, m and s. code, across_code : (H, W) in: this axis's FACE_* states and
-    the other axis's (`_backed_across`). fluxes : (H, W) out (it may be code itself). ex_y, ex_x
+    the other axis's (`_held_across`). fluxes : (H, W) out (it may be code itself). ex_y, ex_x
     : (H, W) in: the faces' excess (`_classify_faces`). band, spans : in, the rows (rice_rows).
     """
     y0, y1 = band
@@ -383,7 +388,8 @@ def _update_faces(
             h0, h1 = h[y, x], h[y + dy, x + dx]
             weight = _upwind_weight(h0, h1, u, g_along - k * gn * grad_along)
             fa, fc = _face_drive(g_along, g_across, grad_along * weight, grad_across, gn, k)
-            fc *= (open_pos if fc > 0.0 else open_neg) - _backed_across(across_code, axis, y, x, fc > 0.0)
+            fc *= (open_pos if fc > 0.0 else open_neg) - _held_across(across_code, inside, h0, h1, h_min, axis, y, x,
+                                                                      fc > 0.0)  # fmt: skip
             du_a = du_c = 0.0  # upwind advection by (u, v), only from faces that carry rice (empty ones bring none)
             adv = u  # the speed carrying u along: u itself, or at a bore the flux's (`_bore_speed`)
             if u != 0.0:
@@ -417,7 +423,7 @@ def _earth_pressure(h, vel, inside, axis, u, grad_along, y, x, h_min, k_act, k_p
     leaves it across: the two cells' divergence cancels the face's own velocity and counts the
     outflow across from the cell ahead, so on a diagonal, where every cell has two downhill
     faces, a face sliding into a held bed read as spreading and slid on at k_act (MODEL.md
-    s.2.1). (The reads come first and there is one return, as in `_backed_across`.)"""
+    s.2.1). (The reads come first and there is one return, as in `_held_across`.)"""
     dy, dx = (1, 0) if axis == 0 else (0, 1)
     s = 1 if u > 0.0 else -1
     cy, cx = (y + dy, x + dx) if s > 0 else (y, x)  # the cell it moves into

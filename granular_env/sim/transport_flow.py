@@ -34,7 +34,8 @@ and pass no rice. Per sub-step:
    k in [k_act, k_pass], is within mu_s g_n (no creep); otherwise gravity, pressure and
    upwind momentum advection act and kinetic friction brakes it along the face-interpolated
    velocity vector (semi-implicitly: friction stops a face, never reverses it), less the push
-   across it that a wall, or rice held by the rice it pushes against, takes;
+   across it that a wall, rice held by the rice it pushes against, or a cell's film (which
+   never moves) takes;
 2. a face at rest whose surface stands above repose passes its excess and its donor's share
    of the rolling layer; the layer keeps the rest where it rolls on, and joins the bed where
    it does not;
@@ -191,7 +192,7 @@ def _face_substep(h, vel, rolling, new, flux, waiting, inside, gx, gy, gn, pr, c
             _resolve_support(flux[FLUX_VOLUME + axis], vel, h, inside, axis, pr[P_FILM], waiting, n)
     ex_y, ex_x = flux[FLUX_TRACER], flux[FLUX_TRACER + 1]  # the faces' rolling excess, from the classification
     code_y, code_x = flux[FLUX_VOLUME], flux[FLUX_VOLUME + 1]
-    # each axis reads the other's states (`_backed_across`): the y-faces' rolling fluxes go to
+    # each axis reads the other's states (`_held_across`): the y-faces' rolling fluxes go to
     # `waiting` (its list is read) until the x-faces are done with code_y
     moving_y = _update_faces(h, vel, rolling, new, inside, 0, gx, gy, gn, pr, cell, dts, code_y, code_x, waiting, ex_y,
                              ex_x, band, spans)  # fmt: skip
