@@ -234,7 +234,7 @@ def test_a_held_pan_comes_to_rest_and_stays_exactly_so(radius, sim_dt, axis, mat
     fraction of its friction at 1-200 um/s: 20 of these 64 sand pans and 1 of the 64 fried
     rice pans were at rest after 10 s, and over the last 5 s the field changed by up to 59 um
     (sand) and 138 um (rice), with no spill (MODEL.md s.2.1). Stew, on 0.15 friction, is left
-    out: two of its pools of 2.7-5.5 V_fluid still drain at a few mm/s 10 s in (at rest 18-20
+    out: two of its pools of 3.6-5.6 V_fluid still drain at a few mm/s 10 s in (at rest 18-20
     s in)."""
     pan = Pan.round(radius)
     params = SimParams(sim_dt=sim_dt, max_tilt=math.radians(45.0))
