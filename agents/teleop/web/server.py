@@ -64,6 +64,11 @@ def parse_hello(message) -> dict:
     return {"player": player.strip(), "device": device, **extras}
 
 
+def _join_each(players: list[PlayerSession], timeout: float) -> None:
+    for player in players:
+        player.join(timeout)
+
+
 class TeleopServer:
     """Serves the page; each websocket is one player with their own env and dataset."""
 
@@ -78,6 +83,7 @@ class TeleopServer:
         self.max_players, self.jpeg_quality, self.log = max_players, jpeg_quality, log
         self.names = DatasetNames(record_prefix) if record_prefix is not None else None
         self.players: list[PlayerSession] = []
+        self.stopping: str | None = None  # stop()'s detail once it began
         self._runner: Any = None
         self.url: str | None = None
 
@@ -126,13 +132,22 @@ class TeleopServer:
 
     async def stop(self, timeout: float = 120.0, detail: str = "Ctrl-C") -> None:
         """End every session like Ctrl-C (summary.detail `detail`: the signal that stopped the
-        server), wait (up to `timeout` s) for their datasets, then close."""
+        server), wait for their datasets (saying which are still saving every `timeout` s), then
+        close. From its start, a page that joins is refused. Neither is let go: a session still
+        running when the server exits loses its episodes (its thread dies with the process, and
+        its temporary storage is removed at the exit), while a SIGKILL leaves them to granular-recover."""
+        self.stopping = detail
         for player in self.players:
             player.stop(detail)
         waiting = [p for p in self.players if not p.finished.is_set()]
         if waiting:
             self.log(f"stopping: saving {len(waiting)} player session(s)...")
-        await asyncio.to_thread(lambda: [p.join(timeout) for p in waiting])
+        while waiting:
+            await asyncio.to_thread(_join_each, waiting, timeout)
+            waiting = [p for p in self.players if not p.finished.is_set()]
+            if waiting:
+                self.log(f"stopping: still saving after {timeout:g} s: {', '.join(p.player for p in waiting)} (a "
+                         f"SIGKILL leaves their finished episodes to granular-recover)")
         if self._runner is not None:
             await self._runner.cleanup()
             self._runner = None
@@ -162,6 +177,8 @@ class TeleopServer:
         try:
             first = await ws.receive(timeout=HELLO_TIMEOUT_S)
             hello = parse_hello(json.loads(first.data) if first.type == WSMsgType.TEXT else None)
+            if self.stopping is not None:
+                raise ValueError("the server is stopping (its sessions are being saved); no new session starts")
             if len(self.active_players) >= self.max_players:
                 raise ValueError(f"the server is full ({self.max_players} players); try again later")
         except (ValueError, TypeError, asyncio.TimeoutError) as err:
