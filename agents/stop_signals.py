@@ -9,6 +9,7 @@ import signal
 import stat
 import sys
 import threading
+from collections.abc import Callable
 
 GIVE_UP_SIGNALS = 3  # this many signals before the current step ends abandon the step
 
@@ -69,20 +70,30 @@ class StopSignals:
     until the caller has said where the dataset is and calls release() (scripts/teleop.py): a
     SIGTERM there killed the process before its "saved dataset" line, a Ctrl-C said "nothing
     recorded". They are counted in `after_save`; GIVE_UP_SIGNALS of them (a hung close) end the
-    hold, and the last one then acts as it would have without it."""
+    hold, and the last one then acts as it would have without it.
+
+    on_signal(signum): called by the handler for each signal, for a caller whose main thread does not
+    poll stop_requested but waits in an event loop while others record (granular-serve-teleop): it
+    wakes that loop. Such a caller's code is never the hung step, so no signal raises there before
+    `saved` (a KeyboardInterrupt in the loop would end it before the sessions' saves)."""
 
     SIGNALS = tuple(SIGNAL_NAMES)
 
-    def __init__(self, *, hold_after_save: bool = False):
+    def __init__(self, *, hold_after_save: bool = False, on_signal: Callable[[int], None] | None = None):
+        if on_signal is not None and not callable(on_signal):
+            raise TypeError(f"on_signal must be a callable or None, got {type(on_signal).__name__} {on_signal!r}")
         self.received: list[int] = []
-        self.saving = False
+        self.saving = on_signal is not None  # no give-up raise where the main thread only waits
         self.hold_after_save, self.saved, self.after_save = hold_after_save, False, 0
+        self.on_signal = on_signal
         self._previous: dict = {}
 
     def _handle(self, signum, frame):
         self.received.append(signum)
         if signum == getattr(signal, "SIGHUP", None):  # the terminal is gone: its writes fail from now on
             leave_the_terminal()
+        if self.on_signal is not None:
+            self.on_signal(signum)
         if self.saved:
             self.after_save += 1
             if self.after_save >= GIVE_UP_SIGNALS:

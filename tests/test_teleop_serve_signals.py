@@ -1,4 +1,6 @@
-"""granular-serve-teleop's stop, on a real server process with an aiohttp client as the phone: a page that joins
+"""granular-serve-teleop's stop signals, on a real server process with an aiohttp client as the phone: they are
+agents/stop_signals.py's StopSignals, held as scripts/teleop.py holds them (from the moment the server listens
+until its lines saying where the datasets are, and its event loop's close, are done), and a page that joins
 while the server stops is refused instead of playing on, unsaved, into the exit."""
 
 from __future__ import annotations
@@ -7,10 +9,12 @@ import asyncio
 import json
 import os
 import signal
+import subprocess
+import sys
 import time
 
 import pytest
-from browser_support import serve_teleop_process
+from browser_support import ROOT, serve_teleop_process
 
 aiohttp = pytest.importorskip("aiohttp")
 minari = pytest.importorskip("minari")
@@ -74,3 +78,102 @@ def test_a_page_that_joins_while_the_server_stops_is_refused_not_lost(datasets):
     assert "bob joined" not in out and out.rstrip().endswith("stopped; 1 dataset(s) saved")
     assert minari.load_dataset("test/gather/late-alice-v0").total_episodes == 1
     assert _left_over(datasets) == []
+
+
+def _signalled_server(datasets, at: str, signals: list[str]) -> subprocess.Popen:
+    """serve_teleop in a process that sends itself `signals` (after the SIGTERM the test sends) at `at`: "placed"
+    (a session's dataset is in place, in its thread), "line" (the line saying where it is) or "closed" (the event
+    loop has closed, before the process exits)."""
+    snippet = f"""
+import asyncio, os, signal, sys
+from agents import journal
+from agents.teleop.web import cli
+
+def send():
+    for name in {signals!r}:
+        os.kill(os.getpid(), getattr(signal, name))
+
+if {at!r} == "placed":
+    placed = journal.Journal.dataset_placed
+    journal.Journal.dataset_placed = lambda self: (placed(self), send())
+say = cli.say
+
+def say_then(line):
+    say(line)
+    if {at!r} == "line" and line.startswith("saved test/"):
+        send()
+
+cli.say = say_then
+close = asyncio.unix_events._UnixSelectorEventLoop.close
+
+def close_then(self):
+    close(self)
+    if {at!r} == "closed":
+        send()
+
+asyncio.unix_events._UnixSelectorEventLoop.close = close_then
+sys.exit(cli.main(sys.argv[1:]))
+"""
+    env = dict(os.environ, MINARI_DATASETS_PATH=str(datasets), PYTHONPATH=ROOT)
+    args = ["--http", "--host", "127.0.0.1", "--port", "0", "--episodes", "3", "--countdown", "0", "--record",
+            "test/gather/held", "--no-qr"]
+    return subprocess.Popen([sys.executable, "-c", snippet, *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, env=env)  # fmt: skip
+
+
+def _play_and_stop(server: subprocess.Popen) -> tuple[list[dict], str]:
+    """One phone session of 5 steps, then a SIGTERM: (the page's messages, all the server wrote)."""
+    lines = []
+    for line in server.stdout:
+        lines.append(line)
+        if line.startswith("serving on "):
+            break
+    else:
+        pytest.fail("the server did not start:\n" + "".join(lines))
+    try:
+        got = asyncio.run(_phone(line.split()[-1], "ann", at_steps=lambda: server.send_signal(signal.SIGTERM)))
+        out, _ = server.communicate(timeout=120)
+    finally:
+        if server.poll() is None:
+            server.kill()
+            server.wait()
+    return got, "".join(lines) + out
+
+
+@pytest.mark.parametrize("at, sig", [("placed", "SIGTERM"), ("line", "SIGINT"), ("line", "SIGHUP"),
+                                     ("closed", "SIGTERM"), ("closed", "SIGINT")])
+def test_a_signal_during_or_after_a_sessions_save_waits_for_the_lines_saying_where(datasets, at, sig):
+    """The server's own handlers were the event loop's, removed when the loop closed: a SIGTERM after the last line
+    killed it (status -15 for a stop that saved), a Ctrl-C there was a KeyboardInterrupt traceback, and a signal at
+    the last lines had "still saving the players' datasets" said after "stopped". Now the signals are held from
+    listening to the exit, by the StopSignals scripts/teleop.py holds them with, and change nothing."""
+    server = _signalled_server(datasets, at, [sig])
+    got, out = _play_and_stop(server)
+    assert server.returncode == 0, out  # the stop's status: the first signal's, SIGTERM (a SIGHUP first: 129)
+    assert got[-1]["type"] == "saved" and got[-1]["detail"] == "SIGTERM" and got[-1]["episodes"] == 1
+    assert "saved test/gather/held-ann-v0: 1 episode(s) by ann" in out, out
+    assert out.rstrip().endswith("stopped; 1 dataset(s) saved") and "Traceback" not in out, out
+    assert minari.load_dataset("test/gather/held-ann-v0").total_episodes == 1
+    assert _left_over(datasets) == []
+
+
+def test_three_signals_after_the_save_end_the_hold_as_the_signal_would(datasets):
+    """The hold's escape is teleop.py's: a third signal once the datasets are saved (an exit that hangs) acts."""
+    server = _signalled_server(datasets, "closed", ["SIGTERM"] * 3)
+    got, out = _play_and_stop(server)
+    assert server.returncode == -signal.SIGTERM
+    assert out.rstrip().endswith("stopped; 1 dataset(s) saved"), out  # what was printed before is out
+    assert minari.load_dataset("test/gather/held-ann-v0").total_episodes == 1
+
+
+def test_stop_signals_on_signal_is_checked_and_called_for_each_signal():
+    from agents.record import StopSignals
+
+    with pytest.raises(TypeError, match="on_signal must be a callable or None, got str 'x'"):
+        StopSignals(on_signal="x")
+    seen: list[int] = []
+    with StopSignals(on_signal=seen.append) as signals:
+        for _ in range(4):  # past GIVE_UP_SIGNALS: a caller that only waits is never interrupted
+            signal.raise_signal(signal.SIGTERM)
+    assert seen == [signal.SIGTERM] * 4 and signals.received == seen
+    assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL

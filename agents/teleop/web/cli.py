@@ -7,7 +7,10 @@ Prints the address to open on a phone with a QR code of it. Each page that joins
 --episodes episodes (reset with seed + i) recorded as the Minari dataset
 <record>-<player>-v<n>. Ctrl-C, SIGTERM or SIGHUP (a closed terminal) ends every session like
 a Ctrl-C in scripts/teleop.py: every finished episode is kept, the current one truncated, each
-dataset written before the server exits (status 0; 129 after SIGHUP). Killed outright (SIGKILL,
+dataset written before the server exits (status 0; 129 after SIGHUP), and a page that joins
+meanwhile is refused. Signals during the saves, and after them until the lines saying where the
+datasets are, wait for them (teleop.py's StopSignals; three after the saves end the wait as the
+signal would) and change no exit status. Killed outright (SIGKILL,
 the OOM killer, a power loss), it keeps every finished episode on disk: granular-recover saves
 them. A user error is one line on stderr, status 2.
 """
@@ -16,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import signal
 import sys
 
@@ -131,10 +135,44 @@ def say(line: str) -> None:
 
 
 async def serve(args) -> int:
-    from agents.record import SIGNAL_NAMES, leave_the_terminal, stop_detail
+    """Serve until a stop signal, then save every session. The signals are agents.record.StopSignals',
+    held as scripts/teleop.py holds them (args.signals, released by main once the lines saying where
+    the datasets are, and the event loop's close, are done)."""
+    from agents.record import StopSignals, stop_detail
 
-    from .server import TeleopServer
     from .tls import lan_address
+
+    server, prefix = _server(args)
+    lan = lan_address() if args.host in WILDCARD_HOSTS else None
+    context = _ssl_context(args, [h for h in (lan, args.host) if h and h not in WILDCARD_HOSTS])
+    print(f"loading {ENV_IDS[args.task]}...", flush=True)
+    try:  # a signal before it listens (the warm-up) ends the process as it would have: no session is there yet
+        url = await server.start(args.host, args.port, context)
+    except OSError as err:
+        raise UsageError(f"cannot listen on {args.host}:{args.port}: {err.strerror or err}") from err
+    stopping, loop = asyncio.Event(), asyncio.get_running_loop()
+    # no await from the listening socket's start to here: no page can join before the signals are held
+    args.signals = signals = StopSignals(hold_after_save=True, on_signal=lambda sig: _wake(loop, stopping, signals))
+    with signals:  # SIGHUP too: a closed terminal's default action would lose every session
+        for line in announcement(url, args.host, lan, http=args.http, qr=not args.no_qr, prefix=prefix):
+            say(line)
+        try:
+            await stopping.wait()
+        finally:  # each session's detail names the signal, as scripts/teleop.py's summary does
+            await server.stop(detail=stop_detail(signals.received))
+        signals.saved = True  # from now on, signals only count against the hold until main releases it
+    saved = [(p.player, p.dataset_id, p.summary.episodes) for p in server.players
+             if p.summary is not None and p.summary.episodes and p.dataset_id]
+    for player, dataset_id, episodes in saved:
+        say(f"saved {dataset_id}: {episodes} episode(s) by {player}")
+    say(f"stopped; {len(saved)} dataset(s) saved")
+    received = signals.received
+    return 128 + signal.SIGHUP if received and received[0] == getattr(signal, "SIGHUP", None) else 0
+
+
+def _server(args):
+    """(the TeleopServer of `args`, its dataset prefix), after the note on what a killed recorder left."""
+    from .server import TeleopServer
 
     prefix = None if args.no_record else (args.record or f"granular/{args.task}/web")
     try:
@@ -151,49 +189,32 @@ async def serve(args) -> int:
         note = unsaved_note(PROG)  # a recording of an earlier run that was killed
         if note is not None:
             say(note)
-    lan = lan_address() if args.host in WILDCARD_HOSTS else None
-    context = _ssl_context(args, [h for h in (lan, args.host) if h and h not in WILDCARD_HOSTS])
-    print(f"loading {ENV_IDS[args.task]}...", flush=True)
-    try:
-        url = await server.start(args.host, args.port, context)
-    except OSError as err:
-        raise UsageError(f"cannot listen on {args.host}:{args.port}: {err.strerror or err}") from err
-    for line in announcement(url, args.host, lan, http=args.http, qr=not args.no_qr, prefix=prefix):
-        say(line)
+    return server, prefix
 
-    stopping = asyncio.Event()
-    loop = asyncio.get_running_loop()
-    received: list[int] = []
 
-    def on_signal(sig: int) -> None:
-        if sig == getattr(signal, "SIGHUP", None):  # the terminal is gone: writing to it would raise EIO
-            leave_the_terminal()
-        if stopping.is_set():
+def _wake(loop, stopping: asyncio.Event, signals) -> None:
+    """From the signal handler (agents.record.StopSignals' on_signal): tell the event loop to stop."""
+
+    def stop() -> None:
+        if stopping.is_set() and not signals.saved:
             say("still saving the players' datasets; they are written before the server exits")
-        received.append(sig)
         stopping.set()
 
-    for sig in SIGNAL_NAMES:  # SIGHUP too: a closed terminal's default action would lose every session
-        loop.add_signal_handler(sig, on_signal, sig)
-    try:
-        await stopping.wait()
-    finally:  # each session's detail names the signal, as scripts/teleop.py's summary does
-        await server.stop(detail=stop_detail(received))
-    saved = [(p.player, p.dataset_id, p.summary.episodes) for p in server.players
-             if p.summary is not None and p.summary.episodes and p.dataset_id]
-    for player, dataset_id, episodes in saved:
-        say(f"saved {dataset_id}: {episodes} episode(s) by {player}")
-    say(f"stopped; {len(saved)} dataset(s) saved")
-    return 128 + signal.SIGHUP if received[0] == getattr(signal, "SIGHUP", None) else 0
+    with contextlib.suppress(RuntimeError):  # the loop has closed (the datasets are saved): the hold counts it
+        loop.call_soon_threadsafe(stop)
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    args.signals = None  # agents.record.StopSignals: from listening until the lines saying where the datasets are
     try:
         return asyncio.run(serve(args))
     except UsageError as err:
         print(f"{PROG}: error: {err}", file=sys.stderr)
         return 2
+    finally:
+        if args.signals is not None:
+            args.signals.release()
 
 
 if __name__ == "__main__":
