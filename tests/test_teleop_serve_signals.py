@@ -177,3 +177,33 @@ def test_stop_signals_on_signal_is_checked_and_called_for_each_signal():
             signal.raise_signal(signal.SIGTERM)
     assert seen == [signal.SIGTERM] * 4 and signals.received == seen
     assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL
+
+
+def test_a_session_that_fails_after_playing_is_named_as_saved(datasets, monkeypatch):
+    """An error in a step (here: the frame's JPEG) saves what was played and raises RecordingFailed; the session
+    kept no summary of it, so the server's last lines said "stopped; 0 dataset(s) saved" of a saved dataset."""
+    from browser_support import ServerThread
+
+    from agents.teleop.web import player as player_module
+    from agents.teleop.web.server import TeleopServer
+
+    encode, calls = player_module.encode_jpeg, []
+
+    def failing_on_the_fourth(frame, quality=80):
+        calls.append(1)
+        if len(calls) == 4:
+            raise RuntimeError("no more frames")
+        return encode(frame, quality)
+
+    monkeypatch.setattr(player_module, "encode_jpeg", failing_on_the_fourth)
+    server = TeleopServer(task_id="granular_env/Gather-v1", record_prefix="test/gather/fail", episodes=2,
+                          countdown=0.0, log=lambda line: None)
+    with ServerThread(server) as running:
+        got = asyncio.run(_phone(running.url, "cy", steps=10**9))
+        [session] = server.players
+        assert session.finished.wait(60)
+    assert got[-1]["type"] == "saved" and got[-1]["dataset"] == "test/gather/fail-cy-v0"  # then the error
+    assert isinstance(session.error.__cause__, RuntimeError)
+    assert session.summary.episodes == 1 and session.dataset_id == "test/gather/fail-cy-v0"
+    assert minari.load_dataset("test/gather/fail-cy-v0").total_episodes == 1
+    assert _left_over(datasets) == []

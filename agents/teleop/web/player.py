@@ -29,7 +29,7 @@ import numpy as np
 from ..control import DeviceDisconnected
 from ..wiimote import WiimotePolicy
 from .devices import PHONE_BUTTONS, PhoneBackend, RelayedHidDevice, WebHidBackend
-from .recording import NothingRecorded, StopRequested, record_player
+from .recording import NothingRecorded, RecordingFailed, StopRequested, record_player
 
 DEVICES = ("phone", "webhid")
 SESSION_BUTTONS = ("end", "finish")  # handled by the session for either device
@@ -188,20 +188,15 @@ class PlayerSession:
             self.send({"type": "ready", "player": self.player, "device": self.device, "dataset": self.dataset_id,
                        "episodes": self.episodes, "control_hz": round(1.0 / core.ctrl_dt, 3),
                        "device_info": self.device_info})
-            dataset, self.summary = record_player(
-                self.env, self.policy, self.dataset_id, episodes=self.episodes, seed=self.seed, device=self.device,
-                player=self.player, device_info=self.device_info, on_step=self._on_step,
-                before_episode=self._before_episode)
-            if dataset is not None and self.summary.dataset_id != self.dataset_id:
-                self.log(f"{self.player}: {self.dataset_id} was saved by another server meanwhile; it is kept, "
-                         f"and this session is saved as {self.summary.dataset_id}")
-                self.dataset_id = self.summary.dataset_id
-            saved = self.dataset_id if dataset is not None else None
-            self.send({"type": "saved", "dataset": saved, "episodes": self.summary.episodes,
-                       "steps": int(sum(self.summary.lengths)), "returns": self.summary.returns,
-                       "ended_by": self.summary.ended_by, "detail": self.summary.detail})
-            self.log(f"{self.player} ({self.device}): {self.summary.episodes} episode(s), ended by "
-                     f"{self.summary.ended_by}" + (f"; saved {saved}" if saved else ""))
+            try:
+                dataset, summary = record_player(
+                    self.env, self.policy, self.dataset_id, episodes=self.episodes, seed=self.seed,
+                    device=self.device, player=self.player, device_info=self.device_info, on_step=self._on_step,
+                    before_episode=self._before_episode)
+            except RecordingFailed as err:  # what was played is saved: the server's last lines name it too
+                self._recorded(err.dataset, err.summary)
+                raise
+            self._recorded(dataset, summary)
         except NothingRecorded as err:
             self.send({"type": "saved", "dataset": None, "episodes": 0, "steps": 0, "detail": str(err)})
             self.log(f"{self.player} ({self.device}): {err}")
@@ -219,6 +214,21 @@ class PlayerSession:
             gc.collect()
             self.finished.set()
             self.send(None)
+
+    def _recorded(self, dataset, summary) -> None:
+        """The recording is over (`dataset`: the saved MinariDataset, None when only playing):
+        keep its summary and tell the page and the terminal where it is."""
+        self.summary = summary
+        if dataset is not None and summary.dataset_id != self.dataset_id:
+            self.log(f"{self.player}: {self.dataset_id} was saved by another server meanwhile; it is kept, "
+                     f"and this session is saved as {summary.dataset_id}")
+            self.dataset_id = summary.dataset_id
+        saved = self.dataset_id if dataset is not None else None
+        self.send({"type": "saved", "dataset": saved, "episodes": summary.episodes,
+                   "steps": int(sum(summary.lengths)), "returns": summary.returns,
+                   "ended_by": summary.ended_by, "detail": summary.detail})
+        self.log(f"{self.player} ({self.device}): {summary.episodes} episode(s), ended by "
+                 f"{summary.ended_by}" + (f"; saved {saved}" if saved else ""))
 
     def _before_episode(self, episode: int) -> None:
         if self._finish:

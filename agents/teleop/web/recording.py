@@ -17,9 +17,16 @@ import re
 import threading
 
 from agents.datasets import DatasetsRootError
-from agents.record import NothingRecorded, StopRequested, check_dataset_id, dataset_exists, record_episodes
+from agents.record import (
+    NothingRecorded,
+    RecordingFailed,
+    StopRequested,
+    check_dataset_id,
+    dataset_exists,
+    record_episodes,
+)
 
-__all__ = ["DatasetNames", "NothingRecorded", "StopRequested", "player_slug", "record_player"]
+__all__ = ["DatasetNames", "NothingRecorded", "RecordingFailed", "StopRequested", "player_slug", "record_player"]
 
 MAX_PLAYER_NAME = 40
 
