@@ -30,12 +30,23 @@ JOURNAL_PREFIX = ".unsaved-"
 JOURNAL_SUFFIX = ".json"
 FORMAT = "granular-env unsaved recording 1"
 DATA_FILE = "main_data.hdf5"
+PARTIAL_SUFFIX = ".partial"  # a journal's copy being written, before it takes the journal's name
 
 
 def journal_path(storage: str) -> str:
     """The journal of the recording whose temporary storage folder is `storage`."""
     root, name = os.path.split(os.path.abspath(storage))
     return os.path.join(root, f"{JOURNAL_PREFIX}{name}{JOURNAL_SUFFIX}")
+
+
+def partials(path: str) -> list[str]:
+    """The unfinished copies of the journal at `path` beside it: what a kill inside `_write_locked` leaves."""
+    folder, name = os.path.split(os.path.abspath(path))
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        return []
+    return sorted(os.path.join(folder, n) for n in names if n.startswith(f"{name}.") and n.endswith(PARTIAL_SUFFIX))
 
 
 def _fsync(path: str, *, folder: bool = False) -> None:
@@ -55,7 +66,7 @@ def _fsync(path: str, *, folder: bool = False) -> None:
 def _write_locked(path: str, content: dict) -> int:
     """Write `content` as JSON to `path` through a new file, locked before it takes the name (the
     name never shows a half-written or unlocked journal); returns its fd, which holds the lock."""
-    partial = f"{path}.{os.getpid()}-{threading.get_ident()}.partial"
+    partial = f"{path}.{os.getpid()}-{threading.get_ident()}{PARTIAL_SUFFIX}"
     fd = os.open(partial, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o644)
     try:
         if fcntl is not None:

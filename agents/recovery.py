@@ -18,6 +18,7 @@ empty), is not needed.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import pathlib
@@ -27,13 +28,14 @@ from typing import Any
 
 from agents import dataset_save
 from agents.datasets import RECORDING_KEY, _minari, dataset_path, datasets_root, jsonable
-from agents.journal import DATA_FILE, FORMAT, _remove
+from agents.journal import DATA_FILE, FORMAT, _remove, partials
 from agents.recovery_folders import (
     Recovery,
     _beside,
     _metadata,
     _recovery_staging,
     journals,
+    remove_if_empty,
     unjournaled,
 )
 
@@ -226,11 +228,18 @@ def _source(path: str, content: dict) -> str | None:
 
 
 def _discard(path: str, content: dict) -> None:
-    """Remove the temporary storage and staging folders the journal names (and its recovery's), then the
-    journal: a kill in between leaves the journal, and the next recovery finishes the job."""
+    """Remove the temporary storage and staging folders the journal names (and its recovery's), its unfinished
+    copies, then the journal: a kill in between leaves the journal, and the next recovery finishes the job."""
     for folder in (_beside(path, content.get("staging")), _beside(path, content["storage"]), _recovery_staging(path)):
         if folder is not None:
             shutil.rmtree(folder, ignore_errors=True)
+    for copy in partials(path):  # what a kill while the journal was rewritten left: the journal's copies,
+        with contextlib.suppress(OSError, ValueError, AttributeError, TypeError):  # and the staging one names,
+            with open(copy, "rb") as f:  # made by then but not yet named by the journal: empty, or it stays
+                staging = _beside(path, json.loads(f.read()).get("staging"))
+            if staging is not None:
+                remove_if_empty(staging)
+        _remove(copy)
     _remove(path)
 
 

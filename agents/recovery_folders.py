@@ -8,11 +8,13 @@ import contextlib
 import json
 import os
 import re
+import shlex
+from collections.abc import Collection
 from dataclasses import dataclass
 
 from agents import dataset_save
 from agents.datasets import RECORDING_KEY, datasets_root
-from agents.journal import DATA_FILE, JOURNAL_PREFIX, JOURNAL_SUFFIX
+from agents.journal import DATA_FILE, JOURNAL_PREFIX, JOURNAL_SUFFIX, PARTIAL_SUFFIX, partials
 
 TMP_NAME = re.compile(r"tmp[a-z0-9_]{8}")  # tempfile's names: a Minari DataCollector's temporary storage
 RECOVERY_STAGING = dataset_save.STAGING_PREFIX + "recovery-"  # + the storage's name: a recovery's staging folder
@@ -24,7 +26,8 @@ class Recovery:
 
     journal: str
     status: str  # "recovered", "unsaved" (found, with dry_run), "saved" (found placed, with dry_run), "recording"
-    # (left alone), "empty", "failed", "unjournaled" (a folder with episodes that no journal names: only listed)
+    # (left alone), "empty", "failed", "unjournaled" (a folder with episodes that no journal names: only listed),
+    # "leftover" (what a kill inside a save left that holds nothing: only listed, with its removal command)
     dataset_id: str | None = None  # the dataset it was recorded for
     saved_as: str | None = None  # where the episodes are now (a later version when that id was taken)
     episodes: int = 0
@@ -37,6 +40,8 @@ class Recovery:
             return f"recovered {what}: {self.episodes} episode(s){f' ({self.detail})' if self.detail else taken}"
         if self.status == "unjournaled":
             return f"no journal for {self.journal}: {self.detail}"
+        if self.status == "leftover":
+            return f"left over {self.journal}: {self.detail}"
         if self.status == "saved":
             return f"saved {what} as {self.saved_as!r}: {self.episodes} episode(s), {self.detail}"
         if self.status == "unsaved":
@@ -59,14 +64,10 @@ def unjournaled(root: str | None = None) -> list[Recovery]:
     hold episodes but that no journal names: left by a recorder from before journals (or by a save of one that
     failed), or by another program's Minari DataCollector, running or killed. Only listed, never touched: nothing
     says which dataset the episodes were for, nor whether their writer is gone (the storage file is not even
-    opened: a reader's lock would fail a live writer). The counts are their metadata.json's."""
+    opened: a reader's lock would fail a live writer). The counts are their metadata.json's. Then what a kill
+    inside a save left that holds nothing (`leftovers`), "leftover"."""
     root = os.path.abspath(datasets_root() if root is None else root)
-    named = set()
-    for path in journals(root):
-        named |= {os.path.join(root, _storage_name(path)), _recovery_staging(path)}
-        with contextlib.suppress(OSError, ValueError, AttributeError, TypeError):
-            with open(path, "rb") as f:
-                named.add(_beside(path, json.loads(f.read()).get("staging")) or path)
+    named = _named(root)
     found = []
     for name in sorted(os.listdir(root)) if os.path.isdir(root) else []:
         folder = os.path.join(root, name)
@@ -77,7 +78,64 @@ def unjournaled(root: str | None = None) -> list[Recovery]:
         elif name.startswith(dataset_save.STAGING_PREFIX) and os.path.isfile(os.path.join(folder, "dataset", "data",
                                                                                           DATA_FILE)):
             found.append(_unjournaled_staging(folder))
+    return found + leftovers(root, named)
+
+
+def _named(root: str) -> set[str]:
+    """The folders the journals in `root` name (and those their unfinished copies name: a recorder writes one
+    before it takes the journal's name), with the journals themselves."""
+    named = set()
+    for path in journals(root):
+        named |= {path, os.path.join(root, _storage_name(path)), _recovery_staging(path)}
+        for copy in [path, *partials(path)]:
+            with contextlib.suppress(OSError, ValueError, AttributeError, TypeError):
+                with open(copy, "rb") as f:
+                    named.add(_beside(path, json.loads(f.read()).get("staging")) or path)
+    return named
+
+
+def leftovers(root: str, named: Collection[str] = ()) -> list[Recovery]:
+    """What a kill inside a save (or a recovery) leaves in `root` that holds no episode, and no journal names
+    (`named`): a temporary storage or staging folder with nothing but empty folders in it (a kill between the
+    save's making it and its moving the episodes in, or after the dataset was in place, before the folders
+    went), and a journal's unfinished copy whose journal is gone. Only listed, with the command that removes
+    it: rmdir, which removes nothing but empty folders; the copy holds no episode."""
+    found = []
+    for name in sorted(os.listdir(root)) if os.path.isdir(root) else []:
+        path = os.path.join(root, name)
+        if path in named:
+            continue
+        if (TMP_NAME.fullmatch(name) or name.startswith(dataset_save.STAGING_PREFIX)) and os.path.isdir(path):
+            empty = _empty_folders(path)
+            if empty is not None:
+                found.append(Recovery(path, "leftover", detail=(
+                    f"empty (no file in it), left by a save or a recovery killed before it removed it; remove it "
+                    f"with: rmdir {' '.join(shlex.quote(folder) for folder in empty)}")))
+        elif name.startswith(JOURNAL_PREFIX) and name.endswith(PARTIAL_SUFFIX) and os.path.isfile(path):
+            journal = name[: name.find(JOURNAL_SUFFIX + ".") + len(JOURNAL_SUFFIX)]
+            if not os.path.lexists(os.path.join(root, journal)):
+                found.append(Recovery(path, "leftover", detail=(
+                    f"an unfinished copy of the journal {journal}, left by a kill while it was written; that journal "
+                    f"is gone and no episode is in the copy; remove it with: rm {shlex.quote(path)}")))
     return found
+
+
+def remove_if_empty(folder: str) -> None:
+    """Remove `folder` when nothing but empty folders is in it (rmdir: nothing else can go)."""
+    for empty in _empty_folders(folder) or ():
+        with contextlib.suppress(OSError):
+            os.rmdir(empty)
+
+
+def _empty_folders(folder: str) -> list[str] | None:
+    """`folder` and the folders in it, deepest first (rmdir's order), when nothing else is in it; else None."""
+    found: list[str] = []
+    failed: list[OSError] = []
+    for where, folders, files in os.walk(folder, topdown=False, onerror=failed.append):
+        if files or any(os.path.islink(os.path.join(where, f)) for f in folders):
+            return None
+        found.append(where)
+    return None if failed else found
 
 
 def _metadata(folder: str) -> dict | None:

@@ -13,7 +13,9 @@ recording), and removes the journal and the temporary files only once the datase
 A recording still running is left alone (it holds a lock on its journal; without file locks, as on
 Windows, this saves only with --nothing-records, and exits 2 without); the episode in progress is
 lost. Folders with episodes that no journal names (a recorder's from before journals, another
-program's Minari DataCollector) are listed, "no journal for <folder>: ...", and left as they are.
+program's Minari DataCollector) are listed, "no journal for <folder>: ...", and left as they are;
+so is what a kill inside a save left that holds nothing (an empty tmpXXXXXXXX/ or .recording-*/
+folder, a journal's unfinished copy), "left over <path>: ...", with the rmdir (or rm) that removes it.
 Exit status 0, 1 when a recording could not be saved (it is kept as it was, and named), or 2.
 """
 

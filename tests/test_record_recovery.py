@@ -126,6 +126,16 @@ def killed_recording(datasets, *, kill_at: str, episodes: int = 5, overwrite: bo
         if {kill_at!r} == "placed":  # the dataset is in place, the journal not yet removed
             from agents import journal
             journal.Journal.dataset_placed = die
+        if {kill_at!r} == "staging made":  # the save made its staging folder; the journal does not name it yet
+            dataset_save._drop_a_stored_buffer = die
+        if {kill_at!r} == "journal rewrite":  # the journal's copy that names the staging folder, before its rename
+            from agents import journal
+            saving_to = journal.Journal.saving_to
+            journal.Journal.saving_to = lambda self, staging: (setattr(os, "replace", die), saving_to(self, staging))
+        if {kill_at!r} == "in place":  # the dataset is in place and the journal gone, its folders not yet
+            from agents import journal
+            placed = journal.Journal.dataset_placed
+            journal.Journal.dataset_placed = lambda self: (placed(self), die())
         record_episodes(gym.make("granular_env/Gather-v1"), WiimotePolicy(ReplayBackend({FIXTURE!r})),
                         "test/gather/k-v0", episodes={episodes}, seed=3, device="replay", player="pat",
                         overwrite={overwrite}, on_step=on_step)
@@ -143,6 +153,41 @@ def test_a_kill_during_the_save_is_recovered_from_where_the_episodes_were(datase
     dataset = assert_replays("test/gather/k-v0", 3)
     assert recording_metadata(dataset)["seeds"] == [3, 4, 5] and recording_metadata(dataset)["ended_by"] == "killed"
     assert left_in(datasets) == []
+
+
+@pytest.mark.parametrize("kill_at", ["staging made", "journal rewrite", "in place"])
+def test_what_a_kill_inside_the_save_leaves_is_recovered_or_listed_with_its_removal(datasets, kill_at):
+    """A SIGKILL inside a normal save left empty folders (its staging folder, the emptied temporary storage) and a
+    journal's unfinished copy that granular-recover neither removed nor listed: --list said "nothing to recover"
+    beside them. Now a recovery removes the copies of the journal it saves (and the empty staging folder a copy
+    names), and what is left and holds no file is listed with the rmdir (or, for a copy, the rm) that removes it."""
+    assert killed_recording(datasets, kill_at=kill_at, episodes=2) == -signal.SIGKILL
+    before = granular_recover(datasets, "--list").stdout
+    done = granular_recover(datasets)
+    assert done.returncode == 0, done.stderr
+    assert ("recovered 'test/gather/k-v0': 2 episode(s)" in done.stdout) == (kill_at != "in place")
+    left = [line for line in done.stdout.splitlines() if line.startswith("left over ")]
+    assert len(left) == {"staging made": 1, "journal rewrite": 0, "in place": 2}[kill_at], done.stdout
+    assert all(line in before for line in left)  # --list names them too, before the recovery
+    for line in left:
+        command = line.split("; remove it with: ")[1]
+        assert command.startswith("rmdir ")  # nothing but empty folders can go
+        subprocess.run(command, shell=True, check=True)
+    assert left_in(datasets) == []
+    assert_replays("test/gather/k-v0", 2)
+    assert granular_recover(datasets, "--list").stdout == f"nothing to recover in {datasets}\n"
+
+
+def test_an_unfinished_journal_copy_without_its_journal_is_listed_with_its_removal(datasets):
+    """A kill while a journal is first written leaves its copy and no journal (nothing recorded yet)."""
+    copy = datasets / ".unsaved-tmpabcdefgh.json.123-456.partial"
+    datasets.mkdir()
+    copy.write_text("{")
+    [found] = recovery.recover_all(dry_run=True)
+    assert found.line() == (f"left over {copy}: an unfinished copy of the journal .unsaved-tmpabcdefgh.json, left by "
+                            f"a kill while it was written; that journal is gone and no episode is in the copy; remove "
+                            f"it with: rm {copy}")
+    assert recovery.unsaved_note("teleop.py") is None  # nothing recorded waits
 
 
 def test_what_a_kill_while_minari_stores_an_episode_leaves_is_recovered_up_to_that_episode(datasets):
@@ -310,7 +355,7 @@ def test_folders_with_episodes_that_no_journal_names_are_listed_and_never_touche
     os.remove(journal)  # as a recorder from before journals left it
     assert killed_recording(datasets, kill_at="staged", episodes=1) == -signal.SIGKILL
     [journal] = recovery.journals()
-    staging = json.load(open(journal))["staging"]
+    staging, emptied = (json.load(open(journal))[key] for key in ("staging", "storage"))  # emptied by the save
     os.remove(journal)
     before = {folder: sorted(os.listdir(folder)) for folder in (storage, staging)}
 
@@ -318,6 +363,8 @@ def test_folders_with_episodes_that_no_journal_names_are_listed_and_never_touche
         done = granular_recover(datasets, *args)
         assert done.returncode == 0, done.stderr
         lines = sorted(done.stdout.splitlines())
+        assert lines.pop(0) == (f"left over {emptied}: empty (no file in it), left by a save or a recovery killed "
+                                f"before it removed it; remove it with: rmdir {emptied}")
         assert len(lines) == 2, done.stdout
         assert lines[0].startswith(f"no journal for {staging}: a complete dataset 'test/gather/k-v0' of 1 episode(s)")
         assert lines[1].startswith(f"no journal for {storage}: 2 episode(s) by its metadata.json, in Minari's "
