@@ -50,6 +50,7 @@ KILLED_RECOVERY = "by a granular-recover killed before it removed the journal"
 NO_LOCKS = "no file locks here (no fcntl, as on Windows)"
 NOTHING_RECORDS = "--nothing-records"  # granular-recover's word, where there are no locks, that no recorder runs
 RECOVER_COMMAND = "granular-recover (python scripts/recover.py)"
+LIST_COMMAND = "granular-recover --list (python scripts/recover.py --list)"
 
 
 class NoFileLocks(RuntimeError):
@@ -74,14 +75,22 @@ def _check_locks(dry_run: bool, nothing_records: bool) -> None:
 
 def unsaved_note(prog: str) -> str | None:
     """One line for a recorder's start: the recordings a killed recorder left here, and the command
-    that saves them; None when there are none."""
-    left = [r for r in recover_all(dry_run=True) if r.status in ("unsaved", "failed")]
-    if not left:
-        return None
-    names = ", ".join(repr(r.dataset_id) for r in left[:3]) + (" ..." if len(left) > 3 else "")
-    unsure = "" if fcntl is not None else f" ({NO_LOCKS}: some may be recordings still running)"
-    return (f"{prog}: note: {len(left)} recording(s) stopped without saving (a killed process) are in "
-            f"{datasets_root()}: {names}{unsure}; save them with {RECOVER_COMMAND}")
+    that saves them, and the folders with episodes that no journal names (`unjournaled`: granular-recover
+    --list says what they hold); None when there are neither."""
+    found = recover_all(dry_run=True)
+    left = [r for r in found if r.status in ("unsaved", "failed")]
+    loose = [r for r in found if r.status == "unjournaled"]
+    parts = []
+    if left:
+        names = ", ".join(repr(r.dataset_id) for r in left[:3]) + (" ..." if len(left) > 3 else "")
+        unsure = "" if fcntl is not None else f" ({NO_LOCKS}: some may be recordings still running)"
+        parts.append(f"{len(left)} recording(s) stopped without saving (a killed process) are in {datasets_root()}: "
+                     f"{names}{unsure}; save them with {RECOVER_COMMAND}")
+    if loose:
+        parts.append(f"{len(loose)} folder(s){'' if left else f' in {datasets_root()}'} hold episodes that no journal "
+                     f"names (a tmpXXXXXXXX/ of an older recorder, a .recording-*/ a failed save kept), which granular-"
+                     f"recover lists but does not save: see them with {LIST_COMMAND}")
+    return f"{prog}: note: " + "; and ".join(parts) if parts else None
 
 
 def recover(path: str, *, dry_run: bool = False, nothing_records: bool = False) -> Recovery:

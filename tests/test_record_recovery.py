@@ -376,6 +376,40 @@ def test_folders_with_episodes_that_no_journal_names_are_listed_and_never_touche
     assert granular_recover(datasets).stdout.startswith(f"no journal for {storage}: 2 episode(s)")
 
 
+def test_the_start_up_note_names_the_folders_no_journal_names_too(datasets):
+    """teleop.py --record and serve_teleop said nothing at their start of a tmpXXXXXXXX/ with episodes that no
+    journal names (granular-recover --list lists it): with a killed recording beside it, the note named only that
+    one. Now the one line counts those folders too, with the command that lists them."""
+    assert killed_recording(datasets, kill_at="episode 3") == -signal.SIGKILL
+    [journal] = recovery.journals()
+    os.remove(journal)  # as a recorder from before journals left it
+    teleop = [sys.executable, os.path.join(SCRIPTS, "teleop.py"), "--device", f"replay:{FIXTURE}", "--headless",
+              "--episodes", "1", "--record"]
+    done = subprocess.run([*teleop, "test/gather/n-v0"], capture_output=True, text=True, env=environment(datasets),
+                          timeout=300)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert f"teleop.py: note: 1 folder(s) in {datasets} hold episodes that no journal names (a tmpXXXXXXXX/ of an " \
+           "older recorder, a .recording-*/ a failed save kept), which granular-recover lists but does not save: " \
+           "see them with granular-recover --list (python scripts/recover.py --list)\n" in done.stderr
+    assert killed_recording(datasets, kill_at="episode 3") == -signal.SIGKILL
+    server = subprocess.Popen([sys.executable, os.path.join(SCRIPTS, "serve_teleop.py"), "--http", "--host",
+                               "127.0.0.1", "--port", "0", "--record", "test/gather/web", "--no-qr"],
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=environment(datasets))
+    out = []
+    try:
+        for line in server.stdout:
+            out.append(line)
+            if line.startswith("serving on "):
+                server.terminate()  # no one played: it stops at once
+    finally:
+        server.wait(timeout=120)
+    [note] = [line for line in out if "note:" in line]
+    assert note.startswith(f"serve_teleop: note: 1 recording(s) stopped without saving (a killed process) are in "
+                           f"{datasets}: 'test/gather/k-v0'; save them with granular-recover (python "
+                           f"scripts/recover.py); and 1 folder(s) hold episodes that no journal names (a tmpXXXXXXXX/")
+    assert note.endswith("see them with granular-recover --list (python scripts/recover.py --list)\n")
+
+
 def test_without_file_locks_granular_recover_saves_only_when_told_nothing_records(datasets):
     """Without fcntl (Windows) a recording still running looked like a killed one: granular-recover took its
     episodes and removed its files while it played. Now it refuses, says why and what to do; --list still works,
