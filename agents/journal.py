@@ -8,7 +8,9 @@ recording's journal: the dataset id, what the save would write as metadata (the 
 env spec too), and where the episodes are (the save's staging folder as well, once the save
 began). The recording process holds a lock on the journal (flock) for as long as it runs; the
 save removes it the moment the dataset is in place, and a failed save that kept the episodes
-leaves it, unlocked.
+leaves it, unlocked. Without locks (no fcntl: Windows) the journal is open only while it is
+written, and closed before it takes its name: Windows renames no file that is open, nor onto
+one, and removes none.
 """
 
 from __future__ import annotations
@@ -63,32 +65,44 @@ def _fsync(path: str, *, folder: bool = False) -> None:
             raise
 
 
-def _write_locked(path: str, content: dict) -> int:
+def _write_locked(path: str, content: dict) -> int | None:
     """Write `content` as JSON to `path` through a new file, locked before it takes the name (the
-    name never shows a half-written or unlocked journal); returns its fd, which holds the lock."""
+    name never shows a half-written or unlocked journal); returns its fd, which holds the lock.
+    Without locks (no fcntl: Windows) no fd is held (None): the file is closed, once flushed to the
+    disk, before it takes the name, for Windows renames no open file, nor onto one (a journal is
+    never open on our side there when it is replaced or removed)."""
     partial = f"{path}.{os.getpid()}-{threading.get_ident()}{PARTIAL_SUFFIX}"
-    fd = os.open(partial, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o644)
+    fd = os.open(partial, os.O_RDWR | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o644)
+    held: int | None = fd
     try:
         if fcntl is not None:
             fcntl.flock(fd, fcntl.LOCK_EX)
         data = json.dumps(content, indent=1).encode()
         while data:
             data = data[os.write(fd, data) :]
-        os.fsync(fd)
+        os.fsync(fd)  # on the disk before it takes the name
+        if fcntl is None:
+            held = None
+            os.close(fd)
         os.replace(partial, path)
     except BaseException:
-        os.close(fd)
+        _close(held)
         with contextlib.suppress(OSError):
             os.remove(partial)
         raise
     _fsync(os.path.dirname(path), folder=True)
-    return fd
+    return held
+
+
+def _close(fd: int | None) -> None:
+    if fd is not None:
+        os.close(fd)
 
 
 class Journal:
     """The journal of one recording in progress (see the module doc)."""
 
-    def __init__(self, path: str, content: dict, fd: int, about: dict | None = None):
+    def __init__(self, path: str, content: dict, fd: int | None, about: dict | None = None):
         self.path, self.content, self._fd = path, content, fd
         self._about = about  # record_episodes' own: a phone's calibration changes as it plays
         self.placed = False  # the dataset is in place: the journal is gone
@@ -126,8 +140,8 @@ class Journal:
         self._rewrite()
 
     def _rewrite(self) -> None:
-        fd = _write_locked(self.path, self.content)
-        os.close(self._fd)
+        fd = _write_locked(self.path, self.content)  # the old one's lock holds until the new one has the name
+        _close(self._fd)
         self._fd = fd
 
     def dataset_placed(self) -> None:
@@ -139,8 +153,9 @@ class Journal:
         """The recording is over: the journal goes unless a failed save kept the episodes; the
         lock is released."""
         if not (self.placed or self.kept):
-            _remove(self.path)
-        os.close(self._fd)
+            _remove(self.path)  # still locked: no recovery takes it between the unlock and the removal
+        _close(self._fd)
+        self._fd = None
 
 
 def _remove(path: str) -> None:

@@ -116,6 +116,9 @@ def recover(path: str, *, dry_run: bool = False, nothing_records: bool = False) 
             content = _read(f, path)
         except ValueError as err:
             return Recovery(path, "failed", detail=f"{err}; left as it is")
+        if fcntl is not None:  # under the lock
+            found = _recover_locked(path, content, dry_run)
+    if fcntl is None:  # no lock to hold, and Windows removes no file that is open here (the journal, at the end)
         found = _recover_locked(path, content, dry_run)
     if fcntl is None and found.status == "unsaved":
         found.detail += f" ({NO_LOCKS}: it may be a recording still running)"

@@ -455,6 +455,64 @@ def test_without_file_locks_a_recording_still_running_is_not_taken(datasets, mon
     assert dataset.total_episodes == 2 and recovery.journals() == [] and left_in(datasets) == []
 
 
+class WindowsLikeOS:
+    """The os module, but its replace and remove refuse a file this process has open, as Windows does (Python
+    opens files there without FILE_SHARE_DELETE): for the journal's module, which would not run there otherwise."""
+
+    def __getattr__(self, name):
+        return getattr(os, name)
+
+    @staticmethod
+    def _refuse_open(*paths: str) -> None:
+        for path in paths:
+            if os.path.exists(path) and any(os.path.samefile(path, f"/proc/self/fd/{fd}")
+                                            for fd in os.listdir("/proc/self/fd") if _is_file(f"/proc/self/fd/{fd}")):
+                raise PermissionError(13, "The process cannot access the file because it is being used by another "
+                                          "process", path)
+
+    def replace(self, src, dst):
+        self._refuse_open(src, dst)
+        os.replace(src, dst)
+
+    def remove(self, path):
+        self._refuse_open(path)
+        os.remove(path)
+
+
+def _is_file(path: str) -> bool:
+    try:
+        return os.path.isfile(path)
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/fd"), reason="tells the open files by /proc/self/fd")
+def test_without_file_locks_no_journal_is_renamed_replaced_or_removed_while_it_is_open(datasets, tmp_path,
+                                                                                       monkeypatch):
+    """Windows renames no file that is open, nor onto one, and removes none. The journal's new copy took its name
+    while open, onto the old journal, open too, and both were removed while open: there every recording with a
+    dataset id failed at its start (PermissionError from Journal.start), and a recovery left its journal (the
+    removal's error is ignored), to be found again by every later one. Without locks (no fcntl: Windows) the
+    journal is now open only while it is written, closed (flushed to the disk first) before it takes its name."""
+    from agents import journal
+
+    fake = WindowsLikeOS()
+    held = tmp_path / "held"
+    held.write_text("x")
+    with open(held), pytest.raises(PermissionError):  # the stand-in refuses as Windows does
+        fake.replace(str(tmp_path / "held"), str(tmp_path / "other"))
+    monkeypatch.setattr(journal, "os", fake)
+    monkeypatch.setattr(journal, "fcntl", None)
+    monkeypatch.setattr(recovery, "fcntl", None)
+    dataset, _ = record_episodes(gym.make("granular_env/Gather-v1"), WiimotePolicy(ReplayBackend(FIXTURE)),
+                                 "test/gather/win-v0", episodes=2)  # the save rewrites the journal, then removes it
+    assert dataset.total_episodes == 2 and recovery.journals() == [] and left_in(datasets) == []
+    assert killed_recording(datasets, kill_at="episode 3", fcntl=False) == -signal.SIGKILL
+    [found] = recovery.recover_all(nothing_records=True)
+    assert (found.status, found.saved_as, found.episodes) == ("recovered", "test/gather/k-v0", 2)
+    assert recovery.journals() == [] and left_in(datasets) == []
+
+
 def test_a_datasets_folder_moved_since_the_kill_is_recovered_where_it_is_now(datasets, tmp_path, monkeypatch):
     """The journal names its folders by absolute path: once the datasets folder was moved (or reached through
     another path, a symlink), granular-recover found "no episode left to save" there and deleted the journal,
