@@ -53,9 +53,10 @@ def partials(path: str) -> list[str]:
 
 def _fsync(path: str, *, folder: bool = False) -> None:
     """Flush a file (or a folder's entries) to the disk. A folder that cannot be (Windows, some
-    file systems) is skipped; a file that cannot is an error (the disk fails)."""
+    file systems) is skipped; a file that cannot is an error (the disk fails). A file is opened
+    for writing: Windows flushes none through a read-only handle (FlushFileBuffers, EBADF)."""
     try:
-        fd = os.open(path, os.O_RDONLY)
+        fd = os.open(path, os.O_RDONLY if folder else os.O_RDWR | getattr(os, "O_BINARY", 0))
         try:
             os.fsync(fd)
         finally:

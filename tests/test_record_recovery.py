@@ -457,7 +457,8 @@ def test_without_file_locks_a_recording_still_running_is_not_taken(datasets, mon
 
 class WindowsLikeOS:
     """The os module, but its replace and remove refuse a file this process has open, as Windows does (Python
-    opens files there without FILE_SHARE_DELETE): for the journal's module, which would not run there otherwise."""
+    opens files there without FILE_SHARE_DELETE), and its fsync a read-only file (Windows' _commit: EBADF): for
+    the journal's module, which would not run there otherwise."""
 
     def __getattr__(self, name):
         return getattr(os, name)
@@ -478,6 +479,15 @@ class WindowsLikeOS:
         self._refuse_open(path)
         os.remove(path)
 
+    @staticmethod
+    def fsync(fd):  # FlushFileBuffers needs a handle that may write
+        import fcntl
+        import stat
+
+        if stat.S_ISREG(os.fstat(fd).st_mode) and fcntl.fcntl(fd, fcntl.F_GETFL) & os.O_ACCMODE == os.O_RDONLY:
+            raise OSError(9, "Bad file descriptor")
+        os.fsync(fd)
+
 
 def _is_file(path: str) -> bool:
     try:
@@ -493,7 +503,9 @@ def test_without_file_locks_no_journal_is_renamed_replaced_or_removed_while_it_i
     while open, onto the old journal, open too, and both were removed while open: there every recording with a
     dataset id failed at its start (PermissionError from Journal.start), and a recovery left its journal (the
     removal's error is ignored), to be found again by every later one. Without locks (no fcntl: Windows) the
-    journal is now open only while it is written, closed (flushed to the disk first) before it takes its name."""
+    journal is now open only while it is written, closed (flushed to the disk first) before it takes its name.
+    And each episode's flush to the disk opened the storage file read-only, which Windows does not flush (EBADF):
+    the recording stopped at the end of its first episode there."""
     from agents import journal
 
     fake = WindowsLikeOS()
