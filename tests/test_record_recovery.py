@@ -126,6 +126,16 @@ def killed_recording(datasets, *, kill_at: str, episodes: int = 5, overwrite: bo
         if {kill_at!r} == "placed":  # the dataset is in place, the journal not yet removed
             from agents import journal
             journal.Journal.dataset_placed = die
+        if {kill_at!r} == "staging made":  # the save made its staging folder; the journal does not name it yet
+            dataset_save._drop_a_stored_buffer = die
+        if {kill_at!r} == "journal rewrite":  # the journal's copy that names the staging folder, before its rename
+            from agents import journal
+            saving_to = journal.Journal.saving_to
+            journal.Journal.saving_to = lambda self, staging: (setattr(os, "replace", die), saving_to(self, staging))
+        if {kill_at!r} == "in place":  # the dataset is in place and the journal gone, its folders not yet
+            from agents import journal
+            placed = journal.Journal.dataset_placed
+            journal.Journal.dataset_placed = lambda self: (placed(self), die())
         record_episodes(gym.make("granular_env/Gather-v1"), WiimotePolicy(ReplayBackend({FIXTURE!r})),
                         "test/gather/k-v0", episodes={episodes}, seed=3, device="replay", player="pat",
                         overwrite={overwrite}, on_step=on_step)
@@ -143,6 +153,41 @@ def test_a_kill_during_the_save_is_recovered_from_where_the_episodes_were(datase
     dataset = assert_replays("test/gather/k-v0", 3)
     assert recording_metadata(dataset)["seeds"] == [3, 4, 5] and recording_metadata(dataset)["ended_by"] == "killed"
     assert left_in(datasets) == []
+
+
+@pytest.mark.parametrize("kill_at", ["staging made", "journal rewrite", "in place"])
+def test_what_a_kill_inside_the_save_leaves_is_recovered_or_listed_with_its_removal(datasets, kill_at):
+    """A SIGKILL inside a normal save left empty folders (its staging folder, the emptied temporary storage) and a
+    journal's unfinished copy that granular-recover neither removed nor listed: --list said "nothing to recover"
+    beside them. Now a recovery removes the copies of the journal it saves (and the empty staging folder a copy
+    names), and what is left and holds no file is listed with the rmdir (or, for a copy, the rm) that removes it."""
+    assert killed_recording(datasets, kill_at=kill_at, episodes=2) == -signal.SIGKILL
+    before = granular_recover(datasets, "--list").stdout
+    done = granular_recover(datasets)
+    assert done.returncode == 0, done.stderr
+    assert ("recovered 'test/gather/k-v0': 2 episode(s)" in done.stdout) == (kill_at != "in place")
+    left = [line for line in done.stdout.splitlines() if line.startswith("left over ")]
+    assert len(left) == {"staging made": 1, "journal rewrite": 0, "in place": 2}[kill_at], done.stdout
+    assert all(line in before for line in left)  # --list names them too, before the recovery
+    for line in left:
+        command = line.split("; remove it with: ")[1]
+        assert command.startswith("rmdir ")  # nothing but empty folders can go
+        subprocess.run(command, shell=True, check=True)
+    assert left_in(datasets) == []
+    assert_replays("test/gather/k-v0", 2)
+    assert granular_recover(datasets, "--list").stdout == f"nothing to recover in {datasets}\n"
+
+
+def test_an_unfinished_journal_copy_without_its_journal_is_listed_with_its_removal(datasets):
+    """A kill while a journal is first written leaves its copy and no journal (nothing recorded yet)."""
+    copy = datasets / ".unsaved-tmpabcdefgh.json.123-456.partial"
+    datasets.mkdir()
+    copy.write_text("{")
+    [found] = recovery.recover_all(dry_run=True)
+    assert found.line() == (f"left over {copy}: an unfinished copy of the journal .unsaved-tmpabcdefgh.json, left by "
+                            f"a kill while it was written; that journal is gone and no episode is in the copy; remove "
+                            f"it with: rm {copy}")
+    assert recovery.unsaved_note("teleop.py") is None  # nothing recorded waits
 
 
 def test_what_a_kill_while_minari_stores_an_episode_leaves_is_recovered_up_to_that_episode(datasets):
@@ -310,7 +355,7 @@ def test_folders_with_episodes_that_no_journal_names_are_listed_and_never_touche
     os.remove(journal)  # as a recorder from before journals left it
     assert killed_recording(datasets, kill_at="staged", episodes=1) == -signal.SIGKILL
     [journal] = recovery.journals()
-    staging = json.load(open(journal))["staging"]
+    staging, emptied = (json.load(open(journal))[key] for key in ("staging", "storage"))  # emptied by the save
     os.remove(journal)
     before = {folder: sorted(os.listdir(folder)) for folder in (storage, staging)}
 
@@ -318,6 +363,8 @@ def test_folders_with_episodes_that_no_journal_names_are_listed_and_never_touche
         done = granular_recover(datasets, *args)
         assert done.returncode == 0, done.stderr
         lines = sorted(done.stdout.splitlines())
+        assert lines.pop(0) == (f"left over {emptied}: empty (no file in it), left by a save or a recovery killed "
+                                f"before it removed it; remove it with: rmdir {emptied}")
         assert len(lines) == 2, done.stdout
         assert lines[0].startswith(f"no journal for {staging}: a complete dataset 'test/gather/k-v0' of 1 episode(s)")
         assert lines[1].startswith(f"no journal for {storage}: 2 episode(s) by its metadata.json, in Minari's "
@@ -327,6 +374,40 @@ def test_folders_with_episodes_that_no_journal_names_are_listed_and_never_touche
     subprocess.run(lines[0].split("move it into place with: ")[1], shell=True, check=True)
     assert episode_seeds(assert_replays("test/gather/k-v0", 1)) == [3]
     assert granular_recover(datasets).stdout.startswith(f"no journal for {storage}: 2 episode(s)")
+
+
+def test_the_start_up_note_names_the_folders_no_journal_names_too(datasets):
+    """teleop.py --record and serve_teleop said nothing at their start of a tmpXXXXXXXX/ with episodes that no
+    journal names (granular-recover --list lists it): with a killed recording beside it, the note named only that
+    one. Now the one line counts those folders too, with the command that lists them."""
+    assert killed_recording(datasets, kill_at="episode 3") == -signal.SIGKILL
+    [journal] = recovery.journals()
+    os.remove(journal)  # as a recorder from before journals left it
+    teleop = [sys.executable, os.path.join(SCRIPTS, "teleop.py"), "--device", f"replay:{FIXTURE}", "--headless",
+              "--episodes", "1", "--record"]
+    done = subprocess.run([*teleop, "test/gather/n-v0"], capture_output=True, text=True, env=environment(datasets),
+                          timeout=300)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert f"teleop.py: note: 1 folder(s) in {datasets} hold episodes that no journal names (a tmpXXXXXXXX/ of an " \
+           "older recorder, a .recording-*/ a failed save kept), which granular-recover lists but does not save: " \
+           "see them with granular-recover --list (python scripts/recover.py --list)\n" in done.stderr
+    assert killed_recording(datasets, kill_at="episode 3") == -signal.SIGKILL
+    server = subprocess.Popen([sys.executable, os.path.join(SCRIPTS, "serve_teleop.py"), "--http", "--host",
+                               "127.0.0.1", "--port", "0", "--record", "test/gather/web", "--no-qr"],
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=environment(datasets))
+    out = []
+    try:
+        for line in server.stdout:
+            out.append(line)
+            if line.startswith("serving on "):
+                server.terminate()  # no one played: it stops at once
+    finally:
+        server.wait(timeout=120)
+    [note] = [line for line in out if "note:" in line]
+    assert note.startswith(f"serve_teleop: note: 1 recording(s) stopped without saving (a killed process) are in "
+                           f"{datasets}: 'test/gather/k-v0'; save them with granular-recover (python "
+                           f"scripts/recover.py); and 1 folder(s) hold episodes that no journal names (a tmpXXXXXXXX/")
+    assert note.endswith("see them with granular-recover --list (python scripts/recover.py --list)\n")
 
 
 def test_without_file_locks_granular_recover_saves_only_when_told_nothing_records(datasets):
@@ -372,6 +453,76 @@ def test_without_file_locks_a_recording_still_running_is_not_taken(datasets, mon
     assert "'test/gather/live-v0' (no file locks here (no fcntl, as on Windows): some may be recordings still " \
            "running); save them with granular-recover" in note
     assert dataset.total_episodes == 2 and recovery.journals() == [] and left_in(datasets) == []
+
+
+class WindowsLikeOS:
+    """The os module, but its replace and remove refuse a file this process has open, as Windows does (Python
+    opens files there without FILE_SHARE_DELETE), and its fsync a read-only file (Windows' _commit: EBADF): for
+    the journal's module, which would not run there otherwise."""
+
+    def __getattr__(self, name):
+        return getattr(os, name)
+
+    @staticmethod
+    def _refuse_open(*paths: str) -> None:
+        for path in paths:
+            if os.path.exists(path) and any(os.path.samefile(path, f"/proc/self/fd/{fd}")
+                                            for fd in os.listdir("/proc/self/fd") if _is_file(f"/proc/self/fd/{fd}")):
+                raise PermissionError(13, "The process cannot access the file because it is being used by another "
+                                          "process", path)
+
+    def replace(self, src, dst):
+        self._refuse_open(src, dst)
+        os.replace(src, dst)
+
+    def remove(self, path):
+        self._refuse_open(path)
+        os.remove(path)
+
+    @staticmethod
+    def fsync(fd):  # FlushFileBuffers needs a handle that may write
+        import fcntl
+        import stat
+
+        if stat.S_ISREG(os.fstat(fd).st_mode) and fcntl.fcntl(fd, fcntl.F_GETFL) & os.O_ACCMODE == os.O_RDONLY:
+            raise OSError(9, "Bad file descriptor")
+        os.fsync(fd)
+
+
+def _is_file(path: str) -> bool:
+    try:
+        return os.path.isfile(path)
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/fd"), reason="tells the open files by /proc/self/fd")
+def test_without_file_locks_no_journal_is_renamed_replaced_or_removed_while_it_is_open(datasets, tmp_path,
+                                                                                       monkeypatch):
+    """Windows renames no file that is open, nor onto one, and removes none. The journal's new copy took its name
+    while open, onto the old journal, open too, and both were removed while open: there every recording with a
+    dataset id failed at its start (PermissionError from Journal.start), and a recovery left its journal (the
+    removal's error is ignored), to be found again by every later one. Without locks (no fcntl: Windows) the
+    journal is now open only while it is written, closed (flushed to the disk first) before it takes its name.
+    And each episode's flush to the disk opened the storage file read-only, which Windows does not flush (EBADF):
+    the recording stopped at the end of its first episode there."""
+    from agents import journal
+
+    fake = WindowsLikeOS()
+    held = tmp_path / "held"
+    held.write_text("x")
+    with open(held), pytest.raises(PermissionError):  # the stand-in refuses as Windows does
+        fake.replace(str(tmp_path / "held"), str(tmp_path / "other"))
+    monkeypatch.setattr(journal, "os", fake)
+    monkeypatch.setattr(journal, "fcntl", None)
+    monkeypatch.setattr(recovery, "fcntl", None)
+    dataset, _ = record_episodes(gym.make("granular_env/Gather-v1"), WiimotePolicy(ReplayBackend(FIXTURE)),
+                                 "test/gather/win-v0", episodes=2)  # the save rewrites the journal, then removes it
+    assert dataset.total_episodes == 2 and recovery.journals() == [] and left_in(datasets) == []
+    assert killed_recording(datasets, kill_at="episode 3", fcntl=False) == -signal.SIGKILL
+    [found] = recovery.recover_all(nothing_records=True)
+    assert (found.status, found.saved_as, found.episodes) == ("recovered", "test/gather/k-v0", 2)
+    assert recovery.journals() == [] and left_in(datasets) == []
 
 
 def test_a_datasets_folder_moved_since_the_kill_is_recovered_where_it_is_now(datasets, tmp_path, monkeypatch):
