@@ -21,7 +21,7 @@ from gymnasium.vector.utils import batch_space
 
 from .checks import check_int, is_int
 from .core import PanCore, check_env_keywords, check_reset_done
-from .vector_attrs import PerEnvAttributes
+from .vector_attrs import PerEnvAttributes, single_env_metadata
 
 
 def _with_masks(info: dict, mask: np.ndarray) -> dict:
@@ -79,12 +79,13 @@ class PanVectorEnv(PerEnvAttributes, gym.vector.VectorEnv):
 
     Per-env attributes (vector_attrs.py) are those SyncVectorEnv over PanEnv gives, a tuple of
     num_envs: `get_attr(name)` (which is `call(name)`, as Sync's) of render_mode, task_name,
-    metadata, spec (each env's EnvSpec, as gym.make(id) gives it), observation_space and
-    action_space (the single env's), np_random and np_random_seed (each env's own) and
-    max_episode_steps (the batch's limit, held in Sync's TimeLimits); `call("render")` is each
-    env's frame, `call("close")` drops the renderer. sim, task and core are one object for all
-    envs here (env.unwrapped.sim, ...), not one each, so they are refused (AttributeError naming
-    the name and num_envs), as are step, reset, unwrapped and names no env has. `set_attr(name,
+    metadata (PanEnv's: its render modes list "human", which this batch's own metadata does not),
+    spec (each env's EnvSpec, as gym.make(id) gives it), observation_space and action_space (the
+    single env's), np_random and np_random_seed (each env's own) and max_episode_steps (the
+    batch's limit, held in Sync's TimeLimits); `call("render")` is each env's frame,
+    `call("close")` drops the renderer. sim, task and core are one object for all envs here
+    (env.unwrapped.sim, ...), not one each, so they are refused (AttributeError naming the name
+    and num_envs), as are step, reset, unwrapped and names no env has. `set_attr(name,
     values)` takes one value for all or a list/tuple of num_envs (else ValueError); of the names
     above np_random is set (a numpy Generator per env; its seed reads -1, as gym.Env's), and
     metadata, observation_space and action_space (a dict, a Space; None: the env's own again) are
@@ -128,6 +129,8 @@ class PanVectorEnv(PerEnvAttributes, gym.vector.VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.max_episode_steps = self.core.max_episode_steps
+        # one dict per env, PanEnv's (Sync's env 0 shares its own with the vector env, which adds autoreset_mode)
+        self._env_metadata = [single_env_metadata(self.metadata["render_fps"]) for _ in range(self.num_envs)]
         self._rngs, self._seeds = map(list, zip(*(seeding.np_random(None) for _ in range(self.num_envs))))
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
         self._all = np.ones(self.num_envs, dtype=bool)

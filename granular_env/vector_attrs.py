@@ -16,13 +16,15 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
+from .env import PanEnv
+
 # Env i's value of a name, read off the batch: what its PanEnv (under gym.make's wrappers, as
 # SyncVectorEnv holds it) gives. max_episode_steps is the batch's own time limit (sync's envs
 # keep it in their TimeLimit); set_attr sets np_random and the _WRAPPER_OWN names.
 _VALUES: dict[str, Callable[[Any, int], Any]] = {
     "render_mode": lambda venv, i: venv.render_mode,
     "task_name": lambda venv, i: venv.task_name,
-    "metadata": lambda venv, i: venv.metadata,
+    "metadata": lambda venv, i: venv._env_metadata[i],
     "max_episode_steps": lambda venv, i: venv.max_episode_steps,
     "spec": lambda venv, i: single_env_spec(venv.spec),
     "observation_space": lambda venv, i: venv.single_observation_space,
@@ -58,6 +60,12 @@ _METHODS: dict[str, Callable[[Any, list[int]], list]] = {"render": _render, "clo
 _SHARED = {"core": "PanCore", "sim": "PanSimulator", "task": "Task"}
 _WHOLE_BATCH = ("reset", "step", "unwrapped")
 _VECTOR_KEYWORDS = ("num_envs", "vectorization_mode", "autoreset_mode")
+
+
+def single_env_metadata(render_fps: int) -> dict:
+    """The metadata of each PanEnv that SyncVectorEnv holds: PanEnv's render modes ("human" too,
+    the window, which the batch has not: its own metadata lists rgb_array alone) at `render_fps`."""
+    return {**PanEnv.metadata, "render_fps": render_fps}
 
 
 def single_env_spec(spec: Any) -> Any:

@@ -144,6 +144,21 @@ def test_a_max_episode_steps_of_none_gives_each_env_the_registered_limit_in_its_
     assert native.get_attr("spec")[0].max_episode_steps == native.get_attr("max_episode_steps")[0] == 150
 
 
+def test_each_envs_metadata_is_panenvs_with_its_human_window_as_sync():
+    native, sync = _vector_pair("granular_env/Gather-v1", 3, AutoresetMode.SAME_STEP)
+    meta, sync_meta = native.get_attr("metadata"), sync.get_attr("metadata")
+    assert [m["render_modes"] for m in meta] == [m["render_modes"] for m in sync_meta] == [["human", "rgb_array"]] * 3
+    assert meta[1:] == sync_meta[1:] == (gym.make("granular_env/Gather-v1").unwrapped.metadata,) * 2
+    # sync's env 0 shares its dict with the vector env, which adds its autoreset_mode to it
+    assert meta[0] == {k: v for k, v in sync_meta[0].items() if k != "autoreset_mode"}
+    meta[1]["label"] = "x"  # one dict per env, as sync's
+    assert native.get_attr("metadata")[1]["label"] == "x" and "label" not in native.get_attr("metadata")[2]
+    # the batch's own: it has no window, so render_mode="human" is refused
+    assert native.metadata["render_modes"] == ["rgb_array"] and "label" not in native.metadata
+    with pytest.raises(ValueError, match=r"render_mode must be one of \['rgb_array'\] or None, got 'human'"):
+        PanVectorEnv(1, render_mode="human")
+
+
 def test_attributes_with_no_per_env_answer_are_refused_by_name():
     native, sync = _vector_pair("granular_env/Gather-v1", 3, AutoresetMode.NEXT_STEP)
     native.reset(seed=0)
