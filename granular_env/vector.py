@@ -81,11 +81,12 @@ class PanVectorEnv(PerEnvAttributes, gym.vector.VectorEnv):
     num_envs: `get_attr(name)` (which is `call(name)`, as Sync's) of render_mode, task_name,
     metadata (PanEnv's: its render modes list "human", which this batch's own metadata does not),
     spec (each env's EnvSpec, as gym.make(id) gives it), observation_space and action_space (the
-    single env's), np_random and np_random_seed (each env's own) and max_episode_steps (the
-    batch's limit, held in Sync's TimeLimits); `call("render")` is each env's frame,
-    `call("close")` drops the renderer. sim, task and core are one object for all envs here
-    (env.unwrapped.sim, ...), not one each, so they are refused (AttributeError naming the name
-    and num_envs), as are step, reset, unwrapped and names no env has. `set_attr(name,
+    single env's), np_random and np_random_seed (each env's own) and _max_episode_steps (the
+    batch's limit, under the name Sync's TimeLimits hold it by); `call("render")` is each env's
+    frame, `call("close")` drops the renderer. sim, task and core are one object for all envs
+    here (env.unwrapped.sim, ...), not one each, so they are refused (AttributeError naming the
+    name and num_envs), as are step, reset, unwrapped, max_episode_steps (Sync's envs have none)
+    and names no env has. `set_attr(name,
     values)` takes one value for all or a list/tuple of num_envs (else ValueError); of the names
     above np_random is set (a numpy Generator per env; its seed reads -1, as gym.Env's), and
     metadata, observation_space and action_space (a dict, a Space; None: the env's own again) are

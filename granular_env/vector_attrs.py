@@ -19,13 +19,13 @@ from gymnasium import spaces
 from .env import PanEnv
 
 # Env i's value of a name, read off the batch: what its PanEnv (under gym.make's wrappers, as
-# SyncVectorEnv holds it) gives. max_episode_steps is the batch's own time limit (sync's envs
-# keep it in their TimeLimit); set_attr sets np_random and the _WRAPPER_OWN names.
+# SyncVectorEnv holds it) gives. _max_episode_steps is the batch's own time limit, under the name
+# of sync's envs' TimeLimit; set_attr sets np_random and the _WRAPPER_OWN names.
 _VALUES: dict[str, Callable[[Any, int], Any]] = {
     "render_mode": lambda venv, i: venv.render_mode,
     "task_name": lambda venv, i: venv.task_name,
     "metadata": lambda venv, i: venv._env_metadata[i],
-    "max_episode_steps": lambda venv, i: venv.max_episode_steps,
+    "_max_episode_steps": lambda venv, i: venv.max_episode_steps,
     "spec": lambda venv, i: single_env_spec(venv.spec),
     "observation_space": lambda venv, i: venv.single_observation_space,
     "action_space": lambda venv, i: venv.single_action_space,
@@ -60,6 +60,14 @@ _METHODS: dict[str, Callable[[Any, list[int]], list]] = {"render": _render, "clo
 _SHARED = {"core": "PanCore", "sim": "PanSimulator", "task": "Task"}
 _WHOLE_BATCH = ("reset", "step", "unwrapped")
 _VECTOR_KEYWORDS = ("num_envs", "vectorization_mode", "autoreset_mode")
+# Names sync's envs lack, which a port might look for: get_attr raises as sync's (SB3's has_attr reads
+# the AttributeError), saying where the value is; set_attr refuses them (sync's would keep them on the
+# outer wrapper, doing nothing)
+_ABSENT = {
+    "max_episode_steps": "sync's envs have none either: their TimeLimit holds the limit as _max_episode_steps "
+    "(get_attr('_max_episode_steps'), also get_attr('spec')[i].max_episode_steps); make the env with "
+    "max_episode_steps=N to change it",
+}
 
 
 def single_env_metadata(render_fps: int) -> dict:
@@ -87,6 +95,8 @@ def _refusal(name: str, num_envs: int) -> str | None:
     if name in _SHARED:
         return (f"{name!r}: the num_envs={num_envs} envs share one {_SHARED[name]} (env.unwrapped.{name}, its "
                 f"per-env arrays indexed by env on the first axis), not one each as in SyncVectorEnv")  # fmt: skip
+    if name in _ABSENT:
+        return f"{name!r} of PanVectorEnv's num_envs={num_envs} envs: {_ABSENT[name]}"
     if name in _WHOLE_BATCH:
         return (f"{name!r}: the num_envs={num_envs} envs are rows of one PanVectorEnv, not env objects; step them "
                 "with its step(), reset some with its reset(options={'reset_mask': mask})")  # fmt: skip

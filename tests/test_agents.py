@@ -86,7 +86,7 @@ def test_adapter_get_attr_set_attr_env_method():
     venv = _adapter()
     venv.reset()
     assert venv.get_attr("task_name") == ["gather"] * 3
-    assert venv.get_attr("max_episode_steps", indices=[0, 2]) == [SHORT, SHORT]
+    assert venv.get_attr("_max_episode_steps", indices=[0, 2]) == [SHORT, SHORT]
     assert venv.get_attr("render_mode", indices=1) == [None]
     venv.set_attr("custom_flag", 5)
     assert venv.get_attr("custom_flag") == [5, 5, 5]

@@ -170,7 +170,9 @@ def test_a_max_episode_steps_of_none_gives_the_registered_limit_in_the_spec_as_d
     ours = PanSB3VecEnv("toss", num_envs=2, max_episode_steps=None)
     dummy = DummyVecEnv([lambda: gym.make("granular_env/Toss-v1", max_episode_steps=None)] * 2)
     assert ours.get_attr("spec") == dummy.get_attr("spec")
-    assert ours.get_attr("spec", indices=0)[0].max_episode_steps == ours.get_attr("max_episode_steps")[0] == 150
+    assert ours.get_attr("spec", indices=0)[0].max_episode_steps == ours.get_attr("_max_episode_steps")[0] == 150
+    assert ours.get_attr("_max_episode_steps") == dummy.get_attr("_max_episode_steps")
+    assert ours.has_attr("max_episode_steps") is dummy.has_attr("max_episode_steps") is False  # it was True
 
 
 def test_keywords_of_gym_make_vec_itself_are_refused_by_name():

@@ -141,7 +141,8 @@ def test_get_attr_gives_each_envs_value_as_sync():
 def test_a_max_episode_steps_of_none_gives_each_env_the_registered_limit_in_its_spec_as_sync():
     native, sync = _vector_pair("granular_env/Toss-v1", 2, AutoresetMode.NEXT_STEP, max_episode_steps=None)
     assert native.get_attr("spec") == sync.get_attr("spec")  # its max_episode_steps was None: no TimeLimit
-    assert native.get_attr("spec")[0].max_episode_steps == native.get_attr("max_episode_steps")[0] == 150
+    assert native.get_attr("spec")[0].max_episode_steps == native.get_attr("_max_episode_steps")[0] == 150
+    assert native.get_attr("_max_episode_steps") == sync.get_attr("_max_episode_steps")
 
 
 def test_each_envs_metadata_is_panenvs_with_its_human_window_as_sync():
@@ -157,6 +158,21 @@ def test_each_envs_metadata_is_panenvs_with_its_human_window_as_sync():
     assert native.metadata["render_modes"] == ["rgb_array"] and "label" not in native.metadata
     with pytest.raises(ValueError, match=r"render_mode must be one of \['rgb_array'\] or None, got 'human'"):
         PanVectorEnv(1, render_mode="human")
+
+
+def test_the_time_limit_is_each_envs_timelimits_and_max_episode_steps_is_refused_as_sync():
+    native, sync = _vector_pair("granular_env/Toss-v1", 2, AutoresetMode.NEXT_STEP, max_episode_steps=40)
+    assert native.get_attr("_max_episode_steps") == sync.get_attr("_max_episode_steps") == (40, 40)
+    with pytest.raises(AttributeError):
+        sync.get_attr("max_episode_steps")
+    with pytest.raises(AttributeError, match=r"'max_episode_steps'.*num_envs=2.*as _max_episode_steps"):
+        native.get_attr("max_episode_steps")
+    # sync's set_attr keeps max_episode_steps on each outer wrapper, to no effect, and sets each TimeLimit's
+    # _max_episode_steps: here one limit holds for the batch, made with max_episode_steps=N
+    for name in ("max_episode_steps", "_max_episode_steps"):
+        with pytest.raises(AttributeError, match=rf"'{name}'.*num_envs=2"):
+            native.set_attr(name, 10)
+    assert native.max_episode_steps == native.get_attr("_max_episode_steps")[0] == 40  # the batch's own
 
 
 def test_attributes_with_no_per_env_answer_are_refused_by_name():
