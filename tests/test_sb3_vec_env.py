@@ -175,6 +175,19 @@ def test_a_max_episode_steps_of_none_gives_the_registered_limit_in_the_spec_as_d
     assert ours.has_attr("max_episode_steps") is dummy.has_attr("max_episode_steps") is False  # it was True
 
 
+def test_get_images_without_rgb_array_gives_nones_even_before_a_reset_as_dummy():
+    for env in _pair():  # ours raised ResetNeeded
+        with pytest.warns(UserWarning, match=r"The render mode is None, but this method assumes it is `rgb_array`"):
+            assert env.get_images() == [None] * 3
+
+
+@pytest.mark.parametrize("kwargs", [{}, {"render_mode": "rgb_array"}])
+def test_the_metadata_is_the_first_envs_panenv_metadata_as_dummy(kwargs):
+    ours, dummy = _pair(**kwargs)
+    assert ours.metadata == dummy.metadata == PanEnv(**kwargs).metadata  # was {"render_modes": [...]} alone
+    assert ours.get_attr("metadata") == dummy.get_attr("metadata")
+
+
 def test_keywords_of_gym_make_vec_itself_are_refused_by_name():
     for name, value in (("vectorization_mode", "sync"), ("wrappers", [])):
         with pytest.raises(TypeError, match=rf"PanSB3VecEnv got unexpected keyword argument\(s\) \['{name}'\]"):

@@ -9,6 +9,7 @@ AutoresetMode.SAME_STEP and converts its batched infos to SB3's list of dicts.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from typing import Any
 
@@ -95,7 +96,9 @@ class PanSB3VecEnv(VecEnv):
     `env_is_wrapped` is True for TimeLimit and OrderEnforcing (and their base classes), whose work
     the batch does itself, as DummyVecEnv's over gym.make(id); False for Monitor and the others.
     Actions are (num_envs, 3) arrays, taken as they come (no cast: float64 steps as
-    DummyVecEnv's do); per-env `set_options` dicts each reach their own env.
+    DummyVecEnv's do); per-env `set_options` dicts each reach their own env. `metadata` is the
+    first env's (PanEnv's, with its render_fps, which SB3's VecVideoRecorder reads) and
+    `get_images` without render_mode="rgb_array" one None per env, before a reset too, as DummyVecEnv's.
     """
 
     def __init__(
@@ -118,6 +121,7 @@ class PanSB3VecEnv(VecEnv):
             autoreset_mode=AutoresetMode.SAME_STEP, **rendering, **env_kwargs,
         )  # fmt: skip
         super().__init__(self.venv.num_envs, self.venv.single_observation_space, self.venv.single_action_space)
+        self.metadata = self.venv._env_values("metadata", [0])[0]  # as DummyVecEnv's: its first env's (render_fps)
         self._actions: np.ndarray | None = None
         if seed is not None:
             self.seed(seed)
@@ -180,7 +184,15 @@ class PanSB3VecEnv(VecEnv):
         self.venv.close()
 
     def get_images(self) -> Sequence[np.ndarray | None]:
-        return list(self.venv.render())  # one None per env without a render mode
+        """Each env's frame; without render_mode="rgb_array", one None per env (even before the
+        first reset) with DummyVecEnv's warning."""
+        if self.render_mode != "rgb_array":
+            warnings.warn(
+                f"The render mode is {self.render_mode}, but this method assumes it is `rgb_array` to obtain images.",
+                stacklevel=2,
+            )
+            return [None] * self.num_envs
+        return list(self.venv.render())
 
     def seed(self, seed: int | None = None) -> Sequence[int | None]:
         """As VecEnv.seed (env i gets seed + i at its next reset), with the seed checked by name."""
