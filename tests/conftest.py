@@ -33,6 +33,15 @@ def warm_kernels(tmp_path_factory):
                        env=dict(os.environ, PYTHONPATH=path), timeout=WARM_UP_TIMEOUT_S)  # fmt: skip
 
 
+@pytest.fixture(scope="session", autouse=True)
+def sb3_log_folder(tmp_path_factory):
+    """SB3's folder for a logger given none (SB3_LOGDIR; else it makes tempdir/SB3-<date> at every
+    learn()) in the session's temporary folder, for SB3 models a test trains without train()."""
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("SB3_LOGDIR", str(tmp_path_factory.mktemp("sb3_logs")))
+        yield
+
+
 @pytest.fixture
 def datasets(tmp_path, monkeypatch):
     """A private Minari datasets folder (MINARI_DATASETS_PATH) for the test; returns its path."""

@@ -12,6 +12,7 @@ from typing import Any
 import torch
 from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.callbacks import CallbackList
+from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
 from agents.video import record_video
@@ -96,7 +97,7 @@ def train(
     if warm_start is not None:
         _warm_start(model, task, run_dir, seed, env_kwargs, verbose, warm_start_kwargs)
     callbacks = _callbacks(run_dir, model, resume, options, checkpoint_freq, task, eval_freq, eval_episodes, env_kwargs)
-    elapsed = _learn(model, callbacks, int(timesteps), progress_bar, resume is None, f"{task}-{algo}")
+    elapsed = _learn(model, callbacks, int(timesteps), progress_bar, resume is None, f"{task}-{algo}", run_dir)
     _save(model, venv, run_dir / "model.zip")
     run = f"task={task} algo={algo} seed={seed} timesteps={timesteps} num_envs={num_envs}"
     _write_curves(run_dir, callbacks, f"{algo.upper()} on {ENV_IDS[task]}", run, timesteps, elapsed)
@@ -259,6 +260,14 @@ def _make_model(
     return model
 
 
+def _keep_logs_in(model: Any, run_dir: Path) -> None:
+    """Without TensorBoard, SB3's learn() configures a logger with no folder, and SB3 then makes an
+    empty tempdir/SB3-<date and time> one for it at every call: the same logger here (the console
+    at verbose >= 1, else nothing; no files), given the run's folder."""
+    if model.tensorboard_log is None:
+        model.set_logger(configure(str(run_dir), ["stdout"] if model.verbose >= 1 else []))
+
+
 def _warm_start(
     model: Any, task: str, run_dir: Path, seed: int, env_kwargs: dict, verbose: int, warm_start_kwargs: dict | None
 ) -> None:
@@ -306,9 +315,12 @@ def _callbacks(
     return (*callbacks, SuccessCurriculum(**curriculum, path=run_dir / CURRICULUM_CSV, rows=rows))
 
 
-def _learn(model: Any, callbacks: tuple, timesteps: int, progress_bar: bool, reset: bool, name: str) -> float:
+def _learn(
+    model: Any, callbacks: tuple, timesteps: int, progress_bar: bool, reset: bool, name: str, run_dir: Path
+) -> float:
     """Run SB3's learn with (curve, checkpoint, evaluation, curriculum) callbacks (None: left
-    out); the seconds it took, less those spent evaluating."""
+    out), logging into run_dir (`_keep_logs_in`); the seconds it took, less those spent evaluating."""
+    _keep_logs_in(model, run_dir)
     start = time.perf_counter()
     model.learn(
         timesteps,
