@@ -40,6 +40,7 @@ def ppo_steps_per_second(venv, timesteps: int, num_envs: int, task: str = "gathe
     (`extractor`: its keyword arguments; None: the task's, agents/hyperparameters.toml);
     MlpPolicy for a venv without the grid (CartPole)."""
     from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import Logger
 
     from agents.sb3 import default_extractor, default_hyperparameters, policy_kwargs
 
@@ -51,6 +52,7 @@ def ppo_steps_per_second(venv, timesteps: int, num_envs: int, task: str = "gathe
         if extractor == UNPOOLED:
             del kwargs["optimizer_kwargs"]  # SB3's default for PPO: Adam, eps 1e-5, one op at a time
         model = PPO("MultiInputPolicy", venv, seed=0, policy_kwargs=kwargs, **params)
+    model.set_logger(Logger(None, []))  # one of no outputs: learn()'s own makes a tempdir/SB3-<date> folder
     model.learn(total_timesteps=params["n_steps"] * num_envs)  # warm-up
     start = time.perf_counter()
     model.learn(total_timesteps=timesteps, reset_num_timesteps=False)
