@@ -695,16 +695,35 @@ def update_pose(pose, command, pr):
     return new, rate, bool(np.any(new != np.asarray(pose)))
 
 
+def damped_integrals(c, t):
+    """(e1, e2) = ((1 - exp(-c t)) / c, (t - e1) / c): over t, the velocity of a body starting at
+    unit velocity and the displacement of one starting from rest under unit acceleration, with
+    damping c (the limits t and t^2 / 2 at c = 0). Below c t = 0.1 (the kernel's guard) from
+    their series, e1 = t sum (-c t)^k / (k + 1)!, e2 = t^2 sum (-c t)^k / (k + 2)!, 10 terms."""
+    x = c * t
+    if x >= 0.1:
+        e1 = -math.expm1(-x) / c
+        return e1, (t - e1) / c
+    k = np.arange(10)
+    factorial = np.cumprod(np.concatenate([[1.0], np.arange(1.0, 12.0)]))  # 0! .. 11!
+    powers = (-x) ** k
+    return t * float(np.sum(powers / factorial[k + 1])), t * t * float(np.sum(powers / factorial[k + 2]))
+
+
 def update_bulk_velocity(vel, pose, pr, jam):
-    """(vel, jam) after one step of the bulk velocity (v_y, v_x) (MODEL.md s.2.2): gravity
-    along the bottom minus Coulomb friction minus damping, explicit Euler; a body at rest
-    (no faster than P_REST) stays at rest while the drive is within mu_s gn, and starts with the
-    drive less kinetic friction along it; a moving body stops where friction would reverse it
-    within the step. Jam: along an axis jammed towards a wall (jam +-1) the wall takes a drive
-    into it (and the velocity along it); a drive away from it ends the jam."""
+    """(vel, jam, displacement) after one step of the bulk velocity (v_y, v_x) (MODEL.md s.2.2).
+    Jam first: along an axis jammed towards a wall (jam +-1) the wall takes a drive into it (and
+    the velocity along it); a drive away from it ends the jam. A body at rest (no faster than
+    P_REST) stays at rest while the drive is within mu_s gn (no displacement). Otherwise the step
+    solves dv/dt = a - c v exactly: c the damping, a the drive less kinetic friction mu_k gn along
+    the velocity at the step's start (from rest: along the drive), held over the step, so
+    v(t) = v e^(-c t) + a e1(t) and the displacement v e1(t) + a e2(t) (`damped_integrals`). A
+    moving body whose v(dt) points back (v(dt).v <= 0) stops at the t where v(t).v = 0,
+    t = ln(1 + c |v| / |a_par|) / c (|v| / |a_par| at c = 0; a_par = a.v / |v| < 0), and is
+    displaced by v e1(t) + a e2(t)."""
     vel = np.array(vel, dtype=float)
     jam = np.array(jam, dtype=float)
-    dt = pr[P_DT]
+    dt, c = pr[P_DT], pr[P_DAMP]
     gx, gy, gn = gravity_in_pan_frame(pose[0], pose[1], pr[P_G])
     drive = [gy, gx]  # (y, x), the order of vel
     for axis in range(2):
@@ -719,14 +738,18 @@ def update_bulk_velocity(vel, pose, pr, jam):
     if speed <= pr[P_REST]:
         g_t = math.sqrt(gx**2 + gy**2)
         if g_t <= pr[P_MU_S] * gn:
-            return np.zeros(2), jam
-        slide = 1.0 - pr[P_MU_K] * gn / g_t
-        return np.array([vel[0] + gy * slide * dt, vel[1] + gx * slide * dt]), jam
-    brake = pr[P_MU_K] * gn / speed + pr[P_DAMP]  # per unit of velocity
-    new = np.array([vel[0] + (gy - brake * vel[0]) * dt, vel[1] + (gx - brake * vel[1]) * dt])
-    if new[0] * vel[0] + new[1] * vel[1] <= 0.0:
-        return np.zeros(2), jam
-    return new, jam
+            return np.zeros(2), jam, np.zeros(2)
+        acc = np.array([gy, gx]) * (1.0 - pr[P_MU_K] * gn / g_t)
+    else:
+        acc = np.array([gy, gx]) - pr[P_MU_K] * gn / speed * vel
+    e1, e2 = damped_integrals(c, dt)
+    new = vel * (1.0 - c * e1) + acc * e1
+    if speed > pr[P_REST] and new[0] * vel[0] + new[1] * vel[1] <= 0.0:
+        a_par = (acc[0] * vel[0] + acc[1] * vel[1]) / speed
+        stop = -speed / a_par if c == 0.0 else math.log1p(-c * speed / a_par) / c
+        e1, e2 = damped_integrals(c, min(stop, dt))
+        return np.zeros(2), jam, vel * e1 + acc * e2
+    return new, jam, vel * e1 + acc * e2
 
 
 def shift_field(h, tracer, inside, dy, dx, climb_limit, cn, b, wall_height):
@@ -785,13 +808,14 @@ def shift_field(h, tracer, inside, dy, dx, climb_limit, cn, b, wall_height):
 
 def transport_step(h, tracer, inside, vel, offset, pose, pr, cell, xs, ys, jam):
     """One step of the rigid body (MODEL.md s.2.2). Returns (moved, h, tracer, vel, offset,
-    jam), new arrays. The velocity is updated first; the sub-cell offset gains v dt / cell;
-    while an axis's pending offset reaches half a cell the field shifts one cell along the axis
-    with the larger pending |offset| (ties: rows, the kernel's choice), the offset losing that
-    cell; each shift's blocked share is taken off the velocity along its axis, and a shift
-    that moves (almost) nothing over bare bottom (free share under 1 - JAM_SHARE, some rice
-    blocked: the rest piles onto stopped rice) drops that axis's offset and jams it."""
-    vel, jam = update_bulk_velocity(vel, pose, pr, jam)
+    jam), new arrays. The velocity is updated first; the sub-cell offset gains the step's
+    displacement / cell (`update_bulk_velocity`); while an axis's pending offset reaches half a
+    cell the field shifts one cell along the axis with the larger pending |offset| (ties: rows,
+    the kernel's choice), the offset losing that cell; each shift's blocked share is taken off
+    the velocity along its axis, and a shift that moves (almost) nothing over bare bottom (free
+    share under 1 - JAM_SHARE, some rice blocked: the rest piles onto stopped rice) drops that
+    axis's offset and jams it."""
+    vel, jam, displacement = update_bulk_velocity(vel, pose, pr, jam)
     offset = np.array(offset, dtype=float)
     h = np.array(h, dtype=float)
     tracer = None if tracer is None else np.array(tracer, dtype=float)
@@ -799,7 +823,7 @@ def transport_step(h, tracer, inside, vel, offset, pose, pr, cell, xs, ys, jam):
     b = bottom_elevation(xs, ys, bx, by)
     slope = BACK_SLOPE * pr[P_TAN_REPOSE]
     climb = (-slope * horizontal_distance(cell, 0.0, bx, by), -slope * horizontal_distance(0.0, cell, bx, by))
-    offset += vel * pr[P_DT] / cell
+    offset += displacement / cell
     moved = False
     while True:
         axis = 0 if abs(offset[0]) >= abs(offset[1]) else 1

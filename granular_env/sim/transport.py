@@ -2,11 +2,12 @@
 
 The whole body is one object with one bulk velocity per pan: gravity along the bottom minus
 Coulomb friction, damped. Because every cell moves with the same velocity, the height field
-is moved by whole cells: a sub-cell offset accumulates `v * dt / cell` and each time it
-passes half a cell the field shifts one cell. That is exact (no numerical diffusion, the
-pile keeps its shape as "one object") and conserves volume to the last bit. Rice whose
-target cell is outside the pan stays in its cell against the wall; the share of the volume
-so blocked is taken off the velocity along that axis (an inelastic stop at the wall).
+is moved by whole cells: a sub-cell offset accumulates the body's displacement / cell (its
+law solved over the step) and each time it passes half a cell the field shifts one cell.
+That is exact (no numerical diffusion, the pile keeps its shape as "one object") and
+conserves volume to the last bit. Rice whose target cell is outside the pan stays in its cell
+against the wall; the share of the volume so blocked is taken off the velocity along that
+axis (an inelastic stop at the wall).
 Moving rice piles onto stopped rice only until the target's surface stands BACK_SLOPE x
 tan(repose) below its source's in world elevation, and never above the wall height in a wall
 cell: a pile slid against the low wall rests with a level or slightly backward-sloping surface
@@ -95,38 +96,80 @@ def _jammed_drive(drive, vel, jam, axis):
 
 
 @njit(cache=True)
+def damped_integrals(c, t):
+    """(e1, e2): the velocity and the displacement at time t (s) of a body under the linear
+    damping c (1/s), e1 from a unit velocity and e2 from rest under a unit acceleration:
+    e1 = (1 - exp(-c t)) / c, e2 = (t - e1) / c (t and t^2 / 2 at c = 0). Below c t = 0.1
+    their series (to the 10th term, 1e-17 off), where the closed forms cancel."""
+    x = c * t
+    if x >= 0.1:
+        e1 = -math.expm1(-x) / c
+        return e1, (t - e1) / c
+    e1 = e2 = 0.0
+    term = 1.0  # (-x)^k / (k + 1)!
+    for k in range(10):
+        e1 += term
+        e2 += term / (k + 2)
+        term *= -x / (k + 2)
+    return e1 * t, e2 * t * t
+
+
+@njit(cache=True)
 def update_bulk_velocity(vel, pose, pr, jam):
     """Gravity minus Coulomb friction minus damping; static below the friction angle.
 
-    vel is (v_y, v_x) in m/s, the order of pose (pitch, roll) and of the array axes. jam
-    (y, x): +-1 where the body is jammed against a wall in that direction (0: free); the
-    drive's component into a jamming wall is taken by the wall, and the jam ends when the
-    drive turns away from it.
+    Over the step the body follows dv/dt = a - c v exactly, with c the damping and a gravity
+    along the bottom less kinetic friction, taken along the velocity at the step's start (or
+    along the drive, from rest): exact while the motion keeps its direction (coasting,
+    sliding down a fixed tilt). Returns the displacement over the step, (d_y, d_x) in m: the
+    offset advances by it, not by the end velocity times dt (which coasted v0 dt / 2 short of
+    each stop). Friction stops the body within the step where the velocity would turn square
+    to its start; the displacement is then the one to that time.
+
+    Parameters
+    ----------
+    vel : (2,) in/out: (v_y, v_x) in m/s, the order of pose (pitch, roll) and of the array axes.
+    pose : (2,) in, rad. pr : in, the parameter row.
+    jam : (2,) in/out: (y, x), +-1 where the body is jammed against a wall in that direction
+        (0: free); the drive's component into a jamming wall is taken by the wall (and the
+        velocity's, before the step), and the jam ends when the drive turns away from it.
     """
     dt = pr[P_DT]
+    c = pr[P_DAMP]
     gx, gy, gn = gravity_in_pan_frame(pose[0], pose[1], pr[P_G])
     gy = _jammed_drive(gy, vel, jam, 0)
     gx = _jammed_drive(gx, vel, jam, 1)
-    speed = math.sqrt(vel[0] ** 2 + vel[1] ** 2)
-    if speed <= pr[P_REST]:  # (rest_speed 0: a body at rest is at rest)
+    vy = vel[0]
+    vx = vel[1]
+    speed = math.sqrt(vy**2 + vx**2)
+    resting = speed <= pr[P_REST]  # (rest_speed 0: a body at rest is at rest)
+    if resting:
         drive = math.sqrt(gx**2 + gy**2)
         if drive <= pr[P_MU_S] * gn:
             vel[0] = 0.0
             vel[1] = 0.0
-            return
+            return 0.0, 0.0
         slide = 1.0 - pr[P_MU_K] * gn / drive
-        vel[0] += gy * slide * dt
-        vel[1] += gx * slide * dt
+        ay = gy * slide
+        ax = gx * slide
     else:
         friction = pr[P_MU_K] * gn / speed
-        ny = vel[0] + (gy - (friction + pr[P_DAMP]) * vel[0]) * dt
-        nx = vel[1] + (gx - (friction + pr[P_DAMP]) * vel[1]) * dt
-        if ny * vel[0] + nx * vel[1] <= 0.0:
-            # friction would reverse the motion within the step: the body stops
-            ny = 0.0
-            nx = 0.0
-        vel[0] = ny
-        vel[1] = nx
+        ay = gy - friction * vy
+        ax = gx - friction * vx
+    e1, e2 = damped_integrals(c, dt)
+    ny = vy * (1.0 - c * e1) + ay * e1  # (1 - c e1 = exp(-c dt))
+    nx = vx * (1.0 - c * e1) + ax * e1
+    if not resting and ny * vy + nx * vx <= 0.0:
+        # friction stops the body within the step (a.v < 0 here): v(t).v(0) = 0 at
+        # t = ln(1 + c |v| / |a_par|) / c, |v| / |a_par| at c = 0
+        r = speed / -((ay * vy + ax * vx) / speed)
+        y = c * r
+        t = min(r * (math.log1p(y) / y if y > 0.0 else 1.0), dt)
+        e1, e2 = damped_integrals(c, t)
+        ny = nx = 0.0
+    vel[0] = ny
+    vel[1] = nx
+    return vy * e1 + ay * e2, vx * e1 + ax * e2
 
 
 @njit(cache=True)
@@ -206,16 +249,15 @@ def transport_step(h, tracer, inside, vel, offset, pose, pr, cell, xs, ys, botto
     pose : (2,) in, rad. pr : in, the parameter row. cell : in, m. xs, ys : (W,), (H,) in:
     cell centres, m. bottom : (H, W) scratch.
     """
-    dt = pr[P_DT]
-    update_bulk_velocity(vel, pose, pr, jam)
+    d_y, d_x = update_bulk_velocity(vel, pose, pr, jam)
     moved = False
     cn, bx, by = frame_terms(pose[0], pose[1])
     climb_y = -BACK_SLOPE * pr[P_TAN_REPOSE] * horizontal_distance(cell, 0.0, bx, by)
     climb_x = -BACK_SLOPE * pr[P_TAN_REPOSE] * horizontal_distance(0.0, cell, bx, by)
     prepared = False
     # vel and offset are (y, x): axis 0 shifts rows, axis 1 columns
-    for axis in range(2):
-        offset[axis] += vel[axis] * dt / cell
+    offset[0] += d_y / cell
+    offset[1] += d_x / cell
     while True:
         axis = 0 if abs(offset[0]) >= abs(offset[1]) else 1
         if abs(offset[axis]) < 0.5:
