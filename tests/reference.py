@@ -368,7 +368,7 @@ def update_faces(f, code, across_code, outflow, g_along, g_across, gn, pr, cell,
     with np.errstate(divide="ignore", invalid="ignore"):
         weight = np.where(h_up > 0.0, np.minimum(0.5 * (h0 + h1) / h_up, 1.0), 1.0)
     fa = g_along - k * gn * (f.grad_along * weight)
-    fc = g_across - k * gn * f.grad_across
+    fc = least_component(g_across, f.grad_across, gn, k_act, k_pass)
     held_pos, held_neg = held_across(f, across_code, film)
     fc = fc * (f.across_open(fc) - np.where(fc > 0.0, held_pos, held_neg))  # a wall, backed rice, a film take it
 

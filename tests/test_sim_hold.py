@@ -218,24 +218,40 @@ def test_a_rigid_body_eased_mid_pan_slides_on_to_the_wall_when_tilted_again(mate
 
 
 SETTLE = 6.0  # s into the hold (after the last pan's ramp): every pan at rest by then
+# The pans that come to rest later, (radius, sim_dt, axis, material): (s into the hold, why). The
+# hold runs SETTLE_AFTER s past it, so that staying exactly at rest is checked for as long.
+LATE_SETTLE: dict[tuple, tuple[float, str]] = {
+    (21, 1 / 120, 0, "stew"): (
+        10.0,
+        "stew's 500 mL pour pitched to 45 deg comes to rest 9.4 s into the hold: x-faces along the low wall slide at "
+        "0.1-1.6 mm/s on a drive at mu_k g_n (the surface along the wall at the kinetic threshold), which the rest "
+        "test frees through the push across them into backed rice (MODEL.md s.2.1, known departures)",
+    ),
+}
+SETTLE_AFTER = HOLD - SETTLE  # s of the hold checked at rest
 
 
 @pytest.mark.parametrize("radius", [13, 21])
 @pytest.mark.parametrize("sim_dt", [pytest.param(1 / 120, marks=pytest.mark.slow), 1 / 30], ids=["dt120", "dt30"])
 @pytest.mark.parametrize("axis", [0, 1], ids=["pitch", "roll"])
-@pytest.mark.parametrize("material", ["fried_rice", "dry_sand"])
+@pytest.mark.parametrize("material", ["fried_rice", "dry_sand", "stew"])
 def test_a_held_pan_comes_to_rest_and_stays_exactly_so(radius, sim_dt, axis, material):
     """Coulomb friction holds rice exactly at rest: the Hold pours (and 0.9 V_fluid) ramped to 40
     and 45 deg and held are all at rest (the flow's faces all at rest, the pan skipped) within
-    SETTLE s of the hold's start (measured: within 4.7 s of their ramp's end), and their fields do
-    not change by a bit over the rest of the 10 s hold. Before (until 2026-12-25), a face along
-    the slope between rice and a cell holding no more than `flow_film` read that cell's push
-    downhill, which its rice never follows, in its friction's direction, and crept along on a
-    fraction of its friction at 1-200 um/s: 20 of these 64 sand pans and 1 of the 64 fried
-    rice pans were at rest after 10 s, and over the last 5 s the field changed by up to 59 um
-    (sand) and 138 um (rice), with no spill (MODEL.md s.2.1). Stew, on 0.15 friction, is left
-    out: two of its pools of 3.6-5.6 V_fluid still drain at a few mm/s 10 s in (at rest 18-20
-    s in)."""
+    SETTLE s of the hold's start (measured: within 4.7 s of their ramp's end; stew within 5.8 s
+    but for LATE_SETTLE's), and their fields do not change by a bit over the next SETTLE_AFTER s.
+    Before (until 2026-12-25), a face along the slope between rice and a cell holding no more
+    than `flow_film` read that cell's push downhill, which its rice never follows, in its
+    friction's direction, and crept along on a fraction of its friction at 1-200 um/s: 20 of
+    these 64 sand pans and 1 of the 64 fried rice pans were at rest after 10 s, and over the
+    last 5 s the field changed by up to 59 um (sand) and 138 um (rice), with no spill. And (until
+    2026-12-25) a moving face took the push across it at its own earth pressure (k_pass where it
+    moves into backed rice), which the rice across, at rest, never exerts: re-added to the
+    friction's direction every sub-step, it turned the friction off the face by as much whatever
+    the face's speed, and two stew pools (r=13 rolled to 45 deg with 500 mL, r=21 pitched to 40
+    deg with 1000 mL, at 1/30 s) slid on at 2-5 mm/s on a drive within mu_k g_n, at rest only
+    18-20 s into the hold (MODEL.md s.2.1)."""
+    settle, _ = LATE_SETTLE.get((radius, sim_dt, axis, material), (SETTLE, ""))
     pan = Pan.round(radius)
     params = SimParams(sim_dt=sim_dt, max_tilt=math.radians(45.0))
     tilts = np.radians([40.0, 45.0])
@@ -246,13 +262,13 @@ def test_a_held_pan_comes_to_rest_and_stays_exactly_so(radius, sim_dt, axis, mat
     target = np.array([t for t, _ in cases])
     rates = np.zeros((len(cases), 2))
     ramp = round(tilts.max() / RAMP_RATE / sim_dt)
-    for _ in range(ramp + round(SETTLE / sim_dt)):
+    for _ in range(ramp + round(settle / sim_dt)):
         sim.step(ramp_rates(sim, target, axis, RAMP_RATE, rates))
     moving = [label(case, sim.initial_volume[i], liquid_bound(pan, case[0], axis))
               for i, case in enumerate(cases) if sim._settled[i] != 1.0]  # fmt: skip
     assert not moving, "not at rest: " + "; ".join(moving)
     at_rest = sim.heights.copy()
-    for _ in range(round((HOLD - SETTLE) / sim_dt)):
+    for _ in range(round(SETTLE_AFTER / sim_dt)):
         sim.step(ramp_rates(sim, target, axis, RAMP_RATE, rates))
         assert (sim._settled == 1.0).all()
     np.testing.assert_array_equal(sim.heights, at_rest)

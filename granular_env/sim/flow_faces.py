@@ -21,9 +21,15 @@ from .params import P_FILM, P_K_ACT, P_K_PASS, P_MU_K, P_MU_S, P_ROLL, P_ROLL_DE
 
 
 @njit(cache=True, error_model="numpy")
-def _face_drive(g_along, g_across, grad_along, grad_across, gn, k):
-    """(drive along the face normal, drive across it) = g_t - k g_n grad h at a face."""
-    return g_along - k * gn * grad_along, g_across - k * gn * grad_across
+def _face_drive(g_along, g_across, grad_along, grad_across, gn, k, k_act, k_pass):
+    """(drive along the face normal, drive across it) at a moving face: g_t - k g_n grad h along it,
+    k its own earth pressure (`_earth_pressure`); across it, the least drive any admissible
+    pressure leaves, as at rest (`_resting_state`): the pressure across is the other direction's
+    (Savage & Hutter's k_y), set by how the rice across deforms, not by this face's motion, and
+    rice across at rest holds at whatever pressure it needs. (At the face's own k, k_pass into
+    backed rice, a push that moved no rice across turned the friction off the face every
+    sub-step by as much however slow the face: it slid on at mm/s on a drive within mu_k g_n.)"""
+    return g_along - k * gn * grad_along, _least_component(g_across, grad_across, gn, k_act, k_pass)
 
 
 @njit(cache=True, error_model="numpy")
@@ -387,7 +393,7 @@ def _update_faces(
             k = _earth_pressure(h, vel, inside, axis, u, grad_along, y, x, h_min, k_act, k_pass)
             h0, h1 = h[y, x], h[y + dy, x + dx]
             weight = _upwind_weight(h0, h1, u, g_along - k * gn * grad_along)
-            fa, fc = _face_drive(g_along, g_across, grad_along * weight, grad_across, gn, k)
+            fa, fc = _face_drive(g_along, g_across, grad_along * weight, grad_across, gn, k, k_act, k_pass)
             fc *= (open_pos if fc > 0.0 else open_neg) - _held_across(across_code, inside, h0, h1, h_min, axis, y, x,
                                                                       fc > 0.0)  # fmt: skip
             du_a = du_c = 0.0  # upwind advection by (u, v), only from faces that carry rice (empty ones bring none)

@@ -33,9 +33,10 @@ and pass no rice. Per sub-step:
    rest stays exactly at rest while the smallest admissible drive |g_t - k g_n grad h|,
    k in [k_act, k_pass], is within mu_s g_n (no creep); otherwise gravity, pressure and
    upwind momentum advection act and kinetic friction brakes it along the face-interpolated
-   velocity vector (semi-implicitly: friction stops a face, never reverses it), less the push
-   across it that a wall, rice held by the rice it pushes against, or a cell's film (which
-   never moves) takes;
+   velocity vector (semi-implicitly: friction stops a face, never reverses it), the push
+   across it taken at the least admissible pressure (as at rest: the face's own k is set by
+   its motion along), less what a wall, rice held by the rice it pushes against, or a cell's
+   film (which never moves) takes;
 2. a face at rest whose surface stands above repose passes its excess and its donor's share
    of the rolling layer; the layer keeps the rest where it rolls on, and joins the bed where
    it does not;
