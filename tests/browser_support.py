@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import os
 import select
 import shutil
@@ -111,18 +112,43 @@ def serve_teleop_process(datasets, *args: str):
          "--port", "0", *args],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)  # fmt: skip
     try:
-        lines = []
-        for line in server.stdout:
-            lines.append(line)
-            if line.startswith("serving on "):
-                break
-        else:
-            pytest.fail("the server did not start:\n" + "".join(lines))
-        yield server, line.split()[-1]
+        yield server, serving_address(server)[0]
     finally:
         if server.poll() is None:
             server.kill()
             server.wait()
+
+
+def serving_address(server: subprocess.Popen) -> tuple[str, list[str]]:
+    """(the address a starting serve_teleop process serves on, the lines it wrote up to its
+    "serving on" line); the test fails with those lines if it ends first."""
+    lines = []
+    for line in server.stdout:
+        lines.append(line)
+        if line.startswith("serving on "):
+            return line.split()[-1], lines
+    pytest.fail("the server did not start:\n" + "".join(lines))
+
+
+async def phone_messages(ws, beta: float = 5.0, gamma: float = 3.0):
+    """Each text message (parsed) that a phone page on the websocket `ws` gets while it holds
+    (beta, gamma) and acks the frames, sending an orientation every 1/60 s; ends when the
+    socket closes or sends anything else."""
+    import aiohttp
+
+    t0 = time.monotonic()
+    while True:
+        await ws.send_json({"type": "orientation", "beta": beta, "gamma": gamma, "t": 1000.0 * (time.monotonic() - t0)})
+        try:
+            reply = await ws.receive(timeout=1 / 60)
+        except asyncio.TimeoutError:
+            continue
+        if reply.type == aiohttp.WSMsgType.BINARY:  # a frame
+            await ws.send_json({"type": "ack"})
+            continue
+        if reply.type != aiohttp.WSMsgType.TEXT:
+            return
+        yield json.loads(reply.data)
 
 
 def on_a_terminal(cmd, env) -> tuple[subprocess.Popen, int]:

@@ -13,12 +13,11 @@ import signal
 import ssl
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-from browser_support import ROOT, ServerThread, on_a_terminal, read_terminal_until, serve_teleop_process
+from browser_support import ROOT, ServerThread, on_a_terminal, phone_messages, read_terminal_until, serve_teleop_process
 
 from granular_env.actions import flick_action
 
@@ -412,24 +411,14 @@ async def _play_then_signal(url: str, server: subprocess.Popen, sig: int, steps:
     "saved" reply."""
     async with aiohttp.ClientSession() as client, client.ws_connect(url.replace("http", "ws") + "ws") as ws:
         await ws.send_json({"type": "hello", "player": "hup", "device": "phone"})
-        t0, signalled = time.monotonic(), False
-        while True:
-            now = time.monotonic() - t0
-            await ws.send_json({"type": "orientation", "beta": 5.0, "gamma": 3.0, "t": 1000.0 * now})
-            try:
-                reply = await ws.receive(timeout=1 / 60)
-            except asyncio.TimeoutError:
-                continue
-            if reply.type == aiohttp.WSMsgType.BINARY:  # a frame
-                await ws.send_json({"type": "ack"})
-                continue
-            assert reply.type == aiohttp.WSMsgType.TEXT, f"the page was closed before 'saved' ({reply.type})"
-            data = json.loads(reply.data)
+        signalled = False
+        async for data in phone_messages(ws):
             if data["type"] == "state" and data["step"] >= steps and not signalled:
                 server.send_signal(sig) if stop is None else stop()
                 signalled = True
             if data["type"] == "saved":
                 return data
+    pytest.fail("the page was closed before 'saved'")
 
 
 @pytest.mark.parametrize("sig, status", [(signal.SIGHUP, 129), (signal.SIGTERM, 0)], ids=["SIGHUP", "SIGTERM"])

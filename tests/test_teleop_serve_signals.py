@@ -6,15 +6,13 @@ while the server stops is refused instead of playing on, unsaved, into the exit.
 from __future__ import annotations
 
 import asyncio
-import json
 import os
 import signal
 import subprocess
 import sys
-import time
 
 import pytest
-from browser_support import ROOT, serve_teleop_process
+from browser_support import ROOT, phone_messages, serve_teleop_process, serving_address
 
 aiohttp = pytest.importorskip("aiohttp")
 minari = pytest.importorskip("minari")
@@ -26,27 +24,16 @@ async def _phone(url: str, player: str, steps: int = 5, at_steps=None) -> list[d
     got: list[dict] = []
     async with aiohttp.ClientSession() as client, client.ws_connect(url.replace("http", "ws") + "ws") as ws:
         await ws.send_json({"type": "hello", "player": player, "device": "phone"})
-        t0, called = time.monotonic(), False
-        while True:
-            await ws.send_json({"type": "orientation", "beta": 5.0, "gamma": 3.0,
-                                "t": 1000.0 * (time.monotonic() - t0)})
-            try:
-                reply = await ws.receive(timeout=1 / 60)
-            except asyncio.TimeoutError:
-                continue
-            if reply.type == aiohttp.WSMsgType.BINARY:  # a frame
-                await ws.send_json({"type": "ack"})
-                continue
-            if reply.type != aiohttp.WSMsgType.TEXT:
-                return got
-            data = json.loads(reply.data)
+        called = False
+        async for data in phone_messages(ws):
             if data["type"] != "state":
                 got.append(data)
             elif data["step"] >= steps and not called and at_steps is not None:
                 called = True
                 at_steps()
             if data["type"] == "saved":
-                return got
+                break
+    return got
 
 
 def _left_over(root) -> list[str]:
@@ -123,15 +110,9 @@ sys.exit(cli.main(sys.argv[1:]))
 
 def _play_and_stop(server: subprocess.Popen) -> tuple[list[dict], str]:
     """One phone session of 5 steps, then a SIGTERM: (the page's messages, all the server wrote)."""
-    lines = []
-    for line in server.stdout:
-        lines.append(line)
-        if line.startswith("serving on "):
-            break
-    else:
-        pytest.fail("the server did not start:\n" + "".join(lines))
     try:
-        got = asyncio.run(_phone(line.split()[-1], "ann", at_steps=lambda: server.send_signal(signal.SIGTERM)))
+        url, lines = serving_address(server)
+        got = asyncio.run(_phone(url, "ann", at_steps=lambda: server.send_signal(signal.SIGTERM)))
         out, _ = server.communicate(timeout=120)
     finally:
         if server.poll() is None:
