@@ -207,3 +207,24 @@ def test_a_session_that_fails_after_playing_is_named_as_saved(datasets, monkeypa
     assert session.summary.episodes == 1 and session.dataset_id == "test/gather/fail-cy-v0"
     assert minari.load_dataset("test/gather/fail-cy-v0").total_episodes == 1
     assert _left_over(datasets) == []
+
+
+def test_a_signal_during_the_saves_says_they_are_waited_for_and_how_a_hung_one_ends(capsys):
+    """Signals during the saves only count (none ends a save: three end the hold only once the saves are done), so
+    a save that hangs is left by a SIGKILL alone. The line each such signal printed said only that the datasets are
+    written before the server exits, and the README said "three of them end the wait": a user pressing Ctrl-C at a
+    hung save was told neither."""
+    from agents.record import StopSignals
+    from agents.teleop.web import cli
+
+    loop = asyncio.new_event_loop()
+    try:
+        stopping, signals = asyncio.Event(), StopSignals(hold_after_save=True, on_signal=lambda sig: None)
+        for _ in range(2):  # the stop, then one during the saves
+            cli._wake(loop, stopping, signals)
+            loop.run_until_complete(asyncio.sleep(0))
+    finally:
+        loop.close()
+    out = capsys.readouterr().out
+    assert stopping.is_set() and out.count("\n") == 1, out
+    assert "still saving the players' datasets" in out and "a SIGKILL" in out and "granular-recover" in out, out

@@ -10,9 +10,9 @@ a Ctrl-C in scripts/teleop.py: every finished episode is kept, the current one t
 dataset written before the server exits (status 0; 129 after SIGHUP), and a page that joins
 meanwhile is refused. Signals during the saves, and after them until the lines saying where the
 datasets are, wait for them (teleop.py's StopSignals; three after the saves end the wait as the
-signal would) and change no exit status. Killed outright (SIGKILL,
-the OOM killer, a power loss), it keeps every finished episode on disk: granular-recover saves
-them. A user error is one line on stderr, status 2.
+signal would; none ends a save, so one that hangs ends only by a SIGKILL) and change no exit
+status. Killed outright (SIGKILL, the OOM killer, a power loss), it keeps every finished episode
+on disk: granular-recover saves them. A user error is one line on stderr, status 2.
 """
 
 from __future__ import annotations
@@ -197,7 +197,9 @@ def _wake(loop, stopping: asyncio.Event, signals) -> None:
 
     def stop() -> None:
         if stopping.is_set() and not signals.saved:
-            say("still saving the players' datasets; they are written before the server exits")
+            say("still saving the players' datasets; they are written before the server exits (signals wait "
+                "for them; a save that hangs ends only by a SIGKILL, which leaves its finished episodes to "
+                "granular-recover)")
         stopping.set()
 
     with contextlib.suppress(RuntimeError):  # the loop has closed (the datasets are saved): the hold counts it
